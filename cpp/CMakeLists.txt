@@ -1,0 +1,17 @@
+add_library(pip_core STATIC
+  src/resample.cpp
+  src/samples.cpp
+  src/polynomial.cpp
+)
+set_target_properties(pip_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
+target_include_directories(pip_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(pip_core PUBLIC Eigen3::Eigen)
+# Bit-for-bit parity with the NumPy twins: no fused multiply-add contraction, no fast-math.
+target_compile_options(pip_core PUBLIC -ffp-contract=off)
+if(CMAKE_BUILD_TYPE STREQUAL "Release")
+  target_compile_options(pip_core PRIVATE -O3)
+endif()
+if(PIP_SANITIZE)
+  target_compile_options(pip_core PUBLIC -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  target_link_options(pip_core PUBLIC -fsanitize=address,undefined)
+endif()

@@ -1,0 +1,183 @@
+#include "pip/polynomial.hpp"
+
+#include <Eigen/Dense>
+
+namespace pip {
+namespace {
+
+void check_derivative(int derivative) {
+  if (derivative < 0 || derivative > 2) fail("`derivative` must be 0, 1 or 2, got ", derivative);
+}
+
+// d^k/dt^k of (t)^j.
+inline double power_derivative(double t, int j, int k) {
+  if (k > j) return 0.0;
+  double factor = 1.0;
+  for (int i = 0; i < k; ++i) factor *= static_cast<double>(j - i);
+  double p = 1.0;
+  for (int i = 0; i < j - k; ++i) p *= t;
+  return factor * p;
+}
+
+void check_bvp_inputs(const RefMatD& start, const RefMatD& end, const RefVecD& duration, Index end_cols) {
+  if (start.cols() != 3) fail("`start` has ", start.cols(), " columns; expected 3 (p, v, a)");
+  if (end.cols() != end_cols)
+    fail("`end` has ", end.cols(), " columns; expected ", end_cols, end_cols == 3 ? " (p, v, a)" : " (v, a)");
+  require_size("end", end.rows(), start.rows(), "rows");
+  require_size("duration", duration.size(), start.rows());
+  require_finite("start", start);
+  require_finite("end", end);
+  require_finite("duration", duration);
+  for (Index b = 0; b < duration.size(); ++b)
+    if (!(duration[b] > 0.0)) fail("`duration` must be > 0, got ", duration[b], " at index ", b);
+}
+
+}  // namespace
+
+MatD quintic_fit_matrix(const RefVecD& knot_times, const RefVecD& eval_times, int derivative) {
+  check_derivative(derivative);
+  const Index K = knot_times.size();
+  if (K < 6) fail("`knot_times` has ", K, " entries; a quintic needs at least 6");
+  require_finite("knot_times", knot_times);
+  require_finite("eval_times", eval_times);
+  for (Index k = 1; k < K; ++k)
+    if (!(knot_times[k] > knot_times[k - 1]))
+      fail("`knot_times` must be strictly increasing; entry ", k, " (", knot_times[k], ") follows ",
+           knot_times[k - 1]);
+  // Basis s^j, j = 1..5, s = (t - t0) / span: the first knot is pinned, scaling keeps the system well conditioned.
+  const double t0 = knot_times[0];
+  const double span = knot_times[K - 1] - t0;
+  Eigen::MatrixXd A(K - 1, 5);
+  for (Index k = 1; k < K; ++k) {
+    const double s = (knot_times[k] - t0) / span;
+    for (int j = 1; j <= 5; ++j) A(k - 1, j - 1) = power_derivative(s, j, 0);
+  }
+  // coefficients c = P (w - w0 * 1), P = pinv(A) (5 x (K-1)), through a rank-revealing QR.
+  const Eigen::MatrixXd P = A.colPivHouseholderQr().solve(Eigen::MatrixXd::Identity(K - 1, K - 1));
+  const Index T = eval_times.size();
+  Eigen::MatrixXd E(T, 5);
+  const double scale = std::pow(span, -derivative);
+  for (Index t = 0; t < T; ++t) {
+    const double s = (eval_times[t] - t0) / span;
+    for (int j = 1; j <= 5; ++j) E(t, j - 1) = power_derivative(s, j, derivative) * scale;
+  }
+  const Eigen::MatrixXd EP = E * P;  // T x (K-1)
+  MatD M(T, K);
+  for (Index t = 0; t < T; ++t) {
+    M(t, 0) = (derivative == 0 ? 1.0 : 0.0) - EP.row(t).sum();
+    for (Index k = 1; k < K; ++k) M(t, k) = EP(t, k - 1);
+  }
+  return M;
+}
+
+MatD quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
+                 int derivative) {
+  if (dims < 1) fail("`dims` must be >= 1, got ", dims);
+  const Index K = knot_times.size();
+  const MatD M = quintic_fit_matrix(knot_times, eval_times, derivative);
+  if (waypoints.cols() != K * dims)
+    fail("`waypoints` has ", waypoints.cols(), " values per plan; expected ", K, " knots x ", dims, " dims = ",
+         K * dims);
+  require_finite("waypoints", waypoints);
+  const Index B = waypoints.rows();
+  const Index T = eval_times.size();
+  MatD out(B, T * dims);
+  // Per plan: out(T x D) = M(T x K) * W(K x D). Plain loops over a small fixed M vectorise well and avoid
+  // Eigen temporaries per plan.
+  for (Index b = 0; b < B; ++b) {
+    const double* w = waypoints.row(b).data();
+    double* o = out.row(b).data();
+    for (Index t = 0; t < T; ++t) {
+      const double* m = M.row(t).data();
+      for (Index d = 0; d < dims; ++d) {
+        double acc = 0.0;
+        for (Index k = 0; k < K; ++k) acc += m[k] * w[k * dims + d];
+        o[t * dims + d] = acc;
+      }
+    }
+  }
+  return out;
+}
+
+MatD quintic_bvp(const RefMatD& start, const RefMatD& end, const RefVecD& duration) {
+  check_bvp_inputs(start, end, duration, 3);
+  const Index B = start.rows();
+  MatD c(B, 6);
+  for (Index b = 0; b < B; ++b) {
+    const double T = duration[b], T2 = T * T, T3 = T2 * T, T4 = T3 * T, T5 = T4 * T;
+    const double p0 = start(b, 0), v0 = start(b, 1), a0 = start(b, 2);
+    const double p1 = end(b, 0), v1 = end(b, 1), a1 = end(b, 2);
+    c(b, 0) = p0;
+    c(b, 1) = v0;
+    c(b, 2) = 0.5 * a0;
+    // Remaining three coefficients from the end conditions (closed form of the 3 x 3 system).
+    const double h0 = p1 - (p0 + v0 * T + 0.5 * a0 * T2);
+    const double h1 = v1 - (v0 + a0 * T);
+    const double h2 = a1 - a0;
+    c(b, 3) = (10.0 * h0 - 4.0 * h1 * T + 0.5 * h2 * T2) / T3;
+    c(b, 4) = (-15.0 * h0 + 7.0 * h1 * T - h2 * T2) / T4;
+    c(b, 5) = (6.0 * h0 - 3.0 * h1 * T + 0.5 * h2 * T2) / T5;
+  }
+  return c;
+}
+
+MatD quartic_bvp(const RefMatD& start, const RefMatD& end, const RefVecD& duration) {
+  check_bvp_inputs(start, end, duration, 2);
+  const Index B = start.rows();
+  MatD c(B, 5);
+  for (Index b = 0; b < B; ++b) {
+    const double T = duration[b], T2 = T * T, T3 = T2 * T;
+    const double v0 = start(b, 1), a0 = start(b, 2);
+    const double v1 = end(b, 0), a1 = end(b, 1);
+    c(b, 0) = start(b, 0);
+    c(b, 1) = v0;
+    c(b, 2) = 0.5 * a0;
+    const double h1 = v1 - (v0 + a0 * T);
+    const double h2 = a1 - a0;
+    c(b, 3) = (3.0 * h1 - h2 * T) / (3.0 * T2);
+    c(b, 4) = (-2.0 * h1 + h2 * T) / (4.0 * T3);
+  }
+  return c;
+}
+
+MatD poly_eval(const RefMatD& coeffs, const RefVecD& times, int derivative, const RefVecD& duration) {
+  check_derivative(derivative);
+  const Index B = coeffs.rows(), n = coeffs.cols(), T = times.size();
+  if (n < 1) fail("`coeffs` has 0 columns; expected at least 1 coefficient");
+  require_finite("coeffs", coeffs);
+  require_finite("times", times);
+  const bool hold = duration.size() > 0;
+  if (hold) {
+    require_size("duration", duration.size(), B);
+    require_finite("duration", duration);
+    for (Index b = 0; b < B; ++b)
+      if (!(duration[b] > 0.0)) fail("`duration` must be > 0, got ", duration[b], " at index ", b);
+  }
+  auto horner = [&](const double* c, double t, int k) {
+    double acc = 0.0;
+    for (Index j = n - 1; j >= k; --j) {
+      double f = 1.0;
+      for (int i = 0; i < k; ++i) f *= static_cast<double>(j - i);
+      acc = acc * t + f * c[j];
+    }
+    return acc;
+  };
+  MatD out(B, T);
+  for (Index b = 0; b < B; ++b) {
+    const double* c = coeffs.row(b).data();
+    const double D = hold ? duration[b] : 0.0;
+    for (Index t = 0; t < T; ++t) {
+      const double tt = times[t];
+      if (hold && tt > D) {
+        if (derivative == 0) out(b, t) = horner(c, D, 0) + horner(c, D, 1) * (tt - D);
+        else if (derivative == 1) out(b, t) = horner(c, D, 1);
+        else out(b, t) = 0.0;
+      } else {
+        out(b, t) = horner(c, tt, derivative);
+      }
+    }
+  }
+  return out;
+}
+
+}  // namespace pip

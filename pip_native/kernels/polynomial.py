@@ -1,0 +1,106 @@
+"""Quintic plans and boundary-value polynomials (C++ kernels)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _core
+from .._validate import as_float, as_scalar
+
+__all__ = ["quintic_fit_matrix", "quintic_fit", "quintic_bvp", "quartic_bvp", "poly_eval"]
+
+
+def _derivative(derivative):
+    d = as_scalar("derivative", derivative, integer=True)
+    if d not in (0, 1, 2):
+        raise ValueError(f"`derivative` must be 0, 1 or 2; got {d}")
+    return d
+
+
+def _prepare_matrix(knot_times, eval_times, derivative):
+    knot_times = as_float("knot_times", knot_times, ndim=1)
+    if knot_times.shape[0] < 6:
+        raise ValueError(f"`knot_times` has {knot_times.shape[0]} entries; a quintic needs at least 6")
+    if np.any(np.diff(knot_times) <= 0):
+        k = int(np.argmax(np.diff(knot_times) <= 0)) + 1
+        raise ValueError(f"`knot_times` must be strictly increasing; entry {k} ({knot_times[k]}) follows "
+                         f"{knot_times[k - 1]}")
+    return knot_times, as_float("eval_times", eval_times, ndim=1), _derivative(derivative)
+
+
+def _prepare_fit(knot_times, waypoints, eval_times, derivative):
+    knot_times, eval_times, derivative = _prepare_matrix(knot_times, eval_times, derivative)
+    k = knot_times.shape[0]
+    waypoints = as_float("waypoints", waypoints, ndim=(2, 3))
+    squeeze = waypoints.ndim == 2
+    w3 = waypoints[:, :, None] if squeeze else waypoints
+    if w3.shape[1] != k:
+        raise ValueError(f"`waypoints` must have shape (B, {k}, D) with one point per knot; got {waypoints.shape}")
+    if w3.shape[2] < 1:
+        raise ValueError(f"`waypoints` must have at least one coordinate; got shape {waypoints.shape}")
+    return knot_times, w3, eval_times, derivative, squeeze
+
+
+def quintic_fit_matrix(knot_times, eval_times, derivative: int = 0) -> np.ndarray:
+    """(T, K) matrix mapping K waypoint values to the pinned least-squares quintic's values (or its first or
+    second derivative) at ``eval_times``."""
+    return _core.quintic_fit_matrix(*_prepare_matrix(knot_times, eval_times, derivative))
+
+
+def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0) -> np.ndarray:
+    """Fit one quintic per plan and axis through K >= 6 waypoints, the first pinned, in the least-squares sense
+    (exactly through all of them when K == 6), and evaluate it at ``eval_times``.
+
+    ``waypoints`` is (B, K, D) (or (B, K) for one axis); the result is (B, T, D) (or (B, T)). This is the PiP
+    test-time plan: 6 waypoints at t, t+1 ... t+5 s evaluated at the 25 future steps.
+    """
+    knot_times, w3, eval_times, derivative, squeeze = _prepare_fit(knot_times, waypoints, eval_times, derivative)
+    b, k, d = w3.shape
+    out = _core.quintic_fit(knot_times, w3.reshape(b, k * d), d, eval_times, derivative)
+    out = out.reshape(b, eval_times.shape[0], d)
+    return out[:, :, 0] if squeeze else out
+
+
+def _prepare_bvp(start, end, duration, end_cols):
+    start = as_float("start", start, shape=(None, 3))
+    b = start.shape[0]
+    end = as_float("end", end, shape=(b, end_cols))
+    duration = as_float("duration", duration, shape=(b,))
+    if np.any(duration <= 0):
+        i = int(np.argmax(duration <= 0))
+        raise ValueError(f"`duration` must be > 0; got {duration[i]} at index {i}")
+    return start, end, duration
+
+
+def quintic_bvp(start, end, duration) -> np.ndarray:
+    """(B, 6) quintic coefficients (ascending powers of time since the start) with position, velocity and
+    acceleration ``start`` (B, 3) at t = 0 and ``end`` (B, 3) at t = ``duration`` (B,)."""
+    return _core.quintic_bvp(*_prepare_bvp(start, end, duration, 3))
+
+
+def quartic_bvp(start, end, duration) -> np.ndarray:
+    """(B, 5) quartic coefficients with (p, v, a) ``start`` (B, 3) at t = 0 and (v, a) ``end`` (B, 2) at
+    t = ``duration``: a longitudinal profile reaching a target speed, end position free."""
+    return _core.quartic_bvp(*_prepare_bvp(start, end, duration, 2))
+
+
+def _prepare_eval(coeffs, times, derivative, duration):
+    coeffs = as_float("coeffs", coeffs, ndim=2)
+    if coeffs.shape[1] < 1:
+        raise ValueError(f"`coeffs` must have at least one coefficient per row; got shape {coeffs.shape}")
+    times = as_float("times", times, ndim=1)
+    if duration is None:
+        duration = np.zeros(0)
+    else:
+        duration = as_float("duration", duration, shape=(coeffs.shape[0],))
+        if np.any(duration <= 0):
+            i = int(np.argmax(duration <= 0))
+            raise ValueError(f"`duration` must be > 0; got {duration[i]} at index {i}")
+    return coeffs, times, _derivative(derivative), duration
+
+
+def poly_eval(coeffs, times, derivative: int = 0, duration=None) -> np.ndarray:
+    """Evaluate (B, n) polynomials (ascending powers) at ``times`` (T,), giving (B, T). With ``duration`` (B,),
+    row b continues past ``duration[b]`` at its end velocity with zero acceleration (a plan that has reached its
+    target lane or speed holds it)."""
+    return _core.poly_eval(*_prepare_eval(coeffs, times, derivative, duration))

@@ -1,0 +1,53 @@
+"""Resampling of per-vehicle tracks onto the common 5 Hz grid (C++ kernel)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .. import _core
+from .._validate import as_float, as_int, as_scalar
+
+__all__ = ["Resampled", "resample_tracks"]
+
+
+class Resampled(NamedTuple):
+    track: np.ndarray     #: (M,) int64 track (segment) id, 0..S-1, in order of (vehicle, time)
+    vehicle: np.ndarray   #: (M,) int64 source vehicle id
+    frame: np.ndarray     #: (M,) int64 grid index k; time = k * dt
+    values: np.ndarray    #: (M, C) float64 linearly interpolated columns
+    discrete: np.ndarray  #: (M, D) int64 nearest-sample columns
+
+
+def _prepare(vehicle, time, values, discrete, dt, max_gap):
+    vehicle = as_int("vehicle", vehicle, ndim=1)
+    n = vehicle.shape[0]
+    time = as_float("time", time, shape=(n,))
+    values = as_float("values", values, ndim=(1, 2))
+    if values.ndim == 1:
+        values = values[:, None]
+    if values.shape[0] != n:
+        raise ValueError(f"`values` must have shape ({n}, C) like `vehicle`; got {values.shape}")
+    if discrete is None:
+        discrete = np.zeros((n, 0), dtype=np.int64)
+    discrete = as_int("discrete", discrete, ndim=(1, 2))
+    if discrete.ndim == 1:
+        discrete = discrete[:, None]
+    if discrete.shape[0] != n:
+        raise ValueError(f"`discrete` must have shape ({n}, D) like `vehicle`; got {discrete.shape}")
+    dt = as_scalar("dt", dt, positive=True)
+    max_gap = as_scalar("max_gap", max_gap, positive=True)
+    return vehicle, time, values, np.ascontiguousarray(discrete), dt, max_gap
+
+
+def resample_tracks(vehicle, time, values, discrete=None, dt: float = 0.2, max_gap: float = 0.5) -> Resampled:
+    """Resample tracks onto the time grid ``k * dt`` by linear interpolation.
+
+    Rows must be sorted by vehicle id and, within a vehicle, strictly increasing in time (duplicate or unsorted
+    times raise ValueError naming the vehicle). A gap longer than ``max_gap`` seconds between two samples of a
+    vehicle splits it into separate tracks instead of interpolating across it. ``values`` (N, C) are interpolated
+    linearly; ``discrete`` (N, D) integer columns (lane ids, classes) take the nearest sample in time.
+    """
+    args = _prepare(vehicle, time, values, discrete, dt, max_gap)
+    return Resampled(*_core.resample_tracks(*args))

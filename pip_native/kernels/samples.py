@@ -1,0 +1,81 @@
+"""Sample index and maneuver labels over a resampled track table (C++ kernels)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .. import _core
+from .._validate import as_float, as_int, as_scalar
+
+__all__ = ["TrackExtent", "Labels", "track_extent", "sample_index", "maneuver_labels",
+           "LATERAL", "LONGITUDINAL"]
+
+LATERAL = ("keep", "left", "right")
+LONGITUDINAL = ("normal", "brake")
+
+
+class TrackExtent(NamedTuple):
+    before: np.ndarray  #: (M,) grid steps of the same track before each row
+    after: np.ndarray   #: (M,) grid steps of the same track after each row
+
+
+class Labels(NamedTuple):
+    lateral: np.ndarray       #: (S,) 0 keep, 1 left, 2 right
+    longitudinal: np.ndarray  #: (S,) 0 normal, 1 brake
+
+
+def _prepare_table(track, frame):
+    track = as_int("track", track, ndim=1)
+    frame = as_int("frame", frame, shape=(track.shape[0],))
+    return track, frame
+
+
+def _prepare_index(track, frame, history, future, stride):
+    track, frame = _prepare_table(track, frame)
+    return (track, frame, as_scalar("history", history, integer=True, minimum=0),
+            as_scalar("future", future, integer=True, minimum=0),
+            as_scalar("stride", stride, integer=True, minimum=1))
+
+
+def _prepare_labels(track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio):
+    track, frame = _prepare_table(track, frame)
+    n = track.shape[0]
+    lane = as_int("lane", lane, shape=(n,))
+    lon = as_float("lon", lon, shape=(n,))
+    rows = as_int("rows", rows, ndim=1)
+    if rows.size and (rows.min() < 0 or rows.max() >= n):
+        bad = rows[(rows < 0) | (rows >= n)][0]
+        raise ValueError(f"`rows` holds {bad}; expected row indices in [0, {n})")
+    return (track, frame, lane, lon, rows,
+            as_scalar("lateral_window", lateral_window, integer=True, minimum=1),
+            as_scalar("history", history, integer=True, minimum=1),
+            as_scalar("future", future, integer=True, minimum=1),
+            as_scalar("brake_ratio", brake_ratio, positive=True))
+
+
+def track_extent(track, frame) -> TrackExtent:
+    """Steps of the same track before and after every row of a resampled table (sorted by track, then frame,
+    one row per grid step)."""
+    return TrackExtent(*_core.track_extent(*_prepare_table(track, frame)))
+
+
+def sample_index(track, frame, history: int = 15, future: int = 25, stride: int = 1) -> np.ndarray:
+    """Rows that can be a sample's ego: at least ``history`` steps of the same track before (3 s at 5 Hz), at
+    least ``future`` after (5 s), and ``frame % stride == 0``."""
+    return _core.sample_index(*_prepare_index(track, frame, history, future, stride))
+
+
+def maneuver_labels(track, frame, lane, lon, rows, lateral_window: int = 20, history: int = 15,
+                    future: int = 25, brake_ratio: float = 0.8) -> Labels:
+    """Maneuver labels of ``rows`` (CS-LSTM rules, see PROTOCOL.md).
+
+    Lateral: right (2) when the lane id increases from t - window to t or from t to t + window (windows clipped
+    to the track), else left (1) when it decreases, else keep (0). Longitudinal: brake (1) when the mean speed
+    over the next ``future`` steps is below ``brake_ratio`` times the mean speed over the past ``history`` steps
+    (both from longitudinal displacement), else normal (0); normal when either window is empty or the past speed
+    is not positive.
+    """
+    return Labels(*_core.maneuver_labels(*_prepare_labels(track, frame, lane, lon, rows, lateral_window, history,
+                                                          future, brake_ratio)))

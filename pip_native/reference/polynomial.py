@@ -1,0 +1,100 @@
+"""NumPy twins of the polynomial kernels: one least-squares solve per plan, direct power sums."""
+
+from __future__ import annotations
+
+from math import factorial
+
+import numpy as np
+
+from ..kernels.polynomial import _prepare_bvp, _prepare_eval, _prepare_fit, _prepare_matrix
+
+
+def _basis(t, t0, span, derivative):
+    """Rows [d^k/dt^k s^j for j = 1..5], s = (t - t0) / span."""
+    s = (np.asarray(t, dtype=np.float64) - t0) / span
+    cols = []
+    for j in range(1, 6):
+        if derivative > j:
+            cols.append(np.zeros_like(s))
+        else:
+            cols.append(factorial(j) / factorial(j - derivative) * s ** (j - derivative) / span ** derivative)
+    return np.stack(cols, axis=-1)
+
+
+def quintic_fit_matrix(knot_times, eval_times, derivative: int = 0) -> np.ndarray:
+    knot_times, eval_times, derivative = _prepare_matrix(knot_times, eval_times, derivative)
+    k = knot_times.shape[0]
+    # Column k of the map is the fit of the k-th unit waypoint vector.
+    return np.stack([_fit_one(knot_times, np.eye(k)[i], eval_times, derivative) for i in range(k)], axis=1)
+
+
+def _fit_one(knot_times, w, eval_times, derivative):
+    t0, span = knot_times[0], knot_times[-1] - knot_times[0]
+    a = _basis(knot_times[1:], t0, span, 0)
+    c, *_ = np.linalg.lstsq(a, w[1:] - w[0], rcond=None)
+    base = w[0] if derivative == 0 else 0.0
+    return base + _basis(eval_times, t0, span, derivative) @ c
+
+
+def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0) -> np.ndarray:
+    knot_times, w3, eval_times, derivative, squeeze = _prepare_fit(knot_times, waypoints, eval_times, derivative)
+    b, _, d = w3.shape
+    out = np.empty((b, eval_times.shape[0], d))
+    for i in range(b):
+        for j in range(d):
+            out[i, :, j] = _fit_one(knot_times, w3[i, :, j], eval_times, derivative)
+    return out[:, :, 0] if squeeze else out
+
+
+def quintic_bvp(start, end, duration) -> np.ndarray:
+    start, end, duration = _prepare_bvp(start, end, duration, 3)
+    out = np.empty((start.shape[0], 6))
+    for b in range(start.shape[0]):
+        t = duration[b]
+        # rows: p(0), v(0), a(0), p(T), v(T), a(T) of sum c_j t^j
+        m = np.array([
+            [1, 0, 0, 0, 0, 0],
+            [0, 1, 0, 0, 0, 0],
+            [0, 0, 2, 0, 0, 0],
+            [1, t, t**2, t**3, t**4, t**5],
+            [0, 1, 2 * t, 3 * t**2, 4 * t**3, 5 * t**4],
+            [0, 0, 2, 6 * t, 12 * t**2, 20 * t**3],
+        ], dtype=np.float64)
+        out[b] = np.linalg.solve(m, np.concatenate([start[b], end[b]]))
+    return out
+
+
+def quartic_bvp(start, end, duration) -> np.ndarray:
+    start, end, duration = _prepare_bvp(start, end, duration, 2)
+    out = np.empty((start.shape[0], 5))
+    for b in range(start.shape[0]):
+        t = duration[b]
+        m = np.array([
+            [1, 0, 0, 0, 0],
+            [0, 1, 0, 0, 0],
+            [0, 0, 2, 0, 0],
+            [0, 1, 2 * t, 3 * t**2, 4 * t**3],
+            [0, 0, 2, 6 * t, 12 * t**2],
+        ], dtype=np.float64)
+        out[b] = np.linalg.solve(m, np.concatenate([start[b], end[b]]))
+    return out
+
+
+def _value(c, t, derivative):
+    return sum(factorial(j) / factorial(j - derivative) * c[j] * t ** (j - derivative)
+               for j in range(derivative, len(c)))
+
+
+def poly_eval(coeffs, times, derivative: int = 0, duration=None) -> np.ndarray:
+    coeffs, times, derivative, duration = _prepare_eval(coeffs, times, derivative, duration)
+    hold = duration.shape[0] > 0
+    out = np.empty((coeffs.shape[0], times.shape[0]))
+    for b in range(coeffs.shape[0]):
+        for i, t in enumerate(times):
+            if hold and t > duration[b]:
+                d = duration[b]
+                out[b, i] = ((_value(coeffs[b], d, 0) + _value(coeffs[b], d, 1) * (t - d)) if derivative == 0
+                             else _value(coeffs[b], d, 1) if derivative == 1 else 0.0)
+            else:
+                out[b, i] = _value(coeffs[b], t, derivative)
+    return out

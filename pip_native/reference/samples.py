@@ -1,0 +1,64 @@
+"""NumPy twins of the sample-index and label kernels."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..kernels.samples import Labels, TrackExtent, _prepare_index, _prepare_labels, _prepare_table
+
+
+def track_extent(track, frame) -> TrackExtent:
+    track, frame = _prepare_table(track, frame)
+    n = track.shape[0]
+    before = np.zeros(n, dtype=np.int64)
+    after = np.zeros(n, dtype=np.int64)
+    for i in range(1, n):
+        if track[i] == track[i - 1]:
+            if frame[i] != frame[i - 1] + 1:
+                raise ValueError(f"track {track[i]}: frame {frame[i]} at row {i} does not follow frame "
+                                 f"{frame[i - 1]}; expected one row per grid step (the output of resample_tracks)")
+        elif track[i] < track[i - 1]:
+            raise ValueError(f"rows are not sorted by track: row {i} (track {track[i]}) follows track "
+                             f"{track[i - 1]}")
+    for i in range(n):
+        j = i
+        while j > 0 and track[j - 1] == track[i]:
+            j -= 1
+        before[i] = i - j
+        j = i
+        while j + 1 < n and track[j + 1] == track[i]:
+            j += 1
+        after[i] = j - i
+    return TrackExtent(before, after)
+
+
+def sample_index(track, frame, history: int = 15, future: int = 25, stride: int = 1) -> np.ndarray:
+    track, frame, history, future, stride = _prepare_index(track, frame, history, future, stride)
+    before, after = track_extent(track, frame)
+    rows = [i for i in range(track.shape[0])
+            if before[i] >= history and after[i] >= future and frame[i] % stride == 0]
+    return np.array(rows, dtype=np.int64)
+
+
+def maneuver_labels(track, frame, lane, lon, rows, lateral_window: int = 20, history: int = 15,
+                    future: int = 25, brake_ratio: float = 0.8) -> Labels:
+    track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio = _prepare_labels(
+        track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio)
+    before, after = track_extent(track, frame)
+    lat = np.zeros(rows.shape[0], dtype=np.int64)
+    lon_label = np.zeros(rows.shape[0], dtype=np.int64)
+    for q, i in enumerate(rows):
+        lb = i - min(lateral_window, before[i])
+        ub = i + min(lateral_window, after[i])
+        if lane[ub] > lane[i] or lane[i] > lane[lb]:
+            lat[q] = 2
+        elif lane[ub] < lane[i] or lane[i] < lane[lb]:
+            lat[q] = 1
+        hb = min(history, before[i])
+        fa = min(future, after[i])
+        if hb > 0 and fa > 0:
+            v_hist = (lon[i] - lon[i - hb]) / hb
+            v_fut = (lon[i + fa] - lon[i]) / fa
+            if v_hist > 0 and v_fut < brake_ratio * v_hist:
+                lon_label[q] = 1
+    return Labels(lat, lon_label)
