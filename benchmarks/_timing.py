@@ -1,0 +1,46 @@
+"""Shared helpers of the benchmark scripts: single-thread setup, best-of-N timing, machine description."""
+
+from __future__ import annotations
+
+import os
+
+# Single thread everywhere (BLAS inside NumPy/SciPy, torch): the goals are per core.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import platform  # noqa: E402
+import time  # noqa: E402
+from typing import Callable  # noqa: E402
+
+
+def best_time(fn: Callable[[], object], repeat: int = 3) -> float:
+    """Best wall time of ``repeat`` calls, in seconds (the least disturbed run on a shared machine)."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def entry(items: int, cpp_s: float, numpy_s: float, peers: "dict[str, float] | None" = None, **extra) -> dict:
+    """One kernel's record: items processed, seconds for C++ and the fastest NumPy formulation, peers."""
+    rec = {"items": int(items), "cpp_s": cpp_s, "numpy_s": numpy_s, "speedup": numpy_s / cpp_s,
+           "cpp_items_per_s": items / cpp_s, "numpy_items_per_s": items / numpy_s,
+           "peers": dict(peers or {})}
+    rec.update(extra)
+    return rec
+
+
+def machine_info() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "platform": platform.platform(), "threads": 1}
