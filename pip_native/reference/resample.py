@@ -54,11 +54,11 @@ def resample_tracks(vehicle, time, values, discrete=None, dt: float = 0.2, max_g
             out_vehicle.append(vehicle[s])
             out_frame.append(k)
         track_id += 1
-    c, d = values.shape[1], discrete.shape[1]
+    m, c, d = len(out_track), values.shape[1], discrete.shape[1]
     return Resampled(
         np.array(out_track, dtype=np.int64),
         np.array(out_vehicle, dtype=np.int64),
         np.array(out_frame, dtype=np.int64),
-        np.array(out_values, dtype=np.float64).reshape(-1, c),
-        np.array(out_discrete, dtype=np.int64).reshape(-1, d),
+        np.array(out_values, dtype=np.float64).reshape(m, c),
+        np.array(out_discrete, dtype=np.int64).reshape(m, d),
     )

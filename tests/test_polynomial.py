@@ -1,0 +1,121 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra.numpy import arrays
+
+from pip_native import kernels, reference
+
+KNOTS = np.arange(6.0)
+EVAL = np.arange(1, 26) * 0.2
+
+
+@pytest.mark.parametrize("derivative", [0, 1, 2])
+@pytest.mark.parametrize("knots", [KNOTS, np.array([0.0, 0.4, 1.0, 1.7, 2.5, 3.1, 4.0, 5.0, 6.2])])
+def test_fit_parity(rng, knots, derivative):
+    w = rng.normal(scale=20.0, size=(50, knots.size, 2))
+    a = kernels.quintic_fit(knots, w, EVAL, derivative)
+    b = reference.quintic_fit(knots, w, EVAL, derivative)
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+    m = kernels.quintic_fit_matrix(knots, EVAL, derivative)
+    np.testing.assert_allclose(m, reference.quintic_fit_matrix(knots, EVAL, derivative), rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(np.einsum("tk,bkd->btd", m, w), a, rtol=1e-9, atol=1e-9)
+
+
+def test_fit_one_axis_and_empty(impl):
+    w = np.arange(12.0).reshape(2, 6)
+    out = impl.quintic_fit(KNOTS, w, EVAL)
+    assert out.shape == (2, 25)
+    assert impl.quintic_fit(KNOTS, np.zeros((0, 6, 2)), EVAL).shape == (0, 25, 2)
+    assert impl.quintic_fit(KNOTS, w, np.zeros(0)).shape == (2, 0)
+
+
+def test_exact_quintic_is_reproduced(rng):
+    c = rng.normal(size=6)
+    t = np.array([0.0, 0.7, 1.3, 2.0, 3.1, 4.2, 5.0])
+    p = np.polynomial.polynomial.polyval(t, c)
+    out = kernels.quintic_fit(t, p[None, :, None], EVAL, 0)[0, :, 0]
+    np.testing.assert_allclose(out, np.polynomial.polynomial.polyval(EVAL, c), rtol=1e-8, atol=1e-8)
+    vel = kernels.quintic_fit(t, p[None, :, None], EVAL, 1)[0, :, 0]
+    np.testing.assert_allclose(vel, np.polynomial.polynomial.polyval(EVAL, np.polynomial.polynomial.polyder(c)),
+                               rtol=1e-7, atol=1e-7)
+
+
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(np.float64, (8,), elements=finite), st.integers(6, 8))
+def test_property_pinned_point(values, k):
+    knots = np.linspace(0.0, 5.0, k)
+    w = values[:k]
+    out = kernels.quintic_fit(knots, w[None, :], np.array([0.0]), 0)
+    assert abs(out[0, 0] - w[0]) <= 1e-9 * max(1.0, abs(w).max())
+    if k == 6:  # six knots: the quintic interpolates every waypoint
+        np.testing.assert_allclose(kernels.quintic_fit(knots, w[None, :], knots, 0)[0], w,
+                                   atol=1e-7 * max(1.0, abs(w).max()))
+
+
+def test_bvp_boundary_conditions(rng):
+    b = 40
+    start = rng.normal(size=(b, 3)) * [10, 5, 1]
+    end = rng.normal(size=(b, 3)) * [50, 5, 1]
+    dur = rng.uniform(0.5, 6.0, size=b)
+    c5 = kernels.quintic_bvp(start, end, dur)
+    np.testing.assert_allclose(c5, reference.quintic_bvp(start, end, dur), rtol=1e-8, atol=1e-8)
+    c4 = kernels.quartic_bvp(start, end[:, 1:], dur)
+    np.testing.assert_allclose(c4, reference.quartic_bvp(start, end[:, 1:], dur), rtol=1e-8, atol=1e-8)
+    for d in range(3):
+        at0 = np.array([kernels.poly_eval(c5[i:i + 1], [0.0], d)[0, 0] for i in range(b)])
+        atT = np.array([kernels.poly_eval(c5[i:i + 1], [dur[i]], d)[0, 0] for i in range(b)])
+        np.testing.assert_allclose(at0, start[:, d], atol=1e-9)
+        np.testing.assert_allclose(atT, end[:, d], rtol=1e-7, atol=1e-7)
+        if d >= 1:
+            atT4 = np.array([kernels.poly_eval(c4[i:i + 1], [dur[i]], d)[0, 0] for i in range(b)])
+            np.testing.assert_allclose(atT4, end[:, d], rtol=1e-7, atol=1e-7)
+
+
+@pytest.mark.parametrize("derivative", [0, 1, 2])
+def test_eval_parity_and_hold(rng, derivative):
+    c = rng.normal(size=(20, 6))
+    dur = rng.uniform(1.0, 4.0, size=20)
+    t = np.linspace(0, 5, 26)
+    for d in (None, dur):
+        np.testing.assert_allclose(kernels.poly_eval(c, t, derivative, d), reference.poly_eval(c, t, derivative, d),
+                                   rtol=1e-9, atol=1e-9)
+    held = kernels.poly_eval(c, t, derivative, dur)
+    after = t[None, :] > dur[:, None]
+    if derivative == 2:
+        assert np.all(held[after] == 0.0)
+    if derivative == 1:  # constant velocity after the duration: the velocity at the duration itself
+        v_end = np.array([kernels.poly_eval(c[i:i + 1], [dur[i]], 1)[0, 0] for i in range(20)])
+        np.testing.assert_allclose(held, np.where(after, v_end[:, None], held), rtol=0, atol=0)
+        assert after.any()
+        np.testing.assert_allclose(held[after], np.broadcast_to(v_end[:, None], held.shape)[after], rtol=1e-12)
+
+
+@pytest.mark.parametrize("call, exc, message", [
+    (lambda k: k.quintic_fit(np.arange(5.0), np.zeros((1, 5, 2)), EVAL), ValueError,
+     "`knot_times` has 5 entries; a quintic needs at least 6"),
+    (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 5, 2)), EVAL), ValueError, r"`waypoints` must have shape \(B, 6, D\)"),
+    (lambda k: k.quintic_fit(KNOTS[::-1], np.zeros((1, 6, 2)), EVAL), ValueError, "strictly increasing"),
+    (lambda k: k.quintic_fit(KNOTS, np.full((1, 6, 2), np.nan), EVAL), ValueError, "`waypoints` has a non-finite"),
+    (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6, 2), dtype=complex), EVAL), TypeError, "`waypoints` must hold real"),
+    (lambda k: k.quintic_fit(KNOTS, np.zeros(6), EVAL), ValueError, "`waypoints` must have 2 or 3 dimensions"),
+    (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6)), EVAL, 3), ValueError, "`derivative` must be 0, 1 or 2"),
+    (lambda k: k.quintic_bvp(np.zeros((2, 3)), np.zeros((2, 2)), [1, 1]), ValueError, r"`end` must have shape \(2, 3\)"),
+    (lambda k: k.quintic_bvp(np.zeros((2, 3)), np.zeros((2, 3)), [1, 0]), ValueError, "`duration` must be > 0"),
+    (lambda k: k.quartic_bvp(np.zeros((1, 3)), np.zeros((1, 2)), [np.inf]), ValueError, "`duration` has a non-finite"),
+    (lambda k: k.poly_eval(np.zeros((2, 0)), [0.0]), ValueError, "`coeffs` must have at least one"),
+    (lambda k: k.poly_eval(np.zeros((2, 3)), [0.0], 0, [1.0]), ValueError, r"`duration` must have shape \(2,\)"),
+])
+def test_contracts(impl, call, exc, message):
+    with pytest.raises(exc, match=message):
+        call(impl)
+
+
+def test_cpp_validates_without_wrapper():
+    from pip_native import _core
+    with pytest.raises(ValueError, match="`knot_times` has 3 entries; a quintic needs at least 6"):
+        _core.quintic_fit_matrix(np.arange(3.0), np.arange(3.0), 0)
+    with pytest.raises(ValueError, match="`waypoints` has 5 values per plan; expected 6 knots x 1 dims"):
+        _core.quintic_fit(np.arange(6.0), np.zeros((1, 5)), 1, np.arange(3.0), 0)
