@@ -67,7 +67,8 @@ def as_int(name: str, x: object, shape: Shape | None = None, ndim: "int | tuple[
 
 
 def check_finite(name: str, a: np.ndarray) -> None:
-    if a.size and not np.isfinite(a).all():
+    # min and max propagate NaN and see infinities: two allocation-free passes; locate only on failure.
+    if a.size and not (np.isfinite(a.min()) and np.isfinite(a.max())):
         bad = np.argwhere(~np.isfinite(a))[0]
         where = int(bad[0]) if a.ndim == 1 else tuple(int(i) for i in bad)
         raise ValueError(f"`{name}` has a non-finite value ({a[tuple(bad)]}) at index {where}")

@@ -21,6 +21,17 @@ def test_fit_parity(rng, knots, derivative):
     np.testing.assert_allclose(np.einsum("tk,bkd->btd", m, w), a, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("dims", [1, 2, 3, 4])
+def test_fit_dims_and_float32(rng, dims):
+    w = rng.normal(scale=20.0, size=(30, 6, dims))
+    a64 = kernels.quintic_fit(KNOTS, w, EVAL)
+    np.testing.assert_allclose(a64, reference.quintic_fit(KNOTS, w, EVAL), rtol=1e-9, atol=1e-9)
+    a32 = kernels.quintic_fit(KNOTS, w, EVAL, dtype=np.float32)
+    assert a32.dtype == np.float32
+    np.testing.assert_allclose(a32, reference.quintic_fit(KNOTS, w, EVAL, dtype=np.float32), rtol=1e-6, atol=1e-5)
+    np.testing.assert_allclose(a32, a64, rtol=1e-6, atol=1e-5)
+
+
 def test_fit_one_axis_and_empty(impl):
     w = np.arange(12.0).reshape(2, 6)
     out = impl.quintic_fit(KNOTS, w, EVAL)
@@ -102,6 +113,7 @@ def test_eval_parity_and_hold(rng, derivative):
     (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6, 2), dtype=complex), EVAL), TypeError, "`waypoints` must hold real"),
     (lambda k: k.quintic_fit(KNOTS, np.zeros(6), EVAL), ValueError, "`waypoints` must have 2 or 3 dimensions"),
     (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6)), EVAL, 3), ValueError, "`derivative` must be 0, 1 or 2"),
+    (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6)), EVAL, dtype=np.int32), TypeError, "`dtype` must be float64"),
     (lambda k: k.quintic_bvp(np.zeros((2, 3)), np.zeros((2, 2)), [1, 1]), ValueError, r"`end` must have shape \(2, 3\)"),
     (lambda k: k.quintic_bvp(np.zeros((2, 3)), np.zeros((2, 3)), [1, 0]), ValueError, "`duration` must be > 0"),
     (lambda k: k.quartic_bvp(np.zeros((1, 3)), np.zeros((1, 2)), [np.inf]), ValueError, "`duration` has a non-finite"),
@@ -118,4 +130,27 @@ def test_cpp_validates_without_wrapper():
     with pytest.raises(ValueError, match="`knot_times` has 3 entries; a quintic needs at least 6"):
         _core.quintic_fit_matrix(np.arange(3.0), np.arange(3.0), 0)
     with pytest.raises(ValueError, match="`waypoints` has 5 values per plan; expected 6 knots x 1 dims"):
-        _core.quintic_fit(np.arange(6.0), np.zeros((1, 5)), 1, np.arange(3.0), 0)
+        _core.quintic_fit_into(np.arange(6.0), np.zeros((1, 5)), 1, np.arange(3.0), 0, np.zeros((1, 3)))
+    with pytest.raises(ValueError, match=r"`out` has shape \(1, 2\); expected \(1, 3\)"):
+        _core.quintic_fit_into(np.arange(6.0), np.zeros((1, 6)), 1, np.arange(3.0), 0, np.zeros((1, 2)))
+
+
+def test_out_buffer(rng):
+    w = rng.normal(size=(7, 6, 2))
+    out = np.full((7, 25, 2), np.nan, dtype=np.float32)
+    res = kernels.quintic_fit(KNOTS, w, EVAL, dtype=np.float32, out=out)
+    assert res is out
+    np.testing.assert_allclose(out, reference.quintic_fit(KNOTS, w, EVAL), rtol=1e-6, atol=1e-5)
+    for bad in (np.zeros((7, 25, 2)), np.zeros((7, 25, 3), np.float32), np.zeros((7, 2, 25), np.float32).swapaxes(1, 2)):
+        with pytest.raises(ValueError, match="`out` must be a writeable C-contiguous float32"):
+            kernels.quintic_fit(KNOTS, w, EVAL, dtype=np.float32, out=bad)
+
+
+def test_pip_fast_path_matches_generic_path(rng):
+    # 6 knots x 25 steps x 2 axes takes the hand-vectorised path; 7 plans with 3 axes padded away take the generic
+    # one: the same values, bit for bit.
+    w = rng.normal(scale=30.0, size=(9, 6, 2))
+    fast = kernels.quintic_fit(KNOTS, w, EVAL)
+    w4 = np.concatenate([w, np.zeros((9, 6, 2))], axis=2)
+    generic = kernels.quintic_fit(KNOTS, w4, EVAL)[:, :, :2]
+    np.testing.assert_array_equal(fast, generic)

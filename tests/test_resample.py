@@ -117,5 +117,6 @@ def test_property_grid_inside_track(steps, t0):
     t = t0 + np.cumsum(steps)
     r = kernels.resample_tracks(np.zeros(t.size, dtype=np.int64), t, t, max_gap=0.5)
     g = r.frame * 0.2
-    np.testing.assert_allclose(r.values[:, 0], g, atol=1e-9)  # identity data is reproduced
+    # identity data is reproduced, up to the 1e-6 s tolerance by which a grid time may precede the first sample
+    np.testing.assert_allclose(r.values[:, 0], g, atol=1.01e-6, rtol=0)
     assert np.all(np.diff(r.frame)[np.diff(r.track) == 0] == 1)

@@ -1,6 +1,9 @@
 #include "pip/polynomial.hpp"
 
 #include <Eigen/Dense>
+#include <vector>
+
+#include "pip/simd.hpp"
 
 namespace pip {
 namespace {
@@ -70,32 +73,140 @@ MatD quintic_fit_matrix(const RefVecD& knot_times, const RefVecD& eval_times, in
   return M;
 }
 
-MatD quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
-                 int derivative) {
+namespace {
+
+// out_b(j) = sum_k V(k, j) * w_b(k * D + j % D), j = t * D + d: the fit map expanded to interleaved outputs.
+// D divides 8, so the weights of one knot repeat with period 8 across j: a loop of fixed width 8 over a tile of
+// repeated weights vectorises cleanly (SSE2, AVX2 or AVX-512 by PIP_MULTIVERSION). KF, TDF > 0 fix K and T*D at
+// compile time (the PiP plan: 6 knots, 25 steps x 2 axes), which lets the compiler keep the row in registers.
+template <int D, int KF, int TDF, typename Out>
+PIP_ALWAYS_INLINE void fit_rows_tiled(const double* __restrict V, Index K_, Index TD_, const double* __restrict W,
+                                      Out* __restrict O, Index B, double* __restrict acc_) {
+  const Index K = KF > 0 ? KF : K_;
+  const Index TD = TDF > 0 ? TDF : TD_;
+  const Index full = TD - TD % 8;
+  double fixed_acc[TDF > 0 ? TDF : 1];
+  double* __restrict acc = TDF > 0 ? fixed_acc : acc_;
+  for (Index b = 0; b < B; ++b) {
+    const double* w = W + b * K * D;
+    for (Index j = 0; j < TD; ++j) acc[j] = 0.0;
+    for (Index k = 0; k < K; ++k) {
+      double tile[8];
+      for (int q = 0; q < 8; ++q) tile[q] = w[k * D + q % D];
+      const double* v = V + k * TD;
+      for (Index j = 0; j < full; j += 8)
+        for (int q = 0; q < 8; ++q) acc[j + q] += v[j + q] * tile[q];
+      for (Index j = full; j < TD; ++j) acc[j] += v[j] * tile[j % 8];
+    }
+    Out* o = O + b * TD;
+    for (Index j = 0; j < TD; ++j) o[j] = static_cast<Out>(acc[j]);
+  }
+}
+
+template <typename Out>
+PIP_ALWAYS_INLINE void fit_rows_any(const double* V, Index K, Index TD, Index D, const double* W, Out* O,
+                                    Index B, double* acc) {
+  for (Index b = 0; b < B; ++b) {
+    const double* w = W + b * K * D;
+    for (Index j = 0; j < TD; ++j) acc[j] = 0.0;
+    for (Index k = 0; k < K; ++k)
+      for (Index j = 0; j < TD; ++j) acc[j] += V[k * TD + j] * w[k * D + j % D];
+    for (Index j = 0; j < TD; ++j) O[b * TD + j] = static_cast<Out>(acc[j]);
+  }
+}
+
+#if PIP_HAVE_X86_DISPATCH
+// The PiP plan (6 knots, 25 steps x 2 axes) with AVX-512 intrinsics: the 50 outputs of a plan stay in 7 registers.
+// Same operations in the same order as fit_rows_tiled, so the result is bit for bit the same.
+template <typename Out>
+__attribute__((target("avx512f"))) void fit_rows_pip_avx512(const double* __restrict V, const double* __restrict W,
+                                                            Out* __restrict O, Index B) {
+  double v_padded[6 * 56] = {};  // rows padded to 7 x 8 lanes
+  for (int k = 0; k < 6; ++k)
+    for (int j = 0; j < 50; ++j) v_padded[k * 56 + j] = V[k * 50 + j];
+  for (Index b = 0; b < B; ++b) {
+    const double* w = W + b * 12;
+    __m512d acc[7];
+    for (int q = 0; q < 7; ++q) acc[q] = _mm512_setzero_pd();
+    for (int k = 0; k < 6; ++k) {
+      const __m128d pair = _mm_loadu_pd(w + 2 * k);
+      const __m512d tile = _mm512_broadcast_f64x4(_mm256_broadcast_pd(&pair));
+      for (int q = 0; q < 7; ++q)
+        acc[q] = _mm512_add_pd(acc[q], _mm512_mul_pd(_mm512_loadu_pd(v_padded + k * 56 + 8 * q), tile));
+    }
+    Out* o = O + b * 50;
+    if constexpr (sizeof(Out) == sizeof(double)) {
+      for (int q = 0; q < 6; ++q) _mm512_storeu_pd(reinterpret_cast<double*>(o) + 8 * q, acc[q]);
+      _mm512_mask_storeu_pd(reinterpret_cast<double*>(o) + 48, 0x3, acc[6]);
+    } else {
+      for (int q = 0; q < 6; ++q) _mm256_storeu_ps(reinterpret_cast<float*>(o) + 8 * q, _mm512_cvtpd_ps(acc[q]));
+      alignas(32) float tail[8];
+      _mm256_store_ps(tail, _mm512_cvtpd_ps(acc[6]));
+      o[48] = tail[0];
+      o[49] = tail[1];
+    }
+  }
+}
+#endif
+
+template <typename Out>
+PIP_MULTIVERSION void fit_rows(const double* V, Index K, Index TD, Index D, const double* W, Out* O, Index B,
+                               double* acc) {
+  if (D == 2 && K == 6 && TD == 50) {
+#if PIP_HAVE_X86_DISPATCH
+    if (__builtin_cpu_supports("avx512f")) return fit_rows_pip_avx512(V, W, O, B);
+#endif
+    return fit_rows_tiled<2, 6, 50>(V, K, TD, W, O, B, acc);
+  }
+  switch (D) {
+    case 1: fit_rows_tiled<1, 0, 0>(V, K, TD, W, O, B, acc); break;
+    case 2: fit_rows_tiled<2, 0, 0>(V, K, TD, W, O, B, acc); break;
+    case 4: fit_rows_tiled<4, 0, 0>(V, K, TD, W, O, B, acc); break;
+    default: fit_rows_any(V, K, TD, D, W, O, B, acc); break;
+  }
+}
+
+template <typename Out, typename OutRef>
+void quintic_fit_impl(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
+                      int derivative, OutRef out) {
   if (dims < 1) fail("`dims` must be >= 1, got ", dims);
   const Index K = knot_times.size();
   const MatD M = quintic_fit_matrix(knot_times, eval_times, derivative);
   if (waypoints.cols() != K * dims)
     fail("`waypoints` has ", waypoints.cols(), " values per plan; expected ", K, " knots x ", dims, " dims = ",
          K * dims);
+  const Index B = waypoints.rows(), T = eval_times.size(), TD = T * dims;
+  if (out.rows() != B || out.cols() != TD)
+    fail("`out` has shape (", out.rows(), ", ", out.cols(), "); expected (", B, ", ", TD, ")");
+  if (waypoints.outerStride() != waypoints.cols() || out.outerStride() != out.cols())
+    fail("`waypoints` and `out` must be C-contiguous");
   require_finite("waypoints", waypoints);
-  const Index B = waypoints.rows();
-  const Index T = eval_times.size();
-  MatD out(B, T * dims);
-  // Per plan: out(T x D) = M(T x K) * W(K x D). Plain loops over a small fixed M vectorise well and avoid
-  // Eigen temporaries per plan.
-  for (Index b = 0; b < B; ++b) {
-    const double* w = waypoints.row(b).data();
-    double* o = out.row(b).data();
-    for (Index t = 0; t < T; ++t) {
-      const double* m = M.row(t).data();
-      for (Index d = 0; d < dims; ++d) {
-        double acc = 0.0;
-        for (Index k = 0; k < K; ++k) acc += m[k] * w[k * dims + d];
-        o[t * dims + d] = acc;
-      }
-    }
-  }
+  if (B == 0 || TD == 0) return;
+  // V(k, t * D + d) = M(t, k)
+  MatD V(K, TD);
+  for (Index k = 0; k < K; ++k)
+    for (Index t = 0; t < T; ++t)
+      for (Index d = 0; d < dims; ++d) V(k, t * dims + d) = M(t, k);
+  std::vector<double> acc(static_cast<std::size_t>(TD));
+  fit_rows<Out>(V.data(), K, TD, dims, waypoints.data(), out.data(), B, acc.data());
+}
+
+}  // namespace
+
+void quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
+                 int derivative, Eigen::Ref<MatD> out) {
+  quintic_fit_impl<double>(knot_times, waypoints, dims, eval_times, derivative, out);
+}
+
+void quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
+                 int derivative, Eigen::Ref<MatF> out) {
+  quintic_fit_impl<float>(knot_times, waypoints, dims, eval_times, derivative, out);
+}
+
+MatD quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
+                 int derivative) {
+  MatD out(waypoints.rows(), eval_times.size() * dims);
+  quintic_fit(knot_times, waypoints, dims, eval_times, derivative, out);
   return out;
 }
 

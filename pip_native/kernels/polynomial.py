@@ -28,6 +28,13 @@ def _prepare_matrix(knot_times, eval_times, derivative):
     return knot_times, as_float("eval_times", eval_times, ndim=1), _derivative(derivative)
 
 
+def _out_dtype(dtype):
+    dt = np.dtype(dtype)
+    if dt not in (np.float64, np.float32):
+        raise TypeError(f"`dtype` must be float64 or float32; got {dt}")
+    return dt
+
+
 def _prepare_fit(knot_times, waypoints, eval_times, derivative):
     knot_times, eval_times, derivative = _prepare_matrix(knot_times, eval_times, derivative)
     k = knot_times.shape[0]
@@ -47,18 +54,29 @@ def quintic_fit_matrix(knot_times, eval_times, derivative: int = 0) -> np.ndarra
     return _core.quintic_fit_matrix(*_prepare_matrix(knot_times, eval_times, derivative))
 
 
-def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0) -> np.ndarray:
+def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0, dtype=np.float64,
+                out: "np.ndarray | None" = None) -> np.ndarray:
     """Fit one quintic per plan and axis through K >= 6 waypoints, the first pinned, in the least-squares sense
     (exactly through all of them when K == 6), and evaluate it at ``eval_times``.
 
     ``waypoints`` is (B, K, D) (or (B, K) for one axis); the result is (B, T, D) (or (B, T)). This is the PiP
-    test-time plan: 6 waypoints at t, t+1 ... t+5 s evaluated at the 25 future steps.
+    test-time plan: 6 waypoints at t, t+1 ... t+5 s evaluated at the 25 future steps. ``dtype`` float32 writes
+    the result in the model's input type (computed in float64, half the memory traffic). ``out``, a C-contiguous
+    array of the result's shape and dtype, is filled and returned instead of a new array (reuse it every cycle).
     """
     knot_times, w3, eval_times, derivative, squeeze = _prepare_fit(knot_times, waypoints, eval_times, derivative)
+    dtype = _out_dtype(dtype)
     b, k, d = w3.shape
-    out = _core.quintic_fit(knot_times, w3.reshape(b, k * d), d, eval_times, derivative)
-    out = out.reshape(b, eval_times.shape[0], d)
-    return out[:, :, 0] if squeeze else out
+    t = eval_times.shape[0]
+    shape = (b, t) if squeeze else (b, t, d)
+    if out is None:
+        out = np.empty(shape, dtype=dtype)
+    elif not isinstance(out, np.ndarray) or out.dtype != dtype or out.shape != shape \
+            or not out.flags.c_contiguous or not out.flags.writeable:
+        got = f"{out.dtype} {out.shape}" if isinstance(out, np.ndarray) else type(out).__name__
+        raise ValueError(f"`out` must be a writeable C-contiguous {dtype} array of shape {shape}; got {got}")
+    _core.quintic_fit_into(knot_times, w3.reshape(b, k * d), d, eval_times, derivative, out.reshape(b, t * d))
+    return out
 
 
 def _prepare_bvp(start, end, duration, end_cols):

@@ -6,7 +6,7 @@ from math import factorial
 
 import numpy as np
 
-from ..kernels.polynomial import _prepare_bvp, _prepare_eval, _prepare_fit, _prepare_matrix
+from ..kernels.polynomial import _out_dtype, _prepare_bvp, _prepare_eval, _prepare_fit, _prepare_matrix
 
 
 def _basis(t, t0, span, derivative):
@@ -36,14 +36,23 @@ def _fit_one(knot_times, w, eval_times, derivative):
     return base + _basis(eval_times, t0, span, derivative) @ c
 
 
-def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0) -> np.ndarray:
+def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0, dtype=np.float64, out=None) -> np.ndarray:
     knot_times, w3, eval_times, derivative, squeeze = _prepare_fit(knot_times, waypoints, eval_times, derivative)
+    dtype = _out_dtype(dtype)
     b, _, d = w3.shape
-    out = np.empty((b, eval_times.shape[0], d))
+    res = np.empty((b, eval_times.shape[0], d))
     for i in range(b):
         for j in range(d):
-            out[i, :, j] = _fit_one(knot_times, w3[i, :, j], eval_times, derivative)
-    return out[:, :, 0] if squeeze else out
+            res[i, :, j] = _fit_one(knot_times, w3[i, :, j], eval_times, derivative)
+    res = (res[:, :, 0] if squeeze else res).astype(dtype, copy=False)
+    if out is None:
+        return res
+    if not isinstance(out, np.ndarray) or out.dtype != dtype or out.shape != res.shape \
+            or not out.flags.c_contiguous or not out.flags.writeable:
+        got = f"{out.dtype} {out.shape}" if isinstance(out, np.ndarray) else type(out).__name__
+        raise ValueError(f"`out` must be a writeable C-contiguous {dtype} array of shape {res.shape}; got {got}")
+    out[...] = res
+    return out
 
 
 def quintic_bvp(start, end, duration) -> np.ndarray:

@@ -15,6 +15,13 @@ MatD quintic_fit_matrix(const RefVecD& knot_times, const RefVecD& eval_times, in
 MatD quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
                  int derivative = 0);
 
+//! The same fit into a caller-owned B x (T*D) output, float64 or float32 (the model's input type, half the
+//! memory traffic). Callers that fit plans every cycle reuse one buffer.
+void quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
+                 int derivative, Eigen::Ref<MatD> out);
+void quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
+                 int derivative, Eigen::Ref<MatF> out);
+
 //! Quintic p(t) = sum c_i t^i on [0, T] with p, p', p'' given at both ends. start, end: B x 3 (p, v, a) in
 //! [m], [m/s], [m/s^2]; duration: B, in [s], > 0. Returns B x 6 coefficients, ascending powers.
 MatD quintic_bvp(const RefMatD& start, const RefMatD& end, const RefVecD& duration);

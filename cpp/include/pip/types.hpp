@@ -17,6 +17,7 @@ using VecD = Eigen::Matrix<double, Eigen::Dynamic, 1>;
 using VecI = Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1>;
 using MatD = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using MatI = Eigen::Matrix<std::int64_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using MatF = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 // Zero-copy views of C-contiguous float64 / int64 arrays.
 using RefVecD = Eigen::Ref<const VecD>;
@@ -38,10 +39,23 @@ inline void require_size(const char* name, Index actual, Index expected, const c
 
 template <typename Derived>
 inline void require_finite(const char* name, const Eigen::DenseBase<Derived>& a) {
-  for (Index i = 0; i < a.rows(); ++i)
-    for (Index j = 0; j < a.cols(); ++j)
+  // Fast pass: x * 0 is NaN exactly when x is NaN or infinite; eight independent lanes vectorise. The slow pass
+  // below only runs to name the first bad entry.
+  double probe[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  const Index rows = a.rows(), cols = a.cols();
+  for (Index i = 0; i < rows; ++i) {
+    Index j = 0;
+    for (; j + 8 <= cols; j += 8)
+      for (int q = 0; q < 8; ++q) probe[q] += static_cast<double>(a(i, j + q)) * 0.0;
+    for (; j < cols; ++j) probe[0] += static_cast<double>(a(i, j)) * 0.0;
+  }
+  double total = 0.0;
+  for (double p : probe) total += p;
+  if (total == 0.0) return;
+  for (Index i = 0; i < rows; ++i)
+    for (Index j = 0; j < cols; ++j)
       if (!std::isfinite(a(i, j))) {
-        if (a.cols() == 1) fail("`", name, "` has a non-finite value (", a(i, j), ") at index ", i);
+        if (cols == 1) fail("`", name, "` has a non-finite value (", a(i, j), ") at index ", i);
         fail("`", name, "` has a non-finite value (", a(i, j), ") at [", i, ", ", j, "]");
       }
 }
