@@ -79,20 +79,25 @@ namespace {
 // D divides 8, so the weights of one knot repeat with period 8 across j: a loop of fixed width 8 over a tile of
 // repeated weights vectorises cleanly (SSE2, AVX2 or AVX-512 by PIP_MULTIVERSION). KF, TDF > 0 fix K and T*D at
 // compile time (the PiP plan: 6 knots, 25 steps x 2 axes), which lets the compiler keep the row in registers.
+//
+// Every kernel returns a NaN-propagating probe (sum of waypoint * 0): NaN exactly when a waypoint is NaN or
+// infinite, checked by the caller, so finiteness costs no extra pass over the input.
 template <int D, int KF, int TDF, typename Out>
-PIP_ALWAYS_INLINE void fit_rows_tiled(const double* __restrict V, Index K_, Index TD_, const double* __restrict W,
-                                      Out* __restrict O, Index B, double* __restrict acc_) {
+PIP_ALWAYS_INLINE double fit_rows_tiled(const double* __restrict V, Index K_, Index TD_, const double* __restrict W,
+                                        Out* __restrict O, Index B, double* __restrict acc_) {
   const Index K = KF > 0 ? KF : K_;
   const Index TD = TDF > 0 ? TDF : TD_;
   const Index full = TD - TD % 8;
   double fixed_acc[TDF > 0 ? TDF : 1];
   double* __restrict acc = TDF > 0 ? fixed_acc : acc_;
+  double probe[8] = {0, 0, 0, 0, 0, 0, 0, 0};
   for (Index b = 0; b < B; ++b) {
     const double* w = W + b * K * D;
     for (Index j = 0; j < TD; ++j) acc[j] = 0.0;
     for (Index k = 0; k < K; ++k) {
       double tile[8];
       for (int q = 0; q < 8; ++q) tile[q] = w[k * D + q % D];
+      for (int q = 0; q < 8; ++q) probe[q] += tile[q] * 0.0;
       const double* v = V + k * TD;
       for (Index j = 0; j < full; j += 8)
         for (int q = 0; q < 8; ++q) acc[j + q] += v[j + q] * tile[q];
@@ -101,35 +106,45 @@ PIP_ALWAYS_INLINE void fit_rows_tiled(const double* __restrict V, Index K_, Inde
     Out* o = O + b * TD;
     for (Index j = 0; j < TD; ++j) o[j] = static_cast<Out>(acc[j]);
   }
+  double total = 0.0;
+  for (double p : probe) total += p;
+  return total;
 }
 
 template <typename Out>
-PIP_ALWAYS_INLINE void fit_rows_any(const double* V, Index K, Index TD, Index D, const double* W, Out* O,
-                                    Index B, double* acc) {
+PIP_ALWAYS_INLINE double fit_rows_any(const double* V, Index K, Index TD, Index D, const double* W, Out* O,
+                                      Index B, double* acc) {
+  double probe = 0.0;
   for (Index b = 0; b < B; ++b) {
     const double* w = W + b * K * D;
+    for (Index i = 0; i < K * D; ++i) probe += w[i] * 0.0;
     for (Index j = 0; j < TD; ++j) acc[j] = 0.0;
     for (Index k = 0; k < K; ++k)
       for (Index j = 0; j < TD; ++j) acc[j] += V[k * TD + j] * w[k * D + j % D];
     for (Index j = 0; j < TD; ++j) O[b * TD + j] = static_cast<Out>(acc[j]);
   }
+  return probe;
 }
 
 #if PIP_HAVE_X86_DISPATCH
 // The PiP plan (6 knots, 25 steps x 2 axes) with AVX-512 intrinsics: the 50 outputs of a plan stay in 7 registers.
 // Same operations in the same order as fit_rows_tiled, so the result is bit for bit the same.
 template <typename Out>
-__attribute__((target("avx512f"))) void fit_rows_pip_avx512(const double* __restrict V, const double* __restrict W,
-                                                            Out* __restrict O, Index B) {
+__attribute__((target("avx512f"))) double fit_rows_pip_avx512(const double* __restrict V,
+                                                              const double* __restrict W, Out* __restrict O,
+                                                              Index B) {
   double v_padded[6 * 56] = {};  // rows padded to 7 x 8 lanes
   for (int k = 0; k < 6; ++k)
     for (int j = 0; j < 50; ++j) v_padded[k * 56 + j] = V[k * 50 + j];
+  __m128d probe = _mm_setzero_pd();
+  const __m128d zero = _mm_setzero_pd();
   for (Index b = 0; b < B; ++b) {
     const double* w = W + b * 12;
     __m512d acc[7];
     for (int q = 0; q < 7; ++q) acc[q] = _mm512_setzero_pd();
     for (int k = 0; k < 6; ++k) {
       const __m128d pair = _mm_loadu_pd(w + 2 * k);
+      probe = _mm_add_pd(probe, _mm_mul_pd(pair, zero));
       const __m512d tile = _mm512_broadcast_f64x4(_mm256_broadcast_pd(&pair));
       for (int q = 0; q < 7; ++q)
         acc[q] = _mm512_add_pd(acc[q], _mm512_mul_pd(_mm512_loadu_pd(v_padded + k * 56 + 8 * q), tile));
@@ -146,12 +161,15 @@ __attribute__((target("avx512f"))) void fit_rows_pip_avx512(const double* __rest
       o[49] = tail[1];
     }
   }
+  alignas(16) double p[2];
+  _mm_store_pd(p, probe);
+  return p[0] + p[1];
 }
 #endif
 
 template <typename Out>
-PIP_MULTIVERSION void fit_rows(const double* V, Index K, Index TD, Index D, const double* W, Out* O, Index B,
-                               double* acc) {
+PIP_MULTIVERSION double fit_rows(const double* V, Index K, Index TD, Index D, const double* W, Out* O, Index B,
+                                 double* acc) {
   if (D == 2 && K == 6 && TD == 50) {
 #if PIP_HAVE_X86_DISPATCH
     if (__builtin_cpu_supports("avx512f")) return fit_rows_pip_avx512(V, W, O, B);
@@ -159,10 +177,10 @@ PIP_MULTIVERSION void fit_rows(const double* V, Index K, Index TD, Index D, cons
     return fit_rows_tiled<2, 6, 50>(V, K, TD, W, O, B, acc);
   }
   switch (D) {
-    case 1: fit_rows_tiled<1, 0, 0>(V, K, TD, W, O, B, acc); break;
-    case 2: fit_rows_tiled<2, 0, 0>(V, K, TD, W, O, B, acc); break;
-    case 4: fit_rows_tiled<4, 0, 0>(V, K, TD, W, O, B, acc); break;
-    default: fit_rows_any(V, K, TD, D, W, O, B, acc); break;
+    case 1: return fit_rows_tiled<1, 0, 0>(V, K, TD, W, O, B, acc);
+    case 2: return fit_rows_tiled<2, 0, 0>(V, K, TD, W, O, B, acc);
+    case 4: return fit_rows_tiled<4, 0, 0>(V, K, TD, W, O, B, acc);
+    default: return fit_rows_any(V, K, TD, D, W, O, B, acc);
   }
 }
 
@@ -180,15 +198,19 @@ void quintic_fit_impl(const RefVecD& knot_times, const RefMatD& waypoints, Index
     fail("`out` has shape (", out.rows(), ", ", out.cols(), "); expected (", B, ", ", TD, ")");
   if (waypoints.outerStride() != waypoints.cols() || out.outerStride() != out.cols())
     fail("`waypoints` and `out` must be C-contiguous");
-  require_finite("waypoints", waypoints);
-  if (B == 0 || TD == 0) return;
+  if (B == 0) return;
+  if (TD == 0) {
+    require_finite("waypoints", waypoints);
+    return;
+  }
   // V(k, t * D + d) = M(t, k)
   MatD V(K, TD);
   for (Index k = 0; k < K; ++k)
     for (Index t = 0; t < T; ++t)
       for (Index d = 0; d < dims; ++d) V(k, t * dims + d) = M(t, k);
   std::vector<double> acc(static_cast<std::size_t>(TD));
-  fit_rows<Out>(V.data(), K, TD, dims, waypoints.data(), out.data(), B, acc.data());
+  const double probe = fit_rows<Out>(V.data(), K, TD, dims, waypoints.data(), out.data(), B, acc.data());
+  if (probe != 0.0) require_finite("waypoints", waypoints);  // names the bad entry; `out` is then unspecified
 }
 
 }  // namespace

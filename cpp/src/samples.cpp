@@ -5,29 +5,40 @@
 
 namespace pip {
 
-TrackExtent track_extent(const RefVecI& track, const RefVecI& frame) {
+namespace {
+
+// Calls f(start, end) for every run [start, end) of one track, after checking the table layout.
+template <typename F>
+void for_each_track(const RefVecI& track, const RefVecI& frame, F&& f) {
   const Index N = track.size();
   require_size("frame", frame.size(), N);
-  TrackExtent e;
-  e.before.resize(N);
-  e.after.resize(N);
   Index start = 0;
-  for (Index i = 0; i <= N; ++i) {
-    if (i < N && i > 0 && track[i] == track[i - 1]) {
+  for (Index i = 1; i <= N; ++i) {
+    if (i < N && track[i] == track[i - 1]) {
       if (frame[i] != frame[i - 1] + 1)
         fail("track ", track[i], ": frame ", frame[i], " at row ", i, " does not follow frame ", frame[i - 1],
              "; expected one row per grid step (the output of resample_tracks)");
       continue;
     }
-    if (i < N && i > 0 && track[i] < track[i - 1])
+    if (i < N && track[i] < track[i - 1])
       fail("rows are not sorted by track: row ", i, " (track ", track[i], ") follows track ", track[i - 1]);
-    // Close the run [start, i).
-    for (Index j = start; j < i; ++j) {
-      e.before[j] = j - start;
-      e.after[j] = i - 1 - j;
-    }
+    f(start, i);
     start = i;
   }
+}
+
+}  // namespace
+
+TrackExtent track_extent(const RefVecI& track, const RefVecI& frame) {
+  TrackExtent e;
+  e.before.resize(track.size());
+  e.after.resize(track.size());
+  for_each_track(track, frame, [&](Index start, Index end) {
+    for (Index j = start; j < end; ++j) {
+      e.before[j] = j - start;
+      e.after[j] = end - 1 - j;
+    }
+  });
   return e;
 }
 
@@ -35,13 +46,22 @@ VecI sample_index(const RefVecI& track, const RefVecI& frame, Index history, Ind
   if (history < 0) fail("`history` must be >= 0, got ", history);
   if (future < 0) fail("`future` must be >= 0, got ", future);
   if (stride < 1) fail("`stride` must be >= 1, got ", stride);
-  const TrackExtent e = track_extent(track, frame);
-  std::vector<Index> rows;
-  for (Index i = 0; i < track.size(); ++i) {
-    const Index m = frame[i] % stride;
-    if (e.before[i] >= history && e.after[i] >= future && m == 0) rows.push_back(i);
+  // Within a run of one track, the valid rows are [start + history, end - 1 - future]; two passes (count, fill)
+  // write the result without reallocation.
+  Index count = 0;
+  VecI rows;
+  for (int pass = 0; pass < 2; ++pass) {
+    if (pass == 1) rows.resize(count);
+    Index r = 0;
+    for_each_track(track, frame, [&](Index start, Index end) {
+      for (Index i = start + history; i <= end - 1 - future; ++i) {
+        if (stride > 1 && frame[i] % stride != 0) continue;
+        if (pass == 0) ++count;
+        else rows[r++] = i;
+      }
+    });
   }
-  return Eigen::Map<const VecI>(rows.data(), static_cast<Index>(rows.size()));
+  return rows;
 }
 
 Labels maneuver_labels(const RefVecI& track, const RefVecI& frame, const RefVecI& lane, const RefVecD& lon,

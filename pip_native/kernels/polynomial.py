@@ -35,10 +35,11 @@ def _out_dtype(dtype):
     return dt
 
 
-def _prepare_fit(knot_times, waypoints, eval_times, derivative):
+def _prepare_fit(knot_times, waypoints, eval_times, derivative, check_finite: bool = True):
     knot_times, eval_times, derivative = _prepare_matrix(knot_times, eval_times, derivative)
     k = knot_times.shape[0]
-    waypoints = as_float("waypoints", waypoints, ndim=(2, 3))
+    # The C++ kernel checks finiteness inside its loop; the NumPy twin asks for the check here.
+    waypoints = as_float("waypoints", waypoints, ndim=(2, 3), finite=check_finite)
     squeeze = waypoints.ndim == 2
     w3 = waypoints[:, :, None] if squeeze else waypoints
     if w3.shape[1] != k:
@@ -64,7 +65,8 @@ def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0, dtype=np
     the result in the model's input type (computed in float64, half the memory traffic). ``out``, a C-contiguous
     array of the result's shape and dtype, is filled and returned instead of a new array (reuse it every cycle).
     """
-    knot_times, w3, eval_times, derivative, squeeze = _prepare_fit(knot_times, waypoints, eval_times, derivative)
+    knot_times, w3, eval_times, derivative, squeeze = _prepare_fit(knot_times, waypoints, eval_times, derivative,
+                                                                   check_finite=False)
     dtype = _out_dtype(dtype)
     b, k, d = w3.shape
     t = eval_times.shape[0]

@@ -1,0 +1,110 @@
+"""Benchmark of the quintic plan fit: the PiP test-time plan (6 waypoints at 1 Hz -> 25 steps at 5 Hz, 2 axes).
+
+C++ against the fastest NumPy formulation (one precomputed 25 x 6 map, tried as several BLAS/einsum layouts,
+the fastest kept), numpy.polynomial's vectorised polyfit, and scipy's curve_fit per plan (what the reference PiP
+evaluation runs), on the same input.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import best_time, entry, machine_info  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from pip_native import kernels  # noqa: E402
+
+KNOTS = np.arange(6.0)
+EVAL = np.arange(1, 26) * 0.2
+
+
+def make_plans(n: int, seed: int = 0) -> np.ndarray:
+    """Realistic waypoints: ego futures at 1 Hz, lateral drift and longitudinal progress at 10-35 m/s."""
+    rng = np.random.default_rng(seed)
+    speed = rng.uniform(10, 35, size=(n, 1))
+    acc = rng.normal(0, 1.0, size=(n, 1))
+    t = KNOTS[None, :]
+    lon = speed * t + 0.5 * acc * t**2
+    lat = rng.normal(0, 0.3, size=(n, 1)) * t + rng.normal(0, 0.05, size=(n, 6))
+    w = np.stack([lat, lon], axis=-1)
+    w[:, 0, :] = 0.0
+    return np.ascontiguousarray(w)
+
+
+def numpy_formulations(w: np.ndarray):
+    """Vectorised NumPy formulations of the same linear map; each returns (B, 25, 2)."""
+    m = kernels.quintic_fit_matrix(KNOTS, EVAL)             # (25, 6)
+    g = np.kron(m.T, np.eye(2))                             # (12, 50): interleaved axes
+    b = w.shape[0]
+    return {
+        "gemm_kron": lambda: (w.reshape(b, 12) @ g).reshape(b, 25, 2),
+        "matmul_broadcast": lambda: np.matmul(m, w),
+        "einsum": lambda: np.einsum("tk,bkd->btd", m, w, optimize=True),
+        "per_axis_gemm": lambda: np.stack([np.ascontiguousarray(w[:, :, 0]) @ m.T,
+                                           np.ascontiguousarray(w[:, :, 1]) @ m.T], axis=-1),
+    }
+
+
+def polyfit_vectorised(w: np.ndarray) -> np.ndarray:
+    b = w.shape[0]
+    y = w.transpose(1, 0, 2).reshape(6, b * 2)
+    c = np.polynomial.polynomial.polyfit(KNOTS, y, 5)        # (6, B*2), one lstsq for all plans
+    return np.polynomial.polynomial.polyval(EVAL, c).reshape(b, 2, 25).transpose(0, 2, 1)
+
+
+def curve_fit_per_plan(w: np.ndarray) -> np.ndarray:
+    from scipy.optimize import curve_fit
+
+    def quintic(t, c1, c2, c3, c4, c5):
+        return c1 * t + c2 * t**2 + c3 * t**3 + c4 * t**4 + c5 * t**5
+
+    out = np.empty((w.shape[0], 25, 2))
+    for i in range(w.shape[0]):
+        for d in range(2):
+            c, _ = curve_fit(quintic, KNOTS, w[i, :, d] - w[i, 0, d])
+            out[i, :, d] = w[i, 0, d] + quintic(EVAL, *c)
+    return out
+
+
+def bench(quick: bool = False) -> dict:
+    n = 20_000 if quick else 1_000_000
+    w = make_plans(n)
+    ref = kernels.quintic_fit(KNOTS, w, EVAL)
+    cpp_s = best_time(lambda: kernels.quintic_fit(KNOTS, w, EVAL))
+    out32 = np.empty((n, 25, 2), dtype=np.float32)
+    out64 = np.empty((n, 25, 2))
+    cpp_out64_s = best_time(lambda: kernels.quintic_fit(KNOTS, w, EVAL, out=out64))
+    cpp_out32_s = best_time(lambda: kernels.quintic_fit(KNOTS, w, EVAL, dtype=np.float32, out=out32))
+
+    formulations = numpy_formulations(w)
+    numpy_times = {}
+    for name, fn in formulations.items():
+        np.testing.assert_allclose(fn(), ref, rtol=1e-9, atol=1e-8)
+        numpy_times[name] = best_time(fn)
+    fastest = min(numpy_times, key=numpy_times.get)
+    g = np.kron(kernels.quintic_fit_matrix(KNOTS, EVAL).T, np.eye(2))
+    o = np.empty((n, 50))
+    numpy_out_s = best_time(lambda: np.matmul(w.reshape(n, 12), g, out=o))
+
+    sub = w[:20_000]
+    np.testing.assert_allclose(polyfit_vectorised(sub), ref[:20_000], rtol=1e-7, atol=1e-6)
+    polyfit_s = best_time(lambda: polyfit_vectorised(sub), repeat=2) * n / sub.shape[0]
+    few = w[:200]
+    np.testing.assert_allclose(curve_fit_per_plan(few[:5]), ref[:5], rtol=1e-5, atol=1e-4)
+    curve_fit_s = best_time(lambda: curve_fit_per_plan(few), repeat=1) * n / few.shape[0]
+    return {"quintic_fit": entry(
+        n, cpp_s, numpy_times[fastest],
+        peers={"numpy.polynomial.polyfit (vectorised; scaled from 20k plans)": polyfit_s,
+               "scipy.optimize.curve_fit per plan (reference PiP; scaled from 200 plans)": curve_fit_s},
+        numpy_fastest=fastest, numpy_all_s=numpy_times,
+        cpp_into_buffer_f64_s=cpp_out64_s, cpp_into_buffer_f32_s=cpp_out32_s,
+        numpy_into_buffer_f64_s=numpy_out_s,
+        note="cpp_s and numpy_s allocate a new float64 result; *_into_buffer_* reuse one output buffer")}
+
+
+if __name__ == "__main__":
+    print(json.dumps({"machine": machine_info(), "kernels": bench("--quick" in sys.argv)}, indent=2))
