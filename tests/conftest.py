@@ -1,7 +1,27 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+import pip_native
 from pip_native import kernels, reference
+
+
+def pytest_addoption(parser):
+    parser.addoption("--sanitized-build", default=None,
+                     help="fail unless pip_native is imported from this directory (tools/sanitize.sh)")
+
+
+def pytest_configure(config):
+    where = config.getoption("--sanitized-build")
+    if where is not None:
+        here = Path(pip_native.__file__).resolve()
+        if Path(where).resolve() not in here.parents:
+            raise pytest.UsageError(f"pip_native was imported from {here}, not from the sanitized build in {where}")
+
+
+def pytest_report_header(config):
+    return f"pip_native {pip_native.__version__} from {Path(pip_native.__file__).parent}"
 
 
 @pytest.fixture
