@@ -6,15 +6,24 @@
 namespace pip {
 
 //! Poses are (x, y, heading) per step, heading in [rad] from the +x axis toward +y; a box's length lies along its
-//! heading, its width across. Boxes that touch count as colliding (closed boxes, as shapely's intersects).
+//! heading, its width across. Boxes that touch count as colliding (closed boxes, as shapely's intersects): a and b
+//! overlap at a step iff |d . n| <= r_a(n) + r_b(n) on all four box axes n (d the centre offset, r the projected
+//! half extents).
 //!
-//! a:        P x (T*3)      the P plans (e.g. ego candidates), step-major
-//! a_size:   P x 2 or 1 x 2 (length, width) in [m]
-//! b:        M x (T*3)      others shared by every plan, or (P*M) x (T*3) when per_plan (row p*M + m)
-//! b_size:   M x 2          (length, width) in [m]
-//! b_inflate: M x T, or (P*M) x T when per_plan, or empty: grows b's box by that margin on every side, in [m]
-//! Returns P x M: the first step at which a[p] and b[m] overlap, or -1.
-MatI first_collision(const RefMatD& a, const RefMatD& a_size, const RefMatD& b, const RefMatD& b_size,
+//! a_poses:   P x (T*3)      the P plans (e.g. ego candidates), step-major (x, y, heading per step)
+//! a_size:    P x 2 or 1 x 2 (length, width) in [m], > 0; one row is shared by every plan
+//! b_poses:   M x (T*3)      others shared by every plan, or (P*M) x (T*3) when per_plan (row p*M + m)
+//! b_size:    M x 2          (length, width) in [m], > 0
+//! b_inflate: M x T, or (P*M) x T when per_plan, or empty (0 x 0): grows b's box by that margin on every side at
+//!            that step (length + 2 margin, width + 2 margin), in [m], >= 0
+//! steps:     T >= 0
+//! Returns P x M: the first step at which a[p] and b[m] overlap, or -1. All inputs finite, else
+//! std::invalid_argument naming the argument.
+//!
+//! Single thread. cos/sin once per box-step, a padded bounding-circle reject before the separating-axis test (it
+//! never rejects a pair the test accepts), per-chunk bounding boxes of whole step ranges for shared b, and an
+//! early exit at the first colliding step.
+MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
                      const RefMatD& b_inflate, Index steps, bool per_plan);
 
 }  // namespace pip

@@ -1,0 +1,210 @@
+#include "pip/collision.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <vector>
+
+namespace pip {
+namespace {
+
+// The bounding-circle and chunk-box rejects are padded so that they never drop a box pair that the separating-axis
+// test accepts: the test's rounding is ~1e-16 relative to the offsets, extents and coordinates involved, far inside
+// 1e-9; the absolute 1e-150 keeps squared radii clear of underflow. The NumPy twin runs the test alone, so the
+// rejects change the speed, never the result.
+constexpr double kPadRel = 1e-9;
+constexpr double kPadAbs = 1e-150;
+constexpr double kSqrt2 = 1.4142135623730951;
+constexpr Index kChunk = 8;  // steps per chunk bounding box
+
+inline double padded(double radius) { return radius * (1.0 + kPadRel) + kPadAbs; }
+
+// Closed separating-axis test of two oriented boxes; (dx, dy) = centre of b - centre of a, (c, s) = cos and sin of
+// the heading, (hl, hw) = half length and half width. With u = (c, s), v = (-s, c): |u_a.u_b| = |v_a.v_b| = K and
+// |u_a.v_b| = |v_a.u_b| = J (exactly, in floating point too), so two products serve all eight projections of the
+// extents. The NumPy twin evaluates the same expressions in the same order: bit-for-bit parity.
+inline bool sat_overlap(double dx, double dy, double ca, double sa, double hla, double hwa, double cb, double sb,
+                        double hlb, double hwb) {
+  const double K = std::abs(ca * cb + sa * sb);
+  const double J = std::abs(ca * sb - sa * cb);
+  return std::abs(dx * ca + dy * sa) <= hla + (hlb * K + hwb * J) &&
+         std::abs(dy * ca - dx * sa) <= hwa + (hlb * J + hwb * K) &&
+         std::abs(dx * cb + dy * sb) <= hlb + (hla * K + hwa * J) &&
+         std::abs(dy * cb - dx * sb) <= hwb + (hla * J + hwa * K);
+}
+
+// Per-step geometry of a set of box tracks, one block per track, structure of arrays: x, y, padded bounding
+// radius, cos, sin, half length, half width (T each), then per chunk of kChunk steps the padded bounding box
+// (x_lo, x_hi, y_lo, y_hi) of the step circles.
+class Tracks {
+ public:
+  Tracks(Index count, Index steps)
+      : T_(steps), chunks_((steps + kChunk - 1) / kChunk), stride_(7 * T_ + 4 * chunks_),
+        data_(static_cast<std::size_t>(count * stride_)) {}
+
+  Index chunks() const { return chunks_; }
+  const double* block(Index i) const { return data_.data() + i * stride_; }
+
+  //! Track i from a row of T poses, the half extents and, if not null, T margins added to both.
+  void set(Index i, const double* pose, double hl0, double hw0, const double* margin) {
+    double* x = data_.data() + i * stride_;
+    double *y = x + T_, *r = x + 2 * T_, *c = x + 3 * T_, *s = x + 4 * T_, *hl = x + 5 * T_, *hw = x + 6 * T_;
+    double* box = x + 7 * T_;
+    for (Index t = 0; t < T_; ++t) {
+      const double m = margin ? margin[t] : 0.0;
+      x[t] = pose[3 * t];
+      y[t] = pose[3 * t + 1];
+      c[t] = std::cos(pose[3 * t + 2]);
+      s[t] = std::sin(pose[3 * t + 2]);
+      hl[t] = hl0 + m;
+      hw[t] = hw0 + m;
+      r[t] = padded(std::hypot(hl[t], hw[t]));
+    }
+    for (Index k = 0; k < chunks_; ++k) {
+      double xl = std::numeric_limits<double>::infinity(), xh = -xl, yl = xl, yh = -xl;
+      for (Index t = k * kChunk; t < std::min(T_, (k + 1) * kChunk); ++t) {
+        xl = std::min(xl, x[t] - r[t]);
+        xh = std::max(xh, x[t] + r[t]);
+        yl = std::min(yl, y[t] - r[t]);
+        yh = std::max(yh, y[t] + r[t]);
+      }
+      // Widen by the rounding of the coordinates themselves (large map coordinates, small boxes).
+      const double wx = kPadRel * std::max(std::abs(xl), std::abs(xh)) + kPadAbs;
+      const double wy = kPadRel * std::max(std::abs(yl), std::abs(yh)) + kPadAbs;
+      box[4 * k] = xl - wx;
+      box[4 * k + 1] = xh + wx;
+      box[4 * k + 2] = yl - wy;
+      box[4 * k + 3] = yh + wy;
+    }
+  }
+
+ private:
+  Index T_, chunks_, stride_;
+  std::vector<double> data_;
+};
+
+// First overlapping step of two tracks, or -1: chunk boxes, then step circles, then the separating-axis test.
+Index first_hit(const double* a, const double* b, Index T, Index chunks) {
+  const double *ax = a, *ay = a + T, *ar = a + 2 * T, *ac = a + 3 * T, *as = a + 4 * T, *ahl = a + 5 * T,
+               *ahw = a + 6 * T, *abox = a + 7 * T;
+  const double *bx = b, *by = b + T, *br = b + 2 * T, *bc = b + 3 * T, *bs = b + 4 * T, *bhl = b + 5 * T,
+               *bhw = b + 6 * T, *bbox = b + 7 * T;
+  for (Index k = 0; k < chunks; ++k) {
+    const double* p = abox + 4 * k;
+    const double* q = bbox + 4 * k;
+    if (p[1] < q[0] || q[1] < p[0] || p[3] < q[2] || q[3] < p[2]) continue;
+    const Index end = std::min(T, (k + 1) * kChunk);
+    for (Index t = k * kChunk; t < end; ++t) {
+      const double dx = bx[t] - ax[t], dy = by[t] - ay[t], R = ar[t] + br[t];
+      if (dx * dx + dy * dy > R * R) continue;
+      if (sat_overlap(dx, dy, ac[t], as[t], ahl[t], ahw[t], bc[t], bs[t], bhl[t], bhw[t])) return t;
+    }
+  }
+  return -1;
+}
+
+void check_sizes(const char* name, const RefMatD& size) {
+  require_finite(name, size);
+  for (Index i = 0; i < size.rows(); ++i)
+    for (Index j = 0; j < 2; ++j)
+      if (!(size(i, j) > 0.0)) fail("`", name, "` must be > 0, got ", size(i, j), " at [", i, ", ", j, "]");
+}
+
+void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
+                  const RefMatD& b_inflate, Index steps, bool per_plan) {
+  constexpr Index kMax = std::numeric_limits<Index>::max();
+  if (steps < 0 || steps > kMax / 3) fail("`steps` must be in [0, ", kMax / 3, "], got ", steps);
+  const Index P = a_poses.rows(), M = b_size.rows();
+  if (a_poses.cols() != 3 * steps)
+    fail("`a_poses` has ", a_poses.cols(), " columns; expected ", steps, " steps x 3 (x, y, heading) = ", 3 * steps);
+  if (a_size.cols() != 2) fail("`a_size` has ", a_size.cols(), " columns; expected 2 (length, width)");
+  if (a_size.rows() != 1 && a_size.rows() != P)
+    fail("`a_size` has ", a_size.rows(), " rows; expected 1 (shared) or ", P, " (one per plan)");
+  if (b_size.cols() != 2) fail("`b_size` has ", b_size.cols(), " columns; expected 2 (length, width)");
+  if (per_plan && M != 0 && P > kMax / M) fail("P x M = ", P, " x ", M, " is too large");
+  const Index rows = per_plan ? P * M : M;
+  if (b_poses.rows() != rows) {
+    if (per_plan) fail("`b_poses` has ", b_poses.rows(), " rows; expected P x M = ", P, " x ", M, " = ", rows);
+    fail("`b_poses` has ", b_poses.rows(), " rows; expected M = ", M, " (one per row of `b_size`)");
+  }
+  if (b_poses.cols() != 3 * steps)
+    fail("`b_poses` has ", b_poses.cols(), " columns; expected ", steps, " steps x 3 (x, y, heading) = ", 3 * steps);
+  if (b_inflate.rows() != 0 || b_inflate.cols() != 0) {
+    require_size("b_inflate", b_inflate.rows(), rows, "rows");
+    require_size("b_inflate", b_inflate.cols(), steps, "columns");
+  }
+  require_finite("a_poses", a_poses);
+  require_finite("b_poses", b_poses);
+  check_sizes("a_size", a_size);
+  check_sizes("b_size", b_size);
+  require_finite("b_inflate", b_inflate);
+  for (Index i = 0; i < b_inflate.rows(); ++i)
+    for (Index j = 0; j < b_inflate.cols(); ++j)
+      if (!(b_inflate(i, j) >= 0.0))
+        fail("`b_inflate` must be >= 0, got ", b_inflate(i, j), " at [", i, ", ", j, "]");
+}
+
+}  // namespace
+
+MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
+                     const RefMatD& b_inflate, Index steps, bool per_plan) {
+  check_inputs(a_poses, a_size, b_poses, b_size, b_inflate, steps, per_plan);
+  const Index P = a_poses.rows(), M = b_size.rows(), T = steps;
+  const bool inflate = b_inflate.size() > 0;
+  MatI out = MatI::Constant(P, M, -1);
+  if (P == 0 || M == 0 || T == 0) return out;
+
+  // cos/sin, half extents and radii once per box-step of the plans.
+  Tracks a(P, T);
+  for (Index p = 0; p < P; ++p) {
+    const Index s = a_size.rows() == 1 ? 0 : p;
+    a.set(p, a_poses.row(p).data(), 0.5 * a_size(s, 0), 0.5 * a_size(s, 1), nullptr);
+  }
+
+  if (!per_plan) {
+    // Shared others: their geometry once too; then plan-major, vehicle by vehicle over the steps (the M tracks,
+    // 7 doubles per step, stay in cache while one plan's block is reused M times).
+    Tracks b(M, T);
+    for (Index m = 0; m < M; ++m)
+      b.set(m, b_poses.row(m).data(), 0.5 * b_size(m, 0), 0.5 * b_size(m, 1),
+            inflate ? b_inflate.row(m).data() : nullptr);
+    for (Index p = 0; p < P; ++p) {
+      const double* ap = a.block(p);
+      for (Index m = 0; m < M; ++m) out(p, m) = first_hit(ap, b.block(m), T, a.chunks());
+    }
+    return out;
+  }
+
+  // Per-plan others: every box-step of b is seen once, so its cos/sin is computed only where the bounding circles
+  // meet; the inflated radius is bounded by |(hl, hw)| + sqrt(2) margin (triangle inequality).
+  std::vector<double> hl0(M), hw0(M), r0(M);
+  for (Index m = 0; m < M; ++m) {
+    hl0[m] = 0.5 * b_size(m, 0);
+    hw0[m] = 0.5 * b_size(m, 1);
+    r0[m] = std::hypot(hl0[m], hw0[m]);
+  }
+  for (Index p = 0; p < P; ++p) {
+    const double* ap = a.block(p);
+    const double *ax = ap, *ay = ap + T, *ar = ap + 2 * T, *ac = ap + 3 * T, *as = ap + 4 * T,
+                 *ahl = ap + 5 * T, *ahw = ap + 6 * T;
+    for (Index m = 0; m < M; ++m) {
+      const Index row = p * M + m;
+      const double* pose = b_poses.row(row).data();
+      const double* margin = inflate ? b_inflate.row(row).data() : nullptr;
+      for (Index t = 0; t < T; ++t) {
+        const double mg = margin ? margin[t] : 0.0;
+        const double dx = pose[3 * t] - ax[t], dy = pose[3 * t + 1] - ay[t];
+        const double R = ar[t] + padded(r0[m] + kSqrt2 * mg);
+        if (dx * dx + dy * dy > R * R) continue;
+        const double h = pose[3 * t + 2];
+        if (sat_overlap(dx, dy, ac[t], as[t], ahl[t], ahw[t], std::cos(h), std::sin(h), hl0[m] + mg, hw0[m] + mg)) {
+          out(p, m) = t;
+          break;
+        }
+      }
+    }
+  }
+  return out;
+}
+
+}  // namespace pip
