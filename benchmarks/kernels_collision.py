@@ -72,10 +72,31 @@ def scene(n_plans: int, n_others: int, steps: int = 25, seed: int = 0):
     return a_poses, a_size, b_poses, b_size, b_inflate
 
 
-def numpy_first_collision(a_poses, a_size, b_poses, b_size, b_inflate, chunk: int = 32):
-    """Fastest vectorised NumPy formulation we have: geometry once per box-step, then per block of plans a
-    broadcast (plans, others, steps) bounding-circle filter and the float64 separating-axis test on the surviving
-    box-pair-steps only, first step by argmax. Shared ``b_poses`` (M, T, 3), ``a_size`` (2,)."""
+def _chunk_boxes(x, y, r, steps_per_chunk):
+    """Bounding boxes (x_lo, x_hi, y_lo, y_hi), each (..., chunks), of the step circles over chunks of steps,
+    padded like the kernel's so that they never drop a pair the test would accept."""
+    t = x.shape[-1]
+    n = -(-t // steps_per_chunk)
+    r = np.broadcast_to(r, x.shape)
+
+    def chunked(v):  # repeat the last step to fill the last chunk
+        v = np.concatenate([v, np.repeat(v[..., -1:], n * steps_per_chunk - t, axis=-1)], axis=-1)
+        return v.reshape(v.shape[:-1] + (n, steps_per_chunk))
+
+    x, y, r = chunked(x), chunked(y), chunked(r)
+    out = []
+    for lo, hi in (((x - r).min(-1), (x + r).max(-1)), ((y - r).min(-1), (y + r).max(-1))):
+        w = 1e-9 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-150
+        out += [lo - w, hi + w]
+    return out
+
+
+def numpy_first_collision(a_poses, a_size, b_poses, b_size, b_inflate, block: int = 128, steps_per_chunk: int = 4):
+    """Fastest vectorised NumPy formulation we have, the kernel's algorithm in array form: geometry once per
+    box-step; per block of plans, a broadcast (plans, others, chunks) overlap test of the chunks' bounding boxes,
+    then on the steps of overlapping chunks only the bounding-circle filter, then on the surviving box-pair-steps
+    only the float64 separating-axis test; first step from the C-ordered hits. Shared ``b_poses`` (M, T, 3),
+    ``a_size`` (2,)."""
     p_plans, t_steps = a_poses.shape[:2]
     m_others = b_poses.shape[0]
     out = np.full((p_plans, m_others), -1, dtype=np.int64)
@@ -88,33 +109,41 @@ def numpy_first_collision(a_poses, a_size, b_poses, b_size, b_inflate, chunk: in
     bc, bs = np.cos(b_poses[..., 2]), np.sin(b_poses[..., 2])
     bhl = 0.5 * b_size[:, 0:1] + b_inflate
     bhw = 0.5 * b_size[:, 1:2] + b_inflate
-    # Padded like the kernel's reject, so that the filter never drops a pair the test would accept.
-    ar = np.hypot(ahl, ahw) * (1.0 + 1e-9)
+    ar = np.hypot(ahl, ahw) * (1.0 + 1e-9)  # padded like the kernel's reject
     br = np.hypot(bhl, bhw) * (1.0 + 1e-9)
-    for p0 in range(0, p_plans, chunk):
-        sl = slice(p0, min(p_plans, p0 + chunk))
-        dx = bx[None] - ax[sl, None]
-        dy = by[None] - ay[sl, None]
-        rr = br[None] + ar
-        near = dx * dx + dy * dy <= rr * rr
-        ip, im, it = np.nonzero(near)
+    axl, axh, ayl, ayh = _chunk_boxes(ax, ay, ar, steps_per_chunk)
+    bxl, bxh, byl, byh = _chunk_boxes(bx, by, br, steps_per_chunk)
+    step_in_chunk = np.arange(steps_per_chunk)
+    for p0 in range(0, p_plans, block):
+        sl = slice(p0, min(p_plans, p0 + block))
+        overlap = ((axh[sl, None] >= bxl[None]) & (bxh[None] >= axl[sl, None])
+                   & (ayh[sl, None] >= byl[None]) & (byh[None] >= ayl[sl, None]))
+        ip, im, ic = np.nonzero(overlap)
         if ip.size == 0:
             continue
-        ddx, ddy = dx[ip, im, it], dy[ip, im, it]
-        ca, sa = ac[sl][ip, it], as_[sl][ip, it]
+        it = (ic[:, None] * steps_per_chunk + step_in_chunk).ravel()
+        ip, im = np.repeat(ip + p0, steps_per_chunk), np.repeat(im, steps_per_chunk)
+        inside = it < t_steps
+        ip, im, it = ip[inside], im[inside], it[inside]
+        dx, dy = bx[im, it] - ax[ip, it], by[im, it] - ay[ip, it]
+        rr = ar + br[im, it]
+        near = dx * dx + dy * dy <= rr * rr
+        ip, im, it, dx, dy = ip[near], im[near], it[near], dx[near], dy[near]
+        ca, sa = ac[ip, it], as_[ip, it]
         cb, sb = bc[im, it], bs[im, it]
         hlb, hwb = bhl[im, it], bhw[im, it]
         k = np.abs(ca * cb + sa * sb)
         j = np.abs(ca * sb - sa * cb)
-        hit = ((np.abs(ddx * ca + ddy * sa) <= ahl + (hlb * k + hwb * j))
-               & (np.abs(ddy * ca - ddx * sa) <= ahw + (hlb * j + hwb * k))
-               & (np.abs(ddx * cb + ddy * sb) <= hlb + (ahl * k + ahw * j))
-               & (np.abs(ddy * cb - ddx * sb) <= hwb + (ahl * j + ahw * k)))
+        hit = ((np.abs(dx * ca + dy * sa) <= ahl + (hlb * k + hwb * j))
+               & (np.abs(dy * ca - dx * sa) <= ahw + (hlb * j + hwb * k))
+               & (np.abs(dx * cb + dy * sb) <= hlb + (ahl * k + ahw * j))
+               & (np.abs(dy * cb - dx * sb) <= hwb + (ahl * j + ahw * k)))
         ip, im, it = ip[hit], im[hit], it[hit]
-        # np.nonzero is in C order: the first entry of each (plan, other) run is its first colliding step.
+        # (plan, other, chunk) from np.nonzero is in C order, steps ascend within a chunk: the first entry of each
+        # (plan, other) run is its first colliding step.
         first = np.ones(ip.size, dtype=bool)
         first[1:] = (ip[1:] != ip[:-1]) | (im[1:] != im[:-1])
-        out[p0 + ip[first], im[first]] = it[first]
+        out[ip[first], im[first]] = it[first]
     return out
 
 
@@ -189,7 +218,7 @@ def bench(quick: bool = False) -> dict:
     shp = max(1, n_plans // 64)
     shp_args = (args[0][:shp],) + args[1:]
     assert np.array_equal(shapely_first_collision(*shp_args), cpp[:shp]), "shapely and C++ disagree"
-    shapely_s = best_time(lambda: shapely_first_collision(*shp_args), 1 if not quick else 1) * n_plans / shp
+    shapely_s = best_time(lambda: shapely_first_collision(*shp_args), repeat) * n_plans / shp
     # Per-plan others (P, M, T, 3): the same futures repeated for every plan, so the result must match.
     pp = max(1, n_plans // 4)
     pp_args = (args[0][:pp], args[1], np.ascontiguousarray(np.broadcast_to(args[2], (pp,) + args[2].shape)),
