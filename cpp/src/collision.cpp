@@ -15,7 +15,7 @@ namespace {
 constexpr double kPadRel = 1e-9;
 constexpr double kPadAbs = 1e-150;
 constexpr double kSqrt2 = 1.4142135623730951;
-constexpr Index kChunk = 8;  // steps per chunk bounding box
+constexpr Index kChunk = 4;  // steps per chunk bounding box
 
 inline double padded(double radius) { return radius * (1.0 + kPadRel) + kPadAbs; }
 
