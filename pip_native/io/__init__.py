@@ -1,5 +1,15 @@
-"""Readers of raw trajectory data: every one returns a :class:`Tracks` table."""
+"""Readers of raw trajectory data: every one returns a :class:`Tracks` table.
 
+- :func:`read_ngsim`: NGSIM US-101 / I-80 ``.txt`` files and the data portal's CSV export (any location);
+- :func:`read_highd`: highD recordings (``NN_tracks.csv``, ``NN_tracksMeta.csv``, ``NN_recordingMeta.csv``).
+
+Bad input raises :class:`FormatError` (a ValueError) naming the file and, where it applies, the line, column or
+vehicle; a missing path raises FileNotFoundError.
+"""
+
+from ._errors import FormatError
+from .highd import read_highd
+from .ngsim import read_ngsim
 from .tracks import VEHICLE_CLASSES, Tracks
 
-__all__ = ["Tracks", "VEHICLE_CLASSES"]
+__all__ = ["Tracks", "VEHICLE_CLASSES", "FormatError", "read_ngsim", "read_highd"]
