@@ -33,7 +33,7 @@ class Tracks:
     width: np.ndarray    #: float64 [m]
     cls: np.ndarray      #: int64 class code (VEHICLE_CLASSES)
     speed: np.ndarray    #: float64 [m/s]
-    road_names: tuple = ()  #: names of the roads, e.g. "us-101/trajectories-0750am-0805am" or "highd/01/dir1"
+    road_names: tuple = ()  #: names of the roads, e.g. "ngsim/us-101/trajectories-0750am-0805am" or "highd/01/dir1"
     sources: tuple = ()     #: source files the table was read from
 
     def __post_init__(self):
