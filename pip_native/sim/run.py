@@ -1,0 +1,189 @@
+"""One simulation run: plain XML -> netconvert -> sumo (parquet FCD) -> NGSIM ``.txt`` + ``scenario.json``."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from .ngsim import FCD_ATTRIBUTES, fcd_to_ngsim, lane_changes, write_ngsim
+from .scenarios import FLEET, FT, get_scenario
+from .sumo_tools import find_binary, run_sumo, run_tool, sumo_version
+
+__all__ = ["simulate", "output_name", "STEP"]
+
+#: simulation step and NGSIM frame [s]
+STEP = 0.1
+FORMATS = ("ngsim",)
+
+
+def output_name(scenario: str, seed: int) -> str:
+    return f"sumo-{scenario}-seed{seed}.txt"
+
+
+def _sumo_config(sc, paths: dict, net: Path, fcd: Path, stats: Path, seed: int, end: float) -> ET.Element:
+    cfg = ET.Element("configuration")
+    groups = {
+        "input": {"net-file": net.name, "route-files": paths["routes"].name},
+        "output": {"fcd-output": fcd.name, "fcd-output.attributes": ",".join(FCD_ATTRIBUTES),
+                   "output.compression": "snappy", "statistic-output": stats.name},
+        "time": {"begin": "0", "end": f"{end:g}", "step-length": f"{STEP:g}"},
+        "processing": {"time-to-teleport": "-1", "lanechange.duration": f"{sc.lanechange_duration:g}",
+                       "collision.action": "warn", "collision.check-junctions": "true"},
+        "fcd_device": {"device.fcd.begin": f"{sc.warmup:g}"},
+        "random_number": {"seed": str(seed)},
+        "report": {"step-log.period": "100", "duration-log.disable": "true", "xml-validation": "never",
+                   "xml-validation.net": "never", "xml-validation.routes": "never"},
+    }
+    for group, options in groups.items():
+        g = ET.SubElement(cfg, group)
+        for k, v in options.items():
+            ET.SubElement(g, k, {"value": v})
+    ET.indent(cfg)
+    return cfg
+
+
+def _sumo_statistics(path: Path) -> dict:
+    root = ET.parse(path).getroot()
+    out = {}
+    for tag, keys in (("vehicles", ("loaded", "inserted", "running", "waiting")),
+                      ("teleports", ("total",)), ("safety", ("collisions", "emergencyStops", "emergencyBraking"))):
+        el = root.find(tag)
+        if el is not None:
+            for k in keys:
+                if k in el.attrib:
+                    out[f"{tag}_{k}" if tag != "safety" else k] = int(float(el.attrib[k]))
+    return out
+
+
+def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool = True, fmt: str = "ngsim",
+             keep_fcd: bool = False) -> Path:
+    """Simulate ``minutes`` of recorded traffic (after the scenario's warm-up) on ``scenario`` ("merge",
+    "lanedrop") with SUMO's random seed ``seed`` and write ``out_dir/sumo-<scenario>-seed<seed>.txt`` (NGSIM
+    layout) with ``out_dir/scenario.json``; returns the path of the ``.txt``. The same arguments give a
+    byte-identical file. The SUMO inputs (plain XML, network, configuration, log) are kept in ``out_dir/sumo/``."""
+    sc = get_scenario(scenario)
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown output format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    if not minutes > 0:
+        raise ValueError(f"minutes must be positive; got {minutes}")
+    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2 ** 31:
+        raise ValueError(f"seed must be an integer in [0, 2**31); got {seed!r}")
+    seed = int(seed)
+    sumo, netconvert = find_binary("sumo"), find_binary("netconvert")
+    version = sumo_version(sumo)
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sumo_dir = out_dir / "sumo"
+    sumo_dir.mkdir(exist_ok=True)
+    timings = {}
+    t0 = time.perf_counter()
+    paths = sc.write_plain_xml(sumo_dir, minutes)
+    net = sumo_dir / f"{sc.name}.net.xml"
+    run_tool(netconvert, ["--node-files", paths["nodes"].name, "--edge-files", paths["edges"].name,
+                          "--connection-files", paths["connections"].name, "--output-file", net.name,
+                          "--offset.disable-normalization", "true", "--no-turnarounds", "true",
+                          "--xml-validation", "never"],
+             sumo_dir / "netconvert.log", cwd=sumo_dir)
+    timings["netconvert_s"] = time.perf_counter() - t0
+
+    end = sc.warmup + 60.0 * minutes
+    with tempfile.TemporaryDirectory(prefix="pip-sim-", dir=out_dir) as tmp:
+        tmp = Path(tmp)
+        fcd, stats = tmp / "fcd.parquet", tmp / "statistics.xml"
+        cfg = sumo_dir / f"{sc.name}.sumocfg"
+        ET.ElementTree(_sumo_config(sc, paths, net, fcd, stats, seed, end)).write(cfg, encoding="UTF-8",
+                                                                                xml_declaration=True)
+        args = ["-c", cfg.name, "--fcd-output", fcd, "--statistic-output", stats]
+        t0 = time.perf_counter()
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=round(end), unit="sim s", desc=f"SUMO {sc.name}", leave=False, dynamic_ncols=True)
+        try:
+            def on_time(t):
+                if bar is not None:
+                    bar.update(round(t) - bar.n)
+            run_sumo(sumo, args, sumo_dir / "sumo.log", cwd=sumo_dir, on_time=on_time)
+            if bar is not None:
+                bar.update(bar.total - bar.n)
+        finally:
+            if bar is not None:
+                bar.close()
+        timings["sumo_s"] = time.perf_counter() - t0
+        sumo_stats = _sumo_statistics(stats)
+        if sumo_stats.get("teleports_total", 0):
+            raise RuntimeError(f"SUMO teleported {sumo_stats['teleports_total']} vehicles despite "
+                               f"--time-to-teleport -1; see {sumo_dir / 'sumo.log'}")
+
+        t0 = time.perf_counter()
+        conv = fcd_to_ngsim(fcd, sc, record_begin=sc.warmup, step=STEP)
+        timings["convert_s"] = time.perf_counter() - t0
+        if keep_fcd:
+            shutil.copyfile(fcd, sumo_dir / "fcd.parquet")
+
+        t0 = time.perf_counter()
+        txt = out_dir / output_name(sc.name, seed)
+        part = tmp / txt.name
+        size = write_ngsim(conv.columns, part)
+        os.replace(part, txt)
+        timings["write_s"] = time.perf_counter() - t0
+
+    cols = conv.columns
+    n_veh = len(conv.sumo_ids)
+    if len(cols["Vehicle_ID"]):
+        starts = np.r_[True, cols["Vehicle_ID"][1:] != cols["Vehicle_ID"][:-1]]
+        classes = cols["v_Class"][starts]
+        cars, trucks = int((classes == 2).sum()), int((classes == 3).sum())
+        frames = int(cols["Frame_ID"].max() - cols["Frame_ID"].min() + 1)
+    else:
+        cars = trucks = frames = 0
+    left, right = lane_changes(cols)
+    meta = {
+        "file": txt.name,
+        "format": "ngsim",
+        "units": "ft, ft/s, ft/s^2; Frame_ID every 0.1 s from the start of recording; Local_Y = front bumper; "
+                 "Local_X = lateral distance of the front centre from the carriageway's left edge",
+        "scenario": sc.name,
+        "description": sc.description,
+        "seed": seed,
+        "minutes": minutes,
+        "warmup_s": sc.warmup,
+        "step_s": STEP,
+        "sumo_version": version,
+        "sumo_options": {"lanechange.duration": sc.lanechange_duration, "time-to-teleport": -1},
+        "vehicles": n_veh,
+        "cars": cars,
+        "trucks": trucks,
+        "rows": int(len(cols["Vehicle_ID"])),
+        "frames": frames,
+        "lane_changes": {"left": left, "right": right},
+        "road": {
+            "length_ft": round(sc.length / FT, 3),
+            "lane_width_ft": round(sc.lane_width / FT, 3),
+            "speed_limit_ft_s": round(sc.speed_limit / FT, 3),
+            "lanes": sc.lane_layout(),
+            "on_ramp": None if sc.ramp is None else {
+                "lane_id": sc.max_lane_id,
+                "acceleration_lane_local_y_ft": [
+                    round(s.x0 / FT, 3) for s in sc.sections if s.edge == sc.ramp.joins] + [
+                    round(s.x1 / FT, 3) for s in sc.sections if s.edge == sc.ramp.joins]},
+        },
+        "fleet": [{"type": vt.id, "v_Class": vt.ngsim_class, "share": vt.probability,
+                   "length_ft": round(vt.length / FT, 3), "width_ft": round(vt.width / FT, 3)} for vt in FLEET],
+        "demand_veh_per_h": [{"from_s": b, "to_s": e, "main": m, "ramp": r} for b, e, m, r in sc.demand],
+        "demand_period_s": sc.demand_period,
+        "sumo_statistics": sumo_stats,
+    }
+    (out_dir / "scenario.json").write_text(json.dumps(meta, indent=2) + "\n")
+    # wall times (for profiling) beside the SUMO inputs, so that the .txt and scenario.json stay deterministic
+    (sumo_dir / "timings.json").write_text(json.dumps({k: round(v, 3) for k, v in timings.items()}) + "\n")
+    return txt

@@ -1,0 +1,246 @@
+"""Highway scenarios for SUMO: road geometry, fleet and demand, written as SUMO plain XML.
+
+Road frame (SUMO network coordinates, metres): traffic drives toward +x; the left edge of the main carriageway is the
+line y = 0 and the lanes lie below it (y < 0), so the lateral distance from the left edge is -y. Every main-road edge
+is straight and left-aligned (SUMO's default ``spreadType="right"`` puts the lanes to the right of the edge's
+geometry line), so lane *k* counted from the left (lane id *k*, 1 = leftmost) occupies ``(k-1)·w <= -y < k·w`` on
+every edge, whatever the number of lanes there; an auxiliary lane on the right (the acceleration lane of an on-ramp)
+simply gets the next id. Recording covers ``0 <= x <= length`` of the main road; an unrecorded run-in edge upstream
+lets inserted vehicles settle first, and the ramp is recorded from where it joins the carriageway.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["SCENARIOS", "Scenario", "Section", "Ramp", "VehicleType", "FLEET", "get_scenario"]
+
+#: metres per foot
+FT = 0.3048
+
+
+@dataclass(frozen=True)
+class VehicleType:
+    """One SUMO vType of the fleet; ``ngsim_class`` is the v_Class it is written with (2 car, 3 truck)."""
+
+    id: str
+    ngsim_class: int
+    probability: float   #: share of the fleet
+    length: float        #: in [m]
+    width: float         #: in [m]
+    max_speed: float     #: in [m/s]
+    accel: float         #: in [m/s²]
+    decel: float         #: in [m/s²]
+    speed_factor: str    #: SUMO distribution of the driver's desired speed / speed limit, e.g. "normc(1,0.1,0.7,1.3)"
+    sumo: dict = field(default_factory=dict)  #: further vType attributes (car following, lane changing)
+
+    def element(self) -> ET.Element:
+        attrs = {"id": self.id, "probability": f"{self.probability:g}", "length": f"{self.length:g}",
+                 "width": f"{self.width:g}", "maxSpeed": f"{self.max_speed:g}", "accel": f"{self.accel:g}",
+                 "decel": f"{self.decel:g}", "speedFactor": self.speed_factor}
+        attrs.update({k: str(v) for k, v in self.sumo.items()})
+        return ET.Element("vType", attrs)
+
+
+_CAR_CF = {"vClass": "passenger", "carFollowModel": "Krauss", "sigma": "0.5", "sigmaStep": "1", "tau": "1.0",
+           "minGap": "2.0", "emergencyDecel": "9", "lcStrategic": "1", "lcCooperative": "1", "lcAssertive": "1",
+           "lcLookaheadLeft": "2.0", "lcSpeedGainRight": "0.5"}
+_TRUCK_CF = {"carFollowModel": "Krauss", "sigma": "0.3", "sigmaStep": "1", "minGap": "2.5", "emergencyDecel": "7",
+             "lcStrategic": "1", "lcCooperative": "1", "lcAssertive": "1", "lcSpeedGainRight": "0.1"}
+
+#: mixed traffic: three car types and two truck types, each with its own size, dynamics and lane-change habits
+FLEET: tuple = (
+    VehicleType("car", 2, 0.50, 4.5, 1.8, 45.0, 2.6, 4.5, "normc(1.05,0.12,0.75,1.35)",
+                {**_CAR_CF, "lcSpeedGain": "2.0", "lcKeepRight": "1.5"}),
+    VehicleType("compact", 2, 0.12, 3.9, 1.7, 42.0, 2.2, 4.5, "normc(1.0,0.1,0.75,1.3)",
+                {**_CAR_CF, "lcSpeedGain": "1.5", "lcKeepRight": "2.0"}),
+    VehicleType("suv", 2, 0.22, 5.1, 2.0, 42.0, 2.3, 4.5, "normc(1.02,0.11,0.75,1.3)",
+                {**_CAR_CF, "tau": "1.1", "lcSpeedGain": "1.8", "lcKeepRight": "1.5"}),
+    VehicleType("truck", 3, 0.10, 9.5, 2.4, 29.0, 1.2, 4.0, "normc(0.92,0.05,0.8,1.0)",
+                {**_TRUCK_CF, "vClass": "truck", "tau": "1.4", "lcSpeedGain": "0.4", "lcKeepRight": "2.5"}),
+    VehicleType("semi", 3, 0.06, 16.5, 2.55, 27.0, 0.8, 3.5, "normc(0.88,0.04,0.8,0.95)",
+                {**_TRUCK_CF, "vClass": "trailer", "tau": "1.6", "lcSpeedGain": "0.2", "lcKeepRight": "3.0"}),
+)
+
+
+@dataclass(frozen=True)
+class Section:
+    """A straight, left-aligned main-road edge from x0 to x1 [m] with ``lanes`` lanes (ids 1..lanes)."""
+
+    edge: str
+    x0: float
+    x1: float
+    lanes: int
+
+
+@dataclass(frozen=True)
+class Ramp:
+    """An on-ramp joining the right side of ``joins`` (whose rightmost lane is its acceleration lane)."""
+
+    joins: str                  #: the section whose extra right lane the ramp feeds
+    start: tuple                #: (x, y) of the ramp's first point [m]
+    bend_x: float               #: where the ramp turns parallel to the carriageway [m]
+    speed: float                #: speed limit on the ramp [m/s]
+    edge: str = "ramp"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    sections: tuple             #: recorded main-road sections, upstream to downstream
+    ramp: "Ramp | None"
+    #: demand as (begin, end, main veh/h, ramp veh/h) over simulated time from 0 (warm-up included), repeated
+    #: with period ``demand_period``
+    demand: tuple
+    demand_period: float        #: [s]
+    warmup: float               #: simulated seconds before recording starts [s]
+    lane_width: float = 3.66    #: [m] (SUMO writes widths with 2 decimals; 3.66 m is 12.0 ft to 0.1 %)
+    speed_limit: float = 30.0   #: [m/s] on the main road (108 km/h, 67 mph)
+    main_lanes: int = 4
+    run_in: float = 250.0       #: length of the unrecorded upstream edge [m]
+    lanechange_duration: float = 4.0  #: [s] of lateral motion per lane change (SUMO --lanechange.duration)
+
+    @property
+    def length(self) -> float:
+        """Recorded length of the main road [m]."""
+        return self.sections[-1].x1 - self.sections[0].x0
+
+    @property
+    def max_lane_id(self) -> int:
+        return max(s.lanes for s in self.sections)
+
+    def lane_layout(self) -> list:
+        """Every lane id with its kind and longitudinal extent, in feet (the units of the NGSIM file)."""
+        out = []
+        for lane in range(1, self.max_lane_id + 1):
+            spans = [(s.x0, s.x1) for s in self.sections if s.lanes >= lane]
+            lo, hi = min(a for a, _ in spans), max(b for _, b in spans)
+            kind = "main" if lane <= self.main_lanes else "acceleration"
+            if kind == "main" and hi < self.sections[-1].x1:
+                kind = "main, ends (lane drop)"
+            out.append({"lane_id": lane, "kind": kind,
+                        "local_x_ft": [round((lane - 1) * self.lane_width / FT, 3),
+                                       round(lane * self.lane_width / FT, 3)],
+                        "local_y_ft": [round(lo / FT, 3), round(hi / FT, 3)]})
+        return out
+
+    def flows(self, minutes: float) -> list:
+        """(id, route, begin, end, veh/h) of every flow, covering warm-up plus ``minutes`` of recording."""
+        end = self.warmup + 60.0 * minutes
+        out, t, k = [], 0.0, 0
+        while t < end:
+            for b, e, main, ramp in self.demand:
+                lo, hi = t + b, min(t + e, end)
+                if lo >= hi:
+                    continue
+                out.append((f"main{k}", "main", lo, hi, main))
+                if self.ramp is not None and ramp > 0:
+                    out.append((f"ramp{k}", "ramp", lo, hi, ramp))
+                k += 1
+            t += self.demand_period
+        return out
+
+    # ---- SUMO plain XML ------------------------------------------------------------------------------------------
+
+    def write_plain_xml(self, directory: Path, minutes: float) -> dict:
+        """Nodes, edges, connections and routes for netconvert and sumo; returns their paths by kind."""
+        directory = Path(directory)
+        w = self.lane_width
+        x_start = self.sections[0].x0
+        nodes = ET.Element("nodes")
+        node_ids = ["n_in"] + [f"n{i}" for i in range(len(self.sections) + 1)]
+        xs = [x_start - self.run_in] + [s.x0 for s in self.sections] + [self.sections[-1].x1]
+        for nid, x in zip(node_ids, xs):
+            ET.SubElement(nodes, "node", {"id": nid, "x": f"{x:g}", "y": "0", "type": "priority"})
+        edges = ET.Element("edges")
+        common = {"speed": f"{self.speed_limit:g}", "width": f"{w:g}", "spreadType": "right", "priority": "10"}
+        ET.SubElement(edges, "edge", {"id": "run_in", "from": "n_in", "to": "n0",
+                                      "numLanes": str(self.sections[0].lanes), **common})
+        for i, s in enumerate(self.sections):
+            ET.SubElement(edges, "edge", {"id": s.edge, "from": f"n{i}", "to": f"n{i + 1}",
+                                          "numLanes": str(s.lanes), **common})
+        cons = ET.Element("connections")
+        chain = [Section("run_in", x_start - self.run_in, x_start, self.sections[0].lanes), *self.sections]
+        for a, b in zip(chain, chain[1:]):
+            # lanes keep their id from the left; a lane whose id the next section lacks ends (forced merge)
+            for lane in range(1, min(a.lanes, b.lanes) + 1):
+                ET.SubElement(cons, "connection", {"from": a.edge, "to": b.edge, "fromLane": str(a.lanes - lane),
+                                                   "toLane": str(b.lanes - lane)})
+        if self.ramp is not None:
+            r = self.ramp
+            i = next(i for i, s in enumerate(self.sections) if s.edge == r.joins)
+            join = self.sections[i]
+            lane_y = -(join.lanes - 1) * w  # the ramp's left edge meets the acceleration lane's left edge
+            ET.SubElement(nodes, "node", {"id": "n_ramp", "x": f"{r.start[0]:g}", "y": f"{r.start[1]:g}",
+                                          "type": "priority"})
+            shape = f"{r.start[0]:g},{r.start[1]:g} {r.bend_x:g},{lane_y:g} {join.x0:g},{lane_y:g}"
+            ET.SubElement(edges, "edge", {"id": r.edge, "from": "n_ramp", "to": f"n{i}", "numLanes": "1",
+                                          "speed": f"{r.speed:g}", "width": f"{w:g}", "spreadType": "right",
+                                          "priority": "5", "shape": shape})
+            ET.SubElement(cons, "connection", {"from": r.edge, "to": join.edge, "fromLane": "0", "toLane": "0"})
+
+        routes = ET.Element("routes")
+        dist = ET.SubElement(routes, "vTypeDistribution", {"id": "fleet"})
+        for vt in FLEET:
+            dist.append(vt.element())
+        main_edges = " ".join(["run_in"] + [s.edge for s in self.sections])
+        ET.SubElement(routes, "route", {"id": "main", "edges": main_edges})
+        if self.ramp is not None:
+            i = next(i for i, s in enumerate(self.sections) if s.edge == self.ramp.joins)
+            ET.SubElement(routes, "route", {"id": "ramp",
+                                            "edges": " ".join([self.ramp.edge] + [s.edge for s in self.sections[i:]])})
+        for fid, route, begin, end, rate in self.flows(minutes):
+            # Poisson arrivals at the given rate; lane and speed at insertion chosen by SUMO
+            ET.SubElement(routes, "flow", {"id": fid, "type": "fleet", "route": route, "begin": f"{begin:g}",
+                                           "end": f"{end:g}", "period": f"exp({rate / 3600.0:.6g})",
+                                           "departLane": "random" if route == "main" else "0",
+                                           "departSpeed": "max", "departPos": "base"})
+        paths = {}
+        for kind, root in (("nodes", nodes), ("edges", edges), ("connections", cons), ("routes", routes)):
+            ET.indent(root)
+            suffix = {"nodes": "nod", "edges": "edg", "connections": "con", "routes": "rou"}[kind]
+            paths[kind] = directory / f"{self.name}.{suffix}.xml"
+            ET.ElementTree(root).write(paths[kind], encoding="UTF-8", xml_declaration=True)
+        return paths
+
+    def recorded(self, lane_id: str) -> bool:
+        """Whether a SUMO lane (by id) lies in the recorded area: the main sections and the junctions between them."""
+        if lane_id.startswith(":"):
+            # internal lane ":<node>_<i>_<j>": junctions n0..n_last are on the recorded road
+            return lane_id[1:].rsplit("_", 2)[0] != "n_in"
+        return lane_id.rsplit("_", 1)[0] in {s.edge for s in self.sections}
+
+
+SCENARIOS = {
+    "merge": Scenario(
+        name="merge",
+        description="4-lane highway, 2 km recorded, with an on-ramp whose 300 m acceleration lane (lane 5) ends: "
+                    "ramp vehicles must merge into lane 4",
+        sections=(Section("upstream", 0.0, 800.0, 4), Section("acceleration", 800.0, 1100.0, 5),
+                  Section("downstream", 1100.0, 2000.0, 4)),
+        ramp=Ramp(joins="acceleration", start=(380.0, -62.0), bend_x=700.0, speed=25.0),
+        demand=((0.0, 300.0, 5600.0, 800.0), (300.0, 600.0, 6200.0, 1000.0)),
+        demand_period=600.0,
+        warmup=120.0,
+    ),
+    "lanedrop": Scenario(
+        name="lanedrop",
+        description="4-lane highway, 2 km recorded, whose right lane (lane 4) ends at 1.4 km; demand near and above "
+                    "the capacity of the 3 remaining lanes builds a queue with stop-and-go waves",
+        sections=(Section("upstream", 0.0, 1400.0, 4), Section("downstream", 1400.0, 2000.0, 3)),
+        ramp=None,
+        demand=((0.0, 300.0, 7800.0, 0.0), (300.0, 600.0, 4800.0, 0.0)),
+        demand_period=600.0,
+        warmup=180.0,
+    ),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}") from None
