@@ -8,7 +8,7 @@ import importlib
 import sys
 
 #: subcommands in the order ``--help`` lists them
-COMMANDS: tuple = ()
+COMMANDS: tuple = ("simulate",)
 
 
 class UserError(Exception):
