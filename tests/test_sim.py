@@ -1,0 +1,328 @@
+"""SUMO highway scenarios written in the NGSIM layout: realism, layout, determinism and the missing-SUMO error.
+
+One short run per scenario is shared by the tests (module-scoped fixtures); the determinism tests add two more.
+Needs the ``sim`` extra (eclipse-sumo).
+"""
+
+import json
+import shutil
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pip_native import cli
+from pip_native.sim import SCENARIOS, SumoNotFoundError, simulate
+from pip_native.sim.ngsim import NGSIM_COLUMNS
+from pip_native.sim.scenarios import FT
+
+MINUTES = 2.5
+SEED = 7
+STEP = 0.1
+
+
+def _read(path):
+    df = pd.read_csv(path, sep=" ", header=None, names=list(NGSIM_COLUMNS), engine="pyarrow")
+    return df
+
+
+class Run:
+    def __init__(self, txt):
+        self.txt = txt
+        self.meta = json.loads((txt.parent / "scenario.json").read_text())
+        self.df = _read(txt)
+        self.scenario = SCENARIOS[self.meta["scenario"]]
+        v = self.df["Vehicle_ID"].to_numpy()
+        self.same = v[1:] == v[:-1]  # consecutive rows of one vehicle
+
+
+@pytest.fixture(scope="module")
+def merge(tmp_path_factory):
+    out = tmp_path_factory.mktemp("merge")
+    return Run(simulate("merge", MINUTES, SEED, out, progress=False))
+
+
+@pytest.fixture(scope="module")
+def lanedrop(tmp_path_factory):
+    """Through the command line, so the CLI is covered end to end."""
+    out = tmp_path_factory.mktemp("lanedrop")
+    rc = cli.main(["simulate", "--scenario", "lanedrop", "--minutes", str(MINUTES), "--seed", str(SEED),
+                   "--out", str(out), "--no-progress"])
+    assert rc == 0
+    return Run(out / f"sumo-lanedrop-seed{SEED}.txt")
+
+
+@pytest.fixture(params=["merge", "lanedrop"])
+def run(request):
+    return request.getfixturevalue(request.param)
+
+
+# ---- layout ------------------------------------------------------------------------------------------------------
+
+def test_ngsim_layout_and_counts(run):
+    lines = run.txt.read_text().splitlines()
+    assert len(lines) == run.meta["rows"] == len(run.df)
+    assert {len(line.split(" ")) for line in lines[:1000]} == {18}
+    df = run.df
+    for c in ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "v_Class", "Lane_ID", "Preceding",
+              "Following"):
+        assert df[c].dtype.kind == "i", c
+    assert df["Vehicle_ID"].nunique() == run.meta["vehicles"]
+    assert df.groupby("Vehicle_ID").size().to_dict() == df.groupby("Vehicle_ID")["Total_Frames"].first().to_dict()
+    assert (df["Global_Time"] == df["Frame_ID"] * 100).all()        # 0.1 s frames, ms
+    assert df["Frame_ID"].min() == 1 and df["Frame_ID"].max() == round(MINUTES * 60 / STEP)
+    assert set(df["v_Class"].unique()) == {2, 3}                     # cars and trucks
+    assert run.meta["cars"] + run.meta["trucks"] == run.meta["vehicles"]
+    assert run.meta["seed"] == SEED and run.meta["minutes"] == MINUTES
+    # every vehicle type keeps its own size
+    sizes = df.groupby("Vehicle_ID")[["v_Length", "v_Width"]].nunique()
+    assert (sizes == 1).all().all()
+    assert df.loc[df["v_Class"] == 3, "v_Length"].min() > df.loc[df["v_Class"] == 2, "v_Length"].max()
+
+
+def test_generated_plain_xml_kept(run):
+    files = {p.name for p in (run.txt.parent / "sumo").iterdir()}
+    name = run.meta["scenario"]
+    assert {f"{name}.nod.xml", f"{name}.edg.xml", f"{name}.con.xml", f"{name}.rou.xml", f"{name}.net.xml",
+            f"{name}.sumocfg"} <= files
+    assert not any(f.endswith(".parquet") for f in files)  # the FCD is temporary unless asked for
+
+
+def test_scenario_json_lane_layout(merge, lanedrop):
+    lanes = merge.meta["road"]["lanes"]
+    assert [lane["lane_id"] for lane in lanes] == [1, 2, 3, 4, 5]
+    assert lanes[4]["kind"] == "acceleration" and all(lane["kind"] == "main" for lane in lanes[:4])
+    assert merge.meta["road"]["length_ft"] >= 1500 / FT
+    w = merge.meta["road"]["lane_width_ft"]
+    assert lanes[2]["local_x_ft"] == pytest.approx([2 * w, 3 * w])
+    drop = lanedrop.meta["road"]["lanes"]
+    assert [lane["lane_id"] for lane in drop] == [1, 2, 3, 4]
+    assert drop[3]["kind"].startswith("main, ends")
+    assert drop[3]["local_y_ft"][1] < lanedrop.meta["road"]["length_ft"]
+
+
+# ---- realism -----------------------------------------------------------------------------------------------------
+
+def test_no_teleports_frames_contiguous(run):
+    assert run.meta["sumo_statistics"]["teleports_total"] == 0
+    assert run.meta["sumo_statistics"]["collisions"] == 0
+    frames = run.df["Frame_ID"].to_numpy()
+    assert (np.diff(frames)[run.same] == 1).all()
+    # a vehicle's Local_Y never decreases (no reversing, no jumps back)
+    assert (np.diff(run.df["Local_Y"].to_numpy())[run.same] >= -1e-3).all()
+
+
+def test_lane_changes_both_directions(run):
+    d = np.diff(run.df["Lane_ID"].to_numpy())[run.same]
+    left, right = int((d < 0).sum()), int((d > 0).sum())
+    assert left > 0 and right > 0
+    assert {"left": left, "right": right} == run.meta["lane_changes"]
+    assert np.abs(d).max() == 1  # one lane at a time
+
+
+def test_lateral_motion_is_smooth(run):
+    """No lateral step between consecutive 0.1 s frames larger than a lane change over
+    --lanechange.duration allows: no jumps across a lane, not even at the junctions where lanes start or end."""
+    w = run.meta["road"]["lane_width_ft"]
+    per_frame = w / (run.scenario.lanechange_duration / STEP)
+    dx = np.abs(np.diff(run.df["Local_X"].to_numpy()))[run.same]
+    assert dx.max() <= 1.05 * per_frame + 1e-3
+    # lateral position stays on the carriageway and agrees with the lane id
+    x, lane = run.df["Local_X"].to_numpy(), run.df["Lane_ID"].to_numpy()
+    assert x.min() >= 0 and x.max() <= len(run.meta["road"]["lanes"]) * w
+    assert ((x >= (lane - 1) * w - 1e-3) & (x <= lane * w + 1e-3)).all()
+
+
+def test_lane_changes_take_seconds(merge):
+    """A lane change's lateral motion lasts about --lanechange.duration (not an instant jump)."""
+    df = merge.df
+    x = df["Local_X"].to_numpy()
+    moving = np.r_[False, (np.abs(np.diff(x)) > 1e-3) & merge.same]
+    # lengths of the runs of consecutive moving frames
+    edges = np.flatnonzero(np.diff(np.r_[0, moving.astype(int), 0]))
+    runs = (edges[1::2] - edges[::2]) * STEP
+    long_runs = runs[runs > 1.0]
+    assert len(long_runs) > 0
+    assert np.median(long_runs) == pytest.approx(merge.scenario.lanechange_duration, abs=0.3)
+
+
+def test_no_overlap_in_a_lane(run):
+    o = run.df.sort_values(["Frame_ID", "Lane_ID", "Local_Y"], kind="stable")
+    f, lane = o["Frame_ID"].to_numpy(), o["Lane_ID"].to_numpy()
+    y, length = o["Local_Y"].to_numpy(), o["v_Length"].to_numpy()
+    pair = (f[1:] == f[:-1]) & (lane[1:] == lane[:-1])
+    # the leader's rear bumper is ahead of the follower's front bumper
+    gap = (y[1:] - length[1:]) - y[:-1]
+    assert pair.sum() > 1000
+    assert gap[pair].min() >= 0
+
+
+def test_neighbour_columns(run):
+    df = run.df
+    key = df.set_index(["Vehicle_ID", "Frame_ID"])
+    has = df[df["Preceding"] > 0].sample(2000, random_state=0)
+    lead = key.loc[list(zip(has["Preceding"], has["Frame_ID"]))]
+    assert (lead["Lane_ID"].to_numpy() == has["Lane_ID"].to_numpy()).all()
+    np.testing.assert_allclose(has["Space_Headway"].to_numpy(),
+                               lead["Local_Y"].to_numpy() - has["Local_Y"].to_numpy(), atol=2e-3)
+    moving = has["v_Vel"] > 0
+    np.testing.assert_allclose(has.loc[moving, "Time_Headway"],
+                               np.minimum(has.loc[moving, "Space_Headway"] / has.loc[moving, "v_Vel"], 9999.99),
+                               rtol=2e-3, atol=2e-3)
+    none = df[df["Preceding"] == 0]
+    assert (none["Space_Headway"] == 0).all()
+    # following is the inverse relation of preceding
+    fol = df[df["Following"] > 0].sample(2000, random_state=1)
+    back = key.loc[list(zip(fol["Following"], fol["Frame_ID"]))]
+    assert (back["Preceding"].to_numpy() == fol["Vehicle_ID"].to_numpy()).all()
+
+
+def test_physical_limits(run):
+    v = run.df["v_Vel"].to_numpy() * FT
+    a = run.df["v_Acc"].to_numpy() * FT
+    assert v.min() >= 0 and v.max() <= 45
+    assert np.abs(a).max() <= 10
+    # speeds agree with the positions (front bumper moves v·dt)
+    dy = np.diff(run.df["Local_Y"].to_numpy())[run.same] * FT
+    vm = 0.5 * (v[1:] + v[:-1])[run.same]
+    assert np.abs(dy - vm * STEP).max() < 0.5
+    y = run.df["Local_Y"].to_numpy()
+    assert y.min() >= 0 and y.max() <= run.meta["road"]["length_ft"] + 1e-3
+
+
+def test_ramp_vehicles_merge_before_the_acceleration_lane_ends(merge):
+    df = merge.df
+    lo_ft, hi_ft = merge.meta["road"]["on_ramp"]["acceleration_lane_local_y_ft"]
+    first = df.groupby("Vehicle_ID").first()
+    last = df.groupby("Vehicle_ID").last()
+    ramp = first.index[first["Lane_ID"] == 5]
+    assert len(ramp) >= 20
+    assert (first.loc[ramp, "Local_Y"] <= lo_ft + 10).all()  # they enter where the ramp joins
+    in_acc = df[df["Lane_ID"] == 5]
+    assert in_acc["Local_Y"].max() <= hi_ft                    # nobody drives past the lane's end
+    gone = last.index[last["Frame_ID"] < df["Frame_ID"].max()]  # vehicles that left the road before the end
+    merged = last.loc[last.index.intersection(gone).intersection(ramp)]
+    assert len(merged) >= 10 and (merged["Lane_ID"] <= 4).all()
+    # main-road vehicles have no business on the acceleration lane
+    assert set(in_acc["Vehicle_ID"]) <= set(ramp)
+
+
+def test_lanedrop_builds_congestion(lanedrop):
+    df = lanedrop.df
+    drop_ft = lanedrop.meta["road"]["lanes"][3]["local_y_ft"][1]
+    assert df.loc[df["Lane_ID"] == 4, "Local_Y"].max() <= drop_ft
+    up = df[df["Local_Y"] < drop_ft]
+    down = df[df["Local_Y"] > drop_ft + 200]
+    assert up["v_Vel"].mean() < 0.8 * down["v_Vel"].mean()
+    assert (df["v_Vel"] * FT).min() < 5.0                # the queue crawls somewhere upstream
+
+
+def test_conversion_of_synthetic_fcd(tmp_path):
+    """The FCD -> NGSIM mapping on a hand-made table: units, frame numbering, lane ids from the lateral position,
+    recorded area, neighbours and the stopped-vehicle headway."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from pip_native.sim.ngsim import fcd_to_ngsim
+
+    sc = SCENARIOS["merge"]
+    w = sc.lane_width
+    rows = [  # time, id, x, y, speed, accel, lane, type
+        (120.0, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
+        (120.0, "b", 90.0, -0.5 * w, 10.0, -1.0, "upstream_3", "semi"),
+        (120.0, "r", 50.0, -30.0, 20.0, 0.0, "ramp_0", "car"),            # on the ramp: not recorded
+        (120.0, "w", -5.0, -1.5 * w, 30.0, 0.0, "run_in_2", "car"),       # run-in: not recorded
+        (120.1, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
+        (120.1, "b", 91.0, -1.01 * w, 10.0, 0.0, "upstream_3", "semi"),   # crossing into lane 2
+        (120.1, "r", 810.0, -4.5 * w, 20.0, 0.0, ":n1_4_0", "car"),       # joined: acceleration lane
+    ]
+    cols = list(zip(*rows))
+    table = pa.table({"timestep_time": cols[0], "vehicle_id": cols[1], "vehicle_x": cols[2], "vehicle_y": cols[3],
+                      "vehicle_speed": pa.array(cols[4], pa.float32()),
+                      "vehicle_acceleration": pa.array(cols[5], pa.float32()), "vehicle_lane": cols[6],
+                      "vehicle_type": cols[7]})
+    pq.write_table(table, tmp_path / "fcd.parquet")
+    conv = fcd_to_ngsim(tmp_path / "fcd.parquet", sc, record_begin=120.0)
+    c = {k: v.tolist() for k, v in conv.columns.items()}
+    assert conv.sumo_ids == ["a", "b", "r"]          # ids by first appearance
+    assert c["Vehicle_ID"] == [1, 1, 2, 2, 3] and c["Frame_ID"] == [1, 2, 1, 2, 2]
+    assert c["Total_Frames"] == [2, 2, 2, 2, 1]
+    assert c["Lane_ID"] == [1, 1, 1, 2, 5]
+    assert c["Local_Y"] == pytest.approx([100 / FT, 100 / FT, 90 / FT, 91 / FT, 810 / FT])
+    assert c["Local_X"] == pytest.approx([0.5 * w / FT, 0.5 * w / FT, 0.5 * w / FT, 1.01 * w / FT, 4.5 * w / FT])
+    assert c["v_Length"][2] == pytest.approx(16.5 / FT) and c["v_Class"] == [2, 2, 3, 3, 2]
+    assert c["v_Vel"][2] == pytest.approx(10 / FT) and c["v_Acc"][2] == pytest.approx(-1 / FT)
+    # frame 1: b follows a in lane 1, 10 m behind; a is stopped
+    assert c["Preceding"] == [0, 0, 1, 0, 0] and c["Following"] == [2, 0, 0, 0, 0]
+    assert c["Space_Headway"][2] == pytest.approx(10 / FT) and c["Time_Headway"][2] == pytest.approx(1.0)
+    assert c["Time_Headway"][0] == 0.0                # no preceding vehicle
+    # a stopped vehicle with a leader: NGSIM's 9999.99
+    rows2 = [(120.0, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
+             (120.0, "b", 90.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car")]
+    cols = list(zip(*rows2))
+    pq.write_table(pa.table({"timestep_time": cols[0], "vehicle_id": cols[1], "vehicle_x": cols[2],
+                             "vehicle_y": cols[3], "vehicle_speed": cols[4], "vehicle_acceleration": cols[5],
+                             "vehicle_lane": cols[6], "vehicle_type": cols[7]}), tmp_path / "stopped.parquet")
+    c = fcd_to_ngsim(tmp_path / "stopped.parquet", sc, record_begin=120.0).columns
+    assert c["Time_Headway"].tolist() == [0.0, 9999.99]
+
+
+def test_conversion_rejects_gaps(tmp_path):
+    """A vehicle that vanishes and reappears (a teleport) is an error, not a silently broken track."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from pip_native.sim.ngsim import fcd_to_ngsim
+
+    pq.write_table(pa.table({"timestep_time": [120.0, 120.5], "vehicle_id": ["a", "a"],
+                             "vehicle_x": [10.0, 300.0], "vehicle_y": [-1.8, -1.8], "vehicle_speed": [30.0, 30.0],
+                             "vehicle_acceleration": [0.0, 0.0], "vehicle_lane": ["upstream_3", "upstream_3"],
+                             "vehicle_type": ["car", "car"]}), tmp_path / "fcd.parquet")
+    with pytest.raises(RuntimeError, match="vehicle a has a gap in its frames"):
+        fcd_to_ngsim(tmp_path / "fcd.parquet", SCENARIOS["merge"], record_begin=120.0)
+
+
+# ---- determinism -------------------------------------------------------------------------------------------------
+
+def test_same_seed_same_bytes_other_seed_differs(merge, tmp_path):
+    again = simulate("merge", MINUTES, SEED, tmp_path / "again", progress=False)
+    assert again.read_bytes() == merge.txt.read_bytes()
+    assert (again.parent / "scenario.json").read_bytes() == (merge.txt.parent / "scenario.json").read_bytes()
+    other = simulate("merge", MINUTES, SEED + 1, tmp_path / "other", progress=False)
+    assert other.read_bytes() != merge.txt.read_bytes()
+
+
+# ---- errors ------------------------------------------------------------------------------------------------------
+
+@pytest.fixture
+def no_sumo(monkeypatch):
+    """No eclipse-sumo module, no SUMO_HOME, nothing on PATH."""
+    monkeypatch.setitem(sys.modules, "sumo", None)
+    monkeypatch.delenv("SUMO_HOME", raising=False)
+    monkeypatch.setattr(shutil, "which", lambda *a, **k: None)
+
+
+def test_missing_sumo_is_a_user_error(no_sumo, tmp_path, capsys):
+    with pytest.raises(SumoNotFoundError, match=r"pip install 'pip_native\[sim\]'"):
+        simulate("merge", 1, 1, tmp_path, progress=False)
+    assert issubclass(SumoNotFoundError, cli.UserError)
+    rc = cli.main(["simulate", "--minutes", "1", "--out", str(tmp_path / "cli"), "--no-progress"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "pip-native simulate: error:" in err and "pip install 'pip_native[sim]'" in err
+    assert "Traceback" not in err
+
+
+def test_bad_arguments(tmp_path, capsys):
+    with pytest.raises(ValueError, match="unknown scenario 'ramp'"):
+        simulate("ramp", 1, 1, tmp_path)
+    with pytest.raises(ValueError, match="minutes must be positive"):
+        simulate("merge", 0, 1, tmp_path)
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        simulate("merge", 1, 1.5, tmp_path)
+    assert cli.main(["simulate", "--minutes", "-1", "--out", str(tmp_path)]) == 2
+    assert "--minutes must be positive" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")
+    assert cli.main(["simulate", "--out", str(tmp_path / "file")]) == 2
+    assert "is not a directory" in capsys.readouterr().err
