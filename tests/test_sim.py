@@ -326,3 +326,14 @@ def test_bad_arguments(tmp_path, capsys):
     (tmp_path / "file").write_text("")
     assert cli.main(["simulate", "--out", str(tmp_path / "file")]) == 2
     assert "is not a directory" in capsys.readouterr().err
+
+
+def test_one_simulation_per_directory(merge, capsys):
+    """Another scenario or seed into a directory that holds a simulation is refused before SUMO runs."""
+    out = merge.txt.parent
+    before = merge.txt.read_bytes()
+    with pytest.raises(FileExistsError, match="already holds another simulation"):
+        simulate("lanedrop", 1, SEED, out, progress=False)
+    assert cli.main(["simulate", "--seed", str(SEED + 1), "--minutes", "1", "--out", str(out)]) == 2
+    assert "already holds another simulation" in capsys.readouterr().err
+    assert merge.txt.read_bytes() == before and json.loads((out / "scenario.json").read_text()) == merge.meta

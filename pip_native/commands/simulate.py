@@ -40,8 +40,11 @@ def run(args) -> int:
         raise UserError(f"--seed must be in [0, 2**31); got {args.seed}")
     if args.out.exists() and not args.out.is_dir():
         raise UserError(f"--out {args.out} exists and is not a directory")
-    txt = simulate(args.scenario, args.minutes, args.seed, args.out, progress=not args.no_progress,
-                   fmt=args.format, keep_fcd=args.keep_fcd)
+    try:
+        txt = simulate(args.scenario, args.minutes, args.seed, args.out, progress=not args.no_progress,
+                       fmt=args.format, keep_fcd=args.keep_fcd)
+    except (FileExistsError, PermissionError) as exc:
+        raise UserError(str(exc)) from None
     meta = json.loads((txt.parent / "scenario.json").read_text())
     print(f"{txt}: {meta['vehicles']} vehicles ({meta['cars']} cars, {meta['trucks']} trucks), {meta['rows']} rows, "
           f"{meta['lane_changes']['left'] + meta['lane_changes']['right']} lane changes, "

@@ -67,7 +67,9 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
     """Simulate ``minutes`` of recorded traffic (after the scenario's warm-up) on ``scenario`` ("merge",
     "lanedrop") with SUMO's random seed ``seed`` and write ``out_dir/sumo-<scenario>-seed<seed>.txt`` (NGSIM
     layout) with ``out_dir/scenario.json``; returns the path of the ``.txt``. The same arguments give a
-    byte-identical file. The SUMO inputs (plain XML, network, configuration, log) are kept in ``out_dir/sumo/``."""
+    byte-identical file. The SUMO inputs (plain XML, network, configuration, log) are kept in ``out_dir/sumo/``.
+    A directory holds one simulation: rerunning the same scenario and seed overwrites it, another raises
+    FileExistsError."""
     sc = get_scenario(scenario)
     if fmt not in FORMATS:
         raise ValueError(f"unknown output format {fmt!r}; choose one of {', '.join(FORMATS)}")
@@ -81,6 +83,15 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    meta_path = out_dir / "scenario.json"
+    if meta_path.exists():
+        try:
+            previous = json.loads(meta_path.read_text()).get("file")
+        except (ValueError, AttributeError):
+            previous = None
+        if previous != output_name(sc.name, seed):
+            raise FileExistsError(f"{out_dir} already holds another simulation ({previous or 'unreadable'} "
+                                  f"in {meta_path}); choose another output directory")
     sumo_dir = out_dir / "sumo"
     sumo_dir.mkdir(exist_ok=True)
     timings = {}
@@ -183,7 +194,7 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
         "demand_period_s": sc.demand_period,
         "sumo_statistics": sumo_stats,
     }
-    (out_dir / "scenario.json").write_text(json.dumps(meta, indent=2) + "\n")
+    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
     # wall times (for profiling) beside the SUMO inputs, so that the .txt and scenario.json stay deterministic
     (sumo_dir / "timings.json").write_text(json.dumps({k: round(v, 3) for k, v in timings.items()}) + "\n")
     return txt
