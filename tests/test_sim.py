@@ -293,6 +293,18 @@ def test_same_seed_same_bytes_other_seed_differs(merge, tmp_path):
     assert other.read_bytes() != merge.txt.read_bytes()
 
 
+def test_progress_follows_simulated_time(merge, tmp_path):
+    """sumo's step log drives the progress bar: reports in order, up to the end (live where stdbuf exists)."""
+    from pip_native.sim.sumo_tools import find_binary, run_sumo
+
+    sumo_dir = merge.txt.parent / "sumo"
+    seen = []
+    run_sumo(find_binary("sumo"), ["-c", "merge.sumocfg", "--end", "40", "--fcd-output", tmp_path / "fcd.parquet",
+                                   "--statistic-output", tmp_path / "stats.xml"],
+             tmp_path / "sumo.log", cwd=sumo_dir, on_time=seen.append)
+    assert len(seen) >= 3 and seen == sorted(seen) and seen[-1] == pytest.approx(40.0)
+
+
 # ---- errors ------------------------------------------------------------------------------------------------------
 
 @pytest.fixture

@@ -62,6 +62,59 @@ def _sumo_statistics(path: Path) -> dict:
     return out
 
 
+def _metadata(sc, cols: dict, n_vehicles: int, name: str, size: int, seed: int, minutes: float, version: str,
+              sumo_stats: dict) -> dict:
+    """The contents of scenario.json (deterministic: no wall times, no paths)."""
+    if len(cols["Vehicle_ID"]):
+        starts = np.r_[True, cols["Vehicle_ID"][1:] != cols["Vehicle_ID"][:-1]]
+        classes = cols["v_Class"][starts]
+        cars, trucks = int((classes == 2).sum()), int((classes == 3).sum())
+        frames = int(cols["Frame_ID"].max() - cols["Frame_ID"].min() + 1)
+    else:
+        cars = trucks = frames = 0
+    left, right = lane_changes(cols)
+    origin = sc.sections[0].x0
+    on_ramp = None
+    if sc.ramp is not None:
+        acc = next(s for s in sc.sections if s.edge == sc.ramp.joins)
+        on_ramp = {"lane_id": acc.lanes,
+                   "acceleration_lane_local_y_ft": [round((acc.x0 - origin) / FT, 3),
+                                                    round((acc.x1 - origin) / FT, 3)]}
+    return {
+        "file": name,
+        "format": "ngsim",
+        "units": "ft, ft/s, ft/s^2; Frame_ID every 0.1 s from the start of recording; Local_Y = front bumper; "
+                 "Local_X = lateral distance of the front centre from the carriageway's left edge",
+        "scenario": sc.name,
+        "description": sc.description,
+        "seed": seed,
+        "minutes": float(minutes),
+        "warmup_s": sc.warmup,
+        "step_s": STEP,
+        "sumo_version": version,
+        "sumo_options": {"lanechange.duration": sc.lanechange_duration, "time-to-teleport": -1},
+        "vehicles": n_vehicles,
+        "cars": cars,
+        "trucks": trucks,
+        "rows": int(len(cols["Vehicle_ID"])),
+        "bytes": size,
+        "frames": frames,
+        "lane_changes": {"left": left, "right": right},
+        "road": {
+            "length_ft": round(sc.length / FT, 3),
+            "lane_width_ft": round(sc.lane_width / FT, 3),
+            "speed_limit_ft_s": round(sc.speed_limit / FT, 3),
+            "lanes": sc.lane_layout(),
+            "on_ramp": on_ramp,
+        },
+        "fleet": [{"type": vt.id, "v_Class": vt.ngsim_class, "share": vt.probability,
+                   "length_ft": round(vt.length / FT, 3), "width_ft": round(vt.width / FT, 3)} for vt in FLEET],
+        "demand_veh_per_h": [{"from_s": b, "to_s": e, "main": m, "ramp": r} for b, e, m, r in sc.demand],
+        "demand_period_s": sc.demand_period,
+        "sumo_statistics": sumo_stats,
+    }
+
+
 def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool = True, fmt: str = "ngsim",
              keep_fcd: bool = False) -> Path:
     """Simulate ``minutes`` of recorded traffic (after the scenario's warm-up) on ``scenario`` ("merge",
@@ -145,56 +198,15 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
         txt = out_dir / output_name(sc.name, seed)
         part = tmp / txt.name
         size = write_ngsim(conv.columns, part)
-        os.replace(part, txt)
         timings["write_s"] = time.perf_counter() - t0
 
-    cols = conv.columns
-    n_veh = len(conv.sumo_ids)
-    if len(cols["Vehicle_ID"]):
-        starts = np.r_[True, cols["Vehicle_ID"][1:] != cols["Vehicle_ID"][:-1]]
-        classes = cols["v_Class"][starts]
-        cars, trucks = int((classes == 2).sum()), int((classes == 3).sum())
-        frames = int(cols["Frame_ID"].max() - cols["Frame_ID"].min() + 1)
-    else:
-        cars = trucks = frames = 0
-    left, right = lane_changes(cols)
-    meta = {
-        "file": txt.name,
-        "format": "ngsim",
-        "units": "ft, ft/s, ft/s^2; Frame_ID every 0.1 s from the start of recording; Local_Y = front bumper; "
-                 "Local_X = lateral distance of the front centre from the carriageway's left edge",
-        "scenario": sc.name,
-        "description": sc.description,
-        "seed": seed,
-        "minutes": minutes,
-        "warmup_s": sc.warmup,
-        "step_s": STEP,
-        "sumo_version": version,
-        "sumo_options": {"lanechange.duration": sc.lanechange_duration, "time-to-teleport": -1},
-        "vehicles": n_veh,
-        "cars": cars,
-        "trucks": trucks,
-        "rows": int(len(cols["Vehicle_ID"])),
-        "frames": frames,
-        "lane_changes": {"left": left, "right": right},
-        "road": {
-            "length_ft": round(sc.length / FT, 3),
-            "lane_width_ft": round(sc.lane_width / FT, 3),
-            "speed_limit_ft_s": round(sc.speed_limit / FT, 3),
-            "lanes": sc.lane_layout(),
-            "on_ramp": None if sc.ramp is None else {
-                "lane_id": sc.max_lane_id,
-                "acceleration_lane_local_y_ft": [
-                    round(s.x0 / FT, 3) for s in sc.sections if s.edge == sc.ramp.joins] + [
-                    round(s.x1 / FT, 3) for s in sc.sections if s.edge == sc.ramp.joins]},
-        },
-        "fleet": [{"type": vt.id, "v_Class": vt.ngsim_class, "share": vt.probability,
-                   "length_ft": round(vt.length / FT, 3), "width_ft": round(vt.width / FT, 3)} for vt in FLEET],
-        "demand_veh_per_h": [{"from_s": b, "to_s": e, "main": m, "ramp": r} for b, e, m, r in sc.demand],
-        "demand_period_s": sc.demand_period,
-        "sumo_statistics": sumo_stats,
-    }
-    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+        meta = _metadata(sc, conv.columns, len(conv.sumo_ids), txt.name, size, seed, minutes, version,
+                         sumo_stats)
+        meta_part = tmp / meta_path.name
+        meta_part.write_text(json.dumps(meta, indent=2) + "\n")
+        # the trajectories, then their description, each replaced whole (never half-written)
+        os.replace(part, txt)
+        os.replace(meta_part, meta_path)
     # wall times (for profiling) beside the SUMO inputs, so that the .txt and scenario.json stay deterministic
     (sumo_dir / "timings.json").write_text(json.dumps({k: round(v, 3) for k, v in timings.items()}) + "\n")
     return txt

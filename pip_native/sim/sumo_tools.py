@@ -97,7 +97,7 @@ def sumo_version(binary: "Path | None" = None) -> str:
 
 
 def run_tool(binary: Path, args: list, log: Path, cwd: Path) -> None:
-    """Run a SUMO tool to completion, its console output in ``log``; a failure raises RuntimeError with the log's end."""
+    """Run a SUMO tool to completion, its console output in ``log``; failure raises RuntimeError with the log's end."""
     with open(log, "wb") as fh:
         rc = subprocess.call([str(binary), *map(str, args)], stdout=fh, stderr=subprocess.STDOUT, cwd=cwd,
                              env=sumo_env(binary))
@@ -125,12 +125,12 @@ def run_sumo(binary: Path, args: list, log: Path, cwd: Path, on_time=None) -> No
                 if not chunk:
                     break
                 tail = tail[-64:] + chunk
-                steps = _STEP.findall(tail)
-                if steps and on_time is not None:
-                    t = max(float(s) for s in steps)
-                    if t > last:
-                        last = t
-                        on_time(t)
+                if on_time is not None:
+                    for step in _STEP.findall(tail):
+                        t = float(step)
+                        if t > last:
+                            last = t
+                            on_time(t)
             rc = proc.wait()
         except BaseException:
             proc.kill()
