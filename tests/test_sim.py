@@ -236,7 +236,7 @@ def test_conversion_of_synthetic_fcd(tmp_path):
         (120.1, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
         (120.1, "b", 91.0, -1.01 * w, 10.0, 0.0, "upstream_3", "semi"),   # crossing into lane 2
         (120.1, "r", 810.0, -4.5 * w, 20.0, 0.0, ":n1_4_0", "car"),       # joined: acceleration lane
-    ]
+    ][::-1]  # in no particular order
     cols = list(zip(*rows))
     table = pa.table({"timestep_time": cols[0], "vehicle_id": cols[1], "vehicle_x": cols[2], "vehicle_y": cols[3],
                       "vehicle_speed": pa.array(cols[4], pa.float32()),
@@ -245,18 +245,19 @@ def test_conversion_of_synthetic_fcd(tmp_path):
     pq.write_table(table, tmp_path / "fcd.parquet")
     conv = fcd_to_ngsim(tmp_path / "fcd.parquet", sc, record_begin=120.0)
     c = {k: v.tolist() for k, v in conv.columns.items()}
-    assert conv.sumo_ids == ["a", "b", "r"]          # ids by first appearance
+    assert conv.sumo_ids == ["b", "a", "r"]          # ids by first appearance (ties: order in the file)
+    # rows by (Vehicle_ID, Frame_ID): b (id 1), a (id 2), r (id 3)
     assert c["Vehicle_ID"] == [1, 1, 2, 2, 3] and c["Frame_ID"] == [1, 2, 1, 2, 2]
     assert c["Total_Frames"] == [2, 2, 2, 2, 1]
-    assert c["Lane_ID"] == [1, 1, 1, 2, 5]
-    assert c["Local_Y"] == pytest.approx([100 / FT, 100 / FT, 90 / FT, 91 / FT, 810 / FT])
-    assert c["Local_X"] == pytest.approx([0.5 * w / FT, 0.5 * w / FT, 0.5 * w / FT, 1.01 * w / FT, 4.5 * w / FT])
-    assert c["v_Length"][2] == pytest.approx(16.5 / FT) and c["v_Class"] == [2, 2, 3, 3, 2]
-    assert c["v_Vel"][2] == pytest.approx(10 / FT) and c["v_Acc"][2] == pytest.approx(-1 / FT)
+    assert c["Lane_ID"] == [1, 2, 1, 1, 5]
+    assert c["Local_Y"] == pytest.approx([90 / FT, 91 / FT, 100 / FT, 100 / FT, 810 / FT])
+    assert c["Local_X"] == pytest.approx([0.5 * w / FT, 1.01 * w / FT, 0.5 * w / FT, 0.5 * w / FT, 4.5 * w / FT])
+    assert c["v_Length"][0] == pytest.approx(16.5 / FT) and c["v_Class"] == [3, 3, 2, 2, 2]
+    assert c["v_Vel"][0] == pytest.approx(10 / FT) and c["v_Acc"][0] == pytest.approx(-1 / FT)
     # frame 1: b follows a in lane 1, 10 m behind; a is stopped
-    assert c["Preceding"] == [0, 0, 1, 0, 0] and c["Following"] == [2, 0, 0, 0, 0]
-    assert c["Space_Headway"][2] == pytest.approx(10 / FT) and c["Time_Headway"][2] == pytest.approx(1.0)
-    assert c["Time_Headway"][0] == 0.0                # no preceding vehicle
+    assert c["Preceding"] == [2, 0, 0, 0, 0] and c["Following"] == [0, 0, 1, 0, 0]
+    assert c["Space_Headway"][0] == pytest.approx(10 / FT) and c["Time_Headway"][0] == pytest.approx(1.0)
+    assert c["Time_Headway"][2] == 0.0                # no preceding vehicle
     # a stopped vehicle with a leader: NGSIM's 9999.99
     rows2 = [(120.0, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
              (120.0, "b", 90.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car")]

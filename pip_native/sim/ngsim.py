@@ -86,8 +86,12 @@ def fcd_to_ngsim(fcd: Path, scenario: Scenario, record_begin: float, step: float
     new_id[order] = np.arange(1, len(order) + 1)
     vid = new_id[veh]
 
-    # FCD rows come in time order, so a stable sort by vehicle leaves each vehicle's rows in frame order
-    rows = np.argsort(vid, kind="stable")
+    # rows by (vehicle, frame), through one integer key
+    if len(frame):
+        f0 = frame.min()
+        rows = np.argsort(vid * (frame.max() - f0 + 1) + (frame - f0), kind="stable")
+    else:
+        rows = np.zeros(0, np.int64)
     vid, frame, x, y, speed, accel, vtype = (a[rows] for a in (vid, frame, x, y, speed, accel, vtype))
     n = len(vid)
     if n:
