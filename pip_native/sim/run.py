@@ -76,7 +76,7 @@ def _metadata(sc, cols: dict, n_vehicles: int, name: str, size: int, seed: int, 
     origin = sc.sections[0].x0
     on_ramp = None
     if sc.ramp is not None:
-        acc = next(s for s in sc.sections if s.edge == sc.ramp.joins)
+        acc = sc.sections[sc.ramp_join]
         on_ramp = {"lane_id": acc.lanes,
                    "acceleration_lane_local_y_ft": [round((acc.x0 - origin) / FT, 3),
                                                     round((acc.x1 - origin) / FT, 3)]}

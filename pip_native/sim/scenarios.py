@@ -109,6 +109,11 @@ class Scenario:
         return self.sections[-1].x1 - self.sections[0].x0
 
     @property
+    def ramp_join(self) -> int:
+        """Index in ``sections`` of the section whose acceleration lane the ramp feeds."""
+        return next(i for i, s in enumerate(self.sections) if s.edge == self.ramp.joins)
+
+    @property
     def max_lane_id(self) -> int:
         return max(s.lanes for s in self.sections)
 
@@ -171,7 +176,7 @@ class Scenario:
                                                    "toLane": str(b.lanes - lane)})
         if self.ramp is not None:
             r = self.ramp
-            i = next(i for i, s in enumerate(self.sections) if s.edge == r.joins)
+            i = self.ramp_join
             join = self.sections[i]
             lane_y = -(join.lanes - 1) * w  # the ramp's left edge meets the acceleration lane's left edge
             ET.SubElement(nodes, "node", {"id": "n_ramp", "x": f"{r.start[0]:g}", "y": f"{r.start[1]:g}",
@@ -189,9 +194,8 @@ class Scenario:
         main_edges = " ".join(["run_in"] + [s.edge for s in self.sections])
         ET.SubElement(routes, "route", {"id": "main", "edges": main_edges})
         if self.ramp is not None:
-            i = next(i for i, s in enumerate(self.sections) if s.edge == self.ramp.joins)
-            ET.SubElement(routes, "route", {"id": "ramp",
-                                            "edges": " ".join([self.ramp.edge] + [s.edge for s in self.sections[i:]])})
+            downstream = [s.edge for s in self.sections[self.ramp_join:]]
+            ET.SubElement(routes, "route", {"id": "ramp", "edges": " ".join([self.ramp.edge] + downstream)})
         for fid, route, begin, end, rate in self.flows(minutes):
             # Poisson arrivals at the given rate; lane and speed at insertion chosen by SUMO
             ET.SubElement(routes, "flow", {"id": fid, "type": "fleet", "route": route, "begin": f"{begin:g}",
