@@ -350,3 +350,23 @@ def test_one_simulation_per_directory(merge, capsys):
     assert cli.main(["simulate", "--seed", str(SEED + 1), "--minutes", "1", "--out", str(out)]) == 2
     assert "already holds another simulation" in capsys.readouterr().err
     assert merge.txt.read_bytes() == before and json.loads((out / "scenario.json").read_text()) == merge.meta
+
+
+# ---- the same reader as real data -----------------------------------------------------------------------------------
+
+def test_output_parses_back_through_the_ngsim_reader(run):
+    from pip_native.io import read_ngsim
+
+    tracks = read_ngsim(run.txt)
+    assert len(tracks) == run.meta["rows"]
+    assert len(np.unique(tracks.vehicle)) == run.meta["vehicles"]
+    assert len(tracks.road_names) == 1
+    # metres, vehicle centres, traffic toward +lon
+    df = run.df
+    first = df[df["Vehicle_ID"] == df["Vehicle_ID"].iloc[0]]
+    sel = tracks.vehicle == first["Vehicle_ID"].iloc[0]
+    np.testing.assert_allclose(tracks.lon[sel], (first["Local_Y"] - first["v_Length"] / 2).to_numpy() * FT,
+                               atol=1e-6)
+    np.testing.assert_allclose(tracks.lat[sel], first["Local_X"].to_numpy() * FT, atol=1e-6)
+    assert np.all(np.diff(tracks.lon[sel]) >= -1e-6)
+    assert set(np.unique(tracks.lane).tolist()) <= set(range(1, run.scenario.max_lane_id + 1))
