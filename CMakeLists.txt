@@ -21,6 +21,7 @@ python_add_library(_core MODULE WITH_SOABI
   cpp/bindings/resample.cpp
   cpp/bindings/samples.cpp
   cpp/bindings/polynomial.cpp
+  cpp/bindings/grid.cpp
 )
 target_link_libraries(_core PRIVATE pip_core pybind11::headers)
 target_compile_definitions(_core PRIVATE PIP_NATIVE_VERSION="${PROJECT_VERSION}")

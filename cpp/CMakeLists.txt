@@ -2,6 +2,7 @@ add_library(pip_core STATIC
   src/resample.cpp
   src/samples.cpp
   src/polynomial.cpp
+  src/grid.cpp
 )
 set_target_properties(pip_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_include_directories(pip_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

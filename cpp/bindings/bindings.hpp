@@ -12,5 +12,6 @@ namespace py = pybind11;
 void bind_resample(py::module_& m);
 void bind_samples(py::module_& m);
 void bind_polynomial(py::module_& m);
+void bind_grid(py::module_& m);
 
 }  // namespace pip::bindings

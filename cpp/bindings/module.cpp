@@ -10,4 +10,5 @@ PYBIND11_MODULE(_core, m) {
   pip::bindings::bind_resample(m);
   pip::bindings::bind_samples(m);
   pip::bindings::bind_polynomial(m);
+  pip::bindings::bind_grid(m);
 }

@@ -1,6 +1,7 @@
 // Grid placement: for many centre rows, every other vehicle at the same frame inside the centre's grid, with its
-// cell. O(N log N) over a road: rows are bucketed by frame and sorted by longitudinal position once, then each
-// query binary-searches its longitudinal window.
+// cell. O(N log N) over a road: rows are bucketed by frame and sorted by longitudinal position once (a counting
+// sort by frame, then a bucket + insertion sort of each frame's run, std::sort past a budget), then each query
+// walks outwards from its centre's own slot over only the rows of its longitudinal window.
 #pragma once
 
 #include "pip/types.hpp"
@@ -13,8 +14,8 @@ enum class GridMode {
 };
 
 struct GridSpec {
-  Index n_lon = 25;           //!< cells along the road (rows)
-  Index n_lat = 5;            //!< cells across the road (columns)
+  Index n_lon = 25;           //!< cells along the road (rows); odd
+  Index n_lat = 5;            //!< cells across the road (columns); odd
   double cell_lon = 2.4384;   //!< cell length along the road in [m] (8 ft)
   double cell_lat = 2.1336;   //!< cell width across the road in [m] (7 ft); unused in Lane mode
   GridMode mode = GridMode::Position;
@@ -23,8 +24,13 @@ struct GridSpec {
 };
 
 //! Flat placement: entry k says row other[k] lies in cell[k] of the grid of centres[query[k]].
+//! With dy = y[other] - y[centre] and half_lon = 0.5 * n_lon * cell_lon, row = floor((dy + half_lon) / cell_lon);
+//! column = floor((dx + half_lat) / cell_lat) (Position mode, dx = x[other] - x[centre]) or
+//! lane[other] - lane[centre] + n_lat / 2 (Lane mode); inside when 0 <= row < n_lon and 0 <= column < n_lat.
 //! cell = column * n_lon + row; row 0 is the rearmost (most negative longitudinal offset), column 0 the leftmost
-//! (most negative lateral offset, or lowest lane id). Ordered by query, then cell, then distance, then row.
+//! (most negative lateral offset, or lowest lane id). The centre row itself is never placed. With unique, each
+//! cell keeps the row with the least dx^2 + dy^2, then the lower row index. Ordered by query, then cell, then
+//! distance, then row.
 struct GridPlacement {
   VecI query;
   VecI other;
@@ -32,8 +38,15 @@ struct GridPlacement {
 };
 
 //! frame, x (lateral, [m]), y (longitudinal, [m]), lane: one entry per row of a road's resampled table (any
-//! order; lane may be empty in Position mode). centres: row indices of the grid centres.
+//! order; lane may be empty in Position mode). centres: row indices of the grid centres. Single-threaded.
+//! Throws std::invalid_argument on mismatched sizes, non-finite positions, centres outside [0, N), a missing
+//! lane in Lane mode, even or non-positive grid sizes (or more than 2^31 - 1 cells), non-positive cell sizes,
+//! or more than 2^31 - 1 rows.
 GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
                             const RefVecI& centres, const GridSpec& spec);
+
+//! Allows (default) or forbids the AVX-512 evaluation of place_on_grid; returns whether it is now in use (it
+//! needs an x86-64 CPU that has it). Both paths give identical results; this exists so tests can check that.
+bool set_grid_simd(bool enabled);
 
 }  // namespace pip
