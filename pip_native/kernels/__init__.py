@@ -1,5 +1,6 @@
 """C++-backed kernels of pip_native. Each has a NumPy twin of the same name in :mod:`pip_native.reference`."""
 
+from .grid import GRID_KINDS, GridPlacement, place_on_grid
 from .polynomial import poly_eval, quartic_bvp, quintic_bvp, quintic_fit, quintic_fit_matrix
 from .resample import Resampled, resample_tracks
 from .samples import LATERAL, LONGITUDINAL, Labels, TrackExtent, maneuver_labels, sample_index, track_extent
@@ -8,4 +9,5 @@ __all__ = [
     "Resampled", "resample_tracks",
     "TrackExtent", "Labels", "LATERAL", "LONGITUDINAL", "track_extent", "sample_index", "maneuver_labels",
     "quintic_fit_matrix", "quintic_fit", "quintic_bvp", "quartic_bvp", "poly_eval",
+    "GRID_KINDS", "GridPlacement", "place_on_grid",
 ]
