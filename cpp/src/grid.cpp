@@ -31,7 +31,8 @@ using Row = std::uint32_t;  // rows and slots inside the index (N < 2^31 is chec
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr double kMax = std::numeric_limits<double>::max();
-constexpr Index kBlock = 8;        // slots evaluated at a time, and sentinels on either side of a frame's run
+constexpr Index kBlock = 8;        // slots evaluated at a time
+constexpr Index kPad = 2 * kBlock;  // sentinels on either side of a frame's run
 constexpr Index kMaskCells = 256;  // grids up to this many cells take the bit-set path for unique placement
 
 void check_spec(const GridSpec& s) {
@@ -90,51 +91,103 @@ class Buffer {
 };
 
 // Rows of a road grouped by frame, each frame sorted by y, stored contiguously (structure of arrays). Every
-// frame's run has kBlock sentinel slots on either side (y = -inf before, +inf after), and pos[row] is the slot of
+// frame's run has kPad sentinel slots on either side (y = -inf before, +inf after), and pos[row] is the slot of
 // each row: a query starts at its centre's own slot and evaluates whole blocks of kBlock slots outwards until
 // the longitudinal window is covered; the sentinels fall outside every grid, so blocks need no bounds.
 struct RoadIndex {
+  const double *x_rows = nullptr, *y_rows = nullptr;  // the caller's positions, by row
   Buffer<double> y, x;
   Buffer<Index> lane;  // Lane mode only
   Buffer<Row> row;     // slot -> row
   Buffer<Row> pos;     // row -> slot
 };
 
-// Fills a frame's run [a, b) of slots from its rows (order[a..b), any order), sorted by y, and records each row's
-// slot. The rows are distributed into buckets over the road's y range, gathered into records (cache-friendly in
-// table order: the next frame's rows are mostly the next rows of the same tracks), and finished by insertion
-// sort, which is linear when the buckets did their job; past a budget of moves std::sort takes over, which
-// bounds the worst case (clustered positions) at O(n log n).
-class RunFiller {
- public:
-  RunFiller(const RefVecD& x, const RefVecD& y, const RefVecI& lane, bool lane_mode, double y_lo, double y_hi)
-      : x_(x), y_(y), lane_(lane), lane_mode_(lane_mode), lo_(y_lo), span_(y_hi - y_lo) {}
+// One pass over the rows: the frame and y ranges, and whether every position is finite (exponent bits not all
+// ones; branch-free, the precise message comes from require_finite afterwards).
+struct RowScan {
+  Index frame_lo = 0, frame_hi = 0;
+  double y_lo = 0.0, y_hi = 0.0;
+  bool finite = true;
+};
 
-  void fill(RoadIndex& ix, const Row* order, Index a, Index b) {
+RowScan scan_rows(const RefVecI& frame, const RefVecD& x, const RefVecD& y) {
+  RowScan r;
+  const Index N = frame.size();
+  if (N == 0) return r;
+  constexpr std::uint64_t exponent = 0x7FF0000000000000ull;
+  constexpr int kLanes = 4;  // independent accumulators: no loop-carried latency chain
+  std::uint64_t bad[kLanes] = {};
+  Index lo[kLanes], hi[kLanes];
+  double ylo[kLanes], yhi[kLanes];
+  for (int k = 0; k < kLanes; ++k) {
+    lo[k] = hi[k] = frame[0];
+    ylo[k] = yhi[k] = y[0];
+  }
+  const auto step = [&](int k, Index i) {
+    const Index f = frame[i];
+    lo[k] = f < lo[k] ? f : lo[k];
+    hi[k] = f > hi[k] ? f : hi[k];
+    const double u = x[i], v = y[i];
+    ylo[k] = v < ylo[k] ? v : ylo[k];
+    yhi[k] = v > yhi[k] ? v : yhi[k];
+    std::uint64_t bx, by;
+    std::memcpy(&bx, &u, sizeof bx);
+    std::memcpy(&by, &v, sizeof by);
+    bad[k] |= static_cast<std::uint64_t>((bx & exponent) == exponent) | ((by & exponent) == exponent);
+  };
+  Index i = 0;
+  for (; i + kLanes <= N; i += kLanes)
+    for (int k = 0; k < kLanes; ++k) step(k, i + k);
+  for (; i < N; ++i) step(0, i);
+  r.frame_lo = lo[0];
+  r.frame_hi = hi[0];
+  r.y_lo = ylo[0];
+  r.y_hi = yhi[0];
+  std::uint64_t any_bad = bad[0];
+  for (int k = 1; k < kLanes; ++k) {
+    r.frame_lo = std::min(r.frame_lo, lo[k]);
+    r.frame_hi = std::max(r.frame_hi, hi[k]);
+    r.y_lo = std::min(r.y_lo, ylo[k]);
+    r.y_hi = std::max(r.y_hi, yhi[k]);
+    any_bad |= bad[k];
+  }
+  r.finite = any_bad == 0;
+  return r;
+}
+
+// Sorts a frame's run [a, b) of slots by y in place, carrying x, row and lane, and records each row's slot. The
+// run (L1-sized) is distributed into buckets over the road's y range, then finished by insertion sort, which is
+// linear when the buckets did their job; past a budget of moves std::sort takes over, which bounds the worst
+// case (clustered positions) at O(n log n).
+class RunSorter {
+ public:
+  RunSorter(bool lane_mode, double y_lo, double y_hi) : lane_mode_(lane_mode), lo_(y_lo), span_(y_hi - y_lo) {}
+
+  void sort(RoadIndex& ix, Index a, Index b) {
     const Index n = b - a;
+    double* y = ix.y.data() + a;
+    double* x = ix.x.data() + a;
+    Row* row = ix.row.data() + a;
+    Index* lane = lane_mode_ ? ix.lane.data() + a : nullptr;
     rec_.resize(static_cast<std::size_t>(n));
     bucket_.resize(static_cast<std::size_t>(n));
     start_.assign(static_cast<std::size_t>(n) + 1, 0);
     double scale = static_cast<double>(n) / span_;
     if (!std::isfinite(scale)) scale = 0.0;
-    const Row* rows = order + a;
     for (Index i = 0; i < n; ++i) {
-      const Row k = static_cast<Row>(std::min<Index>(n - 1, static_cast<Index>((y_[rows[i]] - lo_) * scale)));
+      const Row k = static_cast<Row>(std::min<Index>(n - 1, static_cast<Index>((y[i] - lo_) * scale)));
       bucket_[i] = k;
       ++start_[k + 1];
     }
     for (Index k = 0; k < n; ++k) start_[k + 1] += start_[k];
-    for (Index i = 0; i < n; ++i) {
-      const Row r = rows[i];
-      rec_[start_[bucket_[i]]++] = {y_[r], x_[r], lane_mode_ ? lane_[r] : 0, r};
-    }
+    for (Index i = 0; i < n; ++i) rec_[start_[bucket_[i]]++] = {y[i], x[i], lane ? lane[i] : 0, row[i]};
     insertion_sort();
     for (Index i = 0; i < n; ++i) {
       const Rec& v = rec_[i];
-      ix.y[a + i] = v.y;
-      ix.x[a + i] = v.x;
-      ix.row[a + i] = v.row;
-      if (lane_mode_) ix.lane[a + i] = v.lane;
+      y[i] = v.y;
+      x[i] = v.x;
+      row[i] = v.row;
+      if (lane) lane[i] = v.lane;
       ix.pos[v.row] = static_cast<Row>(a + i);
     }
   }
@@ -144,7 +197,7 @@ class RunFiller {
     double y, x;
     Index lane;
     Row row;
-    bool operator<(const Rec& o) const { return y < o.y || (y == o.y && row < o.row); }
+    bool operator<(const Rec& o) const { return y < o.y; }
   };
 
   void insertion_sort() {
@@ -168,9 +221,6 @@ class RunFiller {
     }
   }
 
-  const RefVecD& x_;
-  const RefVecD& y_;
-  const RefVecI& lane_;
   const bool lane_mode_;
   const double lo_, span_;
   std::vector<Rec> rec_;
@@ -179,21 +229,16 @@ class RunFiller {
 };
 
 RoadIndex build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
-                      bool lane_mode) {
+                      bool lane_mode, const RowScan& scan) {
   const Index N = frame.size();
   RoadIndex ix;
+  ix.x_rows = x.data();
+  ix.y_rows = y.data();
   if (N == 0) return ix;
-  Index lo = frame[0], hi = frame[0];
-  double y_lo = y[0], y_hi = y[0];
-  for (Index i = 1; i < N; ++i) {
-    lo = std::min(lo, frame[i]);
-    hi = std::max(hi, frame[i]);
-    y_lo = std::min(y_lo, y[i]);
-    y_hi = std::max(y_hi, y[i]);
-  }
+  const Index lo = scan.frame_lo;
   // Frame of each row as a key 0..F-1 in frame order: the offset from the first frame when frames span at most
   // about 2 N steps (a resampled table), else the rank among the distinct frames.
-  const std::uint64_t range = static_cast<std::uint64_t>(hi) - static_cast<std::uint64_t>(lo);
+  const std::uint64_t range = static_cast<std::uint64_t>(scan.frame_hi) - static_cast<std::uint64_t>(lo);
   const bool dense = range < static_cast<std::uint64_t>(2 * N + 1024);
   Buffer<Row> ranked;
   Index F;
@@ -213,7 +258,7 @@ RoadIndex build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, 
                  : static_cast<Index>(ranked[i]);
   };
 
-  // Slots: the run of frame f occupies [first[f], first[f] + count[f]), kBlock sentinels on either side.
+  // Slots: the run of frame f occupies [first[f], first[f] + count[f]), kPad sentinels on either side.
   std::vector<Index> first(static_cast<std::size_t>(F), 0);
   for (Index i = 0; i < N; ++i) ++first[key(i)];
   std::vector<std::pair<Index, Index>> runs;
@@ -221,35 +266,40 @@ RoadIndex build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, 
   for (Index f = 0; f < F; ++f) {
     const Index c = first[f];
     if (c == 0) continue;
-    first[f] = slots + kBlock;
-    runs.emplace_back(slots + kBlock, slots + kBlock + c);
-    slots += c + 2 * kBlock;
+    first[f] = slots + kPad;
+    runs.emplace_back(slots + kPad, slots + kPad + c);
+    slots += c + 2 * kPad;
   }
-  // Rows by frame (a counting sort of row indices only; the runs gather their values below).
-  Buffer<Row> order(slots);
-  for (Index i = 0; i < N; ++i) order[first[key(i)]++] = static_cast<Row>(i);
-
   ix.y = Buffer<double>(slots);
   ix.x = Buffer<double>(slots);
   ix.row = Buffer<Row>(slots);
   if (lane_mode) ix.lane = Buffer<Index>(slots);
   ix.pos = Buffer<Row>(N);
-  RunFiller filler(x, y, lane, lane_mode, y_lo, y_hi);
+  // Scatter in table order: consecutive rows of a track land in consecutive frames, so the write cursors in use
+  // at any time are few and stay cached.
+  for (Index i = 0; i < N; ++i) {
+    const Index s = first[key(i)]++;
+    ix.y[s] = y[i];
+    ix.x[s] = x[i];
+    ix.row[s] = static_cast<Row>(i);
+    if (lane_mode) ix.lane[s] = lane[i];
+  }
+  RunSorter sorter(lane_mode, scan.y_lo, scan.y_hi);
   for (const auto& [a, b] : runs) {
-    for (Index k = 1; k <= kBlock; ++k) {
+    for (Index k = 1; k <= kPad; ++k) {
       ix.y[a - k] = -kInf;
       ix.y[b + k - 1] = kInf;
       ix.x[a - k] = ix.x[b + k - 1] = 0.0;
       ix.row[a - k] = ix.row[b + k - 1] = 0;
       if (lane_mode) ix.lane[a - k] = ix.lane[b + k - 1] = 0;
     }
-    filler.fill(ix, order.data(), a, b);
+    sorter.sort(ix, a, b);
   }
   return ix;
 }
 
 struct Geometry {
-  double half_lon, half_lat, cell_lon, cell_lat, n_lon_d, n_lat_d;
+  double half_lon, half_lat, cell_lon, cell_lat, inv_cell_lon, inv_cell_lat, n_lon_d, n_lat_d;
   std::int32_t n_lon, n_lat, centre_cell;
   std::uint64_t lane_offset;
 
@@ -258,6 +308,8 @@ struct Geometry {
         half_lat(0.5 * static_cast<double>(spec.n_lat) * spec.cell_lat),
         cell_lon(spec.cell_lon),
         cell_lat(spec.cell_lat),
+        inv_cell_lon(1.0 / spec.cell_lon),
+        inv_cell_lat(1.0 / spec.cell_lat),
         n_lon_d(static_cast<double>(spec.n_lon)),
         n_lat_d(static_cast<double>(spec.n_lat)),
         n_lon(static_cast<std::int32_t>(spec.n_lon)),
@@ -330,10 +382,10 @@ struct ScalarBlock {
 };
 
 #if PIP_GRID_AVX512
-#define PIP_AVX512 __attribute__((target("avx512f,avx512vl,avx512dq,avx2,popcnt")))
+#define PIP_AVX512 __attribute__((target("avx512f,avx512vl,avx512dq,avx512bw,avx2,popcnt")))
 
-// The same evaluation with AVX-512: eight slots per instruction, masks for the inside tests, compress to append
-// (IEEE arithmetic lane by lane: results identical to the portable version).
+// The same evaluation with AVX-512: eight slots per instruction, masks for the inside tests (IEEE arithmetic lane
+// by lane: results identical to the portable version).
 template <bool LaneMode>
 struct Avx512Block {
   const double *y, *x;
@@ -341,35 +393,78 @@ struct Avx512Block {
   const Row* row;
   const Geometry& g;
 
-  PIP_AVX512 void operator()(Index s, double yc, double xc, std::uint64_t lc, Candidates& c) const {
+  struct Lanes {
+    __m256i cell;    // cell of each slot (meaningless where not inside)
+    __mmask8 inside;  // inside the grid, and not in an excluded centre cell
+    __m512d dx, dy;
+  };
+
+  // floor(v / c) decides the cell; v * (1 / c) is within 3 ulp of the rounded quotient, so the two floors (and
+  // the inside tests) can differ only where the product lies within that distance of an integer. Those lanes
+  // are rare (never in practice, except at exact borders) and take the division: exact and cheap.
+  PIP_AVX512 static __m512d quotient(__m512d v, double c, double inv_c, double n_d) {
+    const __m512d q = _mm512_mul_pd(v, _mm512_set1_pd(inv_c));
+    const __m512d gap = _mm512_abs_pd(_mm512_sub_pd(q, _mm512_roundscale_pd(q, _MM_FROUND_TO_NEAREST_INT)));
+    const __mmask8 near = _mm512_cmp_pd_mask(gap, _mm512_set1_pd(1e-12 * (n_d + 2.0)), _CMP_LE_OQ) &
+                          _mm512_cmp_pd_mask(q, _mm512_set1_pd(-2.0), _CMP_GE_OQ) &
+                          _mm512_cmp_pd_mask(q, _mm512_set1_pd(n_d + 2.0), _CMP_LE_OQ);
+    if (__builtin_expect(near != 0, 0)) return _mm512_div_pd(v, _mm512_set1_pd(c));
+    return q;
+  }
+
+  PIP_AVX512 Lanes eval(Index s, double yc, double xc, std::uint64_t lc) const {
     const __m512d zero = _mm512_setzero_pd();
-    const __m512d dy = _mm512_sub_pd(_mm512_loadu_pd(y + s), _mm512_set1_pd(yc));
-    const __m512d dx = _mm512_sub_pd(_mm512_loadu_pd(x + s), _mm512_set1_pd(xc));
-    const __m512d r = _mm512_div_pd(_mm512_add_pd(dy, _mm512_set1_pd(g.half_lon)), _mm512_set1_pd(g.cell_lon));
-    __mmask8 inside = _mm512_cmp_pd_mask(r, zero, _CMP_GE_OQ) &
-                      _mm512_cmp_pd_mask(r, _mm512_set1_pd(g.n_lon_d), _CMP_LT_OQ);
+    Lanes v;
+    v.dy = _mm512_sub_pd(_mm512_loadu_pd(y + s), _mm512_set1_pd(yc));
+    v.dx = _mm512_sub_pd(_mm512_loadu_pd(x + s), _mm512_set1_pd(xc));
+    const __m512d r = quotient(_mm512_add_pd(v.dy, _mm512_set1_pd(g.half_lon)), g.cell_lon, g.inv_cell_lon, g.n_lon_d);
+    v.inside = _mm512_cmp_pd_mask(r, zero, _CMP_GE_OQ) & _mm512_cmp_pd_mask(r, _mm512_set1_pd(g.n_lon_d), _CMP_LT_OQ);
     __m256i col;
     if constexpr (LaneMode) {
-      const __m512i cu = _mm512_sub_epi64(_mm512_loadu_si512(lane + s), _mm512_set1_epi64(static_cast<long long>(lc)));
-      inside &= _mm512_cmplt_epu64_mask(cu, _mm512_set1_epi64(g.n_lat));
+      const __m512i cu =
+          _mm512_sub_epi64(_mm512_loadu_si512(lane + s), _mm512_set1_epi64(static_cast<long long>(lc)));
+      v.inside &= _mm512_cmplt_epu64_mask(cu, _mm512_set1_epi64(g.n_lat));
       col = _mm512_cvtepi64_epi32(cu);
     } else {
-      const __m512d k = _mm512_div_pd(_mm512_add_pd(dx, _mm512_set1_pd(g.half_lat)), _mm512_set1_pd(g.cell_lat));
-      inside &= _mm512_cmp_pd_mask(k, zero, _CMP_GE_OQ) & _mm512_cmp_pd_mask(k, _mm512_set1_pd(g.n_lat_d), _CMP_LT_OQ);
+      const __m512d k =
+          quotient(_mm512_add_pd(v.dx, _mm512_set1_pd(g.half_lat)), g.cell_lat, g.inv_cell_lat, g.n_lat_d);
+      v.inside &= _mm512_cmp_pd_mask(k, zero, _CMP_GE_OQ) & _mm512_cmp_pd_mask(k, _mm512_set1_pd(g.n_lat_d), _CMP_LT_OQ);
       col = _mm512_cvttpd_epi32(k);  // out-of-range lanes convert to a defined indefinite value, masked off
     }
-    const __m256i cell =
-        _mm256_add_epi32(_mm256_mullo_epi32(col, _mm256_set1_epi32(g.n_lon)), _mm512_cvttpd_epi32(r));
-    inside &= _mm256_cmpneq_epi32_mask(cell, _mm256_set1_epi32(g.centre_cell));
-    const __m512d d2 = _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy));
+    v.cell = _mm256_add_epi32(_mm256_mullo_epi32(col, _mm256_set1_epi32(g.n_lon)), _mm512_cvttpd_epi32(r));
+    v.inside &= _mm256_cmpneq_epi32_mask(v.cell, _mm256_set1_epi32(g.centre_cell));
+    return v;
+  }
+
+  // Appends the slots inside to the candidates (compress).
+  PIP_AVX512 void operator()(Index s, double yc, double xc, std::uint64_t lc, Candidates& c) const {
+    const Lanes v = eval(s, yc, xc, lc);
+    const __m512d d2 = _mm512_add_pd(_mm512_mul_pd(v.dx, v.dx), _mm512_mul_pd(v.dy, v.dy));
     const Index n = c.size;
-    _mm256_storeu_si256(reinterpret_cast<__m256i*>(c.cell.data() + n), _mm256_maskz_compress_epi32(inside, cell));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(c.cell.data() + n), _mm256_maskz_compress_epi32(v.inside, v.cell));
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(c.row.data() + n),
-                        _mm256_maskz_compress_epi32(inside, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(row + s))));
-    _mm512_storeu_pd(c.d2.data() + n, _mm512_maskz_compress_pd(inside, d2));
-    c.size = n + _mm_popcnt_u32(inside);
+                        _mm256_maskz_compress_epi32(v.inside, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(row + s))));
+    _mm512_storeu_pd(c.d2.data() + n, _mm512_maskz_compress_pd(v.inside, d2));
+    c.size = n + _mm_popcnt_u32(v.inside);
   }
 };
+
+// Bitonic sorting network for the 16 int32 lanes of a register: 10 steps of (partner permutation, lanes that take
+// the maximum).
+struct SortNet16 {
+  std::int32_t perm[10][16] = {};
+  std::uint16_t takes_max[10] = {};
+  constexpr SortNet16() {
+    int step = 0;
+    for (int k = 2; k <= 16; k *= 2)
+      for (int j = k / 2; j >= 1; j /= 2, ++step)
+        for (int i = 0; i < 16; ++i) {
+          perm[step][i] = i ^ j;
+          if (((i & j) != 0) != ((i & k) != 0)) takes_max[step] |= static_cast<std::uint16_t>(1u << i);
+        }
+  }
+};
+constexpr SortNet16 kSortNet16{};
 #endif
 
 inline bool before(std::int32_t ca, double da, Row ra, std::int32_t cb, double db, Row rb) {
@@ -422,124 +517,252 @@ struct Output {
   }
 };
 
-// The query loop, shared by both block evaluators.
-template <bool LaneMode, typename Block>
-void place_queries(const RoadIndex& ix, const RefVecI& centres, const GridSpec& spec,
-                                     Output& out) {
-  const Index Q = centres.size();
-  const Geometry g(spec);
-  const Block block{ix.y.data(), ix.x.data(), ix.lane.data(), ix.row.data(), g};
-  const bool unique = spec.unique;
-  const Index n_cells = static_cast<Index>(g.n_lon) * g.n_lat;
-  const bool use_mask = unique && n_cells <= kMaskCells;
-  const Index words = (n_cells + 63) / 64;
-  std::uint64_t mask[kMaskCells / 64] = {};
-  std::vector<Candidate> best(use_mask ? static_cast<std::size_t>(n_cells) : 0);
-  std::vector<Candidate> sorted;
-  Candidates c;
-  c.ensure(4 * kBlock);
-  const double* sy = ix.y.data();
-  constexpr Index kAhead = 8;  // queries whose slots are prefetched ahead of use
+// A query's centre and the longitudinal window its blocks must cover: a slight superset of
+// [yc - half_lon, yc + half_lon) (the exact row test decides; the margin, far above rounding error and far below
+// a vehicle's length, keeps a border row from being skipped; clamping to the finite range keeps the sentinels
+// outside it even for extreme positions).
+struct Centre {
+  Index p;
+  double yc, xc, ylo, yhi;
+  std::uint64_t lc;  // lane[centre] - n_lat // 2 (Lane mode)
 
-  for (Index q = 0; q < Q; ++q) {
-    if (q + kAhead < Q) {
-      const Index a = ix.pos[centres[q + kAhead]];
-      __builtin_prefetch(sy + a - kBlock);
-      __builtin_prefetch(sy + a + kBlock);
-      __builtin_prefetch(ix.x.data() + a - kBlock);
-      __builtin_prefetch(ix.x.data() + a + kBlock);
-      __builtin_prefetch(ix.row.data() + a);
-      if constexpr (LaneMode) {
-        __builtin_prefetch(ix.lane.data() + a - kBlock);
-        __builtin_prefetch(ix.lane.data() + a + kBlock);
-      }
-    }
-    const Index p = ix.pos[centres[q]];
-    const double yc = sy[p], xc = ix.x[p];
-    const std::uint64_t lc = LaneMode ? static_cast<std::uint64_t>(ix.lane[p]) - g.lane_offset : 0;
-    // Blocks cover a slight superset of [yc - half_lon, yc + half_lon): the exact row test decides, and the
-    // margin (far above rounding error, far below a vehicle's length) keeps a border row from being skipped.
-    // Clamping to the finite range keeps the sentinels outside it even for extreme positions.
+  Centre(const RoadIndex& ix, const Geometry& g, bool lane_mode, Index slot)
+      : p(slot), yc(ix.y[slot]), xc(ix.x[slot]) {
     const double margin = 1e-9 * (std::abs(yc) + g.half_lon);
-    const double ylo = std::max(yc - g.half_lon - margin, -kMax);
-    const double yhi = std::min(yc + g.half_lon + margin, kMax);
-    c.size = 0;
-    Index s = p + 1;  // forward from the centre, while the last slot evaluated is still inside the window
-    do {
-      c.ensure(kBlock);
-      block(s, yc, xc, lc, c);
-      s += kBlock;
-    } while (sy[s - 1] <= yhi);
-    s = p - kBlock;  // backward, while the first slot evaluated is still inside
-    do {
-      c.ensure(kBlock);
-      block(s, yc, xc, lc, c);
-      s -= kBlock;
-    } while (sy[s + kBlock] >= ylo);
+    ylo = std::max(yc - g.half_lon - margin, -kMax);
+    yhi = std::min(yc + g.half_lon + margin, kMax);
+    lc = lane_mode ? static_cast<std::uint64_t>(ix.lane[slot]) - g.lane_offset : 0;
+  }
+};
 
-    const Index n = c.size;
+// Places one query: evaluates blocks outwards from the centre until the window is covered, then orders the
+// candidates (a bit set over the cells for unique placement on small grids, a sort otherwise).
+template <bool LaneMode, typename Block>
+class QueryPlacer {
+ public:
+  QueryPlacer(const RoadIndex& ix, const GridSpec& spec)
+      : ix_(ix),
+        g_(spec),
+        block_{ix.y.data(), ix.x.data(), ix.lane.data(), ix.row.data(), g_},
+        unique_(spec.unique),
+        n_cells_(static_cast<Index>(g_.n_lon) * g_.n_lat),
+        use_mask_(unique_ && n_cells_ <= kMaskCells),
+        words_((n_cells_ + 63) / 64),
+        best_(use_mask_ ? static_cast<std::size_t>(n_cells_) : 0) {
+    c_.ensure(4 * kBlock);
+  }
+
+  const Geometry& geometry() const { return g_; }
+  const Block& block() const { return block_; }
+
+  void place(Index q, const Centre& w, Output& out) {
+    const double* sy = ix_.y.data();
+    c_.size = 0;
+    Index s = w.p + 1;  // forward from the centre, while the last slot evaluated is still inside the window
+    do {
+      c_.ensure(kBlock);
+      block_(s, w.yc, w.xc, w.lc, c_);
+      s += kBlock;
+    } while (sy[s - 1] <= w.yhi);
+    s = w.p - kBlock;  // backward, while the first slot evaluated is still inside
+    do {
+      c_.ensure(kBlock);
+      block_(s, w.yc, w.xc, w.lc, c_);
+      s -= kBlock;
+    } while (sy[s + kBlock] >= w.ylo);
+
+    const Index n = c_.size;
     out.reserve(out.size + n);
     Index* oq = out.p.query.data() + out.size;
     Index* oo = out.p.other.data() + out.size;
     Index* oc = out.p.cell.data() + out.size;
     Index m = 0;
-    if (use_mask) {
+    if (use_mask_) {
       // One row per cell, in cell order, without sorting: the nearest row of each occupied cell is kept in
       // best[cell], the occupied cells are marked in a bit set and read back in increasing order.
       for (Index k = 0; k < n; ++k) {
-        const Candidate v{c.cell[k], c.row[k], c.d2[k]};
-        std::uint64_t& word = mask[v.cell >> 6];
+        const Candidate v{c_.cell[k], c_.row[k], c_.d2[k]};
+        std::uint64_t& word = mask_[v.cell >> 6];
         const std::uint64_t bit = std::uint64_t{1} << (v.cell & 63);
         if (!(word & bit)) {
           word |= bit;
-          best[v.cell] = v;
-        } else if (v < best[v.cell]) {
-          best[v.cell] = v;
+          best_[v.cell] = v;
+        } else if (v < best_[v.cell]) {
+          best_[v.cell] = v;
         }
       }
-      for (Index wd = 0; wd < words; ++wd) {
-        for (std::uint64_t bits = mask[wd]; bits; bits &= bits - 1) {
+      for (Index wd = 0; wd < words_; ++wd) {
+        for (std::uint64_t bits = mask_[wd]; bits; bits &= bits - 1) {
           const std::int32_t cell = static_cast<std::int32_t>(wd * 64 + count_trailing_zeros(bits));
           oq[m] = q;
-          oo[m] = best[cell].row;
+          oo[m] = best_[cell].row;
           oc[m] = cell;
           ++m;
         }
-        mask[wd] = 0;
+        mask_[wd] = 0;
       }
     } else {
-      sorted.resize(static_cast<std::size_t>(n));
-      for (Index k = 0; k < n; ++k) sorted[k] = Candidate{c.cell[k], c.row[k], c.d2[k]};
-      sort_candidates(sorted.data(), n);
+      sorted_.resize(static_cast<std::size_t>(n));
+      for (Index k = 0; k < n; ++k) sorted_[k] = Candidate{c_.cell[k], c_.row[k], c_.d2[k]};
+      sort_candidates(sorted_.data(), n);
       std::int32_t last = -1;
       for (Index k = 0; k < n; ++k) {
         oq[m] = q;
-        oo[m] = sorted[k].row;
-        oc[m] = sorted[k].cell;
-        m += !unique | (sorted[k].cell != last);
-        last = sorted[k].cell;
+        oo[m] = sorted_[k].row;
+        oc[m] = sorted_[k].cell;
+        m += !unique_ | (sorted_[k].cell != last);
+        last = sorted_[k].cell;
       }
     }
     out.size += m;
   }
+
+ private:
+  const RoadIndex& ix_;
+  const Geometry g_;
+  const Block block_;
+  const bool unique_;
+  const Index n_cells_;
+  const bool use_mask_;
+  const Index words_;
+  std::uint64_t mask_[kMaskCells / 64] = {};
+  std::vector<Candidate> best_;
+  std::vector<Candidate> sorted_;
+  Candidates c_;
+};
+
+constexpr Index kAhead = 16;  // queries whose slots are prefetched ahead of use
+
+// Prefetches the slots a query may read, [a - kPad, a + kPad].
+inline void prefetch_centre(const RoadIndex& ix, bool lane_mode, Index a) {
+  for (Index d = -kPad; d <= kPad; d += 8) {
+    __builtin_prefetch(ix.y.data() + a + d);
+    __builtin_prefetch(ix.x.data() + a + d);
+    if (lane_mode) __builtin_prefetch(ix.lane.data() + a + d);
+  }
+  __builtin_prefetch(ix.row.data() + a - kPad);
+  __builtin_prefetch(ix.row.data() + a + kPad);
 }
 
 template <bool LaneMode>
 PIP_FLATTEN void place_portable(const RoadIndex& ix, const RefVecI& centres, const GridSpec& spec, Output& out) {
-  place_queries<LaneMode, ScalarBlock<LaneMode>>(ix, centres, spec, out);
+  QueryPlacer<LaneMode, ScalarBlock<LaneMode>> placer(ix, spec);
+  const Index Q = centres.size();
+  for (Index q = 0; q < Q; ++q) {
+    if (q + kAhead < Q) prefetch_centre(ix, LaneMode, ix.pos[centres[q + kAhead]]);
+    placer.place(q, Centre(ix, placer.geometry(), LaneMode, ix.pos[centres[q]]), out);
+  }
 }
 
 #if PIP_GRID_AVX512
+// The AVX-512 query loop. The common case, a window within one block on either side of the centre, stays in
+// registers and takes no data-dependent branch: both blocks' 16 lanes become keys cell * 16 + lane (lanes
+// outside: INT32_MAX), sorted by a bitonic network; with no two candidates in one cell, the first n keys are the
+// answer in order, written with full-width stores (the output keeps 16 entries of slack). Wider windows and
+// shared cells (which need the distance rule) go through the general path.
 template <bool LaneMode>
-PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& centres, const GridSpec& spec, Output& out) {
-  place_queries<LaneMode, Avx512Block<LaneMode>>(ix, centres, spec, out);
+PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& centres, const GridSpec& spec,
+                                         Output& out) {
+  QueryPlacer<LaneMode, Avx512Block<LaneMode>> placer(ix, spec);
+  const Geometry& g = placer.geometry();
+  const Avx512Block<LaneMode>& block = placer.block();
+  const bool fast = static_cast<Index>(g.n_lon) * g.n_lat < (Index{1} << 27);  // cell * 16 + 15 < INT32_MAX
+  __m512i net_perm[10];
+  for (int k = 0; k < 10; ++k) net_perm[k] = _mm512_loadu_si512(kSortNet16.perm[k]);
+  const __m512i lane_id = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  const __m512i previous = _mm512_setr_epi32(0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14);
+  const __m512i none = _mm512_set1_epi32(std::numeric_limits<std::int32_t>::max());
+  const double* sy = ix.y.data();
+  const Row* srow = ix.row.data();
+  const double* x = ix.x_rows;
+  const double* y = ix.y_rows;
+  const bool unique = spec.unique;
+  const Index Q = centres.size();
+  for (Index q = 0; q < Q; ++q) {
+    if (q + kAhead < Q) prefetch_centre(ix, LaneMode, ix.pos[centres[q + kAhead]]);
+    const Centre w(ix, g, LaneMode, ix.pos[centres[q]]);
+    if (fast && sy[w.p + 2 * kBlock] > w.yhi && sy[w.p - 2 * kBlock] < w.ylo) {
+      // Two blocks either side; the lanes inside are packed into one register (compress, then expand into the
+      // next free lanes), up to 16 of them.
+      __m512i cells = none, rows = _mm512_setzero_si512();
+      unsigned n = 0;
+      for (const Index s : {w.p + 1, w.p + 1 + kBlock, w.p - kBlock, w.p - 2 * kBlock}) {
+        const auto v = block.eval(s, w.yc, w.xc, w.lc);
+        const __mmask16 to = static_cast<__mmask16>(((std::uint64_t{1} << _mm_popcnt_u32(v.inside)) - 1) << n);
+        cells = _mm512_mask_expand_epi32(cells, to, _mm512_castsi256_si512(_mm256_maskz_compress_epi32(v.inside, v.cell)));
+        rows = _mm512_mask_expand_epi32(
+            rows, to,
+            _mm512_castsi256_si512(_mm256_maskz_compress_epi32(
+                v.inside, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(srow + s)))));
+        n += _mm_popcnt_u32(v.inside);
+      }
+      if (n > 16) {
+        placer.place(q, w, out);
+        continue;
+      }
+      const __mmask16 inside = static_cast<__mmask16>((1u << n) - 1);
+      __m512i key = _mm512_mask_mov_epi32(none, inside, _mm512_add_epi32(_mm512_slli_epi32(cells, 4), lane_id));
+      for (int k = 0; k < 10; ++k) {
+        const __m512i other = _mm512_permutexvar_epi32(net_perm[k], key);
+        key = _mm512_mask_mov_epi32(_mm512_min_epi32(key, other), kSortNet16.takes_max[k],
+                                    _mm512_max_epi32(key, other));
+      }
+      const __m512i sorted_cells = _mm512_srai_epi32(key, 4);
+      const __m512i other = _mm512_permutexvar_epi32(_mm512_and_si512(key, _mm512_set1_epi32(15)), rows);
+      out.reserve(out.size + 16);
+      Index* oq = out.p.query.data() + out.size;
+      Index* oo = out.p.other.data() + out.size;
+      Index* oc = out.p.cell.data() + out.size;
+      const __mmask16 later = static_cast<__mmask16>(((1u << n) - 1) & ~1u);
+      if (__builtin_expect(
+              _mm512_mask_cmpeq_epi32_mask(later, sorted_cells, _mm512_permutexvar_epi32(previous, sorted_cells)) ==
+                  0,
+              1)) {
+        // One row per cell: the sorted keys are the answer.
+        const __m512i qv = _mm512_set1_epi64(q);
+        _mm512_storeu_si512(oq, qv);
+        _mm512_storeu_si512(oq + 8, qv);
+        _mm512_storeu_si512(oo, _mm512_cvtepu32_epi64(_mm512_castsi512_si256(other)));
+        _mm512_storeu_si512(oo + 8, _mm512_cvtepu32_epi64(_mm512_extracti64x4_epi64(other, 1)));
+        _mm512_storeu_si512(oc, _mm512_cvtepi32_epi64(_mm512_castsi512_si256(sorted_cells)));
+        _mm512_storeu_si512(oc + 8, _mm512_cvtepi32_epi64(_mm512_extracti64x4_epi64(sorted_cells, 1)));
+        out.size += n;
+        continue;
+      }
+      // Some cells hold several rows: order each such group by distance, then row (the same d2 as everywhere:
+      // the index holds copies of x and y).
+      alignas(64) std::int32_t cs[16];
+      alignas(64) Row rs[16];
+      _mm512_store_si512(cs, sorted_cells);
+      _mm512_store_si512(rs, other);
+      Index m = 0;
+      for (unsigned i = 0, j; i < n; i = j) {
+        for (j = i + 1; j < n && cs[j] == cs[i];) ++j;
+        Candidate group[16];
+        for (unsigned k = i; k < j; ++k) {
+          const double dx = x[rs[k]] - w.xc, dy = y[rs[k]] - w.yc;
+          group[k - i] = Candidate{cs[k], rs[k], dx * dx + dy * dy};
+        }
+        sort_candidates(group, j - i);
+        for (unsigned k = 0; k < (unique ? 1u : j - i); ++k) {
+          oq[m] = q;
+          oo[m] = group[k].row;
+          oc[m] = group[k].cell;
+          ++m;
+        }
+      }
+      out.size += m;
+      continue;
+    }
+    placer.place(q, w, out);
+  }
 }
 
 bool cpu_has_avx512() {
   __builtin_cpu_init();
   return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
-         __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx2") &&
-         __builtin_cpu_supports("popcnt");
+         __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512bw") &&
+         __builtin_cpu_supports("avx2") && __builtin_cpu_supports("popcnt");
 }
 #else
 bool cpu_has_avx512() { return false; }
@@ -566,14 +789,17 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
   if (lane_mode && lane.size() != N)
     fail("`lane` has ", lane.size(), " entries; expected ", N, " (one lane id per row, required in Lane mode)");
   if (!lane_mode && lane.size() != 0) require_size("lane", lane.size(), N);
-  require_finite("x", x);
-  require_finite("y", y);
+  const RowScan scan = scan_rows(frame, x, y);
+  if (!scan.finite) {
+    require_finite("x", x);
+    require_finite("y", y);
+  }
   for (Index q = 0; q < centres.size(); ++q)
     if (centres[q] < 0 || centres[q] >= N)
       fail("`centres` holds ", centres[q], " at index ", q, "; expected row indices in [0, ", N, ")");
   if (centres.size() == 0) return GridPlacement{VecI(0), VecI(0), VecI(0)};
 
-  const RoadIndex ix = build_index(frame, x, y, lane, lane_mode);
+  const RoadIndex ix = build_index(frame, x, y, lane, lane_mode, scan);
   Output out;
   out.reserve(std::max<Index>(1024, 8 * centres.size()));
 #if PIP_GRID_AVX512
