@@ -13,5 +13,6 @@ void bind_resample(py::module_& m);
 void bind_samples(py::module_& m);
 void bind_polynomial(py::module_& m);
 void bind_collision(py::module_& m);
+void bind_grid(py::module_& m);
 
 }  // namespace pip::bindings

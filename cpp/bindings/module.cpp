@@ -11,4 +11,5 @@ PYBIND11_MODULE(_core, m) {
   pip::bindings::bind_samples(m);
   pip::bindings::bind_polynomial(m);
   pip::bindings::bind_collision(m);
+  pip::bindings::bind_grid(m);
 }
