@@ -1,0 +1,159 @@
+"""Pieces shared by the models: the prediction container, maneuver bookkeeping, output activations and the
+placement of per-vehicle encodings on a grid."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+N_LAT, N_LON = 3, 2
+N_MANEUVERS = N_LAT * N_LON
+HIST_LEN, FUT_LEN = 16, 25
+
+
+def maneuver_index(lat: torch.Tensor, lon: torch.Tensor) -> torch.Tensor:
+    """Index of the joint maneuver (lon * 3 + lat): 0..5 = keep/left/right x normal, then x brake."""
+    return lon * N_LAT + lat
+
+
+def maneuver_onehots(n: int, device=None, dtype=torch.float32):
+    """(6, 3) and (6, 2) one-hots of every joint maneuver, in maneuver_index order."""
+    m = torch.arange(N_MANEUVERS, device=device)
+    return (nn.functional.one_hot(m % N_LAT, N_LAT).to(dtype), nn.functional.one_hot(m // N_LAT, N_LON).to(dtype))
+
+
+@dataclass
+class Prediction:
+    """What every predictor returns, for Nt targets, M maneuver modes and 25 future steps.
+
+    ``traj[..., 0:2]`` are the means (lateral, longitudinal) in metres relative to the target's position at t,
+    ``traj[..., 2:4]`` the standard deviations (> 0) and ``traj[..., 4]`` the correlation (|rho| < 1).
+    ``mode_prob`` (Nt, M) sums to one over M; with teacher forcing or a uni-modal model, M == 1.
+    """
+
+    traj: torch.Tensor                       #: (Nt, M, 25, 5)
+    mode_prob: torch.Tensor                  #: (Nt, M)
+    lat_prob: "torch.Tensor | None" = None   #: (Nt, 3) P(keep, left, right), maneuver models only
+    lon_prob: "torch.Tensor | None" = None   #: (Nt, 2) P(normal, brake)
+    lat_logits: "torch.Tensor | None" = None
+    lon_logits: "torch.Tensor | None" = None
+
+    @property
+    def mean(self) -> torch.Tensor:
+        """(Nt, M, 25, 2) mean positions."""
+        return self.traj[..., :2]
+
+    def most_probable(self) -> torch.Tensor:
+        """(Nt, 25, 2) the mean trajectory of each target's most probable mode (RMSE protocol)."""
+        best = self.mode_prob.argmax(dim=1)
+        return self.traj[torch.arange(self.traj.shape[0], device=self.traj.device), best, :, :2]
+
+
+def output_activation(raw: torch.Tensor) -> torch.Tensor:
+    """Raw decoder output (..., 25, 5) -> (mu_x, mu_y, sigma_x, sigma_y, rho): mu the cumulative sum of the
+    predicted displacements from the current position, sigma through exp (it means sigma, not 1/sigma), rho
+    through tanh."""
+    mu = torch.cumsum(raw[..., :2], dim=-2)
+    sigma = torch.exp(raw[..., 2:4])
+    rho = torch.tanh(raw[..., 4:5])
+    return torch.cat([mu, sigma, rho], dim=-1)
+
+
+def scatter_to_grid(enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n_owners: int, n_lon: int,
+                    n_lat: int) -> torch.Tensor:
+    """Place encodings (K, C) of vehicles at ``cell`` (K,) of their owner's grid (``owner`` (K,) in
+    [0, n_owners)) into a (n_owners, C, n_lon, n_lat) tensor; cell = column * n_lon + row. Empty cells are 0.
+    Entries with cell < 0 are ignored."""
+    c = enc.shape[1]
+    grid = enc.new_zeros(n_owners * n_lon * n_lat, c)
+    keep = cell >= 0
+    if keep.any():
+        cell, owner, enc = cell[keep], owner[keep], enc[keep]
+        row, col = cell % n_lon, cell // n_lon
+        grid.index_copy_(0, owner * (n_lon * n_lat) + row * n_lat + col, enc)
+    return grid.view(n_owners, n_lon, n_lat, c).permute(0, 3, 1, 2)
+
+
+def gather_from_grid(grid: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
+    """The vectors (K, C) at ``cell`` of ``grid[owner]`` (grid: (n_owners, C, n_lon, n_lat)): each vehicle reads
+    its own cell (not the k-th occupied cell in memory order, which is what the reference's masked_scatter does)."""
+    n_lon = grid.shape[2]
+    return grid[owner, :, cell % n_lon, cell // n_lon]
+
+
+class TrajectoryEncoder(nn.Module):
+    """Temporal conv (2 -> 32, k=3, pad 1) + LeakyReLU(0.1) over every point, then an LSTM (32 -> 64); returns
+    the last hidden state. One call encodes any number of trajectories of equal length."""
+
+    def __init__(self, conv: int = 32, hidden: int = 64, temporal_conv: bool = True):
+        super().__init__()
+        self.temporal_conv = temporal_conv
+        self.embed = nn.Conv1d(2, conv, 3, padding=1) if temporal_conv else nn.Linear(2, conv)
+        self.lstm = nn.LSTM(conv, hidden, batch_first=True)
+        self.act = nn.LeakyReLU(0.1)
+
+    def forward(self, traj: torch.Tensor) -> torch.Tensor:
+        """traj (K, L, 2) -> (K, hidden)."""
+        if traj.shape[0] == 0:
+            return traj.new_zeros(0, self.lstm.hidden_size)
+        x = self.embed(traj.transpose(1, 2)).transpose(1, 2) if self.temporal_conv else self.embed(traj)
+        _, (h, _) = self.lstm(self.act(x))
+        return h[0]
+
+
+class ManeuverDecoder(nn.Module):
+    """Maneuver heads (enc -> 3, enc -> 2) and an LSTM decoder (enc + 3 + 2 -> 128) fed the same vector at
+    each of the 25 steps, Linear(128 -> 5) per step. Training decodes the true maneuver (teacher forcing);
+    otherwise all six maneuvers, weighted by P(lat) P(lon)."""
+
+    def __init__(self, enc: int, hidden: int = 128, steps: int = FUT_LEN, maneuvers: bool = True):
+        super().__init__()
+        self.maneuvers = maneuvers
+        self.steps = steps
+        extra = N_LAT + N_LON if maneuvers else 0
+        if maneuvers:
+            self.lat_head = nn.Linear(enc, N_LAT)
+            self.lon_head = nn.Linear(enc, N_LON)
+        self.lstm = nn.LSTM(enc + extra, hidden, batch_first=True)
+        self.out = nn.Linear(hidden, 5)
+
+    def decode(self, x: torch.Tensor) -> torch.Tensor:
+        """(K, D) -> (K, 25, 5): the constant input repeated over the steps."""
+        h, _ = self.lstm(x.unsqueeze(1).expand(-1, self.steps, -1))
+        return output_activation(self.out(h))
+
+    def forward(self, enc: torch.Tensor, lat: "torch.Tensor | None" = None, lon: "torch.Tensor | None" = None,
+                modes: str = "all", min_prob: float = 0.0) -> Prediction:
+        n = enc.shape[0]
+        if not self.maneuvers:
+            traj = self.decode(enc).unsqueeze(1)
+            return Prediction(traj, enc.new_ones(n, 1))
+        lat_logits, lon_logits = self.lat_head(enc), self.lon_head(enc)
+        lat_p, lon_p = lat_logits.softmax(-1), lon_logits.softmax(-1)
+        if modes == "truth":
+            if lat is None or lon is None:
+                raise ValueError("modes='truth' (teacher forcing) needs the true `lat` and `lon` maneuvers")
+            x = torch.cat([enc, nn.functional.one_hot(lat, N_LAT).to(enc.dtype),
+                           nn.functional.one_hot(lon, N_LON).to(enc.dtype)], dim=1)
+            return Prediction(self.decode(x).unsqueeze(1), enc.new_ones(n, 1), lat_p, lon_p, lat_logits, lon_logits)
+        if modes != "all":
+            raise ValueError(f"`modes` must be 'all' or 'truth'; got {modes!r}")
+        oh_lat, oh_lon = maneuver_onehots(n, enc.device, enc.dtype)
+        prob = (lat_p[:, None, :] * oh_lat).sum(-1) * (lon_p[:, None, :] * oh_lon).sum(-1)  # (n, 6)
+        x = torch.cat([enc[:, None, :].expand(-1, N_MANEUVERS, -1), oh_lat.expand(n, -1, -1),
+                       oh_lon.expand(n, -1, -1)], dim=2)
+        if min_prob > 0.0:
+            # decode only the modes that matter; the others keep zero probability and a copy of the best mode
+            keep = prob >= min_prob
+            keep[torch.arange(n), prob.argmax(1)] = True
+            traj = enc.new_zeros(n, N_MANEUVERS, self.steps, 5)
+            traj[keep] = self.decode(x[keep])
+            best = traj[torch.arange(n), prob.argmax(1)]
+            traj = torch.where(keep[:, :, None, None], traj, best[:, None])
+            prob = torch.where(keep, prob, torch.zeros_like(prob))
+            prob = prob / prob.sum(1, keepdim=True)
+        else:
+            traj = self.decode(x.reshape(n * N_MANEUVERS, -1)).view(n, N_MANEUVERS, self.steps, 5)
+        return Prediction(traj, prob, lat_p, lon_p, lat_logits, lon_logits)

@@ -1,0 +1,110 @@
+"""PiP (Song et al., ECCV 2020) with its ablations PiP-noPlan and PiP-noFusion; sizes from the reference code."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .common import ManeuverDecoder, Prediction, TrajectoryEncoder, gather_from_grid, scatter_to_grid
+
+GRID = (25, 5)  # longitudinal rows x lateral columns of the PiP grid
+
+
+class _Branch(nn.Sequential):
+    """Conv2d(64 -> 64, 3) + LReLU -> MaxPool(3, stride 2) -> Conv2d(64 -> 16, (3, 1)) + LReLU: 25 x 5 -> 9 x 1."""
+
+    def __init__(self, channels: int = 64):
+        super().__init__(nn.Conv2d(channels, 64, 3), nn.LeakyReLU(0.1), nn.MaxPool2d(3, stride=2),
+                         nn.Conv2d(64, 16, (3, 1)), nn.LeakyReLU(0.1))
+
+
+class TargetFusion(nn.Module):
+    """The symmetric FCN over the ego-centric 25 x 5 grid of target encodings (112 channels), with the skip sum."""
+
+    def __init__(self, channels: int = 112):
+        super().__init__()
+        c1, c2 = 2 * channels, 4 * channels
+        self.down1 = nn.Sequential(nn.Conv2d(channels, c1, 3, padding=1), nn.ReLU(), nn.BatchNorm2d(c1),
+                                   nn.MaxPool2d(2, ceil_mode=True))                         # 13 x 3
+        self.down2 = nn.Sequential(nn.Conv2d(c1, c2, 3, padding=1), nn.ReLU(), nn.BatchNorm2d(c2),
+                                   nn.MaxPool2d(2, ceil_mode=True))                         # 7 x 2
+        self.up1 = nn.ConvTranspose2d(c2, c1, 3, stride=2, padding=1)                      # 13 x 3
+        self.bn1 = nn.BatchNorm2d(c1)
+        self.up2 = nn.Sequential(nn.ConvTranspose2d(c1, channels, 3, stride=2, padding=1), nn.ReLU(),
+                                 nn.BatchNorm2d(channels))                                  # 25 x 5
+
+    def forward(self, grid: torch.Tensor) -> torch.Tensor:
+        skip = self.down1(grid)
+        x = self.bn1(torch.relu(self.up1(self.down2(skip))) + skip)
+        return self.up2(x)
+
+
+class PiP(nn.Module):
+    """Planning-informed prediction.
+
+    Per target: its history encoding (dynamics, 32) and the planning-coupled module over its target-centric grid
+    (80): the observation tensor (neighbours' history encodings at their cells) and the planning tensor (the
+    reversed ego plan's encoding at the ego's cell), each through a conv branch, merged by max pooling. The
+    112-d target encodings are placed in the ego-centric grid and fused by an FCN; each target reads the fused
+    vector at its own cell (224 with its encoding) and the maneuver decoder predicts 6 maneuver modes.
+
+    ``use_plan=False`` is PiP-noPlan (observation branch only); ``use_fusion=False`` is PiP-noFusion.
+    """
+
+    def __init__(self, use_plan: bool = True, use_fusion: bool = True, temporal_conv: bool = True):
+        super().__init__()
+        self.use_plan, self.use_fusion = use_plan, use_fusion
+        self.hist_encoder = TrajectoryEncoder(temporal_conv=temporal_conv)
+        self.dyn = nn.Sequential(nn.Linear(64, 32), nn.LeakyReLU(0.1))
+        self.obs_branch = _Branch()
+        if use_plan:
+            self.plan_encoder = TrajectoryEncoder(temporal_conv=temporal_conv)
+            self.plan_branch = _Branch()
+            self.merge = nn.MaxPool2d((2, 2), padding=(1, 0))
+        else:
+            self.merge = nn.MaxPool2d((2, 1), padding=(1, 0))
+        if use_fusion:
+            self.fusion = TargetFusion(112)
+        self.decoder = ManeuverDecoder(224 if use_fusion else 112)
+
+    @property
+    def name(self) -> str:
+        return "PiP" if self.use_plan and self.use_fusion else ("PiP-noPlan" if self.use_fusion else
+                                                                 "PiP-noFusion" if self.use_plan else
+                                                                 "PiP-noPlan-noFusion")
+
+    def encode(self, batch: dict) -> dict:
+        """The observation side, which does not depend on the plan: every history through one LSTM call."""
+        nt = batch["target_hist"].shape[0]
+        hist = torch.cat([batch["target_hist"], batch["nbr_hist"]], dim=0)
+        enc = self.hist_encoder(hist)
+        target_enc, nbr_enc = enc[:nt], enc[nt:]
+        obs = scatter_to_grid(nbr_enc, batch["nbr_target"], batch["nbr_cell"], nt, *GRID)
+        return {"dyn": self.dyn(target_enc), "obs": self.obs_branch(obs)}
+
+    def plan_features(self, plan: torch.Tensor, ego_cell: torch.Tensor) -> torch.Tensor:
+        """(Nt, 25, 2) plans relative to each target -> the planning branch output (Nt, 16, 9, 1). The plan is
+        encoded in reversed order (t + 5 s first)."""
+        enc = self.plan_encoder(torch.flip(plan, dims=[1]))
+        nt = plan.shape[0]
+        grid = scatter_to_grid(enc, torch.arange(nt, device=plan.device), ego_cell, nt, *GRID)
+        return self.plan_branch(grid)
+
+    def target_encoding(self, encoded: dict, plan: "torch.Tensor | None", ego_cell: "torch.Tensor | None"):
+        obs = encoded["obs"]
+        x = torch.cat([obs, self.plan_features(plan, ego_cell)], dim=3) if self.use_plan else obs
+        return torch.cat([self.merge(x).flatten(1), encoded["dyn"]], dim=1)   # (Nt, 80 + 32)
+
+    def fuse(self, target_enc: torch.Tensor, target_sample: torch.Tensor, target_cell: torch.Tensor,
+             n_samples: int) -> torch.Tensor:
+        if not self.use_fusion:
+            return target_enc
+        grid = scatter_to_grid(target_enc, target_sample, target_cell, n_samples, *GRID)
+        fused = self.fusion(grid)
+        return torch.cat([gather_from_grid(fused, target_sample, target_cell), target_enc], dim=1)
+
+    def forward(self, batch: dict, modes: str = "all", min_prob: float = 0.0) -> Prediction:
+        encoded = self.encode(batch)
+        enc = self.target_encoding(encoded, batch.get("plan"), batch.get("ego_cell"))
+        enc = self.fuse(enc, batch["target_sample"], batch["target_cell"], int(batch["sample_row"].shape[0]))
+        return self.decoder(enc, batch.get("lat"), batch.get("lon"), modes=modes, min_prob=min_prob)
