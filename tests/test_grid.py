@@ -80,6 +80,19 @@ def test_parity_dense_traffic_spans_several_blocks(path, kind):
         assert_same(*both(frame, x, y, centres, lane=lane, kind=kind, unique=unique))
 
 
+@pytest.mark.parametrize("per_100m", [3, 12, 25, 45, 90])
+def test_parity_traffic_densities(path, per_100m):
+    # From a handful of neighbours per grid to more than fit in one register of candidates, with rows sharing
+    # cells (the distance rule) at the higher densities.
+    rng = np.random.default_rng(per_100m)
+    n = per_100m * 4
+    frame, x, y, lane = random_road(rng, n, frames=1, lanes=3, length=100.0, snap=False)
+    centres = np.arange(n)
+    for kind in ("pip", "lane"):
+        for unique in (True, False):
+            assert_same(*both(frame, x, y, centres, lane=lane, kind=kind, unique=unique))
+
+
 def test_parity_large_grid_and_custom_sizes(path):
     # More than 256 cells (the sorting path) and non-default sizes.
     rng = np.random.default_rng(8)

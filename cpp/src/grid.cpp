@@ -95,7 +95,6 @@ class Buffer {
 // each row: a query starts at its centre's own slot and evaluates whole blocks of kBlock slots outwards until
 // the longitudinal window is covered; the sentinels fall outside every grid, so blocks need no bounds.
 struct RoadIndex {
-  const double *x_rows = nullptr, *y_rows = nullptr;  // the caller's positions, by row
   Buffer<double> y, x;
   Buffer<Index> lane;  // Lane mode only
   Buffer<Row> row;     // slot -> row
@@ -232,8 +231,6 @@ RoadIndex build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, 
                       bool lane_mode, const RowScan& scan) {
   const Index N = frame.size();
   RoadIndex ix;
-  ix.x_rows = x.data();
-  ix.y_rows = y.data();
   if (N == 0) return ix;
   const Index lo = scan.frame_lo;
   // Frame of each row as a key 0..F-1 in frame order: the offset from the first frame when frames span at most
@@ -655,6 +652,11 @@ PIP_FLATTEN void place_portable(const RoadIndex& ix, const RefVecI& centres, con
 }
 
 #if PIP_GRID_AVX512
+// Appends the lanes of `lanes` selected by `inside` to `acc`, into the lanes `to` (the next free ones).
+PIP_AVX512 inline __m512i pack(__m512i acc, __mmask16 to, __mmask8 inside, __m256i lanes) {
+  return _mm512_mask_expand_epi32(acc, to, _mm512_castsi256_si512(_mm256_maskz_compress_epi32(inside, lanes)));
+}
+
 // The AVX-512 query loop. The common case, a window within one block on either side of the centre, stays in
 // registers and takes no data-dependent branch: both blocks' 16 lanes become keys cell * 16 + lane (lanes
 // outside: INT32_MAX), sorted by a bitonic network; with no two candidates in one cell, the first n keys are the
@@ -674,8 +676,7 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
   const __m512i none = _mm512_set1_epi32(std::numeric_limits<std::int32_t>::max());
   const double* sy = ix.y.data();
   const Row* srow = ix.row.data();
-  const double* x = ix.x_rows;
-  const double* y = ix.y_rows;
+  const __m256i lane8 = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
   const bool unique = spec.unique;
   const Index Q = centres.size();
   for (Index q = 0; q < Q; ++q) {
@@ -684,16 +685,14 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
     if (fast && sy[w.p + 2 * kBlock] > w.yhi && sy[w.p - 2 * kBlock] < w.ylo) {
       // Two blocks either side; the lanes inside are packed into one register (compress, then expand into the
       // next free lanes), up to 16 of them.
-      __m512i cells = none, rows = _mm512_setzero_si512();
+      __m512i cells = none, rows = _mm512_setzero_si512(), slots = _mm512_setzero_si512();
       unsigned n = 0;
       for (const Index s : {w.p + 1, w.p + 1 + kBlock, w.p - kBlock, w.p - 2 * kBlock}) {
         const auto v = block.eval(s, w.yc, w.xc, w.lc);
         const __mmask16 to = static_cast<__mmask16>(((std::uint64_t{1} << _mm_popcnt_u32(v.inside)) - 1) << n);
-        cells = _mm512_mask_expand_epi32(cells, to, _mm512_castsi256_si512(_mm256_maskz_compress_epi32(v.inside, v.cell)));
-        rows = _mm512_mask_expand_epi32(
-            rows, to,
-            _mm512_castsi256_si512(_mm256_maskz_compress_epi32(
-                v.inside, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(srow + s)))));
+        cells = pack(cells, to, v.inside, v.cell);
+        rows = pack(rows, to, v.inside, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(srow + s)));
+        slots = pack(slots, to, v.inside, _mm256_add_epi32(_mm256_set1_epi32(static_cast<std::int32_t>(s)), lane8));
         n += _mm_popcnt_u32(v.inside);
       }
       if (n > 16) {
@@ -702,7 +701,9 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
       }
       const __mmask16 inside = static_cast<__mmask16>((1u << n) - 1);
       __m512i key = _mm512_mask_mov_epi32(none, inside, _mm512_add_epi32(_mm512_slli_epi32(cells, 4), lane_id));
-      for (int k = 0; k < 10; ++k) {
+      // The first 6 steps sort lanes 0-7, which is all there is to sort for up to 8 candidates (most queries).
+      const int steps = n > 8 ? 10 : 6;
+      for (int k = 0; k < steps; ++k) {
         const __m512i other = _mm512_permutexvar_epi32(net_perm[k], key);
         key = _mm512_mask_mov_epi32(_mm512_min_epi32(key, other), kSortNet16.takes_max[k],
                                     _mm512_max_epi32(key, other));
@@ -729,18 +730,20 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
         out.size += n;
         continue;
       }
-      // Some cells hold several rows: order each such group by distance, then row (the same d2 as everywhere:
-      // the index holds copies of x and y).
+      // Some cells hold several rows: order each such group by distance, then row (the same d2 as the general
+      // path, from the same copies of x and y).
       alignas(64) std::int32_t cs[16];
       alignas(64) Row rs[16];
+      alignas(64) std::int32_t ss[16];
       _mm512_store_si512(cs, sorted_cells);
       _mm512_store_si512(rs, other);
+      _mm512_store_si512(ss, _mm512_permutexvar_epi32(_mm512_and_si512(key, _mm512_set1_epi32(15)), slots));
       Index m = 0;
       for (unsigned i = 0, j; i < n; i = j) {
         for (j = i + 1; j < n && cs[j] == cs[i];) ++j;
         Candidate group[16];
         for (unsigned k = i; k < j; ++k) {
-          const double dx = x[rs[k]] - w.xc, dy = y[rs[k]] - w.yc;
+          const double dx = ix.x[ss[k]] - w.xc, dy = sy[ss[k]] - w.yc;
           group[k - i] = Candidate{cs[k], rs[k], dx * dx + dy * dy};
         }
         sort_candidates(group, j - i);
