@@ -16,7 +16,18 @@
 #include <sys/mman.h>
 #endif
 
-// The AVX-512 block evaluator: GCC or Clang on x86-64, chosen at run time when the CPU has it.
+#if defined(__GNUC__) || defined(__clang__)
+#define PIP_FLATTEN __attribute__((flatten))  // inline the helpers into each query loop
+#define PIP_PREFETCH(p) __builtin_prefetch(p)
+#define PIP_UNLIKELY(c) __builtin_expect(!!(c), 0)
+#else
+#define PIP_FLATTEN
+#define PIP_PREFETCH(p) ((void)(p))
+#define PIP_UNLIKELY(c) (c)
+#endif
+
+// The AVX-512 block evaluator: GCC or Clang on x86-64, chosen at run time when the CPU has it
+// (-DPIP_GRID_NO_SIMD leaves it out).
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__)) && !defined(PIP_GRID_NO_SIMD)
 #define PIP_GRID_AVX512 1
 #include <immintrin.h>
@@ -332,10 +343,6 @@ struct Candidates {
   }
 };
 
-// Each query loop is flattened: the block evaluator and the helpers are inlined into it, so the AVX-512 loop is
-// compiled for AVX-512 as a whole.
-#define PIP_FLATTEN __attribute__((flatten))
-
 // Evaluates the slots [s, s + kBlock) against one centre and appends those inside its grid to the candidates.
 // The same expressions, in the same order, as the NumPy twin, so results agree bit for bit at cell borders:
 // row = floor((dy + half_lon) / cell_lon) lies in [0, n_lon) exactly when the quotient does, and there floor
@@ -405,7 +412,7 @@ struct Avx512Block {
     const __mmask8 near = _mm512_cmp_pd_mask(gap, _mm512_set1_pd(1e-12 * (n_d + 2.0)), _CMP_LE_OQ) &
                           _mm512_cmp_pd_mask(q, _mm512_set1_pd(-2.0), _CMP_GE_OQ) &
                           _mm512_cmp_pd_mask(q, _mm512_set1_pd(n_d + 2.0), _CMP_LE_OQ);
-    if (__builtin_expect(near != 0, 0)) return _mm512_div_pd(v, _mm512_set1_pd(c));
+    if (PIP_UNLIKELY(near != 0)) return _mm512_div_pd(v, _mm512_set1_pd(c));
     return q;
   }
 
@@ -491,7 +498,15 @@ void sort_candidates(Candidate* c, Index n) {
   }
 }
 
-inline int count_trailing_zeros(std::uint64_t v) { return __builtin_ctzll(v); }
+inline int count_trailing_zeros(std::uint64_t v) {
+#if defined(__GNUC__) || defined(__clang__)
+  return __builtin_ctzll(v);
+#else
+  int k = 0;
+  for (; !(v & 1); v >>= 1) ++k;
+  return k;
+#endif
+}
 
 // Output arrays grown geometrically (realloc: large buffers move by remapping, not copying), trimmed at the end.
 struct Output {
@@ -633,12 +648,13 @@ constexpr Index kAhead = 16;  // queries whose slots are prefetched ahead of use
 // Prefetches the slots a query may read, [a - kPad, a + kPad].
 inline void prefetch_centre(const RoadIndex& ix, bool lane_mode, Index a) {
   for (Index d = -kPad; d <= kPad; d += 8) {
-    __builtin_prefetch(ix.y.data() + a + d);
-    __builtin_prefetch(ix.x.data() + a + d);
-    if (lane_mode) __builtin_prefetch(ix.lane.data() + a + d);
+    PIP_PREFETCH(ix.y.data() + a + d);
+    PIP_PREFETCH(ix.x.data() + a + d);
+    if (lane_mode) PIP_PREFETCH(ix.lane.data() + a + d);
   }
-  __builtin_prefetch(ix.row.data() + a - kPad);
-  __builtin_prefetch(ix.row.data() + a + kPad);
+  PIP_PREFETCH(ix.row.data() + a - kPad);
+  PIP_PREFETCH(ix.row.data() + a);
+  PIP_PREFETCH(ix.row.data() + a + kPad);
 }
 
 template <bool LaneMode>
@@ -657,11 +673,11 @@ PIP_AVX512 inline __m512i pack(__m512i acc, __mmask16 to, __mmask8 inside, __m25
   return _mm512_mask_expand_epi32(acc, to, _mm512_castsi256_si512(_mm256_maskz_compress_epi32(inside, lanes)));
 }
 
-// The AVX-512 query loop. The common case, a window within one block on either side of the centre, stays in
-// registers and takes no data-dependent branch: both blocks' 16 lanes become keys cell * 16 + lane (lanes
-// outside: INT32_MAX), sorted by a bitonic network; with no two candidates in one cell, the first n keys are the
-// answer in order, written with full-width stores (the output keeps 16 entries of slack). Wider windows and
-// shared cells (which need the distance rule) go through the general path.
+// The AVX-512 query loop. The common case, a window within two blocks on either side of the centre with at most
+// 16 candidates, stays in registers: the candidates are packed into one register as keys cell * 16 + lane (free
+// lanes: INT32_MAX) and sorted by a bitonic network; with no two candidates in one cell the first n keys are the
+// answer in order, written with full-width stores (the output keeps 16 entries of slack). Cells shared by
+// several rows are settled by the distance rule on the spot; wider windows go through the general path.
 template <bool LaneMode>
 PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& centres, const GridSpec& spec,
                                          Output& out) {
@@ -715,10 +731,8 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
       Index* oo = out.p.other.data() + out.size;
       Index* oc = out.p.cell.data() + out.size;
       const __mmask16 later = static_cast<__mmask16>(((1u << n) - 1) & ~1u);
-      if (__builtin_expect(
-              _mm512_mask_cmpeq_epi32_mask(later, sorted_cells, _mm512_permutexvar_epi32(previous, sorted_cells)) ==
-                  0,
-              1)) {
+      if (!PIP_UNLIKELY(
+              _mm512_mask_cmpeq_epi32_mask(later, sorted_cells, _mm512_permutexvar_epi32(previous, sorted_cells)))) {
         // One row per cell: the sorted keys are the answer.
         const __m512i qv = _mm512_set1_epi64(q);
         _mm512_storeu_si512(oq, qv);

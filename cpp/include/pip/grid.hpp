@@ -1,7 +1,8 @@
 // Grid placement: for many centre rows, every other vehicle at the same frame inside the centre's grid, with its
 // cell. O(N log N) over a road: rows are bucketed by frame and sorted by longitudinal position once (a counting
 // sort by frame, then a bucket + insertion sort of each frame's run, std::sort past a budget), then each query
-// walks outwards from its centre's own slot over only the rows of its longitudinal window.
+// evaluates blocks of 8 slots outwards from its centre's own slot until its longitudinal window is covered
+// (AVX-512 where the CPU has it, plain C++ otherwise; identical results).
 #pragma once
 
 #include "pip/types.hpp"
