@@ -703,14 +703,18 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
       // next free lanes), up to 16 of them.
       __m512i cells = none, rows = _mm512_setzero_si512(), slots = _mm512_setzero_si512();
       unsigned n = 0;
-      for (const Index s : {w.p + 1, w.p + 1 + kBlock, w.p - kBlock, w.p - 2 * kBlock}) {
+      const auto add = [&](Index s) PIP_AVX512 {
         const auto v = block.eval(s, w.yc, w.xc, w.lc);
         const __mmask16 to = static_cast<__mmask16>(((std::uint64_t{1} << _mm_popcnt_u32(v.inside)) - 1) << n);
         cells = pack(cells, to, v.inside, v.cell);
         rows = pack(rows, to, v.inside, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(srow + s)));
         slots = pack(slots, to, v.inside, _mm256_add_epi32(_mm256_set1_epi32(static_cast<std::int32_t>(s)), lane8));
         n += _mm_popcnt_u32(v.inside);
-      }
+      };
+      add(w.p + 1);
+      if (sy[w.p + kBlock] <= w.yhi) add(w.p + 1 + kBlock);
+      add(w.p - kBlock);
+      if (sy[w.p - kBlock] >= w.ylo) add(w.p - 2 * kBlock);
       if (n > 16) {
         placer.place(q, w, out);
         continue;
