@@ -117,6 +117,18 @@ def test_parity_sparse_frames_and_any_row_order(path):
         assert_same(*both(frame, x, y, centres, lane=lane, kind=kind))
 
 
+@pytest.mark.parametrize("offset", [0, -(2**40), 2**31 - 3, 2**62])
+def test_parity_lane_ids_of_any_span(path, offset):
+    # Lane ids spanning less than 2^31 are stored narrow, wider spans as int64: the same columns either way.
+    rng = np.random.default_rng(12)
+    frame, x, y, lane = random_road(rng, 300, frames=3, lanes=4, length=120.0)
+    lane = lane + offset
+    lane[::17] = lane[::17] - offset  # a few ids far from the others
+    centres = rng.integers(0, 300, 150)
+    for unique in (True, False):
+        assert_same(*both(frame, x, y, centres, lane=lane, kind="lane", unique=unique))
+
+
 def test_parity_extreme_positions_and_lanes(path):
     # Huge coordinates and lane ids: no crash, overflow behaves as in NumPy (wrapping int64, inf offsets).
     big = np.finfo(np.float64).max

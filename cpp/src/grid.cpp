@@ -9,6 +9,7 @@
 #include <limits>
 #include <memory>
 #include <new>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -107,7 +108,15 @@ class Buffer {
 // the longitudinal window is covered; the sentinels fall outside every grid, so blocks need no bounds.
 struct RoadIndex {
   Buffer<double> y, x;
-  Buffer<Index> lane;  // Lane mode only
+  Buffer<Index> lane;           // Lane mode, lane ids spanning 2^31 or more
+  Buffer<std::int32_t> lane32;  // Lane mode otherwise: lane - lane_base, half the memory traffic
+  Index lane_base = 0;
+
+  template <typename LaneT>
+  const LaneT* lanes() const {
+    if constexpr (std::is_same_v<LaneT, std::int32_t>) return lane32.data();
+    else return lane.data();
+  }
   Buffer<Row> row;     // slot -> row
   Buffer<Row> pos;     // row -> slot
 };
@@ -116,14 +125,22 @@ struct RoadIndex {
 // ones; branch-free, the precise message comes from require_finite afterwards).
 struct RowScan {
   Index frame_lo = 0, frame_hi = 0;
+  Index lane_lo = 0, lane_hi = 0;  // Lane mode
   double y_lo = 0.0, y_hi = 0.0;
   bool finite = true;
 };
 
-RowScan scan_rows(const RefVecI& frame, const RefVecD& x, const RefVecD& y) {
+RowScan scan_rows(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, bool lane_mode) {
   RowScan r;
   const Index N = frame.size();
   if (N == 0) return r;
+  if (lane_mode) {
+    r.lane_lo = r.lane_hi = lane[0];
+    for (Index i = 1; i < N; ++i) {
+      r.lane_lo = std::min(r.lane_lo, lane[i]);
+      r.lane_hi = std::max(r.lane_hi, lane[i]);
+    }
+  }
   constexpr std::uint64_t exponent = 0x7FF0000000000000ull;
   constexpr int kLanes = 4;  // independent accumulators: no loop-carried latency chain
   std::uint64_t bad[kLanes] = {};
@@ -171,14 +188,16 @@ RowScan scan_rows(const RefVecI& frame, const RefVecD& x, const RefVecD& y) {
 // case (clustered positions) at O(n log n).
 class RunSorter {
  public:
-  RunSorter(bool lane_mode, double y_lo, double y_hi) : lane_mode_(lane_mode), lo_(y_lo), span_(y_hi - y_lo) {}
+  RunSorter(double y_lo, double y_hi) : lo_(y_lo), span_(y_hi - y_lo) {}
 
-  void sort(RoadIndex& ix, Index a, Index b) {
+  // lanes: the index's lane column (nullptr in Position mode).
+  template <typename LaneT>
+  void sort(RoadIndex& ix, LaneT* lanes, Index a, Index b) {
     const Index n = b - a;
     double* y = ix.y.data() + a;
     double* x = ix.x.data() + a;
     Row* row = ix.row.data() + a;
-    Index* lane = lane_mode_ ? ix.lane.data() + a : nullptr;
+    LaneT* lane = lanes ? lanes + a : nullptr;
     rec_.resize(static_cast<std::size_t>(n));
     bucket_.resize(static_cast<std::size_t>(n));
     start_.assign(static_cast<std::size_t>(n) + 1, 0);
@@ -190,14 +209,15 @@ class RunSorter {
       ++start_[k + 1];
     }
     for (Index k = 0; k < n; ++k) start_[k + 1] += start_[k];
-    for (Index i = 0; i < n; ++i) rec_[start_[bucket_[i]]++] = {y[i], x[i], lane ? lane[i] : 0, row[i]};
+    for (Index i = 0; i < n; ++i)
+      rec_[start_[bucket_[i]]++] = {y[i], x[i], lane ? static_cast<Index>(lane[i]) : 0, row[i]};
     insertion_sort();
     for (Index i = 0; i < n; ++i) {
       const Rec& v = rec_[i];
       y[i] = v.y;
       x[i] = v.x;
       row[i] = v.row;
-      if (lane) lane[i] = v.lane;
+      if (lane) lane[i] = static_cast<LaneT>(v.lane);
       ix.pos[v.row] = static_cast<Row>(a + i);
     }
   }
@@ -231,12 +251,18 @@ class RunSorter {
     }
   }
 
-  const bool lane_mode_;
   const double lo_, span_;
   std::vector<Rec> rec_;
   std::vector<Row> bucket_;
   std::vector<Index> start_;
 };
+
+// Lane ids spanning less than 2^31 are stored as int32 offsets from the lowest: their differences are the same
+// integers (no int64 arithmetic wraps at such a span).
+bool narrow_lanes(const RowScan& scan) {
+  return static_cast<std::uint64_t>(scan.lane_hi) - static_cast<std::uint64_t>(scan.lane_lo) <
+         (std::uint64_t{1} << 31);
+}
 
 RoadIndex build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
                       bool lane_mode, const RowScan& scan) {
@@ -281,27 +307,38 @@ RoadIndex build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, 
   ix.y = Buffer<double>(slots);
   ix.x = Buffer<double>(slots);
   ix.row = Buffer<Row>(slots);
-  if (lane_mode) ix.lane = Buffer<Index>(slots);
   ix.pos = Buffer<Row>(N);
-  // Scatter in table order: consecutive rows of a track land in consecutive frames, so the write cursors in use
-  // at any time are few and stay cached.
-  for (Index i = 0; i < N; ++i) {
-    const Index s = first[key(i)]++;
-    ix.y[s] = y[i];
-    ix.x[s] = x[i];
-    ix.row[s] = static_cast<Row>(i);
-    if (lane_mode) ix.lane[s] = lane[i];
-  }
-  RunSorter sorter(lane_mode, scan.y_lo, scan.y_hi);
-  for (const auto& [a, b] : runs) {
-    for (Index k = 1; k <= kPad; ++k) {
-      ix.y[a - k] = -kInf;
-      ix.y[b + k - 1] = kInf;
-      ix.x[a - k] = ix.x[b + k - 1] = 0.0;
-      ix.row[a - k] = ix.row[b + k - 1] = 0;
-      if (lane_mode) ix.lane[a - k] = ix.lane[b + k - 1] = 0;
+  const auto fill = [&](auto* lanes) {  // lanes: the lane column of the index, nullptr in Position mode
+    // Scatter in table order: consecutive rows of a track land in consecutive frames, so the write cursors in
+    // use at any time are few and stay cached.
+    for (Index i = 0; i < N; ++i) {
+      const Index s = first[key(i)]++;
+      ix.y[s] = y[i];
+      ix.x[s] = x[i];
+      ix.row[s] = static_cast<Row>(i);
+      if (lanes) lanes[s] = static_cast<std::remove_pointer_t<decltype(lanes)>>(lane[i] - ix.lane_base);
     }
-    sorter.sort(ix, a, b);
+    RunSorter sorter(scan.y_lo, scan.y_hi);
+    for (const auto& [a, b] : runs) {
+      for (Index k = 1; k <= kPad; ++k) {
+        ix.y[a - k] = -kInf;
+        ix.y[b + k - 1] = kInf;
+        ix.x[a - k] = ix.x[b + k - 1] = 0.0;
+        ix.row[a - k] = ix.row[b + k - 1] = 0;
+        if (lanes) lanes[a - k] = lanes[b + k - 1] = 0;
+      }
+      sorter.sort(ix, lanes, a, b);
+    }
+  };
+  if (!lane_mode) {
+    fill(static_cast<Index*>(nullptr));
+  } else if (narrow_lanes(scan)) {
+    ix.lane_base = scan.lane_lo;
+    ix.lane32 = Buffer<std::int32_t>(slots);
+    fill(ix.lane32.data());
+  } else {
+    ix.lane = Buffer<Index>(slots);
+    fill(ix.lane.data());
   }
   return ix;
 }
@@ -347,10 +384,11 @@ struct Candidates {
 // The same expressions, in the same order, as the NumPy twin, so results agree bit for bit at cell borders:
 // row = floor((dy + half_lon) / cell_lon) lies in [0, n_lon) exactly when the quotient does, and there floor
 // is truncation. Portable version: plain loops, the count advancing only for slots inside.
-template <bool LaneMode>
+template <bool LaneMode, typename LaneT>
 struct ScalarBlock {
+  using Lane = LaneT;
   const double *y, *x;
-  const Index* lane;
+  const LaneT* lane;
   const Row* row;
   const Geometry& g;
 
@@ -366,7 +404,7 @@ struct ScalarBlock {
       std::int32_t col;
       if constexpr (LaneMode) {
         // lane[other] - lane[centre] + n_lat // 2 in wrapping (NumPy int64) arithmetic: below 0 wraps to huge.
-        const std::uint64_t cu = static_cast<std::uint64_t>(lane[t]) - lc;
+        const std::uint64_t cu = static_cast<std::uint64_t>(static_cast<Index>(lane[t])) - lc;
         inside &= cu < static_cast<std::uint64_t>(g.n_lat);
         col = static_cast<std::int32_t>(std::min<std::uint64_t>(cu, static_cast<std::uint64_t>(g.n_lat)));
       } else {
@@ -390,10 +428,11 @@ struct ScalarBlock {
 
 // The same evaluation with AVX-512: eight slots per instruction, masks for the inside tests (IEEE arithmetic lane
 // by lane: results identical to the portable version).
-template <bool LaneMode>
+template <bool LaneMode, typename LaneT>
 struct Avx512Block {
+  using Lane = LaneT;
   const double *y, *x;
-  const Index* lane;
+  const LaneT* lane;
   const Row* row;
   const Geometry& g;
 
@@ -425,8 +464,12 @@ struct Avx512Block {
     v.inside = _mm512_cmp_pd_mask(r, zero, _CMP_GE_OQ) & _mm512_cmp_pd_mask(r, _mm512_set1_pd(g.n_lon_d), _CMP_LT_OQ);
     __m256i col;
     if constexpr (LaneMode) {
-      const __m512i cu =
-          _mm512_sub_epi64(_mm512_loadu_si512(lane + s), _mm512_set1_epi64(static_cast<long long>(lc)));
+      __m512i lv;
+      if constexpr (std::is_same_v<LaneT, std::int32_t>)
+        lv = _mm512_cvtepi32_epi64(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(lane + s)));
+      else
+        lv = _mm512_loadu_si512(lane + s);
+      const __m512i cu = _mm512_sub_epi64(lv, _mm512_set1_epi64(static_cast<long long>(lc)));
       v.inside &= _mm512_cmplt_epu64_mask(cu, _mm512_set1_epi64(g.n_lat));
       col = _mm512_cvtepi64_epi32(cu);
     } else {
@@ -538,12 +581,13 @@ struct Centre {
   double yc, xc, ylo, yhi;
   std::uint64_t lc;  // lane[centre] - n_lat // 2 (Lane mode)
 
-  Centre(const RoadIndex& ix, const Geometry& g, bool lane_mode, Index slot)
+  template <typename LaneT>
+  Centre(const RoadIndex& ix, const Geometry& g, const LaneT* lanes, Index slot)
       : p(slot), yc(ix.y[slot]), xc(ix.x[slot]) {
     const double margin = 1e-9 * (std::abs(yc) + g.half_lon);
     ylo = std::max(yc - g.half_lon - margin, -kMax);
     yhi = std::min(yc + g.half_lon + margin, kMax);
-    lc = lane_mode ? static_cast<std::uint64_t>(ix.lane[slot]) - g.lane_offset : 0;
+    lc = lanes ? static_cast<std::uint64_t>(static_cast<Index>(lanes[slot])) - g.lane_offset : 0;
   }
 };
 
@@ -555,7 +599,7 @@ class QueryPlacer {
   QueryPlacer(const RoadIndex& ix, const GridSpec& spec)
       : ix_(ix),
         g_(spec),
-        block_{ix.y.data(), ix.x.data(), ix.lane.data(), ix.row.data(), g_},
+        block_{ix.y.data(), ix.x.data(), ix.lanes<typename Block::Lane>(), ix.row.data(), g_},
         unique_(spec.unique),
         n_cells_(static_cast<Index>(g_.n_lon) * g_.n_lat),
         use_mask_(unique_ && n_cells_ <= kMaskCells),
@@ -646,24 +690,26 @@ class QueryPlacer {
 constexpr Index kAhead = 16;  // queries whose slots are prefetched ahead of use
 
 // Prefetches the slots a query may read, [a - kPad, a + kPad].
-inline void prefetch_centre(const RoadIndex& ix, bool lane_mode, Index a) {
+template <typename LaneT>
+inline void prefetch_centre(const RoadIndex& ix, const LaneT* lanes, Index a) {
   for (Index d = -kPad; d <= kPad; d += 8) {
     PIP_PREFETCH(ix.y.data() + a + d);
     PIP_PREFETCH(ix.x.data() + a + d);
-    if (lane_mode) PIP_PREFETCH(ix.lane.data() + a + d);
+    if (lanes && (sizeof(LaneT) == 8 || d % 16 == 0)) PIP_PREFETCH(lanes + a + d);
   }
   PIP_PREFETCH(ix.row.data() + a - kPad);
   PIP_PREFETCH(ix.row.data() + a);
   PIP_PREFETCH(ix.row.data() + a + kPad);
 }
 
-template <bool LaneMode>
+template <bool LaneMode, typename LaneT>
 PIP_FLATTEN void place_portable(const RoadIndex& ix, const RefVecI& centres, const GridSpec& spec, Output& out) {
-  QueryPlacer<LaneMode, ScalarBlock<LaneMode>> placer(ix, spec);
+  QueryPlacer<LaneMode, ScalarBlock<LaneMode, LaneT>> placer(ix, spec);
+  const LaneT* lanes = LaneMode ? ix.lanes<LaneT>() : nullptr;
   const Index Q = centres.size();
   for (Index q = 0; q < Q; ++q) {
-    if (q + kAhead < Q) prefetch_centre(ix, LaneMode, ix.pos[centres[q + kAhead]]);
-    placer.place(q, Centre(ix, placer.geometry(), LaneMode, ix.pos[centres[q]]), out);
+    if (q + kAhead < Q) prefetch_centre(ix, lanes, ix.pos[centres[q + kAhead]]);
+    placer.place(q, Centre(ix, placer.geometry(), lanes, ix.pos[centres[q]]), out);
   }
 }
 
@@ -678,12 +724,13 @@ PIP_AVX512 inline __m512i pack(__m512i acc, __mmask16 to, __mmask8 inside, __m25
 // lanes: INT32_MAX) and sorted by a bitonic network; with no two candidates in one cell the first n keys are the
 // answer in order, written with full-width stores (the output keeps 16 entries of slack). Cells shared by
 // several rows are settled by the distance rule on the spot; wider windows go through the general path.
-template <bool LaneMode>
+template <bool LaneMode, typename LaneT>
 PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& centres, const GridSpec& spec,
                                          Output& out) {
-  QueryPlacer<LaneMode, Avx512Block<LaneMode>> placer(ix, spec);
+  QueryPlacer<LaneMode, Avx512Block<LaneMode, LaneT>> placer(ix, spec);
   const Geometry& g = placer.geometry();
-  const Avx512Block<LaneMode>& block = placer.block();
+  const Avx512Block<LaneMode, LaneT>& block = placer.block();
+  const LaneT* lanes = LaneMode ? ix.lanes<LaneT>() : nullptr;
   const bool fast = static_cast<Index>(g.n_lon) * g.n_lat < (Index{1} << 27);  // cell * 16 + 15 < INT32_MAX
   __m512i net_perm[10];
   for (int k = 0; k < 10; ++k) net_perm[k] = _mm512_loadu_si512(kSortNet16.perm[k]);
@@ -696,8 +743,8 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
   const bool unique = spec.unique;
   const Index Q = centres.size();
   for (Index q = 0; q < Q; ++q) {
-    if (q + kAhead < Q) prefetch_centre(ix, LaneMode, ix.pos[centres[q + kAhead]]);
-    const Centre w(ix, g, LaneMode, ix.pos[centres[q]]);
+    if (q + kAhead < Q) prefetch_centre(ix, lanes, ix.pos[centres[q + kAhead]]);
+    const Centre w(ix, g, lanes, ix.pos[centres[q]]);
     if (fast && sy[w.p + 2 * kBlock] > w.yhi && sy[w.p - 2 * kBlock] < w.ylo) {
       // Two blocks either side; the lanes inside are packed into one register (compress, then expand into the
       // next free lanes), up to 16 of them.
@@ -810,7 +857,7 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
   if (lane_mode && lane.size() != N)
     fail("`lane` has ", lane.size(), " entries; expected ", N, " (one lane id per row, required in Lane mode)");
   if (!lane_mode && lane.size() != 0) require_size("lane", lane.size(), N);
-  const RowScan scan = scan_rows(frame, x, y);
+  const RowScan scan = scan_rows(frame, x, y, lane, lane_mode);
   if (!scan.finite) {
     require_finite("x", x);
     require_finite("y", y);
@@ -823,15 +870,18 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
   const RoadIndex ix = build_index(frame, x, y, lane, lane_mode, scan);
   Output out;
   out.reserve(std::max<Index>(1024, 8 * centres.size()));
+  const bool narrow = lane_mode && ix.lane32.data();
 #if PIP_GRID_AVX512
   if (use_simd()) {
-    if (lane_mode) place_avx512<true>(ix, centres, spec, out);
-    else place_avx512<false>(ix, centres, spec, out);
+    if (!lane_mode) place_avx512<false, Index>(ix, centres, spec, out);
+    else if (narrow) place_avx512<true, std::int32_t>(ix, centres, spec, out);
+    else place_avx512<true, Index>(ix, centres, spec, out);
     return out.finish();
   }
 #endif
-  if (lane_mode) place_portable<true>(ix, centres, spec, out);
-  else place_portable<false>(ix, centres, spec, out);
+  if (!lane_mode) place_portable<false, Index>(ix, centres, spec, out);
+  else if (narrow) place_portable<true, std::int32_t>(ix, centres, spec, out);
+  else place_portable<true, Index>(ix, centres, spec, out);
   return out.finish();
 }
 
