@@ -20,6 +20,7 @@ from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-t
 
 import numpy as np  # noqa: E402
 
+from pip_native import _core  # noqa: E402
 from pip_native.kernels import place_on_grid  # noqa: E402
 from pip_native.kernels.grid import _prepare  # noqa: E402
 
@@ -197,14 +198,21 @@ def bench(quick: bool = False) -> dict:
         ref = place_on_grid(*args, **kw)
         _check(f"numpy ({kind})", numpy_place_on_grid(*args, **kw), ref)
         _check(f"ckdtree ({kind})", ckdtree_place_on_grid(*args, **kw), ref)
+        simd = _core._grid_simd(True)
         cpp_s = best_time(lambda: place_on_grid(*args, **kw), repeat)
+        _core._grid_simd(False)  # the portable C++ path, for CPUs without AVX-512
+        try:
+            portable_s = best_time(lambda: place_on_grid(*args, **kw), max(1, repeat - 2))
+        finally:
+            _core._grid_simd(True)
         numpy_s = best_time(lambda: numpy_place_on_grid(*args, **kw), max(1, repeat - 2))
         kd_s = best_time(lambda: ckdtree_place_on_grid(*args, **kw), 1)
         q = centres.shape[0]
         out[f"grid_{kind}"] = entry(
             q, cpp_s, numpy_s, peers={"scipy.cKDTree": kd_s}, rows=int(n_rows),
             frames=int(np.unique(frame).shape[0]), placed=int(ref.query.shape[0]),
-            peer_items_per_s={"scipy.cKDTree": q / kd_s})
+            peer_items_per_s={"scipy.cKDTree": q / kd_s}, cpp_avx512=bool(simd), cpp_portable_s=portable_s,
+            cpp_portable_items_per_s=q / portable_s)
     return out
 
 
