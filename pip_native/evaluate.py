@@ -1,0 +1,116 @@
+"""Evaluation on the PiP protocol: RMSE (m) and NLL (nats per m^2, and per ft^2 for the paper's scale) at
+1-5 s on a split, the plan being the 1 Hz quintic fit, pooled over samples and averaged per agent; any list of
+models (checkpoints, the constant-velocity baseline), printed in the layout of the paper's Table 1."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from .data import PiPDataset
+from .models import FT2_OFFSET, ConstantVelocity, mixture_nll, squared_error
+
+__all__ = ["evaluate_model", "evaluate", "format_table", "SECONDS", "STEPS"]
+
+SECONDS = (1, 2, 3, 4, 5)
+STEPS = (4, 9, 14, 19, 24)  #: future indices of 1 ... 5 s at 5 Hz
+
+
+@torch.no_grad()
+def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_batches: "int | None" = None,
+                   progress: bool = False, min_prob: float = 0.0, amp: str = "off") -> dict:
+    """Per-step metrics of one model on a dataset split (the dataset's plan setting is used as is)."""
+    from tqdm.auto import tqdm
+
+    model.eval()
+    rows = ds.arrays["row_road"], ds.arrays["row_vehicle"]
+    se, nll, mask, agent = [], [], [], []
+    starts = list(range(0, len(ds), batch_size))[:max_batches]
+    for start in tqdm(starts, disable=not progress, desc=getattr(model, "name", type(model).__name__),
+                      unit="batch", leave=False):
+        batch = ds.collate([ds[i] for i in range(start, min(start + batch_size, len(ds)))])
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp == "bf16"):
+            pred = model(batch, modes="all", min_prob=min_prob) if min_prob else model(batch, modes="all")
+        pred.traj, pred.mode_prob = pred.traj.float(), pred.mode_prob.float()
+        se.append(squared_error(pred, batch["fut"]).double().numpy())
+        nll.append(mixture_nll(pred, batch["fut"]).double().numpy())
+        mask.append(batch["fut_mask"].numpy())
+        tr = batch["target_row"].numpy()
+        agent.append(rows[0][tr].astype(np.int64) * (1 << 40) + rows[1][tr].astype(np.int64))
+    if not se:
+        raise ValueError("the split has no samples to evaluate")
+    se, nll, mask, agent = (np.concatenate(a) for a in (se, nll, mask, agent))
+    return metrics_from_arrays(se, nll, mask, agent)
+
+
+def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent: np.ndarray) -> dict:
+    """se, nll (N, 25) per target and step, mask (N, 25), agent (N,) an id per vehicle -> the metrics."""
+    m = mask.astype(np.float64)
+    cnt = m.sum(0)
+    pooled_rmse = np.sqrt((se * m).sum(0) / np.maximum(cnt, 1))
+    pooled_nll = (nll * m).sum(0) / np.maximum(cnt, 1)
+    # per agent: the mean over each vehicle's valid points first, then the mean over vehicles
+    ids, inv = np.unique(agent, return_inverse=True)
+    a_cnt = np.zeros((ids.size, 25))
+    a_se = np.zeros((ids.size, 25))
+    a_nll = np.zeros((ids.size, 25))
+    np.add.at(a_cnt, inv, m)
+    np.add.at(a_se, inv, se * m)
+    np.add.at(a_nll, inv, nll * m)
+    has = a_cnt > 0
+    agent_rmse = np.sqrt(np.array([(a_se[has[:, t], t] / a_cnt[has[:, t], t]).mean() if has[:, t].any() else np.nan
+                                   for t in range(25)]))
+    agent_nll = np.array([(a_nll[has[:, t], t] / a_cnt[has[:, t], t]).mean() if has[:, t].any() else np.nan
+                          for t in range(25)])
+    pick = list(STEPS)
+    return {
+        "targets": int(se.shape[0]), "agents": int(ids.size), "points": cnt.tolist(),
+        "rmse": pooled_rmse[pick].tolist(), "nll": pooled_nll[pick].tolist(),
+        "nll_ft2": (pooled_nll[pick] + FT2_OFFSET).tolist(),
+        "agent_rmse": agent_rmse[pick].tolist(), "agent_nll": agent_nll[pick].tolist(),
+        "rmse_all_steps": pooled_rmse.tolist(), "nll_all_steps": pooled_nll.tolist(),
+    }
+
+
+def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max_batches: "int | None" = None,
+             cv: bool = True, progress: bool = True, calibrate_batches: int = 50) -> dict:
+    """Evaluates ``models`` ({name: model}) and, with ``cv``, the constant-velocity baseline (its sigma
+    calibrated on the training split) on ``split`` with the 1 Hz fitted plan. Returns {name: metrics}."""
+    ds = PiPDataset(data, split, plan="fitted")
+    if len(ds) == 0:
+        raise ValueError(f"{data} has no samples in the {split} split")
+    results = {}
+    if cv:
+        base = ConstantVelocity()
+        train_ds = PiPDataset(data, "train", plan="fitted")
+        if len(train_ds):
+            base.calibrate(train_ds.collate([train_ds[i] for i in range(s, min(s + batch_size, len(train_ds)))])
+                           for s in list(range(0, len(train_ds), batch_size))[:calibrate_batches])
+        results["CV"] = evaluate_model(base, ds, batch_size, max_batches, progress)
+    for name, model in models.items():
+        results[name] = evaluate_model(model, ds, batch_size, max_batches, progress)
+    return results
+
+
+def format_table(results: dict, key: str = "rmse", title: "str | None" = None, digits: int = 2) -> str:
+    """The paper's Table 1 layout: one row per model, one column per second of the horizon."""
+    label = {"rmse": "RMSE (m)", "nll": "NLL (nats, per m^2)", "nll_ft2": "NLL (nats, per ft^2)",
+             "agent_rmse": "RMSE per agent (m)", "agent_nll": "NLL per agent (nats, per m^2)"}.get(key, key)
+    width = max([len(n) for n in results] + [12])
+    lines = [title or label, f"{'model':<{width}} | " + " | ".join(f"{s} s".rjust(6) for s in SECONDS),
+             "-" * width + "-|-" + "-|-".join("-" * 6 for _ in SECONDS)]
+    for name, r in results.items():
+        lines.append(f"{name:<{width}} | " + " | ".join(f"{v:6.{digits}f}" for v in r[key]))
+    return "\n".join(lines)
+
+
+def write_json(results: dict, path, extra: "dict | None" = None) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps({"metrics": results, **(extra or {})}, indent=2) + "\n")
+    tmp.replace(path)

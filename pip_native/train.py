@@ -1,0 +1,351 @@
+"""Training on the PiP protocol: masked MSE epochs, then masked NLL under the true maneuver plus the maneuver
+cross-entropy; Adam, batch 64, gradient-norm clip 10, teacher forcing. Validation each epoch on the 1 Hz fitted
+plan. Checkpoints (last and best) are written atomically and ``resume`` continues bit for bit. One process, or
+many with ``torchrun`` (DistributedDataParallel: gloo on CPU, NCCL on GPU).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import random
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from .checkpoint import FORMAT, VERSION, file_sha256, load_checkpoint, save_atomic
+from .data import PiPDataset
+from .models import ManeuverNLL, MaskedMSE, build_model, mixture_nll, squared_error
+from .models.losses import masked_mean
+
+__all__ = ["TrainConfig", "train", "resolve_device", "batch_to"]
+
+
+@dataclass
+class TrainConfig:
+    data: str                          #: dataset directory (pip-native preprocess)
+    out: str                           #: run directory: checkpoints, log.csv, tensorboard/
+    model: str = "pip"                 #: pip, pip-noplan, pip-nofusion, cslstm, slstm
+    model_kwargs: dict = field(default_factory=dict)
+    epochs_mse: int = 5                #: epochs of masked MSE
+    epochs_nll: int = 10               #: then epochs of masked NLL + maneuver cross-entropy
+    batch_size: int = 64
+    lr: float = 1e-3
+    clip: float = 10.0
+    seed: int = 0
+    device: str = "auto"               #: auto (CUDA when available), cpu, cuda, cuda:1 ...
+    amp: str = "off"                   #: off or bf16 (autocast)
+    workers: int = 0                   #: DataLoader worker processes
+    max_batches: "int | None" = None   #: cap on training batches per epoch (quick runs)
+    val_batches: "int | None" = None   #: cap on validation batches
+    val_batch_size: int = 256
+    checkpoint_every: int = 200        #: also write `last.pt` every this many steps (for resume)
+    log_every: int = 20
+    threads: "int | None" = None       #: torch intra-op threads (default: torch's choice)
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.model.lower() == "cv":
+            raise ValueError("the constant-velocity baseline has nothing to train; evaluate it with --cv")
+        build_model(self.model, **self.model_kwargs)  # validates the name and arguments
+        for name in ("epochs_mse", "epochs_nll"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"`{name}` must be >= 0; got {getattr(self, name)}")
+        if self.epochs_mse + self.epochs_nll < 1:
+            raise ValueError("train for at least one epoch (epochs_mse + epochs_nll >= 1)")
+        for name in ("batch_size", "val_batch_size", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"`{name}` must be >= 1; got {getattr(self, name)}")
+        if not self.lr > 0 or not self.clip > 0:
+            raise ValueError(f"`lr` and `clip` must be > 0; got {self.lr}, {self.clip}")
+        if self.amp not in ("off", "bf16"):
+            raise ValueError(f"`amp` must be 'off' or 'bf16'; got {self.amp!r}")
+
+    @property
+    def epochs(self) -> int:
+        return self.epochs_mse + self.epochs_nll
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} asked for, but CUDA is not available here")
+    return dev
+
+
+def batch_to(batch: dict, device: torch.device) -> dict:
+    if device.type == "cpu":
+        return batch
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+class _Dist:
+    """torch.distributed when launched by torchrun (WORLD_SIZE > 1), else a single process."""
+
+    def __init__(self, device: torch.device):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        self.enabled = self.world > 1
+        if self.enabled and not torch.distributed.is_initialized():
+            backend = "nccl" if device.type == "cuda" else "gloo"
+            torch.distributed.init_process_group(backend)
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def barrier(self):
+        if self.enabled:
+            torch.distributed.barrier()
+
+    def close(self):
+        if self.enabled and torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+
+
+def epoch_batches(n: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world: int = 1,
+                  max_batches: "int | None" = None) -> list:
+    """The batches (lists of positions in the split) of one epoch: a permutation fixed by (seed, epoch), so a
+    resumed run sees the same batches; with several processes each takes every world-th batch."""
+    g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+    perm = torch.randperm(n, generator=g).numpy()
+    batches = [perm[i:i + batch_size] for i in range(0, n, batch_size)]
+    if world > 1:
+        usable = len(batches) - len(batches) % world   # every process the same number of steps
+        batches = batches[rank:usable:world]
+    return batches[:max_batches] if max_batches is not None else batches
+
+
+@torch.no_grad()
+def validate(model: nn.Module, ds: PiPDataset, device: torch.device, batch_size: int,
+             max_batches: "int | None" = None, amp: str = "off") -> dict:
+    """Pooled RMSE (m) and mixture NLL (nats per m^2) at every step on a split, with the fitted plan."""
+    was_training = model.training
+    model.eval()
+    se = torch.zeros(25, dtype=torch.float64)
+    nll = torch.zeros(25, dtype=torch.float64)
+    cnt = torch.zeros(25, dtype=torch.float64)
+    for b, start in enumerate(range(0, len(ds), batch_size)):
+        if max_batches is not None and b >= max_batches:
+            break
+        batch = batch_to(ds.collate([ds[i] for i in range(start, min(start + batch_size, len(ds)))]), device)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp == "bf16"):
+            pred = model(batch, modes="all")
+        pred.traj = pred.traj.float()
+        pred.mode_prob = pred.mode_prob.float()
+        m = batch["fut_mask"].to(torch.float64).cpu()
+        se += (squared_error(pred, batch["fut"]).double().cpu() * m).sum(0)
+        nll += (mixture_nll(pred, batch["fut"]).double().cpu() * m).sum(0)
+        cnt += m.sum(0)
+    model.train(was_training)
+    c = cnt.clamp(min=1)
+    return {"rmse": torch.sqrt(se / c).tolist(), "nll": (nll / c).tolist(), "points": cnt.tolist()}
+
+
+def _rng_state() -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+class _Logger:
+    """CSV (log.csv) and TensorBoard (tensorboard/), written by the main process only."""
+
+    FIELDS = ["time", "epoch", "step", "phase", "kind", "loss", "samples_per_s", "lr",
+              "val_rmse_1s", "val_rmse_3s", "val_rmse_5s", "val_nll_1s", "val_nll_3s", "val_nll_5s"]
+
+    def __init__(self, out: Path, enabled: bool):
+        self.enabled = enabled
+        self.tb = None
+        if not enabled:
+            return
+        self.path = out / "log.csv"
+        new = not self.path.exists()
+        self.file = open(self.path, "a", newline="")
+        self.csv = csv.DictWriter(self.file, fieldnames=self.FIELDS)
+        if new:
+            self.csv.writeheader()
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+            self.tb = SummaryWriter(str(out / "tensorboard"))
+        except ImportError:  # tensorboard is a dependency; a broken install only loses the TB log
+            self.tb = None
+
+    def write(self, row: dict, step: int) -> None:
+        if not self.enabled:
+            return
+        self.csv.writerow({k: row.get(k, "") for k in self.FIELDS})
+        self.file.flush()
+        if self.tb is not None:
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and k not in ("epoch", "step", "time"):
+                    self.tb.add_scalar(f"{row.get('kind', 'train')}/{k}", v, step)
+
+    def close(self):
+        if self.enabled:
+            self.file.close()
+            if self.tb is not None:
+                self.tb.close()
+
+
+def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None" = None) -> dict:
+    """Runs (or resumes) training; returns the final state summary. ``stop_after_steps`` stops after that many
+    optimiser steps in this call, after writing `last.pt` (used to test that resuming is exact)."""
+    out = Path(cfg.out)
+    device = resolve_device(cfg.device)
+    dist = _Dist(device)
+    if dist.enabled and device.type == "cuda":
+        device = torch.device("cuda", dist.local_rank)
+        torch.cuda.set_device(device)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    last_path, best_path = out / "last.pt", out / "best.pt"
+    manifest = Path(cfg.data) / "manifest.json"
+    if not manifest.is_file():
+        raise FileNotFoundError(f"{cfg.data} is not a dataset directory (no manifest.json); "
+                                f"run `pip-native preprocess` first")
+    manifest_hash = file_sha256(manifest)
+
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    random.seed(cfg.seed)
+    model = build_model(cfg.model, **cfg.model_kwargs).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "best_val": math.inf, "history": []}
+
+    if resume:
+        if not last_path.is_file():
+            raise FileNotFoundError(f"nothing to resume: {last_path} does not exist")
+        ckpt = load_checkpoint(last_path, map_location=device)
+        if ckpt["manifest_sha256"] != manifest_hash:
+            raise ValueError(f"{last_path} was trained on another dataset (manifest hash differs from {manifest})")
+        saved = {k: v for k, v in ckpt["config"].items() if k not in ("progress", "workers", "device", "threads")}
+        now = {k: v for k, v in asdict(cfg).items() if k in saved}
+        if saved != now:
+            diff = sorted(k for k in saved if saved[k] != now.get(k))
+            raise ValueError(f"resume with the configuration of {last_path}; these options differ: {diff}")
+        model.load_state_dict(ckpt["state_dict"])
+        opt.load_state_dict(ckpt["optimizer"])
+        state = ckpt["state"]
+        _set_rng_state(ckpt["rng"])
+    elif dist.main and last_path.exists():
+        raise FileExistsError(f"{out} already holds a run (last.pt); resume it or choose another --out")
+    if dist.main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+
+    net = nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if dist.enabled else model
+    train_ds = PiPDataset(cfg.data, "train", plan="truth")
+    val_ds = PiPDataset(cfg.data, "val", plan="fitted")
+    if len(train_ds) == 0:
+        raise ValueError(f"{cfg.data} has no training samples")
+    mse, nll = MaskedMSE(), ManeuverNLL()
+    log = _Logger(out, dist.main)
+
+    def checkpoint(path):
+        if not dist.main:
+            return
+        save_atomic({"format": FORMAT, "version": VERSION, "model": cfg.model, "model_kwargs": cfg.model_kwargs,
+                     "state_dict": model.state_dict(), "optimizer": opt.state_dict(), "config": asdict(cfg),
+                     "manifest_sha256": manifest_hash, "dataset": str(cfg.data), "state": state,
+                     "rng": _rng_state()}, path)
+
+    steps_this_call = 0
+    try:
+        from tqdm.auto import tqdm
+
+        while state["epoch"] < cfg.epochs:
+            epoch = state["epoch"]
+            phase = "mse" if epoch < cfg.epochs_mse else "nll"
+            batches = epoch_batches(len(train_ds), cfg.batch_size, cfg.seed, epoch, dist.rank, dist.world,
+                                    cfg.max_batches)
+            todo = batches[state["step_in_epoch"]:]
+            loader = torch.utils.data.DataLoader(
+                train_ds, batch_sampler=[b.tolist() for b in todo], collate_fn=train_ds.collate,
+                num_workers=cfg.workers, persistent_workers=False)
+            bar = tqdm(total=len(batches), initial=state["step_in_epoch"], disable=not (cfg.progress and dist.main),
+                       desc=f"epoch {epoch + 1}/{cfg.epochs} ({phase})", unit="batch", dynamic_ncols=True)
+            net.train()
+            t0, seen, running = time.perf_counter(), 0, 0.0
+            for batch in loader:
+                batch = batch_to(batch, device)
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp == "bf16"):
+                    pred = net(batch, modes="truth")
+                pred.traj = pred.traj.float()
+                if phase == "mse":
+                    loss = mse(pred, batch["fut"], batch["fut_mask"])
+                else:
+                    if pred.lat_logits is not None:
+                        pred.lat_logits, pred.lon_logits = pred.lat_logits.float(), pred.lon_logits.float()
+                    loss = nll(pred, batch["fut"], batch["fut_mask"], batch["lat"], batch["lon"])
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
+                opt.step()
+                state["step_in_epoch"] += 1
+                state["global_step"] += 1
+                steps_this_call += 1
+                seen += int(batch["sample_row"].shape[0]) * dist.world
+                running += loss.item()
+                rate = seen / max(time.perf_counter() - t0, 1e-9)
+                bar.set_postfix(loss=f"{loss.item():.3f}", samples_s=f"{rate:.0f}")
+                bar.update(1)
+                if state["global_step"] % cfg.log_every == 0:
+                    log.write({"time": time.time(), "epoch": epoch, "step": state["global_step"], "phase": phase,
+                               "kind": "train", "loss": running / cfg.log_every, "samples_per_s": rate,
+                               "lr": cfg.lr}, state["global_step"])
+                    running = 0.0
+                if state["step_in_epoch"] % cfg.checkpoint_every == 0:
+                    checkpoint(last_path)
+                if stop_after_steps is not None and steps_this_call >= stop_after_steps:
+                    checkpoint(last_path)
+                    bar.close()
+                    return {"stopped": True, **state}
+            bar.close()
+            # end of epoch: validation on the fitted plan, then the checkpoints
+            val = validate(model, val_ds, device, cfg.val_batch_size, cfg.val_batches, cfg.amp) \
+                if dist.main and len(val_ds) else None
+            dist.barrier()
+            record = {"epoch": epoch + 1, "phase": phase, "steps": state["global_step"]}
+            if val is not None:
+                score = float(np.mean(val["nll"])) if phase == "nll" else float(np.mean(val["rmse"]))
+                record.update(val_rmse=val["rmse"], val_nll=val["nll"], score=score)
+                log.write({"time": time.time(), "epoch": epoch + 1, "step": state["global_step"], "phase": phase,
+                           "kind": "val", "val_rmse_1s": val["rmse"][4], "val_rmse_3s": val["rmse"][14],
+                           "val_rmse_5s": val["rmse"][24], "val_nll_1s": val["nll"][4],
+                           "val_nll_3s": val["nll"][14], "val_nll_5s": val["nll"][24]}, state["global_step"])
+                # best: lowest mean validation NLL in the NLL phase (mean RMSE while only MSE epochs exist)
+                final_phase = "nll" if cfg.epochs_nll else "mse"
+                if phase == final_phase and score < state["best_val"]:
+                    state["best_val"] = score
+                    record["best"] = True
+            state["history"].append(record)
+            state["epoch"] += 1
+            state["step_in_epoch"] = 0
+            checkpoint(last_path)
+            if record.get("best"):
+                checkpoint(best_path)
+        if dist.main and not best_path.exists():
+            checkpoint(best_path)  # no validation split: the last weights are the best we know
+        return {"stopped": False, **state}
+    finally:
+        log.close()
+        dist.close()
+
+
+def config_from_args(args) -> TrainConfig:
+    names = {f.name for f in fields(TrainConfig)}
+    return TrainConfig(**{k: v for k, v in vars(args).items() if k in names and v is not None})
