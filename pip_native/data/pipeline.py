@@ -1,0 +1,516 @@
+"""Tracks -> a training-ready dataset directory (see :mod:`pip_native.data.format` for the layout).
+
+Per road (roads run in parallel on a thread pool; the C++ kernels release the GIL):
+
+1. resample every vehicle to 5 Hz (``resample_tracks``: lat, lon, length, width, speed interpolated; lane and
+   class from the nearest sample; a gap over 0.5 s splits a vehicle into two tracks);
+2. samples: every row with >= 15 steps of history and >= 25 of future (``sample_index``), every ``stride``-th frame;
+3. targets of a sample: the rows at t in the ego-centric PiP grid (25 x 5 cells, ego excluded, centre cell empty,
+   one vehicle per cell) with >= 15 steps of history; a sample without target is dropped;
+4. maneuver labels of every target row (``maneuver_labels``: lane id 4 s back and ahead, speed ratio 0.8);
+5. neighbours of every target row: the rows at t in its own PiP grid (the ego among them) and, for CS-LSTM, in
+   its 13 x 3 lane grid; the ego's cell in each target's PiP grid;
+6. split by the ego's vehicle id per recording: id <= 0.7 max -> train, <= 0.8 max -> val, else test, max over the
+   recording's vehicle ids. A recording is the road name without a trailing direction part (``/dir1``, ``/dir2``
+   of highD, ``/eb`` ``/nb`` ``/wb`` ``/sb`` of the NGSIM arterials), so the directions of one recording, which
+   share its vehicle numbering, share one split rule.
+
+The roads' results are merged in road order (deterministic whatever the scheduling) into one row table with
+global track ids, written into a temporary sibling directory and renamed into place at the end.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import sys
+import tempfile
+import threading
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..io.tracks import Tracks
+from . import format as fmt
+
+__all__ = ["preprocess", "recording_of", "split_of", "PARAMETERS"]
+
+DT = 0.2             #: resampled step [s] (5 Hz)
+MAX_GAP = 0.5        #: a gap longer than this splits a vehicle's track [s]
+HISTORY = 15         #: steps of history a sample's ego and every target need (3 s)
+FUTURE = 25          #: steps of future a sample's ego needs (5 s)
+LATERAL_WINDOW = 20  #: steps before and after t whose lane ids give the lateral maneuver (4 s)
+BRAKE_RATIO = 0.8    #: brake when mean future speed < this x mean past speed
+SPLIT = (0.7, 0.8)   #: id <= 0.7 max -> train, <= 0.8 max -> val, else test
+VALUES = ("lat", "lon", "length", "width", "speed")
+DISCRETE = ("lane", "cls")
+
+#: the parameters that decide the content of a dataset, as written to the manifest
+PARAMETERS = {
+    "dt": DT, "max_gap": MAX_GAP, "history": HISTORY, "future": FUTURE, "min_target_history": HISTORY,
+    "lateral_window": LATERAL_WINDOW, "brake_ratio": BRAKE_RATIO,
+    "split": {"train": f"id <= {SPLIT[0]} max", "val": f"id <= {SPLIT[1]} max", "test": "otherwise",
+              "max": "per recording (road name without /dir1, /dir2, /eb, /nb, /wb, /sb)"},
+    "interpolated": list(VALUES), "nearest": list(DISCRETE),
+    "targets": "ego-centric PiP grid, ego excluded, centre cell empty, one per cell (nearest)",
+    "neighbours": "target-centric grids, ego included, centre cell empty, one per cell (nearest)",
+}
+
+_DIRECTION = re.compile(r"/(dir\d+|eb|nb|wb|sb)$")
+
+
+def recording_of(road_name: str) -> str:
+    """The recording a road belongs to: its name without a trailing direction part."""
+    return _DIRECTION.sub("", road_name)
+
+
+def split_of(vehicle, max_id) -> np.ndarray:
+    """0 train, 1 val, 2 test: id <= 0.7 max -> train, <= 0.8 max -> val, else test (exact integer arithmetic)."""
+    vehicle = np.asarray(vehicle, dtype=np.int64)
+    max_id = np.asarray(max_id, dtype=np.int64)
+    out = np.full(vehicle.shape, 2, dtype=np.int8)
+    out[10 * vehicle <= 8 * max_id] = 1
+    out[10 * vehicle <= 7 * max_id] = 0
+    return out
+
+
+def _kernels(backend: str):
+    if backend == "cpp":
+        from .. import kernels
+        return kernels
+    if backend == "numpy":
+        from .. import reference
+        return reference
+    raise ValueError(f"`backend` must be 'cpp' or 'numpy'; got {backend!r}")
+
+
+def _grid_spec(kind: str) -> dict:
+    from ..kernels.grid import GRID_KINDS
+    n_lon, n_lat, cell_lon, cell_lat = GRID_KINDS[kind]
+    spec = {"n_lon": n_lon, "n_lat": n_lat, "cell_lon": cell_lon}
+    if kind == "pip":
+        spec["cell_lat"] = cell_lat
+    else:
+        spec["column"] = "lane difference + 1"
+    return spec
+
+
+# ----------------------------------------------------------------------------------------------------- one road
+
+def _offsets_over_rows(n_rows: int, centres: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """CSR offsets (n_rows + 1,) over the rows from a placement whose entries are ordered by query."""
+    per_row = np.zeros(n_rows, dtype=np.int64)
+    per_row[centres] = np.bincount(query, minlength=centres.shape[0])
+    off = np.empty(n_rows + 1, dtype=np.int64)
+    off[0] = 0
+    np.cumsum(per_row, out=off[1:])
+    return off
+
+
+def _ego_cells(lat, lon, ego, trow, pos, nb, n_centres: int) -> np.ndarray:
+    """The cell of row ``ego[k]`` in the PiP grid of row ``trow[k]`` (-1 when it is not placed there).
+
+    The grid's own formula gives the candidate cell; the placement is looked up there (entries are ordered by
+    query, then cell, one per cell). A rounding difference at a cell boundary is caught by trying the eight
+    cells around the candidate for the rows not found at first.
+    """
+    from ..kernels.grid import GRID_KINDS
+    n_lon, n_lat, cell_lon, cell_lat = GRID_KINDS["pip"]
+    n_cells = n_lon * n_lat
+    keys = nb.query * n_cells + nb.cell          # strictly increasing
+    out = np.full(trow.shape[0], -1, dtype=np.int16)
+    if not trow.size or not keys.size:
+        return out
+    q = pos[trow]
+    row = np.floor((lon[ego] - lon[trow] + 0.5 * n_lon * cell_lon) / cell_lon).astype(np.int64)
+    col = np.floor((lat[ego] - lat[trow] + 0.5 * n_lat * cell_lat) / cell_lat).astype(np.int64)
+
+    def probe(idx, r, c):
+        ok = (r >= 0) & (r < n_lon) & (c >= 0) & (c < n_lat)
+        key = q[idx] * n_cells + c * n_lon + r
+        j = np.minimum(np.searchsorted(keys, key), keys.shape[0] - 1)
+        hit = ok & (keys[j] == key) & (nb.other[j] == ego[idx])
+        out[idx[hit]] = (c * n_lon + r)[hit]
+        return idx[~hit]
+
+    left = probe(np.arange(trow.shape[0]), row, col)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if (dr or dc) and left.size:
+                left = probe(left, row[left] + dr, col[left] + dc)
+    return out
+
+
+def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecutor | None",
+                  tick: Callable[[], None]) -> dict:
+    """Everything of one road, rows local to the road; see the module documentation."""
+    values = np.column_stack([cols[k] for k in VALUES]) if cols["vehicle"].size else np.zeros((0, len(VALUES)))
+    discrete = np.column_stack([cols[k] for k in DISCRETE]) if cols["vehicle"].size \
+        else np.zeros((0, len(DISCRETE)), dtype=np.int64)
+    res = K.resample_tracks(cols["vehicle"], cols["time"], values, discrete, dt=DT, max_gap=MAX_GAP)
+    del values, discrete
+    track, frame = res.track, res.frame
+    lat = np.ascontiguousarray(res.values[:, 0])
+    lon = np.ascontiguousarray(res.values[:, 1])
+    lane = np.ascontiguousarray(res.discrete[:, 0])
+    n = track.shape[0]
+    out = {"n_rows": n, "n_tracks": int(track[-1]) + 1 if n else 0, "vehicle": res.vehicle, "track": track,
+           "frame": frame, "lat": lat, "lon": lon, "lane": lane, "cls": res.discrete[:, 1],
+           "length": res.values[:, 2], "width": res.values[:, 3], "speed": res.values[:, 4]}
+    tick()
+
+    before, after = K.track_extent(track, frame)
+    out["before"], out["after"] = before, after
+    egos = K.sample_index(track, frame, HISTORY, FUTURE, stride)
+    pl = K.place_on_grid(frame, lat, lon, egos, kind="pip")
+    keep = before[pl.other] >= HISTORY
+    query, trow, tcell = pl.query[keep], pl.other[keep], pl.cell[keep]
+    del pl, keep
+    counts = np.bincount(query, minlength=egos.shape[0])
+    has = counts > 0
+    samples = egos[has]
+    t_off = np.zeros(samples.shape[0] + 1, dtype=np.int64)
+    np.cumsum(counts[has], out=t_off[1:])
+    ego_of_target = np.repeat(samples, counts[has])
+    del counts, has, query
+    out.update(sample_row=samples, target_offsets=t_off, target_row=trow, target_cell=tcell)
+    tick()
+
+    is_target = np.zeros(n, dtype=bool)
+    is_target[trow] = True
+    centres = np.flatnonzero(is_target)
+    del is_target
+    pos = np.full(n, -1, dtype=np.int64)
+    pos[centres] = np.arange(centres.shape[0])
+
+    def labels():
+        lab = K.maneuver_labels(track, frame, lane, lon, centres, LATERAL_WINDOW, HISTORY, FUTURE, BRAKE_RATIO)
+        return lab.lateral[pos[trow]], lab.longitudinal[pos[trow]]
+
+    def pip_grid():
+        nb = K.place_on_grid(frame, lat, lon, centres, kind="pip")
+        return (_offsets_over_rows(n, centres, nb.query), nb.other, nb.cell,
+                _ego_cells(lat, lon, ego_of_target, trow, pos, nb, centres.shape[0]))
+
+    def lane_grid():
+        nb = K.place_on_grid(frame, lat, lon, centres, lane=lane, kind="lane")
+        return _offsets_over_rows(n, centres, nb.query), nb.other, nb.cell
+
+    jobs = {"labels": labels}
+    if grid in ("pip", "both"):
+        jobs["pip"] = pip_grid
+    if grid in ("lane", "both"):
+        jobs["lane"] = lane_grid
+    if inner is not None and len(jobs) > 1:
+        futures = {k: inner.submit(f) for k, f in jobs.items()}
+        done = {k: f.result() for k, f in futures.items()}
+    else:
+        done = {k: f() for k, f in jobs.items()}
+    out["target_lat"], out["target_lon"] = done["labels"]
+    if "pip" in done:
+        out["nbr_offsets"], out["nbr_row"], out["nbr_cell"], out["target_ego_cell"] = done["pip"]
+    if "lane" in done:
+        out["lane_nbr_offsets"], out["lane_nbr_row"], out["lane_nbr_cell"] = done["lane"]
+    tick()
+    return out
+
+
+# ------------------------------------------------------------------------------------------------------ writing
+
+def _sha256(path: str) -> dict:
+    p = Path(path)
+    h = hashlib.sha256()
+    with open(p, "rb") as f:
+        while True:
+            block = f.read(1 << 22)
+            if not block:
+                break
+            h.update(block)
+    return {"path": str(p.resolve()), "name": p.name, "size": p.stat().st_size, "sha256": h.hexdigest()}
+
+
+def _write_concat(tmp: Path, name: str, dtype, pieces: Sequence[Callable[[], np.ndarray]], total: int) -> list:
+    """Writes ``name``.npy of ``total`` entries from the pieces (each a callable giving one road's part), without
+    holding the concatenation in memory."""
+    path = tmp / f"{name}.npy"
+    if total == 0:
+        np.save(path, np.zeros(0, dtype=dtype))
+        return [0]
+    mm = np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=(total,))
+    at = 0
+    for piece in pieces:
+        a = piece()
+        mm[at:at + a.shape[0]] = a
+        at += a.shape[0]
+    if at != total:
+        raise AssertionError(f"{name}: wrote {at} entries, expected {total}")
+    mm.flush()
+    del mm
+    return [total]
+
+
+def _is_dataset_dir(p: Path) -> bool:
+    try:
+        return (p / fmt.MANIFEST).is_file() and \
+            json.loads((p / fmt.MANIFEST).read_text()).get("format") == fmt.FORMAT_NAME
+    except (OSError, ValueError):
+        return False
+
+
+def _check_target(out: Path, overwrite: bool) -> None:
+    if out.exists() or out.is_symlink():
+        if not overwrite:
+            raise FileExistsError(17, "the output exists (pass overwrite=True / --overwrite to replace it)",
+                                  str(out))
+        if not out.is_dir() or out.is_symlink():
+            raise FileExistsError(17, "the output exists and is not a dataset directory; not replacing it",
+                                  str(out))
+        if any(out.iterdir()) and not _is_dataset_dir(out):
+            raise FileExistsError(17, "the output is a non-empty directory that is not a pip_native dataset; "
+                                      "not replacing it", str(out))
+
+
+# -------------------------------------------------------------------------------------------------------- driver
+
+def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | None" = None, stride: int = 1,
+               backend: str = "cpp", sources: "Sequence | None" = None, overwrite: bool = False,
+               progress: "bool | None" = None) -> dict:
+    """Preprocess ``tracks`` into the dataset directory ``out_dir`` and return its manifest.
+
+    Parameters
+    ----------
+    tracks
+        The table a reader returned (any number of roads); it is sorted here if it is not.
+    out_dir
+        The dataset directory to write. It must not exist, unless ``overwrite`` (then it must be a pip_native
+        dataset or an empty directory, and it is replaced only once the new one is complete).
+    grid
+        Neighbour grids to write: "pip" (25 x 5 by position, for PiP), "lane" (13 x 3 by lane, for CS-LSTM) or
+        "both".
+    workers
+        Threads (default: one per core, at most one per road plus the inner grid jobs). The result does not
+        depend on it.
+    stride
+        Keep only samples whose 5 Hz frame is a multiple of ``stride`` (1 = every 0.2 s).
+    backend
+        "cpp" (the kernels) or "numpy" (their NumPy twins: slow; for parity tests and benchmarks).
+    sources
+        Files to record (size and sha256) in the manifest; default ``tracks.sources``.
+    progress
+        Show a tqdm bar (default: when stderr is a terminal).
+
+    Raises
+    ------
+    ValueError
+        Bad parameters, or no sample at all (the tracks are too short or no vehicle has a neighbour).
+    FileExistsError
+        ``out_dir`` exists and ``overwrite`` is false (or it is not a dataset directory).
+    """
+    if not isinstance(tracks, Tracks):
+        raise TypeError(f"`tracks` must be a pip_native.io.Tracks table; got {type(tracks).__name__}")
+    if grid not in fmt.GRIDS:
+        raise ValueError(f"`grid` must be one of {fmt.GRIDS}; got {grid!r}")
+    if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
+        raise ValueError(f"`stride` must be a positive integer; got {stride!r}")
+    stride = int(stride)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                or workers < 1):
+        raise ValueError(f"`workers` must be a positive integer or None; got {workers!r}")
+    K = _kernels(backend)
+    if len(tracks) == 0:
+        raise ValueError("no samples: the tracks table is empty")
+    out = Path(os.fspath(out_dir))
+    _check_target(out, overwrite)
+    tracks = tracks.sorted()
+    src = list(tracks.sources if sources is None else sources)
+    for s in src:
+        if not Path(os.fspath(s)).is_file():
+            raise FileNotFoundError(2, "no such source file", str(s))
+
+    n_roads = len(tracks.road_names)
+    bounds = np.searchsorted(tracks.road, np.arange(n_roads + 1))
+    roads = [r for r in range(n_roads) if bounds[r + 1] > bounds[r]]
+    workers = int(workers) if workers is not None else max(1, min(os.cpu_count() or 1, 8))
+    show = sys.stderr.isatty() if progress is None else bool(progress)
+    from tqdm.auto import tqdm
+    bar = tqdm(total=3 * len(roads) + 1, desc="preprocess", unit="step", disable=not show, leave=False)
+    lock = threading.Lock()
+
+    def tick():
+        with lock:
+            bar.update(1)
+
+    def road_cols(r):
+        lo, hi = int(bounds[r]), int(bounds[r + 1])
+        return {k: getattr(tracks, k)[lo:hi] for k in ("vehicle", "time", "lane", "cls") + VALUES}
+
+    outer = ThreadPoolExecutor(max_workers=min(workers, max(1, len(roads)) + 1),
+                               thread_name_prefix="pip-preprocess")
+    inner = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pip-grid") if workers > 1 else None
+    try:
+        hashes = outer.submit(lambda: [_sha256(os.fspath(s)) for s in src])
+        futures = [outer.submit(_process_road, K, road_cols(r), stride, grid, inner, tick) for r in roads]
+        results = [f.result() for f in futures]
+        source_info = hashes.result()
+    finally:
+        outer.shutdown(wait=True, cancel_futures=True)
+        if inner is not None:
+            inner.shutdown(wait=True, cancel_futures=True)
+
+    # split by the ego's vehicle id, per recording
+    recs = {}
+    for r, res in zip(roads, results):
+        lo, hi = int(bounds[r]), int(bounds[r + 1])
+        rec = recording_of(tracks.road_names[r])
+        recs[rec] = max(recs.get(rec, np.iinfo(np.int64).min), int(tracks.vehicle[lo:hi].max()))
+    for r, res in zip(roads, results):
+        max_id = recs[recording_of(tracks.road_names[r])]
+        res["sample_split"] = split_of(res["vehicle"][res["sample_row"]], max_id)
+        res["target_split"] = np.repeat(res["sample_split"], np.diff(res["target_offsets"]))
+
+    n_samples = sum(res["sample_row"].shape[0] for res in results)
+    if n_samples == 0:
+        bar.close()
+        raise ValueError("no samples: no vehicle has 3 s of history and 5 s of future with another vehicle "
+                         "(with 3 s of history) inside its 25 x 5 grid; are the tracks at least 8 s long and "
+                         "is there traffic around them?")
+
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    except OSError:
+        bar.close()
+        raise
+    try:
+        manifest = _write(tmp, tracks, roads, bounds, results, grid, stride, backend, workers, source_info)
+        tick()
+        _check_target(out, overwrite)
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
+            os.rename(out, old)
+            try:
+                os.rename(tmp, out)
+            except BaseException:
+                os.rename(old, out)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        bar.close()
+    return manifest
+
+
+def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, backend, workers,
+           source_info) -> dict:
+    names = fmt.array_names(grid)
+    row_base = np.cumsum([0] + [r["n_rows"] for r in results])
+    track_base = np.cumsum([0] + [r["n_tracks"] for r in results])
+    shapes = {}
+
+    def write(name, pieces, total):
+        shapes[name] = [int(total)]
+        _write_concat(tmp, name, names[name], pieces, total)
+
+    n_rows = int(row_base[-1])
+    # the row table
+    for col, dt in fmt.ROW_COLUMNS.items():
+        if col == "road":
+            pieces = [lambda r=r, res=res: np.full(res["n_rows"], r, dtype=np.int32)
+                      for r, res in zip(roads, results)]
+        elif col == "track":
+            pieces = [lambda i=i, res=res: res["track"] + track_base[i] for i, res in enumerate(results)]
+        else:
+            pieces = [lambda res=res, col=col: res[col] for res in results]
+        write(f"row_{col}", pieces, n_rows)
+
+    def shifted(key, base):
+        return [lambda i=i, res=res: res[key] + base[i] for i, res in enumerate(results)]
+
+    def plain(key):
+        return [lambda res=res: res[key] for res in results]
+
+    def csr(key, entry_base, n_last):
+        """(n + 1,) offsets from the roads' local offsets."""
+        ps = [lambda i=i, res=res: res[key][:-1] + entry_base[i] for i, res in enumerate(results)]
+        ps.append(lambda: np.array([n_last], dtype=np.int64))
+        return ps
+
+    sample_base = np.cumsum([0] + [r["sample_row"].shape[0] for r in results])
+    target_base = np.cumsum([0] + [r["target_row"].shape[0] for r in results])
+    n_s, n_t = int(sample_base[-1]), int(target_base[-1])
+    write("sample_row", shifted("sample_row", row_base), n_s)
+    write("sample_split", plain("sample_split"), n_s)
+    write("target_offsets", csr("target_offsets", target_base, n_t), n_s + 1)
+    write("target_row", shifted("target_row", row_base), n_t)
+    for k in ("target_cell", "target_lat", "target_lon"):
+        write(k, plain(k), n_t)
+    counts_nbr = {}
+    for prefix in ("nbr", "lane_nbr"):
+        if f"{prefix}_row" not in names:
+            continue
+        base = np.cumsum([0] + [r[f"{prefix}_row"].shape[0] for r in results])
+        counts_nbr[prefix] = int(base[-1])
+        write(f"{prefix}_offsets", csr(f"{prefix}_offsets", base, int(base[-1])), n_rows + 1)
+        write(f"{prefix}_row", shifted(f"{prefix}_row", row_base), int(base[-1]))
+        write(f"{prefix}_cell", plain(f"{prefix}_cell"), int(base[-1]))
+    if "target_ego_cell" in names:
+        write("target_ego_cell", plain("target_ego_cell"), n_t)
+
+    # counts
+    split_s = np.concatenate([r["sample_split"] for r in results])
+    split_t = np.concatenate([r["target_split"] for r in results])
+    lat_t = np.concatenate([r["target_lat"] for r in results])
+    lon_t = np.concatenate([r["target_lon"] for r in results])
+    from ..kernels.samples import LATERAL, LONGITUDINAL
+    counts = {"rows_in": int(len(tracks)), "rows": n_rows, "tracks": int(track_base[-1]),
+              "samples": {}, "targets": {}, "lateral": {}, "longitudinal": {}}
+    for code, split in enumerate(fmt.SPLITS):
+        st = split_t == code
+        counts["samples"][split] = int(np.count_nonzero(split_s == code))
+        counts["targets"][split] = int(np.count_nonzero(st))
+        counts["lateral"][split] = {n: int(c) for n, c in zip(LATERAL, np.bincount(lat_t[st], minlength=3))}
+        counts["longitudinal"][split] = {n: int(c) for n, c in
+                                         zip(LONGITUDINAL, np.bincount(lon_t[st], minlength=2))}
+    counts["samples"]["all"], counts["targets"]["all"] = n_s, n_t
+    for prefix, c in counts_nbr.items():
+        counts[f"{prefix}s"] = c
+
+    road_info = []
+    by_road = {r: i for i, r in enumerate(roads)}
+    for r, name in enumerate(tracks.road_names):
+        lo, hi = int(bounds[r]), int(bounds[r + 1])
+        info = {"index": r, "name": name, "recording": recording_of(name), "rows_in": hi - lo}
+        if r in by_road:
+            res = results[by_road[r]]
+            info.update(max_vehicle_id=int(tracks.vehicle[lo:hi].max()), rows=res["n_rows"],
+                        tracks=res["n_tracks"], samples=int(res["sample_row"].shape[0]),
+                        targets=int(res["target_row"].shape[0]))
+        else:
+            info.update(max_vehicle_id=None, rows=0, tracks=0, samples=0, targets=0)
+        road_info.append(info)
+
+    from .. import __version__
+    manifest = {
+        "format": fmt.FORMAT_NAME,
+        "format_version": fmt.FORMAT_VERSION,
+        "pip_native_version": __version__,
+        "sources": source_info,
+        "parameters": {**PARAMETERS, "grid": grid, "stride": stride,
+                       "pip_grid": _grid_spec("pip"), "lane_grid": _grid_spec("lane")},
+        "run": {"backend": backend, "workers": workers},
+        "roads": road_info,
+        "counts": counts,
+        "arrays": {k: {"dtype": str(np.dtype(names[k])), "shape": shapes[k]} for k in names},
+    }
+    (tmp / fmt.MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
