@@ -1,0 +1,182 @@
+"""A torch Dataset over a preprocessed dataset directory, and the collate that builds PiP / CS-LSTM batches.
+
+``PiPDataset(path, split)[i]`` is just the number of a sample; :meth:`PiPDataset.collate` gathers a whole batch
+of them by index arithmetic over the memory-mapped arrays (no Python loop over samples or rows) and turns NumPy
+into torch only at its end::
+
+    ds = PiPDataset("data/us101", split="train", plan="truth")
+    loader = DataLoader(ds, batch_size=64, shuffle=True, collate_fn=ds.collate)
+
+Positions are in metres relative to each **target's** position at t, x lateral (toward higher lane ids), y
+longitudinal (direction of travel). Batch keys (Nt targets, Nn PiP neighbours, Nl lane-grid neighbours, B
+samples):
+
+================== ================ ==========================================================================
+``target_hist``    float32 (Nt,16,2) the target's positions t-3 s ... t (the last is (0, 0))
+``target_sample``  int64 (Nt,)       index of its sample in the batch
+``target_cell``    int64 (Nt,)       its cell in the ego-centric 25 x 5 grid (col * 25 + row)
+``fut``            float32 (Nt,25,2) its positions t+0.2 ... t+5 s (0 where masked)
+``fut_mask``       bool (Nt,25)      the future point exists (the track goes on)
+``lat``            int64 (Nt,)       0 keep, 1 left, 2 right
+``lon``            int64 (Nt,)       0 normal, 1 brake
+``plan``           float32 (Nt,25,2) the ego's future t+0.2 ... t+5 s (truth or 1 Hz quintic fit), in order
+``ego_cell``       int64 (Nt,)       the ego's cell in the target's 25 x 5 grid, -1 when it is not in it
+``nbr_hist``       float32 (Nn,16,2) neighbours' positions t-3 s ... t; a short history repeats its earliest point
+``nbr_target``     int64 (Nn,)       index of its target in the batch
+``nbr_cell``       int64 (Nn,)       its cell in the target's 25 x 5 grid
+``lane_nbr_hist``  float32 (Nl,16,2) as ``nbr_hist`` for the 13 x 3 lane grid (CS-LSTM)
+``lane_nbr_target`` int64 (Nl,)
+``lane_nbr_cell``  int64 (Nl,)       its cell in the 13 x 3 lane grid (col * 13 + row)
+``sample_row``     int64 (B,)        the ego's row in the row table (``row_*`` arrays) at t
+``target_row``     int64 (Nt,)       the target's row at t
+================== ================ ==========================================================================
+
+The PiP keys (``ego_cell``, ``nbr_*``) exist when the dataset was written with grid "pip" or "both", the
+``lane_nbr_*`` keys with "lane" or "both".
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from . import format as fmt
+
+__all__ = ["PiPDataset", "HIST_STEPS", "FUT_STEPS", "PLAN_KNOTS"]
+
+HIST_STEPS = 16   #: t-3 s ... t at 5 Hz
+FUT_STEPS = 25    #: t+0.2 ... t+5 s
+PLAN_KNOTS = (0, 5, 10, 15, 20, 25)  #: steps of the fitted plan's 1 Hz waypoints (t, t+1 ... t+5 s)
+_HIST = np.arange(-(HIST_STEPS - 1), 1, dtype=np.int64)
+_FUT = np.arange(1, FUT_STEPS + 1, dtype=np.int64)
+_KNOT_TIMES = np.array(PLAN_KNOTS, dtype=np.float64) * 0.2
+_EVAL_TIMES = _FUT * 0.2
+
+
+def _ranges(lo: np.ndarray, hi: np.ndarray):
+    """Flat indices of the ranges [lo[i], hi[i]) and the range each belongs to."""
+    n = hi - lo
+    owner = np.repeat(np.arange(n.shape[0], dtype=np.int64), n)
+    start = np.cumsum(n) - n
+    return np.arange(owner.shape[0], dtype=np.int64) - start[owner] + lo[owner], owner
+
+
+class PiPDataset(Dataset):
+    """The samples of one split of a dataset directory written by :func:`pip_native.data.preprocess`.
+
+    ``split``: "train", "val", "test" or "all". ``plan``: "truth" (the ego's ground-truth future: training) or
+    "fitted" (a quintic through the ego's positions at t, t+1 ... t+5 s, the first pinned, evaluated at the 25
+    steps: the validation/test protocol). Arrays are memory-mapped (``mmap=False`` reads them into memory).
+    """
+
+    def __init__(self, path, split: str = "train", plan: str = "truth", mmap: bool = True):
+        if split not in fmt.SPLITS + ("all",):
+            raise ValueError(f"`split` must be one of {fmt.SPLITS + ('all',)}; got {split!r}")
+        if plan not in ("truth", "fitted"):
+            raise ValueError(f"`plan` must be 'truth' or 'fitted'; got {plan!r}")
+        self.path = Path(os.fspath(path))
+        self.split = split
+        self.plan = plan
+        self.mmap = mmap
+        self._open()
+
+    def _open(self):
+        self.manifest = fmt.read_manifest(self.path)
+        arrays = fmt.open_arrays(self.path, self.manifest, mmap=self.mmap)
+        # plain ndarray views of the maps: fancy indexing then returns plain arrays
+        self.arrays = {k: v.view(np.ndarray) for k, v in arrays.items()}
+        a = self.arrays
+        self.has_pip = "nbr_row" in a
+        self.has_lane = "lane_nbr_row" in a
+        split = a["sample_split"]
+        self.indices = np.arange(split.shape[0], dtype=np.int64) if self.split == "all" \
+            else np.flatnonzero(split == fmt.SPLITS.index(self.split)).astype(np.int64)
+
+    def __getstate__(self):
+        # worker processes reopen the maps instead of pickling the data
+        return {k: v for k, v in self.__dict__.items() if k not in ("arrays", "indices", "manifest")}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._open()
+
+    @property
+    def road_names(self) -> list:
+        return [r["name"] for r in self.manifest["roads"]]
+
+    def __len__(self) -> int:
+        return int(self.indices.shape[0])
+
+    def __getitem__(self, i) -> int:
+        n = self.indices.shape[0]
+        i = int(i)
+        if i < -n or i >= n:
+            raise IndexError(f"sample {i} out of range for a split of {n} samples")
+        return int(self.indices[i])
+
+    # ------------------------------------------------------------------------------------------------ collate
+
+    def _xy(self, idx: np.ndarray) -> np.ndarray:
+        a = self.arrays
+        return np.stack((a["row_lat"][idx], a["row_lon"][idx]), axis=-1)
+
+    def _neighbours(self, prefix: str, trow: np.ndarray, txy: np.ndarray):
+        a = self.arrays
+        off = a[f"{prefix}_offsets"]
+        flat, owner = _ranges(off[trow], off[trow + 1])
+        nrow = a[f"{prefix}_row"][flat]
+        before = a["row_before"][nrow].astype(np.int64)
+        idx = nrow[:, None] + np.maximum(_HIST[None, :], -before[:, None])
+        hist = (self._xy(idx) - txy[owner][:, None, :]).astype(np.float32)
+        return hist, owner, a[f"{prefix}_cell"][flat].astype(np.int64)
+
+    def collate(self, indices) -> dict:
+        """A batch (dict of tensors, see the module documentation) of the samples ``indices`` (what
+        ``__getitem__`` returned)."""
+        a = self.arrays
+        s = np.asarray(indices, dtype=np.int64).reshape(-1)
+        off = a["target_offsets"]
+        tflat, tsample = _ranges(off[s], off[s + 1])
+        trow = a["target_row"][tflat]
+        txy = self._xy(trow)                                             # (Nt, 2)
+        hist = self._xy(trow[:, None] + _HIST[None, :]) - txy[:, None, :]
+        after = a["row_after"][trow].astype(np.int64)
+        fut_mask = _FUT[None, :] <= after[:, None]
+        fut = self._xy(trow[:, None] + np.minimum(_FUT[None, :], after[:, None])) - txy[:, None, :]
+        fut[~fut_mask] = 0.0
+
+        ego = a["sample_row"][s]
+        if self.plan == "truth":
+            plan_abs = self._xy(ego[:, None] + _FUT[None, :])            # (B, 25, 2)
+        else:
+            from ..kernels import quintic_fit
+            way = self._xy(ego[:, None] + np.asarray(PLAN_KNOTS, dtype=np.int64)[None, :])
+            plan_abs = quintic_fit(_KNOT_TIMES, way, _EVAL_TIMES)
+        plan = plan_abs[tsample] - txy[:, None, :]
+
+        batch = {
+            "target_hist": torch.from_numpy(hist.astype(np.float32)),
+            "target_sample": torch.from_numpy(tsample),
+            "target_cell": torch.from_numpy(a["target_cell"][tflat].astype(np.int64)),
+            "fut": torch.from_numpy(fut.astype(np.float32)),
+            "fut_mask": torch.from_numpy(fut_mask),
+            "lat": torch.from_numpy(a["target_lat"][tflat].astype(np.int64)),
+            "lon": torch.from_numpy(a["target_lon"][tflat].astype(np.int64)),
+            "plan": torch.from_numpy(plan.astype(np.float32)),
+            "sample_row": torch.from_numpy(ego.copy()),
+            "target_row": torch.from_numpy(trow),
+        }
+        if self.has_pip:
+            h, o, c = self._neighbours("nbr", trow, txy)
+            batch.update(nbr_hist=torch.from_numpy(h), nbr_target=torch.from_numpy(o),
+                         nbr_cell=torch.from_numpy(c),
+                         ego_cell=torch.from_numpy(a["target_ego_cell"][tflat].astype(np.int64)))
+        if self.has_lane:
+            h, o, c = self._neighbours("lane_nbr", trow, txy)
+            batch.update(lane_nbr_hist=torch.from_numpy(h), lane_nbr_target=torch.from_numpy(o),
+                         lane_nbr_cell=torch.from_numpy(c))
+        return batch
