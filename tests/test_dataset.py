@@ -99,6 +99,8 @@ def test_neighbour_histories_relative_to_target_and_padded(tmp_path):
     e = hist[by_vehicle[1]]
     np.testing.assert_allclose(e[:, 1], -10 + 20 * DT * np.arange(-15, 1), atol=1e-4)
     assert cells[by_vehicle[1]] == b["ego_cell"][ka] == pip_cell(0, -10)
+    assert b["ego_cell"][target_index(tmp_path / "ds", b, 3)] == pip_cell(LANE_W, 5)
+    assert b["ego_cell"][target_index(tmp_path / "ds", b, 4)] == pip_cell(-LANE_W, 0)
     # lane-grid neighbours: the same vehicles here, relative to the target too
     lm = (b["lane_nbr_target"] == ka).numpy()
     assert lm.sum() == 4
@@ -141,7 +143,11 @@ def slow_collate(a, samples, plan):
             out["fut_mask"].append(m)
             out["plan"].append(p_abs - c)
             out["target_sample"].append(bi)
-            out["ego_cell"].append(a["target_ego_cell"][t])
+            ego_cell = -1
+            for j in range(a["nbr_offsets"][r], a["nbr_offsets"][r + 1]):
+                if a["nbr_row"][j] == e:
+                    ego_cell = a["nbr_cell"][j]
+            out["ego_cell"].append(ego_cell)
             for prefix in ("nbr", "lane_nbr"):
                 for j in range(a[f"{prefix}_offsets"][r], a[f"{prefix}_offsets"][r + 1]):
                     q = a[f"{prefix}_row"][j]

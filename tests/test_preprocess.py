@@ -136,9 +136,10 @@ def test_neighbours_include_ego_and_short_histories(grid_ds):
     assert nb == {1: pip_cell(0, -10), 3: pip_cell(-LANE_W, -15), 4: pip_cell(LANE_W, -10),
                   6: pip_cell(LANE_W, -22)}
     assert 2 not in nb
-    assert a["target_ego_cell"][t[2][1]] == pip_cell(0, -10)
-    assert a["target_ego_cell"][t[3][1]] == pip_cell(LANE_W, 5)
-    assert a["target_ego_cell"][t[4][1]] == pip_cell(-LANE_W, 0)
+    # the ego as the neighbour of B (one lane right, 5 m ahead of it) and of D (one lane left, alongside)
+    assert nbrs_of(a, row_of(a, 3, 30))[1] == pip_cell(LANE_W, 5)
+    assert nbrs_of(a, row_of(a, 4, 30))[1] == pip_cell(-LANE_W, 0)
+    assert set(t) == {2, 3, 4}
     # the CS-LSTM lane grid: one column per lane, 15 ft cells
     assert nbrs_of(a, ra, "lane_nbr") == {1: lane_cell(0, -10), 3: lane_cell(-1, -15), 4: lane_cell(1, -10),
                                           6: lane_cell(1, -22)}
@@ -170,7 +171,7 @@ def test_stride_keeps_every_kth_frame(tmp_path):
 
 def test_lane_grid_only(tmp_path):
     m = preprocess(make_tracks(GRID_SCENE), tmp_path / "ds", grid="lane", progress=False)
-    assert "lane_nbr_row" in m["arrays"] and "nbr_row" not in m["arrays"] and "target_ego_cell" not in m["arrays"]
+    assert "lane_nbr_row" in m["arrays"] and "nbr_row" not in m["arrays"]
 
 
 # -------------------------------------------------------------------------------------------------------- labels

@@ -132,7 +132,7 @@ class PiPDataset(Dataset):
         before = a["row_before"][nrow].astype(np.int64)
         idx = nrow[:, None] + np.maximum(_HIST[None, :], -before[:, None])
         hist = (self._xy(idx) - txy[owner][:, None, :]).astype(np.float32)
-        return hist, owner, a[f"{prefix}_cell"][flat].astype(np.int64)
+        return hist, owner, nrow, a[f"{prefix}_cell"][flat].astype(np.int64)
 
     def collate(self, indices) -> dict:
         """A batch (dict of tensors, see the module documentation) of the samples ``indices`` (what
@@ -171,12 +171,15 @@ class PiPDataset(Dataset):
             "target_row": torch.from_numpy(trow),
         }
         if self.has_pip:
-            h, o, c = self._neighbours("nbr", trow, txy)
+            h, o, r, c = self._neighbours("nbr", trow, txy)
+            # the ego's cell in each target's grid: where the ego's row is among that target's neighbours
+            ego_cell = np.full(trow.shape[0], -1, dtype=np.int64)
+            is_ego = r == ego[tsample[o]]
+            ego_cell[o[is_ego]] = c[is_ego]
             batch.update(nbr_hist=torch.from_numpy(h), nbr_target=torch.from_numpy(o),
-                         nbr_cell=torch.from_numpy(c),
-                         ego_cell=torch.from_numpy(a["target_ego_cell"][tflat].astype(np.int64)))
+                         nbr_cell=torch.from_numpy(c), ego_cell=torch.from_numpy(ego_cell))
         if self.has_lane:
-            h, o, c = self._neighbours("lane_nbr", trow, txy)
+            h, o, _, c = self._neighbours("lane_nbr", trow, txy)
             batch.update(lane_nbr_hist=torch.from_numpy(h), lane_nbr_target=torch.from_numpy(o),
                          lane_nbr_cell=torch.from_numpy(c))
         return batch

@@ -33,7 +33,6 @@ Samples (S), targets (T, CSR over samples), neighbours (CSR over rows):
 ``target_cell``         int16    (T,)          its cell in the ego-centric PiP grid (col * 25 + row)
 ``target_lat``          int8     (T,)          lateral maneuver: 0 keep, 1 left, 2 right
 ``target_lon``          int8     (T,)          longitudinal maneuver: 0 normal, 1 brake
-``target_ego_cell``     int16    (T,)          the ego's cell in the target-centric PiP grid, -1 if absent
 ``nbr_offsets``         int64    (R + 1,)      PiP neighbours of row r: ``nbr_*[off[r]:off[r + 1]]``
 ``nbr_row``             int64    (N,)          neighbour's row (same frame), the ego included
 ``nbr_cell``            int16    (N,)          its cell in the 25 x 5 PiP grid centred on row r
@@ -44,8 +43,8 @@ Samples (S), targets (T, CSR over samples), neighbours (CSR over rows):
 
 Neighbour lists are filled for the rows that are a target of some sample and empty for every other row (the
 neighbours of a vehicle at t do not depend on which ego it is a target for, so they are stored once per row).
-``nbr_*`` exist with ``grid`` "pip" or "both", ``lane_nbr_*`` with "lane" or "both"; ``target_ego_cell`` with the
-PiP neighbours.
+``nbr_*`` exist with ``grid`` "pip" or "both", ``lane_nbr_*`` with "lane" or "both". The ego's cell in a target's
+grid is the cell of the ego's row among that target row's neighbours (found by the loader, not stored).
 """
 
 from __future__ import annotations
@@ -79,7 +78,7 @@ ARRAYS.update({
     "target_offsets": np.dtype(np.int64), "target_row": np.dtype(np.int64), "target_cell": np.dtype(np.int16),
     "target_lat": np.dtype(np.int8), "target_lon": np.dtype(np.int8),
 })
-PIP_ARRAYS = {"target_ego_cell": np.dtype(np.int16), "nbr_offsets": np.dtype(np.int64),
+PIP_ARRAYS = {"nbr_offsets": np.dtype(np.int64),
               "nbr_row": np.dtype(np.int64), "nbr_cell": np.dtype(np.int16)}
 LANE_ARRAYS = {"lane_nbr_offsets": np.dtype(np.int64), "lane_nbr_row": np.dtype(np.int64),
                "lane_nbr_cell": np.dtype(np.int16)}

@@ -9,7 +9,7 @@ Per road (roads run in parallel on a thread pool; the C++ kernels release the GI
    one vehicle per cell) with >= 15 steps of history; a sample without target is dropped;
 4. maneuver labels of every target row (``maneuver_labels``: lane id 4 s back and ahead, speed ratio 0.8);
 5. neighbours of every target row: the rows at t in its own PiP grid (the ego among them) and, for CS-LSTM, in
-   its 13 x 3 lane grid; the ego's cell in each target's PiP grid;
+   its 13 x 3 lane grid (stored once per row: they do not depend on the ego);
 6. split by the ego's vehicle id per recording: id <= 0.7 max -> train, <= 0.8 max -> val, else test, max over the
    recording's vehicle ids. A recording is the road name without a trailing direction part (``/dir1``, ``/dir2``
    of highD, ``/eb`` ``/nb`` ``/wb`` ``/sb`` of the NGSIM arterials), so the directions of one recording, which
@@ -113,38 +113,12 @@ def _offsets_over_rows(n_rows: int, centres: np.ndarray, query: np.ndarray) -> n
     return off
 
 
-def _ego_cells(lat, lon, ego, trow, pos, nb, n_centres: int) -> np.ndarray:
-    """The cell of row ``ego[k]`` in the PiP grid of row ``trow[k]`` (-1 when it is not placed there).
-
-    The grid's own formula gives the candidate cell; the placement is looked up there (entries are ordered by
-    query, then cell, one per cell). A rounding difference at a cell boundary is caught by trying the eight
-    cells around the candidate for the rows not found at first.
-    """
-    from ..kernels.grid import GRID_KINDS
-    n_lon, n_lat, cell_lon, cell_lat = GRID_KINDS["pip"]
-    n_cells = n_lon * n_lat
-    keys = nb.query * n_cells + nb.cell          # strictly increasing
-    out = np.full(trow.shape[0], -1, dtype=np.int16)
-    if not trow.size or not keys.size:
-        return out
-    q = pos[trow]
-    row = np.floor((lon[ego] - lon[trow] + 0.5 * n_lon * cell_lon) / cell_lon).astype(np.int64)
-    col = np.floor((lat[ego] - lat[trow] + 0.5 * n_lat * cell_lat) / cell_lat).astype(np.int64)
-
-    def probe(idx, r, c):
-        ok = (r >= 0) & (r < n_lon) & (c >= 0) & (c < n_lat)
-        key = q[idx] * n_cells + c * n_lon + r
-        j = np.minimum(np.searchsorted(keys, key), keys.shape[0] - 1)
-        hit = ok & (keys[j] == key) & (nb.other[j] == ego[idx])
-        out[idx[hit]] = (c * n_lon + r)[hit]
-        return idx[~hit]
-
-    left = probe(np.arange(trow.shape[0]), row, col)
-    for dr in (-1, 0, 1):
-        for dc in (-1, 0, 1):
-            if (dr or dc) and left.size:
-                left = probe(left, row[left] + dr, col[left] + dc)
-    return out
+def _is_sorted(t: Tracks) -> bool:
+    """Sorted by (road, vehicle, time)? (One pass; :meth:`Tracks.sorted` would sort to find out.)"""
+    if len(t) < 2:
+        return True
+    dr, dv, dt = np.diff(t.road), np.diff(t.vehicle), np.diff(t.time)
+    return bool(np.all((dr > 0) | ((dr == 0) & ((dv > 0) | ((dv == 0) & (dt >= 0))))))
 
 
 def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecutor | None",
@@ -177,7 +151,6 @@ def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecu
     samples = egos[has]
     t_off = np.zeros(samples.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts[has], out=t_off[1:])
-    ego_of_target = np.repeat(samples, counts[has])
     del counts, has, query
     out.update(sample_row=samples, target_offsets=t_off, target_row=trow, target_cell=tcell)
     tick()
@@ -195,8 +168,7 @@ def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecu
 
     def pip_grid():
         nb = K.place_on_grid(frame, lat, lon, centres, kind="pip")
-        return (_offsets_over_rows(n, centres, nb.query), nb.other, nb.cell,
-                _ego_cells(lat, lon, ego_of_target, trow, pos, nb, centres.shape[0]))
+        return _offsets_over_rows(n, centres, nb.query), nb.other, nb.cell
 
     def lane_grid():
         nb = K.place_on_grid(frame, lat, lon, centres, lane=lane, kind="lane")
@@ -214,7 +186,7 @@ def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecu
         done = {k: f() for k, f in jobs.items()}
     out["target_lat"], out["target_lon"] = done["labels"]
     if "pip" in done:
-        out["nbr_offsets"], out["nbr_row"], out["nbr_cell"], out["target_ego_cell"] = done["pip"]
+        out["nbr_offsets"], out["nbr_row"], out["nbr_cell"] = done["pip"]
     if "lane" in done:
         out["lane_nbr_offsets"], out["lane_nbr_row"], out["lane_nbr_cell"] = done["lane"]
     tick()
@@ -327,7 +299,8 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
         raise ValueError("no samples: the tracks table is empty")
     out = Path(os.fspath(out_dir))
     _check_target(out, overwrite)
-    tracks = tracks.sorted()
+    if not _is_sorted(tracks):
+        tracks = tracks.sorted()
     src = list(tracks.sources if sources is None else sources)
     for s in src:
         if not Path(os.fspath(s)).is_file():
@@ -416,10 +389,11 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
     row_base = np.cumsum([0] + [r["n_rows"] for r in results])
     track_base = np.cumsum([0] + [r["n_tracks"] for r in results])
     shapes = {}
+    jobs = []
 
     def write(name, pieces, total):
         shapes[name] = [int(total)]
-        _write_concat(tmp, name, names[name], pieces, total)
+        jobs.append((name, pieces, total))
 
     n_rows = int(row_base[-1])
     # the row table
@@ -463,8 +437,18 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
         write(f"{prefix}_offsets", csr(f"{prefix}_offsets", base, int(base[-1])), n_rows + 1)
         write(f"{prefix}_row", shifted(f"{prefix}_row", row_base), int(base[-1]))
         write(f"{prefix}_cell", plain(f"{prefix}_cell"), int(base[-1]))
-    if "target_ego_cell" in names:
-        write("target_ego_cell", plain("target_ego_cell"), n_t)
+
+    # the files are independent: written by several threads (NumPy copies and casts without the GIL)
+    with ThreadPoolExecutor(max_workers=max(1, min(workers, 4)), thread_name_prefix="pip-write") as ex:
+        futures = [ex.submit(_write_concat, tmp, name, names[name], pieces, total)
+                   for name, pieces, total in jobs]
+        try:
+            for f in futures:
+                f.result()
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
 
     # counts
     split_s = np.concatenate([r["sample_split"] for r in results])
