@@ -7,7 +7,8 @@
    child process so that its memory does not count;
 2. times ``read_ngsim`` and ``preprocess`` (C++ kernels, default workers) separately, and the peak resident memory
    of the process (``getrusage`` maxrss) after them;
-3. times the NumPy-twin backend and the C++ backend on the same subset (--numpy-rows input rows);
+3. times the NumPy-twin backend and the C++ backend on the same subset (the first --numpy-rows input rows in time,
+   one worker each, no source hashing) and checks that they write identical arrays;
 4. times the loader on one core: ``DataLoader(PiPDataset(..., "train", plan), batch_size=64, shuffle=True,
    collate_fn=ds.collate)`` for plan "truth" and "fitted", in PiP samples per second.
 
@@ -78,8 +79,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--data-dir", type=Path, help="keep the generated .txt here and reuse it on later runs")
     ap.add_argument("--workers", type=int, default=None, help="preprocess threads (default: one per core)")
-    ap.add_argument("--numpy-rows", type=int, default=20_000,
-                    help="input rows of the subset timed with the NumPy backend (default 20,000)")
+    ap.add_argument("--numpy-rows", type=int, default=50_000,
+                    help="input rows of the subset (a time window) timed with the NumPy backend (default 50,000)")
     ap.add_argument("--loader-seconds", type=float, default=3.0, help="time each loader run at least this long")
     ap.add_argument("--keep", type=Path, help="move the dataset directory here instead of deleting it")
     ap.add_argument("--generate-only", type=Path, help=argparse.SUPPRESS)
@@ -135,7 +136,7 @@ def main(argv=None) -> int:
         sub_res = {}
         for backend in ("numpy", "cpp"):
             t2 = time.perf_counter()
-            m = preprocess(sub, work / f"sub_{backend}", backend=backend, workers=1, progress=False)
+            m = preprocess(sub, work / f"sub_{backend}", backend=backend, workers=1, sources=[], progress=False)
             sub_res[backend] = time.perf_counter() - t2
         same = all((work / "sub_numpy" / f"{k}.npy").read_bytes() == (work / "sub_cpp" / f"{k}.npy").read_bytes()
                    for k in m["arrays"])
