@@ -11,25 +11,25 @@ Positions are in metres relative to each **target's** position at t, x lateral (
 longitudinal (direction of travel). Batch keys (Nt targets, Nn PiP neighbours, Nl lane-grid neighbours, B
 samples):
 
-================== ================ ==========================================================================
-``target_hist``    float32 (Nt,16,2) the target's positions t-3 s ... t (the last is (0, 0))
-``target_sample``  int64 (Nt,)       index of its sample in the batch
-``target_cell``    int64 (Nt,)       its cell in the ego-centric 25 x 5 grid (col * 25 + row)
-``fut``            float32 (Nt,25,2) its positions t+0.2 ... t+5 s (0 where masked)
-``fut_mask``       bool (Nt,25)      the future point exists (the track goes on)
-``lat``            int64 (Nt,)       0 keep, 1 left, 2 right
-``lon``            int64 (Nt,)       0 normal, 1 brake
-``plan``           float32 (Nt,25,2) the ego's future t+0.2 ... t+5 s (truth or 1 Hz quintic fit), in order
-``ego_cell``       int64 (Nt,)       the ego's cell in the target's 25 x 5 grid, -1 when it is not in it
-``nbr_hist``       float32 (Nn,16,2) neighbours' positions t-3 s ... t; a short history repeats its earliest point
-``nbr_target``     int64 (Nn,)       index of its target in the batch
-``nbr_cell``       int64 (Nn,)       its cell in the target's 25 x 5 grid
-``lane_nbr_hist``  float32 (Nl,16,2) as ``nbr_hist`` for the 13 x 3 lane grid (CS-LSTM)
+=================== ================= ============================================================
+``target_hist``     float32 (Nt,16,2) the target's positions t-3 s ... t (the last is (0, 0))
+``target_sample``   int64 (Nt,)       index of its sample in the batch
+``target_cell``     int64 (Nt,)       its cell in the ego-centric 25 x 5 grid (col * 25 + row)
+``fut``             float32 (Nt,25,2) its positions t+0.2 ... t+5 s (0 where masked)
+``fut_mask``        bool (Nt,25)      the future point exists (the track goes on)
+``lat``             int64 (Nt,)       0 keep, 1 left, 2 right
+``lon``             int64 (Nt,)       0 normal, 1 brake
+``plan``            float32 (Nt,25,2) the ego's future t+0.2 ... t+5 s (truth or 1 Hz quintic fit), in order
+``ego_cell``        int64 (Nt,)       the ego's cell in the target's 25 x 5 grid, -1 when it is not in it
+``nbr_hist``        float32 (Nn,16,2) neighbours' positions t-3 s ... t; a short history repeats its earliest point
+``nbr_target``      int64 (Nn,)       index of its target in the batch
+``nbr_cell``        int64 (Nn,)       its cell in the target's 25 x 5 grid
+``lane_nbr_hist``   float32 (Nl,16,2) as ``nbr_hist`` for the 13 x 3 lane grid (CS-LSTM)
 ``lane_nbr_target`` int64 (Nl,)
-``lane_nbr_cell``  int64 (Nl,)       its cell in the 13 x 3 lane grid (col * 13 + row)
-``sample_row``     int64 (B,)        the ego's row in the row table (``row_*`` arrays) at t
-``target_row``     int64 (Nt,)       the target's row at t
-================== ================ ==========================================================================
+``lane_nbr_cell``   int64 (Nl,)       its cell in the 13 x 3 lane grid (col * 13 + row)
+``sample_row``      int64 (B,)        the ego's row in the row table (``row_*`` arrays) at t
+``target_row``      int64 (Nt,)       the target's row at t
+=================== ================= ============================================================
 
 The PiP keys (``ego_cell``, ``nbr_*``) exist when the dataset was written with grid "pip" or "both", the
 ``lane_nbr_*`` keys with "lane" or "both".

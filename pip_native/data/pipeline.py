@@ -6,7 +6,7 @@ Per road (roads run in parallel on a thread pool; the C++ kernels release the GI
    class from the nearest sample; a gap over 0.5 s splits a vehicle into two tracks);
 2. samples: every row with >= 15 steps of history and >= 25 of future (``sample_index``), every ``stride``-th frame;
 3. targets of a sample: the rows at t in the ego-centric PiP grid (25 x 5 cells, ego excluded, centre cell empty,
-   one vehicle per cell) with >= 15 steps of history; a sample without target is dropped;
+   one vehicle per cell: the nearest) with >= 15 steps of history; a sample without target is dropped;
 4. maneuver labels of every target row (``maneuver_labels``: lane id 4 s back and ahead, speed ratio 0.8);
 5. neighbours of every target row: the rows at t in its own PiP grid (the ego among them) and, for CS-LSTM, in
    its 13 x 3 lane grid (stored once per row: they do not depend on the ego);
