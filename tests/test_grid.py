@@ -80,6 +80,19 @@ def test_parity_dense_traffic_spans_several_blocks(path, kind):
         assert_same(*both(frame, x, y, centres, lane=lane, kind=kind, unique=unique))
 
 
+@pytest.mark.parametrize("per_100m", [3, 12, 25, 45, 90])
+def test_parity_traffic_densities(path, per_100m):
+    # From a handful of neighbours per grid to more than fit in one register of candidates, with rows sharing
+    # cells (the distance rule) at the higher densities.
+    rng = np.random.default_rng(per_100m)
+    n = per_100m * 4
+    frame, x, y, lane = random_road(rng, n, frames=1, lanes=3, length=100.0, snap=False)
+    centres = np.arange(n)
+    for kind in ("pip", "lane"):
+        for unique in (True, False):
+            assert_same(*both(frame, x, y, centres, lane=lane, kind=kind, unique=unique))
+
+
 def test_parity_large_grid_and_custom_sizes(path):
     # More than 256 cells (the sorting path) and non-default sizes.
     rng = np.random.default_rng(8)
@@ -102,6 +115,18 @@ def test_parity_sparse_frames_and_any_row_order(path):
     centres = rng.integers(0, 250, 100)
     for kind in ("pip", "lane"):
         assert_same(*both(frame, x, y, centres, lane=lane, kind=kind))
+
+
+@pytest.mark.parametrize("offset", [0, -(2**40), 2**31 - 3, 2**62])
+def test_parity_lane_ids_of_any_span(path, offset):
+    # Lane ids spanning less than 2^31 are stored narrow, wider spans as int64: the same columns either way.
+    rng = np.random.default_rng(12)
+    frame, x, y, lane = random_road(rng, 300, frames=3, lanes=4, length=120.0)
+    lane = lane + offset
+    lane[::17] = lane[::17] - offset  # a few ids far from the others
+    centres = rng.integers(0, 300, 150)
+    for unique in (True, False):
+        assert_same(*both(frame, x, y, centres, lane=lane, kind="lane", unique=unique))
 
 
 def test_parity_extreme_positions_and_lanes(path):
