@@ -370,3 +370,10 @@ def test_output_parses_back_through_the_ngsim_reader(run):
     np.testing.assert_allclose(tracks.lat[sel], first["Local_X"].to_numpy() * FT, atol=1e-6)
     assert np.all(np.diff(tracks.lon[sel]) >= -1e-6)
     assert set(np.unique(tracks.lane).tolist()) <= set(range(1, run.scenario.max_lane_id + 1))
+
+
+def test_relative_output_directory(tmp_path, monkeypatch):
+    # SUMO runs inside out/sumo: a relative --out must still work
+    monkeypatch.chdir(tmp_path)
+    txt = simulate("merge", 0.2, 3, "rel/out", progress=False)
+    assert txt.is_file() and txt.is_absolute() and txt.parent == (tmp_path / "rel" / "out")

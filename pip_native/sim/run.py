@@ -134,7 +134,7 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
     sumo, netconvert = find_binary("sumo"), find_binary("netconvert")
     version = sumo_version(sumo)
 
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir).resolve()  # SUMO runs in out_dir/sumo: every path it gets must be absolute
     out_dir.mkdir(parents=True, exist_ok=True)
     meta_path = out_dir / "scenario.json"
     if meta_path.exists():
