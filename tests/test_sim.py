@@ -377,3 +377,19 @@ def test_relative_output_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     txt = simulate("merge", 0.2, 3, "rel/out", progress=False)
     assert txt.is_file() and txt.is_absolute() and txt.parent == (tmp_path / "rel" / "out")
+
+
+def test_simulate_then_preprocess_has_every_maneuver_class(tmp_path, capsys):
+    # The embedded default must teach every maneuver: keep/left/right and normal/brake, reported per split.
+    sim, ds = tmp_path / "sim", tmp_path / "ds"
+    assert cli.main(["simulate", "--scenario", "lanedrop", "--minutes", "4", "--seed", "2", "--out", str(sim),
+                     "--no-progress"]) == 0
+    txt = next(sim.glob("*.txt"))
+    capsys.readouterr()
+    assert cli.main(["preprocess", "--source", "ngsim", str(txt), "--out", str(ds), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "train targets: lateral keep" in printed and "longitudinal normal" in printed
+    counts = json.loads((ds / "manifest.json").read_text())["counts"]
+    lat, lon = counts["lateral"]["train"], counts["longitudinal"]["train"]
+    assert min(lat["keep"], lat["left"], lat["right"]) > 0, lat
+    assert min(lon["normal"], lon["brake"]) > 0, lon

@@ -85,4 +85,9 @@ def run(args) -> int:
           f"{c['samples']['test']} test), {c['targets']['all']} targets, {c['rows']} rows at 5 Hz from "
           f"{c['rows_in']} input rows of {len(manifest['roads'])} road(s) "
           f"(read {t_read:.1f} s, total {time.perf_counter() - t0:.1f} s)")
+    # maneuver classes of the targets, per split: what the models will learn from
+    for split in ("train", "val", "test"):
+        lat, lon = c["lateral"][split], c["longitudinal"][split]
+        print(f"  {split:5s} targets: lateral " + ", ".join(f"{k} {v}" for k, v in lat.items())
+              + "; longitudinal " + ", ".join(f"{k} {v}" for k, v in lon.items()))
     return 0
