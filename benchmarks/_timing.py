@@ -44,3 +44,16 @@ def machine_info() -> dict:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
             "platform": platform.platform(), "threads": 1}
+
+
+def emit_report(report: dict, path=None) -> None:
+    """Prints the JSON report and, with ``path``, writes it there too (folders created)."""
+    import json
+    from pathlib import Path
+
+    text = json.dumps(report, indent=2)
+    if path is not None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text + "\n")
+    print(text)

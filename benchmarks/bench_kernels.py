@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import machine_info  # noqa: E402
+from _timing import emit_report, machine_info  # noqa: E402
 
 AREAS = ["tracks", "grid", "polynomial", "collision"]
 
@@ -37,11 +36,7 @@ def main(argv=None) -> int:
         module = importlib.import_module(f"kernels_{area}")
         report["kernels"].update(module.bench(quick=args.quick))
         print(f"[bench] {area}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    text = json.dumps(report, indent=2)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
-    print(text)
+    emit_report(report, args.json)
     return 0
 
 

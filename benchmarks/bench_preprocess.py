@@ -19,7 +19,6 @@ with <= 4 GB peak; the loader >= 5,000 samples/s on one core.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import shutil
@@ -30,7 +29,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import machine_info  # noqa: E402  (sets single-thread BLAS for the loader part)
+from _timing import emit_report, machine_info  # noqa: E402  (sets single-thread BLAS for the loader part)
 
 GOALS = {"total_s_5M": 60.0, "peak_rss_gb": 4.0, "loader_samples_per_s": 5000.0}
 
@@ -182,11 +181,7 @@ def main(argv=None) -> int:
             shutil.move(str(out), str(args.keep))
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    text = json.dumps(report, indent=2)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
-    print(text)
+    emit_report(report, args.json)
     return 0
 
 

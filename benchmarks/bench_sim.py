@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import machine_info  # noqa: E402
+from _timing import emit_report, machine_info  # noqa: E402
 
 
 def bench_one(scenario: str, minutes: float, seed: int, work: Path) -> dict:
@@ -72,11 +72,7 @@ def main(argv=None) -> int:
             report["scenarios"][name] = rec
             print(f"[bench] {name}: {rec['wall_s']:.1f} s for {args.minutes:g} min "
                   f"({rec['rows']} rows, {rec['vehicles']} vehicles)", file=sys.stderr)
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
+    emit_report(report, args.json)
     return 0
 
 
