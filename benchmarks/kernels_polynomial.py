@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -57,16 +58,19 @@ def polyfit_vectorised(w: np.ndarray) -> np.ndarray:
 
 
 def curve_fit_per_plan(w: np.ndarray) -> np.ndarray:
-    from scipy.optimize import curve_fit
+    from scipy.optimize import OptimizeWarning, curve_fit
 
     def quintic(t, c1, c2, c3, c4, c5):
         return c1 * t + c2 * t**2 + c3 * t**3 + c4 * t**4 + c5 * t**5
 
     out = np.empty((w.shape[0], 25, 2))
-    for i in range(w.shape[0]):
-        for d in range(2):
-            c, _ = curve_fit(quintic, KNOTS, w[i, :, d] - w[i, 0, d])
-            out[i, :, d] = w[i, 0, d] + quintic(EVAL, *c)
+    with warnings.catch_warnings():
+        # 5 free coefficients through 5 points: an exact fit, whose covariance scipy rightly cannot estimate
+        warnings.simplefilter("ignore", OptimizeWarning)
+        for i in range(w.shape[0]):
+            for d in range(2):
+                c, _ = curve_fit(quintic, KNOTS, w[i, :, d] - w[i, 0, d])
+                out[i, :, d] = w[i, 0, d] + quintic(EVAL, *c)
     return out
 
 
