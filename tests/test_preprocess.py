@@ -211,6 +211,12 @@ def test_split_rule_on_ids():
     ids = np.arange(1, 11)
     assert prep_mod.split_of(ids, 10).tolist() == [0] * 7 + [1] + [2, 2]
     assert prep_mod.split_of([700, 701, 800, 801], 1000).tolist() == [0, 1, 1, 2]
+    # other splits: whole percentages of the id range
+    assert prep_mod.split_of(ids, 10, (50, 30, 20)).tolist() == [0] * 5 + [1] * 3 + [2, 2]
+    assert prep_mod.split_of(ids, 10, (0, 0, 100)).tolist() == [2] * 10
+    for bad in ((70, 10), (70, 10, 10), (70.5, 9.5, 20), (-10, 10, 100), "abc"):
+        with pytest.raises(ValueError, match="`split` must be three whole percentages"):
+            prep_mod.split_of(ids, 10, bad)
     assert prep_mod.recording_of("highd/01/dir1") == "highd/01"
     assert prep_mod.recording_of("highd/01/dir2") == "highd/01"
     assert prep_mod.recording_of("ngsim/us-101/trajectories-0750am-0805am") == \
@@ -399,6 +405,14 @@ def test_cli_ngsim(tmp_path, capsys):
                            "--grid", "pip")
     assert rc == 0, err
     assert read_manifest(tmp_path / "ds")["parameters"]["grid"] == "pip"
+    # a test-only dataset (e.g. a held-out simulation seed)
+    rc, out, err = run_cli(capsys, "--source", "ngsim", src, "--out", tmp_path / "test-only", "--split", "0/0/100")
+    assert rc == 0, err
+    m = read_manifest(tmp_path / "test-only")
+    assert m["parameters"]["split"] == {"train": 0, "val": 0, "test": 100}
+    assert m["counts"]["samples"]["test"] == m["counts"]["samples"]["all"] > 0
+    rc, out, err = run_cli(capsys, "--source", "ngsim", src, "--out", tmp_path / "bad", "--split", "80/30/10")
+    assert rc == 2 and "`split` must be three whole percentages" in err
 
 
 def test_cli_fixtures_are_too_short(tmp_path, capsys):

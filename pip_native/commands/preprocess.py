@@ -28,6 +28,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="threads (default: one per core)")
     p.add_argument("--stride", type=int, default=1,
                    help="keep samples every K-th 5 Hz frame (default 1: every 0.2 s)")
+    p.add_argument("--split", default="70/10/20", metavar="TRAIN/VAL/TEST",
+                   help="percentages of each recording's vehicle-id range for train, validation and test "
+                        "(default 70/10/20, the protocol's; 0/0/100 makes a test-only dataset)")
     p.add_argument("--backend", choices=("cpp", "numpy"), default="cpp",
                    help="cpp (default) or the slow NumPy twins of the kernels (for checking)")
     p.add_argument("--overwrite", action="store_true", help="replace OUT if it is an existing dataset")
@@ -73,7 +76,8 @@ def run(args) -> int:
         raise UserError(f"cannot read the {args.source} input: {exc}") from None
     t_read = time.perf_counter() - t0
     try:
-        manifest = preprocess(tracks, out, grid=args.grid, workers=args.workers, stride=args.stride,
+        split = tuple(args.split.replace(",", "/").split("/"))
+        manifest = preprocess(tracks, out, grid=args.grid, workers=args.workers, stride=args.stride, split=split,
                               backend=args.backend, overwrite=args.overwrite,
                               progress=False if args.no_progress else None)
     except FileExistsError as exc:

@@ -39,7 +39,7 @@ import numpy as np
 from ..io.tracks import Tracks
 from . import format as fmt
 
-__all__ = ["preprocess", "recording_of", "split_of", "PARAMETERS"]
+__all__ = ["preprocess", "recording_of", "split_of", "check_split", "PARAMETERS", "SPLIT"]
 
 DT = 0.2             #: resampled step [s] (5 Hz)
 MAX_GAP = 0.5        #: a gap longer than this splits a vehicle's track [s]
@@ -47,7 +47,7 @@ HISTORY = 15         #: steps of history a sample's ego and every target need (3
 FUTURE = 25          #: steps of future a sample's ego needs (5 s)
 LATERAL_WINDOW = 20  #: steps before and after t whose lane ids give the lateral maneuver (4 s)
 BRAKE_RATIO = 0.8    #: brake when mean future speed < this x mean past speed
-SPLIT = (0.7, 0.8)   #: id <= 0.7 max -> train, <= 0.8 max -> val, else test
+SPLIT = (70, 10, 20)  #: percent of each recording's id range: train, val, test (the protocol's 70/10/20)
 VALUES = ("lat", "lon", "length", "width", "speed")
 DISCRETE = ("lane", "cls")
 
@@ -55,8 +55,8 @@ DISCRETE = ("lane", "cls")
 PARAMETERS = {
     "dt": DT, "max_gap": MAX_GAP, "history": HISTORY, "future": FUTURE, "min_target_history": HISTORY,
     "lateral_window": LATERAL_WINDOW, "brake_ratio": BRAKE_RATIO,
-    "split": {"train": f"id <= {SPLIT[0]} max", "val": f"id <= {SPLIT[1]} max", "test": "otherwise",
-              "max": "per recording (road name without /dir1, /dir2, /eb, /nb, /wb, /sb)"},
+    "split_rule": "id <= train% of max -> train, <= (train + val)% -> val, else test; max per recording "
+                  "(road name without /dir1, /dir2, /eb, /nb, /wb, /sb)",
     "interpolated": list(VALUES), "nearest": list(DISCRETE),
     "targets": "ego-centric PiP grid, ego excluded, centre cell empty, one per cell (nearest)",
     "neighbours": "target-centric grids, ego included, centre cell empty, one per cell (nearest)",
@@ -70,13 +70,26 @@ def recording_of(road_name: str) -> str:
     return _DIRECTION.sub("", road_name)
 
 
-def split_of(vehicle, max_id) -> np.ndarray:
-    """0 train, 1 val, 2 test: id <= 0.7 max -> train, <= 0.8 max -> val, else test (exact integer arithmetic)."""
+def check_split(split) -> tuple:
+    """(train, val, test) whole percentages summing to 100."""
+    try:
+        parts = tuple(int(p) for p in split)
+    except (TypeError, ValueError):
+        raise ValueError(f"`split` must be three whole percentages (train, val, test); got {split!r}") from None
+    if len(parts) != 3 or min(parts) < 0 or sum(parts) != 100 or any(float(a) != b for a, b in zip(split, parts)):
+        raise ValueError(f"`split` must be three whole percentages >= 0 summing to 100; got {split!r}")
+    return parts
+
+
+def split_of(vehicle, max_id, split=SPLIT) -> np.ndarray:
+    """0 train, 1 val, 2 test: id <= train% of max -> train, <= (train + val)% -> val, else test (exact integer
+    arithmetic). The default 70/10/20 is the protocol's rule."""
+    train, val, _ = check_split(split)
     vehicle = np.asarray(vehicle, dtype=np.int64)
     max_id = np.asarray(max_id, dtype=np.int64)
     out = np.full(vehicle.shape, 2, dtype=np.int8)
-    out[10 * vehicle <= 8 * max_id] = 1
-    out[10 * vehicle <= 7 * max_id] = 0
+    out[100 * vehicle <= (train + val) * max_id] = 1
+    out[100 * vehicle <= train * max_id] = 0
     return out
 
 
@@ -252,7 +265,7 @@ def _check_target(out: Path, overwrite: bool) -> None:
 
 def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | None" = None, stride: int = 1,
                backend: str = "cpp", sources: "Sequence | None" = None, overwrite: bool = False,
-               progress: "bool | None" = None) -> dict:
+               progress: "bool | None" = None, split=SPLIT) -> dict:
     """Preprocess ``tracks`` into the dataset directory ``out_dir`` and return its manifest.
 
     Parameters
@@ -270,6 +283,9 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
         depend on it.
     stride
         Keep only samples whose 5 Hz frame is a multiple of ``stride`` (1 = every 0.2 s).
+    split
+        Percentages (train, val, test) of each recording's vehicle-id range, 70/10/20 by default; e.g.
+        (0, 0, 100) for a dataset that is only test data (a held-out simulation seed).
     backend
         "cpp" (the kernels) or "numpy" (their NumPy twins: slow; for parity tests and benchmarks).
     sources
@@ -291,6 +307,7 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
     if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
         raise ValueError(f"`stride` must be a positive integer; got {stride!r}")
     stride = int(stride)
+    split_pct = check_split(split)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
                                 or workers < 1):
         raise ValueError(f"`workers` must be a positive integer or None; got {workers!r}")
@@ -344,7 +361,7 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
         recs[rec] = max(recs.get(rec, np.iinfo(np.int64).min), int(tracks.vehicle[lo:hi].max()))
     for r, res in zip(roads, results):
         max_id = recs[recording_of(tracks.road_names[r])]
-        res["sample_split"] = split_of(res["vehicle"][res["sample_row"]], max_id)
+        res["sample_split"] = split_of(res["vehicle"][res["sample_row"]], max_id, split_pct)
         res["target_split"] = np.repeat(res["sample_split"], np.diff(res["target_offsets"]))
 
     n_samples = sum(res["sample_row"].shape[0] for res in results)
@@ -361,7 +378,8 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
         bar.close()
         raise
     try:
-        manifest = _write(tmp, tracks, roads, bounds, results, grid, stride, backend, workers, source_info)
+        manifest = _write(tmp, tracks, roads, bounds, results, grid, stride, backend, workers, source_info,
+                          split_pct)
         tick()
         _check_target(out, overwrite)
         if out.exists():
@@ -384,7 +402,7 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
 
 
 def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, backend, workers,
-           source_info) -> dict:
+           source_info, split_pct) -> dict:
     names = fmt.array_names(grid)
     row_base = np.cumsum([0] + [r["n_rows"] for r in results])
     track_base = np.cumsum([0] + [r["n_tracks"] for r in results])
@@ -489,7 +507,8 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
         "format_version": fmt.FORMAT_VERSION,
         "pip_native_version": __version__,
         "sources": source_info,
-        "parameters": {**PARAMETERS, "grid": grid, "stride": stride,
+        "parameters": {**PARAMETERS, "split": dict(zip(fmt.SPLITS, split_pct)), "grid": grid,
+                       "stride": stride,
                        "pip_grid": _grid_spec("pip"), "lane_grid": _grid_spec("lane")},
         "run": {"backend": backend, "workers": workers},
         "roads": road_info,
