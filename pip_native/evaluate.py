@@ -14,10 +14,13 @@ from torch import nn
 from .data import PiPDataset
 from .models import FT2_OFFSET, ConstantVelocity, mixture_nll, squared_error
 
-__all__ = ["evaluate_model", "evaluate", "format_table", "SECONDS", "STEPS"]
+__all__ = ["evaluate_model", "evaluate", "format_table", "write_json", "metrics_from_arrays", "SECONDS",
+           "STEPS", "TABLES"]
 
 SECONDS = (1, 2, 3, 4, 5)
 STEPS = (4, 9, 14, 19, 24)  #: future indices of 1 ... 5 s at 5 Hz
+#: the tables that ``pip-native evaluate`` prints, in order (keys of the metrics)
+TABLES = ("rmse", "agent_rmse", "nll", "nll_ft2", "agent_nll", "agent_nll_ft2")
 
 
 @torch.no_grad()
@@ -72,14 +75,16 @@ def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent
         "rmse": pooled_rmse[pick].tolist(), "nll": pooled_nll[pick].tolist(),
         "nll_ft2": (pooled_nll[pick] + FT2_OFFSET).tolist(),
         "agent_rmse": agent_rmse[pick].tolist(), "agent_nll": agent_nll[pick].tolist(),
+        "agent_nll_ft2": (agent_nll[pick] + FT2_OFFSET).tolist(),
         "rmse_all_steps": pooled_rmse.tolist(), "nll_all_steps": pooled_nll.tolist(),
     }
 
 
 def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max_batches: "int | None" = None,
-             cv: bool = True, progress: bool = True, calibrate_batches: int = 50) -> dict:
+             cv: bool = True, progress: bool = True, calibrate_batches: int = 50, min_prob: float = 0.0) -> dict:
     """Evaluates ``models`` ({name: model}) and, with ``cv``, the constant-velocity baseline (its sigma
-    calibrated on the training split) on ``split`` with the 1 Hz fitted plan. Returns {name: metrics}."""
+    calibrated on the training split) on ``split`` with the 1 Hz fitted plan. Returns {name: metrics}.
+    ``min_prob`` > 0 decodes only the maneuver modes at least that probable (see ``ManeuverDecoder``)."""
     ds = PiPDataset(data, split, plan="fitted")
     if len(ds) == 0:
         raise ValueError(f"{data} has no samples in the {split} split")
@@ -92,19 +97,22 @@ def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max
                            for s in list(range(0, len(train_ds), batch_size))[:calibrate_batches])
         results["CV"] = evaluate_model(base, ds, batch_size, max_batches, progress)
     for name, model in models.items():
-        results[name] = evaluate_model(model, ds, batch_size, max_batches, progress)
+        results[name] = evaluate_model(model, ds, batch_size, max_batches, progress, min_prob=min_prob)
     return results
 
 
 def format_table(results: dict, key: str = "rmse", title: "str | None" = None, digits: int = 2) -> str:
     """The paper's Table 1 layout: one row per model, one column per second of the horizon."""
     label = {"rmse": "RMSE (m)", "nll": "NLL (nats, per m^2)", "nll_ft2": "NLL (nats, per ft^2)",
-             "agent_rmse": "RMSE per agent (m)", "agent_nll": "NLL per agent (nats, per m^2)"}.get(key, key)
+             "agent_rmse": "RMSE per agent (m)", "agent_nll": "NLL per agent (nats, per m^2)",
+             "agent_nll_ft2": "NLL per agent (nats, per ft^2)"}.get(key, key)
     width = max([len(n) for n in results] + [12])
-    lines = [title or label, f"{'model':<{width}} | " + " | ".join(f"{s} s".rjust(6) for s in SECONDS),
-             "-" * width + "-|-" + "-|-".join("-" * 6 for _ in SECONDS)]
-    for name, r in results.items():
-        lines.append(f"{name:<{width}} | " + " | ".join(f"{v:6.{digits}f}" for v in r[key]))
+    cells = {name: [f"{v:.{digits}f}" for v in r[key]] for name, r in results.items()}
+    col = max([6] + [len(c) for row in cells.values() for c in row])
+    lines = [title or label, f"{'model':<{width}} | " + " | ".join(f"{s} s".rjust(col) for s in SECONDS),
+             "-" * width + "-|-" + "-|-".join("-" * col for _ in SECONDS)]
+    for name, row in cells.items():
+        lines.append(f"{name:<{width}} | " + " | ".join(c.rjust(col) for c in row))
     return "\n".join(lines)
 
 

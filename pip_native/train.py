@@ -7,6 +7,7 @@ many with ``torchrun`` (DistributedDataParallel: gloo on CPU, NCCL on GPU).
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import os
@@ -24,7 +25,15 @@ from .data import PiPDataset
 from .models import ManeuverNLL, MaskedMSE, build_model, mixture_nll, squared_error
 from .models.losses import masked_mean
 
-__all__ = ["TrainConfig", "train", "resolve_device", "batch_to"]
+__all__ = ["TrainConfig", "RunError", "train", "resolve_device", "batch_to", "check_resume", "RESUME_FREE"]
+
+#: options that may change between a run and its resumption (they do not change what is computed)
+RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads")
+
+
+class RunError(ValueError):
+    """A run that cannot start as asked (no dataset, an existing run, a resume with other options, no CUDA):
+    the user can fix it; the command line prints it without a traceback."""
 
 
 @dataclass
@@ -75,9 +84,14 @@ class TrainConfig:
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(name)
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise RunError(f"unknown device {name!r}; use auto, cpu, cuda or cuda:N") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"device {name!r} asked for, but CUDA is not available here")
+        raise RunError(f"device {name!r} asked for, but CUDA is not available here")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise RunError(f"device {name!r} asked for, but only {torch.cuda.device_count()} CUDA device(s) exist")
     return dev
 
 
@@ -201,57 +215,120 @@ class _Logger:
                 self.tb.close()
 
 
+#: the files of a run directory; any of them present means the directory already holds a run
+RUN_FILES = ("last.pt", "best.pt", "log.csv", "config.json")
+
+
+def required_grid(model_name: str) -> "str | None":
+    """The neighbour grid a model reads: "pip" (25 x 5), "lane" (13 x 3) or None (constant velocity)."""
+    key = model_name.lower().replace("_", "-")
+    return "pip" if key.startswith("pip") else None if key == "cv" else "lane"
+
+
+def check_dataset(ds: PiPDataset, model_name: str) -> None:
+    """RunError unless ``ds`` holds the neighbour grid that the model reads."""
+    need = required_grid(model_name)
+    have = {"pip": ds.has_pip, "lane": ds.has_lane}
+    if need is not None and not have[need]:
+        raise RunError(f"{ds.path} was preprocessed without the {'25 x 5 PiP' if need == 'pip' else '13 x 3 lane'} "
+                       f"grid that {model_name} reads; preprocess it again with --grid {need} or both")
+
+
+def check_resume(saved: dict, cfg: TrainConfig) -> list:
+    """The options (sorted names) whose values differ between a run's saved configuration and ``cfg``, leaving
+    out those that may change on resumption (:data:`RESUME_FREE`)."""
+    now = asdict(cfg)
+    return sorted(k for k in set(saved) | set(now) if k not in RESUME_FREE and saved.get(k) != now.get(k))
+
+
+def parameter_digest(model: nn.Module) -> str:
+    """SHA-256 of a model's parameters (names, dtypes, shapes and bytes): equal on every replica of a DDP run."""
+    h = hashlib.sha256()
+    for name, p in model.named_parameters():
+        t = p.detach().cpu().contiguous()
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)};".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
+def _check_run(cfg: TrainConfig, resume: bool):
+    """Everything that can refuse a run, before any process writes anything. Returns (manifest hash, the
+    checkpoint to resume from or None, the training and validation datasets)."""
+    out = Path(cfg.out)
+    manifest = Path(cfg.data) / "manifest.json"
+    if not manifest.is_file():
+        raise RunError(f"{cfg.data} is not a dataset directory (no manifest.json); run `pip-native preprocess` first")
+    manifest_hash = file_sha256(manifest)
+    last_path = out / "last.pt"
+    ckpt = None
+    if resume:
+        if not last_path.is_file():
+            raise RunError(f"nothing to resume: {last_path} does not exist")
+        try:
+            ckpt = load_checkpoint(last_path, map_location="cpu")
+        except ValueError as exc:
+            raise RunError(str(exc)) from None
+        if ckpt["manifest_sha256"] != manifest_hash:
+            raise RunError(f"{last_path} was trained on another dataset (the hash of {manifest} differs from the "
+                           f"one it was trained on, {ckpt.get('dataset')})")
+        diff = check_resume(ckpt["config"], cfg)
+        if diff:
+            detail = ", ".join(f"{k}: {ckpt['config'].get(k)!r} in the run, {asdict(cfg).get(k)!r} now" for k in diff)
+            raise RunError(f"resume with the options of {last_path}; these differ: {detail}")
+    else:
+        if out.exists() and not out.is_dir():
+            raise RunError(f"{out} exists and is not a directory")
+        existing = [n for n in RUN_FILES if (out / n).exists()]
+        if existing:
+            raise RunError(f"{out} already holds a run ({', '.join(existing)}); resume it or choose another --out")
+    try:
+        train_ds = PiPDataset(cfg.data, "train", plan="truth")
+        val_ds = PiPDataset(cfg.data, "val", plan="fitted")
+    except (OSError, ValueError, KeyError) as exc:
+        raise RunError(f"cannot open the dataset {cfg.data}: {exc}") from None
+    if len(train_ds) == 0:
+        raise RunError(f"{cfg.data} has no training samples")
+    check_dataset(train_ds, cfg.model)
+    return manifest_hash, ckpt, train_ds, val_ds
+
+
 def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None" = None) -> dict:
     """Runs (or resumes) training; returns the final state summary. ``stop_after_steps`` stops after that many
-    optimiser steps in this call, after writing `last.pt` (used to test that resuming is exact)."""
+    optimiser steps in this call, after writing `last.pt` (used to test that resuming is exact).
+
+    Raises :class:`RunError` for what the user can fix, before anything is written: no dataset, a dataset without
+    the model's grid, an existing run (without ``resume``), a resume with other options or another dataset, CUDA
+    asked for but absent."""
     out = Path(cfg.out)
     device = resolve_device(cfg.device)
-    dist = _Dist(device)
+    manifest_hash, ckpt, train_ds, val_ds = _check_run(cfg, resume)
+    dist = _Dist(device)   # every process has passed the checks; from here on only rank 0 writes
     if dist.enabled and device.type == "cuda":
         device = torch.device("cuda", dist.local_rank)
         torch.cuda.set_device(device)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     last_path, best_path = out / "last.pt", out / "best.pt"
-    manifest = Path(cfg.data) / "manifest.json"
-    if not manifest.is_file():
-        raise FileNotFoundError(f"{cfg.data} is not a dataset directory (no manifest.json); "
-                                f"run `pip-native preprocess` first")
-    manifest_hash = file_sha256(manifest)
 
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
     model = build_model(cfg.model, **cfg.model_kwargs).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "best_val": math.inf, "history": []}
-
-    if resume:
-        if not last_path.is_file():
-            raise FileNotFoundError(f"nothing to resume: {last_path} does not exist")
-        ckpt = load_checkpoint(last_path, map_location=device)
-        if ckpt["manifest_sha256"] != manifest_hash:
-            raise ValueError(f"{last_path} was trained on another dataset (manifest hash differs from {manifest})")
-        saved = {k: v for k, v in ckpt["config"].items() if k not in ("progress", "workers", "device", "threads")}
-        now = {k: v for k, v in asdict(cfg).items() if k in saved}
-        if saved != now:
-            diff = sorted(k for k in saved if saved[k] != now.get(k))
-            raise ValueError(f"resume with the configuration of {last_path}; these options differ: {diff}")
+    state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "best_val": math.inf, "history": [],
+             "log_sum": 0.0, "log_n": 0}
+    if ckpt is not None:
         model.load_state_dict(ckpt["state_dict"])
         opt.load_state_dict(ckpt["optimizer"])
-        state = ckpt["state"]
+        state.update(ckpt["state"])
         _set_rng_state(ckpt["rng"])
-    elif dist.main and last_path.exists():
-        raise FileExistsError(f"{out} already holds a run (last.pt); resume it or choose another --out")
+        del ckpt
     if dist.main:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+    dist.barrier()
 
     net = nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if dist.enabled else model
-    train_ds = PiPDataset(cfg.data, "train", plan="truth")
-    val_ds = PiPDataset(cfg.data, "val", plan="fitted")
-    if len(train_ds) == 0:
-        raise ValueError(f"{cfg.data} has no training samples")
     mse, nll = MaskedMSE(), ManeuverNLL()
     log = _Logger(out, dist.main)
 
@@ -279,7 +356,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
             bar = tqdm(total=len(batches), initial=state["step_in_epoch"], disable=not (cfg.progress and dist.main),
                        desc=f"epoch {epoch + 1}/{cfg.epochs} ({phase})", unit="batch", dynamic_ncols=True)
             net.train()
-            t0, seen, running = time.perf_counter(), 0, 0.0
+            t0, seen = time.perf_counter(), 0
             for batch in loader:
                 batch = batch_to(batch, device)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp == "bf16"):
@@ -299,15 +376,19 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
                 state["global_step"] += 1
                 steps_this_call += 1
                 seen += int(batch["sample_row"].shape[0]) * dist.world
-                running += loss.item()
+                value = loss.item()
+                # the logged loss is the mean over the steps since the last log row; kept in the state so that
+                # a resumed run writes the same rows
+                state["log_sum"] += value
+                state["log_n"] += 1
                 rate = seen / max(time.perf_counter() - t0, 1e-9)
-                bar.set_postfix(loss=f"{loss.item():.3f}", samples_s=f"{rate:.0f}")
+                bar.set_postfix(loss=f"{value:.3f}", samples_s=f"{rate:.0f}")
                 bar.update(1)
                 if state["global_step"] % cfg.log_every == 0:
                     log.write({"time": time.time(), "epoch": epoch, "step": state["global_step"], "phase": phase,
-                               "kind": "train", "loss": running / cfg.log_every, "samples_per_s": rate,
+                               "kind": "train", "loss": state["log_sum"] / state["log_n"], "samples_per_s": rate,
                                "lr": cfg.lr}, state["global_step"])
-                    running = 0.0
+                    state["log_sum"], state["log_n"] = 0.0, 0
                 if state["step_in_epoch"] % cfg.checkpoint_every == 0:
                     checkpoint(last_path)
                 if stop_after_steps is not None and steps_this_call >= stop_after_steps:
@@ -318,6 +399,12 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
             # end of epoch: validation on the fitted plan, then the checkpoints
             val = validate(model, val_ds, device, cfg.val_batch_size, cfg.val_batches, cfg.amp) \
                 if dist.main and len(val_ds) else None
+            if dist.enabled:   # the replicas must hold the same weights; a difference is a bug, not noise
+                digests = [None] * dist.world
+                torch.distributed.all_gather_object(digests, parameter_digest(model))
+                state["replica_sha256"] = digests
+                if len(set(digests)) != 1:
+                    raise RuntimeError(f"the DDP replicas diverged after epoch {epoch + 1}: {digests}")
             dist.barrier()
             record = {"epoch": epoch + 1, "phase": phase, "steps": state["global_step"]}
             if val is not None:

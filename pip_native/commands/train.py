@@ -1,0 +1,163 @@
+"""``pip-native train``: train a predictor on a preprocessed dataset (one process, or several under torchrun)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
+
+EPILOG = """\
+The schedule is the PiP protocol's: EPOCHS_MSE epochs of masked MSE, then EPOCHS_NLL epochs of the masked NLL
+under the true maneuver plus the maneuver cross-entropy; Adam, gradient-norm clipping, teacher forcing on the true
+maneuver. Each epoch ends with a validation on the 1 Hz quintic plan (the test protocol); the run directory gets
+last.pt (written atomically after every epoch and every --checkpoint-every steps; an interrupted run
+resumes from the latest one), best.pt (the lowest mean validation NLL of the NLL epochs; lowest RMSE if there are none), config.json, log.csv
+and tensorboard/ (when tensorboard is installed).
+
+Resuming: `pip-native train --out RUN --resume` continues RUN from last.pt exactly where it stopped (the same
+batches, weights and optimiser state as an uninterrupted run). Options left out are taken from the run; options
+given must equal the run's, except --data (the same dataset at another path; its manifest hash is checked),
+--device, --workers, --threads and --no-progress.
+
+Several processes: torchrun --standalone --nproc_per_node N -m pip_native train --data DIR --out RUN ...
+(DistributedDataParallel, gloo on CPU, NCCL on CUDA, one GPU per process; rank 0 writes the run; every process
+takes every N-th batch of the epoch, so an epoch has N times fewer steps and --batch-size is per process).
+
+examples:
+  pip-native train --data data/us101 --out runs/pip --model pip
+  pip-native train --data data/us101 --out runs/cs --model cslstm --epochs-mse 5 --epochs-nll 10 --amp bf16
+  pip-native train --data data/us101 --out runs/quick --max-batches 50 --val-batches 10 --epochs-nll 1
+  pip-native train --out runs/pip --resume
+"""
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from ..train import TrainConfig
+
+    d = TrainConfig.__dataclass_fields__
+    S = argparse.SUPPRESS  # an option left out is not in the namespace: on --resume it comes from the run
+    p = subparsers.add_parser(
+        "train", help="train PiP, its ablations, CS-LSTM or S-LSTM on a preprocessed dataset",
+        description="Train a trajectory predictor on a dataset directory written by `pip-native preprocess`, "
+                    "following the PiP protocol, and write checkpoints and logs to a run directory.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", type=Path, default=S,
+                   help="dataset directory (pip-native preprocess); with --resume, default: the run's")
+    p.add_argument("--out", type=Path, required=True, help="run directory to write (or to resume)")
+    p.add_argument("--model", choices=TRAINABLE, default=S,
+                   help=f"predictor to train (default: {d['model'].default})")
+    p.add_argument("--epochs-mse", type=int, default=S, metavar="N",
+                   help=f"epochs of masked MSE (default: {d['epochs_mse'].default})")
+    p.add_argument("--epochs-nll", type=int, default=S, metavar="N",
+                   help=f"then epochs of masked NLL + maneuver cross-entropy (default: {d['epochs_nll'].default})")
+    p.add_argument("--batch-size", type=int, default=S, metavar="N",
+                   help=f"samples (egos) per batch and process (default: {d['batch_size'].default})")
+    p.add_argument("--lr", type=float, default=S, help=f"Adam's learning rate (default: {d['lr'].default:g})")
+    p.add_argument("--clip", type=float, default=S, metavar="NORM",
+                   help=f"gradient-norm clipping (default: {d['clip'].default:g})")
+    p.add_argument("--seed", type=int, default=S,
+                   help=f"seed of the initial weights and of the batch order (default: {d['seed'].default})")
+    p.add_argument("--device", default=S,
+                   help="auto (CUDA when available, default), cpu, cuda or cuda:N")
+    p.add_argument("--amp", choices=("off", "bf16"), default=S,
+                   help="bf16 autocast (fast on CPUs with AMX / AVX-512-BF16 and on recent GPUs; default: off)")
+    p.add_argument("--workers", type=int, default=S, metavar="N",
+                   help="DataLoader worker processes (default: 0, batches built in the training process)")
+    p.add_argument("--threads", type=int, default=S, metavar="N",
+                   help="torch intra-op threads (default: torch's choice, one per core)")
+    p.add_argument("--max-batches", type=int, default=S, metavar="N",
+                   help="train on at most N batches per epoch (quick runs; default: all)")
+    p.add_argument("--val-batches", type=int, default=S, metavar="N",
+                   help="validate on at most N batches (default: the whole validation split)")
+    p.add_argument("--val-batch-size", type=int, default=S, metavar="N",
+                   help=f"samples per validation batch (default: {d['val_batch_size'].default})")
+    p.add_argument("--checkpoint-every", type=int, default=S, metavar="STEPS",
+                   help=f"also write last.pt every this many steps of an epoch (default: "
+                        f"{d['checkpoint_every'].default})")
+    p.add_argument("--log-every", type=int, default=S, metavar="STEPS",
+                   help=f"a log.csv / TensorBoard row every this many steps (default: {d['log_every'].default})")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+#: options of the command line that are fields of TrainConfig under the same name
+_FIELDS = ("data", "model", "epochs_mse", "epochs_nll", "batch_size", "lr", "clip", "seed", "device", "amp",
+           "workers", "threads", "max_batches", "val_batches", "val_batch_size", "checkpoint_every", "log_every")
+
+
+def _saved_config(out: Path) -> dict:
+    from ..checkpoint import load_checkpoint
+    from ..cli import UserError
+
+    last = out / "last.pt"
+    if not last.is_file():
+        raise UserError(f"nothing to resume: {last} does not exist")
+    try:
+        return load_checkpoint(last)["config"]
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def build_config(args):
+    """The TrainConfig of a parsed command line (for --resume: the run's, with the options given checked)."""
+    from ..cli import UserError
+    from ..train import RESUME_FREE, TrainConfig, check_resume
+
+    given = {k: getattr(args, k) for k in _FIELDS if hasattr(args, k)}
+    if "data" in given:
+        given["data"] = str(given["data"])
+    given["out"] = str(args.out)
+    given["progress"] = not args.no_progress
+    for name in ("workers", "threads", "max_batches", "val_batches"):
+        if given.get(name) is not None and given[name] < (0 if name == "workers" else 1):
+            raise UserError(f"--{name.replace('_', '-')} must be at least {0 if name == 'workers' else 1}; "
+                            f"got {given[name]}")
+    if args.resume:
+        saved = _saved_config(args.out)
+        given_cfg = {**saved, **given}
+        try:
+            cfg = TrainConfig(**given_cfg)
+        except (TypeError, ValueError) as exc:
+            raise UserError(str(exc)) from None
+        diff = [k for k in check_resume(saved, cfg) if k not in RESUME_FREE]
+        if diff:
+            detail = ", ".join(f"--{k.replace('_', '-')} {given.get(k)!r} (the run has {saved.get(k)!r})"
+                               for k in diff)
+            raise UserError(f"{args.out} was trained with other options; resume with the run's options or leave "
+                            f"them out: {detail}")
+        return cfg
+    if "data" not in given:
+        raise UserError("--data is required (except with --resume)")
+    try:
+        return TrainConfig(**given)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def run(args) -> int:
+    from ..cli import UserError
+    from ..train import RunError, train
+
+    cfg = build_config(args)
+    if not Path(cfg.data).is_dir():
+        raise UserError(f"--data {cfg.data}: no such dataset directory")
+    try:
+        result = train(cfg, resume=args.resume)
+    except RunError as exc:
+        raise UserError(str(exc)) from None
+    if int(os.environ.get("RANK", "0")) == 0:
+        hist = result["history"]
+        last = hist[-1] if hist else {}
+        line = f"{cfg.out}: {cfg.model} trained {result['epoch']} epoch(s), {result['global_step']} steps"
+        if "val_rmse" in last:
+            r = last["val_rmse"]
+            line += (f"; validation RMSE {r[4]:.2f} / {r[14]:.2f} / {r[24]:.2f} m at 1 / 3 / 5 s, "
+                     f"NLL {last['val_nll'][24]:.2f} nats/m^2 at 5 s")
+        print(line)
+        print(f"checkpoints: {Path(cfg.out) / 'best.pt'} (best), {Path(cfg.out) / 'last.pt'} (last); "
+              f"log: {Path(cfg.out) / 'log.csv'}")
+    return 0
