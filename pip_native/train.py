@@ -22,10 +22,10 @@ from torch import nn
 
 from .checkpoint import FORMAT, VERSION, file_sha256, load_checkpoint, save_atomic
 from .data import PiPDataset
-from .models import ManeuverNLL, MaskedMSE, build_model, mixture_nll, squared_error
-from .models.losses import masked_mean
+from .models import ManeuverNLL, MaskedMSE, Prediction, build_model, mixture_nll, squared_error
 
-__all__ = ["TrainConfig", "RunError", "train", "resolve_device", "batch_to", "check_resume", "RESUME_FREE"]
+__all__ = ["TrainConfig", "RunError", "train", "train_step", "training_loss", "validate", "resolve_device", "batch_to",
+           "check_resume", "check_dataset", "parameter_digest", "RESUME_FREE", "RUN_FILES"]
 
 #: options that may change between a run and its resumption (they do not change what is computed)
 RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads")
@@ -126,6 +126,31 @@ class _Dist:
             torch.distributed.destroy_process_group()
 
 
+class _FieldsOut(nn.Module):
+    """The model with its Prediction returned as a dict: DistributedDataParallel looks for the output tensors (to
+    find the parameters a step did not use, e.g. the maneuver heads in the MSE epochs) in tuples, lists and dicts
+    only, not in a dataclass."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: dict, modes: str = "all") -> dict:
+        pred = self.model(batch, modes=modes)
+        return {f.name: getattr(pred, f.name) for f in fields(pred)}
+
+
+class _DDPPrediction(nn.Module):
+    """DDP over :class:`_FieldsOut`, turning its dict back into a Prediction."""
+
+    def __init__(self, ddp: nn.Module):
+        super().__init__()
+        self.ddp = ddp
+
+    def forward(self, batch: dict, modes: str = "all") -> Prediction:
+        return Prediction(**self.ddp(batch, modes=modes))
+
+
 def epoch_batches(n: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world: int = 1,
                   max_batches: "int | None" = None) -> list:
     """The batches (lists of positions in the split) of one epoch: a permutation fixed by (seed, epoch), so a
@@ -213,6 +238,37 @@ class _Logger:
             self.file.close()
             if self.tb is not None:
                 self.tb.close()
+
+
+_MSE, _NLL = MaskedMSE(), ManeuverNLL()
+
+
+def training_loss(pred, batch: dict, phase: str) -> torch.Tensor:
+    """The loss of a teacher-forced prediction: masked MSE in the "mse" phase; in the "nll" phase the masked
+    NLL under the true maneuver plus the cross-entropy of both maneuver heads (computed in float32)."""
+    pred.traj = pred.traj.float()
+    if phase == "mse":
+        return _MSE(pred, batch["fut"], batch["fut_mask"])
+    if phase != "nll":
+        raise ValueError(f"`phase` must be 'mse' or 'nll'; got {phase!r}")
+    if pred.lat_logits is not None:
+        pred.lat_logits, pred.lon_logits = pred.lat_logits.float(), pred.lon_logits.float()
+    return _NLL(pred, batch["fut"], batch["fut_mask"], batch["lat"], batch["lon"])
+
+
+def train_step(net: nn.Module, model: nn.Module, opt: torch.optim.Optimizer, batch: dict, phase: str,
+               clip: float, amp: str = "off", device: "torch.device | None" = None) -> float:
+    """One optimiser step on a batch (teacher forcing): forward (``net``: the model or its DDP wrapper), the
+    phase's loss, backward, gradient-norm clipping of ``model``'s parameters, Adam. Returns the loss before it."""
+    dev = device.type if device is not None else "cpu"
+    with torch.autocast(dev, dtype=torch.bfloat16, enabled=amp == "bf16"):
+        pred = net(batch, modes="truth")
+    loss = training_loss(pred, batch, phase)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    nn.utils.clip_grad_norm_(model.parameters(), clip)
+    opt.step()
+    return loss.item()
 
 
 #: the files of a run directory; any of them present means the directory already holds a run
@@ -328,8 +384,8 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
         (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
     dist.barrier()
 
-    net = nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if dist.enabled else model
-    mse, nll = MaskedMSE(), ManeuverNLL()
+    net = _DDPPrediction(nn.parallel.DistributedDataParallel(_FieldsOut(model), find_unused_parameters=True)) \
+        if dist.enabled else model
     log = _Logger(out, dist.main)
 
     def checkpoint(path):
@@ -350,33 +406,23 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
             batches = epoch_batches(len(train_ds), cfg.batch_size, cfg.seed, epoch, dist.rank, dist.world,
                                     cfg.max_batches)
             todo = batches[state["step_in_epoch"]:]
+            # its own generator: a loader draws its workers' base seed when iterated, which must not consume
+            # the global RNG (a resumed epoch builds a second loader, and the RNG state is part of the checkpoint)
             loader = torch.utils.data.DataLoader(
                 train_ds, batch_sampler=[b.tolist() for b in todo], collate_fn=train_ds.collate,
-                num_workers=cfg.workers, persistent_workers=False)
+                num_workers=cfg.workers, persistent_workers=False,
+                generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch))
             bar = tqdm(total=len(batches), initial=state["step_in_epoch"], disable=not (cfg.progress and dist.main),
                        desc=f"epoch {epoch + 1}/{cfg.epochs} ({phase})", unit="batch", dynamic_ncols=True)
             net.train()
             t0, seen = time.perf_counter(), 0
             for batch in loader:
                 batch = batch_to(batch, device)
-                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp == "bf16"):
-                    pred = net(batch, modes="truth")
-                pred.traj = pred.traj.float()
-                if phase == "mse":
-                    loss = mse(pred, batch["fut"], batch["fut_mask"])
-                else:
-                    if pred.lat_logits is not None:
-                        pred.lat_logits, pred.lon_logits = pred.lat_logits.float(), pred.lon_logits.float()
-                    loss = nll(pred, batch["fut"], batch["fut_mask"], batch["lat"], batch["lon"])
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
-                opt.step()
+                value = train_step(net, model, opt, batch, phase, cfg.clip, cfg.amp, device)
                 state["step_in_epoch"] += 1
                 state["global_step"] += 1
                 steps_this_call += 1
                 seen += int(batch["sample_row"].shape[0]) * dist.world
-                value = loss.item()
                 # the logged loss is the mean over the steps since the last log row; kept in the state so that
                 # a resumed run writes the same rows
                 state["log_sum"] += value
@@ -385,7 +431,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
                 bar.set_postfix(loss=f"{value:.3f}", samples_s=f"{rate:.0f}")
                 bar.update(1)
                 if state["global_step"] % cfg.log_every == 0:
-                    log.write({"time": time.time(), "epoch": epoch, "step": state["global_step"], "phase": phase,
+                    log.write({"time": time.time(), "epoch": epoch + 1, "step": state["global_step"], "phase": phase,
                                "kind": "train", "loss": state["log_sum"] / state["log_n"], "samples_per_s": rate,
                                "lr": cfg.lr}, state["global_step"])
                     state["log_sum"], state["log_n"] = 0.0, 0
