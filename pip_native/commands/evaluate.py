@@ -8,10 +8,10 @@ from pathlib import Path
 
 EPILOG = """\
 Protocol: the plan is the quintic fitted to the ego's future at 1 Hz; RMSE (m) is that of the most probable
-maneuver's mean; NLL is -log of the maneuver mixture's density in nats, per m^2, and per ft^2 (+2.3766) to compare
-with the paper. "pooled" averages over all valid target points; "per agent" averages each vehicle's points first,
-then over vehicles. The constant-velocity baseline (CV) extrapolates the last 0.2 s velocity; its sigma(t) is the
-RMS error on (up to 50 batches of) the training split.
+maneuver's mean; NLL is -log of the maneuver mixture's density in nats, per m^2, and per ft^2 (+2 ln(1/0.3048)
+= +2.3762) to compare with the paper. "pooled" averages over all valid target points; "per agent" averages each
+vehicle's points first, then over vehicles. The constant-velocity baseline (CV) extrapolates the last 0.2 s
+velocity; its sigma(t) is the RMS error on (up to 50 batches of) the training split.
 
 examples:
   pip-native evaluate --data data/us101 --checkpoint runs/pip/best.pt runs/cs/best.pt --json results.json
@@ -59,6 +59,8 @@ def unique_names(names: list, paths: list) -> list:
         depth = 1
         while depth < max(len(p) for p in parts) and len({p[-depth:] for p in parts}) < len(idx):
             depth += 1
+        if len({p[-depth:] for p in parts}) < len(idx):   # the same file more than once: numbered below
+            depth = 1
         tails = [str(Path(*p[-depth:])) for p in parts]
         seen: dict = {}
         for i, tail in zip(idx, tails):
