@@ -23,6 +23,7 @@ python_add_library(_core MODULE WITH_SOABI
   cpp/bindings/polynomial.cpp
   cpp/bindings/collision.cpp
   cpp/bindings/grid.cpp
+  cpp/bindings/lattice.cpp
 )
 target_link_libraries(_core PRIVATE pip_core pybind11::headers)
 target_compile_definitions(_core PRIVATE PIP_NATIVE_VERSION="${PROJECT_VERSION}")

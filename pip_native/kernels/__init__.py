@@ -2,6 +2,7 @@
 
 from .collision import first_collision
 from .grid import GRID_KINDS, GridPlacement, place_on_grid
+from .lattice import LATTICE_REASONS, Lattice, LatticeOptions, plan_lattice
 from .polynomial import poly_eval, quartic_bvp, quintic_bvp, quintic_fit, quintic_fit_matrix
 from .resample import Resampled, resample_tracks
 from .samples import LATERAL, LONGITUDINAL, Labels, TrackExtent, maneuver_labels, sample_index, track_extent
@@ -12,4 +13,5 @@ __all__ = [
     "quintic_fit_matrix", "quintic_fit", "quintic_bvp", "quartic_bvp", "poly_eval",
     "first_collision",
     "GRID_KINDS", "GridPlacement", "place_on_grid",
+    "LATTICE_REASONS", "Lattice", "LatticeOptions", "plan_lattice",
 ]

@@ -3,6 +3,7 @@ for clarity. Used by the parity tests and as the baseline of the benchmarks; not
 
 from .collision import first_collision
 from .grid import place_on_grid
+from .lattice import plan_lattice
 from .polynomial import poly_eval, quartic_bvp, quintic_bvp, quintic_fit, quintic_fit_matrix
 from .resample import resample_tracks
 from .samples import maneuver_labels, sample_index, track_extent
@@ -12,4 +13,5 @@ __all__ = [
     "quintic_fit_matrix", "quintic_fit", "quintic_bvp", "quartic_bvp", "poly_eval",
     "first_collision",
     "place_on_grid",
+    "plan_lattice",
 ]

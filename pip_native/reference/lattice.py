@@ -1,0 +1,196 @@
+"""NumPy twin of :func:`pip_native.kernels.plan_lattice`: one state, one profile at a time, the same closed-form
+coefficients, Horner evaluations and critical-point checks in the same order of operations as the C++ kernel, so
+both agree bit for bit (atan2, sqrt and the arithmetic are IEEE / libm on both sides)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..kernels.lattice import _default_bounds, _prepare, _result
+
+_TOL = 1e-9       # "no move" for the duplicate rule; speed below -_TOL is negative
+_STILL2 = 1e-12   # |v|^2 below this: heading along the road
+_HALF_PI = 1.5707963267948966
+_OK = 7
+NO_LANE, DUPLICATE, OFF_ROAD, NEGATIVE_SPEED, LON_ACCEL, LAT_ACCEL, JERK = range(7)
+
+
+def _quintic(p0, v0, a0, p1, v1, a1, t):
+    """The closed form of pip::quintic_bvp (its order of operations)."""
+    t2 = t * t
+    t3 = t2 * t
+    t4 = t3 * t
+    t5 = t4 * t
+    h0 = p1 - (p0 + v0 * t + 0.5 * a0 * t2)
+    h1 = v1 - (v0 + a0 * t)
+    h2 = a1 - a0
+    return [p0, v0, 0.5 * a0, (10.0 * h0 - 4.0 * h1 * t + 0.5 * h2 * t2) / t3,
+            (-15.0 * h0 + 7.0 * h1 * t - h2 * t2) / t4, (6.0 * h0 - 3.0 * h1 * t + 0.5 * h2 * t2) / t5]
+
+
+def _quartic(p0, v0, a0, v1, a1, t):
+    """The closed form of pip::quartic_bvp."""
+    t2 = t * t
+    t3 = t2 * t
+    h1 = v1 - (v0 + a0 * t)
+    h2 = a1 - a0
+    return [p0, v0, 0.5 * a0, (3.0 * h1 - h2 * t) / (3.0 * t2), (-2.0 * h1 + h2 * t) / (4.0 * t3)]
+
+
+def _factor(j, k):
+    f = 1.0
+    for i in range(k):
+        f *= float(j - i)
+    return f
+
+
+def _horner(c, t, k):
+    """k-th derivative of sum c_j t^j at t (scalar or array), poly_eval's order of operations."""
+    acc = 0.0 * t if isinstance(t, np.ndarray) else 0.0
+    for j in range(len(c) - 1, k - 1, -1):
+        acc = acc * t + _factor(j, k) * c[j]
+    return acc
+
+
+def _sample(c, times, duration, k):
+    """poly_eval with the hold past ``duration``; k = 3 (jerk) is 0 once held."""
+    out = np.empty(times.shape[0])
+    for i, t in enumerate(times):
+        if t > duration:
+            if k == 0:
+                out[i] = _horner(c, duration, 0) + _horner(c, duration, 1) * (t - duration)
+            elif k == 1:
+                out[i] = _horner(c, duration, 1)
+            else:
+                out[i] = 0.0
+        else:
+            out[i] = _horner(c, t, k)
+    return out
+
+
+def _roots_inside(a, b, c, hi):
+    if a == 0.0:
+        if b == 0.0:
+            return []
+        t = -c / b
+        return [t] if 0.0 < t < hi else []
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return []
+    sq = math.sqrt(disc)
+    q = -0.5 * (b + sq if b >= 0.0 else b - sq)
+    out = []
+    t1 = q / a
+    if 0.0 < t1 < hi:
+        out.append(t1)
+    if q != 0.0:
+        t2 = c / q
+        if 0.0 < t2 < hi:
+            out.append(t2)
+    return out
+
+
+def _range(c, k, hi):
+    """(min, max) of the k-th derivative over [0, hi]: the ends and the roots of the (k+1)-th derivative."""
+    q = [0.0, 0.0, 0.0]
+    for j in range(k + 1, len(c)):
+        q[j - k - 1] = _factor(j, k + 1) * c[j]
+    values = [_horner(c, t, k) for t in [0.0, hi] + _roots_inside(q[2], q[1], q[0], hi)]
+    return min(values), max(values)
+
+
+def _max_abs(c, k, hi):
+    lo, up = _range(c, k, hi)
+    return max(-lo, up)
+
+
+def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None):
+    if road_bounds is None:
+        road_bounds = _default_bounds(lanes)
+    a, _ = _prepare(state, lanes, current_lane, road_bounds, options)
+    first = 0 if a.include_t0 else 1
+    times = a.dt * np.arange(first, a.steps + 1, dtype=np.float64)
+    horizon = a.dt * float(a.steps)
+    future = slice(1 if a.include_t0 else 0, None)
+    lo_x, hi_x = a.road_left + a.road_margin, a.road_right - a.road_margin
+    n_lanes = a.lanes.shape[0]
+    rows = {k: [] for k in ("position", "velocity", "acceleration", "jerk", "heading", "state", "lane_offset",
+                            "target_lane", "target_lateral", "lateral_duration", "target_speed",
+                            "longitudinal_duration")}
+    rejected = np.zeros((a.states.shape[0], 7), dtype=np.int64)
+    for b, (x0, vx0, ax0, y0, v0, a0) in enumerate(a.states.tolist()):
+        # Lateral profiles: (reason, lane, centre, duration, p, v, a, j).
+        lateral = []
+        for off in a.lane_offsets.tolist():
+            lane = int(a.current_lane[b]) + off
+            exists = 0 <= lane < n_lanes
+            centre = float(a.lanes[lane]) if exists else x0
+            still = abs(x0 - centre) <= _TOL and abs(vx0) <= _TOL and abs(ax0) <= _TOL
+            for i, dur in enumerate(a.lateral_durations.tolist()):
+                reason = NO_LANE if not exists else DUPLICATE if (i > 0 and still) else _OK
+                prof = None
+                if reason == _OK:
+                    c = _quintic(x0, vx0, ax0, centre, 0.0, 0.0, dur)
+                    prof = [_sample(c, times, dur, k) for k in range(4)]
+                    hi = min(dur, horizon)
+                    if np.any((prof[0][future] < lo_x) | (prof[0][future] > hi_x)):
+                        reason = OFF_ROAD
+                    elif _max_abs(c, 2, hi) > a.lat_accel_max:
+                        reason = LAT_ACCEL
+                    elif _max_abs(c, 3, hi) > a.lat_jerk_max:
+                        reason = JERK
+                lateral.append((reason, off, lane, centre, dur, prof))
+        # Longitudinal profiles: (reason, target, duration, p, v, a, j).
+        longitudinal = []
+        targets = []
+        for off in a.speed_offsets.tolist():
+            vt = min(max(v0 + off, 0.0), a.speed_max)
+            repeated = vt in targets
+            targets.append(vt)
+            still = abs(vt - v0) <= _TOL and abs(a0) <= _TOL
+            for i, dur in enumerate(a.longitudinal_durations.tolist()):
+                reason = DUPLICATE if repeated or (i > 0 and still) else _OK
+                prof = None
+                if reason == _OK:
+                    c = _quartic(y0, v0, a0, vt, 0.0, dur)
+                    prof = [_sample(c, times, dur, k) for k in range(4)]
+                    hi = min(dur, horizon)
+                    v_lo, _ = _range(c, 1, hi)
+                    acc_lo, acc_up = _range(c, 2, hi)
+                    if v_lo < -_TOL:
+                        reason = NEGATIVE_SPEED
+                    elif acc_lo < a.lon_accel_min or acc_up > a.lon_accel_max:
+                        reason = LON_ACCEL
+                    elif _max_abs(c, 3, hi) > a.lon_jerk_max:
+                        reason = JERK
+                longitudinal.append((reason, vt, dur, prof))
+        for lat_reason, off, lane, centre, lat_dur, lat in lateral:
+            for lon_reason, vt, lon_dur, lon in longitudinal:
+                reason = min(lat_reason, lon_reason)
+                if reason != _OK:
+                    rejected[b, reason] += 1
+                    continue
+                for key, k in (("position", 0), ("velocity", 1), ("acceleration", 2), ("jerk", 3)):
+                    rows[key].append(np.stack([lat[k], lon[k]], axis=-1))
+                vx, vy = lat[1], lon[1]
+                rows["heading"].append(np.array([_HALF_PI if x * x + y * y < _STILL2 else math.atan2(y, x)
+                                                 for x, y in zip(vx.tolist(), vy.tolist())]))
+                for key, value in (("state", b), ("lane_offset", off), ("target_lane", lane),
+                                   ("target_lateral", centre), ("lateral_duration", lat_dur),
+                                   ("target_speed", vt), ("longitudinal_duration", lon_dur)):
+                    rows[key].append(value)
+    t = times.shape[0]
+    n = len(rows["state"])
+
+    def stacked(key, shape):
+        return np.array(rows[key], dtype=np.float64).reshape(shape) if n else np.zeros(shape)
+
+    raw = (times, stacked("position", (n, 2 * t)), stacked("velocity", (n, 2 * t)),
+           stacked("acceleration", (n, 2 * t)), stacked("jerk", (n, 2 * t)), stacked("heading", (n, t)),
+           np.array(rows["state"], dtype=np.int64), np.array(rows["lane_offset"], dtype=np.int64),
+           np.array(rows["target_lane"], dtype=np.int64), np.array(rows["target_lateral"], dtype=np.float64),
+           np.array(rows["lateral_duration"], dtype=np.float64), np.array(rows["target_speed"], dtype=np.float64),
+           np.array(rows["longitudinal_duration"], dtype=np.float64), rejected)
+    return _result(a, raw)
