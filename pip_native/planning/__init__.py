@@ -1,0 +1,19 @@
+"""Planning with PiP: a lattice of candidate ego plans, the others' predicted reaction to each, collision risk and
+cost, the choice.
+
+* :func:`plan_lattice` (C++ kernel, :mod:`pip_native.kernels.lattice`): candidate plans from the ego state and the
+  lane layout, infeasible ones removed with the reason counted.
+* :func:`collision_risk`, :func:`score_plans` (:mod:`.cost`): risk from per-candidate predictions with
+  :func:`pip_native.kernels.first_collision`, cost terms and the chosen candidate; :func:`shared_prediction` for
+  predictors that ignore the plan (the constant-velocity / fixed-prediction baseline).
+"""
+
+from ..kernels.lattice import LATTICE_REASONS, Lattice, LatticeOptions, plan_lattice
+from .cost import (SIGMA_MODES, CostWeights, Risk, RiskOptions, Scores, collision_risk, score_plans,
+                   shared_prediction, target_poses)
+
+__all__ = [
+    "LATTICE_REASONS", "Lattice", "LatticeOptions", "plan_lattice",
+    "SIGMA_MODES", "CostWeights", "Risk", "RiskOptions", "Scores", "collision_risk", "score_plans",
+    "shared_prediction", "target_poses",
+]

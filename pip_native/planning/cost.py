@@ -1,0 +1,282 @@
+"""Collision risk and cost of candidate ego plans under per-candidate predictions of the other vehicles.
+
+Road frame: x lateral (to the right), y longitudinal (direction of travel); metres, seconds. Predictions follow
+:class:`pip_native.models.common.Prediction`: per target and mode, 25 steps of (mu_x, mu_y, sigma_x, sigma_y, rho)
+relative to the target's position at t, steps at dt, 2 dt, ... (0.2 .. 5 s). For PiP the prediction depends on
+the ego plan, hence one prediction per candidate: traj (N, M, K, T, 5), mode_prob (N, M, K). A planner that
+predicts once for every candidate (constant velocity, or PiP fed a fixed plan) uses :func:`shared_prediction`.
+
+Collision: every target's box sits at its predicted mean, pointing along the mean's displacement since the last
+step (along the road, pi/2, when it moved less than 1 mm), grown on every side by ``sigma_scale * sigma`` at that
+step; the ego's box follows the plan with its heading. :func:`pip_native.kernels.first_collision` (per-plan
+others) gives the first overlapping step per (candidate, target, mode).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from .._validate import as_float, as_scalar
+from ..kernels.collision import first_collision
+from ..kernels.lattice import Lattice
+
+__all__ = ["RiskOptions", "CostWeights", "Risk", "Scores", "collision_risk", "score_plans", "shared_prediction",
+           "target_poses", "SIGMA_MODES"]
+
+_HALF_PI = 0.5 * np.pi
+_STILL = 1e-3      # [m] a target mean that moved less than this in a step points along the road
+_FAR = 1e7         # [m] where the boxes of skipped modes are put: the kernel rejects them at its cheapest test
+
+#: How the isotropic growth of a target's box is taken from its (sigma_x, sigma_y). first_collision grows a box
+#: by one margin on every side; "min" (the default) is about the lateral sigma on a highway, which keeps a target
+#: in the next lane out of the ego's lane; "max" (the longitudinal sigma, metres at 5 s) also widens every box by
+#: that much, into the neighbouring lanes.
+SIGMA_MODES = ("min", "max", "mean", "lateral", "longitudinal")
+
+
+@dataclass(frozen=True)
+class RiskOptions:
+    """How predictions become a collision risk."""
+
+    sigma_scale: float = 1.0
+    """k: a target's box grows by k * sigma [m] on every side at each step (0: boxes at the means only)."""
+    sigma: str = "min"
+    """which sigma, see SIGMA_MODES."""
+    min_mode_prob: float = 1e-3
+    """modes less probable than this are not checked (they add nothing to the risk)."""
+    time_constant: float = 4.0
+    """[s] tau: a collision first found at time t counts exp(-t / tau) (at 0.2 s: 0.95, at 5 s: 0.29)."""
+    dt: float = 0.2
+    """[s] step of the predictions: step s (0-based) is at (s + 1) dt."""
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """cost = risk * R + progress * (-P / P_ref) + jerk * J + lat_accel * A + lane * D, lower is better, with
+
+    * R: the collision risk, sum over targets and modes of P(mode) * exp(-t_first / tau) (0 when nothing hits);
+      in [0, number of targets]. A likely collision outweighs everything else with the defaults.
+    * P: progress, the longitudinal distance covered over the horizon [m]; P_ref = ``reference_progress`` or, if
+      None, the largest P among the candidates (at least 1 m), so -P / P_ref is in [-1, 0].
+    * J: integral of lateral jerk^2 + longitudinal jerk^2 over the horizon [m^2/s^5] (rectangle rule on the
+      samples). A lane change over 4 s: about 10; a speed change of 10 m/s over 3 s: about 44.
+    * A: integral of lateral acceleration^2 [m^2/s^3]. A lane change over 4 s: about 3.7.
+    * D: mean over the samples of |x - preferred lateral| / ``lane_width`` (in lanes): a lane change over 3 s
+      scores about 0.7.
+    """
+
+    risk: float = 10.0
+    progress: float = 1.0
+    jerk: float = 0.002
+    lat_accel: float = 0.01
+    lane: float = 0.1
+    lane_width: float = 3.7
+    """[m] lateral distance that counts as one lane in D."""
+    reference_progress: "float | None" = None
+    """[m] P_ref; None: the best candidate's progress."""
+
+
+class Risk(NamedTuple):
+    risk: np.ndarray         #: (N,) sum over targets and modes of P(mode) * exp(-t_first / tau)
+    first_step: np.ndarray   #: (N, M, K) int64, first colliding step (0-based), -1 for none or a skipped mode
+    checked: np.ndarray      #: (N, M, K) bool, mode_prob >= min_mode_prob
+
+
+@dataclass
+class Scores:
+    """Result of :func:`score_plans` for N candidates."""
+
+    choice: int                #: index of the lowest-cost candidate (the first on ties); -1 when N == 0
+    cost: np.ndarray           #: (N,)
+    terms: dict                #: raw terms, each (N,): risk, progress [m], jerk, lat_accel, lane (see CostWeights)
+    weighted: dict             #: their contributions to the cost, each (N,) (progress as -w P / P_ref)
+    first_step: np.ndarray     #: (N, M, K) first colliding step per target and mode, -1 for none
+    reference_progress: float  #: P_ref used
+    weights: CostWeights = field(default_factory=CostWeights)
+
+    def records(self) -> np.ndarray:
+        """(N,) structured array: cost and every raw term."""
+        names = ["cost", *self.terms]
+        out = np.empty(self.cost.shape[0], dtype=[(n, np.float64) for n in names])
+        out["cost"] = self.cost
+        for name, values in self.terms.items():
+            out[name] = values
+        return out
+
+
+def _numpy(x):
+    """Arrays, and torch tensors without importing torch."""
+    if hasattr(x, "detach") and hasattr(x, "cpu"):
+        x = x.detach().cpu().numpy()
+    return x
+
+
+def _check_options(options: RiskOptions):
+    if not isinstance(options, RiskOptions):
+        raise TypeError(f"`options` must be a RiskOptions; got {type(options).__name__}")
+    as_scalar("options.sigma_scale", options.sigma_scale, minimum=0.0)
+    if options.sigma not in SIGMA_MODES:
+        raise ValueError(f"`options.sigma` must be one of {SIGMA_MODES}; got {options.sigma!r}")
+    p = as_scalar("options.min_mode_prob", options.min_mode_prob, minimum=0.0)
+    if p > 1:
+        raise ValueError(f"`options.min_mode_prob` must be in [0, 1]; got {p}")
+    as_scalar("options.time_constant", options.time_constant, positive=True)
+    as_scalar("options.dt", options.dt, positive=True)
+
+
+def _check_prediction(traj, mode_prob, target_position, target_size, n=None):
+    traj = as_float("traj", _numpy(traj), ndim=5)
+    n_, m, k, t, five = traj.shape
+    if five != 5:
+        raise ValueError(f"`traj` must have shape (N, M, K, T, 5) (mu_x, mu_y, sigma_x, sigma_y, rho); got "
+                         f"{traj.shape}")
+    if n is not None and n_ != n:
+        raise ValueError(f"`traj` has {n_} candidates; the plans have {n} (one prediction per candidate: "
+                         f"use shared_prediction for a single one)")
+    mode_prob = as_float("mode_prob", _numpy(mode_prob), shape=(n_, m, k))
+    if np.any(mode_prob < 0) or np.any(mode_prob > 1 + 1e-6):
+        raise ValueError("`mode_prob` must be probabilities in [0, 1]")
+    if np.any(traj[..., 2:4] < 0):
+        raise ValueError("`traj` has a negative sigma (columns 2, 3)")
+    target_position = as_float("target_position", _numpy(target_position), shape=(m, 2))
+    target_size = as_float("target_size", _numpy(target_size), shape=(m, 2))
+    if np.any(target_size <= 0):
+        raise ValueError("`target_size` must be > 0 (length, width) [m]")
+    return traj, mode_prob, target_position, target_size
+
+
+def target_poses(traj, target_position) -> np.ndarray:
+    """(..., M, K, T, 3) absolute (x, y, heading) of the predicted means: ``traj`` (..., M, K, T, >=2) relative
+    to ``target_position`` (M, 2); the heading points along each step's displacement (from the current position
+    for the first step), pi/2 (along the road) when it is below 1 mm."""
+    mean = traj[..., :2] + target_position[:, None, None, :]
+    prev = np.concatenate([np.broadcast_to(target_position[:, None, None, :], mean[..., :1, :].shape),
+                           mean[..., :-1, :]], axis=-2)
+    d = mean - prev
+    moving = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] >= _STILL * _STILL
+    heading = np.where(moving, np.arctan2(d[..., 1], d[..., 0]), _HALF_PI)
+    return np.concatenate([mean, heading[..., None]], axis=-1)
+
+
+def _sigma(traj, mode: str) -> np.ndarray:
+    sx, sy = traj[..., 2], traj[..., 3]
+    if mode == "min":
+        return np.minimum(sx, sy)
+    if mode == "max":
+        return np.maximum(sx, sy)
+    if mode == "mean":
+        return 0.5 * (sx + sy)
+    return sx if mode == "lateral" else sy
+
+
+def collision_risk(ego_poses, ego_size, traj, mode_prob, target_position, target_size,
+                   options: "RiskOptions | None" = None) -> Risk:
+    """Collision risk of N candidate plans against M predicted targets with K modes each.
+
+    ``ego_poses`` (N, T, 3): (x, y, heading) of each plan at the T prediction steps (heading in rad from +x toward
+    +y, pi/2 straight along the road). ``ego_size`` (2,) (length, width) [m]. ``traj`` (N, M, K, T, 5) and
+    ``mode_prob`` (N, M, K): the prediction made for each candidate; ``target_position`` (M, 2) the targets'
+    current (x, y) [m]; ``target_size`` (M, 2) (length, width) [m].
+
+    risk[n] = sum over (m, k) with mode_prob >= min_mode_prob of mode_prob[n, m, k] * exp(-t / tau), t the time of
+    the first step at which the ego's box and the target's grown box overlap (no term when they never do).
+    """
+    options = RiskOptions() if options is None else options
+    _check_options(options)
+    ego_poses = as_float("ego_poses", _numpy(ego_poses), ndim=3)
+    n, t = ego_poses.shape[:2]
+    if ego_poses.shape[2] != 3:
+        raise ValueError(f"`ego_poses` must have shape (N, T, 3) (x, y, heading); got {ego_poses.shape}")
+    ego_size = as_float("ego_size", _numpy(ego_size), shape=(2,))
+    if np.any(ego_size <= 0):
+        raise ValueError(f"`ego_size` must be > 0 (length, width) [m]; got {tuple(ego_size)}")
+    traj, mode_prob, target_position, target_size = _check_prediction(traj, mode_prob, target_position,
+                                                                      target_size, n)
+    m, k = traj.shape[1:3]
+    if traj.shape[3] != t:
+        raise ValueError(f"`traj` has {traj.shape[3]} steps; the plans have {t} (the same prediction steps)")
+    checked = mode_prob >= options.min_mode_prob
+    b_poses = target_poses(traj, target_position)                              # (N, M, K, T, 3)
+    inflate = options.sigma_scale * _sigma(traj, options.sigma)                # (N, M, K, T)
+    skip = ~checked
+    if skip.any():
+        b_poses[skip] = (_FAR, _FAR, 0.0)
+        inflate[skip] = 0.0
+    first = first_collision(ego_poses, ego_size, b_poses.reshape(n, m * k, t, 3), np.repeat(target_size, k, axis=0),
+                            inflate.reshape(n, m * k, t)).reshape(n, m, k)
+    first[skip] = -1
+    hit = first >= 0
+    discount = np.exp(-options.dt * (first + 1.0) / options.time_constant)
+    risk = np.where(hit, mode_prob * discount, 0.0).sum(axis=(1, 2))
+    return Risk(risk, first, checked)
+
+
+def shared_prediction(traj, mode_prob, n_candidates: int):
+    """One prediction for every candidate (constant velocity, or any predictor that ignores the ego plan):
+    ``traj`` (M, K, T, 5) and ``mode_prob`` (M, K) as read-only (N, M, K, T, 5) and (N, M, K) views, no copy."""
+    n = as_scalar("n_candidates", n_candidates, integer=True, minimum=0)
+    traj = as_float("traj", _numpy(traj), ndim=4)
+    if traj.shape[3] != 5:
+        raise ValueError(f"`traj` must have shape (M, K, T, 5); got {traj.shape}")
+    mode_prob = as_float("mode_prob", _numpy(mode_prob), shape=traj.shape[:2])
+    return np.broadcast_to(traj, (n,) + traj.shape), np.broadcast_to(mode_prob, (n,) + mode_prob.shape)
+
+
+def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, target_size,
+                weights: "CostWeights | None" = None, risk_options: "RiskOptions | None" = None,
+                preferred_lateral=None) -> Scores:
+    """Scores the candidates of a lattice (:func:`pip_native.kernels.plan_lattice`) and chooses the cheapest.
+
+    ``traj`` (N, M, K, T, 5), ``mode_prob`` (N, M, K): the targets' prediction for each candidate (see
+    :func:`shared_prediction`), T = the lattice's future steps (a t = 0 sample of the lattice is left out);
+    ``target_position`` (M, 2), ``target_size`` (M, 2), ``ego_size`` (2,) as in :func:`collision_risk`.
+    ``preferred_lateral``: the lateral position [m] the lane term pulls toward, a float or (N,); None: the centre
+    of each candidate's current lane. ``risk_options.dt`` is taken from the lattice's sample spacing.
+    """
+    if not isinstance(plans, Lattice):
+        raise TypeError(f"`plans` must be a Lattice (pip_native.kernels.plan_lattice); got {type(plans).__name__}")
+    weights = CostWeights() if weights is None else weights
+    if not isinstance(weights, CostWeights):
+        raise TypeError(f"`weights` must be a CostWeights; got {type(weights).__name__}")
+    for name, value in asdict(weights).items():
+        if name == "reference_progress":
+            if value is not None:
+                as_scalar("weights.reference_progress", value, positive=True)
+        else:
+            as_scalar(f"weights.{name}", value, positive=name == "lane_width", minimum=None if name == "lane_width"
+                      else 0.0)
+    risk_options = RiskOptions() if risk_options is None else risk_options
+    future = slice(1, None) if plans.times.shape[0] and plans.times[0] == 0 else slice(None)
+    times = plans.times[future]
+    n, t = plans.position.shape[0], times.shape[0]
+    dt = float(times[1] - times[0]) if t > 1 else float(times[0]) if t else risk_options.dt
+    risk_options = RiskOptions(**{**asdict(risk_options), "dt": dt})
+    risk = collision_risk(plans.poses()[:, future], ego_size, traj, mode_prob, target_position, target_size,
+                          risk_options)
+    pos = plans.position[:, future]
+    progress = pos[:, -1, 1] - plans.states[plans.state, 3] if t else np.zeros(n)
+    jerk = ((plans.jerk[:, future] ** 2).sum(axis=(1, 2))) * dt
+    lat_accel = (plans.acceleration[:, future, 0] ** 2).sum(axis=1) * dt
+    if preferred_lateral is None:
+        preferred = plans.lanes[plans.current_lane[plans.state]]
+    else:
+        if np.ndim(preferred_lateral) == 0:
+            preferred = np.full(n, as_scalar("preferred_lateral", _numpy(preferred_lateral)))
+        else:
+            preferred = as_float("preferred_lateral", preferred_lateral, ndim=1)
+            if preferred.shape[0] != n:
+                raise ValueError(f"`preferred_lateral` must be a float or have shape ({n},); got {preferred.shape}")
+    lane = np.abs(pos[..., 0] - preferred[:, None]).mean(axis=1) / weights.lane_width if t else np.zeros(n)
+    if weights.reference_progress is not None:
+        reference = float(weights.reference_progress)
+    else:
+        reference = max(float(progress.max()) if n else 0.0, 1.0)
+    terms = {"risk": risk.risk, "progress": progress, "jerk": jerk, "lat_accel": lat_accel, "lane": lane}
+    weighted = {"risk": weights.risk * risk.risk, "progress": weights.progress * (-progress / reference),
+                "jerk": weights.jerk * jerk, "lat_accel": weights.lat_accel * lat_accel, "lane": weights.lane * lane}
+    cost = sum(weighted.values()) if n else np.zeros(0)
+    choice = int(np.argmin(cost)) if n else -1
+    return Scores(choice, np.asarray(cost, dtype=np.float64), terms, weighted, risk.first_step, reference, weights)
