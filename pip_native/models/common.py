@@ -3,6 +3,7 @@ placement of per-vehicle encodings on a grid."""
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -11,6 +12,24 @@ from torch import nn
 N_LAT, N_LON = 3, 2
 N_MANEUVERS = N_LAT * N_LON
 HIST_LEN, FUT_LEN = 16, 25
+
+#: the models compute the same functions two ways: the fast paths (default) skip the zeros of the mostly empty
+#: grids and the decoder's constant input; the dense paths are the plain definitions, kept to test the fast ones
+_FAST = [True]
+
+
+def fast_paths_enabled() -> bool:
+    return _FAST[0]
+
+
+@contextlib.contextmanager
+def dense_reference():
+    """Within this context the models take their plain dense paths (for tests against the fast ones)."""
+    old, _FAST[0] = _FAST[0], False
+    try:
+        yield
+    finally:
+        _FAST[0] = old
 
 
 def maneuver_index(lat: torch.Tensor, lon: torch.Tensor) -> torch.Tensor:
@@ -83,6 +102,76 @@ def gather_from_grid(grid: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor
     return grid[owner, :, cell % n_lon, cell // n_lon]
 
 
+def conv_from_cells(conv: nn.Conv2d, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n_owners: int,
+                    n_lon: int, n_lat: int, bias: bool = True, channels_last: bool = False) -> torch.Tensor:
+    """``conv(scatter_to_grid(enc, owner, cell, n_owners, n_lon, n_lat))`` without the grid: a grid holds a few
+    vectors among its cells and zeros elsewhere, so each vector adds ``W[:, :, di, dj] @ v`` to the output
+    positions its kernel reaches, and every position gets the bias. The same function as the dense convolution
+    (up to the order of float sums), at a fraction of its cost; cells must be unique per owner (as the grids
+    guarantee). ``conv``: stride 1, no dilation, one group. Returns (n_owners, C_out, H_out, W_out), summed
+    in float32 (or float64) also under autocast; without the bias where ``bias`` is False; in the channels-last
+    memory layout where ``channels_last`` (elementwise layers and BatchNorm are faster on it)."""
+    kh, kw = conv.kernel_size
+    ph, pw = conv.padding
+    if conv.stride != (1, 1) or conv.dilation != (1, 1) or conv.groups != 1:
+        raise ValueError("conv_from_cells handles stride-1, undilated, ungrouped convolutions")
+    ho, wo = n_lon + 2 * ph - kh + 1, n_lat + 2 * pw - kw + 1
+    cout = conv.out_channels
+    keep = cell >= 0
+    if not bool(keep.all()):
+        enc, owner, cell = enc[keep], owner[keep], cell[keep]
+    acc = torch.promote_types(enc.dtype, torch.float32)     # float32 sums under autocast; float64 stays
+    out = torch.zeros(n_owners * ho * wo, cout, device=enc.device, dtype=acc)
+    if enc.shape[0]:
+        k = enc.shape[0]
+        w = conv.weight.permute(1, 2, 3, 0).reshape(conv.in_channels, kh * kw * cout)
+        taps = (enc @ w).view(k, kh, kw, cout)                       # taps[k, di, dj] = W[:, :, di, dj] @ v_k
+        row, col = cell % n_lon, cell // n_lon
+        orow = row[:, None, None] + ph - torch.arange(kh, device=enc.device)[None, :, None]
+        ocol = col[:, None, None] + pw - torch.arange(kw, device=enc.device)[None, None, :]
+        valid = (orow >= 0) & (orow < ho) & (ocol >= 0) & (ocol < wo)          # (k, kh, kw)
+        flat = (owner[:, None, None] * ho + orow) * wo + ocol
+        out = out.index_add(0, flat[valid], taps[valid].to(acc))
+    if bias and conv.bias is not None:
+        out = out + conv.bias.to(acc)
+    out = out.view(n_owners, ho, wo, cout).permute(0, 3, 1, 2)
+    return out if channels_last else out.contiguous()
+
+
+def grid_conv(conv: nn.Conv2d, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n_owners: int,
+              n_lon: int, n_lat: int) -> torch.Tensor:
+    """The first convolution over a grid of encodings: :func:`conv_from_cells` on the fast path, the grid built
+    and convolved on the dense one."""
+    if fast_paths_enabled():
+        return conv_from_cells(conv, enc, owner, cell, n_owners, n_lon, n_lat)
+    return conv(scatter_to_grid(enc, owner, cell, n_owners, n_lon, n_lat))
+
+
+def after_first(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``seq`` without its first module, applied to ``x`` (the first being a :func:`grid_conv`)."""
+    for module in list(seq)[1:]:
+        x = module(x)
+    return x
+
+
+def constant_input_lstm(lstm: nn.LSTM, gates_x: torch.Tensor, steps: int) -> torch.Tensor:
+    """A one-layer ``nn.LSTM`` (batch first, zero initial state) run for ``steps`` steps on the same input at
+    every step, given that input's projection ``gates_x`` = W_ih x + b_ih + b_hh (K, 4H), computed once instead
+    of at every step. Returns the hidden states (K, steps, H); the gates are kept in float32 under autocast."""
+    w_hh = lstm.weight_hh_l0.t()
+    acc = torch.promote_types(gates_x.dtype, torch.float32)
+    gx = gates_x.to(acc)
+    out = []
+    h = c = None
+    for t in range(steps):
+        gates = gx if t == 0 else gx + (h @ w_hh).to(acc)
+        i, f, g, o = gates.chunk(4, dim=1)
+        c = torch.sigmoid(i) * torch.tanh(g) if t == 0 else torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        h = torch.sigmoid(o) * torch.tanh(c)
+        out.append(h)
+    return torch.stack(out, dim=1)
+
+
 class TrajectoryEncoder(nn.Module):
     """Temporal conv (2 -> 32, k=3, pad 1) + LeakyReLU(0.1) over every point, then an LSTM (32 -> 64); returns
     the last hidden state. One call encodes any number of trajectories of equal length."""
@@ -121,8 +210,15 @@ class ManeuverDecoder(nn.Module):
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
         """(K, D) -> (K, 25, 5): the constant input repeated over the steps."""
+        if fast_paths_enabled():
+            lstm = self.lstm
+            return self.decode_gates(torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, x, lstm.weight_ih_l0.t()))
         h, _ = self.lstm(x.unsqueeze(1).expand(-1, self.steps, -1))
         return output_activation(self.out(h))
+
+    def decode_gates(self, gates_x: torch.Tensor) -> torch.Tensor:
+        """(K, 4H) the decoder LSTM's input projection (with both biases) -> (K, 25, 5)."""
+        return output_activation(self.out(constant_input_lstm(self.lstm, gates_x, self.steps)))
 
     def forward(self, enc: torch.Tensor, lat: "torch.Tensor | None" = None, lon: "torch.Tensor | None" = None,
                 modes: str = "all", min_prob: float = 0.0) -> Prediction:
@@ -142,18 +238,28 @@ class ManeuverDecoder(nn.Module):
             raise ValueError(f"`modes` must be 'all' or 'truth'; got {modes!r}")
         oh_lat, oh_lon = maneuver_onehots(n, enc.device, enc.dtype)
         prob = (lat_p[:, None, :] * oh_lat).sum(-1) * (lon_p[:, None, :] * oh_lon).sum(-1)  # (n, 6)
-        x = torch.cat([enc[:, None, :].expand(-1, N_MANEUVERS, -1), oh_lat.expand(n, -1, -1),
-                       oh_lon.expand(n, -1, -1)], dim=2)
+        if fast_paths_enabled():
+            # the six modes share the encoding's projection; each adds its one-hot's columns of W_ih
+            lstm, e = self.lstm, enc.shape[1]
+            w = lstm.weight_ih_l0
+            gx = torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, enc, w[:, :e].t())            # (n, 4H)
+            mode_cols = oh_lat @ w[:, e:e + N_LAT].t() + oh_lon @ w[:, e + N_LAT:].t()         # (6, 4H)
+            gx = gx[:, None, :] + mode_cols[None]                                               # (n, 6, 4H)
+            decode = self.decode_gates
+        else:
+            gx = torch.cat([enc[:, None, :].expand(-1, N_MANEUVERS, -1), oh_lat.expand(n, -1, -1),
+                            oh_lon.expand(n, -1, -1)], dim=2)                                  # (n, 6, D)
+            decode = self.decode
         if min_prob > 0.0:
             # decode only the modes that matter; the others keep zero probability and a copy of the best mode
             keep = prob >= min_prob
             keep[torch.arange(n), prob.argmax(1)] = True
             traj = enc.new_zeros(n, N_MANEUVERS, self.steps, 5)
-            traj[keep] = self.decode(x[keep])
+            traj[keep] = decode(gx[keep]).to(traj.dtype)
             best = traj[torch.arange(n), prob.argmax(1)]
             traj = torch.where(keep[:, :, None, None], traj, best[:, None])
             prob = torch.where(keep, prob, torch.zeros_like(prob))
             prob = prob / prob.sum(1, keepdim=True)
         else:
-            traj = self.decode(x.reshape(n * N_MANEUVERS, -1)).view(n, N_MANEUVERS, self.steps, 5)
+            traj = decode(gx.reshape(n * N_MANEUVERS, -1)).view(n, N_MANEUVERS, self.steps, 5)
         return Prediction(traj, prob, lat_p, lon_p, lat_logits, lon_logits)

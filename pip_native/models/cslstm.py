@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .common import ManeuverDecoder, Prediction, TrajectoryEncoder, scatter_to_grid
+from .common import ManeuverDecoder, Prediction, TrajectoryEncoder, after_first, grid_conv
 
 LANE_GRID = (13, 3)
 
@@ -28,6 +28,6 @@ class CSLSTM(nn.Module):
     def forward(self, batch: dict, modes: str = "all", min_prob: float = 0.0) -> Prediction:
         nt = batch["target_hist"].shape[0]
         enc = self.encoder(torch.cat([batch["target_hist"], batch["lane_nbr_hist"]], dim=0))
-        grid = scatter_to_grid(enc[nt:], batch["lane_nbr_target"], batch["lane_nbr_cell"], nt, *LANE_GRID)
-        x = torch.cat([self.social(grid).flatten(1), self.dyn(enc[:nt])], dim=1)
+        first = grid_conv(self.social[0], enc[nt:], batch["lane_nbr_target"], batch["lane_nbr_cell"], nt, *LANE_GRID)
+        x = torch.cat([after_first(self.social, first).flatten(1), self.dyn(enc[:nt])], dim=1)
         return self.decoder(x, batch.get("lat"), batch.get("lon"), modes=modes, min_prob=min_prob)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .common import ManeuverDecoder, Prediction, TrajectoryEncoder, gather_from_grid, scatter_to_grid
+from .common import (ManeuverDecoder, Prediction, TrajectoryEncoder, after_first, conv_from_cells,
+                     fast_paths_enabled, gather_from_grid, grid_conv, scatter_to_grid)
 
 GRID = (25, 5)  # longitudinal rows x lateral columns of the PiP grid
 
@@ -34,9 +35,50 @@ class TargetFusion(nn.Module):
                                  nn.BatchNorm2d(channels))                                  # 25 x 5
 
     def forward(self, grid: torch.Tensor) -> torch.Tensor:
-        skip = self.down1(grid)
-        x = self.bn1(torch.relu(self.up1(self.down2(skip))) + skip)
+        return self._after_down1(self.down1(grid))
+
+    def forward_cells(self, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n: int) -> torch.Tensor:
+        """``forward(scatter_to_grid(enc, owner, cell, n, 25, 5))`` computed without most of the zeros and
+        constants of a sparse grid (the same function; see :func:`~pip_native.models.common.conv_from_cells`):
+
+        - the first convolution from the occupied cells only;
+        - the second on the pooled 13 x 3 map z as ``conv(c) + conv(z - c)``: away from the targets, z holds one
+          vector c everywhere (the first block's response to an empty neighbourhood, bias through ReLU,
+          BatchNorm and pooling, whatever the weights), so ``z - c`` is zero there and its convolution is taken
+          from the other cells only, while ``conv(c)`` is one 13 x 3 image for the whole batch. Because every
+          such cell equals c for any value of the weights, the gradients are those of the dense convolution too.
+        """
+        if not fast_paths_enabled():
+            return self.forward(scatter_to_grid(enc, owner, cell, n, *GRID))
+        first = conv_from_cells(self.down1[0], enc, owner, cell, n, *GRID, channels_last=True)
+        skip = after_first(self.down1, first).contiguous()                     # (n, C1, 13, 3)
+        # pooled cells that an occupied cell's 3 x 3 footprint reaches
+        occupied = torch.zeros(n, 1, *GRID, device=enc.device)
+        occupied[owner, 0, cell % GRID[0], cell // GRID[0]] = 1.0
+        touched = nn.functional.max_pool2d(occupied, 3, stride=1, padding=1)
+        active = nn.functional.max_pool2d(touched, 2, ceil_mode=True)[:, 0] > 0   # (n, 13, 3)
+        return self._after_down1(skip, active)
+
+    def _after_down1(self, skip: torch.Tensor, active: "torch.Tensor | None" = None) -> torch.Tensor:
+        x = self.bn1(torch.relu(self.up1(self._down2(skip, active))) + skip)
         return self.up2(x)
+
+    def _down2(self, skip: torch.Tensor, active: "torch.Tensor | None") -> torch.Tensor:
+        if active is None:
+            return self.down2(skip)
+        n, ch, h, w = skip.shape
+        flat = active.reshape(-1)
+        n_active = int(flat.sum())
+        if n_active > flat.numel() // 2:   # crowded: the dense convolution is cheaper
+            return self.down2(skip)
+        conv = self.down2[0]
+        cells = skip.permute(0, 2, 3, 1).reshape(-1, ch)                            # (n * 13 * 3, C1)
+        c = cells[int((~flat).nonzero()[0, 0])]                                     # the background vector
+        base = conv(c.view(1, ch, 1, 1).expand(1, ch, h, w).contiguous())           # (1, C2, 13, 3), biased
+        idx = flat.nonzero()[:, 0]
+        owner, rem = idx // (h * w), idx % (h * w)
+        out = conv_from_cells(conv, cells[idx] - c, owner, (rem % w) * h + rem // w, n, h, w, bias=False)
+        return after_first(self.down2, base + out)
 
 
 class PiP(nn.Module):
@@ -79,16 +121,16 @@ class PiP(nn.Module):
         hist = torch.cat([batch["target_hist"], batch["nbr_hist"]], dim=0)
         enc = self.hist_encoder(hist)
         target_enc, nbr_enc = enc[:nt], enc[nt:]
-        obs = scatter_to_grid(nbr_enc, batch["nbr_target"], batch["nbr_cell"], nt, *GRID)
-        return {"dyn": self.dyn(target_enc), "obs": self.obs_branch(obs)}
+        obs = grid_conv(self.obs_branch[0], nbr_enc, batch["nbr_target"], batch["nbr_cell"], nt, *GRID)
+        return {"dyn": self.dyn(target_enc), "obs": after_first(self.obs_branch, obs)}
 
     def plan_features(self, plan: torch.Tensor, ego_cell: torch.Tensor) -> torch.Tensor:
         """(Nt, 25, 2) plans relative to each target -> the planning branch output (Nt, 16, 9, 1). The plan is
         encoded in reversed order (t + 5 s first)."""
         enc = self.plan_encoder(torch.flip(plan, dims=[1]))
         nt = plan.shape[0]
-        grid = scatter_to_grid(enc, torch.arange(nt, device=plan.device), ego_cell, nt, *GRID)
-        return self.plan_branch(grid)
+        grid = grid_conv(self.plan_branch[0], enc, torch.arange(nt, device=plan.device), ego_cell, nt, *GRID)
+        return after_first(self.plan_branch, grid)
 
     def target_encoding(self, encoded: dict, plan: "torch.Tensor | None", ego_cell: "torch.Tensor | None"):
         obs = encoded["obs"]
@@ -99,8 +141,7 @@ class PiP(nn.Module):
              n_samples: int) -> torch.Tensor:
         if not self.use_fusion:
             return target_enc
-        grid = scatter_to_grid(target_enc, target_sample, target_cell, n_samples, *GRID)
-        fused = self.fusion(grid)
+        fused = self.fusion.forward_cells(target_enc, target_sample, target_cell, n_samples)
         return torch.cat([gather_from_grid(fused, target_sample, target_cell), target_enc], dim=1)
 
     def forward(self, batch: dict, modes: str = "all", min_prob: float = 0.0) -> Prediction:

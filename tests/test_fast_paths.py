@@ -1,0 +1,130 @@
+"""The models' fast paths (convolutions from the occupied cells only, the decoder's input projection computed once)
+compute the same functions, values and gradients, as their plain dense definitions."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from pip_native.data import PiPDataset, preprocess
+from pip_native.data.synthetic import highway_tracks
+from pip_native.models import build_model
+from pip_native.models.common import (constant_input_lstm, conv_from_cells, dense_reference, fast_paths_enabled,
+                                      scatter_to_grid)
+from pip_native.train import training_loss
+
+TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
+
+
+@pytest.fixture(scope="module")
+def batch(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fast") / "ds"
+    preprocess(highway_tracks(15_000, seed=5), out, progress=False)
+    ds = PiPDataset(out, "train", plan="truth")
+    return ds.collate([ds[i] for i in range(0, 240, 15)])
+
+
+@pytest.mark.parametrize("padding", [0, 1])
+@pytest.mark.parametrize("kernel", [(3, 3), (3, 1)])
+def test_conv_from_cells_equals_the_dense_convolution(padding, kernel):
+    g = torch.Generator().manual_seed(0)
+    conv = nn.Conv2d(6, 5, kernel, padding=padding)
+    n_owners, n_lon, n_lat = 4, 25, 5
+    owner = torch.tensor([0, 0, 0, 1, 1, 3, 3, 3, 3])
+    # corners, edges, the middle; one entry off the grid (-1); owner 2 empty
+    cell = torch.tensor([0, 24, 124, 12, -1, 100, 4, 60, 120])
+    enc = torch.randn(owner.shape[0], 6, generator=g, requires_grad=True)
+    dense = conv(scatter_to_grid(enc, owner, cell, n_owners, n_lon, n_lat))
+    fast = conv_from_cells(conv, enc, owner, cell, n_owners, n_lon, n_lat)
+    assert fast.shape == dense.shape and fast.is_contiguous()
+    torch.testing.assert_close(fast, dense, rtol=1e-5, atol=1e-6)
+    w = torch.randn(dense.shape, generator=g)
+    ge_d, gw_d, gb_d = torch.autograd.grad((dense * w).sum(), [enc, conv.weight, conv.bias])
+    ge_f, gw_f, gb_f = torch.autograd.grad((fast * w).sum(), [enc, conv.weight, conv.bias])
+    for a, b in ((ge_f, ge_d), (gw_f, gw_d), (gb_f, gb_d)):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    # nothing on the grid: the bias everywhere
+    empty = conv_from_cells(conv, enc[:0], owner[:0], cell[:0], 2, n_lon, n_lat)
+    torch.testing.assert_close(empty, conv(torch.zeros(2, 6, n_lon, n_lat)))
+
+
+def test_conv_from_cells_refuses_strided_convolutions():
+    with pytest.raises(ValueError):
+        conv_from_cells(nn.Conv2d(2, 2, 3, stride=2), torch.zeros(1, 2), torch.zeros(1, dtype=torch.long),
+                        torch.zeros(1, dtype=torch.long), 1, 25, 5)
+
+
+def test_constant_input_lstm_equals_nn_lstm():
+    torch.manual_seed(0)
+    lstm = nn.LSTM(7, 9, batch_first=True)
+    x = torch.randn(5, 7, requires_grad=True)
+    ref, _ = lstm(x[:, None].expand(-1, 25, -1))
+    gx = x @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
+    got = constant_input_lstm(lstm, gx, 25)
+    torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-6)
+    params = [x] + list(lstm.parameters())
+    for a, b in zip(torch.autograd.grad(got.sum(), params), torch.autograd.grad(ref.sum(), params)):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def as_double(batch):
+    return {k: v.double() if v.is_floating_point() else v for k, v in batch.items()}
+
+
+@pytest.mark.parametrize("name", TRAINABLE)
+def test_models_fast_equals_dense(name, batch):
+    # in float64 the two paths agree to ~1e-12: the same function (in float32 the untrained models' gradients
+    # differ by rounding amplified through the network, ~1e-4 relative)
+    torch.manual_seed(0)
+    model = build_model(name).double()
+    b = as_double(batch)
+    params = list(model.parameters())
+    assert fast_paths_enabled()
+    # training mode (batch statistics in the fusion's BatchNorm): values and every parameter's gradient
+    model.train()
+    for phase in ("mse", "nll"):
+        fast = training_loss(model(b, modes="truth"), b, phase)
+        g_fast = torch.autograd.grad(fast, params, allow_unused=True)
+        with dense_reference():
+            assert not fast_paths_enabled()
+            dense = training_loss(model(b, modes="truth"), b, phase)
+            g_dense = torch.autograd.grad(dense, params, allow_unused=True)
+        assert fast_paths_enabled()
+        torch.testing.assert_close(fast, dense, rtol=1e-12, atol=1e-12)
+        for (pname, _), x, y in zip(model.named_parameters(), g_fast, g_dense):
+            assert (x is None) == (y is None), pname
+            if x is not None:
+                torch.testing.assert_close(x, y, rtol=1e-9, atol=1e-9 * float(y.abs().max()) + 1e-12,
+                                           msg=lambda m: f"{pname}: {m}")
+    # evaluation: all six modes, and the pruned decoding
+    model.eval()
+    with torch.no_grad():
+        for min_prob in (0.0, 0.1):
+            fast = model(b, modes="all", min_prob=min_prob)
+            with dense_reference():
+                dense = model(b, modes="all", min_prob=min_prob)
+            torch.testing.assert_close(fast.traj, dense.traj, rtol=1e-10, atol=1e-10)
+            torch.testing.assert_close(fast.mode_prob, dense.mode_prob, rtol=1e-12, atol=1e-12)
+    # and in float32, to rounding
+    model.float()
+    with torch.no_grad():
+        fast = model(batch)
+        with dense_reference():
+            dense = model(batch)
+    torch.testing.assert_close(fast.traj, dense.traj, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["pip", "cslstm"])
+def test_models_fast_equals_dense_under_bf16_autocast(name, batch):
+    torch.manual_seed(0)
+    model = build_model(name).eval()
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        fast = model(batch).traj.float()
+        with dense_reference():
+            dense = model(batch).traj.float()
+    ref = model(batch).traj
+    # both within bf16 rounding of the float32 prediction
+    scale = ref.abs().amax() + 1.0
+    assert (fast - ref).abs().amax() / scale < 0.05
+    assert (dense - ref).abs().amax() / scale < 0.05
