@@ -128,3 +128,38 @@ def test_models_fast_equals_dense_under_bf16_autocast(name, batch):
     scale = ref.abs().amax() + 1.0
     assert (fast - ref).abs().amax() / scale < 0.05
     assert (dense - ref).abs().amax() / scale < 0.05
+
+
+@pytest.mark.parametrize("crowded", [False, True])
+def test_fusion_from_cells_equals_the_dense_fusion(crowded):
+    # a sparse batch (the second convolution is decomposed) and a crowded one (it falls back to the dense one)
+    from pip_native.models.pip import TargetFusion
+
+    torch.manual_seed(0)
+    fusion = TargetFusion(112).double().train()
+    g = torch.Generator().manual_seed(1)
+    n = 6
+    owner, cell = [], []
+    for s in range(n):
+        k = 60 if crowded else 1 + s % 3
+        owner += [s] * k
+        cell += torch.randperm(125, generator=g)[:k].tolist()
+    owner, cell = torch.tensor(owner), torch.tensor(cell)
+    enc = torch.randn(owner.shape[0], 112, generator=g, dtype=torch.float64, requires_grad=True)
+    dense_calls = []
+    hook = fusion.down2.register_forward_hook(lambda *a: dense_calls.append(1))
+    fast = fusion.forward_cells(enc, owner, cell, n)
+    assert bool(dense_calls) == crowded
+    hook.remove()
+    with dense_reference():
+        dense = fusion.forward_cells(enc, owner, cell, n)
+    torch.testing.assert_close(fast, dense, rtol=1e-12, atol=1e-12)
+    w = torch.randn(dense.shape, generator=g, dtype=torch.float64)
+    params = [enc] + list(fusion.parameters())
+    for a, b in zip(torch.autograd.grad((fast * w).sum(), params), torch.autograd.grad((dense * w).sum(), params)):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
+
+
+def test_fast_paths_are_for_the_cpu():
+    meta = torch.empty(1, device="meta")
+    assert fast_paths_enabled(torch.zeros(1)) and not fast_paths_enabled(meta)

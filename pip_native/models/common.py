@@ -18,8 +18,16 @@ HIST_LEN, FUT_LEN = 16, 25
 _FAST = [True]
 
 
-def fast_paths_enabled() -> bool:
-    return _FAST[0]
+def fast_paths_enabled(x: "torch.Tensor | None" = None) -> bool:
+    """Whether the fast paths are on (and, given a tensor, apply to it: they are for the CPU; on CUDA the dense
+    convolutions and cuDNN's fused LSTM are fast already, and gathers would add synchronisations)."""
+    return _FAST[0] and (x is None or x.device.type == "cpu")
+
+
+def _loop_decoder(x: torch.Tensor) -> bool:
+    """The decoder's input projection is computed once on the CPU, except when training under autocast, where
+    the 25-step loop of small bfloat16 operations costs more than the fused LSTM's redundant projections."""
+    return fast_paths_enabled(x) and not (torch.is_grad_enabled() and torch.is_autocast_enabled(x.device.type))
 
 
 @contextlib.contextmanager
@@ -142,7 +150,7 @@ def grid_conv(conv: nn.Conv2d, enc: torch.Tensor, owner: torch.Tensor, cell: tor
               n_lon: int, n_lat: int) -> torch.Tensor:
     """The first convolution over a grid of encodings: :func:`conv_from_cells` on the fast path, the grid built
     and convolved on the dense one."""
-    if fast_paths_enabled():
+    if fast_paths_enabled(enc):
         return conv_from_cells(conv, enc, owner, cell, n_owners, n_lon, n_lat)
     return conv(scatter_to_grid(enc, owner, cell, n_owners, n_lon, n_lat))
 
@@ -210,7 +218,7 @@ class ManeuverDecoder(nn.Module):
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
         """(K, D) -> (K, 25, 5): the constant input repeated over the steps."""
-        if fast_paths_enabled():
+        if _loop_decoder(x):
             lstm = self.lstm
             return self.decode_gates(torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, x, lstm.weight_ih_l0.t()))
         h, _ = self.lstm(x.unsqueeze(1).expand(-1, self.steps, -1))
@@ -238,7 +246,7 @@ class ManeuverDecoder(nn.Module):
             raise ValueError(f"`modes` must be 'all' or 'truth'; got {modes!r}")
         oh_lat, oh_lon = maneuver_onehots(n, enc.device, enc.dtype)
         prob = (lat_p[:, None, :] * oh_lat).sum(-1) * (lon_p[:, None, :] * oh_lon).sum(-1)  # (n, 6)
-        if fast_paths_enabled():
+        if _loop_decoder(enc):
             # the six modes share the encoding's projection; each adds its one-hot's columns of W_ih
             lstm, e = self.lstm, enc.shape[1]
             w = lstm.weight_ih_l0

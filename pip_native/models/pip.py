@@ -48,7 +48,7 @@ class TargetFusion(nn.Module):
           from the other cells only, while ``conv(c)`` is one 13 x 3 image for the whole batch. Because every
           such cell equals c for any value of the weights, the gradients are those of the dense convolution too.
         """
-        if not fast_paths_enabled():
+        if not fast_paths_enabled(enc):
             return self.forward(scatter_to_grid(enc, owner, cell, n, *GRID))
         first = conv_from_cells(self.down1[0], enc, owner, cell, n, *GRID, channels_last=True)
         skip = after_first(self.down1, first).contiguous()                     # (n, C1, 13, 3)
