@@ -17,7 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import emit_report, machine_info  # noqa: E402
 
-AREAS = ["tracks", "grid", "polynomial", "collision"]
+AREAS = ["tracks", "grid", "polynomial", "collision", "lattice"]
 
 
 def main(argv=None) -> int:

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-KERNELS = {"resample_tracks", "sample_index", "maneuver_labels", "grid_pip", "grid_lane", "quintic_fit", "collision"}
+KERNELS = {"resample_tracks", "sample_index", "maneuver_labels", "grid_pip", "grid_lane", "quintic_fit", "collision", "lattice"}
 
 
 def test_kernel_benchmark_quick(tmp_path):

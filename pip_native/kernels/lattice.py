@@ -7,6 +7,7 @@ metres, seconds. The NumPy twin is :func:`pip_native.reference.plan_lattice`.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -192,19 +193,24 @@ def _prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Prepar
     bounds = as_float("road_bounds", road_bounds, shape=(2,))
     if not bounds[0] < bounds[1]:
         raise ValueError(f"`road_bounds` must be (left, right) with left < right; got {tuple(bounds)}")
-    o = options
+    opts = _prepare_options_cached(options)
+    return _Prepared(states, current, lanes, float(bounds[0]), float(bounds[1]), *opts), single
+
+
+def _prepare_options(o: LatticeOptions) -> tuple:
+    """The kernel's option arguments, validated (read-only arrays: the cache hands the same ones out again)."""
     lon_min = as_scalar("options.lon_accel_min", o.lon_accel_min)
     lon_max = as_scalar("options.lon_accel_max", o.lon_accel_max)
     if not lon_min < lon_max:
         raise ValueError(f"`options.lon_accel_min` ({lon_min}) must be below `options.lon_accel_max` ({lon_max})")
     if not isinstance(o.include_t0, (bool, np.bool_)):
         raise TypeError(f"`options.include_t0` must be a bool; got {type(o.include_t0).__name__}")
-    prepared = _Prepared(
-        states, current, lanes, float(bounds[0]), float(bounds[1]),
+    lists = (
         _option_list("lane_offsets", o.lane_offsets, integer=True),
         _option_list("lateral_durations", o.lateral_durations, durations=True),
         _option_list("speed_offsets", o.speed_offsets),
         _option_list("longitudinal_durations", o.longitudinal_durations, durations=True),
+    ) + (
         as_scalar("options.speed_max", o.speed_max, positive=True),
         lon_min, lon_max,
         as_scalar("options.lat_accel_max", o.lat_accel_max, positive=True),
@@ -215,7 +221,36 @@ def _prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Prepar
         as_scalar("options.steps", o.steps, integer=True, minimum=1),
         bool(o.include_t0),
     )
-    return prepared, single
+    for a in lists[:4]:
+        a.flags.writeable = False
+    return lists
+
+
+def _typed(v):
+    """A cache key that tells 1 from 1.0 and True (equal, same hash, not the same option)."""
+    if isinstance(v, (tuple, list)):
+        return tuple(_typed(e) for e in v)
+    return (type(v), v)
+
+
+_OPTIONS_CACHE: dict = {}
+
+
+def _prepare_options_cached(o: LatticeOptions) -> tuple:
+    """_prepare_options, remembered for the last few option sets (a planner calls with the same options every
+    cycle; validating them costs more than the kernel on one state)."""
+    try:
+        key = tuple(_typed(getattr(o, f.name)) for f in dataclasses.fields(o))
+        hash(key)
+    except TypeError:  # e.g. an array inside the options: validate every time
+        return _prepare_options(o)
+    hit = _OPTIONS_CACHE.get(key)
+    if hit is None:
+        hit = _prepare_options(o)
+        if len(_OPTIONS_CACHE) >= 64:
+            _OPTIONS_CACHE.clear()
+        _OPTIONS_CACHE[key] = hit
+    return hit
 
 
 def _result(prepared: _Prepared, raw) -> Lattice:
