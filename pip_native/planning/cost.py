@@ -152,13 +152,19 @@ def target_poses(traj, target_position) -> np.ndarray:
     """(..., M, K, T, 3) absolute (x, y, heading) of the predicted means: ``traj`` (..., M, K, T, >=2) relative
     to ``target_position`` (M, 2); the heading points along each step's displacement (from the current position
     for the first step), pi/2 (along the road) when it is below 1 mm."""
-    mean = traj[..., :2] + target_position[:, None, None, :]
-    prev = np.concatenate([np.broadcast_to(target_position[:, None, None, :], mean[..., :1, :].shape),
-                           mean[..., :-1, :]], axis=-2)
-    d = mean - prev
-    moving = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] >= _STILL * _STILL
-    heading = np.where(moving, np.arctan2(d[..., 1], d[..., 0]), _HALF_PI)
-    return np.concatenate([mean, heading[..., None]], axis=-1)
+    rel_x, rel_y = traj[..., 0], traj[..., 1]
+    out = np.empty(traj.shape[:-1] + (3,))
+    np.add(rel_x, target_position[:, 0, None, None], out=out[..., 0])
+    np.add(rel_y, target_position[:, 1, None, None], out=out[..., 1])
+    # each step's displacement: from the current position (relative 0) for the first step
+    dx, dy = np.empty_like(rel_x), np.empty_like(rel_y)
+    dx[..., 0], dy[..., 0] = rel_x[..., 0], rel_y[..., 0]
+    np.subtract(rel_x[..., 1:], rel_x[..., :-1], out=dx[..., 1:])
+    np.subtract(rel_y[..., 1:], rel_y[..., :-1], out=dy[..., 1:])
+    heading = np.arctan2(dy, dx)
+    heading[dx * dx + dy * dy < _STILL * _STILL] = _HALF_PI
+    out[..., 2] = heading
+    return out
 
 
 def _sigma(traj, mode: str) -> np.ndarray:
