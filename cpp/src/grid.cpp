@@ -13,9 +13,7 @@
 #include <utility>
 #include <vector>
 
-#if defined(__linux__)
-#include <sys/mman.h>
-#endif
+#include "pip/memory.hpp"
 
 #if defined(__GNUC__) || defined(__clang__)
 #define PIP_FLATTEN __attribute__((flatten))  // inline the helpers into each query loop
@@ -58,20 +56,6 @@ void check_spec(const GridSpec& s) {
     fail("the grid is too long: n_lon (", s.n_lon, ") x cell_lon (", s.cell_lon, ") overflows");
   if (!std::isfinite(0.5 * static_cast<double>(s.n_lat) * s.cell_lat))
     fail("the grid is too wide: n_lat (", s.n_lat, ") x cell_lat (", s.cell_lat, ") overflows");
-}
-
-// Asks Linux for transparent huge pages over the whole 2 MB pages inside [p, p + bytes): a hint, failure is
-// harmless. Fresh memory costs a page fault per page on first touch; huge pages make those 512 times fewer.
-void advise_huge_pages(void* p, std::size_t bytes) {
-#if defined(__linux__) && defined(MADV_HUGEPAGE)
-  constexpr std::uintptr_t huge = std::uintptr_t{2} << 20;
-  const std::uintptr_t a = (reinterpret_cast<std::uintptr_t>(p) + huge - 1) & ~(huge - 1);
-  const std::uintptr_t b = (reinterpret_cast<std::uintptr_t>(p) + bytes) & ~(huge - 1);
-  if (b > a) madvise(reinterpret_cast<void*>(a), b - a, MADV_HUGEPAGE);
-#else
-  (void)p;
-  (void)bytes;
-#endif
 }
 
 // Uninitialised, 64-byte aligned storage (every element is written before it is read, so std::vector's zero

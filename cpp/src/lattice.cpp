@@ -4,9 +4,7 @@
 #include <cmath>
 #include <cstdint>
 
-#if defined(__linux__)
-#include <sys/mman.h>
-#endif
+#include "pip/memory.hpp"
 
 #include "pip/polynomial.hpp"
 
@@ -73,21 +71,6 @@ void validate(const RefMatD& states, const RefVecI& current_lane, const RefVecD&
     fail("`options.road_margin` must be finite and >= 0, got ", o.road_margin);
   require_positive("options.dt", o.dt);
   if (o.steps < 1) fail("`options.steps` must be >= 1, got ", o.steps);
-}
-
-// Asks Linux for transparent huge pages over the whole 2 MB pages inside [p, p + bytes) (a hint; failure is
-// harmless). The outputs are about 1.8 kB per candidate, written once: with 4 kB pages, first-touch page faults
-// took half the kernel's time. (The same helper as grid.cpp's.)
-void advise_huge_pages(void* p, std::size_t bytes) {
-#if defined(__linux__) && defined(MADV_HUGEPAGE)
-  constexpr std::uintptr_t huge = std::uintptr_t{2} << 20;
-  const std::uintptr_t a = (reinterpret_cast<std::uintptr_t>(p) + huge - 1) & ~(huge - 1);
-  const std::uintptr_t b = (reinterpret_cast<std::uintptr_t>(p) + bytes) & ~(huge - 1);
-  if (b > a) madvise(reinterpret_cast<void*>(a), b - a, MADV_HUGEPAGE);
-#else
-  (void)p;
-  (void)bytes;
-#endif
 }
 
 template <typename M>
