@@ -16,6 +16,7 @@ The load average is recorded before and after each measurement: this is a shared
 
     python benchmarks/bench_train.py --json bench_train.json
     python benchmarks/bench_train.py --data /tmp/x/ds --models pip cslstm --batches 10 --repeat 2
+    python benchmarks/bench_train.py --dense ...     # the models' plain dense paths, for comparison
 
 Without --data the dataset is made first: a 4-minute SUMO merge scenario (seed 1) when SUMO is installed, else
 the synthetic highway of pip_native.data.synthetic.
@@ -124,16 +125,19 @@ def sync(device):
 
 
 def timed(run, samples: int, repeat: int, device) -> dict:
-    rates, loads = [], [load_average()]
+    """Best and median wall-clock rate of ``repeat`` runs, and the rate per second of this process's CPU time
+    (with one thread, the rate the machine would give without other load on its cores)."""
+    rates, cpu_rates, loads = [], [], [load_average()]
     for _ in range(repeat):
         sync(device)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         run()
         sync(device)
         rates.append(samples / (time.perf_counter() - t0))
+        cpu_rates.append(samples / max(time.process_time() - c0, 1e-9))
     loads.append(load_average())
     return {"samples_per_s": max(rates), "median_samples_per_s": statistics.median(rates),
-            "runs": [round(r, 1) for r in rates], "load_before_after": loads}
+            "samples_per_cpu_s": max(cpu_rates), "runs": [round(r, 1) for r in rates], "load_before_after": loads}
 
 
 def bench_model(name: str, train_b: Batches, infer_b: Batches, amp: str, device, warmup: int, repeat: int) -> dict:
@@ -158,10 +162,11 @@ def bench_model(name: str, train_b: Batches, infer_b: Batches, amp: str, device,
                 pred = model(b, modes="all")
             pred.traj.float().sum().item()
 
-    for b in train_b.ready[:warmup]:
-        train_on([b])
-    for b in infer_b.ready[:warmup]:
-        infer_on([b])
+    # untimed passes first: oneDNN builds its kernels for each new shape (every batch has its own number of
+    # targets), which a long run amortises
+    for _ in range(warmup):
+        train_on(train_b.ready)
+        infer_on(infer_b.ready)
     return {
         "parameters": count_parameters(model),
         "train_with_loader": timed(lambda: train_on(train_b.loaded()), n_train, repeat, device),
@@ -179,15 +184,26 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-size", type=int, default=64, help="training batch, samples (default: 64)")
     ap.add_argument("--infer-batch-size", type=int, default=64, help="inference batch, samples (default: 64)")
     ap.add_argument("--batches", type=int, default=12, help="timed batches per measurement (default: 12)")
-    ap.add_argument("--warmup", type=int, default=2, help="untimed batches first (default: 2)")
+    ap.add_argument("--warmup", type=int, default=1, help="untimed passes over the batches first (default: 1)")
     ap.add_argument("--repeat", type=int, default=3, help="repetitions; the best and the median are reported")
     ap.add_argument("--threads", type=int, help="torch threads (default: what the machine gives)")
     ap.add_argument("--amp", nargs="+", default=["off", "bf16"], choices=("off", "bf16"))
+    ap.add_argument("--dense", action="store_true",
+                    help="time the models' plain dense paths (pip_native.models.common.dense_reference), i.e. "
+                         "without the fast paths: the figures before them")
     ap.add_argument("--cuda", choices=("auto", "off", "only"), default="auto",
                     help="auto: also on CUDA when available; only: CUDA alone; off: CPU alone")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.dense:
+        from pip_native.models.common import dense_reference
+        with dense_reference():
+            return _main(args)
+    return _main(args)
+
+
+def _main(args) -> int:
 
     tmp = None
     if args.data is None:

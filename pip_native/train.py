@@ -362,6 +362,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     if dist.enabled and device.type == "cuda":
         device = torch.device("cuda", dist.local_rank)
         torch.cuda.set_device(device)
+    threads_before = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     last_path, best_path = out / "last.pt", out / "best.pt"
@@ -477,6 +478,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     finally:
         log.close()
         dist.close()
+        torch.set_num_threads(threads_before)
 
 
 def config_from_args(args) -> TrainConfig:

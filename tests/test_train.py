@@ -29,6 +29,16 @@ TINY = dict(epochs_mse=1, epochs_nll=1, batch_size=8, max_batches=3, val_batches
             log_every=1, progress=False, threads=1)
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: on a shared two-core machine two threads wait on each other whenever the other core is
+    busy, which makes these small steps several times slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def ds_path(tmp_path_factory):
     out = tmp_path_factory.mktemp("train") / "ds"
@@ -252,7 +262,7 @@ def test_cli_train_and_resume(ds_path, tmp_path, capsys):
     out = tmp_path / "run"
     common = ["--max-batches", 2, "--val-batches", 1, "--batch-size", 8, "--epochs-mse", 1, "--epochs-nll", 1,
               "--threads", 1, "--no-progress"]
-    assert run_cli("train", "--data", ds_path, "--out", out, "--model", "slstm", *common) == 0
+    assert run_cli("train", "--data", ds_path, "--out", out, "--model", "slstm", "--workers", 1, *common) == 0
     assert "slstm trained 2 epoch(s), 4 steps" in capsys.readouterr().out
     cfg = load_checkpoint(out / "last.pt")["config"]
     assert cfg["model"] == "slstm" and cfg["max_batches"] == 2 and cfg["epochs_nll"] == 1 and cfg["lr"] == 1e-3
