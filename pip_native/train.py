@@ -28,7 +28,7 @@ __all__ = ["TrainConfig", "RunError", "train", "train_step", "training_loss", "v
            "check_resume", "check_dataset", "parameter_digest", "RESUME_FREE", "RUN_FILES"]
 
 #: options that may change between a run and its resumption (they do not change what is computed)
-RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads")
+RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads", "checkpoint_every")
 
 
 class RunError(ValueError):

@@ -138,6 +138,16 @@ def test_best_only_counts_the_final_phase(ds_path, tmp_path):
     assert result["best_val"] == min(h["score"] for h in hist[1:])
 
 
+def test_bf16_autocast_training(ds_path, tmp_path):
+    cfg = TrainConfig(str(ds_path), str(tmp_path / "run"), model="pip", amp="bf16", **{**TINY, "max_batches": 2})
+    result = train(cfg)
+    rows = [r for r in read_log(tmp_path / "run" / "log.csv") if r["kind"] == "train"]
+    assert result["global_step"] == 4 and all(np.isfinite(float(r["loss"])) for r in rows)
+    ck = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert all(v.dtype == torch.float32 for v in ck["state_dict"].values() if v.is_floating_point())
+    assert np.isfinite(result["history"][-1]["val_rmse"]).all()
+
+
 # ------------------------------------------------------------------------------------------------ checkpoints
 
 def test_checkpoints_are_complete_and_restore_the_model(ds_path, tmp_path, fixed_batch):

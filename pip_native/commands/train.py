@@ -19,7 +19,7 @@ and tensorboard/ (when tensorboard is installed).
 Resuming: `pip-native train --out RUN --resume` continues RUN from last.pt exactly where it stopped (the same
 batches, weights and optimiser state as an uninterrupted run). Options left out are taken from the run; options
 given must equal the run's, except --data (the same dataset at another path; its manifest hash is checked),
---device, --workers, --threads and --no-progress.
+--device, --workers, --threads, --checkpoint-every and --no-progress.
 
 Several processes: torchrun --standalone --nproc_per_node N -m pip_native train --data DIR --out RUN ...
 (DistributedDataParallel, gloo on CPU, NCCL on CUDA, one GPU per process; rank 0 writes the run; every process
