@@ -26,7 +26,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "directory, print the paper's Table 1 layout (RMSE and NLL at 1, 2, 3, 4, 5 s, pooled and per "
                     "agent) and optionally write the metrics as JSON. Runs on the CPU.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", type=Path, required=True, help="dataset directory (pip-native preprocess)")
+    p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset directory (pip-native preprocess)")
     p.add_argument("--checkpoint", type=Path, nargs="+", default=[], metavar="CKPT",
                    help="checkpoints to evaluate (best.pt or last.pt of `pip-native train`); each row is named "
                         "after its model (PiP, CS-LSTM ...), with its path where a name repeats")

@@ -11,10 +11,10 @@ TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
 EPILOG = """\
 The schedule is the PiP protocol's: EPOCHS_MSE epochs of masked MSE, then EPOCHS_NLL epochs of the masked NLL
 under the true maneuver plus the maneuver cross-entropy; Adam, gradient-norm clipping, teacher forcing on the true
-maneuver. Each epoch ends with a validation on the 1 Hz quintic plan (the test protocol); the run directory gets
-last.pt (written atomically after every epoch and every --checkpoint-every steps; an interrupted run
-resumes from the latest one), best.pt (the lowest mean validation NLL of the NLL epochs; lowest RMSE if there are none), config.json, log.csv
-and tensorboard/ (when tensorboard is installed).
+maneuver. Each epoch ends with a validation on the 1 Hz quintic plan (the test protocol). The run directory gets
+last.pt (written atomically after every epoch and every --checkpoint-every steps: an interrupted run resumes
+from the latest), best.pt (the lowest mean validation NLL of the NLL epochs; the lowest RMSE if there are none),
+config.json, log.csv and tensorboard/ (when tensorboard is installed).
 
 Resuming: `pip-native train --out RUN --resume` continues RUN from last.pt exactly where it stopped (the same
 batches, weights and optimiser state as an uninterrupted run). Options left out are taken from the run; options
@@ -43,9 +43,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description="Train a trajectory predictor on a dataset directory written by `pip-native preprocess`, "
                     "following the PiP protocol, and write checkpoints and logs to a run directory.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", type=Path, default=S,
+    p.add_argument("--data", type=Path, default=S, metavar="DIR",
                    help="dataset directory (pip-native preprocess); with --resume, default: the run's")
-    p.add_argument("--out", type=Path, required=True, help="run directory to write (or to resume)")
+    p.add_argument("--out", type=Path, required=True, metavar="RUN", help="run directory to write (or to resume)")
     p.add_argument("--model", choices=TRAINABLE, default=S,
                    help=f"predictor to train (default: {d['model'].default})")
     p.add_argument("--epochs-mse", type=int, default=S, metavar="N",
