@@ -80,10 +80,11 @@ def make_dataset(where: Path) -> tuple:
     try:
         sim = where / "sim"
         subprocess.run([sys.executable, "-m", "pip_native", "simulate", "--scenario", "merge", "--minutes", "4",
-                        "--seed", "1", "--out", str(sim), "--no-progress"], check=True, capture_output=True)
+                        "--seed", "1", "--out", str(sim), "--no-progress"], check=True, capture_output=True,
+                       cwd=where)
         txt = sorted(sim.glob("*.txt"))
         subprocess.run([sys.executable, "-m", "pip_native", "preprocess", "--source", "ngsim", *map(str, txt),
-                        "--out", str(ds), "--no-progress"], check=True, capture_output=True)
+                        "--out", str(ds), "--no-progress"], check=True, capture_output=True, cwd=where)
         return ds, "SUMO merge scenario, 4 simulated minutes, seed 1"
     except (subprocess.CalledProcessError, FileNotFoundError):
         from pip_native.data.synthetic import highway_tracks

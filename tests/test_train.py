@@ -246,7 +246,8 @@ def test_ddp_two_cpu_processes(ds_path, tmp_path):
            "-m", "pip_native", "train", "--data", str(ds_path), "--out", str(run), "--model", "pip",
            "--epochs-mse", "1", "--epochs-nll", "1", "--batch-size", "4", "--max-batches", "2",
            "--val-batches", "1", "--val-batch-size", "8", "--device", "cpu", "--no-progress"]
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    # cwd: not the source tree, whose pip_native (without the compiled core) `-m` would import first
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240, cwd=tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert sorted(x.name for x in run.iterdir()) == sorted(["best.pt", "last.pt", "config.json", "log.csv"] +
                                                            (["tensorboard"] if (run / "tensorboard").exists()
