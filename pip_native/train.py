@@ -28,7 +28,7 @@ __all__ = ["TrainConfig", "RunError", "train", "train_step", "training_loss", "v
            "check_resume", "check_dataset", "parameter_digest", "RESUME_FREE", "RUN_FILES"]
 
 #: options that may change between a run and its resumption (they do not change what is computed)
-RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads")
+RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads", "checkpoint_every")
 
 
 class RunError(ValueError):
@@ -362,6 +362,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     if dist.enabled and device.type == "cuda":
         device = torch.device("cuda", dist.local_rank)
         torch.cuda.set_device(device)
+    threads_before = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     last_path, best_path = out / "last.pt", out / "best.pt"
@@ -477,6 +478,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     finally:
         log.close()
         dist.close()
+        torch.set_num_threads(threads_before)
 
 
 def config_from_args(args) -> TrainConfig:
