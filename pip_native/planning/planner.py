@@ -1,0 +1,125 @@
+"""One planning cycle: candidate plans (C++ lattice) -> the others' predicted reaction to each (one batched pass)
+-> collision risk (C++ kernel) and cost -> the choice.
+
+    planner = Planner(model)                      # PiP: predictions conditioned on every candidate
+    result = planner.plan(scene)                  # a Scene from scene_from_dataset / scene_from_state
+    result.plan                                   # (25, 2) the chosen candidate's (x, y) at t + 0.2 ... t + 5 s
+    result.scores.terms["risk"]                   # every candidate's cost terms
+
+A model that ignores the plan (PiP-noPlan, CS-LSTM, constant velocity) gives the classic planner that scores
+every candidate against one fixed prediction.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._validate import as_scalar
+from ..kernels.lattice import Lattice, LatticeOptions, plan_lattice
+from .cost import CostWeights, RiskOptions, Scores, score_plans
+from .predict import CandidatePrediction, predict_candidates
+from .scene import Scene
+
+__all__ = ["Planner", "PlanResult"]
+
+
+@dataclass
+class PlanResult:
+    """The outcome of :meth:`Planner.plan` for N candidates."""
+
+    scene: Scene
+    lattice: Lattice
+    prediction: CandidatePrediction
+    scores: Scores
+    timings: dict = field(default_factory=dict)   #: seconds per stage: lattice, encode/plan/fusion/decode, cost
+
+    @property
+    def choice(self) -> int:
+        """Index of the chosen candidate; -1 when the lattice kept none."""
+        return self.scores.choice
+
+    @property
+    def n_candidates(self) -> int:
+        return int(self.lattice.position.shape[0])
+
+    @property
+    def plan(self) -> np.ndarray:
+        """(25, 2) the chosen plan's future positions."""
+        if self.choice < 0:
+            raise ValueError("no candidate plan survived the lattice's limits (see lattice.counts)")
+        return self.future(self.lattice.position)[self.choice]
+
+    def future(self, per_step: np.ndarray) -> np.ndarray:
+        """A per-step lattice array without its t = 0 sample (if the lattice has one)."""
+        return per_step[:, 1:] if self.lattice.times.shape[0] and self.lattice.times[0] == 0 else per_step
+
+    def candidate(self, i: int) -> dict:
+        """Everything about candidate ``i``: its lattice parameters, cost and terms."""
+        lat, s = self.lattice, self.scores
+        return {
+            "index": int(i), "chosen": bool(i == self.choice),
+            "lane_offset": int(lat.lane_offset[i]), "lateral_duration": float(lat.lateral_duration[i]),
+            "target_speed": float(lat.target_speed[i]), "longitudinal_duration": float(lat.longitudinal_duration[i]),
+            "cost": float(s.cost[i]),
+            "terms": {k: float(v[i]) for k, v in s.terms.items()},
+            "weighted": {k: float(v[i]) for k, v in s.weighted.items()},
+            "collides": bool((s.first_step[i] >= 0).any()),
+            "first_collision_s": (float((s.first_step[i][s.first_step[i] >= 0].min() + 1) * 0.2)
+                                  if (s.first_step[i] >= 0).any() else None),
+        }
+
+    def to_dict(self) -> dict:
+        """JSON-ready: the scene's identity, lattice counts, timings, the choice and every candidate."""
+        sc = self.scene
+        return {
+            "scene": {"time": sc.time, "ego_id": sc.ego_id, "ego_state": sc.ego_state.tolist(),
+                      "targets": sc.target_id.tolist(), "lanes": sc.lanes.tolist(), **sc.meta},
+            "conditional": bool(self.prediction.conditional),
+            "lattice": self.lattice.counts,
+            "choice": self.choice,
+            "timings_ms": {k: 1e3 * v for k, v in self.timings.items()},
+            "weights": {k: v for k, v in self.scores.weights.__dict__.items()},
+            "candidates": [self.candidate(i) for i in range(self.n_candidates)],
+        }
+
+
+class Planner:
+    """Chooses an ego plan per scene. ``model``: any pip_native predictor in eval mode (PiP conditions its
+    predictions on each candidate). ``min_prob``: maneuver modes below this probability are not decoded nor
+    checked (see :func:`predict_candidates`); ``amp``: "bf16" autocast for the prediction."""
+
+    def __init__(self, model, lattice_options: "LatticeOptions | None" = None,
+                 weights: "CostWeights | None" = None, risk_options: "RiskOptions | None" = None,
+                 min_prob: float = 0.01, amp: str = "off"):
+        self.model = model.eval()
+        self.lattice_options = LatticeOptions() if lattice_options is None else lattice_options
+        self.weights = CostWeights() if weights is None else weights
+        self.risk_options = RiskOptions(min_mode_prob=max(min_prob, RiskOptions().min_mode_prob)) \
+            if risk_options is None else risk_options
+        self.min_prob = as_scalar("min_prob", min_prob, minimum=0.0)
+        self.amp = amp
+
+    def candidates(self, scene: Scene) -> Lattice:
+        return plan_lattice(scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds,
+                            self.lattice_options)
+
+    def plan(self, scene: Scene, lattice: "Lattice | None" = None) -> PlanResult:
+        """One cycle on ``scene`` (a given ``lattice`` replaces the generated candidates)."""
+        if not isinstance(scene, Scene):
+            raise TypeError(f"`scene` must be a Scene; got {type(scene).__name__}")
+        timings: dict = {}
+        t0 = time.perf_counter()
+        if lattice is None:
+            lattice = self.candidates(scene)
+        timings["lattice"] = time.perf_counter() - t0
+        pred = predict_candidates(self.model, scene, lattice, min_prob=self.min_prob, amp=self.amp,
+                                  profile=timings)
+        t1 = time.perf_counter()
+        scores = score_plans(lattice, scene.ego_size, pred.traj, pred.mode_prob, scene.target_position,
+                             scene.target_size, self.weights, self.risk_options)
+        timings["cost"] = time.perf_counter() - t1
+        timings["total"] = time.perf_counter() - t0
+        return PlanResult(scene, lattice, pred, scores, timings)

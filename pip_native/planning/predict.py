@@ -1,0 +1,177 @@
+"""Batched conditional prediction: every target's future under each of N candidate ego plans, in one pass.
+
+PiP's observation side (the histories of the targets and their neighbours, through the encoder LSTM and the
+observation branch) does not depend on the plan: it runs once per scene. Only the plan encoder, the planning
+branch, the merge, the target fusion and the decoder run per candidate, all N candidates in one batch (the scene
+repeated N times, the fusion over N ego grids). Predictors that ignore the plan (PiP-noPlan, CS-LSTM, S-LSTM,
+constant velocity) predict once and the result is shared by every candidate (no copy).
+
+:func:`predict_candidates_loop` predicts the candidates one at a time through the model's plain ``forward``
+(the baseline the benchmark compares against, and the definition the tests hold the batched path to).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from .._validate import as_float, as_scalar
+from .scene import FUT_STEPS, Scene
+
+__all__ = ["CandidatePrediction", "predict_candidates", "predict_candidates_loop", "uses_plan"]
+
+
+class CandidatePrediction(NamedTuple):
+    traj: np.ndarray       #: (N, M, K, 25, 5) float32, means relative to each target's position at t
+    mode_prob: np.ndarray  #: (N, M, K) float32, sums to one over K
+    conditional: bool      #: whether the prediction depends on the candidate (a read-only broadcast if not)
+
+
+def uses_plan(model) -> bool:
+    """Whether ``model`` reads the ego plan (PiP with its planning branch)."""
+    from ..models.pip import PiP
+    return isinstance(model, PiP) and model.use_plan
+
+
+def _plans(plans, n_steps: int = FUT_STEPS) -> np.ndarray:
+    if hasattr(plans, "position") and hasattr(plans, "times"):   # a Lattice
+        pos = np.asarray(plans.position)
+        plans = pos[:, 1:] if plans.times.shape[0] == n_steps + 1 else pos
+    plans = as_float("plans", plans.detach().cpu().numpy() if torch.is_tensor(plans) else plans, ndim=3)
+    if plans.shape[1:] != (n_steps, 2):
+        raise ValueError(f"`plans` must have shape (N, {n_steps}, 2): absolute (x, y) of each candidate at "
+                         f"t + 0.2 ... t + 5 s; got {plans.shape}")
+    return plans
+
+
+def _check(model, scene):
+    if not isinstance(scene, Scene):
+        raise TypeError(f"`scene` must be a Scene (pip_native.planning.scene_from_dataset / scene_from_state); "
+                        f"got {type(scene).__name__}")
+    if not isinstance(model, torch.nn.Module):
+        raise TypeError(f"`model` must be a torch module (a pip_native model); got {type(model).__name__}")
+
+
+def _device(model) -> torch.device:
+    p = next(model.parameters(), None)
+    if p is None:
+        b = next(model.buffers(), None)
+        return b.device if b is not None else torch.device("cpu")
+    return p.device
+
+
+def _autocast(device: torch.device, amp: str):
+    if amp not in ("off", "bf16"):
+        raise ValueError(f"`amp` must be 'off' or 'bf16'; got {amp!r}")
+    if amp == "off":
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16)
+
+
+class _Stages:
+    """Wall time per stage into ``profile`` (a dict) when one is given."""
+
+    def __init__(self, profile: "dict | None", device: torch.device):
+        self.profile, self.device = profile, device
+        self.t = time.perf_counter()
+
+    def mark(self, name: str):
+        if self.profile is None:
+            return
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        now = time.perf_counter()
+        self.profile[name] = self.profile.get(name, 0.0) + now - self.t
+        self.t = now
+
+
+def _empty(n: int, k: int) -> CandidatePrediction:
+    return CandidatePrediction(np.zeros((n, 0, k, FUT_STEPS, 5), np.float32), np.zeros((n, 0, k), np.float32), False)
+
+
+def _n_modes(model) -> int:
+    dec = getattr(model, "decoder", None)
+    return 6 if dec is not None and getattr(dec, "maneuvers", False) else 1
+
+
+def predict_candidates(model, scene: Scene, plans, *, min_prob: float = 0.0, amp: str = "off",
+                       profile: "dict | None" = None) -> CandidatePrediction:
+    """Predict the scene's M targets under each of N candidate plans (``plans`` (N, 25, 2) absolute (x, y) at
+    t + 0.2 ... t + 5 s, or a :class:`~pip_native.kernels.Lattice`), in one batch.
+
+    ``min_prob``: maneuver modes less probable than this are not decoded (they get probability 0 and a copy of
+    the best mode; the rest are renormalised, see :class:`~pip_native.models.common.ManeuverDecoder`); 0 decodes
+    all six. ``amp``: "bf16" runs under bfloat16 autocast. ``profile``: a dict that receives the seconds spent
+    per stage (encode, plan, fusion, decode, output). The model must be in eval mode.
+    """
+    _check(model, scene)
+    min_prob = as_scalar("min_prob", min_prob, minimum=0.0)
+    if min_prob >= 1.0:
+        raise ValueError(f"`min_prob` must be below 1; got {min_prob}")
+    if model.training:
+        raise ValueError("the model is in training mode (BatchNorm would use batch statistics): call model.eval()")
+    plans = _plans(plans)
+    n, m, k = plans.shape[0], scene.n_targets, _n_modes(model)
+    if m == 0 or n == 0:
+        return _empty(n, k)
+    device = _device(model)
+    stages = _Stages(profile, device)
+    batch = {key: v.to(device) for key, v in scene.batch.items()}
+    with torch.inference_mode(), _autocast(device, amp):
+        if not uses_plan(model):
+            pred = model(batch, modes="all", min_prob=min_prob)
+            stages.mark("predict")
+            traj = pred.traj.float().cpu().numpy()
+            prob = pred.mode_prob.float().cpu().numpy()
+            stages.mark("output")
+            return CandidatePrediction(np.broadcast_to(traj, (n,) + traj.shape),
+                                       np.broadcast_to(prob, (n,) + prob.shape), False)
+        encoded = model.encode(batch)
+        stages.mark("encode")
+        target_pos = torch.as_tensor(scene.target_position, dtype=torch.float32, device=device)
+        plan_t = torch.as_tensor(plans, dtype=torch.float32, device=device)
+        rel = (plan_t[:, None] - target_pos[None, :, None, :]).reshape(n * m, FUT_STEPS, 2)
+
+        def rep(x):
+            return x.unsqueeze(0).expand(n, *x.shape).reshape(n * m, *x.shape[1:])
+
+        enc = model.target_encoding({key: rep(v) for key, v in encoded.items()}, rel, rep(batch["ego_cell"]))
+        stages.mark("plan")
+        sample = torch.arange(n, device=device).repeat_interleave(m)
+        enc = model.fuse(enc, sample, batch["target_cell"].repeat(n), n)
+        stages.mark("fusion")
+        pred = model.decoder(enc, modes="all", min_prob=min_prob)
+        stages.mark("decode")
+        traj = pred.traj.float().reshape(n, m, k, FUT_STEPS, 5).cpu().numpy()
+        prob = pred.mode_prob.float().reshape(n, m, k).cpu().numpy()
+        stages.mark("output")
+    return CandidatePrediction(traj, prob, True)
+
+
+def predict_candidates_loop(model, scene: Scene, plans, *, min_prob: float = 0.0, amp: str = "off"
+                            ) -> CandidatePrediction:
+    """:func:`predict_candidates` one candidate at a time, each through the model's whole ``forward`` (the
+    observation side encoded again for every candidate): the plain definition, and the slow baseline."""
+    _check(model, scene)
+    if model.training:
+        raise ValueError("the model is in training mode (BatchNorm would use batch statistics): call model.eval()")
+    plans = _plans(plans)
+    n, m, k = plans.shape[0], scene.n_targets, _n_modes(model)
+    if m == 0 or n == 0:
+        return _empty(n, k)
+    device = _device(model)
+    batch = {key: v.to(device) for key, v in scene.batch.items()}
+    target_pos = torch.as_tensor(scene.target_position, dtype=torch.float32, device=device)
+    traj = np.empty((n, m, k, FUT_STEPS, 5), np.float32)
+    prob = np.empty((n, m, k), np.float32)
+    with torch.inference_mode(), _autocast(device, amp):
+        for i in range(n):
+            plan = torch.as_tensor(plans[i], dtype=torch.float32, device=device)
+            pred = model({**batch, "plan": plan[None] - target_pos[:, None, :]}, modes="all", min_prob=min_prob)
+            traj[i] = pred.traj.float().cpu().numpy()
+            prob[i] = pred.mode_prob.float().cpu().numpy()
+    return CandidatePrediction(traj, prob, uses_plan(model))

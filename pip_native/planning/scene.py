@@ -1,0 +1,236 @@
+"""One planning scene: the model's batch for a single ego at time t (everything but the plan), the targets'
+positions and sizes, the ego's state, and the lane layout.
+
+Road frame: x lateral (to the right, toward higher lane ids), y longitudinal (direction of travel); metres,
+seconds, 5 Hz histories (t - 3 s ... t, 16 points).
+
+* :func:`scene_from_dataset`: a recorded sample of a preprocessed dataset (its batch is what
+  :meth:`pip_native.data.PiPDataset.collate` builds, so a model sees exactly its test-time input);
+* :func:`scene_from_state`: live histories of every vehicle around the ego (a simulator, a tracker), placed on
+  the grids with the same C++ kernel and rules as preprocessing (targets: vehicles in the ego's 25 x 5 grid with a
+  full 3 s history, one per cell, the nearest; neighbours: every vehicle in a target's grid, short histories
+  padded with their earliest point).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .._validate import as_float, as_int, as_scalar, check_finite
+
+__all__ = ["Scene", "scene_from_dataset", "scene_from_state", "lane_centres", "ego_state_from_history",
+           "HIST_STEPS", "FUT_STEPS", "DT"]
+
+HIST_STEPS = 16
+FUT_STEPS = 25
+DT = 0.2
+_PLAN_FREE = ("plan",)
+
+
+@dataclass
+class Scene:
+    """What a planning cycle needs about the world at time t (M targets)."""
+
+    batch: dict                    #: model input for one sample (B = 1), without "plan"; torch tensors
+    target_position: np.ndarray    #: (M, 2) targets' (x, y) at t [m]
+    target_size: np.ndarray        #: (M, 2) (length, width) [m]
+    target_id: np.ndarray          #: (M,) vehicle ids
+    target_history: np.ndarray     #: (M, 16, 2) absolute positions t - 3 s ... t
+    ego_history: np.ndarray        #: (16, 2) absolute positions t - 3 s ... t
+    ego_size: np.ndarray           #: (2,) (length, width) [m]
+    ego_state: np.ndarray          #: (6,) (x, vx, ax, y, v, a): the lattice's start state
+    lanes: np.ndarray              #: (L,) lane centres [m], increasing
+    current_lane: int              #: index into ``lanes``
+    road_bounds: tuple             #: (left, right) [m]
+    time: float = 0.0              #: [s]
+    ego_id: int = -1
+    ego_future: "np.ndarray | None" = None      #: (25, 2) recorded future (dataset scenes)
+    target_future: "np.ndarray | None" = None   #: (M, 25, 2) recorded futures, NaN where the track ends
+    others_position: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  #: (V, 2) non-targets at t
+    others_size: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_targets(self) -> int:
+        return int(self.target_position.shape[0])
+
+    def to(self, device) -> "Scene":
+        """The scene with its batch on ``device``."""
+        batch = {k: v.to(device) for k, v in self.batch.items()}
+        return Scene(**{**self.__dict__, "batch": batch})
+
+
+def lane_centres(lat: np.ndarray, lane: np.ndarray) -> "tuple[np.ndarray, np.ndarray]":
+    """Lane ids present and their centres: the median lateral position of the rows in each lane."""
+    lat = np.asarray(lat, dtype=np.float64)
+    lane = np.asarray(lane, dtype=np.int64)
+    order = np.lexsort((lat, lane))
+    lane_s, lat_s = lane[order], lat[order]
+    ids, start, count = np.unique(lane_s, return_index=True, return_counts=True)
+    lo = lat_s[start + (count - 1) // 2]
+    hi = lat_s[start + count // 2]
+    return ids, 0.5 * (lo + hi)
+
+
+def ego_state_from_history(hist: np.ndarray, dt: float = DT) -> np.ndarray:
+    """(x, vx, ax, y, v, a) at the last point of a (>= 3, 2) history: second-order backward differences."""
+    p0, p1, p2 = hist[-1], hist[-2], hist[-3]
+    vel = (3.0 * p0 - 4.0 * p1 + p2) / (2.0 * dt)
+    acc = (p0 - 2.0 * p1 + p2) / (dt * dt)
+    return np.array([p0[0], vel[0], acc[0], p0[1], max(vel[1], 0.0), acc[1]])
+
+
+def _road_lanes(ds, road: int) -> "tuple[np.ndarray, np.ndarray]":
+    cache = ds.__dict__.setdefault("_lane_cache", {})
+    if road not in cache:
+        a = ds.arrays
+        rows = np.flatnonzero(a["row_road"] == road)
+        cache[road] = lane_centres(a["row_lat"][rows], a["row_lane"][rows])
+    return cache[road]
+
+
+def scene_from_dataset(ds, index: int, lanes=None, road_bounds=None) -> Scene:
+    """The scene of sample ``index`` of a :class:`pip_native.data.PiPDataset` split (``ds[index]``), with the
+    recorded futures. ``lanes``: lane centres; None estimates them from the road's rows (median lateral position
+    per lane id). ``road_bounds``: None takes the outer lane centres -/+ half the smallest lane spacing."""
+    from ..kernels.lattice import _default_bounds
+
+    sample = ds[index]
+    batch = ds.collate([sample])
+    a = ds.arrays
+    ego = int(a["sample_row"][sample])
+    trow = batch["target_row"].numpy()
+    xy = lambda rows: np.stack((a["row_lat"][rows], a["row_lon"][rows]), axis=-1)  # noqa: E731
+    hist_idx = np.arange(-(HIST_STEPS - 1), 1)
+    fut_idx = np.arange(1, FUT_STEPS + 1)
+    ego_hist = xy(ego + hist_idx)
+    target_pos = xy(trow)
+    target_hist = xy(trow[:, None] + hist_idx[None, :])
+    after = a["row_after"][trow].astype(np.int64)
+    target_fut = xy(trow[:, None] + np.minimum(fut_idx[None, :], after[:, None]))
+    target_fut[fut_idx[None, :] > after[:, None]] = np.nan
+    road = int(a["row_road"][ego])
+    if lanes is None:
+        _, lanes = _road_lanes(ds, road)
+    lanes = as_float("lanes", lanes, ndim=1)
+    state = ego_state_from_history(ego_hist)
+    bounds = _default_bounds(lanes) if road_bounds is None else tuple(as_float("road_bounds", road_bounds, shape=(2,)))
+    # the other vehicles at t that are not targets (drawn in figures, not predicted)
+    frame = int(a["row_frame"][ego])
+    road_rows = np.flatnonzero((a["row_road"] == road) & (a["row_frame"] == frame))
+    others = np.setdiff1d(road_rows, np.concatenate([trow, [ego]]))
+    near = np.abs(a["row_lon"][others] - a["row_lon"][ego]) < 120.0
+    others = others[near]
+    return Scene(
+        batch={k: v for k, v in batch.items() if k not in _PLAN_FREE},
+        target_position=target_pos, target_size=np.stack((a["row_length"][trow], a["row_width"][trow]), -1)
+        .astype(np.float64), target_id=a["row_vehicle"][trow].astype(np.int64), target_history=target_hist,
+        ego_history=ego_hist, ego_size=np.array([a["row_length"][ego], a["row_width"][ego]], dtype=np.float64),
+        ego_state=state, lanes=lanes, current_lane=int(np.abs(lanes - state[0]).argmin()),
+        road_bounds=(float(bounds[0]), float(bounds[1])), time=frame * DT, ego_id=int(a["row_vehicle"][ego]),
+        ego_future=xy(ego + fut_idx), target_future=target_fut, others_position=xy(others),
+        others_size=np.stack((a["row_length"][others], a["row_width"][others]), -1).astype(np.float64),
+        meta={"road": ds.road_names[road], "sample": int(sample), "index": int(index)})
+
+
+def _padded(hist: np.ndarray, n_hist: np.ndarray) -> np.ndarray:
+    """Histories with the steps before the first valid one set to the first valid point."""
+    first = HIST_STEPS - 1 - n_hist                                       # index of the earliest valid point
+    idx = np.maximum(np.arange(HIST_STEPS)[None, :], first[:, None])
+    return np.take_along_axis(hist, idx[..., None], axis=1)
+
+
+def scene_from_state(history, n_history, size, ego: int, lanes, lane=None, ids=None, road_bounds=None,
+                     time: float = 0.0, grid: str = "both") -> Scene:
+    """A scene from live histories of V vehicles (the ego among them).
+
+    ``history`` (V, 16, 2): absolute (x, y) at t - 3 s ... t (5 Hz); ``n_history`` (V,): how many steps before t
+    are valid (0 .. 15; the earlier entries are ignored, padded with the earliest valid point); ``size`` (V, 2)
+    (length, width); ``ego``: the ego's index; ``lanes`` (L,) lane centres; ``lane`` (V,) lane ids (1 = leftmost;
+    needed for the CS-LSTM lane grid, ``grid`` "lane" or "both"); ``ids`` (V,) vehicle ids (default 0..V-1).
+    Targets need a full history (n_history == 15). The ego's state for the lattice comes from its last three
+    points, so it needs n_history >= 2.
+    """
+    from ..kernels.grid import place_on_grid
+    from ..kernels.lattice import _default_bounds
+
+    hist = as_float("history", history, ndim=3, finite=False)
+    v = hist.shape[0]
+    if hist.shape[1:] != (HIST_STEPS, 2):
+        raise ValueError(f"`history` must have shape (V, {HIST_STEPS}, 2); got {hist.shape}")
+    if v == 0:
+        raise ValueError("`history` is empty: a scene needs at least the ego")
+    n_hist = as_int("n_history", n_history, shape=(v,))
+    if np.any((n_hist < 0) | (n_hist > HIST_STEPS - 1)):
+        raise ValueError(f"`n_history` must be in [0, {HIST_STEPS - 1}]")
+    ego = as_scalar("ego", ego, integer=True, minimum=0)
+    if ego >= v:
+        raise ValueError(f"`ego` ({ego}) is out of range for {v} vehicles")
+    if n_hist[ego] < 2:
+        raise ValueError("the ego needs at least 2 steps of history (its velocity and acceleration)")
+    hist = _padded(hist, n_hist)
+    check_finite("history", hist)
+    size = as_float("size", size, shape=(v, 2))
+    check_finite("size", size)
+    if np.any(size <= 0):
+        raise ValueError("`size` must be > 0 (length, width) [m]")
+    lanes = as_float("lanes", lanes, ndim=1)
+    if lanes.size == 0:
+        raise ValueError("`lanes` must hold at least one lane centre (no lanes: nothing to plan on)")
+    check_finite("lanes", lanes)
+    if grid not in ("pip", "lane", "both"):
+        raise ValueError(f"`grid` must be 'pip', 'lane' or 'both'; got {grid!r}")
+    if grid in ("lane", "both"):
+        if lane is None:
+            raise ValueError("`lane` (lane ids) is needed for the CS-LSTM lane grid (grid='lane' or 'both')")
+        lane = as_int("lane", lane, shape=(v,))
+    ids = np.arange(v, dtype=np.int64) if ids is None else as_int("ids", ids, shape=(v,))
+
+    frame = np.zeros(v, dtype=np.int64)
+    x = np.ascontiguousarray(hist[:, -1, 0])
+    y = np.ascontiguousarray(hist[:, -1, 1])
+    pl = place_on_grid(frame, x, y, np.array([ego]), kind="pip")
+    keep = n_hist[pl.other] >= HIST_STEPS - 1
+    trow, tcell = pl.other[keep], pl.cell[keep]
+    pos = hist[:, -1, :]
+    txy = pos[trow]
+    nt = trow.shape[0]
+
+    def neighbours(kind):
+        nb = place_on_grid(frame, x, y, trow, lane=lane if kind == "lane" else None, kind=kind)
+        h = (hist[nb.other] - txy[nb.query][:, None, :]).astype(np.float32)
+        return h, nb.query.astype(np.int64), nb.other, nb.cell.astype(np.int64)
+
+    batch = {
+        "target_hist": torch.from_numpy((hist[trow] - txy[:, None, :]).astype(np.float32)),
+        "target_sample": torch.zeros(nt, dtype=torch.int64),
+        "target_cell": torch.from_numpy(tcell.astype(np.int64)),
+        "fut": torch.zeros(nt, FUT_STEPS, 2),
+        "fut_mask": torch.zeros(nt, FUT_STEPS, dtype=torch.bool),
+        "lat": torch.zeros(nt, dtype=torch.int64),
+        "lon": torch.zeros(nt, dtype=torch.int64),
+        "sample_row": torch.tensor([ego], dtype=torch.int64),
+        "target_row": torch.from_numpy(trow.astype(np.int64)),
+    }
+    if grid in ("pip", "both"):
+        h, o, r, c = neighbours("pip")
+        ego_cell = np.full(nt, -1, dtype=np.int64)
+        is_ego = r == ego
+        ego_cell[o[is_ego]] = c[is_ego]
+        batch.update(nbr_hist=torch.from_numpy(h), nbr_target=torch.from_numpy(o), nbr_cell=torch.from_numpy(c),
+                     ego_cell=torch.from_numpy(ego_cell))
+    if grid in ("lane", "both"):
+        h, o, _, c = neighbours("lane")
+        batch.update(lane_nbr_hist=torch.from_numpy(h), lane_nbr_target=torch.from_numpy(o),
+                     lane_nbr_cell=torch.from_numpy(c))
+    state = ego_state_from_history(hist[ego][HIST_STEPS - 1 - min(int(n_hist[ego]), HIST_STEPS - 1):])
+    bounds = _default_bounds(lanes) if road_bounds is None else tuple(as_float("road_bounds", road_bounds, shape=(2,)))
+    others = np.setdiff1d(np.arange(v), np.concatenate([trow, [ego]]))
+    return Scene(batch=batch, target_position=txy.copy(), target_size=size[trow].copy(), target_id=ids[trow],
+                 target_history=hist[trow].copy(), ego_history=hist[ego].copy(), ego_size=size[ego].copy(),
+                 ego_state=state, lanes=lanes, current_lane=int(np.abs(lanes - state[0]).argmin()),
+                 road_bounds=(float(bounds[0]), float(bounds[1])), time=float(time), ego_id=int(ids[ego]),
+                 others_position=pos[others].copy(), others_size=size[others].copy())
