@@ -48,7 +48,9 @@ def _plans(plans, n_steps: int = FUT_STEPS) -> np.ndarray:
     return plans
 
 
-def _check(model, scene):
+def _check(model, scene, amp="off"):
+    if amp not in ("off", "bf16"):
+        raise ValueError(f"`amp` must be 'off' or 'bf16'; got {amp!r}")
     if not isinstance(scene, Scene):
         raise TypeError(f"`scene` must be a Scene (pip_native.planning.scene_from_dataset / scene_from_state); "
                         f"got {type(scene).__name__}")
@@ -65,8 +67,6 @@ def _device(model) -> torch.device:
 
 
 def _autocast(device: torch.device, amp: str):
-    if amp not in ("off", "bf16"):
-        raise ValueError(f"`amp` must be 'off' or 'bf16'; got {amp!r}")
     if amp == "off":
         return contextlib.nullcontext()
     return torch.autocast(device.type, dtype=torch.bfloat16)
@@ -108,7 +108,7 @@ def predict_candidates(model, scene: Scene, plans, *, min_prob: float = 0.0, amp
     all six. ``amp``: "bf16" runs under bfloat16 autocast. ``profile``: a dict that receives the seconds spent
     per stage (encode, plan, fusion, decode, output). The model must be in eval mode.
     """
-    _check(model, scene)
+    _check(model, scene, amp)
     min_prob = as_scalar("min_prob", min_prob, minimum=0.0)
     if min_prob >= 1.0:
         raise ValueError(f"`min_prob` must be below 1; got {min_prob}")
@@ -156,7 +156,7 @@ def predict_candidates_loop(model, scene: Scene, plans, *, min_prob: float = 0.0
                             ) -> CandidatePrediction:
     """:func:`predict_candidates` one candidate at a time, each through the model's whole ``forward`` (the
     observation side encoded again for every candidate): the plain definition, and the slow baseline."""
-    _check(model, scene)
+    _check(model, scene, amp)
     if model.training:
         raise ValueError("the model is in training mode (BatchNorm would use batch statistics): call model.eval()")
     plans = _plans(plans)

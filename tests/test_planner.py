@@ -1,0 +1,221 @@
+"""Scenes, batched conditional prediction and the planning cycle."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pip_native.data import PiPDataset
+from pip_native.models import build_model
+from pip_native.planning import (Planner, Scene, lane_centres, plan_lattice, predict_candidates,
+                                 predict_candidates_loop, scene_from_dataset, scene_from_state)
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def test_ds(ds_path):
+    return PiPDataset(ds_path, "all", plan="fitted")
+
+
+@pytest.fixture(scope="module")
+def models():
+    torch.manual_seed(0)
+    out = {name: build_model(name).eval() for name in ("pip", "pip-noplan", "pip-nofusion", "cslstm", "cv")}
+    # BatchNorm running statistics away from (0, 1), so that eval-mode fusion is not the identity
+    for mod in out["pip"].modules():
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.uniform_(-0.5, 0.5)
+            mod.running_var.uniform_(0.5, 2.0)
+    return out
+
+
+def _busy_sample(ds, at_least=4):
+    counts = np.diff(ds.arrays["target_offsets"])[ds.indices]
+    return int(np.flatnonzero(counts >= at_least)[0])
+
+
+def _state_of_frame(ds, sample_index):
+    """Every vehicle on the ego's road at its frame, as scene_from_state's inputs."""
+    a = ds.arrays
+    s = ds[sample_index]
+    ego_row = int(a["sample_row"][s])
+    road, frame = a["row_road"][ego_row], a["row_frame"][ego_row]
+    rows = np.flatnonzero((a["row_road"] == road) & (a["row_frame"] == frame))
+    before = np.minimum(a["row_before"][rows].astype(np.int64), 15)
+    idx = rows[:, None] + np.maximum(np.arange(-15, 1)[None, :], -before[:, None])
+    hist = np.stack((a["row_lat"][idx], a["row_lon"][idx]), axis=-1)
+    hist[np.arange(-15, 1)[None, :] < -before[:, None]] = np.nan          # unknown before the track starts
+    size = np.stack((a["row_length"][rows], a["row_width"][rows]), -1)
+    return rows, hist, before, size, int(np.flatnonzero(rows == ego_row)[0])
+
+
+def test_scene_from_state_builds_the_batch_the_loader_builds(test_ds):
+    i = _busy_sample(test_ds)
+    ref = scene_from_dataset(test_ds, i)
+    rows, hist, before, size, ego = _state_of_frame(test_ds, i)
+    a = test_ds.arrays
+    live = scene_from_state(hist, before, size, ego, ref.lanes, lane=a["row_lane"][rows], ids=a["row_vehicle"][rows])
+    assert live.n_targets == ref.n_targets >= 4
+    np.testing.assert_array_equal(live.target_id, ref.target_id)
+    for key in ("target_hist", "target_cell", "ego_cell", "nbr_hist", "nbr_target", "nbr_cell", "lane_nbr_hist",
+                "lane_nbr_target", "lane_nbr_cell"):
+        np.testing.assert_allclose(live.batch[key].numpy(), ref.batch[key].numpy(), atol=1e-5, err_msg=key)
+    np.testing.assert_allclose(live.target_position, ref.target_position)
+    np.testing.assert_allclose(live.ego_state, ref.ego_state, atol=1e-9)
+    assert live.current_lane == ref.current_lane
+
+
+def test_scene_from_dataset_holds_positions_and_futures(test_ds):
+    i = _busy_sample(test_ds)
+    sc = scene_from_dataset(test_ds, i)
+    np.testing.assert_allclose(sc.target_history[:, -1], sc.target_position)
+    np.testing.assert_allclose(sc.ego_history[-1], sc.ego_state[[0, 3]])
+    # the batch's relative histories are the absolute ones minus the position at t
+    np.testing.assert_allclose(sc.batch["target_hist"].numpy(), sc.target_history - sc.target_position[:, None],
+                               atol=1e-4)
+    assert sc.ego_future.shape == (25, 2) and sc.target_future.shape == (sc.n_targets, 25, 2)
+    assert "plan" not in sc.batch
+    ids, centres = lane_centres(test_ds.arrays["row_lat"], test_ds.arrays["row_lane"])
+    assert np.all(np.diff(centres) > 0) and len(ids) == len(sc.lanes)
+
+
+@pytest.mark.parametrize("name", ["pip", "pip-nofusion"])
+def test_batched_prediction_equals_one_candidate_at_a_time(test_ds, models, name):
+    sc = scene_from_dataset(test_ds, _busy_sample(test_ds))
+    lat = plan_lattice(sc.ego_state, sc.lanes, sc.current_lane, sc.road_bounds)
+    plans = lat.position[:: max(1, lat.position.shape[0] // 12)]
+    batched = predict_candidates(models[name], sc, plans)
+    loop = predict_candidates_loop(models[name], sc, plans)
+    assert batched.conditional and batched.traj.shape == (plans.shape[0], sc.n_targets, 6, 25, 5)
+    np.testing.assert_allclose(batched.traj, loop.traj, rtol=1e-5, atol=2e-5)
+    np.testing.assert_allclose(batched.mode_prob, loop.mode_prob, rtol=1e-5, atol=1e-6)
+    # the plan matters: different candidates give different predictions
+    assert np.abs(batched.traj[0] - batched.traj[-1]).max() > 1e-4
+    # and candidate i alone gives what it gives inside the batch
+    single = predict_candidates(models[name], sc, plans[3:4])
+    np.testing.assert_allclose(single.traj[0], batched.traj[3], rtol=1e-5, atol=2e-5)
+
+
+def test_batched_prediction_with_skipped_modes_equals_the_loop(test_ds, models):
+    sc = scene_from_dataset(test_ds, _busy_sample(test_ds))
+    lat = plan_lattice(sc.ego_state, sc.lanes, sc.current_lane, sc.road_bounds)
+    plans = lat.position[:10]
+    a = predict_candidates(models["pip"], sc, plans, min_prob=0.15)
+    b = predict_candidates_loop(models["pip"], sc, plans, min_prob=0.15)
+    np.testing.assert_allclose(a.traj, b.traj, rtol=1e-5, atol=2e-5)
+    np.testing.assert_allclose(a.mode_prob.sum(-1), 1.0, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["pip-noplan", "cslstm", "cv"])
+def test_plan_free_predictors_share_one_prediction(test_ds, models, name):
+    sc = scene_from_dataset(test_ds, _busy_sample(test_ds))
+    plans = np.zeros((5, 25, 2)) + sc.ego_future
+    p = predict_candidates(models[name], sc, plans)
+    assert not p.conditional and p.traj.shape[0] == 5 and not p.traj.flags.writeable
+    np.testing.assert_array_equal(p.traj[0], p.traj[4])
+    loop = predict_candidates_loop(models[name], sc, plans[:2])
+    np.testing.assert_allclose(p.traj[:2], loop.traj, rtol=1e-5, atol=1e-5)
+
+
+def test_bf16_prediction_is_close_to_fp32(test_ds, models):
+    sc = scene_from_dataset(test_ds, _busy_sample(test_ds))
+    plans = np.zeros((4, 25, 2)) + sc.ego_future
+    a = predict_candidates(models["pip"], sc, plans)
+    b = predict_candidates(models["pip"], sc, plans, amp="bf16")
+    assert b.traj.dtype == np.float32
+    # bfloat16 keeps about 3 significant digits; positions are metres
+    assert np.abs(a.traj[..., :2] - b.traj[..., :2]).max() < 0.05 * max(1.0, np.abs(a.traj[..., :2]).max())
+
+
+def _road_scene(leader_gap=28.0, leader_speed=18.0, ego_speed=25.0, lanes=(1.85, 5.55, 9.25)):
+    """The ego in the middle lane at ego_speed; a slower leader ahead in the same lane; 3 s of histories at
+    constant speed (5 Hz)."""
+    t = np.arange(-15, 1) * 0.2
+    ego = np.stack((np.full(16, lanes[1]), 100.0 + ego_speed * t), -1)
+    leader = np.stack((np.full(16, lanes[1]), 100.0 + leader_gap + leader_speed * t), -1)
+    hist = np.stack((ego, leader))
+    return scene_from_state(hist, [15, 15], [[4.5, 1.8], [4.5, 1.8]], 0, np.array(lanes), lane=[2, 2])
+
+
+def test_planner_avoids_a_slower_leader(models):
+    sc = _road_scene()
+    assert sc.n_targets == 1
+    from pip_native.models import ConstantVelocity
+    result = Planner(ConstantVelocity(sigma0=0.1, sigma_rate=0.1).eval()).plan(sc)
+    lat = result.lattice
+    straight = np.flatnonzero((lat.lane_offset == 0) & np.isclose(lat.target_speed, sc.ego_state[4]))
+    assert straight.size and np.all(result.scores.terms["risk"][straight] > 0.1)   # keeping speed hits it
+    assert result.choice >= 0 and result.scores.terms["risk"][result.choice] == 0.0
+    c = result.candidate(result.choice)
+    assert c["chosen"] and (c["lane_offset"] != 0 or c["target_speed"] <= 18.0)
+    assert result.plan.shape == (25, 2)
+    assert {"lattice", "encode", "cost", "total"} <= set(result.timings) or "predict" in result.timings
+    json.dumps(result.to_dict())
+
+
+def test_planner_with_pip_runs_on_a_recorded_scene(test_ds, models):
+    sc = scene_from_dataset(test_ds, _busy_sample(test_ds))
+    result = Planner(models["pip"], min_prob=0.05).plan(sc)
+    assert result.prediction.conditional
+    assert result.prediction.traj.shape[:2] == (result.n_candidates, sc.n_targets)
+    assert np.isfinite(result.scores.cost).all()
+    assert {"lattice", "encode", "plan", "fusion", "decode", "cost", "total"} <= set(result.timings)
+    d = result.to_dict()
+    assert len(d["candidates"]) == result.n_candidates and d["choice"] == result.choice
+    json.dumps(d)
+
+
+def test_a_scene_without_targets_plans_on_an_empty_road(models):
+    lanes = np.array([1.85, 5.55])
+    hist = np.stack((np.full(16, 1.85), 50.0 + 20.0 * np.arange(-15, 1) * 0.2), -1)[None]
+    sc = scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[1])
+    assert sc.n_targets == 0
+    result = Planner(models["pip"]).plan(sc)
+    assert result.choice >= 0 and np.all(result.scores.terms["risk"] == 0)
+
+
+def test_bad_scene_inputs_give_clear_errors(models):
+    lanes = np.array([1.85, 5.55])
+    hist = np.stack((np.full(16, 1.85), 50.0 + 20.0 * np.arange(-15, 1) * 0.2), -1)[None]
+    with pytest.raises(ValueError, match="empty"):
+        scene_from_state(np.zeros((0, 16, 2)), [], np.zeros((0, 2)), 0, lanes, grid="pip")
+    bad = hist.copy()
+    bad[0, -1, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        scene_from_state(bad, [15], [[4.5, 1.8]], 0, lanes, lane=[1])
+    with pytest.raises(ValueError, match="no lanes"):
+        scene_from_state(hist, [15], [[4.5, 1.8]], 0, np.zeros(0), lane=[1])
+    with pytest.raises(ValueError, match="lane ids"):
+        scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes)
+    with pytest.raises(ValueError, match="out of range"):
+        scene_from_state(hist, [15], [[4.5, 1.8]], 3, lanes, lane=[1])
+    with pytest.raises(ValueError, match="at least 2 steps"):
+        scene_from_state(hist, [1], [[4.5, 1.8]], 0, lanes, lane=[1])
+    with pytest.raises(ValueError, match="shape"):
+        scene_from_state(hist[:, :10], [15], [[4.5, 1.8]], 0, lanes, lane=[1])
+    sc = scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[1])
+    with pytest.raises(ValueError, match="shape"):
+        predict_candidates(models["pip"], sc, np.zeros((3, 24, 2)))
+    with pytest.raises(ValueError, match="non-finite"):
+        predict_candidates(models["pip"], sc, np.full((3, 25, 2), np.nan))
+    with pytest.raises(TypeError, match="Scene"):
+        predict_candidates(models["pip"], {"batch": {}}, np.zeros((3, 25, 2)))
+    m = build_model("pip")
+    with pytest.raises(ValueError, match="training mode"):
+        predict_candidates(m.train(), sc, np.zeros((3, 25, 2)))
+    with pytest.raises(ValueError, match="amp"):
+        predict_candidates(models["pip"], sc, np.zeros((3, 25, 2)), amp="fp8")
+    with pytest.raises(TypeError, match="Scene"):
+        Planner(models["cv"]).plan("scene")
+    assert isinstance(sc, Scene)
+
+
+@pytest.fixture(scope="module")
+def ds_path(tmp_path_factory):
+    from pip_native.data import preprocess
+    from pip_native.data.synthetic import highway_tracks
+    out = tmp_path_factory.mktemp("plan") / "ds"
+    preprocess(highway_tracks(25_000, seed=3), out, progress=False)
+    return out
