@@ -219,3 +219,49 @@ def ds_path(tmp_path_factory):
     out = tmp_path_factory.mktemp("plan") / "ds"
     preprocess(highway_tracks(25_000, seed=3), out, progress=False)
     return out
+
+
+def test_a_lane_that_ends_counts_as_a_collision(models):
+    lanes = np.array([1.85, 5.55])
+    hist = np.stack((np.full(16, 5.55), 50.0 + 20.0 * np.arange(-15, 1) * 0.2), -1)[None]
+    open_road = scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2])
+    ending = scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2], lane_ends=[np.inf, 90.0])
+    planner = Planner(models["cv"])
+    free, forced = planner.plan(open_road), planner.plan(ending)
+    assert np.all(free.scores.terms["lane_end"] == 0)
+    lat = forced.lattice
+    stay = lat.lane_offset == 0
+    # staying in the ending lane at 20 m/s passes its end (90 m, 2 s ahead) ...
+    assert np.all(forced.scores.terms["lane_end"][stay & (lat.target_speed >= 15)] > 0)
+    # ... so the planner moves to the lane that goes on, where the open road prefers to stay
+    assert forced.candidate(forced.choice)["lane_offset"] == -1 and free.candidate(free.choice)["lane_offset"] == 0
+    np.testing.assert_allclose(forced.scores.terms["risk"], forced.scores.terms["lane_end"])
+    with pytest.raises(ValueError, match="lane_ends"):
+        scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2], lane_ends=[np.nan, 90.0])
+
+
+def test_plan_command_writes_figure_json_and_gif(ds_path, tmp_path):
+    from pip_native.cli import main
+    from pip_native.checkpoint import save_atomic
+    out = tmp_path / "plans"
+    assert main(["plan", "--data", str(ds_path), "--split", "all", "--find", "busy", "--model", "cv", "--out",
+                 str(out), "--gif", "--panels", "3"]) == 0
+    files = sorted(p.name for p in out.iterdir())
+    assert len(files) == 3 and any(f.endswith(".gif") for f in files) and any(f.endswith(".png") for f in files)
+    record = json.loads(next(out.glob("plan_*.json")).read_text())
+    assert record["model"] == "CV" and len(record["candidates"]) == record["lattice"]["kept"] > 0
+    assert sum(c["chosen"] for c in record["candidates"]) == 1
+    png = next(out.glob("*.png")).read_bytes()
+    assert png[:4] == b"\x89PNG"
+    # a checkpoint path works too, and bad inputs are refused with a message
+    torch.manual_seed(0)
+    model = build_model("pip")
+    ckpt = tmp_path / "pip.pt"
+    save_atomic({"format": "pip_native-checkpoint", "version": 1, "model": "pip", "model_kwargs": {},
+                 "state_dict": model.state_dict()}, ckpt)
+    assert main(["plan", "--data", str(ds_path), "--split", "all", "--sample", "3", "--model", str(ckpt),
+                 "--out", str(out)]) == 0
+    assert main(["plan", "--data", str(tmp_path), "--model", "cv"]) == 2
+    assert main(["plan", "--data", str(ds_path), "--split", "all", "--sample", "99999999", "--model", "cv",
+                 "--out", str(out)]) == 2
+    assert main(["plan", "--data", str(ds_path), "--model", str(tmp_path / "missing.pt"), "--out", str(out)]) == 2

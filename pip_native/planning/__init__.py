@@ -11,7 +11,8 @@ cost, the choice.
 from ..kernels.lattice import LATTICE_REASONS, Lattice, LatticeOptions, plan_lattice
 from .planner import Planner, PlanResult
 from .predict import CandidatePrediction, predict_candidates, predict_candidates_loop, uses_plan
-from .scene import Scene, ego_state_from_history, lane_centres, scene_from_dataset, scene_from_state
+from .scene import (SCENE_KINDS, Scene, ego_state_from_history, find_scenes, lane_centres, scene_from_dataset,
+                    scene_from_state)
 from .cost import (SIGMA_MODES, CostWeights, Risk, RiskOptions, Scores, collision_risk, score_plans,
                    shared_prediction, target_poses)
 
@@ -20,5 +21,6 @@ __all__ = [
     "SIGMA_MODES", "CostWeights", "Risk", "RiskOptions", "Scores", "collision_risk", "score_plans",
     "shared_prediction", "target_poses",
     "Planner", "PlanResult", "CandidatePrediction", "predict_candidates", "predict_candidates_loop", "uses_plan",
-    "Scene", "ego_state_from_history", "lane_centres", "scene_from_dataset", "scene_from_state",
+    "Scene", "SCENE_KINDS", "ego_state_from_history", "find_scenes", "lane_centres", "scene_from_dataset",
+    "scene_from_state",
 ]

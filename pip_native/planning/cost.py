@@ -233,7 +233,7 @@ def shared_prediction(traj, mode_prob, n_candidates: int):
 
 def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, target_size,
                 weights: "CostWeights | None" = None, risk_options: "RiskOptions | None" = None,
-                preferred_lateral=None) -> Scores:
+                preferred_lateral=None, lane_ends=None) -> Scores:
     """Scores the candidates of a lattice (:func:`pip_native.kernels.plan_lattice`) and chooses the cheapest.
 
     ``traj`` (N, M, K, T, 5), ``mode_prob`` (N, M, K): the targets' prediction for each candidate (see
@@ -241,6 +241,10 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
     ``target_position`` (M, 2), ``target_size`` (M, 2), ``ego_size`` (2,) as in :func:`collision_risk`.
     ``preferred_lateral``: the lateral position [m] the lane term pulls toward, a float or (N,); None: the centre
     of each candidate's current lane. ``risk_options.dt`` is taken from the lattice's sample spacing.
+    ``lane_ends`` (L,): the longitudinal position [m] where each of the lattice's lanes ends (inf: it does not; an
+    on-ramp's acceleration lane does): a candidate whose front passes the end of the lane its centre is in counts
+    exp(-t / tau) at the first such step into its risk, like a certain collision (term "lane_end", also in
+    "risk").
     """
     if not isinstance(plans, Lattice):
         raise TypeError(f"`plans` must be a Lattice (pip_native.kernels.plan_lattice); got {type(plans).__name__}")
@@ -280,9 +284,23 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
         reference = float(weights.reference_progress)
     else:
         reference = max(float(progress.max()) if n else 0.0, 1.0)
-    terms = {"risk": risk.risk, "progress": progress, "jerk": jerk, "lat_accel": lat_accel, "lane": lane}
-    weighted = {"risk": weights.risk * risk.risk, "progress": weights.progress * (-progress / reference),
+    total_risk = risk.risk
+    end_term = np.zeros(n)
+    if lane_ends is not None:
+        ends = as_float("lane_ends", _numpy(lane_ends), shape=(plans.lanes.shape[0],), finite=False)
+        if np.any(np.isnan(ends)):
+            raise ValueError("`lane_ends` has a NaN (use inf for a lane that does not end)")
+        if t and n:
+            lane_of = np.abs(pos[..., 0, None] - plans.lanes[None, None, :]).argmin(axis=2)   # (N, T)
+            front = pos[..., 1] + 0.5 * float(as_float("ego_size", _numpy(ego_size), shape=(2,))[0])
+            past = front > ends[lane_of]
+            hit = past.any(axis=1)
+            first_past = past.argmax(axis=1)
+            end_term = np.where(hit, np.exp(-dt * (first_past + 1.0) / risk_options.time_constant), 0.0)
+            total_risk = total_risk + end_term
+    terms = {"risk": total_risk, "lane_end": end_term, "progress": progress, "jerk": jerk, "lat_accel": lat_accel, "lane": lane}
+    weighted = {"risk": weights.risk * total_risk, "progress": weights.progress * (-progress / reference),
                 "jerk": weights.jerk * jerk, "lat_accel": weights.lat_accel * lat_accel, "lane": weights.lane * lane}
-    cost = sum(weighted.values()) if n else np.zeros(0)
+    cost = sum(weighted.values()) if n else np.zeros(0)   # lane_end is inside risk, not weighted twice
     choice = int(np.argmin(cost)) if n else -1
     return Scores(choice, np.asarray(cost, dtype=np.float64), terms, weighted, risk.first_step, reference, weights)

@@ -119,7 +119,7 @@ class Planner:
                                   profile=timings)
         t1 = time.perf_counter()
         scores = score_plans(lattice, scene.ego_size, pred.traj, pred.mode_prob, scene.target_position,
-                             scene.target_size, self.weights, self.risk_options)
+                             scene.target_size, self.weights, self.risk_options, lane_ends=scene.lane_ends)
         timings["cost"] = time.perf_counter() - t1
         timings["total"] = time.perf_counter() - t0
         return PlanResult(scene, lattice, pred, scores, timings)

@@ -21,7 +21,7 @@ import torch
 
 from .._validate import as_float, as_int, as_scalar, check_finite
 
-__all__ = ["Scene", "scene_from_dataset", "scene_from_state", "lane_centres", "ego_state_from_history",
+__all__ = ["Scene", "scene_from_dataset", "scene_from_state", "lane_centres", "ego_state_from_history", "find_scenes", "SCENE_KINDS",
            "HIST_STEPS", "FUT_STEPS", "DT"]
 
 HIST_STEPS = 16
@@ -49,6 +49,7 @@ class Scene:
     ego_id: int = -1
     ego_future: "np.ndarray | None" = None      #: (25, 2) recorded future (dataset scenes)
     target_future: "np.ndarray | None" = None   #: (M, 25, 2) recorded futures, NaN where the track ends
+    lane_ends: "np.ndarray | None" = None       #: (L,) where each lane ends [m] (inf: it does not); None: unknown
     others_position: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  #: (V, 2) non-targets at t
     others_size: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     meta: dict = field(default_factory=dict)
@@ -83,12 +84,19 @@ def ego_state_from_history(hist: np.ndarray, dt: float = DT) -> np.ndarray:
     return np.array([p0[0], vel[0], acc[0], p0[1], max(vel[1], 0.0), acc[1]])
 
 
-def _road_lanes(ds, road: int) -> "tuple[np.ndarray, np.ndarray]":
+def _road_lanes(ds, road: int) -> "tuple[np.ndarray, np.ndarray, np.ndarray]":
+    """Lane ids, centres and ends of a road: a lane ends where its last row is, if that is more than 50 m before
+    the road's last row (an acceleration lane, a lane drop); otherwise it runs to the end of the recording."""
     cache = ds.__dict__.setdefault("_lane_cache", {})
     if road not in cache:
         a = ds.arrays
         rows = np.flatnonzero(a["row_road"] == road)
-        cache[road] = lane_centres(a["row_lat"][rows], a["row_lane"][rows])
+        ids, centres = lane_centres(a["row_lat"][rows], a["row_lane"][rows])
+        lon, lane = a["row_lon"][rows], a["row_lane"][rows].astype(np.int64)
+        ends = np.full(ids.shape[0], -np.inf)
+        np.maximum.at(ends, np.searchsorted(ids, lane), lon)
+        ends[ends > (lon.max() if lon.size else 0.0) - 50.0] = np.inf
+        cache[road] = (ids, centres, ends)
     return cache[road]
 
 
@@ -113,8 +121,9 @@ def scene_from_dataset(ds, index: int, lanes=None, road_bounds=None) -> Scene:
     target_fut = xy(trow[:, None] + np.minimum(fut_idx[None, :], after[:, None]))
     target_fut[fut_idx[None, :] > after[:, None]] = np.nan
     road = int(a["row_road"][ego])
+    lane_ends = None
     if lanes is None:
-        _, lanes = _road_lanes(ds, road)
+        _, lanes, lane_ends = _road_lanes(ds, road)
     lanes = as_float("lanes", lanes, ndim=1)
     state = ego_state_from_history(ego_hist)
     bounds = _default_bounds(lanes) if road_bounds is None else tuple(as_float("road_bounds", road_bounds, shape=(2,)))
@@ -131,7 +140,7 @@ def scene_from_dataset(ds, index: int, lanes=None, road_bounds=None) -> Scene:
         ego_history=ego_hist, ego_size=np.array([a["row_length"][ego], a["row_width"][ego]], dtype=np.float64),
         ego_state=state, lanes=lanes, current_lane=int(np.abs(lanes - state[0]).argmin()),
         road_bounds=(float(bounds[0]), float(bounds[1])), time=frame * DT, ego_id=int(a["row_vehicle"][ego]),
-        ego_future=xy(ego + fut_idx), target_future=target_fut, others_position=xy(others),
+        ego_future=xy(ego + fut_idx), target_future=target_fut, lane_ends=lane_ends, others_position=xy(others),
         others_size=np.stack((a["row_length"][others], a["row_width"][others]), -1).astype(np.float64),
         meta={"road": ds.road_names[road], "sample": int(sample), "index": int(index)})
 
@@ -144,14 +153,15 @@ def _padded(hist: np.ndarray, n_hist: np.ndarray) -> np.ndarray:
 
 
 def scene_from_state(history, n_history, size, ego: int, lanes, lane=None, ids=None, road_bounds=None,
-                     time: float = 0.0, grid: str = "both") -> Scene:
+                     time: float = 0.0, grid: str = "both", lane_ends=None) -> Scene:
     """A scene from live histories of V vehicles (the ego among them).
 
     ``history`` (V, 16, 2): absolute (x, y) at t - 3 s ... t (5 Hz); ``n_history`` (V,): how many steps before t
     are valid (0 .. 15; the earlier entries are ignored, padded with the earliest valid point); ``size`` (V, 2)
     (length, width); ``ego``: the ego's index; ``lanes`` (L,) lane centres; ``lane`` (V,) lane ids (1 = leftmost;
     needed for the CS-LSTM lane grid, ``grid`` "lane" or "both"); ``ids`` (V,) vehicle ids (default 0..V-1).
-    Targets need a full history (n_history == 15). The ego's state for the lattice comes from its last three
+    ``lane_ends`` (L,): where each lane ends [m] (inf: it does not), for the planner's cost. Targets need a full
+    history (n_history == 15). The ego's state for the lattice comes from its last three
     points, so it needs n_history >= 2.
     """
     from ..kernels.grid import place_on_grid
@@ -188,6 +198,10 @@ def scene_from_state(history, n_history, size, ego: int, lanes, lane=None, ids=N
             raise ValueError("`lane` (lane ids) is needed for the CS-LSTM lane grid (grid='lane' or 'both')")
         lane = as_int("lane", lane, shape=(v,))
     ids = np.arange(v, dtype=np.int64) if ids is None else as_int("ids", ids, shape=(v,))
+    if lane_ends is not None:
+        lane_ends = as_float("lane_ends", lane_ends, shape=(lanes.shape[0],), finite=False)
+        if np.any(np.isnan(lane_ends)):
+            raise ValueError("`lane_ends` has a NaN (use inf for a lane that does not end)")
 
     frame = np.zeros(v, dtype=np.int64)
     x = np.ascontiguousarray(hist[:, -1, 0])
@@ -233,4 +247,56 @@ def scene_from_state(history, n_history, size, ego: int, lanes, lane=None, ids=N
                  target_history=hist[trow].copy(), ego_history=hist[ego].copy(), ego_size=size[ego].copy(),
                  ego_state=state, lanes=lanes, current_lane=int(np.abs(lanes - state[0]).argmin()),
                  road_bounds=(float(bounds[0]), float(bounds[1])), time=float(time), ego_id=int(ids[ego]),
-                 others_position=pos[others].copy(), others_size=size[others].copy())
+                 lane_ends=lane_ends, others_position=pos[others].copy(), others_size=size[others].copy())
+
+
+#: kinds of scene that :func:`find_scenes` looks for
+SCENE_KINDS = ("merge", "slow-leader", "lane-change", "busy")
+
+
+def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
+    """Indices (into the split ``ds``) of up to ``n`` samples of a kind, spread over the split:
+
+    * "merge": the ego is in the road's highest-numbered lane (an on-ramp's acceleration lane, in the SUMO merge
+      scenario) and is in another lane 5 s later;
+    * "slow-leader": a target in the ego's lane ahead of it, at least 3 m/s slower than the ego;
+    * "lane-change": the ego changes lane within the 5 s;
+    * "busy": the most targets.
+
+    Samples with fewer than ``min_targets`` targets are left out. Returns fewer than ``n`` (maybe none) when
+    the split has fewer such samples."""
+    if kind not in SCENE_KINDS:
+        raise ValueError(f"`kind` must be one of {SCENE_KINDS}; got {kind!r}")
+    a = ds.arrays
+    samples = ds.indices
+    ego = a["sample_row"][samples]
+    off = a["target_offsets"]
+    n_targets = off[samples + 1] - off[samples]
+    ok = n_targets >= min_targets
+    lane_now = a["row_lane"][ego].astype(np.int64)
+    lane_later = a["row_lane"][ego + FUT_STEPS].astype(np.int64)
+    if kind == "busy":
+        order = np.argsort(-n_targets, kind="stable")
+        return [int(i) for i in order[ok[order]][:n]]
+    if kind in ("merge", "lane-change"):
+        mask = ok & (lane_later != lane_now)
+        if kind == "merge":
+            road = a["row_road"][ego]
+            top = np.zeros(int(road.max()) + 1 if road.size else 0, dtype=np.int64)
+            np.maximum.at(top, a["row_road"][:].astype(np.int64), a["row_lane"][:].astype(np.int64))
+            mask &= lane_now == top[road]
+    else:
+        # a slower target ahead in the ego's lane: same lane id, ahead, within the grid
+        tflat = np.repeat(np.arange(samples.shape[0]), n_targets)
+        trow = np.concatenate([a["target_row"][off[s]:off[s + 1]] for s in samples]) if samples.size else \
+            np.zeros(0, np.int64)
+        ahead = (a["row_lon"][trow] > a["row_lon"][ego[tflat]]) & (a["row_lane"][trow] == lane_now[tflat])
+        slower = a["row_speed"][trow] < a["row_speed"][ego[tflat]] - 3.0
+        mask = np.zeros(samples.shape[0], dtype=bool)
+        mask[tflat[ahead & slower]] = True
+        mask &= ok
+    idx = np.flatnonzero(mask)
+    if idx.size <= n:
+        return [int(i) for i in idx]
+    pick = np.linspace(0, idx.size - 1, n).round().astype(np.int64)   # spread over the split
+    return [int(i) for i in idx[pick]]

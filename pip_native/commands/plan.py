@@ -1,0 +1,141 @@
+"""``pip-native plan``: one planning cycle on recorded scenes, with what-if figures, a GIF and every candidate's
+costs as JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+EPILOG = """\
+A planning cycle: the lattice of candidate plans (lateral quintics to the lane centres x longitudinal quartics to
+target speeds, infeasible ones removed), every target's predicted future under each candidate (PiP: one batched
+pass, the observation side encoded once), the collision risk of each candidate against those predictions (boxes
+at the predicted means grown by sigma, weighted by maneuver probability), the cost (risk, progress, comfort, lane)
+and the choice. Models that ignore the plan (pip-noplan, cslstm, cv) give one prediction for every candidate.
+
+--model takes a checkpoint path (runs/pip/best.pt), a file written by `pip-native export`, or the name of a
+shipped pretrained model (pip, pip-noplan, pip-nofusion, cslstm; see `python -c "import pip_native.pretrained as
+p; print(p.available())"`), or cv.
+
+Outputs in --out, per scene: plan_<split>_<index>.json (the scene, the timings, the choice and every candidate's
+lattice parameters and cost terms), what_if_<split>_<index>.png (panels: the chosen plan and other telling
+candidates; history grey, candidate red, predictions coloured by time, predicted collisions: star = ego, cross =
+target) and with --gif plan_<split>_<index>.gif (the chosen plan against the predicted traffic).
+
+examples:
+  pip-native plan --data data/merge-test --sample 120 --out plans
+  pip-native plan --data data/merge-test --find merge --count 3 --gif --out plans
+  pip-native plan --data data/us101 --find slow-leader --model runs/pip/best.pt --amp bf16 --out plans
+"""
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from ..planning.scene import SCENE_KINDS
+
+    p = subparsers.add_parser(
+        "plan", help="one planning cycle on recorded scenes: what-if figures, GIF, every candidate's cost",
+        description="Run the PiP planner (candidate lattice -> batched conditional prediction -> collision risk "
+                    "and cost -> choice) on recorded scenes of a dataset directory and write a what-if figure "
+                    "and a JSON of all candidates per scene.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset directory (pip-native preprocess)")
+    p.add_argument("--split", choices=("train", "val", "test", "all"), default="test",
+                   help="split the sample indices refer to (default: test)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--sample", type=int, nargs="+", metavar="IDX",
+                       help="sample indices within the split")
+    which.add_argument("--find", choices=SCENE_KINDS, default=None,
+                       help="pick scenes of a kind: merge (the ego leaves the on-ramp lane), slow-leader, "
+                            "lane-change, busy (most targets)")
+    p.add_argument("--count", type=int, default=1, metavar="N", help="scenes to pick with --find (default: 1)")
+    p.add_argument("--model", default="pip", metavar="MODEL",
+                   help="checkpoint / exported weights path, a shipped model's name, or cv (default: pip)")
+    p.add_argument("--out", type=Path, default=Path("plans"), metavar="DIR", help="output directory (default: plans)")
+    p.add_argument("--panels", type=int, default=4, metavar="N", help="candidates drawn per figure (default: 4)")
+    p.add_argument("--gif", action="store_true", help="also write an animation of the chosen plan")
+    p.add_argument("--min-prob", type=float, default=0.01, metavar="P",
+                   help="maneuver modes below this probability are neither decoded nor checked (default: 0.01)")
+    p.add_argument("--amp", choices=("off", "bf16"), default="off", help="bfloat16 autocast for the prediction")
+    p.add_argument("--threads", type=int, default=None, metavar="N", help="torch threads (default: torch's choice)")
+    p.set_defaults(func=run)
+    return p
+
+
+def load_model(spec: str):
+    """A model from a checkpoint / exported file path, a shipped model's name, or "cv"."""
+    from ..cli import UserError
+
+    path = Path(spec)
+    if path.suffix == ".pt" or path.exists():
+        if not path.is_file():
+            raise UserError(f"{path} does not exist (a checkpoint: RUN/best.pt of `pip-native train`)")
+        from ..checkpoint import model_from_checkpoint
+        try:
+            return model_from_checkpoint(path)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    if spec == "cv":
+        from ..models import ConstantVelocity
+        return ConstantVelocity().eval()
+    from .. import pretrained
+    try:
+        return pretrained.load(spec)
+    except (KeyError, ValueError, FileNotFoundError) as exc:
+        raise UserError(str(exc).strip("'\"")) from None
+
+
+def run(args) -> int:
+    import torch
+    from tqdm import tqdm
+
+    from ..cli import UserError
+    from ..data import PiPDataset
+    from ..planning import Planner, find_scenes, scene_from_dataset
+    from ..planning.figures import animate_plan, what_if_figure
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if not (args.data / "manifest.json").is_file():
+        raise UserError(f"{args.data} is not a dataset directory (no manifest.json): run `pip-native preprocess`")
+    ds = PiPDataset(args.data, args.split, plan="fitted")
+    if len(ds) == 0:
+        raise UserError(f"the {args.split} split of {args.data} has no samples (see --split)")
+    if args.find:
+        samples = find_scenes(ds, args.find, args.count)
+        if not samples:
+            raise UserError(f"no {args.find} scene in the {args.split} split of {args.data}")
+    else:
+        samples = args.sample if args.sample else [0]
+    bad = [s for s in samples if not -len(ds) <= s < len(ds)]
+    if bad:
+        raise UserError(f"sample {bad[0]} is out of range: the {args.split} split has {len(ds)} samples")
+    model = load_model(args.model)
+    planner = Planner(model, min_prob=args.min_prob, amp=args.amp)
+    name = getattr(model, "name", type(model).__name__)
+    args.out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for s in tqdm(samples, desc="planning", unit="scene", disable=len(samples) < 2):
+        scene = scene_from_dataset(ds, s)
+        planner.plan(scene)                      # warm-up: the first call pays for lazy initialisation
+        result = planner.plan(scene)
+        result.model_name = name
+        stem = f"{args.split}_{s}"
+        record = {"model": name, "model_spec": args.model, "dataset": str(args.data), "split": args.split,
+                  "amp": args.amp, "min_prob": args.min_prob, **result.to_dict()}
+        (args.out / f"plan_{stem}.json").write_text(json.dumps(record, indent=1))
+        what_if_figure(result, args.out / f"what_if_{stem}.png", n_panels=args.panels)
+        files = [f"plan_{stem}.json", f"what_if_{stem}.png"]
+        if args.gif:
+            animate_plan(result, args.out / f"plan_{stem}.gif")
+            files.append(f"plan_{stem}.gif")
+        c = result.candidate(result.choice) if result.choice >= 0 else None
+        from ..planning.figures import describe_candidate
+        chosen = f"#{result.choice} {describe_candidate(result, result.choice)}, cost {c['cost']:.2f}, risk " \
+                 f"{c['terms']['risk']:.2f}" if c else "none (no feasible candidate)"
+        print(f"{args.split}[{s}] {scene.meta.get('road', '')} t={scene.time:.1f} s: {scene.n_targets} targets, "
+              f"{result.n_candidates} candidates ({result.lattice.counts['generated']} generated), "
+              f"{1e3 * result.timings['total']:.0f} ms; chosen {chosen}")
+        written += files
+    print(f"wrote {len(written)} files to {args.out}")
+    return 0
