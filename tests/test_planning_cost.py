@@ -175,7 +175,7 @@ def test_cost_terms_add_up_and_records():
     np.testing.assert_allclose(s.cost, total, rtol=1e-12)
     np.testing.assert_allclose(sum(s.weighted.values()), s.cost, rtol=1e-12)
     rec = s.records()
-    assert rec.dtype.names == ("cost", "risk", "progress", "jerk", "lat_accel", "lane")
+    assert rec.dtype.names == ("cost", "risk", "lane_end", "progress", "jerk", "lat_accel", "lane")
     assert int(np.argmin(rec["cost"])) == s.choice
     # hand checks of two terms: the progress of a candidate, the lane term of the straight plan
     keep = _straight_keep_speed(lat)

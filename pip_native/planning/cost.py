@@ -58,7 +58,8 @@ class CostWeights:
     """cost = risk * R + progress * (-P / P_ref) + jerk * J + lat_accel * A + lane * D, lower is better, with
 
     * R: the collision risk, sum over targets and modes of P(mode) * exp(-t_first / tau) (0 when nothing hits);
-      in [0, number of targets]. A likely collision outweighs everything else with the defaults.
+      in [0, number of targets], plus exp(-t / tau) when the ego passes the end of its lane at t (``lane_ends``
+      of :func:`score_plans`). A likely collision outweighs everything else with the defaults.
     * P: progress, the longitudinal distance covered over the horizon [m]; P_ref = ``reference_progress`` or, if
       None, the largest P among the candidates (at least 1 m), so -P / P_ref is in [-1, 0].
     * J: integral of lateral jerk^2 + longitudinal jerk^2 over the horizon [m^2/s^5] (rectangle rule on the
@@ -298,7 +299,8 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
             first_past = past.argmax(axis=1)
             end_term = np.where(hit, np.exp(-dt * (first_past + 1.0) / risk_options.time_constant), 0.0)
             total_risk = total_risk + end_term
-    terms = {"risk": total_risk, "lane_end": end_term, "progress": progress, "jerk": jerk, "lat_accel": lat_accel, "lane": lane}
+    terms = {"risk": total_risk, "lane_end": end_term, "progress": progress, "jerk": jerk, "lat_accel": lat_accel,
+             "lane": lane}
     weighted = {"risk": weights.risk * total_risk, "progress": weights.progress * (-progress / reference),
                 "jerk": weights.jerk * jerk, "lat_accel": weights.lat_accel * lat_accel, "lane": weights.lane * lane}
     cost = sum(weighted.values()) if n else np.zeros(0)   # lane_end is inside risk, not weighted twice
