@@ -20,16 +20,16 @@ import json
 import os
 import sys
 
-if __package__ in (None, ""):  # run as a script: make `benchmarks._timing` importable
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from benchmarks._timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
+from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
 
 import numpy as np  # noqa: E402
 
 from pip_native import planning, reference  # noqa: E402
 from pip_native.kernels import LatticeOptions, first_collision, plan_lattice  # noqa: E402
 from pip_native.kernels.lattice import _prepare, _result  # noqa: E402
+from pip_native.reference.lattice import _factor  # noqa: E402
 
 LANES = np.array([1.85, 5.55, 9.25, 12.95])
 ROAD = (0.0, 14.8)
@@ -48,13 +48,6 @@ def states(n: int, seed: int = 0):
 
 
 # ------------------------------------------------------------------------------------ vectorised NumPy lattice
-
-def _factor(j, k):
-    f = 1.0
-    for i in range(k):
-        f *= float(j - i)
-    return f
-
 
 def _horner(c, t, k):
     """c: list of coefficient arrays (...,), t: (..., T) or scalar-like broadcastable; k-th derivative."""
