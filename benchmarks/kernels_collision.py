@@ -14,10 +14,9 @@ import json
 import os
 import sys
 
-if __package__ in (None, ""):  # run as a script: make `benchmarks._timing` importable
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from benchmarks._timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
+from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
 
 import numpy as np  # noqa: E402
 
