@@ -24,6 +24,18 @@ def pytest_report_header(config):
     return f"pip_native {pip_native.__version__} from {Path(pip_native.__file__).parent}"
 
 
+@pytest.fixture(scope="session")
+def ds_path(tmp_path_factory):
+    """A small preprocessed dataset (25 s of synthetic highway traffic, both grids), built once per session and
+    shared by the training, evaluation and pretrained-weights tests: read it, never write into it."""
+    from pip_native.data import preprocess
+    from pip_native.data.synthetic import highway_tracks
+
+    out = tmp_path_factory.mktemp("ds") / "ds"
+    preprocess(highway_tracks(25_000, seed=3), out, progress=False)
+    return out
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(20201)

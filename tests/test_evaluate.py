@@ -59,13 +59,6 @@ class Oracle(nn.Module):
 
 
 @pytest.fixture(scope="module")
-def ds_path(tmp_path_factory):
-    out = tmp_path_factory.mktemp("eval") / "ds"
-    preprocess(highway_tracks(25_000, seed=3), out, progress=False)
-    return out
-
-
-@pytest.fixture(scope="module")
 def constant_speed_ds(tmp_path_factory):
     """Eight vehicles, each at its own constant speed in one of three lanes, for 14 s."""
     speeds = [20, 22, 18, 25, 21, 19, 23, 24]

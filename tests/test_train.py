@@ -40,13 +40,6 @@ def one_thread():
 
 
 @pytest.fixture(scope="module")
-def ds_path(tmp_path_factory):
-    out = tmp_path_factory.mktemp("train") / "ds"
-    preprocess(highway_tracks(25_000, seed=3), out, progress=False)
-    return out
-
-
-@pytest.fixture(scope="module")
 def other_ds(tmp_path_factory):
     out = tmp_path_factory.mktemp("train-other") / "ds"
     preprocess(highway_tracks(25_000, seed=4), out, progress=False)
