@@ -8,7 +8,7 @@ import importlib
 import sys
 
 #: subcommands in the order ``--help`` lists them
-COMMANDS: tuple = ("simulate", "preprocess", "train", "evaluate")
+COMMANDS: tuple = ("simulate", "preprocess", "train", "evaluate", "export")
 
 
 class UserError(Exception):

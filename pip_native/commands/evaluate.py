@@ -28,8 +28,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset directory (pip-native preprocess)")
     p.add_argument("--checkpoint", type=Path, nargs="+", default=[], metavar="CKPT",
-                   help="checkpoints to evaluate (best.pt or last.pt of `pip-native train`); each row is named "
-                        "after its model (PiP, CS-LSTM ...), with its path where a name repeats")
+                   help="checkpoints to evaluate (best.pt or last.pt of `pip-native train`, or weights files of "
+                        "`pip-native export`); each row is named after its model (PiP, CS-LSTM ...), with its path "
+                        "where a name repeats")
     p.add_argument("--no-cv", action="store_true", help="leave out the constant-velocity baseline")
     p.add_argument("--split", choices=("train", "val", "test", "all"), default="test",
                    help="split to evaluate (default: test)")
@@ -73,7 +74,7 @@ def run(args) -> int:
     import torch
 
     from .. import __version__
-    from ..checkpoint import file_sha256, load_checkpoint, model_from_checkpoint
+    from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
     from ..cli import UserError
     from ..data import PiPDataset
     from ..evaluate import TABLES, evaluate, format_table, write_json
@@ -103,7 +104,7 @@ def run(args) -> int:
     models, info, names, notes = [], [], [], []
     for path in args.checkpoint:
         try:
-            ckpt = load_checkpoint(path)
+            ckpt = load_model_file(path)   # a training checkpoint or exported weights
             model = model_from_checkpoint(ckpt)
         except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:
             raise UserError(f"--checkpoint {path}: {exc}") from None
