@@ -212,15 +212,6 @@ def test_bad_scene_inputs_give_clear_errors(models):
     assert isinstance(sc, Scene)
 
 
-@pytest.fixture(scope="module")
-def ds_path(tmp_path_factory):
-    from pip_native.data import preprocess
-    from pip_native.data.synthetic import highway_tracks
-    out = tmp_path_factory.mktemp("plan") / "ds"
-    preprocess(highway_tracks(25_000, seed=3), out, progress=False)
-    return out
-
-
 def test_a_lane_that_ends_counts_as_a_collision(models):
     lanes = np.array([1.85, 5.55])
     hist = np.stack((np.full(16, 5.55), 50.0 + 20.0 * np.arange(-15, 1) * 0.2), -1)[None]
