@@ -8,7 +8,7 @@ import importlib
 import sys
 
 #: subcommands in the order ``--help`` lists them
-COMMANDS: tuple = ("simulate", "preprocess", "train", "evaluate", "export", "plan")
+COMMANDS: tuple = ("demo", "simulate", "preprocess", "train", "evaluate", "export", "plan")
 
 
 class UserError(Exception):

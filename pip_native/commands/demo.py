@@ -1,0 +1,66 @@
+"""``pip-native demo``: the main job, from nothing to a results report."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+EPILOG = """\
+Steps: (1) simulate the embedded SUMO scenarios (merge and lanedrop, 4 minutes each) with seed 101, which the
+shipped models were not trained on; (2) preprocess them into a test-only dataset; (3) evaluate the shipped
+pretrained models (PiP, PiP-noPlan, PiP-noFusion, CS-LSTM) and the constant-velocity baseline on it (RMSE and
+NLL at 1-5 s); (4) run planning cycles with PiP on a merge, a slow leader and a lane change, with what-if
+figures and a GIF. About 5-10 minutes on a 2-core laptop; --quick (1 minute of the merge scenario, a few batches,
+one scene) takes well under a minute.
+
+Writes into DIR: report.md (tables and figures), results.json (every metric), summary.json (settings, stage
+timings, planning outcomes), rmse_horizon.png, plans/ (what-if PNGs, plan JSONs, a GIF), raw/ (the simulated
+NGSIM-format trajectories) and data/ (the preprocessed dataset).
+
+Needs the simulation extra: pip install 'pip_native[sim]'.
+
+examples:
+  pip-native demo --out demo
+  pip-native demo --out /tmp/demo-quick --quick
+"""
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "demo", help="the main job: simulate, preprocess, evaluate the shipped models, plan, write a report",
+        description="Simulate test traffic with SUMO, evaluate the shipped pretrained predictors against constant "
+                    "velocity, plan on telling scenes and write a report with figures and the JSON behind it.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="report directory (created)")
+    p.add_argument("--quick", action="store_true", help="a small, fast run (tests, a first look)")
+    p.add_argument("--minutes", type=float, default=None, metavar="M",
+                   help="simulated minutes per scenario (default: 4, quick: 1)")
+    p.add_argument("--seed", type=int, default=None, metavar="SEED", help="SUMO seed of the test traffic (default: 101)")
+    p.add_argument("--threads", type=int, default=None, metavar="N", help="torch threads (default: torch's choice)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    import torch
+
+    from ..cli import UserError
+    from ..demo import DEMO_SEED, run_demo
+
+    if args.minutes is not None and args.minutes <= 0:
+        raise UserError(f"--minutes must be positive; got {args.minutes:g}")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.out.exists() and not args.out.is_dir():
+        raise UserError(f"--out {args.out} exists and is not a directory")
+    summary = run_demo(args.out, quick=args.quick, minutes=args.minutes,
+                       seed=DEMO_SEED if args.seed is None else args.seed, progress=not args.no_progress)
+    st = summary["stages"]
+    print(f"\ndone in {st['total_s']:.0f} s: {summary['samples']} test samples, models "
+          f"{', '.join(['CV'] + [m for m in summary['models'] if m != 'CV'])}; "
+          f"{len(summary['plans'])} planning scene(s)")
+    for note in summary["notes"]:
+        print(f"note: {note}")
+    print(f"report: {args.out / 'report.md'}")
+    return 0

@@ -1,0 +1,207 @@
+"""The main job, end to end: simulate the embedded SUMO scenarios with a test seed, preprocess them, evaluate the
+shipped pretrained models against the constant-velocity baseline, plan on a few telling scenes, and write a
+report (``report.md`` with its figures and the JSON behind every number)."""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run_demo", "DEMO_SEED", "SCENE_PLAN"]
+
+DEMO_SEED = 101                     #: SUMO seed of the demo's test traffic (the shipped models trained on seeds 1, 2)
+#: (scene kind, scenario) pairs planned on, in order; the first also gets a GIF
+SCENE_PLAN = (("merge", "merge"), ("slow-leader", "lanedrop"), ("lane-change", "merge"))
+_MODEL_ORDER = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm", "cv")
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.2f}"
+
+
+def _table(results: dict, key: str) -> str:
+    head = "| model | 1 s | 2 s | 3 s | 4 s | 5 s |\n|---|---|---|---|---|---|\n"
+    return head + "".join(f"| {name} | " + " | ".join(_fmt(v) for v in r[key]) + " |\n" for name, r in results.items())
+
+
+def _rmse_figure(results: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
+    t = 0.2 * np.arange(1, 26)
+    for name, r in results.items():
+        ax.plot(t, r["rmse_all_steps"], marker="o", ms=3, label=name, ls="--" if name == "CV" else "-")
+    ax.set_xlabel("prediction horizon [s]")
+    ax.set_ylabel("RMSE [m]")
+    ax.set_title("RMSE over the horizon (test seed, fitted 1 Hz plan)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _shipped_models() -> "tuple[dict, list]":
+    from . import pretrained
+    names = pretrained.available()
+    models, notes = {}, []
+    for name in sorted(names, key=lambda n: _MODEL_ORDER.index(n) if n in _MODEL_ORDER else len(_MODEL_ORDER)):
+        model = pretrained.load(name)
+        models[getattr(model, "name", name)] = (name, model)
+    if not models:
+        notes.append("no pretrained weights are shipped in this installation: only the constant-velocity baseline "
+                     "(uncalibrated) is evaluated and the planner uses it")
+    return models, notes
+
+
+def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int = DEMO_SEED,
+             progress: bool = True, log=print) -> dict:
+    """Runs the demo into ``out`` and returns its summary (also written as ``out/summary.json``)."""
+    import torch
+
+    from . import __version__
+    from .data import PiPDataset, preprocess
+    from .evaluate import evaluate
+    from .io import read_ngsim
+    from .models import ConstantVelocity
+    from .planning import Planner, find_scenes, scene_from_dataset
+    from .planning.figures import animate_plan, describe_candidate, what_if_figure
+    from .sim import simulate
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    stages: dict = {}
+    scenarios = ("merge",) if quick else ("merge", "lanedrop")
+    minutes = (1.0 if quick else 4.0) if minutes is None else float(minutes)
+
+    # 1. traffic with a seed the shipped models never saw
+    t0 = time.perf_counter()
+    raw = []
+    for sc in scenarios:
+        log(f"[1/4] simulating {minutes:g} min of the SUMO {sc} scenario (seed {seed}) ...")
+        raw.append(Path(simulate(sc, minutes, seed, out / "raw" / sc, progress=progress)))
+    stages["simulate_s"] = time.perf_counter() - t0
+
+    # 2. preprocess into a test-only dataset
+    t0 = time.perf_counter()
+    log("[2/4] preprocessing ...")
+    tracks = read_ngsim(raw)
+    data_dir = out / "data"
+    stride = 10 if not quick else 5
+    manifest = preprocess(tracks, data_dir, split=(0, 0, 100), stride=stride, overwrite=True, progress=progress)
+    ds = PiPDataset(data_dir, "test", plan="fitted")
+    stages["preprocess_s"] = time.perf_counter() - t0
+
+    # 3. evaluation: the shipped models and constant velocity
+    t0 = time.perf_counter()
+    shipped, notes = _shipped_models()
+    log(f"[3/4] evaluating {', '.join(list(shipped) + ['CV'])} on {len(ds)} test samples ...")
+    models = {name: m for name, (_, m) in shipped.items() if name != "CV"}
+    max_batches = 4 if quick else None
+    results = evaluate(models, data_dir, split="test", batch_size=64 if quick else 256, max_batches=max_batches,
+                       cv="CV" not in shipped, progress=progress)
+    if "CV" in shipped:   # the shipped, calibrated constant velocity
+        results = {"CV": evaluate({"CV": shipped["CV"][1]}, data_dir, split="test", max_batches=max_batches,
+                                  batch_size=64 if quick else 256, cv=False, progress=progress)["CV"], **results}
+    order = ["CV"] + [n for n in results if n != "CV"]
+    results = {n: results[n] for n in order}
+    (out / "results.json").write_text(json.dumps({"metrics": results, "models": {
+        n: {"shipped_as": shipped[n][0]} if n in shipped else {"shipped_as": None} for n in results},
+        "dataset": str(data_dir), "test_samples": len(ds), "max_batches": max_batches}, indent=1) + "\n")
+    _rmse_figure(results, out / "rmse_horizon.png")
+    stages["evaluate_s"] = time.perf_counter() - t0
+
+    # 4. planning cycles on telling scenes
+    t0 = time.perf_counter()
+    planner_model = shipped.get("PiP", (None, None))[1]
+    if planner_model is None:
+        planner_model = shipped["CV"][1] if "CV" in shipped else ConstantVelocity().eval()
+    planner = Planner(planner_model, min_prob=0.01)
+    plans_dir = out / "plans"
+    plans_dir.mkdir(exist_ok=True)
+    plans = []
+    wanted = SCENE_PLAN[:1] if quick else SCENE_PLAN
+    for kind, scenario in wanted:
+        road_ok = [i for i in find_scenes(ds, kind, 60) if scenario in ds.road_names[
+            int(ds.arrays["row_road"][ds.arrays["sample_row"][ds[i]]])]]
+        if not road_ok:
+            road_ok = find_scenes(ds, kind, 1) or find_scenes(ds, "busy", 1)
+        idx = road_ok[len(road_ok) // 2]
+        scene = scene_from_dataset(ds, idx)
+        log(f"[4/4] planning on a {kind} scene (test sample {idx}, {scene.n_targets} targets) ...")
+        planner.plan(scene)                                    # warm-up
+        result = planner.plan(scene)
+        result.model_name = getattr(planner_model, "name", "predictor")
+        stem = kind.replace("-", "_")
+        record = {"kind": kind, "model": result.model_name, **result.to_dict()}
+        (plans_dir / f"plan_{stem}.json").write_text(json.dumps(record, indent=1) + "\n")
+        what_if_figure(result, plans_dir / f"what_if_{stem}.png", n_panels=3 if quick else 4)
+        files = [f"plans/plan_{stem}.json", f"plans/what_if_{stem}.png"]
+        if not plans:
+            animate_plan(result, plans_dir / f"plan_{stem}.gif")
+            files.append(f"plans/plan_{stem}.gif")
+        c = result.candidate(result.choice) if result.choice >= 0 else None
+        plans.append({"kind": kind, "sample": idx, "road": scene.meta["road"], "time": scene.time,
+                      "targets": scene.n_targets, "candidates": result.n_candidates,
+                      "generated": result.lattice.counts["generated"], "choice": result.choice,
+                      "chosen": describe_candidate(result, result.choice) if c else None,
+                      "cost": c["cost"] if c else None, "risk": c["terms"]["risk"] if c else None,
+                      "colliding_candidates": int(sum((result.scores.first_step[i] >= 0).any()
+                                                      for i in range(result.n_candidates))),
+                      "cycle_ms": 1e3 * result.timings["total"], "files": files})
+    stages["plan_s"] = time.perf_counter() - t0
+    stages["total_s"] = time.perf_counter() - t_start
+
+    summary = {
+        "pip_native": __version__, "torch": torch.__version__, "python": platform.python_version(),
+        "machine": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
+        "quick": quick, "seed": seed, "minutes": minutes, "scenarios": list(scenarios),
+        "samples": len(ds), "targets": manifest["counts"]["targets"]["test"], "stride": stride,
+        "models": {n: s for n, (s, _) in shipped.items()}, "notes": notes, "plans": plans, "stages": stages,
+        "files": ["report.md", "summary.json", "results.json", "rmse_horizon.png"] +
+                 [f for p in plans for f in p["files"]],
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (out / "report.md").write_text(_report(summary, results))
+    return summary
+
+
+def _report(s: dict, results: dict) -> str:
+    lines = [
+        "# pip_native demo report", "",
+        f"pip_native {s['pip_native']}, torch {s['torch']}, Python {s['python']}, {s['threads']} torch threads"
+        f"{', quick run' if s['quick'] else ''}; total {s['stages']['total_s']:.0f} s "
+        f"(simulate {s['stages']['simulate_s']:.0f} s, preprocess {s['stages']['preprocess_s']:.0f} s, "
+        f"evaluate {s['stages']['evaluate_s']:.0f} s, plan {s['stages']['plan_s']:.0f} s).", "",
+        "## Test traffic", "",
+        f"{s['minutes']:g} simulated minutes of each SUMO scenario ({', '.join(s['scenarios'])}) with seed "
+        f"{s['seed']}, which the shipped models were not trained on; {s['samples']} test samples (one every "
+        f"{0.2 * s['stride']:.1f} s per ego), {s['targets']} targets.", "",
+        "## Prediction: RMSE and NLL at 1-5 s (the paper's Table 1 layout)", "",
+        "Plans at test time: the quintic fitted to the ego's future at 1 Hz. RMSE of the most probable maneuver's "
+        "mean, pooled over all target points.", "",
+        "RMSE (m)", "", _table(results, "rmse"),
+        "NLL (nats, per m^2)", "", _table(results, "nll"),
+        "![RMSE over the horizon](rmse_horizon.png)", "",
+    ]
+    for note in s["notes"]:
+        lines += [f"Note: {note}.", ""]
+    lines += ["## Planning: what-if predictions for candidate plans", "",
+              "Each figure: the ego red, history grey, a candidate plan red, the predicted futures of the targets "
+              "coloured by time (PiP predicts them anew for every candidate), predicted collisions as a star (ego) "
+              "and a cross (target).", ""]
+    for p in s["plans"]:
+        lines += [f"### {p['kind']} (test sample {p['sample']}, {p['road']}, t = {p['time']:.1f} s)", "",
+                  f"{p['targets']} targets, {p['candidates']} candidates kept of {p['generated']}, "
+                  f"{p['colliding_candidates']} with a predicted collision; chosen #{p['choice']}: {p['chosen']} "
+                  f"(cost {p['cost']:.2f}, risk {p['risk']:.2f}); cycle {p['cycle_ms']:.0f} ms.", ""]
+        lines += [f"![{p['kind']}]({f})" for f in p["files"] if f.endswith((".png", ".gif"))] + [""]
+    lines += ["## Files", "", "Every number above comes from these JSON files:", ""]
+    lines += [f"- `{f}`" for f in s["files"] if f.endswith(".json")] + [""]
+    return "\n".join(lines)

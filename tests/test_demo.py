@@ -1,0 +1,94 @@
+"""The main job: `pip-native demo --quick` end to end, and the README's two commands. Needs the sim extra."""
+
+import json
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from pip_native import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _readme_commands():
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## The two commands", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```bash\n(.*?)```", section, flags=re.S)
+    assert len(blocks) == 2, "the README's two-commands section must hold exactly two bash blocks"
+    return [b.strip() for b in blocks]
+
+
+def test_readme_commands_are_what_ci_and_this_test_run():
+    main_cmd, test_cmd = _readme_commands()
+    ci = [line for line in (ROOT / ".ci" / "run").read_text().splitlines() if line and not line.startswith("#")]
+    assert ci[-1] == test_cmd
+    # the main command installs the package with its simulation extra and runs the demo this file tests
+    steps = [shlex.split(s) for s in main_cmd.split("&&")]
+    demo = steps[-1]
+    assert demo[0].endswith("pip-native") and demo[1] == "demo" and "--out" in demo
+    assert any("install" in s and any(".[sim" in a for a in s) for s in steps)
+
+
+@pytest.fixture(scope="module")
+def quick_demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "report"
+    assert cli.main(["demo", "--out", str(out), "--quick", "--no-progress"]) == 0
+    return out
+
+
+def _md_tables(text: str) -> dict:
+    """{title line before a table: {model: [values]}} of the report's markdown tables."""
+    tables, title, rows = {}, None, None
+    for line in text.splitlines():
+        if line.startswith("| model |"):
+            rows = {}
+            tables[title] = rows
+        elif line.startswith("|---"):
+            continue
+        elif line.startswith("| ") and rows is not None:
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows[cells[0]] = [float(c) for c in cells[1:]]
+        else:
+            rows = None
+            if line.strip():
+                title = line.strip()
+    return tables
+
+
+def test_quick_demo_writes_every_report_file(quick_demo):
+    summary = json.loads((quick_demo / "summary.json").read_text())
+    for name in summary["files"]:
+        p = quick_demo / name
+        assert p.is_file() and p.stat().st_size > 0, name
+    report = (quick_demo / "report.md").read_text()
+    for name in summary["files"]:
+        if name.endswith((".png", ".gif")):
+            assert f"]({name})" in report, f"{name} is not embedded in report.md"
+    assert (quick_demo / "rmse_horizon.png").read_bytes()[:4] == b"\x89PNG"
+    assert summary["plans"] and all(p["candidates"] > 0 for p in summary["plans"])
+
+
+def test_quick_demo_report_numbers_match_the_json(quick_demo):
+    results = json.loads((quick_demo / "results.json").read_text())["metrics"]
+    tables = _md_tables((quick_demo / "report.md").read_text())
+    assert set(tables) == {"RMSE (m)", "NLL (nats, per m^2)"}
+    for title, key in (("RMSE (m)", "rmse"), ("NLL (nats, per m^2)", "nll")):
+        assert set(tables[title]) == set(results)
+        for model, values in tables[title].items():
+            assert values == [round(v, 2) for v in results[model][key]], (title, model)
+    summary = json.loads((quick_demo / "summary.json").read_text())
+    report = (quick_demo / "report.md").read_text()
+    for p in summary["plans"]:
+        plan = json.loads((quick_demo / p["files"][0]).read_text())
+        assert plan["choice"] == p["choice"]
+        assert f"chosen #{p['choice']}" in report and f"{p['candidates']} candidates kept" in report
+        assert len(plan["candidates"]) == p["candidates"]
+
+
+def test_demo_refuses_bad_arguments(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert cli.main(["demo", "--out", str(f), "--quick"]) == 2
+    assert cli.main(["demo", "--out", str(tmp_path / "d"), "--minutes", "0"]) == 2
