@@ -81,9 +81,11 @@ def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent
 
 
 def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max_batches: "int | None" = None,
-             cv: bool = True, progress: bool = True, calibrate_batches: int = 50, min_prob: float = 0.0) -> dict:
+             cv: bool = True, progress: bool = True, calibrate_batches: int = 50, min_prob: float = 0.0,
+             calibrate_data=None) -> dict:
     """Evaluates ``models`` ({name: model}) and, with ``cv``, the constant-velocity baseline (its sigma
-    calibrated on the training split) on ``split`` with the 1 Hz fitted plan. Returns {name: metrics}.
+    calibrated on the training split of ``calibrate_data``, by default ``data`` itself; uncalibrated when that
+    split is empty) on ``split`` with the 1 Hz fitted plan. Returns {name: metrics}.
     ``min_prob`` > 0 decodes only the maneuver modes at least that probable (see ``ManeuverDecoder``)."""
     ds = PiPDataset(data, split, plan="fitted")
     if len(ds) == 0:
@@ -91,7 +93,7 @@ def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max
     results = {}
     if cv:
         base = ConstantVelocity()
-        train_ds = PiPDataset(data, "train", plan="fitted")
+        train_ds = PiPDataset(data if calibrate_data is None else calibrate_data, "train", plan="fitted")
         if len(train_ds):
             base.calibrate(train_ds.collate([train_ds[i] for i in range(s, min(s + batch_size, len(train_ds)))])
                            for s in list(range(0, len(train_ds), batch_size))[:calibrate_batches])

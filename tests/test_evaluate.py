@@ -273,3 +273,14 @@ def test_checkpoint_from_another_dataset_is_noted(ds_path, tmp_path, capsys):
                      "--split", "val", "--max-batches", "1", "--no-progress", "--json", str(tmp_path / "r.json")]) == 0
     assert "trained on another dataset" in capsys.readouterr().out
     assert not json.loads((tmp_path / "r.json").read_text())["checkpoints"]["S-LSTM"]["same_dataset"]
+
+
+def test_cv_calibrated_from_another_datasets_training_split(ds_path, tmp_path):
+    test_only = tmp_path / "test-only"
+    preprocess(highway_tracks(25_000, seed=3), test_only, split=(0, 0, 100), progress=False)
+    raw = evaluate({}, test_only, split="test", max_batches=3, progress=False)["CV"]
+    cal = evaluate({}, test_only, split="test", max_batches=3, progress=False, calibrate_data=ds_path)["CV"]
+    assert raw["rmse"] == cal["rmse"]                       # the means do not depend on sigma
+    assert cal["nll"][-1] < raw["nll"][-1]                  # a calibrated sigma fits better
+    assert cli.main(["evaluate", "--data", str(test_only), "--calibrate-data", str(tmp_path), "--max-batches", "1",
+                 "--no-progress"]) == 2

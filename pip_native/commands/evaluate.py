@@ -32,6 +32,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "`pip-native export`); each row is named after its model (PiP, CS-LSTM ...), with its path "
                         "where a name repeats")
     p.add_argument("--no-cv", action="store_true", help="leave out the constant-velocity baseline")
+    p.add_argument("--calibrate-data", type=Path, default=None, metavar="DIR",
+                   help="dataset whose training split calibrates the CV baseline's sigma (default: --data; a "
+                        "test-only dataset, e.g. from a held-out seed, needs the training data here)")
     p.add_argument("--split", choices=("train", "val", "test", "all"), default="test",
                    help="split to evaluate (default: test)")
     p.add_argument("--batch-size", type=int, default=256, metavar="N", help="samples per batch (default: 256)")
@@ -91,6 +94,8 @@ def run(args) -> int:
     manifest = args.data / "manifest.json"
     if not manifest.is_file():
         raise UserError(f"{args.data} is not a dataset directory (no manifest.json); run `pip-native preprocess`")
+    if args.calibrate_data is not None and not (args.calibrate_data / "manifest.json").is_file():
+        raise UserError(f"--calibrate-data {args.calibrate_data} is not a dataset directory (no manifest.json)")
     if args.threads:
         torch.set_num_threads(args.threads)
     manifest_hash = file_sha256(manifest)
@@ -126,7 +131,7 @@ def run(args) -> int:
     try:
         results = evaluate(dict(zip(names, models)), args.data, split=args.split, batch_size=args.batch_size,
                            max_batches=args.max_batches, cv=not args.no_cv, progress=not args.no_progress,
-                           min_prob=args.min_prob)
+                           min_prob=args.min_prob, calibrate_data=args.calibrate_data)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     for note in notes:
