@@ -173,3 +173,36 @@ def test_fusion_from_cells_equals_the_dense_fusion(crowded):
 def test_fast_paths_are_for_the_cpu():
     meta = torch.empty(1, device="meta")
     assert fast_paths_enabled(torch.zeros(1)) and not fast_paths_enabled(meta)
+
+
+@pytest.mark.parametrize("crowded", [False, True])
+def test_fusion_at_the_targets_cells_equals_the_gathered_dense_fusion(crowded):
+    from pip_native.models.common import gather_from_grid
+    from pip_native.models.pip import TargetFusion, transposed_conv_at
+
+    torch.manual_seed(0)
+    fusion = TargetFusion(112).double().eval()
+    for mod in fusion.modules():   # running statistics away from (0, 1)
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.uniform_(-0.5, 0.5)
+            mod.running_var.uniform_(0.5, 2.0)
+    g = torch.Generator().manual_seed(2)
+    n = 5
+    owner, cell = [], []
+    for s in range(n):
+        k = 70 if crowded else 1 + s
+        owner += [s] * k
+        cell += torch.randperm(125, generator=g)[:k].tolist()
+    owner, cell = torch.tensor(owner), torch.tensor(cell)
+    enc = torch.randn(owner.shape[0], 112, generator=g, dtype=torch.float64)
+    with torch.no_grad():
+        at = fusion.forward_cells_at(enc, owner, cell, n)
+        with dense_reference():
+            dense = gather_from_grid(fusion(scatter_to_grid(enc, owner, cell, n, 25, 5)), owner, cell)
+    torch.testing.assert_close(at, dense, rtol=1e-12, atol=1e-12)
+    # the transposed convolution at every cell of the map equals the whole map
+    x = torch.randn(2, 224, 13, 3, generator=g, dtype=torch.float64)
+    o, c = torch.meshgrid(torch.arange(2), torch.arange(125), indexing="ij")
+    o, c = o.reshape(-1), c.reshape(-1)
+    full = fusion.up2[0](x)
+    torch.testing.assert_close(transposed_conv_at(fusion.up2[0], x, o, c % 25, c // 25), full[o, :, c % 25, c // 25])

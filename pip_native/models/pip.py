@@ -19,6 +19,35 @@ class _Branch(nn.Sequential):
                          nn.Conv2d(64, 16, (3, 1)), nn.LeakyReLU(0.1))
 
 
+def transposed_conv_at(conv: nn.ConvTranspose2d, x: torch.Tensor, owner: torch.Tensor, row: torch.Tensor,
+                       col: torch.Tensor) -> torch.Tensor:
+    """``conv(x)[owner, :, row, col]`` (K, C_out) without the rest of the output map: output (r, c) of a
+    transposed convolution gets ``W[:, :, kr, kc]^T x[:, i, j]`` from every input (i, j) and tap (kr, kc) with
+    i * stride - padding + kr = r (and the same for columns), plus the bias. Sums in float32 (or float64)."""
+    if conv.groups != 1 or conv.dilation != (1, 1) or conv.output_padding != (0, 0):
+        raise ValueError("transposed_conv_at handles ungrouped, undilated transposed convolutions without "
+                         "output padding")
+    (kh, kw), (sh, sw), (ph, pw) = conv.kernel_size, conv.stride, conv.padding
+    h, w = x.shape[2], x.shape[3]
+    acc = torch.promote_types(x.dtype, torch.float32)
+    xs = x.permute(0, 2, 3, 1)                                                   # (n, h, w, C_in) view
+    out = torch.zeros(owner.shape[0], conv.out_channels, device=x.device, dtype=acc)
+    for kr in range(kh):
+        num_r = row + ph - kr
+        ok_r = (num_r >= 0) & (num_r % sh == 0) & (num_r // sh < h)
+        for kc in range(kw):
+            num_c = col + pw - kc
+            ok = ok_r & (num_c >= 0) & (num_c % sw == 0) & (num_c // sw < w)
+            idx = ok.nonzero()[:, 0]
+            if idx.numel() == 0:
+                continue
+            v = xs[owner[idx], num_r[idx] // sh, num_c[idx] // sw]              # (k, C_in)
+            out.index_add_(0, idx, (v @ conv.weight[:, :, kr, kc]).to(acc))
+    if conv.bias is not None:
+        out = out + conv.bias.to(acc)
+    return out
+
+
 class TargetFusion(nn.Module):
     """The symmetric FCN over the ego-centric 25 x 5 grid of target encodings (112 channels), with the skip sum."""
 
@@ -59,9 +88,31 @@ class TargetFusion(nn.Module):
         active = nn.functional.max_pool2d(touched, 2, ceil_mode=True)[:, 0] > 0   # (n, 13, 3)
         return self._after_down1(skip, active)
 
+    def forward_cells_at(self, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n: int) -> torch.Tensor:
+        """``gather_from_grid(self.forward_cells(enc, owner, cell, n), owner, cell)``: the fused vector (K, C) at
+        each vehicle's own cell. In eval mode on the fast path, the last (transposed) convolution is computed at
+        those cells only: each output cell of a stride-2, 3 x 3 transposed convolution takes one to four input
+        positions, one kernel tap each. (In training mode BatchNorm needs the whole map's batch statistics, so
+        the map is computed in full.)"""
+        if self.training or not fast_paths_enabled(enc):
+            return gather_from_grid(self.forward_cells(enc, owner, cell, n), owner, cell)
+        first = conv_from_cells(self.down1[0], enc, owner, cell, n, *GRID, channels_last=True)
+        skip = after_first(self.down1, first).contiguous()
+        occupied = torch.zeros(n, 1, *GRID, device=enc.device)
+        occupied[owner, 0, cell % GRID[0], cell // GRID[0]] = 1.0
+        touched = nn.functional.max_pool2d(occupied, 3, stride=1, padding=1)
+        active = nn.functional.max_pool2d(touched, 2, ceil_mode=True)[:, 0] > 0
+        x = self._before_up2(skip, active)
+        up, relu, bn = self.up2
+        out = transposed_conv_at(up, x, owner, cell % GRID[0], cell // GRID[0])
+        return nn.functional.batch_norm(relu(out), bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0,
+                                        bn.eps)
+
+    def _before_up2(self, skip: torch.Tensor, active: "torch.Tensor | None" = None) -> torch.Tensor:
+        return self.bn1(torch.relu(self.up1(self._down2(skip, active))) + skip)
+
     def _after_down1(self, skip: torch.Tensor, active: "torch.Tensor | None" = None) -> torch.Tensor:
-        x = self.bn1(torch.relu(self.up1(self._down2(skip, active))) + skip)
-        return self.up2(x)
+        return self.up2(self._before_up2(skip, active))
 
     def _down2(self, skip: torch.Tensor, active: "torch.Tensor | None") -> torch.Tensor:
         if active is None:
@@ -141,8 +192,8 @@ class PiP(nn.Module):
              n_samples: int) -> torch.Tensor:
         if not self.use_fusion:
             return target_enc
-        fused = self.fusion.forward_cells(target_enc, target_sample, target_cell, n_samples)
-        return torch.cat([gather_from_grid(fused, target_sample, target_cell), target_enc], dim=1)
+        fused = self.fusion.forward_cells_at(target_enc, target_sample, target_cell, n_samples)
+        return torch.cat([fused.to(target_enc.dtype), target_enc], dim=1)
 
     def forward(self, batch: dict, modes: str = "all", min_prob: float = 0.0) -> Prediction:
         encoded = self.encode(batch)
