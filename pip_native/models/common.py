@@ -165,17 +165,33 @@ def after_first(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
 def constant_input_lstm(lstm: nn.LSTM, gates_x: torch.Tensor, steps: int) -> torch.Tensor:
     """A one-layer ``nn.LSTM`` (batch first, zero initial state) run for ``steps`` steps on the same input at
     every step, given that input's projection ``gates_x`` = W_ih x + b_ih + b_hh (K, 4H), computed once instead
-    of at every step. Returns the hidden states (K, steps, H); the gates are kept in float32 under autocast."""
-    w_hh = lstm.weight_hh_l0.t()
+    of at every step. Returns the hidden states (K, steps, H); the gates are kept in float32 under autocast.
+
+    The gate columns are reordered once from torch's (i, f, g, o) to (i, f, o, g), so that each step is one
+    matmul-add, one sigmoid over the three sigmoid gates and one tanh, instead of four strided activations."""
+    hid = lstm.hidden_size
+    perm = torch.cat([torch.arange(0, 2 * hid), torch.arange(3 * hid, 4 * hid), torch.arange(2 * hid, 3 * hid)])
+    perm = perm.to(gates_x.device)
     acc = torch.promote_types(gates_x.dtype, torch.float32)
-    gx = gates_x.to(acc)
+    gx = gates_x.to(acc).index_select(1, perm)
+    w_hh = lstm.weight_hh_l0.t().index_select(1, perm)
+    autocast = torch.is_autocast_enabled(gx.device.type)
+    if not autocast:
+        w_hh = w_hh.to(acc)
     out = []
     h = c = None
     for t in range(steps):
-        gates = gx if t == 0 else gx + (h @ w_hh).to(acc)
-        i, f, g, o = gates.chunk(4, dim=1)
-        c = torch.sigmoid(i) * torch.tanh(g) if t == 0 else torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-        h = torch.sigmoid(o) * torch.tanh(c)
+        if t == 0:
+            gates = gx
+        elif autocast:   # the matmul in the autocast type, the sum in float32
+            gates = gx + (h @ w_hh).to(acc)
+        else:
+            gates = torch.addmm(gx, h, w_hh)
+        sig = torch.sigmoid(gates[:, :3 * hid])
+        g = torch.tanh(gates[:, 3 * hid:])
+        i, f, o = sig[:, :hid], sig[:, hid:2 * hid], sig[:, 2 * hid:]
+        c = i * g if t == 0 else torch.addcmul(f * c, i, g)
+        h = o * torch.tanh(c)
         out.append(h)
     return torch.stack(out, dim=1)
 
