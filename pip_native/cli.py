@@ -1,5 +1,6 @@
 """The ``pip-native`` command line. Each subcommand lives in ``pip_native/commands/<name>.py`` and exposes
-``add_parser(subparsers)`` (which sets ``func`` on its parser) ; this file only assembles them."""
+``add_parser(subparsers)`` (which sets ``func`` on its parser; ``closed-loop`` lives in ``closed_loop.py``) ; this
+file only assembles them."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import importlib
 import sys
 
 #: subcommands in the order ``--help`` lists them
-COMMANDS: tuple = ("simulate", "preprocess", "train", "evaluate")
+COMMANDS: tuple = ("simulate", "preprocess", "train", "evaluate", "closed-loop")
 
 
 class UserError(Exception):
@@ -25,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"pip-native {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        importlib.import_module(f"pip_native.commands.{name}").add_parser(sub)
+        importlib.import_module(f"pip_native.commands.{name.replace('-', '_')}").add_parser(sub)
     return parser
 
 

@@ -1,0 +1,239 @@
+"""``pip-native closed-loop``: the planner drives an ego through SUMO's merge, once per predictor, over many
+episodes; collision rate, merge success rate, progress, comfort and latency per predictor."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+EPILOG = """\
+Each episode: SUMO traffic warms up, the ego enters the on-ramp, and from then on the planner (lattice ->
+predictions of the others under each candidate -> risk and cost -> choice) replans every 0.1 s and the ego is
+moved along the chosen plan; the other vehicles stay SUMO-driven and react to it. Episode i uses SUMO seed
+SEED + i, the same for every model. An episode ends when the ego is 150 m past the end of the acceleration lane
+(completed), hits a vehicle (collision), reaches that end still in the acceleration lane (lane_end), or after
+40 s (timeout). Merge success: the ego entered lane 4 before the end and neither collided nor reached the end
+in lane 5. Comfort: RMS of the ego's longitudinal / lateral acceleration and jerk (10 Hz finite differences).
+Latency: median wall time of one planning cycle (scene, lattice, prediction, cost) per episode, then the median
+over episodes.
+
+Models: "cv" (constant velocity; --calibrate-cv sets its sigma as `pip-native evaluate` does), and every NAME
+given a checkpoint with --checkpoint NAME=PATH (e.g. pip, pip-noplan); --untrained plans with randomly
+initialised weights instead (smoke tests, timings only).
+
+examples:
+  pip-native closed-loop --episodes 10 --models pip,pip-noplan,cv --checkpoint pip=runs/pip/best.pt \\
+      --checkpoint pip-noplan=runs/pip-noplan/best.pt --calibrate-cv data/train --out results/loop
+  pip-native closed-loop --episodes 2 --models cv --quick --out /tmp/loop      # a short smoke run
+"""
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "closed-loop", help="drive an ego with the planner through SUMO's merge and compare predictors",
+        description="Closed-loop evaluation of the planner in SUMO's merge scenario (libsumo, 10 Hz replanning): "
+                    "per predictor, collision rate, merge success rate, mean progress, comfort and planning "
+                    "latency over the same episodes. Writes OUT/closed_loop.json and prints a table. Needs the "
+                    "simulation extra: pip install 'pip_native[sim]'.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--episodes", type=int, default=10, metavar="N", help="episodes per model (default: 10)")
+    p.add_argument("--seed", type=int, default=1, metavar="S", help="SUMO seed of the first episode (default: 1)")
+    p.add_argument("--models", default="pip,pip-noplan,cv", metavar="LIST",
+                   help="comma-separated models to compare (default: pip,pip-noplan,cv)")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
+                   help="the checkpoint of model NAME (best.pt of `pip-native train`); repeat per model")
+    p.add_argument("--untrained", action="store_true",
+                   help="models without a checkpoint get random weights (smoke tests and timings only)")
+    p.add_argument("--calibrate-cv", type=Path, default=None, metavar="DIR",
+                   help="set the CV baseline's sigma(t) from the training split of this dataset directory "
+                        "(default: its built-in placeholder, 0.1 m + 1 m/s x t)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--quick", action="store_true",
+                   help="short episodes (40 s warm-up, 12 s of control) and a 12-candidate lattice")
+    p.add_argument("--max-time", type=float, default=None, metavar="S",
+                   help="seconds of planner control per episode (default: 40, 12 with --quick)")
+    p.add_argument("--demand-scale", type=float, default=1.0, metavar="F",
+                   help="multiply the scenario's traffic demand (default: 1)")
+    p.add_argument("--threads", type=int, default=1, metavar="N", help="torch threads (default: 1)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def _checkpoints(items: list) -> dict:
+    from ..cli import UserError
+
+    out = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise UserError(f"--checkpoint expects NAME=PATH; got {item!r}")
+        if name in out:
+            raise UserError(f"--checkpoint {name} given twice")
+        out[name] = Path(path)
+    return out
+
+
+def _load_models(names: list, checkpoints: dict, untrained: bool, calibrate_cv) -> "tuple[dict, dict]":
+    """{name: model} and {name: where it came from}."""
+    import torch
+
+    from ..checkpoint import file_sha256, load_checkpoint, model_from_checkpoint
+    from ..cli import UserError
+    from ..models import MODELS, build_model
+
+    models, info = {}, {}
+    for name in names:
+        if name in checkpoints:
+            path = checkpoints[name]
+            try:
+                ckpt = load_checkpoint(path)
+                models[name] = model_from_checkpoint(ckpt)
+            except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:
+                raise UserError(f"--checkpoint {name}={path}: {exc}") from None
+            state = ckpt.get("state", {})
+            info[name] = {"source": "checkpoint", "path": str(path), "sha256": file_sha256(path),
+                          "model": ckpt["model"], "epochs": state.get("epoch"), "steps": state.get("global_step")}
+        elif name.lower() == "cv":
+            models[name] = _cv(calibrate_cv)
+            info[name] = {"source": "constant velocity", "model": "cv",
+                          "calibrated_on": str(calibrate_cv) if calibrate_cv else None,
+                          "sigma_5s_m": models[name].sigma[-1].tolist()}
+        elif untrained:
+            key = name.lower().replace("_", "-")
+            if key not in MODELS:
+                raise UserError(f"unknown model {name!r}: choose from {', '.join(sorted(MODELS))} or give "
+                                f"--checkpoint {name}=PATH")
+            torch.manual_seed(0)
+            models[name] = build_model(key).eval()
+            info[name] = {"source": "untrained (random weights, torch seed 0)", "model": key}
+        else:
+            raise UserError(f"no checkpoint for model {name!r}: give --checkpoint {name}=PATH (or --untrained for "
+                            f"random weights)")
+    unused = sorted(set(checkpoints) - set(names))
+    if unused:
+        raise UserError(f"--checkpoint for {', '.join(unused)}, which --models does not list")
+    return models, info
+
+
+def _cv(data):
+    from ..cli import UserError
+    from ..models import ConstantVelocity
+
+    model = ConstantVelocity()
+    if data is None:
+        return model.eval()
+    from ..data import PiPDataset
+
+    try:
+        ds = PiPDataset(data, "train", plan="fitted")
+    except (OSError, ValueError, KeyError) as exc:
+        raise UserError(f"--calibrate-cv {data}: {exc}") from None
+    if len(ds) == 0:
+        raise UserError(f"--calibrate-cv {data}: no samples in the train split")
+    batch = 256
+    model.calibrate(ds.collate([ds[i] for i in range(s, min(s + batch, len(ds)))])
+                    for s in list(range(0, len(ds), batch))[:50])
+    return model.eval()
+
+
+COLUMNS = (("collision", "collision_rate", "{:.0%}"), ("merge ok", "merge_success_rate", "{:.0%}"),
+           ("progress m", "mean_progress_m", "{:.0f}"), ("speed m/s", "mean_mean_speed_mps", "{:.1f}"),
+           ("lon acc", "mean_rms_lon_accel", "{:.2f}"), ("lon jerk", "mean_rms_lon_jerk", "{:.2f}"),
+           ("lat acc", "mean_rms_lat_accel", "{:.2f}"), ("lat jerk", "mean_rms_lat_jerk", "{:.2f}"),
+           ("min TTC s", "worst_min_ttc_s", "{:.2f}"), ("ms/cycle", "latency_ms_median", "{:.1f}"))
+
+
+def format_table(results: dict) -> str:
+    """One row per model: rates, means and the per-cycle latency (comfort: RMS, m/s^2 and m/s^3)."""
+    head = ["model", "episodes", *[c[0] for c in COLUMNS]]
+    rows = []
+    for name, res in results.items():
+        agg = res["aggregate"]
+        rows.append([name, str(agg["episodes"]),
+                     *[("-" if agg[k] is None else f.format(agg[k])) for _, k, f in COLUMNS]])
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+
+    def line(r):
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+    return "\n".join([line(head), line(["-" * w for w in widths]), *map(line, rows)])
+
+
+def run(args) -> int:
+    import torch
+
+    from .. import __version__
+    from ..cli import UserError
+    from ..sim.closed_loop import (CLOSED_LOOP_LATTICE, QUICK, QUICK_LATTICE, EpisodeConfig, aggregate,
+                                   config_dict, make_planner, prepare_network, run_episode, sumo_backend)
+    from ..sim.scenarios import get_scenario
+
+    if args.episodes < 1:
+        raise UserError(f"--episodes must be at least 1; got {args.episodes}")
+    if not 0 <= args.seed < 2 ** 31 - args.episodes:
+        raise UserError(f"--seed must be in [0, 2**31 - episodes); got {args.seed}")
+    if args.max_time is not None and not args.max_time > 0:
+        raise UserError(f"--max-time must be positive; got {args.max_time:g}")
+    if not args.demand_scale >= 0:
+        raise UserError(f"--demand-scale must be >= 0; got {args.demand_scale:g}")
+    if args.threads < 1:
+        raise UserError(f"--threads must be at least 1; got {args.threads}")
+    names = [n.strip() for n in args.models.split(",") if n.strip()]
+    if not names:
+        raise UserError("--models is empty")
+    if len(set(names)) != len(names):
+        raise UserError(f"--models lists a model twice: {args.models}")
+    if args.out.exists() and not args.out.is_dir():
+        raise UserError(f"--out {args.out} exists and is not a directory")
+    sumo, _ = sumo_backend()     # SumoNotFoundError (a UserError) with the install hint when SUMO is missing
+    torch.set_num_threads(args.threads)
+    models, info = _load_models(names, _checkpoints(args.checkpoint), args.untrained, args.calibrate_cv)
+
+    config = QUICK if args.quick else EpisodeConfig()
+    config = EpisodeConfig(**{**config_dict(config), "demand_scale": args.demand_scale,
+                              **({"max_time": args.max_time} if args.max_time is not None else {})})
+    lattice = QUICK_LATTICE if args.quick else CLOSED_LOOP_LATTICE
+    sc = get_scenario(config.scenario)
+    args.out.mkdir(parents=True, exist_ok=True)
+    bar = None
+    if not args.no_progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=len(names) * args.episodes, unit="episode", desc="closed loop", dynamic_ncols=True)
+    results = {}
+    t0 = time.perf_counter()
+    try:
+        net, routes = prepare_network(args.out / "sumo", sc, config.sim_minutes(sc), config.demand_scale)
+        for name, model in models.items():
+            planner = make_planner(model, sc, lattice=lattice, speed_limit=config.speed_limit)
+            episodes = []
+            for i in range(args.episodes):
+                if bar is not None:
+                    bar.set_postfix_str(f"{name} seed {args.seed + i}")
+                ep = run_episode(planner, args.seed + i, config, net, routes)
+                ep["episode"] = i
+                episodes.append(ep)
+                if bar is not None:
+                    bar.update(1)
+            results[name] = {**info[name], "aggregate": aggregate(episodes), "episodes": episodes}
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    doc = {"scenario": sc.name, "episodes": args.episodes, "seed": args.seed, "seeds": [args.seed + i for i in
+                                                                                           range(args.episodes)],
+           "config": config_dict(config), "lattice": {k: list(v) for k, v in lattice.items()},
+           "quick": args.quick, "threads": args.threads, "backend": sumo.__name__,
+           "sumo_version": getattr(sumo, "__version__", None), "pip_native_version": __version__,
+           "wall_s": wall, "models": results}
+    path = args.out / "closed_loop.json"
+    part = path.with_suffix(".json.part")
+    part.write_text(json.dumps(doc, indent=2) + "\n")
+    part.replace(path)
+    print(f"{sc.name}: {args.episodes} episodes per model, seeds {args.seed}..{args.seed + args.episodes - 1}, "
+          f"{'quick, ' if args.quick else ''}{config.max_time:g} s of control, demand x{config.demand_scale:g}; "
+          f"{wall:.0f} s")
+    print(format_table(results))
+    print(f"\nwrote {path}")
+    return 0
