@@ -203,6 +203,7 @@ def test_metrics_are_finite(traffic_episode):
     assert agg["episodes"] == 2 and agg["collision_rate"] == float(ep["collision"])
     assert agg["mean_progress_m"] == pytest.approx(ep["progress_m"])
     assert sum(agg["outcomes"].values()) == 2
+    assert sum(agg["collisions_where"].values()) == 2 * ep["collision"]
     json.dumps(agg)
     json.dumps({k: v for k, v in ep.items() if k != "trace"})
 
@@ -215,6 +216,7 @@ def test_collision_with_a_stopped_vehicle(empty_net):
     ep = cl.run_episode(KeepLane(), 1, config, *empty_net)
     assert ep["outcome"] == "collision" and ep["collision"]
     assert ep["collided_with"] == "obstacle" and ep["collision_source"] == "box+sumo"
+    assert ep["collision_where"] == "ahead" and ep["collision_state"]["other_speed_mps"] == 0.0
     assert not ep["merge_success"]
     front = ep["end_y_m"] + 0.5 * 4.5
     rear = 900.0 - 4.5

@@ -16,6 +16,7 @@ SEED + i, the same for every model. An episode ends when the ego is 150 m past t
 (completed), hits a vehicle (collision), reaches that end still in the acceleration lane (lane_end), or after
 40 s (timeout). Merge success: the ego entered lane 4 before the end and neither collided nor reached the end
 in lane 5. Comfort: RMS of the ego's longitudinal / lateral acceleration and jerk (10 Hz finite differences).
+Min TTC: median over episodes of the smallest time to collision with a vehicle overlapping the ego laterally.
 Latency: median wall time of one planning cycle (scene, lattice, prediction, cost) per episode, then the median
 over episodes.
 
@@ -143,7 +144,7 @@ COLUMNS = (("collision", "collision_rate", "{:.0%}"), ("merge ok", "merge_succes
            ("progress m", "mean_progress_m", "{:.0f}"), ("speed m/s", "mean_mean_speed_mps", "{:.1f}"),
            ("lon acc", "mean_rms_lon_accel", "{:.2f}"), ("lon jerk", "mean_rms_lon_jerk", "{:.2f}"),
            ("lat acc", "mean_rms_lat_accel", "{:.2f}"), ("lat jerk", "mean_rms_lat_jerk", "{:.2f}"),
-           ("min TTC s", "worst_min_ttc_s", "{:.2f}"), ("ms/cycle", "latency_ms_median", "{:.1f}"))
+           ("min TTC s", "median_min_ttc_s", "{:.2f}"), ("ms/cycle", "latency_ms_median", "{:.1f}"))
 
 
 def format_table(results: dict) -> str:

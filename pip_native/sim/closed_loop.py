@@ -522,7 +522,7 @@ def _episode(sumo, planner, seed, config, sc, g, trace, t_wall) -> dict:
     recorded = [traffic.centre[traffic.index[ego]].copy()]
     commanded, latency, candidates = [], [], []
     min_gap, min_ttc, min_follower_acc = math.inf, math.inf, math.inf
-    outcome, collided_with, collision_source = "timeout", None, None
+    outcome, collided_with, collision_source, collision_where, collision_info = "timeout", None, None, None, None
     merged_at, fallbacks, other_collisions = None, 0, 0
     n_steps = int(round(config.max_time / STEP))
     sim_s = plan_s = 0.0
@@ -574,7 +574,19 @@ def _episode(sumo, planner, seed, config, sc, g, trace, t_wall) -> dict:
         hit = None
         if hits:
             other = sorted(hits, key=lambda i: (-len(hits[i]), i))[0]
-            hit = (other, "+".join(sorted(hits[other])))
+            k = traffic.index[other]
+            dy = float(traffic.centre[k, 1] - p[1])
+            # from where the other was a step before: overlapping the ego laterally (ahead or behind), or not (side)
+            buf = traffic.buffers[other]
+            before = buf[-2] if len(buf) > 1 else buf[-1]
+            apart = np.abs(before - recorded[-2])
+            if apart[0] < 0.5 * (traffic.size[ego][1] + traffic.size[other][1]):
+                where = "ahead" if before[1] > recorded[-2][1] else "behind"
+            else:
+                where = "side"
+            hit = (other, "+".join(sorted(hits[other])), where,
+                   {"ego_speed_mps": float(np.hypot(*vel)), "other_speed_mps": float(traffic.speed[k]),
+                    "ego_lateral_m": float(p[0]), "other_lateral_m": float(traffic.centre[k, 0]), "dy_m": dy})
         # gaps and time to collision to the vehicles overlapping the ego laterally, ahead and behind
         if near.size:
             we, le = traffic.size[ego][1], length
@@ -598,7 +610,7 @@ def _episode(sumo, planner, seed, config, sc, g, trace, t_wall) -> dict:
         if merged_at is None and p[0] < g.merge_line and g.acc_start <= front <= g.acc_end:
             merged_at = {"time_s": round(now + STEP - t_start, 3), "y_m": round(float(p[1]), 3)}
         if hit is not None:
-            outcome, (collided_with, collision_source) = "collision", hit
+            outcome, (collided_with, collision_source, collision_where, collision_info) = "collision", hit
             break
         if p[0] > g.merge_line and front > g.acc_end:
             outcome = "lane_end"
@@ -617,6 +629,8 @@ def _episode(sumo, planner, seed, config, sc, g, trace, t_wall) -> dict:
         "collision": outcome == "collision",
         "collided_with": collided_with,
         "collision_source": collision_source,
+        "collision_where": collision_where,
+        "collision_state": collision_info,
         "merged": merged_at is not None,
         "merge_success": merged_at is not None and outcome in ("completed", "timeout"),
         "merge": merged_at,
@@ -695,8 +709,9 @@ def _mean(values) -> "float | None":
 
 def aggregate(episodes: list) -> dict:
     """Rates and means over episodes: collision rate, merge success rate, outcome counts, mean progress and
-    speed, comfort (mean of the per-episode RMS accelerations and jerks), safety margins (mean and worst of the
-    per-episode minima), planning latency (median of the per-episode medians)."""
+    speed, comfort (mean of the per-episode RMS accelerations and jerks), safety margins (mean, median and worst
+    of the per-episode minima), where the collisions were (the other vehicle ahead of the ego, behind it, or side
+    by side: judged from their positions a step before), planning latency (median of the per-episode medians)."""
     n = len(episodes)
     if n == 0:
         raise ValueError("no episodes to aggregate")
@@ -712,6 +727,8 @@ def aggregate(episodes: list) -> dict:
         vals = [e[key] for e in episodes if e[key] is not None]
         out[f"mean_{key}"] = _mean(vals)
         out[f"worst_{key}"] = float(min(vals)) if vals else None
+        out[f"median_{key}"] = float(np.median(vals)) if vals else None
+    out["collisions_where"] = {w: sum(e["collision_where"] == w for e in episodes) for w in ("ahead", "behind", "side")}
     merges = [e["merge"]["y_m"] for e in episodes if e["merge"]]
     out["mean_merge_y_m"] = _mean(merges)
     out["latency_ms_median"] = float(np.median([e["latency_ms_median"] for e in episodes]))
