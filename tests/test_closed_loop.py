@@ -279,3 +279,16 @@ def test_cli_needs_a_checkpoint(tmp_path, capsys):
     rc = cli.main(["closed-loop", "--models", "cv", "--checkpoint", "pip=x.pt", "--out", str(tmp_path),
                    "--no-progress"])
     assert rc == 2 and "--models does not list" in capsys.readouterr().err
+
+
+@needs_sumo
+def test_run_episodes_takes_a_model(tmp_path):
+    """run_episodes plans with a model directly (wrapped in the merge planner), one SUMO seed per episode."""
+    seen = []
+    eps = cl.run_episodes(build_model("cv"), 2, seed=3, config=replace(QUICK, max_time=2.0), workdir=tmp_path,
+                          on_episode=lambda i, ep: seen.append((i, ep["seed"])))
+    assert seen == [(0, 3), (1, 4)]
+    assert [e["episode"] for e in eps] == [0, 1] and all(e["cycles"] == 20 for e in eps)
+    assert not list(tmp_path.iterdir())           # the network's temporary directory is gone
+    with pytest.raises(TypeError, match="plan"):
+        cl.run_episodes(object(), 1)
