@@ -256,3 +256,15 @@ def test_plan_command_writes_figure_json_and_gif(ds_path, tmp_path):
     assert main(["plan", "--data", str(ds_path), "--split", "all", "--sample", "99999999", "--model", "cv",
                  "--out", str(out)]) == 2
     assert main(["plan", "--data", str(ds_path), "--model", str(tmp_path / "missing.pt"), "--out", str(out)]) == 2
+
+
+def test_no_feasible_candidate_gives_no_choice(models):
+    from pip_native.planning import LatticeOptions
+    sc = _road_scene()
+    # limits nothing can meet: every combination is rejected
+    opts = LatticeOptions(lane_offsets=(0,), speed_offsets=(-10.0,), longitudinal_durations=(2.0,), lon_accel_min=-0.1)
+    result = Planner(models["pip"], lattice_options=opts).plan(sc)
+    assert result.n_candidates == 0 and result.choice == -1
+    assert result.prediction.traj.shape == (0, sc.n_targets, 6, 25, 5)
+    with pytest.raises(ValueError, match="no candidate"):
+        result.plan

@@ -106,8 +106,9 @@ class Planner:
         return plan_lattice(scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds,
                             self.lattice_options)
 
-    def plan(self, scene: Scene, lattice: "Lattice | None" = None) -> PlanResult:
-        """One cycle on ``scene`` (a given ``lattice`` replaces the generated candidates)."""
+    def plan(self, scene: Scene, lattice: "Lattice | None" = None, preferred_lateral=None) -> PlanResult:
+        """One cycle on ``scene`` (a given ``lattice`` replaces the generated candidates; ``preferred_lateral``:
+        where the lane term pulls, see :func:`score_plans`; default each candidate's current lane centre)."""
         if not isinstance(scene, Scene):
             raise TypeError(f"`scene` must be a Scene; got {type(scene).__name__}")
         timings: dict = {}
@@ -119,7 +120,8 @@ class Planner:
                                   profile=timings)
         t1 = time.perf_counter()
         scores = score_plans(lattice, scene.ego_size, pred.traj, pred.mode_prob, scene.target_position,
-                             scene.target_size, self.weights, self.risk_options, lane_ends=scene.lane_ends)
+                             scene.target_size, self.weights, self.risk_options, lane_ends=scene.lane_ends,
+                             preferred_lateral=preferred_lateral)
         timings["cost"] = time.perf_counter() - t1
         timings["total"] = time.perf_counter() - t0
         return PlanResult(scene, lattice, pred, scores, timings)

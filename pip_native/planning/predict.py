@@ -89,8 +89,9 @@ class _Stages:
         self.t = now
 
 
-def _empty(n: int, k: int) -> CandidatePrediction:
-    return CandidatePrediction(np.zeros((n, 0, k, FUT_STEPS, 5), np.float32), np.zeros((n, 0, k), np.float32), False)
+def _empty(n: int, m: int, k: int) -> CandidatePrediction:
+    """No candidate or no target: (n, m, k, 25, 5) of nothing to predict."""
+    return CandidatePrediction(np.zeros((n, m, k, FUT_STEPS, 5), np.float32), np.zeros((n, m, k), np.float32), False)
 
 
 def _n_modes(model) -> int:
@@ -117,7 +118,7 @@ def predict_candidates(model, scene: Scene, plans, *, min_prob: float = 0.0, amp
     plans = _plans(plans)
     n, m, k = plans.shape[0], scene.n_targets, _n_modes(model)
     if m == 0 or n == 0:
-        return _empty(n, k)
+        return _empty(n, m, k)
     device = _device(model)
     stages = _Stages(profile, device)
     batch = {key: v.to(device) for key, v in scene.batch.items()}
@@ -162,7 +163,7 @@ def predict_candidates_loop(model, scene: Scene, plans, *, min_prob: float = 0.0
     plans = _plans(plans)
     n, m, k = plans.shape[0], scene.n_targets, _n_modes(model)
     if m == 0 or n == 0:
-        return _empty(n, k)
+        return _empty(n, m, k)
     device = _device(model)
     batch = {key: v.to(device) for key, v in scene.batch.items()}
     target_pos = torch.as_tensor(scene.target_position, dtype=torch.float32, device=device)
