@@ -37,6 +37,18 @@ def ds_path(tmp_path_factory):
 
 
 @pytest.fixture
+def one_torch_thread():
+    """One torch thread: on a shared two-core machine two threads wait on each other whenever the other core is
+    busy, which makes small training and inference steps several times slower."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture
 def rng():
     return np.random.default_rng(20201)
 

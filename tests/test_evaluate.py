@@ -26,14 +26,7 @@ from test_preprocess import lane_centre, lin, make_tracks
 LOG_2PI = math.log(2 * math.pi)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: on a shared two-core machine two threads wait on each other whenever the other core is
-    busy, which makes these small steps several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class Oracle(nn.Module):

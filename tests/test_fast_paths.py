@@ -17,14 +17,7 @@ from pip_native.train import training_loss
 TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: on a shared two-core machine two threads wait on each other whenever the other core is
-    busy, which makes these small steps several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

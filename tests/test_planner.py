@@ -11,7 +11,7 @@ from pip_native.models import build_model
 from pip_native.planning import (Planner, Scene, lane_centres, plan_lattice, predict_candidates,
                                  predict_candidates_loop, scene_from_dataset, scene_from_state)
 
-torch.set_num_threads(1)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -29,14 +29,7 @@ TINY = dict(epochs_mse=1, epochs_nll=1, batch_size=8, max_batches=3, val_batches
             log_every=1, progress=False, threads=1)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: on a shared two-core machine two threads wait on each other whenever the other core is
-    busy, which makes these small steps several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

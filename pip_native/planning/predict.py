@@ -48,6 +48,15 @@ def _plans(plans, n_steps: int = FUT_STEPS) -> np.ndarray:
     return plans
 
 
+def _setup(model, scene, plans, amp):
+    """Checked plans (N, 25, 2) and (N, M, K); raises on a model in training mode or a bad argument."""
+    _check(model, scene, amp)
+    if model.training:
+        raise ValueError("the model is in training mode (BatchNorm would use batch statistics): call model.eval()")
+    plans = _plans(plans)
+    return plans, plans.shape[0], scene.n_targets, _n_modes(model)
+
+
 def _check(model, scene, amp="off"):
     if amp not in ("off", "bf16"):
         raise ValueError(f"`amp` must be 'off' or 'bf16'; got {amp!r}")
@@ -109,14 +118,10 @@ def predict_candidates(model, scene: Scene, plans, *, min_prob: float = 0.0, amp
     all six. ``amp``: "bf16" runs under bfloat16 autocast. ``profile``: a dict that receives the seconds spent
     per stage (encode, plan, fusion, decode, output). The model must be in eval mode.
     """
-    _check(model, scene, amp)
     min_prob = as_scalar("min_prob", min_prob, minimum=0.0)
     if min_prob >= 1.0:
         raise ValueError(f"`min_prob` must be below 1; got {min_prob}")
-    if model.training:
-        raise ValueError("the model is in training mode (BatchNorm would use batch statistics): call model.eval()")
-    plans = _plans(plans)
-    n, m, k = plans.shape[0], scene.n_targets, _n_modes(model)
+    plans, n, m, k = _setup(model, scene, plans, amp)
     if m == 0 or n == 0:
         return _empty(n, m, k)
     device = _device(model)
@@ -157,11 +162,7 @@ def predict_candidates_loop(model, scene: Scene, plans, *, min_prob: float = 0.0
                             ) -> CandidatePrediction:
     """:func:`predict_candidates` one candidate at a time, each through the model's whole ``forward`` (the
     observation side encoded again for every candidate): the plain definition, and the slow baseline."""
-    _check(model, scene, amp)
-    if model.training:
-        raise ValueError("the model is in training mode (BatchNorm would use batch statistics): call model.eval()")
-    plans = _plans(plans)
-    n, m, k = plans.shape[0], scene.n_targets, _n_modes(model)
+    plans, n, m, k = _setup(model, scene, plans, amp)
     if m == 0 or n == 0:
         return _empty(n, m, k)
     device = _device(model)
