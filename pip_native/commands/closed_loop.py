@@ -20,9 +20,10 @@ Min TTC: median over episodes of the smallest time to collision with a vehicle o
 Latency: median wall time of one planning cycle (scene, lattice, prediction, cost) per episode, then the median
 over episodes.
 
-Models: "cv" (constant velocity; --calibrate-cv sets its sigma as `pip-native evaluate` does), and every NAME
-given a checkpoint with --checkpoint NAME=PATH (e.g. pip, pip-noplan); --untrained plans with randomly
-initialised weights instead (smoke tests, timings only).
+Models: every NAME given a checkpoint or exported weights file with --checkpoint NAME=PATH; otherwise the
+shipped pretrained weights of that name (pip, pip-noplan, pip-nofusion, cslstm, cv); "cv" without shipped
+weights is constant velocity with its placeholder sigma, or calibrated with --calibrate-cv as `pip-native
+evaluate` does; --untrained plans with randomly initialised weights instead (smoke tests, timings only).
 
 examples:
   pip-native closed-loop --episodes 10 --models pip,pip-noplan,cv --checkpoint pip=runs/pip/best.pt \\
@@ -81,22 +82,30 @@ def _load_models(names: list, checkpoints: dict, untrained: bool, calibrate_cv) 
     """{name: model} and {name: where it came from}."""
     import torch
 
-    from ..checkpoint import file_sha256, load_checkpoint, model_from_checkpoint
+    from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
     from ..cli import UserError
+    from .. import pretrained
     from ..models import MODELS, build_model
 
+    shipped = pretrained.available()
     models, info = {}, {}
     for name in names:
         if name in checkpoints:
             path = checkpoints[name]
             try:
-                ckpt = load_checkpoint(path)
+                ckpt = load_model_file(path)
                 models[name] = model_from_checkpoint(ckpt)
             except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:
                 raise UserError(f"--checkpoint {name}={path}: {exc}") from None
             state = ckpt.get("state", {})
             info[name] = {"source": "checkpoint", "path": str(path), "sha256": file_sha256(path),
                           "model": ckpt["model"], "epochs": state.get("epoch"), "steps": state.get("global_step")}
+        elif name in shipped and not (name.lower() == "cv" and calibrate_cv):
+            models[name] = pretrained.load(name)
+            meta = pretrained.info(name)
+            info[name] = {"source": "shipped weights", "path": meta["path"], "model": meta["model"],
+                          "epochs": meta.get("state", {}).get("epoch"),
+                          "steps": meta.get("state", {}).get("global_step")}
         elif name.lower() == "cv":
             models[name] = _cv(calibrate_cv)
             info[name] = {"source": "constant velocity", "model": "cv",
@@ -111,7 +120,8 @@ def _load_models(names: list, checkpoints: dict, untrained: bool, calibrate_cv) 
             models[name] = build_model(key).eval()
             info[name] = {"source": "untrained (random weights, torch seed 0)", "model": key}
         else:
-            raise UserError(f"no checkpoint for model {name!r}: give --checkpoint {name}=PATH (or --untrained for "
+            raise UserError(f"no checkpoint for model {name!r} and no shipped weights of that name (shipped: "
+                            f"{', '.join(shipped) or 'none'}): give --checkpoint {name}=PATH (or --untrained for "
                             f"random weights)")
     unused = sorted(set(checkpoints) - set(names))
     if unused:

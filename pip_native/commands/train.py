@@ -14,7 +14,7 @@ under the true maneuver plus the maneuver cross-entropy; Adam, gradient-norm cli
 maneuver. Each epoch ends with a validation on the 1 Hz quintic plan (the test protocol). The run directory gets
 last.pt (written atomically after every epoch and every --checkpoint-every steps: an interrupted run resumes
 from the latest), best.pt (the lowest mean validation NLL of the NLL epochs; the lowest RMSE if there are none),
-config.json, log.csv and tensorboard/ (when tensorboard is installed).
+config.json, log.csv and tensorboard/ (TensorBoard event files).
 
 Resuming: `pip-native train --out RUN --resume` continues RUN from last.pt exactly where it stopped (the same
 batches, weights and optimiser state as an uninterrupted run). Options left out are taken from the run; options
