@@ -92,3 +92,14 @@ def test_demo_refuses_bad_arguments(tmp_path):
     f.write_text("x")
     assert cli.main(["demo", "--out", str(f), "--quick"]) == 2
     assert cli.main(["demo", "--out", str(tmp_path / "d"), "--minutes", "0"]) == 2
+
+
+def test_readme_python_example_runs(ds_path, tmp_path, monkeypatch):
+    """The README's Python API block, on the test dataset instead of demo/data."""
+    text = (ROOT / "README.md").read_text()
+    block = text.split("## Python API", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+    assert 'PiPDataset("demo/data"' in block
+    code = block.replace('"demo/data", "test"', f'{str(ds_path)!r}, "all"')
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md", "exec"), {})
+    assert (tmp_path / "what_if.png").is_file()
