@@ -101,7 +101,8 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
     # 3. evaluation: the shipped models and constant velocity
     t0 = time.perf_counter()
     shipped, notes = _shipped_models()
-    log(f"[3/4] evaluating {', '.join(list(shipped) + ['CV'])} on {len(ds)} test samples ...")
+    names = list(shipped) + ([] if "CV" in shipped else ["CV"])
+    log(f"[3/4] evaluating {', '.join(names)} on {len(ds)} test samples ...")
     models = {name: m for name, (_, m) in shipped.items() if name != "CV"}
     max_batches = 4 if quick else None
     results = evaluate(models, data_dir, split="test", batch_size=64 if quick else 256, max_batches=max_batches,

@@ -273,9 +273,14 @@ def test_cli_writes_json(tmp_path, capsys):
 
 
 @needs_sumo
-def test_cli_needs_a_checkpoint(tmp_path, capsys):
-    rc = cli.main(["closed-loop", "--models", "pip,cv", "--out", str(tmp_path), "--no-progress"])
-    assert rc == 2 and "--checkpoint pip=PATH" in capsys.readouterr().err
+def test_cli_needs_a_checkpoint_or_shipped_weights(tmp_path, capsys):
+    # S-LSTM is not shipped: without a checkpoint it is refused
+    rc = cli.main(["closed-loop", "--models", "slstm,cv", "--out", str(tmp_path), "--no-progress"])
+    assert rc == 2 and "--checkpoint slstm=PATH" in capsys.readouterr().err
+    # a shipped model needs none
+    from pip_native.commands.closed_loop import _load_models
+    models, info = _load_models(["pip", "cv"], {}, False, None)
+    assert info["pip"]["source"] == "shipped weights" and not models["pip"].training
     rc = cli.main(["closed-loop", "--models", "cv", "--checkpoint", "pip=x.pt", "--out", str(tmp_path),
                    "--no-progress"])
     assert rc == 2 and "--models does not list" in capsys.readouterr().err
