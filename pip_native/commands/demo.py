@@ -10,8 +10,8 @@ Steps: (1) simulate the embedded SUMO scenarios (merge and lanedrop, 4 minutes e
 shipped models were not trained on; (2) preprocess them into a test-only dataset; (3) evaluate the shipped
 pretrained models (PiP, PiP-noPlan, PiP-noFusion, CS-LSTM) and the constant-velocity baseline on it (RMSE and
 NLL at 1-5 s); (4) run planning cycles with PiP on a merge, a slow leader and a lane change, with what-if
-figures and a GIF. About 5-10 minutes on a 2-core laptop; --quick (1 minute of the merge scenario, a few batches,
-one scene) takes well under a minute.
+figures and a GIF. About 10 minutes on a 2-core machine, most of it the evaluation; --quick (1 minute of the
+merge scenario, a few batches, one scene) takes well under a minute.
 
 Writes into DIR: report.md (tables and figures), results.json (every metric), summary.json (settings, stage
 timings, planning outcomes), rmse_horizon.png, plans/ (what-if PNGs, plan JSONs, a GIF), raw/ (the simulated
