@@ -92,7 +92,7 @@ def run(args) -> int:
     from ..cli import UserError
     from ..data import PiPDataset
     from ..planning import Planner, find_scenes, scene_from_dataset
-    from ..planning.figures import animate_plan, what_if_figure
+    from ..planning.figures import animate_plan, describe_candidate, what_if_figure
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -130,7 +130,6 @@ def run(args) -> int:
             animate_plan(result, args.out / f"plan_{stem}.gif")
             files.append(f"plan_{stem}.gif")
         c = result.candidate(result.choice) if result.choice >= 0 else None
-        from ..planning.figures import describe_candidate
         chosen = f"#{result.choice} {describe_candidate(result, result.choice)}, cost {c['cost']:.2f}, risk " \
                  f"{c['terms']['risk']:.2f}" if c else "none (no feasible candidate)"
         print(f"{args.split}[{s}] {scene.meta.get('road', '')} t={scene.time:.1f} s: {scene.n_targets} targets, "

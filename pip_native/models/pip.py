@@ -79,14 +79,17 @@ class TargetFusion(nn.Module):
         """
         if not fast_paths_enabled(enc):
             return self.forward(scatter_to_grid(enc, owner, cell, n, *GRID))
+        return self._after_down1(*self._down1_cells(enc, owner, cell, n))
+
+    def _down1_cells(self, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n: int):
+        """The first block from the occupied cells only, (n, C1, 13, 3), and the pooled cells that an occupied
+        cell's 3 x 3 footprint reaches, (n, 13, 3) bool."""
         first = conv_from_cells(self.down1[0], enc, owner, cell, n, *GRID, channels_last=True)
-        skip = after_first(self.down1, first).contiguous()                     # (n, C1, 13, 3)
-        # pooled cells that an occupied cell's 3 x 3 footprint reaches
+        skip = after_first(self.down1, first).contiguous()
         occupied = torch.zeros(n, 1, *GRID, device=enc.device)
         occupied[owner, 0, cell % GRID[0], cell // GRID[0]] = 1.0
         touched = nn.functional.max_pool2d(occupied, 3, stride=1, padding=1)
-        active = nn.functional.max_pool2d(touched, 2, ceil_mode=True)[:, 0] > 0   # (n, 13, 3)
-        return self._after_down1(skip, active)
+        return skip, nn.functional.max_pool2d(touched, 2, ceil_mode=True)[:, 0] > 0
 
     def forward_cells_at(self, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n: int) -> torch.Tensor:
         """``gather_from_grid(self.forward_cells(enc, owner, cell, n), owner, cell)``: the fused vector (K, C) at
@@ -96,13 +99,7 @@ class TargetFusion(nn.Module):
         the map is computed in full.)"""
         if self.training or not fast_paths_enabled(enc):
             return gather_from_grid(self.forward_cells(enc, owner, cell, n), owner, cell)
-        first = conv_from_cells(self.down1[0], enc, owner, cell, n, *GRID, channels_last=True)
-        skip = after_first(self.down1, first).contiguous()
-        occupied = torch.zeros(n, 1, *GRID, device=enc.device)
-        occupied[owner, 0, cell % GRID[0], cell // GRID[0]] = 1.0
-        touched = nn.functional.max_pool2d(occupied, 3, stride=1, padding=1)
-        active = nn.functional.max_pool2d(touched, 2, ceil_mode=True)[:, 0] > 0
-        x = self._before_up2(skip, active)
+        x = self._before_up2(*self._down1_cells(enc, owner, cell, n))
         up, relu, bn = self.up2
         out = transposed_conv_at(up, x, owner, cell % GRID[0], cell // GRID[0])
         return nn.functional.batch_norm(relu(out), bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0,

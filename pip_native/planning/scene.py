@@ -21,8 +21,8 @@ import torch
 
 from .._validate import as_float, as_int, as_scalar, check_finite
 
-__all__ = ["Scene", "scene_from_dataset", "scene_from_state", "lane_centres", "ego_state_from_history", "find_scenes", "SCENE_KINDS",
-           "HIST_STEPS", "FUT_STEPS", "DT"]
+__all__ = ["Scene", "scene_from_dataset", "scene_from_state", "lane_centres", "ego_state_from_history", "find_scenes",
+           "SCENE_KINDS", "HIST_STEPS", "FUT_STEPS", "DT"]
 
 HIST_STEPS = 16
 FUT_STEPS = 25
@@ -265,6 +265,8 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
 
     Samples with fewer than ``min_targets`` targets are left out. Returns fewer than ``n`` (maybe none) when
     the split has fewer such samples."""
+    from ..data.dataset import _ranges
+
     if kind not in SCENE_KINDS:
         raise ValueError(f"`kind` must be one of {SCENE_KINDS}; got {kind!r}")
     a = ds.arrays
@@ -281,15 +283,13 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
     if kind in ("merge", "lane-change"):
         mask = ok & (lane_later != lane_now)
         if kind == "merge":
-            road = a["row_road"][ego]
-            top = np.zeros(int(road.max()) + 1 if road.size else 0, dtype=np.int64)
-            np.maximum.at(top, a["row_road"][:].astype(np.int64), a["row_lane"][:].astype(np.int64))
+            road = a["row_road"][ego].astype(np.int64)
+            top = np.array([_road_lanes(ds, r)[0].max() for r in range(len(ds.road_names))], dtype=np.int64)
             mask &= lane_now == top[road]
     else:
         # a slower target ahead in the ego's lane: same lane id, ahead, within the grid
-        tflat = np.repeat(np.arange(samples.shape[0]), n_targets)
-        trow = np.concatenate([a["target_row"][off[s]:off[s + 1]] for s in samples]) if samples.size else \
-            np.zeros(0, np.int64)
+        flat, tflat = _ranges(off[samples], off[samples + 1])
+        trow = a["target_row"][flat]
         ahead = (a["row_lon"][trow] > a["row_lon"][ego[tflat]]) & (a["row_lane"][trow] == lane_now[tflat])
         slower = a["row_speed"][trow] < a["row_speed"][ego[tflat]] - 3.0
         mask = np.zeros(samples.shape[0], dtype=bool)
