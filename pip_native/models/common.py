@@ -167,31 +167,33 @@ def constant_input_lstm(lstm: nn.LSTM, gates_x: torch.Tensor, steps: int) -> tor
     every step, given that input's projection ``gates_x`` = W_ih x + b_ih + b_hh (K, 4H), computed once instead
     of at every step. Returns the hidden states (K, steps, H); the gates are kept in float32 under autocast.
 
-    The gate columns are reordered once from torch's (i, f, g, o) to (i, f, o, g), so that each step is one
-    matmul-add, one sigmoid over the three sigmoid gates and one tanh, instead of four strided activations."""
+    The gate columns are reordered once from torch's (i, f, g, o) to (i, f, o, g) and the cell gate's columns
+    doubled, so that each step is one matmul-add and one sigmoid over all four gates, with tanh(a) =
+    2 sigmoid(2a) - 1 (the same function; torch's CPU tanh is several times slower than its sigmoid on
+    AVX2-only machines), also for the cell state's tanh."""
     hid = lstm.hidden_size
     perm = torch.cat([torch.arange(0, 2 * hid), torch.arange(3 * hid, 4 * hid), torch.arange(2 * hid, 3 * hid)])
     perm = perm.to(gates_x.device)
     acc = torch.promote_types(gates_x.dtype, torch.float32)
-    gx = gates_x.to(acc).index_select(1, perm)
+    scale = torch.ones(4 * hid, device=gates_x.device, dtype=acc)
+    scale[3 * hid:] = 2.0
+    gx = gates_x.to(acc).index_select(1, perm) * scale
     w_hh = lstm.weight_hh_l0.t().index_select(1, perm)
     autocast = torch.is_autocast_enabled(gx.device.type)
-    if not autocast:
-        w_hh = w_hh.to(acc)
+    w_hh = (w_hh * scale.to(w_hh.dtype)) if autocast else (w_hh.to(acc) * scale)
     out = []
     h = c = None
     for t in range(steps):
         if t == 0:
-            gates = gx
+            s = torch.sigmoid(gx)
         elif autocast:   # the matmul in the autocast type, the sum in float32
-            gates = gx + (h @ w_hh).to(acc)
+            s = torch.sigmoid(gx + (h @ w_hh).to(acc))
         else:
-            gates = torch.addmm(gx, h, w_hh)
-        sig = torch.sigmoid(gates[:, :3 * hid])
-        g = torch.tanh(gates[:, 3 * hid:])
-        i, f, o = sig[:, :hid], sig[:, hid:2 * hid], sig[:, 2 * hid:]
+            s = torch.sigmoid(torch.addmm(gx, h, w_hh))
+        i, f, o = s[:, :hid], s[:, hid:2 * hid], s[:, 2 * hid:3 * hid]
+        g = s[:, 3 * hid:] * 2.0 - 1.0                                   # tanh of the cell gate
         c = i * g if t == 0 else torch.addcmul(f * c, i, g)
-        h = o * torch.tanh(c)
+        h = torch.addcmul(-o, o, torch.sigmoid(c * 2.0), value=2.0)    # o * tanh(c)
         out.append(h)
     return torch.stack(out, dim=1)
 

@@ -48,6 +48,22 @@ def transposed_conv_at(conv: nn.ConvTranspose2d, x: torch.Tensor, owner: torch.T
     return out
 
 
+def _transposed_inputs(conv: nn.ConvTranspose2d, owner: torch.Tensor, row: torch.Tensor, col: torch.Tensor, h: int,
+                       w: int, n: int) -> torch.Tensor:
+    """The distinct input positions (P, 3) = (owner, i, j) of an (h, w) map that ``conv``'s outputs at
+    (owner, row, col) read (see :func:`transposed_conv_at`), in (owner, i, j) order."""
+    (kh, kw), (sh, sw), (ph, pw) = conv.kernel_size, conv.stride, conv.padding
+    need = torch.zeros(n, h, w, dtype=torch.bool, device=owner.device)
+    for kr in range(kh):
+        num_r = row + ph - kr
+        ok_r = (num_r >= 0) & (num_r % sh == 0) & (num_r // sh < h)
+        for kc in range(kw):
+            num_c = col + pw - kc
+            ok = ok_r & (num_c >= 0) & (num_c % sw == 0) & (num_c // sw < w)
+            need[owner[ok], num_r[ok] // sh, num_c[ok] // sw] = True
+    return need.nonzero()
+
+
 class TargetFusion(nn.Module):
     """The symmetric FCN over the ego-centric 25 x 5 grid of target encodings (112 channels), with the skip sum."""
 
@@ -99,9 +115,20 @@ class TargetFusion(nn.Module):
         the map is computed in full.)"""
         if self.training or not fast_paths_enabled(enc):
             return gather_from_grid(self.forward_cells(enc, owner, cell, n), owner, cell)
-        x = self._before_up2(*self._down1_cells(enc, owner, cell, n))
+        skip, active = self._down1_cells(enc, owner, cell, n)
+        down = self._down2(skip, active)
+        row, col = cell % GRID[0], cell // GRID[0]
+        # the 13 x 3 positions that the last layer reads at the targets' cells: up1, its skip sum and BatchNorm
+        # there only (each output of a stride-2 transposed convolution takes one to four input positions)
+        at, ar, ac = _transposed_inputs(self.up2[0], owner, row, col, skip.shape[2], skip.shape[3], n).unbind(1)
+        mid = transposed_conv_at(self.up1, down, at, ar, ac)
+        mid = nn.functional.batch_norm(torch.relu(mid) + skip[at, :, ar, ac], self.bn1.running_mean,
+                                       self.bn1.running_var, self.bn1.weight, self.bn1.bias, False, 0.0,
+                                       self.bn1.eps)
+        x = mid.new_zeros(n, skip.shape[2], skip.shape[3], mid.shape[1])
+        x[at, ar, ac] = mid
         up, relu, bn = self.up2
-        out = transposed_conv_at(up, x, owner, cell % GRID[0], cell // GRID[0])
+        out = transposed_conv_at(up, x.permute(0, 3, 1, 2), owner, row, col)
         return nn.functional.batch_norm(relu(out), bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0,
                                         bn.eps)
 
