@@ -31,7 +31,10 @@ def _random_scene(rng, p, m, t, per_plan=False, inflate=False, per_plan_size=Fal
     a_size = rng.uniform(0.5, 6.0, (p, 2) if per_plan_size else (2,))
     b = poses(p, m, t) if per_plan else poses(m, t)
     b_size = rng.uniform(0.5, 6.0, (m, 2))
-    b_inflate = rng.uniform(0.0, 1.0, b.shape[:-1]) if inflate else None
+    if inflate == "axis":   # a (length, width) margin per step
+        b_inflate = rng.uniform(0.0, 1.0, b.shape[:-1] + (2,)) * [rng.uniform(0.5, 3.0), 1.0]
+    else:
+        b_inflate = rng.uniform(0.0, 1.0, b.shape[:-1]) if inflate else None
     return a, a_size, b, b_size, b_inflate
 
 
@@ -60,10 +63,10 @@ def _both(*args):
 
 
 @pytest.mark.parametrize("per_plan", [False, True], ids=["shared_b", "per_plan_b"])
-@pytest.mark.parametrize("inflate", [False, True], ids=["no_inflate", "inflate"])
+@pytest.mark.parametrize("inflate", [False, True, "axis"], ids=["no_inflate", "inflate", "inflate_axis"])
 @pytest.mark.parametrize("per_plan_size", [False, True], ids=["a_size_2", "a_size_P2"])
 def test_parity_random(per_plan, inflate, per_plan_size):
-    rng = np.random.default_rng([per_plan, inflate, per_plan_size])
+    rng = np.random.default_rng([per_plan, {False: 0, True: 1, "axis": 2}[inflate], per_plan_size])
     seen = set()
     for _ in range(3):
         got = _both(*_random_scene(rng, 5, 6, 12, per_plan, inflate, per_plan_size))
@@ -220,10 +223,12 @@ def _polygons(poses, length, width):
 
 
 def _shapely_steps(a, a_size, b, b_size, b_inflate, eps=0.0):
-    """(N, T) per-step intersects of N pairs a[n] vs b[n] with b grown on every side by inflate + eps."""
+    """(N, T) per-step intersects of N pairs a[n] vs b[n] with b grown on every side by inflate + eps (a margin
+    per step, or (N, T, 2) a length and a width margin)."""
     g = b_inflate + eps
+    gl, gw = (g[..., 0], g[..., 1]) if g.ndim == 3 else (g, g)
     pa = _polygons(a, a_size[:, 0:1], a_size[:, 1:2])
-    pb = _polygons(b, b_size[:, 0:1] + 2 * g, b_size[:, 1:2] + 2 * g)
+    pb = _polygons(b, b_size[:, 0:1] + 2 * gl, b_size[:, 1:2] + 2 * gw)
     return shapely.intersects(pa, pb)
 
 
@@ -251,6 +256,43 @@ def test_shapely_oracle_random_pairs():
     skipped, want = _oracle_check(a, a_size, b, b_size, b_inflate)
     assert skipped <= 3
     assert 0.2 < (want >= 0).mean() < 0.9 and len(np.unique(want)) == t + 1
+
+
+def test_shapely_oracle_per_axis_margins():
+    """Length and width margins per step (a longitudinal and a lateral sigma) against shapely's grown boxes."""
+    rng = np.random.default_rng(22)
+    n, t = 1500, 8
+    a, _, b, _, _ = _random_scene(rng, n, n, t, span=9.0)
+    a_size = rng.uniform(0.3, 8.0, (n, 2))
+    b_size = rng.uniform(0.3, 8.0, (n, 2))
+    b_inflate = rng.uniform(0.0, 1.0, (n, t, 2)) * [2.0, 0.3] * (rng.random((n, 1, 1)) < 0.7)
+    skipped, want = _oracle_check(a, a_size, b, b_size, b_inflate)
+    assert skipped <= 3
+    assert 0.2 < (want >= 0).mean() < 0.9 and len(np.unique(want)) == t + 1
+
+
+@pytest.mark.parametrize("per_plan", [False, True], ids=["shared_b", "per_plan_b"])
+def test_equal_axis_margins_are_the_isotropic_margin(per_plan):
+    rng = np.random.default_rng(23)
+    a, a_size, b, b_size, b_inflate = _random_scene(rng, 6, 7, 10, per_plan, inflate=True)
+    np.testing.assert_array_equal(K.first_collision(a, a_size, b, b_size, b_inflate),
+                                  K.first_collision(a, a_size, b, b_size, np.stack([b_inflate] * 2, axis=-1)))
+
+
+def test_length_margin_reaches_a_leader_the_width_margin_does_not():
+    """A leader 10 m ahead in the same lane and a car in the next lane: a 6 m length margin meets the leader only;
+    the same margin across the box (isotropic) reaches into the next lane as well."""
+    t = 3
+    ego = np.zeros((1, t, 3)) + [0.0, 0.0, 0.5 * math.pi]
+    others = np.stack([np.zeros((t, 3)) + [0.0, 10.0, 0.5 * math.pi], np.zeros((t, 3)) + [3.7, 0.0, 0.5 * math.pi]])
+    size = np.array([[4.5, 1.8], [4.5, 1.8]])
+    axis = np.zeros((2, t, 2))
+    axis[..., 0] = 6.0
+    axis[..., 1] = 0.3
+    for fn in (K.first_collision, R.first_collision):
+        np.testing.assert_array_equal(fn(ego, [4.5, 1.8], others, size, axis), [[0, -1]])
+        np.testing.assert_array_equal(fn(ego, [4.5, 1.8], others, size, np.full((2, t), 6.0)), [[0, 0]])
+        np.testing.assert_array_equal(fn(ego, [4.5, 1.8], others, size, np.full((2, t), 0.3)), [[-1, -1]])
 
 
 def _touching_scale(pa, pb):
@@ -352,7 +394,7 @@ def test_inflation_is_monotone(scene, data):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.booleans(), st.booleans())
+@given(st.integers(0, 2**32 - 1), st.booleans(), st.sampled_from([False, True, "axis"]))
 def test_parity_hypothesis(seed, per_plan, inflate):
     rng = np.random.default_rng(seed)
     p, m, t = rng.integers(0, 4, 3)
@@ -397,6 +439,8 @@ def _bad_shapes():
         ("b_size", z(2) + 1, r"\(4, 2\)"),
         ("b_inflate", z((4, 6)), r"\(4, 5\)"),
         ("b_inflate", z((3, 4, 5)), r"\(4, 5\)"),
+        ("b_inflate", z((4, 5, 3)), r"\(4, 5, 2\)"),
+        ("b_inflate", z((4, 5, 2, 1)), r"\(4, 5, 2\)"),
     ]
     return cases
 

@@ -199,3 +199,26 @@ def test_fusion_at_the_targets_cells_equals_the_gathered_dense_fusion(crowded):
     o, c = o.reshape(-1), c.reshape(-1)
     full = fusion.up2[0](x)
     torch.testing.assert_close(transposed_conv_at(fusion.up2[0], x, o, c % 25, c // 25), full[o, :, c % 25, c // 25])
+
+
+def test_plan_branch_at_one_cell_equals_the_dense_branch():
+    """The planning tensor's branch from its single occupied cell, at every cell of the grid and off it (-1),
+    in float64 and float32."""
+    from pip_native.models.pip import _Branch
+
+    torch.manual_seed(0)
+    branch = _Branch().double()
+    g = torch.Generator().manual_seed(3)
+    cell = torch.cat([torch.arange(125), torch.tensor([-1, -1])])
+    k = cell.shape[0]
+    enc = torch.randn(k, 64, generator=g, dtype=torch.float64)
+    enc[::7] *= 0.01                                  # taps near the bias: the maxima mix taps and bias
+    with torch.no_grad():
+        fast = branch.one_cell(enc, cell)
+        dense = branch(scatter_to_grid(enc, torch.arange(k), cell, k, 25, 5))
+        assert fast.shape == dense.shape == (k, 16, 9, 1)
+        torch.testing.assert_close(fast, dense, rtol=1e-12, atol=1e-12)
+        branch.float()
+        torch.testing.assert_close(branch.one_cell(enc.float(), cell),
+                                   branch(scatter_to_grid(enc.float(), torch.arange(k), cell, k, 25, 5)),
+                                   rtol=1e-5, atol=1e-5)

@@ -8,7 +8,7 @@ import torch
 
 from pip_native.data import PiPDataset
 from pip_native.models import build_model
-from pip_native.planning import (Planner, Scene, lane_centres, plan_lattice, predict_candidates,
+from pip_native.planning import (Planner, Scene, default_plan, lane_centres, plan_lattice, predict_candidates,
                                  predict_candidates_loop, scene_from_dataset, scene_from_state)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -268,3 +268,37 @@ def test_no_feasible_candidate_gives_no_choice(models):
     assert result.prediction.traj.shape == (0, sc.n_targets, 6, 25, 5)
     with pytest.raises(ValueError, match="no candidate"):
         result.plan
+
+
+def test_default_plan_holds_lane_and_speed():
+    sc = _road_scene(ego_speed=24.0)
+    plan = default_plan(sc)
+    assert plan.shape == (25, 2)
+    np.testing.assert_allclose(plan[:, 0], sc.ego_state[0])
+    np.testing.assert_allclose(plan[:, 1], sc.ego_state[3] + sc.ego_state[4] * 0.2 * np.arange(1, 26))
+
+
+@pytest.mark.parametrize("reactions", ["robust", "trust"])
+def test_robust_planner_predicts_the_default_plan_in_the_same_batch(models, reactions):
+    """With reactions "robust", PiP's prediction under the default plan comes from the candidates' batch: its
+    risk term equals scoring against predict_candidates of the default plan alone; the candidates' own
+    predictions are unchanged."""
+    from pip_native.planning import RiskOptions, collision_risk, predict_candidates, shared_prediction
+    sc = _road_scene()
+    planner = Planner(models["pip"], risk_options=RiskOptions(reactions=reactions))
+    result = planner.plan(sc)
+    lat = result.lattice
+    own = predict_candidates(models["pip"], sc, lat, min_prob=planner.min_prob)
+    np.testing.assert_allclose(result.prediction.traj, own.traj, rtol=1e-5, atol=1e-5)
+    if reactions == "trust":
+        assert "risk_default" not in result.scores.terms
+        return
+    alone = predict_candidates(models["pip"], sc, default_plan(sc)[None], min_prob=planner.min_prob)
+    n = lat.position.shape[0]
+    want = collision_risk(lat.poses()[:, 1:] if lat.times[0] == 0 else lat.poses(), sc.ego_size,
+                          *shared_prediction(alone.traj[0], alone.mode_prob[0], n), sc.target_position,
+                          sc.target_size, planner.risk_options).risk
+    np.testing.assert_allclose(result.scores.terms["risk_default"], want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(result.scores.terms["risk"][:n],
+                                  np.maximum(result.scores.terms["risk_plan"], result.scores.terms["risk_default"])
+                                  + result.scores.terms["lane_end"])

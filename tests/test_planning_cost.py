@@ -55,10 +55,11 @@ def test_collision_against_shapely(rng):
     traj[:, 2, 0] = _cv_target(0, 0, vy=30.0)[0]                        # coming from behind on the right
     traj[:, 2, 1] = _cv_target(0, 0, vx=-1.2, vy=31.0, sx=0.8, sy=0.2)[0]
     traj[..., 2:4] *= rng.uniform(0.5, 1.5, (n, m, k, 1, 2))
+    traj[..., 4] = rng.uniform(-0.6, 0.6, (n, m, k, 1))
     prob = rng.dirichlet([1, 1], (n, m))
     prob[3, 2] = [1.0, 0.0]  # a zero-probability mode is never checked
     size = np.array([[4.8, 1.9], [5.2, 2.0], [12.0, 2.5]])
-    for sigma in ("min", "max", "lateral"):
+    for sigma in ("axis", "min", "max", "lateral"):
         opts = P.RiskOptions(sigma_scale=1.0, sigma=sigma, time_constant=3.0)
         got = P.collision_risk(ego, EGO, traj, prob, pos, size, opts)
         want = np.full((n, m, k), -1)
@@ -67,14 +68,23 @@ def test_collision_against_shapely(rng):
                 mean = pos[j] + traj[i, j, :, :, :2]                    # (K, 25, 2)
                 prev = np.concatenate([np.broadcast_to(pos[j], (k, 1, 2)), mean[:, :-1]], axis=1)
                 head = np.arctan2(*(mean - prev).transpose(2, 0, 1)[::-1])
-                sig = {"min": np.minimum, "max": np.maximum}.get(sigma, lambda a, b: a)(traj[i, j, ..., 2],
-                                                                                        traj[i, j, ..., 3])
+                sx, sy, rho = traj[i, j, ..., 2], traj[i, j, ..., 3], traj[i, j, ..., 4]
+                sig = {"min": np.minimum, "max": np.maximum}.get(sigma, lambda a, b: a)(sx, sy)
+                grow_l = grow_w = sig
+                if sigma == "axis":   # the covariance's standard deviation along and across each box's heading
+                    cov = np.stack([np.stack([sx * sx, rho * sx * sy], -1), np.stack([rho * sx * sy, sy * sy], -1)],
+                                   -1)
+                    u = np.stack([np.cos(head), np.sin(head)], -1)
+                    v = np.stack([-np.sin(head), np.cos(head)], -1)
+                    grow_l = np.sqrt(np.einsum("...a,...ab,...b->...", u, cov, u))
+                    grow_w = np.sqrt(np.einsum("...a,...ab,...b->...", v, cov, v))
                 for q in range(k):
                     if prob[i, j, q] < opts.min_mode_prob:
                         continue
                     for s in range(25):
                         a = _box(*ego[i, s], *EGO)
-                        b = _box(*mean[q, s], head[q, s], size[j, 0] + 2 * sig[q, s], size[j, 1] + 2 * sig[q, s])
+                        b = _box(*mean[q, s], head[q, s], size[j, 0] + 2 * grow_l[q, s],
+                                 size[j, 1] + 2 * grow_w[q, s])
                         if a.intersects(b):
                             want[i, j, q] = s
                             break
@@ -300,3 +310,51 @@ def test_score_bad_input():
         P.score_plans(lat, EGO, traj, prob, [[5.55, 30.0]], [CAR], preferred_lateral=np.zeros(3))
     with pytest.raises(ValueError, match="use shared_prediction"):
         P.score_plans(lat, EGO, traj[:3], prob[:3], [[5.55, 30.0]], [CAR])
+
+
+# ------------------------------------------------------------------------------- safety first, robust reactions
+
+def test_risk_slack_keeps_progress_from_buying_risk():
+    """A leader 30 m ahead, 10 m/s slower, only in its most probable mode with p = 0.3 (else it pulls away): with
+    a large risk slack (the plain lowest cost: progress outweighs a small risk), the choice may keep some risk;
+    with the default slack it is within 0.05 of the least risky candidate."""
+    lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD,
+                       LatticeOptions(lane_offsets=(0,), lateral_durations=(3.0,)))
+    n = lat.position.shape[0]
+    traj = np.concatenate([_cv_target(0, 0, vy=15.0), _cv_target(0, 0, vy=40.0)])[None]
+    prob = np.array([[0.3, 0.7]])
+    traj_n, prob_n = P.shared_prediction(traj, prob, n)
+    args = (lat, EGO, traj_n, prob_n, [[5.55, 30.0]], [CAR])
+    plain = P.score_plans(*args, weights=P.CostWeights(risk=1.0, risk_slack=None))
+    safe = P.score_plans(*args, weights=P.CostWeights(risk=1.0))
+    assert plain.choice == int(np.argmin(plain.cost))
+    risk = safe.terms["risk"]
+    assert risk[plain.choice] > risk.min() + 0.05            # the plain choice buys progress with risk
+    assert risk[safe.choice] <= risk.min() + 0.05
+    eligible = np.flatnonzero(risk <= risk.min() + 0.05)
+    assert safe.cost[safe.choice] == safe.cost[eligible].min()
+    np.testing.assert_array_equal(safe.cost, plain.cost)      # the slack changes the choice, not the costs
+
+
+def test_robust_reactions_take_the_larger_risk():
+    """The target yields to the plans that keep the lane (their own prediction says safe), but under the ego's
+    default continuation it keeps its slow speed: with the default prediction their risk is that one's."""
+    lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD)
+    n = lat.position.shape[0]
+    traj = np.broadcast_to(_cv_target(0, 0, vy=15.0)[None], (n, 1, 1, 25, 5)).copy()
+    yielding = lat.lane_offset == 0
+    traj[yielding, 0, 0, :, 1] = 40.0 * T
+    args = (lat, EGO, traj, np.ones((n, 1, 1)), [[5.55, 20.0]], [CAR])
+    trust = P.score_plans(*args)
+    robust = P.score_plans(*args, default_prediction=(_cv_target(0, 0, vy=15.0)[None], np.ones((1, 1))))
+    assert np.all(trust.terms["risk"][yielding] == 0) and "risk_default" not in trust.terms
+    np.testing.assert_array_equal(robust.terms["risk_plan"], trust.terms["risk"])
+    np.testing.assert_array_equal(robust.terms["risk"], np.maximum(robust.terms["risk_plan"],
+                                                                   robust.terms["risk_default"]))
+    assert np.all(robust.terms["risk"][yielding & (lat.target_speed >= 20)] > 0)
+    assert robust.terms["risk"][robust.choice] <= robust.terms["risk"].min() + 0.05
+
+
+def test_risk_options_reactions_is_checked():
+    with pytest.raises(ValueError, match="`options.reactions` must be one of"):
+        P.collision_risk(**_risk_args(), options=P.RiskOptions(reactions="hope"))

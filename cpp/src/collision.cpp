@@ -45,19 +45,21 @@ class Tracks {
   Index chunks() const { return chunks_; }
   const double* block(Index i) const { return data_.data() + i * stride_; }
 
-  //! Track i from a row of T poses, the half extents and, if not null, T margins added to both.
-  void set(Index i, const double* pose, double hl0, double hw0, const double* margin) {
+  //! Track i from a row of T poses, the half extents and, if not null, the margins: T added to both extents, or
+  //! (per_axis) 2T, (length margin, width margin) per step.
+  void set(Index i, const double* pose, double hl0, double hw0, const double* margin, bool per_axis) {
     double* x = data_.data() + i * stride_;
     double *y = x + T_, *r = x + 2 * T_, *c = x + 3 * T_, *s = x + 4 * T_, *hl = x + 5 * T_, *hw = x + 6 * T_;
     double* box = x + 7 * T_;
     for (Index t = 0; t < T_; ++t) {
-      const double m = margin ? margin[t] : 0.0;
+      const double ml = margin ? margin[per_axis ? 2 * t : t] : 0.0;
+      const double mw = margin ? margin[per_axis ? 2 * t + 1 : t] : 0.0;
       x[t] = pose[3 * t];
       y[t] = pose[3 * t + 1];
       c[t] = std::cos(pose[3 * t + 2]);
       s[t] = std::sin(pose[3 * t + 2]);
-      hl[t] = hl0 + m;
-      hw[t] = hw0 + m;
+      hl[t] = hl0 + ml;
+      hw[t] = hw0 + mw;
       r[t] = padded(std::hypot(hl[t], hw[t]));
     }
     for (Index k = 0; k < chunks_; ++k) {
@@ -131,7 +133,9 @@ void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& 
     fail("`b_poses` has ", b_poses.cols(), " columns; expected ", steps, " steps x 3 (x, y, heading) = ", 3 * steps);
   if (b_inflate.rows() != 0 || b_inflate.cols() != 0) {
     require_size("b_inflate", b_inflate.rows(), rows, "rows");
-    require_size("b_inflate", b_inflate.cols(), steps, "columns");
+    if (b_inflate.cols() != steps && b_inflate.cols() != 2 * steps)
+      fail("`b_inflate` has ", b_inflate.cols(), " columns; expected ", steps, " (one margin per step) or ",
+           2 * steps, " (length and width margins per step)");
   }
   require_finite("a_poses", a_poses);
   require_finite("b_poses", b_poses);
@@ -151,6 +155,7 @@ MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMat
   check_inputs(a_poses, a_size, b_poses, b_size, b_inflate, steps, per_plan);
   const Index P = a_poses.rows(), M = b_size.rows(), T = steps;
   const bool inflate = b_inflate.size() > 0;
+  const bool per_axis = inflate && b_inflate.cols() == 2 * T && T > 0;
   MatI out = MatI::Constant(P, M, -1);
   if (P == 0 || M == 0 || T == 0) return out;
 
@@ -158,7 +163,7 @@ MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMat
   Tracks a(P, T);
   for (Index p = 0; p < P; ++p) {
     const Index s = a_size.rows() == 1 ? 0 : p;
-    a.set(p, a_poses.row(p).data(), 0.5 * a_size(s, 0), 0.5 * a_size(s, 1), nullptr);
+    a.set(p, a_poses.row(p).data(), 0.5 * a_size(s, 0), 0.5 * a_size(s, 1), nullptr, false);
   }
 
   if (!per_plan) {
@@ -167,7 +172,7 @@ MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMat
     Tracks b(M, T);
     for (Index m = 0; m < M; ++m)
       b.set(m, b_poses.row(m).data(), 0.5 * b_size(m, 0), 0.5 * b_size(m, 1),
-            inflate ? b_inflate.row(m).data() : nullptr);
+            inflate ? b_inflate.row(m).data() : nullptr, per_axis);
     for (Index p = 0; p < P; ++p) {
       const double* ap = a.block(p);
       for (Index m = 0; m < M; ++m) out(p, m) = first_hit(ap, b.block(m), T, a.chunks());
@@ -176,7 +181,7 @@ MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMat
   }
 
   // Per-plan others: every box-step of b is seen once, so its cos/sin is computed only where the bounding circles
-  // meet; the inflated radius is bounded by |(hl, hw)| + sqrt(2) margin (triangle inequality).
+  // meet; the inflated radius is bounded by |(hl, hw)| + |(length margin, width margin)| (triangle inequality).
   std::vector<double> hl0(M), hw0(M), r0(M);
   for (Index m = 0; m < M; ++m) {
     hl0[m] = 0.5 * b_size(m, 0);
@@ -192,12 +197,13 @@ MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMat
       const double* pose = b_poses.row(row).data();
       const double* margin = inflate ? b_inflate.row(row).data() : nullptr;
       for (Index t = 0; t < T; ++t) {
-        const double mg = margin ? margin[t] : 0.0;
+        const double ml = margin ? margin[per_axis ? 2 * t : t] : 0.0;
+        const double mw = margin ? margin[per_axis ? 2 * t + 1 : t] : 0.0;
         const double dx = pose[3 * t] - ax[t], dy = pose[3 * t + 1] - ay[t];
-        const double R = ar[t] + padded(r0[m] + kSqrt2 * mg);
+        const double R = ar[t] + padded(r0[m] + (per_axis ? std::hypot(ml, mw) : kSqrt2 * ml));
         if (dx * dx + dy * dy > R * R) continue;
         const double h = pose[3 * t + 2];
-        if (sat_overlap(dx, dy, ac[t], as[t], ahl[t], ahw[t], std::cos(h), std::sin(h), hl0[m] + mg, hw0[m] + mg)) {
+        if (sat_overlap(dx, dy, ac[t], as[t], ahl[t], ahw[t], std::cos(h), std::sin(h), hl0[m] + ml, hw0[m] + mw)) {
           out(p, m) = t;
           break;
         }

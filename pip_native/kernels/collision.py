@@ -19,7 +19,7 @@ class _Prepared(NamedTuple):
     a_size: np.ndarray     #: (P, 2) or (1, 2)
     b_poses: np.ndarray    #: (M, T*3), or (P*M, T*3) when per_plan
     b_size: np.ndarray     #: (M, 2)
-    b_inflate: np.ndarray  #: (M, T) or (P*M, T) matching b_poses, or (0, 0) for none
+    b_inflate: np.ndarray  #: (M, T) or (P*M, T) matching b_poses, (M, 2T) / (P*M, 2T) per axis, or (0, 0)
     steps: int             #: T
     per_plan: bool         #: b_poses was (P, M, T, 3)
 
@@ -54,13 +54,17 @@ def _prepare(a_poses, a_size, b_poses, b_size, b_inflate) -> _Prepared:
     if b_inflate is None:
         inflate = np.zeros((0, 0))
     else:
-        inflate = as_float("b_inflate", b_inflate, shape=b_poses.shape[:-1])
+        inflate = as_float("b_inflate", b_inflate)
+        if inflate.shape not in (b_poses.shape[:-1], b_poses.shape[:-1] + (2,)):
+            raise ValueError(f"`b_inflate` must have shape {b_poses.shape[:-1]} (one margin per step) or "
+                             f"{b_poses.shape[:-1] + (2,)} (length and width margins per step), matching "
+                             f"`b_poses` {b_poses.shape}; got {inflate.shape}")
         if inflate.size and not np.all(inflate >= 0):
             bad = tuple(int(i) for i in np.argwhere(~(inflate >= 0))[0])
             raise ValueError(f"`b_inflate` must be >= 0; got {inflate[bad]} at index {bad}")
     rows = p * m if per_plan else m
     return _Prepared(a_poses.reshape(p, 3 * t), a_size.reshape(-1, 2), b_poses.reshape(rows, 3 * t), b_size,
-                     inflate.reshape(rows, t) if b_inflate is not None else inflate, t, per_plan)
+                     inflate.reshape(rows, t * (inflate.ndim - b_poses.ndim + 2)) if b_inflate is not None else inflate, t, per_plan)
 
 
 def first_collision(a_poses, a_size, b_poses, b_size, b_inflate=None) -> np.ndarray:
@@ -71,7 +75,8 @@ def first_collision(a_poses, a_size, b_poses, b_size, b_inflate=None) -> np.ndar
     (length, width) in m, > 0. ``b_poses`` (M, T, 3) shared by every plan, or (P, M, T, 3) per plan (a different
     predicted future of the others for each plan); ``b_size`` (M, 2), > 0. ``b_inflate`` (M, T) or (P, M, T),
     matching ``b_poses``, >= 0: grows b's box by that margin on every side at that step (length + 2 margin,
-    width + 2 margin), e.g. for predicted uncertainty.
+    width + 2 margin), e.g. for predicted uncertainty; or (M, T, 2) / (P, M, T, 2), a margin per axis (length +
+    2 margin[..., 0], width + 2 margin[..., 1]), e.g. a longitudinal and a lateral sigma.
 
     Boxes are closed: touching counts as colliding (as shapely's ``intersects``); the test is the separating-axis
     test on the four box axes. Single thread, GIL released.

@@ -18,6 +18,40 @@ class _Branch(nn.Sequential):
         super().__init__(nn.Conv2d(channels, 64, 3), nn.LeakyReLU(0.1), nn.MaxPool2d(3, stride=2),
                          nn.Conv2d(64, 16, (3, 1)), nn.LeakyReLU(0.1))
 
+    def one_cell(self, enc: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
+        """``self(scatter_to_grid(enc, arange(K), cell, K, 25, 5))`` (K, 16, 9, 1) for grids that hold one vector
+        each (the planning tensor: the plan's encoding at the ego's cell; cell -1: an empty grid), without the
+        grid. The first convolution's 23 x 3 output is its bias except where the vector's 3 x 3 taps land, and
+        the max pooling spans all three columns, so each output row's maximum over the columns is the bias or the
+        largest tap there (the taps alone when they cover all three columns); LeakyReLU is increasing, so it
+        commutes with the maxima. Then the row pooling and the (3, 1) convolution on 11 rows."""
+        conv1, act, pool, conv2, act2 = self
+        (kh, kw), (n_lon, n_lat) = conv1.kernel_size, GRID
+        ho, wo = n_lon - kh + 1, n_lat - kw + 1
+        if wo != pool.kernel_size or conv1.padding != (0, 0) or pool.stride != 2:
+            raise ValueError("one_cell expects an unpadded first convolution and a pooling over every column")
+        k, cout = enc.shape[0], conv1.out_channels
+        bias = conv1.bias
+        taps = (enc @ conv1.weight.permute(1, 2, 3, 0).reshape(enc.shape[1], kh * kw * cout)).view(k, kh, kw, cout)
+        taps = taps + bias
+        row, col = cell % n_lon, cell // n_lon
+        di = torch.arange(kh, device=enc.device)
+        dj = torch.arange(kw, device=enc.device)
+        out_col = col[:, None] - dj[None, :]                                        # (K, kw)
+        col_ok = (out_col >= 0) & (out_col < wo) & (cell[:, None] >= 0)
+        neg = torch.finfo(taps.dtype).min
+        best = taps.masked_fill(~col_ok[:, None, :, None], neg).amax(dim=2)       # (K, kh, C) per tap row
+        full = col_ok.sum(1) == wo                                                  # every column covered
+        best = torch.where(full[:, None, None], best, torch.maximum(best, bias))
+        rows = bias.expand(k, ho, cout).clone()
+        out_row = row[:, None] - di[None, :]                                        # (K, kh)
+        ok = (out_row >= 0) & (out_row < ho) & col_ok.any(1, keepdim=True)
+        kk, rr = ok.nonzero(as_tuple=True)
+        rows[kk, out_row[kk, rr]] = best[kk, rr]
+        pooled = nn.functional.max_pool1d(act(rows).transpose(1, 2), pool.kernel_size, pool.stride)  # (K, C, 11)
+        out = nn.functional.conv1d(pooled, conv2.weight[..., 0], conv2.bias)
+        return act2(out).unsqueeze(3)
+
 
 def transposed_conv_at(conv: nn.ConvTranspose2d, x: torch.Tensor, owner: torch.Tensor, row: torch.Tensor,
                        col: torch.Tensor) -> torch.Tensor:
@@ -204,6 +238,8 @@ class PiP(nn.Module):
         encoded in reversed order (t + 5 s first)."""
         enc = self.plan_encoder(torch.flip(plan, dims=[1]))
         nt = plan.shape[0]
+        if fast_paths_enabled(enc) and not torch.is_grad_enabled():   # inference: without the 23 x 3 maps
+            return self.plan_branch.one_cell(enc, ego_cell)
         grid = grid_conv(self.plan_branch[0], enc, torch.arange(nt, device=plan.device), ego_cell, nt, *GRID)
         return after_first(self.plan_branch, grid)
 

@@ -9,18 +9,18 @@ cost, the choice.
 """
 
 from ..kernels.lattice import LATTICE_REASONS, Lattice, LatticeOptions, plan_lattice
-from .planner import Planner, PlanResult
+from .planner import Planner, PlanResult, default_plan
 from .predict import CandidatePrediction, predict_candidates, predict_candidates_loop, uses_plan
 from .scene import (SCENE_KINDS, Scene, ego_state_from_history, find_scenes, lane_centres, scene_from_dataset,
                     scene_from_state)
-from .cost import (SIGMA_MODES, CostWeights, Risk, RiskOptions, Scores, collision_risk, score_plans,
+from .cost import (REACTIONS, SIGMA_MODES, CostWeights, Risk, RiskOptions, Scores, collision_risk, score_plans,
                    shared_prediction, target_poses)
 
 __all__ = [
     "LATTICE_REASONS", "Lattice", "LatticeOptions", "plan_lattice",
-    "SIGMA_MODES", "CostWeights", "Risk", "RiskOptions", "Scores", "collision_risk", "score_plans",
+    "REACTIONS", "SIGMA_MODES", "CostWeights", "Risk", "RiskOptions", "Scores", "collision_risk", "score_plans",
     "shared_prediction", "target_poses",
-    "Planner", "PlanResult", "CandidatePrediction", "predict_candidates", "predict_candidates_loop", "uses_plan",
+    "Planner", "PlanResult", "default_plan", "CandidatePrediction", "predict_candidates", "predict_candidates_loop", "uses_plan",
     "Scene", "SCENE_KINDS", "ego_state_from_history", "find_scenes", "lane_centres", "scene_from_dataset",
     "scene_from_state",
 ]

@@ -7,8 +7,8 @@ the ego plan, hence one prediction per candidate: traj (N, M, K, T, 5), mode_pro
 predicts once for every candidate (constant velocity, or PiP fed a fixed plan) uses :func:`shared_prediction`.
 
 Collision: every target's box sits at its predicted mean, pointing along the mean's displacement since the last
-step (along the road, pi/2, when it moved less than 1 mm), grown on every side by ``sigma_scale * sigma`` at that
-step; the ego's box follows the plan with its heading. :func:`pip_native.kernels.first_collision` (per-plan
+step (along the road, pi/2, when it moved less than 1 mm), its length grown by ``sigma_scale`` times the predicted
+standard deviation along that heading and its width by the one across it (see SIGMA_MODES); the ego's box follows the plan with its heading. :func:`pip_native.kernels.first_collision` (per-plan
 others) gives the first overlapping step per (candidate, target, mode).
 """
 
@@ -24,26 +24,33 @@ from ..kernels.collision import first_collision
 from ..kernels.lattice import Lattice
 
 __all__ = ["RiskOptions", "CostWeights", "Risk", "Scores", "collision_risk", "score_plans", "shared_prediction",
-           "target_poses", "SIGMA_MODES"]
+           "target_poses", "SIGMA_MODES", "REACTIONS"]
 
 _HALF_PI = 0.5 * np.pi
 _STILL = 1e-3      # [m] a target mean that moved less than this in a step points along the road
 _FAR = 1e7         # [m] where the boxes of skipped modes are put: the kernel rejects them at its cheapest test
 
-#: How the isotropic growth of a target's box is taken from its (sigma_x, sigma_y). first_collision grows a box
-#: by one margin on every side; "min" (the default) is about the lateral sigma on a highway, which keeps a target
-#: in the next lane out of the ego's lane; "max" (the longitudinal sigma, metres at 5 s) also widens every box by
-#: that much, into the neighbouring lanes.
-SIGMA_MODES = ("min", "max", "mean", "lateral", "longitudinal")
+#: How a target's box grows with its predicted (sigma_x, sigma_y, rho). "axis" (the default): the covariance
+#: projected on the box's own axes, its length grown by the standard deviation along its heading and its width by
+#: the one across (on a highway: the longitudinal sigma, metres at 5 s, ahead and behind; the lateral sigma, a
+#: few decimetres, to the sides). The others grow the box by one margin on every side: "min" is about the lateral
+#: sigma on a highway (a leader's longitudinal uncertainty is then ignored), "max" about the longitudinal one
+#: (every box then reaches into the neighbouring lanes too).
+#: How a plan-conditioned prediction enters the risk, see RiskOptions.reactions.
+REACTIONS = ("robust", "trust")
+
+SIGMA_MODES = ("axis", "min", "max", "mean", "lateral", "longitudinal")
 
 
 @dataclass(frozen=True)
 class RiskOptions:
     """How predictions become a collision risk."""
 
-    sigma_scale: float = 1.0
-    """k: a target's box grows by k * sigma [m] on every side at each step (0: boxes at the means only)."""
-    sigma: str = "min"
+    sigma_scale: float = 2.0
+    """k: a target's box grows by k * sigma [m] at each step, ahead and behind / to both sides (0: boxes at the
+    means only). 2 covers about 95 % of each axis's predicted spread; in the closed-loop merge it cut PiP's
+    collisions from 25 % (k = 1) to 5 % of 20 episodes (README, "Closed loop")."""
+    sigma: str = "axis"
     """which sigma, see SIGMA_MODES."""
     min_mode_prob: float = 1e-3
     """modes less probable than this are not checked (they add nothing to the risk)."""
@@ -51,6 +58,11 @@ class RiskOptions:
     """[s] tau: a collision first found at time t counts exp(-t / tau) (at 0.2 s: 0.95, at 5 s: 0.29)."""
     dt: float = 0.2
     """[s] step of the predictions: step s (0-based) is at (s + 1) dt."""
+    reactions: str = "robust"
+    """for a predictor conditioned on the plan (PiP): "trust" scores each candidate against the others' predicted
+    reaction to it alone; "robust" also against their prediction under the ego's default continuation (its
+    lane and speed held; :class:`~pip_native.planning.Planner` predicts it in the same batch) and takes the larger
+    risk: the others cannot see the ego's plan, only its motion, and may not yield as predicted."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +90,11 @@ class CostWeights:
     """[m] lateral distance that counts as one lane in D."""
     reference_progress: "float | None" = None
     """[m] P_ref; None: the best candidate's progress."""
+    risk_slack: "float | None" = 0.05
+    """safety first: only the candidates whose risk R is at most the smallest R among them plus this are chosen
+    from (by cost), so that progress and comfort never buy risk beyond it; when every candidate is likely to
+    collide, the choice is then the one that collides least or latest (typically the hardest braking). None:
+    the plain lowest cost."""
 
 
 class Risk(NamedTuple):
@@ -90,7 +107,7 @@ class Risk(NamedTuple):
 class Scores:
     """Result of :func:`score_plans` for N candidates."""
 
-    choice: int                #: index of the lowest-cost candidate (the first on ties); -1 when N == 0
+    choice: int                #: the lowest-cost candidate within the risk slack (first on ties); -1 if N == 0
     cost: np.ndarray           #: (N,)
     terms: dict                #: raw terms, each (N,): risk, progress [m], jerk, lat_accel, lane (see CostWeights)
     weighted: dict             #: their contributions to the cost, each (N,) (progress as -w P / P_ref)
@@ -124,6 +141,8 @@ def _check_options(options: RiskOptions):
     p = as_scalar("options.min_mode_prob", options.min_mode_prob, minimum=0.0)
     if p > 1:
         raise ValueError(f"`options.min_mode_prob` must be in [0, 1]; got {p}")
+    if options.reactions not in REACTIONS:
+        raise ValueError(f"`options.reactions` must be one of {REACTIONS}; got {options.reactions!r}")
     as_scalar("options.time_constant", options.time_constant, positive=True)
     as_scalar("options.dt", options.dt, positive=True)
 
@@ -168,8 +187,15 @@ def target_poses(traj, target_position) -> np.ndarray:
     return out
 
 
-def _sigma(traj, mode: str) -> np.ndarray:
+def _sigma(traj, mode: str, heading=None) -> np.ndarray:
+    """(...) one margin per step, or for "axis" (..., 2): the standard deviations along and across ``heading``."""
     sx, sy = traj[..., 2], traj[..., 3]
+    if mode == "axis":
+        c, s = np.cos(heading), np.sin(heading)
+        cov = traj[..., 4] * sx * sy
+        along = (c * sx) ** 2 + (s * sy) ** 2 + 2.0 * c * s * cov
+        across = (s * sx) ** 2 + (c * sy) ** 2 - 2.0 * c * s * cov
+        return np.sqrt(np.maximum(np.stack([along, across], axis=-1), 0.0))
     if mode == "min":
         return np.minimum(sx, sy)
     if mode == "max":
@@ -207,13 +233,13 @@ def collision_risk(ego_poses, ego_size, traj, mode_prob, target_position, target
         raise ValueError(f"`traj` has {traj.shape[3]} steps; the plans have {t} (the same prediction steps)")
     checked = mode_prob >= options.min_mode_prob
     b_poses = target_poses(traj, target_position)                              # (N, M, K, T, 3)
-    inflate = options.sigma_scale * _sigma(traj, options.sigma)                # (N, M, K, T)
+    inflate = options.sigma_scale * _sigma(traj, options.sigma, b_poses[..., 2])  # (N, M, K, T[, 2])
     skip = ~checked
     if skip.any():
         b_poses[skip] = (_FAR, _FAR, 0.0)
         inflate[skip] = 0.0
     first = first_collision(ego_poses, ego_size, b_poses.reshape(n, m * k, t, 3), np.repeat(target_size, k, axis=0),
-                            inflate.reshape(n, m * k, t)).reshape(n, m, k)
+                            inflate.reshape((n, m * k, t) + inflate.shape[4:])).reshape(n, m, k)
     first[skip] = -1
     hit = first >= 0
     discount = np.exp(-options.dt * (first + 1.0) / options.time_constant)
@@ -234,7 +260,7 @@ def shared_prediction(traj, mode_prob, n_candidates: int):
 
 def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, target_size,
                 weights: "CostWeights | None" = None, risk_options: "RiskOptions | None" = None,
-                preferred_lateral=None, lane_ends=None) -> Scores:
+                preferred_lateral=None, lane_ends=None, default_prediction=None) -> Scores:
     """Scores the candidates of a lattice (:func:`pip_native.kernels.plan_lattice`) and chooses the cheapest.
 
     ``traj`` (N, M, K, T, 5), ``mode_prob`` (N, M, K): the targets' prediction for each candidate (see
@@ -245,7 +271,9 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
     ``lane_ends`` (L,): the longitudinal position [m] where each of the lattice's lanes ends (inf: it does not; an
     on-ramp's acceleration lane does): a candidate whose front passes the end of the lane its centre is in counts
     exp(-t / tau) at the first such step into its risk, like a certain collision (term "lane_end", also in
-    "risk").
+    "risk"). ``default_prediction`` (traj (M, K, T, 5), mode_prob (M, K)): the targets' prediction under the
+    ego's default continuation (RiskOptions.reactions "robust"): each candidate's collision risk is then the larger
+    of its risks under its own prediction (term "risk_plan") and under this one ("risk_default").
     """
     if not isinstance(plans, Lattice):
         raise TypeError(f"`plans` must be a Lattice (pip_native.kernels.plan_lattice); got {type(plans).__name__}")
@@ -253,9 +281,9 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
     if not isinstance(weights, CostWeights):
         raise TypeError(f"`weights` must be a CostWeights; got {type(weights).__name__}")
     for name, value in asdict(weights).items():
-        if name == "reference_progress":
+        if name in ("reference_progress", "risk_slack"):
             if value is not None:
-                as_scalar("weights.reference_progress", value, positive=True)
+                as_scalar(f"weights.{name}", value, positive=name == "reference_progress", minimum=0.0)
         else:
             as_scalar(f"weights.{name}", value, positive=name == "lane_width", minimum=None if name == "lane_width"
                       else 0.0)
@@ -286,6 +314,13 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
     else:
         reference = max(float(progress.max()) if n else 0.0, 1.0)
     total_risk = risk.risk
+    extra = {}
+    if default_prediction is not None:
+        d_traj, d_prob = shared_prediction(*default_prediction, n)
+        default_risk = collision_risk(plans.poses()[:, future], ego_size, d_traj, d_prob, target_position,
+                                      target_size, risk_options).risk
+        extra = {"risk_plan": risk.risk, "risk_default": default_risk}
+        total_risk = np.maximum(risk.risk, default_risk)
     end_term = np.zeros(n)
     if lane_ends is not None:
         ends = as_float("lane_ends", _numpy(lane_ends), shape=(plans.lanes.shape[0],), finite=False)
@@ -299,10 +334,14 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
             first_past = past.argmax(axis=1)
             end_term = np.where(hit, np.exp(-dt * (first_past + 1.0) / risk_options.time_constant), 0.0)
             total_risk = total_risk + end_term
-    terms = {"risk": total_risk, "lane_end": end_term, "progress": progress, "jerk": jerk, "lat_accel": lat_accel,
-             "lane": lane}
+    terms = {"risk": total_risk, **extra, "lane_end": end_term, "progress": progress, "jerk": jerk,
+             "lat_accel": lat_accel, "lane": lane}
     weighted = {"risk": weights.risk * total_risk, "progress": weights.progress * (-progress / reference),
                 "jerk": weights.jerk * jerk, "lat_accel": weights.lat_accel * lat_accel, "lane": weights.lane * lane}
     cost = sum(weighted.values()) if n else np.zeros(0)   # lane_end is inside risk, not weighted twice
-    choice = int(np.argmin(cost)) if n else -1
+    choice = -1
+    if n:
+        eligible = np.ones(n, bool) if weights.risk_slack is None else \
+            total_risk <= total_risk.min() + weights.risk_slack
+        choice = int(np.flatnonzero(eligible)[np.argmin(np.asarray(cost)[eligible])])
     return Scores(choice, np.asarray(cost, dtype=np.float64), terms, weighted, risk.first_step, reference, weights)

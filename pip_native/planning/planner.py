@@ -20,10 +20,18 @@ import numpy as np
 from .._validate import as_scalar
 from ..kernels.lattice import Lattice, LatticeOptions, plan_lattice
 from .cost import CostWeights, RiskOptions, Scores, score_plans
-from .predict import CandidatePrediction, predict_candidates
-from .scene import Scene
+from .predict import CandidatePrediction, predict_candidates, uses_plan
+from .scene import FUT_STEPS, Scene
 
-__all__ = ["Planner", "PlanResult"]
+__all__ = ["Planner", "PlanResult", "default_plan"]
+
+
+def default_plan(scene: Scene, dt: float = 0.2) -> np.ndarray:
+    """(25, 2) the ego's default continuation at t + dt ... t + 25 dt: its lateral position and its speed along
+    the road held (what the others can expect from its motion alone)."""
+    x, _, _, y, v, _ = (float(a) for a in scene.ego_state)
+    t = dt * np.arange(1, FUT_STEPS + 1)
+    return np.stack([np.full(FUT_STEPS, x), y + v * t], axis=-1)
 
 
 @dataclass
@@ -116,12 +124,28 @@ class Planner:
         if lattice is None:
             lattice = self.candidates(scene)
         timings["lattice"] = time.perf_counter() - t0
-        pred = predict_candidates(self.model, scene, lattice, min_prob=self.min_prob, amp=self.amp,
-                                  profile=timings)
+        return self.score(scene, lattice, timings, t0, preferred_lateral=preferred_lateral,
+                          lane_ends=scene.lane_ends)
+
+    def score(self, scene: Scene, lattice: Lattice, timings: dict, t0: float, **score_kw) -> PlanResult:
+        """Prediction, risk and cost of the given candidates (the rest of :meth:`plan`): for a plan-conditioned
+        model with RiskOptions.reactions "robust", the ego's :func:`default_plan` is predicted in the same batch
+        as the candidates and scored against too."""
+        robust = self.risk_options.reactions == "robust" and uses_plan(self.model) and \
+            lattice.position.shape[0] > 0
+        plans = lattice
+        if robust:
+            future = lattice.position[:, 1:] if lattice.times.shape[0] == FUT_STEPS + 1 else lattice.position
+            plans = np.concatenate([future, default_plan(scene)[None]], axis=0)
+        pred = predict_candidates(self.model, scene, plans, min_prob=self.min_prob, amp=self.amp, profile=timings)
+        default = None
+        if robust:
+            default = (pred.traj[-1], pred.mode_prob[-1])
+            pred = CandidatePrediction(pred.traj[:-1], pred.mode_prob[:-1], pred.conditional)
         t1 = time.perf_counter()
         scores = score_plans(lattice, scene.ego_size, pred.traj, pred.mode_prob, scene.target_position,
-                             scene.target_size, self.weights, self.risk_options, lane_ends=scene.lane_ends,
-                             preferred_lateral=preferred_lateral)
+                             scene.target_size, self.weights, self.risk_options, default_prediction=default,
+                             **score_kw)
         timings["cost"] = time.perf_counter() - t1
         timings["total"] = time.perf_counter() - t0
         return PlanResult(scene, lattice, pred, scores, timings)

@@ -41,7 +41,11 @@ def first_collision(a_poses, a_size, b_poses, b_size, b_inflate=None) -> np.ndar
     p_plans, m_others = args.a_poses.shape[0], args.b_size.shape[0]
     a = args.a_poses.reshape(p_plans, t_steps, 3)
     b = args.b_poses.reshape(args.b_poses.shape[0], t_steps, 3)
-    inflate = args.b_inflate if args.b_inflate.size else np.zeros((b.shape[0], t_steps))
+    if args.b_inflate.size:   # (rows, T, 2): (length, width) margins; one margin per step serves both
+        inflate = args.b_inflate.reshape(b.shape[0], t_steps, args.b_inflate.shape[1] // max(t_steps, 1))
+        inflate = np.repeat(inflate, 2, axis=2) if inflate.shape[2] == 1 else inflate
+    else:
+        inflate = np.zeros((b.shape[0], t_steps, 2))
     out = np.full((p_plans, m_others), -1, dtype=np.int64)
     for p in range(p_plans):
         length_a, width_a = args.a_size[0 if args.a_size.shape[0] == 1 else p]
@@ -49,8 +53,7 @@ def first_collision(a_poses, a_size, b_poses, b_size, b_inflate=None) -> np.ndar
         for m in range(m_others):
             row = p * m_others + m if args.per_plan else m
             for t in range(t_steps):
-                margin = inflate[row, t]
-                half_b = (0.5 * args.b_size[m, 0] + margin, 0.5 * args.b_size[m, 1] + margin)
+                half_b = (0.5 * args.b_size[m, 0] + inflate[row, t, 0], 0.5 * args.b_size[m, 1] + inflate[row, t, 1])
                 if _overlap(a[p, t], half_a, b[row, t], half_b):
                     out[p, m] = t
                     break

@@ -199,8 +199,6 @@ class MergePlanner:
         return (g.main_lanes - 0.5) * g.lane_width if scene.ego_state[0] > g.merge_line else None
 
     def plan(self, scene):
-        from ..planning import PlanResult, predict_candidates, score_plans
-
         p = self.planner
         timings: dict = {}
         t0 = time.perf_counter()
@@ -209,14 +207,7 @@ class MergePlanner:
             return NoCandidate(lattice)
         lattice = restrict_lattice(lattice, self.geometry, *map(float, scene.ego_size))
         timings["lattice"] = time.perf_counter() - t0
-        pred = predict_candidates(p.model, scene, lattice, min_prob=p.min_prob, amp=p.amp, profile=timings)
-        t1 = time.perf_counter()
-        scores = score_plans(lattice, scene.ego_size, pred.traj, pred.mode_prob, scene.target_position,
-                             scene.target_size, p.weights, p.risk_options,
-                             preferred_lateral=self.preferred_lateral(scene))
-        timings["cost"] = time.perf_counter() - t1
-        timings["total"] = time.perf_counter() - t0
-        return PlanResult(scene, lattice, pred, scores, timings)
+        return p.score(scene, lattice, timings, t0, preferred_lateral=self.preferred_lateral(scene))
 
 
 @dataclass

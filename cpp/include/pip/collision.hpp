@@ -15,7 +15,8 @@ namespace pip {
 //! b_poses:   M x (T*3)      others shared by every plan, or (P*M) x (T*3) when per_plan (row p*M + m)
 //! b_size:    M x 2          (length, width) in [m], > 0
 //! b_inflate: M x T, or (P*M) x T when per_plan, or empty (0 x 0): grows b's box by that margin on every side at
-//!            that step (length + 2 margin, width + 2 margin), in [m], >= 0
+//!            that step (length + 2 margin, width + 2 margin), in [m], >= 0; or M x 2T / (P*M) x 2T, per step
+//!            (length margin, width margin): length + 2 length margin, width + 2 width margin
 //! steps:     T >= 0
 //! Returns P x M: the first step at which a[p] and b[m] overlap, or -1. All inputs finite, else
 //! std::invalid_argument naming the argument.
