@@ -260,10 +260,11 @@ def test_traci_gives_the_same_episode(cv_planner, traffic_net, traffic_episode):
 def test_cli_writes_json(tmp_path, capsys):
     out = tmp_path / "loop"
     rc = cli.main(["closed-loop", "--episodes", "2", "--models", "cv", "--quick", "--max-time", "3", "--seed", "4",
-                   "--out", str(out), "--no-progress"])
+                   "--out", str(out), "--no-progress", "--reactions", "trust", "--sigma-scale", "1.5"])
     assert rc == 0
     doc = json.loads((out / "closed_loop.json").read_text())
     assert doc["seeds"] == [4, 5] and doc["quick"] and doc["config"]["max_time"] == 3.0
+    assert doc["risk_options"]["reactions"] == "trust" and doc["risk_options"]["sigma_scale"] == 1.5
     res = doc["models"]["cv"]
     assert res["aggregate"]["episodes"] == 2 and len(res["episodes"]) == 2
     assert [e["seed"] for e in res["episodes"]] == [4, 5]
@@ -284,6 +285,8 @@ def test_cli_needs_a_checkpoint_or_shipped_weights(tmp_path, capsys):
     rc = cli.main(["closed-loop", "--models", "cv", "--checkpoint", "pip=x.pt", "--out", str(tmp_path),
                    "--no-progress"])
     assert rc == 2 and "--models does not list" in capsys.readouterr().err
+    rc = cli.main(["closed-loop", "--models", "cv", "--sigma-scale", "-1", "--out", str(tmp_path), "--no-progress"])
+    assert rc == 2 and "--sigma-scale must be >= 0" in capsys.readouterr().err
 
 
 @needs_sumo
@@ -297,3 +300,12 @@ def test_run_episodes_takes_a_model(tmp_path):
     assert not list(tmp_path.iterdir())           # the network's temporary directory is gone
     with pytest.raises(TypeError, match="plan"):
         cl.run_episodes(object(), 1)
+
+
+def test_make_planner_takes_risk_options():
+    from pip_native.planning import RiskOptions
+    mp = cl.make_planner(build_model("cv"), risk_options=RiskOptions(reactions="trust", sigma_scale=1.0),
+                         min_prob=0.02)
+    r = mp.planner.risk_options
+    assert r.reactions == "trust" and r.sigma_scale == 1.0 and r.min_mode_prob == 0.02
+    assert cl.make_planner(build_model("cv")).planner.risk_options.sigma_scale == RiskOptions().sigma_scale

@@ -246,26 +246,19 @@ def _oracle_check(a, a_size, b, b_size, b_inflate):
     return int(ambiguous.sum()), want
 
 
-def test_shapely_oracle_random_pairs():
-    rng = np.random.default_rng(21)
+@pytest.mark.parametrize("per_axis", [False, True], ids=["one_margin", "length_width_margins"])
+def test_shapely_oracle_random_pairs(per_axis):
+    """Random pairs against shapely's grown boxes: one margin per step, or a length and a width margin (a
+    longitudinal and a lateral sigma)."""
+    rng = np.random.default_rng(22 if per_axis else 21)
     n, t = 1500, 8
     a, _, b, _, _ = _random_scene(rng, n, n, t, span=9.0)
     a_size = rng.uniform(0.3, 8.0, (n, 2))
     b_size = rng.uniform(0.3, 8.0, (n, 2))
-    b_inflate = rng.uniform(0.0, 0.5, (n, t)) * (rng.random((n, 1)) < 0.5)
-    skipped, want = _oracle_check(a, a_size, b, b_size, b_inflate)
-    assert skipped <= 3
-    assert 0.2 < (want >= 0).mean() < 0.9 and len(np.unique(want)) == t + 1
-
-
-def test_shapely_oracle_per_axis_margins():
-    """Length and width margins per step (a longitudinal and a lateral sigma) against shapely's grown boxes."""
-    rng = np.random.default_rng(22)
-    n, t = 1500, 8
-    a, _, b, _, _ = _random_scene(rng, n, n, t, span=9.0)
-    a_size = rng.uniform(0.3, 8.0, (n, 2))
-    b_size = rng.uniform(0.3, 8.0, (n, 2))
-    b_inflate = rng.uniform(0.0, 1.0, (n, t, 2)) * [2.0, 0.3] * (rng.random((n, 1, 1)) < 0.7)
+    if per_axis:
+        b_inflate = rng.uniform(0.0, 1.0, (n, t, 2)) * [2.0, 0.3] * (rng.random((n, 1, 1)) < 0.7)
+    else:
+        b_inflate = rng.uniform(0.0, 0.5, (n, t)) * (rng.random((n, 1)) < 0.5)
     skipped, want = _oracle_check(a, a_size, b, b_size, b_inflate)
     assert skipped <= 3
     assert 0.2 < (want >= 0).mean() < 0.9 and len(np.unique(want)) == t + 1

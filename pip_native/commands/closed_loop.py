@@ -58,6 +58,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="seconds of planner control per episode (default: 40, 12 with --quick)")
     p.add_argument("--demand-scale", type=float, default=1.0, metavar="F",
                    help="multiply the scenario's traffic demand (default: 1)")
+    p.add_argument("--reactions", choices=("robust", "trust"), default="robust",
+                   help="PiP's risk: 'robust' (default) also scores each candidate against the prediction under "
+                        "the ego's default continuation and takes the larger risk; 'trust' relies on the "
+                        "predicted reaction to each candidate alone (RiskOptions.reactions)")
+    p.add_argument("--sigma-scale", type=float, default=None, metavar="K",
+                   help="grow the predicted boxes by K sigma along and across (default: 2, RiskOptions)")
     p.add_argument("--threads", type=int, default=1, metavar="N", help="torch threads (default: 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -175,8 +181,11 @@ def format_table(results: dict) -> str:
 def run(args) -> int:
     import torch
 
+    from dataclasses import asdict
+
     from .. import __version__
     from ..cli import UserError
+    from ..planning import RiskOptions
     from ..sim.closed_loop import (CLOSED_LOOP_LATTICE, QUICK, QUICK_LATTICE, EpisodeConfig, aggregate,
                                    config_dict, make_planner, prepare_network, run_episode, sumo_backend)
     from ..sim.scenarios import get_scenario
@@ -191,6 +200,8 @@ def run(args) -> int:
         raise UserError(f"--demand-scale must be >= 0; got {args.demand_scale:g}")
     if args.threads < 1:
         raise UserError(f"--threads must be at least 1; got {args.threads}")
+    if args.sigma_scale is not None and not args.sigma_scale >= 0:
+        raise UserError(f"--sigma-scale must be >= 0; got {args.sigma_scale:g}")
     names = [n.strip() for n in args.models.split(",") if n.strip()]
     if not names:
         raise UserError("--models is empty")
@@ -206,6 +217,8 @@ def run(args) -> int:
     config = EpisodeConfig(**{**config_dict(config), "demand_scale": args.demand_scale,
                               **({"max_time": args.max_time} if args.max_time is not None else {})})
     lattice = QUICK_LATTICE if args.quick else CLOSED_LOOP_LATTICE
+    risk = RiskOptions(reactions=args.reactions,
+                       **({} if args.sigma_scale is None else {"sigma_scale": args.sigma_scale}))
     sc = get_scenario(config.scenario)
     args.out.mkdir(parents=True, exist_ok=True)
     bar = None
@@ -217,7 +230,7 @@ def run(args) -> int:
     try:
         net, routes = prepare_network(args.out / "sumo", sc, config.sim_minutes(sc), config.demand_scale)
         for name, model in models.items():
-            planner = make_planner(model, sc, lattice=lattice, speed_limit=config.speed_limit)
+            planner = make_planner(model, sc, lattice=lattice, speed_limit=config.speed_limit, risk_options=risk)
             episodes = []
             for i in range(args.episodes):
                 if bar is not None:
@@ -235,6 +248,7 @@ def run(args) -> int:
     doc = {"scenario": sc.name, "episodes": args.episodes, "seed": args.seed, "seeds": [args.seed + i for i in
                                                                                            range(args.episodes)],
            "config": config_dict(config), "lattice": {k: list(v) for k, v in lattice.items()},
+           "risk_options": asdict(risk),
            "quick": args.quick, "threads": args.threads, "backend": sumo.__name__,
            "sumo_version": getattr(sumo, "__version__", None), "pip_native_version": __version__,
            "wall_s": wall, "models": results}

@@ -11,8 +11,10 @@ EPILOG = """\
 A planning cycle: the lattice of candidate plans (lateral quintics to the lane centres x longitudinal quartics to
 target speeds, infeasible ones removed), every target's predicted future under each candidate (PiP: one batched
 pass, the observation side encoded once), the collision risk of each candidate against those predictions (boxes
-at the predicted means grown by sigma, weighted by maneuver probability), the cost (risk, progress, comfort, lane)
-and the choice. Models that ignore the plan (pip-noplan, cslstm, cv) give one prediction for every candidate.
+at the predicted means grown by 2 sigma along and across, weighted by maneuver probability; for PiP the larger of
+the risks under the candidate's own prediction and under the prediction for the ego's default continuation), the
+cost (risk, progress, comfort, lane) and the choice, the cheapest within 0.05 of the least risky candidate.
+Models that ignore the plan (pip-noplan, cslstm, cv) give one prediction for every candidate.
 
 --model takes a checkpoint path (runs/pip/best.pt), a file written by `pip-native export`, or the name of a
 shipped pretrained model (pip, pip-noplan, pip-nofusion, cslstm; see `python -c "import pip_native.pretrained as

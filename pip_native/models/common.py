@@ -170,7 +170,8 @@ def constant_input_lstm(lstm: nn.LSTM, gates_x: torch.Tensor, steps: int) -> tor
     The gate columns are reordered once from torch's (i, f, g, o) to (i, f, o, g) and the cell gate's columns
     doubled, so that each step is one matmul-add and one sigmoid over all four gates, with tanh(a) =
     2 sigmoid(2a) - 1 (the same function; torch's CPU tanh is several times slower than its sigmoid on
-    AVX2-only machines), also for the cell state's tanh."""
+    AVX2-only machines), also for the cell state's tanh: the loop keeps C = 2 c, so that
+    C' = f C + 2 i (2 s_g - 1) = f C - 2 i + 4 i s_g and h = o (2 sigmoid(C) - 1) = 2 o sigmoid(C) - o."""
     hid = lstm.hidden_size
     perm = torch.cat([torch.arange(0, 2 * hid), torch.arange(3 * hid, 4 * hid), torch.arange(2 * hid, 3 * hid)])
     perm = perm.to(gates_x.device)
@@ -182,18 +183,18 @@ def constant_input_lstm(lstm: nn.LSTM, gates_x: torch.Tensor, steps: int) -> tor
     autocast = torch.is_autocast_enabled(gx.device.type)
     w_hh = (w_hh * scale.to(w_hh.dtype)) if autocast else (w_hh.to(acc) * scale)
     out = []
-    h = c = None
+    h = cell2 = None
     for t in range(steps):
         if t == 0:
             s = torch.sigmoid(gx)
         elif autocast:   # the matmul in the autocast type, the sum in float32
             s = torch.sigmoid(gx + (h @ w_hh).to(acc))
         else:
-            s = torch.sigmoid(torch.addmm(gx, h, w_hh))
-        i, f, o = s[:, :hid], s[:, hid:2 * hid], s[:, 2 * hid:3 * hid]
-        g = s[:, 3 * hid:] * 2.0 - 1.0                                   # tanh of the cell gate
-        c = i * g if t == 0 else torch.addcmul(f * c, i, g)
-        h = torch.addcmul(-o, o, torch.sigmoid(c * 2.0), value=2.0)    # o * tanh(c)
+            s = torch.sigmoid_(torch.addmm(gx, h, w_hh))
+        i, f, o, sg = s[:, :hid], s[:, hid:2 * hid], s[:, 2 * hid:3 * hid], s[:, 3 * hid:]
+        base = i * -2.0 if t == 0 else torch.mul(f, cell2).sub_(i, alpha=2.0)          # f C - 2 i
+        cell2 = torch.addcmul(base, i, sg, value=4.0)                                 # 2 c
+        h = torch.addcmul(-o, o, torch.sigmoid(cell2), value=2.0)                     # o tanh(c)
         out.append(h)
     return torch.stack(out, dim=1)
 

@@ -61,40 +61,40 @@ def transposed_conv_at(conv: nn.ConvTranspose2d, x: torch.Tensor, owner: torch.T
     if conv.groups != 1 or conv.dilation != (1, 1) or conv.output_padding != (0, 0):
         raise ValueError("transposed_conv_at handles ungrouped, undilated transposed convolutions without "
                          "output padding")
-    (kh, kw), (sh, sw), (ph, pw) = conv.kernel_size, conv.stride, conv.padding
-    h, w = x.shape[2], x.shape[3]
     acc = torch.promote_types(x.dtype, torch.float32)
     xs = x.permute(0, 2, 3, 1)                                                   # (n, h, w, C_in) view
     out = torch.zeros(owner.shape[0], conv.out_channels, device=x.device, dtype=acc)
+    for kr, kc, ok, i, j in _taps(conv, row, col, x.shape[2], x.shape[3]):
+        idx = ok.nonzero()[:, 0]
+        if idx.numel() == 0:
+            continue
+        v = xs[owner[idx], i[idx], j[idx]]                                        # (k, C_in)
+        out.index_add_(0, idx, (v @ conv.weight[:, :, kr, kc]).to(acc))
+    if conv.bias is not None:
+        out = out + conv.bias.to(acc)
+    return out
+
+
+def _taps(conv: nn.ConvTranspose2d, row: torch.Tensor, col: torch.Tensor, h: int, w: int):
+    """Per kernel tap (kr, kc) of a transposed convolution over an (h, w) input: which outputs (row, col) it
+    reaches (``ok``) and from which input position (i, j): i * stride - padding + kr = row, likewise for col."""
+    (kh, kw), (sh, sw), (ph, pw) = conv.kernel_size, conv.stride, conv.padding
     for kr in range(kh):
         num_r = row + ph - kr
         ok_r = (num_r >= 0) & (num_r % sh == 0) & (num_r // sh < h)
         for kc in range(kw):
             num_c = col + pw - kc
             ok = ok_r & (num_c >= 0) & (num_c % sw == 0) & (num_c // sw < w)
-            idx = ok.nonzero()[:, 0]
-            if idx.numel() == 0:
-                continue
-            v = xs[owner[idx], num_r[idx] // sh, num_c[idx] // sw]              # (k, C_in)
-            out.index_add_(0, idx, (v @ conv.weight[:, :, kr, kc]).to(acc))
-    if conv.bias is not None:
-        out = out + conv.bias.to(acc)
-    return out
+            yield kr, kc, ok, num_r // sh, num_c // sw
 
 
 def _transposed_inputs(conv: nn.ConvTranspose2d, owner: torch.Tensor, row: torch.Tensor, col: torch.Tensor, h: int,
                        w: int, n: int) -> torch.Tensor:
     """The distinct input positions (P, 3) = (owner, i, j) of an (h, w) map that ``conv``'s outputs at
     (owner, row, col) read (see :func:`transposed_conv_at`), in (owner, i, j) order."""
-    (kh, kw), (sh, sw), (ph, pw) = conv.kernel_size, conv.stride, conv.padding
     need = torch.zeros(n, h, w, dtype=torch.bool, device=owner.device)
-    for kr in range(kh):
-        num_r = row + ph - kr
-        ok_r = (num_r >= 0) & (num_r % sh == 0) & (num_r // sh < h)
-        for kc in range(kw):
-            num_c = col + pw - kc
-            ok = ok_r & (num_c >= 0) & (num_c % sw == 0) & (num_c // sw < w)
-            need[owner[ok], num_r[ok] // sh, num_c[ok] // sw] = True
+    for _, _, ok, i, j in _taps(conv, row, col, h, w):
+        need[owner[ok], i[ok], j[ok]] = True
     return need.nonzero()
 
 

@@ -243,9 +243,10 @@ def restrict_lattice(lattice, geometry: MergeGeometry, length: float, width: flo
 
 
 def make_planner(model, sc: "Scenario | str" = "merge", lattice=None, weights=None, speed_limit=None,
-                 min_prob: float = 0.01):
+                 min_prob: float = 0.01, risk_options=None):
     """A :class:`MergePlanner` around ``Planner(model)`` with the closed loop's lattice (``lattice``: a
-    LatticeOptions, or a dict of its fields; default :data:`CLOSED_LOOP_LATTICE`) capped at the speed limit."""
+    LatticeOptions, or a dict of its fields; default :data:`CLOSED_LOOP_LATTICE`) capped at the speed limit.
+    ``risk_options``: a RiskOptions (its min_mode_prob raised to ``min_prob``); default RiskOptions()."""
     from ..kernels.lattice import LatticeOptions
     from ..planning import Planner
 
@@ -255,8 +256,11 @@ def make_planner(model, sc: "Scenario | str" = "merge", lattice=None, weights=No
         lattice = CLOSED_LOOP_LATTICE
     if isinstance(lattice, dict):
         lattice = LatticeOptions(**{"speed_max": vmax, **lattice})
-    return MergePlanner(Planner(model, lattice_options=lattice, weights=weights, min_prob=min_prob),
-                        MergeGeometry.of(sc))
+    if risk_options is not None:
+        from dataclasses import replace
+        risk_options = replace(risk_options, min_mode_prob=max(risk_options.min_mode_prob, min_prob))
+    return MergePlanner(Planner(model, lattice_options=lattice, weights=weights, risk_options=risk_options,
+                                min_prob=min_prob), MergeGeometry.of(sc))
 
 
 # ---- SUMO ------------------------------------------------------------------------------------------------------
