@@ -358,3 +358,25 @@ def test_robust_reactions_take_the_larger_risk():
 def test_risk_options_reactions_is_checked():
     with pytest.raises(ValueError, match="`options.reactions` must be one of"):
         P.collision_risk(**_risk_args(), options=P.RiskOptions(reactions="hope"))
+
+
+def test_a_shared_prediction_scores_like_its_copy():
+    """A shared_prediction view is checked once, on the kernel's shared path: the same risk, first steps and
+    checked modes as the materialised (N, M, K, T, 5) copy, for every sigma mode."""
+    lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD)
+    n = lat.position.shape[0]
+    traj = np.stack([np.concatenate([_cv_target(0, 0, vy=v), _cv_target(0, 0, vx=0.7, vy=v, sx=0.5, sy=1.5)])
+                     for v in (15.0, 25.0, 30.0)])
+    traj[..., 4] = 0.3
+    prob = np.array([[0.9, 0.1], [0.5, 0.5], [1.0, 0.0]])
+    pos = np.array([[5.55, 30.0], [1.85, 2.0], [9.25, -15.0]])
+    view = P.shared_prediction(traj, prob, n)
+    assert view[0].strides[0] == 0
+    for sigma in P.SIGMA_MODES:
+        opts = P.RiskOptions(sigma=sigma)
+        a = P.collision_risk(lat.poses(), EGO, *view, pos, np.tile(CAR, (3, 1)), opts)
+        b = P.collision_risk(lat.poses(), EGO, np.array(view[0]), np.array(view[1]), pos, np.tile(CAR, (3, 1)), opts)
+        np.testing.assert_array_equal(a.first_step, b.first_step)
+        np.testing.assert_array_equal(a.risk, b.risk)
+        np.testing.assert_array_equal(a.checked, b.checked)
+        assert (a.first_step >= 0).any() and (a.first_step < 0).any()

@@ -172,6 +172,11 @@ def target_poses(traj, target_position) -> np.ndarray:
     """(..., M, K, T, 3) absolute (x, y, heading) of the predicted means: ``traj`` (..., M, K, T, >=2) relative
     to ``target_position`` (M, 2); the heading points along each step's displacement (from the current position
     for the first step), pi/2 (along the road) when it is below 1 mm."""
+    return _poses_and_axes(traj, target_position)[0]
+
+
+def _poses_and_axes(traj, target_position):
+    """:func:`target_poses` and the cosine and sine of each heading (from the displacement, without trig)."""
     rel_x, rel_y = traj[..., 0], traj[..., 1]
     out = np.empty(traj.shape[:-1] + (3,))
     np.add(rel_x, target_position[:, 0, None, None], out=out[..., 0])
@@ -181,21 +186,28 @@ def target_poses(traj, target_position) -> np.ndarray:
     dx[..., 0], dy[..., 0] = rel_x[..., 0], rel_y[..., 0]
     np.subtract(rel_x[..., 1:], rel_x[..., :-1], out=dx[..., 1:])
     np.subtract(rel_y[..., 1:], rel_y[..., :-1], out=dy[..., 1:])
+    norm = np.hypot(dx, dy)
+    still = norm < _STILL
     heading = np.arctan2(dy, dx)
-    heading[dx * dx + dy * dy < _STILL * _STILL] = _HALF_PI
+    heading[still] = _HALF_PI
     out[..., 2] = heading
-    return out
+    norm[still] = 1.0
+    cos, sin = dx / norm, dy / norm
+    cos[still], sin[still] = 0.0, 1.0
+    return out, cos, sin
 
 
-def _sigma(traj, mode: str, heading=None) -> np.ndarray:
-    """(...) one margin per step, or for "axis" (..., 2): the standard deviations along and across ``heading``."""
+def _sigma(traj, mode: str, cos=None, sin=None) -> np.ndarray:
+    """(...) one margin per step, or for "axis" (..., 2): the standard deviations along and across the heading
+    whose cosine and sine are given."""
     sx, sy = traj[..., 2], traj[..., 3]
     if mode == "axis":
-        c, s = np.cos(heading), np.sin(heading)
-        cov = traj[..., 4] * sx * sy
-        along = (c * sx) ** 2 + (s * sy) ** 2 + 2.0 * c * s * cov
-        across = (s * sx) ** 2 + (c * sy) ** 2 - 2.0 * c * s * cov
-        return np.sqrt(np.maximum(np.stack([along, across], axis=-1), 0.0))
+        cov = 2.0 * cos * sin * traj[..., 4] * sx * sy
+        cx, sy_, sx_, cy = cos * sx, sin * sy, sin * sx, cos * sy
+        out = np.empty(sx.shape + (2,))
+        out[..., 0] = cx * cx + sy_ * sy_ + cov
+        out[..., 1] = sx_ * sx_ + cy * cy - cov
+        return np.sqrt(np.maximum(out, 0.0, out=out), out=out)
     if mode == "min":
         return np.minimum(sx, sy)
     if mode == "max":
@@ -226,21 +238,31 @@ def collision_risk(ego_poses, ego_size, traj, mode_prob, target_position, target
     ego_size = as_float("ego_size", _numpy(ego_size), shape=(2,))
     if np.any(ego_size <= 0):
         raise ValueError(f"`ego_size` must be > 0 (length, width) [m]; got {tuple(ego_size)}")
-    traj, mode_prob, target_position, target_size = _check_prediction(traj, mode_prob, target_position,
-                                                                      target_size, n)
+    # one prediction for every candidate (a shared_prediction view): its boxes once, the kernel's shared path
+    raw_traj, raw_prob = _numpy(traj), _numpy(mode_prob)
+    shared = all(isinstance(a, np.ndarray) and a.ndim >= 1 and a.shape[0] == n and n > 1 and a.strides[0] == 0
+                 for a in (raw_traj, raw_prob))
+    if shared:
+        traj, prob1, target_position, target_size = _check_prediction(raw_traj[:1], raw_prob[:1], target_position,
+                                                                      target_size, 1)
+        mode_prob = np.broadcast_to(prob1, (n,) + prob1.shape[1:])
+    else:
+        traj, mode_prob, target_position, target_size = _check_prediction(traj, mode_prob, target_position,
+                                                                          target_size, n)
     m, k = traj.shape[1:3]
     if traj.shape[3] != t:
         raise ValueError(f"`traj` has {traj.shape[3]} steps; the plans have {t} (the same prediction steps)")
     checked = mode_prob >= options.min_mode_prob
-    b_poses = target_poses(traj, target_position)                              # (N, M, K, T, 3)
-    inflate = options.sigma_scale * _sigma(traj, options.sigma, b_poses[..., 2])  # (N, M, K, T[, 2])
-    skip = ~checked
+    b_poses, cos, sin = _poses_and_axes(traj, target_position)                # (N or 1, M, K, T, 3)
+    inflate = options.sigma_scale * _sigma(traj, options.sigma, cos, sin)     # (N or 1, M, K, T[, 2])
+    skip = ~checked[:1] if shared else ~checked
     if skip.any():
         b_poses[skip] = (_FAR, _FAR, 0.0)
         inflate[skip] = 0.0
-    first = first_collision(ego_poses, ego_size, b_poses.reshape(n, m * k, t, 3), np.repeat(target_size, k, axis=0),
-                            inflate.reshape((n, m * k, t) + inflate.shape[4:])).reshape(n, m, k)
-    first[skip] = -1
+    rows = (m * k,) if shared else (n, m * k)
+    first = first_collision(ego_poses, ego_size, b_poses.reshape(rows + (t, 3)), np.repeat(target_size, k, axis=0),
+                            inflate.reshape(rows + (t,) + inflate.shape[4:])).reshape(n, m, k)
+    first[~checked] = -1
     hit = first >= 0
     discount = np.exp(-options.dt * (first + 1.0) / options.time_constant)
     risk = np.where(hit, mode_prob * discount, 0.0).sum(axis=(1, 2))
