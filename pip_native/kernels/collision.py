@@ -63,8 +63,10 @@ def _prepare(a_poses, a_size, b_poses, b_size, b_inflate) -> _Prepared:
             bad = tuple(int(i) for i in np.argwhere(~(inflate >= 0))[0])
             raise ValueError(f"`b_inflate` must be >= 0; got {inflate[bad]} at index {bad}")
     rows = p * m if per_plan else m
+    if b_inflate is not None:   # (rows, T), or (rows, 2T) with a length and a width margin per step
+        inflate = inflate.reshape(rows, 2 * t if inflate.ndim == b_poses.ndim else t)
     return _Prepared(a_poses.reshape(p, 3 * t), a_size.reshape(-1, 2), b_poses.reshape(rows, 3 * t), b_size,
-                     inflate.reshape(rows, t * (inflate.ndim - b_poses.ndim + 2)) if b_inflate is not None else inflate, t, per_plan)
+                     inflate, t, per_plan)
 
 
 def first_collision(a_poses, a_size, b_poses, b_size, b_inflate=None) -> np.ndarray:

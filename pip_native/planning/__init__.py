@@ -20,7 +20,8 @@ __all__ = [
     "LATTICE_REASONS", "Lattice", "LatticeOptions", "plan_lattice",
     "REACTIONS", "SIGMA_MODES", "CostWeights", "Risk", "RiskOptions", "Scores", "collision_risk", "score_plans",
     "shared_prediction", "target_poses",
-    "Planner", "PlanResult", "default_plan", "CandidatePrediction", "predict_candidates", "predict_candidates_loop", "uses_plan",
+    "Planner", "PlanResult", "default_plan", "CandidatePrediction", "predict_candidates", "predict_candidates_loop",
+    "uses_plan",
     "Scene", "SCENE_KINDS", "ego_state_from_history", "find_scenes", "lane_centres", "scene_from_dataset",
     "scene_from_state",
 ]

@@ -8,8 +8,9 @@ predicts once for every candidate (constant velocity, or PiP fed a fixed plan) u
 
 Collision: every target's box sits at its predicted mean, pointing along the mean's displacement since the last
 step (along the road, pi/2, when it moved less than 1 mm), its length grown by ``sigma_scale`` times the predicted
-standard deviation along that heading and its width by the one across it (see SIGMA_MODES); the ego's box follows the plan with its heading. :func:`pip_native.kernels.first_collision` (per-plan
-others) gives the first overlapping step per (candidate, target, mode).
+standard deviation along that heading and its width by the one across it (see SIGMA_MODES); the ego's box follows
+the plan with its heading. :func:`pip_native.kernels.first_collision` (per-plan others, or shared ones for a
+shared prediction) gives the first overlapping step per (candidate, target, mode).
 """
 
 from __future__ import annotations
@@ -36,10 +37,10 @@ _FAR = 1e7         # [m] where the boxes of skipped modes are put: the kernel re
 #: few decimetres, to the sides). The others grow the box by one margin on every side: "min" is about the lateral
 #: sigma on a highway (a leader's longitudinal uncertainty is then ignored), "max" about the longitudinal one
 #: (every box then reaches into the neighbouring lanes too).
+SIGMA_MODES = ("axis", "min", "max", "mean", "lateral", "longitudinal")
+
 #: How a plan-conditioned prediction enters the risk, see RiskOptions.reactions.
 REACTIONS = ("robust", "trust")
-
-SIGMA_MODES = ("axis", "min", "max", "mean", "lateral", "longitudinal")
 
 
 @dataclass(frozen=True)
@@ -315,7 +316,8 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
     n, t = plans.position.shape[0], times.shape[0]
     dt = float(times[1] - times[0]) if t > 1 else float(times[0]) if t else risk_options.dt
     risk_options = RiskOptions(**{**asdict(risk_options), "dt": dt})
-    risk = collision_risk(plans.poses()[:, future], ego_size, traj, mode_prob, target_position, target_size,
+    ego_poses = plans.poses()[:, future]
+    risk = collision_risk(ego_poses, ego_size, traj, mode_prob, target_position, target_size,
                           risk_options)
     pos = plans.position[:, future]
     progress = pos[:, -1, 1] - plans.states[plans.state, 3] if t else np.zeros(n)
@@ -339,7 +341,7 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
     extra = {}
     if default_prediction is not None:
         d_traj, d_prob = shared_prediction(*default_prediction, n)
-        default_risk = collision_risk(plans.poses()[:, future], ego_size, d_traj, d_prob, target_position,
+        default_risk = collision_risk(ego_poses, ego_size, d_traj, d_prob, target_position,
                                       target_size, risk_options).risk
         extra = {"risk_plan": risk.risk, "risk_default": default_risk}
         total_risk = np.maximum(risk.risk, default_risk)

@@ -20,7 +20,7 @@ import numpy as np
 from .._validate import as_scalar
 from ..kernels.lattice import Lattice, LatticeOptions, plan_lattice
 from .cost import CostWeights, RiskOptions, Scores, score_plans
-from .predict import CandidatePrediction, predict_candidates, uses_plan
+from .predict import CandidatePrediction, _plans, predict_candidates, uses_plan
 from .scene import FUT_STEPS, Scene
 
 __all__ = ["Planner", "PlanResult", "default_plan"]
@@ -135,8 +135,7 @@ class Planner:
             lattice.position.shape[0] > 0
         plans = lattice
         if robust:
-            future = lattice.position[:, 1:] if lattice.times.shape[0] == FUT_STEPS + 1 else lattice.position
-            plans = np.concatenate([future, default_plan(scene)[None]], axis=0)
+            plans = np.concatenate([_plans(lattice), default_plan(scene)[None]], axis=0)
         pred = predict_candidates(self.model, scene, plans, min_prob=self.min_prob, amp=self.amp, profile=timings)
         default = None
         if robust:

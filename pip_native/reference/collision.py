@@ -42,7 +42,7 @@ def first_collision(a_poses, a_size, b_poses, b_size, b_inflate=None) -> np.ndar
     a = args.a_poses.reshape(p_plans, t_steps, 3)
     b = args.b_poses.reshape(args.b_poses.shape[0], t_steps, 3)
     if args.b_inflate.size:   # (rows, T, 2): (length, width) margins; one margin per step serves both
-        inflate = args.b_inflate.reshape(b.shape[0], t_steps, args.b_inflate.shape[1] // max(t_steps, 1))
+        inflate = args.b_inflate.reshape(b.shape[0], t_steps, -1)
         inflate = np.repeat(inflate, 2, axis=2) if inflate.shape[2] == 1 else inflate
     else:
         inflate = np.zeros((b.shape[0], t_steps, 2))
@@ -53,7 +53,8 @@ def first_collision(a_poses, a_size, b_poses, b_size, b_inflate=None) -> np.ndar
         for m in range(m_others):
             row = p * m_others + m if args.per_plan else m
             for t in range(t_steps):
-                half_b = (0.5 * args.b_size[m, 0] + inflate[row, t, 0], 0.5 * args.b_size[m, 1] + inflate[row, t, 1])
+                half_b = (0.5 * args.b_size[m, 0] + inflate[row, t, 0],
+                          0.5 * args.b_size[m, 1] + inflate[row, t, 1])
                 if _overlap(a[p, t], half_a, b[row, t], half_b):
                     out[p, m] = t
                     break
