@@ -27,15 +27,14 @@ import os
 import re
 import shutil
 import sys
-import tempfile
 import threading
-import uuid
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
+from .. import _atomic
 from ..io.tracks import Tracks
 from . import format as fmt
 
@@ -222,21 +221,23 @@ def _sha256(path: str) -> dict:
 
 def _write_concat(tmp: Path, name: str, dtype, pieces: Sequence[Callable[[], np.ndarray]], total: int) -> list:
     """Writes ``name``.npy of ``total`` entries from the pieces (each a callable giving one road's part), without
-    holding the concatenation in memory."""
+    holding the concatenation in memory. Ordinary buffered writes, then fsync (no memory map: a full disk under a
+    mapped sparse file is a SIGBUS; here it is an OSError)."""
     path = tmp / f"{name}.npy"
-    if total == 0:
-        np.save(path, np.zeros(0, dtype=dtype))
-        return [0]
-    mm = np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=(total,))
-    at = 0
-    for piece in pieces:
-        a = piece()
-        mm[at:at + a.shape[0]] = a
-        at += a.shape[0]
-    if at != total:
-        raise AssertionError(f"{name}: wrote {at} entries, expected {total}")
-    mm.flush()
-    del mm
+    dtype = np.dtype(dtype)
+    with open(path, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(dtype),
+                                                 "fortran_order": False, "shape": (int(total),)})
+        at = 0
+        if total:
+            for piece in pieces:
+                a = np.ascontiguousarray(piece(), dtype=dtype)
+                f.write(memoryview(a).cast("B"))
+                at += a.shape[0]
+        if at != total:
+            raise AssertionError(f"{name}: wrote {at} entries, expected {total}")
+        f.flush()
+        os.fsync(f.fileno())
     return [total]
 
 
@@ -244,8 +245,27 @@ def _is_dataset_dir(p: Path) -> bool:
     try:
         return (p / fmt.MANIFEST).is_file() and \
             json.loads((p / fmt.MANIFEST).read_text()).get("format") == fmt.FORMAT_NAME
-    except (OSError, ValueError):
+    except (OSError, ValueError, AttributeError):
         return False
+
+
+def _dataset_files(p: Path) -> "set | None":
+    """The names of the files the dataset in ``p`` wrote (its manifest and the arrays it lists), or None when
+    ``p`` holds no readable pip_native manifest."""
+    try:
+        manifest = json.loads((p / fmt.MANIFEST).read_text())
+        if not isinstance(manifest, dict) or manifest.get("format") != fmt.FORMAT_NAME:
+            return None
+        names = {f"{k}.npy" for k in manifest.get("arrays", {}) if isinstance(k, str) and "/" not in k}
+    except (OSError, ValueError, AttributeError, TypeError):
+        return None
+    return names | {fmt.MANIFEST}
+
+
+def _foreign_files(out: Path) -> list:
+    """The entries of the directory ``out`` that its dataset did not write (all of them without a manifest)."""
+    ours = _dataset_files(out) or set()
+    return sorted(p.name for p in out.iterdir() if p.name not in ours or not p.is_file() or p.is_symlink())
 
 
 def _check_target(out: Path, overwrite: bool) -> None:
@@ -256,9 +276,30 @@ def _check_target(out: Path, overwrite: bool) -> None:
         if not out.is_dir() or out.is_symlink():
             raise FileExistsError(17, "the output exists and is not a dataset directory; not replacing it",
                                   str(out))
-        if any(out.iterdir()) and not _is_dataset_dir(out):
+        foreign = _foreign_files(out)
+        if foreign and not _is_dataset_dir(out):
             raise FileExistsError(17, "the output is a non-empty directory that is not a pip_native dataset; "
                                       "not replacing it", str(out))
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+            raise FileExistsError(17, f"the output dataset directory also holds files it did not write ({shown}); "
+                                      f"not replacing it (move them away first)", str(out))
+    else:
+        _atomic.check_writable_dir(out.parent, "the output's parent directory")
+
+
+def _remove_dataset(old: Path) -> None:
+    """Deletes what a dataset wrote (the files its manifest lists and the manifest), then the directory if that
+    left it empty; anything else stays (and so does the directory)."""
+    for name in sorted((_dataset_files(old) or set()) - {fmt.MANIFEST}) + [fmt.MANIFEST]:
+        try:
+            (old / name).unlink()
+        except FileNotFoundError:
+            pass
+    try:
+        old.rmdir()
+    except OSError:
+        pass
 
 
 # -------------------------------------------------------------------------------------------------------- driver
@@ -315,6 +356,7 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
     if len(tracks) == 0:
         raise ValueError("no samples: the tracks table is empty")
     out = Path(os.fspath(out_dir))
+    _atomic.clean_stale(out.parent, out.name, remove_old=_remove_dataset)   # what a killed run left
     _check_target(out, overwrite)
     if not _is_sorted(tracks):
         tracks = tracks.sorted()
@@ -372,27 +414,33 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
                          "is there traffic around them?")
 
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        _atomic.ensure_dir(out.parent, "the output's parent directory")
+        _atomic.clean_stale(out.parent, out.name, remove_old=_remove_dataset)
+        tmp = _atomic.make_temp_dir(out.parent, out.name, "the dataset")
     except OSError:
         bar.close()
         raise
     try:
-        manifest = _write(tmp, tracks, roads, bounds, results, grid, stride, backend, workers, source_info,
-                          split_pct)
+        try:
+            manifest = _write(tmp, tracks, roads, bounds, results, grid, stride, backend, workers, source_info,
+                              split_pct)
+        except OSError as exc:
+            raise _atomic.write_error(exc, "the dataset", out) from None
         tick()
         _check_target(out, overwrite)
         if out.exists():
-            old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
+            old = _atomic.old_name(out.parent, out.name)
             os.rename(out, old)
             try:
                 os.rename(tmp, out)
             except BaseException:
                 os.rename(old, out)
                 raise
-            shutil.rmtree(old, ignore_errors=True)
+            _atomic.fsync_dir(out.parent)
+            _remove_dataset(old)
         else:
             os.rename(tmp, out)
+            _atomic.fsync_dir(out.parent)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -515,5 +563,8 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
         "counts": counts,
         "arrays": {k: {"dtype": str(np.dtype(names[k])), "shape": shapes[k]} for k in names},
     }
-    (tmp / fmt.MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    with open(tmp / fmt.MANIFEST, "w") as f:
+        f.write(json.dumps(manifest, indent=2) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
     return manifest
