@@ -38,16 +38,12 @@ def file_sha256(path) -> str:
 
 def save_atomic(obj: dict, path) -> None:
     """torch.save into a temporary file beside ``path``, then rename: a reader never sees half a file."""
+    from ._atomic import ensure_dir, write_bytes
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    ensure_dir(path.parent, f"the directory of {path.name}")
     buf = io.BytesIO()
     torch.save(obj, buf)
-    with open(tmp, "wb") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_bytes(path, buf.getbuffer(), what=path.name)
 
 
 def _first_sentence(exc: Exception) -> str:

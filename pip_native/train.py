@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import math
 import os
 import random
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -20,11 +22,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from . import _atomic
 from .checkpoint import FORMAT, VERSION, file_sha256, load_checkpoint, save_atomic
 from .data import PiPDataset
 from .models import ManeuverNLL, MaskedMSE, Prediction, build_model, mixture_nll, squared_error
 
-__all__ = ["TrainConfig", "RunError", "train", "train_step", "training_loss", "validate", "resolve_device", "batch_to",
+__all__ = ["TrainConfig", "RunError", "RunWarning", "train", "not_started", "saved_run_config", "train_step", "training_loss", "validate", "resolve_device", "batch_to",
            "check_resume", "check_dataset", "parameter_digest", "RESUME_FREE", "RUN_FILES"]
 
 #: options that may change between a run and its resumption (they do not change what is computed)
@@ -206,17 +209,35 @@ class _Logger:
     FIELDS = ["time", "epoch", "step", "phase", "kind", "loss", "samples_per_s", "lr",
               "val_rmse_1s", "val_rmse_3s", "val_rmse_5s", "val_nll_1s", "val_nll_3s", "val_nll_5s"]
 
-    def __init__(self, out: Path, enabled: bool):
+    def __init__(self, out: Path, enabled: bool, keep_rows: "int | None" = None, keep_step: "int | None" = None):
+        """``keep_rows`` (resuming from a checkpoint that counted its rows) or ``keep_step`` (an older checkpoint:
+        the rows up to its step): log.csv is rewritten, atomically, to its header and the rows the checkpoint had
+        written; both None: a new log.csv with its header only (a new run, or a restart of one that died before
+        its first checkpoint)."""
         self.enabled = enabled
         self.tb = None
+        self.rows = 0
         if not enabled:
             return
         self.path = out / "log.csv"
-        new = not self.path.exists()
-        self.file = open(self.path, "a", newline="")
-        self.csv = csv.DictWriter(self.file, fieldnames=self.FIELDS)
-        if new:
-            self.csv.writeheader()
+        header = ",".join(self.FIELDS) + "\n"
+        lines = []
+        if (keep_rows is not None or keep_step is not None) and self.path.is_file():
+            text = self.path.read_text(encoding="utf-8", errors="replace")
+            complete = text.splitlines(keepends=True)
+            if complete and not complete[-1].endswith("\n"):
+                complete.pop()                      # a row cut by a kill: not a row
+            if complete:
+                header, lines = complete[0], complete[1:]
+            if keep_rows is not None:
+                lines = lines[:keep_rows]
+            else:
+                col = header.rstrip("\n").split(",").index("step") if "step" in header else None
+                lines = [ln for ln in lines if col is None or _row_step(ln, col) <= keep_step]
+        self.rows = len(lines)
+        _atomic.write_text(self.path, header + "".join(lines), what="log.csv")
+        # appends: one write(2) of a whole line on an O_APPEND descriptor, so a kill never leaves half a row
+        self.fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
         try:
             from torch.utils.tensorboard import SummaryWriter
             self.tb = SummaryWriter(str(out / "tensorboard"))
@@ -226,8 +247,16 @@ class _Logger:
     def write(self, row: dict, step: int) -> None:
         if not self.enabled:
             return
-        self.csv.writerow({k: row.get(k, "") for k in self.FIELDS})
-        self.file.flush()
+        buf = io.StringIO()
+        csv.DictWriter(buf, fieldnames=self.FIELDS, lineterminator="\n").writerow(
+            {k: row.get(k, "") for k in self.FIELDS})
+        data = buf.getvalue().encode("utf-8")
+        try:
+            while data:
+                data = data[os.write(self.fd, data):]
+        except OSError as exc:
+            raise _atomic.write_error(exc, "log.csv", self.path) from None
+        self.rows += 1
         if self.tb is not None:
             for k, v in row.items():
                 if isinstance(v, (int, float)) and k not in ("epoch", "step", "time"):
@@ -235,9 +264,16 @@ class _Logger:
 
     def close(self):
         if self.enabled:
-            self.file.close()
+            os.close(self.fd)
             if self.tb is not None:
                 self.tb.close()
+
+
+def _row_step(line: str, col: int) -> float:
+    try:
+        return float(next(csv.reader([line]))[col])
+    except (ValueError, IndexError, StopIteration):
+        return math.inf
 
 
 _MSE, _NLL = MaskedMSE(), ManeuverNLL()
@@ -307,9 +343,52 @@ def parameter_digest(model: nn.Module) -> str:
     return h.hexdigest()
 
 
+class RunWarning(UserWarning):
+    """Something the user should know about a run that still goes ahead (no validation split, a restart)."""
+
+
+def _note(text: str) -> None:
+    warnings.warn(text, RunWarning, stacklevel=3)
+
+
+def saved_run_config(out) -> "dict | None":
+    """The configuration in ``out/config.json`` (the TrainConfig fields only), or None when it is missing or is
+    not a readable run configuration."""
+    try:
+        saved = json.loads((Path(out) / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(saved, dict):
+        return None
+    names = {f.name for f in fields(TrainConfig)}
+    return {k: v for k, v in saved.items() if k in names}
+
+
+def not_started(out) -> bool:
+    """Whether ``out`` holds a run that stopped before its first checkpoint: run files but no last.pt / best.pt."""
+    out = Path(out)
+    return out.is_dir() and not (out / "last.pt").exists() and not (out / "best.pt").exists() and \
+        any((out / n).exists() for n in RUN_FILES + ("tensorboard",))
+
+
+def _check_restart(cfg: TrainConfig, out: Path) -> None:
+    """RunError unless the run in ``out``, which stopped before its first checkpoint, was started with ``cfg``'s
+    options (then it may be restarted from scratch)."""
+    saved = saved_run_config(out)
+    if saved is None:
+        raise RunError(f"{out} holds run files ({', '.join(n for n in RUN_FILES if (out / n).exists())}) but no "
+                       f"checkpoint and no readable config.json; choose another --out or delete it")
+    diff = check_resume(saved, cfg)
+    if diff:
+        detail = ", ".join(f"{k}: {saved.get(k)!r} in the run, {asdict(cfg).get(k)!r} now" for k in diff)
+        raise RunError(f"{out} holds a run that stopped before its first checkpoint, with other options ({detail}); "
+                       f"run it with its own options to restart it, or choose another --out")
+
+
 def _check_run(cfg: TrainConfig, resume: bool):
     """Everything that can refuse a run, before any process writes anything. Returns (manifest hash, the
-    checkpoint to resume from or None, the training and validation datasets)."""
+    checkpoint to resume from or None, the training and validation datasets, whether the run directory holds a
+    run that stopped before its first checkpoint and starts again from scratch)."""
     out = Path(cfg.out)
     manifest = Path(cfg.data) / "manifest.json"
     if not manifest.is_file():
@@ -317,7 +396,17 @@ def _check_run(cfg: TrainConfig, resume: bool):
     manifest_hash = file_sha256(manifest)
     last_path = out / "last.pt"
     ckpt = None
-    if resume:
+    restart = False
+    if out.exists() and not out.is_dir():
+        raise RunError(f"{out} exists and is not a directory")
+    try:
+        _atomic.check_writable_dir(out, "the run directory")
+    except OSError as exc:
+        raise RunError(f"{exc.filename}: {exc.strerror}") from None
+    if resume and not last_path.is_file() and not_started(out):
+        _check_restart(cfg, out)
+        restart = True
+    elif resume:
         if not last_path.is_file():
             raise RunError(f"nothing to resume: {last_path} does not exist")
         try:
@@ -331,9 +420,10 @@ def _check_run(cfg: TrainConfig, resume: bool):
         if diff:
             detail = ", ".join(f"{k}: {ckpt['config'].get(k)!r} in the run, {asdict(cfg).get(k)!r} now" for k in diff)
             raise RunError(f"resume with the options of {last_path}; these differ: {detail}")
+    elif not_started(out):
+        _check_restart(cfg, out)
+        restart = True
     else:
-        if out.exists() and not out.is_dir():
-            raise RunError(f"{out} exists and is not a directory")
         existing = [n for n in RUN_FILES if (out / n).exists()]
         if existing:
             raise RunError(f"{out} already holds a run ({', '.join(existing)}); resume it or choose another --out")
@@ -345,7 +435,30 @@ def _check_run(cfg: TrainConfig, resume: bool):
     if len(train_ds) == 0:
         raise RunError(f"{cfg.data} has no training samples")
     check_dataset(train_ds, cfg.model)
-    return manifest_hash, ckpt, train_ds, val_ds
+    return manifest_hash, ckpt, train_ds, val_ds, restart
+
+
+def _clear_unstarted(out: Path) -> None:
+    """Removes what a run that died before its first checkpoint wrote (its log, TensorBoard events, config and
+    temporary checkpoint files); anything else in ``out`` stays."""
+    for name in ("log.csv", "config.json"):
+        try:
+            (out / name).unlink()
+        except FileNotFoundError:
+            pass
+    tb = out / "tensorboard"
+    if tb.is_dir():
+        for p in tb.glob("events.out.tfevents.*"):
+            p.unlink()
+        try:
+            tb.rmdir()
+        except OSError:
+            pass
+    for name in RUN_FILES:
+        _atomic.clean_stale(out, name)
+
+
+NO_VALIDATION = "no validation samples: best.pt is the last epoch's weights, not chosen on validation"
 
 
 def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None" = None) -> dict:
@@ -357,7 +470,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     asked for but absent."""
     out = Path(cfg.out)
     device = resolve_device(cfg.device)
-    manifest_hash, ckpt, train_ds, val_ds = _check_run(cfg, resume)
+    manifest_hash, ckpt, train_ds, val_ds, restart = _check_run(cfg, resume)
     dist = _Dist(device)   # every process has passed the checks; from here on only rank 0 writes
     if dist.enabled and device.type == "cuda":
         device = torch.device("cuda", dist.local_rank)
@@ -374,24 +487,40 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "best_val": math.inf, "history": [],
              "log_sum": 0.0, "log_n": 0}
+    keep_rows = keep_step = None
     if ckpt is not None:
         model.load_state_dict(ckpt["state_dict"])
         opt.load_state_dict(ckpt["optimizer"])
         state.update(ckpt["state"])
         _set_rng_state(ckpt["rng"])
+        # log.csv back to the rows the checkpoint had written (those after it are written again)
+        keep_rows = state.get("log_rows")
+        keep_step = state["global_step"] if keep_rows is None else None
         del ckpt
+    notes = []
+    if len(val_ds) == 0:
+        notes.append(f"{cfg.data} has {NO_VALIDATION}")
+        state["best"] = "last (no validation split)"
     if dist.main:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+        if restart:
+            _note(f"{out} holds a run that stopped before its first checkpoint (no last.pt); "
+                  f"{'nothing to resume: ' if resume else ''}starting it again from scratch")
+            _clear_unstarted(out)
+        for text in notes:
+            _note(text)
+        _atomic.ensure_dir(out, "the run directory")
+        _atomic.write_text(out / "config.json", json.dumps({**asdict(cfg), **({"notes": notes} if notes else {})},
+                                                           indent=2) + "\n", what="config.json")
     dist.barrier()
 
     net = _DDPPrediction(nn.parallel.DistributedDataParallel(_FieldsOut(model), find_unused_parameters=True)) \
         if dist.enabled else model
-    log = _Logger(out, dist.main)
+    log = _Logger(out, dist.main, keep_rows, keep_step)
 
     def checkpoint(path):
         if not dist.main:
             return
+        state["log_rows"] = log.rows
         save_atomic({"format": FORMAT, "version": VERSION, "model": cfg.model, "model_kwargs": cfg.model_kwargs,
                      "state_dict": model.state_dict(), "optimizer": opt.state_dict(), "config": asdict(cfg),
                      "manifest_sha256": manifest_hash, "dataset": str(cfg.data), "state": state,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
+import warnings
 from pathlib import Path
 
 TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
@@ -14,12 +16,15 @@ under the true maneuver plus the maneuver cross-entropy; Adam, gradient-norm cli
 maneuver. Each epoch ends with a validation on the 1 Hz quintic plan (the test protocol). The run directory gets
 last.pt (written atomically after every epoch and every --checkpoint-every steps: an interrupted run resumes
 from the latest), best.pt (the lowest mean validation NLL of the NLL epochs; the lowest RMSE if there are none),
-config.json, log.csv and tensorboard/ (TensorBoard event files).
+config.json, log.csv and tensorboard/ (TensorBoard event files). A dataset without validation samples is
+trained on with a warning: best.pt is then the last epoch's weights (config.json notes it).
 
 Resuming: `pip-native train --out RUN --resume` continues RUN from last.pt exactly where it stopped (the same
 batches, weights and optimiser state as an uninterrupted run). Options left out are taken from the run; options
 given must equal the run's, except --data (the same dataset at another path; its manifest hash is checked),
---device, --workers, --threads, --checkpoint-every and --no-progress.
+--device, --workers, --threads, --checkpoint-every and --no-progress. A run that stopped before its first
+checkpoint (config.json, log.csv, no last.pt) starts again from scratch, with a note, when the same command or
+--resume is run again.
 
 Several processes: torchrun --standalone --nproc_per_node N -m pip_native train --data DIR --out RUN ...
 (DistributedDataParallel, gloo on CPU, NCCL on CUDA, one GPU per process; rank 0 writes the run; every process
@@ -90,12 +95,18 @@ _FIELDS = ("data", "model", "epochs_mse", "epochs_nll", "batch_size", "lr", "cli
 
 
 def _saved_config(out: Path) -> dict:
+    """The configuration of the run in ``out``: its last.pt's, or, for a run that stopped before its first
+    checkpoint, its config.json's (train() then starts it again from scratch, with a note)."""
     from ..checkpoint import load_checkpoint
     from ..cli import UserError
+    from ..train import not_started, saved_run_config
 
     last = out / "last.pt"
     if not last.is_file():
-        raise UserError(f"nothing to resume: {last} does not exist")
+        saved = saved_run_config(out) if not_started(out) else None
+        if saved is None:
+            raise UserError(f"nothing to resume: {last} does not exist")
+        return saved
     try:
         return load_checkpoint(last)["config"]
     except ValueError as exc:
@@ -140,13 +151,20 @@ def build_config(args):
 
 def run(args) -> int:
     from ..cli import UserError
-    from ..train import RunError, train
+    from ..train import RunError, RunWarning, train
 
     cfg = build_config(args)
     if not Path(cfg.data).is_dir():
         raise UserError(f"--data {cfg.data}: no such dataset directory")
+    def show(message, category, *rest, **kw):   # a run's notes as one line each, not as a Python warning
+        print(f"pip-native train: {'warning' if 'validation' in str(message) else 'note'}: {message}",
+              file=sys.stderr)
+
     try:
-        result = train(cfg, resume=args.resume)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", RunWarning)
+            warnings.showwarning = show
+            result = train(cfg, resume=args.resume)
     except RunError as exc:
         raise UserError(str(exc)) from None
     if int(os.environ.get("RANK", "0")) == 0:
@@ -158,6 +176,7 @@ def run(args) -> int:
             line += (f"; validation RMSE {r[4]:.2f} / {r[14]:.2f} / {r[24]:.2f} m at 1 / 3 / 5 s, "
                      f"NLL {last['val_nll'][24]:.2f} nats/m^2 at 5 s")
         print(line)
-        print(f"checkpoints: {Path(cfg.out) / 'best.pt'} (best), {Path(cfg.out) / 'last.pt'} (last); "
+        best = "best" if "best" not in result else "= last: no validation split"
+        print(f"checkpoints: {Path(cfg.out) / 'best.pt'} ({best}), {Path(cfg.out) / 'last.pt'} (last); "
               f"log: {Path(cfg.out) / 'log.csv'}")
     return 0
