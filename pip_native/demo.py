@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _atomic
+
 __all__ = ["run_demo", "DEMO_SEED", "SCENE_PLAN"]
 
 DEMO_SEED = 101                     #: SUMO seed of the demo's test traffic (the shipped models trained on seeds 1, 2)
@@ -42,7 +44,8 @@ def _rmse_figure(results: dict, path: Path) -> None:
     ax.set_title("RMSE over the horizon (test seed, fitted 1 Hz plan)")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.savefig(path, dpi=110)
+    with _atomic.atomic_path(path) as part:
+        fig.savefig(part, dpi=110)
     plt.close(fig)
 
 
@@ -74,7 +77,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
     from .sim import simulate
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    _atomic.ensure_dir(out, "the report directory")
     t_start = time.perf_counter()
     stages: dict = {}
     scenarios = ("merge",) if quick else ("merge", "lanedrop")
@@ -112,7 +115,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
                                   batch_size=64 if quick else 256, cv=False, progress=progress)["CV"], **results}
     order = ["CV"] + [n for n in results if n != "CV"]
     results = {n: results[n] for n in order}
-    (out / "results.json").write_text(json.dumps({"metrics": results, "models": {
+    _atomic.write_text(out / "results.json", json.dumps({"metrics": results, "models": {
         n: {"shipped_as": shipped[n][0]} if n in shipped else {"shipped_as": None} for n in results},
         "dataset": str(data_dir), "test_samples": len(ds), "max_batches": max_batches}, indent=1) + "\n")
     _rmse_figure(results, out / "rmse_horizon.png")
@@ -125,7 +128,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
         planner_model = shipped["CV"][1] if "CV" in shipped else ConstantVelocity().eval()
     planner = Planner(planner_model, min_prob=0.01)
     plans_dir = out / "plans"
-    plans_dir.mkdir(exist_ok=True)
+    _atomic.ensure_dir(plans_dir, "the report's plans directory")
     plans = []
     wanted = SCENE_PLAN[:1] if quick else SCENE_PLAN
     for kind, scenario in wanted:
@@ -141,7 +144,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
         result.model_name = getattr(planner_model, "name", "predictor")
         stem = kind.replace("-", "_")
         record = {"kind": kind, "model": result.model_name, **result.to_dict()}
-        (plans_dir / f"plan_{stem}.json").write_text(json.dumps(record, indent=1) + "\n")
+        _atomic.write_text(plans_dir / f"plan_{stem}.json", json.dumps(record, indent=1) + "\n")
         what_if_figure(result, plans_dir / f"what_if_{stem}.png", n_panels=3 if quick else 4)
         files = [f"plans/plan_{stem}.json", f"plans/what_if_{stem}.png"]
         if not plans:
@@ -168,8 +171,8 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
         "files": ["report.md", "summary.json", "results.json", "rmse_horizon.png"] +
                  [f for p in plans for f in p["files"]],
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    (out / "report.md").write_text(_report(summary, results))
+    _atomic.write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    _atomic.write_text(out / "report.md", _report(summary, results))
     return summary
 
 

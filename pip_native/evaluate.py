@@ -119,8 +119,7 @@ def format_table(results: dict, key: str = "rmse", title: "str | None" = None, d
 
 
 def write_json(results: dict, path, extra: "dict | None" = None) -> None:
+    from ._atomic import ensure_dir, write_text
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps({"metrics": results, **(extra or {})}, indent=2) + "\n")
-    tmp.replace(path)
+    ensure_dir(path.parent, f"the directory of {path.name}")
+    write_text(path, json.dumps({"metrics": results, **(extra or {})}, indent=2) + "\n", what=path.name)

@@ -8,6 +8,8 @@ import json
 import time
 from pathlib import Path
 
+from .. import _atomic
+
 EPILOG = """\
 Each episode: SUMO traffic warms up, the ego enters the on-ramp, and from then on the planner (lattice ->
 predictions of the others under each candidate -> risk and cost -> choice) replans every 0.1 s and the ego is
@@ -220,7 +222,7 @@ def run(args) -> int:
     risk = RiskOptions(reactions=args.reactions,
                        **({} if args.sigma_scale is None else {"sigma_scale": args.sigma_scale}))
     sc = get_scenario(config.scenario)
-    args.out.mkdir(parents=True, exist_ok=True)
+    _atomic.ensure_dir(args.out, "--out")
     bar = None
     if not args.no_progress:
         from tqdm.auto import tqdm
@@ -253,9 +255,7 @@ def run(args) -> int:
            "sumo_version": getattr(sumo, "__version__", None), "pip_native_version": __version__,
            "wall_s": wall, "models": results}
     path = args.out / "closed_loop.json"
-    part = path.with_suffix(".json.part")
-    part.write_text(json.dumps(doc, indent=2) + "\n")
-    part.replace(path)
+    _atomic.write_text(path, json.dumps(doc, indent=2) + "\n", what=path.name)
     print(f"{sc.name}: {args.episodes} episodes per model, seeds {args.seed}..{args.seed + args.episodes - 1}, "
           f"{'quick, ' if args.quick else ''}{config.max_time:g} s of control, demand x{config.demand_scale:g}; "
           f"{wall:.0f} s")

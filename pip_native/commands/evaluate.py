@@ -96,6 +96,9 @@ def run(args) -> int:
         raise UserError(f"{args.data} is not a dataset directory (no manifest.json); run `pip-native preprocess`")
     if args.calibrate_data is not None and not (args.calibrate_data / "manifest.json").is_file():
         raise UserError(f"--calibrate-data {args.calibrate_data} is not a dataset directory (no manifest.json)")
+    if args.json is not None:   # before the evaluation, not after it
+        from .._atomic import check_writable_dir
+        check_writable_dir(args.json.parent, f"--json {args.json}")
     if args.threads:
         torch.set_num_threads(args.threads)
     manifest_hash = file_sha256(manifest)

@@ -7,6 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from .. import _atomic
+
 EPILOG = """\
 A planning cycle: the lattice of candidate plans (lateral quintics to the lane centres x longitudinal quartics to
 target speeds, infeasible ones removed), every target's predicted future under each candidate (PiP: one batched
@@ -115,7 +117,7 @@ def run(args) -> int:
     model = load_model(args.model)
     planner = Planner(model, min_prob=args.min_prob, amp=args.amp)
     name = getattr(model, "name", type(model).__name__)
-    args.out.mkdir(parents=True, exist_ok=True)
+    _atomic.ensure_dir(args.out, "--out")
     written = []
     for s in tqdm(samples, desc="planning", unit="scene", disable=len(samples) < 2):
         scene = scene_from_dataset(ds, s)
@@ -125,7 +127,7 @@ def run(args) -> int:
         stem = f"{args.split}_{s}"
         record = {"model": name, "model_spec": args.model, "dataset": str(args.data), "split": args.split,
                   "amp": args.amp, "min_prob": args.min_prob, **result.to_dict()}
-        (args.out / f"plan_{stem}.json").write_text(json.dumps(record, indent=1))
+        _atomic.write_text(args.out / f"plan_{stem}.json", json.dumps(record, indent=1))
         what_if_figure(result, args.out / f"what_if_{stem}.png", n_panels=args.panels)
         files = [f"plan_{stem}.json", f"what_if_{stem}.png"]
         if args.gif:

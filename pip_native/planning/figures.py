@@ -160,7 +160,9 @@ def what_if_figure(result: PlanResult, path=None, candidates=None, n_panels: int
     fig.suptitle(f"what-if planning, {getattr(result, 'model_name', 'predictor')} ({kind}); "
                  f"{result.n_candidates} candidates", fontsize=10)
     if path is not None:
-        fig.savefig(Path(path), dpi=110, bbox_inches="tight")
+        from .._atomic import atomic_path
+        with atomic_path(path) as part:
+            fig.savefig(part, dpi=110, bbox_inches="tight")
         plt.close(fig)
     return fig
 
@@ -205,6 +207,8 @@ def animate_plan(result: PlanResult, path, candidate: "int | None" = None, fps: 
         return []
 
     anim = FuncAnimation(fig, draw, frames=steps + 1, blit=False)
-    anim.save(str(path), writer=PillowWriter(fps=fps))
+    from .._atomic import atomic_path
+    with atomic_path(path) as part:
+        anim.save(str(part), writer=PillowWriter(fps=fps))
     plt.close(fig)
     return Path(path)

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
-import tempfile
+import signal
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
+from .. import _atomic
 from .ngsim import FCD_ATTRIBUTES, fcd_to_ngsim, lane_changes, write_ngsim
 from .scenarios import FLEET, FT, get_scenario
 from .sumo_tools import find_binary, run_sumo, run_tool, sumo_version
@@ -21,6 +23,36 @@ __all__ = ["simulate", "output_name", "STEP"]
 #: simulation step and NGSIM frame [s]
 STEP = 0.1
 FORMATS = ("ngsim",)
+
+
+#: the target name of the temporary directories a run makes in its output directory (``.sim.tmp-<pid>-<hex>``)
+_TEMP = "sim"
+
+
+def _errno_of(exc: OSError) -> OSError:
+    """``exc`` with an errno: pyarrow's IO errors carry the C library's message but no errno."""
+    if exc.errno is not None:
+        return exc
+    text = str(exc)
+    for code, words in ((errno.ENOSPC, "No space left"), (errno.EFBIG, "File too large"),
+                        (errno.EROFS, "Read-only file system"), (errno.EACCES, "Permission denied")):
+        if words in text:
+            return OSError(code, text)
+    return exc
+
+
+def _no_space(directory: Path, failure: RuntimeError) -> "int | None":
+    """Why SUMO's run failed, when it is for want of space: EFBIG when it died of SIGXFSZ (a file size limit),
+    ENOSPC when the file system of ``directory`` has (almost) no block left; else None."""
+    if f"exit status {-signal.SIGXFSZ})" in str(failure):
+        return errno.EFBIG
+    try:
+        st = os.statvfs(directory)
+        if st.f_bavail * st.f_frsize < 1 << 20:
+            return errno.ENOSPC
+    except OSError:
+        pass
+    return None
 
 
 def output_name(scenario: str, seed: int) -> str:
@@ -135,7 +167,8 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
     version = sumo_version(sumo)
 
     out_dir = Path(out_dir).resolve()  # SUMO runs in out_dir/sumo: every path it gets must be absolute
-    out_dir.mkdir(parents=True, exist_ok=True)
+    _atomic.ensure_dir(out_dir, "the output directory")
+    _atomic.clean_stale(out_dir, _TEMP)   # what a killed run left
     meta_path = out_dir / "scenario.json"
     if meta_path.exists():
         try:
@@ -159,8 +192,8 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
     timings["netconvert_s"] = time.perf_counter() - t0
 
     end = sc.warmup + 60.0 * minutes
-    with tempfile.TemporaryDirectory(prefix="pip-sim-", dir=out_dir) as tmp:
-        tmp = Path(tmp)
+    tmp = _atomic.make_temp_dir(out_dir, _TEMP, "the simulation")
+    try:
         fcd, stats = tmp / "fcd.parquet", tmp / "statistics.xml"
         cfg = sumo_dir / f"{sc.name}.sumocfg"
         ET.ElementTree(_sumo_config(sc, paths, net, fcd, stats, seed, end)).write(cfg, encoding="UTF-8",
@@ -176,7 +209,14 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
             def on_time(t):
                 if bar is not None:
                     bar.update(round(t) - bar.n)
-            run_sumo(sumo, args, sumo_dir / "sumo.log", cwd=sumo_dir, on_time=on_time)
+            try:
+                run_sumo(sumo, args, sumo_dir / "sumo.log", cwd=sumo_dir, on_time=on_time)
+            except RuntimeError as exc:
+                full = _no_space(out_dir, exc)
+                if full is not None:   # SUMO's own write failed for want of space: say so, in one line
+                    raise _atomic.write_error(OSError(full, ""), f"SUMO's output (see {sumo_dir / 'sumo.log'})",
+                                              out_dir) from None
+                raise
             if bar is not None:
                 bar.update(bar.total - bar.n)
         finally:
@@ -191,22 +231,32 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
         t0 = time.perf_counter()
         conv = fcd_to_ngsim(fcd, sc, record_begin=sc.warmup, step=STEP)
         timings["convert_s"] = time.perf_counter() - t0
-        if keep_fcd:
-            shutil.copyfile(fcd, sumo_dir / "fcd.parquet")
-
-        t0 = time.perf_counter()
         txt = out_dir / output_name(sc.name, seed)
-        part = tmp / txt.name
-        size = write_ngsim(conv.columns, part)
-        timings["write_s"] = time.perf_counter() - t0
+        try:
+            if keep_fcd:
+                with _atomic.atomic_path(sumo_dir / "fcd.parquet") as part:
+                    shutil.copyfile(fcd, part)
 
-        meta = _metadata(sc, conv.columns, len(conv.sumo_ids), txt.name, size, seed, minutes, version,
-                         sumo_stats)
-        meta_part = tmp / meta_path.name
-        meta_part.write_text(json.dumps(meta, indent=2) + "\n")
-        # the trajectories, then their description, each replaced whole (never half-written)
-        os.replace(part, txt)
-        os.replace(meta_part, meta_path)
+            t0 = time.perf_counter()
+            part = tmp / txt.name
+            size = write_ngsim(conv.columns, part)
+            timings["write_s"] = time.perf_counter() - t0
+
+            meta = _metadata(sc, conv.columns, len(conv.sumo_ids), txt.name, size, seed, minutes, version,
+                             sumo_stats)
+            meta_part = tmp / meta_path.name
+            meta_part.write_text(json.dumps(meta, indent=2) + "\n")
+            for p in (part, meta_part):
+                with open(p, "rb+") as f:
+                    os.fsync(f.fileno())
+            # the trajectories, then their description, each replaced whole (never half-written)
+            os.replace(part, txt)
+            os.replace(meta_part, meta_path)
+            _atomic.fsync_dir(out_dir)
+        except OSError as exc:
+            raise _atomic.write_error(_errno_of(exc), "the simulation output", txt) from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     # wall times (for profiling) beside the SUMO inputs, so that the .txt and scenario.json stay deterministic
-    (sumo_dir / "timings.json").write_text(json.dumps({k: round(v, 3) for k, v in timings.items()}) + "\n")
+    _atomic.write_text(sumo_dir / "timings.json", json.dumps({k: round(v, 3) for k, v in timings.items()}) + "\n")
     return txt
