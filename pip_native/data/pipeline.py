@@ -285,7 +285,7 @@ def _check_target(out: Path, overwrite: bool) -> None:
             raise FileExistsError(17, f"the output dataset directory also holds files it did not write ({shown}); "
                                       f"not replacing it (move them away first)", str(out))
     else:
-        _atomic.check_writable_dir(out.parent, "the output's parent directory")
+        _atomic.check_writable_dir(out, "the output")
 
 
 def _remove_dataset(old: Path) -> None:
