@@ -376,7 +376,8 @@ def _check_restart(cfg: TrainConfig, out: Path) -> None:
     options (then it may be restarted from scratch)."""
     saved = saved_run_config(out)
     if saved is None:
-        raise RunError(f"{out} holds run files ({', '.join(n for n in RUN_FILES if (out / n).exists())}) but no "
+        have = [n for n in RUN_FILES + ("tensorboard",) if (out / n).exists()]
+        raise RunError(f"{out} holds run files ({', '.join(have)}) but no "
                        f"checkpoint and no readable config.json; choose another --out or delete it")
     diff = check_resume(saved, cfg)
     if diff:
@@ -467,7 +468,11 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
 
     Raises :class:`RunError` for what the user can fix, before anything is written: no dataset, a dataset without
     the model's grid, an existing run (without ``resume``), a resume with other options or another dataset, CUDA
-    asked for but absent."""
+    asked for but absent, a run directory that cannot be written. A run directory whose run stopped before its
+    first checkpoint (no last.pt) is started again from scratch, with or without ``resume``, when its
+    config.json has the same options (a :class:`RunWarning` says so); a dataset without validation samples is
+    trained on with a RunWarning (best.pt is then the last epoch's weights; config.json's "notes" say so).
+    A full disk while writing is an OSError naming the file; the previous checkpoint stays intact."""
     out = Path(cfg.out)
     device = resolve_device(cfg.device)
     manifest_hash, ckpt, train_ds, val_ds, restart = _check_run(cfg, resume)

@@ -314,8 +314,10 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
     tracks
         The table a reader returned (any number of roads); it is sorted here if it is not.
     out_dir
-        The dataset directory to write. It must not exist, unless ``overwrite`` (then it must be a pip_native
-        dataset or an empty directory, and it is replaced only once the new one is complete).
+        The dataset directory to write. It must not exist, unless ``overwrite`` (then it must be an empty
+        directory or a pip_native dataset holding only the files its manifest lists; it is replaced only once
+        the new one is complete, and only those files are deleted). What a killed run left beside it (a
+        temporary directory of a dead process) is removed first.
     grid
         Neighbour grids to write: "pip" (25 x 5 by position, for PiP), "lane" (13 x 3 by lane, for CS-LSTM) or
         "both".
@@ -339,7 +341,10 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
     ValueError
         Bad parameters, or no sample at all (the tracks are too short or no vehicle has a neighbour).
     FileExistsError
-        ``out_dir`` exists and ``overwrite`` is false (or it is not a dataset directory).
+        ``out_dir`` exists and ``overwrite`` is false (or it is not a dataset directory, or holds other files).
+    OSError
+        The output cannot be written: a part of its path is a regular file, a read-only file system, no space
+        left (ENOSPC / EFBIG); the message names the path, no temporary is left, a previous dataset is intact.
     """
     if not isinstance(tracks, Tracks):
         raise TypeError(f"`tracks` must be a pip_native.io.Tracks table; got {type(tracks).__name__}")
