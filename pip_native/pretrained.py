@@ -1,39 +1,38 @@
 """Pretrained weights: small files exported from training checkpoints, some shipped inside the package.
 
-A weights file (``pip-native export``, :func:`export_weights`) holds the model's name and constructor arguments,
-its state dict (float16 by default: about half a float32 checkpoint's weights; integer buffers such as
-BatchNorm's ``num_batches_tracked`` as they were), the training configuration, the hash of the dataset manifest
-it was trained on, the training's epoch / step / validation history, and whatever ``extra`` the exporter added
-(evaluation metrics, a description of the data). It holds tensors and plain values only and is read with
-``torch.load(weights_only=True)``; no optimiser or RNG state, so it cannot resume a run.
+A weights file (``pip-native export``, :func:`export_weights`) is a ``safetensors`` file: the model's state dict
+(float16 by default: about half a float32 checkpoint's weights; integer buffers such as BatchNorm's
+``num_batches_tracked`` as they were) and, as JSON in its header, the model's name and constructor arguments, the
+training configuration, the hash of the dataset manifest it was trained on (and the dataset directory's name: no
+machine paths), the training's epoch / step / validation history, whatever ``extra`` the exporter added
+(evaluation metrics, a description of the data), and the SHA-256 of the tensors, verified on every load (with one
+of the metadata itself). Reading it runs no code; no optimiser or RNG state, so it cannot resume a run.
 
-Shipped files live in :data:`WEIGHTS_DIR` (``pip_native/weights/<name>.pt``)::
+Shipped files live in :data:`WEIGHTS_DIR` (``pip_native/weights/<name>.safetensors``)::
 
     import pip_native
     model = pip_native.load_pretrained("pip")           # nn.Module in eval mode, float32, on the CPU
     pip_native.pretrained.available()                   # ["cslstm", "pip", ...]
     pip_native.pretrained.info("pip")["extra"]          # what the exporter recorded
-    model = pip_native.pretrained.load_file("my.pt")    # an exported file (or a training checkpoint) anywhere
+    model = pip_native.pretrained.load_file("my.safetensors")  # an exported file (or a training checkpoint) anywhere
 """
 
 from __future__ import annotations
 
-import io
-import math
 import os
 import re
-from pathlib import Path
+from pathlib import Path, PureWindowsPath
 
 import numpy as np
 import torch
 from torch import nn
 
-from .checkpoint import (WEIGHTS_FORMAT, WEIGHTS_VERSION, file_sha256, load_checkpoint, load_weights,
-                         model_from_checkpoint, save_atomic)
+from .checkpoint import (WEIGHTS_FORMAT, WEIGHTS_VERSION, file_sha256, finite_or_none, load_checkpoint,
+                         load_weights, model_from_checkpoint, save_weights)
 
-#: where :func:`load` and :func:`available` look for shipped weights: ``<name>.pt`` in the installed package
+#: where :func:`load` and :func:`available` look for shipped weights: ``<name>.safetensors`` in the installed package
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-SUFFIX = ".pt"
+SUFFIX = ".safetensors"
 #: dtypes a weights file may store its floating-point tensors in
 DTYPES = {"float16": torch.float16, "float32": torch.float32}
 #: the training state kept in a weights file (the rest, log sums and the position in an epoch, is for resuming)
@@ -62,6 +61,15 @@ def _plain(value, where: str):
                      f"got {type(value).__name__}")
 
 
+def _no_paths(config):
+    """``config`` with every absolute path (the dataset's, the run directory's) cut to its last component: a
+    weights file records no machine paths."""
+    if not isinstance(config, dict):
+        return config
+    return {k: Path(v).name if isinstance(v, str) and (os.path.isabs(v) or PureWindowsPath(v).is_absolute())
+            else v for k, v in config.items()}
+
+
 def _dtype(dtype) -> torch.dtype:
     if isinstance(dtype, torch.dtype):
         if dtype not in DTYPES.values():
@@ -74,35 +82,49 @@ def _dtype(dtype) -> torch.dtype:
 
 def export_weights(checkpoint_path, out_path, dtype="float16", extra: "dict | None" = None) -> dict:
     """Write the weights of a training checkpoint (``best.pt`` / ``last.pt`` of ``pip-native train``) to
-    ``out_path`` (atomically), floating-point tensors in ``dtype`` ("float16" or "float32", or the torch
-    dtype), with the metadata described in this module and ``extra`` (plain values: numbers, strings, lists,
-    dicts). Returns what :func:`info` would say of the file."""
+    ``out_path`` (a safetensors file, written atomically), floating-point tensors in ``dtype`` ("float16" or
+    "float32", or the torch dtype), with the metadata described in this module and ``extra`` (plain values:
+    numbers, strings, lists, dicts). Returns what :func:`info` would say of the file."""
     dt = _dtype(dtype)
     ckpt = load_checkpoint(checkpoint_path)
     model_from_checkpoint(ckpt)   # the state dict fits the model it names, or this raises
     state = ckpt.get("state", {})
-    payload = {
+    tensors = {k: (v.detach().to(dt) if v.is_floating_point() else v.detach()).contiguous().clone()
+               for k, v in ckpt["state_dict"].items()}
+    for k, v in tensors.items():
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise ValueError(f"{checkpoint_path}: weight '{k}' does not fit in {str(dt).removeprefix('torch.')} "
+                             f"(values beyond its range); export with dtype float32")
+    meta = {
         "format": WEIGHTS_FORMAT, "version": WEIGHTS_VERSION,
         "model": ckpt["model"], "model_kwargs": _plain(ckpt.get("model_kwargs", {}), "model_kwargs"),
         "dtype": str(dt).removeprefix("torch."),
-        "state_dict": {k: (v.detach().to(dt) if v.is_floating_point() else v.detach()).contiguous().clone()
-                       for k, v in ckpt["state_dict"].items()},
-        "config": _plain(ckpt.get("config"), "config"),
+        "config": _no_paths(_plain(ckpt.get("config"), "config")),
         "manifest_sha256": ckpt.get("manifest_sha256"),
-        "dataset": ckpt.get("dataset"),
+        "dataset": Path(ckpt["dataset"]).name if ckpt.get("dataset") else None,
         "state": _plain({k: state[k] for k in _STATE_KEYS if k in state}, "state"),
         "source": {"file": Path(checkpoint_path).name, "sha256": file_sha256(checkpoint_path)},
         "pip_native_version": _version(),
         "extra": _plain(dict(extra or {}), "extra"),
     }
-    if isinstance(payload["state"].get("best_val"), float) and math.isinf(payload["state"]["best_val"]):
-        payload["state"]["best_val"] = None   # no validation happened
-    buf = io.BytesIO()    # what is written must read back under weights_only=True
-    torch.save(payload, buf)
-    buf.seek(0)
-    torch.load(buf, weights_only=True)
-    save_atomic(payload, out_path)
-    return _describe(payload, Path(out_path))
+    for key in ("model_kwargs", "config", "state", "extra"):
+        if any(isinstance(v, torch.Tensor) for v in _leaves(meta[key])):
+            raise ValueError(f"{key}: the metadata of a weights file holds no tensors (numbers, strings, lists, "
+                             f"dicts)")
+    meta = finite_or_none(meta)   # JSON has no inf / NaN: best_val is inf when no validation happened
+    save_weights(meta, tensors, out_path)
+    return _describe(load_weights(out_path), Path(out_path))   # what was written reads back, checksums and all
+
+
+def _leaves(value):
+    if isinstance(value, dict):
+        for v in value.values():
+            yield from _leaves(v)
+    elif isinstance(value, list):
+        for v in value:
+            yield from _leaves(v)
+    else:
+        yield value
 
 
 def _describe(payload: dict, path: Path) -> dict:

@@ -191,13 +191,90 @@ def validate(model: nn.Module, ds: PiPDataset, device: torch.device, batch_size:
 
 
 def _rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    """The torch, NumPy and Python RNG states as tensors and plain values (a checkpoint is read with
+    ``weights_only=True``): :func:`_set_rng_state` restores them exactly."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    return {"torch": torch.get_rng_state(),
+            "numpy": {"bit_generator": str(name), "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                      "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+            "python": {"version": int(version), "state": [int(x) for x in internal], "gauss_next": gauss_next}}
 
 
-def _set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
+def _rng_from_plain(state, where: str) -> tuple:
+    """The (torch, NumPy, Python) RNG states of a checkpoint's ``rng`` field, checked: ValueError naming the
+    field otherwise."""
+    def bad(field, why):
+        return ValueError(f"{where}: field 'rng.{field}' {why}")
+
+    if not isinstance(state, dict) or not all(k in state for k in ("torch", "numpy", "python")):
+        raise bad("", "must hold 'torch', 'numpy' and 'python' states")
+    t = state["torch"]
+    if not isinstance(t, torch.Tensor) or t.dtype != torch.uint8 or t.dim() != 1:
+        raise bad("torch", "must be a 1-d uint8 tensor (torch.get_rng_state())")
+    n = state["numpy"]
+    if not isinstance(n, dict) or n.get("bit_generator") != "MT19937":
+        raise bad("numpy", "must be a dict of NumPy's MT19937 state")
+    keys = n.get("keys")
+    if not isinstance(keys, torch.Tensor) or keys.dtype != torch.int64 or tuple(keys.shape) != (624,) \
+            or bool((keys < 0).any()) or bool((keys >= 2 ** 32).any()):
+        raise bad("numpy.keys", "must be an int64 tensor of 624 values in [0, 2**32)")
+    ints = {k: n.get(k) for k in ("pos", "has_gauss")}
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in ints.values()) \
+            or not 0 <= ints["pos"] <= 624 or ints["has_gauss"] not in (0, 1) \
+            or not isinstance(n.get("cached_gaussian"), float):
+        raise bad("numpy", "must have integer 'pos' (0..624) and 'has_gauss' (0 or 1), float 'cached_gaussian'")
+    numpy_state = ("MT19937", keys.numpy().astype(np.uint32), ints["pos"], ints["has_gauss"], n["cached_gaussian"])
+    p = state["python"]
+    if not isinstance(p, dict) or not isinstance(p.get("version"), int) or not isinstance(p.get("state"), list) \
+            or len(p["state"]) != 625 or not all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= 2 ** 32
+                                                 for x in p["state"]) \
+            or not (p.get("gauss_next") is None or isinstance(p.get("gauss_next"), float)):
+        raise bad("python", "must be a dict of random.getstate(): version, 625 integers, gauss_next")
+    return t, numpy_state, (p["version"], tuple(p["state"]), p["gauss_next"])
+
+
+def _set_rng_state(state: dict, where: str = "checkpoint") -> None:
+    t, n, p = _rng_from_plain(state, where)
+    try:
+        torch.set_rng_state(t)
+        np.random.set_state(n)
+        random.setstate(p)
+    except (ValueError, TypeError, RuntimeError) as exc:
+        raise ValueError(f"{where}: field 'rng' is not a valid RNG state: {exc}") from None
+
+
+def _check_resume_state(ckpt: dict, cfg: "TrainConfig", where: str) -> None:
+    """ValueError naming the field unless a checkpoint's weights, optimiser, training and RNG states fit the run
+    (checked before anything is written or loaded)."""
+    from .checkpoint import check_state_dict
+
+    with torch.device("meta"):
+        model = build_model(cfg.model, **cfg.model_kwargs)
+    check_state_dict(model, ckpt["state_dict"], where)
+    st = ckpt["state"]
+    for k in ("epoch", "step_in_epoch", "global_step", "log_n"):
+        if not isinstance(st.get(k), int) or isinstance(st.get(k), bool) or st[k] < 0:
+            raise ValueError(f"{where}: field 'state.{k}' must be an integer >= 0; got {st.get(k)!r}")
+    for k in ("best_val", "log_sum"):
+        if not isinstance(st.get(k), (int, float)) or isinstance(st.get(k), bool):
+            raise ValueError(f"{where}: field 'state.{k}' must be a number; got {st.get(k)!r}")
+    if not isinstance(st.get("history"), list) or not all(isinstance(h, dict) for h in st["history"]):
+        raise ValueError(f"{where}: field 'state.history' must be a list of dicts")
+    opt = ckpt["optimizer"]
+    params = list(model.parameters())
+    groups = opt.get("param_groups")
+    if not isinstance(opt.get("state"), dict) or not isinstance(groups, list) or len(groups) != 1 \
+            or not isinstance(groups[0], dict) or groups[0].get("params") != list(range(len(params))):
+        raise ValueError(f"{where}: field 'optimizer' is not the Adam state of this model's {len(params)} parameters")
+    for i, entry in opt["state"].items():
+        if not isinstance(i, int) or not 0 <= i < len(params) or not isinstance(entry, dict):
+            raise ValueError(f"{where}: field 'optimizer.state' has an entry {i!r} for no parameter")
+        for k, v in entry.items():
+            if not isinstance(v, torch.Tensor) or (v.dim() > 0 and tuple(v.shape) != tuple(params[i].shape)):
+                raise ValueError(f"{where}: field 'optimizer.state[{i}].{k}' must be a tensor of shape "
+                                 f"{list(params[i].shape)}; got {list(getattr(v, 'shape', [])) or type(v).__name__}")
+    _rng_from_plain(ckpt["rng"], where)
 
 
 class _Logger:
@@ -321,7 +398,7 @@ def _check_run(cfg: TrainConfig, resume: bool):
         if not last_path.is_file():
             raise RunError(f"nothing to resume: {last_path} does not exist")
         try:
-            ckpt = load_checkpoint(last_path, map_location="cpu")
+            ckpt = load_checkpoint(last_path, map_location="cpu", resumable=True)
         except ValueError as exc:
             raise RunError(str(exc)) from None
         if ckpt["manifest_sha256"] != manifest_hash:
@@ -331,6 +408,10 @@ def _check_run(cfg: TrainConfig, resume: bool):
         if diff:
             detail = ", ".join(f"{k}: {ckpt['config'].get(k)!r} in the run, {asdict(cfg).get(k)!r} now" for k in diff)
             raise RunError(f"resume with the options of {last_path}; these differ: {detail}")
+        try:
+            _check_resume_state(ckpt, cfg, str(last_path))
+        except ValueError as exc:
+            raise RunError(str(exc)) from None
     else:
         if out.exists() and not out.is_dir():
             raise RunError(f"{out} exists and is not a directory")
@@ -378,7 +459,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
         model.load_state_dict(ckpt["state_dict"])
         opt.load_state_dict(ckpt["optimizer"])
         state.update(ckpt["state"])
-        _set_rng_state(ckpt["rng"])
+        _set_rng_state(ckpt["rng"], str(last_path))
         del ckpt
     if dist.main:
         out.mkdir(parents=True, exist_ok=True)

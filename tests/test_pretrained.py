@@ -18,7 +18,7 @@ import torch
 import pip_native
 from pip_native import cli, pretrained
 from pip_native.checkpoint import (FORMAT, WEIGHTS_FORMAT, file_sha256, load_checkpoint, load_model_file,
-                                   load_weights, model_from_checkpoint, save_atomic)
+                                   load_weights, model_from_checkpoint, save_atomic, tensors_sha256)
 from pip_native.data import PiPDataset
 from pip_native.models import build_model
 from pip_native.train import TrainConfig, train
@@ -51,19 +51,20 @@ def batch(ds_path):
 
 @pytest.fixture
 def shipped(tmp_path, monkeypatch, run):
-    """A weights directory holding pip.pt (the run, float16), cslstm.pt (untrained) and files that are not
-    weights; pretrained.WEIGHTS_DIR points at it."""
+    """A weights directory holding pip.safetensors (the run, float16), cslstm.safetensors (untrained) and files
+    that are not weights; pretrained.WEIGHTS_DIR points at it."""
     d = tmp_path / "weights"
     d.mkdir()
-    pretrained.export_weights(run[1], d / "pip.pt", extra={"note": "tiny"})
+    pretrained.export_weights(run[1], d / "pip.safetensors", extra={"note": "tiny"})
     torch.manual_seed(0)
     cs = build_model("cslstm")
     save_atomic({"format": FORMAT, "version": 1, "model": "cslstm", "model_kwargs": {},
                  "state_dict": cs.state_dict(), "state": {"epoch": 0, "global_step": 0, "best_val": math.inf}},
                 tmp_path / "cs-run.pt")
-    pretrained.export_weights(tmp_path / "cs-run.pt", d / "cslstm.pt")
+    pretrained.export_weights(tmp_path / "cs-run.pt", d / "cslstm.safetensors")
     (d / "README.md").write_text("not weights")
-    (d / "sub.pt").mkdir()   # a directory, not a file
+    (d / "old.pt").write_bytes(b"")   # not the suffix of shipped weights
+    (d / "sub.safetensors").mkdir()   # a directory, not a file
     monkeypatch.setattr(pretrained, "WEIGHTS_DIR", d)
     return d
 
@@ -122,11 +123,14 @@ def test_available_info_and_load(shipped, run, batch, ds_path):
     assert pretrained.available() == ["cslstm", "pip"]
     meta = pretrained.info("pip")
     assert "state_dict" not in meta and "optimizer" not in meta and "rng" not in meta
-    assert meta["name"] == "pip" and meta["path"] == str(shipped / "pip.pt")
-    assert meta["format"] == WEIGHTS_FORMAT and meta["version"] == 1 and meta["dtype"] == "float16"
+    assert meta["name"] == "pip" and meta["path"] == str(shipped / "pip.safetensors")
+    assert meta["format"] == WEIGHTS_FORMAT and meta["version"] == 2 and meta["dtype"] == "float16"
     assert meta["model"] == "pip" and meta["model_kwargs"] == {}
-    assert meta["config"] == asdict(cfg)
-    assert meta["manifest_sha256"] == file_sha256(ds_path / "manifest.json") and meta["dataset"] == str(ds_path)
+    # no machine paths: the dataset and run directories by their names only
+    assert meta["config"] == {**asdict(cfg), "data": ds_path.name, "out": "run"}
+    assert meta["manifest_sha256"] == file_sha256(ds_path / "manifest.json") and meta["dataset"] == ds_path.name
+    assert str(ds_path) not in (shipped / "pip.safetensors").read_bytes()[:200_000].decode("latin-1")
+    assert meta["tensors_sha256"] == tensors_sha256(load_weights(shipped / "pip.safetensors")["state_dict"])
     assert meta["state"]["epoch"] == 2 and meta["state"]["global_step"] == 4
     assert [h["phase"] for h in meta["state"]["history"]] == ["mse", "nll"]
     assert len(meta["state"]["history"][-1]["val_rmse"]) == 25
@@ -138,7 +142,8 @@ def test_available_info_and_load(shipped, run, batch, ds_path):
     assert pretrained.info("cslstm")["model"] == "cslstm" and pretrained.info("cslstm")["state"]["best_val"] is None
     model = pip_native.load_pretrained("pip")
     assert pip_native.load_pretrained is pretrained.load and not model.training
-    assert torch.equal(predict(model, batch).traj, predict(pretrained.load_file(shipped / "pip.pt"), batch).traj)
+    assert torch.equal(predict(model, batch).traj,
+                       predict(pretrained.load_file(shipped / "pip.safetensors"), batch).traj)
     assert type(pretrained.load("cslstm")).__name__ == "CSLSTM"
 
 
@@ -150,7 +155,7 @@ def test_unknown_name_lists_what_is_shipped(shipped, tmp_path, monkeypatch):
         assert "'pip-noplan'" in msg and "available: cslstm, pip" in msg
         assert "pip-native train" in msg and "pip-native export" in msg
     with pytest.raises(ValueError, match="use pip_native.pretrained.load_file"):
-        pretrained.load(str(shipped / "pip.pt"))
+        pretrained.load(str(shipped / "pip.safetensors"))
     with pytest.raises(ValueError, match="available: none"):
         monkeypatch.setattr(pretrained, "WEIGHTS_DIR", tmp_path / "absent")
         pretrained.load()
@@ -159,13 +164,18 @@ def test_unknown_name_lists_what_is_shipped(shipped, tmp_path, monkeypatch):
 
 def test_truncated_and_foreign_files_are_refused(run, shipped, tmp_path):
     _, best = run
-    whole = (shipped / "pip.pt").read_bytes()
-    cut = tmp_path / "cut.pt"
+    whole = (shipped / "pip.safetensors").read_bytes()
+    cut = tmp_path / "cut.safetensors"
     cut.write_bytes(whole[: len(whole) // 2])
     for read in (pretrained.load_file, load_weights, load_model_file, load_checkpoint):
         with pytest.raises(ValueError, match="not a readable pip_native .*truncated"):
             read(cut)
-    (shipped / "pip.pt").write_bytes(whole[:100])
+    ckpt = best.read_bytes()
+    (tmp_path / "cut.pt").write_bytes(ckpt[: len(ckpt) // 2])
+    for read in (pretrained.load_file, load_model_file, load_checkpoint):
+        with pytest.raises(ValueError, match="not a readable pip_native .*truncated"):
+            read(tmp_path / "cut.pt")
+    (shipped / "pip.safetensors").write_bytes(whole[:100])
     with pytest.raises(ValueError, match="not a readable"):
         pretrained.info("pip")
     # torch files of someone else: no marker
@@ -184,19 +194,19 @@ def test_truncated_and_foreign_files_are_refused(run, shipped, tmp_path):
     with pytest.raises(ValueError, match="incomplete pip_native weights file: it has no state_dict"):
         pretrained.load_file(tmp_path / "empty.pt")
     # a newer format
-    w = load_weights(shipped / "cslstm.pt")
+    w = load_weights(shipped / "cslstm.safetensors")
     torch.save({**w, "version": 99}, tmp_path / "future.pt")
-    with pytest.raises(ValueError, match="weights file version 99; this pip_native reads up to 1"):
+    with pytest.raises(ValueError, match="weights file version 99; this pip_native reads up to 2"):
         pretrained.load_file(tmp_path / "future.pt")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         pretrained.load_file(tmp_path / "none.pt")
-    # one format where the other is needed; a weights file never needs the full unpickler
+    # one format where the other is needed
     with pytest.raises(ValueError, match="is a pip_native weights file, not a pip_native checkpoint"):
-        load_checkpoint(shipped / "cslstm.pt")
+        load_checkpoint(shipped / "cslstm.safetensors")
     with pytest.raises(ValueError, match="is a pip_native checkpoint, not a pip_native weights file"):
         load_weights(tmp_path / "cs-run.pt")
-    with pytest.raises(ValueError, match="holds objects beyond tensors and plain values"):
-        load_weights(best)   # a checkpoint's RNG states: refused by weights_only, never unpickled
+    with pytest.raises(ValueError, match="is a pip_native checkpoint, not a pip_native weights file"):
+        load_weights(best)   # RNG states and all: tensors and plain values only
     with pytest.raises(ValueError, match="no marker"):
         model_from_checkpoint({"model": "pip"})
 
@@ -229,7 +239,7 @@ def test_cli_export(run, tmp_path, capsys, ds_path):
     _, best = run
     metrics = tmp_path / "eval.json"
     metrics.write_text(json.dumps({"metrics": {"PiP": {"rmse": [1.0, 2.0]}}}))
-    out = tmp_path / "pip.pt"
+    out = tmp_path / "pip.safetensors"
     assert cli.main(["export", "--checkpoint", str(best), "--out", str(out), "--description", "tiny run",
                      "--metrics", str(metrics)]) == 0
     text = capsys.readouterr().out

@@ -7,17 +7,18 @@ import json
 from pathlib import Path
 
 EPILOG = """\
-The file holds the model's name and constructor arguments, its state dict (floating-point tensors in --dtype;
-integer buffers as they are), the training configuration, the dataset manifest's hash, the epoch / step /
-validation history, and --description and --metrics when given; no optimiser or RNG state (it cannot resume a
-run). Load it with pip_native.pretrained.load_file(FILE) or evaluate it with `pip-native evaluate --checkpoint
-FILE`; saved as pip_native/weights/NAME.pt it ships with the package: pip_native.load_pretrained("NAME").
+The file is a safetensors file: its state dict (floating-point tensors in --dtype; integer buffers as they are)
+and, as JSON in its header, the model's name and constructor arguments, the training configuration, the dataset
+manifest's hash, the epoch / step / validation history, --description and --metrics when given, and a SHA-256
+of the tensors that every load verifies; no optimiser or RNG state (it cannot resume a run), no machine paths.
+Load it with pip_native.pretrained.load_file(FILE) or evaluate it with `pip-native evaluate --checkpoint FILE`;
+saved as pip_native/weights/NAME.safetensors it ships with the package: pip_native.load_pretrained("NAME").
 
 examples:
-  pip-native export --checkpoint runs/pip/best.pt --out pip.pt
-  pip-native export --checkpoint runs/cs/best.pt --out pip_native/weights/cslstm.pt --metrics results.json \\
-      --description "CS-LSTM, 15 epochs on NGSIM US-101 (all three periods)"
-  pip-native export --checkpoint runs/pip/best.pt --out pip-fp32.pt --dtype float32
+  pip-native export --checkpoint runs/pip/best.pt --out pip.safetensors
+  pip-native export --checkpoint runs/cs/best.pt --out pip_native/weights/cslstm.safetensors \\
+      --metrics results.json --description "CS-LSTM, 15 epochs on NGSIM US-101 (all three periods)"
+  pip-native export --checkpoint runs/pip/best.pt --out pip-fp32.safetensors --dtype float32
 """
 
 
@@ -64,6 +65,8 @@ def run(args) -> int:
         raise UserError(str(exc)) from None
     except (ValueError, KeyError, RuntimeError) as exc:
         raise UserError(f"--checkpoint {args.checkpoint}: {exc}") from None
+    except OSError as exc:
+        raise UserError(f"--out {args.out}: cannot write it: {exc.strerror or exc}") from None
     state = meta["state"]
     trained = (f", trained {state['epoch']} epoch(s) / {state['global_step']} steps"
                if "epoch" in state and "global_step" in state else "")

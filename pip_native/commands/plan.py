@@ -69,7 +69,7 @@ def load_model(spec: str):
     from ..cli import UserError
 
     path = Path(spec)
-    if path.suffix == ".pt" or path.exists():
+    if path.suffix in (".pt", ".safetensors") or path.exists():
         if not path.is_file():
             raise UserError(f"{path} does not exist (a checkpoint: RUN/best.pt of `pip-native train`)")
         from ..checkpoint import model_from_checkpoint

@@ -97,7 +97,7 @@ def _saved_config(out: Path) -> dict:
     if not last.is_file():
         raise UserError(f"nothing to resume: {last} does not exist")
     try:
-        return load_checkpoint(last)["config"]
+        return load_checkpoint(last, resumable=True)["config"]
     except ValueError as exc:
         raise UserError(str(exc)) from None
 
