@@ -136,7 +136,7 @@ def _read_torch(path: Path, map_location, what: str):
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
-        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(exc))
+        found = re.search(r"(?:Unsupported global: |unsupported )GLOBAL (\S+)", str(exc))
         refused = f" ({found.group(1)})" if found else ""
         raise ValueError(f"{path} is not a {what}: it holds objects other than tensors and plain values{refused} "
                          f"(refused: loading it could run code)") from None
@@ -200,6 +200,9 @@ def _read_safetensors(path: Path, map_location, what: str) -> dict:
     if missing:
         raise ValueError(f"{path} is an incomplete pip_native weights file: its metadata has no {', '.join(missing)}")
     _check_fields(meta, _WEIGHTS_FIELDS, str(path))
+    if meta["format"] != WEIGHTS_FORMAT:
+        raise ValueError(f"{path} is a safetensors file but not a pip_native weights file (its metadata's format is "
+                         f"{meta['format']!r}, not '{WEIGHTS_FORMAT}')")
     if meta["tensors_sha256"] != tensors_sha256(tensors):
         raise ValueError(f"{path} is corrupt: the checksum of its tensors does not match the one recorded in it "
                          f"(a changed byte, or tensors added, removed or renamed)")

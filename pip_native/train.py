@@ -205,7 +205,7 @@ def _rng_from_plain(state, where: str) -> tuple:
     """The (torch, NumPy, Python) RNG states of a checkpoint's ``rng`` field, checked: ValueError naming the
     field otherwise."""
     def bad(field, why):
-        return ValueError(f"{where}: field 'rng.{field}' {why}")
+        return ValueError(f"{where}: field 'rng{'.' + field if field else ''}' {why}")
 
     if not isinstance(state, dict) or not all(k in state for k in ("torch", "numpy", "python")):
         raise bad("", "must hold 'torch', 'numpy' and 'python' states")
