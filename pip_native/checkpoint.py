@@ -173,7 +173,10 @@ def _read_safetensors(path: Path, map_location, what: str) -> dict:
     from safetensors import SafetensorError
     from safetensors.torch import load
 
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read it: {exc.strerror or exc}") from None
     header = _header(path, data, what)
     try:
         tensors = load(data)
@@ -260,7 +263,10 @@ def _read(path, map_location, formats: tuple) -> dict:
     what = _what(formats)
     if not path.is_file():
         raise FileNotFoundError(f"{what} {path} does not exist")
-    kind = _kind_of(path)
+    try:
+        kind = _kind_of(path)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read it: {exc.strerror or exc}") from None
     if kind == "empty":
         raise ValueError(f"{path} is not a readable {what}: the file is empty")
     if kind == "other":

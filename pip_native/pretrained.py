@@ -14,7 +14,7 @@ Shipped files live in :data:`WEIGHTS_DIR` (``pip_native/weights/<name>.safetenso
     model = pip_native.load_pretrained("pip")           # nn.Module in eval mode, float32, on the CPU
     pip_native.pretrained.available()                   # ["cslstm", "pip", ...]
     pip_native.pretrained.info("pip")["extra"]          # what the exporter recorded
-    model = pip_native.pretrained.load_file("my.safetensors")  # an exported file (or a training checkpoint) anywhere
+    model = pip_native.pretrained.load_file("my.safetensors")  # an exported file (or a checkpoint) anywhere
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from torch import nn
 from .checkpoint import (WEIGHTS_FORMAT, WEIGHTS_VERSION, file_sha256, finite_or_none, load_checkpoint,
                          load_weights, model_from_checkpoint, save_weights)
 
-#: where :func:`load` and :func:`available` look for shipped weights: ``<name>.safetensors`` in the installed package
+#: where :func:`load` and :func:`available` look for shipped weights: ``<name>.safetensors`` in the package
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SUFFIX = ".safetensors"
 #: dtypes a weights file may store its floating-point tensors in
@@ -41,10 +41,12 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
 def _plain(value, where: str):
-    """``value`` with NumPy arrays and scalars as lists and numbers, tuples as lists; refuses anything that
-    ``torch.load(weights_only=True)`` would not read back (objects, functions, sets ...)."""
-    if value is None or isinstance(value, (bool, int, float, str, torch.Tensor)):
+    """``value`` with NumPy arrays, tensors and scalars as lists and numbers, tuples as lists, paths as strings;
+    refuses anything that JSON cannot hold (objects, functions, sets ...)."""
+    if value is None or isinstance(value, (bool, int, float, str)):
         return value
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu().tolist()
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
@@ -54,7 +56,9 @@ def _plain(value, where: str):
     if isinstance(value, dict):
         if not all(isinstance(k, (str, int)) for k in value):
             raise ValueError(f"{where}: keys must be strings or integers; got {sorted(map(repr, value))}")
-        return {k: _plain(v, f"{where}[{k!r}]") for k, v in value.items()}
+        if len({str(k) for k in value}) < len(value):
+            raise ValueError(f"{where}: keys must stay distinct as strings (JSON); got {sorted(map(repr, value))}")
+        return {str(k): _plain(v, f"{where}[{k!r}]") for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
     raise ValueError(f"{where}: a weights file holds plain values only (numbers, strings, lists, dicts, tensors); "
@@ -107,24 +111,9 @@ def export_weights(checkpoint_path, out_path, dtype="float16", extra: "dict | No
         "pip_native_version": _version(),
         "extra": _plain(dict(extra or {}), "extra"),
     }
-    for key in ("model_kwargs", "config", "state", "extra"):
-        if any(isinstance(v, torch.Tensor) for v in _leaves(meta[key])):
-            raise ValueError(f"{key}: the metadata of a weights file holds no tensors (numbers, strings, lists, "
-                             f"dicts)")
     meta = finite_or_none(meta)   # JSON has no inf / NaN: best_val is inf when no validation happened
     save_weights(meta, tensors, out_path)
     return _describe(load_weights(out_path), Path(out_path))   # what was written reads back, checksums and all
-
-
-def _leaves(value):
-    if isinstance(value, dict):
-        for v in value.values():
-            yield from _leaves(v)
-    elif isinstance(value, list):
-        for v in value:
-            yield from _leaves(v)
-    else:
-        yield value
 
 
 def _describe(payload: dict, path: Path) -> dict:

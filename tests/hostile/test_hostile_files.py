@@ -340,6 +340,7 @@ def test_malformed_headers_are_refused(weights, tmp_path):
                 "metadata_sha256": digest or hashlib.sha256(text.encode()).hexdigest()}
 
     base = {k: v for k, v in good.items() if k != "state_dict"}
+    sigma_entry = entry["sigma"]
     cases = [
         ({"__metadata__": meta_of("{not json"), **entry}, "its metadata is not valid JSON"),
         ({"__metadata__": meta_of("[1, 2]"), **entry}, "its metadata is not a JSON object"),
@@ -362,9 +363,9 @@ def test_malformed_headers_are_refused(weights, tmp_path):
         ({"__metadata__": {"format": WEIGHTS_FORMAT, "metadata": 5, "metadata_sha256": 6}, **entry}, CORRUPT),
         ({"__metadata__": ["x"], **entry}, CORRUPT),
         (entry, "not a pip_native weights file"),
-        ({"__metadata__": meta_of(json.dumps(base)), "sigma": {**entry["sigma"], "dtype": "F64"}}, CORRUPT),
-        ({"__metadata__": meta_of(json.dumps(base)), "sigma": {**entry["sigma"], "shape": [2 ** 62, 2 ** 62]}}, CORRUPT),
-        ({"__metadata__": meta_of(json.dumps(base)), "sigma": {**entry["sigma"], "data_offsets": [0, 2 ** 60]}}, CORRUPT),
+        ({"__metadata__": meta_of(json.dumps(base)), "sigma": {**sigma_entry, "dtype": "F64"}}, CORRUPT),
+        ({"__metadata__": meta_of(json.dumps(base)), "sigma": {**sigma_entry, "shape": [2 ** 62, 2 ** 62]}}, CORRUPT),
+        ({"__metadata__": meta_of(json.dumps(base)), "sigma": {**sigma_entry, "data_offsets": [0, 2 ** 60]}}, CORRUPT),
         ({"__metadata__": meta_of(json.dumps(base)), "sigma": "x"}, CORRUPT),
         ([1, 2, 3], "neither a safetensors file nor a torch zip file"),
         ("text", "neither a safetensors file nor a torch zip file"),
