@@ -108,7 +108,7 @@ def _saved_config(out: Path) -> dict:
             raise UserError(f"nothing to resume: {last} does not exist")
         return saved
     try:
-        return load_checkpoint(last)["config"]
+        return load_checkpoint(last, resumable=True)["config"]
     except ValueError as exc:
         raise UserError(str(exc)) from None
 
