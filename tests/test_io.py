@@ -175,8 +175,10 @@ def test_chunked_reading_is_seamless(monkeypatch, peachtree, peachtree_path, tmp
 
 
 def test_several_files_are_several_roads(tmp_path):
+    # the second file holds the same vehicles 100 s later (an identical copy is refused as a duplicate input)
     second = tmp_path / "trajectories-0820am-0835am.txt"
-    shutil.copy(NGSIM_TXT, second)
+    second.write_text("".join(" ".join(f if i != 1 else str(int(f) + 1000) for i, f in enumerate(line.split()))
+                              + "\n" for line in NGSIM_TXT.read_text().splitlines()))
     t = read_ngsim([NGSIM_TXT, second])
     assert t.road_names == ("ngsim/us-101/ngsim_us101_tiny", "ngsim/us-101/trajectories-0820am-0835am")
     assert len(t) == 2 * len(read_ngsim(NGSIM_TXT))

@@ -4,12 +4,13 @@
 - :func:`read_highd`: highD recordings (``NN_tracks.csv``, ``NN_tracksMeta.csv``, ``NN_recordingMeta.csv``).
 
 Bad input raises :class:`FormatError` (a ValueError) naming the file and, where it applies, the line, column or
-vehicle; a missing path raises FileNotFoundError.
+vehicle; a missing path raises FileNotFoundError. Implausible values that leave the results right are used and
+reported with a :class:`DataWarning` (a UserWarning) naming the file, the column, the count and the first row.
 """
 
-from ._errors import FormatError
+from ._errors import DataWarning, FormatError
 from .highd import read_highd
 from .ngsim import read_ngsim
 from .tracks import VEHICLE_CLASSES, Tracks
 
-__all__ = ["Tracks", "VEHICLE_CLASSES", "FormatError", "read_ngsim", "read_highd"]
+__all__ = ["Tracks", "VEHICLE_CLASSES", "FormatError", "DataWarning", "read_ngsim", "read_highd"]

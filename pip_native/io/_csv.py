@@ -10,6 +10,7 @@ from __future__ import annotations
 import bz2
 import errno
 import gzip
+import hashlib
 import io
 import lzma
 import os
@@ -24,7 +25,7 @@ import pandas as pd
 
 from ._errors import FormatError
 
-__all__ = ["existing_file", "open_text", "first_line", "raw_line", "split_fields", "looks_numeric", "stem",
+__all__ = ["existing_file", "refuse_duplicates", "file_sha256", "open_text", "first_line", "raw_line", "split_fields", "looks_numeric", "stem",
            "Layout", "read_table", "match_columns"]
 
 _COMPRESSED = {".gz": gzip.open, ".bz2": bz2.open, ".xz": lzma.open}
@@ -42,19 +43,63 @@ def existing_file(path) -> Path:
     return p
 
 
+def file_sha256(path) -> str:
+    """The sha256 of the file's bytes, read in blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while True:
+            block = f.read(1 << 22)
+            if not block:
+                break
+            h.update(block)
+    return h.hexdigest()
+
+
+def refuse_duplicates(paths) -> None:
+    """FormatError when one file is given twice: the same path (after resolving links and ``..``) or two paths with
+    the same content (same size and sha256; only files of equal size are hashed, so distinct inputs cost a stat
+    each). The same data read twice would be counted twice: duplicated samples, and with them a test set that
+    overlaps itself and weighs those vehicles double. (A file and a compressed copy of it are not recognised.)"""
+    seen, by_size = {}, {}
+    for p in paths:
+        p = Path(os.fspath(p))
+        key = p.resolve()
+        if key in seen:
+            raise FormatError(p, f"is given twice (also as {seen[key]}); each input file may be given once")
+        seen[key] = p
+        try:
+            by_size.setdefault(p.stat().st_size, []).append(p)
+        except OSError:
+            continue  # a missing file is reported by its reader
+    for group in by_size.values():
+        if len(group) < 2:
+            continue
+        digests = {}
+        for p in group:
+            try:
+                d = file_sha256(p)
+            except OSError:
+                continue
+            if d in digests:
+                raise FormatError(p, f"has the same content as {digests[d]} (sha256 {d[:16]}...): the same data "
+                                     f"given twice would be counted twice; give each input once")
+            digests[d] = p
+
+
 def open_text(path: Path):
-    """A text stream over the file, decompressing .gz, .bz2, .xz and single-member .zip files."""
+    """A text stream over the file, decompressing .gz, .bz2, .xz and single-member .zip files; a UTF-8 byte order
+    mark at its start is dropped (pandas drops it as well), so the first line reads as written."""
     suffix = path.suffix.lower()
     if suffix in _COMPRESSED:
-        return _COMPRESSED[suffix](path, "rt", encoding="utf-8", errors="replace", newline="")
+        return _COMPRESSED[suffix](path, "rt", encoding="utf-8-sig", errors="replace", newline="")
     if suffix == ".zip":
         with zipfile.ZipFile(path) as z:
             names = [n for n in z.namelist() if not n.endswith("/")]
             if len(names) != 1:
                 raise FormatError(path, f"a .zip must hold exactly one file; it holds {len(names)}")
             data = z.read(names[0])
-        return io.TextIOWrapper(io.BytesIO(data), encoding="utf-8", errors="replace", newline="")
-    return open(path, "rt", encoding="utf-8", errors="replace", newline="")
+        return io.TextIOWrapper(io.BytesIO(data), encoding="utf-8-sig", errors="replace", newline="")
+    return open(path, "rt", encoding="utf-8-sig", errors="replace", newline="")
 
 
 def stem(path: Path) -> str:
@@ -146,6 +191,8 @@ class Layout:
     what: str = "the file"  #: the format's name, for messages
 
 
+_INT64_MAX = int(np.iinfo(np.int64).max)
+_EXACT_FLOAT_INT = float(2 ** 53)
 _EXPECTED = re.compile(r"Expected (\d+) fields in line (\d+), saw (\d+)")
 
 
@@ -238,11 +285,26 @@ def _checked(path: Path, chunk: pd.DataFrame, layout: Layout, n_fields: int) -> 
                 i = int(np.argmax(inf))
                 raise FormatError(path, f"non-finite value {v[i]}", line=int(lines[i]), column=col)
     for col in layout.integer:
-        v = chunk[col].to_numpy(dtype=np.float64)
+        s = chunk[col]
+        if s.dtype.kind == "u" and s.size and int(s.max()) > _INT64_MAX:  # pandas reads 2**63 ... 2**64 - 1 as uint64
+            i = int(np.argmax(s.to_numpy() > _INT64_MAX))
+            raise FormatError(path, f"{int(s.iloc[i])} is outside the range of 64-bit integers",
+                              line=int(lines[i]), column=col)
+        if s.dtype.kind in "iu":
+            continue  # read exactly
+        v = s.to_numpy(dtype=np.float64)
         frac = np.isfinite(v) & (v != np.round(v))
         if frac.any():
             i = int(np.argmax(frac))
             raise FormatError(path, f"{float(v[i])!r} is not a whole number", line=int(lines[i]), column=col)
+        # a column read as floats (a value written 1.0, a missing value, a number beyond int64) holds whole
+        # numbers exactly only up to 2**53: larger ones would be rounded (two ids merged) or wrap when cast
+        big = np.abs(v) > _EXACT_FLOAT_INT
+        if big.any():
+            i = int(np.argmax(big))
+            raise FormatError(path, f"{float(v[i]):.17g} is too large to be read exactly as a whole number "
+                                    f"(|value| > 2**53 in a column that also holds decimals or missing values, "
+                                    f"or beyond the 64-bit range)", line=int(lines[i]), column=col)
     return chunk
 
 

@@ -1,10 +1,10 @@
-"""The one exception the readers raise for bad input, and its message layout."""
+"""The one exception the readers raise for bad input, its message layout, and the warning for suspicious data."""
 
 from __future__ import annotations
 
 import os
 
-__all__ = ["FormatError"]
+__all__ = ["FormatError", "DataWarning"]
 
 
 class FormatError(ValueError):
@@ -34,6 +34,12 @@ class FormatError(ValueError):
 
     def __reduce__(self):  # picklable across processes despite the keyword-only arguments
         return (_rebuild, (self.path, self.problem, self.line, self.column, self.vehicle))
+
+
+class DataWarning(UserWarning):
+    """Values that are implausible but do not make the results wrong (a speed over 100 m/s, a jump between two
+    samples of one vehicle): the data are used as given, and the warning says how many rows, in which file and
+    column, with the first of them."""
 
 
 def _rebuild(path, problem, line, column, vehicle):

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._csv import Layout, existing_file, first_line, read_table
+from ._checks import findings, report_to_file
+from ._csv import Layout, existing_file, first_line, read_table, refuse_duplicates
 from ._errors import FormatError
 from .tracks import Tracks
 
@@ -50,6 +51,9 @@ KINDS = ("tracks", "tracksMeta", "recordingMeta")
 _FILE = re.compile(r"^(\d+)_(tracks|tracksMeta|recordingMeta)\.csv$", re.IGNORECASE)
 _TRACK_IDS = ("precedingId", "followingId", "leftPrecedingId", "leftAlongsideId", "leftFollowingId",
               "rightPrecedingId", "rightAlongsideId", "rightFollowingId")
+#: Tracks column -> the tracks file's column it comes from, for the messages of the plausibility checks
+_CHECKED_AS = {"vehicle": "id", "time": "frame", "lat": "y", "lon": "x", "lane": "laneId", "length": "width",
+               "width": "height", "speed": "xVelocity, yVelocity", "position": "x, y", "road": "drivingDirection"}
 
 _LAYOUTS = {
     "tracks": Layout(columns=TRACKS_COLUMNS, header=True, sep=",",
@@ -95,7 +99,10 @@ def _find_files(folder_or_files) -> dict:
             m = _FILE.match(f.name)
             rec, kind = int(m.group(1)), _kind(m.group(2))
             other = found.setdefault(rec, {}).get(kind)
-            if other is not None and other.resolve() != f.resolve():
+            if other is not None:
+                if other.resolve() == f.resolve():
+                    raise FormatError(f, f"is given twice (also as {other}{' in ' + str(p) if p.is_dir() else ''})"
+                                         f"; each folder or file may be given once")
                 raise FormatError(f, f"recording {rec:02d} is given twice: also {other}")
             found[rec][kind] = f
     return found
@@ -135,8 +142,10 @@ def read_highd(folder_or_files, recordings=None) -> Tracks:
     FileNotFoundError
         A path does not exist.
     FormatError (a ValueError)
-        A file is malformed or the three files of a recording disagree: the message names the file and the line,
-        column or vehicle.
+        A file is malformed or the three files of a recording disagree, a file is given twice (the same path, or
+        two files with the same content), or a value is impossible (see :mod:`pip_native.io._checks`): the message
+        names the file and the line, column or vehicle. Implausible values that leave the results right (a speed
+        over 100 m/s) are used and reported with a :class:`~pip_native.io.DataWarning`.
     """
     found = _find_files(folder_or_files)
     if recordings is None:
@@ -160,7 +169,9 @@ def read_highd(folder_or_files, recordings=None) -> Tracks:
                               f"{', '.join(f'{rec:02d}_{k}.csv' for k in missing)} (it has "
                               f"{', '.join(f.name for f in have)}; a recording needs NN_tracks.csv, "
                               f"NN_tracksMeta.csv and NN_recordingMeta.csv)")
-        parts.append(_read_recording(rec, files))
+        parts.append(files)
+    refuse_duplicates([f for files in parts for f in files.values()])  # a file copied under another name
+    parts = [_read_recording(rec, files) for rec, files in zip(chosen, parts)]
     return Tracks.concat(parts)
 
 
@@ -304,5 +315,6 @@ def _read_recording(rec: int, files: dict) -> Tracks:
     columns = dict(road=(d - 1).astype(np.int64), vehicle=vid, time=frame / rate, lat=sign * (y + box_h / 2),
                    lon=sign * (x + box_w / 2), lane=lane.astype(np.int64), length=box_w, width=box_h,
                    cls=cls[row], speed=np.hypot(vx, vy))
+    report_to_file(tpath, findings(columns), line, vid, _CHECKED_AS)
     names = (f"highd/{rec:02d}/dir1", f"highd/{rec:02d}/dir2")
     return Tracks(**columns, road_names=names, sources=(str(tpath), str(mpath), str(rpath))).sorted()

@@ -42,7 +42,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._csv import Layout, existing_file, first_line, looks_numeric, read_table, split_fields, stem
+from ._checks import findings, report_to_file
+from ._csv import (Layout, existing_file, first_line, looks_numeric, read_table, refuse_duplicates, split_fields,
+                   stem)
 from ._errors import FormatError
 from .tracks import Tracks
 
@@ -69,6 +71,10 @@ US101_LANE_CLAMP = 6
 
 _USED = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "Lane_ID")
 _INTEGER = ("Vehicle_ID", "Frame_ID", "Total_Frames", "v_Class", "Lane_ID", "Preceding", "Following")
+#: Tracks column -> the column of the file it comes from, for the messages of the plausibility checks
+_CHECKED_AS = {"vehicle": "Vehicle_ID", "time": "Frame_ID", "lat": "Local_X", "lon": "Local_Y", "lane": "Lane_ID",
+               "length": "v_Length", "width": "v_Width", "cls": "v_Class", "speed": "v_Vel",
+               "position": "Local_X, Local_Y"}
 #: the recording periods as the original files and folders name them
 _WINDOWS = {"us-101": ("0750am-0805am", "0805am-0820am", "0820am-0835am"),
             "i-80": ("0400pm-0415pm", "0500pm-0515pm", "0515pm-0530pm", "0400-0415", "0500-0515", "0515-0530")}
@@ -163,11 +169,15 @@ def read_ngsim(paths, location: "str | None" = None, *, clamp_us101_lanes: bool 
     FileNotFoundError
         A path does not exist.
     FormatError (a ValueError)
-        The file is not a well-formed NGSIM table: the message names the file and the line, column or vehicle.
+        The file is not a well-formed NGSIM table, is given twice (the same path, or two files with the same
+        content), or holds an impossible value (see :mod:`pip_native.io._checks`): the message names the file and
+        the line, column or vehicle. Implausible values that leave the results right (a speed over 100 m/s) are used
+        and reported with a :class:`~pip_native.io.DataWarning`.
     """
+    paths = [existing_file(p) for p in _as_paths(paths)]
+    refuse_duplicates(paths)
     parts = []
-    for p in _as_paths(paths):
-        path = existing_file(p)
+    for path in paths:
         layout = _sniff(path)
         if layout.columns == TXT_COLUMNS:
             parts.append(_read_txt(path, layout, location, clamp_us101_lanes))
@@ -297,13 +307,15 @@ def _road(path: Path, df: pd.DataFrame, *, clamp: bool, arterial: bool, what: st
         if net < 0:
             raise FormatError(path, f"the vehicles of {what} travel toward decreasing Local_Y "
                                     f"({net:.1f} ft net); NGSIM freeway data travel toward increasing Local_Y")
-    if clamp:
-        lane = np.minimum(lane, US101_LANE_CLAMP)
     length_m = length * FEET
     front = (-y if mirror else y) * FEET
-    return dict(vehicle=vehicle, time=frame / FRAME_RATE, lat=(-x if mirror else x) * FEET,
-                lon=front - length_m / 2, lane=lane, length=length_m, width=width * FEET, cls=cls,
-                speed=speed * FEET)
+    out = dict(vehicle=vehicle, time=frame / FRAME_RATE, lat=(-x if mirror else x) * FEET,
+               lon=front - length_m / 2, lane=lane, length=length_m, width=width * FEET, cls=cls,
+               speed=speed * FEET)
+    report_to_file(path, findings(out), line, vehicle, _CHECKED_AS)  # before the clamp: Lane_ID as in the file
+    if clamp:
+        out["lane"] = np.minimum(lane, US101_LANE_CLAMP)
+    return out
 
 
 def _check_duplicates(path: Path, df: pd.DataFrame) -> None:
