@@ -36,6 +36,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..io._checks import findings
+from ..io._csv import refuse_duplicates
 from ..io.tracks import Tracks
 from . import format as fmt
 
@@ -81,16 +83,83 @@ def check_split(split) -> tuple:
     return parts
 
 
+def _ids(values, what: str) -> np.ndarray:
+    """Whole numbers as int64, refused (never wrapped or truncated) when they are not integers or do not fit."""
+    a = np.asarray(values)
+    if a.size == 0:
+        return a.astype(np.int64)
+    if a.dtype.kind == "b" or a.dtype.kind not in "iuO":
+        raise ValueError(f"{what} must be whole numbers (an integer array); got dtype {a.dtype}")
+    if a.dtype.kind == "O":  # Python ints beyond int64 (or anything else)
+        try:
+            a = np.array([int(x) if isinstance(x, (int, np.integer)) and not isinstance(x, bool) else None
+                          for x in a.reshape(-1)], dtype=object).reshape(a.shape)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what} must be whole numbers") from None
+        flat = a.reshape(-1)
+        if any(x is None for x in flat):
+            raise ValueError(f"{what} must be whole numbers")
+        big = [x for x in flat if not (np.iinfo(np.int64).min <= x <= np.iinfo(np.int64).max)]
+        if big:
+            raise ValueError(f"{what}: {big[0]} is outside the range of 64-bit integers")
+        return a.astype(np.int64)
+    if a.dtype.kind == "u" and int(a.max()) > np.iinfo(np.int64).max:
+        raise ValueError(f"{what}: {int(a.max())} is outside the range of 64-bit integers")
+    return a.astype(np.int64)
+
+
+def _percent_of(max_id: np.ndarray, pct: int) -> np.ndarray:
+    """floor(pct x max_id / 100) exactly, in int64 without overflow for any max_id >= 0 and 0 <= pct <= 100:
+    (100 q + r) pct // 100 = q pct + r pct // 100 with q pct <= max_id and r pct < 10000."""
+    q, r = np.divmod(max_id, 100)
+    return q * pct + (r * pct) // 100
+
+
 def split_of(vehicle, max_id, split=SPLIT) -> np.ndarray:
-    """0 train, 1 val, 2 test: id <= train% of max -> train, <= (train + val)% -> val, else test (exact integer
-    arithmetic). The default 70/10/20 is the protocol's rule."""
+    """0 train, 1 val, 2 test: id <= train% of max -> train, <= (train + val)% -> val, else test. The default
+    70/10/20 is the protocol's rule.
+
+    Exact for every int64 id: for whole numbers, 100 id <= p max is id <= floor(p max / 100), and the floor is
+    computed as (max // 100) p + (max % 100) p // 100, which cannot overflow (multiplying the ids by 100 would
+    wrap above 9.2e16 and put everything into train). ``max_id`` is a whole number or an array broadcasting
+    against ``vehicle``.
+
+    Negative ids (and a negative ``max_id``) are refused with a ValueError rather than shifted by the minimum:
+    the rule places an id within the recording's range 0 ... max (NGSIM and highD number vehicles from 1), where
+    a negative id has no place (every one of them would go to train, and with a negative max the shares invert);
+    shifting would silently change the split of every recording whose ids do not start at 0.
+    """
     train, val, _ = check_split(split)
-    vehicle = np.asarray(vehicle, dtype=np.int64)
-    max_id = np.asarray(max_id, dtype=np.int64)
-    out = np.full(vehicle.shape, 2, dtype=np.int8)
-    out[100 * vehicle <= (train + val) * max_id] = 1
-    out[100 * vehicle <= train * max_id] = 0
+    vehicle = _ids(vehicle, "vehicle ids")
+    max_id = _ids(max_id, "max_id")
+    if vehicle.size and int(vehicle.min()) < 0:
+        raise ValueError(f"vehicle id {int(vehicle.min())} is negative; the split rule (id <= {train}% of the "
+                         f"recording's largest id -> train ...) needs ids >= 0")
+    if max_id.size and int(max_id.min()) < 0:
+        raise ValueError(f"max_id {int(max_id.min())} is negative; the split rule needs ids >= 0")
+    try:
+        shape = np.broadcast_shapes(vehicle.shape, max_id.shape)
+    except ValueError:
+        raise ValueError(f"`max_id` of shape {max_id.shape} does not broadcast against the {vehicle.shape} vehicle "
+                         f"ids") from None
+    out = np.full(shape, 2, dtype=np.int8)
+    out[vehicle <= _percent_of(max_id, train + val)] = 1
+    out[vehicle <= _percent_of(max_id, train)] = 0
     return out
+
+
+def _check_values(tracks: Tracks) -> None:
+    """ValueError naming the road, its recording, the vehicle and the row for the first value that is impossible or
+    does not fit the dtype the dataset stores it in (:func:`pip_native.io._checks.findings`: negative vehicle ids,
+    lane ids beyond int32, positions beyond 1e6 m, sizes not in (0, 100] m...). Runs on every table, whether a
+    reader made it or not; the readers check the same rules first, naming the file and line, and warn about the
+    implausible values that are used as given."""
+    for f in findings(tracks.columns, warn=False):
+        i = int(f.rows[0])
+        name = tracks.road_names[int(tracks.road[i])]
+        raise ValueError(f"tracks table, road {name!r} (recording {recording_of(name)!r}), vehicle "
+                         f"{int(tracks.vehicle[i])}, row {i} ({f.rows.shape[0]} such row"
+                         f"{'s' if f.rows.shape[0] > 1 else ''}): {f.problem}")
 
 
 def _kernels(backend: str):
@@ -296,7 +365,10 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
     Raises
     ------
     ValueError
-        Bad parameters, or no sample at all (the tracks are too short or no vehicle has a neighbour).
+        Bad parameters, no sample at all (the tracks are too short or no vehicle has a neighbour), an impossible
+        value in ``tracks`` (a negative vehicle id, a lane id beyond int32, a position beyond 1e6 m, a size not in
+        (0, 100] m: see :func:`_check_values`), or a source file given twice (the same path or the same content:
+        :class:`~pip_native.io.FormatError`).
     FileExistsError
         ``out_dir`` exists and ``overwrite`` is false (or it is not a dataset directory).
     """
@@ -322,6 +394,8 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
     for s in src:
         if not Path(os.fspath(s)).is_file():
             raise FileNotFoundError(2, "no such source file", str(s))
+    refuse_duplicates(src)
+    _check_values(tracks)
 
     n_roads = len(tracks.road_names)
     bounds = np.searchsorted(tracks.road, np.arange(n_roads + 1))
