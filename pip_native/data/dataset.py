@@ -71,6 +71,9 @@ class PiPDataset(Dataset):
     ``split``: "train", "val", "test" or "all". ``plan``: "truth" (the ego's ground-truth future: training) or
     "fitted" (a quintic through the ego's positions at t, t+1 ... t+5 s, the first pinned, evaluated at the 25
     steps: the validation/test protocol). Arrays are memory-mapped (``mmap=False`` reads them into memory).
+
+    The directory is validated when opened (:mod:`pip_native.data.format`): a malformed manifest or a damaged
+    array raises :class:`~pip_native.data.format.DatasetError` (a ValueError) naming the file and the field.
     """
 
     def __init__(self, path, split: str = "train", plan: str = "truth", mmap: bool = True):
@@ -82,11 +85,11 @@ class PiPDataset(Dataset):
         self.split = split
         self.plan = plan
         self.mmap = mmap
-        self._open()
+        self._open(validate=True)
 
-    def _open(self):
+    def _open(self, validate: bool):
         self.manifest = fmt.read_manifest(self.path)
-        arrays = fmt.open_arrays(self.path, self.manifest, mmap=self.mmap)
+        arrays = fmt.open_arrays(self.path, self.manifest, mmap=self.mmap, validate=validate)
         # plain ndarray views of the maps: fancy indexing then returns plain arrays
         self.arrays = {k: v.view(np.ndarray) for k, v in arrays.items()}
         a = self.arrays
@@ -101,8 +104,9 @@ class PiPDataset(Dataset):
         return {k: v for k, v in self.__dict__.items() if k not in ("arrays", "indices", "manifest")}
 
     def __setstate__(self, state):
+        # a worker's copy: the contents were validated when the dataset was opened (the headers still are)
         self.__dict__.update(state)
-        self._open()
+        self._open(validate=False)
 
     @property
     def road_names(self) -> list:
@@ -138,7 +142,11 @@ class PiPDataset(Dataset):
         """A batch (dict of tensors, see the module documentation) of the samples ``indices`` (what
         ``__getitem__`` returned)."""
         a = self.arrays
-        s = np.asarray(indices, dtype=np.int64).reshape(-1)
+        s = np.asarray(indices).reshape(-1)
+        if s.size and (s.dtype.kind not in "iu" or int(s.min()) < 0 or int(s.max()) >= a["sample_row"].shape[0]):
+            raise IndexError(f"collate: sample numbers must be whole numbers in [0, {a['sample_row'].shape[0]}) "
+                             f"(what __getitem__ returns); got {s.min()} ... {s.max()} ({s.dtype})")
+        s = s.astype(np.int64)
         off = a["target_offsets"]
         tflat, tsample = _ranges(off[s], off[s + 1])
         trow = a["target_row"][tflat]

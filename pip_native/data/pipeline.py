@@ -311,8 +311,8 @@ def _write_concat(tmp: Path, name: str, dtype, pieces: Sequence[Callable[[], np.
 
 def _is_dataset_dir(p: Path) -> bool:
     try:
-        return (p / fmt.MANIFEST).is_file() and \
-            json.loads((p / fmt.MANIFEST).read_text()).get("format") == fmt.FORMAT_NAME
+        m = json.loads((p / fmt.MANIFEST).read_text()) if (p / fmt.MANIFEST).is_file() else None
+        return isinstance(m, dict) and m.get("format") == fmt.FORMAT_NAME
     except (OSError, ValueError):
         return False
 
