@@ -122,7 +122,8 @@ def split_of(vehicle, max_id, split=SPLIT) -> np.ndarray:
     Exact for every int64 id: for whole numbers, 100 id <= p max is id <= floor(p max / 100), and the floor is
     computed as (max // 100) p + (max % 100) p // 100, which cannot overflow (multiplying the ids by 100 would
     wrap above 9.2e16 and put everything into train). ``max_id`` is a whole number or an array broadcasting
-    against ``vehicle``.
+    against ``vehicle``. A share of 0 % takes no id at all (not even id 0, although 0 <= 0 % of max), so that
+    (0, 0, 100) makes test data only.
 
     Negative ids (and a negative ``max_id``) are refused with a ValueError rather than shifted by the minimum:
     the rule places an id within the recording's range 0 ... max (NGSIM and highD number vehicles from 1), where
@@ -143,8 +144,10 @@ def split_of(vehicle, max_id, split=SPLIT) -> np.ndarray:
         raise ValueError(f"`max_id` of shape {max_id.shape} does not broadcast against the {vehicle.shape} vehicle "
                          f"ids") from None
     out = np.full(shape, 2, dtype=np.int8)
-    out[vehicle <= _percent_of(max_id, train + val)] = 1
-    out[vehicle <= _percent_of(max_id, train)] = 0
+    if val:  # a share of 0 % takes no id, not even id 0 (a 0/0/100 dataset is test data only)
+        out[vehicle <= _percent_of(max_id, train + val)] = 1
+    if train:
+        out[vehicle <= _percent_of(max_id, train)] = 0
     return out
 
 

@@ -15,6 +15,7 @@ import io
 import lzma
 import os
 import re
+import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +24,7 @@ from typing import Iterator, Sequence
 import numpy as np
 import pandas as pd
 
-from ._errors import FormatError
+from ._errors import DataWarning, FormatError
 
 __all__ = ["existing_file", "refuse_duplicates", "file_sha256", "open_text", "first_line", "raw_line", "split_fields", "looks_numeric", "stem",
            "Layout", "read_table", "match_columns"]
@@ -226,6 +227,7 @@ def read_table(path: Path, layout: Layout, chunk_rows: "int | None" = None) -> I
         engine="c",
     )
     n_fields = len(layout.columns)
+    last = 0
     try:
         with pd.read_csv(path, **kwargs) as reader:
             for chunk in reader:
@@ -235,7 +237,9 @@ def read_table(path: Path, layout: Layout, chunk_rows: "int | None" = None) -> I
                 blank = chunk[list(layout.columns)].isna().all(axis=1).to_numpy()
                 if blank.any():
                     chunk = chunk[~blank]
+                last = int(chunk["_line"].iat[-1]) if len(chunk) else last
                 yield _checked(path, chunk, layout, n_fields)
+        _warn_if_cut(path, last)
     except pd.errors.EmptyDataError:
         raise FormatError(path, "the file is empty") from None
     except pd.errors.ParserError as exc:
@@ -306,6 +310,23 @@ def _checked(path: Path, chunk: pd.DataFrame, layout: Layout, n_fields: int) -> 
                                     f"(|value| > 2**53 in a column that also holds decimals or missing values, "
                                     f"or beyond the 64-bit range)", line=int(lines[i]), column=col)
     return chunk
+
+
+def _warn_if_cut(path: Path, last_line: int) -> None:
+    """A DataWarning when an uncompressed file does not end with a line break: its last line may have been cut in
+    the middle of its last number, which still reads as a (wrong) number. (Compressed files are not checked: it
+    would take a second pass through them.)"""
+    if not last_line or path.suffix.lower() in tuple(_COMPRESSED) + (".zip",):
+        return
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        if f.tell() == 0:
+            return
+        f.seek(-1, os.SEEK_END)
+        end = f.read(1)
+    if end not in (b"\n", b"\r"):
+        warnings.warn(DataWarning(f"{path}, line {last_line}: the file does not end with a line break, so its last "
+                                  f"line may be cut short (a truncated copy?); it is read as it is"), stacklevel=3)
 
 
 def _is_last_line(path: Path, line: int) -> bool:
