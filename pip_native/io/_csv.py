@@ -26,8 +26,8 @@ import pandas as pd
 
 from ._errors import DataWarning, FormatError
 
-__all__ = ["existing_file", "refuse_duplicates", "file_sha256", "open_text", "first_line", "raw_line", "split_fields", "looks_numeric", "stem",
-           "Layout", "read_table", "match_columns"]
+__all__ = ["existing_file", "refuse_duplicates", "file_sha256", "open_text", "first_line", "raw_line",
+           "split_fields", "looks_numeric", "stem", "Layout", "read_table", "match_columns"]
 
 _COMPRESSED = {".gz": gzip.open, ".bz2": bz2.open, ".xz": lzma.open}
 #: rows per chunk pandas hands back; bounds the memory of a multi-gigabyte portal export

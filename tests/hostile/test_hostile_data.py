@@ -521,49 +521,44 @@ def _swap_inner(a):
     return a
 
 
-def _row_with(ds, name, pred):
-    v = np.load(ds / f"{name}.npy")
-    return int(np.flatnonzero(pred(v))[0])
-
-
 CONTENT = {
-    "row_road": (lambda ds: _set_entry(3, 7), ["row_road.npy", "entry 3", "road indices"]),
-    "row_track": (lambda ds: _set_entry(-1, 0), ["row_track.npy", "increase with the row"]),
-    "row_before-negative": (lambda ds: _set_entry(5, -1), ["row_before.npy", "entry 5", "is -1"]),
-    "row_before-start": (lambda ds: _set_entry(0, 1), ["row_before.npy", "entry 0", "before the first row"]),
-    "row_after-end": (lambda ds: _set_entry(-1, 1), ["row_after.npy", "after the last row"]),
-    "row_lat-nan": (lambda ds: _set_entry(10, np.nan), ["row_lat.npy", "entry 10", "finite"]),
-    "row_lon-inf": (lambda ds: _set_entry(11, np.inf), ["row_lon.npy", "entry 11", "finite"]),
-    "sample_row-out": (lambda ds: _set_entry(2, 10**9), ["sample_row.npy", "entry 2", "rows of the"]),
-    "sample_row-negative": (lambda ds: _set_entry(2, -1), ["sample_row.npy", "entry 2", "is -1"]),
-    "sample_row-short-history": (lambda ds: _set_entry(0, 0), ["sample_row.npy", "entry 0", "steps of history"]),
-    "sample_split": (lambda ds: _set_entry(4, 3), ["sample_split.npy", "entry 4", "split codes"]),
-    "target_offsets-first": (lambda ds: _set_entry(0, 1), ["target_offsets.npy", "entry 0", "run from 0"]),
-    "target_offsets-last": (lambda ds: _set_entry(-1, 10**9), ["target_offsets.npy", "run from 0 to the"]),
-    "target_offsets-decrease": (lambda ds: _swap_inner, ["target_offsets.npy", "offsets never decrease"]),
-    "target_row-out": (lambda ds: _set_entry(1, 10**9), ["target_row.npy", "entry 1", "rows of the"]),
-    "target_row-short-history": (lambda ds: _set_entry(1, 0), ["target_row.npy", "entry 1", "steps of history"]),
-    "target_cell": (lambda ds: _set_entry(6, 125), ["target_cell.npy", "entry 6", "25 x 5 PiP"]),
-    "target_cell-negative": (lambda ds: _set_entry(6, -3), ["target_cell.npy", "entry 6", "is -3"]),
-    "target_lat": (lambda ds: _set_entry(6, 3), ["target_lat.npy", "entry 6", "lateral maneuver"]),
-    "target_lon": (lambda ds: _set_entry(6, 2), ["target_lon.npy", "entry 6", "longitudinal maneuver"]),
-    "nbr_offsets-last": (lambda ds: _set_entry(-1, 5), ["nbr_offsets.npy", "run from 0 to the"]),
-    "nbr_offsets-decrease": (lambda ds: _swap_inner, ["nbr_offsets.npy", "offsets never decrease"]),
-    "nbr_row": (lambda ds: _set_entry(9, 10**12), ["nbr_row.npy", "entry 9", "rows of the"]),
-    "nbr_cell": (lambda ds: _set_entry(9, 200), ["nbr_cell.npy", "entry 9", "25 x 5 PiP"]),
-    "lane_nbr_offsets-first": (lambda ds: _set_entry(0, -1), ["lane_nbr_offsets.npy", "entry 0", "run from 0"]),
-    "lane_nbr_offsets-decrease": (lambda ds: _swap_inner, ["lane_nbr_offsets.npy", "offsets never decrease"]),
-    "lane_nbr_row": (lambda ds: _set_entry(9, -7), ["lane_nbr_row.npy", "entry 9", "is -7"]),
-    "lane_nbr_cell": (lambda ds: _set_entry(9, 39), ["lane_nbr_cell.npy", "entry 9", "13 x 3 lane"]),
+    "row_road": (_set_entry(3, 7), ["row_road.npy", "entry 3", "road indices"]),
+    "row_track": (_set_entry(-1, 0), ["row_track.npy", "increase with the row"]),
+    "row_before-negative": (_set_entry(5, -1), ["row_before.npy", "entry 5", "is -1"]),
+    "row_before-start": (_set_entry(0, 1), ["row_before.npy", "entry 0", "before the first row"]),
+    "row_after-end": (_set_entry(-1, 1), ["row_after.npy", "after the last row"]),
+    "row_lat-nan": (_set_entry(10, np.nan), ["row_lat.npy", "entry 10", "finite"]),
+    "row_lon-inf": (_set_entry(11, np.inf), ["row_lon.npy", "entry 11", "finite"]),
+    "sample_row-out": (_set_entry(2, 10**9), ["sample_row.npy", "entry 2", "rows of the"]),
+    "sample_row-negative": (_set_entry(2, -1), ["sample_row.npy", "entry 2", "is -1"]),
+    "sample_row-short-history": (_set_entry(0, 0), ["sample_row.npy", "entry 0", "steps of history"]),
+    "sample_split": (_set_entry(4, 3), ["sample_split.npy", "entry 4", "split codes"]),
+    "target_offsets-first": (_set_entry(0, 1), ["target_offsets.npy", "entry 0", "run from 0"]),
+    "target_offsets-last": (_set_entry(-1, 10**9), ["target_offsets.npy", "run from 0 to the"]),
+    "target_offsets-decrease": (_swap_inner, ["target_offsets.npy", "offsets never decrease"]),
+    "target_row-out": (_set_entry(1, 10**9), ["target_row.npy", "entry 1", "rows of the"]),
+    "target_row-short-history": (_set_entry(1, 0), ["target_row.npy", "entry 1", "steps of history"]),
+    "target_cell": (_set_entry(6, 125), ["target_cell.npy", "entry 6", "25 x 5 PiP"]),
+    "target_cell-negative": (_set_entry(6, -3), ["target_cell.npy", "entry 6", "is -3"]),
+    "target_lat": (_set_entry(6, 3), ["target_lat.npy", "entry 6", "lateral maneuver"]),
+    "target_lon": (_set_entry(6, 2), ["target_lon.npy", "entry 6", "longitudinal maneuver"]),
+    "nbr_offsets-last": (_set_entry(-1, 5), ["nbr_offsets.npy", "run from 0 to the"]),
+    "nbr_offsets-decrease": (_swap_inner, ["nbr_offsets.npy", "offsets never decrease"]),
+    "nbr_row": (_set_entry(9, 10**12), ["nbr_row.npy", "entry 9", "rows of the"]),
+    "nbr_cell": (_set_entry(9, 200), ["nbr_cell.npy", "entry 9", "25 x 5 PiP"]),
+    "lane_nbr_offsets-first": (_set_entry(0, -1), ["lane_nbr_offsets.npy", "entry 0", "run from 0"]),
+    "lane_nbr_offsets-decrease": (_swap_inner, ["lane_nbr_offsets.npy", "offsets never decrease"]),
+    "lane_nbr_row": (_set_entry(9, -7), ["lane_nbr_row.npy", "entry 9", "is -7"]),
+    "lane_nbr_cell": (_set_entry(9, 39), ["lane_nbr_cell.npy", "entry 9", "13 x 3 lane"]),
 }
 
 
 @pytest.mark.parametrize("case", list(CONTENT))
 def test_array_contents_out_of_bounds(good_ds, tmp_path, case):
     ds = _clone(good_ds, tmp_path / "ds")
-    make, parts = CONTENT[case]
+    fn, parts = CONTENT[case]
     name = next(n for n in sorted(ALL_ARRAYS, key=len, reverse=True) if case.startswith(n))
-    _rewrite(ds, name, make(ds))
+    _rewrite(ds, name, fn)
     _open_fails(ds, parts)
 
 
@@ -602,7 +597,8 @@ MANIFEST = {
     "no-grid": (_drop("parameters", "grid"), ["'parameters.grid' is missing"]),
     "grid-unknown": (_put("hex", "parameters", "grid"), ["'parameters.grid' must be one of"]),
     "grid-number": (_put(3, "parameters", "grid"), ["'parameters.grid' must be a string"]),
-    "grid-disagrees": (_put("pip", "parameters", "grid"), ["'arrays' lists \"lane_nbr_offsets\"", "not arrays of a grid 'pip' dataset"]),
+    "grid-disagrees": (_put("pip", "parameters", "grid"),
+                       ["'arrays' lists \"lane_nbr_offsets\"", "not arrays of a grid 'pip' dataset"]),
     "no-arrays": (_drop("arrays"), ["'arrays' is missing"]),
     "arrays-list": (_put([1], "arrays"), ["'arrays' must be an object"]),
     "array-missing": (_drop("arrays", "nbr_cell"), ["'arrays' lacks nbr_cell"]),
