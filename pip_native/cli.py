@@ -1,25 +1,67 @@
 """The ``pip-native`` command line. Each subcommand lives in ``pip_native/commands/<name>.py`` and exposes
 ``add_parser(subparsers)`` (which sets ``func`` on its parser; ``closed-loop`` lives in ``closed_loop.py``) ; this
-file only assembles them."""
+file only assembles them.
+
+Errors a user can cause end in one line on stderr, ``pip-native CMD: error: ...``, and exit status 2: a bad
+option (argparse, with the validators of :mod:`pip_native.commands.validators`), a :class:`UserError`, an
+``OSError`` on an input or output (not found, permission denied, read-only, not a directory, no space left: the
+line names the file), a ``ValueError`` with a message (the library's validation of files, data and arguments,
+:class:`pip_native.io.FormatError` and :class:`pip_native.train.RunError` among them) and a missing module of the
+simulation extra. Any other exception is a bug and keeps its traceback; ``PIP_NATIVE_TRACEBACK=1`` shows the
+traceback of the mapped ones too.
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 #: subcommands in the order ``--help`` lists them
 COMMANDS: tuple = ("demo", "simulate", "preprocess", "train", "evaluate", "export", "plan", "closed-loop")
 
 
+#: top-level modules of the simulation extra (pip install 'pip_native[sim]')
+SIM_MODULES = ("sumo", "sumolib", "libsumo", "traci")
+
+
 class UserError(Exception):
     """A problem the user can fix (wrong path, wrong format, missing extra): printed without a traceback."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage block): ``pip-native CMD: error: MESSAGE (see --help)``."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def user_message(exc: BaseException) -> "str | None":
+    """The one-line message of an exception a user can cause, or None for one that is a bug (an unexpected type,
+    or a ValueError without a message)."""
+    if isinstance(exc, UserError):
+        return " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, ModuleNotFoundError):
+        if (exc.name or "").partition(".")[0] in SIM_MODULES:
+            return f"the simulation extra is missing (no module {exc.name!r}): pip install 'pip_native[sim]'"
+        return None
+    if isinstance(exc, OSError):
+        what = exc.strerror or str(exc) or type(exc).__name__
+        if exc.filename is not None:
+            where = f"{exc.filename} -> {exc.filename2}" if exc.filename2 is not None else f"{exc.filename}"
+            return f"{where}: {what}"
+        return what
+    if isinstance(exc, ValueError):
+        text = " ".join(str(exc).split())   # one line, whatever the message held
+        return text or None
+    return None
 
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="pip-native",
         description="Planning-informed trajectory prediction (PiP): simulate or read highway traffic, "
                     "preprocess it, train and evaluate predictors, and plan with them.")
@@ -38,8 +80,11 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except UserError as exc:
-        print(f"pip-native {args.command}: error: {exc}", file=sys.stderr)
+    except (UserError, OSError, ValueError, ModuleNotFoundError) as exc:
+        message = user_message(exc)
+        if message is None or os.environ.get("PIP_NATIVE_TRACEBACK"):
+            raise
+        print(f"pip-native {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"pip-native {args.command}: interrupted", file=sys.stderr)

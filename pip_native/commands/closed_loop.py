@@ -8,6 +8,8 @@ import json
 import time
 from pathlib import Path
 
+from . import validators as V
+
 EPILOG = """\
 Each episode: SUMO traffic warms up, the ego enters the on-ramp, and from then on the planner (lattice ->
 predictions of the others under each candidate -> risk and cost -> choice) replans every 0.1 s and the ego is
@@ -32,6 +34,13 @@ examples:
 """
 
 
+#: bounds of the numeric options: episodes per model, seconds of control per episode, demand and sigma factors
+EPISODES_MAX = 10_000
+MAX_TIME_MAX = 3600.0
+DEMAND_MAX = 10.0
+SIGMA_MAX = 10.0
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "closed-loop", help="drive an ego with the planner through SUMO's merge and compare predictors",
@@ -40,8 +49,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "latency over the same episodes. Writes OUT/closed_loop.json and prints a table. Needs the "
                     "simulation extra: pip install 'pip_native[sim]'.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=10, metavar="N", help="episodes per model (default: 10)")
-    p.add_argument("--seed", type=int, default=1, metavar="S", help="SUMO seed of the first episode (default: 1)")
+    p.add_argument("--episodes", type=V.positive_count(EPISODES_MAX), default=10, metavar="N",
+                   help=f"episodes per model, 1 to {EPISODES_MAX} (default: 10)")
+    p.add_argument("--seed", type=V.int_range(0, V.SUMO_SEED_MAX, "a seed"), default=1, metavar="S",
+                   help="SUMO seed of the first episode; SEED + episodes must stay below 2**31 (default: 1)")
     p.add_argument("--models", default="pip,pip-noplan,cv", metavar="LIST",
                    help="comma-separated models to compare (default: pip,pip-noplan,cv)")
     p.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
@@ -54,17 +65,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     p.add_argument("--quick", action="store_true",
                    help="short episodes (40 s warm-up, 12 s of control) and a 12-candidate lattice")
-    p.add_argument("--max-time", type=float, default=None, metavar="S",
-                   help="seconds of planner control per episode (default: 40, 12 with --quick)")
-    p.add_argument("--demand-scale", type=float, default=1.0, metavar="F",
-                   help="multiply the scenario's traffic demand (default: 1)")
+    p.add_argument("--max-time", type=V.float_range(0.0, MAX_TIME_MAX, lo_open=True), default=None, metavar="S",
+                   help=f"seconds of planner control per episode, in (0, {MAX_TIME_MAX:g}] (default: 40, 12 with "
+                        f"--quick)")
+    p.add_argument("--demand-scale", type=V.float_range(0.0, DEMAND_MAX), default=1.0, metavar="F",
+                   help=f"multiply the scenario's traffic demand, 0 to {DEMAND_MAX:g} (default: 1)")
     p.add_argument("--reactions", choices=("robust", "trust"), default="robust",
                    help="PiP's risk: 'robust' (default) also scores each candidate against the prediction under "
                         "the ego's default continuation and takes the larger risk; 'trust' relies on the "
                         "predicted reaction to each candidate alone (RiskOptions.reactions)")
-    p.add_argument("--sigma-scale", type=float, default=None, metavar="K",
-                   help="grow the predicted boxes by K sigma along and across (default: 2, RiskOptions)")
-    p.add_argument("--threads", type=int, default=1, metavar="N", help="torch threads (default: 1)")
+    p.add_argument("--sigma-scale", type=V.float_range(0.0, SIGMA_MAX), default=None, metavar="K",
+                   help=f"grow the predicted boxes by K sigma along and across, 0 to {SIGMA_MAX:g} (default: 2, "
+                        f"RiskOptions)")
+    p.add_argument("--threads", type=V.threads, default=1, metavar="N",
+                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from . import validators as V
+
 EPILOG = """\
 Steps: (1) simulate the embedded SUMO scenarios (merge and lanedrop, 4 minutes each) with seed 101, which the
 shipped models were not trained on; (2) preprocess them into a test-only dataset; (3) evaluate the shipped
@@ -33,10 +35,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="report directory (created)")
     p.add_argument("--quick", action="store_true", help="a small, fast run (tests, a first look)")
-    p.add_argument("--minutes", type=float, default=None, metavar="M",
-                   help="simulated minutes per scenario (default: 4, quick: 1)")
-    p.add_argument("--seed", type=int, default=None, metavar="SEED", help="SUMO seed of the test traffic (default: 101)")
-    p.add_argument("--threads", type=int, default=None, metavar="N", help="torch threads (default: torch's choice)")
+    p.add_argument("--minutes", type=V.float_range(V.MINUTES_MIN, V.MINUTES_MAX), default=None, metavar="M",
+                   help=f"simulated minutes per scenario, {V.MINUTES_MIN:g} to {V.MINUTES_MAX:g} (default: 4, "
+                        f"quick: 1)")
+    p.add_argument("--seed", type=V.int_range(0, V.SUMO_SEED_MAX, "a seed"), default=None, metavar="SEED",
+                   help="SUMO seed of the test traffic, 0 to 2**31-1 (default: 101)")
+    p.add_argument("--threads", type=V.threads, default=None, metavar="N",
+                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
     return p
@@ -48,8 +53,6 @@ def run(args) -> int:
     from ..cli import UserError
     from ..demo import DEMO_SEED, run_demo
 
-    if args.minutes is not None and args.minutes <= 0:
-        raise UserError(f"--minutes must be positive; got {args.minutes:g}")
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.out.exists() and not args.out.is_dir():

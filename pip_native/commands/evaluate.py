@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from . import validators as V
+
 EPILOG = """\
 Protocol: the plan is the quintic fitted to the ego's future at 1 Hz; RMSE (m) is that of the most probable
 maneuver's mean; NLL is -log of the maneuver mixture's density in nats, per m^2, and per ft^2 (+2 ln(1/0.3048)
@@ -37,15 +39,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "test-only dataset, e.g. from a held-out seed, needs the training data here)")
     p.add_argument("--split", choices=("train", "val", "test", "all"), default="test",
                    help="split to evaluate (default: test)")
-    p.add_argument("--batch-size", type=int, default=256, metavar="N", help="samples per batch (default: 256)")
-    p.add_argument("--max-batches", type=int, default=None, metavar="N",
-                   help="evaluate on the first N batches only (quick looks; default: the whole split)")
-    p.add_argument("--min-prob", type=float, default=0.0, metavar="P",
-                   help="decode only the maneuver modes with probability >= P (faster; the others get probability "
-                        "0; default 0: all six, the protocol)")
+    p.add_argument("--batch-size", type=V.positive_count(V.BATCH_MAX), default=256, metavar="N",
+                   help=f"samples per batch, 1 to {V.BATCH_MAX} (default: 256)")
+    p.add_argument("--max-batches", type=V.positive_count(), default=None, metavar="N",
+                   help="evaluate on the first N batches only, N >= 1 (quick looks; default: the whole split)")
+    p.add_argument("--min-prob", type=V.probability, default=0.0, metavar="P",
+                   help="decode only the maneuver modes with probability >= P, in [0, 1) (faster; the others get "
+                        "probability 0; default 0: all six, the protocol)")
     p.add_argument("--json", type=Path, default=None, metavar="OUT",
                    help="also write the metrics (every step and 1-5 s), the checkpoints and the dataset to OUT")
-    p.add_argument("--threads", type=int, default=None, metavar="N", help="torch threads (default: torch's choice)")
+    p.add_argument("--threads", type=V.threads, default=None, metavar="N",
+                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p

@@ -7,6 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from . import validators as V
+
 EPILOG = """\
 A planning cycle: the lattice of candidate plans (lateral quintics to the lane centres x longitudinal quartics to
 target speeds, infeasible ones removed), every target's predicted future under each candidate (PiP: one batched
@@ -32,6 +34,11 @@ examples:
 """
 
 
+#: the most scenes one --find picks and the most panels of a figure
+COUNT_MAX = 1000
+PANELS_MAX = 16
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from ..planning.scene import SCENE_KINDS
 
@@ -45,21 +52,25 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("train", "val", "test", "all"), default="test",
                    help="split the sample indices refer to (default: test)")
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--sample", type=int, nargs="+", metavar="IDX",
-                       help="sample indices within the split")
+    which.add_argument("--sample", type=V.int_range(-10 ** 12, 10 ** 12, "a sample index"), nargs="+",
+                       metavar="IDX", help="sample indices within the split (negative: from its end)")
     which.add_argument("--find", choices=SCENE_KINDS, default=None,
                        help="pick scenes of a kind: merge (the ego leaves the on-ramp lane), slow-leader, "
                             "lane-change, busy (most targets)")
-    p.add_argument("--count", type=int, default=1, metavar="N", help="scenes to pick with --find (default: 1)")
+    p.add_argument("--count", type=V.positive_count(COUNT_MAX), default=1, metavar="N",
+                   help=f"scenes to pick with --find, 1 to {COUNT_MAX} (default: 1)")
     p.add_argument("--model", default="pip", metavar="MODEL",
                    help="checkpoint / exported weights path, a shipped model's name, or cv (default: pip)")
     p.add_argument("--out", type=Path, default=Path("plans"), metavar="DIR", help="output directory (default: plans)")
-    p.add_argument("--panels", type=int, default=4, metavar="N", help="candidates drawn per figure (default: 4)")
+    p.add_argument("--panels", type=V.positive_count(PANELS_MAX), default=4, metavar="N",
+                   help=f"candidates drawn per figure, 1 to {PANELS_MAX} (default: 4)")
     p.add_argument("--gif", action="store_true", help="also write an animation of the chosen plan")
-    p.add_argument("--min-prob", type=float, default=0.01, metavar="P",
-                   help="maneuver modes below this probability are neither decoded nor checked (default: 0.01)")
+    p.add_argument("--min-prob", type=V.probability, default=0.01, metavar="P",
+                   help="maneuver modes below this probability are neither decoded nor checked, in [0, 1) "
+                        "(default: 0.01)")
     p.add_argument("--amp", choices=("off", "bf16"), default="off", help="bfloat16 autocast for the prediction")
-    p.add_argument("--threads", type=int, default=None, metavar="N", help="torch threads (default: torch's choice)")
+    p.add_argument("--threads", type=V.threads, default=None, metavar="N",
+                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: torch's choice)")
     p.set_defaults(func=run)
     return p
 

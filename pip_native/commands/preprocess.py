@@ -6,6 +6,12 @@ import argparse
 import time
 from pathlib import Path
 
+from . import validators as V
+
+
+#: the largest --stride: one sample every 200 s
+STRIDE_MAX = 1000
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -22,13 +28,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="dataset directory to write")
     p.add_argument("--location", help="ngsim: the location to read (us-101, i-80, peachtree, lankershim); needed "
                                       "for a portal export holding several")
-    p.add_argument("--recordings", help="highd: comma-separated recording numbers to read (default: all found)")
+    p.add_argument("--recordings", type=V.recordings,
+                   help="highd: comma-separated recording numbers to read (default: all found)")
     p.add_argument("--grid", choices=("pip", "lane", "both"), default="both",
                    help="neighbour grids to write: pip (25 x 5, PiP), lane (13 x 3, CS-LSTM) or both (default)")
-    p.add_argument("--workers", type=int, default=None, help="threads (default: one per core)")
-    p.add_argument("--stride", type=int, default=1,
-                   help="keep samples every K-th 5 Hz frame (default 1: every 0.2 s)")
-    p.add_argument("--split", default="70/10/20", metavar="TRAIN/VAL/TEST",
+    p.add_argument("--workers", type=V.threads, default=None,
+                   help=f"threads, 1 to {V.THREADS_MAX} (default: one per core)")
+    p.add_argument("--stride", type=V.int_range(1, STRIDE_MAX), default=1, metavar="K",
+                   help=f"keep samples every K-th 5 Hz frame, 1 to {STRIDE_MAX} (default 1: every 0.2 s)")
+    p.add_argument("--split", type=V.split_percentages, default="70/10/20", metavar="TRAIN/VAL/TEST",
                    help="percentages of each recording's vehicle-id range for train, validation and test "
                         "(default 70/10/20, the protocol's; 0/0/100 makes a test-only dataset)")
     p.add_argument("--backend", choices=("cpp", "numpy"), default="cpp",
@@ -44,10 +52,6 @@ def run(args) -> int:
     from ..data import preprocess
     from ..io import FormatError, read_highd, read_ngsim
 
-    if args.workers is not None and args.workers < 1:
-        raise UserError(f"--workers must be at least 1; got {args.workers}")
-    if args.stride < 1:
-        raise UserError(f"--stride must be at least 1; got {args.stride}")
     if args.source == "highd" and args.location is not None:
         raise UserError("--location applies to --source ngsim only")
     if args.source == "ngsim" and args.recordings is not None:
@@ -68,17 +72,13 @@ def run(args) -> int:
                                     f"Is it a highD folder (--source highd)?")
             tracks = read_ngsim(args.paths, location=args.location)
         else:
-            recordings = None
-            if args.recordings is not None:
-                recordings = [r.strip() for r in args.recordings.split(",") if r.strip()]
-            tracks = read_highd(args.paths, recordings=recordings)
+            tracks = read_highd(args.paths, recordings=args.recordings)
     except (FormatError, ValueError, FileNotFoundError) as exc:
         raise UserError(f"cannot read the {args.source} input: {exc}") from None
     t_read = time.perf_counter() - t0
     try:
-        split = tuple(args.split.replace(",", "/").split("/"))
-        manifest = preprocess(tracks, out, grid=args.grid, workers=args.workers, stride=args.stride, split=split,
-                              backend=args.backend, overwrite=args.overwrite,
+        manifest = preprocess(tracks, out, grid=args.grid, workers=args.workers, stride=args.stride,
+                              split=args.split, backend=args.backend, overwrite=args.overwrite,
                               progress=False if args.no_progress else None)
     except FileExistsError as exc:
         raise UserError(f"{exc.filename}: {exc.strerror}") from None

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from . import validators as V
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from ..sim.run import FORMATS
@@ -18,10 +20,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "Needs the simulation extra: pip install 'pip_native[sim]'.",
         epilog="scenarios: " + "; ".join(f"{k}: {v.description}" for k, v in SCENARIOS.items()))
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="merge", help="road and demand (default: merge)")
-    p.add_argument("--minutes", type=float, default=15.0,
-                   help="simulated minutes of recording, after the scenario's warm-up (default: 15)")
-    p.add_argument("--seed", type=int, default=1, help="SUMO's random seed; the same seed gives the same file "
-                                                       "(default: 1)")
+    p.add_argument("--minutes", type=V.float_range(V.MINUTES_MIN, V.MINUTES_MAX), default=15.0,
+                   help=f"simulated minutes of recording, after the scenario's warm-up, {V.MINUTES_MIN:g} to "
+                        f"{V.MINUTES_MAX:g} (default: 15)")
+    p.add_argument("--seed", type=V.int_range(0, V.SUMO_SEED_MAX, "a seed"), default=1,
+                   help="SUMO's random seed, 0 to 2**31-1; the same seed gives the same file (default: 1)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--format", choices=FORMATS, default="ngsim", help="raw layout of the output (default: ngsim)")
     p.add_argument("--keep-fcd", action="store_true", help="also keep SUMO's floating-car data (parquet) in OUT/sumo")

@@ -6,6 +6,8 @@ import argparse
 import os
 from pathlib import Path
 
+from . import validators as V
+
 TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
 
 EPILOG = """\
@@ -33,6 +35,11 @@ examples:
 """
 
 
+#: the largest --lr and --clip the command line takes
+LR_MAX = 10.0
+CLIP_MAX = 1e6
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from ..train import TrainConfig
 
@@ -48,36 +55,43 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, metavar="RUN", help="run directory to write (or to resume)")
     p.add_argument("--model", choices=TRAINABLE, default=S,
                    help=f"predictor to train (default: {d['model'].default})")
-    p.add_argument("--epochs-mse", type=int, default=S, metavar="N",
-                   help=f"epochs of masked MSE (default: {d['epochs_mse'].default})")
-    p.add_argument("--epochs-nll", type=int, default=S, metavar="N",
-                   help=f"then epochs of masked NLL + maneuver cross-entropy (default: {d['epochs_nll'].default})")
-    p.add_argument("--batch-size", type=int, default=S, metavar="N",
-                   help=f"samples (egos) per batch and process (default: {d['batch_size'].default})")
-    p.add_argument("--lr", type=float, default=S, help=f"Adam's learning rate (default: {d['lr'].default:g})")
-    p.add_argument("--clip", type=float, default=S, metavar="NORM",
-                   help=f"gradient-norm clipping (default: {d['clip'].default:g})")
-    p.add_argument("--seed", type=int, default=S,
-                   help=f"seed of the initial weights and of the batch order (default: {d['seed'].default})")
+    epochs = V.int_range(0, V.EPOCHS_MAX)
+    p.add_argument("--epochs-mse", type=epochs, default=S, metavar="N",
+                   help=f"epochs of masked MSE, 0 to {V.EPOCHS_MAX} (default: {d['epochs_mse'].default})")
+    p.add_argument("--epochs-nll", type=epochs, default=S, metavar="N",
+                   help=f"then epochs of masked NLL + maneuver cross-entropy, 0 to {V.EPOCHS_MAX} (default: "
+                        f"{d['epochs_nll'].default})")
+    p.add_argument("--batch-size", type=V.positive_count(V.BATCH_MAX), default=S, metavar="N",
+                   help=f"samples (egos) per batch and process, 1 to {V.BATCH_MAX} (default: "
+                        f"{d['batch_size'].default})")
+    p.add_argument("--lr", type=V.float_range(0.0, LR_MAX, lo_open=True), default=S,
+                   help=f"Adam's learning rate, in (0, {LR_MAX:g}] (default: {d['lr'].default:g})")
+    p.add_argument("--clip", type=V.float_range(0.0, CLIP_MAX, lo_open=True), default=S, metavar="NORM",
+                   help=f"gradient-norm clipping, in (0, {CLIP_MAX:g}] (default: {d['clip'].default:g})")
+    p.add_argument("--seed", type=V.seed, default=S,
+                   help=f"seed of the initial weights and of the batch order, 0 to 2**32-1 (default: "
+                        f"{d['seed'].default})")
     p.add_argument("--device", default=S,
                    help="auto (CUDA when available, default), cpu, cuda or cuda:N")
     p.add_argument("--amp", choices=("off", "bf16"), default=S,
                    help="bf16 autocast (fast on CPUs with AMX / AVX-512-BF16 and on recent GPUs; default: off)")
-    p.add_argument("--workers", type=int, default=S, metavar="N",
-                   help="DataLoader worker processes (default: 0, batches built in the training process)")
-    p.add_argument("--threads", type=int, default=S, metavar="N",
-                   help="torch intra-op threads (default: torch's choice, one per core)")
-    p.add_argument("--max-batches", type=int, default=S, metavar="N",
-                   help="train on at most N batches per epoch (quick runs; default: all)")
-    p.add_argument("--val-batches", type=int, default=S, metavar="N",
-                   help="validate on at most N batches (default: the whole validation split)")
-    p.add_argument("--val-batch-size", type=int, default=S, metavar="N",
-                   help=f"samples per validation batch (default: {d['val_batch_size'].default})")
-    p.add_argument("--checkpoint-every", type=int, default=S, metavar="STEPS",
-                   help=f"also write last.pt every this many steps of an epoch (default: "
+    p.add_argument("--workers", type=V.int_range(0, V.THREADS_MAX), default=S, metavar="N",
+                   help=f"DataLoader worker processes, 0 to {V.THREADS_MAX} (default: 0, batches built in the "
+                        f"training process)")
+    p.add_argument("--threads", type=V.threads, default=S, metavar="N",
+                   help=f"torch intra-op threads, 1 to {V.THREADS_MAX} (default: torch's choice, one per core)")
+    p.add_argument("--max-batches", type=V.positive_count(), default=S, metavar="N",
+                   help="train on at most N batches per epoch, N >= 1 (quick runs; default: all)")
+    p.add_argument("--val-batches", type=V.positive_count(), default=S, metavar="N",
+                   help="validate on at most N batches, N >= 1 (default: the whole validation split)")
+    p.add_argument("--val-batch-size", type=V.positive_count(V.BATCH_MAX), default=S, metavar="N",
+                   help=f"samples per validation batch, 1 to {V.BATCH_MAX} (default: {d['val_batch_size'].default})")
+    p.add_argument("--checkpoint-every", type=V.positive_count(), default=S, metavar="STEPS",
+                   help=f"also write last.pt every this many steps of an epoch, >= 1 (default: "
                         f"{d['checkpoint_every'].default})")
-    p.add_argument("--log-every", type=int, default=S, metavar="STEPS",
-                   help=f"a log.csv / TensorBoard row every this many steps (default: {d['log_every'].default})")
+    p.add_argument("--log-every", type=V.positive_count(), default=S, metavar="STEPS",
+                   help=f"a log.csv / TensorBoard row every this many steps, >= 1 (default: "
+                        f"{d['log_every'].default})")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

@@ -84,19 +84,40 @@ def ego_state_from_history(hist: np.ndarray, dt: float = DT) -> np.ndarray:
     return np.array([p0[0], vel[0], acc[0], p0[1], max(vel[1], 0.0), acc[1]])
 
 
+#: lane ids whose centres are closer than this are one lane for the planner [m] (a lane renumbered along the road)
+MIN_LANE_SPACING = 1.0
+
+
 def _road_lanes(ds, road: int) -> "tuple[np.ndarray, np.ndarray, np.ndarray]":
-    """Lane ids, centres and ends of a road: a lane ends where its last row is, if that is more than 50 m before
-    the road's last row (an acceleration lane, a lane drop); otherwise it runs to the end of the recording."""
+    """Lane ids, centres and ends of a road, ordered left to right by centre (not by id: on an arterial a turn
+    bay numbered 11 lies left of lane 1). A lane ends where its last row is, if that is more than 50 m before the
+    road's last row (an acceleration lane, a lane drop); otherwise it runs to the end of the recording. Lane ids
+    whose centres lie within MIN_LANE_SPACING of the previous one are merged into it (the id with more rows
+    names it; the later end counts), so the centres are strictly increasing. A road without rows has no lanes,
+    which :func:`scene_from_dataset` refuses with a clear error."""
     cache = ds.__dict__.setdefault("_lane_cache", {})
     if road not in cache:
         a = ds.arrays
         rows = np.flatnonzero(a["row_road"] == road)
         ids, centres = lane_centres(a["row_lat"][rows], a["row_lane"][rows])
         lon, lane = a["row_lon"][rows], a["row_lane"][rows].astype(np.int64)
+        pos = np.searchsorted(ids, lane)
         ends = np.full(ids.shape[0], -np.inf)
-        np.maximum.at(ends, np.searchsorted(ids, lane), lon)
+        np.maximum.at(ends, pos, lon)
         ends[ends > (lon.max() if lon.size else 0.0) - 50.0] = np.inf
-        cache[road] = (ids, centres, ends)
+        count = np.bincount(pos, minlength=ids.shape[0])
+        order = np.argsort(centres, kind="stable")
+        ids, centres, ends, count = ids[order], centres[order], ends[order], count[order]
+        keep_ids, keep_c, keep_e, keep_n = [], [], [], []
+        for i, c, e, k in zip(ids, centres, ends, count):
+            if keep_c and c - keep_c[-1] < MIN_LANE_SPACING:
+                keep_e[-1] = max(keep_e[-1], e)
+                if k > keep_n[-1]:
+                    keep_ids[-1], keep_c[-1], keep_n[-1] = i, c, k
+                continue
+            keep_ids.append(i), keep_c.append(c), keep_e.append(e), keep_n.append(k)
+        cache[road] = (np.array(keep_ids, dtype=np.int64), np.array(keep_c, dtype=np.float64),
+                       np.array(keep_e, dtype=np.float64))
     return cache[road]
 
 
@@ -258,7 +279,8 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
     """Indices (into the split ``ds``) of up to ``n`` samples of a kind, spread over the split:
 
     * "merge": the ego is in the road's highest-numbered lane (an on-ramp's acceleration lane, in the SUMO merge
-      scenario) and is in another lane 5 s later;
+      scenario; on an arterial such as NGSIM Peachtree, a turn bay: few or no merges) and is in another lane 5 s
+      later;
     * "slow-leader": a target in the ego's lane ahead of it, at least 3 m/s slower than the ego;
     * "lane-change": the ego changes lane within the 5 s;
     * "busy": the most targets.
@@ -284,7 +306,8 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
         mask = ok & (lane_later != lane_now)
         if kind == "merge":
             road = a["row_road"][ego].astype(np.int64)
-            top = np.array([_road_lanes(ds, r)[0].max() for r in range(len(ds.road_names))], dtype=np.int64)
+            top = np.full(len(ds.road_names), np.iinfo(np.int64).min, dtype=np.int64)   # a road without rows:
+            np.maximum.at(top, a["row_road"].astype(np.int64), a["row_lane"].astype(np.int64))  # no merges
             mask &= lane_now == top[road]
     else:
         # a slower target ahead in the ego's lane: same lane id, ahead, within the grid
