@@ -1,9 +1,9 @@
 """The raw-data readers: NGSIM (.txt and the portal CSV export) and highD, against the formats' conventions, the
-fixtures of tests/data (regenerate with tests/data/make_fixtures.py) and the real Peachtree sample."""
+fixtures of tests/data (regenerate with tests/data/make_fixtures.py) and the real Peachtree sample (also in
+tests/data, see its README)."""
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 from pathlib import Path
@@ -21,21 +21,13 @@ HIGHD = DATA / "highd"
 FT = 0.3048
 
 
-def _shared_data() -> Path:
-    """The project's shared data folder: $PIP_NATIVE_SHARED_DATA, or shared/data next to or inside the checkout."""
-    root = Path(__file__).resolve().parents[1]
-    candidates = [Path(os.environ["PIP_NATIVE_SHARED_DATA"])] if os.environ.get("PIP_NATIVE_SHARED_DATA") else []
-    candidates += [root / "shared" / "data", root.parent / "shared" / "data"]
-    for c in candidates:
-        if (c / "ngsim_peachtree_sample.csv").is_file():
-            return c
-    raise FileNotFoundError("ngsim_peachtree_sample.csv not found in " + ", ".join(map(str, candidates))
-                            + "; set PIP_NATIVE_SHARED_DATA to the folder holding it")
+#: the real NGSIM Peachtree sample, carried by the repository (provenance and sha256: tests/data/README.md)
+PEACHTREE = DATA / "ngsim_peachtree_sample.csv"
 
 
 @pytest.fixture(scope="module")
 def peachtree_path() -> Path:
-    return _shared_data() / "ngsim_peachtree_sample.csv"
+    return PEACHTREE
 
 
 @pytest.fixture(scope="module")
@@ -384,7 +376,7 @@ def _txt_text(fn):
 
 def _peach_csv(fn):
     def edit(tmp):
-        df = pd.read_csv(_shared_data() / "ngsim_peachtree_sample.csv", dtype=str, keep_default_na=False)
+        df = pd.read_csv(PEACHTREE, dtype=str, keep_default_na=False)
         p = tmp / "p.csv"
         fn(df).to_csv(p, index=False)
         return p
@@ -425,7 +417,7 @@ NGSIM_BAD = {
     "extra-column": (_peach_csv(lambda df: df.assign(Weather="rain")),
                      ["p.csv", "line 1", "unexpected column Weather"]),
     "header-only": (_peach_csv(lambda df: df.iloc[:0]), ["p.csv", "no data rows"]),
-    "unknown-location": (lambda tmp: (_shared_data() / "ngsim_peachtree_sample.csv", "i-80"),
+    "unknown-location": (lambda tmp: (PEACHTREE, "i-80"),
                          ["ngsim_peachtree_sample.csv", "no rows of location 'i-80'", "it holds peachtree"]),
     "duplicate-across-directions": (_peach_csv(lambda df: pd.concat([df, df.iloc[[7]].assign(Direction="4.0")])),
                                     ["p.csv", "line 5002", "second row for frame", "first is on line 9"]),
