@@ -17,6 +17,8 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
+from pathlib import Path
 
 #: subcommands in the order ``--help`` lists them
 COMMANDS: tuple = ("demo", "simulate", "preprocess", "train", "evaluate", "export", "plan", "closed-loop")
@@ -72,6 +74,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warnings(command: str):
+    """A ``warnings.showwarning`` that prints the warnings of pip_native's own code as one line,
+    ``pip-native CMD: warning: ...``, and leaves those of other packages to Python's format."""
+    package = str(Path(__file__).resolve().parent)
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if str(Path(filename).resolve()).startswith(package):
+            print(f"pip-native {command}: warning: {' '.join(str(message).split())}", file=file or sys.stderr)
+        else:
+            default(message, category, filename, lineno, file, line)
+    return show
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -79,7 +95,9 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warnings(args.command)
+            return int(args.func(args) or 0)
     except (UserError, OSError, ValueError, ModuleNotFoundError) as exc:
         message = user_message(exc)
         if message is None or os.environ.get("PIP_NATIVE_TRACEBACK"):

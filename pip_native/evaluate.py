@@ -5,6 +5,7 @@ models (checkpoints, the constant-velocity baseline), printed in the layout of t
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from .data import PiPDataset
 from .models import FT2_OFFSET, ConstantVelocity, mixture_nll, squared_error
 
 __all__ = ["evaluate_model", "evaluate", "format_table", "write_json", "metrics_from_arrays", "SECONDS",
-           "STEPS", "TABLES"]
+           "STEPS", "TABLES", "uncalibrated_cv_message"]
 
 SECONDS = (1, 2, 3, 4, 5)
 STEPS = (4, 9, 14, 19, 24)  #: future indices of 1 ... 5 s at 5 Hz
@@ -84,8 +85,8 @@ def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max
              cv: bool = True, progress: bool = True, calibrate_batches: int = 50, min_prob: float = 0.0,
              calibrate_data=None) -> dict:
     """Evaluates ``models`` ({name: model}) and, with ``cv``, the constant-velocity baseline (its sigma
-    calibrated on the training split of ``calibrate_data``, by default ``data`` itself; uncalibrated when that
-    split is empty) on ``split`` with the 1 Hz fitted plan. Returns {name: metrics}.
+    calibrated on the training split of ``calibrate_data``, by default ``data`` itself; uncalibrated, with a
+    UserWarning, when that split is empty) on ``split`` with the 1 Hz fitted plan. Returns {name: metrics}.
     ``min_prob`` > 0 decodes only the maneuver modes at least that probable (see ``ManeuverDecoder``)."""
     ds = PiPDataset(data, split, plan="fitted")
     if len(ds) == 0:
@@ -97,10 +98,23 @@ def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max
         if len(train_ds):
             base.calibrate(train_ds.collate([train_ds[i] for i in range(s, min(s + batch_size, len(train_ds)))])
                            for s in list(range(0, len(train_ds), batch_size))[:calibrate_batches])
+        else:
+            warnings.warn(uncalibrated_cv_message(data if calibrate_data is None else calibrate_data,
+                                                  calibrate_data is None), UserWarning, stacklevel=2)
         results["CV"] = evaluate_model(base, ds, batch_size, max_batches, progress)
     for name, model in models.items():
         results[name] = evaluate_model(model, ds, batch_size, max_batches, progress, min_prob=min_prob)
     return results
+
+
+def uncalibrated_cv_message(train_data, is_data: bool) -> str:
+    """The warning of a CV baseline without a training split to calibrate its sigma(t) on."""
+    where = (f"{train_data} (a test-only dataset?) has no training samples" if is_data else
+             f"the calibration dataset {train_data} has no training samples")
+    return (f"the constant-velocity baseline (CV) is uncalibrated: {where}, so its sigma(t) is the built-in "
+            f"placeholder (0.1 m + 1 m/s x t) and its NLL means little (its RMSE is unaffected); give a dataset with "
+            f"a training split, e.g. the one the models were trained on, with --calibrate-data DIR "
+            f"(evaluate(calibrate_data=DIR))")
 
 
 def format_table(results: dict, key: str = "rmse", title: "str | None" = None, digits: int = 2) -> str:

@@ -285,8 +285,9 @@ def test_cli_needs_a_checkpoint_or_shipped_weights(tmp_path, capsys):
     rc = cli.main(["closed-loop", "--models", "cv", "--checkpoint", "pip=x.pt", "--out", str(tmp_path),
                    "--no-progress"])
     assert rc == 2 and "--models does not list" in capsys.readouterr().err
-    rc = cli.main(["closed-loop", "--models", "cv", "--sigma-scale", "-1", "--out", str(tmp_path), "--no-progress"])
-    assert rc == 2 and "--sigma-scale must be >= 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+        cli.main(["closed-loop", "--models", "cv", "--sigma-scale", "-1", "--out", str(tmp_path), "--no-progress"])
+    assert "argument --sigma-scale" in capsys.readouterr().err
 
 
 @needs_sumo

@@ -91,7 +91,8 @@ def test_demo_refuses_bad_arguments(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
     assert cli.main(["demo", "--out", str(f), "--quick"]) == 2
-    assert cli.main(["demo", "--out", str(tmp_path / "d"), "--minutes", "0"]) == 2
+    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+        cli.main(["demo", "--out", str(tmp_path / "d"), "--minutes", "0"])
 
 
 def test_readme_python_example_runs(ds_path, tmp_path, monkeypatch):

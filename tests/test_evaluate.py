@@ -240,7 +240,9 @@ def test_cli_user_errors(ds_path, tmp_path, capsys):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     assert "junk.pt" in err("--data", ds_path, "--checkpoint", tmp_path / "junk.pt")
     assert "no samples in the test split" in err("--data", _empty_test_split(tmp_path))
-    assert "--min-prob" in err("--data", ds_path, "--min-prob", "1.5")
+    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+        cli.main(["evaluate", "--data", str(ds_path), "--min-prob", "1.5"])
+    assert "argument --min-prob" in capsys.readouterr().err
     # a dataset without the lane grid that CS-LSTM reads
     lane_less = tmp_path / "pip-only"
     preprocess(highway_tracks(12_000, seed=3), lane_less, grid="pip", progress=False)

@@ -437,9 +437,9 @@ def test_cli_bad_input(tmp_path, capsys):
     rc, out, err = run_cli(capsys, "--source", "highd", DATA / "highd", "--location", "i-80", "--out",
                            tmp_path / "ds")
     assert rc == 2 and "--location" in err
-    rc, out, err = run_cli(capsys, "--source", "ngsim", DATA / "ngsim_us101_tiny.txt", "--out", tmp_path / "ds",
-                           "--stride", "0")
-    assert rc == 2 and "--stride" in err
+    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+        run_cli(capsys, "--source", "ngsim", DATA / "ngsim_us101_tiny.txt", "--out", tmp_path / "ds", "--stride", "0")
+    assert "argument --stride" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli.main(["preprocess", "--source", "argoverse", str(DATA), "--out", str(tmp_path / "ds")])
     capsys.readouterr()

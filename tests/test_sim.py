@@ -334,8 +334,9 @@ def test_bad_arguments(tmp_path, capsys):
         simulate("merge", 0, 1, tmp_path)
     with pytest.raises(ValueError, match="seed must be an integer"):
         simulate("merge", 1, 1.5, tmp_path)
-    assert cli.main(["simulate", "--minutes", "-1", "--out", str(tmp_path)]) == 2
-    assert "--minutes must be positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+        cli.main(["simulate", "--minutes", "-1", "--out", str(tmp_path)])
+    assert "argument --minutes" in capsys.readouterr().err
     (tmp_path / "file").write_text("")
     assert cli.main(["simulate", "--out", str(tmp_path / "file")]) == 2
     assert "is not a directory" in capsys.readouterr().err

@@ -221,8 +221,7 @@ def run(args) -> int:
         raise UserError("--models is empty")
     if len(set(names)) != len(names):
         raise UserError(f"--models lists a model twice: {args.models}")
-    if args.out.exists() and not args.out.is_dir():
-        raise UserError(f"--out {args.out} exists and is not a directory")
+    V.check_out_dir(args.out)
     sumo, _ = sumo_backend()     # SumoNotFoundError (a UserError) with the install hint when SUMO is missing
     torch.set_num_threads(args.threads)
     models, info = _load_models(names, _checkpoints(args.checkpoint), args.untrained, args.calibrate_cv)

@@ -50,13 +50,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     import torch
 
-    from ..cli import UserError
     from ..demo import DEMO_SEED, run_demo
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.out.exists() and not args.out.is_dir():
-        raise UserError(f"--out {args.out} exists and is not a directory")
+    V.check_out_dir(args.out)
     summary = run_demo(args.out, quick=args.quick, minutes=args.minutes,
                        seed=DEMO_SEED if args.seed is None else args.seed, progress=not args.no_progress)
     st = summary["stages"]

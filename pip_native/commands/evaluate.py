@@ -95,6 +95,8 @@ def run(args) -> int:
         raise UserError(f"--min-prob must be in [0, 1); got {args.min_prob:g}")
     if args.no_cv and not args.checkpoint:
         raise UserError("nothing to evaluate: give --checkpoint or leave out --no-cv")
+    if args.json is not None:
+        V.check_out_file(args.json, "--json")
     manifest = args.data / "manifest.json"
     if not manifest.is_file():
         raise UserError(f"{args.data} is not a dataset directory (no manifest.json); run `pip-native preprocess`")

@@ -47,6 +47,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from ..cli import UserError
     from ..pretrained import export_weights
+    from .validators import check_out_file
 
     extra = {}
     if args.description is not None:
@@ -58,10 +59,9 @@ def run(args) -> int:
             raise UserError(f"--metrics {args.metrics}: cannot read it as JSON: {exc}") from None
     if args.out.resolve() == args.checkpoint.resolve():
         raise UserError("--out is the checkpoint itself; write the weights to another file")
+    check_out_file(args.out)
     try:
         meta = export_weights(args.checkpoint, args.out, dtype=args.dtype, extra=extra)
-    except FileNotFoundError as exc:
-        raise UserError(str(exc)) from None
     except (ValueError, KeyError, RuntimeError) as exc:
         raise UserError(f"--checkpoint {args.checkpoint}: {exc}") from None
     state = meta["state"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import warnings
 from pathlib import Path
 
 from . import validators as V
@@ -33,6 +34,13 @@ examples:
   pip-native plan --data data/us101 --find slow-leader --model runs/pip/best.pt --amp bf16 --out plans
 """
 
+
+#: what --find looks for (find_scenes), for the message when a split has none
+FIND_RULES = {"merge": "a merge: the ego leaves its road's highest-numbered lane, an on-ramp's acceleration lane "
+                       "on a freeway; an arterial may have none",
+              "slow-leader": "a slow leader: a target ahead in the ego's lane at least 3 m/s slower",
+              "lane-change": "a lane change: the ego in another lane 5 s later",
+              "busy": "the most targets"}
 
 #: the most scenes one --find picks and the most panels of a figure
 COUNT_MAX = 1000
@@ -106,9 +114,11 @@ def run(args) -> int:
     from ..data import PiPDataset
     from ..planning import Planner, find_scenes, scene_from_dataset
     from ..planning.figures import animate_plan, describe_candidate, what_if_figure
+    from .hardware import bf16_warning
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    V.check_out_dir(args.out)
     if not (args.data / "manifest.json").is_file():
         raise UserError(f"{args.data} is not a dataset directory (no manifest.json): run `pip-native preprocess`")
     ds = PiPDataset(args.data, args.split, plan="fitted")
@@ -117,13 +127,20 @@ def run(args) -> int:
     if args.find:
         samples = find_scenes(ds, args.find, args.count)
         if not samples:
-            raise UserError(f"no {args.find} scene in the {args.split} split of {args.data}")
+            raise UserError(f"no {args.find} scene in the {args.split} split of {args.data} ({FIND_RULES[args.find]}; "
+                            f"scenes with fewer than 2 targets are left out); try another --split or --find, or "
+                            f"--sample IDX")
     else:
         samples = args.sample if args.sample else [0]
     bad = [s for s in samples if not -len(ds) <= s < len(ds)]
     if bad:
         raise UserError(f"sample {bad[0]} is out of range: the {args.split} split has {len(ds)} samples")
     model = load_model(args.model)
+    if args.amp == "bf16":
+        param = next(iter(model.parameters()), None)
+        slow = bf16_warning(str(param.device) if param is not None else "cpu")
+        if slow:
+            warnings.warn(slow, UserWarning, stacklevel=1)
     planner = Planner(model, min_prob=args.min_prob, amp=args.amp)
     name = getattr(model, "name", type(model).__name__)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -36,7 +36,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"threads, 1 to {V.THREADS_MAX} (default: one per core)")
     p.add_argument("--stride", type=V.int_range(1, STRIDE_MAX), default=1, metavar="K",
                    help=f"keep samples every K-th 5 Hz frame, 1 to {STRIDE_MAX} (default 1: every 0.2 s)")
-    p.add_argument("--split", type=V.split_percentages, default="70/10/20", metavar="TRAIN/VAL/TEST",
+    p.add_argument("--split", default="70/10/20", metavar="TRAIN/VAL/TEST",
                    help="percentages of each recording's vehicle-id range for train, validation and test "
                         "(default 70/10/20, the protocol's; 0/0/100 makes a test-only dataset)")
     p.add_argument("--backend", choices=("cpp", "numpy"), default="cpp",
@@ -50,6 +50,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from ..cli import UserError
     from ..data import preprocess
+    from ..data.pipeline import check_split
     from ..io import FormatError, read_highd, read_ngsim
 
     if args.source == "highd" and args.location is not None:
@@ -59,7 +60,13 @@ def run(args) -> int:
     for path in args.paths:
         if not path.exists():
             raise UserError(f"{path}: no such file or folder")
+    split = tuple(args.split.replace(",", "/").split("/"))
+    try:
+        check_split(split)                     # before reading: a typo costs nothing
+    except ValueError as exc:
+        raise UserError(f"--split: {exc}") from None
     out = args.out
+    V.check_out_dir(out)
     if (out.exists() or out.is_symlink()) and not args.overwrite:
         raise UserError(f"{out} exists; pass --overwrite to replace it")
 
@@ -78,11 +85,11 @@ def run(args) -> int:
     t_read = time.perf_counter() - t0
     try:
         manifest = preprocess(tracks, out, grid=args.grid, workers=args.workers, stride=args.stride,
-                              split=args.split, backend=args.backend, overwrite=args.overwrite,
+                              split=split, backend=args.backend, overwrite=args.overwrite,
                               progress=False if args.no_progress else None)
     except FileExistsError as exc:
         raise UserError(f"{exc.filename}: {exc.strerror}") from None
-    except (ValueError, PermissionError) as exc:
+    except ValueError as exc:
         raise UserError(str(exc)) from None
     c = manifest["counts"]
     print(f"{out}: {c['samples']['all']} samples ({c['samples']['train']} train, {c['samples']['val']} val, "

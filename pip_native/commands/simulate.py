@@ -41,8 +41,7 @@ def run(args) -> int:
         raise UserError(f"--minutes must be positive; got {args.minutes:g}")
     if not 0 <= args.seed < 2 ** 31:
         raise UserError(f"--seed must be in [0, 2**31); got {args.seed}")
-    if args.out.exists() and not args.out.is_dir():
-        raise UserError(f"--out {args.out} exists and is not a directory")
+    V.check_out_dir(args.out)
     try:
         txt = simulate(args.scenario, args.minutes, args.seed, args.out, progress=not args.no_progress,
                        fmt=args.format, keep_fcd=args.keep_fcd)

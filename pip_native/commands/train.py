@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import warnings
 from pathlib import Path
 
 from . import validators as V
@@ -155,10 +156,16 @@ def build_config(args):
 def run(args) -> int:
     from ..cli import UserError
     from ..train import RunError, train
+    from .hardware import bf16_warning
 
+    V.check_out_dir(args.out)
     cfg = build_config(args)
     if not Path(cfg.data).is_dir():
         raise UserError(f"--data {cfg.data}: no such dataset directory")
+    if cfg.amp == "bf16" and int(os.environ.get("RANK", "0")) == 0:
+        slow = bf16_warning(cfg.device)
+        if slow:
+            warnings.warn(slow, UserWarning, stacklevel=1)
     try:
         result = train(cfg, resume=args.resume)
     except RunError as exc:

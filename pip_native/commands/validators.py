@@ -2,7 +2,8 @@
 finite and within a range that makes sense, and refused otherwise with an ``argparse.ArgumentTypeError`` that
 names the value and the range, so that argparse prints one line, ``pip-native CMD: error: argument --OPT: ...``,
 and exits 2 before any work starts (an unbounded ``--minutes inf`` would otherwise simulate until memory runs
-out).
+out). :func:`check_out_dir` and :func:`check_out_file` refuse, before any work, an output path that cannot be
+created (a path under a regular file), naming the option.
 
 The bounds are module constants so that the ``--help`` texts can quote them.
 """
@@ -14,7 +15,7 @@ import math
 import os
 
 __all__ = ["int_range", "float_range", "probability", "seed", "threads", "positive_count", "recordings",
-           "split_percentages", "THREADS_MAX", "SEED_MAX", "SUMO_SEED_MAX", "BATCH_MAX", "COUNT_MAX",
+           "check_out_dir", "check_out_file", "THREADS_MAX", "SEED_MAX", "SUMO_SEED_MAX", "BATCH_MAX", "COUNT_MAX",
            "EPOCHS_MAX", "MINUTES_MIN", "MINUTES_MAX"]
 
 #: torch threads / preprocessing workers / DataLoader processes: up to 4 per core (at least 8)
@@ -99,18 +100,41 @@ def recordings(text: str) -> list:
 recordings.__name__ = "recordings"
 
 
-def split_percentages(text: str) -> tuple:
-    """``--split`` TRAIN/VAL/TEST: three whole percentages >= 0 summing to 100 (the rule of
-    :func:`pip_native.data.pipeline.check_split`)."""
-    from ..data.pipeline import check_split
+def _first_existing(path):
+    """``path`` or its nearest ancestor that exists (lexically: ``..`` is not resolved through symlinks)."""
+    from pathlib import Path
 
-    parts = tuple(text.replace(",", "/").split("/"))
-    try:
-        check_split(parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be three whole percentages >= 0 summing to 100, as TRAIN/VAL/TEST "
-                                         f"(e.g. 70/10/20); got {text!r}") from None
-    return parts
+    p = Path(os.path.abspath(path))
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
 
 
-split_percentages.__name__ = "split"
+def check_out_dir(path, option: str = "--out") -> None:
+    """Refuse, with a :class:`pip_native.cli.UserError` naming ``option``, an output directory that cannot be
+    made: ``path`` is an existing non-directory, or its nearest existing ancestor is a file."""
+    from pathlib import Path
+
+    from ..cli import UserError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{option} {path} exists and is not a directory")
+    anc = _first_existing(path)
+    if not anc.is_dir():
+        raise UserError(f"{option} {path}: {anc} is a file, not a directory, so {path} cannot be created")
+
+
+def check_out_file(path, option: str = "--out") -> None:
+    """Refuse an output file that cannot be written: ``path`` is a directory, or the nearest existing ancestor of
+    its folder is a file."""
+    from pathlib import Path
+
+    from ..cli import UserError
+
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{option} {path} is a directory; give a file name")
+    anc = _first_existing(path.parent)
+    if not anc.is_dir():
+        raise UserError(f"{option} {path}: {anc} is a file, not a directory, so {path} cannot be written")
