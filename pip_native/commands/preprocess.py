@@ -53,6 +53,11 @@ def run(args) -> int:
     from ..data.pipeline import check_split
     from ..io import FormatError, read_highd, read_ngsim
 
+    split = tuple(args.split.replace(",", "/").split("/"))
+    try:
+        check_split(split)                     # before reading: a typo costs nothing
+    except ValueError as exc:
+        raise UserError(f"--split: {exc}") from None
     if args.source == "highd" and args.location is not None:
         raise UserError("--location applies to --source ngsim only")
     if args.source == "ngsim" and args.recordings is not None:
@@ -60,11 +65,6 @@ def run(args) -> int:
     for path in args.paths:
         if not path.exists():
             raise UserError(f"{path}: no such file or folder")
-    split = tuple(args.split.replace(",", "/").split("/"))
-    try:
-        check_split(split)                     # before reading: a typo costs nothing
-    except ValueError as exc:
-        raise UserError(f"--split: {exc}") from None
     out = args.out
     V.check_out_dir(out)
     if (out.exists() or out.is_symlink()) and not args.overwrite:
