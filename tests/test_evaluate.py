@@ -273,7 +273,8 @@ def test_checkpoint_from_another_dataset_is_noted(ds_path, tmp_path, capsys):
 def test_cv_calibrated_from_another_datasets_training_split(ds_path, tmp_path):
     test_only = tmp_path / "test-only"
     preprocess(highway_tracks(25_000, seed=3), test_only, split=(0, 0, 100), progress=False)
-    raw = evaluate({}, test_only, split="test", max_batches=3, progress=False)["CV"]
+    with pytest.warns(UserWarning, match="uncalibrated"):   # no training split: said loudly
+        raw = evaluate({}, test_only, split="test", max_batches=3, progress=False)["CV"]
     cal = evaluate({}, test_only, split="test", max_batches=3, progress=False, calibrate_data=ds_path)["CV"]
     assert raw["rmse"] == cal["rmse"]                       # the means do not depend on sigma
     assert cal["nll"][-1] < raw["nll"][-1]                  # a calibrated sigma fits better

@@ -250,7 +250,8 @@ def test_disk_full_while_writing_plans_is_one_line(peachtree_ds, tmp_path, monke
 def test_user_message_maps_what_users_cause_and_nothing_else():
     m = cli.user_message
     assert m(FileNotFoundError(errno.ENOENT, "No such file or directory", "/x/y")) == "/x/y: No such file or directory"
-    assert m(OSError(errno.EXDEV, "Invalid cross-device link", "/a", None, "/b")) == "/a -> /b: Invalid cross-device link"
+    assert m(OSError(errno.EXDEV, "Invalid cross-device link", "/a", None, "/b")) == \
+        "/a -> /b: Invalid cross-device link"
     assert m(OSError(errno.EROFS, "Read-only file system", "/ro")) == "/ro: Read-only file system"
     assert m(FileExistsError("/d already holds another simulation")) == "/d already holds another simulation"
     assert m(ValueError("`lanes` must be\n  strictly increasing")) == "`lanes` must be strictly increasing"
