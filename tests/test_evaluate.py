@@ -240,7 +240,9 @@ def test_cli_user_errors(ds_path, tmp_path, capsys):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     assert "junk.pt" in err("--data", ds_path, "--checkpoint", tmp_path / "junk.pt")
     assert "no samples in the test split" in err("--data", _empty_test_split(tmp_path))
-    assert "--min-prob" in err("--data", ds_path, "--min-prob", "1.5")
+    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+        cli.main(["evaluate", "--data", str(ds_path), "--min-prob", "1.5"])
+    assert "argument --min-prob" in capsys.readouterr().err
     # a dataset without the lane grid that CS-LSTM reads
     lane_less = tmp_path / "pip-only"
     preprocess(highway_tracks(12_000, seed=3), lane_less, grid="pip", progress=False)
@@ -271,7 +273,8 @@ def test_checkpoint_from_another_dataset_is_noted(ds_path, tmp_path, capsys):
 def test_cv_calibrated_from_another_datasets_training_split(ds_path, tmp_path):
     test_only = tmp_path / "test-only"
     preprocess(highway_tracks(25_000, seed=3), test_only, split=(0, 0, 100), progress=False)
-    raw = evaluate({}, test_only, split="test", max_batches=3, progress=False)["CV"]
+    with pytest.warns(UserWarning, match="uncalibrated"):   # no training split: said loudly
+        raw = evaluate({}, test_only, split="test", max_batches=3, progress=False)["CV"]
     cal = evaluate({}, test_only, split="test", max_batches=3, progress=False, calibrate_data=ds_path)["CV"]
     assert raw["rmse"] == cal["rmse"]                       # the means do not depend on sigma
     assert cal["nll"][-1] < raw["nll"][-1]                  # a calibrated sigma fits better

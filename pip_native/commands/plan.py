@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import warnings
 from pathlib import Path
 
 from .. import _atomic
+from . import validators as V
 
 EPILOG = """\
 A planning cycle: the lattice of candidate plans (lateral quintics to the lane centres x longitudinal quartics to
@@ -34,6 +36,18 @@ examples:
 """
 
 
+#: what --find looks for (find_scenes), for the message when a split has none
+FIND_RULES = {"merge": "a merge: the ego leaves its road's highest-numbered lane, an on-ramp's acceleration lane "
+                       "on a freeway; an arterial may have none",
+              "slow-leader": "a slow leader: a target ahead in the ego's lane at least 3 m/s slower",
+              "lane-change": "a lane change: the ego in another lane 5 s later",
+              "busy": "the most targets"}
+
+#: the most scenes one --find picks and the most panels of a figure
+COUNT_MAX = 1000
+PANELS_MAX = 16
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from ..planning.scene import SCENE_KINDS
 
@@ -47,21 +61,25 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("train", "val", "test", "all"), default="test",
                    help="split the sample indices refer to (default: test)")
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--sample", type=int, nargs="+", metavar="IDX",
-                       help="sample indices within the split")
+    which.add_argument("--sample", type=V.int_range(-10 ** 12, 10 ** 12, "a sample index"), nargs="+",
+                       metavar="IDX", help="sample indices within the split (negative: from its end)")
     which.add_argument("--find", choices=SCENE_KINDS, default=None,
                        help="pick scenes of a kind: merge (the ego leaves the on-ramp lane), slow-leader, "
                             "lane-change, busy (most targets)")
-    p.add_argument("--count", type=int, default=1, metavar="N", help="scenes to pick with --find (default: 1)")
+    p.add_argument("--count", type=V.positive_count(COUNT_MAX), default=1, metavar="N",
+                   help=f"scenes to pick with --find, 1 to {COUNT_MAX} (default: 1)")
     p.add_argument("--model", default="pip", metavar="MODEL",
                    help="checkpoint / exported weights path, a shipped model's name, or cv (default: pip)")
     p.add_argument("--out", type=Path, default=Path("plans"), metavar="DIR", help="output directory (default: plans)")
-    p.add_argument("--panels", type=int, default=4, metavar="N", help="candidates drawn per figure (default: 4)")
+    p.add_argument("--panels", type=V.positive_count(PANELS_MAX), default=4, metavar="N",
+                   help=f"candidates drawn per figure, 1 to {PANELS_MAX} (default: 4)")
     p.add_argument("--gif", action="store_true", help="also write an animation of the chosen plan")
-    p.add_argument("--min-prob", type=float, default=0.01, metavar="P",
-                   help="maneuver modes below this probability are neither decoded nor checked (default: 0.01)")
+    p.add_argument("--min-prob", type=V.probability, default=0.01, metavar="P",
+                   help="maneuver modes below this probability are neither decoded nor checked, in [0, 1) "
+                        "(default: 0.01)")
     p.add_argument("--amp", choices=("off", "bf16"), default="off", help="bfloat16 autocast for the prediction")
-    p.add_argument("--threads", type=int, default=None, metavar="N", help="torch threads (default: torch's choice)")
+    p.add_argument("--threads", type=V.threads, default=None, metavar="N",
+                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: torch's choice)")
     p.set_defaults(func=run)
     return p
 
@@ -97,9 +115,11 @@ def run(args) -> int:
     from ..data import PiPDataset
     from ..planning import Planner, find_scenes, scene_from_dataset
     from ..planning.figures import animate_plan, describe_candidate, what_if_figure
+    from .hardware import bf16_warning
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    V.check_out_dir(args.out)
     if not (args.data / "manifest.json").is_file():
         raise UserError(f"{args.data} is not a dataset directory (no manifest.json): run `pip-native preprocess`")
     ds = PiPDataset(args.data, args.split, plan="fitted")
@@ -108,13 +128,20 @@ def run(args) -> int:
     if args.find:
         samples = find_scenes(ds, args.find, args.count)
         if not samples:
-            raise UserError(f"no {args.find} scene in the {args.split} split of {args.data}")
+            raise UserError(f"no {args.find} scene in the {args.split} split of {args.data} ({FIND_RULES[args.find]}; "
+                            f"scenes with fewer than 2 targets are left out); try another --split or --find, or "
+                            f"--sample IDX")
     else:
         samples = args.sample if args.sample else [0]
     bad = [s for s in samples if not -len(ds) <= s < len(ds)]
     if bad:
         raise UserError(f"sample {bad[0]} is out of range: the {args.split} split has {len(ds)} samples")
     model = load_model(args.model)
+    if args.amp == "bf16":
+        param = next(iter(model.parameters()), None)
+        slow = bf16_warning(str(param.device) if param is not None else "cpu")
+        if slow:
+            warnings.warn(slow, UserWarning, stacklevel=1)
     planner = Planner(model, min_prob=args.min_prob, amp=args.amp)
     name = getattr(model, "name", type(model).__name__)
     _atomic.ensure_dir(args.out, "--out")
