@@ -100,41 +100,30 @@ def recordings(text: str) -> list:
 recordings.__name__ = "recordings"
 
 
-def _first_existing(path):
-    """``path`` or its nearest ancestor that exists (lexically: ``..`` is not resolved through symlinks)."""
-    from pathlib import Path
-
-    p = Path(os.path.abspath(path))
-    while not p.exists() and p != p.parent:
-        p = p.parent
-    return p
-
-
 def check_out_dir(path, option: str = "--out") -> None:
-    """Refuse, with a :class:`pip_native.cli.UserError` naming ``option``, an output directory that cannot be
-    made: ``path`` is an existing non-directory, or its nearest existing ancestor is a file."""
+    """Refuse, before any work, an output directory that cannot be made or written: ``path`` is an existing
+    non-directory (a :class:`pip_native.cli.UserError` naming ``option``), or a part of it is a regular file, the
+    file system is read-only, no permission (the OSError of :func:`pip_native._atomic.check_writable_dir`)."""
     from pathlib import Path
 
+    from .._atomic import check_writable_dir
     from ..cli import UserError
 
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UserError(f"{option} {path} exists and is not a directory")
-    anc = _first_existing(path)
-    if not anc.is_dir():
-        raise UserError(f"{option} {path}: {anc} is a file, not a directory, so {path} cannot be created")
+    check_writable_dir(path, option)
 
 
 def check_out_file(path, option: str = "--out") -> None:
-    """Refuse an output file that cannot be written: ``path`` is a directory, or the nearest existing ancestor of
-    its folder is a file."""
+    """Refuse an output file that cannot be written: ``path`` is a directory, or its folder cannot be made or
+    written (as :func:`check_out_dir`)."""
     from pathlib import Path
 
+    from .._atomic import check_writable_dir
     from ..cli import UserError
 
     path = Path(path)
     if path.is_dir():
         raise UserError(f"{option} {path} is a directory; give a file name")
-    anc = _first_existing(path.parent)
-    if not anc.is_dir():
-        raise UserError(f"{option} {path}: {anc} is a file, not a directory, so {path} cannot be written")
+    check_writable_dir(path.parent, option)

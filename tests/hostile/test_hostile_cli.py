@@ -239,12 +239,13 @@ def test_unwritable_file_system_is_one_line(capsys):
 
 def test_disk_full_while_writing_plans_is_one_line(peachtree_ds, tmp_path, monkeypatch, capsys):
     """ENOSPC from a write deep inside a command: one line with the file and the system's reason."""
-    def full(self, *a, **k):
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self))
-    monkeypatch.setattr(Path, "write_text", full)
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(os, "fsync", full)
     assert cli.main(["plan", "--data", str(peachtree_ds), "--model", "cv", "--out", str(tmp_path / "p")]) == 2
     line = _one_error_line(capsys.readouterr().err)
-    assert line == f"pip-native plan: error: {tmp_path / 'p' / 'plan_test_0.json'}: {os.strerror(errno.ENOSPC)}"
+    assert line.startswith(f"pip-native plan: error: {tmp_path / 'p'}") and "no space left on device" in line
+    assert not [p for p in (tmp_path / "p").iterdir() if ".tmp-" in p.name]     # no temporary left behind
 
 
 def test_user_message_maps_what_users_cause_and_nothing_else():
