@@ -11,9 +11,13 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["as_float", "as_int", "as_scalar", "shape_str", "check_finite"]
+__all__ = ["as_float", "as_int", "as_scalar", "shape_str", "check_finite", "check_allocation", "INT64_MAX"]
 
 Shape = Sequence["int | str | None"]
+
+INT64_MAX = 2**63 - 1
+#: Requests above this many bytes are compared with the memory available now (as the C++ core does).
+_LARGE_REQUEST = 1 << 30
 
 
 def shape_str(shape: Shape) -> str:
@@ -81,6 +85,8 @@ def as_scalar(name: str, x: object, positive: bool = False, integer: bool = Fals
         if isinstance(x, (float, np.floating)) and not float(x).is_integer():
             raise TypeError(f"`{name}` must be an integer; got {x}")
         v = int(x)
+        if not -INT64_MAX - 1 <= v <= INT64_MAX:  # the C++ core takes int64
+            raise ValueError(f"`{name}` must be within int64 [-2**63, 2**63 - 1]; got {v}")
     else:
         v = float(x)
         if not np.isfinite(v):
@@ -90,3 +96,36 @@ def as_scalar(name: str, x: object, positive: bool = False, integer: bool = Fals
     if minimum is not None and v < minimum:
         raise ValueError(f"`{name}` must be >= {minimum}; got {v}")
     return v
+
+
+def _available_memory() -> int:
+    """Bytes of memory available now: Linux MemAvailable, else physical memory, else 0 (unknown)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import os
+
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGESIZE")
+    except (AttributeError, ValueError, OSError):
+        return 0
+
+
+def check_allocation(name: str, count: int, itemsize: int) -> None:
+    """MemoryError naming ``name`` when ``count`` entries of ``itemsize`` bytes exceed the address space (2**63 - 1
+    bytes) or, for requests above 1 GiB, the memory available now: the same rule as pip::require_allocatable."""
+    count = int(count)
+    nbytes = count * int(itemsize)
+    if count < 0:
+        raise OverflowError(f"{name}: negative size {count}")
+    if nbytes > INT64_MAX:
+        raise MemoryError(f"{name}: {count} entries of {itemsize} bytes overflow the address space")
+    if nbytes > _LARGE_REQUEST:
+        avail = _available_memory()
+        if avail and nbytes > avail:
+            raise MemoryError(f"{name}: {count} entries ({nbytes} bytes) exceed the {avail} bytes of memory "
+                              "available")

@@ -39,8 +39,15 @@ inline bool sat_overlap(double dx, double dy, double ca, double sa, double hla, 
 class Tracks {
  public:
   Tracks(Index count, Index steps)
-      : T_(steps), chunks_((steps + kChunk - 1) / kChunk), stride_(7 * T_ + 4 * chunks_),
-        data_(static_cast<std::size_t>(count * stride_)) {}
+      : T_(steps), chunks_((steps + kChunk - 1) / kChunk),
+        stride_(checked_add("track geometry per box", checked_mul("track geometry per box", 7, T_),
+                            checked_mul("track geometry per box", 4, chunks_))),
+        data_(allocation(count, stride_)) {}
+
+  static std::size_t allocation(Index count, Index stride) {
+    require_allocatable("first_collision track geometry", count, stride, sizeof(double));
+    return static_cast<std::size_t>(count * stride);
+  }
 
   Index chunks() const { return chunks_; }
   const double* block(Index i) const { return data_.data() + i * stride_; }
@@ -156,6 +163,7 @@ MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMat
   const Index P = a_poses.rows(), M = b_size.rows(), T = steps;
   const bool inflate = b_inflate.size() > 0;
   const bool per_axis = inflate && b_inflate.cols() == 2 * T && T > 0;
+  require_allocatable("first_collision output (P x M)", P, M, sizeof(Index));
   MatI out = MatI::Constant(P, M, -1);
   if (P == 0 || M == 0 || T == 0) return out;
 

@@ -52,6 +52,11 @@ void check_spec(const GridSpec& s) {
     fail("the grid has too many cells: n_lon (", s.n_lon, ") x n_lat (", s.n_lat, ") must be at most 2^31 - 1");
   require_positive("cell_lon", s.cell_lon);
   require_positive("cell_lat", s.cell_lat);
+  // 1 / cell must be finite: the AVX-512 evaluator multiplies by it (a subnormal cell size would give inf).
+  for (const auto& [name, c] : {std::pair<const char*, double>{"cell_lon", s.cell_lon}, {"cell_lat", s.cell_lat}})
+    if (!std::isfinite(1.0 / c))
+      fail("`", name, "` is too small: 1 / ", c, " overflows (at least ", 1.0 / std::numeric_limits<double>::max(),
+           " m)");
   if (!std::isfinite(0.5 * static_cast<double>(s.n_lon) * s.cell_lon))
     fail("the grid is too long: n_lon (", s.n_lon, ") x cell_lon (", s.cell_lon, ") overflows");
   if (!std::isfinite(0.5 * static_cast<double>(s.n_lat) * s.cell_lat))
@@ -186,9 +191,12 @@ class RunSorter {
     bucket_.resize(static_cast<std::size_t>(n));
     start_.assign(static_cast<std::size_t>(n) + 1, 0);
     double scale = static_cast<double>(n) / span_;
-    if (!std::isfinite(scale)) scale = 0.0;
+    // A span that overflows (positions near +-1e308) or is 0 puts every row into bucket 0: (y - lo) * scale
+    // must stay a finite value in [0, n] before it is converted to an integer.
+    if (!std::isfinite(scale) || !std::isfinite(span_)) scale = 0.0;
     for (Index i = 0; i < n; ++i) {
-      const Row k = static_cast<Row>(std::min<Index>(n - 1, static_cast<Index>((y[i] - lo_) * scale)));
+      const double u = scale == 0.0 ? 0.0 : (y[i] - lo_) * scale;
+      const Row k = static_cast<Row>(u >= static_cast<double>(n - 1) ? n - 1 : u > 0.0 ? static_cast<Index>(u) : 0);
       bucket_[i] = k;
       ++start_[k + 1];
     }

@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <utility>
+#include <vector>
 
 #include "pip/memory.hpp"
 
@@ -71,6 +73,38 @@ void validate(const RefMatD& states, const RefVecI& current_lane, const RefVecD&
     fail("`options.road_margin` must be finite and >= 0, got ", o.road_margin);
   require_positive("options.dt", o.dt);
   if (o.steps < 1) fail("`options.steps` must be >= 1, got ", o.steps);
+  if (!std::isfinite(o.dt * static_cast<double>(o.steps)))
+    fail("the horizon `options.dt` x `options.steps` (", o.dt, " x ", o.steps, ") overflows");
+  // Every per-step output holds steps (+1) samples: refuse a count no memory holds before any arithmetic on it.
+  require_allocatable("options.steps", checked_add("options.steps", o.steps, 1), 2 * sizeof(double));
+}
+
+// Sizes of the profile tables and the cross product, checked: B x options x options must not wrap.
+Index profile_rows(const char* what, Index b, std::size_t n1, std::size_t n2) {
+  const Index r = checked_mul(what, checked_mul(what, b, static_cast<Index>(n1)), static_cast<Index>(n2));
+  require_allocatable(what, r, 8 * sizeof(double));
+  return r;
+}
+
+// The lane index current + offset when it exists (in [0, L)), else -1; no int64 sum that could wrap.
+inline Index target_lane_index(Index current, Index offset, Index L) {
+  return offset >= -current && offset <= L - 1 - current ? current + offset : -1;
+}
+
+// Coefficients of the kept profiles must be finite (states, lane centres and durations of physical magnitude);
+// the dummy rows of combinations that are never built are zeroed (they are not evaluated for the output).
+void require_finite_profiles(const char* axis, MatD& coeffs, const std::vector<int>& reason, Index per_state) {
+  for (Index r = 0; r < coeffs.rows(); ++r) {
+    if (reason[static_cast<std::size_t>(r)] != kLatticeReasons) {
+      coeffs.row(r).setZero();
+      continue;
+    }
+    for (Index j = 0; j < coeffs.cols(); ++j)
+      if (!std::isfinite(coeffs(r, j)))
+        fail("the ", axis, " profile of `states` row ", r / per_state,
+             " overflows (a polynomial coefficient is not finite); states, lane centres and durations must be of "
+             "physical magnitude");
+  }
 }
 
 template <typename M>
@@ -166,7 +200,7 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
   const Index nO = static_cast<Index>(o.lane_offsets.size()), nLD = static_cast<Index>(o.lateral_durations.size());
   const Index nS = static_cast<Index>(o.speed_offsets.size()), nTD = static_cast<Index>(o.longitudinal_durations.size());
   const Index first = o.include_t0 ? 0 : 1;  // time index of the first sample
-  const Index T = o.steps + 1 - first;
+  const Index T = checked_add("options.steps", o.steps, 1 - first);
   const Index t_future = o.include_t0 ? 1 : 0;  // column of the first future sample
   const double horizon = o.dt * static_cast<double>(o.steps);
   Lattice out;
@@ -174,7 +208,8 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
   for (Index k = 0; k < T; ++k) out.times[k] = o.dt * static_cast<double>(k + first);
 
   // Lateral profiles, row (b * nO + io) * nLD + id; a lane that does not exist gets a dummy (stay) profile.
-  const Index RL = B * nO * nLD;
+  const Index RL = profile_rows("lateral profiles (states x lane_offsets x lateral_durations)", B,
+                                o.lane_offsets.size(), o.lateral_durations.size());
   MatD lat_start(RL, 3), lat_end(RL, 3);
   VecD lat_dur(RL);
   std::vector<int> lat_reason(static_cast<std::size_t>(RL), kOk);
@@ -182,8 +217,8 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
   for (Index b = 0; b < B; ++b) {
     const double x0 = states(b, 0), vx0 = states(b, 1), ax0 = states(b, 2);
     for (Index io = 0; io < nO; ++io) {
-      const Index lane = current_lane[b] + o.lane_offsets[static_cast<std::size_t>(io)];
-      const bool exists = lane >= 0 && lane < L;
+      const Index lane = target_lane_index(current_lane[b], o.lane_offsets[static_cast<std::size_t>(io)], L);
+      const bool exists = lane >= 0;
       const double centre = exists ? lanes[lane] : x0;
       const bool still = std::abs(x0 - centre) <= kTol && std::abs(vx0) <= kTol && std::abs(ax0) <= kTol;
       for (Index id = 0; id < nLD; ++id) {
@@ -197,7 +232,9 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
       }
     }
   }
-  const Profiles lat = evaluate(quintic_bvp(lat_start, lat_end, lat_dur), lat_dur, out.times);
+  MatD lat_coeffs = quintic_bvp(lat_start, lat_end, lat_dur);
+  require_finite_profiles("lateral", lat_coeffs, lat_reason, nO * nLD);
+  const Profiles lat = evaluate(std::move(lat_coeffs), lat_dur, out.times);
   const double lo_x = road_left + o.road_margin, hi_x = road_right - o.road_margin;
   for (Index r = 0; r < RL; ++r) {
     int& reason = lat_reason[static_cast<std::size_t>(r)];
@@ -215,7 +252,8 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
   }
 
   // Longitudinal profiles, row (b * nS + is) * nTD + id.
-  const Index RS = B * nS * nTD;
+  const Index RS = profile_rows("longitudinal profiles (states x speed_offsets x longitudinal_durations)", B,
+                                o.speed_offsets.size(), o.longitudinal_durations.size());
   MatD lon_start(RS, 3), lon_end(RS, 2);
   VecD lon_dur(RS);
   std::vector<int> lon_reason(static_cast<std::size_t>(RS), kOk);
@@ -237,7 +275,9 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
       }
     }
   }
-  const Profiles lon = evaluate(quartic_bvp(lon_start, lon_end, lon_dur), lon_dur, out.times);
+  MatD lon_coeffs = quartic_bvp(lon_start, lon_end, lon_dur);
+  require_finite_profiles("longitudinal", lon_coeffs, lon_reason, nS * nTD);
+  const Profiles lon = evaluate(std::move(lon_coeffs), lon_dur, out.times);
   for (Index r = 0; r < RS; ++r) {
     int& reason = lon_reason[static_cast<std::size_t>(r)];
     if (reason != kOk) continue;
@@ -261,6 +301,8 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
         if (reason == kOk) ++N;
         else ++out.rejected(b, reason);
       }
+  require_allocatable("lattice candidates (kept x steps)", checked_mul("lattice candidates", N, 9 * T),
+                      sizeof(double));
   for (MatD* m : {&out.position, &out.velocity, &out.acceleration, &out.jerk}) allocate(*m, N, 2 * T);
   allocate(out.heading, N, T);
   for (VecI* v : {&out.state, &out.lane_offset, &out.target_lane}) v->resize(N);

@@ -1,6 +1,7 @@
 #include "pip/polynomial.hpp"
 
 #include <Eigen/Dense>
+#include <cstdint>
 #include <vector>
 
 #include "pip/simd.hpp"
@@ -50,6 +51,9 @@ MatD quintic_fit_matrix(const RefVecD& knot_times, const RefVecD& eval_times, in
   // Basis s^j, j = 1..5, s = (t - t0) / span: the first knot is pinned, scaling keeps the system well conditioned.
   const double t0 = knot_times[0];
   const double span = knot_times[K - 1] - t0;
+  if (!std::isfinite(span))
+    fail("`knot_times` spans ", knot_times[K - 1], " - ", t0, ", which overflows a double");
+  require_allocatable("quintic_fit_matrix output", eval_times.size(), K, sizeof(double));
   Eigen::MatrixXd A(K - 1, 5);
   for (Index k = 1; k < K; ++k) {
     const double s = (knot_times[k] - t0) / span;
@@ -189,21 +193,37 @@ void quintic_fit_impl(const RefVecD& knot_times, const RefMatD& waypoints, Index
                       int derivative, OutRef out) {
   if (dims < 1) fail("`dims` must be >= 1, got ", dims);
   const Index K = knot_times.size();
-  const MatD M = quintic_fit_matrix(knot_times, eval_times, derivative);
-  if (waypoints.cols() != K * dims)
-    fail("`waypoints` has ", waypoints.cols(), " values per plan; expected ", K, " knots x ", dims, " dims = ",
-         K * dims);
-  const Index B = waypoints.rows(), T = eval_times.size(), TD = T * dims;
+  // Every product of a caller's count is checked before it is compared or sizes a loop: a `dims` whose product
+  // wraps would otherwise match a small array and send the loops far past it.
+  const Index KD = checked_mul("`waypoints` columns (knots x `dims`)", K, dims);
+  const Index B = waypoints.rows(), T = eval_times.size();
+  const Index TD = checked_mul("`out` columns (eval_times x `dims`)", T, dims);
+  if (waypoints.cols() != KD)
+    fail("`waypoints` has ", waypoints.cols(), " values per plan; expected ", K, " knots x ", dims, " dims = ", KD);
   if (out.rows() != B || out.cols() != TD)
     fail("`out` has shape (", out.rows(), ", ", out.cols(), "); expected (", B, ", ", TD, ")");
   if (waypoints.outerStride() != waypoints.cols() || out.outerStride() != out.cols())
     fail("`waypoints` and `out` must be C-contiguous");
+  // `out` is written while the inputs are read: it must not share memory with them.
+  const auto overlaps = [&](const void* p, Index n, std::size_t elem) {
+    const auto a = reinterpret_cast<std::uintptr_t>(out.data());
+    const auto b = a + static_cast<std::uintptr_t>(out.size()) * sizeof(Out);
+    const auto c = reinterpret_cast<std::uintptr_t>(p);
+    const auto d = c + static_cast<std::uintptr_t>(n) * elem;
+    return out.size() > 0 && n > 0 && a < d && c < b;
+  };
+  if (overlaps(waypoints.data(), waypoints.size(), sizeof(double)) ||
+      overlaps(knot_times.data(), knot_times.size(), sizeof(double)) ||
+      overlaps(eval_times.data(), eval_times.size(), sizeof(double)))
+    fail("`out` shares memory with an input (`waypoints`, `knot_times` or `eval_times`); pass a separate array");
+  const MatD M = quintic_fit_matrix(knot_times, eval_times, derivative);
   if (B == 0) return;
   if (TD == 0) {
     require_finite("waypoints", waypoints);
     return;
   }
   // V(k, t * D + d) = M(t, k)
+  require_allocatable("quintic_fit expanded map", K, TD, sizeof(double));
   MatD V(K, TD);
   for (Index k = 0; k < K; ++k)
     for (Index t = 0; t < T; ++t)
@@ -227,7 +247,10 @@ void quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims
 
 MatD quintic_fit(const RefVecD& knot_times, const RefMatD& waypoints, Index dims, const RefVecD& eval_times,
                  int derivative) {
-  MatD out(waypoints.rows(), eval_times.size() * dims);
+  if (dims < 1) fail("`dims` must be >= 1, got ", dims);
+  const Index TD = checked_mul("output columns (eval_times x `dims`)", eval_times.size(), dims);
+  require_allocatable("quintic_fit output", waypoints.rows(), TD, sizeof(double));
+  MatD out(waypoints.rows(), TD);
   quintic_fit(knot_times, waypoints, dims, eval_times, derivative, out);
   return out;
 }
@@ -295,6 +318,7 @@ MatD poly_eval(const RefMatD& coeffs, const RefVecD& times, int derivative, cons
     }
     return acc;
   };
+  require_allocatable("poly_eval output", B, T, sizeof(double));
   MatD out(B, T);
   for (Index b = 0; b < B; ++b) {
     const double* c = coeffs.row(b).data();

@@ -1,5 +1,6 @@
 #include "pip/resample.hpp"
 
+#include <cmath>
 #include <vector>
 
 namespace pip {
@@ -27,12 +28,21 @@ Resampled resample_tracks(const RefVecI& vehicle, const RefVecD& time, const Ref
   std::vector<Segment> segments;
   Index total = 0;
   Index seg_start = 0;
+  // Grid indices are int64 and k * dt must be a time near a sample: |time / dt| below 2^53 (exact integers in a
+  // double), checked before the float -> int conversion (a value out of int64's range would be undefined).
+  constexpr double kMaxGrid = 9007199254740992.0;  // 2^53
+  auto grid_index = [&](double q, Index row) {
+    if (!(std::abs(q) < kMaxGrid))
+      fail("`time` ", time[row], " at row ", row, " is ", q, " grid steps of dt = ", dt,
+           " from 0; at most 2^53 are supported (|time / dt| < 2^53)");
+    return static_cast<Index>(q);
+  };
   auto close_segment = [&](Index first, Index last) {
-    const Index k0 = static_cast<Index>(std::ceil((time[first] - eps) / dt));
-    const Index k1 = static_cast<Index>(std::floor((time[last] + eps) / dt));
+    const Index k0 = grid_index(std::ceil((time[first] - eps) / dt), first);
+    const Index k1 = grid_index(std::floor((time[last] + eps) / dt), last);
     if (k1 >= k0) {
       segments.push_back({first, last, k0, k1});
-      total += k1 - k0 + 1;
+      total = checked_add("resampled rows", total, k1 - k0 + 1);
     }
   };
   for (Index i = 1; i <= N; ++i) {
@@ -55,6 +65,8 @@ Resampled resample_tracks(const RefVecI& vehicle, const RefVecD& time, const Ref
     }
   }
 
+  require_allocatable("resampled rows", total, checked_add("resampled columns", 3, checked_add("columns", C, D)),
+                      sizeof(double));
   Resampled out;
   out.track.resize(total);
   out.vehicle.resize(total);

@@ -1,6 +1,7 @@
 #include "pip/samples.hpp"
 
 #include <algorithm>
+#include <limits>
 #include <vector>
 
 namespace pip {
@@ -15,7 +16,8 @@ void for_each_track(const RefVecI& track, const RefVecI& frame, F&& f) {
   Index start = 0;
   for (Index i = 1; i <= N; ++i) {
     if (i < N && track[i] == track[i - 1]) {
-      if (frame[i] != frame[i - 1] + 1)
+      // frame[i - 1] + 1 without wrapping at INT64_MAX
+      if (frame[i - 1] == std::numeric_limits<Index>::max() || frame[i] != frame[i - 1] + 1)
         fail("track ", track[i], ": frame ", frame[i], " at row ", i, " does not follow frame ", frame[i - 1],
              "; expected one row per grid step (the output of resample_tracks)");
       continue;
@@ -54,6 +56,10 @@ VecI sample_index(const RefVecI& track, const RefVecI& frame, Index history, Ind
     if (pass == 1) rows.resize(count);
     Index r = 0;
     for_each_track(track, frame, [&](Index start, Index end) {
+      // A run of n rows has valid rows only when history + future < n; compared without forming the sum (any
+      // int64 history and future are accepted, the loop bounds below then stay inside [start, end)).
+      const Index n = end - start;
+      if (history >= n || future >= n - history) return;
       for (Index i = start + history; i <= end - 1 - future; ++i) {
         if (stride > 1 && frame[i] % stride != 0) continue;
         if (pass == 0) ++count;

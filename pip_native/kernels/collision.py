@@ -7,7 +7,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import _core
-from .._validate import as_float
+from .._validate import as_float, check_allocation
 
 __all__ = ["first_collision"]
 
@@ -63,6 +63,7 @@ def _prepare(a_poses, a_size, b_poses, b_size, b_inflate) -> _Prepared:
             bad = tuple(int(i) for i in np.argwhere(~(inflate >= 0))[0])
             raise ValueError(f"`b_inflate` must be >= 0; got {inflate[bad]} at index {bad}")
     rows = p * m if per_plan else m
+    check_allocation("first_collision output (P x M)", p * m, 8)
     if b_inflate is not None:   # (rows, T), or (rows, 2T) with a length and a width margin per step
         inflate = inflate.reshape(rows, 2 * t if inflate.ndim == b_poses.ndim else t)
     return _Prepared(a_poses.reshape(p, 3 * t), a_size.reshape(-1, 2), b_poses.reshape(rows, 3 * t), b_size,

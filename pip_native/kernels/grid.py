@@ -48,6 +48,11 @@ def _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
         raise ValueError(f"the grid has too many cells: n_lon ({n_lon}) x n_lat ({n_lat}) must be at most 2^31 - 1")
     cell_lon = as_scalar("cell_lon", d_cell_lon if cell_lon is None else cell_lon, positive=True)
     cell_lat = as_scalar("cell_lat", d_cell_lat if cell_lat is None else cell_lat, positive=True)
+    for name, c in (("cell_lon", cell_lon), ("cell_lat", cell_lat)):
+        with np.errstate(over="ignore"):  # the C++ evaluator multiplies by 1 / cell: it must be finite
+            inverse = np.float64(1.0) / np.float64(c)
+        if not np.isfinite(inverse):
+            raise ValueError(f"`{name}` is too small: 1 / {c} overflows (at least {1.0 / np.finfo(np.float64).max} m)")
     if not np.isfinite(0.5 * n_lon * cell_lon):
         raise ValueError(f"the grid is too long: n_lon ({n_lon}) x cell_lon ({cell_lon}) overflows")
     if not np.isfinite(0.5 * n_lat * cell_lat):

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import _core
-from .._validate import as_float, as_int, as_scalar
+from .._validate import as_float, as_int, as_scalar, check_allocation
 
 __all__ = ["LatticeOptions", "Lattice", "LATTICE_REASONS", "plan_lattice"]
 
@@ -194,6 +194,11 @@ def _prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Prepar
     if not bounds[0] < bounds[1]:
         raise ValueError(f"`road_bounds` must be (left, right) with left < right; got {tuple(bounds)}")
     opts = _prepare_options_cached(options)
+    lane_offsets, lateral_durations, speed_offsets, longitudinal_durations = opts[:4]
+    check_allocation("lateral profiles (states x lane_offsets x lateral_durations)",
+                     b * lane_offsets.size * lateral_durations.size, 64)
+    check_allocation("longitudinal profiles (states x speed_offsets x longitudinal_durations)",
+                     b * speed_offsets.size * longitudinal_durations.size, 64)
     return _Prepared(states, current, lanes, float(bounds[0]), float(bounds[1]), *opts), single
 
 
@@ -221,6 +226,10 @@ def _prepare_options(o: LatticeOptions) -> tuple:
         as_scalar("options.steps", o.steps, integer=True, minimum=1),
         bool(o.include_t0),
     )
+    dt, steps = lists[-3], lists[-2]
+    if not np.isfinite(dt * float(steps)):
+        raise ValueError(f"the horizon `options.dt` x `options.steps` ({dt} x {steps}) overflows")
+    check_allocation("options.steps", steps + 1, 16)  # every per-step output holds steps (+1) samples
     for a in lists[:4]:
         a.flags.writeable = False
     return lists

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _core
-from .._validate import as_float, as_scalar
+from .._validate import as_float, as_scalar, check_allocation
 
 __all__ = ["quintic_fit_matrix", "quintic_fit", "quintic_bvp", "quartic_bvp", "poly_eval"]
 
@@ -25,7 +25,11 @@ def _prepare_matrix(knot_times, eval_times, derivative):
         k = int(np.argmax(np.diff(knot_times) <= 0)) + 1
         raise ValueError(f"`knot_times` must be strictly increasing; entry {k} ({knot_times[k]}) follows "
                          f"{knot_times[k - 1]}")
-    return knot_times, as_float("eval_times", eval_times, ndim=1), _derivative(derivative)
+    if not np.isfinite(knot_times[-1] - knot_times[0]):
+        raise ValueError(f"`knot_times` spans {knot_times[-1]} - {knot_times[0]}, which overflows a double")
+    eval_times = as_float("eval_times", eval_times, ndim=1)
+    check_allocation("quintic_fit_matrix output", eval_times.shape[0] * knot_times.shape[0], 8)
+    return knot_times, eval_times, _derivative(derivative)
 
 
 def _out_dtype(dtype):
@@ -46,6 +50,7 @@ def _prepare_fit(knot_times, waypoints, eval_times, derivative, check_finite: bo
         raise ValueError(f"`waypoints` must have shape (B, {k}, D) with one point per knot; got {waypoints.shape}")
     if w3.shape[2] < 1:
         raise ValueError(f"`waypoints` must have at least one coordinate; got shape {waypoints.shape}")
+    check_allocation("quintic_fit output", w3.shape[0] * eval_times.shape[0] * w3.shape[2], 8)
     return knot_times, w3, eval_times, derivative, squeeze
 
 
@@ -116,6 +121,7 @@ def _prepare_eval(coeffs, times, derivative, duration):
         if np.any(duration <= 0):
             i = int(np.argmax(duration <= 0))
             raise ValueError(f"`duration` must be > 0; got {duration[i]} at index {i}")
+    check_allocation("poly_eval output", coeffs.shape[0] * times.shape[0], 8)
     return coeffs, times, _derivative(derivative), duration
 
 

@@ -11,6 +11,9 @@ from .._validate import as_float, as_int, as_scalar
 
 __all__ = ["Resampled", "resample_tracks"]
 
+EPS = 1e-6  # grid times within this of a sample count as inside the track (as in the C++ kernel)
+MAX_GRID = 2.0**53  # |time / dt| must stay below: grid indices are exact integers in a double and fit int64
+
 
 class Resampled(NamedTuple):
     track: np.ndarray     #: (M,) int64 track (segment) id, 0..S-1, in order of (vehicle, time)
@@ -38,6 +41,13 @@ def _prepare(vehicle, time, values, discrete, dt, max_gap):
         raise ValueError(f"`discrete` must have shape ({n}, D) like `vehicle`; got {discrete.shape}")
     dt = as_scalar("dt", dt, positive=True)
     max_gap = as_scalar("max_gap", max_gap, positive=True)
+    if n:
+        i = int(np.argmax(np.abs(time)))
+        with np.errstate(over="ignore"):
+            steps = (abs(time[i]) + EPS) / np.float64(dt)
+        if not steps + 1.0 < MAX_GRID:
+            raise ValueError(f"`time` {time[i]} at row {i} is {steps} grid steps of dt = {dt} from 0; at most "
+                             f"2^53 are supported (|time / dt| < 2^53)")
     return vehicle, time, values, np.ascontiguousarray(discrete), dt, max_gap
 
 

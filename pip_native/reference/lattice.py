@@ -106,6 +106,13 @@ def _max_abs(c, k, hi):
     return max(-lo, up)
 
 
+def _require_finite(axis, c, b):
+    """The C++ kernel's check of a kept profile's coefficients."""
+    if not all(math.isfinite(v) for v in c):
+        raise ValueError(f"the {axis} profile of `states` row {b} overflows (a polynomial coefficient is not "
+                         "finite); states, lane centres and durations must be of physical magnitude")
+
+
 def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None):
     if road_bounds is None:
         road_bounds = _default_bounds(lanes)
@@ -133,6 +140,7 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
                 prof = None
                 if reason == _OK:
                     c = _quintic(x0, vx0, ax0, centre, 0.0, 0.0, dur)
+                    _require_finite("lateral", c, b)
                     prof = [_sample(c, times, dur, k) for k in range(4)]
                     hi = min(dur, horizon)
                     if np.any((prof[0][future] < lo_x) | (prof[0][future] > hi_x)):
@@ -155,6 +163,7 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
                 prof = None
                 if reason == _OK:
                     c = _quartic(y0, v0, a0, vt, 0.0, dur)
+                    _require_finite("longitudinal", c, b)
                     prof = [_sample(c, times, dur, k) for k in range(4)]
                     hi = min(dur, horizon)
                     v_lo, _ = _range(c, 1, hi)

@@ -6,9 +6,8 @@ import math
 
 import numpy as np
 
-from ..kernels.resample import Resampled, _prepare
-
-EPS = 1e-6  # grid times within this of a sample count as inside the track (as in the C++ kernel)
+from .._validate import check_allocation
+from ..kernels.resample import EPS, Resampled, _prepare
 
 
 def resample_tracks(vehicle, time, values, discrete=None, dt: float = 0.2, max_gap: float = 0.5) -> Resampled:
@@ -26,14 +25,15 @@ def resample_tracks(vehicle, time, values, discrete=None, dt: float = 0.2, max_g
     # Segments: split at a new vehicle or at a gap longer than max_gap.
     starts = [0] + [i for i in range(1, n) if vehicle[i] != vehicle[i - 1] or time[i] - time[i - 1] > max_gap]
     ends = starts[1:] + [n]
+    grids = [(s, e, math.ceil((time[s] - EPS) / dt), math.floor((time[e - 1] + EPS) / dt))
+             for s, e in zip(starts, ends) if s < e]
+    # The output's size before any of it is built (the C++ kernel's rule).
+    check_allocation("resampled rows", sum(max(k1 - k0 + 1, 0) for *_, k0, k1 in grids),
+                     (3 + values.shape[1] + discrete.shape[1]) * 8)
     out_track, out_vehicle, out_frame, out_values, out_discrete = [], [], [], [], []
     track_id = 0
-    for s, e in zip(starts, ends):
-        if s == e:
-            continue
+    for s, e, k0, k1 in grids:
         t = time[s:e]
-        k0 = math.ceil((t[0] - EPS) / dt)
-        k1 = math.floor((t[-1] + EPS) / dt)
         if k1 < k0:
             continue
         for k in range(k0, k1 + 1):

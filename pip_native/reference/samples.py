@@ -14,7 +14,7 @@ def track_extent(track, frame) -> TrackExtent:
     after = np.zeros(n, dtype=np.int64)
     for i in range(1, n):
         if track[i] == track[i - 1]:
-            if frame[i] != frame[i - 1] + 1:
+            if int(frame[i]) != int(frame[i - 1]) + 1:  # Python ints: no wrap at int64's end
                 raise ValueError(f"track {track[i]}: frame {frame[i]} at row {i} does not follow frame "
                                  f"{frame[i - 1]}; expected one row per grid step (the output of resample_tracks)")
         elif track[i] < track[i - 1]:

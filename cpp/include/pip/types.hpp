@@ -9,6 +9,8 @@
 #include <stdexcept>
 #include <string>
 
+#include "pip/checked.hpp"
+
 namespace pip {
 
 using Index = std::int64_t;
