@@ -202,7 +202,9 @@ void quintic_fit_impl(const RefVecD& knot_times, const RefMatD& waypoints, Index
     fail("`waypoints` has ", waypoints.cols(), " values per plan; expected ", K, " knots x ", dims, " dims = ", KD);
   if (out.rows() != B || out.cols() != TD)
     fail("`out` has shape (", out.rows(), ", ", out.cols(), "); expected (", B, ", ", TD, ")");
-  if (waypoints.outerStride() != waypoints.cols() || out.outerStride() != out.cols())
+  // (an empty array has no layout to check: NumPy gives it any strides)
+  if ((waypoints.size() > 0 && waypoints.outerStride() != waypoints.cols()) ||
+      (out.size() > 0 && out.outerStride() != out.cols()))
     fail("`waypoints` and `out` must be C-contiguous");
   // `out` is written while the inputs are read: it must not share memory with them.
   const auto overlaps = [&](const void* p, Index n, std::size_t elem) {
