@@ -21,10 +21,12 @@ ubsan=$("$CXX" -print-file-name=libubsan.so)
 [ -f "$asan" ] && [ -f "$ubsan" ] || { echo "sanitize.sh: sanitizer runtimes not found ($asan, $ubsan)" >&2; exit 2; }
 
 # The sanitized package shadows the installed one (-P: the source tree is not on sys.path); CPython's own
-# allocations at exit are not leaks of ours. test_sim.py is left out: it runs the SUMO binaries (which would inherit
+# allocations at exit are not leaks of ours. tests/ includes tests/hostile/ (the kernel fuzz of issue #12: huge
+# declared arrays, extreme integers and floats into every kernel); allocator_may_return_null makes an impossible
+# allocation fail as it does without ASan (NULL -> MemoryError) instead of aborting the run. test_sim.py is left out: it runs the SUMO binaries (which would inherit
 # the preloaded sanitizer runtime) and none of our C++.
 PYTHONPATH="$PWD/$out/site" LD_PRELOAD="$asan:$ubsan" \
-ASAN_OPTIONS=detect_leaks=0:abort_on_error=1:strict_string_checks=1 \
+ASAN_OPTIONS=detect_leaks=0:abort_on_error=1:strict_string_checks=1:allocator_may_return_null=1 \
 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
   "$PY" -P -m pytest -q -p no:cacheprovider "$PWD/tests" --ignore="$PWD/tests/test_sim.py" \
   --sanitized-build "$PWD/$out/site"
