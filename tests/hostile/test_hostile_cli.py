@@ -160,7 +160,7 @@ def test_split_typo_is_refused_before_reading(tmp_path, capsys):
 def test_the_real_command_line_in_a_subprocess(tmp_path):
     """The installed entry point (python -m pip_native): exit status 2, one stderr line, nothing written."""
     env = {**os.environ, "PYTHONPATH": str(Path(cli.__file__).resolve().parents[1])}
-    proc = subprocess.run([sys.executable, "-m", "pip_native", "simulate", "--minutes", "inf", "--out",
+    proc = subprocess.run([sys.executable, "-P", "-m", "pip_native", "simulate", "--minutes", "inf", "--out",
                            str(tmp_path / "sim")], capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert "argument --minutes" in _one_error_line(proc.stderr)

@@ -27,6 +27,7 @@ import torch
 from pip_native import _atomic, cli
 from pip_native.checkpoint import load_checkpoint, save_atomic
 from pip_native.data import preprocess
+import pip_native
 from pip_native.data.synthetic import highway_tracks
 from pip_native.train import RunError, RunWarning, TrainConfig, train
 
@@ -37,14 +38,17 @@ N_ROWS = 12_000
 
 
 def _env():
-    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT) + os.pathsep +
+    """The subprocesses import the pip_native under test (installed, sanitized or a source tree with its core)."""
+    here = str(Path(pip_native.__file__).resolve().parents[1])
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": here + os.pathsep +
             os.environ.get("PYTHONPATH", ""), "PYTHONUNBUFFERED": "1"}
 
 
 def _python(*parts: str, timeout=240, wait=True, cwd=None):
-    """Runs the code ``parts`` (each dedented) in a fresh interpreter (this worktree's pip_native); returns the
-    CompletedProcess (or the Popen with ``wait=False``)."""
-    cmd = [sys.executable, "-c", "\n".join(textwrap.dedent(c) for c in parts)]
+    """Runs the code ``parts`` (each dedented) in a fresh interpreter (the pip_native under test; -P keeps the
+    source tree of the working directory off sys.path); returns the CompletedProcess (or the Popen with
+    ``wait=False``)."""
+    cmd = [sys.executable, "-P", "-c", "\n".join(textwrap.dedent(c) for c in parts)]
     if not wait:
         return subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd)
     return subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=timeout, cwd=cwd)

@@ -180,7 +180,7 @@ def test_train_resume_api_runs_no_code(hostile, ds_path, tmp_path):
 
 def test_a_subprocess_refuses_in_one_line(hostile, ds_path, tmp_path):
     path, marker = hostile["torch-shell"]
-    p = subprocess.run([sys.executable, "-m", "pip_native", "evaluate", "--data", str(ds_path), "--checkpoint",
+    p = subprocess.run([sys.executable, "-P", "-m", "pip_native", "evaluate", "--data", str(ds_path), "--checkpoint",
                         str(path), "--no-progress"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert p.returncode == 2, p.stderr[-2000:]
     assert len(p.stderr.strip().splitlines()) == 1 and str(path) in p.stderr and "could run code" in p.stderr
