@@ -34,6 +34,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import emit_report, machine_info  # noqa: E402
 
+from pip_native.amp import AMP_CHOICES  # noqa: E402
 from pip_native.kernels.lattice import Lattice  # noqa: E402
 from pip_native.models import build_model  # noqa: E402
 from pip_native.planning import Planner, predict_candidates, predict_candidates_loop, scene_from_state  # noqa: E402
@@ -128,14 +129,14 @@ def main(argv=None) -> int:
     ap.add_argument("--loop-repeat", type=int, default=3)
     ap.add_argument("--min-prob", type=float, default=0.01)
     ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--amp", nargs="+", default=None, help="precisions (default: off, and bf16 when supported)")
+    ap.add_argument("--amp", nargs="+", default=None, choices=AMP_CHOICES, help="precisions (default: off, and bf16 when supported)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     model, source = load_model(args.model)
     scene = bench_scene(args.targets)
-    amps = args.amp or (["off", "bf16"] if has_bf16() else ["off"])
+    amps = args.amp or (list(AMP_CHOICES) if has_bf16() else ["off"])
     base = Planner(model, min_prob=args.min_prob).candidates(scene)
     report = {"benchmark": "plan", "machine": {**machine_info(), "threads": torch.get_num_threads()},
               "torch": torch.__version__, "model": getattr(model, "name", "?"), "weights": source,

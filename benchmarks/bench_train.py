@@ -37,6 +37,7 @@ from pathlib import Path
 
 import torch
 
+from pip_native.amp import AMP_CHOICES, autocast
 from pip_native.data import PiPDataset, preprocess
 from pip_native.models import build_model, count_parameters
 from pip_native.train import epoch_batches, train_step
@@ -145,8 +146,6 @@ def bench_model(name: str, train_b: Batches, infer_b: Batches, amp: str, device,
     torch.manual_seed(0)
     model = build_model(name).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    dev = device.type
-    ac = dict(device_type=dev, dtype=torch.bfloat16, enabled=amp == "bf16")
     n_train = sum(len(i) for i in train_b.index)
     n_infer = sum(len(i) for i in infer_b.index)
 
@@ -159,7 +158,7 @@ def bench_model(name: str, train_b: Batches, infer_b: Batches, amp: str, device,
     def infer_on(batches):
         model.eval()
         for b in batches:
-            with torch.autocast(**ac):
+            with autocast(device, amp):
                 pred = model(b, modes="all")
             pred.traj.float().sum().item()
 
@@ -188,7 +187,7 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=1, help="untimed passes over the batches first (default: 1)")
     ap.add_argument("--repeat", type=int, default=3, help="repetitions; the best and the median are reported")
     ap.add_argument("--threads", type=int, help="torch threads (default: what the machine gives)")
-    ap.add_argument("--amp", nargs="+", default=["off", "bf16"], choices=("off", "bf16"))
+    ap.add_argument("--amp", nargs="+", default=list(AMP_CHOICES), choices=AMP_CHOICES)
     ap.add_argument("--dense", action="store_true",
                     help="time the models' plain dense paths (pip_native.models.common.dense_reference), i.e. "
                          "without the fast paths: the figures before them")

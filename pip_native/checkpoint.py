@@ -1,6 +1,6 @@
 """Checkpoints: written atomically, holding the model's name and constructor arguments, its weights, the
-optimiser, the full training configuration and state (RNG states as tensors and lists), and the hash of the
-dataset manifest it was trained on.
+optimiser, the full training configuration and state (RNG states as tensors and lists), the protocol spec
+(:mod:`pip_native.spec`) and the hash of the dataset manifest it was trained on.
 
 Exported weights (:func:`pip_native.pretrained.export_weights`, ``pip-native export``) are the small, plain
 twin of a checkpoint: a ``safetensors`` file holding the state dict (often in float16), with the model name,
@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from .models import build_model
+from .spec import SPEC, Spec, spec_from_dict
 
 FORMAT = "pip_native-checkpoint"
 #: 2: RNG states as tensors and lists (readable with weights_only=True); 1 held NumPy / Python objects
@@ -46,12 +47,12 @@ _ZIP_MAGIC = b"PK\x03\x04"
 _WEIGHTS_FIELDS = {"format": (str,), "version": (int,), "model": (str,), "model_kwargs": (dict,), "dtype": (str,),
                    "tensors_sha256": (str,), "config": (dict, type(None)), "manifest_sha256": (str, type(None)),
                    "dataset": (str, type(None)), "state": (dict,), "source": (dict, type(None)),
-                   "pip_native_version": (str, type(None)), "extra": (dict,)}
+                   "pip_native_version": (str, type(None)), "extra": (dict,), "spec": (dict,)}
 _WEIGHTS_REQUIRED = ("format", "version", "model", "model_kwargs", "dtype", "tensors_sha256")
 #: the optional fields of a checkpoint and their types; "model" and "state_dict" are required
 _CHECKPOINT_FIELDS = {"model_kwargs": (dict,), "config": (dict, type(None)), "manifest_sha256": (str, type(None)),
                       "dataset": (str, type(None)), "state": (dict,), "optimizer": (dict,), "rng": (dict,),
-                      "dtype": (str,)}
+                      "dtype": (str,), "spec": (dict,)}
 #: what ``--resume`` needs besides the model
 RESUME_FIELDS = {"config": dict, "manifest_sha256": str, "optimizer": dict, "state": dict, "rng": dict}
 
@@ -248,7 +249,28 @@ def _check(obj, path, formats: tuple, what: str) -> dict:
     if not all(isinstance(k, str) for k in obj.get("model_kwargs", {})):
         raise ValueError(f"{path}: field 'model_kwargs' must have string keys")
     _check_state_dict(obj["state_dict"], str(path))
+    if "spec" in obj:
+        spec_from_dict(obj["spec"], f"{path}: field 'spec'")
     return obj
+
+
+def spec_of(ckpt: dict, where: str = "checkpoint") -> Spec:
+    """The protocol spec a checkpoint or weights file (a loaded dict) was trained with: its ``spec`` field, checked;
+    a file without one (written before specs were recorded, like the shipped weights) has the default
+    :data:`~pip_native.spec.SPEC`."""
+    return SPEC if ckpt.get("spec") is None else spec_from_dict(ckpt["spec"], f"{where}: field 'spec'")
+
+
+def check_spec(ckpt: dict, data_spec: "Spec | None", where: str = "checkpoint", data: str = "the dataset") -> None:
+    """ValueError unless the model of ``ckpt`` was trained with the spec this pip_native implements and, given
+    ``data_spec`` (:func:`pip_native.data.format.manifest_spec`), the one ``data`` was made with."""
+    spec = spec_of(ckpt, where)
+    SPEC.check_same(spec, f"the model {where}")
+    if data_spec is not None:
+        try:
+            spec.check_same(data_spec, data)
+        except ValueError as exc:
+            raise ValueError(f"{exc}, not the protocol the model {where} was trained with") from None
 
 
 def _read(path, map_location, formats: tuple) -> dict:
@@ -332,10 +354,12 @@ def _build(ckpt: dict, where: str, device=None) -> nn.Module:
 
 
 def model_from_checkpoint(ckpt: "dict | str | os.PathLike", map_location="cpu",
-                          dtype: torch.dtype = torch.float32) -> nn.Module:
+                          dtype: torch.dtype = torch.float32, data_spec: "Spec | None" = None) -> nn.Module:
     """The model of a checkpoint or an exported weights file (a path or a loaded dict), in eval mode, its
     floating-point parameters and buffers in ``dtype`` (float32 by default, whatever the file stores). The
-    tensors are checked against the model the file names (built first without memory, on the meta device)."""
+    tensors are checked against the model the file names (built first without memory, on the meta device); a model
+    trained with another protocol spec (:mod:`pip_native.spec`) than this pip_native's, or than ``data_spec`` (the
+    spec of the data it is to run on, :func:`pip_native.data.format.manifest_spec`), is refused."""
     if not isinstance(ckpt, dict):
         where = str(ckpt)
         ckpt = load_model_file(ckpt, map_location)
@@ -346,6 +370,7 @@ def model_from_checkpoint(ckpt: "dict | str | os.PathLike", map_location="cpu",
         _check(ckpt, where, tuple(_KINDS), "pip_native checkpoint or weights dict")
     if not dtype.is_floating_point:
         raise ValueError(f"dtype must be a floating-point dtype; got {dtype}")
+    check_spec(ckpt, data_spec, where)
     check_state_dict(_build(ckpt, where, "meta"), ckpt["state_dict"], where)
     model = _build(ckpt, where).to(dtype)
     state = {k: v.to(dtype) if v.is_floating_point() else v for k, v in ckpt["state_dict"].items()}

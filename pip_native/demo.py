@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _atomic
+from .spec import SPEC
 
 __all__ = ["run_demo", "DEMO_SEED", "SCENE_PLAN"]
 
@@ -36,7 +37,7 @@ def _rmse_figure(results: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
-    t = 0.2 * np.arange(1, 26)
+    t = SPEC.future_times()
     for name, r in results.items():
         ax.plot(t, r["rmse_all_steps"], marker="o", ms=3, label=name, ls="--" if name == "CV" else "-")
     ax.set_xlabel("prediction horizon [s]")
@@ -186,7 +187,7 @@ def _report(s: dict, results: dict) -> str:
         "## Test traffic", "",
         f"{s['minutes']:g} simulated minutes of each SUMO scenario ({', '.join(s['scenarios'])}) with seed "
         f"{s['seed']}, which the shipped models were not trained on; {s['samples']} test samples (one every "
-        f"{0.2 * s['stride']:.1f} s per ego), {s['targets']} targets.", "",
+        f"{SPEC.dt * s['stride']:.1f} s per ego), {s['targets']} targets.", "",
         "## Prediction: RMSE and NLL at 1-5 s (the paper's Table 1 layout)", "",
         "Plans at test time: the quintic fitted to the ego's future at 1 Hz. RMSE of the most probable maneuver's "
         "mean, pooled over all target points.", "",

@@ -12,14 +12,16 @@ import numpy as np
 import torch
 from torch import nn
 
+from .amp import autocast, check_amp
 from .data import PiPDataset
 from .models import FT2_OFFSET, ConstantVelocity, mixture_nll, squared_error
+from .spec import SPEC
 
 __all__ = ["evaluate_model", "evaluate", "format_table", "write_json", "metrics_from_arrays", "SECONDS",
            "STEPS", "TABLES", "uncalibrated_cv_message"]
 
-SECONDS = (1, 2, 3, 4, 5)
-STEPS = (4, 9, 14, 19, 24)  #: future indices of 1 ... 5 s at 5 Hz
+STEPS = tuple(int(s) for s in SPEC.metric_steps())  #: future indices of 1 ... 5 s (4, 9, 14, 19, 24 at 5 Hz)
+SECONDS = tuple(int(round((s + 1) * SPEC.dt)) for s in STEPS)  #: (1, 2, 3, 4, 5)
 #: the tables that ``pip-native evaluate`` prints, in order (keys of the metrics)
 TABLES = ("rmse", "agent_rmse", "nll", "nll_ft2", "agent_nll", "agent_nll_ft2")
 
@@ -30,6 +32,7 @@ def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_
     """Per-step metrics of one model on a dataset split (the dataset's plan setting is used as is)."""
     from tqdm.auto import tqdm
 
+    check_amp(amp)
     model.eval()
     rows = ds.arrays["row_road"], ds.arrays["row_vehicle"]
     se, nll, mask, agent = [], [], [], []
@@ -37,7 +40,7 @@ def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_
     for start in tqdm(starts, disable=not progress, desc=getattr(model, "name", type(model).__name__),
                       unit="batch", leave=False):
         batch = ds.collate([ds[i] for i in range(start, min(start + batch_size, len(ds)))])
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp == "bf16"):
+        with autocast("cpu", amp):   # the batches are on the CPU
             pred = model(batch, modes="all", min_prob=min_prob) if min_prob else model(batch, modes="all")
         pred.traj, pred.mode_prob = pred.traj.float(), pred.mode_prob.float()
         se.append(squared_error(pred, batch["fut"]).double().numpy())
@@ -52,24 +55,25 @@ def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_
 
 
 def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent: np.ndarray) -> dict:
-    """se, nll (N, 25) per target and step, mask (N, 25), agent (N,) an id per vehicle -> the metrics."""
+    """se, nll (N, future steps) per target and step, mask (N, future steps), agent (N,) an id per vehicle -> the metrics."""
     m = mask.astype(np.float64)
     cnt = m.sum(0)
     pooled_rmse = np.sqrt((se * m).sum(0) / np.maximum(cnt, 1))
     pooled_nll = (nll * m).sum(0) / np.maximum(cnt, 1)
     # per agent: the mean over each vehicle's valid points first, then the mean over vehicles
     ids, inv = np.unique(agent, return_inverse=True)
-    a_cnt = np.zeros((ids.size, 25))
-    a_se = np.zeros((ids.size, 25))
-    a_nll = np.zeros((ids.size, 25))
+    steps = se.shape[1]
+    a_cnt = np.zeros((ids.size, steps))
+    a_se = np.zeros((ids.size, steps))
+    a_nll = np.zeros((ids.size, steps))
     np.add.at(a_cnt, inv, m)
     np.add.at(a_se, inv, se * m)
     np.add.at(a_nll, inv, nll * m)
     has = a_cnt > 0
     agent_rmse = np.sqrt(np.array([(a_se[has[:, t], t] / a_cnt[has[:, t], t]).mean() if has[:, t].any() else np.nan
-                                   for t in range(25)]))
+                                   for t in range(steps)]))
     agent_nll = np.array([(a_nll[has[:, t], t] / a_cnt[has[:, t], t]).mean() if has[:, t].any() else np.nan
-                          for t in range(25)])
+                          for t in range(steps)])
     pick = list(STEPS)
     return {
         "targets": int(se.shape[0]), "agents": int(ids.size), "points": cnt.tolist(),

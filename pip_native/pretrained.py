@@ -5,7 +5,8 @@ A weights file (``pip-native export``, :func:`export_weights`) is a ``safetensor
 ``num_batches_tracked`` as they were) and, as JSON in its header, the model's name and constructor arguments, the
 training configuration, the hash of the dataset manifest it was trained on (and the dataset directory's name: no
 machine paths), the training's epoch / step / validation history, whatever ``extra`` the exporter added
-(evaluation metrics, a description of the data), and the SHA-256 of the tensors, verified on every load (with one
+(evaluation metrics, a description of the data), the protocol spec (:mod:`pip_native.spec`; a file without one,
+like the shipped weights, has the default spec), and the SHA-256 of the tensors, verified on every load (with one
 of the metadata itself). Reading it runs no code; no optimiser or RNG state, so it cannot resume a run.
 
 Shipped files live in :data:`WEIGHTS_DIR` (``pip_native/weights/<name>.safetensors``)::
@@ -28,7 +29,7 @@ import torch
 from torch import nn
 
 from .checkpoint import (WEIGHTS_FORMAT, WEIGHTS_VERSION, file_sha256, finite_or_none, load_checkpoint,
-                         load_weights, model_from_checkpoint, save_weights)
+                         load_weights, model_from_checkpoint, save_weights, spec_of)
 
 #: where :func:`load` and :func:`available` look for shipped weights: ``<name>.safetensors`` in the package
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -110,6 +111,7 @@ def export_weights(checkpoint_path, out_path, dtype="float16", extra: "dict | No
         "source": {"file": Path(checkpoint_path).name, "sha256": file_sha256(checkpoint_path)},
         "pip_native_version": _version(),
         "extra": _plain(dict(extra or {}), "extra"),
+        "spec": spec_of(ckpt, str(checkpoint_path)).to_dict(),
     }
     meta = finite_or_none(meta)   # JSON has no inf / NaN: best_val is inf when no validation happened
     save_weights(meta, tensors, out_path)

@@ -23,9 +23,11 @@ import torch
 from torch import nn
 
 from . import _atomic
-from .checkpoint import FORMAT, VERSION, file_sha256, load_checkpoint, save_atomic
+from .amp import autocast, check_amp
+from .checkpoint import FORMAT, VERSION, check_spec, file_sha256, load_checkpoint, save_atomic
 from .data import PiPDataset
 from .models import ManeuverNLL, MaskedMSE, Prediction, build_model, mixture_nll, squared_error
+from .spec import SPEC
 
 __all__ = ["TrainConfig", "RunError", "RunWarning", "train", "not_started", "saved_run_config", "train_step", "training_loss", "validate", "resolve_device", "batch_to",
            "check_resume", "check_dataset", "parameter_digest", "RESUME_FREE", "RUN_FILES"]
@@ -76,8 +78,7 @@ class TrainConfig:
                 raise ValueError(f"`{name}` must be >= 1; got {getattr(self, name)}")
         if not self.lr > 0 or not self.clip > 0:
             raise ValueError(f"`lr` and `clip` must be > 0; got {self.lr}, {self.clip}")
-        if self.amp not in ("off", "bf16"):
-            raise ValueError(f"`amp` must be 'off' or 'bf16'; got {self.amp!r}")
+        check_amp(self.amp)
 
     @property
     def epochs(self) -> int:
@@ -173,14 +174,14 @@ def validate(model: nn.Module, ds: PiPDataset, device: torch.device, batch_size:
     """Pooled RMSE (m) and mixture NLL (nats per m^2) at every step on a split, with the fitted plan."""
     was_training = model.training
     model.eval()
-    se = torch.zeros(25, dtype=torch.float64)
-    nll = torch.zeros(25, dtype=torch.float64)
-    cnt = torch.zeros(25, dtype=torch.float64)
+    se = torch.zeros(SPEC.future_steps, dtype=torch.float64)
+    nll = torch.zeros(SPEC.future_steps, dtype=torch.float64)
+    cnt = torch.zeros(SPEC.future_steps, dtype=torch.float64)
     for b, start in enumerate(range(0, len(ds), batch_size)):
         if max_batches is not None and b >= max_batches:
             break
         batch = batch_to(ds.collate([ds[i] for i in range(start, min(start + batch_size, len(ds)))]), device)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp == "bf16"):
+        with autocast(device, amp):
             pred = model(batch, modes="all")
         pred.traj = pred.traj.float()
         pred.mode_prob = pred.mode_prob.float()
@@ -377,7 +378,7 @@ def train_step(net: nn.Module, model: nn.Module, opt: torch.optim.Optimizer, bat
     """One optimiser step on a batch (teacher forcing): forward (``net``: the model or its DDP wrapper), the
     phase's loss, backward, gradient-norm clipping of ``model``'s parameters, Adam. Returns the loss before it."""
     dev = device.type if device is not None else "cpu"
-    with torch.autocast(dev, dtype=torch.bfloat16, enabled=amp == "bf16"):
+    with autocast(dev, amp):
         pred = net(batch, modes="truth")
     loss = training_loss(pred, batch, phase)
     opt.zero_grad(set_to_none=True)
@@ -520,6 +521,12 @@ def _check_run(cfg: TrainConfig, resume: bool):
     if len(train_ds) == 0:
         raise RunError(f"{cfg.data} has no training samples")
     check_dataset(train_ds, cfg.model)
+    if ckpt is not None:
+        from .data.format import manifest_spec
+        try:
+            check_spec(ckpt, manifest_spec(train_ds.manifest, str(manifest)), str(last_path), f"the dataset {cfg.data}")
+        except ValueError as exc:
+            raise RunError(str(exc)) from None
     return manifest_hash, ckpt, train_ds, val_ds, restart
 
 
@@ -613,7 +620,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
         save_atomic({"format": FORMAT, "version": VERSION, "model": cfg.model, "model_kwargs": cfg.model_kwargs,
                      "state_dict": model.state_dict(), "optimizer": opt.state_dict(), "config": asdict(cfg),
                      "manifest_sha256": manifest_hash, "dataset": str(cfg.data), "state": state,
-                     "rng": _rng_state()}, path)
+                     "rng": _rng_state(), "spec": SPEC.to_dict()}, path)
 
     steps_this_call = 0
     try:

@@ -309,4 +309,10 @@ def test_make_planner_takes_risk_options():
                          min_prob=0.02)
     r = mp.planner.risk_options
     assert r.reactions == "trust" and r.sigma_scale == 1.0 and r.min_mode_prob == 0.02
+    # one knob (issue #13): min_prob sets RiskOptions.min_mode_prob, also below the options' value (no max()
+    # merge), and the options' own value is the planner's decoding threshold when min_prob is not given
+    low = cl.make_planner(build_model("cv"), risk_options=RiskOptions(min_mode_prob=0.05), min_prob=0.002).planner
+    assert low.risk_options.min_mode_prob == low.min_prob == 0.002
+    own = cl.make_planner(build_model("cv"), risk_options=RiskOptions(min_mode_prob=0.05)).planner
+    assert own.min_prob == own.risk_options.min_mode_prob == 0.05
     assert cl.make_planner(build_model("cv")).planner.risk_options.sigma_scale == RiskOptions().sigma_scale

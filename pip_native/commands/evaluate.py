@@ -84,6 +84,7 @@ def run(args) -> int:
     from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
     from ..cli import UserError
     from ..data import PiPDataset
+    from ..data.format import manifest_spec
     from ..evaluate import TABLES, evaluate, format_table, write_json
     from ..train import RunError, check_dataset
 
@@ -119,7 +120,7 @@ def run(args) -> int:
     for path in args.checkpoint:
         try:
             ckpt = load_model_file(path)   # a training checkpoint or exported weights
-            model = model_from_checkpoint(ckpt)
+            model = model_from_checkpoint(ckpt, data_spec=manifest_spec(ds.manifest, str(manifest)))
         except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:
             raise UserError(f"--checkpoint {path}: {exc}") from None
         try:

@@ -9,6 +9,7 @@ import warnings
 from pathlib import Path
 
 from .. import _atomic
+from ..amp import AMP_CHOICES
 from . import validators as V
 
 EPILOG = """\
@@ -77,15 +78,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--min-prob", type=V.probability, default=0.01, metavar="P",
                    help="maneuver modes below this probability are neither decoded nor checked, in [0, 1) "
                         "(default: 0.01)")
-    p.add_argument("--amp", choices=("off", "bf16"), default="off", help="bfloat16 autocast for the prediction")
+    p.add_argument("--amp", choices=AMP_CHOICES, default="off", help="bfloat16 autocast for the prediction")
     p.add_argument("--threads", type=V.threads, default=None, metavar="N",
                    help=f"torch threads, 1 to {V.THREADS_MAX} (default: torch's choice)")
     p.set_defaults(func=run)
     return p
 
 
-def load_model(spec: str):
-    """A model from a checkpoint / exported file path, a shipped model's name, or "cv"."""
+def load_model(spec: str, data_spec=None):
+    """A model from a checkpoint / exported file path, a shipped model's name, or "cv"; a file trained with another
+    protocol spec than ``data_spec`` (the dataset's, :func:`pip_native.data.format.manifest_spec`) is refused."""
     from ..cli import UserError
 
     path = Path(spec)
@@ -94,7 +96,7 @@ def load_model(spec: str):
             raise UserError(f"{path} does not exist (a checkpoint: RUN/best.pt of `pip-native train`)")
         from ..checkpoint import model_from_checkpoint
         try:
-            return model_from_checkpoint(path)
+            return model_from_checkpoint(path, data_spec=data_spec)
         except ValueError as exc:
             raise UserError(str(exc)) from None
     if spec == "cv":
@@ -113,6 +115,7 @@ def run(args) -> int:
 
     from ..cli import UserError
     from ..data import PiPDataset
+    from ..data.format import manifest_spec
     from ..planning import Planner, find_scenes, scene_from_dataset
     from ..planning.figures import animate_plan, describe_candidate, what_if_figure
     from .hardware import bf16_warning
@@ -136,7 +139,7 @@ def run(args) -> int:
     bad = [s for s in samples if not -len(ds) <= s < len(ds)]
     if bad:
         raise UserError(f"sample {bad[0]} is out of range: the {args.split} split has {len(ds)} samples")
-    model = load_model(args.model)
+    model = load_model(args.model, manifest_spec(ds.manifest, str(args.data / "manifest.json")))
     if args.amp == "bf16":
         param = next(iter(model.parameters()), None)
         slow = bf16_warning(str(param.device) if param is not None else "cpu")

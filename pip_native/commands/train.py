@@ -8,6 +8,8 @@ import sys
 import warnings
 from pathlib import Path
 
+from ..amp import AMP_CHOICES
+from ..spec import SPEC
 from . import validators as V
 
 TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
@@ -78,7 +80,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         f"{d['seed'].default})")
     p.add_argument("--device", default=S,
                    help="auto (CUDA when available, default), cpu, cuda or cuda:N")
-    p.add_argument("--amp", choices=("off", "bf16"), default=S,
+    p.add_argument("--amp", choices=AMP_CHOICES, default=S,
                    help="bf16 autocast (fast on CPUs with AMX / AVX-512-BF16 and on recent GPUs; default: off)")
     p.add_argument("--workers", type=V.int_range(0, V.THREADS_MAX), default=S, metavar="N",
                    help=f"DataLoader worker processes, 0 to {V.THREADS_MAX} (default: 0, batches built in the "
@@ -197,9 +199,9 @@ def run(args) -> int:
         last = hist[-1] if hist else {}
         line = f"{cfg.out}: {cfg.model} trained {result['epoch']} epoch(s), {result['global_step']} steps"
         if "val_rmse" in last:
-            r = last["val_rmse"]
-            line += (f"; validation RMSE {r[4]:.2f} / {r[14]:.2f} / {r[24]:.2f} m at 1 / 3 / 5 s, "
-                     f"NLL {last['val_nll'][24]:.2f} nats/m^2 at 5 s")
+            r, (s1, s3, s5) = last["val_rmse"], SPEC.metric_steps()[[0, 2, -1]]   # 1, 3 and 5 s
+            line += (f"; validation RMSE {r[s1]:.2f} / {r[s3]:.2f} / {r[s5]:.2f} m at 1 / 3 / 5 s, "
+                     f"NLL {last['val_nll'][s5]:.2f} nats/m^2 at 5 s")
         print(line)
         best = "best" if "best" not in result else "= last: no validation split"
         print(f"checkpoints: {Path(cfg.out) / 'best.pt'} ({best}), {Path(cfg.out) / 'last.pt'} (last); "

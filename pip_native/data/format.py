@@ -66,8 +66,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..spec import SPEC, Spec, spec_from_dict
+
 __all__ = ["DatasetError", "FORMAT_NAME", "FORMAT_VERSION", "ROW_COLUMNS", "ARRAYS", "SPLITS", "GRIDS", "PIP_ARRAYS",
-           "LANE_ARRAYS", "MANIFEST", "array_names", "read_manifest", "open_arrays",
+           "LANE_ARRAYS", "MANIFEST", "array_names", "read_manifest", "manifest_spec", "open_arrays",
            "validate_arrays"]
 
 FORMAT_NAME = "pip_native-dataset"
@@ -76,8 +78,8 @@ MANIFEST = "manifest.json"
 SPLITS = ("train", "val", "test")
 GRIDS = ("pip", "lane", "both")
 
-#: steps of history and future every sample's ego row has, and of history every target row has
-SAMPLE_HISTORY, SAMPLE_FUTURE, TARGET_HISTORY = 15, 25, 15
+#: steps of history and future every sample's ego row has, and of history every target row has (15, 25, 15)
+SAMPLE_HISTORY, SAMPLE_FUTURE, TARGET_HISTORY = SPEC.history_back, SPEC.future_steps, SPEC.history_back
 #: largest manifest accepted [bytes]: a manifest lists parameters, sources and roads, a few kB to a few MB
 MAX_MANIFEST_BYTES = 64 << 20
 _BLOCK = 1 << 22  #: entries per block of the content checks (bounds their temporary memory)
@@ -139,7 +141,32 @@ def read_manifest(path) -> dict:
             raise
         raise DatasetError(f"{mpath} cannot be read as JSON: {exc}") from None
     _check_manifest(mpath, manifest)
+    try:
+        SPEC.check_same(manifest_spec(manifest, mpath), f"the dataset {path}")
+    except DatasetError:
+        raise
+    except ValueError as exc:
+        raise DatasetError(f"{exc}; this pip_native implements {_spec_summary(SPEC)}: preprocess the data again")\
+            from None
     return manifest
+
+
+def manifest_spec(manifest: dict, where="the dataset manifest") -> Spec:
+    """The protocol spec a dataset was made with: its manifest's ``spec`` field, every value checked (a
+    :class:`DatasetError` naming ``where``); a manifest without one (written before specs were recorded) is taken
+    as made with the default :data:`~pip_native.spec.SPEC`."""
+    if "spec" not in manifest:
+        return SPEC
+    try:
+        return spec_from_dict(manifest["spec"], f"{where}: field 'spec'")
+    except ValueError as exc:
+        raise DatasetError(str(exc)) from None
+
+
+def _spec_summary(spec: Spec) -> str:
+    p, q = spec.pip_grid, spec.lane_grid
+    return (f"dt {spec.dt:g} s, {spec.history_steps} history and {spec.future_steps} future steps, a "
+            f"{p.n_lon} x {p.n_lat} PiP grid and a {q.n_lon} x {q.n_lat} lane grid")
 
 
 def _is_int(v) -> bool:
@@ -356,13 +383,13 @@ def validate_arrays(path, manifest: dict, arrays: dict) -> None:
     if i is not None:
         fail("target_row", i, f"is row {trow[i]}, which has {before[trow[i]]} steps of history; a target has "
                               f">= {TARGET_HISTORY}")
-    from ..kernels.grid import GRID_KINDS
-    pip_cells = GRID_KINDS["pip"][0] * GRID_KINDS["pip"][1]
-    lane_cells = GRID_KINDS["lane"][0] * GRID_KINDS["lane"][1]
-    in_range("target_cell", 0, pip_cells, "cells of the 25 x 5 PiP grid")
+    pg, lg = SPEC.pip_grid, SPEC.lane_grid
+    pip_cells, lane_cells = pg.n_cells, lg.n_cells
+    pip_name, lane_name = f"{pg.n_lon} x {pg.n_lat} PiP", f"{lg.n_lon} x {lg.n_lat} lane"
+    in_range("target_cell", 0, pip_cells, f"cells of the {pip_name} grid")
     in_range("target_lat", 0, 3, "lateral maneuver codes (0 keep, 1 left, 2 right)")
     in_range("target_lon", 0, 2, "longitudinal maneuver codes (0 normal, 1 brake)")
-    for prefix, cells, grid in (("nbr", pip_cells, "25 x 5 PiP"), ("lane_nbr", lane_cells, "13 x 3 lane")):
+    for prefix, cells, grid in (("nbr", pip_cells, pip_name), ("lane_nbr", lane_cells, lane_name)):
         if f"{prefix}_row" not in a:
             continue
         offsets(f"{prefix}_offsets", a[f"{prefix}_row"].shape[0], f"{R} rows")

@@ -38,16 +38,17 @@ from .. import _atomic
 from ..io._checks import findings
 from ..io._csv import refuse_duplicates
 from ..io.tracks import Tracks
+from ..spec import SPEC
 from . import format as fmt
 
 __all__ = ["preprocess", "recording_of", "split_of", "check_split", "PARAMETERS", "SPLIT"]
 
-DT = 0.2             #: resampled step [s] (5 Hz)
-MAX_GAP = 0.5        #: a gap longer than this splits a vehicle's track [s]
-HISTORY = 15         #: steps of history a sample's ego and every target need (3 s)
-FUTURE = 25          #: steps of future a sample's ego needs (5 s)
-LATERAL_WINDOW = 20  #: steps before and after t whose lane ids give the lateral maneuver (4 s)
-BRAKE_RATIO = 0.8    #: brake when mean future speed < this x mean past speed
+DT = SPEC.dt                  #: resampled step [s] (5 Hz)
+MAX_GAP = 0.5                 #: a gap longer than this splits a vehicle's track [s]
+HISTORY = SPEC.history_back   #: steps of history a sample's ego and every target need (3 s)
+FUTURE = SPEC.future_steps    #: steps of future a sample's ego needs (5 s)
+LATERAL_WINDOW = SPEC.lateral_window_steps  #: steps before and after t whose lane ids give the lateral maneuver
+BRAKE_RATIO = SPEC.brake_ratio  #: brake when mean future speed < this x mean past speed
 SPLIT = (70, 10, 20)  #: percent of each recording's id range: train, val, test (the protocol's 70/10/20)
 VALUES = ("lat", "lon", "length", "width", "speed")
 DISCRETE = ("lane", "cls")
@@ -175,11 +176,10 @@ def _kernels(backend: str):
 
 
 def _grid_spec(kind: str) -> dict:
-    from ..kernels.grid import GRID_KINDS
-    n_lon, n_lat, cell_lon, cell_lat = GRID_KINDS[kind]
-    spec = {"n_lon": n_lon, "n_lat": n_lat, "cell_lon": cell_lon}
+    g = SPEC.grid(kind)
+    spec = {"n_lon": g.n_lon, "n_lat": g.n_lat, "cell_lon": g.cell_lon}
     if kind == "pip":
-        spec["cell_lat"] = cell_lat
+        spec["cell_lat"] = g.cell_lat
     else:
         spec["column"] = "lane difference + 1"
     return spec
@@ -637,6 +637,7 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
         "format_version": fmt.FORMAT_VERSION,
         "pip_native_version": __version__,
         "sources": source_info,
+        "spec": SPEC.to_dict(),
         "parameters": {**PARAMETERS, "split": dict(zip(fmt.SPLITS, split_pct)), "grid": grid,
                        "stride": stride,
                        "pip_grid": _grid_spec("pip"), "lane_grid": _grid_spec("lane")},

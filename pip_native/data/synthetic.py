@@ -19,9 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..spec import FT
+
 __all__ = ["simulate_highway", "highway_tracks", "write_ngsim_txt", "NGSIM_TXT_COLUMNS"]
 
-FEET = 0.3048
+FEET = FT
 NGSIM_TXT_COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",
                      "Global_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding",
                      "Following", "Space_Headway", "Time_Headway")

@@ -46,11 +46,12 @@ from ._checks import findings, report_to_file
 from ._csv import (Layout, existing_file, first_line, looks_numeric, read_table, refuse_duplicates, split_fields,
                    stem)
 from ._errors import FormatError
+from ..spec import FT
 from .tracks import Tracks
 
 __all__ = ["read_ngsim", "TXT_COLUMNS", "CSV_COLUMNS", "FEET", "FRAME_RATE", "LOCATIONS"]
 
-FEET = 0.3048          #: metres per foot
+FEET = FT              #: metres per foot
 FRAME_RATE = 10       #: NGSIM frames per second (frames are 0.1 s apart)
 
 TXT_COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X", "Global_Y",

@@ -23,8 +23,9 @@ import numpy as np
 from .._validate import as_float, as_scalar
 from ..kernels.collision import first_collision
 from ..kernels.lattice import Lattice
+from ..spec import SPEC
 
-__all__ = ["RiskOptions", "CostWeights", "Risk", "Scores", "collision_risk", "score_plans", "shared_prediction",
+__all__ = ["MIN_MODE_PROB", "RiskOptions", "CostWeights", "Risk", "Scores", "collision_risk", "score_plans", "shared_prediction",
            "target_poses", "SIGMA_MODES", "REACTIONS"]
 
 _HALF_PI = 0.5 * np.pi
@@ -38,6 +39,10 @@ _FAR = 1e7         # [m] where the boxes of skipped modes are put: the kernel re
 #: sigma on a highway (a leader's longitudinal uncertainty is then ignored), "max" about the longitudinal one
 #: (every box then reaches into the neighbouring lanes too).
 SIGMA_MODES = ("axis", "min", "max", "mean", "lateral", "longitudinal")
+
+#: The planner's one mode-probability knob (RiskOptions.min_mode_prob's default): maneuver modes less probable
+#: than this are neither decoded (:class:`~pip_native.planning.Planner`) nor checked for collisions.
+MIN_MODE_PROB = 0.01
 
 #: How a plan-conditioned prediction enters the risk, see RiskOptions.reactions.
 REACTIONS = ("robust", "trust")
@@ -53,11 +58,13 @@ class RiskOptions:
     collisions from 25 % (k = 1) to 5 % of 20 episodes (README, "Closed loop")."""
     sigma: str = "axis"
     """which sigma, see SIGMA_MODES."""
-    min_mode_prob: float = 1e-3
-    """modes less probable than this are not checked (they add nothing to the risk)."""
+    min_mode_prob: float = MIN_MODE_PROB
+    """modes less probable than this are not checked (they add nothing to the risk); the
+    :class:`~pip_native.planning.Planner` does not decode them either (the one knob: ``Planner(min_prob=...)``
+    and ``pip-native plan --min-prob`` set it)."""
     time_constant: float = 4.0
     """[s] tau: a collision first found at time t counts exp(-t / tau) (at 0.2 s: 0.95, at 5 s: 0.29)."""
-    dt: float = 0.2
+    dt: float = SPEC.dt
     """[s] step of the predictions: step s (0-based) is at (s + 1) dt."""
     reactions: str = "robust"
     """for a predictor conditioned on the plan (PiP): "trust" scores each candidate against the others' predicted

@@ -12,11 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..spec import SPEC
 from .planner import PlanResult
 
 __all__ = ["pick_candidates", "describe_candidate", "what_if_figure", "animate_plan"]
 
-_DT = 0.2
+_DT = SPEC.dt
 
 
 def _mpl():
@@ -147,7 +148,7 @@ def what_if_figure(result: PlanResult, path=None, candidates=None, n_panels: int
     if not candidates:
         raise ValueError("no candidate plans to draw (the lattice kept none)")
     cmap = plt.get_cmap("viridis")
-    norm = matplotlib.colors.Normalize(0.0, 5.0)
+    norm = matplotlib.colors.Normalize(0.0, SPEC.horizon)
     fig, axes = plt.subplots(len(candidates), 1, figsize=(11, 2.1 * len(candidates) + 0.8), squeeze=False,
                              constrained_layout=True)
     for ax, i in zip(axes[:, 0], candidates):

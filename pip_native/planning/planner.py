@@ -13,20 +13,22 @@ every candidate against one fixed prediction.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .._validate import as_scalar
+from ..amp import check_amp
 from ..kernels.lattice import Lattice, LatticeOptions, plan_lattice
 from .cost import CostWeights, RiskOptions, Scores, score_plans
 from .predict import CandidatePrediction, _plans, predict_candidates, uses_plan
+from ..spec import SPEC
 from .scene import FUT_STEPS, Scene
 
 __all__ = ["Planner", "PlanResult", "default_plan"]
 
 
-def default_plan(scene: Scene, dt: float = 0.2) -> np.ndarray:
+def default_plan(scene: Scene, dt: float = SPEC.dt) -> np.ndarray:
     """(25, 2) the ego's default continuation at t + dt ... t + 25 dt: its lateral position and its speed along
     the road held (what the others can expect from its motion alone)."""
     x, _, _, y, v, _ = (float(a) for a in scene.ego_state)
@@ -75,7 +77,7 @@ class PlanResult:
             "terms": {k: float(v[i]) for k, v in s.terms.items()},
             "weighted": {k: float(v[i]) for k, v in s.weighted.items()},
             "collides": bool((s.first_step[i] >= 0).any()),
-            "first_collision_s": (float((s.first_step[i][s.first_step[i] >= 0].min() + 1) * 0.2)
+            "first_collision_s": (float((s.first_step[i][s.first_step[i] >= 0].min() + 1) * SPEC.dt)
                                   if (s.first_step[i] >= 0).any() else None),
         }
 
@@ -96,19 +98,32 @@ class PlanResult:
 
 class Planner:
     """Chooses an ego plan per scene. ``model``: any pip_native predictor in eval mode (PiP conditions its
-    predictions on each candidate). ``min_prob``: maneuver modes below this probability are not decoded nor
-    checked (see :func:`predict_candidates`); ``amp``: "bf16" autocast for the prediction."""
+    predictions on each candidate). One knob, ``risk_options.min_mode_prob`` (default
+    :data:`~pip_native.planning.cost.MIN_MODE_PROB`): maneuver modes below this probability are neither decoded
+    (see :func:`predict_candidates`) nor checked; ``min_prob``, when given, sets it (``risk_options``'s other
+    fields kept). ``amp``: "bf16" autocast for the prediction (:mod:`pip_native.amp`)."""
 
     def __init__(self, model, lattice_options: "LatticeOptions | None" = None,
                  weights: "CostWeights | None" = None, risk_options: "RiskOptions | None" = None,
-                 min_prob: float = 0.01, amp: str = "off"):
+                 min_prob: "float | None" = None, amp: str = "off"):
         self.model = model.eval()
         self.lattice_options = LatticeOptions() if lattice_options is None else lattice_options
         self.weights = CostWeights() if weights is None else weights
-        self.risk_options = RiskOptions(min_mode_prob=max(min_prob, RiskOptions().min_mode_prob)) \
-            if risk_options is None else risk_options
-        self.min_prob = as_scalar("min_prob", min_prob, minimum=0.0)
-        self.amp = amp
+        risk_options = RiskOptions() if risk_options is None else risk_options
+        if not isinstance(risk_options, RiskOptions):
+            raise TypeError(f"`risk_options` must be a RiskOptions; got {type(risk_options).__name__}")
+        if min_prob is not None:
+            min_prob = as_scalar("min_prob", min_prob, minimum=0.0)
+            if min_prob >= 1.0:
+                raise ValueError(f"`min_prob` must be below 1; got {min_prob}")
+            risk_options = replace(risk_options, min_mode_prob=min_prob)
+        self.risk_options = risk_options
+        self.amp = check_amp(amp)
+
+    @property
+    def min_prob(self) -> float:
+        """The mode-probability threshold of decoding and of the risk: ``risk_options.min_mode_prob``."""
+        return float(self.risk_options.min_mode_prob)
 
     def candidates(self, scene: Scene) -> Lattice:
         return plan_lattice(scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds,

@@ -12,7 +12,6 @@ constant velocity) predict once and the result is shared by every candidate (no 
 
 from __future__ import annotations
 
-import contextlib
 import time
 from typing import NamedTuple
 
@@ -20,6 +19,8 @@ import numpy as np
 import torch
 
 from .._validate import as_float, as_scalar
+from ..amp import autocast as _autocast
+from ..amp import check_amp
 from .scene import FUT_STEPS, Scene
 
 __all__ = ["CandidatePrediction", "predict_candidates", "predict_candidates_loop", "uses_plan"]
@@ -58,8 +59,7 @@ def _setup(model, scene, plans, amp):
 
 
 def _check(model, scene, amp="off"):
-    if amp not in ("off", "bf16"):
-        raise ValueError(f"`amp` must be 'off' or 'bf16'; got {amp!r}")
+    check_amp(amp)
     if not isinstance(scene, Scene):
         raise TypeError(f"`scene` must be a Scene (pip_native.planning.scene_from_dataset / scene_from_state); "
                         f"got {type(scene).__name__}")
@@ -73,12 +73,6 @@ def _device(model) -> torch.device:
         b = next(model.buffers(), None)
         return b.device if b is not None else torch.device("cpu")
     return p.device
-
-
-def _autocast(device: torch.device, amp: str):
-    if amp == "off":
-        return contextlib.nullcontext()
-    return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
 class _Stages:

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..spec import SPEC
 from .scenarios import Scenario, get_scenario
 from .sumo_tools import INSTALL_HINT, SumoNotFoundError, find_binary, run_tool
 
@@ -52,8 +53,9 @@ STEP = 0.1
 #: how an episode ends: the ego reached the finish line, hit a vehicle, reached the end of the acceleration lane
 #: still in it, or ran out of time
 OUTCOMES = ("completed", "collision", "lane_end", "timeout")
-_HIST = 16          # 5 Hz history points, t - 3 s ... t
-_BUFFER = 2 * (_HIST - 1) + 1
+_HIST = SPEC.history_steps                 # 5 Hz history points, t - 3 s ... t
+_EVERY = int(round(SPEC.dt / STEP))       # simulation steps per history step (2)
+_BUFFER = _EVERY * (_HIST - 1) + 1
 
 
 @dataclass(frozen=True)
@@ -243,10 +245,11 @@ def restrict_lattice(lattice, geometry: MergeGeometry, length: float, width: flo
 
 
 def make_planner(model, sc: "Scenario | str" = "merge", lattice=None, weights=None, speed_limit=None,
-                 min_prob: float = 0.01, risk_options=None):
+                 min_prob: "float | None" = None, risk_options=None):
     """A :class:`MergePlanner` around ``Planner(model)`` with the closed loop's lattice (``lattice``: a
     LatticeOptions, or a dict of its fields; default :data:`CLOSED_LOOP_LATTICE`) capped at the speed limit.
-    ``risk_options``: a RiskOptions (its min_mode_prob raised to ``min_prob``); default RiskOptions()."""
+    ``risk_options``: a RiskOptions, default RiskOptions(); ``min_prob``, when given, sets its min_mode_prob (the
+    planner's one mode-probability knob, see :class:`~pip_native.planning.Planner`)."""
     from ..kernels.lattice import LatticeOptions
     from ..planning import Planner
 
@@ -256,9 +259,6 @@ def make_planner(model, sc: "Scenario | str" = "merge", lattice=None, weights=No
         lattice = CLOSED_LOOP_LATTICE
     if isinstance(lattice, dict):
         lattice = LatticeOptions(**{"speed_max": vmax, **lattice})
-    if risk_options is not None:
-        from dataclasses import replace
-        risk_options = replace(risk_options, min_mode_prob=max(risk_options.min_mode_prob, min_prob))
     return MergePlanner(Planner(model, lattice_options=lattice, weights=weights, risk_options=risk_options,
                                 min_prob=min_prob), MergeGeometry.of(sc))
 
@@ -370,7 +370,7 @@ class _Traffic:
         n_hist = np.zeros(sel.size, dtype=np.int64)
         for r, k in enumerate(sel):
             buf = self.buffers[self.ids[k]]
-            pts = [buf[j] for j in range(len(buf) - 1, -1, -2)][:_HIST]   # t, t - 0.2 s, ...
+            pts = [buf[j] for j in range(len(buf) - 1, -1, -_EVERY)][:_HIST]   # t, t - 0.2 s, ...
             hist[r, _HIST - len(pts):] = pts[::-1]
             n_hist[r] = len(pts) - 1
         ids = [self.ids[k] for k in sel]
@@ -383,7 +383,7 @@ class _Traffic:
                                 time=time_s)
 
 
-_H = 2 * STEP                     # [s] spacing of a plan's samples
+_H = SPEC.dt                      # [s] spacing of a plan's samples
 _HERMITE = np.linalg.inv(np.array([[_H ** 3, _H ** 4, _H ** 5], [3 * _H ** 2, 4 * _H ** 3, 5 * _H ** 4],
                                    [6 * _H, 12 * _H ** 2, 20 * _H ** 3]]))
 _BRAKE = 4.0                      # [m/s^2] the fallback's deceleration when no candidate is left

@@ -15,10 +15,9 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["SCENARIOS", "Scenario", "Section", "Ramp", "VehicleType", "FLEET", "get_scenario"]
+from ..spec import FT
 
-#: metres per foot
-FT = 0.3048
+__all__ = ["SCENARIOS", "Scenario", "Section", "Ramp", "VehicleType", "FLEET", "get_scenario"]
 
 
 @dataclass(frozen=True)
