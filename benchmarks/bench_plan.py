@@ -129,7 +129,8 @@ def main(argv=None) -> int:
     ap.add_argument("--loop-repeat", type=int, default=3)
     ap.add_argument("--min-prob", type=float, default=0.01)
     ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--amp", nargs="+", default=None, choices=AMP_CHOICES, help="precisions (default: off, and bf16 when supported)")
+    ap.add_argument("--amp", nargs="+", default=None, choices=AMP_CHOICES,
+                    help="precisions (default: off, and bf16 when supported)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     if args.threads:

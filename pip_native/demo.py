@@ -127,7 +127,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
     planner_model = shipped.get("PiP", (None, None))[1]
     if planner_model is None:
         planner_model = shipped["CV"][1] if "CV" in shipped else ConstantVelocity().eval()
-    planner = Planner(planner_model, min_prob=0.01)
+    planner = Planner(planner_model)   # min_prob: RiskOptions.min_mode_prob's default, 0.01
     plans_dir = out / "plans"
     _atomic.ensure_dir(plans_dir, "the report's plans directory")
     plans = []

@@ -55,7 +55,8 @@ def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_
 
 
 def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent: np.ndarray) -> dict:
-    """se, nll (N, future steps) per target and step, mask (N, future steps), agent (N,) an id per vehicle -> the metrics."""
+    """se, nll (N, future steps) per target and step, mask (N, future steps), agent (N,) an id per vehicle -> the
+    metrics."""
     m = mask.astype(np.float64)
     cnt = m.sum(0)
     pooled_rmse = np.sqrt((se * m).sum(0) / np.maximum(cnt, 1))

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from .. import _atomic
 from ..amp import AMP_CHOICES
+from ..planning.cost import MIN_MODE_PROB
 from . import validators as V
 
 EPILOG = """\
@@ -75,9 +76,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--panels", type=V.positive_count(PANELS_MAX), default=4, metavar="N",
                    help=f"candidates drawn per figure, 1 to {PANELS_MAX} (default: 4)")
     p.add_argument("--gif", action="store_true", help="also write an animation of the chosen plan")
-    p.add_argument("--min-prob", type=V.probability, default=0.01, metavar="P",
+    p.add_argument("--min-prob", type=V.probability, default=MIN_MODE_PROB, metavar="P",
                    help="maneuver modes below this probability are neither decoded nor checked, in [0, 1) "
-                        "(default: 0.01)")
+                        f"(default: {MIN_MODE_PROB:g}; RiskOptions.min_mode_prob)")
     p.add_argument("--amp", choices=AMP_CHOICES, default="off", help="bfloat16 autocast for the prediction")
     p.add_argument("--threads", type=V.threads, default=None, metavar="N",
                    help=f"torch threads, 1 to {V.THREADS_MAX} (default: torch's choice)")

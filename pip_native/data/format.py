@@ -50,7 +50,9 @@ other, and their contents: CSR offsets start at 0, never decrease and end at the
 row index lies in the row table, every cell in its grid, every split and maneuver code is one of its values; the
 rows a sample and a target read (15 steps back, 25 ahead) lie within their track and the table; positions are
 finite; the per-split counts of the manifest match the arrays. All of it is vectorised NumPy over the maps, O(size
-of the dataset), in blocks of bounded memory.
+of the dataset), in blocks of bounded memory. The manifest's ``spec`` field is the protocol spec the dataset was
+made with (:mod:`pip_native.spec`, :func:`manifest_spec`): a dataset made with another spec than this pip_native's
+is refused when opened; one without the field (made before specs were recorded) has the default spec.
 
 Neighbour lists are filled for the rows that are a target of some sample and empty for every other row (the
 neighbours of a vehicle at t do not depend on which ego it is a target for, so they are stored once per row).

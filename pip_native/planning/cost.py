@@ -25,8 +25,8 @@ from ..kernels.collision import first_collision
 from ..kernels.lattice import Lattice
 from ..spec import SPEC
 
-__all__ = ["MIN_MODE_PROB", "RiskOptions", "CostWeights", "Risk", "Scores", "collision_risk", "score_plans", "shared_prediction",
-           "target_poses", "SIGMA_MODES", "REACTIONS"]
+__all__ = ["MIN_MODE_PROB", "RiskOptions", "CostWeights", "Risk", "Scores", "collision_risk", "score_plans",
+           "shared_prediction", "target_poses", "SIGMA_MODES", "REACTIONS"]
 
 _HALF_PI = 0.5 * np.pi
 _STILL = 1e-3      # [m] a target mean that moved less than this in a step points along the road
