@@ -78,7 +78,10 @@ def check_finite(name: str, a: np.ndarray) -> None:
         raise ValueError(f"`{name}` has a non-finite value ({a[tuple(bad)]}) at index {where}")
 
 
-def as_scalar(name: str, x: object, positive: bool = False, integer: bool = False, minimum: "float | None" = None):
+def as_scalar(name: str, x: object, positive: bool = False, integer: bool = False, minimum: "float | None" = None,
+              finite: bool = True) -> "int | float":
+    """A Python int (``integer``, within int64) or float. ``finite=False`` only converts (NaN and infinities pass):
+    for values the C++ core checks itself."""
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
         raise TypeError(f"`{name}` must be a number; got {type(x).__name__}")
     if integer:
@@ -89,6 +92,8 @@ def as_scalar(name: str, x: object, positive: bool = False, integer: bool = Fals
             raise ValueError(f"`{name}` must be within int64 [-2**63, 2**63 - 1]; got {v}")
     else:
         v = float(x)
+        if not finite:
+            return v
         if not np.isfinite(v):
             raise ValueError(f"`{name}` must be finite; got {v}")
     if positive and not v > 0:

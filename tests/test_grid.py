@@ -373,23 +373,37 @@ def test_contract_errors_name_the_argument(fn, changes, exc, words):
 
 
 def test_core_validates_on_its_own():
-    # The C++ entry point checks too (std::invalid_argument -> ValueError), for callers that skip the wrapper.
+    # The C++ entry points check (std::invalid_argument -> ValueError), once, for the wrapper, the NumPy twin
+    # (check_grid) and callers that skip both.
     f, x, y, lane, c = GOOD["frame"], GOOD["x"], GOOD["y"], GOOD["lane"], GOOD["centres"]
-    args = dict(n_lon=25, n_lat=5, cell_lon=2.4384, cell_lat=2.1336, lane_mode=False, exclude_centre_cell=True,
-                unique=True)
+    args = dict(n_lon=25, n_lat=5, cell_lon=2.4384, cell_lat=2.1336, mode=_core.GridMode.Position,
+                exclude_centre_cell=True, unique=True)
     cases = [
         ((f, x[:2], y, lane, c), {}, "`x` has 2 entries; expected 3"),
         ((f, x, y[:1], lane, c), {}, "`y` has 1 entries; expected 3"),
         ((f, x, np.array([0.0, np.nan, 1.0]), lane, c), {}, "`y` has a non-finite value"),
         ((f, x, y, lane, np.array([5])), {}, "`centres` holds 5"),
-        ((f, x, y, np.zeros(0, np.int64), c), dict(lane_mode=True), "`lane` has 0 entries; expected 3"),
+        ((f, x, y, np.zeros(0, np.int64), c), dict(mode=_core.GridMode.Lane), "`lane` has 0 entries; expected 3"),
         ((f, x, y, lane, c), dict(n_lon=4), "`n_lon` must be a positive odd"),
         ((f, x, y, lane, c), dict(n_lat=0), "`n_lat` must be a positive odd"),
         ((f, x, y, lane, c), dict(cell_lat=0.0), "`cell_lat` must be a positive"),
     ]
     for pos, over, msg in cases:
-        with pytest.raises(ValueError, match=msg):
-            _core.place_on_grid(*pos, **{**args, **over})
+        for fn in (_core.place_on_grid, _core.check_grid):
+            with pytest.raises(ValueError, match=msg):
+                fn(*pos, spec=_core.GridSpec(**{**args, **over}))
+    r = _core.place_on_grid(f, x, y, lane, c, spec=_core.GridSpec(**args))
+    assert isinstance(r, _core.GridPlacement) and r.query.dtype == np.int64 and "entries=" in repr(r)
+    assert "GridSpec(n_lon=25, n_lat=5" in repr(_core.GridSpec(**args))
+    with pytest.raises(TypeError):  # every field is required: the grid is the caller's (the spec's)
+        _core.GridSpec(n_lon=25)
+
+
+def test_grid_kinds_come_from_the_spec():
+    from pip_native.spec import SPEC
+    for kind in ("pip", "lane"):
+        g = SPEC.grid(kind)
+        assert K.GRID_KINDS[kind] == (g.n_lon, g.n_lat, g.cell_lon, g.cell_lat)
 
 
 def test_lane_is_optional_and_ignored_in_position_mode():

@@ -15,7 +15,8 @@ from numpy.polynomial import polynomial as npoly
 from pip_native import _core
 from pip_native import kernels as K
 from pip_native import reference as R
-from pip_native.kernels import LATTICE_REASONS, LatticeOptions
+from pip_native.kernels import LATTICE_REASONS, LatticeOptions, plan_lattice
+from pip_native.spec import SPEC
 
 LANES = np.array([1.85, 5.55, 9.25, 12.95])  # four 3.7 m lanes, x to the right
 ROAD = (0.0, 14.8)
@@ -333,27 +334,55 @@ def test_bad_types(impl):
 
 def _core_args(**over):
     o = LatticeOptions()
-    args = dict(states=CENTRED[None], current_lane=np.array([1]), lanes=LANES, road_left=0.0, road_right=14.8,
-                lane_offsets=np.array(o.lane_offsets), lateral_durations=np.array(o.lateral_durations),
-                speed_offsets=np.array(o.speed_offsets), longitudinal_durations=np.array(o.longitudinal_durations),
-                speed_max=o.speed_max, lon_accel_min=o.lon_accel_min, lon_accel_max=o.lon_accel_max,
-                lat_accel_max=o.lat_accel_max, lon_jerk_max=o.lon_jerk_max, lat_jerk_max=o.lat_jerk_max,
-                road_margin=o.road_margin, dt=o.dt, steps=o.steps, include_t0=False)
-    args.update(over)
-    return args
+    fields = {f.name: getattr(o, f.name) for f in dataclasses.fields(o)}
+    args = dict(state=CENTRED[None], current_lane=np.array([1]), lanes=LANES, road_left=0.0, road_right=14.8)
+    opts = {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items()}
+    opts.update({k: v for k, v in over.items() if k in opts})
+    args.update({k: v for k, v in over.items() if k not in opts})
+    return dict(args, options=_core.LatticeOptions(**opts))
 
 
 @pytest.mark.parametrize("over, match", [
-    ({"states": np.r_[np.inf, CENTRED[1:]][None]}, "`states` has a non-finite value"),
+    ({"state": np.r_[np.inf, CENTRED[1:]][None]}, "`state` has a non-finite value"),
     ({"lanes": np.zeros(0)}, "`lanes` must hold at least one"),
     ({"lanes": LANES[::-1].copy()}, "`lanes` must be strictly increasing"),
     ({"current_lane": np.array([7])}, "`current_lane` 7"),
-    ({"lateral_durations": np.array([0.0])}, "`options.lateral_durations`"),
-    ({"speed_offsets": np.zeros(0)}, "`options.speed_offsets` must not be empty"),
+    ({"lateral_durations": [0.0]}, "`options.lateral_durations`"),
+    ({"speed_offsets": []}, "`options.speed_offsets` must not be empty"),
     ({"road_left": 20.0}, "`road_bounds`"),
+    ({"dt": 0.0}, r"`options.dt` must be > 0"),
+    ({"steps": 0}, "`options.steps` must be >= 1"),
+    ({"lat_jerk_max": float("nan")}, r"`options.lat_jerk_max` must be > 0 and finite; got nan"),
 ])
 def test_cpp_kernel_checks_its_own_arguments(over, match):
-    """The C++ core validates too (std::invalid_argument -> ValueError), for callers that bypass the wrapper."""
+    """The C++ core validates (std::invalid_argument -> ValueError), once, for the wrapper, the NumPy twin
+    (check_lattice) and callers that bypass both; its messages name the argument or option field and the limit."""
     with pytest.raises(ValueError, match=match):
         _core.plan_lattice(**_core_args(**over))
-    assert len(_core.plan_lattice(**_core_args())) == 14
+    with pytest.raises(ValueError, match=match):
+        _core.check_lattice(**_core_args(**over))
+    r = _core.plan_lattice(**_core_args())
+    assert isinstance(r, _core.LatticeResult) and r.position.shape == (r.heading.shape[0], 2 * SPEC.future_steps)
+    assert r.rejected.shape == (1, len(LATTICE_REASONS)) and "candidates=" in repr(r)
+
+
+def test_core_options_struct_has_named_fields_and_no_protocol_default():
+    o = _core.LatticeOptions(**{k: list(v) if isinstance(v, tuple) else v
+                                for k, v in dataclasses.asdict(LatticeOptions()).items()})
+    assert o.dt == SPEC.dt and o.steps == SPEC.future_steps and o.lane_offsets == [-1, 0, 1]
+    assert repr(o).startswith("LatticeOptions(lane_offsets=[-1, 0, 1], ")
+    o.steps = 3
+    assert o.steps == 3
+    with pytest.raises(TypeError):
+        o.steps = 2.5
+    with pytest.raises(TypeError):  # every field is required: the sampling is the caller's (the spec's)
+        _core.LatticeOptions(lane_offsets=[0])
+
+
+def test_result_arrays_are_views_that_keep_the_result_alive():
+    r = _core.plan_lattice(**_core_args())
+    pos = r.position
+    del r
+    assert pos.base is not None and pos.flags.writeable and np.isfinite(pos).all()
+    lat = plan_lattice(CENTRED, LANES, 1, ROAD)
+    lat.position[0, 0, 0] += 0.0  # writeable, as before

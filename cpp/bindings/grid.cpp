@@ -1,28 +1,56 @@
 #include "pip/grid.hpp"
 
+#include <sstream>
+
 #include "bindings.hpp"
 
 namespace pip::bindings {
 
 void bind_grid(py::module_& m) {
-  m.def(
-      "place_on_grid",
-      [](const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const RefVecI& centres,
-         Index n_lon, Index n_lat, double cell_lon, double cell_lat, bool lane_mode, bool exclude_centre_cell,
-         bool unique) {
-        const GridSpec spec{n_lon, n_lat, cell_lon, cell_lat, lane_mode ? GridMode::Lane : GridMode::Position,
-                            exclude_centre_cell, unique};
-        GridPlacement g;
-        {
-          py::gil_scoped_release release;
-          g = place_on_grid(frame, x, y, lane, centres, spec);
-        }
-        return py::make_tuple(std::move(g.query), std::move(g.other), std::move(g.cell));
-      },
-      py::arg("frame"), py::arg("x"), py::arg("y"), py::arg("lane"), py::arg("centres"), py::arg("n_lon"),
-      py::arg("n_lat"), py::arg("cell_lon"), py::arg("cell_lat"), py::arg("lane_mode"),
-      py::arg("exclude_centre_cell"), py::arg("unique"),
-      "Rows at each centre's frame inside its grid; returns (query, other, cell).");
+  py::enum_<GridMode>(m, "GridMode", "How a row's lateral column is found.")
+      .value("Position", GridMode::Position, "from the lateral offset (PiP)")
+      .value("Lane", GridMode::Lane, "from the lane-id difference (CS-LSTM)");
+  py::class_<GridSpec>(m, "GridSpec",
+                       "A grid around each centre row (pip::GridSpec); every field required. Checked by "
+                       "place_on_grid and check_grid, not on assignment.")
+      .def(py::init([](Index n_lon, Index n_lat, double cell_lon, double cell_lat, GridMode mode,
+                       bool exclude_centre_cell, bool unique) {
+             return GridSpec{n_lon, n_lat, cell_lon, cell_lat, mode, exclude_centre_cell, unique};
+           }),
+           py::kw_only(), py::arg("n_lon"), py::arg("n_lat"), py::arg("cell_lon"), py::arg("cell_lat"),
+           py::arg("mode"), py::arg("exclude_centre_cell"), py::arg("unique"))
+      .def_readwrite("n_lon", &GridSpec::n_lon, "cells along the road; odd, >= 1")
+      .def_readwrite("n_lat", &GridSpec::n_lat, "cells across the road; odd, >= 1")
+      .def_readwrite("cell_lon", &GridSpec::cell_lon, "[m] > 0")
+      .def_readwrite("cell_lat", &GridSpec::cell_lat, "[m] > 0; unused in Lane mode")
+      .def_readwrite("mode", &GridSpec::mode)
+      .def_readwrite("exclude_centre_cell", &GridSpec::exclude_centre_cell, "the centre's own cell stays empty")
+      .def_readwrite("unique", &GridSpec::unique, "at most one row per cell: the nearest")
+      .def("__repr__", [](const GridSpec& s) {
+        std::ostringstream os;
+        os.precision(17);
+        os << "GridSpec(n_lon=" << s.n_lon << ", n_lat=" << s.n_lat << ", cell_lon=" << s.cell_lon
+           << ", cell_lat=" << s.cell_lat << ", mode=" << (s.mode == GridMode::Lane ? "Lane" : "Position")
+           << ", exclude_centre_cell=" << (s.exclude_centre_cell ? "True" : "False")
+           << ", unique=" << (s.unique ? "True" : "False") << ")";
+        return os.str();
+      });
+  // NumPy views of the C++ result (writeable; they keep it alive): no copy.
+  const auto view = py::return_value_policy::reference_internal;
+  py::class_<GridPlacement>(m, "GridPlacement",
+                            "Entry k: row other[k] lies in cell[k] of the grid of centres[query[k]] (int64, (K,)).")
+      .def_property_readonly("query", [](GridPlacement& g) -> VecI& { return g.query; }, view)
+      .def_property_readonly("other", [](GridPlacement& g) -> VecI& { return g.other; }, view)
+      .def_property_readonly("cell", [](GridPlacement& g) -> VecI& { return g.cell; }, view)
+      .def("__repr__", [](const GridPlacement& g) {
+        return "GridPlacement(entries=" + std::to_string(g.query.size()) + ")";
+      });
+  m.def("check_grid", &check_grid, py::arg("frame"), py::arg("x"), py::arg("y"), py::arg("lane"), py::arg("centres"),
+        py::arg("spec"), py::call_guard<py::gil_scoped_release>(),
+        "The checks place_on_grid runs first: ValueError naming the argument or grid field and its limit.");
+  m.def("place_on_grid", &place_on_grid, py::arg("frame"), py::arg("x"), py::arg("y"), py::arg("lane"),
+        py::arg("centres"), py::arg("spec"), py::call_guard<py::gil_scoped_release>(),
+        "Rows at each centre's frame inside its grid; returns a GridPlacement.");
   m.def("_grid_simd", &set_grid_simd, py::arg("enabled"),
         "Test hook: allow or forbid the AVX-512 path of place_on_grid; returns whether it is in use.");
 }

@@ -835,10 +835,8 @@ bool use_simd() {
   return has && g_simd_allowed.load(std::memory_order_relaxed);
 }
 
-}  // namespace
-
-GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
-                            const RefVecI& centres, const GridSpec& spec) {
+// The checks of place_on_grid before its row scan (which also tells whether the positions are finite).
+void check_sizes(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const GridSpec& spec) {
   check_spec(spec);
   const Index N = frame.size();
   if (N > std::numeric_limits<std::int32_t>::max())
@@ -849,14 +847,35 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
   if (lane_mode && lane.size() != N)
     fail("`lane` has ", lane.size(), " entries; expected ", N, " (one lane id per row, required in Lane mode)");
   if (!lane_mode && lane.size() != 0) require_size("lane", lane.size(), N);
+}
+
+void check_centres(const RefVecI& centres, Index N) {
+  for (Index q = 0; q < centres.size(); ++q)
+    if (centres[q] < 0 || centres[q] >= N)
+      fail("`centres` holds ", centres[q], " at index ", q, "; expected row indices in [0, ", N, ")");
+}
+
+}  // namespace
+
+void check_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const RefVecI& centres,
+                const GridSpec& spec) {
+  check_sizes(frame, x, y, lane, spec);
+  require_finite("x", x);
+  require_finite("y", y);
+  check_centres(centres, frame.size());
+}
+
+GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
+                            const RefVecI& centres, const GridSpec& spec) {
+  check_sizes(frame, x, y, lane, spec);
+  const Index N = frame.size();
+  const bool lane_mode = spec.mode == GridMode::Lane;
   const RowScan scan = scan_rows(frame, x, y, lane, lane_mode);
   if (!scan.finite) {
     require_finite("x", x);
     require_finite("y", y);
   }
-  for (Index q = 0; q < centres.size(); ++q)
-    if (centres[q] < 0 || centres[q] >= N)
-      fail("`centres` holds ", centres[q], " at index ", q, "; expected row indices in [0, ", N, ")");
+  check_centres(centres, N);
   if (centres.size() == 0) return GridPlacement{VecI(0), VecI(0), VecI(0)};
 
   const RoadIndex ix = build_index(frame, x, y, lane, lane_mode, scan);

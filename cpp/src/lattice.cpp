@@ -18,6 +18,18 @@ constexpr double kStill2 = 1e-12;      // [m^2/s^2]: |v| < 1e-6 m/s counts as st
 constexpr double kHalfPi = 1.5707963267948966;
 constexpr int kOk = kLatticeReasons;   // reason code of a kept profile or candidate
 
+// Sizes of the profile tables and the cross product, checked: B x options x options must not wrap.
+Index profile_rows(const char* what, Index b, std::size_t n1, std::size_t n2) {
+  const Index r = checked_mul(what, checked_mul(what, b, static_cast<Index>(n1)), static_cast<Index>(n2));
+  require_allocatable(what, r, 8 * sizeof(double));
+  return r;
+}
+
+// > 0 and finite, the message naming the field and the limit.
+void require_above_zero(const char* name, double v) {
+  if (!(v > 0.0) || !std::isfinite(v)) fail("`", name, "` must be > 0 and finite; got ", v);
+}
+
 void require_nonempty(const char* name, std::size_t n) {
   if (n == 0) fail("`", name, "` must not be empty");
 }
@@ -32,12 +44,15 @@ void require_durations(const char* name, const std::vector<double>& d) {
   }
 }
 
-void validate(const RefMatD& states, const RefVecI& current_lane, const RefVecD& lanes, double road_left,
-              double road_right, const LatticeOptions& o) {
-  if (states.cols() != 6) fail("`states` has ", states.cols(), " columns; expected 6 (x, vx, ax, y, v, a)");
-  require_finite("states", states);
+}  // namespace
+
+void check_lattice(const RefMatD& states, const RefVecI& current_lane, const RefVecD& lanes, double road_left,
+                   double road_right, const LatticeOptions& o) {
+  if (states.cols() != 6) fail("`state` has ", states.cols(), " columns; expected 6 (x, vx, ax, y, v, a)");
+  require_finite("state", states);
   for (Index b = 0; b < states.rows(); ++b)
-    if (states(b, 4) < 0.0) fail("`states` has a negative speed (", states(b, 4), ") at row ", b);
+    if (states(b, 4) < 0.0)
+      fail("`state` has a negative speed (v = ", states(b, 4), ") at row ", b, "; the lattice drives forward");
   if (lanes.size() == 0) fail("`lanes` must hold at least one lane centre");
   require_finite("lanes", lanes);
   for (Index i = 1; i < lanes.size(); ++i)
@@ -53,38 +68,40 @@ void validate(const RefMatD& states, const RefVecI& current_lane, const RefVecD&
   require_nonempty("options.lane_offsets", o.lane_offsets.size());
   for (std::size_t i = 0; i < o.lane_offsets.size(); ++i)
     for (std::size_t j = 0; j < i; ++j)
-      if (o.lane_offsets[i] == o.lane_offsets[j]) fail("`options.lane_offsets` repeats ", o.lane_offsets[i]);
+      if (o.lane_offsets[i] == o.lane_offsets[j])
+        fail("`options.lane_offsets` must not repeat a value; ", o.lane_offsets[i], " appears twice");
   require_durations("options.lateral_durations", o.lateral_durations);
   require_durations("options.longitudinal_durations", o.longitudinal_durations);
   require_nonempty("options.speed_offsets", o.speed_offsets.size());
   for (std::size_t i = 0; i < o.speed_offsets.size(); ++i) {
     if (!std::isfinite(o.speed_offsets[i])) fail("`options.speed_offsets` has a non-finite value at index ", i);
     for (std::size_t j = 0; j < i; ++j)
-      if (o.speed_offsets[i] == o.speed_offsets[j]) fail("`options.speed_offsets` repeats ", o.speed_offsets[i]);
+      if (o.speed_offsets[i] == o.speed_offsets[j])
+        fail("`options.speed_offsets` must not repeat a value; ", o.speed_offsets[i], " appears twice");
   }
-  require_positive("options.speed_max", o.speed_max);
+  require_above_zero("options.speed_max", o.speed_max);
   if (!std::isfinite(o.lon_accel_min) || !std::isfinite(o.lon_accel_max) || !(o.lon_accel_min < o.lon_accel_max))
     fail("`options.lon_accel_min` < `options.lon_accel_max` must hold (finite), got ", o.lon_accel_min, " and ",
          o.lon_accel_max);
-  require_positive("options.lat_accel_max", o.lat_accel_max);
-  require_positive("options.lon_jerk_max", o.lon_jerk_max);
-  require_positive("options.lat_jerk_max", o.lat_jerk_max);
+  require_above_zero("options.lat_accel_max", o.lat_accel_max);
+  require_above_zero("options.lon_jerk_max", o.lon_jerk_max);
+  require_above_zero("options.lat_jerk_max", o.lat_jerk_max);
   if (!std::isfinite(o.road_margin) || o.road_margin < 0.0)
-    fail("`options.road_margin` must be finite and >= 0, got ", o.road_margin);
-  require_positive("options.dt", o.dt);
+    fail("`options.road_margin` must be >= 0 and finite; got ", o.road_margin);
+  require_above_zero("options.dt", o.dt);
   if (o.steps < 1) fail("`options.steps` must be >= 1, got ", o.steps);
   if (!std::isfinite(o.dt * static_cast<double>(o.steps)))
     fail("the horizon `options.dt` x `options.steps` (", o.dt, " x ", o.steps, ") overflows");
   // Every per-step output holds steps (+1) samples: refuse a count no memory holds before any arithmetic on it.
   require_allocatable("options.steps", checked_add("options.steps", o.steps, 1), 2 * sizeof(double));
+  // The profile tables: B x options x options must not wrap nor exceed memory.
+  profile_rows("lateral profiles (states x lane_offsets x lateral_durations)", states.rows(), o.lane_offsets.size(),
+               o.lateral_durations.size());
+  profile_rows("longitudinal profiles (states x speed_offsets x longitudinal_durations)", states.rows(),
+               o.speed_offsets.size(), o.longitudinal_durations.size());
 }
 
-// Sizes of the profile tables and the cross product, checked: B x options x options must not wrap.
-Index profile_rows(const char* what, Index b, std::size_t n1, std::size_t n2) {
-  const Index r = checked_mul(what, checked_mul(what, b, static_cast<Index>(n1)), static_cast<Index>(n2));
-  require_allocatable(what, r, 8 * sizeof(double));
-  return r;
-}
+namespace {
 
 // The lane index current + offset when it exists (in [0, L)), else -1; no int64 sum that could wrap.
 inline Index target_lane_index(Index current, Index offset, Index L) {
@@ -195,7 +212,7 @@ Profiles evaluate(MatD coeffs, const VecD& duration, const VecD& times) {
 
 Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const RefVecD& lanes, double road_left,
                      double road_right, const LatticeOptions& o) {
-  validate(states, current_lane, lanes, road_left, road_right, o);
+  check_lattice(states, current_lane, lanes, road_left, road_right, o);
   const Index B = states.rows(), L = lanes.size();
   const Index nO = static_cast<Index>(o.lane_offsets.size()), nLD = static_cast<Index>(o.lateral_durations.size());
   const Index nS = static_cast<Index>(o.speed_offsets.size()), nTD = static_cast<Index>(o.longitudinal_durations.size());

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import _core
 from .._validate import as_float, check_allocation
@@ -70,7 +71,8 @@ def _prepare(a_poses, a_size, b_poses, b_size, b_inflate) -> _Prepared:
                      inflate, t, per_plan)
 
 
-def first_collision(a_poses, a_size, b_poses, b_size, b_inflate=None) -> np.ndarray:
+def first_collision(a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b_size: ArrayLike,
+                    b_inflate: "ArrayLike | None" = None) -> np.ndarray:
     """First step at which each plan's box overlaps each other vehicle's box, or -1; (P, M) int64.
 
     ``a_poses`` (P, T, 3): P plans (e.g. ego candidates), per step (x, y, heading), heading in rad from +x toward

@@ -7,14 +7,16 @@ metres, seconds. The NumPy twin is :func:`pip_native.reference.plan_lattice`.
 
 from __future__ import annotations
 
-import dataclasses
+import weakref
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import _core
-from .._validate import as_float, as_int, as_scalar, check_allocation
+from .._validate import as_float, as_int, as_scalar
+from ..spec import SPEC
 
 __all__ = ["LatticeOptions", "Lattice", "LATTICE_REASONS", "plan_lattice"]
 
@@ -61,12 +63,15 @@ class LatticeOptions:
     """[m/s^3] limit on |x'''|."""
     road_margin: float = 0.9
     """[m] the centre stays this far inside the road bounds (about half the ego's width)."""
-    dt: float = 0.2
-    """[s] between samples."""
-    steps: int = 25
+    dt: float = SPEC.dt
+    """[s] between samples (the protocol's timebase)."""
+    steps: int = SPEC.future_steps
     """samples at dt, 2 dt, ..., steps dt (the PiP horizon: 0.2 .. 5 s)."""
     include_t0: bool = False
     """also sample t = 0 (then every per-step array has steps + 1 entries, the first at t = 0)."""
+
+
+_DEFAULT = LatticeOptions()
 
 
 class Lattice(NamedTuple):
@@ -114,71 +119,76 @@ class Lattice(NamedTuple):
         return np.concatenate([self.position, self.heading[..., None]], axis=-1)
 
 
-class _Prepared(NamedTuple):
-    """The C++ kernel's arguments, validated: arrays C-contiguous float64 / int64."""
+class _Args(NamedTuple):
+    """The C++ kernel's arguments, converted (arrays C-contiguous float64 / int64, the options a C++ struct); the
+    C++ core checks them (pip::check_lattice), for the kernel and its NumPy twin alike."""
 
-    states: np.ndarray                  #: (B, 6)
-    current_lane: np.ndarray            #: (B,)
-    lanes: np.ndarray                   #: (L,)
+    state: np.ndarray                  #: (B, 6)
+    current_lane: np.ndarray           #: (B,)
+    lanes: np.ndarray                  #: (L,)
     road_left: float
     road_right: float
-    lane_offsets: np.ndarray            #: int64
-    lateral_durations: np.ndarray
-    speed_offsets: np.ndarray
-    longitudinal_durations: np.ndarray
-    speed_max: float
-    lon_accel_min: float
-    lon_accel_max: float
-    lat_accel_max: float
-    lon_jerk_max: float
-    lat_jerk_max: float
-    road_margin: float
-    dt: float
-    steps: int
-    include_t0: bool
+    options: _core.LatticeOptions
 
 
-def _option_list(name: str, values, integer: bool = False, durations: bool = False) -> np.ndarray:
+def _option_list(name: str, values, integer: bool = False) -> list:
     name = f"options.{name}"
-    a = as_int(name, values, ndim=1) if integer else as_float(name, values, ndim=1)
-    if a.size == 0:
-        raise ValueError(f"`{name}` must not be empty")
-    if durations:
-        if np.any(a <= 0):
-            i = int(np.argmax(a <= 0))
-            raise ValueError(f"`{name}` must hold positive durations [s]; got {a[i]} at index {i}")
-        if np.any(np.diff(a) <= 0):
-            i = int(np.argmax(np.diff(a) <= 0)) + 1
-            raise ValueError(f"`{name}` must be strictly increasing; entry {i} ({a[i]}) follows {a[i - 1]}")
-    elif np.unique(a).size != a.size:
-        raise ValueError(f"`{name}` must not repeat a value; got {a.tolist()}")
-    return a
+    a = as_int(name, values, ndim=1) if integer else as_float(name, values, ndim=1, finite=False)
+    return a.tolist()
 
 
-def _prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Prepared, bool]":
-    """Validated kernel arguments and whether a single state (6,) was given."""
-    if options is None:
-        options = LatticeOptions()
-    elif not isinstance(options, LatticeOptions):
-        raise TypeError(f"`options` must be a LatticeOptions; got {type(options).__name__}")
-    states = as_float("state", state, ndim=(1, 2))
+def _core_options(o: LatticeOptions) -> _core.LatticeOptions:
+    """The C++ struct of ``o``, types converted (TypeError naming the field); its values are checked in C++."""
+    if not isinstance(o.include_t0, (bool, np.bool_)):
+        raise TypeError(f"`options.include_t0` must be a bool; got {type(o.include_t0).__name__}")
+    number = {f: as_scalar(f"options.{f}", getattr(o, f), finite=False) for f in _NUMBERS}
+    return _core.LatticeOptions(
+        lane_offsets=_option_list("lane_offsets", o.lane_offsets, integer=True),
+        lateral_durations=_option_list("lateral_durations", o.lateral_durations),
+        speed_offsets=_option_list("speed_offsets", o.speed_offsets),
+        longitudinal_durations=_option_list("longitudinal_durations", o.longitudinal_durations),
+        steps=as_scalar("options.steps", o.steps, integer=True), include_t0=bool(o.include_t0), **number)
+
+
+_NUMBERS = ("speed_max", "lon_accel_min", "lon_accel_max", "lat_accel_max", "lon_jerk_max", "lat_jerk_max",
+            "road_margin", "dt")
+_CONVERTED: "dict[int, tuple[weakref.ref, _core.LatticeOptions]]" = {}
+
+
+def _options(o: "LatticeOptions | None") -> _core.LatticeOptions:
+    """The C++ struct of ``o``, converted once per options object (a planner passes the same one every cycle).
+    Only options whose lists are tuples are remembered (nothing in them can change afterwards)."""
+    if o is None:
+        o = _DEFAULT
+    elif not isinstance(o, LatticeOptions):
+        raise TypeError(f"`options` must be a LatticeOptions; got {type(o).__name__}")
+    hit = _CONVERTED.get(id(o))
+    if hit is not None and hit[0]() is o:
+        return hit[1]
+    converted = _core_options(o)
+    if all(isinstance(getattr(o, f), tuple) for f in _LISTS):
+        if len(_CONVERTED) >= 64:
+            _CONVERTED.clear()
+        _CONVERTED[id(o)] = (weakref.ref(o), converted)
+    return converted
+
+_LISTS = ("lane_offsets", "lateral_durations", "speed_offsets", "longitudinal_durations")
+
+
+def _prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Args, bool]":
+    """The kernel's arguments, converted, and whether a single state (6,) was given. Shapes are normalised here
+    ((6,) to (1, 6), an int current lane to one per state, the nearest lane by default); values are checked in C++."""
+    opts = _options(options)
+    states = as_float("state", state, ndim=(1, 2), finite=False)
     single = states.ndim == 1
     states = states.reshape(1, -1) if single else states
     if states.shape[1] != 6:
         raise ValueError(f"`state` must have shape (6,) or (B, 6) (x, vx, ax, y, v, a); got {np.shape(state)}")
-    if np.any(states[:, 4] < 0):
-        i = int(np.argmax(states[:, 4] < 0))
-        raise ValueError(f"`state` has a negative speed (v = {states[i, 4]}) at row {i}; the lattice drives forward")
-    lanes = as_float("lanes", lanes, ndim=1)
-    if lanes.size == 0:
-        raise ValueError("`lanes` must hold at least one lane centre")
-    if np.any(np.diff(lanes) <= 0):
-        i = int(np.argmax(np.diff(lanes) <= 0)) + 1
-        raise ValueError(f"`lanes` must be strictly increasing (left to right); entry {i} ({lanes[i]}) follows "
-                         f"{lanes[i - 1]}")
+    lanes = as_float("lanes", lanes, ndim=1, finite=False)
     b = states.shape[0]
-    if current_lane is None:  # the nearest lane centre
-        current = np.abs(states[:, 0:1] - lanes[None, :]).argmin(axis=1).astype(np.int64)
+    if current_lane is None:  # the nearest lane centre (no lanes: C++ names the empty `lanes`)
+        current = (np.abs(states[:, 0:1] - lanes[None, :]).argmin(axis=1).astype(np.int64) if lanes.size
+                   else np.zeros(b, dtype=np.int64))
     else:
         if isinstance(current_lane, (int, np.integer)) and not isinstance(current_lane, (bool, np.bool_)):
             current_lane = np.full(b, int(current_lane), dtype=np.int64)
@@ -186,93 +196,23 @@ def _prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Prepar
         if current.shape[0] != b:
             raise ValueError(f"`current_lane` must be an int or have shape ({b},), one per state; got "
                              f"{current.shape}")
-        bad = (current < 0) | (current >= lanes.size)
-        if np.any(bad):
-            i = int(np.argmax(bad))
-            raise ValueError(f"`current_lane` {current[i]} (index {i}) is out of range [0, {lanes.size})")
-    bounds = as_float("road_bounds", road_bounds, shape=(2,))
-    if not bounds[0] < bounds[1]:
-        raise ValueError(f"`road_bounds` must be (left, right) with left < right; got {tuple(bounds)}")
-    opts = _prepare_options_cached(options)
-    lane_offsets, lateral_durations, speed_offsets, longitudinal_durations = opts[:4]
-    check_allocation("lateral profiles (states x lane_offsets x lateral_durations)",
-                     b * lane_offsets.size * lateral_durations.size, 64)
-    check_allocation("longitudinal profiles (states x speed_offsets x longitudinal_durations)",
-                     b * speed_offsets.size * longitudinal_durations.size, 64)
-    return _Prepared(states, current, lanes, float(bounds[0]), float(bounds[1]), *opts), single
+    bounds = as_float("road_bounds", road_bounds, shape=(2,), finite=False)
+    return _Args(states, current, lanes, float(bounds[0]), float(bounds[1]), opts), single
 
 
-def _prepare_options(o: LatticeOptions) -> tuple:
-    """The kernel's option arguments, validated (read-only arrays: the cache hands the same ones out again)."""
-    lon_min = as_scalar("options.lon_accel_min", o.lon_accel_min)
-    lon_max = as_scalar("options.lon_accel_max", o.lon_accel_max)
-    if not lon_min < lon_max:
-        raise ValueError(f"`options.lon_accel_min` ({lon_min}) must be below `options.lon_accel_max` ({lon_max})")
-    if not isinstance(o.include_t0, (bool, np.bool_)):
-        raise TypeError(f"`options.include_t0` must be a bool; got {type(o.include_t0).__name__}")
-    lists = (
-        _option_list("lane_offsets", o.lane_offsets, integer=True),
-        _option_list("lateral_durations", o.lateral_durations, durations=True),
-        _option_list("speed_offsets", o.speed_offsets),
-        _option_list("longitudinal_durations", o.longitudinal_durations, durations=True),
-    ) + (
-        as_scalar("options.speed_max", o.speed_max, positive=True),
-        lon_min, lon_max,
-        as_scalar("options.lat_accel_max", o.lat_accel_max, positive=True),
-        as_scalar("options.lon_jerk_max", o.lon_jerk_max, positive=True),
-        as_scalar("options.lat_jerk_max", o.lat_jerk_max, positive=True),
-        as_scalar("options.road_margin", o.road_margin, minimum=0.0),
-        as_scalar("options.dt", o.dt, positive=True),
-        as_scalar("options.steps", o.steps, integer=True, minimum=1),
-        bool(o.include_t0),
-    )
-    dt, steps = lists[-3], lists[-2]
-    if not np.isfinite(dt * float(steps)):
-        raise ValueError(f"the horizon `options.dt` x `options.steps` ({dt} x {steps}) overflows")
-    check_allocation("options.steps", steps + 1, 16)  # every per-step output holds steps (+1) samples
-    for a in lists[:4]:
-        a.flags.writeable = False
-    return lists
+def _result(args: _Args, raw) -> Lattice:
+    """Lattice from the kernel's result (a LatticeResult, or the twin's object with the same fields)."""
+    n, t = raw.heading.shape
+    return Lattice(raw.times, *(raw.position.reshape(n, t, 2), raw.velocity.reshape(n, t, 2),
+                                raw.acceleration.reshape(n, t, 2), raw.jerk.reshape(n, t, 2)),
+                   raw.heading, raw.state, raw.lane_offset, raw.target_lane, raw.target_lateral,
+                   raw.lateral_duration, raw.target_speed, raw.longitudinal_duration, raw.rejected,
+                   args.state, args.current_lane, args.lanes)
 
 
-def _typed(v):
-    """A cache key that tells 1 from 1.0 and True (equal, same hash, not the same option)."""
-    if isinstance(v, (tuple, list)):
-        return tuple(_typed(e) for e in v)
-    return (type(v), v)
-
-
-_OPTIONS_CACHE: dict = {}
-
-
-def _prepare_options_cached(o: LatticeOptions) -> tuple:
-    """_prepare_options, remembered for the last few option sets (a planner calls with the same options every
-    cycle; validating them costs more than the kernel on one state)."""
-    try:
-        key = tuple(_typed(getattr(o, f.name)) for f in dataclasses.fields(o))
-        hash(key)
-    except TypeError:  # e.g. an array inside the options: validate every time
-        return _prepare_options(o)
-    hit = _OPTIONS_CACHE.get(key)
-    if hit is None:
-        hit = _prepare_options(o)
-        if len(_OPTIONS_CACHE) >= 64:
-            _OPTIONS_CACHE.clear()
-        _OPTIONS_CACHE[key] = hit
-    return hit
-
-
-def _result(prepared: _Prepared, raw) -> Lattice:
-    """Lattice from the kernel's tuple (times, position, velocity, acceleration, jerk, heading, state, lane_offset,
-    target_lane, target_lateral, lateral_duration, target_speed, longitudinal_duration, rejected)."""
-    times, pos, vel, acc, jerk, heading, *rest, rejected = raw
-    n, t = heading.shape
-    per_step = [np.asarray(a).reshape(n, t, 2) for a in (pos, vel, acc, jerk)]
-    return Lattice(np.asarray(times), *per_step, np.asarray(heading), *(np.asarray(a) for a in rest),
-                   np.asarray(rejected), prepared.states, prepared.current_lane, prepared.lanes)
-
-
-def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options: "LatticeOptions | None" = None) -> Lattice:
+def plan_lattice(state: ArrayLike, lanes: ArrayLike, current_lane: "int | ArrayLike | None" = None,
+                 road_bounds: "tuple[float, float] | ArrayLike | None" = None,
+                 options: "LatticeOptions | None" = None) -> Lattice:
     """Candidate 5 s ego plans from ``state`` (6,) or (B, 6) = (x, vx, ax, y, v, a): lateral position [m], velocity
     [m/s], acceleration [m/s^2]; longitudinal position [m], speed [m/s] (>= 0), acceleration [m/s^2].
 
@@ -287,11 +227,11 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options: "La
     """
     if road_bounds is None:
         road_bounds = _default_bounds(lanes)
-    prepared, _ = _prepare(state, lanes, current_lane, road_bounds, options)
-    return _result(prepared, _core.plan_lattice(*prepared))
+    args, _ = _prepare(state, lanes, current_lane, road_bounds, options)
+    return _result(args, _core.plan_lattice(*args))
 
 
-def _default_bounds(lanes):
+def _default_bounds(lanes: ArrayLike) -> "tuple[float, float]":
     lanes = as_float("lanes", lanes, ndim=1)
     if lanes.size == 0:
         raise ValueError("`lanes` must hold at least one lane centre")

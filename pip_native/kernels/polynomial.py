@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike, DTypeLike
 
 from .. import _core
 from .._validate import as_float, as_scalar, check_allocation
@@ -54,14 +55,14 @@ def _prepare_fit(knot_times, waypoints, eval_times, derivative, check_finite: bo
     return knot_times, w3, eval_times, derivative, squeeze
 
 
-def quintic_fit_matrix(knot_times, eval_times, derivative: int = 0) -> np.ndarray:
+def quintic_fit_matrix(knot_times: ArrayLike, eval_times: ArrayLike, derivative: int = 0) -> np.ndarray:
     """(T, K) matrix mapping K waypoint values to the pinned least-squares quintic's values (or its first or
     second derivative) at ``eval_times``."""
     return _core.quintic_fit_matrix(*_prepare_matrix(knot_times, eval_times, derivative))
 
 
-def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0, dtype=np.float64,
-                out: "np.ndarray | None" = None) -> np.ndarray:
+def quintic_fit(knot_times: ArrayLike, waypoints: ArrayLike, eval_times: ArrayLike, derivative: int = 0,
+                dtype: "DTypeLike" = np.float64, out: "np.ndarray | None" = None) -> np.ndarray:
     """Fit one quintic per plan and axis through K >= 6 waypoints, the first pinned, in the least-squares sense
     (exactly through all of them when K == 6), and evaluate it at ``eval_times``.
 
@@ -97,13 +98,13 @@ def _prepare_bvp(start, end, duration, end_cols):
     return start, end, duration
 
 
-def quintic_bvp(start, end, duration) -> np.ndarray:
+def quintic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.ndarray:
     """(B, 6) quintic coefficients (ascending powers of time since the start) with position, velocity and
     acceleration ``start`` (B, 3) at t = 0 and ``end`` (B, 3) at t = ``duration`` (B,)."""
     return _core.quintic_bvp(*_prepare_bvp(start, end, duration, 3))
 
 
-def quartic_bvp(start, end, duration) -> np.ndarray:
+def quartic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.ndarray:
     """(B, 5) quartic coefficients with (p, v, a) ``start`` (B, 3) at t = 0 and (v, a) ``end`` (B, 2) at
     t = ``duration``: a longitudinal profile reaching a target speed, end position free."""
     return _core.quartic_bvp(*_prepare_bvp(start, end, duration, 2))
@@ -125,7 +126,8 @@ def _prepare_eval(coeffs, times, derivative, duration):
     return coeffs, times, _derivative(derivative), duration
 
 
-def poly_eval(coeffs, times, derivative: int = 0, duration=None) -> np.ndarray:
+def poly_eval(coeffs: ArrayLike, times: ArrayLike, derivative: int = 0,
+              duration: "ArrayLike | None" = None) -> np.ndarray:
     """Evaluate (B, n) polynomials (ascending powers) at ``times`` (T,), giving (B, T). With ``duration`` (B,),
     row b continues past ``duration[b]`` at its end velocity with zero acceleration (a plan that has reached its
     target lane or speed holds it)."""

@@ -5,9 +5,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import _core
 from .._validate import as_float, as_int, as_scalar
+from ..spec import SPEC
 
 __all__ = ["Resampled", "resample_tracks"]
 
@@ -51,7 +53,8 @@ def _prepare(vehicle, time, values, discrete, dt, max_gap):
     return vehicle, time, values, np.ascontiguousarray(discrete), dt, max_gap
 
 
-def resample_tracks(vehicle, time, values, discrete=None, dt: float = 0.2, max_gap: float = 0.5) -> Resampled:
+def resample_tracks(vehicle: ArrayLike, time: ArrayLike, values: ArrayLike, discrete: "ArrayLike | None" = None,
+                    dt: float = SPEC.dt, max_gap: float = 0.5) -> Resampled:
     """Resample tracks onto the time grid ``k * dt`` by linear interpolation.
 
     Rows must be sorted by vehicle id and, within a vehicle, strictly increasing in time (duplicate or unsorted

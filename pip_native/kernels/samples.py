@@ -5,9 +5,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import _core
 from .._validate import as_float, as_int, as_scalar
+from ..spec import SPEC
 
 __all__ = ["TrackExtent", "Labels", "track_extent", "sample_index", "maneuver_labels",
            "LATERAL", "LONGITUDINAL"]
@@ -55,20 +57,22 @@ def _prepare_labels(track, frame, lane, lon, rows, lateral_window, history, futu
             as_scalar("brake_ratio", brake_ratio, positive=True))
 
 
-def track_extent(track, frame) -> TrackExtent:
+def track_extent(track: ArrayLike, frame: ArrayLike) -> TrackExtent:
     """Steps of the same track before and after every row of a resampled table (sorted by track, then frame,
     one row per grid step)."""
     return TrackExtent(*_core.track_extent(*_prepare_table(track, frame)))
 
 
-def sample_index(track, frame, history: int = 15, future: int = 25, stride: int = 1) -> np.ndarray:
+def sample_index(track: ArrayLike, frame: ArrayLike, history: int = SPEC.history_back, future: int = SPEC.future_steps,
+                 stride: int = 1) -> np.ndarray:
     """Rows that can be a sample's ego: at least ``history`` steps of the same track before (3 s at 5 Hz), at
     least ``future`` after (5 s), and ``frame % stride == 0``."""
     return _core.sample_index(*_prepare_index(track, frame, history, future, stride))
 
 
-def maneuver_labels(track, frame, lane, lon, rows, lateral_window: int = 20, history: int = 15,
-                    future: int = 25, brake_ratio: float = 0.8) -> Labels:
+def maneuver_labels(track: ArrayLike, frame: ArrayLike, lane: ArrayLike, lon: ArrayLike, rows: ArrayLike,
+                    lateral_window: int = SPEC.lateral_window_steps, history: int = SPEC.history_back,
+                    future: int = SPEC.future_steps, brake_ratio: float = SPEC.brake_ratio) -> Labels:
     """Maneuver labels of ``rows`` (CS-LSTM rules, see PROTOCOL.md).
 
     Lateral: right (2) when the lane id increases from t - window to t or from t to t + window (windows clipped

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..kernels.collision import _prepare
 
@@ -35,7 +36,8 @@ def _overlap(pa, half_a, pb, half_b) -> bool:
     return bool(np.all(offset <= reach))
 
 
-def first_collision(a_poses, a_size, b_poses, b_size, b_inflate=None) -> np.ndarray:
+def first_collision(a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b_size: ArrayLike,
+                    b_inflate: "ArrayLike | None" = None) -> np.ndarray:
     args = _prepare(a_poses, a_size, b_poses, b_size, b_inflate)
     t_steps = args.steps
     p_plans, m_others = args.a_poses.shape[0], args.b_size.shape[0]

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _core
 from ..kernels.grid import GridPlacement, _prepare
 
 
 def place_on_grid(frame, x, y, centres, lane=None, kind: str = "pip", n_lon=None, n_lat=None, cell_lon=None,
                   cell_lat=None, exclude_centre_cell: bool = True, unique: bool = True) -> GridPlacement:
-    (frame, x, y, lane, centres, n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell,
-     unique) = _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell,
-                        unique)
+    args = _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique)
+    _core.check_grid(*args)  # the kernel's own checks, written once (C++)
+    frame, x, y, lane, centres, spec = args
+    n_lon, n_lat, cell_lon, cell_lat = spec.n_lon, spec.n_lat, spec.cell_lon, spec.cell_lat
+    lane_mode, exclude_centre_cell, unique = spec.mode == _core.GridMode.Lane, spec.exclude_centre_cell, spec.unique
     half_lon = 0.5 * n_lon * cell_lon
     half_lat = 0.5 * n_lat * cell_lat
     centre_cell = (n_lat // 2) * n_lon + n_lon // 2

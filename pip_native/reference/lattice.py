@@ -5,9 +5,11 @@ both agree bit for bit (atan2, sqrt and the arithmetic are IEEE / libm on both s
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 
+from .. import _core
 from ..kernels.lattice import _default_bounds, _prepare, _result
 
 _TOL = 1e-9       # "no move" for the duplicate rule; speed below -_TOL is negative
@@ -117,25 +119,27 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
     if road_bounds is None:
         road_bounds = _default_bounds(lanes)
     a, _ = _prepare(state, lanes, current_lane, road_bounds, options)
-    first = 0 if a.include_t0 else 1
-    times = a.dt * np.arange(first, a.steps + 1, dtype=np.float64)
-    horizon = a.dt * float(a.steps)
-    future = slice(1 if a.include_t0 else 0, None)
-    lo_x, hi_x = a.road_left + a.road_margin, a.road_right - a.road_margin
+    _core.check_lattice(*a)  # the kernel's own checks, written once (C++)
+    o = a.options
+    first = 0 if o.include_t0 else 1
+    times = o.dt * np.arange(first, o.steps + 1, dtype=np.float64)
+    horizon = o.dt * float(o.steps)
+    future = slice(1 if o.include_t0 else 0, None)
+    lo_x, hi_x = a.road_left + o.road_margin, a.road_right - o.road_margin
     n_lanes = a.lanes.shape[0]
     rows = {k: [] for k in ("position", "velocity", "acceleration", "jerk", "heading", "state", "lane_offset",
                             "target_lane", "target_lateral", "lateral_duration", "target_speed",
                             "longitudinal_duration")}
-    rejected = np.zeros((a.states.shape[0], 7), dtype=np.int64)
-    for b, (x0, vx0, ax0, y0, v0, a0) in enumerate(a.states.tolist()):
+    rejected = np.zeros((a.state.shape[0], 7), dtype=np.int64)
+    for b, (x0, vx0, ax0, y0, v0, a0) in enumerate(a.state.tolist()):
         # Lateral profiles: (reason, lane, centre, duration, p, v, a, j).
         lateral = []
-        for off in a.lane_offsets.tolist():
+        for off in o.lane_offsets:
             lane = int(a.current_lane[b]) + off
             exists = 0 <= lane < n_lanes
             centre = float(a.lanes[lane]) if exists else x0
             still = abs(x0 - centre) <= _TOL and abs(vx0) <= _TOL and abs(ax0) <= _TOL
-            for i, dur in enumerate(a.lateral_durations.tolist()):
+            for i, dur in enumerate(o.lateral_durations):
                 reason = NO_LANE if not exists else DUPLICATE if (i > 0 and still) else _OK
                 prof = None
                 if reason == _OK:
@@ -145,20 +149,20 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
                     hi = min(dur, horizon)
                     if np.any((prof[0][future] < lo_x) | (prof[0][future] > hi_x)):
                         reason = OFF_ROAD
-                    elif _max_abs(c, 2, hi) > a.lat_accel_max:
+                    elif _max_abs(c, 2, hi) > o.lat_accel_max:
                         reason = LAT_ACCEL
-                    elif _max_abs(c, 3, hi) > a.lat_jerk_max:
+                    elif _max_abs(c, 3, hi) > o.lat_jerk_max:
                         reason = JERK
                 lateral.append((reason, off, lane, centre, dur, prof))
         # Longitudinal profiles: (reason, target, duration, p, v, a, j).
         longitudinal = []
         targets = []
-        for off in a.speed_offsets.tolist():
-            vt = min(max(v0 + off, 0.0), a.speed_max)
+        for off in o.speed_offsets:
+            vt = min(max(v0 + off, 0.0), o.speed_max)
             repeated = vt in targets
             targets.append(vt)
             still = abs(vt - v0) <= _TOL and abs(a0) <= _TOL
-            for i, dur in enumerate(a.longitudinal_durations.tolist()):
+            for i, dur in enumerate(o.longitudinal_durations):
                 reason = DUPLICATE if repeated or (i > 0 and still) else _OK
                 prof = None
                 if reason == _OK:
@@ -170,9 +174,9 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
                     acc_lo, acc_up = _range(c, 2, hi)
                     if v_lo < -_TOL:
                         reason = NEGATIVE_SPEED
-                    elif acc_lo < a.lon_accel_min or acc_up > a.lon_accel_max:
+                    elif acc_lo < o.lon_accel_min or acc_up > o.lon_accel_max:
                         reason = LON_ACCEL
-                    elif _max_abs(c, 3, hi) > a.lon_jerk_max:
+                    elif _max_abs(c, 3, hi) > o.lon_jerk_max:
                         reason = JERK
                 longitudinal.append((reason, vt, dur, prof))
         for lat_reason, off, lane, centre, lat_dur, lat in lateral:
@@ -196,10 +200,14 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
     def stacked(key, shape):
         return np.array(rows[key], dtype=np.float64).reshape(shape) if n else np.zeros(shape)
 
-    raw = (times, stacked("position", (n, 2 * t)), stacked("velocity", (n, 2 * t)),
-           stacked("acceleration", (n, 2 * t)), stacked("jerk", (n, 2 * t)), stacked("heading", (n, t)),
-           np.array(rows["state"], dtype=np.int64), np.array(rows["lane_offset"], dtype=np.int64),
-           np.array(rows["target_lane"], dtype=np.int64), np.array(rows["target_lateral"], dtype=np.float64),
-           np.array(rows["lateral_duration"], dtype=np.float64), np.array(rows["target_speed"], dtype=np.float64),
-           np.array(rows["longitudinal_duration"], dtype=np.float64), rejected)
+    raw = SimpleNamespace(
+        times=times, position=stacked("position", (n, 2 * t)), velocity=stacked("velocity", (n, 2 * t)),
+        acceleration=stacked("acceleration", (n, 2 * t)), jerk=stacked("jerk", (n, 2 * t)),
+        heading=stacked("heading", (n, t)), state=np.array(rows["state"], dtype=np.int64),
+        lane_offset=np.array(rows["lane_offset"], dtype=np.int64),
+        target_lane=np.array(rows["target_lane"], dtype=np.int64),
+        target_lateral=np.array(rows["target_lateral"], dtype=np.float64),
+        lateral_duration=np.array(rows["lateral_duration"], dtype=np.float64),
+        target_speed=np.array(rows["target_speed"], dtype=np.float64),
+        longitudinal_duration=np.array(rows["longitudinal_duration"], dtype=np.float64), rejected=rejected)
     return _result(a, raw)

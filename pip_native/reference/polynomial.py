@@ -5,6 +5,7 @@ from __future__ import annotations
 from math import factorial
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..kernels.polynomial import _out_dtype, _prepare_bvp, _prepare_eval, _prepare_fit, _prepare_matrix
 
@@ -21,7 +22,7 @@ def _basis(t, t0, span, derivative):
     return np.stack(cols, axis=-1)
 
 
-def quintic_fit_matrix(knot_times, eval_times, derivative: int = 0) -> np.ndarray:
+def quintic_fit_matrix(knot_times: ArrayLike, eval_times: ArrayLike, derivative: int = 0) -> np.ndarray:
     knot_times, eval_times, derivative = _prepare_matrix(knot_times, eval_times, derivative)
     k = knot_times.shape[0]
     # Column k of the map is the fit of the k-th unit waypoint vector.
@@ -55,7 +56,7 @@ def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0, dtype=np
     return out
 
 
-def quintic_bvp(start, end, duration) -> np.ndarray:
+def quintic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.ndarray:
     start, end, duration = _prepare_bvp(start, end, duration, 3)
     out = np.empty((start.shape[0], 6))
     for b in range(start.shape[0]):
@@ -73,7 +74,7 @@ def quintic_bvp(start, end, duration) -> np.ndarray:
     return out
 
 
-def quartic_bvp(start, end, duration) -> np.ndarray:
+def quartic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.ndarray:
     start, end, duration = _prepare_bvp(start, end, duration, 2)
     out = np.empty((start.shape[0], 5))
     for b in range(start.shape[0]):
@@ -94,7 +95,8 @@ def _value(c, t, derivative):
                for j in range(derivative, len(c)))
 
 
-def poly_eval(coeffs, times, derivative: int = 0, duration=None) -> np.ndarray:
+def poly_eval(coeffs: ArrayLike, times: ArrayLike, derivative: int = 0,
+              duration: "ArrayLike | None" = None) -> np.ndarray:
     coeffs, times, derivative, duration = _prepare_eval(coeffs, times, derivative, duration)
     hold = duration.shape[0] > 0
     out = np.empty((coeffs.shape[0], times.shape[0]))

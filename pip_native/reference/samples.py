@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..kernels.samples import Labels, TrackExtent, _prepare_index, _prepare_labels, _prepare_table
+from ..spec import SPEC
 
 
-def track_extent(track, frame) -> TrackExtent:
+def track_extent(track: ArrayLike, frame: ArrayLike) -> TrackExtent:
     track, frame = _prepare_table(track, frame)
     n = track.shape[0]
     before = np.zeros(n, dtype=np.int64)
@@ -32,7 +34,8 @@ def track_extent(track, frame) -> TrackExtent:
     return TrackExtent(before, after)
 
 
-def sample_index(track, frame, history: int = 15, future: int = 25, stride: int = 1) -> np.ndarray:
+def sample_index(track: ArrayLike, frame: ArrayLike, history: int = SPEC.history_back, future: int = SPEC.future_steps,
+                 stride: int = 1) -> np.ndarray:
     track, frame, history, future, stride = _prepare_index(track, frame, history, future, stride)
     before, after = track_extent(track, frame)
     rows = [i for i in range(track.shape[0])
@@ -40,8 +43,9 @@ def sample_index(track, frame, history: int = 15, future: int = 25, stride: int 
     return np.array(rows, dtype=np.int64)
 
 
-def maneuver_labels(track, frame, lane, lon, rows, lateral_window: int = 20, history: int = 15,
-                    future: int = 25, brake_ratio: float = 0.8) -> Labels:
+def maneuver_labels(track: ArrayLike, frame: ArrayLike, lane: ArrayLike, lon: ArrayLike, rows: ArrayLike,
+                    lateral_window: int = SPEC.lateral_window_steps, history: int = SPEC.history_back,
+                    future: int = SPEC.future_steps, brake_ratio: float = SPEC.brake_ratio) -> Labels:
     track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio = _prepare_labels(
         track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio)
     before, after = track_extent(track, frame)

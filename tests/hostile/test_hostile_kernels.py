@@ -406,22 +406,51 @@ def _raw_valid():
         "first_collision": (dict(a_poses=a, a_size=np.array([[4.0, 2.0]]), b_poses=b, b_size=np.array([[4.0, 2.0]]),
                                  b_inflate=np.full((1, 3), 0.2), steps=3, per_plan=False), ("steps", "per_plan")),
         "place_on_grid": (dict(frame=FRAME, x=GRID["x"], y=GRID["y"], lane=LANE, centres=np.array([0, 3, 6]),
-                               n_lon=25, n_lat=5, cell_lon=2.4, cell_lat=2.1, lane_mode=False,
-                               exclude_centre_cell=True, unique=True),
-                          ("n_lon", "n_lat", "cell_lon", "cell_lat", "lane_mode", "exclude_centre_cell", "unique")),
-        "plan_lattice": (dict(states=LATTICE["state"], current_lane=np.array([0, 1]), lanes=LATTICE["lanes"],
-                              road_left=-1.85, road_right=9.25,
-                              lane_offsets=np.array(opts.lane_offsets, dtype=np.int64),
-                              lateral_durations=np.array(opts.lateral_durations),
-                              speed_offsets=np.array(opts.speed_offsets),
-                              longitudinal_durations=np.array(opts.longitudinal_durations),
-                              speed_max=40.0, lon_accel_min=-6.0, lon_accel_max=3.0, lat_accel_max=3.0,
-                              lon_jerk_max=10.0, lat_jerk_max=10.0, road_margin=0.9, dt=0.2, steps=5,
-                              include_t0=False),
-                         ("road_left", "road_right", "speed_max", "lon_accel_min", "lon_accel_max",
-                          "lat_accel_max", "lon_jerk_max", "lat_jerk_max", "road_margin", "dt", "steps",
-                          "include_t0")),
+                               **GRID_SPEC), tuple(GRID_SPEC)),
+        "check_grid": (dict(frame=FRAME, x=GRID["x"], y=GRID["y"], lane=LANE, centres=np.array([0, 3, 6]),
+                            **GRID_SPEC), tuple(GRID_SPEC)),
+        "plan_lattice": (dict(state=LATTICE["state"], current_lane=np.array([0, 1]), lanes=LATTICE["lanes"],
+                              road_left=-1.85, road_right=9.25, **_lattice_options(opts)),
+                         ("road_left", "road_right") + tuple(_lattice_options(opts))),
+        "check_lattice": (dict(state=LATTICE["state"], current_lane=np.array([0, 1]), lanes=LATTICE["lanes"],
+                               road_left=-1.85, road_right=9.25, **_lattice_options(opts)),
+                          ("road_left", "road_right") + tuple(_lattice_options(opts))),
     }
+
+
+#: The grid's fields, valid: the raw fuzz builds a _core.GridSpec from them (hostile ones included) and calls.
+GRID_SPEC = dict(n_lon=25, n_lat=5, cell_lon=2.4, cell_lat=2.1, mode="Position", exclude_centre_cell=True,
+                 unique=True)
+
+
+def _lattice_options(o: LatticeOptions) -> dict:
+    """The fields of _core.LatticeOptions (lists as Python lists), valid."""
+    return {f.name: list(getattr(o, f.name)) if isinstance(getattr(o, f.name), tuple) else getattr(o, f.name)
+            for f in dataclasses.fields(o)}
+
+
+def _with_struct(f, struct, fields):
+    """f called with the struct built from its fields (a constructor that refuses a field is a TypeError too)."""
+    def call_it(**args):
+        built = {k: args.pop(k) for k in fields}
+        if isinstance(built.get("mode"), str) and built["mode"] in ("Position", "Lane"):
+            built["mode"] = getattr(_core.GridMode, built["mode"])
+        args["spec" if struct is _core.GridSpec else "options"] = struct(**built)
+        return f(**args)
+    return call_it
+
+
+#: _core's classes: the structs are built by the raw fuzz (every field hostile in turn), the results returned.
+CORE_CLASSES = {"GridMode", "GridSpec", "GridPlacement", "LatticeOptions", "LatticeResult"}
+
+
+def _raw_callable(name):
+    f = getattr(_core, name)
+    if name in ("place_on_grid", "check_grid"):
+        return _with_struct(f, _core.GridSpec, GRID_SPEC)
+    if name in ("plan_lattice", "check_lattice"):
+        return _with_struct(f, _core.LatticeOptions, _lattice_options(LATTICE_SMALL))
+    return f
 
 
 RAW = _raw_valid()
@@ -429,13 +458,33 @@ RAW = _raw_valid()
 
 def test_every_core_function_is_fuzzed():
     public = {n for n in dir(_core) if not n.startswith("_")}
-    assert public == set(RAW)
+    assert public == set(RAW) | CORE_CLASSES
+    assert {n for n in public if isinstance(getattr(_core, n), type)} == CORE_CLASSES
+
+
+@pytest.mark.parametrize("cls, valid", [(_core.GridSpec, GRID_SPEC), (_core.LatticeOptions, None)],
+                         ids=["GridSpec", "LatticeOptions"])
+def test_core_struct_fields_take_hostile_values(cls, valid):
+    """Every field of the bound structs, assigned every hostile value: stored, or a TypeError (never a crash);
+    the values are checked when a kernel gets the struct."""
+    valid = dict(valid or _lattice_options(LATTICE_SMALL))
+    valid["mode"] = _core.GridMode.Position if "mode" in valid else None
+    valid = {k: v for k, v in valid.items() if v is not None}
+    s = cls(**valid)
+    assert repr(s).startswith(cls.__name__ + "(")
+    for field in valid:
+        for value in INTS + FLOATS + ODD + [[], [1, 2.5], [[1]], [2**63], ["a"]]:
+            try:
+                setattr(s, field, value)
+            except TypeError:
+                continue
+            assert getattr(s, field) is not None
 
 
 @pytest.mark.parametrize("name", sorted(RAW))
 def test_fuzz_core(name):
     valid, scalar_names = RAW[name]
-    f = getattr(_core, name)
+    f = _raw_callable(name)
     f(**valid)  # the baseline is valid
     array_names = [k for k, v in valid.items() if isinstance(v, np.ndarray)]
 

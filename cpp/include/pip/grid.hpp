@@ -14,11 +14,13 @@ enum class GridMode {
   Lane,      //!< lateral column from the lane-id difference (CS-LSTM)
 };
 
+//! The grid's size comes from the caller (the protocol's grids are pip_native.spec.SPEC.pip_grid and lane_grid):
+//! left at 0 it is refused.
 struct GridSpec {
-  Index n_lon = 25;           //!< cells along the road (rows); odd
-  Index n_lat = 5;            //!< cells across the road (columns); odd
-  double cell_lon = 2.4384;   //!< cell length along the road in [m] (8 ft)
-  double cell_lat = 2.1336;   //!< cell width across the road in [m] (7 ft); unused in Lane mode
+  Index n_lon = 0;            //!< cells along the road (rows); odd
+  Index n_lat = 0;            //!< cells across the road (columns); odd
+  double cell_lon = 0.0;      //!< cell length along the road in [m]
+  double cell_lat = 0.0;      //!< cell width across the road in [m]; unused in Lane mode
   GridMode mode = GridMode::Position;
   bool exclude_centre_cell = true;  //!< the centre vehicle's own cell stays empty
   bool unique = true;               //!< at most one vehicle per cell: the one nearest to the centre vehicle
@@ -45,6 +47,11 @@ struct GridPlacement {
 //! or more than 2^31 - 1 rows.
 GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
                             const RefVecI& centres, const GridSpec& spec);
+
+//! The checks place_on_grid runs first (the NumPy twin calls them too): std::invalid_argument naming the argument
+//! or the grid field and its limit.
+void check_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const RefVecI& centres,
+                const GridSpec& spec);
 
 //! Allows (default) or forbids the AVX-512 evaluation of place_on_grid; returns whether it is now in use (it
 //! needs an x86-64 CPU that has it). Both paths give identical results; this exists so tests can check that.

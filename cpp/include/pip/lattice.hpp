@@ -23,7 +23,8 @@ enum class LatticeReject : int {
 };
 constexpr int kLatticeReasons = 7;
 
-//! Units: metres, seconds. The defaults are those of pip_native.kernels.LatticeOptions.
+//! Units: metres, seconds. The defaults are those of pip_native.kernels.LatticeOptions, except the sampling (dt,
+//! steps): that is the protocol's, which the caller passes (pip_native.spec.SPEC); left at 0 it is refused.
 struct LatticeOptions {
   std::vector<Index> lane_offsets{-1, 0, 1};                      //!< target lanes relative to the current (-1 left)
   std::vector<double> lateral_durations{2.0, 3.0, 4.0, 5.0};      //!< [s] of the lateral move, strictly increasing
@@ -36,8 +37,8 @@ struct LatticeOptions {
   double lon_jerk_max = 10.0;   //!< [m/s^3]
   double lat_jerk_max = 10.0;   //!< [m/s^3]
   double road_margin = 0.9;     //!< [m] the centre keeps this far inside the road bounds (about half the width)
-  double dt = 0.2;              //!< [s] between samples
-  Index steps = 25;             //!< samples at dt, 2 dt, ... steps dt
+  double dt = 0.0;              //!< [s] between samples; required (> 0)
+  Index steps = 0;              //!< samples at dt, 2 dt, ... steps dt; required (>= 1)
   bool include_t0 = false;      //!< also sample t = 0 (first column)
 };
 
@@ -50,7 +51,7 @@ struct Lattice {
   MatD acceleration;    //!< N x (T*2) [m/s^2]
   MatD jerk;            //!< N x (T*2) [m/s^3]; 0 once an axis holds
   MatD heading;         //!< N x T [rad] atan2(vy, vx) from +x toward +y; pi/2 (along the road) when |v| < 1e-6
-  VecI state;           //!< N: row of `states` the candidate starts from
+  VecI state;           //!< N: row of `state` the candidate starts from
   VecI lane_offset;     //!< N: target lane - current lane
   VecI target_lane;     //!< N: index into `lanes`
   VecD target_lateral;  //!< N [m]: lanes[target_lane]
@@ -60,9 +61,14 @@ struct Lattice {
   MatI rejected;        //!< B x kLatticeReasons: combinations not kept per state and reason (LatticeReject order)
 };
 
+//! Checks the arguments of plan_lattice (it calls this first): std::invalid_argument naming the argument or the
+//! option field and its limit, pip::allocation_error for sizes no memory holds. The NumPy twin calls it too.
+void check_lattice(const RefMatD& state, const RefVecI& current_lane, const RefVecD& lanes, double road_left,
+                   double road_right, const LatticeOptions& options);
+
 //! Builds the lattice for B ego states at once.
 //!
-//! states:       B x 6, (x, vx, ax, y, v, a): lateral position [m], velocity, acceleration; longitudinal position
+//! state:       B x 6, (x, vx, ax, y, v, a): lateral position [m], velocity, acceleration; longitudinal position
 //!               [m], speed (>= 0), acceleration. Road frame: x to the right (toward higher lane ids), y along the
 //!               direction of travel.
 //! current_lane: B, index into `lanes` of the lane each state is in.
@@ -74,7 +80,7 @@ struct Lattice {
 //! acceleration and jerk, poly_eval's continuation). Limits are checked exactly over [0, min(D, steps dt)] (at the
 //! polynomials' critical points), the road bounds at the `steps` future samples. Bad input: std::invalid_argument
 //! naming the argument. Single thread.
-Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const RefVecD& lanes, double road_left,
+Lattice plan_lattice(const RefMatD& state, const RefVecI& current_lane, const RefVecD& lanes, double road_left,
                      double road_right, const LatticeOptions& options);
 
 }  // namespace pip
