@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# Style checks of the C++ core and the compiled core's stubs.
+#
+#   tools/lint.sh [BIN_DIR] [clang|stubs|all]
+#
+# BIN_DIR: a Python environment's bin directory holding clang-format (pip install clang-format) and, for the stub
+# check, python with pybind11-stubgen; without it clang-format and python3 are taken from PATH.
+#   clang: clang-format --dry-run --Werror over cpp/** (.clang-format at the repository root); fix with
+#          `clang-format -i $(git ls-files 'cpp/*.cpp' 'cpp/*.hpp')`.
+#   stubs: regenerates pip_native/_core.pyi from the importable pip_native._core and fails if it differs.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bin="${1:-}"
+what="${2:-all}"
+if [[ -n "$bin" && ! -d "$bin" ]]; then
+  echo "lint.sh: $bin is not a directory (give a Python environment's bin dir, or nothing to use PATH)" >&2
+  exit 2
+fi
+tool() { if [[ -n "$bin" && -x "$bin/$1" ]]; then echo "$bin/$1"; else command -v "$1" || true; fi; }
+
+check_clang() {
+  local cf
+  cf="$(tool clang-format)"
+  if [[ -z "$cf" ]]; then
+    echo "lint.sh: clang-format not found (pip install clang-format, then pass that env's bin dir)" >&2
+    return 2
+  fi
+  mapfile -t files < <(git ls-files 'cpp/*.cpp' 'cpp/*.hpp' 'cpp/**/*.cpp' 'cpp/**/*.hpp' | sort -u)
+  "$cf" --dry-run --Werror "${files[@]}"
+  echo "clang-format: ${#files[@]} files clean"
+}
+
+check_stubs() {
+  local py tmp
+  py="$(tool python)"
+  [[ -n "$py" ]] || py="$(tool python3)"
+  tmp="$(mktemp -d)"
+  trap 'rm -rf "$tmp"' RETURN
+  "$py" -m pybind11_stubgen pip_native._core -o "$tmp" --numpy-array-use-type-var >/dev/null
+  if ! diff -u pip_native/_core.pyi "$tmp/pip_native/_core.pyi"; then
+    echo "lint.sh: pip_native/_core.pyi is out of date; regenerate: python -m pybind11_stubgen pip_native._core" \
+      "-o . --numpy-array-use-type-var" >&2
+    return 1
+  fi
+  echo "stubs: pip_native/_core.pyi matches the compiled core"
+}
+
+case "$what" in
+  clang) check_clang ;;
+  stubs) check_stubs ;;
+  all) check_clang && check_stubs ;;
+  *) echo "lint.sh: unknown check '$what' (clang, stubs or all)" >&2; exit 2 ;;
+esac
