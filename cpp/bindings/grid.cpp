@@ -17,8 +17,8 @@ void bind_grid(py::module_& m) {
                        bool exclude_centre_cell, bool unique) {
              return GridSpec{n_lon, n_lat, cell_lon, cell_lat, mode, exclude_centre_cell, unique};
            }),
-           py::kw_only(), py::arg("n_lon"), py::arg("n_lat"), py::arg("cell_lon"), py::arg("cell_lat"),
-           py::arg("mode"), py::arg("exclude_centre_cell"), py::arg("unique"))
+           py::kw_only(), py::arg("n_lon"), py::arg("n_lat"), py::arg("cell_lon"), py::arg("cell_lat"), py::arg("mode"),
+           py::arg("exclude_centre_cell"), py::arg("unique"))
       .def_readwrite("n_lon", &GridSpec::n_lon, "cells along the road; odd, >= 1")
       .def_readwrite("n_lat", &GridSpec::n_lat, "cells across the road; odd, >= 1")
       .def_readwrite("cell_lon", &GridSpec::cell_lon, "[m] > 0")
@@ -39,12 +39,14 @@ void bind_grid(py::module_& m) {
   const auto view = py::return_value_policy::reference_internal;
   py::class_<GridPlacement>(m, "GridPlacement",
                             "Entry k: row other[k] lies in cell[k] of the grid of centres[query[k]] (int64, (K,)).")
-      .def_property_readonly("query", [](GridPlacement& g) -> VecI& { return g.query; }, view)
-      .def_property_readonly("other", [](GridPlacement& g) -> VecI& { return g.other; }, view)
-      .def_property_readonly("cell", [](GridPlacement& g) -> VecI& { return g.cell; }, view)
-      .def("__repr__", [](const GridPlacement& g) {
-        return "GridPlacement(entries=" + std::to_string(g.query.size()) + ")";
-      });
+      .def_property_readonly(
+          "query", [](GridPlacement& g) -> VecI& { return g.query; }, view)
+      .def_property_readonly(
+          "other", [](GridPlacement& g) -> VecI& { return g.other; }, view)
+      .def_property_readonly(
+          "cell", [](GridPlacement& g) -> VecI& { return g.cell; }, view)
+      .def("__repr__",
+           [](const GridPlacement& g) { return "GridPlacement(entries=" + std::to_string(g.query.size()) + ")"; });
   m.def("check_grid", &check_grid, py::arg("frame"), py::arg("x"), py::arg("y"), py::arg("lane"), py::arg("centres"),
         py::arg("spec"), py::call_guard<py::gil_scoped_release>(),
         "The checks place_on_grid runs first: ValueError naming the argument or grid field and its limit.");

@@ -8,7 +8,8 @@
 namespace py = pybind11;
 
 PYBIND11_MODULE(_core, m) {
-  m.doc() = "pip_native C++ core: resampling, sample index, labels, grids, quintic plans, collision checking, plan lattice";
+  m.doc() =
+      "pip_native C++ core: resampling, sample index, labels, grids, quintic plans, collision checking, plan lattice";
   m.attr("__version__") = PIP_NATIVE_VERSION;
   py::register_exception_translator([](std::exception_ptr p) {
     try {

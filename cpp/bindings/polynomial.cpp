@@ -6,8 +6,8 @@ namespace pip::bindings {
 
 void bind_polynomial(py::module_& m) {
   const auto nogil = py::call_guard<py::gil_scoped_release>();
-  m.def("quintic_fit_matrix", &quintic_fit_matrix, py::arg("knot_times"), py::arg("eval_times"),
-        py::arg("derivative"), nogil, "T x K map from waypoints to the pinned least-squares quintic's values.");
+  m.def("quintic_fit_matrix", &quintic_fit_matrix, py::arg("knot_times"), py::arg("eval_times"), py::arg("derivative"),
+        nogil, "T x K map from waypoints to the pinned least-squares quintic's values.");
   // Outputs are allocated by the caller (NumPy, which asks for transparent huge pages on large arrays).
   using FitD = void (*)(const RefVecD&, const RefMatD&, Index, const RefVecD&, int, Eigen::Ref<MatD>);
   using FitF = void (*)(const RefVecD&, const RefMatD&, Index, const RefVecD&, int, Eigen::Ref<MatF>);
@@ -21,8 +21,8 @@ void bind_polynomial(py::module_& m) {
         "Quintic coefficients from (p, v, a) at both ends.");
   m.def("quartic_bvp", &quartic_bvp, py::arg("start"), py::arg("end"), py::arg("duration"), nogil,
         "Quartic coefficients from (p, v, a) at the start and (v, a) at the end.");
-  m.def("poly_eval", &poly_eval, py::arg("coeffs"), py::arg("times"), py::arg("derivative"),
-        py::arg("duration"), nogil, "Evaluate polynomials, optionally continued past their duration.");
+  m.def("poly_eval", &poly_eval, py::arg("coeffs"), py::arg("times"), py::arg("derivative"), py::arg("duration"), nogil,
+        "Evaluate polynomials, optionally continued past their duration.");
 }
 
 }  // namespace pip::bindings

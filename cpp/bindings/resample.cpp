@@ -17,8 +17,8 @@ void bind_resample(py::module_& m) {
         return py::make_tuple(std::move(r.track), std::move(r.vehicle), std::move(r.frame), std::move(r.values),
                               std::move(r.discrete));
       },
-      py::arg("vehicle"), py::arg("time"), py::arg("values"), py::arg("discrete"), py::arg("dt"),
-      py::arg("max_gap"), "Resample tracks onto the grid k*dt; returns (track, vehicle, frame, values, discrete).");
+      py::arg("vehicle"), py::arg("time"), py::arg("values"), py::arg("discrete"), py::arg("dt"), py::arg("max_gap"),
+      "Resample tracks onto the grid k*dt; returns (track, vehicle, frame, values, discrete).");
 }
 
 }  // namespace pip::bindings

@@ -26,12 +26,13 @@ void bind_samples(py::module_& m) {
         Labels l;
         {
           py::gil_scoped_release release;
-          l = maneuver_labels(track, frame, lane, lon, rows, LabelOptions{lateral_window, history, future, brake_ratio});
+          l = maneuver_labels(track, frame, lane, lon, rows,
+                              LabelOptions{lateral_window, history, future, brake_ratio});
         }
         return py::make_tuple(std::move(l.lateral), std::move(l.longitudinal));
       },
-      py::arg("track"), py::arg("frame"), py::arg("lane"), py::arg("lon"), py::arg("rows"),
-      py::arg("lateral_window"), py::arg("history"), py::arg("future"), py::arg("brake_ratio"),
+      py::arg("track"), py::arg("frame"), py::arg("lane"), py::arg("lon"), py::arg("rows"), py::arg("lateral_window"),
+      py::arg("history"), py::arg("future"), py::arg("brake_ratio"),
       "Lateral (0 keep, 1 left, 2 right) and longitudinal (0 normal, 1 brake) labels of the given rows.");
 }
 

@@ -39,7 +39,8 @@ inline bool sat_overlap(double dx, double dy, double ca, double sa, double hla, 
 class Tracks {
  public:
   Tracks(Index count, Index steps)
-      : T_(steps), chunks_((steps + kChunk - 1) / kChunk),
+      : T_(steps),
+        chunks_((steps + kChunk - 1) / kChunk),
         stride_(checked_add("track geometry per box", checked_mul("track geometry per box", 7, T_),
                             checked_mul("track geometry per box", 4, chunks_))),
         data_(allocation(count, stride_)) {}
@@ -141,8 +142,8 @@ void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& 
   if (b_inflate.rows() != 0 || b_inflate.cols() != 0) {
     require_size("b_inflate", b_inflate.rows(), rows, "rows");
     if (b_inflate.cols() != steps && b_inflate.cols() != 2 * steps)
-      fail("`b_inflate` has ", b_inflate.cols(), " columns; expected ", steps, " (one margin per step) or ",
-           2 * steps, " (length and width margins per step)");
+      fail("`b_inflate` has ", b_inflate.cols(), " columns; expected ", steps, " (one margin per step) or ", 2 * steps,
+           " (length and width margins per step)");
   }
   require_finite("a_poses", a_poses);
   require_finite("b_poses", b_poses);
@@ -151,8 +152,7 @@ void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& 
   require_finite("b_inflate", b_inflate);
   for (Index i = 0; i < b_inflate.rows(); ++i)
     for (Index j = 0; j < b_inflate.cols(); ++j)
-      if (!(b_inflate(i, j) >= 0.0))
-        fail("`b_inflate` must be >= 0, got ", b_inflate(i, j), " at [", i, ", ", j, "]");
+      if (!(b_inflate(i, j) >= 0.0)) fail("`b_inflate` must be >= 0, got ", b_inflate(i, j), " at [", i, ", ", j, "]");
 }
 
 }  // namespace
@@ -198,8 +198,8 @@ MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMat
   }
   for (Index p = 0; p < P; ++p) {
     const double* ap = a.block(p);
-    const double *ax = ap, *ay = ap + T, *ar = ap + 2 * T, *ac = ap + 3 * T, *as = ap + 4 * T,
-                 *ahl = ap + 5 * T, *ahw = ap + 6 * T;
+    const double *ax = ap, *ay = ap + T, *ar = ap + 2 * T, *ac = ap + 3 * T, *as = ap + 4 * T, *ahl = ap + 5 * T,
+                 *ahw = ap + 6 * T;
     for (Index m = 0; m < M; ++m) {
       const Index row = p * M + m;
       const double* pose = b_poses.row(row).data();

@@ -41,9 +41,9 @@ using Row = std::uint32_t;  // rows and slots inside the index (N < 2^31 is chec
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr double kMax = std::numeric_limits<double>::max();
-constexpr Index kBlock = 8;        // slots evaluated at a time
+constexpr Index kBlock = 8;         // slots evaluated at a time
 constexpr Index kPad = 2 * kBlock;  // sentinels on either side of a frame's run
-constexpr Index kMaskCells = 256;  // grids up to this many cells take the bit-set path for unique placement
+constexpr Index kMaskCells = 256;   // grids up to this many cells take the bit-set path for unique placement
 
 void check_spec(const GridSpec& s) {
   for (const auto& [name, n] : {std::pair<const char*, Index>{"n_lon", s.n_lon}, {"n_lat", s.n_lat}})
@@ -103,11 +103,13 @@ struct RoadIndex {
 
   template <typename LaneT>
   const LaneT* lanes() const {
-    if constexpr (std::is_same_v<LaneT, std::int32_t>) return lane32.data();
-    else return lane.data();
+    if constexpr (std::is_same_v<LaneT, std::int32_t>)
+      return lane32.data();
+    else
+      return lane.data();
   }
-  Buffer<Row> row;     // slot -> row
-  Buffer<Row> pos;     // row -> slot
+  Buffer<Row> row;  // slot -> row
+  Buffer<Row> pos;  // row -> slot
 };
 
 // One pass over the rows: the frame and y ranges, and whether every position is finite (exponent bits not all
@@ -252,12 +254,11 @@ class RunSorter {
 // Lane ids spanning less than 2^31 are stored as int32 offsets from the lowest: their differences are the same
 // integers (no int64 arithmetic wraps at such a span).
 bool narrow_lanes(const RowScan& scan) {
-  return static_cast<std::uint64_t>(scan.lane_hi) - static_cast<std::uint64_t>(scan.lane_lo) <
-         (std::uint64_t{1} << 31);
+  return static_cast<std::uint64_t>(scan.lane_hi) - static_cast<std::uint64_t>(scan.lane_lo) < (std::uint64_t{1} << 31);
 }
 
-RoadIndex build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
-                      bool lane_mode, const RowScan& scan) {
+RoadIndex build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, bool lane_mode,
+                      const RowScan& scan) {
   const Index N = frame.size();
   RoadIndex ix;
   if (N == 0) return ix;
@@ -429,7 +430,7 @@ struct Avx512Block {
   const Geometry& g;
 
   struct Lanes {
-    __m256i cell;    // cell of each slot (meaningless where not inside)
+    __m256i cell;     // cell of each slot (meaningless where not inside)
     __mmask8 inside;  // inside the grid, and not in an excluded centre cell
     __m512d dx, dy;
   };
@@ -467,7 +468,8 @@ struct Avx512Block {
     } else {
       const __m512d k =
           quotient(_mm512_add_pd(v.dx, _mm512_set1_pd(g.half_lat)), g.cell_lat, g.inv_cell_lat, g.n_lat_d);
-      v.inside &= _mm512_cmp_pd_mask(k, zero, _CMP_GE_OQ) & _mm512_cmp_pd_mask(k, _mm512_set1_pd(g.n_lat_d), _CMP_LT_OQ);
+      v.inside &=
+          _mm512_cmp_pd_mask(k, zero, _CMP_GE_OQ) & _mm512_cmp_pd_mask(k, _mm512_set1_pd(g.n_lat_d), _CMP_LT_OQ);
       col = _mm512_cvttpd_epi32(k);  // out-of-range lanes convert to a defined indefinite value, masked off
     }
     v.cell = _mm256_add_epi32(_mm256_mullo_epi32(col, _mm256_set1_epi32(g.n_lon)), _mm512_cvttpd_epi32(r));
@@ -481,8 +483,9 @@ struct Avx512Block {
     const __m512d d2 = _mm512_add_pd(_mm512_mul_pd(v.dx, v.dx), _mm512_mul_pd(v.dy, v.dy));
     const Index n = c.size;
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(c.cell.data() + n), _mm256_maskz_compress_epi32(v.inside, v.cell));
-    _mm256_storeu_si256(reinterpret_cast<__m256i*>(c.row.data() + n),
-                        _mm256_maskz_compress_epi32(v.inside, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(row + s))));
+    _mm256_storeu_si256(
+        reinterpret_cast<__m256i*>(c.row.data() + n),
+        _mm256_maskz_compress_epi32(v.inside, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(row + s))));
     _mm512_storeu_pd(c.d2.data() + n, _mm512_maskz_compress_pd(v.inside, d2));
     c.size = n + _mm_popcnt_u32(v.inside);
   }
@@ -764,8 +767,8 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
       const int steps = n > 8 ? 10 : 6;
       for (int k = 0; k < steps; ++k) {
         const __m512i other = _mm512_permutexvar_epi32(net_perm[k], key);
-        key = _mm512_mask_mov_epi32(_mm512_min_epi32(key, other), kSortNet16.takes_max[k],
-                                    _mm512_max_epi32(key, other));
+        key =
+            _mm512_mask_mov_epi32(_mm512_min_epi32(key, other), kSortNet16.takes_max[k], _mm512_max_epi32(key, other));
       }
       const __m512i sorted_cells = _mm512_srai_epi32(key, 4);
       const __m512i other = _mm512_permutexvar_epi32(_mm512_and_si512(key, _mm512_set1_epi32(15)), rows);
@@ -821,8 +824,8 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
 bool cpu_has_avx512() {
   __builtin_cpu_init();
   return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
-         __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512bw") &&
-         __builtin_cpu_supports("avx2") && __builtin_cpu_supports("popcnt");
+         __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx2") &&
+         __builtin_cpu_supports("popcnt");
 }
 #else
 bool cpu_has_avx512() { return false; }
@@ -884,15 +887,21 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
   const bool narrow = lane_mode && ix.lane32.data();
 #if PIP_GRID_AVX512
   if (use_simd()) {
-    if (!lane_mode) place_avx512<false, Index>(ix, centres, spec, out);
-    else if (narrow) place_avx512<true, std::int32_t>(ix, centres, spec, out);
-    else place_avx512<true, Index>(ix, centres, spec, out);
+    if (!lane_mode)
+      place_avx512<false, Index>(ix, centres, spec, out);
+    else if (narrow)
+      place_avx512<true, std::int32_t>(ix, centres, spec, out);
+    else
+      place_avx512<true, Index>(ix, centres, spec, out);
     return out.finish();
   }
 #endif
-  if (!lane_mode) place_portable<false, Index>(ix, centres, spec, out);
-  else if (narrow) place_portable<true, std::int32_t>(ix, centres, spec, out);
-  else place_portable<true, Index>(ix, centres, spec, out);
+  if (!lane_mode)
+    place_portable<false, Index>(ix, centres, spec, out);
+  else if (narrow)
+    place_portable<true, std::int32_t>(ix, centres, spec, out);
+  else
+    place_portable<true, Index>(ix, centres, spec, out);
   return out.finish();
 }
 

@@ -13,10 +13,10 @@
 namespace pip {
 namespace {
 
-constexpr double kTol = 1e-9;          // [m], [m/s], [m/s^2]: "no move" for the duplicate rule; speed below -kTol
-constexpr double kStill2 = 1e-12;      // [m^2/s^2]: |v| < 1e-6 m/s counts as standing (heading along the road)
+constexpr double kTol = 1e-9;      // [m], [m/s], [m/s^2]: "no move" for the duplicate rule; speed below -kTol
+constexpr double kStill2 = 1e-12;  // [m^2/s^2]: |v| < 1e-6 m/s counts as standing (heading along the road)
 constexpr double kHalfPi = 1.5707963267948966;
-constexpr int kOk = kLatticeReasons;   // reason code of a kept profile or candidate
+constexpr int kOk = kLatticeReasons;  // reason code of a kept profile or candidate
 
 // Sizes of the profile tables and the cross product, checked: B x options x options must not wrap.
 Index profile_rows(const char* what, Index b, std::size_t n1, std::size_t n2) {
@@ -37,8 +37,8 @@ void require_nonempty(const char* name, std::size_t n) {
 void require_durations(const char* name, const std::vector<double>& d) {
   require_nonempty(name, d.size());
   for (std::size_t i = 0; i < d.size(); ++i) {
-    if (!std::isfinite(d[i]) || !(d[i] > 0.0)) fail("`", name, "` must hold positive finite durations [s], got ", d[i],
-                                                   " at index ", i);
+    if (!std::isfinite(d[i]) || !(d[i] > 0.0))
+      fail("`", name, "` must hold positive finite durations [s], got ", d[i], " at index ", i);
     if (i > 0 && !(d[i] > d[i - 1]))
       fail("`", name, "` must be strictly increasing; entry ", i, " (", d[i], ") follows ", d[i - 1]);
   }
@@ -215,7 +215,8 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
   check_lattice(states, current_lane, lanes, road_left, road_right, o);
   const Index B = states.rows(), L = lanes.size();
   const Index nO = static_cast<Index>(o.lane_offsets.size()), nLD = static_cast<Index>(o.lateral_durations.size());
-  const Index nS = static_cast<Index>(o.speed_offsets.size()), nTD = static_cast<Index>(o.longitudinal_durations.size());
+  const Index nS = static_cast<Index>(o.speed_offsets.size()),
+              nTD = static_cast<Index>(o.longitudinal_durations.size());
   const Index first = o.include_t0 ? 0 : 1;  // time index of the first sample
   const Index T = checked_add("options.steps", o.steps, 1 - first);
   const Index t_future = o.include_t0 ? 1 : 0;  // column of the first future sample
@@ -244,8 +245,10 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
         lat_end.row(r) << centre, 0.0, 0.0;
         lat_dur[r] = o.lateral_durations[static_cast<std::size_t>(id)];
         lat_lane[static_cast<std::size_t>(r)] = exists ? lane : -1;
-        if (!exists) lat_reason[static_cast<std::size_t>(r)] = static_cast<int>(LatticeReject::NoLane);
-        else if (id > 0 && still) lat_reason[static_cast<std::size_t>(r)] = static_cast<int>(LatticeReject::Duplicate);
+        if (!exists)
+          lat_reason[static_cast<std::size_t>(r)] = static_cast<int>(LatticeReject::NoLane);
+        else if (id > 0 && still)
+          lat_reason[static_cast<std::size_t>(r)] = static_cast<int>(LatticeReject::Duplicate);
       }
     }
   }
@@ -264,8 +267,10 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
     if (reason != kOk) continue;
     const double* c = lat.coeffs.row(r).data();
     const double hi = std::min(lat_dur[r], horizon);
-    if (max_abs_derivative(c, 6, 2, hi) > o.lat_accel_max) reason = static_cast<int>(LatticeReject::LatAccel);
-    else if (max_abs_derivative(c, 6, 3, hi) > o.lat_jerk_max) reason = static_cast<int>(LatticeReject::Jerk);
+    if (max_abs_derivative(c, 6, 2, hi) > o.lat_accel_max)
+      reason = static_cast<int>(LatticeReject::LatAccel);
+    else if (max_abs_derivative(c, 6, 3, hi) > o.lat_jerk_max)
+      reason = static_cast<int>(LatticeReject::Jerk);
   }
 
   // Longitudinal profiles, row (b * nS + is) * nTD + id.
@@ -288,7 +293,8 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
         lon_start.row(r) << y0, v0, a0;
         lon_end.row(r) << vt, 0.0;
         lon_dur[r] = o.longitudinal_durations[static_cast<std::size_t>(id)];
-        if (repeated || (id > 0 && still)) lon_reason[static_cast<std::size_t>(r)] = static_cast<int>(LatticeReject::Duplicate);
+        if (repeated || (id > 0 && still))
+          lon_reason[static_cast<std::size_t>(r)] = static_cast<int>(LatticeReject::Duplicate);
       }
     }
   }
@@ -303,9 +309,12 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
     double v_lo, v_up, a_lo, a_up;
     derivative_range(c, 5, 1, hi, v_lo, v_up);
     derivative_range(c, 5, 2, hi, a_lo, a_up);
-    if (v_lo < -kTol) reason = static_cast<int>(LatticeReject::NegativeSpeed);
-    else if (a_lo < o.lon_accel_min || a_up > o.lon_accel_max) reason = static_cast<int>(LatticeReject::LonAccel);
-    else if (max_abs_derivative(c, 5, 3, hi) > o.lon_jerk_max) reason = static_cast<int>(LatticeReject::Jerk);
+    if (v_lo < -kTol)
+      reason = static_cast<int>(LatticeReject::NegativeSpeed);
+    else if (a_lo < o.lon_accel_min || a_up > o.lon_accel_max)
+      reason = static_cast<int>(LatticeReject::LonAccel);
+    else if (max_abs_derivative(c, 5, 3, hi) > o.lon_jerk_max)
+      reason = static_cast<int>(LatticeReject::Jerk);
   }
 
   // Cross product: a candidate gets the first reason of either axis; count, then fill the kept ones.
@@ -315,11 +324,12 @@ Lattice plan_lattice(const RefMatD& states, const RefVecI& current_lane, const R
     for (Index rl = b * nO * nLD; rl < (b + 1) * nO * nLD; ++rl)
       for (Index rs = b * nS * nTD; rs < (b + 1) * nS * nTD; ++rs) {
         const int reason = std::min(lat_reason[static_cast<std::size_t>(rl)], lon_reason[static_cast<std::size_t>(rs)]);
-        if (reason == kOk) ++N;
-        else ++out.rejected(b, reason);
+        if (reason == kOk)
+          ++N;
+        else
+          ++out.rejected(b, reason);
       }
-  require_allocatable("lattice candidates (kept x steps)", checked_mul("lattice candidates", N, 9 * T),
-                      sizeof(double));
+  require_allocatable("lattice candidates (kept x steps)", checked_mul("lattice candidates", N, 9 * T), sizeof(double));
   for (MatD* m : {&out.position, &out.velocity, &out.acceleration, &out.jerk}) allocate(*m, N, 2 * T);
   allocate(out.heading, N, T);
   for (VecI* v : {&out.state, &out.lane_offset, &out.target_lane}) v->resize(N);

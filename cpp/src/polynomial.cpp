@@ -46,13 +46,11 @@ MatD quintic_fit_matrix(const RefVecD& knot_times, const RefVecD& eval_times, in
   require_finite("eval_times", eval_times);
   for (Index k = 1; k < K; ++k)
     if (!(knot_times[k] > knot_times[k - 1]))
-      fail("`knot_times` must be strictly increasing; entry ", k, " (", knot_times[k], ") follows ",
-           knot_times[k - 1]);
+      fail("`knot_times` must be strictly increasing; entry ", k, " (", knot_times[k], ") follows ", knot_times[k - 1]);
   // Basis s^j, j = 1..5, s = (t - t0) / span: the first knot is pinned, scaling keeps the system well conditioned.
   const double t0 = knot_times[0];
   const double span = knot_times[K - 1] - t0;
-  if (!std::isfinite(span))
-    fail("`knot_times` spans ", knot_times[K - 1], " - ", t0, ", which overflows a double");
+  if (!std::isfinite(span)) fail("`knot_times` spans ", knot_times[K - 1], " - ", t0, ", which overflows a double");
   require_allocatable("quintic_fit_matrix output", eval_times.size(), K, sizeof(double));
   Eigen::MatrixXd A(K - 1, 5);
   for (Index k = 1; k < K; ++k) {
@@ -116,8 +114,8 @@ PIP_ALWAYS_INLINE double fit_rows_tiled(const double* __restrict V, Index K_, In
 }
 
 template <typename Out>
-PIP_ALWAYS_INLINE double fit_rows_any(const double* V, Index K, Index TD, Index D, const double* W, Out* O,
-                                      Index B, double* acc) {
+PIP_ALWAYS_INLINE double fit_rows_any(const double* V, Index K, Index TD, Index D, const double* W, Out* O, Index B,
+                                      double* acc) {
   double probe = 0.0;
   for (Index b = 0; b < B; ++b) {
     const double* w = W + b * K * D;
@@ -134,9 +132,8 @@ PIP_ALWAYS_INLINE double fit_rows_any(const double* V, Index K, Index TD, Index 
 // The PiP plan (6 knots, 25 steps x 2 axes) with AVX-512 intrinsics: the 50 outputs of a plan stay in 7 registers.
 // Same operations in the same order as fit_rows_tiled, so the result is bit for bit the same.
 template <typename Out>
-__attribute__((target("avx512f"))) double fit_rows_pip_avx512(const double* __restrict V,
-                                                              const double* __restrict W, Out* __restrict O,
-                                                              Index B) {
+__attribute__((target("avx512f"))) double fit_rows_pip_avx512(const double* __restrict V, const double* __restrict W,
+                                                              Out* __restrict O, Index B) {
   double v_padded[6 * 56] = {};  // rows padded to 7 x 8 lanes
   for (int k = 0; k < 6; ++k)
     for (int j = 0; j < 50; ++j) v_padded[k * 56 + j] = V[k * 50 + j];
@@ -181,10 +178,14 @@ PIP_MULTIVERSION double fit_rows(const double* V, Index K, Index TD, Index D, co
     return fit_rows_tiled<2, 6, 50>(V, K, TD, W, O, B, acc);
   }
   switch (D) {
-    case 1: return fit_rows_tiled<1, 0, 0>(V, K, TD, W, O, B, acc);
-    case 2: return fit_rows_tiled<2, 0, 0>(V, K, TD, W, O, B, acc);
-    case 4: return fit_rows_tiled<4, 0, 0>(V, K, TD, W, O, B, acc);
-    default: return fit_rows_any(V, K, TD, D, W, O, B, acc);
+    case 1:
+      return fit_rows_tiled<1, 0, 0>(V, K, TD, W, O, B, acc);
+    case 2:
+      return fit_rows_tiled<2, 0, 0>(V, K, TD, W, O, B, acc);
+    case 4:
+      return fit_rows_tiled<4, 0, 0>(V, K, TD, W, O, B, acc);
+    default:
+      return fit_rows_any(V, K, TD, D, W, O, B, acc);
   }
 }
 
@@ -328,9 +329,12 @@ MatD poly_eval(const RefMatD& coeffs, const RefVecD& times, int derivative, cons
     for (Index t = 0; t < T; ++t) {
       const double tt = times[t];
       if (hold && tt > D) {
-        if (derivative == 0) out(b, t) = horner(c, D, 0) + horner(c, D, 1) * (tt - D);
-        else if (derivative == 1) out(b, t) = horner(c, D, 1);
-        else out(b, t) = 0.0;
+        if (derivative == 0)
+          out(b, t) = horner(c, D, 0) + horner(c, D, 1) * (tt - D);
+        else if (derivative == 1)
+          out(b, t) = horner(c, D, 1);
+        else
+          out(b, t) = 0.0;
       } else {
         out(b, t) = horner(c, tt, derivative);
       }

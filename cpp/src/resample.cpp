@@ -5,8 +5,8 @@
 
 namespace pip {
 
-Resampled resample_tracks(const RefVecI& vehicle, const RefVecD& time, const RefMatD& values,
-                          const RefMatI& discrete, const ResampleOptions& options) {
+Resampled resample_tracks(const RefVecI& vehicle, const RefVecD& time, const RefMatD& values, const RefMatI& discrete,
+                          const ResampleOptions& options) {
   require_positive("dt", options.dt);
   require_positive("max_gap", options.max_gap);
   const Index N = vehicle.size();
@@ -22,8 +22,8 @@ Resampled resample_tracks(const RefVecI& vehicle, const RefVecD& time, const Ref
 
   // Pass 1: validate ordering, find segments and their grid ranges.
   struct Segment {
-    Index first, last;        // sample rows, inclusive
-    Index k_first, k_last;    // grid indices, inclusive
+    Index first, last;      // sample rows, inclusive
+    Index k_first, k_last;  // grid indices, inclusive
   };
   std::vector<Segment> segments;
   Index total = 0;
@@ -55,8 +55,7 @@ Resampled resample_tracks(const RefVecI& vehicle, const RefVecD& time, const Ref
         if (time[i] == time[i - 1])
           fail("vehicle ", vehicle[i], " has a duplicate time ", time[i], " at rows ", i - 1, " and ", i);
         if (time[i] < time[i - 1])
-          fail("vehicle ", vehicle[i], " has unsorted times: row ", i, " (t=", time[i], ") follows t=",
-               time[i - 1]);
+          fail("vehicle ", vehicle[i], " has unsorted times: row ", i, " (t=", time[i], ") follows t=", time[i - 1]);
       }
     }
     if (end || vehicle[i] != vehicle[i - 1] || time[i] - time[i - 1] > options.max_gap) {

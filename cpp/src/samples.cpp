@@ -62,8 +62,10 @@ VecI sample_index(const RefVecI& track, const RefVecI& frame, Index history, Ind
       if (history >= n || future >= n - history) return;
       for (Index i = start + history; i <= end - 1 - future; ++i) {
         if (stride > 1 && frame[i] % stride != 0) continue;
-        if (pass == 0) ++count;
-        else rows[r++] = i;
+        if (pass == 0)
+          ++count;
+        else
+          rows[r++] = i;
       }
     });
   }
@@ -91,9 +93,12 @@ Labels maneuver_labels(const RefVecI& track, const RefVecI& frame, const RefVecI
     // it decreases, else keep. Windows are clipped to the track.
     const Index lb = i - std::min(options.lateral_window, e.before[i]);
     const Index ub = i + std::min(options.lateral_window, e.after[i]);
-    if (lane[ub] > lane[i] || lane[i] > lane[lb]) out.lateral[q] = 2;
-    else if (lane[ub] < lane[i] || lane[i] < lane[lb]) out.lateral[q] = 1;
-    else out.lateral[q] = 0;
+    if (lane[ub] > lane[i] || lane[i] > lane[lb])
+      out.lateral[q] = 2;
+    else if (lane[ub] < lane[i] || lane[i] < lane[lb])
+      out.lateral[q] = 1;
+    else
+      out.lateral[q] = 0;
     // Longitudinal: mean speeds from displacement over the clipped windows; brake when the future mean speed is
     // below brake_ratio times the past mean speed (normal when a window is empty or the past speed is not > 0).
     const Index hb = std::min(options.history, e.before[i]);

@@ -4,8 +4,8 @@
 #pragma once
 
 #include <cstddef>
-#include <cstdio>
 #include <cstdint>
+#include <cstdio>
 #include <limits>
 #include <new>
 #include <sstream>
@@ -95,8 +95,8 @@ inline void require_allocatable(const char* what, std::int64_t count, std::size_
   const std::uint64_t limit = static_cast<std::uint64_t>(std::numeric_limits<std::ptrdiff_t>::max());
   if (__builtin_mul_overflow(static_cast<std::uint64_t>(count), static_cast<std::uint64_t>(elem_size), &bytes) ||
       bytes > limit)
-    throw allocation_error(detail::concat(what, ": ", count, " entries of ", elem_size,
-                                          " bytes overflow the address space"));
+    throw allocation_error(
+        detail::concat(what, ": ", count, " entries of ", elem_size, " bytes overflow the address space"));
   if (bytes <= kLargeRequest) return;
   const std::uint64_t avail = available_memory_bytes();
   if (avail != 0 && bytes > avail)

@@ -17,10 +17,10 @@ enum class GridMode {
 //! The grid's size comes from the caller (the protocol's grids are pip_native.spec.SPEC.pip_grid and lane_grid):
 //! left at 0 it is refused.
 struct GridSpec {
-  Index n_lon = 0;            //!< cells along the road (rows); odd
-  Index n_lat = 0;            //!< cells across the road (columns); odd
-  double cell_lon = 0.0;      //!< cell length along the road in [m]
-  double cell_lat = 0.0;      //!< cell width across the road in [m]; unused in Lane mode
+  Index n_lon = 0;        //!< cells along the road (rows); odd
+  Index n_lat = 0;        //!< cells across the road (columns); odd
+  double cell_lon = 0.0;  //!< cell length along the road in [m]
+  double cell_lat = 0.0;  //!< cell width across the road in [m]; unused in Lane mode
   GridMode mode = GridMode::Position;
   bool exclude_centre_cell = true;  //!< the centre vehicle's own cell stays empty
   bool unique = true;               //!< at most one vehicle per cell: the one nearest to the centre vehicle

@@ -26,10 +26,10 @@ constexpr int kLatticeReasons = 7;
 //! Units: metres, seconds. The defaults are those of pip_native.kernels.LatticeOptions, except the sampling (dt,
 //! steps): that is the protocol's, which the caller passes (pip_native.spec.SPEC); left at 0 it is refused.
 struct LatticeOptions {
-  std::vector<Index> lane_offsets{-1, 0, 1};                      //!< target lanes relative to the current (-1 left)
-  std::vector<double> lateral_durations{2.0, 3.0, 4.0, 5.0};      //!< [s] of the lateral move, strictly increasing
+  std::vector<Index> lane_offsets{-1, 0, 1};                  //!< target lanes relative to the current (-1 left)
+  std::vector<double> lateral_durations{2.0, 3.0, 4.0, 5.0};  //!< [s] of the lateral move, strictly increasing
   std::vector<double> speed_offsets{-10.0, -5.0, -2.5, 0.0, 2.5, 5.0};  //!< [m/s] target = clip(v0 + offset)
-  std::vector<double> longitudinal_durations{2.0, 3.0, 4.0, 5.0};  //!< [s] to reach the target speed
+  std::vector<double> longitudinal_durations{2.0, 3.0, 4.0, 5.0};       //!< [s] to reach the target speed
   double speed_max = 40.0;      //!< [m/s] target speeds are clipped to [0, speed_max]
   double lon_accel_min = -6.0;  //!< [m/s^2] strongest braking allowed
   double lon_accel_max = 3.0;   //!< [m/s^2]
@@ -45,20 +45,20 @@ struct LatticeOptions {
 //! Candidates, N of them, in the order state, lane offset, lateral duration, target speed, longitudinal duration
 //! (each option list in its given order). T = steps (+1 with include_t0). Axes are (lateral x, longitudinal y).
 struct Lattice {
-  VecD times;           //!< T sample times [s] since the state
-  MatD position;        //!< N x (T*2) [m], step-major (x, y per step)
-  MatD velocity;        //!< N x (T*2) [m/s]
-  MatD acceleration;    //!< N x (T*2) [m/s^2]
-  MatD jerk;            //!< N x (T*2) [m/s^3]; 0 once an axis holds
-  MatD heading;         //!< N x T [rad] atan2(vy, vx) from +x toward +y; pi/2 (along the road) when |v| < 1e-6
-  VecI state;           //!< N: row of `state` the candidate starts from
-  VecI lane_offset;     //!< N: target lane - current lane
-  VecI target_lane;     //!< N: index into `lanes`
-  VecD target_lateral;  //!< N [m]: lanes[target_lane]
+  VecD times;                  //!< T sample times [s] since the state
+  MatD position;               //!< N x (T*2) [m], step-major (x, y per step)
+  MatD velocity;               //!< N x (T*2) [m/s]
+  MatD acceleration;           //!< N x (T*2) [m/s^2]
+  MatD jerk;                   //!< N x (T*2) [m/s^3]; 0 once an axis holds
+  MatD heading;                //!< N x T [rad] atan2(vy, vx) from +x toward +y; pi/2 (along the road) when |v| < 1e-6
+  VecI state;                  //!< N: row of `state` the candidate starts from
+  VecI lane_offset;            //!< N: target lane - current lane
+  VecI target_lane;            //!< N: index into `lanes`
+  VecD target_lateral;         //!< N [m]: lanes[target_lane]
   VecD lateral_duration;       //!< N [s]
   VecD target_speed;           //!< N [m/s]
   VecD longitudinal_duration;  //!< N [s]
-  MatI rejected;        //!< B x kLatticeReasons: combinations not kept per state and reason (LatticeReject order)
+  MatI rejected;  //!< B x kLatticeReasons: combinations not kept per state and reason (LatticeReject order)
 };
 
 //! Checks the arguments of plan_lattice (it calls this first): std::invalid_argument naming the argument or the

@@ -11,16 +11,16 @@ struct ResampleOptions {
 };
 
 struct Resampled {
-  VecI track;      //!< track (segment) id, 0 .. S-1, in order of (vehicle, time)
-  VecI vehicle;    //!< the vehicle id each row came from
-  VecI frame;      //!< grid index k; time = k * dt
-  MatD values;     //!< linearly interpolated columns of `values`
-  MatI discrete;   //!< columns of `discrete` taken from the nearest sample in time (lane ids, classes)
+  VecI track;     //!< track (segment) id, 0 .. S-1, in order of (vehicle, time)
+  VecI vehicle;   //!< the vehicle id each row came from
+  VecI frame;     //!< grid index k; time = k * dt
+  MatD values;    //!< linearly interpolated columns of `values`
+  MatI discrete;  //!< columns of `discrete` taken from the nearest sample in time (lane ids, classes)
 };
 
 //! Rows must be sorted by vehicle id, then strictly increasing in time within a vehicle.
 //! vehicle: N; time: N in [s]; values: N x C (finite); discrete: N x D (D may be 0).
-Resampled resample_tracks(const RefVecI& vehicle, const RefVecD& time, const RefMatD& values,
-                          const RefMatI& discrete, const ResampleOptions& options);
+Resampled resample_tracks(const RefVecI& vehicle, const RefVecD& time, const RefMatD& values, const RefMatI& discrete,
+                          const ResampleOptions& options);
 
 }  // namespace pip

@@ -15,8 +15,7 @@ struct TrackExtent {
 TrackExtent track_extent(const RefVecI& track, const RefVecI& frame);
 
 //! Rows that can be a sample's ego: >= history steps before, >= future steps after, frame % stride == 0.
-VecI sample_index(const RefVecI& track, const RefVecI& frame, Index history = 15, Index future = 25,
-                  Index stride = 1);
+VecI sample_index(const RefVecI& track, const RefVecI& frame, Index history = 15, Index future = 25, Index stride = 1);
 
 struct LabelOptions {
   Index lateral_window = 20;  //!< steps before and after t whose lane ids decide the lateral label (4 s at 5 Hz)
