@@ -17,6 +17,7 @@ first_collision call alone.
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 import os
 import sys
 
@@ -26,7 +27,7 @@ from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-t
 
 import numpy as np  # noqa: E402
 
-from pip_native import planning, reference  # noqa: E402
+from pip_native import _core, planning, reference  # noqa: E402
 from pip_native.kernels import LatticeOptions, first_collision, plan_lattice  # noqa: E402
 from pip_native.kernels.lattice import _prepare, _result  # noqa: E402
 from pip_native.reference.lattice import _factor  # noqa: E402
@@ -100,7 +101,16 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
     """Fastest NumPy formulation we have: every lateral profile (B, offsets, durations) and every longitudinal one
     (B, speeds, durations) at once, with the kernel's closed forms, Horner order and critical-point checks; the cross
     product's reasons by broadcasting; the kept candidates gathered with one fancy index per array."""
-    a, _ = _prepare(state, lanes, current_lane, road_bounds, options)
+    args, _ = _prepare(state, lanes, current_lane, road_bounds, options)
+    _core.check_lattice(*args)  # the kernel's own checks
+    o = args.options
+    a = SimpleNamespace(states=args.state, current_lane=args.current_lane, lanes=args.lanes,
+                        road_left=args.road_left, road_right=args.road_right,
+                        **{k: getattr(o, k) for k in ("speed_max", "lon_accel_min", "lon_accel_max", "lat_accel_max",
+                                                      "lon_jerk_max", "lat_jerk_max", "road_margin", "dt", "steps",
+                                                      "include_t0")},
+                        **{k: np.array(getattr(o, k), dtype=np.int64 if k == "lane_offsets" else np.float64)
+                           for k in ("lane_offsets", "lateral_durations", "speed_offsets", "longitudinal_durations")})
     s = a.states
     nb = s.shape[0]
     first = 0 if a.include_t0 else 1
@@ -169,9 +179,11 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
     out = [np.stack([lat[k][lat_rows], lon[k][lon_rows]], axis=-1).reshape(-1, 2 * nt) for k in range(4)]
     vx, vy = lat[1][lat_rows], lon[1][lon_rows]
     heading = np.where(vx * vx + vy * vy < _STILL2, _HALF_PI, np.arctan2(vy, vx))
+    names = ("times", "position", "velocity", "acceleration", "jerk", "heading", "state", "lane_offset", "target_lane",
+             "target_lateral", "lateral_duration", "target_speed", "longitudinal_duration", "rejected")
     raw = (times, *out, heading, b.astype(np.int64), a.lane_offsets[io], lane[b, io].astype(np.int64),
            centre[b, io, 0], a.lateral_durations[il], vt[b, is_], a.longitudinal_durations[it], counts[:, :7])
-    return _result(a, raw)
+    return _result(args, SimpleNamespace(**dict(zip(names, raw))))
 
 
 def _agree(x, y, what):
