@@ -6,7 +6,7 @@
 namespace pip {
 
 struct ResampleOptions {
-  double dt = 0.2;       //!< grid step in [s]; grid times are k * dt for integer k
+  double dt = 0.0;       //!< grid step in [s] (> 0; the caller passes its spec's); grid times are k * dt
   double max_gap = 0.5;  //!< a gap between two samples of a vehicle longer than this splits its track, in [s]
 };
 

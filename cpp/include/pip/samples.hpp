@@ -15,13 +15,13 @@ struct TrackExtent {
 TrackExtent track_extent(const RefVecI& track, const RefVecI& frame);
 
 //! Rows that can be a sample's ego: >= history steps before, >= future steps after, frame % stride == 0.
-VecI sample_index(const RefVecI& track, const RefVecI& frame, Index history = 15, Index future = 25, Index stride = 1);
+VecI sample_index(const RefVecI& track, const RefVecI& frame, Index history, Index future, Index stride = 1);
 
 struct LabelOptions {
-  Index lateral_window = 20;  //!< steps before and after t whose lane ids decide the lateral label (4 s at 5 Hz)
-  Index history = 15;         //!< steps of the past speed window (3 s)
-  Index future = 25;          //!< steps of the future speed window (5 s)
-  double brake_ratio = 0.8;   //!< brake when future mean speed < brake_ratio * past mean speed
+  Index lateral_window = 0;   //!< steps before and after t whose lane ids decide the lateral label (the spec's)
+  Index history = 0;          //!< steps of the past speed window (the spec's history)
+  Index future = 0;           //!< steps of the future speed window (the spec's future)
+  double brake_ratio = 0.0;   //!< brake when future mean speed < brake_ratio * past mean speed (the spec's)
 };
 
 struct Labels {
