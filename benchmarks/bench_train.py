@@ -101,9 +101,7 @@ class Batches:
         self.ready = [self._to(ds.collate(i)) for i in self.index]
 
     def _to(self, batch):
-        if self.device.type == "cpu":
-            return batch
-        return {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        return batch.to(self.device, non_blocking=True)
 
     def loaded(self):
         for i in self.index:
@@ -111,11 +109,11 @@ class Batches:
 
     def stats(self) -> dict:
         n = len(self.ready)
-        mean = lambda key: sum(int(b[key].shape[0]) for b in self.ready) / n  # noqa: E731
+        mean = lambda key: sum(int(getattr(b, key).shape[0]) for b in self.ready) / n  # noqa: E731
         out = {"batches": n, "samples_per_batch": mean("sample_row"), "targets_per_batch": mean("target_row")}
-        if "nbr_target" in self.ready[0]:
+        if self.ready[0].has_pip:
             out["pip_neighbours_per_batch"] = mean("nbr_target")
-        if "lane_nbr_target" in self.ready[0]:
+        if self.ready[0].has_lane:
             out["lane_neighbours_per_batch"] = mean("lane_nbr_target")
         return out
 

@@ -40,10 +40,10 @@ def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp == "bf16"):
             pred = model(batch, modes="all", min_prob=min_prob) if min_prob else model(batch, modes="all")
         pred.traj, pred.mode_prob = pred.traj.float(), pred.mode_prob.float()
-        se.append(squared_error(pred, batch["fut"]).double().numpy())
-        nll.append(mixture_nll(pred, batch["fut"]).double().numpy())
-        mask.append(batch["fut_mask"].numpy())
-        tr = batch["target_row"].numpy()
+        se.append(squared_error(pred, batch.fut).double().numpy())
+        nll.append(mixture_nll(pred, batch.fut).double().numpy())
+        mask.append(batch.fut_mask.numpy())
+        tr = batch.target_row.numpy()
         agent.append(rows[0][tr].astype(np.int64) * (1 << 40) + rows[1][tr].astype(np.int64))
     if not se:
         raise ValueError("the split has no samples to evaluate")

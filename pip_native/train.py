@@ -98,10 +98,9 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
-def batch_to(batch: dict, device: torch.device) -> dict:
-    if device.type == "cpu":
-        return batch
-    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+def batch_to(batch, device: torch.device):
+    """The batch on ``device`` (:meth:`pip_native.data.batch.Batch.to`)."""
+    return batch.to(device, non_blocking=True)
 
 
 class _Dist:
@@ -184,9 +183,9 @@ def validate(model: nn.Module, ds: PiPDataset, device: torch.device, batch_size:
             pred = model(batch, modes="all")
         pred.traj = pred.traj.float()
         pred.mode_prob = pred.mode_prob.float()
-        m = batch["fut_mask"].to(torch.float64).cpu()
-        se += (squared_error(pred, batch["fut"]).double().cpu() * m).sum(0)
-        nll += (mixture_nll(pred, batch["fut"]).double().cpu() * m).sum(0)
+        m = batch.fut_mask.to(torch.float64).cpu()
+        se += (squared_error(pred, batch.fut).double().cpu() * m).sum(0)
+        nll += (mixture_nll(pred, batch.fut).double().cpu() * m).sum(0)
         cnt += m.sum(0)
     model.train(was_training)
     c = cnt.clamp(min=1)
@@ -364,12 +363,12 @@ def training_loss(pred, batch: dict, phase: str) -> torch.Tensor:
     NLL under the true maneuver plus the cross-entropy of both maneuver heads (computed in float32)."""
     pred.traj = pred.traj.float()
     if phase == "mse":
-        return _MSE(pred, batch["fut"], batch["fut_mask"])
+        return _MSE(pred, batch.fut, batch.fut_mask)
     if phase != "nll":
         raise ValueError(f"`phase` must be 'mse' or 'nll'; got {phase!r}")
     if pred.lat_logits is not None:
         pred.lat_logits, pred.lon_logits = pred.lat_logits.float(), pred.lon_logits.float()
-    return _NLL(pred, batch["fut"], batch["fut_mask"], batch["lat"], batch["lon"])
+    return _NLL(pred, batch.fut, batch.fut_mask, batch.lat, batch.lon)
 
 
 def train_step(net: nn.Module, model: nn.Module, opt: torch.optim.Optimizer, batch: dict, phase: str,
@@ -641,7 +640,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
                 state["step_in_epoch"] += 1
                 state["global_step"] += 1
                 steps_this_call += 1
-                seen += int(batch["sample_row"].shape[0]) * dist.world
+                seen += batch.n_samples * dist.world
                 # the logged loss is the mean over the steps since the last log row; kept in the state so that
                 # a resumed run writes the same rows
                 state["log_sum"] += value

@@ -38,7 +38,7 @@ def batch_of(path, vehicle, frame, plan="truth"):
 
 
 def target_index(path, batch, vehicle):
-    v = load(path)["row_vehicle"][batch["target_row"].numpy()]
+    v = load(path)["row_vehicle"][batch.target_row.numpy()]
     (k,) = np.flatnonzero(v == vehicle)
     return int(k)
 
@@ -47,32 +47,32 @@ def test_constant_speed_history_future_plan(motion_ds):
     _, b = batch_of(motion_ds, 1, 30)            # t = 6 s
     k = target_index(motion_ds, b, 2)            # 15 m/s, 20 m behind the ego at t
     steps = np.arange(-15, 1)
-    np.testing.assert_allclose(b["target_hist"][k, :, 0].numpy(), 0.0, atol=1e-5)
-    np.testing.assert_allclose(b["target_hist"][k, :, 1].numpy(), 15 * DT * steps, atol=1e-4)
-    np.testing.assert_allclose(b["fut"][k, :, 1].numpy(), 15 * DT * np.arange(1, 26), atol=1e-4)
-    assert b["fut_mask"][k].all()
+    np.testing.assert_allclose(b.target_hist[k, :, 0].numpy(), 0.0, atol=1e-5)
+    np.testing.assert_allclose(b.target_hist[k, :, 1].numpy(), 15 * DT * steps, atol=1e-4)
+    np.testing.assert_allclose(b.fut[k, :, 1].numpy(), 15 * DT * np.arange(1, 26), atol=1e-4)
+    assert b.fut_mask[k].all()
     # the ego's plan relative to this target: 20 m ahead at t, then 20 m/s
-    np.testing.assert_allclose(b["plan"][k, :, 0].numpy(), 0.0, atol=1e-5)
-    np.testing.assert_allclose(b["plan"][k, :, 1].numpy(), 20 + 20 * DT * np.arange(1, 26), atol=1e-4)
-    assert b["target_sample"].tolist() == [0] * b["target_row"].shape[0]
-    assert b["target_cell"][k] == pip_cell(0, -20)
-    assert b["ego_cell"][k] == pip_cell(0, 20)
-    assert b["lat"][k] == 0 and b["lon"][k] == 0
+    np.testing.assert_allclose(b.plan[k, :, 0].numpy(), 0.0, atol=1e-5)
+    np.testing.assert_allclose(b.plan[k, :, 1].numpy(), 20 + 20 * DT * np.arange(1, 26), atol=1e-4)
+    assert b.target_sample.tolist() == [0] * b.target_row.shape[0]
+    assert b.target_cell[k] == pip_cell(0, -20)
+    assert b.ego_cell[k] == pip_cell(0, 20)
+    assert b.lat[k] == 0 and b.lon[k] == 0
     # the fitted plan equals the truth for a constant-speed ego
     _, f = batch_of(motion_ds, 1, 30, plan="fitted")
-    np.testing.assert_allclose(f["plan"].numpy(), b["plan"].numpy(), atol=1e-4)
-    for key in b:
+    np.testing.assert_allclose(f.plan.numpy(), b.plan.numpy(), atol=1e-4)
+    for key, v in b.tensors().items():
         if key != "plan":
-            assert torch.equal(f[key], b[key]), key
+            assert torch.equal(getattr(f, key), v), key
 
 
 def test_future_mask_at_track_end(motion_ds):
     _, b = batch_of(motion_ds, 1, 30)
     k = target_index(motion_ds, b, 3)            # its track ends at 8 s = t + 2 s: 10 future steps
-    assert b["fut_mask"][k].tolist() == [True] * 10 + [False] * 15
-    np.testing.assert_allclose(b["fut"][k, :10, 1].numpy(), 20 * DT * np.arange(1, 11), atol=1e-4)
-    assert (b["fut"][k, 10:] == 0).all()
-    assert not b["fut_mask"][k, 10:].any()
+    assert b.fut_mask[k].tolist() == [True] * 10 + [False] * 15
+    np.testing.assert_allclose(b.fut[k, :10, 1].numpy(), 20 * DT * np.arange(1, 11), atol=1e-4)
+    assert (b.fut[k, 10:] == 0).all()
+    assert not b.fut_mask[k, 10:].any()
 
 
 def test_neighbour_histories_relative_to_target_and_padded(tmp_path):
@@ -81,12 +81,12 @@ def test_neighbour_histories_relative_to_target_and_padded(tmp_path):
     ds = PiPDataset(tmp_path / "ds", split="all")
     b = ds.collate([sample_of(a, 1, 30)])
     ka = target_index(tmp_path / "ds", b, 2)
-    mine = (b["nbr_target"] == ka).numpy()
+    mine = (b.nbr_target == ka).numpy()
     nveh = a["row_vehicle"][np.asarray(
-        [a["nbr_row"][i] for i in range(a["nbr_offsets"][b["target_row"][ka]],
-                                        a["nbr_offsets"][b["target_row"][ka] + 1])])]
-    hist = b["nbr_hist"][mine].numpy()
-    cells = b["nbr_cell"][mine].numpy()
+        [a["nbr_row"][i] for i in range(a["nbr_offsets"][b.target_row[ka]],
+                                        a["nbr_offsets"][b.target_row[ka] + 1])])]
+    hist = b.nbr_hist[mine].numpy()
+    cells = b.nbr_cell[mine].numpy()
     by_vehicle = dict(zip(nveh.tolist(), range(len(nveh))))
     assert set(by_vehicle) == {1, 3, 4, 6}
     # F (6) appeared at 5 s (frame 25): 5 steps of history; the 10 missing points repeat the earliest one
@@ -98,13 +98,13 @@ def test_neighbour_histories_relative_to_target_and_padded(tmp_path):
     # the ego, 10 m behind target A, with a full history at 20 m/s
     e = hist[by_vehicle[1]]
     np.testing.assert_allclose(e[:, 1], -10 + 20 * DT * np.arange(-15, 1), atol=1e-4)
-    assert cells[by_vehicle[1]] == b["ego_cell"][ka] == pip_cell(0, -10)
-    assert b["ego_cell"][target_index(tmp_path / "ds", b, 3)] == pip_cell(LANE_W, 5)
-    assert b["ego_cell"][target_index(tmp_path / "ds", b, 4)] == pip_cell(-LANE_W, 0)
+    assert cells[by_vehicle[1]] == b.ego_cell[ka] == pip_cell(0, -10)
+    assert b.ego_cell[target_index(tmp_path / "ds", b, 3)] == pip_cell(LANE_W, 5)
+    assert b.ego_cell[target_index(tmp_path / "ds", b, 4)] == pip_cell(-LANE_W, 0)
     # lane-grid neighbours: the same vehicles here, relative to the target too
-    lm = (b["lane_nbr_target"] == ka).numpy()
+    lm = (b.lane_nbr_target == ka).numpy()
     assert lm.sum() == 4
-    np.testing.assert_allclose(np.sort(b["lane_nbr_hist"][lm][:, -1, 1].numpy()), [-22, -15, -10, -10], atol=1e-4)
+    np.testing.assert_allclose(np.sort(b.lane_nbr_hist[lm][:, -1, 1].numpy()), [-22, -15, -10, -10], atol=1e-4)
 
 
 # --------------------------------------------------------------------------------------------- a real-ish dataset
@@ -168,13 +168,13 @@ def test_collate_equals_per_sample_loop(highway_ds, plan):
     b = ds.collate(samples)
     want = slow_collate(a, samples, plan)
     for k, v in want.items():
-        got = b[k].numpy()
+        got = getattr(b, k).numpy()
         assert got.shape == v.shape, k
         if got.dtype == np.float32:
             np.testing.assert_allclose(got, v, atol=2e-4, err_msg=k)
         else:
             np.testing.assert_array_equal(got, v, err_msg=k)
-    assert b["sample_row"].tolist() == a["sample_row"][samples].tolist()
+    assert b.sample_row.tolist() == a["sample_row"][samples].tolist()
 
 
 def test_batch_keys_dtypes_and_dataloader(highway_ds):
@@ -185,10 +185,10 @@ def test_batch_keys_dtypes_and_dataloader(highway_ds):
                         generator=torch.Generator().manual_seed(0))
     n_samples = n_targets = 0
     for b in loader:
-        bsz = b["sample_row"].shape[0]
-        nt = b["target_row"].shape[0]
-        nn = b["nbr_target"].shape[0]
-        nl = b["lane_nbr_target"].shape[0]
+        bsz = b.sample_row.shape[0]
+        nt = b.target_row.shape[0]
+        nn = b.nbr_target.shape[0]
+        nl = b.lane_nbr_target.shape[0]
         spec = {"target_hist": (torch.float32, (nt, 16, 2)), "target_sample": (torch.int64, (nt,)),
                 "target_cell": (torch.int64, (nt,)), "fut": (torch.float32, (nt, 25, 2)),
                 "fut_mask": (torch.bool, (nt, 25)), "lat": (torch.int64, (nt,)), "lon": (torch.int64, (nt,)),
@@ -197,16 +197,16 @@ def test_batch_keys_dtypes_and_dataloader(highway_ds):
                 "nbr_cell": (torch.int64, (nn,)), "lane_nbr_hist": (torch.float32, (nl, 16, 2)),
                 "lane_nbr_target": (torch.int64, (nl,)), "lane_nbr_cell": (torch.int64, (nl,)),
                 "sample_row": (torch.int64, (bsz,)), "target_row": (torch.int64, (nt,))}
-        assert set(b) == set(spec)
+        assert set(b.tensors()) == set(spec)
         for k, (dtype, shape) in spec.items():
-            assert b[k].dtype == dtype and tuple(b[k].shape) == shape, k
-        assert (b["target_hist"][:, -1] == 0).all()
-        assert torch.equal(torch.unique(b["target_sample"]), torch.arange(bsz))
-        assert b["nbr_target"].max() < nt and b["target_cell"].max() < 125 and b["nbr_cell"].max() < 125
-        assert b["lane_nbr_cell"].max() < 39 and b["ego_cell"].min() >= -1
-        assert set(b["lat"].unique().tolist()) <= {0, 1, 2} and set(b["lon"].unique().tolist()) <= {0, 1}
+            assert getattr(b, k).dtype == dtype and tuple(getattr(b, k).shape) == shape, k
+        assert (b.target_hist[:, -1] == 0).all()
+        assert torch.equal(torch.unique(b.target_sample), torch.arange(bsz))
+        assert b.nbr_target.max() < nt and b.target_cell.max() < 125 and b.nbr_cell.max() < 125
+        assert b.lane_nbr_cell.max() < 39 and b.ego_cell.min() >= -1
+        assert set(b.lat.unique().tolist()) <= {0, 1, 2} and set(b.lon.unique().tolist()) <= {0, 1}
         # every neighbour list of a target holds the ego where ego_cell says so
-        has_ego = b["ego_cell"] >= 0
+        has_ego = b.ego_cell >= 0
         assert has_ego.float().mean() > 0.9
         n_samples += bsz
         n_targets += nt
@@ -236,16 +236,16 @@ def test_splits_and_arguments(highway_ds, tmp_path):
     # pickles small (DataLoader workers reopen the maps) and works after
     clone = pickle.loads(pickle.dumps(ds))
     assert len(pickle.dumps(ds)) < 10_000
-    assert torch.equal(clone.collate([ds[0]])["fut"], ds.collate([ds[0]])["fut"])
+    assert torch.equal(clone.collate([ds[0]]).fut, ds.collate([ds[0]]).fut)
     # an empty batch
     e = ds.collate([])
-    assert e["target_hist"].shape == (0, 16, 2) and e["plan"].shape == (0, 25, 2) and e["nbr_hist"].shape[0] == 0
+    assert e.target_hist.shape == (0, 16, 2) and e.plan.shape == (0, 25, 2) and e.nbr_hist.shape[0] == 0
 
 
 def test_pip_only_dataset_has_no_lane_keys(tmp_path):
     preprocess(make_tracks(GRID_SCENE), tmp_path / "ds", grid="pip", progress=False)
     b = PiPDataset(tmp_path / "ds", split="all").collate([0, 1])
-    assert "nbr_hist" in b and "ego_cell" in b and not any(k.startswith("lane_") for k in b)
+    assert b.has_pip and b.ego_cell is not None and not any(k.startswith("lane_") for k in b.tensors())
     preprocess(make_tracks(GRID_SCENE), tmp_path / "ln", grid="lane", progress=False)
     b = PiPDataset(tmp_path / "ln", split="all").collate([0, 1])
-    assert "lane_nbr_hist" in b and "nbr_hist" not in b and "ego_cell" not in b
+    assert b.has_lane and b.nbr_hist is None and b.ego_cell is None

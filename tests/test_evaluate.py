@@ -39,7 +39,7 @@ class Oracle(nn.Module):
         self.p = p
 
     def forward(self, batch, modes="all", min_prob=0.0):
-        fut = batch["fut"]
+        fut = batch.fut
         n = fut.shape[0]
         sig = torch.ones_like(fut)
         good = torch.cat([fut, sig, torch.zeros_like(fut[..., :1])], dim=-1)
@@ -123,7 +123,7 @@ def test_pooled_and_per_agent_averages():
 def test_agents_are_vehicles(ds_path):
     ds = PiPDataset(ds_path, "val", plan="fitted")
     r = evaluate_model(Oracle(), ds, batch_size=32)
-    rows = np.concatenate([ds.collate([ds[i] for i in range(s, min(s + 32, len(ds)))])["target_row"].numpy()
+    rows = np.concatenate([ds.collate([ds[i] for i in range(s, min(s + 32, len(ds)))]).target_row.numpy()
                            for s in range(0, len(ds), 32)])
     a = ds.arrays
     vehicles = set(zip(a["row_road"][rows].tolist(), a["row_vehicle"][rows].tolist()))

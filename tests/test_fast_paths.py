@@ -72,7 +72,7 @@ def test_constant_input_lstm_equals_nn_lstm():
 
 
 def as_double(batch):
-    return {k: v.double() if v.is_floating_point() else v for k, v in batch.items()}
+    return batch.apply(lambda v: v.double() if v.is_floating_point() else v)
 
 
 @pytest.mark.parametrize("name", TRAINABLE)

@@ -5,6 +5,7 @@ from scipy.stats import multivariate_normal
 
 from pip_native.models import (FT2_OFFSET, MODELS, ConstantVelocity, ManeuverNLL, MaskedMSE, PiP, Prediction,
                                bivariate_log_density, build_model, count_parameters, mixture_nll)
+from pip_native.data.batch import Batch
 from pip_native.models.common import gather_from_grid, scatter_to_grid
 
 
@@ -20,11 +21,12 @@ def random_batch(seed=0, n_samples=4, nt=10, nn_=40, ln=30):
     target_sample = torch.sort(torch.randint(0, n_samples, (nt,), generator=g)).values
     nbr_target = torch.sort(torch.randint(0, nt, (nn_,), generator=g)).values
     lane_nbr_target = torch.sort(torch.randint(0, nt, (ln,), generator=g)).values
-    return dict(
+    return Batch(
         target_hist=torch.randn(nt, 16, 2, generator=g), nbr_hist=torch.randn(nn_, 16, 2, generator=g),
         nbr_target=nbr_target, nbr_cell=cells(nbr_target, 125),
         ego_cell=torch.randint(0, 125, (nt,), generator=g), plan=torch.randn(nt, 25, 2, generator=g) * 10,
         target_sample=target_sample, target_cell=cells(target_sample, 125), sample_row=torch.arange(n_samples),
+        target_row=torch.arange(nt),
         fut=torch.randn(nt, 25, 2, generator=g), fut_mask=torch.rand(nt, 25, generator=g) > 0.2,
         lat=torch.randint(0, 3, (nt,), generator=g), lon=torch.randint(0, 2, (nt,), generator=g),
         lane_nbr_hist=torch.randn(ln, 16, 2, generator=g), lane_nbr_target=lane_nbr_target,
@@ -51,7 +53,7 @@ def test_shapes_and_output_ranges(name):
         tf = model(batch, modes="truth")
         assert tf.traj.shape == (10, 1, 25, 5)
         # teacher forcing decodes exactly the true maneuver's mode of the full decode
-        idx = batch["lon"] * 3 + batch["lat"]
+        idx = batch.lon * 3 + batch.lat
         torch.testing.assert_close(tf.traj[:, 0], pred.traj[torch.arange(10), idx], rtol=1e-5, atol=1e-5)
 
 
@@ -87,11 +89,9 @@ def test_pip_is_equivariant_to_the_order_of_targets():
     batch = random_batch(seed=3)
     perm = torch.randperm(10)
     inv = torch.argsort(perm)
-    pb = dict(batch)
-    for k in ("target_hist", "ego_cell", "plan", "target_sample", "target_cell", "fut", "fut_mask", "lat", "lon"):
-        pb[k] = batch[k][perm]
-    pb["nbr_target"] = inv[batch["nbr_target"]]
-    pb["lane_nbr_target"] = inv[batch["lane_nbr_target"]]
+    pb = batch.replace(**{k: getattr(batch, k)[perm] for k in ("target_hist", "ego_cell", "plan", "target_sample",
+                                                               "target_cell", "fut", "fut_mask", "lat", "lon")})
+    pb = pb.replace(nbr_target=inv[batch.nbr_target], lane_nbr_target=inv[batch.lane_nbr_target])
     with torch.no_grad():
         a, b = model(batch), model(pb)
     torch.testing.assert_close(b.traj, a.traj[perm], rtol=1e-5, atol=1e-5)
@@ -100,7 +100,7 @@ def test_pip_is_equivariant_to_the_order_of_targets():
 def test_plan_changes_pip_but_not_noplan():
     torch.manual_seed(2)
     batch = random_batch()
-    other = dict(batch, plan=batch["plan"] + torch.linspace(0, 20, 25)[None, :, None])
+    other = batch.replace(plan=batch.plan + torch.linspace(0, 20, 25)[None, :, None])
     pip, noplan = PiP().eval(), build_model("pip-noplan").eval()
     with torch.no_grad():
         assert not torch.allclose(pip(batch).traj, pip(other).traj)
@@ -149,11 +149,11 @@ def test_losses_are_masked():
     batch = random_batch()
     model = PiP()
     pred = model(batch, modes="truth")
-    mse = MaskedMSE()(pred, batch["fut"], batch["fut_mask"])
-    fut2 = batch["fut"].clone()
-    fut2[~batch["fut_mask"]] = 1e6  # masked points do not count
-    assert MaskedMSE()(pred, fut2, batch["fut_mask"]).item() == pytest.approx(mse.item())
-    nll = ManeuverNLL()(pred, fut2, batch["fut_mask"], batch["lat"], batch["lon"])
+    mse = MaskedMSE()(pred, batch.fut, batch.fut_mask)
+    fut2 = batch.fut.clone()
+    fut2[~batch.fut_mask] = 1e6  # masked points do not count
+    assert MaskedMSE()(pred, fut2, batch.fut_mask).item() == pytest.approx(mse.item())
+    nll = ManeuverNLL()(pred, fut2, batch.fut_mask, batch.lat, batch.lon)
     assert torch.isfinite(nll)
     nll.backward()
     assert all(p.grad is not None for p in model.decoder.parameters())
@@ -174,7 +174,9 @@ def test_pruned_decoding_keeps_probable_modes():
 def test_constant_velocity():
     hist = torch.zeros(2, 16, 2)
     hist[:, :, 1] = torch.arange(-15, 1) * 0.2 * 20.0  # 20 m/s longitudinal
-    pred = ConstantVelocity()(dict(target_hist=hist))
+    zero = torch.zeros(2, dtype=torch.int64)
+    pred = ConstantVelocity()(Batch(target_hist=hist, target_sample=zero, target_cell=zero, target_row=zero,
+                                    sample_row=zero[:1]))
     torch.testing.assert_close(pred.mean[0, 0, :, 1], 20.0 * 0.2 * torch.arange(1, 26, dtype=torch.float32))
     torch.testing.assert_close(pred.mean[0, 0, :, 0], torch.zeros(25))
     with pytest.raises(ValueError, match="`window` must be >= 1"):

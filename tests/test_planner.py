@@ -61,7 +61,8 @@ def test_scene_from_state_builds_the_batch_the_loader_builds(test_ds):
     np.testing.assert_array_equal(live.target_id, ref.target_id)
     for key in ("target_hist", "target_cell", "ego_cell", "nbr_hist", "nbr_target", "nbr_cell", "lane_nbr_hist",
                 "lane_nbr_target", "lane_nbr_cell"):
-        np.testing.assert_allclose(live.batch[key].numpy(), ref.batch[key].numpy(), atol=1e-5, err_msg=key)
+        np.testing.assert_allclose(getattr(live.batch, key).numpy(), getattr(ref.batch, key).numpy(), atol=1e-5,
+                                   err_msg=key)
     np.testing.assert_allclose(live.target_position, ref.target_position)
     np.testing.assert_allclose(live.ego_state, ref.ego_state, atol=1e-9)
     assert live.current_lane == ref.current_lane
@@ -73,10 +74,10 @@ def test_scene_from_dataset_holds_positions_and_futures(test_ds):
     np.testing.assert_allclose(sc.target_history[:, -1], sc.target_position)
     np.testing.assert_allclose(sc.ego_history[-1], sc.ego_state[[0, 3]])
     # the batch's relative histories are the absolute ones minus the position at t
-    np.testing.assert_allclose(sc.batch["target_hist"].numpy(), sc.target_history - sc.target_position[:, None],
+    np.testing.assert_allclose(sc.batch.target_hist.numpy(), sc.target_history - sc.target_position[:, None],
                                atol=1e-4)
     assert sc.ego_future.shape == (25, 2) and sc.target_future.shape == (sc.n_targets, 25, 2)
-    assert "plan" not in sc.batch
+    assert sc.batch.plan is None
     ids, centres = lane_centres(test_ds.arrays["row_lat"], test_ds.arrays["row_lane"])
     assert np.all(np.diff(centres) > 0) and len(ids) == len(sc.lanes)
 

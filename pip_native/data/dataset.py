@@ -7,32 +7,9 @@ into torch only at its end::
     ds = PiPDataset("data/us101", split="train", plan="truth")
     loader = DataLoader(ds, batch_size=64, shuffle=True, collate_fn=ds.collate)
 
-Positions are in metres relative to each **target's** position at t, x lateral (toward higher lane ids), y
-longitudinal (direction of travel). Batch keys (Nt targets, Nn PiP neighbours, Nl lane-grid neighbours, B
-samples):
-
-=================== ================= ============================================================
-``target_hist``     float32 (Nt,16,2) the target's positions t-3 s ... t (the last is (0, 0))
-``target_sample``   int64 (Nt,)       index of its sample in the batch
-``target_cell``     int64 (Nt,)       its cell in the ego-centric 25 x 5 grid (col * 25 + row)
-``fut``             float32 (Nt,25,2) its positions t+0.2 ... t+5 s (0 where masked)
-``fut_mask``        bool (Nt,25)      the future point exists (the track goes on)
-``lat``             int64 (Nt,)       0 keep, 1 left, 2 right
-``lon``             int64 (Nt,)       0 normal, 1 brake
-``plan``            float32 (Nt,25,2) the ego's future t+0.2 ... t+5 s (truth or 1 Hz quintic fit), in order
-``ego_cell``        int64 (Nt,)       the ego's cell in the target's 25 x 5 grid, -1 when it is not in it
-``nbr_hist``        float32 (Nn,16,2) neighbours' positions t-3 s ... t; a short history repeats its earliest point
-``nbr_target``      int64 (Nn,)       index of its target in the batch
-``nbr_cell``        int64 (Nn,)       its cell in the target's 25 x 5 grid
-``lane_nbr_hist``   float32 (Nl,16,2) as ``nbr_hist`` for the 13 x 3 lane grid (CS-LSTM)
-``lane_nbr_target`` int64 (Nl,)
-``lane_nbr_cell``   int64 (Nl,)       its cell in the 13 x 3 lane grid (col * 13 + row)
-``sample_row``      int64 (B,)        the ego's row in the row table (``row_*`` arrays) at t
-``target_row``      int64 (Nt,)       the target's row at t
-=================== ================= ============================================================
-
-The PiP keys (``ego_cell``, ``nbr_*``) exist when the dataset was written with grid "pip" or "both", the
-``lane_nbr_*`` keys with "lane" or "both".
+A batch is a :class:`~pip_native.data.batch.Batch` (its fields, shapes and dtypes are documented there), built
+by :func:`~pip_native.data.batch.make_batch` like the planner's scenes. The PiP fields (``ego_cell``, ``nbr_*``)
+are set when the dataset was written with grid "pip" or "both", the ``lane_nbr_*`` fields with "lane" or "both".
 """
 
 from __future__ import annotations
@@ -41,20 +18,22 @@ import os
 from pathlib import Path
 
 import numpy as np
-import torch
 from torch.utils.data import Dataset
 
+from ..spec import SPEC
 from . import format as fmt
+from .batch import Batch, Neighbours, make_batch
 
 __all__ = ["PiPDataset", "HIST_STEPS", "FUT_STEPS", "PLAN_KNOTS"]
 
-HIST_STEPS = 16   #: t-3 s ... t at 5 Hz
-FUT_STEPS = 25    #: t+0.2 ... t+5 s
-PLAN_KNOTS = (0, 5, 10, 15, 20, 25)  #: steps of the fitted plan's 1 Hz waypoints (t, t+1 ... t+5 s)
-_HIST = np.arange(-(HIST_STEPS - 1), 1, dtype=np.int64)
+HIST_STEPS = SPEC.history_steps   #: t-3 s ... t at 5 Hz
+FUT_STEPS = SPEC.future_steps     #: t+0.2 ... t+5 s
+#: steps of the fitted plan's 1 Hz waypoints (t, t+1 ... t+5 s)
+PLAN_KNOTS = (0,) + tuple(int(k) + 1 for k in SPEC.plan_knots())
+_HIST = np.arange(-SPEC.history_back, 1, dtype=np.int64)
 _FUT = np.arange(1, FUT_STEPS + 1, dtype=np.int64)
-_KNOT_TIMES = np.array(PLAN_KNOTS, dtype=np.float64) * 0.2
-_EVAL_TIMES = _FUT * 0.2
+_KNOT_TIMES = np.array(PLAN_KNOTS, dtype=np.float64) * SPEC.dt
+_EVAL_TIMES = _FUT * SPEC.dt
 
 
 def _ranges(lo: np.ndarray, hi: np.ndarray):
@@ -128,7 +107,7 @@ class PiPDataset(Dataset):
         a = self.arrays
         return np.stack((a["row_lat"][idx], a["row_lon"][idx]), axis=-1)
 
-    def _neighbours(self, prefix: str, trow: np.ndarray, txy: np.ndarray):
+    def _neighbours(self, prefix: str, trow: np.ndarray, txy: np.ndarray) -> Neighbours:
         a = self.arrays
         off = a[f"{prefix}_offsets"]
         flat, owner = _ranges(off[trow], off[trow + 1])
@@ -136,11 +115,11 @@ class PiPDataset(Dataset):
         before = a["row_before"][nrow].astype(np.int64)
         idx = nrow[:, None] + np.maximum(_HIST[None, :], -before[:, None])
         hist = (self._xy(idx) - txy[owner][:, None, :]).astype(np.float32)
-        return hist, owner, nrow, a[f"{prefix}_cell"][flat].astype(np.int64)
+        return Neighbours(hist, owner, nrow, a[f"{prefix}_cell"][flat].astype(np.int64))
 
-    def collate(self, indices) -> dict:
-        """A batch (dict of tensors, see the module documentation) of the samples ``indices`` (what
-        ``__getitem__`` returned)."""
+    def collate(self, indices) -> Batch:
+        """The :class:`~pip_native.data.batch.Batch` of the samples ``indices`` (what ``__getitem__``
+        returned)."""
         a = self.arrays
         s = np.asarray(indices).reshape(-1)
         if s.size and (s.dtype.kind not in "iu" or int(s.min()) < 0 or int(s.max()) >= a["sample_row"].shape[0]):
@@ -165,29 +144,8 @@ class PiPDataset(Dataset):
             way = self._xy(ego[:, None] + np.asarray(PLAN_KNOTS, dtype=np.int64)[None, :])
             plan_abs = quintic_fit(_KNOT_TIMES, way, _EVAL_TIMES)
         plan = plan_abs[tsample] - txy[:, None, :]
-
-        batch = {
-            "target_hist": torch.from_numpy(hist.astype(np.float32)),
-            "target_sample": torch.from_numpy(tsample),
-            "target_cell": torch.from_numpy(a["target_cell"][tflat].astype(np.int64)),
-            "fut": torch.from_numpy(fut.astype(np.float32)),
-            "fut_mask": torch.from_numpy(fut_mask),
-            "lat": torch.from_numpy(a["target_lat"][tflat].astype(np.int64)),
-            "lon": torch.from_numpy(a["target_lon"][tflat].astype(np.int64)),
-            "plan": torch.from_numpy(plan.astype(np.float32)),
-            "sample_row": torch.from_numpy(ego.copy()),
-            "target_row": torch.from_numpy(trow),
-        }
-        if self.has_pip:
-            h, o, r, c = self._neighbours("nbr", trow, txy)
-            # the ego's cell in each target's grid: where the ego's row is among that target's neighbours
-            ego_cell = np.full(trow.shape[0], -1, dtype=np.int64)
-            is_ego = r == ego[tsample[o]]
-            ego_cell[o[is_ego]] = c[is_ego]
-            batch.update(nbr_hist=torch.from_numpy(h), nbr_target=torch.from_numpy(o),
-                         nbr_cell=torch.from_numpy(c), ego_cell=torch.from_numpy(ego_cell))
-        if self.has_lane:
-            h, o, _, c = self._neighbours("lane_nbr", trow, txy)
-            batch.update(lane_nbr_hist=torch.from_numpy(h), lane_nbr_target=torch.from_numpy(o),
-                         lane_nbr_cell=torch.from_numpy(c))
-        return batch
+        return make_batch(
+            target_hist=hist, target_sample=tsample, target_cell=a["target_cell"][tflat], target_row=trow,
+            sample_row=ego, fut=fut, fut_mask=fut_mask, lat=a["target_lat"][tflat], lon=a["target_lon"][tflat],
+            plan=plan, pip=self._neighbours("nbr", trow, txy) if self.has_pip else None,
+            lane=self._neighbours("lane_nbr", trow, txy) if self.has_lane else None)

@@ -4,14 +4,18 @@ placement of per-vehicle encodings on a grid."""
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import nn
 
+from ..spec import SPEC
+
 N_LAT, N_LON = 3, 2
 N_MANEUVERS = N_LAT * N_LON
-HIST_LEN, FUT_LEN = 16, 25
+HIST_LEN, FUT_LEN = SPEC.history_steps, SPEC.future_steps
+#: the models' grids, (n_lon, n_lat): PiP's 25 x 5 and the CS-LSTM lane grid's 13 x 3
+PIP_GRID, LANE_GRID = SPEC.grid("pip").shape, SPEC.grid("lane").shape
 
 #: the models compute the same functions two ways: the fast paths (default) skip the zeros of the mostly empty
 #: grids and the decoder's constant input; the dense paths are the plain definitions, kept to test the fast ones
@@ -58,6 +62,8 @@ class Prediction:
     ``traj[..., 0:2]`` are the means (lateral, longitudinal) in metres relative to the target's position at t,
     ``traj[..., 2:4]`` the standard deviations (> 0) and ``traj[..., 4]`` the correlation (|rho| < 1).
     ``mode_prob`` (Nt, M) sums to one over M; with teacher forcing or a uni-modal model, M == 1.
+    :meth:`~pip_native.models.predictor.Predictor.predict` returns one for N candidate plans, every field with a
+    leading candidate axis (N, Nt, ...): :meth:`candidate` takes one of them.
     """
 
     traj: torch.Tensor                       #: (Nt, M, 25, 5)
@@ -71,6 +77,18 @@ class Prediction:
     def mean(self) -> torch.Tensor:
         """(Nt, M, 25, 2) mean positions."""
         return self.traj[..., :2]
+
+    def _map(self, fn) -> "Prediction":
+        return Prediction(**{f.name: None if getattr(self, f.name) is None else fn(getattr(self, f.name))
+                             for f in fields(self)})
+
+    def expand(self, n: int) -> "Prediction":
+        """This prediction shared by ``n`` candidates: a leading axis of length n (an expanded view, no copy)."""
+        return self._map(lambda v: v.unsqueeze(0).expand(n, *v.shape))
+
+    def candidate(self, i: int) -> "Prediction":
+        """The prediction under candidate ``i`` of a prediction with a leading candidate axis."""
+        return self._map(lambda v: v[i])
 
     def most_probable(self) -> torch.Tensor:
         """(Nt, 25, 2) the mean trajectory of each target's most probable mode (RMSE protocol)."""

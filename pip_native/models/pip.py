@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Callable
+
 import torch
 from torch import nn
 
-from .common import (ManeuverDecoder, Prediction, TrajectoryEncoder, after_first, conv_from_cells,
+from .common import (PIP_GRID, ManeuverDecoder, Prediction, TrajectoryEncoder, after_first, conv_from_cells,
                      fast_paths_enabled, gather_from_grid, grid_conv, scatter_to_grid)
+from .predictor import Observation, Predictor, _mark
 
-GRID = (25, 5)  # longitudinal rows x lateral columns of the PiP grid
+if TYPE_CHECKING:
+    from ..data.batch import Batch
+
+GRID = PIP_GRID  # longitudinal rows x lateral columns of the PiP grid (25 x 5)
 
 
 class _Branch(nn.Sequential):
@@ -190,7 +196,7 @@ class TargetFusion(nn.Module):
         return after_first(self.down2, base + out)
 
 
-class PiP(nn.Module):
+class PiP(Predictor):
     """Planning-informed prediction.
 
     Per target: its history encoding (dynamics, 32) and the planning-coupled module over its target-centric grid
@@ -199,7 +205,8 @@ class PiP(nn.Module):
     112-d target encodings are placed in the ego-centric grid and fused by an FCN; each target reads the fused
     vector at its own cell (224 with its encoding) and the maneuver decoder predicts 6 maneuver modes.
 
-    ``use_plan=False`` is PiP-noPlan (observation branch only); ``use_fusion=False`` is PiP-noFusion.
+    ``use_plan=False`` is PiP-noPlan (observation branch only: not plan-conditioned, its prediction is shared by
+    every candidate plan); ``use_fusion=False`` is PiP-noFusion.
     """
 
     def __init__(self, use_plan: bool = True, use_fusion: bool = True, temporal_conv: bool = True):
@@ -219,19 +226,24 @@ class PiP(nn.Module):
         self.decoder = ManeuverDecoder(224 if use_fusion else 112)
 
     @property
+    def plan_conditioned(self) -> bool:
+        return self.use_plan
+
+    @property
     def name(self) -> str:
         return "PiP" if self.use_plan and self.use_fusion else ("PiP-noPlan" if self.use_fusion else
                                                                  "PiP-noFusion" if self.use_plan else
                                                                  "PiP-noPlan-noFusion")
 
-    def encode(self, batch: dict) -> dict:
+    def encode(self, batch: "Batch") -> Observation:
         """The observation side, which does not depend on the plan: every history through one LSTM call."""
-        nt = batch["target_hist"].shape[0]
-        hist = torch.cat([batch["target_hist"], batch["nbr_hist"]], dim=0)
+        batch.need("pip", self.name)
+        nt = batch.n_targets
+        hist = torch.cat([batch.target_hist, batch.nbr_hist], dim=0)
         enc = self.hist_encoder(hist)
         target_enc, nbr_enc = enc[:nt], enc[nt:]
-        obs = grid_conv(self.obs_branch[0], nbr_enc, batch["nbr_target"], batch["nbr_cell"], nt, *GRID)
-        return {"dyn": self.dyn(target_enc), "obs": after_first(self.obs_branch, obs)}
+        obs = grid_conv(self.obs_branch[0], nbr_enc, batch.nbr_target, batch.nbr_cell, nt, *GRID)
+        return Observation(batch, {"dyn": self.dyn(target_enc), "obs": after_first(self.obs_branch, obs)})
 
     def plan_features(self, plan: torch.Tensor, ego_cell: torch.Tensor) -> torch.Tensor:
         """(Nt, 25, 2) plans relative to each target -> the planning branch output (Nt, 16, 9, 1). The plan is
@@ -243,10 +255,12 @@ class PiP(nn.Module):
         grid = grid_conv(self.plan_branch[0], enc, torch.arange(nt, device=plan.device), ego_cell, nt, *GRID)
         return after_first(self.plan_branch, grid)
 
-    def target_encoding(self, encoded: dict, plan: "torch.Tensor | None", ego_cell: "torch.Tensor | None"):
-        obs = encoded["obs"]
+    def target_encoding(self, features: dict, plan: "torch.Tensor | None", ego_cell: "torch.Tensor | None"):
+        """The 112-d target encodings (K, 112) from the observation's ``features`` (per target) and, with the
+        planning branch, the plans (K, F, 2) relative to each target and the ego's cells (K,) in their grids."""
+        obs = features["obs"]
         x = torch.cat([obs, self.plan_features(plan, ego_cell)], dim=3) if self.use_plan else obs
-        return torch.cat([self.merge(x).flatten(1), encoded["dyn"]], dim=1)   # (Nt, 80 + 32)
+        return torch.cat([self.merge(x).flatten(1), features["dyn"]], dim=1)   # (K, 80 + 32)
 
     def fuse(self, target_enc: torch.Tensor, target_sample: torch.Tensor, target_cell: torch.Tensor,
              n_samples: int) -> torch.Tensor:
@@ -255,8 +269,38 @@ class PiP(nn.Module):
         fused = self.fusion.forward_cells_at(target_enc, target_sample, target_cell, n_samples)
         return torch.cat([fused.to(target_enc.dtype), target_enc], dim=1)
 
-    def forward(self, batch: dict, modes: str = "all", min_prob: float = 0.0) -> Prediction:
-        encoded = self.encode(batch)
-        enc = self.target_encoding(encoded, batch.get("plan"), batch.get("ego_cell"))
-        enc = self.fuse(enc, batch["target_sample"], batch["target_cell"], int(batch["sample_row"].shape[0]))
-        return self.decoder(enc, batch.get("lat"), batch.get("lon"), modes=modes, min_prob=min_prob)
+    def predict(self, observation: Observation, plans: "torch.Tensor | None", *, modes: str = "all",
+                min_prob: float = 0.0, stage: "Callable[[str], None] | None" = None) -> Prediction:
+        """The prediction under each of N plans (N, Nt, F, 2), all in one batch: the observation's encodings
+        repeated N times, the plan branch over N x Nt plans, the fusion over N x B ego grids (candidate j of
+        sample b is grid j * B + b), the decoder over N x Nt targets. Without the planning branch (PiP-noPlan)
+        the plans are ignored and the prediction is computed once, shared by the N candidates."""
+        batch = observation.batch
+        nt, b = batch.n_targets, batch.n_samples
+        if not self.use_plan:
+            n, shared = 1, 1 if plans is None else int(plans.shape[0])
+        else:
+            if plans is None or plans.dim() != 4 or plans.shape[1] != nt:
+                got = None if plans is None else tuple(plans.shape)
+                raise ValueError(f"{self.name}.predict: `plans` must be (N, {nt}, F, 2), each candidate relative to "
+                                 f"each of the {nt} targets; got {got}")
+            n, shared = int(plans.shape[0]), None
+
+        def rep(x):
+            return x.unsqueeze(0).expand(n, *x.shape).reshape(n * nt, *x.shape[1:])
+
+        features = {key: rep(v) for key, v in observation.features.items()}
+        plan = plans.reshape(n * nt, *plans.shape[2:]) if self.use_plan else None
+        enc = self.target_encoding(features, plan, rep(batch.ego_cell) if self.use_plan else None)
+        _mark(stage, "plan")
+        sample = (torch.arange(n, device=enc.device)[:, None] * b + batch.target_sample[None, :]).reshape(-1)
+        enc = self.fuse(enc, sample, batch.target_cell.repeat(n), n * b)
+        _mark(stage, "fusion")
+        lat = lon = None
+        if modes == "truth":
+            batch.need("labels", self.name)
+            lat, lon = batch.lat.repeat(n), batch.lon.repeat(n)
+        pred = self.decoder(enc, lat, lon, modes=modes, min_prob=min_prob)
+        _mark(stage, "decode")
+        pred = pred._map(lambda v: v.reshape(n, nt, *v.shape[1:]))
+        return pred if shared is None else pred.candidate(0).expand(shared)

@@ -1,10 +1,11 @@
 """Batched conditional prediction: every target's future under each of N candidate ego plans, in one pass.
 
-PiP's observation side (the histories of the targets and their neighbours, through the encoder LSTM and the
-observation branch) does not depend on the plan: it runs once per scene. Only the plan encoder, the planning
-branch, the merge, the target fusion and the decoder run per candidate, all N candidates in one batch (the scene
-repeated N times, the fusion over N ego grids). Predictors that ignore the plan (PiP-noPlan, CS-LSTM, S-LSTM,
-constant velocity) predict once and the result is shared by every candidate (no copy).
+Through the predictor interface (:class:`~pip_native.models.Predictor`): the observation side (the histories of
+the targets and their neighbours) does not depend on the plan, so ``model.encode`` runs once per scene, and
+``model.predict`` runs for all N candidates in one batch (PiP: the plan encoder, the planning branch, the merge,
+the target fusion and the decoder, over the scene repeated N times and N ego grids). Predictors that are not
+plan-conditioned (PiP-noPlan, CS-LSTM, S-LSTM, constant velocity) predict once and the result is shared by every
+candidate (no copy).
 
 :func:`predict_candidates_loop` predicts the candidates one at a time through the model's plain ``forward``
 (the baseline the benchmark compares against, and the definition the tests hold the batched path to).
@@ -20,6 +21,8 @@ import numpy as np
 import torch
 
 from .._validate import as_float, as_scalar
+from ..models.predictor import Predictor
+from ..spec import SPEC
 from .scene import FUT_STEPS, Scene
 
 __all__ = ["CandidatePrediction", "predict_candidates", "predict_candidates_loop", "uses_plan"]
@@ -32,9 +35,8 @@ class CandidatePrediction(NamedTuple):
 
 
 def uses_plan(model) -> bool:
-    """Whether ``model`` reads the ego plan (PiP with its planning branch)."""
-    from ..models.pip import PiP
-    return isinstance(model, PiP) and model.use_plan
+    """Whether ``model`` reads the ego plan (a plan-conditioned predictor: PiP with its planning branch)."""
+    return isinstance(model, Predictor) and model.plan_conditioned
 
 
 def _plans(plans, n_steps: int = FUT_STEPS) -> np.ndarray:
@@ -44,7 +46,7 @@ def _plans(plans, n_steps: int = FUT_STEPS) -> np.ndarray:
     plans = as_float("plans", plans.detach().cpu().numpy() if torch.is_tensor(plans) else plans, ndim=3)
     if plans.shape[1:] != (n_steps, 2):
         raise ValueError(f"`plans` must have shape (N, {n_steps}, 2): absolute (x, y) of each candidate at "
-                         f"t + 0.2 ... t + 5 s; got {plans.shape}")
+                         f"t + {SPEC.dt:g} ... t + {SPEC.horizon:g} s; got {plans.shape}")
     return plans
 
 
@@ -54,7 +56,7 @@ def _setup(model, scene, plans, amp):
     if model.training:
         raise ValueError("the model is in training mode (BatchNorm would use batch statistics): call model.eval()")
     plans = _plans(plans)
-    return plans, plans.shape[0], scene.n_targets, _n_modes(model)
+    return plans, plans.shape[0], scene.n_targets, model.n_modes
 
 
 def _check(model, scene, amp="off"):
@@ -63,8 +65,9 @@ def _check(model, scene, amp="off"):
     if not isinstance(scene, Scene):
         raise TypeError(f"`scene` must be a Scene (pip_native.planning.scene_from_dataset / scene_from_state); "
                         f"got {type(scene).__name__}")
-    if not isinstance(model, torch.nn.Module):
-        raise TypeError(f"`model` must be a torch module (a pip_native model); got {type(model).__name__}")
+    if not isinstance(model, Predictor):
+        raise TypeError(f"`model` must be a pip_native predictor (pip_native.models.Predictor: build_model, "
+                        f"pretrained.load); got {type(model).__name__}")
 
 
 def _device(model) -> torch.device:
@@ -103,11 +106,6 @@ def _empty(n: int, m: int, k: int) -> CandidatePrediction:
     return CandidatePrediction(np.zeros((n, m, k, FUT_STEPS, 5), np.float32), np.zeros((n, m, k), np.float32), False)
 
 
-def _n_modes(model) -> int:
-    dec = getattr(model, "decoder", None)
-    return 6 if dec is not None and getattr(dec, "maneuvers", False) else 1
-
-
 def predict_candidates(model, scene: Scene, plans, *, min_prob: float = 0.0, amp: str = "off",
                        profile: "dict | None" = None) -> CandidatePrediction:
     """Predict the scene's M targets under each of N candidate plans (``plans`` (N, 25, 2) absolute (x, y) at
@@ -126,32 +124,22 @@ def predict_candidates(model, scene: Scene, plans, *, min_prob: float = 0.0, amp
         return _empty(n, m, k)
     device = _device(model)
     stages = _Stages(profile, device)
-    batch = {key: v.to(device) for key, v in scene.batch.items()}
+    batch = scene.batch.to(device)
     with torch.inference_mode(), _autocast(device, amp):
-        if not uses_plan(model):
-            pred = model(batch, modes="all", min_prob=min_prob)
+        if not model.plan_conditioned:
+            pred = model.predict(model.encode(batch), None, min_prob=min_prob).candidate(0)
             stages.mark("predict")
             traj = pred.traj.float().cpu().numpy()
             prob = pred.mode_prob.float().cpu().numpy()
             stages.mark("output")
             return CandidatePrediction(np.broadcast_to(traj, (n,) + traj.shape),
                                        np.broadcast_to(prob, (n,) + prob.shape), False)
-        encoded = model.encode(batch)
+        observation = model.encode(batch)
         stages.mark("encode")
         target_pos = torch.as_tensor(scene.target_position, dtype=torch.float32, device=device)
         plan_t = torch.as_tensor(plans, dtype=torch.float32, device=device)
-        rel = (plan_t[:, None] - target_pos[None, :, None, :]).reshape(n * m, FUT_STEPS, 2)
-
-        def rep(x):
-            return x.unsqueeze(0).expand(n, *x.shape).reshape(n * m, *x.shape[1:])
-
-        enc = model.target_encoding({key: rep(v) for key, v in encoded.items()}, rel, rep(batch["ego_cell"]))
-        stages.mark("plan")
-        sample = torch.arange(n, device=device).repeat_interleave(m)
-        enc = model.fuse(enc, sample, batch["target_cell"].repeat(n), n)
-        stages.mark("fusion")
-        pred = model.decoder(enc, modes="all", min_prob=min_prob)
-        stages.mark("decode")
+        rel = plan_t[:, None] - target_pos[None, :, None, :]                  # (N, M, 25, 2) relative to each target
+        pred = model.predict(observation, rel, min_prob=min_prob, stage=stages.mark)
         traj = pred.traj.float().reshape(n, m, k, FUT_STEPS, 5).cpu().numpy()
         prob = pred.mode_prob.float().reshape(n, m, k).cpu().numpy()
         stages.mark("output")
@@ -166,14 +154,14 @@ def predict_candidates_loop(model, scene: Scene, plans, *, min_prob: float = 0.0
     if m == 0 or n == 0:
         return _empty(n, m, k)
     device = _device(model)
-    batch = {key: v.to(device) for key, v in scene.batch.items()}
+    batch = scene.batch.to(device)
     target_pos = torch.as_tensor(scene.target_position, dtype=torch.float32, device=device)
     traj = np.empty((n, m, k, FUT_STEPS, 5), np.float32)
     prob = np.empty((n, m, k), np.float32)
     with torch.inference_mode(), _autocast(device, amp):
         for i in range(n):
             plan = torch.as_tensor(plans[i], dtype=torch.float32, device=device)
-            pred = model({**batch, "plan": plan[None] - target_pos[:, None, :]}, modes="all", min_prob=min_prob)
+            pred = model(batch.replace(plan=plan[None] - target_pos[:, None, :]), modes="all", min_prob=min_prob)
             traj[i] = pred.traj.float().cpu().numpy()
             prob[i] = pred.mode_prob.float().cpu().numpy()
     return CandidatePrediction(traj, prob, uses_plan(model))

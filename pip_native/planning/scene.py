@@ -17,24 +17,24 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from .._validate import as_float, as_int, as_scalar, check_finite
+from ..data.batch import Batch, Neighbours, make_batch
+from ..spec import SPEC
 
 __all__ = ["Scene", "scene_from_dataset", "scene_from_state", "lane_centres", "ego_state_from_history", "find_scenes",
            "SCENE_KINDS", "HIST_STEPS", "FUT_STEPS", "DT"]
 
-HIST_STEPS = 16
-FUT_STEPS = 25
-DT = 0.2
-_PLAN_FREE = ("plan",)
+HIST_STEPS = SPEC.history_steps
+FUT_STEPS = SPEC.future_steps
+DT = SPEC.dt
 
 
 @dataclass
 class Scene:
     """What a planning cycle needs about the world at time t (M targets)."""
 
-    batch: dict                    #: model input for one sample (B = 1), without "plan"; torch tensors
+    batch: Batch                   #: model input for one sample (B = 1), without a plan (``batch.plan`` None)
     target_position: np.ndarray    #: (M, 2) targets' (x, y) at t [m]
     target_size: np.ndarray        #: (M, 2) (length, width) [m]
     target_id: np.ndarray          #: (M,) vehicle ids
@@ -60,8 +60,7 @@ class Scene:
 
     def to(self, device) -> "Scene":
         """The scene with its batch on ``device``."""
-        batch = {k: v.to(device) for k, v in self.batch.items()}
-        return Scene(**{**self.__dict__, "batch": batch})
+        return Scene(**{**self.__dict__, "batch": self.batch.to(device)})
 
 
 def lane_centres(lat: np.ndarray, lane: np.ndarray) -> "tuple[np.ndarray, np.ndarray]":
@@ -131,7 +130,7 @@ def scene_from_dataset(ds, index: int, lanes=None, road_bounds=None) -> Scene:
     batch = ds.collate([sample])
     a = ds.arrays
     ego = int(a["sample_row"][sample])
-    trow = batch["target_row"].numpy()
+    trow = batch.target_row.numpy()
     xy = lambda rows: np.stack((a["row_lat"][rows], a["row_lon"][rows]), axis=-1)  # noqa: E731
     hist_idx = np.arange(-(HIST_STEPS - 1), 1)
     fut_idx = np.arange(1, FUT_STEPS + 1)
@@ -155,7 +154,7 @@ def scene_from_dataset(ds, index: int, lanes=None, road_bounds=None) -> Scene:
     near = np.abs(a["row_lon"][others] - a["row_lon"][ego]) < 120.0
     others = others[near]
     return Scene(
-        batch={k: v for k, v in batch.items() if k not in _PLAN_FREE},
+        batch=batch.replace(plan=None),
         target_position=target_pos, target_size=np.stack((a["row_length"][trow], a["row_width"][trow]), -1)
         .astype(np.float64), target_id=a["row_vehicle"][trow].astype(np.int64), target_history=target_hist,
         ego_history=ego_hist, ego_size=np.array([a["row_length"][ego], a["row_width"][ego]], dtype=np.float64),
@@ -234,33 +233,16 @@ def scene_from_state(history, n_history, size, ego: int, lanes, lane=None, ids=N
     txy = pos[trow]
     nt = trow.shape[0]
 
-    def neighbours(kind):
+    def neighbours(kind) -> Neighbours:
         nb = place_on_grid(frame, x, y, trow, lane=lane if kind == "lane" else None, kind=kind)
         h = (hist[nb.other] - txy[nb.query][:, None, :]).astype(np.float32)
-        return h, nb.query.astype(np.int64), nb.other, nb.cell.astype(np.int64)
+        return Neighbours(h, nb.query, nb.other, nb.cell)
 
-    batch = {
-        "target_hist": torch.from_numpy((hist[trow] - txy[:, None, :]).astype(np.float32)),
-        "target_sample": torch.zeros(nt, dtype=torch.int64),
-        "target_cell": torch.from_numpy(tcell.astype(np.int64)),
-        "fut": torch.zeros(nt, FUT_STEPS, 2),
-        "fut_mask": torch.zeros(nt, FUT_STEPS, dtype=torch.bool),
-        "lat": torch.zeros(nt, dtype=torch.int64),
-        "lon": torch.zeros(nt, dtype=torch.int64),
-        "sample_row": torch.tensor([ego], dtype=torch.int64),
-        "target_row": torch.from_numpy(trow.astype(np.int64)),
-    }
-    if grid in ("pip", "both"):
-        h, o, r, c = neighbours("pip")
-        ego_cell = np.full(nt, -1, dtype=np.int64)
-        is_ego = r == ego
-        ego_cell[o[is_ego]] = c[is_ego]
-        batch.update(nbr_hist=torch.from_numpy(h), nbr_target=torch.from_numpy(o), nbr_cell=torch.from_numpy(c),
-                     ego_cell=torch.from_numpy(ego_cell))
-    if grid in ("lane", "both"):
-        h, o, _, c = neighbours("lane")
-        batch.update(lane_nbr_hist=torch.from_numpy(h), lane_nbr_target=torch.from_numpy(o),
-                     lane_nbr_cell=torch.from_numpy(c))
+    # a live scene has no recorded future and no plan: the labels and the plan stay None
+    batch = make_batch(target_hist=hist[trow] - txy[:, None, :], target_sample=np.zeros(nt, dtype=np.int64),
+                       target_cell=tcell, target_row=trow, sample_row=np.array([ego], dtype=np.int64),
+                       pip=neighbours("pip") if grid in ("pip", "both") else None,
+                       lane=neighbours("lane") if grid in ("lane", "both") else None)
     state = ego_state_from_history(hist[ego][HIST_STEPS - 1 - min(int(n_hist[ego]), HIST_STEPS - 1):])
     bounds = _default_bounds(lanes) if road_bounds is None else tuple(as_float("road_bounds", road_bounds, shape=(2,)))
     others = np.setdiff1d(np.arange(v), np.concatenate([trow, [ego]]))
