@@ -24,7 +24,7 @@ from ..spec import SPEC
 from . import format as fmt
 from .batch import Batch, Neighbours, make_batch
 
-__all__ = ["PiPDataset", "HIST_STEPS", "FUT_STEPS", "PLAN_KNOTS"]
+__all__ = ["PiPDataset", "HIST_STEPS", "FUT_STEPS", "PLAN_KNOTS", "flat_ranges"]
 
 HIST_STEPS = SPEC.history_steps   #: t-3 s ... t at 5 Hz
 FUT_STEPS = SPEC.future_steps     #: t+0.2 ... t+5 s
@@ -36,7 +36,7 @@ _KNOT_TIMES = np.array(PLAN_KNOTS, dtype=np.float64) * SPEC.dt
 _EVAL_TIMES = _FUT * SPEC.dt
 
 
-def _ranges(lo: np.ndarray, hi: np.ndarray):
+def flat_ranges(lo: np.ndarray, hi: np.ndarray):
     """Flat indices of the ranges [lo[i], hi[i]) and the range each belongs to."""
     n = hi - lo
     owner = np.repeat(np.arange(n.shape[0], dtype=np.int64), n)
@@ -110,7 +110,7 @@ class PiPDataset(Dataset):
     def _neighbours(self, prefix: str, trow: np.ndarray, txy: np.ndarray) -> Neighbours:
         a = self.arrays
         off = a[f"{prefix}_offsets"]
-        flat, owner = _ranges(off[trow], off[trow + 1])
+        flat, owner = flat_ranges(off[trow], off[trow + 1])
         nrow = a[f"{prefix}_row"][flat]
         before = a["row_before"][nrow].astype(np.int64)
         idx = nrow[:, None] + np.maximum(_HIST[None, :], -before[:, None])
@@ -127,7 +127,7 @@ class PiPDataset(Dataset):
                              f"(what __getitem__ returns); got {s.min()} ... {s.max()} ({s.dtype})")
         s = s.astype(np.int64)
         off = a["target_offsets"]
-        tflat, tsample = _ranges(off[s], off[s + 1])
+        tflat, tsample = flat_ranges(off[s], off[s + 1])
         trow = a["target_row"][tflat]
         txy = self._xy(trow)                                             # (Nt, 2)
         hist = self._xy(trow[:, None] + _HIST[None, :]) - txy[:, None, :]

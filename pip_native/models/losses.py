@@ -7,10 +7,11 @@ import math
 import torch
 from torch import nn
 
+from ..spec import FT
 from .common import Prediction, maneuver_index
 
 LOG_2PI = math.log(2 * math.pi)
-FT2_OFFSET = 2 * math.log(1 / 0.3048)  #: nats to add to a per-m^2 NLL for a density per ft^2 (= 2.3762)
+FT2_OFFSET = 2 * math.log(1 / FT)  #: nats to add to a per-m^2 NLL for a density per ft^2 (= 2.3762)
 
 
 def bivariate_log_density(traj: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

@@ -269,7 +269,7 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
 
     Samples with fewer than ``min_targets`` targets are left out. Returns fewer than ``n`` (maybe none) when
     the split has fewer such samples."""
-    from ..data.dataset import _ranges
+    from ..data.dataset import flat_ranges
 
     if kind not in SCENE_KINDS:
         raise ValueError(f"`kind` must be one of {SCENE_KINDS}; got {kind!r}")
@@ -293,7 +293,7 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
             mask &= lane_now == top[road]
     else:
         # a slower target ahead in the ego's lane: same lane id, ahead, within the grid
-        flat, tflat = _ranges(off[samples], off[samples + 1])
+        flat, tflat = flat_ranges(off[samples], off[samples + 1])
         trow = a["target_row"][flat]
         ahead = (a["row_lon"][trow] > a["row_lon"][ego[tflat]]) & (a["row_lane"][trow] == lane_now[tflat])
         slower = a["row_speed"][trow] < a["row_speed"][ego[tflat]] - 3.0
