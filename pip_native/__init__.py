@@ -7,7 +7,29 @@ the benchmarks, in :mod:`pip_native.reference`. Shipped pretrained predictors: :
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
-from . import _core, kernels, reference
+
+def _missing_core(exc: ImportError) -> ImportError:
+    """The error of an import that found pip_native without its compiled core: most often Python run inside the
+    project's source tree, whose ``pip_native/`` shadows the installed package (and Python then calls the missing
+    ``_core`` a circular import)."""
+    import importlib.machinery
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    if any(here.glob(f"_core*{suffix}") for suffix in importlib.machinery.EXTENSION_SUFFIXES):
+        return exc                       # the core is there but does not load: its own error says why
+    return ImportError(
+        f"pip_native was imported from {here}, which has no compiled core (pip_native._core): this is the source "
+        f"tree, not an installed package. Install it (pip install . from {here.parent}, or pip install -e . to "
+        f"develop), then run Python outside the source tree, or with `python -P` (which keeps the current "
+        f"directory off sys.path) so that the source tree does not shadow the installed package")
+
+
+try:
+    from . import _core
+except ImportError as _exc:
+    raise _missing_core(_exc) from None
+from . import kernels, reference
 
 try:
     __version__ = _version("pip_native")

@@ -12,22 +12,34 @@ from pathlib import Path
 import numpy as np
 
 from . import _atomic
+from .spec import SPEC
 
-__all__ = ["run_demo", "DEMO_SEED", "SCENE_PLAN"]
+__all__ = ["run_demo", "DEMO_SEED", "SCENE_PLAN", "DEFAULT_STRIDE", "FULL_STRIDE", "format_stages"]
 
 DEMO_SEED = 101                     #: SUMO seed of the demo's test traffic (the shipped models trained on seeds 1, 2)
+#: 5 Hz frames between an ego's samples: the default run takes a sample every 10 s per ego (every vehicle of the
+#: simulated minutes is still a target; samples 2 s apart mostly repeat each other); ``full``: every 2 s
+DEFAULT_STRIDE = 50
+FULL_STRIDE = 10
+QUICK_STRIDE = 5
 #: (scene kind, scenario) pairs planned on, in order; the first also gets a GIF
 SCENE_PLAN = (("merge", "merge"), ("slow-leader", "lanedrop"), ("lane-change", "merge"))
 _MODEL_ORDER = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm", "cv")
 
 
-def _fmt(v: float) -> str:
-    return f"{v:.2f}"
-
-
 def _table(results: dict, key: str) -> str:
+    """A markdown table of ``key`` at 1-5 s, each cell ``value ± half the 95 % interval's width``."""
+    from .evaluate import format_cell
+
     head = "| model | 1 s | 2 s | 3 s | 4 s | 5 s |\n|---|---|---|---|---|---|\n"
-    return head + "".join(f"| {name} | " + " | ".join(_fmt(v) for v in r[key]) + " |\n" for name, r in results.items())
+    return head + "".join(f"| {name} | " + " | ".join(format_cell(v, ci) for v, ci in zip(
+        r[key], r.get(f"{key}_ci") or [None] * len(r[key]))) + " |\n" for name, r in results.items())
+
+
+def format_stages(stages: dict) -> str:
+    """One line: the total and every stage's seconds, in the order they ran."""
+    parts = [f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in stages.items() if k != "total_s"]
+    return f"{stages['total_s']:.0f} s in all: " + ", ".join(parts)
 
 
 def _rmse_figure(results: dict, path: Path) -> None:
@@ -36,7 +48,7 @@ def _rmse_figure(results: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
-    t = 0.2 * np.arange(1, 26)
+    t = SPEC.future_times()
     for name, r in results.items():
         ax.plot(t, r["rmse_all_steps"], marker="o", ms=3, label=name, ls="--" if name == "CV" else "-")
     ax.set_xlabel("prediction horizon [s]")
@@ -63,8 +75,11 @@ def _shipped_models() -> "tuple[dict, list]":
 
 
 def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int = DEMO_SEED,
-             progress: bool = True, log=print) -> dict:
-    """Runs the demo into ``out`` and returns its summary (also written as ``out/summary.json``)."""
+             progress: bool = True, log=print, full: bool = False) -> dict:
+    """Runs the demo into ``out`` and returns its summary (also written as ``out/summary.json``). The default
+    evaluates on a sample every 10 s per ego (:data:`DEFAULT_STRIDE`), ``full`` on one every 2 s (five times the
+    samples, the same vehicles), ``quick`` on a few batches of one scenario. ``summary["stages"]`` holds the seconds
+    of every stage (simulate, preprocess, evaluate per model, figures, plan per scene, GIF, total)."""
     import torch
 
     from . import __version__
@@ -76,6 +91,8 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
     from .planning.figures import animate_plan, describe_candidate, what_if_figure
     from .sim import simulate
 
+    if quick and full:
+        raise ValueError("--quick and --full contradict each other: give one")
     out = Path(out)
     _atomic.ensure_dir(out, "the report directory")
     t_start = time.perf_counter()
@@ -96,33 +113,39 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
     log("[2/4] preprocessing ...")
     tracks = read_ngsim(raw)
     data_dir = out / "data"
-    stride = 10 if not quick else 5
+    stride = QUICK_STRIDE if quick else FULL_STRIDE if full else DEFAULT_STRIDE
     manifest = preprocess(tracks, data_dir, split=(0, 0, 100), stride=stride, overwrite=True, progress=progress)
     ds = PiPDataset(data_dir, "test", plan="fitted")
     stages["preprocess_s"] = time.perf_counter() - t0
 
-    # 3. evaluation: the shipped models and constant velocity
-    t0 = time.perf_counter()
+    # 3. evaluation: the shipped models and constant velocity, one at a time (each timed)
     shipped, notes = _shipped_models()
-    names = list(shipped) + ([] if "CV" in shipped else ["CV"])
+    names = (["CV"] if "CV" not in shipped else []) + list(shipped)
+    names = ["CV"] + [n for n in names if n != "CV"]
     log(f"[3/4] evaluating {', '.join(names)} on {len(ds)} test samples ...")
-    models = {name: m for name, (_, m) in shipped.items() if name != "CV"}
     max_batches = 4 if quick else None
-    results = evaluate(models, data_dir, split="test", batch_size=64 if quick else 256, max_batches=max_batches,
-                       cv="CV" not in shipped, progress=progress)
-    if "CV" in shipped:   # the shipped, calibrated constant velocity
-        results = {"CV": evaluate({"CV": shipped["CV"][1]}, data_dir, split="test", max_batches=max_batches,
-                                  batch_size=64 if quick else 256, cv=False, progress=progress)["CV"], **results}
-    order = ["CV"] + [n for n in results if n != "CV"]
-    results = {n: results[n] for n in order}
+    batch_size = 64 if quick else 256
+    results = {}
+    for name in names:
+        t0 = time.perf_counter()
+        if name in shipped:
+            results[name] = evaluate({name: shipped[name][1]}, data_dir, split="test", batch_size=batch_size,
+                                     max_batches=max_batches, cv=False, progress=progress)[name]
+        else:                 # no shipped CV: the uncalibrated baseline (a test-only dataset has no training split)
+            results[name] = evaluate({}, data_dir, split="test", batch_size=batch_size, max_batches=max_batches,
+                                     cv=True, progress=progress)["CV"]
+        stages[f"evaluate_{name}_s"] = time.perf_counter() - t0
+        log(f"      {name}: {stages[f'evaluate_{name}_s']:.1f} s")
+    first = next(iter(results.values()))
     _atomic.write_text(out / "results.json", json.dumps({"metrics": results, "models": {
         n: {"shipped_as": shipped[n][0]} if n in shipped else {"shipped_as": None} for n in results},
-        "dataset": str(data_dir), "test_samples": len(ds), "max_batches": max_batches}, indent=1) + "\n")
+        "dataset": str(data_dir), "test_samples": len(ds), "targets": first["targets"],
+        "vehicles": first["agents"], "max_batches": max_batches}, indent=1) + "\n")
+    t0 = time.perf_counter()
     _rmse_figure(results, out / "rmse_horizon.png")
-    stages["evaluate_s"] = time.perf_counter() - t0
+    stages["figures_s"] = time.perf_counter() - t0
 
     # 4. planning cycles on telling scenes
-    t0 = time.perf_counter()
     planner_model = shipped.get("PiP", (None, None))[1]
     if planner_model is None:
         planner_model = shipped["CV"][1] if "CV" in shipped else ConstantVelocity().eval()
@@ -132,6 +155,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
     plans = []
     wanted = SCENE_PLAN[:1] if quick else SCENE_PLAN
     for kind, scenario in wanted:
+        t0 = time.perf_counter()
         road_ok = [i for i in find_scenes(ds, kind, 60) if scenario in ds.road_names[
             int(ds.arrays["row_road"][ds.arrays["sample_row"][ds[i]]])]]
         if not road_ok:
@@ -145,10 +169,15 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
         stem = kind.replace("-", "_")
         record = {"kind": kind, "model": result.model_name, **result.to_dict()}
         _atomic.write_text(plans_dir / f"plan_{stem}.json", json.dumps(record, indent=1) + "\n")
+        stages[f"plan_{stem}_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
         what_if_figure(result, plans_dir / f"what_if_{stem}.png", n_panels=3 if quick else 4)
+        stages["figures_s"] += time.perf_counter() - t0
         files = [f"plans/plan_{stem}.json", f"plans/what_if_{stem}.png"]
         if not plans:
+            t0 = time.perf_counter()
             animate_plan(result, plans_dir / f"plan_{stem}.gif")
+            stages["gif_s"] = time.perf_counter() - t0
             files.append(f"plans/plan_{stem}.gif")
         c = result.candidate(result.choice) if result.choice >= 0 else None
         plans.append({"kind": kind, "sample": idx, "road": scene.meta["road"], "time": scene.time,
@@ -159,14 +188,15 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
                       "colliding_candidates": int(sum((result.scores.first_step[i] >= 0).any()
                                                       for i in range(result.n_candidates))),
                       "cycle_ms": 1e3 * result.timings["total"], "files": files})
-    stages["plan_s"] = time.perf_counter() - t0
     stages["total_s"] = time.perf_counter() - t_start
 
     summary = {
         "pip_native": __version__, "torch": torch.__version__, "python": platform.python_version(),
         "machine": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
-        "quick": quick, "seed": seed, "minutes": minutes, "scenarios": list(scenarios),
+        "quick": quick, "full": full, "seed": seed, "minutes": minutes, "scenarios": list(scenarios),
         "samples": len(ds), "targets": manifest["counts"]["targets"]["test"], "stride": stride,
+        "evaluated": {"samples": min(len(ds), batch_size * max_batches) if max_batches else len(ds),
+                      "targets": first["targets"], "vehicles": first["agents"]},
         "models": {n: s for n, (s, _) in shipped.items()}, "notes": notes, "plans": plans, "stages": stages,
         "files": ["report.md", "summary.json", "results.json", "rmse_horizon.png"] +
                  [f for p in plans for f in p["files"]],
@@ -180,16 +210,17 @@ def _report(s: dict, results: dict) -> str:
     lines = [
         "# pip_native demo report", "",
         f"pip_native {s['pip_native']}, torch {s['torch']}, Python {s['python']}, {s['threads']} torch threads"
-        f"{', quick run' if s['quick'] else ''}; total {s['stages']['total_s']:.0f} s "
-        f"(simulate {s['stages']['simulate_s']:.0f} s, preprocess {s['stages']['preprocess_s']:.0f} s, "
-        f"evaluate {s['stages']['evaluate_s']:.0f} s, plan {s['stages']['plan_s']:.0f} s).", "",
+        f"{', quick run' if s['quick'] else ', full test set' if s['full'] else ''}; "
+        f"{format_stages(s['stages'])}.", "",
         "## Test traffic", "",
         f"{s['minutes']:g} simulated minutes of each SUMO scenario ({', '.join(s['scenarios'])}) with seed "
         f"{s['seed']}, which the shipped models were not trained on; {s['samples']} test samples (one every "
-        f"{0.2 * s['stride']:.1f} s per ego), {s['targets']} targets.", "",
+        f"{SPEC.dt * s['stride']:.1f} s per ego), {s['targets']} targets; evaluated: {s['evaluated']['samples']} "
+        f"samples, {s['evaluated']['targets']} targets of {s['evaluated']['vehicles']} vehicles.", "",
         "## Prediction: RMSE and NLL at 1-5 s (the paper's Table 1 layout)", "",
         "Plans at test time: the quintic fitted to the ego's future at 1 Hz. RMSE of the most probable maneuver's "
-        "mean, pooled over all target points.", "",
+        "mean, pooled over all target points. Each value ± half the width of its 95 % confidence interval (a "
+        "bootstrap over the target vehicles: 1000 resamples, seed 0; the ends are in results.json).", "",
         "RMSE (m)", "", _table(results, "rmse"),
         "NLL (nats, per m^2)", "", _table(results, "nll"),
         "![RMSE over the horizon](rmse_horizon.png)", "",

@@ -16,12 +16,19 @@ from .data import PiPDataset
 from .models import FT2_OFFSET, ConstantVelocity, mixture_nll, squared_error
 
 __all__ = ["evaluate_model", "evaluate", "format_table", "write_json", "metrics_from_arrays", "SECONDS",
-           "STEPS", "TABLES", "uncalibrated_cv_message"]
+           "STEPS", "TABLES", "uncalibrated_cv_message", "format_cell", "bootstrap_weights", "percentile_interval",
+           "BOOTSTRAP_RESAMPLES", "BOOTSTRAP_SEED", "CI_LEVEL"]
 
 SECONDS = (1, 2, 3, 4, 5)
 STEPS = (4, 9, 14, 19, 24)  #: future indices of 1 ... 5 s at 5 Hz
 #: the tables that ``pip-native evaluate`` prints, in order (keys of the metrics)
 TABLES = ("rmse", "agent_rmse", "nll", "nll_ft2", "agent_nll", "agent_nll_ft2")
+#: the confidence intervals of every metric: a percentile bootstrap over the target vehicles
+BOOTSTRAP_RESAMPLES = 1000
+BOOTSTRAP_SEED = 0
+CI_LEVEL = 0.95
+#: at most this many resample weights (resamples x vehicles) are held at once
+_BOOTSTRAP_BLOCK = 1 << 22
 
 
 @torch.no_grad()
@@ -51,8 +58,13 @@ def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_
     return metrics_from_arrays(se, nll, mask, agent)
 
 
-def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent: np.ndarray) -> dict:
-    """se, nll (N, 25) per target and step, mask (N, 25), agent (N,) an id per vehicle -> the metrics."""
+def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent: np.ndarray,
+                        resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> dict:
+    """se, nll (N, 25) per target and step, mask (N, 25), agent (N,) an id per vehicle -> the metrics.
+
+    Each metric of :data:`TABLES` also gets ``<name>_ci``: for each of 1-5 s the [low, high] of its 95 % percentile
+    bootstrap interval, the vehicles resampled with replacement ``resamples`` times (``seed`` fixed, so the same
+    vehicles give the same intervals, and every model evaluated on them the same resamples)."""
     m = mask.astype(np.float64)
     cnt = m.sum(0)
     pooled_rmse = np.sqrt((se * m).sum(0) / np.maximum(cnt, 1))
@@ -71,6 +83,7 @@ def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent
     agent_nll = np.array([(a_nll[has[:, t], t] / a_cnt[has[:, t], t]).mean() if has[:, t].any() else np.nan
                           for t in range(25)])
     pick = list(STEPS)
+    ci = _bootstrap_intervals(a_se[:, pick], a_nll[:, pick], a_cnt[:, pick], resamples, seed)
     return {
         "targets": int(se.shape[0]), "agents": int(ids.size), "points": cnt.tolist(),
         "rmse": pooled_rmse[pick].tolist(), "nll": pooled_nll[pick].tolist(),
@@ -78,7 +91,60 @@ def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent
         "agent_rmse": agent_rmse[pick].tolist(), "agent_nll": agent_nll[pick].tolist(),
         "agent_nll_ft2": (agent_nll[pick] + FT2_OFFSET).tolist(),
         "rmse_all_steps": pooled_rmse.tolist(), "nll_all_steps": pooled_nll.tolist(),
+        **{f"{k}_ci": v for k, v in ci.items()}, "ci": {"level": CI_LEVEL, "resamples": int(resamples),
+                                                        "seed": int(seed), "over": "target vehicles"},
     }
+
+
+def bootstrap_weights(n: int, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
+                      start: int = 0, stop: "int | None" = None) -> np.ndarray:
+    """(stop - start, n) float64: how often each of ``n`` items is drawn in resamples ``start`` ... ``stop`` of
+    ``resamples`` bootstrap resamples (n draws with replacement each). Deterministic in ``seed``; a block of
+    resamples is the same whichever blocks are drawn before it."""
+    if n < 1 or resamples < 1:
+        raise ValueError(f"the bootstrap needs at least one item and one resample; got {n} items, {resamples} "
+                         f"resamples")
+    stop = resamples if stop is None else min(stop, resamples)
+    rows = np.arange(start, stop)
+    w = np.empty((rows.size, n))
+    for i, r in enumerate(rows):
+        draws = np.random.default_rng([seed, int(r)]).integers(0, n, n)
+        w[i] = np.bincount(draws, minlength=n)
+    return w
+
+
+def percentile_interval(samples: np.ndarray, level: float = CI_LEVEL) -> np.ndarray:
+    """(B, k) resampled values -> (k, 2): the [low, high] percentiles holding ``level`` of them (NaN ignored)."""
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"the confidence level must be in (0, 1); got {level}")
+    tail = 100.0 * (1.0 - level) / 2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # a step no resample reaches stays NaN
+        return np.nanpercentile(samples, [tail, 100.0 - tail], axis=0).T
+
+
+def _bootstrap_intervals(a_se: np.ndarray, a_nll: np.ndarray, a_cnt: np.ndarray, resamples: int,
+                         seed: int) -> dict:
+    """The intervals of the metrics from per-vehicle sums (V, k): each resample is O(vehicles), as matrix
+    products of its draw counts with the sums."""
+    n = a_cnt.shape[0]
+    has = (a_cnt > 0).astype(np.float64)
+    ratio_se = np.divide(a_se, a_cnt, out=np.zeros_like(a_se), where=a_cnt > 0)
+    ratio_nll = np.divide(a_nll, a_cnt, out=np.zeros_like(a_nll), where=a_cnt > 0)
+    out = {k: [] for k in ("rmse", "nll", "agent_rmse", "agent_nll")}
+    block = max(1, _BOOTSTRAP_BLOCK // max(n, 1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for start in range(0, resamples, block):
+            w = bootstrap_weights(n, resamples, seed, start, start + block)
+            cnt, agents = w @ a_cnt, w @ has
+            cnt[cnt == 0], agents[agents == 0] = np.nan, np.nan
+            out["rmse"].append(np.sqrt(w @ a_se / cnt))
+            out["nll"].append(w @ a_nll / cnt)
+            out["agent_rmse"].append(np.sqrt(w @ ratio_se / agents))
+            out["agent_nll"].append(w @ ratio_nll / agents)
+    ci = {k: percentile_interval(np.concatenate(v)) for k, v in out.items()}
+    ci["nll_ft2"], ci["agent_nll_ft2"] = ci["nll"] + FT2_OFFSET, ci["agent_nll"] + FT2_OFFSET
+    return {k: v.tolist() for k, v in ci.items()}
 
 
 def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max_batches: "int | None" = None,
@@ -118,18 +184,28 @@ def uncalibrated_cv_message(train_data, is_data: bool) -> str:
 
 
 def format_table(results: dict, key: str = "rmse", title: "str | None" = None, digits: int = 2) -> str:
-    """The paper's Table 1 layout: one row per model, one column per second of the horizon."""
+    """The paper's Table 1 layout: one row per model, one column per second of the horizon; where the metrics
+    hold the intervals (``<key>_ci``), each cell is ``value ± half the 95 % interval's width``."""
     label = {"rmse": "RMSE (m)", "nll": "NLL (nats, per m^2)", "nll_ft2": "NLL (nats, per ft^2)",
              "agent_rmse": "RMSE per agent (m)", "agent_nll": "NLL per agent (nats, per m^2)",
              "agent_nll_ft2": "NLL per agent (nats, per ft^2)"}.get(key, key)
     width = max([len(n) for n in results] + [12])
-    cells = {name: [f"{v:.{digits}f}" for v in r[key]] for name, r in results.items()}
+    cells = {name: [format_cell(v, ci, digits) for v, ci in zip(r[key], r.get(f"{key}_ci") or [None] * len(r[key]))]
+             for name, r in results.items()}
     col = max([6] + [len(c) for row in cells.values() for c in row])
     lines = [title or label, f"{'model':<{width}} | " + " | ".join(f"{s} s".rjust(col) for s in SECONDS),
              "-" * width + "-|-" + "-|-".join("-" * col for _ in SECONDS)]
     for name, row in cells.items():
         lines.append(f"{name:<{width}} | " + " | ".join(c.rjust(col) for c in row))
     return "\n".join(lines)
+
+
+def format_cell(value: float, ci=None, digits: int = 2) -> str:
+    """A table cell: ``value`` alone, or, given its interval ``ci`` ([low, high]), ``value ± h`` with h half the
+    interval's width (the JSON keeps both ends: a percentile interval need not be symmetric)."""
+    if ci is None:
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f} ± {(ci[1] - ci[0]) / 2:.{digits}f}"
 
 
 def write_json(results: dict, path, extra: "dict | None" = None) -> None:

@@ -143,6 +143,20 @@ def _path(name: str) -> Path:
     return WEIGHTS_DIR / f"{name}{SUFFIX}"
 
 
+def resolve(spec) -> Path:
+    """The file of a model given as a path (a training checkpoint or an exported weights file) or as the name of
+    shipped weights ("pip", "cslstm" ...; see :func:`available`): what every command's model argument takes.
+    A path that exists, or that ends in .pt or .safetensors, is taken as a path; ValueError for a string that is
+    neither a file nor a shipped name."""
+    path = Path(spec)
+    if path.suffix in (".pt", SUFFIX) or path.exists():
+        return path
+    if str(spec) in available():
+        return _path(str(spec))
+    raise ValueError(f"{spec} is neither a file nor the name of shipped weights (shipped: "
+                     f"{', '.join(available()) or 'none'})")
+
+
 def info(name: str) -> dict:
     """Everything a shipped weights file holds but its state dict, plus ``name``, ``path``, ``size_bytes`` and
     ``parameters`` (the number of floating-point values in the state dict)."""
@@ -174,4 +188,4 @@ def _version() -> str:
     return __version__
 
 
-__all__ = ["WEIGHTS_DIR", "DTYPES", "export_weights", "available", "info", "load", "load_file"]
+__all__ = ["WEIGHTS_DIR", "DTYPES", "export_weights", "available", "info", "load", "load_file", "resolve"]

@@ -49,7 +49,7 @@ def _md_tables(text: str) -> dict:
             continue
         elif line.startswith("| ") and rows is not None:
             cells = [c.strip() for c in line.strip("|").split("|")]
-            rows[cells[0]] = [float(c) for c in cells[1:]]
+            rows[cells[0]] = [tuple(float(x) for x in c.split(" ± ")) for c in cells[1:]]
         else:
             rows = None
             if line.strip():
@@ -76,8 +76,11 @@ def test_quick_demo_report_numbers_match_the_json(quick_demo):
     assert set(tables) == {"RMSE (m)", "NLL (nats, per m^2)"}
     for title, key in (("RMSE (m)", "rmse"), ("NLL (nats, per m^2)", "nll")):
         assert set(tables[title]) == set(results)
-        for model, values in tables[title].items():
-            assert values == [round(v, 2) for v in results[model][key]], (title, model)
+        for model, values in tables[title].items():       # value ± half the 95 % interval's width
+            r = results[model]
+            assert values == [(round(v, 2), round((hi - lo) / 2, 2)) for v, (lo, hi) in zip(r[key], r[f"{key}_ci"])], \
+                (title, model)
+            assert all(lo <= v <= hi for v, (lo, hi) in zip(r[key], r[f"{key}_ci"]))
     summary = json.loads((quick_demo / "summary.json").read_text())
     report = (quick_demo / "report.md").read_text()
     for p in summary["plans"]:
@@ -87,12 +90,60 @@ def test_quick_demo_report_numbers_match_the_json(quick_demo):
         assert len(plan["candidates"]) == p["candidates"]
 
 
-def test_demo_refuses_bad_arguments(tmp_path):
+def test_quick_demo_times_every_stage(quick_demo, capsys):
+    summary = json.loads((quick_demo / "summary.json").read_text())
+    st = summary["stages"]
+    models = ["CV"] + [m for m in summary["models"] if m != "CV"]
+    assert list(st) == ["simulate_s", "preprocess_s", *[f"evaluate_{m}_s" for m in models], "figures_s",
+                        "plan_merge_s", "gif_s", "total_s"]
+    assert all(v >= 0 for v in st.values()) and sum(v for k, v in st.items() if k != "total_s") <= st["total_s"]
+    assert f"{st['total_s']:.0f} s in all: simulate {st['simulate_s']:.1f} s" in (quick_demo / "report.md").read_text()
+    assert summary["evaluated"]["vehicles"] > 1 and not summary["full"]
+
+
+def _one_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_demo_refuses_bad_arguments(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("x")
     assert cli.main(["demo", "--out", str(f), "--quick"]) == 2
-    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
-        cli.main(["demo", "--out", str(tmp_path / "d"), "--minutes", "0"])
+    assert _one_line(capsys.readouterr().err).startswith("pip-native demo: error: ")
+    for bad in (["--minutes", "0"], ["--quick", "--full"], ["--threads", "0"], ["--seed", "-1"], ["--frobnicate"]):
+        with pytest.raises(SystemExit, match="2"):     # an argparse error: one line, exit 2
+            cli.main(["demo", "--out", str(tmp_path / "d"), *bad])
+        assert _one_line(capsys.readouterr().err).startswith("pip-native demo: error: ")
+    assert not (tmp_path / "d").exists()
+
+
+def test_interrupted_demo_is_one_line(tmp_path, monkeypatch, capsys):
+    import pip_native.demo as demo
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(demo, "run_demo", interrupted)
+    assert cli.main(["demo", "--out", str(tmp_path / "d"), "--quick"]) == 130
+    assert _one_line(capsys.readouterr().err) == "pip-native demo: interrupted"
+
+
+def test_demo_without_the_sim_extra_is_one_line(tmp_path):
+    """SUMO's Python packages hidden and no SUMO binary on PATH: one line naming the extra, exit 2."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "for m in ('sumo', 'sumolib', 'libsumo', 'traci'): sys.modules[m] = None\n"
+            "from pip_native import cli\n"
+            f"sys.exit(cli.main(['demo', '--out', {str(tmp_path / 'd')!r}, '--quick', '--no-progress']))\n")
+    env = {k: v for k, v in __import__("os").environ.items() if k not in ("SUMO_HOME",)}
+    env["PATH"] = "/nonexistent"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 2, run.stderr
+    line = _one_line(run.stderr)
+    assert line.startswith("pip-native demo: error: ") and "pip_native[sim]" in line, line
 
 
 def test_readme_python_example_runs(ds_path, tmp_path, monkeypatch):

@@ -280,3 +280,69 @@ def test_cv_calibrated_from_another_datasets_training_split(ds_path, tmp_path):
     assert cal["nll"][-1] < raw["nll"][-1]                  # a calibrated sigma fits better
     assert cli.main(["evaluate", "--data", str(test_only), "--calibrate-data", str(tmp_path), "--max-batches", "1",
                  "--no-progress"]) == 2
+
+
+# ------------------------------------------------------------------------------------------------ confidence intervals
+
+def _vehicles(per_vehicle_se, targets_per_vehicle=2):
+    """se, nll, mask, agent arrays: vehicle v's targets all have squared error per_vehicle_se[v] at every step."""
+    se = np.repeat(np.asarray(per_vehicle_se, float), targets_per_vehicle)[:, None] * np.ones((1, 25))
+    agent = np.repeat(np.arange(len(per_vehicle_se)), targets_per_vehicle)
+    return se, se / 2, np.ones_like(se, dtype=bool), agent
+
+
+def test_bootstrap_interval_of_a_known_spread():
+    # per-vehicle mean squared errors with a known spread: the per-agent mean over V vehicles has a standard
+    # error of sd / sqrt(V); the 95 % percentile interval is about +-1.96 of it around the mean
+    rng = np.random.default_rng(5)
+    v = rng.normal(10.0, 2.0, 400)
+    r = metrics_from_arrays(*_vehicles(v))
+    lo, hi = np.array(r["agent_nll_ci"]).T
+    mean, se_mean = (v / 2).mean(), (v / 2).std() / math.sqrt(v.size)
+    np.testing.assert_allclose((hi - lo) / 2, 1.96 * se_mean, rtol=0.15)
+    assert np.all(lo < r["agent_nll"]) and np.all(np.array(r["agent_nll"]) < hi)
+    assert np.allclose(r["agent_nll"], mean)
+    # every metric has an interval around its value, the NLL per ft^2 shifted with it
+    for key in TABLES:
+        ci = np.array(r[f"{key}_ci"])
+        assert ci.shape == (5, 2) and np.all(ci[:, 0] <= np.array(r[key]) + 1e-12)
+        assert np.all(np.array(r[key]) <= ci[:, 1] + 1e-12)
+    np.testing.assert_allclose(np.array(r["nll_ft2_ci"]), np.array(r["nll_ci"]) + FT2_OFFSET)
+    assert r["ci"] == {"level": 0.95, "resamples": 1000, "seed": 0, "over": "target vehicles"}
+
+
+def test_bootstrap_is_deterministic_and_resamples_vehicles_not_targets():
+    v = np.random.default_rng(1).gamma(2.0, 1.0, 50)
+    a, b = metrics_from_arrays(*_vehicles(v)), metrics_from_arrays(*_vehicles(v))
+    assert a["rmse_ci"] == b["rmse_ci"] and a["agent_nll_ci"] == b["agent_nll_ci"]
+    other = metrics_from_arrays(*_vehicles(v), seed=7)
+    assert other["rmse_ci"] != a["rmse_ci"]
+    # more targets per vehicle, the same vehicles: the per-agent interval does not narrow (vehicles are the unit)
+    many = metrics_from_arrays(*_vehicles(v, targets_per_vehicle=20))
+    np.testing.assert_allclose(many["agent_rmse_ci"], a["agent_rmse_ci"], rtol=1e-12)
+    # vehicles that all agree: no spread, a zero-width interval
+    flat = metrics_from_arrays(*_vehicles(np.full(30, 4.0)))
+    np.testing.assert_allclose(np.array(flat["rmse_ci"]), 2.0)
+    # a block of resamples is the same whichever block size draws it
+    from pip_native.evaluate import bootstrap_weights
+    w = bootstrap_weights(9, 20, seed=3)
+    np.testing.assert_array_equal(w[5:12], bootstrap_weights(9, 20, seed=3, start=5, stop=12))
+    assert np.all(w.sum(1) == 9)
+
+
+def test_bootstrap_interval_shrinks_with_more_vehicles():
+    rng = np.random.default_rng(2)
+    widths = []
+    for n in (25, 100, 400):
+        ci = np.array(metrics_from_arrays(*_vehicles(rng.gamma(2.0, 1.0, n)))["rmse_ci"])
+        widths.append((ci[:, 1] - ci[:, 0]).mean())
+    assert widths[0] > 1.5 * widths[1] > 1.5 * 1.5 * widths[2]     # about 1 / sqrt(vehicles): 2x per 4x
+
+
+def test_tables_show_the_interval():
+    r = metrics_from_arrays(*_vehicles(np.random.default_rng(3).gamma(2.0, 1.0, 60)))
+    lines = format_table({"PiP": r}, "rmse").splitlines()
+    cells = [c.strip() for c in lines[3].split("|")[1:]]
+    for cell, value, (lo, hi) in zip(cells, r["rmse"], r["rmse_ci"]):
+        assert cell == f"{value:.2f} ± {(hi - lo) / 2:.2f}"
+    assert len({len(ln) for ln in lines[1:]}) == 1

@@ -9,22 +9,31 @@ from . import validators as V
 
 EPILOG = """\
 Steps: (1) simulate the embedded SUMO scenarios (merge and lanedrop, 4 minutes each) with seed 101, which the
-shipped models were not trained on; (2) preprocess them into a test-only dataset; (3) evaluate the shipped
-pretrained models (PiP, PiP-noPlan, PiP-noFusion, CS-LSTM) and the constant-velocity baseline on it (RMSE and
-NLL at 1-5 s); (4) run planning cycles with PiP on a merge, a slow leader and a lane change, with what-if
-figures and a GIF. About 10 minutes on a 2-core machine, most of it the evaluation; --quick (1 minute of the
-merge scenario, a few batches, one scene) takes well under a minute.
+shipped models were not trained on; (2) preprocess them into a test-only dataset, a sample every 10 s per ego
+(every vehicle is a target; --full: every 2 s, five times the samples); (3) evaluate the shipped pretrained
+models (PiP, PiP-noPlan, PiP-noFusion, CS-LSTM) and the constant-velocity baseline on it (RMSE and NLL at 1-5 s,
+each with a 95 % confidence interval from a bootstrap over the target vehicles); (4) run planning cycles with PiP
+on a merge, a slow leader and a lane change, with what-if figures and a GIF. The stage times are printed at the
+end and kept in summary.json.
 
-Writes into DIR: report.md (tables and figures), results.json (every metric), summary.json (settings, stage
-timings, planning outcomes), rmse_horizon.png, plans/ (what-if PNGs, plan JSONs, a GIF), raw/ (the simulated
-NGSIM-format trajectories) and data/ (the preprocessed dataset).
+Time on a 2-core machine: DEFAULT_TIME; --full about 10 minutes (most of it the evaluation); --quick (1 minute of
+the merge scenario, a few batches, one scene) well under a minute.
+
+Writes into DIR: report.md (tables and figures), results.json (every metric and its interval), summary.json
+(settings, stage timings, planning outcomes), rmse_horizon.png, plans/ (what-if PNGs, plan JSONs, a GIF), raw/
+(the simulated NGSIM-format trajectories) and data/ (the preprocessed dataset).
 
 Needs the simulation extra: pip install 'pip_native[sim]'.
 
 examples:
   pip-native demo --out demo
   pip-native demo --out /tmp/demo-quick --quick
+  pip-native demo --out demo-full --full
 """
+
+#: the default run's measured wall time, shown in --help (and the README)
+DEFAULT_TIME = "MEASURED"
+EPILOG = EPILOG.replace("DEFAULT_TIME", DEFAULT_TIME)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -34,7 +43,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "velocity, plan on telling scenes and write a report with figures and the JSON behind it.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="report directory (created)")
-    p.add_argument("--quick", action="store_true", help="a small, fast run (tests, a first look)")
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="a small, fast run (tests, a first look)")
+    size.add_argument("--full", action="store_true",
+                      help="evaluate on a sample every 2 s per ego instead of every 10 s (five times the samples)")
     p.add_argument("--minutes", type=V.float_range(V.MINUTES_MIN, V.MINUTES_MAX), default=None, metavar="M",
                    help=f"simulated minutes per scenario, {V.MINUTES_MIN:g} to {V.MINUTES_MAX:g} (default: 4, "
                         f"quick: 1)")
@@ -50,17 +62,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     import torch
 
-    from ..demo import DEMO_SEED, run_demo
+    from ..demo import DEMO_SEED, format_stages, run_demo
 
     if args.threads:
         torch.set_num_threads(args.threads)
     V.check_out_dir(args.out)
-    summary = run_demo(args.out, quick=args.quick, minutes=args.minutes,
+    summary = run_demo(args.out, quick=args.quick, full=args.full, minutes=args.minutes,
                        seed=DEMO_SEED if args.seed is None else args.seed, progress=not args.no_progress)
     st = summary["stages"]
     print(f"\ndone in {st['total_s']:.0f} s: {summary['samples']} test samples, models "
           f"{', '.join(['CV'] + [m for m in summary['models'] if m != 'CV'])}; "
           f"{len(summary['plans'])} planning scene(s)")
+    print(f"stages: {format_stages(st)}")
     for note in summary["notes"]:
         print(f"note: {note}")
     print(f"report: {args.out / 'report.md'}")

@@ -29,10 +29,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "agent) and optionally write the metrics as JSON. Runs on the CPU.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset directory (pip-native preprocess)")
-    p.add_argument("--checkpoint", type=Path, nargs="+", default=[], metavar="CKPT",
-                   help="checkpoints to evaluate (best.pt or last.pt of `pip-native train`, or weights files of "
-                        "`pip-native export`); each row is named after its model (PiP, CS-LSTM ...), with its path "
-                        "where a name repeats")
+    p.add_argument("--checkpoint", nargs="+", default=[], metavar="CKPT",
+                   help="checkpoints to evaluate (best.pt or last.pt of `pip-native train`, weights files of "
+                        "`pip-native export`, or the name of shipped weights: pip, pip-noplan, pip-nofusion, "
+                        "cslstm, cv); each row is named after its model (PiP, CS-LSTM ...), with its path where a "
+                        "name repeats")
     p.add_argument("--no-cv", action="store_true", help="leave out the constant-velocity baseline")
     p.add_argument("--calibrate-data", type=Path, default=None, metavar="DIR",
                    help="dataset whose training split calibrates the CV baseline's sigma (default: --data; a "
@@ -80,7 +81,7 @@ def unique_names(names: list, paths: list) -> list:
 def run(args) -> int:
     import torch
 
-    from .. import __version__
+    from .. import __version__, pretrained
     from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
     from ..cli import UserError
     from ..data import PiPDataset
@@ -116,12 +117,13 @@ def run(args) -> int:
         raise UserError(f"{args.data} has no samples in the {args.split} split")
 
     models, info, names, notes = [], [], [], []
-    for path in args.checkpoint:
+    for given in args.checkpoint:
         try:
-            ckpt = load_model_file(path)   # a training checkpoint or exported weights
+            path = pretrained.resolve(given)   # a file, or the name of shipped weights
+            ckpt = load_model_file(path)       # a training checkpoint or exported weights
             model = model_from_checkpoint(ckpt)
         except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:
-            raise UserError(f"--checkpoint {path}: {exc}") from None
+            raise UserError(f"--checkpoint {given}: {exc}") from None
         try:
             check_dataset(ds, ckpt["model"])
         except RunError as exc:
@@ -136,7 +138,7 @@ def run(args) -> int:
                      "model_kwargs": ckpt.get("model_kwargs", {}), "epochs": state.get("epoch"),
                      "steps": state.get("global_step"), "trained_on": ckpt.get("dataset"),
                      "trained_on_manifest_sha256": ckpt.get("manifest_sha256"), "same_dataset": same})
-    names = unique_names(names, [str(p) for p in args.checkpoint])
+    names = unique_names(names, [i["path"] for i in info])
     try:
         results = evaluate(dict(zip(names, models)), args.data, split=args.split, batch_size=args.batch_size,
                            max_batches=args.max_batches, cv=not args.no_cv, progress=not args.no_progress,
