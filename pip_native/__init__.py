@@ -16,7 +16,7 @@ def _missing_core(exc: ImportError) -> ImportError:
     from pathlib import Path
 
     here = Path(__file__).resolve().parent
-    if any(here.glob(f"_core*{suffix}") for suffix in importlib.machinery.EXTENSION_SUFFIXES):
+    if any(any(here.glob(f"_core*{suffix}")) for suffix in importlib.machinery.EXTENSION_SUFFIXES):
         return exc                       # the core is there but does not load: its own error says why
     return ImportError(
         f"pip_native was imported from {here}, which has no compiled core (pip_native._core): this is the source "

@@ -346,3 +346,19 @@ def test_tables_show_the_interval():
     for cell, value, (lo, hi) in zip(cells, r["rmse"], r["rmse_ci"]):
         assert cell == f"{value:.2f} ± {(hi - lo) / 2:.2f}"
     assert len({len(ln) for ln in lines[1:]}) == 1
+
+
+def test_cli_takes_a_shipped_models_name(ds_path, tmp_path, capsys):
+    from pip_native import pretrained
+    out = tmp_path / "r.json"
+    assert cli.main(["evaluate", "--data", str(ds_path), "--checkpoint", "pip", "--no-cv", "--split", "val",
+                     "--max-batches", "1", "--no-progress", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "\nPiP " in text and " ± " in text
+    d = json.loads(out.read_text())
+    assert d["checkpoints"]["PiP"]["path"] == str(pretrained.resolve("pip"))
+    assert d["checkpoints"]["PiP"]["sha256"] == file_sha256(pretrained.resolve("pip"))
+    assert all(len(d["metrics"]["PiP"][f"{k}_ci"]) == 5 for k in TABLES)
+    assert cli.main(["evaluate", "--data", str(ds_path), "--checkpoint", "no-such-model", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "neither a file nor the name of shipped weights" in err and "pip-noplan" in err
