@@ -5,6 +5,7 @@ report (``report.md`` with its figures and the JSON behind every number)."""
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -95,7 +96,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
         raise ValueError("--quick and --full contradict each other: give one")
     out = Path(out)
     _atomic.ensure_dir(out, "the report directory")
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     stages: dict = {}
     scenarios = ("merge",) if quick else ("merge", "lanedrop")
     minutes = (1.0 if quick else 4.0) if minutes is None else float(minutes)
@@ -189,6 +190,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
                                                       for i in range(result.n_candidates))),
                       "cycle_ms": 1e3 * result.timings["total"], "files": files})
     stages["total_s"] = time.perf_counter() - t_start
+    cpu_s = time.process_time() - cpu_start      # this process's CPU time, all threads (SUMO runs in a child)
 
     summary = {
         "pip_native": __version__, "torch": torch.__version__, "python": platform.python_version(),
@@ -198,6 +200,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
         "evaluated": {"samples": min(len(ds), batch_size * max_batches) if max_batches else len(ds),
                       "targets": first["targets"], "vehicles": first["agents"]},
         "models": {n: s for n, (s, _) in shipped.items()}, "notes": notes, "plans": plans, "stages": stages,
+        "cpu_s": cpu_s, "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "files": ["report.md", "summary.json", "results.json", "rmse_horizon.png"] +
                  [f for p in plans for f in p["files"]],
     }
@@ -211,7 +214,8 @@ def _report(s: dict, results: dict) -> str:
         "# pip_native demo report", "",
         f"pip_native {s['pip_native']}, torch {s['torch']}, Python {s['python']}, {s['threads']} torch threads"
         f"{', quick run' if s['quick'] else ', full test set' if s['full'] else ''}; "
-        f"{format_stages(s['stages'])}.", "",
+        f"{format_stages(s['stages'])}; {s['cpu_s']:.0f} s of CPU time in this process"
+        + (f"; load average at the end {s['load_average'][0]:.1f}" if s.get("load_average") else "") + ".", "",
         "## Test traffic", "",
         f"{s['minutes']:g} simulated minutes of each SUMO scenario ({', '.join(s['scenarios'])}) with seed "
         f"{s['seed']}, which the shipped models were not trained on; {s['samples']} test samples (one every "

@@ -73,7 +73,7 @@ def run(args) -> int:
     print(f"\ndone in {st['total_s']:.0f} s: {summary['samples']} test samples, models "
           f"{', '.join(['CV'] + [m for m in summary['models'] if m != 'CV'])}; "
           f"{len(summary['plans'])} planning scene(s)")
-    print(f"stages: {format_stages(st)}")
+    print(f"stages: {format_stages(st)}; CPU time {summary['cpu_s']:.0f} s")
     for note in summary["notes"]:
         print(f"note: {note}")
     print(f"report: {args.out / 'report.md'}")
