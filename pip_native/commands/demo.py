@@ -53,7 +53,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=V.int_range(0, V.SUMO_SEED_MAX, "a seed"), default=None, metavar="SEED",
                    help="SUMO seed of the test traffic, 0 to 2**31-1 (default: 101)")
     p.add_argument("--threads", type=V.threads, default=None, metavar="N",
-                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: torch's choice)")
+                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: 1, which was 4-5x faster than 2 on a "
+                        f"2-core machine shared with other work)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
     return p
@@ -64,8 +65,7 @@ def run(args) -> int:
 
     from ..demo import DEMO_SEED, format_stages, run_demo
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.threads or 1)
     V.check_out_dir(args.out)
     summary = run_demo(args.out, quick=args.quick, full=args.full, minutes=args.minutes,
                        seed=DEMO_SEED if args.seed is None else args.seed, progress=not args.no_progress)

@@ -13,11 +13,14 @@ Protocol: the plan is the quintic fitted to the ego's future at 1 Hz; RMSE (m) i
 maneuver's mean; NLL is -log of the maneuver mixture's density in nats, per m^2, and per ft^2 (+2 ln(1/0.3048)
 = +2.3762) to compare with the paper. "pooled" averages over all valid target points; "per agent" averages each
 vehicle's points first, then over vehicles. The constant-velocity baseline (CV) extrapolates the last 0.2 s
-velocity; its sigma(t) is the RMS error on (up to 50 batches of) the training split.
+velocity; its sigma(t) is the RMS error on (up to 50 batches of) the training split. Every value is shown as
+"value ± h", h half the width of its 95 % confidence interval: a percentile bootstrap over the target vehicles
+(1000 resamples with replacement, seed 0), the JSON holding both ends ("rmse_ci": [[low, high] at 1 s, ...]).
 
 examples:
   pip-native evaluate --data data/us101 --checkpoint runs/pip/best.pt runs/cs/best.pt --json results.json
   pip-native evaluate --data data/us101 --split val --max-batches 20      # the CV baseline only, quickly
+  pip-native evaluate --data demo/data --checkpoint pip cslstm            # shipped models, by name
 """
 
 
@@ -85,7 +88,7 @@ def run(args) -> int:
     from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
     from ..cli import UserError
     from ..data import PiPDataset
-    from ..evaluate import TABLES, evaluate, format_table, write_json
+    from ..evaluate import BOOTSTRAP_RESAMPLES, CI_LEVEL, TABLES, evaluate, format_table, write_json
     from ..train import RunError, check_dataset
 
     if args.batch_size < 1:
@@ -150,6 +153,8 @@ def run(args) -> int:
     first = next(iter(results.values()))
     print(f"{args.data} ({args.split} split{f', first {args.max_batches} batches' if args.max_batches else ''}): "
           f"{first['targets']} targets of {first['agents']} vehicles, plan: 1 Hz quintic fit")
+    print(f"each value ± half the width of its {100 * CI_LEVEL:g} % confidence interval (bootstrap over the "
+          f"{first['agents']} target vehicles, {BOOTSTRAP_RESAMPLES} resamples; both ends in --json)")
     for key in TABLES:
         print()
         print(format_table(results, key))
