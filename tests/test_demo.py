@@ -112,10 +112,14 @@ def test_demo_refuses_bad_arguments(tmp_path, capsys):
     f.write_text("x")
     assert cli.main(["demo", "--out", str(f), "--quick"]) == 2
     assert _one_line(capsys.readouterr().err).startswith("pip-native demo: error: ")
-    for bad in (["--minutes", "0"], ["--quick", "--full"], ["--threads", "0"], ["--seed", "-1"], ["--frobnicate"]):
+    for bad in (["--minutes", "0"], ["--quick", "--full"], ["--threads", "0"], ["--seed", "-1"]):
         with pytest.raises(SystemExit, match="2"):     # an argparse error: one line, exit 2
             cli.main(["demo", "--out", str(tmp_path / "d"), *bad])
-        assert _one_line(capsys.readouterr().err).startswith("pip-native demo: error: ")
+        assert _one_line(capsys.readouterr().err).startswith("pip-native demo: error: argument ")
+    with pytest.raises(SystemExit, match="2"):         # an unknown option: the top-level parser's one line
+        cli.main(["demo", "--out", str(tmp_path / "d"), "--frobnicate"])
+    assert _one_line(capsys.readouterr().err) == \
+        "pip-native: error: unrecognized arguments: --frobnicate (see pip-native --help)"
     assert not (tmp_path / "d").exists()
 
 
