@@ -18,9 +18,10 @@ from .spec import SPEC
 __all__ = ["run_demo", "DEMO_SEED", "SCENE_PLAN", "DEFAULT_STRIDE", "FULL_STRIDE", "format_stages"]
 
 DEMO_SEED = 101                     #: SUMO seed of the demo's test traffic (the shipped models trained on seeds 1, 2)
-#: 5 Hz frames between an ego's samples: the default run takes a sample every 10 s per ego (every vehicle of the
-#: simulated minutes is still a target; samples 2 s apart mostly repeat each other); ``full``: every 2 s
-DEFAULT_STRIDE = 50
+#: 5 Hz frames between an ego's samples: the default run takes a sample every 20 s per ego (about 1,100 target
+#: vehicles still, each vehicle seen in several samples; samples 2 s apart mostly repeat each other, and the
+#: confidence intervals resample vehicles); ``full``: every 2 s, ten times the samples
+DEFAULT_STRIDE = 100
 FULL_STRIDE = 10
 QUICK_STRIDE = 5
 #: (scene kind, scenario) pairs planned on, in order; the first also gets a GIF
@@ -78,7 +79,7 @@ def _shipped_models() -> "tuple[dict, list]":
 def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int = DEMO_SEED,
              progress: bool = True, log=print, full: bool = False) -> dict:
     """Runs the demo into ``out`` and returns its summary (also written as ``out/summary.json``). The default
-    evaluates on a sample every 10 s per ego (:data:`DEFAULT_STRIDE`), ``full`` on one every 2 s (five times the
+    evaluates on a sample every 20 s per ego (:data:`DEFAULT_STRIDE`), ``full`` on one every 2 s (ten times the
     samples, the same vehicles), ``quick`` on a few batches of one scenario. ``summary["stages"]`` holds the seconds
     of every stage (simulate, preprocess, evaluate per model, figures, plan per scene, GIF, total)."""
     import torch

@@ -9,8 +9,8 @@ from . import validators as V
 
 EPILOG = """\
 Steps: (1) simulate the embedded SUMO scenarios (merge and lanedrop, 4 minutes each) with seed 101, which the
-shipped models were not trained on; (2) preprocess them into a test-only dataset, a sample every 10 s per ego
-(every vehicle is a target; --full: every 2 s, five times the samples); (3) evaluate the shipped pretrained
+shipped models were not trained on; (2) preprocess them into a test-only dataset, a sample every 20 s per ego
+(about 1,100 target vehicles; --full: every 2 s, ten times the samples); (3) evaluate the shipped pretrained
 models (PiP, PiP-noPlan, PiP-noFusion, CS-LSTM) and the constant-velocity baseline on it (RMSE and NLL at 1-5 s,
 each with a 95 % confidence interval from a bootstrap over the target vehicles); (4) run planning cycles with PiP
 on a merge, a slow leader and a lane change, with what-if figures and a GIF. The stage times are printed at the
@@ -46,7 +46,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     size = p.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="a small, fast run (tests, a first look)")
     size.add_argument("--full", action="store_true",
-                      help="evaluate on a sample every 2 s per ego instead of every 10 s (five times the samples)")
+                      help="evaluate on a sample every 2 s per ego instead of every 20 s (ten times the samples)")
     p.add_argument("--minutes", type=V.float_range(V.MINUTES_MIN, V.MINUTES_MAX), default=None, metavar="M",
                    help=f"simulated minutes per scenario, {V.MINUTES_MIN:g} to {V.MINUTES_MAX:g} (default: 4, "
                         f"quick: 1)")
