@@ -32,7 +32,7 @@ examples:
 """
 
 #: the default run's measured wall time, shown in --help (and the README)
-DEFAULT_TIME = "MEASURED"
+DEFAULT_TIME = "166 s and 185 s in two runs (AMD EPYC, 1 torch thread, load average 2.1-3.7)"
 EPILOG = EPILOG.replace("DEFAULT_TIME", DEFAULT_TIME)
 
 
