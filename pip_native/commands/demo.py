@@ -16,8 +16,10 @@ each with a 95 % confidence interval from a bootstrap over the target vehicles);
 on a merge, a slow leader and a lane change, with what-if figures and a GIF. The stage times are printed at the
 end and kept in summary.json.
 
-Time on a 2-core machine: DEFAULT_TIME; --full about 10 minutes (most of it the evaluation); --quick (1 minute of
-the merge scenario, a few batches, one scene) well under a minute.
+Time of the default run on a 2-core machine:
+  DEFAULT_TIME.
+--full evaluates ten times the samples (it was the default before, at 637 s); --quick (1 minute of the merge
+scenario, a few batches, one scene) takes well under a minute.
 
 Writes into DIR: report.md (tables and figures), results.json (every metric and its interval), summary.json
 (settings, stage timings, planning outcomes), rmse_horizon.png, plans/ (what-if PNGs, plan JSONs, a GIF), raw/
@@ -32,7 +34,7 @@ examples:
 """
 
 #: the default run's measured wall time, shown in --help (and the README)
-DEFAULT_TIME = "166 s and 185 s in two runs (AMD EPYC, 1 torch thread, load average 2.1-3.7)"
+DEFAULT_TIME = "166 s and 185 s in two runs (AMD EPYC VM, 1 torch thread, load average 2.1-3.7, 2026-12-18)"
 EPILOG = EPILOG.replace("DEFAULT_TIME", DEFAULT_TIME)
 
 
