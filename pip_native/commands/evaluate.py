@@ -13,11 +13,14 @@ Protocol: the plan is the quintic fitted to the ego's future at 1 Hz; RMSE (m) i
 maneuver's mean; NLL is -log of the maneuver mixture's density in nats, per m^2, and per ft^2 (+2 ln(1/0.3048)
 = +2.3762) to compare with the paper. "pooled" averages over all valid target points; "per agent" averages each
 vehicle's points first, then over vehicles. The constant-velocity baseline (CV) extrapolates the last 0.2 s
-velocity; its sigma(t) is the RMS error on (up to 50 batches of) the training split.
+velocity; its sigma(t) is the RMS error on (up to 50 batches of) the training split. Every value is shown as
+"value ± h", h half the width of its 95 % confidence interval: a percentile bootstrap over the target vehicles
+(1000 resamples with replacement, seed 0), the JSON holding both ends ("rmse_ci": [[low, high] at 1 s, ...]).
 
 examples:
   pip-native evaluate --data data/us101 --checkpoint runs/pip/best.pt runs/cs/best.pt --json results.json
   pip-native evaluate --data data/us101 --split val --max-batches 20      # the CV baseline only, quickly
+  pip-native evaluate --data demo/data --checkpoint pip cslstm            # shipped models, by name
 """
 
 
@@ -29,10 +32,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "agent) and optionally write the metrics as JSON. Runs on the CPU.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset directory (pip-native preprocess)")
-    p.add_argument("--checkpoint", type=Path, nargs="+", default=[], metavar="CKPT",
-                   help="checkpoints to evaluate (best.pt or last.pt of `pip-native train`, or weights files of "
-                        "`pip-native export`); each row is named after its model (PiP, CS-LSTM ...), with its path "
-                        "where a name repeats")
+    p.add_argument("--checkpoint", nargs="+", default=[], metavar="CKPT",
+                   help="checkpoints to evaluate (best.pt or last.pt of `pip-native train`, weights files of "
+                        "`pip-native export`, or the name of shipped weights: pip, pip-noplan, pip-nofusion, "
+                        "cslstm, cv); each row is named after its model (PiP, CS-LSTM ...), with its path where a "
+                        "name repeats")
     p.add_argument("--no-cv", action="store_true", help="leave out the constant-velocity baseline")
     p.add_argument("--calibrate-data", type=Path, default=None, metavar="DIR",
                    help="dataset whose training split calibrates the CV baseline's sigma (default: --data; a "
@@ -80,12 +84,12 @@ def unique_names(names: list, paths: list) -> list:
 def run(args) -> int:
     import torch
 
-    from .. import __version__
+    from .. import __version__, pretrained
     from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
     from ..cli import UserError
     from ..data import PiPDataset
     from ..data.format import manifest_spec
-    from ..evaluate import TABLES, evaluate, format_table, write_json
+    from ..evaluate import BOOTSTRAP_RESAMPLES, CI_LEVEL, TABLES, evaluate, format_table, write_json
     from ..train import RunError, check_dataset
 
     if args.batch_size < 1:
@@ -117,12 +121,13 @@ def run(args) -> int:
         raise UserError(f"{args.data} has no samples in the {args.split} split")
 
     models, info, names, notes = [], [], [], []
-    for path in args.checkpoint:
+    for given in args.checkpoint:
         try:
-            ckpt = load_model_file(path)   # a training checkpoint or exported weights
+            path = pretrained.resolve(given)   # a file, or the name of shipped weights
+            ckpt = load_model_file(path)       # a training checkpoint or exported weights
             model = model_from_checkpoint(ckpt, data_spec=manifest_spec(ds.manifest, str(manifest)))
         except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:
-            raise UserError(f"--checkpoint {path}: {exc}") from None
+            raise UserError(f"--checkpoint {given}: {exc}") from None
         try:
             check_dataset(ds, ckpt["model"])
         except RunError as exc:
@@ -137,7 +142,7 @@ def run(args) -> int:
                      "model_kwargs": ckpt.get("model_kwargs", {}), "epochs": state.get("epoch"),
                      "steps": state.get("global_step"), "trained_on": ckpt.get("dataset"),
                      "trained_on_manifest_sha256": ckpt.get("manifest_sha256"), "same_dataset": same})
-    names = unique_names(names, [str(p) for p in args.checkpoint])
+    names = unique_names(names, [i["path"] for i in info])
     try:
         results = evaluate(dict(zip(names, models)), args.data, split=args.split, batch_size=args.batch_size,
                            max_batches=args.max_batches, cv=not args.no_cv, progress=not args.no_progress,
@@ -149,6 +154,8 @@ def run(args) -> int:
     first = next(iter(results.values()))
     print(f"{args.data} ({args.split} split{f', first {args.max_batches} batches' if args.max_batches else ''}): "
           f"{first['targets']} targets of {first['agents']} vehicles, plan: 1 Hz quintic fit")
+    print(f"each value ± half the width of its {100 * CI_LEVEL:g} % confidence interval (bootstrap over the "
+          f"{first['agents']} target vehicles, {BOOTSTRAP_RESAMPLES} resamples; both ends in --json)")
     for key in TABLES:
         print()
         print(format_table(results, key))
