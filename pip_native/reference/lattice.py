@@ -20,7 +20,9 @@ NO_LANE, DUPLICATE, OFF_ROAD, NEGATIVE_SPEED, LON_ACCEL, LAT_ACCEL, JERK = range
 
 
 def _quintic(p0, v0, a0, p1, v1, a1, t):
-    """The closed form of pip::quintic_bvp (its order of operations)."""
+    """The closed form of pip::quintic_bvp (its order of operations). In NumPy doubles, as C++: a duration whose
+    powers underflow gives inf / nan coefficients (refused by the caller), not a ZeroDivisionError."""
+    t = np.float64(t)
     t2 = t * t
     t3 = t2 * t
     t4 = t3 * t
@@ -28,17 +30,20 @@ def _quintic(p0, v0, a0, p1, v1, a1, t):
     h0 = p1 - (p0 + v0 * t + 0.5 * a0 * t2)
     h1 = v1 - (v0 + a0 * t)
     h2 = a1 - a0
-    return [p0, v0, 0.5 * a0, (10.0 * h0 - 4.0 * h1 * t + 0.5 * h2 * t2) / t3,
-            (-15.0 * h0 + 7.0 * h1 * t - h2 * t2) / t4, (6.0 * h0 - 3.0 * h1 * t + 0.5 * h2 * t2) / t5]
+    with np.errstate(all="ignore"):
+        return [p0, v0, 0.5 * a0, (10.0 * h0 - 4.0 * h1 * t + 0.5 * h2 * t2) / t3,
+                (-15.0 * h0 + 7.0 * h1 * t - h2 * t2) / t4, (6.0 * h0 - 3.0 * h1 * t + 0.5 * h2 * t2) / t5]
 
 
 def _quartic(p0, v0, a0, v1, a1, t):
-    """The closed form of pip::quartic_bvp."""
+    """The closed form of pip::quartic_bvp (in NumPy doubles, as :func:`_quintic`)."""
+    t = np.float64(t)
     t2 = t * t
     t3 = t2 * t
     h1 = v1 - (v0 + a0 * t)
     h2 = a1 - a0
-    return [p0, v0, 0.5 * a0, (3.0 * h1 - h2 * t) / (3.0 * t2), (-2.0 * h1 + h2 * t) / (4.0 * t3)]
+    with np.errstate(all="ignore"):
+        return [p0, v0, 0.5 * a0, (3.0 * h1 - h2 * t) / (3.0 * t2), (-2.0 * h1 + h2 * t) / (4.0 * t3)]
 
 
 def _factor(j, k):

@@ -515,3 +515,12 @@ def test_quintic_fit_into_dims_and_out_buffers(dims, t):
         except ALLOWED:
             continue
         assert out.shape == (3, t * dims) and out.flags.c_contiguous and out.flags.writeable
+
+
+@pytest.mark.parametrize("field", ["lateral_durations", "longitudinal_durations"])
+def test_subnormal_duration_is_refused_by_both(impl, field):
+    """A duration whose powers underflow to 0 (5e-324 s) gives non-finite coefficients: a ValueError from the C++
+    kernel and from its twin alike (the twin divided Python floats by zero: ZeroDivisionError; a fuzz find)."""
+    args = dict(LATTICE, options=dataclasses.replace(LATTICE_SMALL, **{field: (5e-324,)}))
+    with pytest.raises(ValueError, match="overflows"):
+        impl.plan_lattice(**args)
