@@ -113,9 +113,11 @@ def numpy_place_on_grid(frame, x, y, centres, lane=None, kind="pip", n_lon=None,
     """The fastest vectorised NumPy formulation found: one argsort of all rows by (frame, y) through a single float
     key, searchsorted windows, then, per chunk of queries (temporaries stay small and cached), a flat expansion
     of the windows, vectorised cells and one argsort by (query, cell)."""
-    (frame, x, y, lane, centres, n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell,
-     unique) = _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell,
-                        unique)
+    frame, x, y, lane, centres, spec = _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
+                                                exclude_centre_cell, unique)
+    _core.check_grid(frame, x, y, lane, centres, spec)   # the kernel's own checks (C++), as the twin does
+    n_lon, n_lat, cell_lon, cell_lat = spec.n_lon, spec.n_lat, spec.cell_lon, spec.cell_lat
+    lane_mode, exclude_centre_cell, unique = spec.mode == _core.GridMode.Lane, spec.exclude_centre_cell, spec.unique
     if centres.size == 0:
         return _concat([])
     g = (n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell, unique)
@@ -161,9 +163,11 @@ def ckdtree_place_on_grid(frame, x, y, centres, lane=None, kind="pip", n_lon=Non
     or n_lat // 2 lanes."""
     from scipy.spatial import cKDTree
 
-    (frame, x, y, lane, centres, n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell,
-     unique) = _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell,
-                        unique)
+    frame, x, y, lane, centres, spec = _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
+                                                exclude_centre_cell, unique)
+    _core.check_grid(frame, x, y, lane, centres, spec)   # the kernel's own checks (C++), as the twin does
+    n_lon, n_lat, cell_lon, cell_lat = spec.n_lon, spec.n_lat, spec.cell_lon, spec.cell_lat
+    lane_mode, exclude_centre_cell, unique = spec.mode == _core.GridMode.Lane, spec.exclude_centre_cell, spec.unique
     if centres.size == 0:
         return _concat([])
     g = (n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell, unique)
