@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
-# Style checks of the C++ core and the compiled core's stubs.
+# Style checks: the Python code (ruff), the C++ core (clang-format) and the compiled core's stubs.
 #
-#   tools/lint.sh [BIN_DIR] [clang|stubs|all]
+#   tools/lint.sh [BIN_DIR] [python|clang|stubs|ci|all]
 #
-# BIN_DIR: a Python environment's bin directory holding clang-format (pip install clang-format) and, for the stub
-# check, python with pybind11-stubgen; without it clang-format and python3 are taken from PATH.
+# BIN_DIR: a Python environment's bin directory holding ruff, clang-format and python with pybind11-stubgen (the
+# `lint` extra: pip install -c tools/constraints.txt ".[lint]"); without it they are taken from PATH.
+#   python: ruff check and ruff format --check over the package, tests, benchmarks and tools (pyproject.toml's
+#           [tool.ruff]); fix with `ruff check --fix` and `ruff format`.
 #   clang: clang-format --dry-run --Werror over cpp/** (.clang-format at the repository root); fix with
 #          `clang-format -i $(git ls-files 'cpp/*.cpp' 'cpp/*.hpp')`.
 #   stubs: regenerates pip_native/_core.pyi from the importable pip_native._core and fails if it differs.
@@ -30,6 +32,17 @@ check_clang() {
   echo "clang-format: ${#files[@]} files clean"
 }
 
+check_python() {
+  local rf
+  rf="$(tool ruff)"
+  if [[ -z "$rf" ]]; then
+    echo "lint.sh: ruff not found (pip install ruff, then pass that env's bin dir)" >&2
+    return 2
+  fi
+  "$rf" check pip_native tests benchmarks tools
+  "$rf" format --check pip_native tests benchmarks tools
+}
+
 check_stubs() {
   local py tmp
   py="$(tool python)"
@@ -45,9 +58,13 @@ check_stubs() {
   echo "stubs: pip_native/_core.pyi matches the compiled core"
 }
 
+# ci: what tools/test.sh runs (the stub check is a test of its own, tests/test_core_stubs.py, which needs no
+# generator and so no particular pybind11 release)
 case "$what" in
+  python) check_python ;;
   clang) check_clang ;;
   stubs) check_stubs ;;
-  all) check_clang && check_stubs ;;
-  *) echo "lint.sh: unknown check '$what' (clang, stubs or all)" >&2; exit 2 ;;
+  ci) check_python && check_clang ;;
+  all) check_python && check_clang && check_stubs ;;
+  *) echo "lint.sh: unknown check '$what' (python, clang, stubs, ci or all)" >&2; exit 2 ;;
 esac

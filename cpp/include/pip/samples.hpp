@@ -18,10 +18,10 @@ TrackExtent track_extent(const RefVecI& track, const RefVecI& frame);
 VecI sample_index(const RefVecI& track, const RefVecI& frame, Index history, Index future, Index stride = 1);
 
 struct LabelOptions {
-  Index lateral_window = 0;   //!< steps before and after t whose lane ids decide the lateral label (the spec's)
-  Index history = 0;          //!< steps of the past speed window (the spec's history)
-  Index future = 0;           //!< steps of the future speed window (the spec's future)
-  double brake_ratio = 0.0;   //!< brake when future mean speed < brake_ratio * past mean speed (the spec's)
+  Index lateral_window = 0;  //!< steps before and after t whose lane ids decide the lateral label (the spec's)
+  Index history = 0;         //!< steps of the past speed window (the spec's history)
+  Index future = 0;          //!< steps of the future speed window (the spec's future)
+  double brake_ratio = 0.0;  //!< brake when future mean speed < brake_ratio * past mean speed (the spec's)
 };
 
 struct Labels {
