@@ -19,7 +19,6 @@ with <= 4 GB peak; the loader >= 5,000 samples/s on one core.
 from __future__ import annotations
 
 import argparse
-import os
 import resource
 import shutil
 import subprocess

@@ -6,7 +6,7 @@ Errors a user can cause end in one line on stderr, ``pip-native CMD: error: ...`
 option (argparse, with the validators of :mod:`pip_native.commands.validators`), a :class:`UserError`, an
 ``OSError`` on an input or output (not found, permission denied, read-only, not a directory, no space left: the
 line names the file), a ``ValueError`` with a message (the library's validation of files, data and arguments,
-:class:`pip_native.io.FormatError` and :class:`pip_native.train.RunError` among them) and a missing module of the
+:class:`pip_native.io.FormatError` and :class:`pip_native.errors.RunError` among them) and a missing module of the
 simulation extra. Any other exception is a bug and keeps its traceback; ``PIP_NATIVE_TRACEBACK=1`` shows the
 traceback of the mapped ones too.
 """
@@ -20,16 +20,14 @@ import sys
 import warnings
 from pathlib import Path
 
+from .errors import UserError  # noqa: F401  (re-exported: pip_native.cli.UserError, as before)
+
 #: subcommands in the order ``--help`` lists them
 COMMANDS: tuple = ("demo", "simulate", "preprocess", "train", "evaluate", "export", "plan", "closed-loop")
 
 
 #: top-level modules of the simulation extra (pip install 'pip_native[sim]')
 SIM_MODULES = ("sumo", "sumolib", "libsumo", "traci")
-
-
-class UserError(Exception):
-    """A problem the user can fix (wrong path, wrong format, missing extra): printed without a traceback."""
 
 
 class _Parser(argparse.ArgumentParser):

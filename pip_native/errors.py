@@ -1,10 +1,27 @@
-"""The one exception the readers raise for bad input, its message layout, and the warning for suspicious data."""
+"""The exceptions and warnings pip_native raises on purpose, in one module that imports nothing of the package.
+
+Every layer raises from here (a lower one never imports a higher one for its error class); the modules that own
+an error re-export it where users know it: ``pip_native.io.FormatError``, ``pip_native.data.format.DatasetError``,
+``pip_native.training.RunError``, ``pip_native.cli.UserError``.
+
+- :class:`UserError`: a problem the user can fix that is no ValueError (a missing tool, an option combination);
+- :class:`FormatError`: a raw data file that is not what its format says (the readers, :mod:`pip_native.io`);
+- :class:`DatasetError`: a preprocessed dataset directory that is not what its manifest says;
+- :class:`RunError`: a training or evaluation run that cannot start as asked;
+- :class:`DataWarning`, :class:`RunWarning`: suspicious data used as given, a run that goes ahead with a note.
+
+The command line prints each of them (and any ValueError with a message) as one line, exit status 2.
+"""
 
 from __future__ import annotations
 
 import os
 
-__all__ = ["FormatError", "DataWarning"]
+__all__ = ["UserError", "FormatError", "DatasetError", "RunError", "DataWarning", "RunWarning"]
+
+
+class UserError(Exception):
+    """A problem the user can fix (wrong path, wrong format, missing extra): printed without a traceback."""
 
 
 class FormatError(ValueError):
@@ -40,6 +57,20 @@ class DataWarning(UserWarning):
     """Values that are implausible but do not make the results wrong (a speed over 100 m/s, a jump between two
     samples of one vehicle): the data are used as given, and the warning says how many rows, in which file and
     column, with the first of them."""
+
+
+class DatasetError(ValueError):
+    """A dataset directory that is not what its manifest says, or a manifest that is malformed: the message names
+    the file and the field or array."""
+
+
+class RunError(ValueError):
+    """A run that cannot start as asked (no dataset, an existing run, a resume with other options, no CUDA):
+    the user can fix it; the command line prints it without a traceback."""
+
+
+class RunWarning(UserWarning):
+    """Something the user should know about a run that still goes ahead (no validation split, a restart)."""
 
 
 def _rebuild(path, problem, line, column, vehicle):

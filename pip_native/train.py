@@ -26,7 +26,9 @@ from . import _atomic
 from .amp import autocast, check_amp
 from .checkpoint import FORMAT, VERSION, check_spec, file_sha256, load_checkpoint, save_atomic
 from .data import PiPDataset
+from .data.dataset import check_dataset
 from .models import ManeuverNLL, MaskedMSE, Prediction, build_model, mixture_nll, squared_error
+from .errors import RunError, RunWarning
 from .spec import SPEC
 
 __all__ = ["TrainConfig", "RunError", "RunWarning", "train", "not_started", "saved_run_config", "train_step", "training_loss", "validate", "resolve_device", "batch_to",
@@ -34,11 +36,6 @@ __all__ = ["TrainConfig", "RunError", "RunWarning", "train", "not_started", "sav
 
 #: options that may change between a run and its resumption (they do not change what is computed)
 RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads", "checkpoint_every")
-
-
-class RunError(ValueError):
-    """A run that cannot start as asked (no dataset, an existing run, a resume with other options, no CUDA):
-    the user can fix it; the command line prints it without a traceback."""
 
 
 @dataclass
@@ -391,21 +388,6 @@ def train_step(net: nn.Module, model: nn.Module, opt: torch.optim.Optimizer, bat
 RUN_FILES = ("last.pt", "best.pt", "log.csv", "config.json")
 
 
-def required_grid(model_name: str) -> "str | None":
-    """The neighbour grid a model reads: "pip" (25 x 5), "lane" (13 x 3) or None (constant velocity)."""
-    key = model_name.lower().replace("_", "-")
-    return "pip" if key.startswith("pip") else None if key == "cv" else "lane"
-
-
-def check_dataset(ds: PiPDataset, model_name: str) -> None:
-    """RunError unless ``ds`` holds the neighbour grid that the model reads."""
-    need = required_grid(model_name)
-    have = {"pip": ds.has_pip, "lane": ds.has_lane}
-    if need is not None and not have[need]:
-        raise RunError(f"{ds.path} was preprocessed without the {'25 x 5 PiP' if need == 'pip' else '13 x 3 lane'} "
-                       f"grid that {model_name} reads; preprocess it again with --grid {need} or both")
-
-
 def check_resume(saved: dict, cfg: TrainConfig) -> list:
     """The options (sorted names) whose values differ between a run's saved configuration and ``cfg``, leaving
     out those that may change on resumption (:data:`RESUME_FREE`)."""
@@ -421,10 +403,6 @@ def parameter_digest(model: nn.Module) -> str:
         h.update(f"{name}:{t.dtype}:{tuple(t.shape)};".encode())
         h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
     return h.hexdigest()
-
-
-class RunWarning(UserWarning):
-    """Something the user should know about a run that still goes ahead (no validation split, a restart)."""
 
 
 def _note(text: str) -> None:
@@ -703,8 +681,3 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
         log.close()
         dist.close()
         torch.set_num_threads(threads_before)
-
-
-def config_from_args(args) -> TrainConfig:
-    names = {f.name for f in fields(TrainConfig)}
-    return TrainConfig(**{k: v for k, v in vars(args).items() if k in names and v is not None})

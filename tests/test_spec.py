@@ -22,7 +22,7 @@ from pip_native.checkpoint import (FORMAT, VERSION, file_sha256, load_checkpoint
 from pip_native.data import PiPDataset, read_manifest
 from pip_native.data.format import DatasetError, manifest_spec
 from pip_native.models import build_model
-from pip_native.spec import FT, SPEC, GridSpec, Spec, spec_from_dict
+from pip_native.spec import FT, SPEC, GridSpec, spec_from_dict
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -86,7 +86,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _checkpoints(items: list) -> dict:
-    from ..cli import UserError
+    from ..errors import UserError
 
     out = {}
     for item in items:
@@ -104,7 +104,7 @@ def _load_models(names: list, checkpoints: dict, untrained: bool, calibrate_cv) 
     import torch
 
     from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
-    from ..cli import UserError
+    from ..errors import UserError
     from .. import pretrained
     from ..models import MODELS, build_model
 
@@ -151,7 +151,7 @@ def _load_models(names: list, checkpoints: dict, untrained: bool, calibrate_cv) 
 
 
 def _cv(data):
-    from ..cli import UserError
+    from ..errors import UserError
     from ..models import ConstantVelocity
 
     model = ConstantVelocity()
@@ -199,7 +199,7 @@ def run(args) -> int:
     from dataclasses import asdict
 
     from .. import __version__
-    from ..cli import UserError
+    from ..errors import UserError
     from ..planning import RiskOptions
     from ..sim.closed_loop import (CLOSED_LOOP_LATTICE, QUICK, QUICK_LATTICE, EpisodeConfig, aggregate,
                                    config_dict, make_planner, prepare_network, run_episode, sumo_backend)

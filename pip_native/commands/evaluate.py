@@ -82,11 +82,12 @@ def run(args) -> int:
 
     from .. import __version__
     from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
-    from ..cli import UserError
+    from ..errors import UserError
     from ..data import PiPDataset
     from ..data.format import manifest_spec
     from ..evaluate import TABLES, evaluate, format_table, write_json
-    from ..train import RunError, check_dataset
+    from ..data.dataset import check_dataset
+    from ..errors import RunError
 
     if args.batch_size < 1:
         raise UserError(f"--batch-size must be at least 1; got {args.batch_size}")

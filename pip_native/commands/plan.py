@@ -89,7 +89,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def load_model(spec: str, data_spec=None):
     """A model from a checkpoint / exported file path, a shipped model's name, or "cv"; a file trained with another
     protocol spec than ``data_spec`` (the dataset's, :func:`pip_native.data.format.manifest_spec`) is refused."""
-    from ..cli import UserError
+    from ..errors import UserError
 
     path = Path(spec)
     if path.suffix in (".pt", ".safetensors") or path.exists():
@@ -114,7 +114,7 @@ def run(args) -> int:
     import torch
     from tqdm import tqdm
 
-    from ..cli import UserError
+    from ..errors import UserError
     from ..data import PiPDataset
     from ..data.format import manifest_spec
     from ..planning import Planner, find_scenes, scene_from_dataset

@@ -48,7 +48,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from ..cli import UserError
+    from ..errors import UserError
     from ..data import preprocess
     from ..data.pipeline import check_split
     from ..io import FormatError, read_highd, read_ngsim

@@ -114,7 +114,7 @@ def _saved_config(out: Path) -> dict:
     """The configuration of the run in ``out``: its last.pt's, or, for a run that stopped before its first
     checkpoint, its config.json's (train() then starts it again from scratch, with a note)."""
     from ..checkpoint import load_checkpoint
-    from ..cli import UserError
+    from ..errors import UserError
     from ..train import not_started, saved_run_config
 
     last = out / "last.pt"
@@ -131,7 +131,7 @@ def _saved_config(out: Path) -> dict:
 
 def build_config(args):
     """The TrainConfig of a parsed command line (for --resume: the run's, with the options given checked)."""
-    from ..cli import UserError
+    from ..errors import UserError
     from ..train import RESUME_FREE, TrainConfig, check_resume
 
     given = {k: getattr(args, k) for k in _FIELDS if hasattr(args, k)}
@@ -166,7 +166,7 @@ def build_config(args):
 
 
 def run(args) -> int:
-    from ..cli import UserError
+    from ..errors import UserError
     from ..train import RunError, RunWarning, train
     from .hardware import bf16_warning
 

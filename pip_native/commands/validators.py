@@ -107,7 +107,7 @@ def check_out_dir(path, option: str = "--out") -> None:
     from pathlib import Path
 
     from .._atomic import check_writable_dir
-    from ..cli import UserError
+    from ..errors import UserError
 
     path = Path(path)
     if path.exists() and not path.is_dir():
@@ -121,7 +121,7 @@ def check_out_file(path, option: str = "--out") -> None:
     from pathlib import Path
 
     from .._atomic import check_writable_dir
-    from ..cli import UserError
+    from ..errors import UserError
 
     path = Path(path)
     if path.is_dir():

@@ -20,11 +20,13 @@ from pathlib import Path
 import numpy as np
 from torch.utils.data import Dataset
 
+from ..errors import RunError
 from ..spec import SPEC
 from . import format as fmt
 from .batch import Batch, Neighbours, make_batch
 
-__all__ = ["PiPDataset", "HIST_STEPS", "FUT_STEPS", "PLAN_KNOTS", "flat_ranges"]
+__all__ = ["PiPDataset", "HIST_STEPS", "FUT_STEPS", "PLAN_KNOTS", "flat_ranges", "required_grid",
+           "check_dataset"]
 
 HIST_STEPS = SPEC.history_steps   #: t-3 s ... t at 5 Hz
 FUT_STEPS = SPEC.future_steps     #: t+0.2 ... t+5 s
@@ -149,3 +151,19 @@ class PiPDataset(Dataset):
             sample_row=ego, fut=fut, fut_mask=fut_mask, lat=a["target_lat"][tflat], lon=a["target_lon"][tflat],
             plan=plan, pip=self._neighbours("nbr", trow, txy) if self.has_pip else None,
             lane=self._neighbours("lane_nbr", trow, txy) if self.has_lane else None)
+
+
+def required_grid(model_name: str) -> "str | None":
+    """The neighbour grid a model reads: "pip" (25 x 5), "lane" (13 x 3) or None (constant velocity)."""
+    key = model_name.lower().replace("_", "-")
+    return "pip" if key.startswith("pip") else None if key == "cv" else "lane"
+
+
+def check_dataset(ds: PiPDataset, model_name: str) -> None:
+    """RunError unless ``ds`` holds the neighbour grid that the model reads (a training or evaluation run of
+    that model cannot start on it)."""
+    need = required_grid(model_name)
+    have = {"pip": ds.has_pip, "lane": ds.has_lane}
+    if need is not None and not have[need]:
+        raise RunError(f"{ds.path} was preprocessed without the {'25 x 5 PiP' if need == 'pip' else '13 x 3 lane'} "
+                       f"grid that {model_name} reads; preprocess it again with --grid {need} or both")

@@ -68,6 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import DatasetError
 from ..spec import SPEC, Spec, spec_from_dict
 
 __all__ = ["DatasetError", "FORMAT_NAME", "FORMAT_VERSION", "ROW_COLUMNS", "ARRAYS", "SPLITS", "GRIDS", "PIP_ARRAYS",
@@ -85,11 +86,6 @@ SAMPLE_HISTORY, SAMPLE_FUTURE, TARGET_HISTORY = SPEC.history_back, SPEC.future_s
 #: largest manifest accepted [bytes]: a manifest lists parameters, sources and roads, a few kB to a few MB
 MAX_MANIFEST_BYTES = 64 << 20
 _BLOCK = 1 << 22  #: entries per block of the content checks (bounds their temporary memory)
-
-
-class DatasetError(ValueError):
-    """A dataset directory that is not what its manifest says, or a manifest that is malformed: the message names
-    the file and the field or array."""
 
 
 #: row table columns: name -> dtype

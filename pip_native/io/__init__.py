@@ -8,7 +8,7 @@ vehicle; a missing path raises FileNotFoundError. Implausible values that leave 
 reported with a :class:`DataWarning` (a UserWarning) naming the file, the column, the count and the first row.
 """
 
-from ._errors import DataWarning, FormatError
+from ..errors import DataWarning, FormatError
 from .highd import read_highd
 from .ngsim import read_ngsim
 from .tracks import VEHICLE_CLASSES, Tracks

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._errors import DataWarning, FormatError
+from ..errors import DataWarning, FormatError
 
 __all__ = ["MAX_POSITION", "MAX_SPEED", "MAX_LENGTH", "MAX_WIDTH", "MAX_TIME", "Finding", "findings",
            "report_to_file"]

@@ -24,7 +24,7 @@ from typing import Iterator, Sequence
 import numpy as np
 import pandas as pd
 
-from ._errors import DataWarning, FormatError
+from ..errors import DataWarning, FormatError
 
 __all__ = ["existing_file", "refuse_duplicates", "file_sha256", "open_text", "first_line", "raw_line",
            "split_fields", "looks_numeric", "stem", "Layout", "read_table", "match_columns"]

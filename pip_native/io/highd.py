@@ -29,7 +29,7 @@ import pandas as pd
 
 from ._checks import findings, report_to_file
 from ._csv import Layout, existing_file, first_line, read_table, refuse_duplicates
-from ._errors import FormatError
+from ..errors import FormatError
 from .tracks import Tracks
 
 __all__ = ["read_highd", "TRACKS_COLUMNS", "TRACKS_META_COLUMNS", "RECORDING_META_COLUMNS", "CLASSES"]

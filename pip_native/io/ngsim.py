@@ -45,7 +45,7 @@ import pandas as pd
 from ._checks import findings, report_to_file
 from ._csv import (Layout, existing_file, first_line, looks_numeric, read_table, refuse_duplicates, split_fields,
                    stem)
-from ._errors import FormatError
+from ..errors import FormatError
 from ..spec import FT
 from .tracks import Tracks
 

@@ -48,7 +48,6 @@ def _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
         mode=_core.GridMode.Lane if lane_mode else _core.GridMode.Position,
         exclude_centre_cell=_flag("exclude_centre_cell", exclude_centre_cell), unique=_flag("unique", unique))
     frame = as_int("frame", frame, ndim=1)
-    n = frame.shape[0]
     x = as_float("x", x, ndim=1, finite=False)
     y = as_float("y", y, ndim=1, finite=False)
     if lane is None:

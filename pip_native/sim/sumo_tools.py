@@ -14,7 +14,7 @@ import subprocess
 from functools import lru_cache
 from pathlib import Path
 
-from ..cli import UserError
+from ..errors import UserError
 
 __all__ = ["SumoNotFoundError", "find_binary", "sumo_version", "sumo_env", "run_tool", "run_sumo",
            "MIN_SUMO_VERSION"]
