@@ -40,7 +40,7 @@ import torch
 from pip_native.amp import AMP_CHOICES, autocast
 from pip_native.data import PiPDataset, preprocess
 from pip_native.models import build_model, count_parameters
-from pip_native.train import epoch_batches, train_step
+from pip_native.training import epoch_batches, train_step
 
 MODELS = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
 

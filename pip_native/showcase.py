@@ -70,7 +70,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
 
     from . import __version__
     from .data import PiPDataset, preprocess
-    from .evaluate import evaluate
+    from .evaluation import evaluate
     from .io import read_ngsim
     from .models import ConstantVelocity
     from .planning import Planner, find_scenes, scene_from_dataset

@@ -19,8 +19,8 @@ import torch
 from pip_native import cli
 from pip_native.kernels.lattice import LatticeOptions, plan_lattice
 from pip_native.models import build_model
-from pip_native.planning import Planner, scene_from_state
-from pip_native.sim import closed_loop as cl
+from pip_native import closedloop as cl
+from pip_native.planning import Planner, restrict_lattice, scene_from_state
 from pip_native.sim.scenarios import get_scenario
 from pip_native.sim.sumo_tools import SumoNotFoundError, find_binary
 
@@ -116,7 +116,7 @@ def test_restrict_lattice_drops_candidates_leaving_the_road():
     state = np.array([16.47, 0.0, 0.0, 1000.0, 25.0, 0.0])
     lanes = GEOM.lanes_at(1000.0)
     lat = plan_lattice(state, lanes, 4, (0.0, 18.3), LatticeOptions(**cl.CLOSED_LOOP_LATTICE, speed_max=30.0))
-    out = cl.restrict_lattice(lat, GEOM, 4.5, 1.8)
+    out = restrict_lattice(lat, GEOM, 4.5, 1.8)
     assert 0 < out.position.shape[0] < lat.position.shape[0]
     assert not GEOM.forbidden(out.position, 4.5, 1.8).any()
     assert set(out.lane_offset.tolist()) == {-1}
@@ -126,7 +126,7 @@ def test_restrict_lattice_drops_candidates_leaving_the_road():
     # too late for any: the candidates that leave the road last are kept (here: every one at its first sample)
     late = plan_lattice(np.array([16.47, 0.0, 0.0, 1097.0, 25.0, 0.0]), lanes, 4, (0.0, 18.3),
                         LatticeOptions(**cl.CLOSED_LOOP_LATTICE, speed_max=30.0))
-    assert cl.restrict_lattice(late, GEOM, 4.5, 1.8).position.shape[0] > 0
+    assert restrict_lattice(late, GEOM, 4.5, 1.8).position.shape[0] > 0
 
 
 def test_step_follows_the_chosen_candidate_exactly():
@@ -142,14 +142,14 @@ def test_step_follows_the_chosen_candidate_exactly():
     dense = plan_lattice(scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds,
                          replace(options, dt=0.1, steps=50))
     assert dense.position.shape[0] == result.n_candidates
-    pos, vel, acc, fallback = cl._advance(result, scene.ego_state)
+    pos, vel, acc, fallback = cl.advance(result, scene.ego_state)
     assert not fallback
     c = result.choice
     np.testing.assert_allclose(pos, dense.position[c, 0], atol=1e-9)
     np.testing.assert_allclose(vel, dense.velocity[c, 0], atol=1e-9)
     np.testing.assert_allclose(acc, dense.acceleration[c, 0], atol=1e-9)
     # no candidate: brake in lane
-    pos, vel, acc, fallback = cl._advance(cl.NoCandidate(None), scene.ego_state)
+    pos, vel, acc, fallback = cl.advance(cl.NoCandidate(None), scene.ego_state)
     assert fallback and pos[0] == 16.47 and vel[1] == pytest.approx(22.0 - 0.4) and acc[1] == -4.0
 
 

@@ -18,7 +18,7 @@ from pip_native.checkpoint import FORMAT, file_sha256, save_atomic
 from pip_native.commands.evaluate import unique_names
 from pip_native.data import PiPDataset, preprocess
 from pip_native.data.synthetic import highway_tracks
-from pip_native.evaluate import (SECONDS, STEPS, TABLES, evaluate, evaluate_model, format_table,
+from pip_native.evaluation import (SECONDS, STEPS, TABLES, evaluate, evaluate_model, format_table,
                                  metrics_from_arrays, write_json)
 from pip_native.models import FT2_OFFSET, Prediction, build_model
 from test_preprocess import lane_centre, lin, make_tracks

@@ -12,7 +12,7 @@ from pip_native.data.synthetic import highway_tracks
 from pip_native.models import build_model
 from pip_native.models.common import (constant_input_lstm, conv_from_cells, dense_reference, fast_paths_enabled,
                                       scatter_to_grid)
-from pip_native.train import training_loss
+from pip_native.training import training_loss
 
 TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
 

@@ -152,9 +152,9 @@ def test_ngsim_txt_columns_with_a_header(tmp_path):
 
 
 def test_chunked_reading_is_seamless(monkeypatch, peachtree, peachtree_path, tmp_path):
-    from pip_native.io import _csv
+    from pip_native.io import tables
 
-    monkeypatch.setattr(_csv, "CHUNK_ROWS", 97)   # several chunks per file
+    monkeypatch.setattr(tables, "CHUNK_ROWS", 97)   # several chunks per file
     t = read_ngsim(peachtree_path)
     for name, col in peachtree.columns.items():
         np.testing.assert_array_equal(t.columns[name], col, err_msg=name)
@@ -162,7 +162,7 @@ def test_chunked_reading_is_seamless(monkeypatch, peachtree, peachtree_path, tmp
     with pytest.raises(FormatError, match=r"line 200, column 'v_Vel'"):
         read_ngsim(path)
     h = read_highd(HIGHD)
-    monkeypatch.setattr(_csv, "CHUNK_ROWS", 1_000_000)
+    monkeypatch.setattr(tables, "CHUNK_ROWS", 1_000_000)
     np.testing.assert_array_equal(h.lon, read_highd(HIGHD).lon)
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from pip_native import cli
 from pip_native.data import format as fmt
-from pip_native.data import pipeline as prep_mod
+from pip_native.data import preprocessing as prep_mod
 from pip_native.data import preprocess, read_manifest
 from pip_native.data.synthetic import highway_tracks, write_ngsim_txt
 from pip_native.io import Tracks

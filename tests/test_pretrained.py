@@ -21,7 +21,7 @@ from pip_native.checkpoint import (FORMAT, WEIGHTS_FORMAT, file_sha256, load_che
                                    load_weights, model_from_checkpoint, save_atomic, tensors_sha256)
 from pip_native.data import PiPDataset
 from pip_native.models import build_model
-from pip_native.train import TrainConfig, train
+from pip_native.training import TrainConfig, train
 
 TINY = dict(epochs_mse=1, epochs_nll=1, batch_size=8, max_batches=2, val_batches=1, val_batch_size=16,
             log_every=1, progress=False, threads=1)

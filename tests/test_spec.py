@@ -137,7 +137,7 @@ def test_spec_round_trips_through_the_checkpoint_format(ds_path, tmp_path):
 
 def test_training_and_export_carry_the_spec(ds_path, tmp_path):
     from pip_native.pretrained import export_weights
-    from pip_native.train import TrainConfig, train
+    from pip_native.training import TrainConfig, train
 
     cfg = TrainConfig(data=str(ds_path), out=str(tmp_path / "run"), model="slstm", epochs_mse=1, epochs_nll=0,
                       max_batches=1, val_batches=1, progress=False)
@@ -187,7 +187,7 @@ def test_shipped_weights_have_the_default_spec():
 
 
 def test_resume_refuses_a_checkpoint_of_another_spec(ds_path, tmp_path):
-    from pip_native.train import RunError, TrainConfig, train
+    from pip_native.training import RunError, TrainConfig, train
 
     cfg = TrainConfig(data=str(ds_path), out=str(tmp_path / "run"), model="slstm", epochs_mse=2, epochs_nll=0,
                       max_batches=1, val_batches=1, progress=False)
@@ -223,7 +223,7 @@ def test_one_mode_probability_knob():
 def test_one_amp_definition(capsys):
     from pip_native.amp import AMP_CHOICES, autocast, check_amp
     from pip_native.planning import Planner
-    from pip_native.train import TrainConfig
+    from pip_native.training import TrainConfig
 
     assert AMP_CHOICES == ("off", "bf16") and check_amp("bf16") == "bf16"
     for bad in ("fp16", None, 1):

@@ -19,7 +19,7 @@ from pip_native.checkpoint import FORMAT, file_sha256, load_checkpoint, model_fr
 from pip_native.data import PiPDataset, preprocess
 from pip_native.data.synthetic import highway_tracks
 from pip_native.models import build_model
-from pip_native.train import (RunError, TrainConfig, epoch_batches, parameter_digest, train, train_step,
+from pip_native.training import (RunError, TrainConfig, epoch_batches, parameter_digest, train, train_step,
                               training_loss)
 
 TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")

@@ -200,9 +200,9 @@ def run(args) -> int:
 
     from .. import __version__
     from ..errors import UserError
+    from ..closedloop import (CLOSED_LOOP_LATTICE, QUICK, QUICK_LATTICE, EpisodeConfig, aggregate, config_dict,
+                              make_planner, prepare_network, run_episode, sumo_backend)
     from ..planning import RiskOptions
-    from ..sim.closed_loop import (CLOSED_LOOP_LATTICE, QUICK, QUICK_LATTICE, EpisodeConfig, aggregate,
-                                   config_dict, make_planner, prepare_network, run_episode, sumo_backend)
     from ..sim.scenarios import get_scenario
 
     if args.episodes < 1:

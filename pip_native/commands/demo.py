@@ -50,7 +50,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     import torch
 
-    from ..demo import DEMO_SEED, run_demo
+    from ..showcase import DEMO_SEED, run_demo
 
     if args.threads:
         torch.set_num_threads(args.threads)

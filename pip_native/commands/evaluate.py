@@ -85,7 +85,7 @@ def run(args) -> int:
     from ..errors import UserError
     from ..data import PiPDataset
     from ..data.format import manifest_spec
-    from ..evaluate import TABLES, evaluate, format_table, write_json
+    from ..evaluation import TABLES, evaluate, format_table, write_json
     from ..data.dataset import check_dataset
     from ..errors import RunError
 

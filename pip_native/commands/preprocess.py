@@ -50,7 +50,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from ..errors import UserError
     from ..data import preprocess
-    from ..data.pipeline import check_split
+    from ..data.preprocessing import check_split
     from ..io import FormatError, read_highd, read_ngsim
 
     split = tuple(args.split.replace(",", "/").split("/"))

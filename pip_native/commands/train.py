@@ -48,7 +48,7 @@ CLIP_MAX = 1e6
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from ..train import TrainConfig
+    from ..training import TrainConfig
 
     d = TrainConfig.__dataclass_fields__
     S = argparse.SUPPRESS  # an option left out is not in the namespace: on --resume it comes from the run
@@ -115,7 +115,7 @@ def _saved_config(out: Path) -> dict:
     checkpoint, its config.json's (train() then starts it again from scratch, with a note)."""
     from ..checkpoint import load_checkpoint
     from ..errors import UserError
-    from ..train import not_started, saved_run_config
+    from ..training import not_started, saved_run_config
 
     last = out / "last.pt"
     if not last.is_file():
@@ -132,7 +132,7 @@ def _saved_config(out: Path) -> dict:
 def build_config(args):
     """The TrainConfig of a parsed command line (for --resume: the run's, with the options given checked)."""
     from ..errors import UserError
-    from ..train import RESUME_FREE, TrainConfig, check_resume
+    from ..training import RESUME_FREE, TrainConfig, check_resume
 
     given = {k: getattr(args, k) for k in _FIELDS if hasattr(args, k)}
     if "data" in given:
@@ -167,7 +167,7 @@ def build_config(args):
 
 def run(args) -> int:
     from ..errors import UserError
-    from ..train import RunError, RunWarning, train
+    from ..training import RunError, RunWarning, train
     from .hardware import bf16_warning
 
     V.check_out_dir(args.out)

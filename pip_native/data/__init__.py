@@ -9,7 +9,7 @@ torch is imported only when :class:`PiPDataset` is first used.
 """
 
 from .format import FORMAT_VERSION, read_manifest
-from .pipeline import preprocess
+from .preprocessing import preprocess
 
 __all__ = ["preprocess", "PiPDataset", "read_manifest", "FORMAT_VERSION"]
 

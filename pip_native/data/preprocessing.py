@@ -35,8 +35,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .. import _atomic
-from ..io._checks import findings
-from ..io._csv import refuse_duplicates
+from ..io.checks import findings
+from ..io.tables import refuse_duplicates
 from ..io.tracks import Tracks
 from ..spec import SPEC
 from . import format as fmt
@@ -153,7 +153,7 @@ def split_of(vehicle, max_id, split=SPLIT) -> np.ndarray:
 
 def _check_values(tracks: Tracks) -> None:
     """ValueError naming the road, its recording, the vehicle and the row for the first value that is impossible or
-    does not fit the dtype the dataset stores it in (:func:`pip_native.io._checks.findings`: negative vehicle ids,
+    does not fit the dtype the dataset stores it in (:func:`pip_native.io.checks.findings`: negative vehicle ids,
     lane ids beyond int32, positions beyond 1e6 m, sizes not in (0, 100] m...). Runs on every table, whether a
     reader made it or not; the readers check the same rules first, naming the file and line, and warn about the
     implausible values that are used as given."""

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._checks import findings, report_to_file
-from ._csv import Layout, existing_file, first_line, read_table, refuse_duplicates
+from .checks import findings, report_to_file
+from .tables import Layout, existing_file, first_line, read_table, refuse_duplicates
 from ..errors import FormatError
 from .tracks import Tracks
 
@@ -143,7 +143,7 @@ def read_highd(folder_or_files, recordings=None) -> Tracks:
         A path does not exist.
     FormatError (a ValueError)
         A file is malformed or the three files of a recording disagree, a file is given twice (the same path, or
-        two files with the same content), or a value is impossible (see :mod:`pip_native.io._checks`): the message
+        two files with the same content), or a value is impossible (see :mod:`pip_native.io.checks`): the message
         names the file and the line, column or vehicle. Implausible values that leave the results right (a speed
         over 100 m/s) are used and reported with a :class:`~pip_native.io.DataWarning`.
     """

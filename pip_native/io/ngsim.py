@@ -42,8 +42,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._checks import findings, report_to_file
-from ._csv import (Layout, existing_file, first_line, looks_numeric, read_table, refuse_duplicates, split_fields,
+from .checks import findings, report_to_file
+from .tables import (Layout, existing_file, first_line, looks_numeric, read_table, refuse_duplicates, split_fields,
                    stem)
 from ..errors import FormatError
 from ..spec import FT
@@ -171,7 +171,7 @@ def read_ngsim(paths, location: "str | None" = None, *, clamp_us101_lanes: bool 
         A path does not exist.
     FormatError (a ValueError)
         The file is not a well-formed NGSIM table, is given twice (the same path, or two files with the same
-        content), or holds an impossible value (see :mod:`pip_native.io._checks`): the message names the file and
+        content), or holds an impossible value (see :mod:`pip_native.io.checks`): the message names the file and
         the line, column or vehicle. Implausible values that leave the results right (a speed over 100 m/s) are used
         and reported with a :class:`~pip_native.io.DataWarning`.
     """

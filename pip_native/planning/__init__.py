@@ -10,6 +10,7 @@ cost, the choice.
 
 from ..kernels.lattice import LATTICE_REASONS, Lattice, LatticeOptions, plan_lattice
 from .planner import Planner, PlanResult, default_plan
+from .restrict import restrict_lattice
 from .predict import CandidatePrediction, predict_candidates, predict_candidates_loop, uses_plan
 from .scene import (SCENE_KINDS, Scene, ego_state_from_history, find_scenes, lane_centres, scene_from_dataset,
                     scene_from_state)
@@ -21,7 +22,7 @@ __all__ = [
     "REACTIONS", "SIGMA_MODES", "CostWeights", "Risk", "RiskOptions", "Scores", "collision_risk", "score_plans",
     "shared_prediction", "target_poses",
     "Planner", "PlanResult", "default_plan", "CandidatePrediction", "predict_candidates", "predict_candidates_loop",
-    "uses_plan",
+    "uses_plan", "restrict_lattice",
     "Scene", "SCENE_KINDS", "ego_state_from_history", "find_scenes", "lane_centres", "scene_from_dataset",
     "scene_from_state",
 ]

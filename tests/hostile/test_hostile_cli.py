@@ -404,7 +404,7 @@ def test_uncalibrated_cv_on_a_test_only_dataset_is_warned(peachtree_test_only, p
 
 
 def test_uncalibrated_cv_warns_in_the_library_too(peachtree_test_only, peachtree_ds):
-    from pip_native.evaluate import evaluate
+    from pip_native.evaluation import evaluate
 
     with pytest.warns(UserWarning, match="uncalibrated"):
         evaluate({}, peachtree_test_only, max_batches=1, progress=False)

@@ -20,7 +20,7 @@ import pytest
 
 from pip_native.data import PiPDataset, preprocess
 from pip_native.data import format as fmt
-from pip_native.data import pipeline as prep_mod
+from pip_native.data import preprocessing as prep_mod
 from pip_native.data.format import DatasetError
 from pip_native.data.synthetic import highway_tracks
 from pip_native.io import DataWarning, FormatError, Tracks, read_highd, read_ngsim

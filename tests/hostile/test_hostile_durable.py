@@ -29,7 +29,7 @@ from pip_native.checkpoint import load_checkpoint, save_atomic
 from pip_native.data import preprocess
 import pip_native
 from pip_native.data.synthetic import highway_tracks
-from pip_native.train import RunError, RunWarning, TrainConfig, train
+from pip_native.training import RunError, RunWarning, TrainConfig, train
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = dict(epochs_mse=1, epochs_nll=1, batch_size=4, max_batches=3, val_batches=1, val_batch_size=8,
@@ -221,7 +221,7 @@ def test_output_under_a_regular_file(tmp_path, tracks, dataset, capsys):
         train(TrainConfig(str(dataset), str(f / "run"), model="slstm", **TINY))
     with pytest.raises(NotADirectoryError, match="regular file"):
         save_atomic({"x": 1}, f / "w.pt")
-    from pip_native.evaluate import write_json
+    from pip_native.evaluation import write_json
     with pytest.raises(NotADirectoryError, match="regular file"):
         write_json({}, f / "r.json")
     with pytest.raises(NotADirectoryError):
@@ -246,7 +246,7 @@ def test_kill_during_preprocess_writes_then_rerun(dataset, tmp_path):
     before = _files(dataset)
     for n in (1, 12):
         p = _python(KILLER, f"""
-            from pip_native.data import pipeline
+            from pip_native.data import preprocessing as pipeline
             from pip_native.data.synthetic import highway_tracks
             real, calls = pipeline._write_concat, []
             def write(*a, **k):
@@ -266,7 +266,7 @@ def test_kill_during_preprocess_writes_then_rerun(dataset, tmp_path):
     # a rename interrupted: the old dataset moved aside, the new one not yet in place
     p = _python(KILLER, f"""
         import os
-        from pip_native.data import pipeline
+        from pip_native.data import preprocessing as pipeline
         from pip_native.data.synthetic import highway_tracks
         real, calls = os.rename, []
         def rename(a, b):
@@ -349,7 +349,7 @@ def test_overwrite_refuses_a_dataset_directory_with_a_users_file(dataset, tracks
 def test_overwrite_of_a_dataset_deletes_only_its_files(tmp_path, tracks):
     """The old dataset is moved aside and only the files its manifest lists are deleted: a file that appears in
     it meanwhile (here: while the new one is being written) survives."""
-    from pip_native.data import pipeline
+    from pip_native.data import preprocessing as pipeline
     out = tmp_path / "ds"
     preprocess(tracks, out, progress=False)
     old = out.with_name(".ds.old-1-00000000")
@@ -365,7 +365,7 @@ def _unstarted(cfg: TrainConfig):
     """A run killed before its first checkpoint: config.json and some log rows, no last.pt."""
     out = Path(cfg.out)
     p = _python(KILLER, f"""
-        from pip_native import train as T
+        from pip_native import training as T
         real, calls = T.train_step, []
         def step(*a, **k):
             calls.append(1)
@@ -428,7 +428,7 @@ def test_log_has_no_repeated_rows_after_a_kill_and_resume(dataset, tmp_path):
     dropped on resume, and the log equals an uninterrupted run's."""
     cfg = TrainConfig(str(dataset), str(tmp_path / "b"), model="slstm", **{**TINY, "checkpoint_every": 2})
     p = _python(KILLER, f"""
-        from pip_native import train as T
+        from pip_native import training as T
         real, calls = T.train_step, []
         def step(*a, **k):
             calls.append(1)

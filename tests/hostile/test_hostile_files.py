@@ -26,7 +26,7 @@ from pip_native import cli, pretrained
 from pip_native.checkpoint import (FORMAT, WEIGHTS_FORMAT, load_checkpoint, load_model_file, load_weights,
                                    model_from_checkpoint, save_atomic, save_weights, tensors_sha256)
 from pip_native.models import build_model
-from pip_native.train import RunError, TrainConfig, _rng_state, _set_rng_state, train
+from pip_native.training import RunError, TrainConfig, _rng_state, _set_rng_state, train
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
