@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 
 from pip_native import _core  # noqa: E402
 from pip_native.kernels import place_on_grid  # noqa: E402
-from pip_native.kernels.grid import _prepare  # noqa: E402
+from pip_native.kernels.grid import prepare  # noqa: E402
 
 LANES = 6
 LANE_WIDTH = 3.7  # [m]
@@ -108,14 +108,21 @@ def _concat(parts):
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))
 
 
+def _prepared(*args):
+    """The kernel's arguments (:func:`pip_native.kernels.grid.prepare`) with its GridSpec as plain values."""
+    frame, x, y, lane, centres, spec = prepare(*args)
+    return (frame, x, y, lane, centres, spec.n_lon, spec.n_lat, spec.cell_lon, spec.cell_lat,
+            spec.mode == _core.GridMode.Lane, spec.exclude_centre_cell, spec.unique)
+
+
 def numpy_place_on_grid(frame, x, y, centres, lane=None, kind="pip", n_lon=None, n_lat=None, cell_lon=None,
                         cell_lat=None, exclude_centre_cell=True, unique=True, chunk=1 << 15):
     """The fastest vectorised NumPy formulation found: one argsort of all rows by (frame, y) through a single float
     key, searchsorted windows, then, per chunk of queries (temporaries stay small and cached), a flat expansion
     of the windows, vectorised cells and one argsort by (query, cell)."""
     (frame, x, y, lane, centres, n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell,
-     unique) = _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell,
-                        unique)
+     unique) = _prepared(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell,
+                         unique)
     if centres.size == 0:
         return _concat([])
     g = (n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell, unique)
@@ -162,8 +169,8 @@ def ckdtree_place_on_grid(frame, x, y, centres, lane=None, kind="pip", n_lon=Non
     from scipy.spatial import cKDTree
 
     (frame, x, y, lane, centres, n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell,
-     unique) = _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell,
-                        unique)
+     unique) = _prepared(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell,
+                         unique)
     if centres.size == 0:
         return _concat([])
     g = (n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell, unique)

@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from pip_native import _core, planning, reference  # noqa: E402
 from pip_native.kernels import LatticeOptions, first_collision, plan_lattice  # noqa: E402
-from pip_native.kernels.lattice import _prepare, _result  # noqa: E402
+from pip_native.kernels.lattice import prepare, lattice_from_result  # noqa: E402
 from pip_native.reference.lattice import _factor  # noqa: E402
 
 LANES = np.array([1.85, 5.55, 9.25, 12.95])
@@ -101,7 +101,7 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
     """Fastest NumPy formulation we have: every lateral profile (B, offsets, durations) and every longitudinal one
     (B, speeds, durations) at once, with the kernel's closed forms, Horner order and critical-point checks; the cross
     product's reasons by broadcasting; the kept candidates gathered with one fancy index per array."""
-    args, _ = _prepare(state, lanes, current_lane, road_bounds, options)
+    args, _ = prepare(state, lanes, current_lane, road_bounds, options)
     _core.check_lattice(*args)  # the kernel's own checks
     o = args.options
     a = SimpleNamespace(states=args.state, current_lane=args.current_lane, lanes=args.lanes,
@@ -183,7 +183,7 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
              "target_lateral", "lateral_duration", "target_speed", "longitudinal_duration", "rejected")
     raw = (times, *out, heading, b.astype(np.int64), a.lane_offsets[io], lane[b, io].astype(np.int64),
            centre[b, io, 0], a.lateral_durations[il], vt[b, is_], a.longitudinal_durations[it], counts[:, :7])
-    return _result(args, SimpleNamespace(**dict(zip(names, raw))))
+    return lattice_from_result(args, SimpleNamespace(**dict(zip(names, raw))))
 
 
 def _agree(x, y, what):

@@ -31,7 +31,9 @@ def _require_positive(name: str, a: np.ndarray) -> None:
         raise ValueError(f"`{name}` must be > 0 (length, width); got {a[bad]} at index {bad if a.ndim > 1 else bad[0]}")
 
 
-def _prepare(a_poses, a_size, b_poses, b_size, b_inflate) -> _Prepared:
+def prepare(a_poses, a_size, b_poses, b_size, b_inflate) -> _Prepared:
+    """The arguments of :func:`first_collision`, checked and converted (C-contiguous float64 of the documented
+    shapes); shared with its NumPy twin, :func:`pip_native.reference.first_collision`."""
     a_poses = as_float("a_poses", a_poses, shape=("P", "T", 3))
     p, t = a_poses.shape[:2]
     a_size = as_float("a_size", a_size, ndim=(1, 2))
@@ -86,4 +88,4 @@ def first_collision(a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b
     Boxes are closed: touching counts as colliding (as shapely's ``intersects``); the test is the separating-axis
     test on the four box axes. Single thread, GIL released.
     """
-    return _core.first_collision(*_prepare(a_poses, a_size, b_poses, b_size, b_inflate))
+    return _core.first_collision(*prepare(a_poses, a_size, b_poses, b_size, b_inflate))

@@ -33,7 +33,7 @@ def _flag(name: str, v: object) -> bool:
     return bool(v)
 
 
-def _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique):
+def prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique):
     """The kernel's arguments (frame, x, y, lane, centres, spec), converted: arrays C-contiguous float64 / int64 of
     the documented dimensions, the grid a C++ GridSpec. Values are checked in C++ (pip::check_grid)."""
     if kind not in GRID_KINDS:
@@ -82,6 +82,6 @@ def place_on_grid(frame: ArrayLike, x: ArrayLike, y: ArrayLike, centres: ArrayLi
     Returns :class:`GridPlacement` (query, other, cell), ordered by query (position in ``centres``), then cell,
     then distance, then row. O(N log N) single-threaded; the GIL is released.
     """
-    r = _core.place_on_grid(*_prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
+    r = _core.place_on_grid(*prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
                                       exclude_centre_cell, unique))
     return GridPlacement(r.query, r.other, r.cell)

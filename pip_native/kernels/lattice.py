@@ -175,7 +175,7 @@ def _options(o: "LatticeOptions | None") -> _core.LatticeOptions:
 _LISTS = ("lane_offsets", "lateral_durations", "speed_offsets", "longitudinal_durations")
 
 
-def _prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Args, bool]":
+def prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Args, bool]":
     """The kernel's arguments, converted, and whether a single state (6,) was given. Shapes are normalised here
     ((6,) to (1, 6), an int current lane to one per state, the nearest lane by default); values are checked in C++."""
     opts = _options(options)
@@ -200,7 +200,7 @@ def _prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Args, 
     return _Args(states, current, lanes, float(bounds[0]), float(bounds[1]), opts), single
 
 
-def _result(args: _Args, raw) -> Lattice:
+def lattice_from_result(args: _Args, raw) -> Lattice:
     """Lattice from the kernel's result (a LatticeResult, or the twin's object with the same fields)."""
     n, t = raw.heading.shape
     return Lattice(raw.times, *(raw.position.reshape(n, t, 2), raw.velocity.reshape(n, t, 2),
@@ -226,12 +226,14 @@ def plan_lattice(state: ArrayLike, lanes: ArrayLike, current_lane: "int | ArrayL
     :data:`LATTICE_REASONS` for why candidates are dropped. Single thread, GIL released.
     """
     if road_bounds is None:
-        road_bounds = _default_bounds(lanes)
-    args, _ = _prepare(state, lanes, current_lane, road_bounds, options)
-    return _result(args, _core.plan_lattice(*args))
+        road_bounds = default_road_bounds(lanes)
+    args, _ = prepare(state, lanes, current_lane, road_bounds, options)
+    return lattice_from_result(args, _core.plan_lattice(*args))
 
 
-def _default_bounds(lanes: ArrayLike) -> "tuple[float, float]":
+def default_road_bounds(lanes: ArrayLike) -> "tuple[float, float]":
+    """The road's (left, right) edges [m] when none are given: the outer lane centres -/+ half the smallest lane
+    spacing (3.7 m for a single lane). Used by :func:`plan_lattice`, its twin and the planner's scenes."""
     lanes = as_float("lanes", lanes, ndim=1)
     if lanes.size == 0:
         raise ValueError("`lanes` must hold at least one lane centre")

@@ -18,7 +18,9 @@ def _derivative(derivative):
     return d
 
 
-def _prepare_matrix(knot_times, eval_times, derivative):
+def prepare_matrix(knot_times, eval_times, derivative):
+    """:func:`quintic_fit_matrix`'s arguments, checked and converted (also the first step of
+    :func:`prepare_fit`); shared with the NumPy twins in :mod:`pip_native.reference.polynomial`."""
     knot_times = as_float("knot_times", knot_times, ndim=1)
     if knot_times.shape[0] < 6:
         raise ValueError(f"`knot_times` has {knot_times.shape[0]} entries; a quintic needs at least 6")
@@ -33,15 +35,18 @@ def _prepare_matrix(knot_times, eval_times, derivative):
     return knot_times, eval_times, _derivative(derivative)
 
 
-def _out_dtype(dtype):
+def out_dtype(dtype):
+    """The output dtype asked for, float64 or float32 (TypeError otherwise)."""
     dt = np.dtype(dtype)
     if dt not in (np.float64, np.float32):
         raise TypeError(f"`dtype` must be float64 or float32; got {dt}")
     return dt
 
 
-def _prepare_fit(knot_times, waypoints, eval_times, derivative, check_finite: bool = True):
-    knot_times, eval_times, derivative = _prepare_matrix(knot_times, eval_times, derivative)
+def prepare_fit(knot_times, waypoints, eval_times, derivative, check_finite: bool = True):
+    """:func:`quintic_fit`'s arguments, checked and converted, and whether a single trajectory was given; shared with
+    its NumPy twin."""
+    knot_times, eval_times, derivative = prepare_matrix(knot_times, eval_times, derivative)
     k = knot_times.shape[0]
     # The C++ kernel checks finiteness inside its loop; the NumPy twin asks for the check here.
     waypoints = as_float("waypoints", waypoints, ndim=(2, 3), finite=check_finite)
@@ -58,7 +63,7 @@ def _prepare_fit(knot_times, waypoints, eval_times, derivative, check_finite: bo
 def quintic_fit_matrix(knot_times: ArrayLike, eval_times: ArrayLike, derivative: int = 0) -> np.ndarray:
     """(T, K) matrix mapping K waypoint values to the pinned least-squares quintic's values (or its first or
     second derivative) at ``eval_times``."""
-    return _core.quintic_fit_matrix(*_prepare_matrix(knot_times, eval_times, derivative))
+    return _core.quintic_fit_matrix(*prepare_matrix(knot_times, eval_times, derivative))
 
 
 def quintic_fit(knot_times: ArrayLike, waypoints: ArrayLike, eval_times: ArrayLike, derivative: int = 0,
@@ -71,9 +76,9 @@ def quintic_fit(knot_times: ArrayLike, waypoints: ArrayLike, eval_times: ArrayLi
     the result in the model's input type (computed in float64, half the memory traffic). ``out``, a C-contiguous
     array of the result's shape and dtype, is filled and returned instead of a new array (reuse it every cycle).
     """
-    knot_times, w3, eval_times, derivative, squeeze = _prepare_fit(knot_times, waypoints, eval_times, derivative,
+    knot_times, w3, eval_times, derivative, squeeze = prepare_fit(knot_times, waypoints, eval_times, derivative,
                                                                    check_finite=False)
-    dtype = _out_dtype(dtype)
+    dtype = out_dtype(dtype)
     b, k, d = w3.shape
     t = eval_times.shape[0]
     shape = (b, t) if squeeze else (b, t, d)
@@ -87,7 +92,9 @@ def quintic_fit(knot_times: ArrayLike, waypoints: ArrayLike, eval_times: ArrayLi
     return out
 
 
-def _prepare_bvp(start, end, duration, end_cols):
+def prepare_bvp(start, end, duration, end_cols):
+    """The boundary-value solvers' arguments (start (B, 3), end (B, ``end_cols``), durations (B,)), checked and
+    converted; shared with their NumPy twins."""
     start = as_float("start", start, shape=(None, 3))
     b = start.shape[0]
     end = as_float("end", end, shape=(b, end_cols))
@@ -101,16 +108,17 @@ def _prepare_bvp(start, end, duration, end_cols):
 def quintic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.ndarray:
     """(B, 6) quintic coefficients (ascending powers of time since the start) with position, velocity and
     acceleration ``start`` (B, 3) at t = 0 and ``end`` (B, 3) at t = ``duration`` (B,)."""
-    return _core.quintic_bvp(*_prepare_bvp(start, end, duration, 3))
+    return _core.quintic_bvp(*prepare_bvp(start, end, duration, 3))
 
 
 def quartic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.ndarray:
     """(B, 5) quartic coefficients with (p, v, a) ``start`` (B, 3) at t = 0 and (v, a) ``end`` (B, 2) at
     t = ``duration``: a longitudinal profile reaching a target speed, end position free."""
-    return _core.quartic_bvp(*_prepare_bvp(start, end, duration, 2))
+    return _core.quartic_bvp(*prepare_bvp(start, end, duration, 2))
 
 
-def _prepare_eval(coeffs, times, derivative, duration):
+def prepare_eval(coeffs, times, derivative, duration):
+    """:func:`poly_eval`'s arguments, checked and converted; shared with its NumPy twin."""
     coeffs = as_float("coeffs", coeffs, ndim=2)
     if coeffs.shape[1] < 1:
         raise ValueError(f"`coeffs` must have at least one coefficient per row; got shape {coeffs.shape}")
@@ -131,4 +139,4 @@ def poly_eval(coeffs: ArrayLike, times: ArrayLike, derivative: int = 0,
     """Evaluate (B, n) polynomials (ascending powers) at ``times`` (T,), giving (B, T). With ``duration`` (B,),
     row b continues past ``duration[b]`` at its end velocity with zero acceleration (a plan that has reached its
     target lane or speed holds it)."""
-    return _core.poly_eval(*_prepare_eval(coeffs, times, derivative, duration))
+    return _core.poly_eval(*prepare_eval(coeffs, times, derivative, duration))

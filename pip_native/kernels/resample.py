@@ -25,7 +25,9 @@ class Resampled(NamedTuple):
     discrete: np.ndarray  #: (M, D) int64 nearest-sample columns
 
 
-def _prepare(vehicle, time, values, discrete, dt, max_gap):
+def prepare(vehicle, time, values, discrete, dt, max_gap):
+    """:func:`resample`'s arguments, checked and converted; shared with its NumPy twin,
+    :func:`pip_native.reference.resample`."""
     vehicle = as_int("vehicle", vehicle, ndim=1)
     n = vehicle.shape[0]
     time = as_float("time", time, shape=(n,))
@@ -62,5 +64,5 @@ def resample_tracks(vehicle: ArrayLike, time: ArrayLike, values: ArrayLike, disc
     vehicle splits it into separate tracks instead of interpolating across it. ``values`` (N, C) are interpolated
     linearly; ``discrete`` (N, D) integer columns (lane ids, classes) take the nearest sample in time.
     """
-    args = _prepare(vehicle, time, values, discrete, dt, max_gap)
+    args = prepare(vehicle, time, values, discrete, dt, max_gap)
     return Resampled(*_core.resample_tracks(*args))

@@ -28,21 +28,24 @@ class Labels(NamedTuple):
     longitudinal: np.ndarray  #: (S,) 0 normal, 1 brake
 
 
-def _prepare_table(track, frame):
+def prepare_table(track, frame):
+    """The (track, frame) columns of a row table, checked int64 of one length."""
     track = as_int("track", track, ndim=1)
     frame = as_int("frame", frame, shape=(track.shape[0],))
     return track, frame
 
 
-def _prepare_index(track, frame, history, future, stride):
-    track, frame = _prepare_table(track, frame)
+def prepare_index(track, frame, history, future, stride):
+    """:func:`sample_index`'s arguments, checked and converted; shared with its NumPy twin."""
+    track, frame = prepare_table(track, frame)
     return (track, frame, as_scalar("history", history, integer=True, minimum=0),
             as_scalar("future", future, integer=True, minimum=0),
             as_scalar("stride", stride, integer=True, minimum=1))
 
 
-def _prepare_labels(track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio):
-    track, frame = _prepare_table(track, frame)
+def prepare_labels(track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio):
+    """:func:`maneuver_labels`'s arguments, checked and converted; shared with its NumPy twin."""
+    track, frame = prepare_table(track, frame)
     n = track.shape[0]
     lane = as_int("lane", lane, shape=(n,))
     lon = as_float("lon", lon, shape=(n,))
@@ -60,14 +63,14 @@ def _prepare_labels(track, frame, lane, lon, rows, lateral_window, history, futu
 def track_extent(track: ArrayLike, frame: ArrayLike) -> TrackExtent:
     """Steps of the same track before and after every row of a resampled table (sorted by track, then frame,
     one row per grid step)."""
-    return TrackExtent(*_core.track_extent(*_prepare_table(track, frame)))
+    return TrackExtent(*_core.track_extent(*prepare_table(track, frame)))
 
 
 def sample_index(track: ArrayLike, frame: ArrayLike, history: int = SPEC.history_back, future: int = SPEC.future_steps,
                  stride: int = 1) -> np.ndarray:
     """Rows that can be a sample's ego: at least ``history`` steps of the same track before (3 s at 5 Hz), at
     least ``future`` after (5 s), and ``frame % stride == 0``."""
-    return _core.sample_index(*_prepare_index(track, frame, history, future, stride))
+    return _core.sample_index(*prepare_index(track, frame, history, future, stride))
 
 
 def maneuver_labels(track: ArrayLike, frame: ArrayLike, lane: ArrayLike, lon: ArrayLike, rows: ArrayLike,
@@ -81,5 +84,5 @@ def maneuver_labels(track: ArrayLike, frame: ArrayLike, lane: ArrayLike, lon: Ar
     (both from longitudinal displacement), else normal (0); normal when either window is empty or the past speed
     is not positive.
     """
-    return Labels(*_core.maneuver_labels(*_prepare_labels(track, frame, lane, lon, rows, lateral_window, history,
+    return Labels(*_core.maneuver_labels(*prepare_labels(track, frame, lane, lon, rows, lateral_window, history,
                                                           future, brake_ratio)))

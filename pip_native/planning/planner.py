@@ -21,7 +21,7 @@ from .._validate import as_scalar
 from ..amp import check_amp
 from ..kernels.lattice import Lattice, LatticeOptions, plan_lattice
 from .cost import CostWeights, RiskOptions, Scores, score_plans
-from .predict import CandidatePrediction, _plans, predict_candidates, uses_plan
+from .predict import CandidatePrediction, plan_positions, predict_candidates, uses_plan
 from ..spec import SPEC
 from .scene import FUT_STEPS, Scene
 
@@ -150,7 +150,7 @@ class Planner:
             lattice.position.shape[0] > 0
         plans = lattice
         if robust:
-            plans = np.concatenate([_plans(lattice), default_plan(scene)[None]], axis=0)
+            plans = np.concatenate([plan_positions(lattice), default_plan(scene)[None]], axis=0)
         pred = predict_candidates(self.model, scene, plans, min_prob=self.min_prob, amp=self.amp, profile=timings)
         default = None
         if robust:

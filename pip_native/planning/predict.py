@@ -40,7 +40,9 @@ def uses_plan(model) -> bool:
     return isinstance(model, Predictor) and model.plan_conditioned
 
 
-def _plans(plans, n_steps: int = FUT_STEPS) -> np.ndarray:
+def plan_positions(plans, n_steps: int = FUT_STEPS) -> np.ndarray:
+    """Candidate plans as checked float64 (N, ``n_steps``, 2) absolute positions at t + 0.2 ... t + 5 s: a
+    Lattice (its samples after t), an array or a tensor. ValueError on another shape."""
     if hasattr(plans, "position") and hasattr(plans, "times"):   # a Lattice
         pos = np.asarray(plans.position)
         plans = pos[:, 1:] if plans.times.shape[0] == n_steps + 1 else pos
@@ -56,7 +58,7 @@ def _setup(model, scene, plans, amp):
     _check(model, scene, amp)
     if model.training:
         raise ValueError("the model is in training mode (BatchNorm would use batch statistics): call model.eval()")
-    plans = _plans(plans)
+    plans = plan_positions(plans)
     return plans, plans.shape[0], scene.n_targets, model.n_modes
 
 

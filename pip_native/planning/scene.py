@@ -124,7 +124,7 @@ def scene_from_dataset(ds, index: int, lanes=None, road_bounds=None) -> Scene:
     """The scene of sample ``index`` of a :class:`pip_native.data.PiPDataset` split (``ds[index]``), with the
     recorded futures. ``lanes``: lane centres; None estimates them from the road's rows (median lateral position
     per lane id). ``road_bounds``: None takes the outer lane centres -/+ half the smallest lane spacing."""
-    from ..kernels.lattice import _default_bounds
+    from ..kernels.lattice import default_road_bounds
 
     sample = ds[index]
     batch = ds.collate([sample])
@@ -146,7 +146,8 @@ def scene_from_dataset(ds, index: int, lanes=None, road_bounds=None) -> Scene:
         _, lanes, lane_ends = _road_lanes(ds, road)
     lanes = as_float("lanes", lanes, ndim=1)
     state = ego_state_from_history(ego_hist)
-    bounds = _default_bounds(lanes) if road_bounds is None else tuple(as_float("road_bounds", road_bounds, shape=(2,)))
+    bounds = (default_road_bounds(lanes) if road_bounds is None
+              else tuple(as_float("road_bounds", road_bounds, shape=(2,))))
     # the other vehicles at t that are not targets (drawn in figures, not predicted)
     frame = int(a["row_frame"][ego])
     road_rows = np.flatnonzero((a["row_road"] == road) & (a["row_frame"] == frame))
@@ -185,7 +186,7 @@ def scene_from_state(history, n_history, size, ego: int, lanes, lane=None, ids=N
     points, so it needs n_history >= 2.
     """
     from ..kernels.grid import place_on_grid
-    from ..kernels.lattice import _default_bounds
+    from ..kernels.lattice import default_road_bounds
 
     hist = as_float("history", history, ndim=3, finite=False)
     v = hist.shape[0]
@@ -244,7 +245,8 @@ def scene_from_state(history, n_history, size, ego: int, lanes, lane=None, ids=N
                        pip=neighbours("pip") if grid in ("pip", "both") else None,
                        lane=neighbours("lane") if grid in ("lane", "both") else None)
     state = ego_state_from_history(hist[ego][HIST_STEPS - 1 - min(int(n_hist[ego]), HIST_STEPS - 1):])
-    bounds = _default_bounds(lanes) if road_bounds is None else tuple(as_float("road_bounds", road_bounds, shape=(2,)))
+    bounds = (default_road_bounds(lanes) if road_bounds is None
+              else tuple(as_float("road_bounds", road_bounds, shape=(2,))))
     others = np.setdiff1d(np.arange(v), np.concatenate([trow, [ego]]))
     return Scene(batch=batch, target_position=txy.copy(), target_size=size[trow].copy(), target_id=ids[trow],
                  target_history=hist[trow].copy(), ego_history=hist[ego].copy(), ego_size=size[ego].copy(),

@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..kernels.collision import _prepare
+from ..kernels.collision import prepare
 
 
 def _overlap(pa, half_a, pb, half_b) -> bool:
@@ -38,7 +38,7 @@ def _overlap(pa, half_a, pb, half_b) -> bool:
 
 def first_collision(a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b_size: ArrayLike,
                     b_inflate: "ArrayLike | None" = None) -> np.ndarray:
-    args = _prepare(a_poses, a_size, b_poses, b_size, b_inflate)
+    args = prepare(a_poses, a_size, b_poses, b_size, b_inflate)
     t_steps = args.steps
     p_plans, m_others = args.a_poses.shape[0], args.b_size.shape[0]
     a = args.a_poses.reshape(p_plans, t_steps, 3)

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .. import _core
-from ..kernels.lattice import _default_bounds, _prepare, _result
+from ..kernels.lattice import default_road_bounds, prepare, lattice_from_result
 
 _TOL = 1e-9       # "no move" for the duplicate rule; speed below -_TOL is negative
 _STILL2 = 1e-12   # |v|^2 below this: heading along the road
@@ -117,8 +117,8 @@ def _require_finite(axis, c, b):
 
 def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None):
     if road_bounds is None:
-        road_bounds = _default_bounds(lanes)
-    a, _ = _prepare(state, lanes, current_lane, road_bounds, options)
+        road_bounds = default_road_bounds(lanes)
+    a, _ = prepare(state, lanes, current_lane, road_bounds, options)
     _core.check_lattice(*a)  # the kernel's own checks, written once (C++)
     o = a.options
     first = 0 if o.include_t0 else 1
@@ -210,4 +210,4 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
         lateral_duration=np.array(rows["lateral_duration"], dtype=np.float64),
         target_speed=np.array(rows["target_speed"], dtype=np.float64),
         longitudinal_duration=np.array(rows["longitudinal_duration"], dtype=np.float64), rejected=rejected)
-    return _result(a, raw)
+    return lattice_from_result(a, raw)

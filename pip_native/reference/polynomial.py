@@ -7,7 +7,7 @@ from math import factorial
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..kernels.polynomial import _out_dtype, _prepare_bvp, _prepare_eval, _prepare_fit, _prepare_matrix
+from ..kernels.polynomial import out_dtype, prepare_bvp, prepare_eval, prepare_fit, prepare_matrix
 
 
 def _basis(t, t0, span, derivative):
@@ -23,7 +23,7 @@ def _basis(t, t0, span, derivative):
 
 
 def quintic_fit_matrix(knot_times: ArrayLike, eval_times: ArrayLike, derivative: int = 0) -> np.ndarray:
-    knot_times, eval_times, derivative = _prepare_matrix(knot_times, eval_times, derivative)
+    knot_times, eval_times, derivative = prepare_matrix(knot_times, eval_times, derivative)
     k = knot_times.shape[0]
     # Column k of the map is the fit of the k-th unit waypoint vector.
     return np.stack([_fit_one(knot_times, np.eye(k)[i], eval_times, derivative) for i in range(k)], axis=1)
@@ -38,8 +38,8 @@ def _fit_one(knot_times, w, eval_times, derivative):
 
 
 def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0, dtype=np.float64, out=None) -> np.ndarray:
-    knot_times, w3, eval_times, derivative, squeeze = _prepare_fit(knot_times, waypoints, eval_times, derivative)
-    dtype = _out_dtype(dtype)
+    knot_times, w3, eval_times, derivative, squeeze = prepare_fit(knot_times, waypoints, eval_times, derivative)
+    dtype = out_dtype(dtype)
     b, _, d = w3.shape
     res = np.empty((b, eval_times.shape[0], d))
     for i in range(b):
@@ -57,7 +57,7 @@ def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0, dtype=np
 
 
 def quintic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.ndarray:
-    start, end, duration = _prepare_bvp(start, end, duration, 3)
+    start, end, duration = prepare_bvp(start, end, duration, 3)
     out = np.empty((start.shape[0], 6))
     for b in range(start.shape[0]):
         t = duration[b]
@@ -75,7 +75,7 @@ def quintic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.nda
 
 
 def quartic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.ndarray:
-    start, end, duration = _prepare_bvp(start, end, duration, 2)
+    start, end, duration = prepare_bvp(start, end, duration, 2)
     out = np.empty((start.shape[0], 5))
     for b in range(start.shape[0]):
         t = duration[b]
@@ -97,7 +97,7 @@ def _value(c, t, derivative):
 
 def poly_eval(coeffs: ArrayLike, times: ArrayLike, derivative: int = 0,
               duration: "ArrayLike | None" = None) -> np.ndarray:
-    coeffs, times, derivative, duration = _prepare_eval(coeffs, times, derivative, duration)
+    coeffs, times, derivative, duration = prepare_eval(coeffs, times, derivative, duration)
     hold = duration.shape[0] > 0
     out = np.empty((coeffs.shape[0], times.shape[0]))
     for b in range(coeffs.shape[0]):

@@ -8,13 +8,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._validate import check_allocation
-from ..kernels.resample import EPS, Resampled, _prepare
+from ..kernels.resample import EPS, Resampled, prepare
 from ..spec import SPEC
 
 
 def resample_tracks(vehicle: ArrayLike, time: ArrayLike, values: ArrayLike, discrete: "ArrayLike | None" = None,
                     dt: float = SPEC.dt, max_gap: float = 0.5) -> Resampled:
-    vehicle, time, values, discrete, dt, max_gap = _prepare(vehicle, time, values, discrete, dt, max_gap)
+    vehicle, time, values, discrete, dt, max_gap = prepare(vehicle, time, values, discrete, dt, max_gap)
     n = vehicle.shape[0]
     for i in range(1, n):
         if vehicle[i] < vehicle[i - 1]:

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..kernels.samples import Labels, TrackExtent, _prepare_index, _prepare_labels, _prepare_table
+from ..kernels.samples import Labels, TrackExtent, prepare_index, prepare_labels, prepare_table
 from ..spec import SPEC
 
 
 def track_extent(track: ArrayLike, frame: ArrayLike) -> TrackExtent:
-    track, frame = _prepare_table(track, frame)
+    track, frame = prepare_table(track, frame)
     n = track.shape[0]
     before = np.zeros(n, dtype=np.int64)
     after = np.zeros(n, dtype=np.int64)
@@ -36,7 +36,7 @@ def track_extent(track: ArrayLike, frame: ArrayLike) -> TrackExtent:
 
 def sample_index(track: ArrayLike, frame: ArrayLike, history: int = SPEC.history_back, future: int = SPEC.future_steps,
                  stride: int = 1) -> np.ndarray:
-    track, frame, history, future, stride = _prepare_index(track, frame, history, future, stride)
+    track, frame, history, future, stride = prepare_index(track, frame, history, future, stride)
     before, after = track_extent(track, frame)
     rows = [i for i in range(track.shape[0])
             if before[i] >= history and after[i] >= future and frame[i] % stride == 0]
@@ -46,7 +46,7 @@ def sample_index(track: ArrayLike, frame: ArrayLike, history: int = SPEC.history
 def maneuver_labels(track: ArrayLike, frame: ArrayLike, lane: ArrayLike, lon: ArrayLike, rows: ArrayLike,
                     lateral_window: int = SPEC.lateral_window_steps, history: int = SPEC.history_back,
                     future: int = SPEC.future_steps, brake_ratio: float = SPEC.brake_ratio) -> Labels:
-    track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio = _prepare_labels(
+    track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio = prepare_labels(
         track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio)
     before, after = track_extent(track, frame)
     lat = np.zeros(rows.shape[0], dtype=np.int64)
