@@ -14,7 +14,7 @@ import pytest
 
 from pip_native import cli
 from pip_native.sim import SCENARIOS, SumoNotFoundError, simulate
-from pip_native.sim.ngsim import NGSIM_COLUMNS
+from pip_native.io.ngsim_format import TXT_COLUMNS
 from pip_native.sim.scenarios import FT
 
 MINUTES = 2.5
@@ -23,7 +23,7 @@ STEP = 0.1
 
 
 def _read(path):
-    df = pd.read_csv(path, sep=" ", header=None, names=list(NGSIM_COLUMNS), engine="pyarrow")
+    df = pd.read_csv(path, sep=" ", header=None, names=list(TXT_COLUMNS), engine="pyarrow")
     return df
 
 

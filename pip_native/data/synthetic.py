@@ -19,14 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..spec import FT
+from ..io.ngsim_format import FEET, STOPPED_HEADWAY, write_txt
 
-__all__ = ["simulate_highway", "highway_tracks", "write_ngsim_txt", "NGSIM_TXT_COLUMNS"]
-
-FEET = FT
-NGSIM_TXT_COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",
-                     "Global_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding",
-                     "Following", "Space_Headway", "Time_Headway")
+__all__ = ["simulate_highway", "highway_tracks", "write_ngsim_txt"]
 
 
 def simulate_highway(n_rows: int = 100_000, *, lanes: int = 6, road_length: float = 800.0,
@@ -196,10 +191,8 @@ def highway_tracks(n_rows: int = 100_000, *, seed: int = 0, name: str = "synthet
 
 
 def write_ngsim_txt(path, n_rows: int = 100_000, *, seed: int = 0, **kwargs) -> Path:
-    """Simulate (see :func:`simulate_highway`) and write an NGSIM ``.txt`` file; returns its path."""
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
-
+    """Simulate (see :func:`simulate_highway`) and write an NGSIM ``.txt`` file
+    (:func:`pip_native.io.ngsim_format.write_txt`, through a ``.part`` file renamed at the end); returns its path."""
     c = simulate_highway(n_rows, seed=seed, **kwargs)
     n = c["vid"].shape[0]
     starts = np.r_[0, np.flatnonzero(np.diff(c["vid"])) + 1]
@@ -208,38 +201,31 @@ def write_ngsim_txt(path, n_rows: int = 100_000, *, seed: int = 0, **kwargs) -> 
     frame_id = c["frame"] + 1
     front_ft = (c["lon"] + 0.5 * c["length"]) / FEET
     lat_ft = c["lat"] / FEET
-    speed_ft = c["v"] / FEET
-    gap_ft = c["gap"] / FEET
-    thw = np.where((c["lead"] > 0) & (c["v"] > 0.1), c["gap"] / np.maximum(c["v"], 0.1), 9999.99)
+    thw = np.where((c["lead"] > 0) & (c["v"] > 0.1), c["gap"] / np.maximum(c["v"], 0.1), STOPPED_HEADWAY)
     thw = np.where(c["lead"] > 0, thw, 0.0)
-
-    def r3(a):
-        return np.round(a, 3)
-
-    table = pa.table({
+    columns = {
         "Vehicle_ID": c["vid"],
         "Frame_ID": frame_id,
         "Total_Frames": total_frames,
         "Global_Time": 1113433135300 + 100 * frame_id,
-        "Local_X": r3(lat_ft),
-        "Local_Y": r3(front_ft),
-        "Global_X": r3(6451000.0 + lat_ft),
-        "Global_Y": r3(1873000.0 + front_ft),
-        "v_Length": r3(c["length"] / FEET),
-        "v_Width": r3(c["width"] / FEET),
+        "Local_X": lat_ft,
+        "Local_Y": front_ft,
+        "Global_X": 6451000.0 + lat_ft,
+        "Global_Y": 1873000.0 + front_ft,
+        "v_Length": c["length"] / FEET,
+        "v_Width": c["width"] / FEET,
         "v_Class": c["cls"],
-        "v_Vel": r3(speed_ft),
-        "v_Acc": r3(c["a"] / FEET),
+        "v_Vel": c["v"] / FEET,
+        "v_Acc": c["a"] / FEET,
         "Lane_ID": c["lane"],
         "Preceding": c["lead"],
         "Following": c["follow"],
-        "Space_Headway": r3(gap_ft),
-        "Time_Headway": r3(thw),
-    })
+        "Space_Headway": c["gap"] / FEET,
+        "Time_Headway": thw,
+    }
     path = Path(os.fspath(path))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
-    pacsv.write_csv(table, tmp, write_options=pacsv.WriteOptions(include_header=False, delimiter=" ",
-                                                                  quoting_style="none"))
+    write_txt(columns, tmp)
     os.replace(tmp, path)
     return path

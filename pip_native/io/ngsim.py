@@ -8,9 +8,10 @@ Two layouts are read, told apart by the first line of the file, not by its name:
   header and 25 columns, the 18 above with O_Zone, D_Zone, Int_ID, Section_ID, Direction, Movement inserted before
   Preceding and Location last; several locations and recording periods in one file, rows in no particular order.
 
-Conversions (PROTOCOL.md, "Raw formats"): feet to metres (x 0.3048) for positions, sizes and speeds; Local_Y is the
-front bumper, so the centre is Local_Y - v_Length/2 along the direction of travel; Local_X is the lateral position
-of the centre, increasing to the driver's right (toward higher lane ids); time = Frame_ID x 0.1 s.
+Conversions (the format: :mod:`pip_native.io.ngsim_format`; the protocol: docs/protocol.md): feet to metres
+(x 0.3048) for positions, sizes and speeds; Local_Y is the front bumper, so the centre is Local_Y - v_Length/2 along
+the direction of travel; Local_X is the lateral position of the centre, increasing to the driver's right (toward
+higher lane ids); time = Frame_ID x 0.1 s.
 
 Roads. A ``.txt`` file is one road, named ``ngsim/<location>/<file stem>`` (``ngsim/<file stem>`` when the location
 is neither given nor recognisable from the path). In the portal export each location is read separately, and
@@ -46,19 +47,10 @@ from .checks import findings, report_to_file
 from .tables import (Layout, existing_file, first_line, looks_numeric, read_table, refuse_duplicates, split_fields,
                    stem)
 from ..errors import FormatError
-from ..spec import FT
+from .ngsim_format import CSV_COLUMNS, FEET, FRAME_RATE, INTEGER_COLUMNS, TXT_COLUMNS
 from .tracks import Tracks
 
 __all__ = ["read_ngsim", "TXT_COLUMNS", "CSV_COLUMNS", "FEET", "FRAME_RATE", "LOCATIONS"]
-
-FEET = FT              #: metres per foot
-FRAME_RATE = 10       #: NGSIM frames per second (frames are 0.1 s apart)
-
-TXT_COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X", "Global_Y",
-               "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding", "Following",
-               "Space_Headway", "Time_Headway")
-CSV_COLUMNS = TXT_COLUMNS[:14] + ("O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement") \
-    + TXT_COLUMNS[14:] + ("Location",)
 
 #: location names as the portal writes them, keyed by their letters and digits (so "US101" finds "us-101")
 LOCATIONS = {"us101": "us-101", "i80": "i-80", "peachtree": "peachtree", "lankershim": "lankershim"}
@@ -71,7 +63,6 @@ MAX_PERIODS = 8
 US101_LANE_CLAMP = 6
 
 _USED = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "Lane_ID")
-_INTEGER = ("Vehicle_ID", "Frame_ID", "Total_Frames", "v_Class", "Lane_ID", "Preceding", "Following")
 #: Tracks column -> the column of the file it comes from, for the messages of the plausibility checks
 _CHECKED_AS = {"vehicle": "Vehicle_ID", "time": "Frame_ID", "lat": "Local_X", "lon": "Local_Y", "lane": "Lane_ID",
                "length": "v_Length", "width": "v_Width", "cls": "v_Class", "speed": "v_Vel",
@@ -82,13 +73,13 @@ _WINDOWS = {"us-101": ("0750am-0805am", "0805am-0820am", "0820am-0835am"),
 
 
 def _txt_layout(header: bool, sep) -> Layout:
-    return Layout(columns=TXT_COLUMNS, header=header, sep=sep, required=TXT_COLUMNS, integer=_INTEGER,
+    return Layout(columns=TXT_COLUMNS, header=header, sep=sep, required=TXT_COLUMNS, integer=INTEGER_COLUMNS,
                   what="an NGSIM trajectory file (.txt layout)")
 
 
 def _csv_layout(header: bool, sep) -> Layout:
     return Layout(columns=CSV_COLUMNS, header=header, sep=sep, text=("Location",),
-                  required=_USED + ("Global_Time", "Location"), integer=_INTEGER + ("Direction",),
+                  required=_USED + ("Global_Time", "Location"), integer=INTEGER_COLUMNS + ("Direction",),
                   what="the NGSIM portal CSV export")
 
 

@@ -14,25 +14,17 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from .scenarios import FLEET, FT, Scenario
+from ..io.ngsim_format import STOPPED_HEADWAY, write_txt
+from ..spec import FT
+from .scenarios import FLEET, Scenario
 
-__all__ = ["NGSIM_COLUMNS", "FCD_ATTRIBUTES", "fcd_to_ngsim", "write_ngsim", "lane_changes"]
-
-#: the 18 columns of an NGSIM trajectory file, in order
-NGSIM_COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",
-                 "Global_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding",
-                 "Following", "Space_Headway", "Time_Headway")
+__all__ = ["FCD_ATTRIBUTES", "fcd_to_ngsim", "write_ngsim", "lane_changes"]
 
 #: the FCD attributes SUMO is asked for
 FCD_ATTRIBUTES = ("id", "x", "y", "speed", "acceleration", "lane", "type")
 
-_INT_COLUMNS = {"Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "v_Class", "Lane_ID", "Preceding",
-                "Following"}
-#: NGSIM's Time_Headway of a stopped vehicle
-STOPPED_HEADWAY = 9999.99
 
 
 @dataclass
@@ -170,12 +162,5 @@ def lane_changes(columns: dict) -> "tuple[int, int]":
 
 
 def write_ngsim(columns: dict, path: Path) -> int:
-    """Write the columns as an NGSIM ``.txt`` (space-separated, no header, floats to 3 decimals); returns bytes."""
-    arrays = []
-    for name in NGSIM_COLUMNS:
-        a = columns[name]
-        arrays.append(pa.array(a.astype(np.int64) if name in _INT_COLUMNS else np.round(a, 3) + 0.0))
-    table = pa.Table.from_arrays(arrays, names=list(NGSIM_COLUMNS))
-    pacsv.write_csv(table, str(path), write_options=pacsv.WriteOptions(include_header=False, delimiter=" ",
-                                                                       quoting_style="none"))
-    return Path(path).stat().st_size
+    """Write the columns as an NGSIM ``.txt`` (:func:`pip_native.io.ngsim_format.write_txt`); returns bytes."""
+    return write_txt(columns, path)
