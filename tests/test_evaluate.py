@@ -131,7 +131,7 @@ def test_agents_are_vehicles(ds_path):
 
 
 def test_nll_per_square_foot():
-    # 2 ln(1 / 0.3048) = 2.3762 (PROTOCOL.md's "2.3766" is a slip: 2 ln(3.28084) is 2.3762 too)
+    # 2 ln(1 / 0.3048) = 2.3762 (the "2.3766" sometimes quoted is a slip: 2 ln(3.28084) is 2.3762 too)
     assert FT2_OFFSET == pytest.approx(2 * math.log(3.28084), abs=1e-5) and FT2_OFFSET == pytest.approx(2.3762, abs=1e-4)
     # the density of the same Gaussian with positions in feet, against the per-m^2 value plus the offset
     mu, cov, y = np.array([0.3, -1.0]), np.array([[0.5, 0.2], [0.2, 2.0]]), np.array([0.1, 0.4])

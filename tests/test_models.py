@@ -58,7 +58,7 @@ def test_shapes_and_output_ranges(name):
 
 
 def test_parameter_counts_match_protocol():
-    # PROTOCOL.md: PiP about 2.6 M parameters, 2.3 M of them in the fusion FCN; CS-LSTM about 0.2 M
+    # docs/protocol.md: PiP about 2.6 M parameters, 2.3 M of them in the fusion FCN; CS-LSTM about 0.2 M
     pip = PiP()
     assert abs(count_parameters(pip) - 2.6e6) < 0.1e6
     assert abs(count_parameters(pip.fusion) - 2.3e6) < 0.1e6
@@ -140,7 +140,7 @@ def test_mixture_nll_against_scipy():
                                  [t[i, m, s, 4] * t[i, m, s, 2] * t[i, m, s, 3], t[i, m, s, 3] ** 2]]
             ).pdf(fut[i, s].numpy()) for m in range(6))
             assert got[i, s].item() == pytest.approx(-np.log(dens), rel=1e-9)
-    # a density per ft^2 is (1/0.3048)^2 times smaller: +2 ln(3.28084) = 2.3762 nats (PROTOCOL.md rounds to 2.3766)
+    # a density per ft^2 is (1/0.3048)^2 times smaller: +2 ln(3.28084) = 2.3762 nats (2.3766, sometimes quoted, is a slip)
     assert FT2_OFFSET == pytest.approx(2 * np.log(3.280839895), abs=1e-9)
 
 

@@ -1,6 +1,6 @@
 """highD drone recordings: ``NN_tracks.csv``, ``NN_tracksMeta.csv`` and ``NN_recordingMeta.csv`` per recording.
 
-Conventions (PROTOCOL.md, "Data and sampling" and "Raw formats"). highD's x runs along the road, y across it and
+Conventions (docs/protocol.md: data, sampling and raw formats). highD's x runs along the road, y across it and
 downward in the image; x, y are the top-left corner of the vehicle's box, "width" is the box's extent along x (the
 vehicle's length) and "height" its extent along y (the vehicle's width). Centre = (x + width/2, y + height/2).
 

@@ -76,7 +76,7 @@ def sample_index(track: ArrayLike, frame: ArrayLike, history: int = SPEC.history
 def maneuver_labels(track: ArrayLike, frame: ArrayLike, lane: ArrayLike, lon: ArrayLike, rows: ArrayLike,
                     lateral_window: int = SPEC.lateral_window_steps, history: int = SPEC.history_back,
                     future: int = SPEC.future_steps, brake_ratio: float = SPEC.brake_ratio) -> Labels:
-    """Maneuver labels of ``rows`` (CS-LSTM rules, see PROTOCOL.md).
+    """Maneuver labels of ``rows`` (CS-LSTM rules, see docs/protocol.md).
 
     Lateral: right (2) when the lane id increases from t - window to t or from t to t + window (windows clipped
     to the track), else left (1) when it decreases, else keep (0). Longitudinal: brake (1) when the mean speed
