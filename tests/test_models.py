@@ -140,7 +140,7 @@ def test_mixture_nll_against_scipy():
                                  [t[i, m, s, 4] * t[i, m, s, 2] * t[i, m, s, 3], t[i, m, s, 3] ** 2]]
             ).pdf(fut[i, s].numpy()) for m in range(6))
             assert got[i, s].item() == pytest.approx(-np.log(dens), rel=1e-9)
-    # a density per ft^2 is (1/0.3048)^2 times smaller: +2 ln(3.28084) = 2.3762 nats (2.3766, sometimes quoted, is a slip)
+    # a density per ft^2 is (1/0.3048)^2 times smaller: +2 ln(3.28084) = 2.3762 nats (not 2.3766)
     assert FT2_OFFSET == pytest.approx(2 * np.log(3.280839895), abs=1e-9)
 
 
