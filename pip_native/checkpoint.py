@@ -28,6 +28,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ._hash import file_sha256  # noqa: F401  (pip_native.checkpoint.file_sha256, as before)
 from .models import build_model
 from .spec import SPEC, Spec, spec_from_dict
 
@@ -55,14 +56,6 @@ _CHECKPOINT_FIELDS = {"model_kwargs": (dict,), "config": (dict, type(None)), "ma
                       "dtype": (str,), "spec": (dict,)}
 #: what ``--resume`` needs besides the model
 RESUME_FIELDS = {"config": dict, "manifest_sha256": str, "optimizer": dict, "state": dict, "rng": dict}
-
-
-def file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def tensors_sha256(tensors: dict) -> str:

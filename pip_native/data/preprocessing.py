@@ -21,7 +21,6 @@ global track ids, written into a temporary sibling directory and renamed into pl
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -35,6 +34,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .. import _atomic
+from .._hash import file_sha256
 from ..io.checks import findings
 from ..io.tables import refuse_duplicates
 from ..io.tracks import Tracks
@@ -279,16 +279,10 @@ def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecu
 
 # ------------------------------------------------------------------------------------------------------ writing
 
-def _sha256(path: str) -> dict:
+def _source(path: str) -> dict:
+    """A source file as the manifest records it: path, name, size, sha256."""
     p = Path(path)
-    h = hashlib.sha256()
-    with open(p, "rb") as f:
-        while True:
-            block = f.read(1 << 22)
-            if not block:
-                break
-            h.update(block)
-    return {"path": str(p.resolve()), "name": p.name, "size": p.stat().st_size, "sha256": h.hexdigest()}
+    return {"path": str(p.resolve()), "name": p.name, "size": p.stat().st_size, "sha256": file_sha256(p)}
 
 
 def _write_concat(tmp: Path, name: str, dtype, pieces: Sequence[Callable[[], np.ndarray]], total: int) -> list:
@@ -468,7 +462,7 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
                                thread_name_prefix="pip-preprocess")
     inner = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pip-grid") if workers > 1 else None
     try:
-        hashes = outer.submit(lambda: [_sha256(os.fspath(s)) for s in src])
+        hashes = outer.submit(lambda: [_source(os.fspath(s)) for s in src])
         futures = [outer.submit(_process_road, K, road_cols(r), stride, grid, inner, tick) for r in roads]
         results = [f.result() for f in futures]
         source_info = hashes.result()

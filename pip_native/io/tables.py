@@ -10,7 +10,6 @@ from __future__ import annotations
 import bz2
 import errno
 import gzip
-import hashlib
 import io
 import lzma
 import os
@@ -24,9 +23,10 @@ from typing import Iterator, Sequence
 import numpy as np
 import pandas as pd
 
+from .._hash import file_sha256
 from ..errors import DataWarning, FormatError
 
-__all__ = ["existing_file", "refuse_duplicates", "file_sha256", "open_text", "first_line", "raw_line",
+__all__ = ["existing_file", "refuse_duplicates", "open_text", "first_line", "raw_line",
            "split_fields", "looks_numeric", "stem", "Layout", "read_table", "match_columns"]
 
 _COMPRESSED = {".gz": gzip.open, ".bz2": bz2.open, ".xz": lzma.open}
@@ -42,18 +42,6 @@ def existing_file(path) -> Path:
     if p.is_dir():
         raise FormatError(p, "is a folder, not a data file")
     return p
-
-
-def file_sha256(path) -> str:
-    """The sha256 of the file's bytes, read in blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while True:
-            block = f.read(1 << 22)
-            if not block:
-                break
-            h.update(block)
-    return h.hexdigest()
 
 
 def refuse_duplicates(paths) -> None:
