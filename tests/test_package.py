@@ -20,3 +20,55 @@ def test_every_kernel_has_a_numpy_twin():
     for name in functions:
         assert callable(getattr(reference, name, None)), f"kernel {name} has no NumPy twin"
         assert getattr(kernels, name).__doc__, f"kernel {name} has no docstring"
+
+
+#: the package's layers, lowest first: a module may import from its own layer and the layers before it only
+LAYERS = (
+    {"spec", "errors", "_hash", "_atomic", "_validate", "_core", "amp"},
+    {"kernels", "reference"},
+    {"io"},
+    {"data"},
+    {"models"},
+    {"planning"},
+    {"checkpoint", "sim"},
+    {"training", "evaluation", "closedloop", "pretrained"},
+    {"showcase"},
+    {"commands", "cli", "__main__", "__init__"},
+)
+
+
+def _layer(name: str) -> int:
+    return next(i for i, layer in enumerate(LAYERS) if name in layer)
+
+
+def _imported(path: Path, package: str) -> set:
+    """Top-level names of pip_native that a module imports (relative or absolute imports)."""
+    import ast
+
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level == 0 and (node.module or "").startswith("pip_native"):
+                parts = node.module.split(".")[1:]
+            elif node.level > 0:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                parts = base[1:] + (node.module.split(".") if node.module else [])
+            else:
+                continue
+            if parts:
+                out.add(parts[0])
+            else:   # `from .. import x`: x are modules or names of pip_native itself
+                out.update(a.name for a in node.names)
+    return out
+
+
+def test_no_layer_imports_a_higher_one():
+    root = ROOT / "pip_native"
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root)
+        top = rel.parts[0].removesuffix(".py")
+        package = ".".join(["pip_native", *rel.parts[:-1]])
+        for name in _imported(path, package) - {top, "__version__"}:
+            if (root / name).is_dir() or (root / f"{name}.py").exists() or name == "_core":
+                assert _layer(name) <= _layer(top), f"{rel} (layer {_layer(top)}) imports {name} " \
+                                                    f"(layer {_layer(name)})"
