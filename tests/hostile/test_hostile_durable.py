@@ -246,17 +246,17 @@ def test_kill_during_preprocess_writes_then_rerun(dataset, tmp_path):
     before = _files(dataset)
     for n in (1, 12):
         p = _python(KILLER, f"""
-            from pip_native.data import preprocessing as pipeline
+            from pip_native.data import preprocessing
             from pip_native.data.synthetic import highway_tracks
-            real, calls = pipeline._write_concat, []
+            real, calls = preprocessing._write_concat, []
             def write(*a, **k):
                 out = real(*a, **k)
                 calls.append(1)
                 if len(calls) == {n}:
                     die()
                 return out
-            pipeline._write_concat = write
-            pipeline.preprocess(highway_tracks({N_ROWS}, seed=4), {str(dataset)!r}, overwrite=True,
+            preprocessing._write_concat = write
+            preprocessing.preprocess(highway_tracks({N_ROWS}, seed=4), {str(dataset)!r}, overwrite=True,
                                 progress=False, workers=1)
             """)
         assert p.returncode == -signal.SIGKILL, p.stderr[-2000:]
@@ -266,7 +266,7 @@ def test_kill_during_preprocess_writes_then_rerun(dataset, tmp_path):
     # a rename interrupted: the old dataset moved aside, the new one not yet in place
     p = _python(KILLER, f"""
         import os
-        from pip_native.data import preprocessing as pipeline
+        from pip_native.data import preprocessing
         from pip_native.data.synthetic import highway_tracks
         real, calls = os.rename, []
         def rename(a, b):
@@ -275,7 +275,7 @@ def test_kill_during_preprocess_writes_then_rerun(dataset, tmp_path):
                 die()
             return real(a, b)
         os.rename = rename
-        pipeline.preprocess(highway_tracks({N_ROWS}, seed=4), {str(dataset)!r}, overwrite=True, progress=False)
+        preprocessing.preprocess(highway_tracks({N_ROWS}, seed=4), {str(dataset)!r}, overwrite=True, progress=False)
         """)
     assert p.returncode == -signal.SIGKILL
     assert not dataset.exists() and any(n.startswith(".ds.old-") for n in _temps(tmp_path))
@@ -349,13 +349,13 @@ def test_overwrite_refuses_a_dataset_directory_with_a_users_file(dataset, tracks
 def test_overwrite_of_a_dataset_deletes_only_its_files(tmp_path, tracks):
     """The old dataset is moved aside and only the files its manifest lists are deleted: a file that appears in
     it meanwhile (here: while the new one is being written) survives."""
-    from pip_native.data import preprocessing as pipeline
+    from pip_native.data import preprocessing
     out = tmp_path / "ds"
     preprocess(tracks, out, progress=False)
     old = out.with_name(".ds.old-1-00000000")
     os.rename(out, old)
     (old / "late.txt").write_text("mine")
-    pipeline._remove_dataset(old)
+    preprocessing._remove_dataset(old)
     assert sorted(p.name for p in old.iterdir()) == ["late.txt"]
 
 
