@@ -5,6 +5,7 @@ the way, and the argument contract."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -240,7 +241,8 @@ def test_constant_velocity_model_as_the_fixed_prediction():
 
     hist = torch.zeros(1, 16, 2)
     hist[0, :, 1] = 15.0 * 0.2 * torch.arange(-15, 1, dtype=torch.float32)  # 15 m/s, relative to the last point
-    pred = ConstantVelocity(sigma0=0.1, sigma_rate=0.1)({"target_hist": hist})
+    # the model reads only the batch's target histories (a Batch's field; here the one field alone)
+    pred = ConstantVelocity(sigma0=0.1, sigma_rate=0.1)(SimpleNamespace(target_hist=hist))
     lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD)
     traj, prob = P.shared_prediction(pred.traj[0:1], pred.mode_prob[0:1], lat.position.shape[0])
     s = P.score_plans(lat, EGO, traj, prob, [[5.55, 30.0]], [CAR])
