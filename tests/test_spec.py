@@ -256,7 +256,7 @@ METRIC_STEPS = ("4", "9", "14", "19", "24")
 #: Numbers equal to a protocol value that are not the protocol: (file, number, text on its line), each justified.
 ALLOWED = {
     # a 16-bit read size when sniffing a CSV file's encoding, not a step count
-    ("pip_native/io/_csv.py", "16", "rest = f.read(1 << 16)"),
+    ("pip_native/io/tables.py", "16", "rest = f.read(1 << 16)"),
     # the most figure panels one `plan` command draws, not a step count
     ("pip_native/commands/plan.py", "16", "PANELS_MAX = 16"),
     # convolution channel counts of the models' social pooling (the paper's 64 -> 16 channels), not steps
