@@ -20,25 +20,31 @@ NO_LANE, DUPLICATE, OFF_ROAD, NEGATIVE_SPEED, LON_ACCEL, LAT_ACCEL, JERK = range
 
 
 def _quintic(p0, v0, a0, p1, v1, a1, t):
-    """The closed form of pip::quintic_bvp (its order of operations)."""
-    t2 = t * t
-    t3 = t2 * t
-    t4 = t3 * t
-    t5 = t4 * t
-    h0 = p1 - (p0 + v0 * t + 0.5 * a0 * t2)
-    h1 = v1 - (v0 + a0 * t)
-    h2 = a1 - a0
-    return [p0, v0, 0.5 * a0, (10.0 * h0 - 4.0 * h1 * t + 0.5 * h2 * t2) / t3,
-            (-15.0 * h0 + 7.0 * h1 * t - h2 * t2) / t4, (6.0 * h0 - 3.0 * h1 * t + 0.5 * h2 * t2) / t5]
+    """The closed form of pip::quintic_bvp (its order of operations; IEEE arithmetic as in C++: a duration whose
+    powers underflow gives non-finite coefficients, refused by :func:`_require_finite`, not a ZeroDivisionError)."""
+    with np.errstate(all="ignore"):
+        t = np.float64(t)
+        t2 = t * t
+        t3 = t2 * t
+        t4 = t3 * t
+        t5 = t4 * t
+        h0 = p1 - (p0 + v0 * t + 0.5 * a0 * t2)
+        h1 = v1 - (v0 + a0 * t)
+        h2 = a1 - a0
+        return [p0, v0, 0.5 * a0, float((10.0 * h0 - 4.0 * h1 * t + 0.5 * h2 * t2) / t3),
+                float((-15.0 * h0 + 7.0 * h1 * t - h2 * t2) / t4),
+                float((6.0 * h0 - 3.0 * h1 * t + 0.5 * h2 * t2) / t5)]
 
 
 def _quartic(p0, v0, a0, v1, a1, t):
-    """The closed form of pip::quartic_bvp."""
-    t2 = t * t
-    t3 = t2 * t
-    h1 = v1 - (v0 + a0 * t)
-    h2 = a1 - a0
-    return [p0, v0, 0.5 * a0, (3.0 * h1 - h2 * t) / (3.0 * t2), (-2.0 * h1 + h2 * t) / (4.0 * t3)]
+    """The closed form of pip::quartic_bvp (IEEE arithmetic, as :func:`_quintic`)."""
+    with np.errstate(all="ignore"):
+        t = np.float64(t)
+        t2 = t * t
+        t3 = t2 * t
+        h1 = v1 - (v0 + a0 * t)
+        h2 = a1 - a0
+        return [p0, v0, 0.5 * a0, float((3.0 * h1 - h2 * t) / (3.0 * t2)), float((-2.0 * h1 + h2 * t) / (4.0 * t3))]
 
 
 def _factor(j, k):

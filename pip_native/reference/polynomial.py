@@ -56,6 +56,19 @@ def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0, dtype=np
     return out
 
 
+def _solve(m: np.ndarray, rhs: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The coefficients of one boundary-value problem. A singular system (a duration so small that its powers
+    underflow to 0) has no finite end coefficients: NaN, as the C++ closed form's divisions give non-finite ones
+    (the kernel does not refuse them either)."""
+    with np.errstate(all="ignore"):
+        try:
+            return np.linalg.solve(m, rhs)
+        except np.linalg.LinAlgError:
+            c = np.full(m.shape[0], np.nan)
+            c[:3] = start[0], start[1], 0.5 * start[2]
+            return c
+
+
 def quintic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.ndarray:
     start, end, duration = prepare_bvp(start, end, duration, 3)
     out = np.empty((start.shape[0], 6))
@@ -70,7 +83,7 @@ def quintic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.nda
             [0, 1, 2 * t, 3 * t**2, 4 * t**3, 5 * t**4],
             [0, 0, 2, 6 * t, 12 * t**2, 20 * t**3],
         ], dtype=np.float64)
-        out[b] = np.linalg.solve(m, np.concatenate([start[b], end[b]]))
+        out[b] = _solve(m, np.concatenate([start[b], end[b]]), start[b])
     return out
 
 
@@ -86,7 +99,7 @@ def quartic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.nda
             [0, 1, 2 * t, 3 * t**2, 4 * t**3],
             [0, 0, 2, 6 * t, 12 * t**2],
         ], dtype=np.float64)
-        out[b] = np.linalg.solve(m, np.concatenate([start[b], end[b]]))
+        out[b] = _solve(m, np.concatenate([start[b], end[b]]), start[b])
     return out
 
 
