@@ -124,7 +124,7 @@ def test_demo_refuses_bad_arguments(tmp_path, capsys):
 
 
 def test_interrupted_demo_is_one_line(tmp_path, monkeypatch, capsys):
-    import pip_native.demo as demo
+    import pip_native.showcase as demo
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

@@ -18,7 +18,7 @@ from pip_native.checkpoint import FORMAT, file_sha256, save_atomic
 from pip_native.commands.evaluate import unique_names
 from pip_native.data import PiPDataset, preprocess
 from pip_native.data.synthetic import highway_tracks
-from pip_native.evaluate import (SECONDS, STEPS, TABLES, evaluate, evaluate_model, format_table,
+from pip_native.evaluation import (SECONDS, STEPS, TABLES, evaluate, evaluate_model, format_table,
                                  metrics_from_arrays, write_json)
 from pip_native.models import FT2_OFFSET, Prediction, build_model
 from test_preprocess import lane_centre, lin, make_tracks
@@ -131,7 +131,7 @@ def test_agents_are_vehicles(ds_path):
 
 
 def test_nll_per_square_foot():
-    # 2 ln(1 / 0.3048) = 2.3762 (PROTOCOL.md's "2.3766" is a slip: 2 ln(3.28084) is 2.3762 too)
+    # 2 ln(1 / 0.3048) = 2.3762 (the "2.3766" sometimes quoted is a slip: 2 ln(3.28084) is 2.3762 too)
     assert FT2_OFFSET == pytest.approx(2 * math.log(3.28084), abs=1e-5) and FT2_OFFSET == pytest.approx(2.3762, abs=1e-4)
     # the density of the same Gaussian with positions in feet, against the per-m^2 value plus the offset
     mu, cov, y = np.array([0.3, -1.0]), np.array([[0.5, 0.2], [0.2, 2.0]]), np.array([0.1, 0.4])
@@ -324,7 +324,7 @@ def test_bootstrap_is_deterministic_and_resamples_vehicles_not_targets():
     flat = metrics_from_arrays(*_vehicles(np.full(30, 4.0)))
     np.testing.assert_allclose(np.array(flat["rmse_ci"]), 2.0)
     # a block of resamples is the same whichever block size draws it
-    from pip_native.evaluate import bootstrap_weights
+    from pip_native.evaluation import bootstrap_weights
     w = bootstrap_weights(9, 20, seed=3)
     np.testing.assert_array_equal(w[5:12], bootstrap_weights(9, 20, seed=3, start=5, stop=12))
     assert np.all(w.sum(1) == 9)

@@ -22,7 +22,7 @@ from pip_native.checkpoint import (FORMAT, VERSION, file_sha256, load_checkpoint
 from pip_native.data import PiPDataset, read_manifest
 from pip_native.data.format import DatasetError, manifest_spec
 from pip_native.models import build_model
-from pip_native.spec import FT, SPEC, GridSpec, Spec, spec_from_dict
+from pip_native.spec import FT, SPEC, GridSpec, spec_from_dict
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -137,7 +137,7 @@ def test_spec_round_trips_through_the_checkpoint_format(ds_path, tmp_path):
 
 def test_training_and_export_carry_the_spec(ds_path, tmp_path):
     from pip_native.pretrained import export_weights
-    from pip_native.train import TrainConfig, train
+    from pip_native.training import TrainConfig, train
 
     cfg = TrainConfig(data=str(ds_path), out=str(tmp_path / "run"), model="slstm", epochs_mse=1, epochs_nll=0,
                       max_batches=1, val_batches=1, progress=False)
@@ -187,7 +187,7 @@ def test_shipped_weights_have_the_default_spec():
 
 
 def test_resume_refuses_a_checkpoint_of_another_spec(ds_path, tmp_path):
-    from pip_native.train import RunError, TrainConfig, train
+    from pip_native.training import RunError, TrainConfig, train
 
     cfg = TrainConfig(data=str(ds_path), out=str(tmp_path / "run"), model="slstm", epochs_mse=2, epochs_nll=0,
                       max_batches=1, val_batches=1, progress=False)
@@ -223,7 +223,7 @@ def test_one_mode_probability_knob():
 def test_one_amp_definition(capsys):
     from pip_native.amp import AMP_CHOICES, autocast, check_amp
     from pip_native.planning import Planner
-    from pip_native.train import TrainConfig
+    from pip_native.training import TrainConfig
 
     assert AMP_CHOICES == ("off", "bf16") and check_amp("bf16") == "bf16"
     for bad in ("fp16", None, 1):
@@ -256,7 +256,7 @@ METRIC_STEPS = ("4", "9", "14", "19", "24")
 #: Numbers equal to a protocol value that are not the protocol: (file, number, text on its line), each justified.
 ALLOWED = {
     # a 16-bit read size when sniffing a CSV file's encoding, not a step count
-    ("pip_native/io/_csv.py", "16", "rest = f.read(1 << 16)"),
+    ("pip_native/io/tables.py", "16", "rest = f.read(1 << 16)"),
     # the most figure panels one `plan` command draws, not a step count
     ("pip_native/commands/plan.py", "16", "PANELS_MAX = 16"),
     # convolution channel counts of the models' social pooling (the paper's 64 -> 16 channels), not steps

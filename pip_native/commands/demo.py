@@ -65,7 +65,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     import torch
 
-    from ..demo import DEMO_SEED, format_stages, run_demo
+    from ..showcase import DEMO_SEED, format_stages, run_demo
 
     torch.set_num_threads(args.threads or 1)
     V.check_out_dir(args.out)

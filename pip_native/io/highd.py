@@ -1,6 +1,6 @@
 """highD drone recordings: ``NN_tracks.csv``, ``NN_tracksMeta.csv`` and ``NN_recordingMeta.csv`` per recording.
 
-Conventions (PROTOCOL.md, "Data and sampling" and "Raw formats"). highD's x runs along the road, y across it and
+Conventions (docs/protocol.md: data, sampling and raw formats). highD's x runs along the road, y across it and
 downward in the image; x, y are the top-left corner of the vehicle's box, "width" is the box's extent along x (the
 vehicle's length) and "height" its extent along y (the vehicle's width). Centre = (x + width/2, y + height/2).
 
@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._checks import findings, report_to_file
-from ._csv import Layout, existing_file, first_line, read_table, refuse_duplicates
-from ._errors import FormatError
+from .checks import findings, report_to_file
+from .tables import Layout, existing_file, first_line, read_table, refuse_duplicates
+from ..errors import FormatError
 from .tracks import Tracks
 
 __all__ = ["read_highd", "TRACKS_COLUMNS", "TRACKS_META_COLUMNS", "RECORDING_META_COLUMNS", "CLASSES"]
@@ -143,7 +143,7 @@ def read_highd(folder_or_files, recordings=None) -> Tracks:
         A path does not exist.
     FormatError (a ValueError)
         A file is malformed or the three files of a recording disagree, a file is given twice (the same path, or
-        two files with the same content), or a value is impossible (see :mod:`pip_native.io._checks`): the message
+        two files with the same content), or a value is impossible (see :mod:`pip_native.io.checks`): the message
         names the file and the line, column or vehicle. Implausible values that leave the results right (a speed
         over 100 m/s) are used and reported with a :class:`~pip_native.io.DataWarning`.
     """

@@ -33,7 +33,7 @@ def _flag(name: str, v: object) -> bool:
     return bool(v)
 
 
-def _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique):
+def prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique):
     """The kernel's arguments (frame, x, y, lane, centres, spec), converted: arrays C-contiguous float64 / int64 of
     the documented dimensions, the grid a C++ GridSpec. Values are checked in C++ (pip::check_grid)."""
     if kind not in GRID_KINDS:
@@ -48,7 +48,6 @@ def _prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
         mode=_core.GridMode.Lane if lane_mode else _core.GridMode.Position,
         exclude_centre_cell=_flag("exclude_centre_cell", exclude_centre_cell), unique=_flag("unique", unique))
     frame = as_int("frame", frame, ndim=1)
-    n = frame.shape[0]
     x = as_float("x", x, ndim=1, finite=False)
     y = as_float("y", y, ndim=1, finite=False)
     if lane is None:
@@ -83,6 +82,6 @@ def place_on_grid(frame: ArrayLike, x: ArrayLike, y: ArrayLike, centres: ArrayLi
     Returns :class:`GridPlacement` (query, other, cell), ordered by query (position in ``centres``), then cell,
     then distance, then row. O(N log N) single-threaded; the GIL is released.
     """
-    r = _core.place_on_grid(*_prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
+    r = _core.place_on_grid(*prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
                                       exclude_centre_cell, unique))
     return GridPlacement(r.query, r.other, r.cell)

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .. import _core
-from ..kernels.lattice import _default_bounds, _prepare, _result
+from ..kernels.lattice import default_road_bounds, prepare, lattice_from_result
 
 _TOL = 1e-9       # "no move" for the duplicate rule; speed below -_TOL is negative
 _STILL2 = 1e-12   # |v|^2 below this: heading along the road
@@ -20,30 +20,31 @@ NO_LANE, DUPLICATE, OFF_ROAD, NEGATIVE_SPEED, LON_ACCEL, LAT_ACCEL, JERK = range
 
 
 def _quintic(p0, v0, a0, p1, v1, a1, t):
-    """The closed form of pip::quintic_bvp (its order of operations). In NumPy doubles, as C++: a duration whose
-    powers underflow gives inf / nan coefficients (refused by the caller), not a ZeroDivisionError."""
-    t = np.float64(t)
-    t2 = t * t
-    t3 = t2 * t
-    t4 = t3 * t
-    t5 = t4 * t
-    h0 = p1 - (p0 + v0 * t + 0.5 * a0 * t2)
-    h1 = v1 - (v0 + a0 * t)
-    h2 = a1 - a0
+    """The closed form of pip::quintic_bvp (its order of operations; IEEE arithmetic as in C++: a duration whose
+    powers underflow gives non-finite coefficients, refused by :func:`_require_finite`, not a ZeroDivisionError)."""
     with np.errstate(all="ignore"):
-        return [p0, v0, 0.5 * a0, (10.0 * h0 - 4.0 * h1 * t + 0.5 * h2 * t2) / t3,
-                (-15.0 * h0 + 7.0 * h1 * t - h2 * t2) / t4, (6.0 * h0 - 3.0 * h1 * t + 0.5 * h2 * t2) / t5]
+        t = np.float64(t)
+        t2 = t * t
+        t3 = t2 * t
+        t4 = t3 * t
+        t5 = t4 * t
+        h0 = p1 - (p0 + v0 * t + 0.5 * a0 * t2)
+        h1 = v1 - (v0 + a0 * t)
+        h2 = a1 - a0
+        return [p0, v0, 0.5 * a0, float((10.0 * h0 - 4.0 * h1 * t + 0.5 * h2 * t2) / t3),
+                float((-15.0 * h0 + 7.0 * h1 * t - h2 * t2) / t4),
+                float((6.0 * h0 - 3.0 * h1 * t + 0.5 * h2 * t2) / t5)]
 
 
 def _quartic(p0, v0, a0, v1, a1, t):
-    """The closed form of pip::quartic_bvp (in NumPy doubles, as :func:`_quintic`)."""
-    t = np.float64(t)
-    t2 = t * t
-    t3 = t2 * t
-    h1 = v1 - (v0 + a0 * t)
-    h2 = a1 - a0
+    """The closed form of pip::quartic_bvp (IEEE arithmetic, as :func:`_quintic`)."""
     with np.errstate(all="ignore"):
-        return [p0, v0, 0.5 * a0, (3.0 * h1 - h2 * t) / (3.0 * t2), (-2.0 * h1 + h2 * t) / (4.0 * t3)]
+        t = np.float64(t)
+        t2 = t * t
+        t3 = t2 * t
+        h1 = v1 - (v0 + a0 * t)
+        h2 = a1 - a0
+        return [p0, v0, 0.5 * a0, float((3.0 * h1 - h2 * t) / (3.0 * t2)), float((-2.0 * h1 + h2 * t) / (4.0 * t3))]
 
 
 def _factor(j, k):
@@ -122,8 +123,8 @@ def _require_finite(axis, c, b):
 
 def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None):
     if road_bounds is None:
-        road_bounds = _default_bounds(lanes)
-    a, _ = _prepare(state, lanes, current_lane, road_bounds, options)
+        road_bounds = default_road_bounds(lanes)
+    a, _ = prepare(state, lanes, current_lane, road_bounds, options)
     _core.check_lattice(*a)  # the kernel's own checks, written once (C++)
     o = a.options
     first = 0 if o.include_t0 else 1
@@ -215,4 +216,4 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
         lateral_duration=np.array(rows["lateral_duration"], dtype=np.float64),
         target_speed=np.array(rows["target_speed"], dtype=np.float64),
         longitudinal_duration=np.array(rows["longitudinal_duration"], dtype=np.float64), rejected=rejected)
-    return _result(a, raw)
+    return lattice_from_result(a, raw)

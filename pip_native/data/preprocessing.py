@@ -21,7 +21,6 @@ global track ids, written into a temporary sibling directory and renamed into pl
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -35,8 +34,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .. import _atomic
-from ..io._checks import findings
-from ..io._csv import refuse_duplicates
+from .._hash import file_sha256
+from ..io.checks import findings
+from ..io.tables import refuse_duplicates
 from ..io.tracks import Tracks
 from ..spec import SPEC
 from . import format as fmt
@@ -153,7 +153,7 @@ def split_of(vehicle, max_id, split=SPLIT) -> np.ndarray:
 
 def _check_values(tracks: Tracks) -> None:
     """ValueError naming the road, its recording, the vehicle and the row for the first value that is impossible or
-    does not fit the dtype the dataset stores it in (:func:`pip_native.io._checks.findings`: negative vehicle ids,
+    does not fit the dtype the dataset stores it in (:func:`pip_native.io.checks.findings`: negative vehicle ids,
     lane ids beyond int32, positions beyond 1e6 m, sizes not in (0, 100] m...). Runs on every table, whether a
     reader made it or not; the readers check the same rules first, naming the file and line, and warn about the
     implausible values that are used as given."""
@@ -279,16 +279,10 @@ def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecu
 
 # ------------------------------------------------------------------------------------------------------ writing
 
-def _sha256(path: str) -> dict:
+def _source(path: str) -> dict:
+    """A source file as the manifest records it: path, name, size, sha256."""
     p = Path(path)
-    h = hashlib.sha256()
-    with open(p, "rb") as f:
-        while True:
-            block = f.read(1 << 22)
-            if not block:
-                break
-            h.update(block)
-    return {"path": str(p.resolve()), "name": p.name, "size": p.stat().st_size, "sha256": h.hexdigest()}
+    return {"path": str(p.resolve()), "name": p.name, "size": p.stat().st_size, "sha256": file_sha256(p)}
 
 
 def _write_concat(tmp: Path, name: str, dtype, pieces: Sequence[Callable[[], np.ndarray]], total: int) -> list:
@@ -468,7 +462,7 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
                                thread_name_prefix="pip-preprocess")
     inner = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pip-grid") if workers > 1 else None
     try:
-        hashes = outer.submit(lambda: [_sha256(os.fspath(s)) for s in src])
+        hashes = outer.submit(lambda: [_source(os.fspath(s)) for s in src])
         futures = [outer.submit(_process_road, K, road_cols(r), stride, grid, inner, tick) for r in roads]
         results = [f.result() for f in futures]
         source_info = hashes.result()

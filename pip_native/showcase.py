@@ -31,7 +31,7 @@ _MODEL_ORDER = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm", "cv")
 
 def _table(results: dict, key: str) -> str:
     """A markdown table of ``key`` at 1-5 s, each cell ``value ± half the 95 % interval's width``."""
-    from .evaluate import format_cell
+    from .evaluation import format_cell
 
     head = "| model | 1 s | 2 s | 3 s | 4 s | 5 s |\n|---|---|---|---|---|---|\n"
     return head + "".join(f"| {name} | " + " | ".join(format_cell(v, ci) for v, ci in zip(
@@ -86,7 +86,7 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
 
     from . import __version__
     from .data import PiPDataset, preprocess
-    from .evaluate import evaluate
+    from .evaluation import evaluate
     from .io import read_ngsim
     from .models import ConstantVelocity
     from .planning import Planner, find_scenes, scene_from_dataset
