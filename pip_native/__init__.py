@@ -29,7 +29,7 @@ try:
     from . import _core
 except ImportError as _exc:
     raise _missing_core(_exc) from None
-from . import kernels, reference
+from . import kernels, reference  # noqa: E402 (after the core, whose absence the block above explains)
 
 try:
     __version__ = _version("pip_native")

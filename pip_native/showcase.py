@@ -10,7 +10,6 @@ import platform
 import time
 from pathlib import Path
 
-import numpy as np
 
 from . import _atomic
 from .spec import SPEC

@@ -332,7 +332,7 @@ margin = st.floats(0.0, 2.0, allow_nan=False)
 
 
 @st.composite
-def tracks(draw, steps=st.integers(1, 6)):
+def tracks(draw, steps=st.integers(1, 6)):  # noqa: B008 (a strategy, hypothesis's idiom)
     t = draw(steps)
     pose = st.tuples(coord, coord, angle)
     a = np.array(draw(st.lists(pose, min_size=t, max_size=t))).reshape(1, t, 3)

@@ -412,7 +412,7 @@ NGSIM_BAD = {
                    ["t.txt", "line 21", "has 12 fields", "18"]),
     "long-line": (_txt_text(lambda s: s.replace(s.splitlines()[30], s.splitlines()[30] + " 7")),
                   ["t.txt", "line 31", "has 19 fields", "18"]),
-    "wrong-width": (_txt_text(lambda s: "\n".join(" ".join(l.split()[:17]) for l in s.splitlines())),
+    "wrong-width": (_txt_text(lambda s: "\n".join(" ".join(line.split()[:17]) for line in s.splitlines())),
                     ["t.txt", "line 1", "has 17 fields", "18"]),
     "missing-column": (_peach_csv(lambda df: df.drop(columns="Lane_ID")),
                        ["p.csv", "line 1", "missing column Lane_ID"]),
@@ -427,7 +427,7 @@ NGSIM_BAD = {
                                                            + 5000 * (df.index % 10)).astype(str))),
               ["p.csv", "20 recording periods", "Global_Time"]),
     "backwards-freeway": (_txt_text(lambda s: "\n".join(
-        " ".join(f if i != 5 else f"{-float(f):.3f}" for i, f in enumerate(l.split())) for l in s.splitlines())),
+        " ".join(f if i != 5 else f"{-float(f):.3f}" for i, f in enumerate(line.split())) for line in s.splitlines())),
         ["t.txt", "decreasing Local_Y"]),
     "folder": (lambda tmp: tmp, ["is a folder"]),
 }
@@ -524,7 +524,7 @@ HIGHD_BAD = {
                            [T, "vehicle 1", "toward -x", "drivingDirection 2"]),
     "direction-code": (_highd_cell(M, 1, "drivingDirection", "3"), [M, "line 3", "vehicle 2", "not 1 or 2"]),
     "class": (_highd_cell(M, 2, "class", "Bus"), [M, "line 4", "vehicle 3", "'Bus' is not Car or Truck"]),
-    "rows-missing": (_highd_text(T, lambda s: "".join(l for i, l in enumerate(s.splitlines(keepends=True)) if i != 70)),
+    "rows-missing": (_highd_text(T, lambda s: "".join(line for i, line in enumerate(s.splitlines(keepends=True)) if i != 70)),
                      [T, "vehicle 2", "has 49 rows", "numFrames 50"]),
     "markings": (_highd_cell(R, 0, "upperLaneMarkings", "8.5;x"), [R, "line 2", "'upperLaneMarkings'", "y positions"]),
     "markings-order": (_highd_cell(R, 0, "lowerLaneMarkings", "24.00;21.00"), [R, "increasing"]),

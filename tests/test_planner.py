@@ -268,7 +268,7 @@ def test_no_feasible_candidate_gives_no_choice(models):
     assert result.n_candidates == 0 and result.choice == -1
     assert result.prediction.traj.shape == (0, sc.n_targets, 6, 25, 5)
     with pytest.raises(ValueError, match="no candidate"):
-        result.plan
+        _ = result.plan
 
 
 def test_default_plan_holds_lane_and_speed():

@@ -23,7 +23,7 @@ from .traffic import prepare_network, sumo_args, sumo_backend
 __all__ = ["run_episode", "run_episodes", "aggregate"]
 
 
-def run_episode(planner, seed: int, config: EpisodeConfig = EpisodeConfig(), net=None, routes=None,
+def run_episode(planner, seed: int, config: EpisodeConfig = EpisodeConfig(), net=None, routes=None,  # noqa: B008 (frozen)
                 backend: str = "auto", trace: bool = False, workdir=None) -> dict:
     """One closed-loop episode with SUMO's random seed ``seed``; returns its metrics (a JSON-ready dict; with
     ``trace`` also "trace": per step the recorded and commanded ego centres and the planning latency).
@@ -69,7 +69,7 @@ def _as_planner(model_or_planner, sc, config: EpisodeConfig):
     return model_or_planner
 
 
-def run_episodes(model_or_planner, n_episodes: int, seed: int = 1, config: EpisodeConfig = EpisodeConfig(),
+def run_episodes(model_or_planner, n_episodes: int, seed: int = 1, config: EpisodeConfig = EpisodeConfig(),  # noqa: B008 (frozen)
                  backend: str = "auto", workdir=None, on_episode=None) -> list:
     """``n_episodes`` episodes with SUMO seeds ``seed``, ``seed + 1``, ... (the traffic and, through it, the
     ego's insertion differ per seed; the same seed gives the same episode). ``model_or_planner``: a pip_native

@@ -473,7 +473,7 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
 
     # split by the ego's vehicle id, per recording
     recs = {}
-    for r, res in zip(roads, results):
+    for r in roads:
         lo, hi = int(bounds[r]), int(bounds[r + 1])
         rec = recording_of(tracks.road_names[r])
         recs[rec] = max(recs.get(rec, np.iinfo(np.int64).min), int(tracks.vehicle[lo:hi].max()))
@@ -539,7 +539,7 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
 
     n_rows = int(row_base[-1])
     # the row table
-    for col, dt in fmt.ROW_COLUMNS.items():
+    for col in fmt.ROW_COLUMNS:
         if col == "road":
             pieces = [lambda r=r, res=res: np.full(res["n_rows"], r, dtype=np.int32)
                       for r, res in zip(roads, results)]

@@ -220,7 +220,7 @@ HIGHD_ERRORS = {
                      .parent, ["01_tracks.csv", "truncated"]),
     "missing-column": (lambda tmp: _highd(tmp, "01_tracks.csv", lambda df: df.drop(columns="xVelocity")),
                        ["01_tracks.csv", "missing column xVelocity"]),
-    "wrong-column-count": (lambda tmp: _lines(_copy(tmp) / "01_tracks.csv", 4, lambda l: l + ",7"),
+    "wrong-column-count": (lambda tmp: _lines(_copy(tmp) / "01_tracks.csv", 4, lambda line: line + ",7"),
                            ["01_tracks.csv", "line 5", "26 fields", "25"]),
     "non-numeric": (lambda tmp: _highd(tmp, "01_tracks.csv", _cell(3, "y", "north")),
                     ["01_tracks.csv", "line 5", "'north' is not a number"]),
