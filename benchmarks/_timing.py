@@ -25,9 +25,15 @@ def best_time(fn: Callable[[], object], repeat: int = 3) -> float:
 
 def entry(items: int, cpp_s: float, numpy_s: float, peers: "dict[str, float] | None" = None, **extra) -> dict:
     """One kernel's record: items processed, seconds for C++ and the fastest NumPy formulation, peers."""
-    rec = {"items": int(items), "cpp_s": cpp_s, "numpy_s": numpy_s, "speedup": numpy_s / cpp_s,
-           "cpp_items_per_s": items / cpp_s, "numpy_items_per_s": items / numpy_s,
-           "peers": dict(peers or {})}
+    rec = {
+        "items": int(items),
+        "cpp_s": cpp_s,
+        "numpy_s": numpy_s,
+        "speedup": numpy_s / cpp_s,
+        "cpp_items_per_s": items / cpp_s,
+        "numpy_items_per_s": items / numpy_s,
+        "peers": dict(peers or {}),
+    }
     rec.update(extra)
     return rec
 
@@ -42,8 +48,13 @@ def machine_info() -> dict:
                     break
     except OSError:
         pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "platform": platform.platform(), "threads": 1}
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "threads": 1,
+    }
 
 
 def emit_report(report: dict, path=None) -> None:

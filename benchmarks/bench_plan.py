@@ -52,13 +52,14 @@ def bench_scene(n_targets: int = 8, seed: int = 0):
     for k in rng.permutation(len(slots))[:n_targets]:
         lane, dy = slots[k]
         rows.append((LANES[lane], dy + rng.uniform(-1.5, 1.5), rng.uniform(22.0, 31.0)))
-    for lane in (0, 1, 2, 3):                                     # neighbours of the targets, outside the ego grid
+    for lane in (0, 1, 2, 3):  # neighbours of the targets, outside the ego grid
         for dy in (-55.0, -42.0, 40.0, 52.0):
             rows.append((LANES[lane], dy + rng.uniform(-2, 2), rng.uniform(22.0, 31.0)))
-    for dy in (-20.0, 0.0, 20.0):                                 # lane 4: outside the ego's grid, beside targets
+    for dy in (-20.0, 0.0, 20.0):  # lane 4: outside the ego's grid, beside targets
         rows.append((LANES[3], dy + rng.uniform(-2, 2), rng.uniform(22.0, 31.0)))
-    hist = np.stack([np.stack((np.full(16, x) + 0.05 * rng.standard_normal() * t, 500.0 + y + v * t), -1)
-                     for x, y, v in rows])
+    hist = np.stack(
+        [np.stack((np.full(16, x) + 0.05 * rng.standard_normal() * t, 500.0 + y + v * t), -1) for x, y, v in rows]
+    )
     lane_id = np.array([int(np.abs(LANES - x).argmin()) + 1 for x, _, _ in rows])
     size = np.tile([4.6, 1.9], (len(rows), 1))
     scene = scene_from_state(hist, np.full(len(rows), 15), size, 0, LANES, lane=lane_id)
@@ -71,8 +72,20 @@ def take(lat: Lattice, n: int) -> Lattice:
     """The first n candidates of a lattice, repeated when it has fewer."""
     idx = np.arange(n) % lat.position.shape[0]
     per = {name: getattr(lat, name) for name in Lattice._fields}
-    for name in ("position", "velocity", "acceleration", "jerk", "heading", "state", "lane_offset", "target_lane",
-                 "target_lateral", "lateral_duration", "target_speed", "longitudinal_duration"):
+    for name in (
+        "position",
+        "velocity",
+        "acceleration",
+        "jerk",
+        "heading",
+        "state",
+        "lane_offset",
+        "target_lane",
+        "target_lateral",
+        "lateral_duration",
+        "target_speed",
+        "longitudinal_duration",
+    ):
         per[name] = per[name][idx]
     return Lattice(**per)
 
@@ -81,6 +94,7 @@ def load_model(spec):
     if spec is None:
         try:
             from pip_native import pretrained
+
             if "pip" in pretrained.available():
                 return pretrained.load("pip"), "shipped pip"
         except ImportError:
@@ -90,8 +104,10 @@ def load_model(spec):
     path = Path(spec)
     if path.exists():
         from pip_native.checkpoint import model_from_checkpoint
+
         return model_from_checkpoint(path), str(path)
     from pip_native import pretrained
+
     return pretrained.load(spec), f"shipped {spec}"
 
 
@@ -116,8 +132,12 @@ def timed(fn, repeat: int, warmup: int = 2):
 
 def summary(times) -> dict:
     ms = sorted(1e3 * t for t in times)
-    return {"median_ms": statistics.median(ms), "p95_ms": ms[min(len(ms) - 1, int(round(0.95 * (len(ms) - 1))))],
-            "min_ms": ms[0], "runs": len(ms)}
+    return {
+        "median_ms": statistics.median(ms),
+        "p95_ms": ms[min(len(ms) - 1, int(round(0.95 * (len(ms) - 1))))],
+        "min_ms": ms[0],
+        "runs": len(ms),
+    }
 
 
 def main(argv=None) -> int:
@@ -129,8 +149,9 @@ def main(argv=None) -> int:
     ap.add_argument("--loop-repeat", type=int, default=3)
     ap.add_argument("--min-prob", type=float, default=0.01)
     ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--amp", nargs="+", default=None, choices=AMP_CHOICES,
-                    help="precisions (default: off, and bf16 when supported)")
+    ap.add_argument(
+        "--amp", nargs="+", default=None, choices=AMP_CHOICES, help="precisions (default: off, and bf16 when supported)"
+    )
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     if args.threads:
@@ -139,11 +160,19 @@ def main(argv=None) -> int:
     scene = bench_scene(args.targets)
     amps = args.amp or (list(AMP_CHOICES) if has_bf16() else ["off"])
     base = Planner(model, min_prob=args.min_prob).candidates(scene)
-    report = {"benchmark": "plan", "machine": {**machine_info(), "threads": torch.get_num_threads()},
-              "torch": torch.__version__, "model": getattr(model, "name", "?"), "weights": source,
-              "targets": scene.n_targets, "lattice_kept": int(base.position.shape[0]),
-              "lattice_counts": base.counts, "min_prob": args.min_prob, "load_before": list(os.getloadavg()),
-              "results": []}
+    report = {
+        "benchmark": "plan",
+        "machine": {**machine_info(), "threads": torch.get_num_threads()},
+        "torch": torch.__version__,
+        "model": getattr(model, "name", "?"),
+        "weights": source,
+        "targets": scene.n_targets,
+        "lattice_kept": int(base.position.shape[0]),
+        "lattice_counts": base.counts,
+        "min_prob": args.min_prob,
+        "load_before": list(os.getloadavg()),
+        "results": [],
+    }
     for amp in amps:
         planner = Planner(model, min_prob=args.min_prob, amp=amp)
         for n in args.sizes:
@@ -152,35 +181,50 @@ def main(argv=None) -> int:
 
             def cycle():
                 t0 = time.perf_counter()
-                planner.candidates(scene)                       # the lattice is generated every cycle ...
+                planner.candidates(scene)  # the lattice is generated every cycle ...
                 t_lat = time.perf_counter() - t0
-                r = planner.plan(scene, lattice=lat)            # ... and cut to N for the rest of the cycle
+                r = planner.plan(scene, lattice=lat)  # ... and cut to N for the rest of the cycle
                 r.timings["lattice"] = t_lat
                 for k, v in r.timings.items():
                     stages.setdefault(k, []).append(v)
 
             times = timed(cycle, args.repeat)
-            stage_ms = {k: 1e3 * statistics.median(v[-args.repeat:]) for k, v in stages.items() if k != "total"}
-            loop = timed(lambda: predict_candidates_loop(model, scene, lat, min_prob=args.min_prob, amp=amp),
-                         args.loop_repeat, warmup=1)
-            batched_pred = [stages[k][-args.repeat:] for k in ("encode", "plan", "fusion", "decode", "output")
-                            if k in stages]
+            stage_ms = {k: 1e3 * statistics.median(v[-args.repeat :]) for k, v in stages.items() if k != "total"}
+            loop = timed(
+                lambda: predict_candidates_loop(model, scene, lat, min_prob=args.min_prob, amp=amp),
+                args.loop_repeat,
+                warmup=1,
+            )
+            batched_pred = [
+                stages[k][-args.repeat :] for k in ("encode", "plan", "fusion", "decode", "output") if k in stages
+            ]
             pred_ms = 1e3 * statistics.median(np.sum(batched_pred, axis=0)) if batched_pred else float("nan")
             full = predict_candidates(model, scene, lat, min_prob=0.0, amp=amp)
             skip = predict_candidates(model, scene, lat, min_prob=args.min_prob, amp=amp)
             best = full.mode_prob.argmax(-1)
-            diff = np.abs(np.take_along_axis(full.traj[..., :2], best[..., None, None, None], 2)
-                          - np.take_along_axis(skip.traj[..., :2], best[..., None, None, None], 2)).max()
+            diff = np.abs(
+                np.take_along_axis(full.traj[..., :2], best[..., None, None, None], 2)
+                - np.take_along_axis(skip.traj[..., :2], best[..., None, None, None], 2)
+            ).max()
             decoded = float((full.mode_prob >= args.min_prob).mean())
-            rec = {"amp": amp, "candidates": n, "cycle": summary(times), "stages_median_ms": stage_ms,
-                   "predict_batched_median_ms": pred_ms, "predict_loop": summary(loop),
-                   "loop_speedup": statistics.median(loop) * 1e3 / pred_ms,
-                   "modes_decoded_share": decoded, "skip_max_abs_diff_m": float(diff)}
+            rec = {
+                "amp": amp,
+                "candidates": n,
+                "cycle": summary(times),
+                "stages_median_ms": stage_ms,
+                "predict_batched_median_ms": pred_ms,
+                "predict_loop": summary(loop),
+                "loop_speedup": statistics.median(loop) * 1e3 / pred_ms,
+                "modes_decoded_share": decoded,
+                "skip_max_abs_diff_m": float(diff),
+            }
             report["results"].append(rec)
-            print(f"[{amp}] N={n}: cycle median {rec['cycle']['median_ms']:.1f} ms p95 {rec['cycle']['p95_ms']:.1f}; "
-                  f"predict batched {pred_ms:.1f} ms vs loop {rec['predict_loop']['median_ms']:.1f} ms "
-                  f"({rec['loop_speedup']:.1f}x); stages {({k: round(v, 1) for k, v in stage_ms.items()})}",
-                  file=sys.stderr)
+            print(
+                f"[{amp}] N={n}: cycle median {rec['cycle']['median_ms']:.1f} ms p95 {rec['cycle']['p95_ms']:.1f}; "
+                f"predict batched {pred_ms:.1f} ms vs loop {rec['predict_loop']['median_ms']:.1f} ms "
+                f"({rec['loop_speedup']:.1f}x); stages { ({k: round(v, 1) for k, v in stage_ms.items()}) }",
+                file=sys.stderr,
+            )
     report["load_after"] = list(os.getloadavg())
     emit_report(report, args.json)
     return 0

@@ -39,6 +39,7 @@ def _peak_rss_bytes() -> int:
 
 def generate(path: Path, rows: int, seed: int) -> None:
     from pip_native.data.synthetic import write_ngsim_txt
+
     write_ngsim_txt(path, rows, seed=seed)
 
 
@@ -50,8 +51,9 @@ def _loader_rate(path: Path, plan: str, min_seconds: float, max_batches: int) ->
 
     torch.set_num_threads(1)
     ds = PiPDataset(path, split="train", plan=plan)
-    loader = DataLoader(ds, batch_size=64, shuffle=True, collate_fn=ds.collate,
-                        generator=torch.Generator().manual_seed(0))
+    loader = DataLoader(
+        ds, batch_size=64, shuffle=True, collate_fn=ds.collate, generator=torch.Generator().manual_seed(0)
+    )
     it = iter(loader)
     for _ in range(5):  # warm the page cache and the code paths
         next(it)
@@ -65,9 +67,15 @@ def _loader_rate(path: Path, plan: str, min_seconds: float, max_batches: int) ->
         if batches >= max_batches or (time.perf_counter() - t0 >= min_seconds and batches >= 20):
             break
     dt = time.perf_counter() - t0
-    return {"batches": batches, "samples": n_samples, "seconds": dt, "samples_per_s": n_samples / dt,
-            "targets_per_s": n_targets / dt, "targets_per_batch": n_targets / batches,
-            "nbrs_per_batch": n_nbrs / batches}
+    return {
+        "batches": batches,
+        "samples": n_samples,
+        "seconds": dt,
+        "samples_per_s": n_samples / dt,
+        "targets_per_s": n_targets / dt,
+        "targets_per_batch": n_targets / batches,
+        "nbrs_per_batch": n_nbrs / batches,
+    }
 
 
 def main(argv=None) -> int:
@@ -77,8 +85,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--data-dir", type=Path, help="keep the generated .txt here and reuse it on later runs")
     ap.add_argument("--workers", type=int, default=None, help="preprocess threads (default: one per core)")
-    ap.add_argument("--numpy-rows", type=int, default=50_000,
-                    help="input rows of the subset (a time window) timed with the NumPy backend (default 50,000)")
+    ap.add_argument(
+        "--numpy-rows",
+        type=int,
+        default=50_000,
+        help="input rows of the subset (a time window) timed with the NumPy backend (default 50,000)",
+    )
     ap.add_argument("--loader-seconds", type=float, default=3.0, help="time each loader run at least this long")
     ap.add_argument("--keep", type=Path, help="move the dataset directory here instead of deleting it")
     ap.add_argument("--generate-only", type=Path, help=argparse.SUPPRESS)
@@ -96,8 +108,19 @@ def main(argv=None) -> int:
         gen_s = None
         if not src.exists():
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, __file__, "--generate-only", str(src), "--rows", str(args.rows),
-                            "--seed", str(args.seed)], check=True)
+            subprocess.run(
+                [
+                    sys.executable,
+                    __file__,
+                    "--generate-only",
+                    str(src),
+                    "--rows",
+                    str(args.rows),
+                    "--seed",
+                    str(args.seed),
+                ],
+                check=True,
+            )
             gen_s = time.perf_counter() - t0
             print(f"[bench] generated {src} in {gen_s:.1f} s", file=sys.stderr)
 
@@ -123,8 +146,9 @@ def main(argv=None) -> int:
         n_in = len(tracks)
         fr = np.round(tracks.time * 10).astype(np.int64)
         on_road = float(np.bincount(fr - fr.min()).mean())
-        lane_changes = int(np.count_nonzero((tracks.vehicle[1:] == tracks.vehicle[:-1])
-                                            & (tracks.lane[1:] != tracks.lane[:-1])))
+        lane_changes = int(
+            np.count_nonzero((tracks.vehicle[1:] == tracks.vehicle[:-1]) & (tracks.lane[1:] != tracks.lane[:-1]))
+        )
 
         # the NumPy backend against the C++ one on a time window holding about --numpy-rows rows
         order = np.argsort(tracks.time, kind="stable")
@@ -136,43 +160,68 @@ def main(argv=None) -> int:
             t2 = time.perf_counter()
             m = preprocess(sub, work / f"sub_{backend}", backend=backend, workers=1, sources=[], progress=False)
             sub_res[backend] = time.perf_counter() - t2
-        same = all((work / "sub_numpy" / f"{k}.npy").read_bytes() == (work / "sub_cpp" / f"{k}.npy").read_bytes()
-                   for k in m["arrays"])
+        same = all(
+            (work / "sub_numpy" / f"{k}.npy").read_bytes() == (work / "sub_cpp" / f"{k}.npy").read_bytes()
+            for k in m["arrays"]
+        )
 
         loader = {plan: _loader_rate(out, plan, args.loader_seconds, 100_000) for plan in ("truth", "fitted")}
 
         report = {
             "machine": machine_info(),
-            "input": {"file": src.name, "bytes": src.stat().st_size, "rows": n_in,
-                      "vehicles": int(manifest["roads"][0]["max_vehicle_id"]), "vehicles_on_road_mean": on_road,
-                      "lane_id_changes": lane_changes, "generate_s": gen_s},
+            "input": {
+                "file": src.name,
+                "bytes": src.stat().st_size,
+                "rows": n_in,
+                "vehicles": int(manifest["roads"][0]["max_vehicle_id"]),
+                "vehicles_on_road_mean": on_road,
+                "lane_id_changes": lane_changes,
+                "generate_s": gen_s,
+            },
             "read_s": t_read,
             "preprocess_s": t_prep,
             "total_s": total,
             "rows_per_s": n_in / total,
             "preprocess_rows_per_s": n_in / t_prep,
             "workers": manifest["run"]["workers"],
-            "rows_5hz": c["rows"], "samples": c["samples"], "targets": c["targets"],
-            "nbrs": c.get("nbrs"), "lane_nbrs": c.get("lane_nbrs"),
+            "rows_5hz": c["rows"],
+            "samples": c["samples"],
+            "targets": c["targets"],
+            "nbrs": c.get("nbrs"),
+            "lane_nbrs": c.get("lane_nbrs"),
             "dataset_bytes": size,
-            "peak_rss_bytes": rss_peak, "peak_rss_gb": rss_peak / 2**30,
-            "rss_before_read_gb": rss0 / 2**30, "peak_rss_after_read_gb": rss_read / 2**30,
-            "numpy_backend": {"rows": len(sub), "numpy_s": sub_res["numpy"], "cpp_s": sub_res["cpp"],
-                              "numpy_rows_per_s": len(sub) / sub_res["numpy"],
-                              "cpp_rows_per_s": len(sub) / sub_res["cpp"],
-                              "speedup": sub_res["numpy"] / sub_res["cpp"], "identical_arrays": same},
+            "peak_rss_bytes": rss_peak,
+            "peak_rss_gb": rss_peak / 2**30,
+            "rss_before_read_gb": rss0 / 2**30,
+            "peak_rss_after_read_gb": rss_read / 2**30,
+            "numpy_backend": {
+                "rows": len(sub),
+                "numpy_s": sub_res["numpy"],
+                "cpp_s": sub_res["cpp"],
+                "numpy_rows_per_s": len(sub) / sub_res["numpy"],
+                "cpp_rows_per_s": len(sub) / sub_res["cpp"],
+                "speedup": sub_res["numpy"] / sub_res["cpp"],
+                "identical_arrays": same,
+            },
             "loader": loader,
         }
         scale = 5_000_000 / n_in
         report["goals"] = {
-            "total_s_le_60_for_5M": {"goal": GOALS["total_s_5M"], "measured_scaled_to_5M": total * scale,
-                                     "met": total * scale <= GOALS["total_s_5M"]},
-            "peak_rss_le_4GB": {"goal": GOALS["peak_rss_gb"], "measured": rss_peak / 2**30,
-                                "met": rss_peak / 2**30 <= GOALS["peak_rss_gb"]},
-            "loader_ge_5000_per_s": {"goal": GOALS["loader_samples_per_s"],
-                                     "measured": {p: v["samples_per_s"] for p, v in loader.items()},
-                                     "met": all(v["samples_per_s"] >= GOALS["loader_samples_per_s"]
-                                                for v in loader.values())},
+            "total_s_le_60_for_5M": {
+                "goal": GOALS["total_s_5M"],
+                "measured_scaled_to_5M": total * scale,
+                "met": total * scale <= GOALS["total_s_5M"],
+            },
+            "peak_rss_le_4GB": {
+                "goal": GOALS["peak_rss_gb"],
+                "measured": rss_peak / 2**30,
+                "met": rss_peak / 2**30 <= GOALS["peak_rss_gb"],
+            },
+            "loader_ge_5000_per_s": {
+                "goal": GOALS["loader_samples_per_s"],
+                "measured": {p: v["samples_per_s"] for p, v in loader.items()},
+                "met": all(v["samples_per_s"] >= GOALS["loader_samples_per_s"] for v in loader.values()),
+            },
         }
         if args.keep:
             if args.keep.exists():

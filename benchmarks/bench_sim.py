@@ -70,8 +70,11 @@ def main(argv=None) -> int:
         for name in names:
             rec = bench_one(name, args.minutes, args.seed, Path(tmp))
             report["scenarios"][name] = rec
-            print(f"[bench] {name}: {rec['wall_s']:.1f} s for {args.minutes:g} min "
-                  f"({rec['rows']} rows, {rec['vehicles']} vehicles)", file=sys.stderr)
+            print(
+                f"[bench] {name}: {rec['wall_s']:.1f} s for {args.minutes:g} min "
+                f"({rec['rows']} rows, {rec['vehicles']} vehicles)",
+                file=sys.stderr,
+            )
     emit_report(report, args.json)
     return 0
 

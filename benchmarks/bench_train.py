@@ -80,15 +80,48 @@ def make_dataset(where: Path) -> tuple:
     ds = where / "ds"
     try:
         sim = where / "sim"
-        subprocess.run([sys.executable, "-m", "pip_native", "simulate", "--scenario", "merge", "--minutes", "4",
-                        "--seed", "1", "--out", str(sim), "--no-progress"], check=True, capture_output=True,
-                       cwd=where)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pip_native",
+                "simulate",
+                "--scenario",
+                "merge",
+                "--minutes",
+                "4",
+                "--seed",
+                "1",
+                "--out",
+                str(sim),
+                "--no-progress",
+            ],
+            check=True,
+            capture_output=True,
+            cwd=where,
+        )
         txt = sorted(sim.glob("*.txt"))
-        subprocess.run([sys.executable, "-m", "pip_native", "preprocess", "--source", "ngsim", *map(str, txt),
-                        "--out", str(ds), "--no-progress"], check=True, capture_output=True, cwd=where)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pip_native",
+                "preprocess",
+                "--source",
+                "ngsim",
+                *map(str, txt),
+                "--out",
+                str(ds),
+                "--no-progress",
+            ],
+            check=True,
+            capture_output=True,
+            cwd=where,
+        )
         return ds, "SUMO merge scenario, 4 simulated minutes, seed 1"
     except (subprocess.CalledProcessError, FileNotFoundError):
         from pip_native.data.synthetic import highway_tracks
+
         preprocess(highway_tracks(300_000, seed=1), ds, progress=False)
         return ds, "synthetic highway (pip_native.data.synthetic), 300,000 rows, seed 1"
 
@@ -136,8 +169,13 @@ def timed(run, samples: int, repeat: int, device) -> dict:
         rates.append(samples / (time.perf_counter() - t0))
         cpu_rates.append(samples / max(time.process_time() - c0, 1e-9))
     loads.append(load_average())
-    return {"samples_per_s": max(rates), "median_samples_per_s": statistics.median(rates),
-            "samples_per_cpu_s": max(cpu_rates), "runs": [round(r, 1) for r in rates], "load_before_after": loads}
+    return {
+        "samples_per_s": max(rates),
+        "median_samples_per_s": statistics.median(rates),
+        "samples_per_cpu_s": max(cpu_rates),
+        "runs": [round(r, 1) for r in rates],
+        "load_before_after": loads,
+    }
 
 
 def bench_model(name: str, train_b: Batches, infer_b: Batches, amp: str, device, warmup: int, repeat: int) -> dict:
@@ -186,16 +224,24 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="repetitions; the best and the median are reported")
     ap.add_argument("--threads", type=int, help="torch threads (default: what the machine gives)")
     ap.add_argument("--amp", nargs="+", default=list(AMP_CHOICES), choices=AMP_CHOICES)
-    ap.add_argument("--dense", action="store_true",
-                    help="time the models' plain dense paths (pip_native.models.common.dense_reference), i.e. "
-                         "without the fast paths: the figures before them")
-    ap.add_argument("--cuda", choices=("auto", "off", "only"), default="auto",
-                    help="auto: also on CUDA when available; only: CUDA alone; off: CPU alone")
+    ap.add_argument(
+        "--dense",
+        action="store_true",
+        help="time the models' plain dense paths (pip_native.models.common.dense_reference), i.e. "
+        "without the fast paths: the figures before them",
+    )
+    ap.add_argument(
+        "--cuda",
+        choices=("auto", "off", "only"),
+        default="auto",
+        help="auto: also on CUDA when available; only: CUDA alone; off: CPU alone",
+    )
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.dense:
         from pip_native.models.common import dense_reference
+
         with dense_reference():
             return _main(args)
     return _main(args)
@@ -219,13 +265,22 @@ def _main(args) -> int:
         devices.append(torch.device("cpu"))
     if args.cuda != "off" and torch.cuda.is_available():
         devices.append(torch.device("cuda"))
-    result = {"machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "cpu_flags": cpu_flags(),
-                          "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
-                          "python": platform.python_version(),
-                          "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None},
-              "dataset": {"source": source, "train_samples": len(train_ds)},
-              "settings": {k: v for k, v in vars(args).items() if k not in ("json", "data")},
-              "load_average_start": load_average(), "loader": {}, "models": {}}
+    result = {
+        "machine": {
+            "cpu": cpu_name(),
+            "cores": os.cpu_count(),
+            "cpu_flags": cpu_flags(),
+            "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
+            "python": platform.python_version(),
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+        },
+        "dataset": {"source": source, "train_samples": len(train_ds)},
+        "settings": {k: v for k, v in vars(args).items() if k not in ("json", "data")},
+        "load_average_start": load_average(),
+        "loader": {},
+        "models": {},
+    }
     count = args.batches
     for device in devices:
         tb = Batches(train_ds, args.batch_size, count, device)
@@ -242,24 +297,29 @@ def _main(args) -> int:
                 key = f"{name}/{device.type}/{'fp32' if amp == 'off' else 'bf16'}"
                 try:
                     r = bench_model(name, tb, ib, amp, device, args.warmup, args.repeat)
-                except RuntimeError as exc:   # e.g. bf16 unsupported on this device
+                except RuntimeError as exc:  # e.g. bf16 unsupported on this device
                     r = {"error": str(exc).splitlines()[0]}
                 result["models"][key] = r
                 if "error" in r:
                     print(f"{key}: {r['error']}", flush=True)
                     continue
-                print(f"{key:24s} train {r['train_with_loader']['samples_per_s']:7.0f} "
-                      f"(model only {r['train_model_only']['samples_per_s']:7.0f})  infer "
-                      f"{r['infer_with_loader']['samples_per_s']:7.0f} "
-                      f"(model only {r['infer_model_only']['samples_per_s']:7.0f}) samples/s   load "
-                      f"{r['train_with_loader']['load_before_after'][0]}", flush=True)
+                print(
+                    f"{key:24s} train {r['train_with_loader']['samples_per_s']:7.0f} "
+                    f"(model only {r['train_model_only']['samples_per_s']:7.0f})  infer "
+                    f"{r['infer_with_loader']['samples_per_s']:7.0f} "
+                    f"(model only {r['infer_model_only']['samples_per_s']:7.0f}) samples/s   load "
+                    f"{r['train_with_loader']['load_before_after'][0]}",
+                    flush=True,
+                )
     result["load_average_end"] = load_average()
     s = result["dataset"].get("train_batches_cpu") or result["dataset"].get("train_batches_cuda")
-    print(f"per training batch: {s['samples_per_batch']:.0f} samples, {s['targets_per_batch']:.1f} targets, "
-          f"{s.get('pip_neighbours_per_batch', 0):.1f} PiP neighbours, "
-          f"{s.get('lane_neighbours_per_batch', 0):.1f} lane neighbours; torch threads "
-          f"{result['machine']['torch_threads']}; load average {result['load_average_start']} -> "
-          f"{result['load_average_end']}")
+    print(
+        f"per training batch: {s['samples_per_batch']:.0f} samples, {s['targets_per_batch']:.1f} targets, "
+        f"{s.get('pip_neighbours_per_batch', 0):.1f} PiP neighbours, "
+        f"{s.get('lane_neighbours_per_batch', 0):.1f} lane neighbours; torch threads "
+        f"{result['machine']['torch_threads']}; load average {result['load_average_start']} -> "
+        f"{result['load_average_end']}"
+    )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")

@@ -16,14 +16,13 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
-
 import numpy as np  # noqa: E402
+from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
 
 from pip_native.kernels import first_collision  # noqa: E402
 
 LANE = 3.7  # [m]
-DT = 0.2    # [s]
+DT = 0.2  # [s]
 
 
 def _smoothstep(u):
@@ -65,8 +64,13 @@ def scene(n_plans: int, n_others: int, steps: int = 25, seed: int = 0):
     by = LANE * lane[:, None] + shift * _smoothstep((t - start) / 3.0)
     b_poses = _poses(bx, by)
     truck = rng.random(n_others) < 0.1
-    b_size = np.stack([np.where(truck, rng.uniform(10.0, 16.0, n_others), rng.uniform(3.8, 5.4, n_others)),
-                       np.where(truck, 2.5, rng.uniform(1.7, 2.1, n_others))], axis=1)
+    b_size = np.stack(
+        [
+            np.where(truck, rng.uniform(10.0, 16.0, n_others), rng.uniform(3.8, 5.4, n_others)),
+            np.where(truck, 2.5, rng.uniform(1.7, 2.1, n_others)),
+        ],
+        axis=1,
+    )
     b_inflate = rng.uniform(0.05, 0.2, (n_others, 1)) * (1.0 + t / t[-1] * 3.0)  # grows with the horizon
     return a_poses, a_size, b_poses, b_size, b_inflate
 
@@ -115,8 +119,12 @@ def numpy_first_collision(a_poses, a_size, b_poses, b_size, b_inflate, block: in
     step_in_chunk = np.arange(steps_per_chunk)
     for p0 in range(0, p_plans, block):
         sl = slice(p0, min(p_plans, p0 + block))
-        overlap = ((axh[sl, None] >= bxl[None]) & (bxh[None] >= axl[sl, None])
-                   & (ayh[sl, None] >= byl[None]) & (byh[None] >= ayl[sl, None]))
+        overlap = (
+            (axh[sl, None] >= bxl[None])
+            & (bxh[None] >= axl[sl, None])
+            & (ayh[sl, None] >= byl[None])
+            & (byh[None] >= ayl[sl, None])
+        )
         ip, im, ic = np.nonzero(overlap)
         if ip.size == 0:
             continue
@@ -133,10 +141,12 @@ def numpy_first_collision(a_poses, a_size, b_poses, b_size, b_inflate, block: in
         hlb, hwb = bhl[im, it], bhw[im, it]
         k = np.abs(ca * cb + sa * sb)
         j = np.abs(ca * sb - sa * cb)
-        hit = ((np.abs(dx * ca + dy * sa) <= ahl + (hlb * k + hwb * j))
-               & (np.abs(dy * ca - dx * sa) <= ahw + (hlb * j + hwb * k))
-               & (np.abs(dx * cb + dy * sb) <= hlb + (ahl * k + ahw * j))
-               & (np.abs(dy * cb - dx * sb) <= hwb + (ahl * j + ahw * k)))
+        hit = (
+            (np.abs(dx * ca + dy * sa) <= ahl + (hlb * k + hwb * j))
+            & (np.abs(dy * ca - dx * sa) <= ahw + (hlb * j + hwb * k))
+            & (np.abs(dx * cb + dy * sb) <= hlb + (ahl * k + ahw * j))
+            & (np.abs(dy * cb - dx * sb) <= hwb + (ahl * j + ahw * k))
+        )
         ip, im, it = ip[hit], im[hit], it[hit]
         # (plan, other, chunk) from np.nonzero is in C order, steps ascend within a chunk: the first entry of each
         # (plan, other) run is its first colliding step.
@@ -166,10 +176,12 @@ def numpy_first_collision_dense(a_poses, a_size, b_poses, b_size, b_inflate, chu
         ca, sa = ac[sl], as_[sl]
         k = np.abs(ca * bc + sa * bs)
         j = np.abs(ca * bs - sa * bc)
-        hit = ((np.abs(dx * ca + dy * sa) <= ahl + (bhl * k + bhw * j))
-               & (np.abs(dy * ca - dx * sa) <= ahw + (bhl * j + bhw * k))
-               & (np.abs(dx * bc + dy * bs) <= bhl + (ahl * k + ahw * j))
-               & (np.abs(dy * bc - dx * bs) <= bhw + (ahl * j + ahw * k)))
+        hit = (
+            (np.abs(dx * ca + dy * sa) <= ahl + (bhl * k + bhw * j))
+            & (np.abs(dy * ca - dx * sa) <= ahw + (bhl * j + bhw * k))
+            & (np.abs(dx * bc + dy * bs) <= bhl + (ahl * k + ahw * j))
+            & (np.abs(dy * bc - dx * bs) <= bhw + (ahl * j + ahw * k))
+        )
         out[sl] = np.where(hit.any(axis=2), hit.argmax(axis=2), -1)
     return out
 
@@ -191,9 +203,9 @@ def shapely_first_collision(a_poses, a_size, b_poses, b_size, b_inflate):
 
     p_plans, t_steps = a_poses.shape[:2]
     m_others = b_poses.shape[0]
-    pa = shapely.polygons(_corners(a_poses, a_size[0], a_size[1]))                      # (P, T)
+    pa = shapely.polygons(_corners(a_poses, a_size[0], a_size[1]))  # (P, T)
     pb = shapely.polygons(_corners(b_poses, b_size[:, 0:1] + 2 * b_inflate, b_size[:, 1:2] + 2 * b_inflate))
-    hit = shapely.intersects(pa[:, None, :], pb[None, :, :])                             # (P, M, T)
+    hit = shapely.intersects(pa[:, None, :], pb[None, :, :])  # (P, M, T)
     return np.where(hit.any(axis=2), hit.argmax(axis=2), -1) if t_steps else np.full((p_plans, m_others), -1)
 
 
@@ -220,24 +232,33 @@ def bench(quick: bool = False) -> dict:
     shapely_s = best_time(lambda: shapely_first_collision(*shp_args), repeat) * n_plans / shp
     # Per-plan others (P, M, T, 3): the same futures repeated for every plan, so the result must match.
     pp = max(1, n_plans // 4)
-    pp_args = (args[0][:pp], args[1], np.ascontiguousarray(np.broadcast_to(args[2], (pp,) + args[2].shape)),
-               args[3], np.ascontiguousarray(np.broadcast_to(args[4], (pp,) + args[4].shape)))
+    pp_args = (
+        args[0][:pp],
+        args[1],
+        np.ascontiguousarray(np.broadcast_to(args[2], (pp,) + args[2].shape)),
+        args[3],
+        np.ascontiguousarray(np.broadcast_to(args[4], (pp,) + args[4].shape)),
+    )
     assert np.array_equal(first_collision(*pp_args), cpp[:pp]), "per-plan and shared others disagree"
     per_plan_s = best_time(lambda: first_collision(*pp_args), repeat) * n_plans / pp
 
     colliding = cpp >= 0
-    return {"collision": entry(
-        items, cpp_s, numpy_s,
-        peers={"shapely": shapely_s, "numpy_dense": dense_s},
-        shape={"plans": n_plans, "others": n_others, "steps": steps},
-        colliding_pairs=float(colliding.mean()),
-        mean_first_step=float(cpp[colliding].mean()) if colliding.any() else None,
-        per_plan_cpp_s=per_plan_s,
-        per_plan_cpp_items_per_s=items / per_plan_s,
-        peers_items_per_s={"shapely": items / shapely_s, "numpy_dense": items / dense_s},
-        peers_note="peers timed on a subset of plans (shapely 1/64, dense NumPy 1/16, per-plan C++ 1/4) and "
-                   "scaled to the full item count",
-    )}
+    return {
+        "collision": entry(
+            items,
+            cpp_s,
+            numpy_s,
+            peers={"shapely": shapely_s, "numpy_dense": dense_s},
+            shape={"plans": n_plans, "others": n_others, "steps": steps},
+            colliding_pairs=float(colliding.mean()),
+            mean_first_step=float(cpp[colliding].mean()) if colliding.any() else None,
+            per_plan_cpp_s=per_plan_s,
+            per_plan_cpp_items_per_s=items / per_plan_s,
+            peers_items_per_s={"shapely": items / shapely_s, "numpy_dense": items / dense_s},
+            peers_note="peers timed on a subset of plans (shapely 1/64, dense NumPy 1/16, per-plan C++ 1/4) and "
+            "scaled to the full item count",
+        )
+    }
 
 
 if __name__ == "__main__":

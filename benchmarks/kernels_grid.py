@@ -16,9 +16,8 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
-
 import numpy as np  # noqa: E402
+from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
 
 from pip_native import _core  # noqa: E402
 from pip_native.kernels import place_on_grid  # noqa: E402
@@ -26,8 +25,8 @@ from pip_native.kernels.grid import prepare  # noqa: E402
 
 LANES = 6
 LANE_WIDTH = 3.7  # [m]
-ROAD = 700.0      # [m]
-DT = 0.2          # [s] (5 Hz)
+ROAD = 700.0  # [m]
+DT = 0.2  # [s] (5 Hz)
 
 
 def make_road(n_rows: int = 2_000_000, seed: int = 0):
@@ -111,18 +110,43 @@ def _concat(parts):
 def _prepared(*args):
     """The kernel's arguments (:func:`pip_native.kernels.grid.prepare`) with its GridSpec as plain values."""
     frame, x, y, lane, centres, spec = prepare(*args)
-    return (frame, x, y, lane, centres, spec.n_lon, spec.n_lat, spec.cell_lon, spec.cell_lat,
-            spec.mode == _core.GridMode.Lane, spec.exclude_centre_cell, spec.unique)
+    return (
+        frame,
+        x,
+        y,
+        lane,
+        centres,
+        spec.n_lon,
+        spec.n_lat,
+        spec.cell_lon,
+        spec.cell_lat,
+        spec.mode == _core.GridMode.Lane,
+        spec.exclude_centre_cell,
+        spec.unique,
+    )
 
 
-def numpy_place_on_grid(frame, x, y, centres, lane=None, kind="pip", n_lon=None, n_lat=None, cell_lon=None,
-                        cell_lat=None, exclude_centre_cell=True, unique=True, chunk=1 << 15):
+def numpy_place_on_grid(
+    frame,
+    x,
+    y,
+    centres,
+    lane=None,
+    kind="pip",
+    n_lon=None,
+    n_lat=None,
+    cell_lon=None,
+    cell_lat=None,
+    exclude_centre_cell=True,
+    unique=True,
+    chunk=1 << 15,
+):
     """The fastest vectorised NumPy formulation found: one argsort of all rows by (frame, y) through a single float
     key, searchsorted windows, then, per chunk of queries (temporaries stay small and cached), a flat expansion
     of the windows, vectorised cells and one argsort by (query, cell)."""
-    (frame, x, y, lane, centres, n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell,
-     unique) = _prepared(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell,
-                         unique)
+    (frame, x, y, lane, centres, n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell, unique) = _prepared(
+        frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique
+    )
     if centres.size == 0:
         return _concat([])
     g = (n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell, unique)
@@ -160,17 +184,29 @@ def numpy_place_on_grid(frame, x, y, centres, lane=None, kind="pip", n_lon=None,
     return _concat(parts)
 
 
-def ckdtree_place_on_grid(frame, x, y, centres, lane=None, kind="pip", n_lon=None, n_lat=None, cell_lon=None,
-                          cell_lat=None, exclude_centre_cell=True, unique=True):
+def ckdtree_place_on_grid(
+    frame,
+    x,
+    y,
+    centres,
+    lane=None,
+    kind="pip",
+    n_lon=None,
+    n_lat=None,
+    cell_lon=None,
+    cell_lat=None,
+    exclude_centre_cell=True,
+    unique=True,
+):
     """Peer: scipy.spatial.cKDTree, a Chebyshev ball query (sparse_distance_matrix between the centres and all
     rows) on (frame, y, scaled lateral) coordinates, then the same cell rules. Frames are spaced far beyond the
     radius; the lateral axis is scaled so the ball's half width spans the grid's lateral half width (positions)
     or n_lat // 2 lanes."""
     from scipy.spatial import cKDTree
 
-    (frame, x, y, lane, centres, n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell,
-     unique) = _prepared(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell,
-                         unique)
+    (frame, x, y, lane, centres, n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell, unique) = _prepared(
+        frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique
+    )
     if centres.size == 0:
         return _concat([])
     g = (n_lon, n_lat, cell_lon, cell_lat, lane_mode, exclude_centre_cell, unique)
@@ -216,10 +252,18 @@ def bench(quick: bool = False) -> dict:
         kd_s = best_time(lambda: ckdtree_place_on_grid(*args, **kw), 1)
         q = centres.shape[0]
         out[f"grid_{kind}"] = entry(
-            q, cpp_s, numpy_s, peers={"scipy.cKDTree": kd_s}, rows=int(n_rows),
-            frames=int(np.unique(frame).shape[0]), placed=int(ref.query.shape[0]),
-            peer_items_per_s={"scipy.cKDTree": q / kd_s}, cpp_avx512=bool(simd), cpp_portable_s=portable_s,
-            cpp_portable_items_per_s=q / portable_s)
+            q,
+            cpp_s,
+            numpy_s,
+            peers={"scipy.cKDTree": kd_s},
+            rows=int(n_rows),
+            frames=int(np.unique(frame).shape[0]),
+            placed=int(ref.query.shape[0]),
+            peer_items_per_s={"scipy.cKDTree": q / kd_s},
+            cpp_avx512=bool(simd),
+            cpp_portable_s=portable_s,
+            cpp_portable_items_per_s=q / portable_s,
+        )
     return out
 
 

@@ -17,19 +17,18 @@ first_collision call alone.
 from __future__ import annotations
 
 import json
-from types import SimpleNamespace
 import os
 import sys
+from types import SimpleNamespace
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
-
 import numpy as np  # noqa: E402
+from _timing import best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
 
 from pip_native import _core, planning, reference  # noqa: E402
 from pip_native.kernels import LatticeOptions, first_collision, plan_lattice  # noqa: E402
-from pip_native.kernels.lattice import prepare, lattice_from_result  # noqa: E402
+from pip_native.kernels.lattice import lattice_from_result, prepare  # noqa: E402
 from pip_native.reference.lattice import _factor  # noqa: E402
 
 LANES = np.array([1.85, 5.55, 9.25, 12.95])
@@ -41,14 +40,23 @@ _TOL, _STILL2, _HALF_PI, _OK = 1e-9, 1e-12, 1.5707963267948966, 7
 def states(n: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     cur = rng.integers(0, LANES.size, n)
-    s = np.column_stack([LANES[cur] + rng.normal(0, 0.4, n), rng.normal(0, 0.3, n), rng.normal(0, 0.3, n),
-                         rng.uniform(-50, 50, n), rng.uniform(0, 38, n), rng.normal(0, 0.8, n)])
+    s = np.column_stack(
+        [
+            LANES[cur] + rng.normal(0, 0.4, n),
+            rng.normal(0, 0.3, n),
+            rng.normal(0, 0.3, n),
+            rng.uniform(-50, 50, n),
+            rng.uniform(0, 38, n),
+            rng.normal(0, 0.8, n),
+        ]
+    )
     s[rng.random(n) < 0.05, 4] = rng.uniform(0, 1.5)
     s[rng.random(n) < 0.1, 1:3] = 0.0
     return s, cur
 
 
 # ------------------------------------------------------------------------------------ vectorised NumPy lattice
+
 
 def _horner(c, t, k):
     """c: list of coefficient arrays (...,), t: (..., T) or scalar-like broadcastable; k-th derivative."""
@@ -104,13 +112,32 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
     args, _ = prepare(state, lanes, current_lane, road_bounds, options)
     _core.check_lattice(*args)  # the kernel's own checks
     o = args.options
-    a = SimpleNamespace(states=args.state, current_lane=args.current_lane, lanes=args.lanes,
-                        road_left=args.road_left, road_right=args.road_right,
-                        **{k: getattr(o, k) for k in ("speed_max", "lon_accel_min", "lon_accel_max", "lat_accel_max",
-                                                      "lon_jerk_max", "lat_jerk_max", "road_margin", "dt", "steps",
-                                                      "include_t0")},
-                        **{k: np.array(getattr(o, k), dtype=np.int64 if k == "lane_offsets" else np.float64)
-                           for k in ("lane_offsets", "lateral_durations", "speed_offsets", "longitudinal_durations")})
+    a = SimpleNamespace(
+        states=args.state,
+        current_lane=args.current_lane,
+        lanes=args.lanes,
+        road_left=args.road_left,
+        road_right=args.road_right,
+        **{
+            k: getattr(o, k)
+            for k in (
+                "speed_max",
+                "lon_accel_min",
+                "lon_accel_max",
+                "lat_accel_max",
+                "lon_jerk_max",
+                "lat_jerk_max",
+                "road_margin",
+                "dt",
+                "steps",
+                "include_t0",
+            )
+        },
+        **{
+            k: np.array(getattr(o, k), dtype=np.int64 if k == "lane_offsets" else np.float64)
+            for k in ("lane_offsets", "lateral_durations", "speed_offsets", "longitudinal_durations")
+        },
+    )
     s = a.states
     nb = s.shape[0]
     first = 0 if a.include_t0 else 1
@@ -130,9 +157,17 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
     h0 = centre - (x0 + vx0 * d + 0.5 * ax0 * d2)
     h1 = 0.0 - (vx0 + ax0 * d)
     h2 = 0.0 - ax0
-    c5 = [np.broadcast_to(x, shape) for x in (x0, vx0, 0.5 * ax0, (10.0 * h0 - 4.0 * h1 * d + 0.5 * h2 * d2) / d3,
-                                             (-15.0 * h0 + 7.0 * h1 * d - h2 * d2) / d4,
-                                             (6.0 * h0 - 3.0 * h1 * d + 0.5 * h2 * d2) / d5)]
+    c5 = [
+        np.broadcast_to(x, shape)
+        for x in (
+            x0,
+            vx0,
+            0.5 * ax0,
+            (10.0 * h0 - 4.0 * h1 * d + 0.5 * h2 * d2) / d3,
+            (-15.0 * h0 + 7.0 * h1 * d - h2 * d2) / d4,
+            (6.0 * h0 - 3.0 * h1 * d + 0.5 * h2 * d2) / d5,
+        )
+    ]
     dur_l = np.broadcast_to(d, shape)
     lat = _sample(c5, times, dur_l)
     still = (np.abs(x0 - centre) <= _TOL) & (np.abs(vx0) <= _TOL) & (np.abs(ax0) <= _TOL)
@@ -142,11 +177,19 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
     hi = np.minimum(dur_l, horizon)
     acc_lo, acc_up = _range(c5, 2, hi)
     jrk_lo, jrk_up = _range(c5, 3, hi)
-    r_lat = np.select([~np.broadcast_to(exists[..., None], shape), (idx > 0) & still, off,
-                       np.maximum(-acc_lo, acc_up) > a.lat_accel_max, np.maximum(-jrk_lo, jrk_up) > a.lat_jerk_max],
-                      [0, 1, 2, 5, 6], _OK)
+    r_lat = np.select(
+        [
+            ~np.broadcast_to(exists[..., None], shape),
+            (idx > 0) & still,
+            off,
+            np.maximum(-acc_lo, acc_up) > a.lat_accel_max,
+            np.maximum(-jrk_lo, jrk_up) > a.lat_jerk_max,
+        ],
+        [0, 1, 2, 5, 6],
+        _OK,
+    )
     # longitudinal (B, nS, nTD)
-    vt = np.minimum(np.maximum(s[:, 4:5] + a.speed_offsets[None, :], 0.0), a.speed_max)       # (B, nS)
+    vt = np.minimum(np.maximum(s[:, 4:5] + a.speed_offsets[None, :], 0.0), a.speed_max)  # (B, nS)
     ns = vt.shape[1]
     repeated = ((vt[:, :, None] == vt[:, None, :]) & np.tri(ns, k=-1, dtype=bool)[None]).any(-1)
     shape_s = (nb, ns, a.longitudinal_durations.size)
@@ -156,8 +199,10 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
     vt3 = vt[..., None]
     g1 = vt3 - (v0 + a0 * t)
     g2 = 0.0 - a0
-    c4 = [np.broadcast_to(x, shape_s) for x in (y0, v0, 0.5 * a0, (3.0 * g1 - g2 * t) / (3.0 * t2),
-                                               (-2.0 * g1 + g2 * t) / (4.0 * t3))]
+    c4 = [
+        np.broadcast_to(x, shape_s)
+        for x in (y0, v0, 0.5 * a0, (3.0 * g1 - g2 * t) / (3.0 * t2), (-2.0 * g1 + g2 * t) / (4.0 * t3))
+    ]
     dur_s = np.broadcast_to(t, shape_s)
     lon = _sample(c4, times, dur_s)
     hi_s = np.minimum(dur_s, horizon)
@@ -166,9 +211,16 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
     j_lo, j_up = _range(c4, 3, hi_s)
     still_s = (np.abs(vt3 - v0) <= _TOL) & (np.abs(a0) <= _TOL)
     idx_s = np.arange(shape_s[2])[None, None, :]
-    r_lon = np.select([repeated[..., None] | ((idx_s > 0) & still_s), v_lo < -_TOL,
-                       (a_lo < a.lon_accel_min) | (a_up > a.lon_accel_max), np.maximum(-j_lo, j_up) > a.lon_jerk_max],
-                      [1, 3, 4, 6], _OK)
+    r_lon = np.select(
+        [
+            repeated[..., None] | ((idx_s > 0) & still_s),
+            v_lo < -_TOL,
+            (a_lo < a.lon_accel_min) | (a_up > a.lon_accel_max),
+            np.maximum(-j_lo, j_up) > a.lon_jerk_max,
+        ],
+        [1, 3, 4, 6],
+        _OK,
+    )
     # cross product (B, nO, nLD, nS, nTD)
     reason = np.minimum(r_lat[:, :, :, None, None], r_lon[:, None, None, :, :])
     per_state = reason.reshape(nb, -1)
@@ -179,10 +231,35 @@ def numpy_lattice(state, lanes, current_lane, road_bounds, options=None):
     out = [np.stack([lat[k][lat_rows], lon[k][lon_rows]], axis=-1).reshape(-1, 2 * nt) for k in range(4)]
     vx, vy = lat[1][lat_rows], lon[1][lon_rows]
     heading = np.where(vx * vx + vy * vy < _STILL2, _HALF_PI, np.arctan2(vy, vx))
-    names = ("times", "position", "velocity", "acceleration", "jerk", "heading", "state", "lane_offset", "target_lane",
-             "target_lateral", "lateral_duration", "target_speed", "longitudinal_duration", "rejected")
-    raw = (times, *out, heading, b.astype(np.int64), a.lane_offsets[io], lane[b, io].astype(np.int64),
-           centre[b, io, 0], a.lateral_durations[il], vt[b, is_], a.longitudinal_durations[it], counts[:, :7])
+    names = (
+        "times",
+        "position",
+        "velocity",
+        "acceleration",
+        "jerk",
+        "heading",
+        "state",
+        "lane_offset",
+        "target_lane",
+        "target_lateral",
+        "lateral_duration",
+        "target_speed",
+        "longitudinal_duration",
+        "rejected",
+    )
+    raw = (
+        times,
+        *out,
+        heading,
+        b.astype(np.int64),
+        a.lane_offsets[io],
+        lane[b, io].astype(np.int64),
+        centre[b, io, 0],
+        a.lateral_durations[il],
+        vt[b, is_],
+        a.longitudinal_durations[it],
+        counts[:, :7],
+    )
     return lattice_from_result(args, SimpleNamespace(**dict(zip(names, raw))))
 
 
@@ -198,16 +275,28 @@ def _agree(x, y, what):
 
 # --------------------------------------------------------------------------------------------- cost layer
 
+
 def cost_scene(n: int, m: int = 8, k: int = 6, seed: int = 1):
     """A lattice from 25 m/s in lane 1 cut to n candidates, m targets around with k modes each, predicted per
     candidate (the means shifted a little per candidate, as a plan-conditioned predictor would)."""
     rng = np.random.default_rng(seed)
-    lat = plan_lattice(np.array([5.55, 0.1, 0.0, 0.0, 25.0, 0.2]), LANES, 1, ROAD,
-                       LatticeOptions(speed_offsets=(-10, -7.5, -5, -2.5, -1, 0, 1, 2.5, 5),
-                                      lateral_durations=(2, 2.5, 3, 3.5, 4, 4.5, 5)))
+    lat = plan_lattice(
+        np.array([5.55, 0.1, 0.0, 0.0, 25.0, 0.2]),
+        LANES,
+        1,
+        ROAD,
+        LatticeOptions(
+            speed_offsets=(-10, -7.5, -5, -2.5, -1, 0, 1, 2.5, 5), lateral_durations=(2, 2.5, 3, 3.5, 4, 4.5, 5)
+        ),
+    )
     take = np.sort(rng.choice(lat.position.shape[0], n, replace=lat.position.shape[0] < n))
-    lat = lat._replace(**{f: getattr(lat, f)[take] for f in lat._fields
-                          if f not in ("times", "rejected_per_state", "states", "current_lane", "lanes")})
+    lat = lat._replace(
+        **{
+            f: getattr(lat, f)[take]
+            for f in lat._fields
+            if f not in ("times", "rejected_per_state", "states", "current_lane", "lanes")
+        }
+    )
     t = 0.2 * np.arange(1, 26)
     pos = np.column_stack([LANES[rng.integers(0, 4, m)], rng.uniform(-40, 60, m)])
     v = rng.uniform(15, 32, (m, 1, 1))
@@ -227,7 +316,7 @@ def bench(quick: bool = False) -> dict:
     chunk = CHUNK if not quick else 50
     repeat = 3 if not quick else 2
     s, cur = states(n_states)
-    chunks = [(s[i:i + chunk], cur[i:i + chunk]) for i in range(0, n_states, chunk)]
+    chunks = [(s[i : i + chunk], cur[i : i + chunk]) for i in range(0, n_states, chunk)]
 
     # Timed: each chunk's result is dropped before the next (a consumer that scores and forgets), so both
     # implementations write into reused memory rather than fresh pages.
@@ -261,7 +350,7 @@ def bench(quick: bool = False) -> dict:
             rejected[key] = rejected.get(key, 0) + value
 
     cost = {}
-    for n in ((64, 256) if not quick else (16,)):
+    for n in (64, 256) if not quick else (16,):
         lat, traj, prob, pos, size = cost_scene(n)
         scores = planning.score_plans(lat, [4.8, 1.9], traj, prob, pos, size)
         poses = lat.poses()
@@ -270,20 +359,32 @@ def bench(quick: bool = False) -> dict:
         sizes = np.repeat(size, traj.shape[2], axis=0)
         score_s = best_time(lambda: planning.score_plans(lat, [4.8, 1.9], traj, prob, pos, size), 5)
         fc_s = best_time(lambda: first_collision(poses, [4.8, 1.9], b_poses, sizes, inflate), 5)
-        cost[f"N={n}"] = {"candidates": n, "targets": traj.shape[1], "modes": traj.shape[2],
-                          "score_plans_s": score_s, "first_collision_s": fc_s,
-                          "colliding_triples": float((scores.first_step >= 0).mean()),
-                          "candidates_at_risk": float((scores.terms["risk"] > 0).mean())}
+        cost[f"N={n}"] = {
+            "candidates": n,
+            "targets": traj.shape[1],
+            "modes": traj.shape[2],
+            "score_plans_s": score_s,
+            "first_collision_s": fc_s,
+            "colliding_triples": float((scores.first_step >= 0).mean()),
+            "candidates_at_risk": float((scores.terms["risk"] > 0).mean()),
+        }
 
-    return {"lattice": entry(
-        generated, cpp_s, numpy_s,
-        peers={"numpy_twin_loops": twin_s},
-        shape={"states": n_states, "chunk_states": chunk, "combinations_per_state": 288, "steps": 25},
-        kept=kept, kept_per_s_cpp=kept / cpp_s, rejected=rejected,
-        single_state_cpp_s=single_s, single_state_numpy_s=single_numpy_s,
-        peers_note=f"the NumPy twin timed on {sub} states and scaled",
-        cost_layer=cost,
-    )}
+    return {
+        "lattice": entry(
+            generated,
+            cpp_s,
+            numpy_s,
+            peers={"numpy_twin_loops": twin_s},
+            shape={"states": n_states, "chunk_states": chunk, "combinations_per_state": 288, "steps": 25},
+            kept=kept,
+            kept_per_s_cpp=kept / cpp_s,
+            rejected=rejected,
+            single_state_cpp_s=single_s,
+            single_state_numpy_s=single_numpy_s,
+            peers_note=f"the NumPy twin timed on {sub} states and scaled",
+            cost_layer=cost,
+        )
+    }
 
 
 if __name__ == "__main__":

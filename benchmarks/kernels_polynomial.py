@@ -13,9 +13,8 @@ import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_time, entry, machine_info  # noqa: E402
-
 import numpy as np  # noqa: E402
+from _timing import best_time, entry, machine_info  # noqa: E402
 
 from pip_native import kernels  # noqa: E402
 
@@ -38,22 +37,23 @@ def make_plans(n: int, seed: int = 0) -> np.ndarray:
 
 def numpy_formulations(w: np.ndarray):
     """Vectorised NumPy formulations of the same linear map; each returns (B, 25, 2)."""
-    m = kernels.quintic_fit_matrix(KNOTS, EVAL)             # (25, 6)
-    g = np.kron(m.T, np.eye(2))                             # (12, 50): interleaved axes
+    m = kernels.quintic_fit_matrix(KNOTS, EVAL)  # (25, 6)
+    g = np.kron(m.T, np.eye(2))  # (12, 50): interleaved axes
     b = w.shape[0]
     return {
         "gemm_kron": lambda: (w.reshape(b, 12) @ g).reshape(b, 25, 2),
         "matmul_broadcast": lambda: np.matmul(m, w),
         "einsum": lambda: np.einsum("tk,bkd->btd", m, w, optimize=True),
-        "per_axis_gemm": lambda: np.stack([np.ascontiguousarray(w[:, :, 0]) @ m.T,
-                                           np.ascontiguousarray(w[:, :, 1]) @ m.T], axis=-1),
+        "per_axis_gemm": lambda: np.stack(
+            [np.ascontiguousarray(w[:, :, 0]) @ m.T, np.ascontiguousarray(w[:, :, 1]) @ m.T], axis=-1
+        ),
     }
 
 
 def polyfit_vectorised(w: np.ndarray) -> np.ndarray:
     b = w.shape[0]
     y = w.transpose(1, 0, 2).reshape(6, b * 2)
-    c = np.polynomial.polynomial.polyfit(KNOTS, y, 5)        # (6, B*2), one lstsq for all plans
+    c = np.polynomial.polynomial.polyfit(KNOTS, y, 5)  # (6, B*2), one lstsq for all plans
     return np.polynomial.polynomial.polyval(EVAL, c).reshape(b, 2, 25).transpose(0, 2, 1)
 
 
@@ -100,14 +100,23 @@ def bench(quick: bool = False) -> dict:
     few = w[:200]
     np.testing.assert_allclose(curve_fit_per_plan(few[:5]), ref[:5], rtol=1e-5, atol=1e-4)
     curve_fit_s = best_time(lambda: curve_fit_per_plan(few), repeat=1) * n / few.shape[0]
-    return {"quintic_fit": entry(
-        n, cpp_s, numpy_times[fastest],
-        peers={"numpy.polynomial.polyfit (vectorised; scaled from 20k plans)": polyfit_s,
-               "scipy.optimize.curve_fit per plan (reference PiP; scaled from 200 plans)": curve_fit_s},
-        numpy_fastest=fastest, numpy_all_s=numpy_times,
-        cpp_into_buffer_f64_s=cpp_out64_s, cpp_into_buffer_f32_s=cpp_out32_s,
-        numpy_into_buffer_f64_s=numpy_out_s,
-        note="cpp_s and numpy_s allocate a new float64 result; *_into_buffer_* reuse one output buffer")}
+    return {
+        "quintic_fit": entry(
+            n,
+            cpp_s,
+            numpy_times[fastest],
+            peers={
+                "numpy.polynomial.polyfit (vectorised; scaled from 20k plans)": polyfit_s,
+                "scipy.optimize.curve_fit per plan (reference PiP; scaled from 200 plans)": curve_fit_s,
+            },
+            numpy_fastest=fastest,
+            numpy_all_s=numpy_times,
+            cpp_into_buffer_f64_s=cpp_out64_s,
+            cpp_into_buffer_f32_s=cpp_out32_s,
+            numpy_into_buffer_f64_s=numpy_out_s,
+            note="cpp_s and numpy_s allocate a new float64 result; *_into_buffer_* reuse one output buffer",
+        )
+    }
 
 
 if __name__ == "__main__":

@@ -12,9 +12,8 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_time, entry, machine_info  # noqa: E402
-
 import numpy as np  # noqa: E402
+from _timing import best_time, entry, machine_info  # noqa: E402
 
 from pip_native import kernels  # noqa: E402
 
@@ -60,8 +59,9 @@ def resample_numpy(vehicle, time, values, discrete):
     rank = np.full(seg_of_row.max() + 1 if n else 0, -1)
     rank[np.flatnonzero(keep)] = np.arange(first.size)
     # rows of dropped segments sit in their own shifted range and are never found
-    axis = (time - time[np.repeat(np.flatnonzero(brk), np.diff(np.append(np.flatnonzero(brk), n)))]) + \
-        seg_of_row * shift
+    axis = (
+        time - time[np.repeat(np.flatnonzero(brk), np.diff(np.append(np.flatnonzero(brk), n)))]
+    ) + seg_of_row * shift
     gaxis = (g - time[first][seg]) + np.flatnonzero(keep)[seg] * shift
     i = np.searchsorted(axis, gaxis, side="right") - 1
     i = np.clip(i, first[seg], np.maximum(last[seg] - 1, first[seg]))
@@ -114,24 +114,35 @@ def bench(quick: bool = False) -> dict:
     fast = resample_numpy(vehicle, time, values, discrete)
     for a, b in zip(res, fast):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
-    out = {"resample_tracks": entry(
-        n, best_time(lambda: kernels.resample_tracks(vehicle, time, values, discrete, dt=DT, max_gap=MAX_GAP)),
-        best_time(lambda: resample_numpy(vehicle, time, values, discrete)), rows_out=int(res.track.size))}
+    out = {
+        "resample_tracks": entry(
+            n,
+            best_time(lambda: kernels.resample_tracks(vehicle, time, values, discrete, dt=DT, max_gap=MAX_GAP)),
+            best_time(lambda: resample_numpy(vehicle, time, values, discrete)),
+            rows_out=int(res.track.size),
+        )
+    }
 
     track, frame = res.track, res.frame
     lane, lon = res.discrete[:, 0], res.values[:, 1]
     rows = kernels.sample_index(track, frame)
     np.testing.assert_array_equal(rows, sample_index_numpy(track, frame))
-    out["sample_index"] = entry(track.size, best_time(lambda: kernels.sample_index(track, frame)),
-                                best_time(lambda: sample_index_numpy(track, frame)), samples=int(rows.size))
+    out["sample_index"] = entry(
+        track.size,
+        best_time(lambda: kernels.sample_index(track, frame)),
+        best_time(lambda: sample_index_numpy(track, frame)),
+        samples=int(rows.size),
+    )
     lab = kernels.maneuver_labels(track, frame, lane, lon, rows)
     for a, b in zip(lab, labels_numpy(track, lane, lon, rows)):
         np.testing.assert_array_equal(a, b)
     out["maneuver_labels"] = entry(
-        rows.size, best_time(lambda: kernels.maneuver_labels(track, frame, lane, lon, rows)),
+        rows.size,
+        best_time(lambda: kernels.maneuver_labels(track, frame, lane, lon, rows)),
         best_time(lambda: labels_numpy(track, lane, lon, rows)),
         lateral_counts=np.bincount(lab.lateral, minlength=3).tolist(),
-        longitudinal_counts=np.bincount(lab.longitudinal, minlength=2).tolist())
+        longitudinal_counts=np.bincount(lab.longitudinal, minlength=2).tolist(),
+    )
     return out
 
 

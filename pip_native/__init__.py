@@ -5,7 +5,8 @@ the benchmarks, in :mod:`pip_native.reference`. Shipped pretrained predictors: :
 :mod:`pip_native.pretrained`; imported on first use, so that ``import pip_native`` does not import torch).
 """
 
-from importlib.metadata import PackageNotFoundError, version as _version
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
 
 
 def _missing_core(exc: ImportError) -> ImportError:
@@ -17,12 +18,13 @@ def _missing_core(exc: ImportError) -> ImportError:
 
     here = Path(__file__).resolve().parent
     if any(any(here.glob(f"_core*{suffix}")) for suffix in importlib.machinery.EXTENSION_SUFFIXES):
-        return exc                       # the core is there but does not load: its own error says why
+        return exc  # the core is there but does not load: its own error says why
     return ImportError(
         f"pip_native was imported from {here}, which has no compiled core (pip_native._core): this is the source "
         f"tree, not an installed package. Install it (pip install . from {here.parent}, or pip install -e . to "
         f"develop), then run Python outside the source tree, or with `python -P` (which keeps the current "
-        f"directory off sys.path) so that the source tree does not shadow the installed package")
+        f"directory off sys.path) so that the source tree does not shadow the installed package"
+    )
 
 
 try:
@@ -44,6 +46,6 @@ def __getattr__(name):
     if name in ("pretrained", "load_pretrained"):
         from importlib import import_module
 
-        pretrained = import_module(".pretrained", __name__)   # (`from . import` would ask this function again)
+        pretrained = import_module(".pretrained", __name__)  # (`from . import` would ask this function again)
         return pretrained if name == "pretrained" else pretrained.load
     raise AttributeError(f"module 'pip_native' has no attribute {name!r}")

@@ -21,8 +21,20 @@ import secrets
 import shutil
 from pathlib import Path
 
-__all__ = ["write_bytes", "write_text", "atomic_path", "make_temp_dir", "old_name", "clean_stale", "fsync_dir", "check_writable_dir",
-           "ensure_dir", "write_error", "is_ours", "NO_SPACE"]
+__all__ = [
+    "write_bytes",
+    "write_text",
+    "atomic_path",
+    "make_temp_dir",
+    "old_name",
+    "clean_stale",
+    "fsync_dir",
+    "check_writable_dir",
+    "ensure_dir",
+    "write_error",
+    "is_ours",
+    "NO_SPACE",
+]
 
 #: errno values that mean "the disk (or a quota, or RLIMIT_FSIZE) cannot take more bytes"
 NO_SPACE = tuple(e for e in (errno.ENOSPC, errno.EFBIG, getattr(errno, "EDQUOT", None)) if e is not None)
@@ -48,7 +60,7 @@ def _alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     except (PermissionError, OverflowError, OSError):
-        return True          # it exists (another user's), or we cannot tell: leave it
+        return True  # it exists (another user's), or we cannot tell: leave it
     return True
 
 
@@ -128,7 +140,7 @@ def check_writable_dir(path, what: str = "the output") -> None:
     path = Path(os.path.abspath(os.fspath(path)))
     probe = path
     while not probe.exists():
-        if probe.is_symlink():      # a dangling link: mkdir would fail
+        if probe.is_symlink():  # a dangling link: mkdir would fail
             raise NotADirectoryError(errno.ENOTDIR, f"{what}: a dangling symbolic link is in the way", str(probe))
         probe = probe.parent
     if not probe.is_dir():

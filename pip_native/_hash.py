@@ -7,7 +7,7 @@ import hashlib
 
 __all__ = ["file_sha256"]
 
-_BLOCK = 1 << 22   #: bytes read at a time
+_BLOCK = 1 << 22  #: bytes read at a time
 
 
 def file_sha256(path) -> str:

@@ -31,8 +31,9 @@ def _check_shape(name: str, a: np.ndarray, shape: Shape | None, ndim: "int | tup
             want = " or ".join(str(n) for n in ndims)
             raise ValueError(f"`{name}` must have {want} dimensions; got shape {a.shape}")
     if shape is not None:
-        if a.ndim != len(shape) or any(s is not None and not isinstance(s, str) and s != d
-                                       for s, d in zip(shape, a.shape)):
+        if a.ndim != len(shape) or any(
+            s is not None and not isinstance(s, str) and s != d for s, d in zip(shape, a.shape)
+        ):
             raise ValueError(f"`{name}` must have shape {shape_str(shape)}; got {a.shape}")
 
 
@@ -46,8 +47,9 @@ def _array(name: str, x: object) -> np.ndarray:
     return a
 
 
-def as_float(name: str, x: object, shape: Shape | None = None, ndim: "int | tuple[int, ...] | None" = None,
-             finite: bool = True) -> np.ndarray:
+def as_float(
+    name: str, x: object, shape: Shape | None = None, ndim: "int | tuple[int, ...] | None" = None, finite: bool = True
+) -> np.ndarray:
     """float64, C-contiguous; integers and floats of any width are accepted, bools and others are not."""
     a = _array(name, x)
     if a.dtype.kind not in "fiu":
@@ -78,8 +80,14 @@ def check_finite(name: str, a: np.ndarray) -> None:
         raise ValueError(f"`{name}` has a non-finite value ({a[tuple(bad)]}) at index {where}")
 
 
-def as_scalar(name: str, x: object, positive: bool = False, integer: bool = False, minimum: "float | None" = None,
-              finite: bool = True) -> "int | float":
+def as_scalar(
+    name: str,
+    x: object,
+    positive: bool = False,
+    integer: bool = False,
+    minimum: "float | None" = None,
+    finite: bool = True,
+) -> "int | float":
     """A Python int (``integer``, within int64) or float. ``finite=False`` only converts (NaN and infinities pass):
     for values the C++ core checks itself."""
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
@@ -132,5 +140,4 @@ def check_allocation(name: str, count: int, itemsize: int) -> None:
     if nbytes > _LARGE_REQUEST:
         avail = _available_memory()
         if avail and nbytes > avail:
-            raise MemoryError(f"{name}: {count} entries ({nbytes} bytes) exceed the {avail} bytes of memory "
-                              "available")
+            raise MemoryError(f"{name}: {count} entries ({nbytes} bytes) exceed the {avail} bytes of memory available")

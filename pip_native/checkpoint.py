@@ -45,15 +45,35 @@ _KINDS = {FORMAT: ("checkpoint", VERSION), WEIGHTS_FORMAT: ("weights file", WEIG
 MAX_HEADER_BYTES = 100_000_000
 _ZIP_MAGIC = b"PK\x03\x04"
 #: the fields of a weights file's metadata, and the types each may have (None: may be null)
-_WEIGHTS_FIELDS = {"format": (str,), "version": (int,), "model": (str,), "model_kwargs": (dict,), "dtype": (str,),
-                   "tensors_sha256": (str,), "config": (dict, type(None)), "manifest_sha256": (str, type(None)),
-                   "dataset": (str, type(None)), "state": (dict,), "source": (dict, type(None)),
-                   "pip_native_version": (str, type(None)), "extra": (dict,), "spec": (dict,)}
+_WEIGHTS_FIELDS = {
+    "format": (str,),
+    "version": (int,),
+    "model": (str,),
+    "model_kwargs": (dict,),
+    "dtype": (str,),
+    "tensors_sha256": (str,),
+    "config": (dict, type(None)),
+    "manifest_sha256": (str, type(None)),
+    "dataset": (str, type(None)),
+    "state": (dict,),
+    "source": (dict, type(None)),
+    "pip_native_version": (str, type(None)),
+    "extra": (dict,),
+    "spec": (dict,),
+}
 _WEIGHTS_REQUIRED = ("format", "version", "model", "model_kwargs", "dtype", "tensors_sha256")
 #: the optional fields of a checkpoint and their types; "model" and "state_dict" are required
-_CHECKPOINT_FIELDS = {"model_kwargs": (dict,), "config": (dict, type(None)), "manifest_sha256": (str, type(None)),
-                      "dataset": (str, type(None)), "state": (dict,), "optimizer": (dict,), "rng": (dict,),
-                      "dtype": (str,), "spec": (dict,)}
+_CHECKPOINT_FIELDS = {
+    "model_kwargs": (dict,),
+    "config": (dict, type(None)),
+    "manifest_sha256": (str, type(None)),
+    "dataset": (str, type(None)),
+    "state": (dict,),
+    "optimizer": (dict,),
+    "rng": (dict,),
+    "dtype": (str,),
+    "spec": (dict,),
+}
 #: what ``--resume`` needs besides the model
 RESUME_FIELDS = {"config": dict, "manifest_sha256": str, "optimizer": dict, "state": dict, "rng": dict}
 
@@ -93,8 +113,7 @@ def save_weights(meta: dict, state_dict: dict, path) -> None:
 
     tensors = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
     text = json.dumps({**meta, "tensors_sha256": tensors_sha256(tensors)}, allow_nan=False, sort_keys=True)
-    header = {"format": WEIGHTS_FORMAT, "metadata": text,
-              "metadata_sha256": hashlib.sha256(text.encode()).hexdigest()}
+    header = {"format": WEIGHTS_FORMAT, "metadata": text, "metadata_sha256": hashlib.sha256(text.encode()).hexdigest()}
     _write_atomic(save(tensors, metadata=header), path)
 
 
@@ -104,7 +123,7 @@ def _first_sentence(exc: Exception) -> str:
 
 
 def _kind_of(path: Path) -> str:
-    """"safetensors", "torch" (a zip file, as torch.save writes) or "empty"/"other", from the first bytes."""
+    """ "safetensors", "torch" (a zip file, as torch.save writes) or "empty"/"other", from the first bytes."""
     with open(path, "rb") as f:
         head = f.read(9)
     if not head:
@@ -127,24 +146,31 @@ def _read_torch(path: Path, map_location, what: str):
     except pickle.UnpicklingError as exc:
         found = re.search(r"(?:Unsupported global: |unsupported )GLOBAL (\S+)", str(exc))
         refused = f" ({found.group(1)})" if found else ""
-        raise ValueError(f"{path} is not a {what}: it holds objects other than tensors and plain values{refused} "
-                         f"(refused: loading it could run code)") from None
-    except Exception as exc:                # truncated or foreign zip
-        raise ValueError(f"{path} is not a readable {what} (truncated, or not written by pip_native): "
-                         f"{_first_sentence(exc)}") from None
+        raise ValueError(
+            f"{path} is not a {what}: it holds objects other than tensors and plain values{refused} "
+            f"(refused: loading it could run code)"
+        ) from None
+    except Exception as exc:  # truncated or foreign zip
+        raise ValueError(
+            f"{path} is not a readable {what} (truncated, or not written by pip_native): {_first_sentence(exc)}"
+        ) from None
 
 
 def _header(path: Path, data: bytes, what: str) -> dict:
     """The JSON header of a safetensors file, its declared length checked against the file's size first."""
     (n,) = struct.unpack("<Q", data[:8])
     if n > len(data) - 8 or n > MAX_HEADER_BYTES:
-        raise ValueError(f"{path} is not a readable {what} (truncated or corrupt): its header declares {n:,} bytes, "
-                         f"but the file holds {len(data) - 8:,} after the length (at most {MAX_HEADER_BYTES:,})")
+        raise ValueError(
+            f"{path} is not a readable {what} (truncated or corrupt): its header declares {n:,} bytes, "
+            f"but the file holds {len(data) - 8:,} after the length (at most {MAX_HEADER_BYTES:,})"
+        )
     try:
-        header = json.loads(data[8:8 + n])
+        header = json.loads(data[8 : 8 + n])
     except (ValueError, RecursionError) as exc:
-        raise ValueError(f"{path} is not a readable {what} (corrupt): its safetensors header is not valid JSON: "
-                         f"{_first_sentence(exc)}") from None
+        raise ValueError(
+            f"{path} is not a readable {what} (corrupt): its safetensors header is not valid JSON: "
+            f"{_first_sentence(exc)}"
+        ) from None
     if not isinstance(header, dict):
         raise ValueError(f"{path} is not a readable {what} (corrupt): its safetensors header is not a JSON object")
     return header
@@ -173,15 +199,20 @@ def _read_safetensors(path: Path, map_location, what: str) -> dict:
         raise ValueError(f"{path} is not a readable {what} (truncated or corrupt): {_first_sentence(exc)}") from None
     head = header.get("__metadata__")
     if not isinstance(head, dict) or head.get("format") != WEIGHTS_FORMAT:
-        raise ValueError(f"{path} is a safetensors file but not a pip_native weights file (no '{WEIGHTS_FORMAT}' "
-                         f"marker in its header's __metadata__)")
+        raise ValueError(
+            f"{path} is a safetensors file but not a pip_native weights file (no '{WEIGHTS_FORMAT}' "
+            f"marker in its header's __metadata__)"
+        )
     text, digest = head.get("metadata"), head.get("metadata_sha256")
     if not isinstance(text, str) or not isinstance(digest, str):
-        raise ValueError(f"{path} is an incomplete pip_native weights file: its header has no 'metadata' or "
-                         f"'metadata_sha256' string")
+        raise ValueError(
+            f"{path} is an incomplete pip_native weights file: its header has no 'metadata' or 'metadata_sha256' string"
+        )
     if hashlib.sha256(text.encode()).hexdigest() != digest:
-        raise ValueError(f"{path} is corrupt: the checksum of its metadata does not match (the file was changed "
-                         f"after it was written)")
+        raise ValueError(
+            f"{path} is corrupt: the checksum of its metadata does not match (the file was changed "
+            f"after it was written)"
+        )
     try:
         meta = json.loads(text)
     except (ValueError, RecursionError) as exc:
@@ -193,11 +224,15 @@ def _read_safetensors(path: Path, map_location, what: str) -> dict:
         raise ValueError(f"{path} is an incomplete pip_native weights file: its metadata has no {', '.join(missing)}")
     _check_fields(meta, _WEIGHTS_FIELDS, str(path))
     if meta["format"] != WEIGHTS_FORMAT:
-        raise ValueError(f"{path} is a safetensors file but not a pip_native weights file (its metadata's format is "
-                         f"{meta['format']!r}, not '{WEIGHTS_FORMAT}')")
+        raise ValueError(
+            f"{path} is a safetensors file but not a pip_native weights file (its metadata's format is "
+            f"{meta['format']!r}, not '{WEIGHTS_FORMAT}')"
+        )
     if meta["tensors_sha256"] != tensors_sha256(tensors):
-        raise ValueError(f"{path} is corrupt: the checksum of its tensors does not match the one recorded in it "
-                         f"(a changed byte, or tensors added, removed or renamed)")
+        raise ValueError(
+            f"{path} is corrupt: the checksum of its tensors does not match the one recorded in it "
+            f"(a changed byte, or tensors added, removed or renamed)"
+        )
     meta.setdefault("state", {})
     meta.setdefault("extra", {})
     if map_location not in (None, "cpu"):
@@ -212,8 +247,10 @@ def _check_state_dict(sd, where: str) -> None:
         if t.is_floating_point() and not bool(torch.isfinite(t).all()):
             bad = int((~torch.isfinite(t)).sum())
             kinds = "NaN" if bool(torch.isnan(t).any()) else "inf"
-            raise ValueError(f"{where}: weight '{name}' holds {bad} non-finite value(s) ({kinds}) of {t.numel()}; "
-                             f"refused (a diverged training run, or a corrupt file)")
+            raise ValueError(
+                f"{where}: weight '{name}' holds {bad} non-finite value(s) ({kinds}) of {t.numel()}; "
+                f"refused (a diverged training run, or a corrupt file)"
+            )
 
 
 def _check(obj, path, formats: tuple, what: str) -> dict:
@@ -222,9 +259,14 @@ def _check(obj, path, formats: tuple, what: str) -> dict:
     fmt = obj.get("format") if isinstance(obj, dict) else None
     if not isinstance(fmt, str) or fmt not in formats:
         if isinstance(fmt, str) and fmt in _KINDS:
-            raise ValueError(f"{path} is a pip_native {_KINDS[fmt][0]}, not a {what}"
-                             + (" (written by `pip-native export`: no optimiser state)"
-                                if fmt == WEIGHTS_FORMAT else " (`pip-native export` makes a weights file of it)"))
+            raise ValueError(
+                f"{path} is a pip_native {_KINDS[fmt][0]}, not a {what}"
+                + (
+                    " (written by `pip-native export`: no optimiser state)"
+                    if fmt == WEIGHTS_FORMAT
+                    else " (`pip-native export` makes a weights file of it)"
+                )
+            )
         markers = " or ".join(f"'{f}'" for f in formats)
         raise ValueError(f"{path} is not a {what} (no {markers} marker)")
     kind, newest = _KINDS[fmt]
@@ -280,9 +322,11 @@ def _read(path, map_location, formats: tuple) -> dict:
     if kind == "empty":
         raise ValueError(f"{path} is not a readable {what}: the file is empty")
     if kind == "other":
-        raise ValueError(f"{path} is not a readable {what}: it is neither a safetensors file nor a torch zip file "
-                         f"(a plain pickle or a foreign file is never unpickled)")
-    if kind == "safetensors":   # tensors and JSON only: safe to read whichever kind is wanted
+        raise ValueError(
+            f"{path} is not a readable {what}: it is neither a safetensors file nor a torch zip file "
+            f"(a plain pickle or a foreign file is never unpickled)"
+        )
+    if kind == "safetensors":  # tensors and JSON only: safe to read whichever kind is wanted
         obj = _read_safetensors(path, map_location, "pip_native weights file")
     else:
         obj = _read_torch(path, map_location, what)
@@ -298,8 +342,10 @@ def load_checkpoint(path, map_location="cpu", resumable: bool = False) -> dict:
     if resumable:
         for key, typ in RESUME_FIELDS.items():
             if not isinstance(ckpt.get(key), typ):
-                raise ValueError(f"{path} cannot be resumed: field '{key}' must be {typ.__name__}; got "
-                                 f"{'nothing' if key not in ckpt else type(ckpt[key]).__name__}")
+                raise ValueError(
+                    f"{path} cannot be resumed: field '{key}' must be {typ.__name__}; got "
+                    f"{'nothing' if key not in ckpt else type(ckpt[key]).__name__}"
+                )
     return ckpt
 
 
@@ -323,18 +369,21 @@ def check_state_dict(model: nn.Module, state: dict, where: str) -> None:
     missing = [k for k in want if k not in state]
     extra = [k for k in state if k not in want]
     if missing or extra:
-        parts = ([f"missing {', '.join(repr(k) for k in missing[:5])}{' ...' if len(missing) > 5 else ''}"]
-                 if missing else []) + \
-                ([f"unexpected {', '.join(repr(k) for k in extra[:5])}{' ...' if len(extra) > 5 else ''}"]
-                 if extra else [])
+        parts = (
+            [f"missing {', '.join(repr(k) for k in missing[:5])}{' ...' if len(missing) > 5 else ''}"]
+            if missing
+            else []
+        ) + ([f"unexpected {', '.join(repr(k) for k in extra[:5])}{' ...' if len(extra) > 5 else ''}"] if extra else [])
         raise ValueError(f"{where}: its tensors do not fit the model it names: {'; '.join(parts)}")
     for k, t in want.items():
         got = state[k]
         if tuple(got.shape) != tuple(t.shape):
             raise ValueError(f"{where}: tensor '{k}' has shape {list(got.shape)}; the model expects {list(t.shape)}")
         if got.is_floating_point() != t.is_floating_point() or got.is_complex() != t.is_complex():
-            raise ValueError(f"{where}: tensor '{k}' is {str(got.dtype).removeprefix('torch.')}; the model expects "
-                             f"{str(t.dtype).removeprefix('torch.')}")
+            raise ValueError(
+                f"{where}: tensor '{k}' is {str(got.dtype).removeprefix('torch.')}; the model expects "
+                f"{str(t.dtype).removeprefix('torch.')}"
+            )
 
 
 def _build(ckpt: dict, where: str, device=None) -> nn.Module:
@@ -342,12 +391,18 @@ def _build(ckpt: dict, where: str, device=None) -> nn.Module:
         with torch.device(device) if device is not None else contextlib.nullcontext():
             return build_model(ckpt["model"], **ckpt.get("model_kwargs", {}))
     except (TypeError, ValueError, KeyError, RuntimeError, OverflowError) as exc:
-        raise ValueError(f"{where}: cannot build its model {ckpt['model']!r} with model_kwargs "
-                         f"{ckpt.get('model_kwargs', {})!r}: {_first_sentence(exc)}") from None
+        raise ValueError(
+            f"{where}: cannot build its model {ckpt['model']!r} with model_kwargs "
+            f"{ckpt.get('model_kwargs', {})!r}: {_first_sentence(exc)}"
+        ) from None
 
 
-def model_from_checkpoint(ckpt: "dict | str | os.PathLike", map_location="cpu",
-                          dtype: torch.dtype = torch.float32, data_spec: "Spec | None" = None) -> nn.Module:
+def model_from_checkpoint(
+    ckpt: "dict | str | os.PathLike",
+    map_location="cpu",
+    dtype: torch.dtype = torch.float32,
+    data_spec: "Spec | None" = None,
+) -> nn.Module:
     """The model of a checkpoint or an exported weights file (a path or a loaded dict), in eval mode, its
     floating-point parameters and buffers in ``dtype`` (float32 by default, whatever the file stores). The
     tensors are checked against the model the file names (built first without memory, on the meta device); a model

@@ -53,7 +53,7 @@ def user_message(exc: BaseException) -> "str | None":
             return f"{where}: {what}"
         return what
     if isinstance(exc, ValueError):
-        text = " ".join(str(exc).split())   # one line, whatever the message held
+        text = " ".join(str(exc).split())  # one line, whatever the message held
         return text or None
     return None
 
@@ -64,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="pip-native",
         description="Planning-informed trajectory prediction (PiP): simulate or read highway traffic, "
-                    "preprocess it, train and evaluate predictors, and plan with them.")
+        "preprocess it, train and evaluate predictors, and plan with them.",
+    )
     parser.add_argument("--version", action="version", version=f"pip-native {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
@@ -83,6 +84,7 @@ def _one_line_warnings(command: str):
             print(f"pip-native {command}: warning: {' '.join(str(message).split())}", file=file or sys.stderr)
         else:
             default(message, category, filename, lineno, file, line)
+
     return show
 
 

@@ -33,8 +33,15 @@ class FormatError(ValueError):
     ``vehicle`` and ``problem``.
     """
 
-    def __init__(self, path, problem: str, *, line: "int | None" = None, column: "str | None" = None,
-                 vehicle: "int | None" = None):
+    def __init__(
+        self,
+        path,
+        problem: str,
+        *,
+        line: "int | None" = None,
+        column: "str | None" = None,
+        vehicle: "int | None" = None,
+    ):
         self.path = None if path is None else os.fspath(path)
         self.problem = problem
         self.line = None if line is None else int(line)

@@ -17,9 +17,23 @@ from .data import PiPDataset
 from .models import FT2_OFFSET, ConstantVelocity, mixture_nll, squared_error
 from .spec import SPEC
 
-__all__ = ["evaluate_model", "evaluate", "format_table", "write_json", "metrics_from_arrays", "SECONDS",
-           "STEPS", "TABLES", "uncalibrated_cv_message", "format_cell", "bootstrap_weights", "percentile_interval",
-           "BOOTSTRAP_RESAMPLES", "BOOTSTRAP_SEED", "CI_LEVEL"]
+__all__ = [
+    "evaluate_model",
+    "evaluate",
+    "format_table",
+    "write_json",
+    "metrics_from_arrays",
+    "SECONDS",
+    "STEPS",
+    "TABLES",
+    "uncalibrated_cv_message",
+    "format_cell",
+    "bootstrap_weights",
+    "percentile_interval",
+    "BOOTSTRAP_RESAMPLES",
+    "BOOTSTRAP_SEED",
+    "CI_LEVEL",
+]
 
 STEPS = tuple(int(s) for s in SPEC.metric_steps())  #: future indices of 1 ... 5 s (4, 9, 14, 19, 24 at 5 Hz)
 SECONDS = tuple(int(round((s + 1) * SPEC.dt)) for s in STEPS)  #: (1, 2, 3, 4, 5)
@@ -34,8 +48,15 @@ _BOOTSTRAP_BLOCK = 1 << 22
 
 
 @torch.no_grad()
-def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_batches: "int | None" = None,
-                   progress: bool = False, min_prob: float = 0.0, amp: str = "off") -> dict:
+def evaluate_model(
+    model: nn.Module,
+    ds: PiPDataset,
+    batch_size: int = 256,
+    max_batches: "int | None" = None,
+    progress: bool = False,
+    min_prob: float = 0.0,
+    amp: str = "off",
+) -> dict:
     """Per-step metrics of one model on a dataset split (the dataset's plan setting is used as is)."""
     from tqdm.auto import tqdm
 
@@ -44,10 +65,11 @@ def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_
     rows = ds.arrays["row_road"], ds.arrays["row_vehicle"]
     se, nll, mask, agent = [], [], [], []
     starts = list(range(0, len(ds), batch_size))[:max_batches]
-    for start in tqdm(starts, disable=not progress, desc=getattr(model, "name", type(model).__name__),
-                      unit="batch", leave=False):
+    for start in tqdm(
+        starts, disable=not progress, desc=getattr(model, "name", type(model).__name__), unit="batch", leave=False
+    ):
         batch = ds.collate([ds[i] for i in range(start, min(start + batch_size, len(ds)))])
-        with autocast("cpu", amp):   # the batches are on the CPU
+        with autocast("cpu", amp):  # the batches are on the CPU
             pred = model(batch, modes="all", min_prob=min_prob) if min_prob else model(batch, modes="all")
         pred.traj, pred.mode_prob = pred.traj.float(), pred.mode_prob.float()
         se.append(squared_error(pred, batch.fut).double().numpy())
@@ -61,8 +83,14 @@ def evaluate_model(model: nn.Module, ds: PiPDataset, batch_size: int = 256, max_
     return metrics_from_arrays(se, nll, mask, agent)
 
 
-def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent: np.ndarray,
-                        resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> dict:
+def metrics_from_arrays(
+    se: np.ndarray,
+    nll: np.ndarray,
+    mask: np.ndarray,
+    agent: np.ndarray,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+) -> dict:
     """se, nll (N, future steps) per target and step, mask (N, future steps), agent (N,) an id per
     vehicle -> the metrics.
 
@@ -83,32 +111,43 @@ def metrics_from_arrays(se: np.ndarray, nll: np.ndarray, mask: np.ndarray, agent
     np.add.at(a_se, inv, se * m)
     np.add.at(a_nll, inv, nll * m)
     has = a_cnt > 0
-    agent_rmse = np.sqrt(np.array([(a_se[has[:, t], t] / a_cnt[has[:, t], t]).mean() if has[:, t].any() else np.nan
-                                   for t in range(steps)]))
-    agent_nll = np.array([(a_nll[has[:, t], t] / a_cnt[has[:, t], t]).mean() if has[:, t].any() else np.nan
-                          for t in range(steps)])
+    agent_rmse = np.sqrt(
+        np.array(
+            [(a_se[has[:, t], t] / a_cnt[has[:, t], t]).mean() if has[:, t].any() else np.nan for t in range(steps)]
+        )
+    )
+    agent_nll = np.array(
+        [(a_nll[has[:, t], t] / a_cnt[has[:, t], t]).mean() if has[:, t].any() else np.nan for t in range(steps)]
+    )
     pick = list(STEPS)
     ci = _bootstrap_intervals(a_se[:, pick], a_nll[:, pick], a_cnt[:, pick], resamples, seed)
     return {
-        "targets": int(se.shape[0]), "agents": int(ids.size), "points": cnt.tolist(),
-        "rmse": pooled_rmse[pick].tolist(), "nll": pooled_nll[pick].tolist(),
+        "targets": int(se.shape[0]),
+        "agents": int(ids.size),
+        "points": cnt.tolist(),
+        "rmse": pooled_rmse[pick].tolist(),
+        "nll": pooled_nll[pick].tolist(),
         "nll_ft2": (pooled_nll[pick] + FT2_OFFSET).tolist(),
-        "agent_rmse": agent_rmse[pick].tolist(), "agent_nll": agent_nll[pick].tolist(),
+        "agent_rmse": agent_rmse[pick].tolist(),
+        "agent_nll": agent_nll[pick].tolist(),
         "agent_nll_ft2": (agent_nll[pick] + FT2_OFFSET).tolist(),
-        "rmse_all_steps": pooled_rmse.tolist(), "nll_all_steps": pooled_nll.tolist(),
-        **{f"{k}_ci": v for k, v in ci.items()}, "ci": {"level": CI_LEVEL, "resamples": int(resamples),
-                                                        "seed": int(seed), "over": "target vehicles"},
+        "rmse_all_steps": pooled_rmse.tolist(),
+        "nll_all_steps": pooled_nll.tolist(),
+        **{f"{k}_ci": v for k, v in ci.items()},
+        "ci": {"level": CI_LEVEL, "resamples": int(resamples), "seed": int(seed), "over": "target vehicles"},
     }
 
 
-def bootstrap_weights(n: int, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
-                      start: int = 0, stop: "int | None" = None) -> np.ndarray:
+def bootstrap_weights(
+    n: int, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED, start: int = 0, stop: "int | None" = None
+) -> np.ndarray:
     """(stop - start, n) float64: how often each of ``n`` items is drawn in resamples ``start`` ... ``stop`` of
     ``resamples`` bootstrap resamples (n draws with replacement each). Deterministic in ``seed``; a block of
     resamples is the same whichever blocks are drawn before it."""
     if n < 1 or resamples < 1:
-        raise ValueError(f"the bootstrap needs at least one item and one resample; got {n} items, {resamples} "
-                         f"resamples")
+        raise ValueError(
+            f"the bootstrap needs at least one item and one resample; got {n} items, {resamples} resamples"
+        )
     stop = resamples if stop is None else min(stop, resamples)
     rows = np.arange(start, stop)
     w = np.empty((rows.size, n))
@@ -124,12 +163,11 @@ def percentile_interval(samples: np.ndarray, level: float = CI_LEVEL) -> np.ndar
         raise ValueError(f"the confidence level must be in (0, 1); got {level}")
     tail = 100.0 * (1.0 - level) / 2.0
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)      # a step no resample reaches stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)  # a step no resample reaches stays NaN
         return np.nanpercentile(samples, [tail, 100.0 - tail], axis=0).T
 
 
-def _bootstrap_intervals(a_se: np.ndarray, a_nll: np.ndarray, a_cnt: np.ndarray, resamples: int,
-                         seed: int) -> dict:
+def _bootstrap_intervals(a_se: np.ndarray, a_nll: np.ndarray, a_cnt: np.ndarray, resamples: int, seed: int) -> dict:
     """The intervals of the metrics from per-vehicle sums (V, k): each resample is O(vehicles), as matrix
     products of its draw counts with the sums."""
     n = a_cnt.shape[0]
@@ -152,9 +190,18 @@ def _bootstrap_intervals(a_se: np.ndarray, a_nll: np.ndarray, a_cnt: np.ndarray,
     return {k: v.tolist() for k, v in ci.items()}
 
 
-def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max_batches: "int | None" = None,
-             cv: bool = True, progress: bool = True, calibrate_batches: int = 50, min_prob: float = 0.0,
-             calibrate_data=None) -> dict:
+def evaluate(
+    models: dict,
+    data,
+    split: str = "test",
+    batch_size: int = 256,
+    max_batches: "int | None" = None,
+    cv: bool = True,
+    progress: bool = True,
+    calibrate_batches: int = 50,
+    min_prob: float = 0.0,
+    calibrate_data=None,
+) -> dict:
     """Evaluates ``models`` ({name: model}) and, with ``cv``, the constant-velocity baseline (its sigma
     calibrated on the training split of ``calibrate_data``, by default ``data`` itself; uncalibrated, with a
     UserWarning, when that split is empty) on ``split`` with the 1 Hz fitted plan. Returns {name: metrics}.
@@ -167,11 +214,16 @@ def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max
         base = ConstantVelocity()
         train_ds = PiPDataset(data if calibrate_data is None else calibrate_data, "train", plan="fitted")
         if len(train_ds):
-            base.calibrate(train_ds.collate([train_ds[i] for i in range(s, min(s + batch_size, len(train_ds)))])
-                           for s in list(range(0, len(train_ds), batch_size))[:calibrate_batches])
+            base.calibrate(
+                train_ds.collate([train_ds[i] for i in range(s, min(s + batch_size, len(train_ds)))])
+                for s in list(range(0, len(train_ds), batch_size))[:calibrate_batches]
+            )
         else:
-            warnings.warn(uncalibrated_cv_message(data if calibrate_data is None else calibrate_data,
-                                                  calibrate_data is None), UserWarning, stacklevel=2)
+            warnings.warn(
+                uncalibrated_cv_message(data if calibrate_data is None else calibrate_data, calibrate_data is None),
+                UserWarning,
+                stacklevel=2,
+            )
         results["CV"] = evaluate_model(base, ds, batch_size, max_batches, progress)
     for name, model in models.items():
         results[name] = evaluate_model(model, ds, batch_size, max_batches, progress, min_prob=min_prob)
@@ -180,26 +232,41 @@ def evaluate(models: dict, data, split: str = "test", batch_size: int = 256, max
 
 def uncalibrated_cv_message(train_data, is_data: bool) -> str:
     """The warning of a CV baseline without a training split to calibrate its sigma(t) on."""
-    where = (f"{train_data} (a test-only dataset?) has no training samples" if is_data else
-             f"the calibration dataset {train_data} has no training samples")
-    return (f"the constant-velocity baseline (CV) is uncalibrated: {where}, so its sigma(t) is the built-in "
-            f"placeholder (0.1 m + 1 m/s x t) and its NLL means little (its RMSE is unaffected); give a dataset with "
-            f"a training split, e.g. the one the models were trained on, with --calibrate-data DIR "
-            f"(evaluate(calibrate_data=DIR))")
+    where = (
+        f"{train_data} (a test-only dataset?) has no training samples"
+        if is_data
+        else f"the calibration dataset {train_data} has no training samples"
+    )
+    return (
+        f"the constant-velocity baseline (CV) is uncalibrated: {where}, so its sigma(t) is the built-in "
+        f"placeholder (0.1 m + 1 m/s x t) and its NLL means little (its RMSE is unaffected); give a dataset with "
+        f"a training split, e.g. the one the models were trained on, with --calibrate-data DIR "
+        f"(evaluate(calibrate_data=DIR))"
+    )
 
 
 def format_table(results: dict, key: str = "rmse", title: "str | None" = None, digits: int = 2) -> str:
     """The paper's Table 1 layout: one row per model, one column per second of the horizon; where the metrics
     hold the intervals (``<key>_ci``), each cell is ``value ± half the 95 % interval's width``."""
-    label = {"rmse": "RMSE (m)", "nll": "NLL (nats, per m^2)", "nll_ft2": "NLL (nats, per ft^2)",
-             "agent_rmse": "RMSE per agent (m)", "agent_nll": "NLL per agent (nats, per m^2)",
-             "agent_nll_ft2": "NLL per agent (nats, per ft^2)"}.get(key, key)
+    label = {
+        "rmse": "RMSE (m)",
+        "nll": "NLL (nats, per m^2)",
+        "nll_ft2": "NLL (nats, per ft^2)",
+        "agent_rmse": "RMSE per agent (m)",
+        "agent_nll": "NLL per agent (nats, per m^2)",
+        "agent_nll_ft2": "NLL per agent (nats, per ft^2)",
+    }.get(key, key)
     width = max([len(n) for n in results] + [12])
-    cells = {name: [format_cell(v, ci, digits) for v, ci in zip(r[key], r.get(f"{key}_ci") or [None] * len(r[key]))]
-             for name, r in results.items()}
+    cells = {
+        name: [format_cell(v, ci, digits) for v, ci in zip(r[key], r.get(f"{key}_ci") or [None] * len(r[key]))]
+        for name, r in results.items()
+    }
     col = max([6] + [len(c) for row in cells.values() for c in row])
-    lines = [title or label, f"{'model':<{width}} | " + " | ".join(f"{s} s".rjust(col) for s in SECONDS),
-             "-" * width + "-|-" + "-|-".join("-" * col for _ in SECONDS)]
+    lines = [
+        title or label,
+        f"{'model':<{width}} | " + " | ".join(f"{s} s".rjust(col) for s in SECONDS),
+        "-" * width + "-|-" + "-|-".join("-" * col for _ in SECONDS),
+    ]
     for name, row in cells.items():
         lines.append(f"{name:<{width}} | " + " | ".join(c.rjust(col) for c in row))
     return "\n".join(lines)
@@ -215,6 +282,7 @@ def format_cell(value: float, ci=None, digits: int = 2) -> str:
 
 def write_json(results: dict, path, extra: "dict | None" = None) -> None:
     from ._atomic import ensure_dir, write_text
+
     path = Path(path)
     ensure_dir(path.parent, f"the directory of {path.name}")
     write_text(path, json.dumps({"metrics": results, **(extra or {})}, indent=2) + "\n", what=path.name)

@@ -28,8 +28,17 @@ import numpy as np
 import torch
 from torch import nn
 
-from .checkpoint import (WEIGHTS_FORMAT, WEIGHTS_VERSION, file_sha256, finite_or_none, load_checkpoint,
-                         load_weights, model_from_checkpoint, save_weights, spec_of)
+from .checkpoint import (
+    WEIGHTS_FORMAT,
+    WEIGHTS_VERSION,
+    file_sha256,
+    finite_or_none,
+    load_checkpoint,
+    load_weights,
+    model_from_checkpoint,
+    save_weights,
+    spec_of,
+)
 
 #: where :func:`load` and :func:`available` look for shipped weights: ``<name>.safetensors`` in the package
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -62,8 +71,10 @@ def _plain(value, where: str):
         return {str(k): _plain(v, f"{where}[{k!r}]") for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
-    raise ValueError(f"{where}: a weights file holds plain values only (numbers, strings, lists, dicts, tensors); "
-                     f"got {type(value).__name__}")
+    raise ValueError(
+        f"{where}: a weights file holds plain values only (numbers, strings, lists, dicts, tensors); "
+        f"got {type(value).__name__}"
+    )
 
 
 def _no_paths(config):
@@ -71,8 +82,10 @@ def _no_paths(config):
     weights file records no machine paths."""
     if not isinstance(config, dict):
         return config
-    return {k: Path(v).name if isinstance(v, str) and (os.path.isabs(v) or PureWindowsPath(v).is_absolute())
-            else v for k, v in config.items()}
+    return {
+        k: Path(v).name if isinstance(v, str) and (os.path.isabs(v) or PureWindowsPath(v).is_absolute()) else v
+        for k, v in config.items()
+    }
 
 
 def _dtype(dtype) -> torch.dtype:
@@ -92,17 +105,23 @@ def export_weights(checkpoint_path, out_path, dtype="float16", extra: "dict | No
     numbers, strings, lists, dicts). Returns what :func:`info` would say of the file."""
     dt = _dtype(dtype)
     ckpt = load_checkpoint(checkpoint_path)
-    model_from_checkpoint(ckpt)   # the state dict fits the model it names, or this raises
+    model_from_checkpoint(ckpt)  # the state dict fits the model it names, or this raises
     state = ckpt.get("state", {})
-    tensors = {k: (v.detach().to(dt) if v.is_floating_point() else v.detach()).contiguous().clone()
-               for k, v in ckpt["state_dict"].items()}
+    tensors = {
+        k: (v.detach().to(dt) if v.is_floating_point() else v.detach()).contiguous().clone()
+        for k, v in ckpt["state_dict"].items()
+    }
     for k, v in tensors.items():
         if v.is_floating_point() and not bool(torch.isfinite(v).all()):
-            raise ValueError(f"{checkpoint_path}: weight '{k}' does not fit in {str(dt).removeprefix('torch.')} "
-                             f"(values beyond its range); export with dtype float32")
+            raise ValueError(
+                f"{checkpoint_path}: weight '{k}' does not fit in {str(dt).removeprefix('torch.')} "
+                f"(values beyond its range); export with dtype float32"
+            )
     meta = {
-        "format": WEIGHTS_FORMAT, "version": WEIGHTS_VERSION,
-        "model": ckpt["model"], "model_kwargs": _plain(ckpt.get("model_kwargs", {}), "model_kwargs"),
+        "format": WEIGHTS_FORMAT,
+        "version": WEIGHTS_VERSION,
+        "model": ckpt["model"],
+        "model_kwargs": _plain(ckpt.get("model_kwargs", {}), "model_kwargs"),
         "dtype": str(dt).removeprefix("torch."),
         "config": _no_paths(_plain(ckpt.get("config"), "config")),
         "manifest_sha256": ckpt.get("manifest_sha256"),
@@ -113,16 +132,19 @@ def export_weights(checkpoint_path, out_path, dtype="float16", extra: "dict | No
         "extra": _plain(dict(extra or {}), "extra"),
         "spec": spec_of(ckpt, str(checkpoint_path)).to_dict(),
     }
-    meta = finite_or_none(meta)   # JSON has no inf / NaN: best_val is inf when no validation happened
+    meta = finite_or_none(meta)  # JSON has no inf / NaN: best_val is inf when no validation happened
     save_weights(meta, tensors, out_path)
-    return _describe(load_weights(out_path), Path(out_path))   # what was written reads back, checksums and all
+    return _describe(load_weights(out_path), Path(out_path))  # what was written reads back, checksums and all
 
 
 def _describe(payload: dict, path: Path) -> dict:
     sd = payload["state_dict"]
-    return {**{k: v for k, v in payload.items() if k != "state_dict"}, "path": str(path),
-            "size_bytes": path.stat().st_size,
-            "parameters": sum(v.numel() for v in sd.values() if v.is_floating_point())}
+    return {
+        **{k: v for k, v in payload.items() if k != "state_dict"},
+        "path": str(path),
+        "size_bytes": path.stat().st_size,
+        "parameters": sum(v.numel() for v in sd.values() if v.is_floating_point()),
+    }
 
 
 def available() -> list:
@@ -136,12 +158,17 @@ def _path(name: str) -> Path:
     names = available()
     if not isinstance(name, str) or name not in names:
         have = ", ".join(names) if names else "none"
-        hint = (" (a file? use pip_native.pretrained.load_file)"
-                if isinstance(name, str) and (not _NAME.match(name) or name.endswith(SUFFIX)) else "")
-        raise ValueError(f"no shipped weights named {name!r}{hint}; available: {have} (in {WEIGHTS_DIR}). "
-                         f"`pip-native train` and then `pip-native export --checkpoint RUN/best.pt --out FILE` "
-                         f"make a weights file: load it with pip_native.pretrained.load_file(FILE), or ship it "
-                         f"as {WEIGHTS_DIR / ('NAME' + SUFFIX)}")
+        hint = (
+            " (a file? use pip_native.pretrained.load_file)"
+            if isinstance(name, str) and (not _NAME.match(name) or name.endswith(SUFFIX))
+            else ""
+        )
+        raise ValueError(
+            f"no shipped weights named {name!r}{hint}; available: {have} (in {WEIGHTS_DIR}). "
+            f"`pip-native train` and then `pip-native export --checkpoint RUN/best.pt --out FILE` "
+            f"make a weights file: load it with pip_native.pretrained.load_file(FILE), or ship it "
+            f"as {WEIGHTS_DIR / ('NAME' + SUFFIX)}"
+        )
     return WEIGHTS_DIR / f"{name}{SUFFIX}"
 
 
@@ -155,8 +182,9 @@ def resolve(spec) -> Path:
         return path
     if str(spec) in available():
         return _path(str(spec))
-    raise ValueError(f"{spec} is neither a file nor the name of shipped weights (shipped: "
-                     f"{', '.join(available()) or 'none'})")
+    raise ValueError(
+        f"{spec} is neither a file nor the name of shipped weights (shipped: {', '.join(available()) or 'none'})"
+    )
 
 
 def info(name: str) -> dict:

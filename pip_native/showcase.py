@@ -10,13 +10,12 @@ import platform
 import time
 from pathlib import Path
 
-
 from . import _atomic
 from .spec import SPEC
 
 __all__ = ["run_demo", "DEMO_SEED", "SCENE_PLAN", "DEFAULT_STRIDE", "FULL_STRIDE", "format_stages"]
 
-DEMO_SEED = 101                     #: SUMO seed of the demo's test traffic (the shipped models trained on seeds 1, 2)
+DEMO_SEED = 101  #: SUMO seed of the demo's test traffic (the shipped models trained on seeds 1, 2)
 #: 5 Hz frames between an ego's samples: the default run takes a sample every 20 s per ego (about 1,100 target
 #: vehicles still, each vehicle seen in several samples; samples 2 s apart mostly repeat each other, and the
 #: confidence intervals resample vehicles); ``full``: every 2 s, ten times the samples
@@ -33,8 +32,12 @@ def _table(results: dict, key: str) -> str:
     from .evaluation import format_cell
 
     head = "| model | 1 s | 2 s | 3 s | 4 s | 5 s |\n|---|---|---|---|---|---|\n"
-    return head + "".join(f"| {name} | " + " | ".join(format_cell(v, ci) for v, ci in zip(
-        r[key], r.get(f"{key}_ci") or [None] * len(r[key]))) + " |\n" for name, r in results.items())
+    return head + "".join(
+        f"| {name} | "
+        + " | ".join(format_cell(v, ci) for v, ci in zip(r[key], r.get(f"{key}_ci") or [None] * len(r[key])))
+        + " |\n"
+        for name, r in results.items()
+    )
 
 
 def format_stages(stages: dict) -> str:
@@ -45,6 +48,7 @@ def format_stages(stages: dict) -> str:
 
 def _rmse_figure(results: dict, path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
@@ -64,19 +68,29 @@ def _rmse_figure(results: dict, path: Path) -> None:
 
 def _shipped_models() -> "tuple[dict, list]":
     from . import pretrained
+
     names = pretrained.available()
     models, notes = {}, []
     for name in sorted(names, key=lambda n: _MODEL_ORDER.index(n) if n in _MODEL_ORDER else len(_MODEL_ORDER)):
         model = pretrained.load(name)
         models[getattr(model, "name", name)] = (name, model)
     if not models:
-        notes.append("no pretrained weights are shipped in this installation: only the constant-velocity baseline "
-                     "(uncalibrated) is evaluated and the planner uses it")
+        notes.append(
+            "no pretrained weights are shipped in this installation: only the constant-velocity baseline "
+            "(uncalibrated) is evaluated and the planner uses it"
+        )
     return models, notes
 
 
-def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int = DEMO_SEED,
-             progress: bool = True, log=print, full: bool = False) -> dict:
+def run_demo(
+    out,
+    quick: bool = False,
+    minutes: "float | None" = None,
+    seed: int = DEMO_SEED,
+    progress: bool = True,
+    log=print,
+    full: bool = False,
+) -> dict:
     """Runs the demo into ``out`` and returns its summary (also written as ``out/summary.json``). The default
     evaluates on a sample every 20 s per ego (:data:`DEFAULT_STRIDE`), ``full`` on one every 2 s (ten times the
     samples, the same vehicles), ``quick`` on a few batches of one scenario. ``summary["stages"]`` holds the seconds
@@ -130,18 +144,38 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
     for name in names:
         t0 = time.perf_counter()
         if name in shipped:
-            results[name] = evaluate({name: shipped[name][1]}, data_dir, split="test", batch_size=batch_size,
-                                     max_batches=max_batches, cv=False, progress=progress)[name]
-        else:                 # no shipped CV: the uncalibrated baseline (a test-only dataset has no training split)
-            results[name] = evaluate({}, data_dir, split="test", batch_size=batch_size, max_batches=max_batches,
-                                     cv=True, progress=progress)["CV"]
+            results[name] = evaluate(
+                {name: shipped[name][1]},
+                data_dir,
+                split="test",
+                batch_size=batch_size,
+                max_batches=max_batches,
+                cv=False,
+                progress=progress,
+            )[name]
+        else:  # no shipped CV: the uncalibrated baseline (a test-only dataset has no training split)
+            results[name] = evaluate(
+                {}, data_dir, split="test", batch_size=batch_size, max_batches=max_batches, cv=True, progress=progress
+            )["CV"]
         stages[f"evaluate_{name}_s"] = time.perf_counter() - t0
         log(f"      {name}: {stages[f'evaluate_{name}_s']:.1f} s")
     first = next(iter(results.values()))
-    _atomic.write_text(out / "results.json", json.dumps({"metrics": results, "models": {
-        n: {"shipped_as": shipped[n][0]} if n in shipped else {"shipped_as": None} for n in results},
-        "dataset": str(data_dir), "test_samples": len(ds), "targets": first["targets"],
-        "vehicles": first["agents"], "max_batches": max_batches}, indent=1) + "\n")
+    _atomic.write_text(
+        out / "results.json",
+        json.dumps(
+            {
+                "metrics": results,
+                "models": {n: {"shipped_as": shipped[n][0]} if n in shipped else {"shipped_as": None} for n in results},
+                "dataset": str(data_dir),
+                "test_samples": len(ds),
+                "targets": first["targets"],
+                "vehicles": first["agents"],
+                "max_batches": max_batches,
+            },
+            indent=1,
+        )
+        + "\n",
+    )
     t0 = time.perf_counter()
     _rmse_figure(results, out / "rmse_horizon.png")
     stages["figures_s"] = time.perf_counter() - t0
@@ -150,21 +184,24 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
     planner_model = shipped.get("PiP", (None, None))[1]
     if planner_model is None:
         planner_model = shipped["CV"][1] if "CV" in shipped else ConstantVelocity().eval()
-    planner = Planner(planner_model)   # min_prob: RiskOptions.min_mode_prob's default, 0.01
+    planner = Planner(planner_model)  # min_prob: RiskOptions.min_mode_prob's default, 0.01
     plans_dir = out / "plans"
     _atomic.ensure_dir(plans_dir, "the report's plans directory")
     plans = []
     wanted = SCENE_PLAN[:1] if quick else SCENE_PLAN
     for kind, scenario in wanted:
         t0 = time.perf_counter()
-        road_ok = [i for i in find_scenes(ds, kind, 60) if scenario in ds.road_names[
-            int(ds.arrays["row_road"][ds.arrays["sample_row"][ds[i]]])]]
+        road_ok = [
+            i
+            for i in find_scenes(ds, kind, 60)
+            if scenario in ds.road_names[int(ds.arrays["row_road"][ds.arrays["sample_row"][ds[i]]])]
+        ]
         if not road_ok:
             road_ok = find_scenes(ds, kind, 1) or find_scenes(ds, "busy", 1)
         idx = road_ok[len(road_ok) // 2]
         scene = scene_from_dataset(ds, idx)
         log(f"[4/4] planning on a {kind} scene (test sample {idx}, {scene.n_targets} targets) ...")
-        planner.plan(scene)                                    # warm-up
+        planner.plan(scene)  # warm-up
         result = planner.plan(scene)
         result.model_name = getattr(planner_model, "name", "predictor")
         stem = kind.replace("-", "_")
@@ -181,28 +218,56 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
             stages["gif_s"] = time.perf_counter() - t0
             files.append(f"plans/plan_{stem}.gif")
         c = result.candidate(result.choice) if result.choice >= 0 else None
-        plans.append({"kind": kind, "sample": idx, "road": scene.meta["road"], "time": scene.time,
-                      "targets": scene.n_targets, "candidates": result.n_candidates,
-                      "generated": result.lattice.counts["generated"], "choice": result.choice,
-                      "chosen": describe_candidate(result, result.choice) if c else None,
-                      "cost": c["cost"] if c else None, "risk": c["terms"]["risk"] if c else None,
-                      "colliding_candidates": int(sum((result.scores.first_step[i] >= 0).any()
-                                                      for i in range(result.n_candidates))),
-                      "cycle_ms": 1e3 * result.timings["total"], "files": files})
+        plans.append(
+            {
+                "kind": kind,
+                "sample": idx,
+                "road": scene.meta["road"],
+                "time": scene.time,
+                "targets": scene.n_targets,
+                "candidates": result.n_candidates,
+                "generated": result.lattice.counts["generated"],
+                "choice": result.choice,
+                "chosen": describe_candidate(result, result.choice) if c else None,
+                "cost": c["cost"] if c else None,
+                "risk": c["terms"]["risk"] if c else None,
+                "colliding_candidates": int(
+                    sum((result.scores.first_step[i] >= 0).any() for i in range(result.n_candidates))
+                ),
+                "cycle_ms": 1e3 * result.timings["total"],
+                "files": files,
+            }
+        )
     stages["total_s"] = time.perf_counter() - t_start
-    cpu_s = time.process_time() - cpu_start      # this process's CPU time, all threads (SUMO runs in a child)
+    cpu_s = time.process_time() - cpu_start  # this process's CPU time, all threads (SUMO runs in a child)
 
     summary = {
-        "pip_native": __version__, "torch": torch.__version__, "python": platform.python_version(),
-        "machine": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
-        "quick": quick, "full": full, "seed": seed, "minutes": minutes, "scenarios": list(scenarios),
-        "samples": len(ds), "targets": manifest["counts"]["targets"]["test"], "stride": stride,
-        "evaluated": {"samples": min(len(ds), batch_size * max_batches) if max_batches else len(ds),
-                      "targets": first["targets"], "vehicles": first["agents"]},
-        "models": {n: s for n, (s, _) in shipped.items()}, "notes": notes, "plans": plans, "stages": stages,
-        "cpu_s": cpu_s, "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-        "files": ["report.md", "summary.json", "results.json", "rmse_horizon.png"] +
-                 [f for p in plans for f in p["files"]],
+        "pip_native": __version__,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "machine": platform.processor() or platform.machine(),
+        "threads": torch.get_num_threads(),
+        "quick": quick,
+        "full": full,
+        "seed": seed,
+        "minutes": minutes,
+        "scenarios": list(scenarios),
+        "samples": len(ds),
+        "targets": manifest["counts"]["targets"]["test"],
+        "stride": stride,
+        "evaluated": {
+            "samples": min(len(ds), batch_size * max_batches) if max_batches else len(ds),
+            "targets": first["targets"],
+            "vehicles": first["agents"],
+        },
+        "models": {n: s for n, (s, _) in shipped.items()},
+        "notes": notes,
+        "plans": plans,
+        "stages": stages,
+        "cpu_s": cpu_s,
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "files": ["report.md", "summary.json", "results.json", "rmse_horizon.png"]
+        + [f for p in plans for f in p["files"]],
     }
     _atomic.write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     _atomic.write_text(out / "report.md", _report(summary, results))
@@ -211,35 +276,55 @@ def run_demo(out, quick: bool = False, minutes: "float | None" = None, seed: int
 
 def _report(s: dict, results: dict) -> str:
     lines = [
-        "# pip_native demo report", "",
+        "# pip_native demo report",
+        "",
         f"pip_native {s['pip_native']}, torch {s['torch']}, Python {s['python']}, {s['threads']} torch threads"
         f"{', quick run' if s['quick'] else ', full test set' if s['full'] else ''}; "
         f"{format_stages(s['stages'])}; {s['cpu_s']:.0f} s of CPU time in this process"
-        + (f"; load average at the end {s['load_average'][0]:.1f}" if s.get("load_average") else "") + ".", "",
-        "## Test traffic", "",
+        + (f"; load average at the end {s['load_average'][0]:.1f}" if s.get("load_average") else "")
+        + ".",
+        "",
+        "## Test traffic",
+        "",
         f"{s['minutes']:g} simulated minutes of each SUMO scenario ({', '.join(s['scenarios'])}) with seed "
         f"{s['seed']}, which the shipped models were not trained on; {s['samples']} test samples (one every "
         f"{SPEC.dt * s['stride']:.1f} s per ego), {s['targets']} targets; evaluated: {s['evaluated']['samples']} "
-        f"samples, {s['evaluated']['targets']} targets of {s['evaluated']['vehicles']} vehicles.", "",
-        "## Prediction: RMSE and NLL at 1-5 s (the paper's Table 1 layout)", "",
+        f"samples, {s['evaluated']['targets']} targets of {s['evaluated']['vehicles']} vehicles.",
+        "",
+        "## Prediction: RMSE and NLL at 1-5 s (the paper's Table 1 layout)",
+        "",
         "Plans at test time: the quintic fitted to the ego's future at 1 Hz. RMSE of the most probable maneuver's "
         "mean, pooled over all target points. Each value ± half the width of its 95 % confidence interval (a "
-        "bootstrap over the target vehicles: 1000 resamples, seed 0; the ends are in results.json).", "",
-        "RMSE (m)", "", _table(results, "rmse"),
-        "NLL (nats, per m^2)", "", _table(results, "nll"),
-        "![RMSE over the horizon](rmse_horizon.png)", "",
+        "bootstrap over the target vehicles: 1000 resamples, seed 0; the ends are in results.json).",
+        "",
+        "RMSE (m)",
+        "",
+        _table(results, "rmse"),
+        "NLL (nats, per m^2)",
+        "",
+        _table(results, "nll"),
+        "![RMSE over the horizon](rmse_horizon.png)",
+        "",
     ]
     for note in s["notes"]:
         lines += [f"Note: {note}.", ""]
-    lines += ["## Planning: what-if predictions for candidate plans", "",
-              "Each figure: the ego red, history grey, a candidate plan red, the predicted futures of the targets "
-              "coloured by time (PiP predicts them anew for every candidate), predicted collisions as a star (ego) "
-              "and a cross (target).", ""]
+    lines += [
+        "## Planning: what-if predictions for candidate plans",
+        "",
+        "Each figure: the ego red, history grey, a candidate plan red, the predicted futures of the targets "
+        "coloured by time (PiP predicts them anew for every candidate), predicted collisions as a star (ego) "
+        "and a cross (target).",
+        "",
+    ]
     for p in s["plans"]:
-        lines += [f"### {p['kind']} (test sample {p['sample']}, {p['road']}, t = {p['time']:.1f} s)", "",
-                  f"{p['targets']} targets, {p['candidates']} candidates kept of {p['generated']}, "
-                  f"{p['colliding_candidates']} with a predicted collision; chosen #{p['choice']}: {p['chosen']} "
-                  f"(cost {p['cost']:.2f}, risk {p['risk']:.2f}); cycle {p['cycle_ms']:.0f} ms.", ""]
+        lines += [
+            f"### {p['kind']} (test sample {p['sample']}, {p['road']}, t = {p['time']:.1f} s)",
+            "",
+            f"{p['targets']} targets, {p['candidates']} candidates kept of {p['generated']}, "
+            f"{p['colliding_candidates']} with a predicted collision; chosen #{p['choice']}: {p['chosen']} "
+            f"(cost {p['cost']:.2f}, risk {p['risk']:.2f}); cycle {p['cycle_ms']:.0f} ms.",
+            "",
+        ]
         lines += [f"![{p['kind']}]({f})" for f in p["files"] if f.endswith((".png", ".gif"))] + [""]
     lines += ["## Files", "", "Every number above comes from these JSON files:", ""]
     lines += [f"- `{f}`" for f in s["files"] if f.endswith(".json")] + [""]

@@ -33,10 +33,10 @@ class GridSpec:
 
     A cell's index is ``col * n_lon + row`` (col lateral, row longitudinal), as the datasets store it."""
 
-    n_lon: int        #: cells along the road (odd: the centre row holds the vehicle)
-    n_lat: int        #: cells across the road (odd)
-    cell_lon: float   #: [m] cell length along the road
-    cell_lat: float   #: [m] cell width across the road (the lane grid: one column per lane)
+    n_lon: int  #: cells along the road (odd: the centre row holds the vehicle)
+    n_lat: int  #: cells across the road (odd)
+    cell_lon: float  #: [m] cell length along the road
+    cell_lat: float  #: [m] cell width across the road (the lane grid: one column per lane)
 
     @property
     def n_cells(self) -> int:
@@ -57,17 +57,17 @@ class GridSpec:
 class Spec:
     """The sampling and geometry protocol a dataset was made with and a model was trained on."""
 
-    dt: float = 0.2                          #: [s] step of the resampled tracks (5 Hz)
-    history_steps: int = 16                  #: history points, current point included (3 s)
-    future_steps: int = 25                   #: future points after the current one (5 s)
+    dt: float = 0.2  #: [s] step of the resampled tracks (5 Hz)
+    history_steps: int = 16  #: history points, current point included (3 s)
+    future_steps: int = 25  #: future points after the current one (5 s)
     #: the PiP grid: 25 x 5 cells of 8 ft x 7 ft around the centre vehicle, by position only
     pip_grid: GridSpec = field(default_factory=lambda: GridSpec(25, 5, 8 * FT, 7 * FT))
     #: the CS-LSTM lane grid: 13 cells of 15 ft along the road x the left, own and right lanes
     lane_grid: GridSpec = field(default_factory=lambda: GridSpec(13, 3, 15 * FT, 7 * FT))
-    lateral_window_steps: int = 20           #: lane ids this many steps before and after t give the lateral maneuver (4 s)
-    brake_ratio: float = 0.8                 #: brake: mean future speed < this x mean past speed
-    plan_knot_every: int = 5                 #: test-time plans: a quintic through every this-many steps (1 Hz)
-    units: str = "m, s, rad"                 #: inside the package; feet only at the NGSIM edge (FT)
+    lateral_window_steps: int = 20  #: lane ids this many steps before and after t give the lateral maneuver (4 s)
+    brake_ratio: float = 0.8  #: brake: mean future speed < this x mean past speed
+    plan_knot_every: int = 5  #: test-time plans: a quintic through every this-many steps (1 Hz)
+    units: str = "m, s, rad"  #: inside the package; feet only at the NGSIM edge (FT)
 
     # -- derived -------------------------------------------------------------------------------------------------
     @property
@@ -143,8 +143,12 @@ def spec_from_dict(d, what: str = "the spec") -> Spec:
     if not isinstance(d, dict) or set(d) != names:
         got = sorted(d) if isinstance(d, dict) else type(d).__name__
         raise ValueError(f"{what}: the spec must have the fields {sorted(names)}; got {got}")
-    ints = {"history_steps": (2, 1000), "future_steps": (1, 1000), "lateral_window_steps": (1, 10000),
-            "plan_knot_every": (1, 1000)}
+    ints = {
+        "history_steps": (2, 1000),
+        "future_steps": (1, 1000),
+        "lateral_window_steps": (1, 10000),
+        "plan_knot_every": (1, 1000),
+    }
     for k, (lo, hi) in ints.items():
         if not isinstance(d[k], int) or isinstance(d[k], bool) or not lo <= d[k] <= hi:
             raise ValueError(f"{what}: spec field {k!r} must be a whole number in [{lo}, {hi}]; got {d[k]!r}")
@@ -153,11 +157,17 @@ def spec_from_dict(d, what: str = "the spec") -> Spec:
             raise ValueError(f"{what}: spec field {k!r} must be a number in ({lo}, {hi}]; got {d[k]!r}")
     if not isinstance(d["units"], str):
         raise ValueError(f"{what}: spec field 'units' must be a string; got {d['units']!r}")
-    return Spec(dt=float(d["dt"]), history_steps=d["history_steps"], future_steps=d["future_steps"],
-                pip_grid=_grid_from(d["pip_grid"], what, "pip_grid"),
-                lane_grid=_grid_from(d["lane_grid"], what, "lane_grid"),
-                lateral_window_steps=d["lateral_window_steps"], brake_ratio=float(d["brake_ratio"]),
-                plan_knot_every=d["plan_knot_every"], units=d["units"])
+    return Spec(
+        dt=float(d["dt"]),
+        history_steps=d["history_steps"],
+        future_steps=d["future_steps"],
+        pip_grid=_grid_from(d["pip_grid"], what, "pip_grid"),
+        lane_grid=_grid_from(d["lane_grid"], what, "lane_grid"),
+        lateral_window_steps=d["lateral_window_steps"],
+        brake_ratio=float(d["brake_ratio"]),
+        plan_knot_every=d["plan_knot_every"],
+        units=d["units"],
+    )
 
 
 #: the protocol this package implements

@@ -27,12 +27,28 @@ from .amp import autocast, check_amp
 from .checkpoint import FORMAT, VERSION, check_spec, file_sha256, load_checkpoint, save_atomic
 from .data import PiPDataset
 from .data.dataset import check_dataset
-from .models import ManeuverNLL, MaskedMSE, Prediction, build_model, mixture_nll, squared_error
 from .errors import RunError, RunWarning
+from .models import ManeuverNLL, MaskedMSE, Prediction, build_model, mixture_nll, squared_error
 from .spec import SPEC
 
-__all__ = ["TrainConfig", "RunError", "RunWarning", "train", "not_started", "saved_run_config", "train_step", "training_loss", "validate", "resolve_device", "batch_to",
-           "check_resume", "check_dataset", "parameter_digest", "RESUME_FREE", "RUN_FILES"]
+__all__ = [
+    "TrainConfig",
+    "RunError",
+    "RunWarning",
+    "train",
+    "not_started",
+    "saved_run_config",
+    "train_step",
+    "training_loss",
+    "validate",
+    "resolve_device",
+    "batch_to",
+    "check_resume",
+    "check_dataset",
+    "parameter_digest",
+    "RESUME_FREE",
+    "RUN_FILES",
+]
 
 #: options that may change between a run and its resumption (they do not change what is computed)
 RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads", "checkpoint_every")
@@ -40,25 +56,25 @@ RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads", "check
 
 @dataclass
 class TrainConfig:
-    data: str                          #: dataset directory (pip-native preprocess)
-    out: str                           #: run directory: checkpoints, log.csv, tensorboard/
-    model: str = "pip"                 #: pip, pip-noplan, pip-nofusion, cslstm, slstm
+    data: str  #: dataset directory (pip-native preprocess)
+    out: str  #: run directory: checkpoints, log.csv, tensorboard/
+    model: str = "pip"  #: pip, pip-noplan, pip-nofusion, cslstm, slstm
     model_kwargs: dict = field(default_factory=dict)
-    epochs_mse: int = 5                #: epochs of masked MSE
-    epochs_nll: int = 10               #: then epochs of masked NLL + maneuver cross-entropy
+    epochs_mse: int = 5  #: epochs of masked MSE
+    epochs_nll: int = 10  #: then epochs of masked NLL + maneuver cross-entropy
     batch_size: int = 64
     lr: float = 1e-3
     clip: float = 10.0
     seed: int = 0
-    device: str = "auto"               #: auto (CUDA when available), cpu, cuda, cuda:1 ...
-    amp: str = "off"                   #: off or bf16 (autocast)
-    workers: int = 0                   #: DataLoader worker processes
-    max_batches: "int | None" = None   #: cap on training batches per epoch (quick runs)
-    val_batches: "int | None" = None   #: cap on validation batches
+    device: str = "auto"  #: auto (CUDA when available), cpu, cuda, cuda:1 ...
+    amp: str = "off"  #: off or bf16 (autocast)
+    workers: int = 0  #: DataLoader worker processes
+    max_batches: "int | None" = None  #: cap on training batches per epoch (quick runs)
+    val_batches: "int | None" = None  #: cap on validation batches
     val_batch_size: int = 256
-    checkpoint_every: int = 200        #: also write `last.pt` every this many steps (for resume)
+    checkpoint_every: int = 200  #: also write `last.pt` every this many steps (for resume)
     log_every: int = 20
-    threads: "int | None" = None       #: torch intra-op threads (default: torch's choice)
+    threads: "int | None" = None  #: torch intra-op threads (default: torch's choice)
     progress: bool = True
 
     def __post_init__(self):
@@ -151,22 +167,29 @@ class _DDPPrediction(nn.Module):
         return Prediction(**self.ddp(batch, modes=modes))
 
 
-def epoch_batches(n: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world: int = 1,
-                  max_batches: "int | None" = None) -> list:
+def epoch_batches(
+    n: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world: int = 1, max_batches: "int | None" = None
+) -> list:
     """The batches (lists of positions in the split) of one epoch: a permutation fixed by (seed, epoch), so a
     resumed run sees the same batches; with several processes each takes every world-th batch."""
     g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
     perm = torch.randperm(n, generator=g).numpy()
-    batches = [perm[i:i + batch_size] for i in range(0, n, batch_size)]
+    batches = [perm[i : i + batch_size] for i in range(0, n, batch_size)]
     if world > 1:
-        usable = len(batches) - len(batches) % world   # every process the same number of steps
+        usable = len(batches) - len(batches) % world  # every process the same number of steps
         batches = batches[rank:usable:world]
     return batches[:max_batches] if max_batches is not None else batches
 
 
 @torch.no_grad()
-def validate(model: nn.Module, ds: PiPDataset, device: torch.device, batch_size: int,
-             max_batches: "int | None" = None, amp: str = "off") -> dict:
+def validate(
+    model: nn.Module,
+    ds: PiPDataset,
+    device: torch.device,
+    batch_size: int,
+    max_batches: "int | None" = None,
+    amp: str = "off",
+) -> dict:
     """Pooled RMSE (m) and mixture NLL (nats per m^2) at every step on a split, with the fitted plan."""
     was_training = model.training
     model.eval()
@@ -195,15 +218,23 @@ def _rng_state() -> dict:
     ``weights_only=True``): :func:`_set_rng_state` restores them exactly."""
     name, keys, pos, has_gauss, cached = np.random.get_state()
     version, internal, gauss_next = random.getstate()
-    return {"torch": torch.get_rng_state(),
-            "numpy": {"bit_generator": str(name), "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                      "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
-            "python": {"version": int(version), "state": [int(x) for x in internal], "gauss_next": gauss_next}}
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "bit_generator": str(name),
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached),
+        },
+        "python": {"version": int(version), "state": [int(x) for x in internal], "gauss_next": gauss_next},
+    }
 
 
 def _rng_from_plain(state, where: str) -> tuple:
     """The (torch, NumPy, Python) RNG states of a checkpoint's ``rng`` field, checked: ValueError naming the
     field otherwise."""
+
     def bad(field, why):
         return ValueError(f"{where}: field 'rng{'.' + field if field else ''}' {why}")
 
@@ -216,20 +247,32 @@ def _rng_from_plain(state, where: str) -> tuple:
     if not isinstance(n, dict) or n.get("bit_generator") != "MT19937":
         raise bad("numpy", "must be a dict of NumPy's MT19937 state")
     keys = n.get("keys")
-    if not isinstance(keys, torch.Tensor) or keys.dtype != torch.int64 or tuple(keys.shape) != (624,) \
-            or bool((keys < 0).any()) or bool((keys >= 2 ** 32).any()):
+    if (
+        not isinstance(keys, torch.Tensor)
+        or keys.dtype != torch.int64
+        or tuple(keys.shape) != (624,)
+        or bool((keys < 0).any())
+        or bool((keys >= 2**32).any())
+    ):
         raise bad("numpy.keys", "must be an int64 tensor of 624 values in [0, 2**32)")
     ints = {k: n.get(k) for k in ("pos", "has_gauss")}
-    if not all(isinstance(v, int) and not isinstance(v, bool) for v in ints.values()) \
-            or not 0 <= ints["pos"] <= 624 or ints["has_gauss"] not in (0, 1) \
-            or not isinstance(n.get("cached_gaussian"), float):
+    if (
+        not all(isinstance(v, int) and not isinstance(v, bool) for v in ints.values())
+        or not 0 <= ints["pos"] <= 624
+        or ints["has_gauss"] not in (0, 1)
+        or not isinstance(n.get("cached_gaussian"), float)
+    ):
         raise bad("numpy", "must have integer 'pos' (0..624) and 'has_gauss' (0 or 1), float 'cached_gaussian'")
     numpy_state = ("MT19937", keys.numpy().astype(np.uint32), ints["pos"], ints["has_gauss"], n["cached_gaussian"])
     p = state["python"]
-    if not isinstance(p, dict) or not isinstance(p.get("version"), int) or not isinstance(p.get("state"), list) \
-            or len(p["state"]) != 625 or not all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= 2 ** 32
-                                                 for x in p["state"]) \
-            or not (p.get("gauss_next") is None or isinstance(p.get("gauss_next"), float)):
+    if (
+        not isinstance(p, dict)
+        or not isinstance(p.get("version"), int)
+        or not isinstance(p.get("state"), list)
+        or len(p["state"]) != 625
+        or not all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= 2**32 for x in p["state"])
+        or not (p.get("gauss_next") is None or isinstance(p.get("gauss_next"), float))
+    ):
         raise bad("python", "must be a dict of random.getstate(): version, 625 integers, gauss_next")
     return t, numpy_state, (p["version"], tuple(p["state"]), p["gauss_next"])
 
@@ -267,24 +310,45 @@ def _check_resume_state(ckpt: dict, cfg: "TrainConfig", where: str) -> None:
     opt = ckpt["optimizer"]
     params = list(model.parameters())
     groups = opt.get("param_groups")
-    if not isinstance(opt.get("state"), dict) or not isinstance(groups, list) or len(groups) != 1 \
-            or not isinstance(groups[0], dict) or groups[0].get("params") != list(range(len(params))):
+    if (
+        not isinstance(opt.get("state"), dict)
+        or not isinstance(groups, list)
+        or len(groups) != 1
+        or not isinstance(groups[0], dict)
+        or groups[0].get("params") != list(range(len(params)))
+    ):
         raise ValueError(f"{where}: field 'optimizer' is not the Adam state of this model's {len(params)} parameters")
     for i, entry in opt["state"].items():
         if not isinstance(i, int) or not 0 <= i < len(params) or not isinstance(entry, dict):
             raise ValueError(f"{where}: field 'optimizer.state' has an entry {i!r} for no parameter")
         for k, v in entry.items():
             if not isinstance(v, torch.Tensor) or (v.dim() > 0 and tuple(v.shape) != tuple(params[i].shape)):
-                raise ValueError(f"{where}: field 'optimizer.state[{i}].{k}' must be a tensor of shape "
-                                 f"{list(params[i].shape)}; got {list(getattr(v, 'shape', [])) or type(v).__name__}")
+                raise ValueError(
+                    f"{where}: field 'optimizer.state[{i}].{k}' must be a tensor of shape "
+                    f"{list(params[i].shape)}; got {list(getattr(v, 'shape', [])) or type(v).__name__}"
+                )
     _rng_from_plain(ckpt["rng"], where)
 
 
 class _Logger:
     """CSV (log.csv) and TensorBoard (tensorboard/), written by the main process only."""
 
-    FIELDS = ["time", "epoch", "step", "phase", "kind", "loss", "samples_per_s", "lr",
-              "val_rmse_1s", "val_rmse_3s", "val_rmse_5s", "val_nll_1s", "val_nll_3s", "val_nll_5s"]
+    FIELDS = [
+        "time",
+        "epoch",
+        "step",
+        "phase",
+        "kind",
+        "loss",
+        "samples_per_s",
+        "lr",
+        "val_rmse_1s",
+        "val_rmse_3s",
+        "val_rmse_5s",
+        "val_nll_1s",
+        "val_nll_3s",
+        "val_nll_5s",
+    ]
 
     def __init__(self, out: Path, enabled: bool, keep_rows: "int | None" = None, keep_step: "int | None" = None):
         """``keep_rows`` (resuming from a checkpoint that counted its rows) or ``keep_step`` (an older checkpoint:
@@ -303,7 +367,7 @@ class _Logger:
             text = self.path.read_text(encoding="utf-8", errors="replace")
             complete = text.splitlines(keepends=True)
             if complete and not complete[-1].endswith("\n"):
-                complete.pop()                      # a row cut by a kill: not a row
+                complete.pop()  # a row cut by a kill: not a row
             if complete:
                 header, lines = complete[0], complete[1:]
             if keep_rows is not None:
@@ -317,6 +381,7 @@ class _Logger:
         self.fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
         try:
             from torch.utils.tensorboard import SummaryWriter
+
             self.tb = SummaryWriter(str(out / "tensorboard"))
         except ImportError:  # tensorboard is a dependency; a broken install only loses the TB log
             self.tb = None
@@ -326,11 +391,12 @@ class _Logger:
             return
         buf = io.StringIO()
         csv.DictWriter(buf, fieldnames=self.FIELDS, lineterminator="\n").writerow(
-            {k: row.get(k, "") for k in self.FIELDS})
+            {k: row.get(k, "") for k in self.FIELDS}
+        )
         data = buf.getvalue().encode("utf-8")
         try:
             while data:
-                data = data[os.write(self.fd, data):]
+                data = data[os.write(self.fd, data) :]
         except OSError as exc:
             raise _atomic.write_error(exc, "log.csv", self.path) from None
         self.rows += 1
@@ -369,8 +435,16 @@ def training_loss(pred, batch: dict, phase: str) -> torch.Tensor:
     return _NLL(pred, batch.fut, batch.fut_mask, batch.lat, batch.lon)
 
 
-def train_step(net: nn.Module, model: nn.Module, opt: torch.optim.Optimizer, batch: dict, phase: str,
-               clip: float, amp: str = "off", device: "torch.device | None" = None) -> float:
+def train_step(
+    net: nn.Module,
+    model: nn.Module,
+    opt: torch.optim.Optimizer,
+    batch: dict,
+    phase: str,
+    clip: float,
+    amp: str = "off",
+    device: "torch.device | None" = None,
+) -> float:
     """One optimiser step on a batch (teacher forcing): forward (``net``: the model or its DDP wrapper), the
     phase's loss, backward, gradient-norm clipping of ``model``'s parameters, Adam. Returns the loss before it."""
     dev = device.type if device is not None else "cpu"
@@ -425,8 +499,12 @@ def saved_run_config(out) -> "dict | None":
 def not_started(out) -> bool:
     """Whether ``out`` holds a run that stopped before its first checkpoint: run files but no last.pt / best.pt."""
     out = Path(out)
-    return out.is_dir() and not (out / "last.pt").exists() and not (out / "best.pt").exists() and \
-        any((out / n).exists() for n in RUN_FILES + ("tensorboard",))
+    return (
+        out.is_dir()
+        and not (out / "last.pt").exists()
+        and not (out / "best.pt").exists()
+        and any((out / n).exists() for n in RUN_FILES + ("tensorboard",))
+    )
 
 
 def _check_restart(cfg: TrainConfig, out: Path) -> None:
@@ -435,13 +513,17 @@ def _check_restart(cfg: TrainConfig, out: Path) -> None:
     saved = saved_run_config(out)
     if saved is None:
         have = [n for n in RUN_FILES + ("tensorboard",) if (out / n).exists()]
-        raise RunError(f"{out} holds run files ({', '.join(have)}) but no "
-                       f"checkpoint and no readable config.json; choose another --out or delete it")
+        raise RunError(
+            f"{out} holds run files ({', '.join(have)}) but no "
+            f"checkpoint and no readable config.json; choose another --out or delete it"
+        )
     diff = check_resume(saved, cfg)
     if diff:
         detail = ", ".join(f"{k}: {saved.get(k)!r} in the run, {asdict(cfg).get(k)!r} now" for k in diff)
-        raise RunError(f"{out} holds a run that stopped before its first checkpoint, with other options ({detail}); "
-                       f"run it with its own options to restart it, or choose another --out")
+        raise RunError(
+            f"{out} holds a run that stopped before its first checkpoint, with other options ({detail}); "
+            f"run it with its own options to restart it, or choose another --out"
+        )
 
 
 def _check_run(cfg: TrainConfig, resume: bool):
@@ -473,8 +555,10 @@ def _check_run(cfg: TrainConfig, resume: bool):
         except ValueError as exc:
             raise RunError(str(exc)) from None
         if ckpt["manifest_sha256"] != manifest_hash:
-            raise RunError(f"{last_path} was trained on another dataset (the hash of {manifest} differs from the "
-                           f"one it was trained on, {ckpt.get('dataset')})")
+            raise RunError(
+                f"{last_path} was trained on another dataset (the hash of {manifest} differs from the "
+                f"one it was trained on, {ckpt.get('dataset')})"
+            )
         diff = check_resume(ckpt["config"], cfg)
         if diff:
             detail = ", ".join(f"{k}: {ckpt['config'].get(k)!r} in the run, {asdict(cfg).get(k)!r} now" for k in diff)
@@ -500,6 +584,7 @@ def _check_run(cfg: TrainConfig, resume: bool):
     check_dataset(train_ds, cfg.model)
     if ckpt is not None:
         from .data.format import manifest_spec
+
         try:
             check_spec(ckpt, manifest_spec(train_ds.manifest, str(manifest)), str(last_path), f"the dataset {cfg.data}")
         except ValueError as exc:
@@ -544,7 +629,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     out = Path(cfg.out)
     device = resolve_device(cfg.device)
     manifest_hash, ckpt, train_ds, val_ds, restart = _check_run(cfg, resume)
-    dist = _Dist(device)   # every process has passed the checks; from here on only rank 0 writes
+    dist = _Dist(device)  # every process has passed the checks; from here on only rank 0 writes
     if dist.enabled and device.type == "cuda":
         device = torch.device("cuda", dist.local_rank)
         torch.cuda.set_device(device)
@@ -558,8 +643,15 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     random.seed(cfg.seed)
     model = build_model(cfg.model, **cfg.model_kwargs).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "best_val": math.inf, "history": [],
-             "log_sum": 0.0, "log_n": 0}
+    state = {
+        "epoch": 0,
+        "step_in_epoch": 0,
+        "global_step": 0,
+        "best_val": math.inf,
+        "history": [],
+        "log_sum": 0.0,
+        "log_n": 0,
+    }
     keep_rows = keep_step = None
     if ckpt is not None:
         model.load_state_dict(ckpt["state_dict"])
@@ -576,28 +668,49 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
         state["best"] = "last (no validation split)"
     if dist.main:
         if restart:
-            _note(f"{out} holds a run that stopped before its first checkpoint (no last.pt); "
-                  f"{'nothing to resume: ' if resume else ''}starting it again from scratch")
+            _note(
+                f"{out} holds a run that stopped before its first checkpoint (no last.pt); "
+                f"{'nothing to resume: ' if resume else ''}starting it again from scratch"
+            )
             _clear_unstarted(out)
         for text in notes:
             _note(text)
         _atomic.ensure_dir(out, "the run directory")
-        _atomic.write_text(out / "config.json", json.dumps({**asdict(cfg), **({"notes": notes} if notes else {})},
-                                                           indent=2) + "\n", what="config.json")
+        _atomic.write_text(
+            out / "config.json",
+            json.dumps({**asdict(cfg), **({"notes": notes} if notes else {})}, indent=2) + "\n",
+            what="config.json",
+        )
     dist.barrier()
 
-    net = _DDPPrediction(nn.parallel.DistributedDataParallel(_FieldsOut(model), find_unused_parameters=True)) \
-        if dist.enabled else model
+    net = (
+        _DDPPrediction(nn.parallel.DistributedDataParallel(_FieldsOut(model), find_unused_parameters=True))
+        if dist.enabled
+        else model
+    )
     log = _Logger(out, dist.main, keep_rows, keep_step)
 
     def checkpoint(path):
         if not dist.main:
             return
         state["log_rows"] = log.rows
-        save_atomic({"format": FORMAT, "version": VERSION, "model": cfg.model, "model_kwargs": cfg.model_kwargs,
-                     "state_dict": model.state_dict(), "optimizer": opt.state_dict(), "config": asdict(cfg),
-                     "manifest_sha256": manifest_hash, "dataset": str(cfg.data), "state": state,
-                     "rng": _rng_state(), "spec": SPEC.to_dict()}, path)
+        save_atomic(
+            {
+                "format": FORMAT,
+                "version": VERSION,
+                "model": cfg.model,
+                "model_kwargs": cfg.model_kwargs,
+                "state_dict": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "config": asdict(cfg),
+                "manifest_sha256": manifest_hash,
+                "dataset": str(cfg.data),
+                "state": state,
+                "rng": _rng_state(),
+                "spec": SPEC.to_dict(),
+            },
+            path,
+        )
 
     steps_this_call = 0
     try:
@@ -606,17 +719,28 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
         while state["epoch"] < cfg.epochs:
             epoch = state["epoch"]
             phase = "mse" if epoch < cfg.epochs_mse else "nll"
-            batches = epoch_batches(len(train_ds), cfg.batch_size, cfg.seed, epoch, dist.rank, dist.world,
-                                    cfg.max_batches)
-            todo = batches[state["step_in_epoch"]:]
+            batches = epoch_batches(
+                len(train_ds), cfg.batch_size, cfg.seed, epoch, dist.rank, dist.world, cfg.max_batches
+            )
+            todo = batches[state["step_in_epoch"] :]
             # its own generator: a loader draws its workers' base seed when iterated, which must not consume
             # the global RNG (a resumed epoch builds a second loader, and the RNG state is part of the checkpoint)
             loader = torch.utils.data.DataLoader(
-                train_ds, batch_sampler=[b.tolist() for b in todo], collate_fn=train_ds.collate,
-                num_workers=cfg.workers, persistent_workers=False,
-                generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch))
-            bar = tqdm(total=len(batches), initial=state["step_in_epoch"], disable=not (cfg.progress and dist.main),
-                       desc=f"epoch {epoch + 1}/{cfg.epochs} ({phase})", unit="batch", dynamic_ncols=True)
+                train_ds,
+                batch_sampler=[b.tolist() for b in todo],
+                collate_fn=train_ds.collate,
+                num_workers=cfg.workers,
+                persistent_workers=False,
+                generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch),
+            )
+            bar = tqdm(
+                total=len(batches),
+                initial=state["step_in_epoch"],
+                disable=not (cfg.progress and dist.main),
+                desc=f"epoch {epoch + 1}/{cfg.epochs} ({phase})",
+                unit="batch",
+                dynamic_ncols=True,
+            )
             net.train()
             t0, seen = time.perf_counter(), 0
             for batch in loader:
@@ -634,9 +758,19 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
                 bar.set_postfix(loss=f"{value:.3f}", samples_s=f"{rate:.0f}")
                 bar.update(1)
                 if state["global_step"] % cfg.log_every == 0:
-                    log.write({"time": time.time(), "epoch": epoch + 1, "step": state["global_step"], "phase": phase,
-                               "kind": "train", "loss": state["log_sum"] / state["log_n"], "samples_per_s": rate,
-                               "lr": cfg.lr}, state["global_step"])
+                    log.write(
+                        {
+                            "time": time.time(),
+                            "epoch": epoch + 1,
+                            "step": state["global_step"],
+                            "phase": phase,
+                            "kind": "train",
+                            "loss": state["log_sum"] / state["log_n"],
+                            "samples_per_s": rate,
+                            "lr": cfg.lr,
+                        },
+                        state["global_step"],
+                    )
                     state["log_sum"], state["log_n"] = 0.0, 0
                 if state["step_in_epoch"] % cfg.checkpoint_every == 0:
                     checkpoint(last_path)
@@ -646,9 +780,12 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
                     return {"stopped": True, **state}
             bar.close()
             # end of epoch: validation on the fitted plan, then the checkpoints
-            val = validate(model, val_ds, device, cfg.val_batch_size, cfg.val_batches, cfg.amp) \
-                if dist.main and len(val_ds) else None
-            if dist.enabled:   # the replicas must hold the same weights; a difference is a bug, not noise
+            val = (
+                validate(model, val_ds, device, cfg.val_batch_size, cfg.val_batches, cfg.amp)
+                if dist.main and len(val_ds)
+                else None
+            )
+            if dist.enabled:  # the replicas must hold the same weights; a difference is a bug, not noise
                 digests = [None] * dist.world
                 torch.distributed.all_gather_object(digests, parameter_digest(model))
                 state["replica_sha256"] = digests
@@ -659,10 +796,22 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
             if val is not None:
                 score = float(np.mean(val["nll"])) if phase == "nll" else float(np.mean(val["rmse"]))
                 record.update(val_rmse=val["rmse"], val_nll=val["nll"], score=score)
-                log.write({"time": time.time(), "epoch": epoch + 1, "step": state["global_step"], "phase": phase,
-                           "kind": "val", "val_rmse_1s": val["rmse"][4], "val_rmse_3s": val["rmse"][14],
-                           "val_rmse_5s": val["rmse"][24], "val_nll_1s": val["nll"][4],
-                           "val_nll_3s": val["nll"][14], "val_nll_5s": val["nll"][24]}, state["global_step"])
+                log.write(
+                    {
+                        "time": time.time(),
+                        "epoch": epoch + 1,
+                        "step": state["global_step"],
+                        "phase": phase,
+                        "kind": "val",
+                        "val_rmse_1s": val["rmse"][4],
+                        "val_rmse_3s": val["rmse"][14],
+                        "val_rmse_5s": val["rmse"][24],
+                        "val_nll_1s": val["nll"][4],
+                        "val_nll_3s": val["nll"][14],
+                        "val_nll_5s": val["nll"][24],
+                    },
+                    state["global_step"],
+                )
                 # best: lowest mean validation NLL in the NLL phase (mean RMSE while only MSE epochs exist)
                 final_phase = "nll" if cfg.epochs_nll else "mse"
                 if phase == final_phase and score < state["best_val"]:

@@ -8,8 +8,11 @@ from pip_native import kernels, reference
 
 
 def pytest_addoption(parser):
-    parser.addoption("--sanitized-build", default=None,
-                     help="fail unless pip_native is imported from this directory (tools/sanitize.sh)")
+    parser.addoption(
+        "--sanitized-build",
+        default=None,
+        help="fail unless pip_native is imported from this directory (tools/sanitize.sh)",
+    )
 
 
 def pytest_configure(config):

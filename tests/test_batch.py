@@ -19,13 +19,31 @@ H, F = SPEC.history_steps, SPEC.future_steps
 def small(rng, nt=3, k=5, with_labels=True):
     """Two samples (egos at rows 100 and 200), ``nt`` targets, ``k`` PiP neighbours, the ego among those of
     target 0 (cell 7) and target 2 (cell 9)."""
-    nbr = Neighbours(rng.standard_normal((k, H, 2)).astype(np.float32), np.array([0, 0, 1, 2, 2]),
-                     np.array([100, 5, 6, 200, 8]), np.array([7, 3, 4, 9, 11]))
-    labels = dict(fut=rng.standard_normal((nt, F, 2)), fut_mask=np.ones((nt, F), bool),
-                  lat=np.zeros(nt, np.int64), lon=np.ones(nt, np.int64)) if with_labels else {}
-    return make_batch(target_hist=rng.standard_normal((nt, H, 2)), target_sample=np.array([0, 0, 1]),
-                      target_cell=np.array([1, 2, 3]), target_row=np.array([10, 11, 12]),
-                      sample_row=np.array([100, 200]), pip=nbr, **labels)
+    nbr = Neighbours(
+        rng.standard_normal((k, H, 2)).astype(np.float32),
+        np.array([0, 0, 1, 2, 2]),
+        np.array([100, 5, 6, 200, 8]),
+        np.array([7, 3, 4, 9, 11]),
+    )
+    labels = (
+        dict(
+            fut=rng.standard_normal((nt, F, 2)),
+            fut_mask=np.ones((nt, F), bool),
+            lat=np.zeros(nt, np.int64),
+            lon=np.ones(nt, np.int64),
+        )
+        if with_labels
+        else {}
+    )
+    return make_batch(
+        target_hist=rng.standard_normal((nt, H, 2)),
+        target_sample=np.array([0, 0, 1]),
+        target_cell=np.array([1, 2, 3]),
+        target_row=np.array([10, 11, 12]),
+        sample_row=np.array([100, 200]),
+        pip=nbr,
+        **labels,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -42,37 +60,76 @@ def test_make_batch_types_shapes_and_the_egos_cell(rng):
     # holds ego row 200 at cell 9
     assert b.ego_cell.tolist() == [7, -1, 9]
     assert b.has_pip and not b.has_lane and b.has_labels and b.plan is None
-    assert set(b.tensors()) == {"target_hist", "target_sample", "target_cell", "target_row", "sample_row", "fut",
-                                "fut_mask", "lat", "lon", "ego_cell", "nbr_hist", "nbr_target", "nbr_cell"}
+    assert set(b.tensors()) == {
+        "target_hist",
+        "target_sample",
+        "target_cell",
+        "target_row",
+        "sample_row",
+        "fut",
+        "fut_mask",
+        "lat",
+        "lon",
+        "ego_cell",
+        "nbr_hist",
+        "nbr_target",
+        "nbr_cell",
+    }
 
 
 def test_make_batch_shares_arrays_of_the_right_dtype(rng):
     hist = rng.standard_normal((4, H, 2)).astype(np.float32)
     cell = np.arange(4, dtype=np.int64)
-    b = make_batch(target_hist=hist, target_sample=np.zeros(4, np.int64), target_cell=cell,
-                   target_row=np.arange(4), sample_row=np.array([9]))
+    b = make_batch(
+        target_hist=hist,
+        target_sample=np.zeros(4, np.int64),
+        target_cell=cell,
+        target_row=np.arange(4),
+        sample_row=np.array([9]),
+    )
     assert b.target_hist.data_ptr() == hist.ctypes.data and b.target_cell.data_ptr() == cell.ctypes.data
     # other dtypes are converted once
-    b = make_batch(target_hist=hist.astype(np.float64), target_sample=np.zeros(4, np.int32), target_cell=cell,
-                   target_row=np.arange(4), sample_row=np.array([9]))
+    b = make_batch(
+        target_hist=hist.astype(np.float64),
+        target_sample=np.zeros(4, np.int32),
+        target_cell=cell,
+        target_row=np.arange(4),
+        sample_row=np.array([9]),
+    )
     assert b.target_hist.dtype == torch.float32 and b.target_sample.dtype == torch.int64
 
 
 def test_make_batch_refuses_fields_of_another_length(rng):
     with pytest.raises(ValueError, match="`target_cell` has 2 rows but `target_hist` has 3"):
-        make_batch(target_hist=np.zeros((3, H, 2)), target_sample=np.zeros(3, np.int64),
-                   target_cell=np.zeros(2, np.int64), target_row=np.zeros(3, np.int64), sample_row=np.zeros(1))
-    bad = Neighbours(np.zeros((2, H, 2), np.float32), np.zeros(2, np.int64), np.zeros(2, np.int64),
-                     np.zeros(3, np.int64))
+        make_batch(
+            target_hist=np.zeros((3, H, 2)),
+            target_sample=np.zeros(3, np.int64),
+            target_cell=np.zeros(2, np.int64),
+            target_row=np.zeros(3, np.int64),
+            sample_row=np.zeros(1),
+        )
+    bad = Neighbours(
+        np.zeros((2, H, 2), np.float32), np.zeros(2, np.int64), np.zeros(2, np.int64), np.zeros(3, np.int64)
+    )
     with pytest.raises(ValueError, match=r"`lane_nbr_cell` must have shape \(2,\) as `lane_nbr_hist`; got \(3,\)"):
-        make_batch(target_hist=np.zeros((1, H, 2)), target_sample=np.zeros(1, np.int64),
-                   target_cell=np.zeros(1, np.int64), target_row=np.zeros(1, np.int64), sample_row=np.zeros(1),
-                   lane=bad)
+        make_batch(
+            target_hist=np.zeros((1, H, 2)),
+            target_sample=np.zeros(1, np.int64),
+            target_cell=np.zeros(1, np.int64),
+            target_row=np.zeros(1, np.int64),
+            sample_row=np.zeros(1),
+            lane=bad,
+        )
     far = Neighbours(np.zeros((1, H, 2), np.float32), np.array([4]), np.zeros(1, np.int64), np.zeros(1, np.int64))
     with pytest.raises(ValueError, match="`nbr_target` must index the 1 targets; got 4 ... 4"):
-        make_batch(target_hist=np.zeros((1, H, 2)), target_sample=np.zeros(1, np.int64),
-                   target_cell=np.zeros(1, np.int64), target_row=np.zeros(1, np.int64), sample_row=np.zeros(1),
-                   pip=far)
+        make_batch(
+            target_hist=np.zeros((1, H, 2)),
+            target_sample=np.zeros(1, np.int64),
+            target_cell=np.zeros(1, np.int64),
+            target_row=np.zeros(1, np.int64),
+            sample_row=np.zeros(1),
+            pip=far,
+        )
 
 
 def test_to_moves_every_tensor_and_is_free_where_they_are(rng):

@@ -7,13 +7,26 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-KERNELS = {"resample_tracks", "sample_index", "maneuver_labels", "grid_pip", "grid_lane", "quintic_fit", "collision", "lattice"}
+KERNELS = {
+    "resample_tracks",
+    "sample_index",
+    "maneuver_labels",
+    "grid_pip",
+    "grid_lane",
+    "quintic_fit",
+    "collision",
+    "lattice",
+}
 
 
 def test_kernel_benchmark_quick(tmp_path):
     out = tmp_path / "kernels.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_kernels.py"), "--quick", "--json",
-                           str(out)], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_kernels.py"), "--quick", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(out.read_text())
     assert report["quick"] is True and report["machine"]["cores"] >= 1
@@ -24,6 +37,10 @@ def test_kernel_benchmark_quick(tmp_path):
 
 
 def test_benchmark_rejects_unknown_area():
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_kernels.py"), "--only", "gird"],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_kernels.py"), "--only", "gird"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2 and "unknown area" in proc.stderr

@@ -17,9 +17,9 @@ import pytest
 import torch
 
 from pip_native import cli
+from pip_native import closedloop as cl
 from pip_native.kernels.lattice import LatticeOptions, plan_lattice
 from pip_native.models import build_model
-from pip_native import closedloop as cl
 from pip_native.planning import Planner, restrict_lattice, scene_from_state
 from pip_native.sim.scenarios import get_scenario
 from pip_native.sim.sumo_tools import SumoNotFoundError, find_binary
@@ -86,6 +86,7 @@ def traffic_episode(cv_planner, traffic_net):
 
 # ---- without SUMO ----------------------------------------------------------------------------------------------
 
+
 def test_road_frame_round_trip():
     """SUMO front + angle -> road-frame centre + heading -> SUMO again; straight ahead is pi/2, 90 degrees."""
     centre, heading = GEOM.centre_from_sumo([[805.0, -16.47]], [90.0], 4.5)
@@ -103,11 +104,11 @@ def test_road_frame_round_trip():
 def test_forbidden_areas():
     L, W = 4.5, 1.8
     f = lambda x, y: bool(GEOM.forbidden(np.array([x, y]), L, W))  # noqa: E731
-    assert not f(16.47, 1000.0) and f(16.47, 1098.0)          # the acceleration lane ends at 1100 m
-    assert f(15.0, 1098.0) and not f(13.5, 1098.0)            # any part of the box still in lane 5
-    assert f(15.2, 790.0) and not f(15.7, 790.0)              # the ramp's barrier before 800 m
-    assert not f(15.2, 799.0)                                 # ... up to where the acceleration lane opens
-    assert f(13.9, 700.0) and not f(12.81, 700.0)             # a main-road ego may not cross it either
+    assert not f(16.47, 1000.0) and f(16.47, 1098.0)  # the acceleration lane ends at 1100 m
+    assert f(15.0, 1098.0) and not f(13.5, 1098.0)  # any part of the box still in lane 5
+    assert f(15.2, 790.0) and not f(15.7, 790.0)  # the ramp's barrier before 800 m
+    assert not f(15.2, 799.0)  # ... up to where the acceleration lane opens
+    assert f(13.9, 700.0) and not f(12.81, 700.0)  # a main-road ego may not cross it either
 
 
 def test_restrict_lattice_drops_candidates_leaving_the_road():
@@ -124,23 +125,31 @@ def test_restrict_lattice_drops_candidates_leaving_the_road():
     assert counts["generated"] == lat.counts["generated"]
     assert counts["generated"] == counts["kept"] + sum(v for k, v in counts.items() if k not in ("generated", "kept"))
     # too late for any: the candidates that leave the road last are kept (here: every one at its first sample)
-    late = plan_lattice(np.array([16.47, 0.0, 0.0, 1097.0, 25.0, 0.0]), lanes, 4, (0.0, 18.3),
-                        LatticeOptions(**cl.CLOSED_LOOP_LATTICE, speed_max=30.0))
+    late = plan_lattice(
+        np.array([16.47, 0.0, 0.0, 1097.0, 25.0, 0.0]),
+        lanes,
+        4,
+        (0.0, 18.3),
+        LatticeOptions(**cl.CLOSED_LOOP_LATTICE, speed_max=30.0),
+    )
     assert restrict_lattice(late, GEOM, 4.5, 1.8).position.shape[0] > 0
 
 
 def test_step_follows_the_chosen_candidate_exactly():
     """The ego's next 0.1 s is the chosen candidate itself: the same as a lattice sampled every 0.1 s."""
     t = 0.2 * np.arange(-15, 1)
-    hist = np.stack([np.stack((np.full(16, 16.47), 800.0 + 22.0 * t), -1),
-                     np.stack((np.full(16, 12.81), 830.0 + 25.0 * t), -1)])
-    scene = scene_from_state(hist, np.array([15, 15]), np.array([[4.5, 1.8], [4.5, 1.8]]), 0, GEOM.lanes_at(800.0),
-                             lane=np.array([5, 4]))
+    hist = np.stack(
+        [np.stack((np.full(16, 16.47), 800.0 + 22.0 * t), -1), np.stack((np.full(16, 12.81), 830.0 + 25.0 * t), -1)]
+    )
+    scene = scene_from_state(
+        hist, np.array([15, 15]), np.array([[4.5, 1.8], [4.5, 1.8]]), 0, GEOM.lanes_at(800.0), lane=np.array([5, 4])
+    )
     scene.ego_state = np.array([16.47, -0.3, 0.2, 800.0, 22.0, 0.5])
     options = LatticeOptions(**cl.CLOSED_LOOP_LATTICE)
     result = Planner(build_model("cv"), lattice_options=options).plan(scene)
-    dense = plan_lattice(scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds,
-                         replace(options, dt=0.1, steps=50))
+    dense = plan_lattice(
+        scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds, replace(options, dt=0.1, steps=50)
+    )
     assert dense.position.shape[0] == result.n_candidates
     pos, vel, acc, fallback = cl.advance(result, scene.ego_state)
     assert not fallback
@@ -165,6 +174,7 @@ def test_cli_without_sumo(monkeypatch, tmp_path, capsys):
 
 
 # ---- with SUMO -------------------------------------------------------------------------------------------------
+
 
 @needs_sumo
 def test_episode_is_deterministic(cv_planner, traffic_net, traffic_episode):
@@ -220,7 +230,7 @@ def test_collision_with_a_stopped_vehicle(empty_net):
     assert not ep["merge_success"]
     front = ep["end_y_m"] + 0.5 * 4.5
     rear = 900.0 - 4.5
-    assert rear - 0.5 <= front <= rear + 2.5       # within one step (about 2 m) of first contact
+    assert rear - 0.5 <= front <= rear + 2.5  # within one step (about 2 m) of first contact
     assert ep["min_gap_m"] < 2.5
 
 
@@ -252,15 +262,35 @@ def test_merge_success_and_failure(cv_planner, empty_net):
 def test_traci_gives_the_same_episode(cv_planner, traffic_net, traffic_episode):
     pytest.importorskip("traci", reason="the traci module is not installed")
     ep = cl.run_episode(cv_planner, 5, QUICK, *traffic_net, backend="traci")
-    assert {k: v for k, v in ep.items() if k not in TIMING} == \
-        {k: v for k, v in traffic_episode.items() if k not in TIMING + ("trace",)}
+    assert {k: v for k, v in ep.items() if k not in TIMING} == {
+        k: v for k, v in traffic_episode.items() if k not in TIMING + ("trace",)
+    }
 
 
 @needs_sumo
 def test_cli_writes_json(tmp_path, capsys):
     out = tmp_path / "loop"
-    rc = cli.main(["closed-loop", "--episodes", "2", "--models", "cv", "--quick", "--max-time", "3", "--seed", "4",
-                   "--out", str(out), "--no-progress", "--reactions", "trust", "--sigma-scale", "1.5"])
+    rc = cli.main(
+        [
+            "closed-loop",
+            "--episodes",
+            "2",
+            "--models",
+            "cv",
+            "--quick",
+            "--max-time",
+            "3",
+            "--seed",
+            "4",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--reactions",
+            "trust",
+            "--sigma-scale",
+            "1.5",
+        ]
+    )
     assert rc == 0
     doc = json.loads((out / "closed_loop.json").read_text())
     assert doc["seeds"] == [4, 5] and doc["quick"] and doc["config"]["max_time"] == 3.0
@@ -280,12 +310,14 @@ def test_cli_needs_a_checkpoint_or_shipped_weights(tmp_path, capsys):
     assert rc == 2 and "--checkpoint slstm=PATH" in capsys.readouterr().err
     # a shipped model needs none
     from pip_native.commands.closed_loop import _load_models
+
     models, info = _load_models(["pip", "cv"], {}, False, None)
     assert info["pip"]["source"] == "shipped weights" and not models["pip"].training
-    rc = cli.main(["closed-loop", "--models", "cv", "--checkpoint", "pip=x.pt", "--out", str(tmp_path),
-                   "--no-progress"])
+    rc = cli.main(
+        ["closed-loop", "--models", "cv", "--checkpoint", "pip=x.pt", "--out", str(tmp_path), "--no-progress"]
+    )
     assert rc == 2 and "--models does not list" in capsys.readouterr().err
-    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+    with pytest.raises(SystemExit, match="2"):  # a bad number is an argparse error (one line, exit 2)
         cli.main(["closed-loop", "--models", "cv", "--sigma-scale", "-1", "--out", str(tmp_path), "--no-progress"])
     assert "argument --sigma-scale" in capsys.readouterr().err
 
@@ -294,19 +326,25 @@ def test_cli_needs_a_checkpoint_or_shipped_weights(tmp_path, capsys):
 def test_run_episodes_takes_a_model(tmp_path):
     """run_episodes plans with a model directly (wrapped in the merge planner), one SUMO seed per episode."""
     seen = []
-    eps = cl.run_episodes(build_model("cv"), 2, seed=3, config=replace(QUICK, max_time=2.0), workdir=tmp_path,
-                          on_episode=lambda i, ep: seen.append((i, ep["seed"])))
+    eps = cl.run_episodes(
+        build_model("cv"),
+        2,
+        seed=3,
+        config=replace(QUICK, max_time=2.0),
+        workdir=tmp_path,
+        on_episode=lambda i, ep: seen.append((i, ep["seed"])),
+    )
     assert seen == [(0, 3), (1, 4)]
     assert [e["episode"] for e in eps] == [0, 1] and all(e["cycles"] == 20 for e in eps)
-    assert not list(tmp_path.iterdir())           # the network's temporary directory is gone
+    assert not list(tmp_path.iterdir())  # the network's temporary directory is gone
     with pytest.raises(TypeError, match="plan"):
         cl.run_episodes(object(), 1)
 
 
 def test_make_planner_takes_risk_options():
     from pip_native.planning import RiskOptions
-    mp = cl.make_planner(build_model("cv"), risk_options=RiskOptions(reactions="trust", sigma_scale=1.0),
-                         min_prob=0.02)
+
+    mp = cl.make_planner(build_model("cv"), risk_options=RiskOptions(reactions="trust", sigma_scale=1.0), min_prob=0.02)
     r = mp.planner.risk_options
     assert r.reactions == "trust" and r.sigma_scale == 1.0 and r.min_mode_prob == 0.02
     # one knob (issue #13): min_prob sets RiskOptions.min_mode_prob, also below the options' value (no max()

@@ -22,6 +22,7 @@ BOX = [4.0, 2.0]
 
 def _random_scene(rng, p, m, t, per_plan=False, inflate=False, per_plan_size=False, span=8.0, offset=0.0):
     """Boxes in a small square so that many pairs collide, at various first steps."""
+
     def poses(*shape):
         xy = offset + rng.uniform(-span, span, shape + (2,))
         xy += np.linspace(0, rng.uniform(-3, 3), shape[-1])[:, None]  # some drift over the steps
@@ -31,7 +32,7 @@ def _random_scene(rng, p, m, t, per_plan=False, inflate=False, per_plan_size=Fal
     a_size = rng.uniform(0.5, 6.0, (p, 2) if per_plan_size else (2,))
     b = poses(p, m, t) if per_plan else poses(m, t)
     b_size = rng.uniform(0.5, 6.0, (m, 2))
-    if inflate == "axis":   # a (length, width) margin per step
+    if inflate == "axis":  # a (length, width) margin per step
         b_inflate = rng.uniform(0.0, 1.0, b.shape[:-1] + (2,)) * [rng.uniform(0.5, 3.0), 1.0]
     else:
         b_inflate = rng.uniform(0.0, 1.0, b.shape[:-1]) if inflate else None
@@ -40,6 +41,7 @@ def _random_scene(rng, p, m, t, per_plan=False, inflate=False, per_plan_size=Fal
 
 def _lattice_scene(rng, p, m, t, per_plan=False, offset=0.0):
     """Positions and sizes on a 0.5 m lattice, right-angle headings: many boxes exactly touching."""
+
     def poses(*shape):
         xy = offset + 0.5 * rng.integers(-12, 13, shape + (2,))
         h = rng.choice([0.0, 0.5 * math.pi, math.pi, -0.5 * math.pi, 0.25 * math.pi], shape + (1,))
@@ -95,23 +97,27 @@ def test_per_plan_b_equals_shared_b_when_repeated():
     rng = np.random.default_rng(11)
     a, a_size, b, b_size, b_inflate = _random_scene(rng, 7, 9, 30, inflate=True)
     shared = K.first_collision(a, a_size, b, b_size, b_inflate)
-    per_plan = K.first_collision(a, a_size, np.broadcast_to(b, (7,) + b.shape), b_size,
-                                 np.broadcast_to(b_inflate, (7,) + b_inflate.shape))
+    per_plan = K.first_collision(
+        a, a_size, np.broadcast_to(b, (7,) + b.shape), b_size, np.broadcast_to(b_inflate, (7,) + b_inflate.shape)
+    )
     np.testing.assert_array_equal(shared, per_plan)
 
 
 def test_no_inflation_equals_zero_inflation():
     rng = np.random.default_rng(12)
     a, a_size, b, b_size, _ = _random_scene(rng, 6, 6, 15)
-    np.testing.assert_array_equal(K.first_collision(a, a_size, b, b_size),
-                                  K.first_collision(a, a_size, b, b_size, np.zeros(b.shape[:-1])))
+    np.testing.assert_array_equal(
+        K.first_collision(a, a_size, b, b_size), K.first_collision(a, a_size, b, b_size, np.zeros(b.shape[:-1]))
+    )
 
 
 def test_a_size_shared_equals_repeated():
     rng = np.random.default_rng(13)
     a, a_size, b, b_size, b_inflate = _random_scene(rng, 6, 6, 15, inflate=True)
-    np.testing.assert_array_equal(K.first_collision(a, a_size, b, b_size, b_inflate),
-                                  K.first_collision(a, np.tile(a_size, (6, 1)), b, b_size, b_inflate))
+    np.testing.assert_array_equal(
+        K.first_collision(a, a_size, b, b_size, b_inflate),
+        K.first_collision(a, np.tile(a_size, (6, 1)), b, b_size, b_inflate),
+    )
 
 
 # ------------------------------------------------------------------------------------------------ edge cases
@@ -125,8 +131,10 @@ def test_empty(fn):
     assert fn(z((3, 5, 3)), BOX, z((3, 0, 5, 3)), z((0, 2)), z((3, 0, 5))).shape == (3, 0)
     assert fn(z((0, 5, 3)), BOX, z((0, 4, 5, 3)), z((4, 2)) + 1).shape == (0, 4)
     # T == 0: no step to collide at
-    for out in (fn(z((3, 0, 3)), BOX, z((4, 0, 3)), z((4, 2)) + 1, z((4, 0))),
-                fn(z((3, 0, 3)), z((3, 2)) + 1, z((3, 4, 0, 3)), z((4, 2)) + 1)):
+    for out in (
+        fn(z((3, 0, 3)), BOX, z((4, 0, 3)), z((4, 2)) + 1, z((4, 0))),
+        fn(z((3, 0, 3)), z((3, 2)) + 1, z((3, 4, 0, 3)), z((4, 2)) + 1),
+    ):
         assert out.shape == (3, 4) and out.dtype == np.int64 and (out == -1).all()
 
 
@@ -189,7 +197,7 @@ def test_rotated_by_90_degrees():
     # one turned (a 2 x 4 box) against an axis-aligned 4 x 2 box: they touch at y = 2 when 3 apart along y
     assert _pair((0, 0, h), BOX, (0, 2.9, 0), BOX) == 0
     assert _pair((0, 0, h), BOX, (0, 3.1, 0), BOX) == -1
-    assert _pair((0, 0, h), BOX, (2.9, 0, 0), BOX) == 0   # x extents 1 + 2
+    assert _pair((0, 0, h), BOX, (2.9, 0, 0), BOX) == 0  # x extents 1 + 2
     assert _pair((0, 0, h), BOX, (3.1, 0, 0), BOX) == -1
     _pair((0, 0, h), BOX, (0, 3.0, 0), BOX)  # a floating tie: the twins agree whatever it gives
 
@@ -268,8 +276,10 @@ def test_shapely_oracle_random_pairs(per_axis):
 def test_equal_axis_margins_are_the_isotropic_margin(per_plan):
     rng = np.random.default_rng(23)
     a, a_size, b, b_size, b_inflate = _random_scene(rng, 6, 7, 10, per_plan, inflate=True)
-    np.testing.assert_array_equal(K.first_collision(a, a_size, b, b_size, b_inflate),
-                                  K.first_collision(a, a_size, b, b_size, np.stack([b_inflate] * 2, axis=-1)))
+    np.testing.assert_array_equal(
+        K.first_collision(a, a_size, b, b_size, b_inflate),
+        K.first_collision(a, a_size, b, b_size, np.stack([b_inflate] * 2, axis=-1)),
+    )
 
 
 def test_length_margin_reaches_a_leader_the_width_margin_does_not():
@@ -400,8 +410,7 @@ def test_parity_hypothesis(seed, per_plan, inflate):
 
 def _valid():
     rng = np.random.default_rng(0)
-    return dict(zip(["a_poses", "a_size", "b_poses", "b_size", "b_inflate"],
-                    _random_scene(rng, 3, 4, 5, inflate=True)))
+    return dict(zip(["a_poses", "a_size", "b_poses", "b_size", "b_inflate"], _random_scene(rng, 3, 4, 5, inflate=True)))
 
 
 @pytest.mark.parametrize("fn", [K.first_collision, R.first_collision], ids=["cpp", "twin"])
@@ -410,8 +419,13 @@ def _valid():
 def test_wrong_dtype_is_type_error(fn, name, bad):
     kw = _valid()
     x = kw[name]
-    kw[name] = {"complex": x.astype(complex), "object": x.astype(object).astype(str).astype(object),
-                "string": "abc", "bool": x > 0, "ragged": [[1.0, 2.0], [3.0]]}[bad]
+    kw[name] = {
+        "complex": x.astype(complex),
+        "object": x.astype(object).astype(str).astype(object),
+        "string": "abc",
+        "bool": x > 0,
+        "ragged": [[1.0, 2.0], [3.0]],
+    }[bad]
     with pytest.raises(TypeError, match=name):
         fn(**kw)
 
@@ -486,8 +500,9 @@ def test_negative_inflation_is_value_error(fn):
 
 
 def test_accepts_lists_ints_and_other_float_widths():
-    out = K.first_collision([[[0, 0, 0]]], [4, 2], np.array([[[3, 0, 0]]], dtype=np.int32),
-                            np.array([[4, 2]], dtype=np.float32))
+    out = K.first_collision(
+        [[[0, 0, 0]]], [4, 2], np.array([[[3, 0, 0]]], dtype=np.int32), np.array([[4, 2]], dtype=np.float32)
+    )
     assert out.tolist() == [[0]]
     a = np.zeros((2, 3, 3))[:, ::-1]  # non-contiguous
     assert K.first_collision(a, BOX, np.zeros((1, 3, 3)), [BOX]).tolist() == [[0], [0]]

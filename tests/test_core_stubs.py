@@ -20,9 +20,9 @@ def _stub():
             funcs.setdefault(node.name, []).append([a.arg for a in node.args.args + node.args.kwonlyargs])
         elif isinstance(node, ast.ClassDef):
             classes[node.name] = {n.name for n in node.body if isinstance(n, ast.FunctionDef)} | {
-                n.target.id for n in node.body if isinstance(n, ast.AnnAssign)}
+                n.target.id for n in node.body if isinstance(n, ast.AnnAssign)
+            }
     return funcs, classes
-
 
 
 def test_stub_names_match_the_core():

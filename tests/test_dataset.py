@@ -8,11 +8,11 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from test_preprocess import GRID_SCENE, LANE_W, lane_centre, lin, load, make_tracks, pip_cell, sample_of
 from torch.utils.data import DataLoader
 
 from pip_native.data import PiPDataset, preprocess, read_manifest
 from pip_native.data.synthetic import highway_tracks
-from test_preprocess import GRID_SCENE, LANE_W, lane_centre, lin, load, make_tracks, pip_cell, sample_of
 
 DT = 0.2
 
@@ -44,8 +44,8 @@ def target_index(path, batch, vehicle):
 
 
 def test_constant_speed_history_future_plan(motion_ds):
-    _, b = batch_of(motion_ds, 1, 30)            # t = 6 s
-    k = target_index(motion_ds, b, 2)            # 15 m/s, 20 m behind the ego at t
+    _, b = batch_of(motion_ds, 1, 30)  # t = 6 s
+    k = target_index(motion_ds, b, 2)  # 15 m/s, 20 m behind the ego at t
     steps = np.arange(-15, 1)
     np.testing.assert_allclose(b.target_hist[k, :, 0].numpy(), 0.0, atol=1e-5)
     np.testing.assert_allclose(b.target_hist[k, :, 1].numpy(), 15 * DT * steps, atol=1e-4)
@@ -68,7 +68,7 @@ def test_constant_speed_history_future_plan(motion_ds):
 
 def test_future_mask_at_track_end(motion_ds):
     _, b = batch_of(motion_ds, 1, 30)
-    k = target_index(motion_ds, b, 3)            # its track ends at 8 s = t + 2 s: 10 future steps
+    k = target_index(motion_ds, b, 3)  # its track ends at 8 s = t + 2 s: 10 future steps
     assert b.fut_mask[k].tolist() == [True] * 10 + [False] * 15
     np.testing.assert_allclose(b.fut[k, :10, 1].numpy(), 20 * DT * np.arange(1, 11), atol=1e-4)
     assert (b.fut[k, 10:] == 0).all()
@@ -82,9 +82,11 @@ def test_neighbour_histories_relative_to_target_and_padded(tmp_path):
     b = ds.collate([sample_of(a, 1, 30)])
     ka = target_index(tmp_path / "ds", b, 2)
     mine = (b.nbr_target == ka).numpy()
-    nveh = a["row_vehicle"][np.asarray(
-        [a["nbr_row"][i] for i in range(a["nbr_offsets"][b.target_row[ka]],
-                                        a["nbr_offsets"][b.target_row[ka] + 1])])]
+    nveh = a["row_vehicle"][
+        np.asarray(
+            [a["nbr_row"][i] for i in range(a["nbr_offsets"][b.target_row[ka]], a["nbr_offsets"][b.target_row[ka] + 1])]
+        )
+    ]
     hist = b.nbr_hist[mine].numpy()
     cells = b.nbr_cell[mine].numpy()
     by_vehicle = dict(zip(nveh.tolist(), range(len(nveh))))
@@ -109,6 +111,7 @@ def test_neighbour_histories_relative_to_target_and_padded(tmp_path):
 
 # --------------------------------------------------------------------------------------------- a real-ish dataset
 
+
 @pytest.fixture(scope="module")
 def highway_ds(tmp_path_factory):
     out = tmp_path_factory.mktemp("highway") / "ds"
@@ -119,20 +122,36 @@ def highway_ds(tmp_path_factory):
 def slow_collate(a, samples, plan):
     """One sample, one target, one neighbour at a time: what collate must equal."""
     from pip_native.kernels import quintic_fit
+
     xy = np.stack([a["row_lat"], a["row_lon"]], axis=1)
-    out = {k: [] for k in ("target_hist", "fut", "fut_mask", "plan", "target_sample", "nbr_hist", "nbr_target",
-                           "lane_nbr_hist", "lane_nbr_target", "nbr_cell", "lane_nbr_cell", "ego_cell")}
+    out = {
+        k: []
+        for k in (
+            "target_hist",
+            "fut",
+            "fut_mask",
+            "plan",
+            "target_sample",
+            "nbr_hist",
+            "nbr_target",
+            "lane_nbr_hist",
+            "lane_nbr_target",
+            "nbr_cell",
+            "lane_nbr_cell",
+            "ego_cell",
+        )
+    }
     n_t = 0
     for bi, s in enumerate(samples):
         e = a["sample_row"][s]
         if plan == "truth":
-            p_abs = xy[e + 1:e + 26]
+            p_abs = xy[e + 1 : e + 26]
         else:
-            p_abs = quintic_fit(np.arange(6.0), xy[e:e + 26:5][None], DT * np.arange(1, 26))[0]
+            p_abs = quintic_fit(np.arange(6.0), xy[e : e + 26 : 5][None], DT * np.arange(1, 26))[0]
         for t in range(a["target_offsets"][s], a["target_offsets"][s + 1]):
             r = a["target_row"][t]
             c = xy[r]
-            out["target_hist"].append(xy[r - 15:r + 1] - c)
+            out["target_hist"].append(xy[r - 15 : r + 1] - c)
             f = np.zeros((25, 2))
             m = np.zeros(25, bool)
             for k in range(1, 26):
@@ -181,22 +200,34 @@ def test_batch_keys_dtypes_and_dataloader(highway_ds):
     ds = PiPDataset(highway_ds, split="train", plan="truth")
     m = read_manifest(highway_ds)
     assert len(ds) == m["counts"]["samples"]["train"] > 64
-    loader = DataLoader(ds, batch_size=64, shuffle=True, collate_fn=ds.collate,
-                        generator=torch.Generator().manual_seed(0))
+    loader = DataLoader(
+        ds, batch_size=64, shuffle=True, collate_fn=ds.collate, generator=torch.Generator().manual_seed(0)
+    )
     n_samples = n_targets = 0
     for b in loader:
         bsz = b.sample_row.shape[0]
         nt = b.target_row.shape[0]
         nn = b.nbr_target.shape[0]
         nl = b.lane_nbr_target.shape[0]
-        spec = {"target_hist": (torch.float32, (nt, 16, 2)), "target_sample": (torch.int64, (nt,)),
-                "target_cell": (torch.int64, (nt,)), "fut": (torch.float32, (nt, 25, 2)),
-                "fut_mask": (torch.bool, (nt, 25)), "lat": (torch.int64, (nt,)), "lon": (torch.int64, (nt,)),
-                "plan": (torch.float32, (nt, 25, 2)), "ego_cell": (torch.int64, (nt,)),
-                "nbr_hist": (torch.float32, (nn, 16, 2)), "nbr_target": (torch.int64, (nn,)),
-                "nbr_cell": (torch.int64, (nn,)), "lane_nbr_hist": (torch.float32, (nl, 16, 2)),
-                "lane_nbr_target": (torch.int64, (nl,)), "lane_nbr_cell": (torch.int64, (nl,)),
-                "sample_row": (torch.int64, (bsz,)), "target_row": (torch.int64, (nt,))}
+        spec = {
+            "target_hist": (torch.float32, (nt, 16, 2)),
+            "target_sample": (torch.int64, (nt,)),
+            "target_cell": (torch.int64, (nt,)),
+            "fut": (torch.float32, (nt, 25, 2)),
+            "fut_mask": (torch.bool, (nt, 25)),
+            "lat": (torch.int64, (nt,)),
+            "lon": (torch.int64, (nt,)),
+            "plan": (torch.float32, (nt, 25, 2)),
+            "ego_cell": (torch.int64, (nt,)),
+            "nbr_hist": (torch.float32, (nn, 16, 2)),
+            "nbr_target": (torch.int64, (nn,)),
+            "nbr_cell": (torch.int64, (nn,)),
+            "lane_nbr_hist": (torch.float32, (nl, 16, 2)),
+            "lane_nbr_target": (torch.int64, (nl,)),
+            "lane_nbr_cell": (torch.int64, (nl,)),
+            "sample_row": (torch.int64, (bsz,)),
+            "target_row": (torch.int64, (nt,)),
+        }
         assert set(b.tensors()) == set(spec)
         for k, (dtype, shape) in spec.items():
             assert getattr(b, k).dtype == dtype and tuple(getattr(b, k).shape) == shape, k

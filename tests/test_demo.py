@@ -76,10 +76,12 @@ def test_quick_demo_report_numbers_match_the_json(quick_demo):
     assert set(tables) == {"RMSE (m)", "NLL (nats, per m^2)"}
     for title, key in (("RMSE (m)", "rmse"), ("NLL (nats, per m^2)", "nll")):
         assert set(tables[title]) == set(results)
-        for model, values in tables[title].items():       # value ± half the 95 % interval's width
+        for model, values in tables[title].items():  # value ± half the 95 % interval's width
             r = results[model]
-            assert values == [(round(v, 2), round((hi - lo) / 2, 2)) for v, (lo, hi) in zip(r[key], r[f"{key}_ci"])], \
-                (title, model)
+            assert values == [(round(v, 2), round((hi - lo) / 2, 2)) for v, (lo, hi) in zip(r[key], r[f"{key}_ci"])], (
+                title,
+                model,
+            )
             assert all(lo <= v <= hi for v, (lo, hi) in zip(r[key], r[f"{key}_ci"]))
     summary = json.loads((quick_demo / "summary.json").read_text())
     report = (quick_demo / "report.md").read_text()
@@ -94,8 +96,15 @@ def test_quick_demo_times_every_stage(quick_demo, capsys):
     summary = json.loads((quick_demo / "summary.json").read_text())
     st = summary["stages"]
     models = ["CV"] + [m for m in summary["models"] if m != "CV"]
-    assert list(st) == ["simulate_s", "preprocess_s", *[f"evaluate_{m}_s" for m in models], "figures_s",
-                        "plan_merge_s", "gif_s", "total_s"]
+    assert list(st) == [
+        "simulate_s",
+        "preprocess_s",
+        *[f"evaluate_{m}_s" for m in models],
+        "figures_s",
+        "plan_merge_s",
+        "gif_s",
+        "total_s",
+    ]
     assert all(v >= 0 for v in st.values()) and sum(v for k, v in st.items() if k != "total_s") <= st["total_s"]
     assert f"{st['total_s']:.0f} s in all: simulate {st['simulate_s']:.1f} s" in (quick_demo / "report.md").read_text()
     assert summary["evaluated"]["vehicles"] > 1 and not summary["full"]
@@ -113,13 +122,15 @@ def test_demo_refuses_bad_arguments(tmp_path, capsys):
     assert cli.main(["demo", "--out", str(f), "--quick"]) == 2
     assert _one_line(capsys.readouterr().err).startswith("pip-native demo: error: ")
     for bad in (["--minutes", "0"], ["--quick", "--full"], ["--threads", "0"], ["--seed", "-1"]):
-        with pytest.raises(SystemExit, match="2"):     # an argparse error: one line, exit 2
+        with pytest.raises(SystemExit, match="2"):  # an argparse error: one line, exit 2
             cli.main(["demo", "--out", str(tmp_path / "d"), *bad])
         assert _one_line(capsys.readouterr().err).startswith("pip-native demo: error: argument ")
-    with pytest.raises(SystemExit, match="2"):         # an unknown option: the top-level parser's one line
+    with pytest.raises(SystemExit, match="2"):  # an unknown option: the top-level parser's one line
         cli.main(["demo", "--out", str(tmp_path / "d"), "--frobnicate"])
-    assert _one_line(capsys.readouterr().err) == \
-        "pip-native: error: unrecognized arguments: --frobnicate (see pip-native --help)"
+    assert (
+        _one_line(capsys.readouterr().err)
+        == "pip-native: error: unrecognized arguments: --frobnicate (see pip-native --help)"
+    )
     assert not (tmp_path / "d").exists()
 
 
@@ -128,6 +139,7 @@ def test_interrupted_demo_is_one_line(tmp_path, monkeypatch, capsys):
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
+
     monkeypatch.setattr(demo, "run_demo", interrupted)
     assert cli.main(["demo", "--out", str(tmp_path / "d"), "--quick"]) == 130
     assert _one_line(capsys.readouterr().err) == "pip-native demo: interrupted"
@@ -138,10 +150,12 @@ def test_demo_without_the_sim_extra_is_one_line(tmp_path):
     import subprocess
     import sys
 
-    code = ("import sys\n"
-            "for m in ('sumo', 'sumolib', 'libsumo', 'traci'): sys.modules[m] = None\n"
-            "from pip_native import cli\n"
-            f"sys.exit(cli.main(['demo', '--out', {str(tmp_path / 'd')!r}, '--quick', '--no-progress']))\n")
+    code = (
+        "import sys\n"
+        "for m in ('sumo', 'sumolib', 'libsumo', 'traci'): sys.modules[m] = None\n"
+        "from pip_native import cli\n"
+        f"sys.exit(cli.main(['demo', '--out', {str(tmp_path / 'd')!r}, '--quick', '--no-progress']))\n"
+    )
     env = {k: v for k, v in __import__("os").environ.items() if k not in ("SUMO_HOME",)}
     env["PATH"] = "/nonexistent"
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from scipy.stats import multivariate_normal
+from test_preprocess import lane_centre, lin, make_tracks
 from torch import nn
 
 from pip_native import cli
@@ -18,10 +19,17 @@ from pip_native.checkpoint import FORMAT, file_sha256, save_atomic
 from pip_native.commands.evaluate import unique_names
 from pip_native.data import PiPDataset, preprocess
 from pip_native.data.synthetic import highway_tracks
-from pip_native.evaluation import (SECONDS, STEPS, TABLES, evaluate, evaluate_model, format_table,
-                                 metrics_from_arrays, write_json)
+from pip_native.evaluation import (
+    SECONDS,
+    STEPS,
+    TABLES,
+    evaluate,
+    evaluate_model,
+    format_table,
+    metrics_from_arrays,
+    write_json,
+)
 from pip_native.models import FT2_OFFSET, Prediction, build_model
-from test_preprocess import lane_centre, lin, make_tracks
 
 LOG_2PI = math.log(2 * math.pi)
 
@@ -55,14 +63,17 @@ class Oracle(nn.Module):
 def constant_speed_ds(tmp_path_factory):
     """Eight vehicles, each at its own constant speed in one of three lanes, for 14 s."""
     speeds = [20, 22, 18, 25, 21, 19, 23, 24]
-    scene = [dict(id=i + 1, lat=lane_centre(1 + i % 3), lane=1 + i % 3, lon=lin(100 + 7 * i, v), t1=14.0)
-             for i, v in enumerate(speeds)]
+    scene = [
+        dict(id=i + 1, lat=lane_centre(1 + i % 3), lane=1 + i % 3, lon=lin(100 + 7 * i, v), t1=14.0)
+        for i, v in enumerate(speeds)
+    ]
     out = tmp_path_factory.mktemp("cv") / "ds"
     preprocess(make_tracks(scene), out, progress=False)
     return out
 
 
 # ------------------------------------------------------------------------------------------------ hand-built cases
+
 
 def test_a_model_equal_to_the_truth_has_zero_rmse(ds_path):
     ds = PiPDataset(ds_path, "val", plan="fitted")
@@ -107,8 +118,8 @@ def test_pooled_and_per_agent_averages():
     mask[3, 24] = False
     r = metrics_from_arrays(se, nll, mask, np.array([7, 7, 7, 9]))
     assert r["targets"] == 4 and r["agents"] == 2
-    np.testing.assert_allclose(r["rmse"][:4], math.sqrt((3 * 1 + 9) / 4))       # pooled over the points
-    np.testing.assert_allclose(r["agent_rmse"][:4], math.sqrt((1 + 9) / 2))      # per vehicle, then over them
+    np.testing.assert_allclose(r["rmse"][:4], math.sqrt((3 * 1 + 9) / 4))  # pooled over the points
+    np.testing.assert_allclose(r["agent_rmse"][:4], math.sqrt((1 + 9) / 2))  # per vehicle, then over them
     np.testing.assert_allclose(r["nll"][:4], (3 * 2 + 6) / 4)
     np.testing.assert_allclose(r["agent_nll"][:4], (2 + 6) / 2)
     # at 5 s agent 9 has no point: both averages are agent 7's
@@ -123,8 +134,9 @@ def test_pooled_and_per_agent_averages():
 def test_agents_are_vehicles(ds_path):
     ds = PiPDataset(ds_path, "val", plan="fitted")
     r = evaluate_model(Oracle(), ds, batch_size=32)
-    rows = np.concatenate([ds.collate([ds[i] for i in range(s, min(s + 32, len(ds)))]).target_row.numpy()
-                           for s in range(0, len(ds), 32)])
+    rows = np.concatenate(
+        [ds.collate([ds[i] for i in range(s, min(s + 32, len(ds)))]).target_row.numpy() for s in range(0, len(ds), 32)]
+    )
     a = ds.arrays
     vehicles = set(zip(a["row_road"][rows].tolist(), a["row_vehicle"][rows].tolist()))
     assert r["agents"] == len(vehicles) < r["targets"]
@@ -132,7 +144,9 @@ def test_agents_are_vehicles(ds_path):
 
 def test_nll_per_square_foot():
     # 2 ln(1 / 0.3048) = 2.3762 (the "2.3766" sometimes quoted is a slip: 2 ln(3.28084) is 2.3762 too)
-    assert FT2_OFFSET == pytest.approx(2 * math.log(3.28084), abs=1e-5) and FT2_OFFSET == pytest.approx(2.3762, abs=1e-4)
+    assert FT2_OFFSET == pytest.approx(2 * math.log(3.28084), abs=1e-5) and FT2_OFFSET == pytest.approx(
+        2.3762, abs=1e-4
+    )
     # the density of the same Gaussian with positions in feet, against the per-m^2 value plus the offset
     mu, cov, y = np.array([0.3, -1.0]), np.array([[0.5, 0.2], [0.2, 2.0]]), np.array([0.1, 0.4])
     ft = 1 / 0.3048
@@ -146,9 +160,13 @@ def test_nll_per_square_foot():
 
 # ------------------------------------------------------------------------------------------------ table, JSON
 
+
 def test_table_layout():
-    results = {"CV": {"rmse": [0.73, 1.78, 3.13, 4.78, 6.68]}, "PiP": {"rmse": [0.55, 1.18, 1.94, 2.88, 4.04]},
-               "A much longer model name": {"rmse": [1, 2, 3, 4, 123456.0]}}
+    results = {
+        "CV": {"rmse": [0.73, 1.78, 3.13, 4.78, 6.68]},
+        "PiP": {"rmse": [0.55, 1.18, 1.94, 2.88, 4.04]},
+        "A much longer model name": {"rmse": [1, 2, 3, 4, 123456.0]},
+    }
     lines = format_table(results, "rmse").splitlines()
     assert lines[0] == "RMSE (m)"
     head = [c.strip() for c in lines[1].split("|")]
@@ -157,7 +175,7 @@ def test_table_layout():
     assert [ln.split("|")[0].strip() for ln in lines[3:]] == list(results)
     assert [float(c) for c in lines[3].split("|")[1:]] == results["CV"]["rmse"]
     assert lines[4].split("|")[1].strip() == "0.55"
-    assert len({len(ln) for ln in lines[1:]}) == 1                        # aligned, even with a wide value
+    assert len({len(ln) for ln in lines[1:]}) == 1  # aligned, even with a wide value
     assert [ln.index("|") for ln in lines[1:]] == [lines[1].index("|")] * (len(lines) - 1)
     assert format_table(results, "rmse", title="x", digits=3).splitlines()[3].endswith("6.680")
     assert STEPS == (4, 9, 14, 19, 24)
@@ -173,20 +191,34 @@ def test_write_json(tmp_path):
 
 def test_unique_names():
     assert unique_names(["PiP", "CS-LSTM"], ["a/best.pt", "b/best.pt"]) == ["PiP", "CS-LSTM"]
-    assert unique_names(["PiP", "PiP", "CS-LSTM"], ["/r/a/best.pt", "/r/b/best.pt", "/r/c/best.pt"]) == \
-        ["PiP (a/best.pt)", "PiP (b/best.pt)", "CS-LSTM"]
+    assert unique_names(["PiP", "PiP", "CS-LSTM"], ["/r/a/best.pt", "/r/b/best.pt", "/r/c/best.pt"]) == [
+        "PiP (a/best.pt)",
+        "PiP (b/best.pt)",
+        "CS-LSTM",
+    ]
     assert unique_names(["PiP", "PiP"], ["/r/a.pt", "/r/b.pt"]) == ["PiP (a.pt)", "PiP (b.pt)"]
     assert unique_names(["PiP", "PiP"], ["/r/a.pt", "/r/a.pt"]) == ["PiP (a.pt)", "PiP (a.pt #2)"]
 
 
 # ------------------------------------------------------------------------------------------------ command line
 
+
 def fake_checkpoint(path, name, ds_path, seed=0):
     torch.manual_seed(seed)
     model = build_model(name)
-    save_atomic({"format": FORMAT, "version": 1, "model": name, "model_kwargs": {}, "state_dict": model.state_dict(),
-                 "manifest_sha256": file_sha256(ds_path / "manifest.json"), "dataset": str(ds_path),
-                 "state": {"epoch": 3, "global_step": 30}}, path)
+    save_atomic(
+        {
+            "format": FORMAT,
+            "version": 1,
+            "model": name,
+            "model_kwargs": {},
+            "state_dict": model.state_dict(),
+            "manifest_sha256": file_sha256(ds_path / "manifest.json"),
+            "dataset": str(ds_path),
+            "state": {"epoch": 3, "global_step": 30},
+        },
+        path,
+    )
     return model
 
 
@@ -197,22 +229,52 @@ def test_cli_end_to_end(ds_path, tmp_path, capsys):
     fake_checkpoint(tmp_path / "b" / "best.pt", "pip", ds_path, seed=1)
     fake_checkpoint(tmp_path / "cs.pt", "cslstm", ds_path)
     out = tmp_path / "res.json"
-    rc = cli.main(["evaluate", "--data", str(ds_path), "--checkpoint", str(tmp_path / "a" / "best.pt"),
-                   str(tmp_path / "b" / "best.pt"), str(tmp_path / "cs.pt"), "--split", "val", "--batch-size", "32",
-                   "--max-batches", "2", "--json", str(out), "--no-progress"])
+    rc = cli.main(
+        [
+            "evaluate",
+            "--data",
+            str(ds_path),
+            "--checkpoint",
+            str(tmp_path / "a" / "best.pt"),
+            str(tmp_path / "b" / "best.pt"),
+            str(tmp_path / "cs.pt"),
+            "--split",
+            "val",
+            "--batch-size",
+            "32",
+            "--max-batches",
+            "2",
+            "--json",
+            str(out),
+            "--no-progress",
+        ]
+    )
     text = capsys.readouterr().out
     assert rc == 0, text
     names = ["CV", "PiP (a/best.pt)", "PiP (b/best.pt)", "CS-LSTM"]
-    for title in ("RMSE (m)", "RMSE per agent (m)", "NLL (nats, per m^2)", "NLL (nats, per ft^2)",
-                  "NLL per agent (nats, per m^2)", "NLL per agent (nats, per ft^2)"):
+    for title in (
+        "RMSE (m)",
+        "RMSE per agent (m)",
+        "NLL (nats, per m^2)",
+        "NLL (nats, per ft^2)",
+        "NLL per agent (nats, per m^2)",
+        "NLL per agent (nats, per ft^2)",
+    ):
         assert title in text
-    rows = [ln.split("|")[0].strip() for ln in text.splitlines() if "|" in ln and not ln.startswith("model")
-            and not set(ln) <= {"-", "|"}]
+    rows = [
+        ln.split("|")[0].strip()
+        for ln in text.splitlines()
+        if "|" in ln and not ln.startswith("model") and not set(ln) <= {"-", "|"}
+    ]
     assert rows == names * len(TABLES)
     d = json.loads(out.read_text())
     assert list(d["metrics"]) == names
-    assert d["dataset"] == {"path": str(ds_path), "manifest_sha256": file_sha256(ds_path / "manifest.json"),
-                            "split": "val", "samples": len(PiPDataset(ds_path, "val"))}
+    assert d["dataset"] == {
+        "path": str(ds_path),
+        "manifest_sha256": file_sha256(ds_path / "manifest.json"),
+        "split": "val",
+        "samples": len(PiPDataset(ds_path, "val")),
+    }
     assert d["checkpoints"]["CS-LSTM"]["model"] == "cslstm" and d["checkpoints"]["CS-LSTM"]["same_dataset"]
     assert d["checkpoints"]["PiP (a/best.pt)"]["sha256"] == file_sha256(tmp_path / "a" / "best.pt")
     assert d["cv"] and d["max_batches"] == 2 and d["batch_size"] == 32
@@ -223,8 +285,26 @@ def test_cli_end_to_end(ds_path, tmp_path, capsys):
     direct = evaluate_model(pip_model, ds, batch_size=32, max_batches=2)
     np.testing.assert_allclose(d["metrics"]["PiP (a/best.pt)"]["rmse"], direct["rmse"], rtol=1e-12)
     # --no-cv, --min-prob
-    assert cli.main(["evaluate", "--data", str(ds_path), "--checkpoint", str(tmp_path / "cs.pt"), "--no-cv",
-                     "--split", "val", "--max-batches", "1", "--min-prob", "0.05", "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--data",
+                str(ds_path),
+                "--checkpoint",
+                str(tmp_path / "cs.pt"),
+                "--no-cv",
+                "--split",
+                "val",
+                "--max-batches",
+                "1",
+                "--min-prob",
+                "0.05",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "CS-LSTM" in text and "\nCV " not in text
 
@@ -240,7 +320,7 @@ def test_cli_user_errors(ds_path, tmp_path, capsys):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     assert "junk.pt" in err("--data", ds_path, "--checkpoint", tmp_path / "junk.pt")
     assert "no samples in the test split" in err("--data", _empty_test_split(tmp_path))
-    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+    with pytest.raises(SystemExit, match="2"):  # a bad number is an argparse error (one line, exit 2)
         cli.main(["evaluate", "--data", str(ds_path), "--min-prob", "1.5"])
     assert "argument --min-prob" in capsys.readouterr().err
     # a dataset without the lane grid that CS-LSTM reads
@@ -264,8 +344,26 @@ def test_checkpoint_from_another_dataset_is_noted(ds_path, tmp_path, capsys):
     m["note"] = "changed"
     (other / "manifest.json").write_text(json.dumps(m))
     fake_checkpoint(tmp_path / "s.pt", "slstm", other)
-    assert cli.main(["evaluate", "--data", str(ds_path), "--checkpoint", str(tmp_path / "s.pt"), "--no-cv",
-                     "--split", "val", "--max-batches", "1", "--no-progress", "--json", str(tmp_path / "r.json")]) == 0
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--data",
+                str(ds_path),
+                "--checkpoint",
+                str(tmp_path / "s.pt"),
+                "--no-cv",
+                "--split",
+                "val",
+                "--max-batches",
+                "1",
+                "--no-progress",
+                "--json",
+                str(tmp_path / "r.json"),
+            ]
+        )
+        == 0
+    )
     assert "trained on another dataset" in capsys.readouterr().out
     assert not json.loads((tmp_path / "r.json").read_text())["checkpoints"]["S-LSTM"]["same_dataset"]
 
@@ -273,16 +371,30 @@ def test_checkpoint_from_another_dataset_is_noted(ds_path, tmp_path, capsys):
 def test_cv_calibrated_from_another_datasets_training_split(ds_path, tmp_path):
     test_only = tmp_path / "test-only"
     preprocess(highway_tracks(25_000, seed=3), test_only, split=(0, 0, 100), progress=False)
-    with pytest.warns(UserWarning, match="uncalibrated"):   # no training split: said loudly
+    with pytest.warns(UserWarning, match="uncalibrated"):  # no training split: said loudly
         raw = evaluate({}, test_only, split="test", max_batches=3, progress=False)["CV"]
     cal = evaluate({}, test_only, split="test", max_batches=3, progress=False, calibrate_data=ds_path)["CV"]
-    assert raw["rmse"] == cal["rmse"]                       # the means do not depend on sigma
-    assert cal["nll"][-1] < raw["nll"][-1]                  # a calibrated sigma fits better
-    assert cli.main(["evaluate", "--data", str(test_only), "--calibrate-data", str(tmp_path), "--max-batches", "1",
-                 "--no-progress"]) == 2
+    assert raw["rmse"] == cal["rmse"]  # the means do not depend on sigma
+    assert cal["nll"][-1] < raw["nll"][-1]  # a calibrated sigma fits better
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--data",
+                str(test_only),
+                "--calibrate-data",
+                str(tmp_path),
+                "--max-batches",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
 
 
 # ------------------------------------------------------------------------------------------------ confidence intervals
+
 
 def _vehicles(per_vehicle_se, targets_per_vehicle=2):
     """se, nll, mask, agent arrays: vehicle v's targets all have squared error per_vehicle_se[v] at every step."""
@@ -325,6 +437,7 @@ def test_bootstrap_is_deterministic_and_resamples_vehicles_not_targets():
     np.testing.assert_allclose(np.array(flat["rmse_ci"]), 2.0)
     # a block of resamples is the same whichever block size draws it
     from pip_native.evaluation import bootstrap_weights
+
     w = bootstrap_weights(9, 20, seed=3)
     np.testing.assert_array_equal(w[5:12], bootstrap_weights(9, 20, seed=3, start=5, stop=12))
     assert np.all(w.sum(1) == 9)
@@ -336,7 +449,7 @@ def test_bootstrap_interval_shrinks_with_more_vehicles():
     for n in (25, 100, 400):
         ci = np.array(metrics_from_arrays(*_vehicles(rng.gamma(2.0, 1.0, n)))["rmse_ci"])
         widths.append((ci[:, 1] - ci[:, 0]).mean())
-    assert widths[0] > 1.5 * widths[1] > 1.5 * 1.5 * widths[2]     # about 1 / sqrt(vehicles): 2x per 4x
+    assert widths[0] > 1.5 * widths[1] > 1.5 * 1.5 * widths[2]  # about 1 / sqrt(vehicles): 2x per 4x
 
 
 def test_tables_show_the_interval():
@@ -350,9 +463,28 @@ def test_tables_show_the_interval():
 
 def test_cli_takes_a_shipped_models_name(ds_path, tmp_path, capsys):
     from pip_native import pretrained
+
     out = tmp_path / "r.json"
-    assert cli.main(["evaluate", "--data", str(ds_path), "--checkpoint", "pip", "--no-cv", "--split", "val",
-                     "--max-batches", "1", "--no-progress", "--json", str(out)]) == 0
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--data",
+                str(ds_path),
+                "--checkpoint",
+                "pip",
+                "--no-cv",
+                "--split",
+                "val",
+                "--max-batches",
+                "1",
+                "--no-progress",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "\nPiP " in text and " ± " in text
     d = json.loads(out.read_text())

@@ -10,8 +10,13 @@ from torch import nn
 from pip_native.data import PiPDataset, preprocess
 from pip_native.data.synthetic import highway_tracks
 from pip_native.models import build_model
-from pip_native.models.common import (constant_input_lstm, conv_from_cells, dense_reference, fast_paths_enabled,
-                                      scatter_to_grid)
+from pip_native.models.common import (
+    constant_input_lstm,
+    conv_from_cells,
+    dense_reference,
+    fast_paths_enabled,
+    scatter_to_grid,
+)
 from pip_native.training import training_loss
 
 TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
@@ -54,8 +59,15 @@ def test_conv_from_cells_equals_the_dense_convolution(padding, kernel):
 
 def test_conv_from_cells_refuses_strided_convolutions():
     with pytest.raises(ValueError):
-        conv_from_cells(nn.Conv2d(2, 2, 3, stride=2), torch.zeros(1, 2), torch.zeros(1, dtype=torch.long),
-                        torch.zeros(1, dtype=torch.long), 1, 25, 5)
+        conv_from_cells(
+            nn.Conv2d(2, 2, 3, stride=2),
+            torch.zeros(1, 2),
+            torch.zeros(1, dtype=torch.long),
+            torch.zeros(1, dtype=torch.long),
+            1,
+            25,
+            5,
+        )
 
 
 def test_constant_input_lstm_equals_nn_lstm():
@@ -98,8 +110,9 @@ def test_models_fast_equals_dense(name, batch):
         for (pname, _), x, y in zip(model.named_parameters(), g_fast, g_dense):
             assert (x is None) == (y is None), pname
             if x is not None:
-                torch.testing.assert_close(x, y, rtol=1e-9, atol=1e-9 * float(y.abs().max()) + 1e-12,
-                                           msg=lambda m: f"{pname}: {m}")
+                torch.testing.assert_close(
+                    x, y, rtol=1e-9, atol=1e-9 * float(y.abs().max()) + 1e-12, msg=lambda m: f"{pname}: {m}"
+                )
     # evaluation: all six modes, and the pruned decoding
     model.eval()
     with torch.no_grad():
@@ -175,7 +188,7 @@ def test_fusion_at_the_targets_cells_equals_the_gathered_dense_fusion(crowded):
 
     torch.manual_seed(0)
     fusion = TargetFusion(112).double().eval()
-    for mod in fusion.modules():   # running statistics away from (0, 1)
+    for mod in fusion.modules():  # running statistics away from (0, 1)
         if isinstance(mod, torch.nn.BatchNorm2d):
             mod.running_mean.uniform_(-0.5, 0.5)
             mod.running_var.uniform_(0.5, 2.0)
@@ -212,13 +225,16 @@ def test_plan_branch_at_one_cell_equals_the_dense_branch():
     cell = torch.cat([torch.arange(125), torch.tensor([-1, -1])])
     k = cell.shape[0]
     enc = torch.randn(k, 64, generator=g, dtype=torch.float64)
-    enc[::7] *= 0.01                                  # taps near the bias: the maxima mix taps and bias
+    enc[::7] *= 0.01  # taps near the bias: the maxima mix taps and bias
     with torch.no_grad():
         fast = branch.one_cell(enc, cell)
         dense = branch(scatter_to_grid(enc, torch.arange(k), cell, k, 25, 5))
         assert fast.shape == dense.shape == (k, 16, 9, 1)
         torch.testing.assert_close(fast, dense, rtol=1e-12, atol=1e-12)
         branch.float()
-        torch.testing.assert_close(branch.one_cell(enc.float(), cell),
-                                   branch(scatter_to_grid(enc.float(), torch.arange(k), cell, k, 25, 5)),
-                                   rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(
+            branch.one_cell(enc.float(), cell),
+            branch(scatter_to_grid(enc.float(), torch.arange(k), cell, k, 25, 5)),
+            rtol=1e-5,
+            atol=1e-5,
+        )

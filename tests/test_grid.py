@@ -64,7 +64,9 @@ def test_parity_random_roads(path, kind, unique, exclude):
     rng = np.random.default_rng([len(kind), unique, exclude])
     for _ in range(12):
         n = int(rng.integers(1, 400))
-        frame, x, y, lane = random_road(rng, n, frames=int(rng.integers(1, 6)), length=float(rng.choice([40, 150, 600])))
+        frame, x, y, lane = random_road(
+            rng, n, frames=int(rng.integers(1, 6)), length=float(rng.choice([40, 150, 600]))
+        )
         centres = rng.integers(0, n, int(rng.integers(0, 80)))
         a, b = both(frame, x, y, centres, lane=lane, kind=kind, unique=unique, exclude_centre_cell=exclude)
         assert_same(a, b)
@@ -100,10 +102,16 @@ def test_parity_large_grid_and_custom_sizes(path):
     centres = rng.integers(0, 300, 120)
     for n_lon, n_lat, cl, ct in [(41, 9, 1.5, 1.1), (3, 1, 10.0, 30.0), (1, 3, 5.0, 2.0), (101, 5, 0.7, 2.5)]:
         for unique in (True, False):
-            assert_same(*both(frame, x, y, centres, lane=lane, n_lon=n_lon, n_lat=n_lat, cell_lon=cl,
-                              cell_lat=ct, unique=unique))
-            assert_same(*both(frame, x, y, centres, lane=lane, kind="lane", n_lon=n_lon, n_lat=n_lat,
-                              cell_lon=cl, unique=unique))
+            assert_same(
+                *both(
+                    frame, x, y, centres, lane=lane, n_lon=n_lon, n_lat=n_lat, cell_lon=cl, cell_lat=ct, unique=unique
+                )
+            )
+            assert_same(
+                *both(
+                    frame, x, y, centres, lane=lane, kind="lane", n_lon=n_lon, n_lat=n_lat, cell_lon=cl, unique=unique
+                )
+            )
 
 
 def test_parity_sparse_frames_and_any_row_order(path):
@@ -181,7 +189,7 @@ def test_exact_cell_borders(path):
     # rows: [-5, -3) -> 0, [-3, -1) -> 1, [-1, 1) -> 2 (centre row), [1, 3) -> 3, [3, 5) -> 4; 5 is outside
     for dy, row in [(-5.0, 0), (-3.0, 1), (-1.0, 2), (1.0, 3), (3.0, 4), (4.75, 4), (-4.75, 0)]:
         assert placed_cell(0.0 if row != 2 else 4.0, dy, spec) == (1 if row != 2 else 2) * 5 + row, dy
-    assert placed_cell(0.0, 5.0, spec) is None   # front border is exclusive
+    assert placed_cell(0.0, 5.0, spec) is None  # front border is exclusive
     assert placed_cell(0.0, -5.25, spec) is None
     # columns: [-6, -2) -> 0, [-2, 2) -> 1, [2, 6) -> 2
     for dx, col in [(-6.0, 0), (-2.0, 1), (2.0, 2), (5.5, 2), (-5.5, 0)]:
@@ -258,7 +266,10 @@ def test_lane_mode_columns_by_lane_id(path):
     assert_same(p, R.place_on_grid(frame, x, y, [0], lane=lane, kind="lane"))
     rows = {o: math.floor(((y[o] - y[0]) + 0.5 * 13 * 4.572) / 4.572) for o in (1, 2, 3)}
     assert dict(zip(p.other.tolist(), p.cell.tolist())) == {
-        1: 0 * 13 + rows[1], 2: 1 * 13 + rows[2], 3: 2 * 13 + rows[3]}
+        1: 0 * 13 + rows[1],
+        2: 1 * 13 + rows[2],
+        3: 2 * 13 + rows[3],
+    }
 
 
 # --- properties ----------------------------------------------------------------------------------------------
@@ -268,16 +279,25 @@ offsets = st.floats(min_value=-40.0, max_value=40.0, allow_nan=False)
 
 
 @settings(max_examples=150, deadline=None)
-@given(dx=offsets, dy=offsets, xc=st.floats(-50, 50), yc=st.floats(-1000, 1000), n_lon=st.sampled_from([25, 13, 5, 1]),
-       n_lat=st.sampled_from([5, 3, 1]), cell_lon=st.sampled_from([2.4384, 4.572, 1.0, 3.3]),
-       cell_lat=st.sampled_from([2.1336, 3.7, 0.5]), simd=st.booleans())
+@given(
+    dx=offsets,
+    dy=offsets,
+    xc=st.floats(-50, 50),
+    yc=st.floats(-1000, 1000),
+    n_lon=st.sampled_from([25, 13, 5, 1]),
+    n_lat=st.sampled_from([5, 3, 1]),
+    cell_lon=st.sampled_from([2.4384, 4.572, 1.0, 3.3]),
+    cell_lat=st.sampled_from([2.1336, 3.7, 0.5]),
+    simd=st.booleans(),
+)
 def test_property_offset_lands_in_formula_cell(dx, dy, xc, yc, n_lon, n_lat, cell_lon, cell_lat, simd):
     _core._grid_simd(simd)
     try:
         x = np.array([xc, xc + dx])
         y = np.array([yc, yc + dy])
-        p = K.place_on_grid([1, 1], x, y, [0], n_lon=n_lon, n_lat=n_lat, cell_lon=cell_lon, cell_lat=cell_lat,
-                            exclude_centre_cell=False)
+        p = K.place_on_grid(
+            [1, 1], x, y, [0], n_lon=n_lon, n_lat=n_lat, cell_lon=cell_lon, cell_lat=cell_lat, exclude_centre_cell=False
+        )
     finally:
         _core._grid_simd(True)
     # Independently, in Python floats: the offsets as the kernel sees them, then the documented formula.
@@ -296,8 +316,15 @@ def test_property_offset_lands_in_formula_cell(dx, dy, xc, yc, n_lon, n_lat, cel
 def test_property_lane_mode_left_lane_is_column_zero(dlane, dy, lane_c, simd):
     _core._grid_simd(simd)
     try:
-        p = K.place_on_grid([0, 0], [0.0, 100.0], [10.0, 10.0 + dy], [0], lane=[lane_c, lane_c + dlane],
-                            kind="lane", exclude_centre_cell=False)
+        p = K.place_on_grid(
+            [0, 0],
+            [0.0, 100.0],
+            [10.0, 10.0 + dy],
+            [0],
+            lane=[lane_c, lane_c + dlane],
+            kind="lane",
+            exclude_centre_cell=False,
+        )
     finally:
         _core._grid_simd(True)
     row = math.floor(((10.0 + dy - 10.0) + 0.5 * 13 * 4.572) / 4.572)
@@ -309,8 +336,9 @@ def test_property_lane_mode_left_lane_is_column_zero(dlane, dy, lane_c, simd):
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["pip", "lane"]), unique=st.booleans(),
-       exclude=st.booleans())
+@given(
+    seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["pip", "lane"]), unique=st.booleans(), exclude=st.booleans()
+)
 def test_property_parity(seed, kind, unique, exclude):
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 120))
@@ -319,18 +347,23 @@ def test_property_parity(seed, kind, unique, exclude):
     for simd in (True, False):
         _core._grid_simd(simd)
         try:
-            a = K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique,
-                                exclude_centre_cell=exclude)
+            a = K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique, exclude_centre_cell=exclude)
         finally:
             _core._grid_simd(True)
-        assert_same(a, R.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique,
-                                       exclude_centre_cell=exclude))
+        assert_same(
+            a, R.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique, exclude_centre_cell=exclude)
+        )
 
 
 # --- contract ------------------------------------------------------------------------------------------------
 
-GOOD = dict(frame=np.array([0, 0, 1]), x=np.array([0.0, 1.0, 2.0]), y=np.array([0.0, 5.0, 9.0]),
-            centres=np.array([0, 2]), lane=np.array([1, 2, 1]))
+GOOD = dict(
+    frame=np.array([0, 0, 1]),
+    x=np.array([0.0, 1.0, 2.0]),
+    y=np.array([0.0, 5.0, 9.0]),
+    centres=np.array([0, 2]),
+    lane=np.array([1, 2, 1]),
+)
 
 
 def call(fn, **changes):
@@ -339,34 +372,37 @@ def call(fn, **changes):
 
 
 @pytest.mark.parametrize("fn", [K.place_on_grid, R.place_on_grid], ids=["kernel", "twin"])
-@pytest.mark.parametrize("changes, exc, words", [
-    (dict(frame=np.array([0.0, 0.0, 1.0])), TypeError, "`frame`"),
-    (dict(centres=np.array([0.0, 2.0])), TypeError, "`centres`"),
-    (dict(lane=np.array([1.0, 2.0, 1.0])), TypeError, "`lane`"),
-    (dict(x=np.array(["a", "b", "c"])), TypeError, "`x`"),
-    (dict(x=np.array([0.0, 1.0])), ValueError, "`x`"),
-    (dict(y=np.zeros((3, 1))), ValueError, "`y`"),
-    (dict(frame=np.zeros((3, 1), dtype=np.int64)), ValueError, "`frame`"),
-    (dict(lane=np.array([1, 2])), ValueError, "`lane`"),
-    (dict(y=np.array([0.0, np.nan, 1.0])), ValueError, "`y`"),
-    (dict(x=np.array([0.0, np.inf, 1.0])), ValueError, "`x`"),
-    (dict(centres=np.array([0, 3])), ValueError, "`centres`"),
-    (dict(centres=np.array([-1])), ValueError, "`centres`"),
-    (dict(lane=None, kind="lane"), ValueError, "`lane`"),
-    (dict(kind="cs-lstm"), ValueError, "`kind`"),
-    (dict(n_lon=24), ValueError, "`n_lon`"),
-    (dict(n_lat=4), ValueError, "`n_lat`"),
-    (dict(n_lon=0), ValueError, "`n_lon`"),
-    (dict(n_lat=-3), ValueError, "`n_lat`"),
-    (dict(n_lon=2.5), TypeError, "`n_lon`"),
-    (dict(cell_lon=0.0), ValueError, "`cell_lon`"),
-    (dict(cell_lat=-1.0), ValueError, "`cell_lat`"),
-    (dict(cell_lon=np.nan), ValueError, "`cell_lon`"),
-    (dict(n_lon=99999, n_lat=99999), ValueError, "n_lon"),
-    (dict(cell_lon=1e308), ValueError, "cell_lon"),
-    (dict(unique=1), TypeError, "`unique`"),
-    (dict(exclude_centre_cell="yes"), TypeError, "`exclude_centre_cell`"),
-])
+@pytest.mark.parametrize(
+    "changes, exc, words",
+    [
+        (dict(frame=np.array([0.0, 0.0, 1.0])), TypeError, "`frame`"),
+        (dict(centres=np.array([0.0, 2.0])), TypeError, "`centres`"),
+        (dict(lane=np.array([1.0, 2.0, 1.0])), TypeError, "`lane`"),
+        (dict(x=np.array(["a", "b", "c"])), TypeError, "`x`"),
+        (dict(x=np.array([0.0, 1.0])), ValueError, "`x`"),
+        (dict(y=np.zeros((3, 1))), ValueError, "`y`"),
+        (dict(frame=np.zeros((3, 1), dtype=np.int64)), ValueError, "`frame`"),
+        (dict(lane=np.array([1, 2])), ValueError, "`lane`"),
+        (dict(y=np.array([0.0, np.nan, 1.0])), ValueError, "`y`"),
+        (dict(x=np.array([0.0, np.inf, 1.0])), ValueError, "`x`"),
+        (dict(centres=np.array([0, 3])), ValueError, "`centres`"),
+        (dict(centres=np.array([-1])), ValueError, "`centres`"),
+        (dict(lane=None, kind="lane"), ValueError, "`lane`"),
+        (dict(kind="cs-lstm"), ValueError, "`kind`"),
+        (dict(n_lon=24), ValueError, "`n_lon`"),
+        (dict(n_lat=4), ValueError, "`n_lat`"),
+        (dict(n_lon=0), ValueError, "`n_lon`"),
+        (dict(n_lat=-3), ValueError, "`n_lat`"),
+        (dict(n_lon=2.5), TypeError, "`n_lon`"),
+        (dict(cell_lon=0.0), ValueError, "`cell_lon`"),
+        (dict(cell_lat=-1.0), ValueError, "`cell_lat`"),
+        (dict(cell_lon=np.nan), ValueError, "`cell_lon`"),
+        (dict(n_lon=99999, n_lat=99999), ValueError, "n_lon"),
+        (dict(cell_lon=1e308), ValueError, "cell_lon"),
+        (dict(unique=1), TypeError, "`unique`"),
+        (dict(exclude_centre_cell="yes"), TypeError, "`exclude_centre_cell`"),
+    ],
+)
 def test_contract_errors_name_the_argument(fn, changes, exc, words):
     with pytest.raises(exc, match=words.replace("(", r"\(")):
         call(fn, **changes)
@@ -376,8 +412,15 @@ def test_core_validates_on_its_own():
     # The C++ entry points check (std::invalid_argument -> ValueError), once, for the wrapper, the NumPy twin
     # (check_grid) and callers that skip both.
     f, x, y, lane, c = GOOD["frame"], GOOD["x"], GOOD["y"], GOOD["lane"], GOOD["centres"]
-    args = dict(n_lon=25, n_lat=5, cell_lon=2.4384, cell_lat=2.1336, mode=_core.GridMode.Position,
-                exclude_centre_cell=True, unique=True)
+    args = dict(
+        n_lon=25,
+        n_lat=5,
+        cell_lon=2.4384,
+        cell_lat=2.1336,
+        mode=_core.GridMode.Position,
+        exclude_centre_cell=True,
+        unique=True,
+    )
     cases = [
         ((f, x[:2], y, lane, c), {}, "`x` has 2 entries; expected 3"),
         ((f, x, y[:1], lane, c), {}, "`y` has 1 entries; expected 3"),
@@ -401,6 +444,7 @@ def test_core_validates_on_its_own():
 
 def test_grid_kinds_come_from_the_spec():
     from pip_native.spec import SPEC
+
     for kind in ("pip", "lane"):
         g = SPEC.grid(kind)
         assert K.GRID_KINDS[kind] == (g.n_lon, g.n_lat, g.cell_lon, g.cell_lat)
@@ -414,7 +458,8 @@ def test_lane_is_optional_and_ignored_in_position_mode():
 
 def test_accepts_lists_and_other_integer_widths():
     a = K.place_on_grid([0, 0, 0], [0, 1, 2], [0.0, 3.0, -3.0], [0, 1])
-    b = K.place_on_grid(np.array([0, 0, 0], np.int32), np.array([0, 1, 2], np.float32), [0.0, 3.0, -3.0],
-                        np.array([0, 1], np.uint8))
+    b = K.place_on_grid(
+        np.array([0, 0, 0], np.int32), np.array([0, 1, 2], np.float32), [0.0, 3.0, -3.0], np.array([0, 1], np.uint8)
+    )
     assert_same(a, b)
     assert a.query.size > 0

@@ -51,6 +51,7 @@ def assert_sorted(t: Tracks):
 
 # ----------------------------------------------------------------------------------------------- NGSIM .txt
 
+
 def test_ngsim_txt_units_and_centre():
     t = read_ngsim(NGSIM_TXT)
     raw = _raw_txt().sort_values(["Vehicle_ID", "Frame_ID"]).reset_index(drop=True)
@@ -84,8 +85,8 @@ def test_ngsim_txt_one_row_by_hand():
 def test_ngsim_txt_lane_changes_kept():
     t = read_ngsim(NGSIM_TXT)
     road = t.road_names[0]
-    assert list(pd.unique(_rows(t, road, 11)["lane"])) == [1, 2]   # to the right
-    assert list(pd.unique(_rows(t, road, 16)["lane"])) == [4, 3]   # to the left
+    assert list(pd.unique(_rows(t, road, 11)["lane"])) == [1, 2]  # to the right
+    assert list(pd.unique(_rows(t, road, 16)["lane"])) == [4, 3]  # to the left
     # lat increases toward higher lane ids
     v11 = _rows(t, road, 11)
     assert v11["lat"].iloc[-1] > v11["lat"].iloc[0]
@@ -97,11 +98,11 @@ def test_us101_lane_clamp():
     t = read_ngsim(NGSIM_TXT)
     np.testing.assert_array_equal(t.lane, np.minimum(raw["Lane_ID"], 6))
     road = t.road_names[0]
-    assert list(pd.unique(_rows(t, road, 14)["lane"])) == [6, 5]   # on-ramp 7 -> auxiliary 6 -> 5
-    assert list(pd.unique(_rows(t, road, 15)["lane"])) == [5, 6]   # 5 -> auxiliary 6 -> off-ramp 8
+    assert list(pd.unique(_rows(t, road, 14)["lane"])) == [6, 5]  # on-ramp 7 -> auxiliary 6 -> 5
+    assert list(pd.unique(_rows(t, road, 15)["lane"])) == [5, 6]  # 5 -> auxiliary 6 -> off-ramp 8
     unclamped = read_ngsim(NGSIM_TXT, clamp_us101_lanes=False)
     np.testing.assert_array_equal(unclamped.lane, raw["Lane_ID"])
-    i80 = read_ngsim(NGSIM_TXT, location="i-80")   # the location given wins over the path
+    i80 = read_ngsim(NGSIM_TXT, location="i-80")  # the location given wins over the path
     assert i80.road_names == ("ngsim/i-80/ngsim_us101_tiny",)
     np.testing.assert_array_equal(i80.lane, raw["Lane_ID"])
 
@@ -110,17 +111,17 @@ def test_ngsim_txt_location_from_name_or_argument(tmp_path):
     plain = tmp_path / "sim.txt"
     shutil.copy(NGSIM_TXT, plain)
     t = read_ngsim(plain)
-    assert t.road_names == ("ngsim/sim",) and t.lane.max() == 8   # unknown location: no clamp
+    assert t.road_names == ("ngsim/sim",) and t.lane.max() == 8  # unknown location: no clamp
     t = read_ngsim(plain, location="US101")
     assert t.road_names == ("ngsim/us-101/sim",) and t.lane.max() == 6
-    period = tmp_path / "trajectories-0805am-0820am.txt"   # a US-101 period name
+    period = tmp_path / "trajectories-0805am-0820am.txt"  # a US-101 period name
     shutil.copy(NGSIM_TXT, period)
     assert read_ngsim(period).road_names == ("ngsim/us-101/trajectories-0805am-0820am",)
-    i80 = tmp_path / "trajectories-0400-0415.txt"   # an I-80 period name
+    i80 = tmp_path / "trajectories-0400-0415.txt"  # an I-80 period name
     shutil.copy(NGSIM_TXT, i80)
     t = read_ngsim(i80)
     assert t.road_names == ("ngsim/i-80/trajectories-0400-0415",) and t.lane.max() == 8
-    folder = tmp_path / "I-80" / "run1.txt"   # a folder naming the location
+    folder = tmp_path / "I-80" / "run1.txt"  # a folder naming the location
     folder.parent.mkdir()
     shutil.copy(NGSIM_TXT, folder)
     assert read_ngsim(folder).road_names == ("ngsim/i-80/run1",)
@@ -134,11 +135,12 @@ def test_ngsim_layout_told_by_content_not_extension(tmp_path, peachtree_path):
     as_txt = tmp_path / "portal.txt"
     shutil.copy(peachtree_path, as_txt)
     assert len(read_ngsim(as_txt)) == 5000
-    commas = tmp_path / "commas.txt"   # the 18 columns separated by commas, no header
+    commas = tmp_path / "commas.txt"  # the 18 columns separated by commas, no header
     _raw_txt().to_csv(commas, header=False, index=False)
     np.testing.assert_array_equal(read_ngsim(commas).lon, a.lon)
     gz = tmp_path / "us101.txt.gz"
     import gzip
+
     gz.write_bytes(gzip.compress(NGSIM_TXT.read_bytes()))
     t = read_ngsim(gz)
     assert t.road_names == ("ngsim/us-101/us101",)
@@ -147,18 +149,18 @@ def test_ngsim_layout_told_by_content_not_extension(tmp_path, peachtree_path):
 
 def test_ngsim_txt_columns_with_a_header(tmp_path):
     path = tmp_path / "with_header.csv"
-    _raw_txt().rename(columns=str.lower).to_csv(path, index=False)   # names matched ignoring case
+    _raw_txt().rename(columns=str.lower).to_csv(path, index=False)  # names matched ignoring case
     np.testing.assert_array_equal(read_ngsim(path).lon, read_ngsim(NGSIM_TXT).lon)
 
 
 def test_chunked_reading_is_seamless(monkeypatch, peachtree, peachtree_path, tmp_path):
     from pip_native.io import tables
 
-    monkeypatch.setattr(tables, "CHUNK_ROWS", 97)   # several chunks per file
+    monkeypatch.setattr(tables, "CHUNK_ROWS", 97)  # several chunks per file
     t = read_ngsim(peachtree_path)
     for name, col in peachtree.columns.items():
         np.testing.assert_array_equal(t.columns[name], col, err_msg=name)
-    path = _txt_field(200, "v_Vel", "x")(tmp_path)   # line numbers count across chunks
+    path = _txt_field(200, "v_Vel", "x")(tmp_path)  # line numbers count across chunks
     with pytest.raises(FormatError, match=r"line 200, column 'v_Vel'"):
         read_ngsim(path)
     h = read_highd(HIGHD)
@@ -169,8 +171,12 @@ def test_chunked_reading_is_seamless(monkeypatch, peachtree, peachtree_path, tmp
 def test_several_files_are_several_roads(tmp_path):
     # the second file holds the same vehicles 100 s later (an identical copy is refused as a duplicate input)
     second = tmp_path / "trajectories-0820am-0835am.txt"
-    second.write_text("".join(" ".join(f if i != 1 else str(int(f) + 1000) for i, f in enumerate(line.split()))
-                              + "\n" for line in NGSIM_TXT.read_text().splitlines()))
+    second.write_text(
+        "".join(
+            " ".join(f if i != 1 else str(int(f) + 1000) for i, f in enumerate(line.split())) + "\n"
+            for line in NGSIM_TXT.read_text().splitlines()
+        )
+    )
     t = read_ngsim([NGSIM_TXT, second])
     assert t.road_names == ("ngsim/us-101/ngsim_us101_tiny", "ngsim/us-101/trajectories-0820am-0835am")
     assert len(t) == 2 * len(read_ngsim(NGSIM_TXT))
@@ -221,6 +227,7 @@ def test_portal_csv_location_filter(tmp_path, peachtree_path):
 
 # ----------------------------------------------------------------------------------------------- Peachtree
 
+
 def test_peachtree_sample_reads(peachtree, peachtree_path):
     t = peachtree
     assert len(t) == 5000
@@ -233,7 +240,7 @@ def test_peachtree_sample_reads(peachtree, peachtree_path):
     assert read_ngsim(peachtree_path, location="peachtree").road_names == t.road_names
     assert read_ngsim(peachtree_path, location="PeachTree").road_names == t.road_names
     assert set(np.unique(t.cls)) == {2, 3}
-    assert set(np.unique(t.lane)) == {1, 2, 11}   # 11: a left-turn bay; arterial lanes are not clamped
+    assert set(np.unique(t.lane)) == {1, 2, 11}  # 11: a left-turn bay; arterial lanes are not clamped
 
 
 def test_peachtree_known_vehicles(peachtree):
@@ -251,13 +258,13 @@ def test_peachtree_known_vehicles(peachtree):
     # vehicle 352, southbound: travels toward decreasing Local_Y, so its road is mirrored
     sb = _rows(peachtree, f"{stem}/p2/sb", 352)
     assert len(sb) == 20
-    r = sb.iloc[0]   # frame 3361 (line 4474): Local_X -4.204, Local_Y 60.265, 15.0 x 6.5 ft, 30.43 ft/s, lane 1
+    r = sb.iloc[0]  # frame 3361 (line 4474): Local_X -4.204, Local_Y 60.265, 15.0 x 6.5 ft, 30.43 ft/s, lane 1
     assert r["time"] == pytest.approx(336.1, abs=1e-12)
     assert r["lon"] == pytest.approx((-60.265 - 7.5) * FT, abs=1e-12)
     assert r["lat"] == pytest.approx(4.204 * FT, abs=1e-12)
     assert (r["length"], r["width"], r["speed"]) == pytest.approx((15.0 * FT, 6.5 * FT, 30.43 * FT))
     assert (r["lane"], r["cls"]) == (1, 2)
-    assert (np.diff(sb["lon"]) > 0).all()   # now toward +lon
+    assert (np.diff(sb["lon"]) > 0).all()  # now toward +lon
 
 
 def test_peachtree_every_road_moves_toward_plus_lon_lanes_to_the_right(peachtree):
@@ -265,11 +272,12 @@ def test_peachtree_every_road_moves_toward_plus_lon_lanes_to_the_right(peachtree
     for road, g in df.groupby("road", observed=True):
         moved = g.groupby("vehicle")["lon"].agg(lambda s: s.iloc[-1] - s.iloc[0])
         assert moved.sum() >= 0, road
-        by_lane = g[g["lane"] < 10].groupby("lane")["lat"].mean()   # through lanes 1, 2
+        by_lane = g[g["lane"] < 10].groupby("lane")["lat"].mean()  # through lanes 1, 2
         assert by_lane.is_monotonic_increasing, road
 
 
 # ----------------------------------------------------------------------------------------------- highD
+
 
 def _highd_raw(rec="01"):
     tracks = pd.read_csv(HIGHD / f"{rec}_tracks.csv")
@@ -294,11 +302,11 @@ def test_highd_direction_1_is_mirrored():
     np.testing.assert_array_equal(d1.lane, 5 - raw["laneId"])
     df = d1.to_pandas()
     for v, g in df.groupby("vehicle"):
-        assert (np.diff(g["lon"]) > 0).all(), v   # every track now moves toward +lon
+        assert (np.diff(g["lon"]) > 0).all(), v  # every track now moves toward +lon
     lanes = df.groupby("vehicle")["lane"].agg(["first", "last"])
     assert lanes.loc[1].tolist() == [1, 1] and lanes.loc[2].tolist() == [3, 3]
-    assert lanes.loc[3].tolist() == [2, 1]   # a change to the left (toward the median, +y in the image)
-    assert df.groupby("lane")["lat"].mean().is_monotonic_increasing   # lat grows to the driver's right
+    assert lanes.loc[3].tolist() == [2, 1]  # a change to the left (toward the median, +y in the image)
+    assert df.groupby("lane")["lat"].mean().is_monotonic_increasing  # lat grows to the driver's right
     assert dict(df.groupby("vehicle")["cls"].first()) == {1: 2, 2: 3, 3: 2}
 
 
@@ -308,7 +316,7 @@ def test_highd_direction_2_unchanged_apart_from_lanes():
     d2 = t.road_slice(1)
     np.testing.assert_allclose(d2.lon, raw["x"] + raw["width"] / 2, rtol=1e-15)
     np.testing.assert_allclose(d2.lat, raw["y"] + raw["height"] / 2, rtol=1e-15)
-    np.testing.assert_array_equal(d2.lane, raw["laneId"] - 5)   # lower lanes are laneId 6, 7
+    np.testing.assert_array_equal(d2.lane, raw["laneId"] - 5)  # lower lanes are laneId 6, 7
     df = d2.to_pandas()
     lanes = df.groupby("vehicle")["lane"].agg(["first", "last"])
     assert lanes.loc[4].tolist() == [1, 2] and lanes.loc[5].tolist() == [2, 2] and lanes.loc[6].tolist() == [1, 1]
@@ -332,8 +340,8 @@ def test_highd_recording_selection(tmp_path):
     two = read_highd(HIGHD, recordings=["02"])
     assert two.road_names == ("highd/02/dir1", "highd/02/dir2")
     # recording 02 has two lanes each way: laneIds 2, 3 (upper) and 5, 6 (lower)
-    assert _rows(two, "highd/02/dir1", 1)["lane"].tolist() == [1] * 30        # laneId 3, next to the median
-    assert _rows(two, "highd/02/dir2", 2)["lane"].tolist() == [2] * 30        # laneId 6, the right lane
+    assert _rows(two, "highd/02/dir1", 1)["lane"].tolist() == [1] * 30  # laneId 3, next to the median
+    assert _rows(two, "highd/02/dir2", 2)["lane"].tolist() == [2] * 30  # laneId 6, the right lane
     files = sorted(HIGHD.glob("02_*.csv"))
     assert np.array_equal(read_highd(files).lon, two.lon)
     with pytest.raises(ValueError, match=r"no files of recording 03; found 01, 02"):
@@ -346,6 +354,7 @@ def test_highd_recording_selection(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------- bad input
+
 
 def _lines(path: Path) -> list:
     return path.read_text().splitlines(keepends=True)
@@ -364,7 +373,9 @@ def _txt_field(lineno: int, column: str, value: str):
             f = line.split()
             f[TXT_COLUMNS.index(column)] = value
             return " ".join(f) + "\n"
+
         return _edit_line(NGSIM_TXT, tmp / "t.txt", lineno, fn)
+
     return edit
 
 
@@ -373,6 +384,7 @@ def _txt_text(fn):
         p = tmp / "t.txt"
         p.write_text(fn(NGSIM_TXT.read_text()))
         return p
+
     return edit
 
 
@@ -382,6 +394,7 @@ def _peach_csv(fn):
         p = tmp / "p.csv"
         fn(df).to_csv(p, index=False)
         return p
+
     return edit
 
 
@@ -389,6 +402,7 @@ def _peach_cell(row: int, column: str, value: str):
     def fn(df):
         df.loc[row, column] = value
         return df
+
     return _peach_csv(fn)
 
 
@@ -401,34 +415,61 @@ NGSIM_BAD = {
     "inf": (_txt_field(4, "Local_X", "inf"), ["t.txt", "line 4", "'Local_X'", "non-finite"]),
     "class": (_txt_field(9, "v_Class", "5"), ["t.txt", "line 9", "vehicle 11", "v_Class 5"]),
     "size": (_txt_field(9, "v_Length", "0"), ["t.txt", "line 9", "vehicle 11", "v_Length 0.0 is not a positive"]),
-    "duplicate": (_txt_text(lambda s: s + s.splitlines(keepends=True)[2]),
-                  ["t.txt", "line 229", "vehicle 11", "second row for frame 102", "first is on line 3"]),
-    "duplicate-csv": (_peach_csv(lambda df: pd.concat([df, df.iloc[[7]]])),
-                      ["p.csv", "line 5002", "vehicle", "second row for frame", "first is on line 9"]),
+    "duplicate": (
+        _txt_text(lambda s: s + s.splitlines(keepends=True)[2]),
+        ["t.txt", "line 229", "vehicle 11", "second row for frame 102", "first is on line 3"],
+    ),
+    "duplicate-csv": (
+        _peach_csv(lambda df: pd.concat([df, df.iloc[[7]]])),
+        ["p.csv", "line 5002", "vehicle", "second row for frame", "first is on line 9"],
+    ),
     "empty": (_txt_text(lambda s: ""), ["t.txt", "empty"]),
     "blank": (_txt_text(lambda s: "\n  \n"), ["t.txt", "empty"]),
     "truncated": (_txt_text(lambda s: s[:-40]), ["t.txt", "line 228", "fields", "truncated"]),
-    "short-line": (_txt_text(lambda s: s.replace(s.splitlines()[20], " ".join(s.splitlines()[20].split()[:12]))),
-                   ["t.txt", "line 21", "has 12 fields", "18"]),
-    "long-line": (_txt_text(lambda s: s.replace(s.splitlines()[30], s.splitlines()[30] + " 7")),
-                  ["t.txt", "line 31", "has 19 fields", "18"]),
-    "wrong-width": (_txt_text(lambda s: "\n".join(" ".join(line.split()[:17]) for line in s.splitlines())),
-                    ["t.txt", "line 1", "has 17 fields", "18"]),
-    "missing-column": (_peach_csv(lambda df: df.drop(columns="Lane_ID")),
-                       ["p.csv", "line 1", "missing column Lane_ID"]),
-    "extra-column": (_peach_csv(lambda df: df.assign(Weather="rain")),
-                     ["p.csv", "line 1", "unexpected column Weather"]),
+    "short-line": (
+        _txt_text(lambda s: s.replace(s.splitlines()[20], " ".join(s.splitlines()[20].split()[:12]))),
+        ["t.txt", "line 21", "has 12 fields", "18"],
+    ),
+    "long-line": (
+        _txt_text(lambda s: s.replace(s.splitlines()[30], s.splitlines()[30] + " 7")),
+        ["t.txt", "line 31", "has 19 fields", "18"],
+    ),
+    "wrong-width": (
+        _txt_text(lambda s: "\n".join(" ".join(line.split()[:17]) for line in s.splitlines())),
+        ["t.txt", "line 1", "has 17 fields", "18"],
+    ),
+    "missing-column": (
+        _peach_csv(lambda df: df.drop(columns="Lane_ID")),
+        ["p.csv", "line 1", "missing column Lane_ID"],
+    ),
+    "extra-column": (
+        _peach_csv(lambda df: df.assign(Weather="rain")),
+        ["p.csv", "line 1", "unexpected column Weather"],
+    ),
     "header-only": (_peach_csv(lambda df: df.iloc[:0]), ["p.csv", "no data rows"]),
-    "unknown-location": (lambda tmp: (PEACHTREE, "i-80"),
-                         ["ngsim_peachtree_sample.csv", "no rows of location 'i-80'", "it holds peachtree"]),
-    "duplicate-across-directions": (_peach_csv(lambda df: pd.concat([df, df.iloc[[7]].assign(Direction="4.0")])),
-                                    ["p.csv", "line 5002", "second row for frame", "first is on line 9"]),
-    "clock": (_peach_csv(lambda df: df.assign(Global_Time=(df["Global_Time"].astype("int64")
-                                                           + 5000 * (df.index % 10)).astype(str))),
-              ["p.csv", "20 recording periods", "Global_Time"]),
-    "backwards-freeway": (_txt_text(lambda s: "\n".join(
-        " ".join(f if i != 5 else f"{-float(f):.3f}" for i, f in enumerate(line.split())) for line in s.splitlines())),
-        ["t.txt", "decreasing Local_Y"]),
+    "unknown-location": (
+        lambda tmp: (PEACHTREE, "i-80"),
+        ["ngsim_peachtree_sample.csv", "no rows of location 'i-80'", "it holds peachtree"],
+    ),
+    "duplicate-across-directions": (
+        _peach_csv(lambda df: pd.concat([df, df.iloc[[7]].assign(Direction="4.0")])),
+        ["p.csv", "line 5002", "second row for frame", "first is on line 9"],
+    ),
+    "clock": (
+        _peach_csv(
+            lambda df: df.assign(Global_Time=(df["Global_Time"].astype("int64") + 5000 * (df.index % 10)).astype(str))
+        ),
+        ["p.csv", "20 recording periods", "Global_Time"],
+    ),
+    "backwards-freeway": (
+        _txt_text(
+            lambda s: "\n".join(
+                " ".join(f if i != 5 else f"{-float(f):.3f}" for i, f in enumerate(line.split()))
+                for line in s.splitlines()
+            )
+        ),
+        ["t.txt", "decreasing Local_Y"],
+    ),
     "folder": (lambda tmp: tmp, ["is a folder"]),
 }
 
@@ -461,6 +502,7 @@ def test_format_error_fields(tmp_path):
         read_ngsim(path)
     assert (e.value.path, e.value.line, e.value.column) == (str(path), 5, "Local_Y")
     import pickle
+
     again = pickle.loads(pickle.dumps(e.value))
     assert str(again) == str(e.value) and again.line == 5
 
@@ -477,6 +519,7 @@ def _highd_csv(name: str, fn):
         df = pd.read_csv(folder / name, dtype=str, keep_default_na=False)
         fn(df).to_csv(folder / name, index=False)
         return folder, folder / name
+
     return edit
 
 
@@ -484,6 +527,7 @@ def _highd_cell(name: str, row: int, column: str, value: str):
     def fn(df):
         df.loc[row, column] = value
         return df
+
     return _highd_csv(name, fn)
 
 
@@ -492,6 +536,7 @@ def _highd_text(name: str, fn):
         folder = _highd_copy(tmp)
         (folder / name).write_text(fn((folder / name).read_text()))
         return folder, folder / name
+
     return edit
 
 
@@ -500,6 +545,7 @@ def _highd_remove(name: str):
         folder = _highd_copy(tmp)
         (folder / name).unlink()
         return folder, folder / name
+
     return edit
 
 
@@ -508,29 +554,36 @@ HIGHD_BAD = {
     "missing-recordingMeta": (_highd_remove(R), [R, "recording 01 lacks 01_recordingMeta.csv"]),
     "missing-tracks": (_highd_remove(T), [T, "recording 01 lacks 01_tracks.csv"]),
     "missing-tracksMeta": (_highd_remove(M), [M, "recording 01 lacks 01_tracksMeta.csv"]),
-    "id-not-in-meta": (_highd_csv(M, lambda df: df[df["id"] != "6"]),
-                       [T, "vehicle 6", "line 247", f"is not in {M}"]),
+    "id-not-in-meta": (_highd_csv(M, lambda df: df[df["id"] != "6"]), [T, "vehicle 6", "line 247", f"is not in {M}"]),
     "id-not-in-tracks": (_highd_csv(T, lambda df: df[df["id"] != "6"]), [M, "vehicle 6", "line 7", f"no rows in {T}"]),
     "missing-column": (_highd_csv(T, lambda df: df.drop(columns="laneId")), [T, "line 1", "missing column laneId"]),
     "extra-column": (_highd_csv(M, lambda df: df.assign(colour="red")), [M, "line 1", "unexpected column colour"]),
     "non-numeric": (_highd_cell(T, 8, "x", "abc"), [T, "line 10", "'x'", "'abc' is not a number"]),
     "nan": (_highd_cell(T, 12, "yVelocity", "NaN"), [T, "line 14", "'yVelocity'", "missing value"]),
-    "duplicate": (_highd_text(T, lambda s: s + s.splitlines(keepends=True)[3]),
-                  [T, "line 287", "vehicle 1", "second row for frame 3", "first is on line 4"]),
+    "duplicate": (
+        _highd_text(T, lambda s: s + s.splitlines(keepends=True)[3]),
+        [T, "line 287", "vehicle 1", "second row for frame 3", "first is on line 4"],
+    ),
     "empty": (_highd_text(T, lambda s: ""), [T, "empty"]),
     "truncated": (_highd_text(T, lambda s: s[:-30]), [T, "line 286", "fields", "truncated"]),
     "lane-out-of-range": (_highd_cell(T, 0, "laneId", "6"), [T, "line 2", "vehicle 1", "laneId 6", "2 to 4"]),
-    "direction-mismatch": (_highd_cell(M, 0, "drivingDirection", "2"),
-                           [T, "vehicle 1", "toward -x", "drivingDirection 2"]),
+    "direction-mismatch": (
+        _highd_cell(M, 0, "drivingDirection", "2"),
+        [T, "vehicle 1", "toward -x", "drivingDirection 2"],
+    ),
     "direction-code": (_highd_cell(M, 1, "drivingDirection", "3"), [M, "line 3", "vehicle 2", "not 1 or 2"]),
     "class": (_highd_cell(M, 2, "class", "Bus"), [M, "line 4", "vehicle 3", "'Bus' is not Car or Truck"]),
-    "rows-missing": (_highd_text(T, lambda s: "".join(line for i, line in enumerate(s.splitlines(keepends=True)) if i != 70)),
-                     [T, "vehicle 2", "has 49 rows", "numFrames 50"]),
+    "rows-missing": (
+        _highd_text(T, lambda s: "".join(line for i, line in enumerate(s.splitlines(keepends=True)) if i != 70)),
+        [T, "vehicle 2", "has 49 rows", "numFrames 50"],
+    ),
     "markings": (_highd_cell(R, 0, "upperLaneMarkings", "8.5;x"), [R, "line 2", "'upperLaneMarkings'", "y positions"]),
     "markings-order": (_highd_cell(R, 0, "lowerLaneMarkings", "24.00;21.00"), [R, "increasing"]),
     "recording-id": (_highd_cell(R, 0, "id", "7"), [R, "says recording 7"]),
-    "meta-duplicate": (_highd_csv(M, lambda df: pd.concat([df, df.iloc[[1]]])),
-                       [M, "line 8", "vehicle 2", "first is on line 3"]),
+    "meta-duplicate": (
+        _highd_csv(M, lambda df: pd.concat([df, df.iloc[[1]]])),
+        [M, "line 8", "vehicle 2", "first is on line 3"],
+    ),
     "header-only": (_highd_csv(M, lambda df: df.iloc[:0]), [M, "no data rows"]),
 }
 
@@ -542,7 +595,7 @@ def test_highd_bad_input(tmp_path, case):
     with pytest.raises(FormatError) as e:
         read_highd(folder)
     msg = str(e.value)
-    assert msg.startswith(str(folder / expect[0])), msg   # the file at fault, in full
+    assert msg.startswith(str(folder / expect[0])), msg  # the file at fault, in full
     for part in expect:
         assert part in msg, f"{part!r} not in {msg!r}"
 

@@ -25,10 +25,18 @@ CENTRED = np.array([5.55, 0.0, 0.0, 0.0, 25.0, 0.0])  # lane 1, 25 m/s
 
 def _random_states(rng, b, lanes=LANES):
     cur = rng.integers(0, lanes.size, b)
-    states = np.column_stack([lanes[cur] + rng.normal(0, 0.5, b), rng.normal(0, 0.4, b), rng.normal(0, 0.4, b),
-                              rng.uniform(-50, 50, b), rng.uniform(0, 38, b), rng.normal(0, 1.0, b)])
-    states[rng.random(b) < 0.15, 4] = rng.uniform(0, 1.5)   # some nearly stopped
-    states[rng.random(b) < 0.1, 1:3] = 0.0                  # some without lateral motion
+    states = np.column_stack(
+        [
+            lanes[cur] + rng.normal(0, 0.5, b),
+            rng.normal(0, 0.4, b),
+            rng.normal(0, 0.4, b),
+            rng.uniform(-50, 50, b),
+            rng.uniform(0, 38, b),
+            rng.normal(0, 1.0, b),
+        ]
+    )
+    states[rng.random(b) < 0.15, 4] = rng.uniform(0, 1.5)  # some nearly stopped
+    states[rng.random(b) < 0.1, 1:3] = 0.0  # some without lateral motion
     states[rng.random(b) < 0.1, 5] = 0.0
     return states, cur
 
@@ -52,10 +60,12 @@ def _sample_index(times, t):
 
 # ----------------------------------------------------------------------------------------- boundary conditions
 
+
 def test_endpoints_boundary_conditions_and_hold():
     state = np.array([5.2, 0.3, -0.2, 10.0, 20.0, 0.4])
-    opts = LatticeOptions(include_t0=True, lat_accel_max=50, lat_jerk_max=500, lon_accel_min=-50,
-                          lon_accel_max=50, lon_jerk_max=500)
+    opts = LatticeOptions(
+        include_t0=True, lat_accel_max=50, lat_jerk_max=500, lon_accel_min=-50, lon_accel_max=50, lon_jerk_max=500
+    )
     lat = K.plan_lattice(state, LANES, 1, ROAD, opts)
     times = lat.times
     assert times.shape == (26,) and times[0] == 0.0
@@ -74,14 +84,13 @@ def test_endpoints_boundary_conditions_and_hold():
         np.testing.assert_allclose(lat.position[n, i:, 0], centre, atol=1e-9)
         np.testing.assert_allclose(lat.velocity[n, i:, 0], 0.0, atol=1e-9)
         np.testing.assert_allclose(lat.acceleration[n, i:, 0], 0.0, atol=1e-9)
-        assert np.all(lat.jerk[n, i + 1:, 0] == 0) and np.all(lat.acceleration[n, i + 1:, 0] == 0)
+        assert np.all(lat.jerk[n, i + 1 :, 0] == 0) and np.all(lat.acceleration[n, i + 1 :, 0] == 0)
         # Longitudinal: the target speed with zero acceleration at the duration, then constant speed.
         np.testing.assert_allclose(lat.velocity[n, j:, 1], vt, atol=1e-9)
         np.testing.assert_allclose(lat.acceleration[n, j:, 1], 0.0, atol=1e-9)
         np.testing.assert_allclose(np.diff(lat.position[n, j:, 1]), 0.2 * vt, atol=1e-9)
-        assert np.all(lat.jerk[n, j + 1:, 1] == 0)
-        np.testing.assert_allclose(lat.heading[n], np.arctan2(lat.velocity[n, :, 1], lat.velocity[n, :, 0]),
-                                   atol=1e-15)
+        assert np.all(lat.jerk[n, j + 1 :, 1] == 0)
+        np.testing.assert_allclose(lat.heading[n], np.arctan2(lat.velocity[n, :, 1], lat.velocity[n, :, 0]), atol=1e-15)
 
 
 def test_samples_are_the_polynomial_kernels_and_their_derivatives(rng):
@@ -103,13 +112,25 @@ def test_samples_are_the_polynomial_kernels_and_their_derivatives(rng):
 
 
 def test_candidate_order_and_parameters():
-    opts = LatticeOptions(lane_offsets=(0, -1, 1), lateral_durations=(3.0, 4.0), speed_offsets=(0.0, -4.0),
-                          longitudinal_durations=(2.5, 5.0), lat_accel_max=10, lat_jerk_max=100)
+    opts = LatticeOptions(
+        lane_offsets=(0, -1, 1),
+        lateral_durations=(3.0, 4.0),
+        speed_offsets=(0.0, -4.0),
+        longitudinal_durations=(2.5, 5.0),
+        lat_accel_max=10,
+        lat_jerk_max=100,
+    )
     state = np.array([5.4, 0.1, 0.0, 0.0, 20.0, 0.5])  # nothing still: no duplicates
     lat = K.plan_lattice(state, LANES, 1, ROAD, opts)
     want = [(o, ld, 20.0 + so, td) for o in (0, -1, 1) for ld in (3.0, 4.0) for so in (0.0, -4.0) for td in (2.5, 5.0)]
-    got = list(zip(lat.lane_offset.tolist(), lat.lateral_duration.tolist(), lat.target_speed.tolist(),
-                   lat.longitudinal_duration.tolist()))
+    got = list(
+        zip(
+            lat.lane_offset.tolist(),
+            lat.lateral_duration.tolist(),
+            lat.target_speed.tolist(),
+            lat.longitudinal_duration.tolist(),
+        )
+    )
     assert got == want
     np.testing.assert_array_equal(lat.state, 0)
     assert lat.rejected == dict.fromkeys(LATTICE_REASONS, 0)
@@ -146,13 +167,15 @@ def test_stopped_ego_heads_along_the_road():
 
 # -------------------------------------------------------------------------------------------- infeasibility
 
+
 def _one(state, lane=1, lanes=LANES, road=ROAD, **opts):
     return K.plan_lattice(state, lanes, lane, road, LatticeOptions(**opts))
 
 
 def test_short_lane_change_breaks_lateral_acceleration():
-    lat = _one(CENTRED, lane_offsets=(1,), lateral_durations=(1.0, 4.0), speed_offsets=(0.0,),
-               longitudinal_durations=(5.0,))
+    lat = _one(
+        CENTRED, lane_offsets=(1,), lateral_durations=(1.0, 4.0), speed_offsets=(0.0,), longitudinal_durations=(5.0,)
+    )
     # 3.7 m in 1 s: peak |x''| = 10 sqrt(3)/3 * 3.7 / 1^2 = 21.4 m/s^2 (and jerk 222 m/s^3, counted under the
     # earlier reason); in 4 s: 1.34 m/s^2.
     assert lat.counts == {"generated": 2, "kept": 1, **dict.fromkeys(LATTICE_REASONS, 0), "lat_accel": 1}
@@ -160,11 +183,25 @@ def test_short_lane_change_breaks_lateral_acceleration():
 
 
 def test_jerk_limit_alone():
-    lat = _one(CENTRED, lane_offsets=(1,), lateral_durations=(1.5,), speed_offsets=(0.0,),
-               longitudinal_durations=(5.0,), lat_accel_max=20.0, lat_jerk_max=30.0)
+    lat = _one(
+        CENTRED,
+        lane_offsets=(1,),
+        lateral_durations=(1.5,),
+        speed_offsets=(0.0,),
+        longitudinal_durations=(5.0,),
+        lat_accel_max=20.0,
+        lat_jerk_max=30.0,
+    )
     assert lat.rejected["jerk"] == 1 and lat.counts["kept"] == 0  # 60 * 3.7 / 1.5^3 = 66 m/s^3
-    lon = _one(CENTRED, lane_offsets=(0,), lateral_durations=(4.0,), speed_offsets=(-5.0,),
-               longitudinal_durations=(2.0,), lon_accel_min=-10.0, lon_jerk_max=5.0)
+    lon = _one(
+        CENTRED,
+        lane_offsets=(0,),
+        lateral_durations=(4.0,),
+        speed_offsets=(-5.0,),
+        longitudinal_durations=(2.0,),
+        lon_accel_min=-10.0,
+        lon_jerk_max=5.0,
+    )
     assert lon.rejected["jerk"] == 1 and lon.counts["kept"] == 0  # 6 * 5 / 2^2 = 7.5 m/s^3
 
 
@@ -176,14 +213,25 @@ def test_big_speed_change_breaks_longitudinal_acceleration():
 
 
 def test_negative_speed():
-    lat = _one(np.array([5.55, 0, 0, 0, 2.0, -3.0]), lane_offsets=(0,), speed_offsets=(-2.0,),
-               longitudinal_durations=(3.0, 5.0), lon_accel_min=-10)
+    lat = _one(
+        np.array([5.55, 0, 0, 0, 2.0, -3.0]),
+        lane_offsets=(0,),
+        speed_offsets=(-2.0,),
+        longitudinal_durations=(3.0, 5.0),
+        lon_accel_min=-10,
+    )
     # 2 m/s braking at 3 m/s^2 now, to a stop at t = 3 s or 5 s: the quartic undershoots below 0 m/s on the way
     # (the keep-lane move has one lateral duration: the other three are duplicates).
-    assert lat.counts == {"generated": 8, "kept": 0, **dict.fromkeys(LATTICE_REASONS, 0), "duplicate": 6,
-                          "negative_speed": 2}
-    gentle = _one(np.array([5.55, 0, 0, 0, 2.0, -0.5]), lane_offsets=(0,), speed_offsets=(-2.0,),
-                  longitudinal_durations=(5.0,))
+    assert lat.counts == {
+        "generated": 8,
+        "kept": 0,
+        **dict.fromkeys(LATTICE_REASONS, 0),
+        "duplicate": 6,
+        "negative_speed": 2,
+    }
+    gentle = _one(
+        np.array([5.55, 0, 0, 0, 2.0, -0.5]), lane_offsets=(0,), speed_offsets=(-2.0,), longitudinal_durations=(5.0,)
+    )
     assert gentle.counts["kept"] == 1 and np.all(gentle.velocity[..., 1] >= -1e-9)
 
 
@@ -202,8 +250,9 @@ def test_left_candidates_leaving_the_road_are_removed():
         assert (-1 in lat.lane_offset.tolist()) == expect_left
         assert (lat.rejected["off_road"] > 0) != expect_left
     # Drifting left fast in the leftmost lane: staying in the lane overshoots the road edge on the slower moves.
-    drift = _one(np.array([1.85, -1.5, 0.0, 0.0, 25.0, 0.0]), lane=0, road=(0.0, 14.8), lat_accel_max=10,
-                 lat_jerk_max=100)
+    drift = _one(
+        np.array([1.85, -1.5, 0.0, 0.0, 25.0, 0.0]), lane=0, road=(0.0, 14.8), lat_accel_max=10, lat_jerk_max=100
+    )
     assert drift.rejected["off_road"] > 0
     assert np.all(drift.position[..., 0] >= 0.9 - 1e-12)
 
@@ -211,8 +260,9 @@ def test_left_candidates_leaving_the_road_are_removed():
 def test_duplicates_are_counted_once_and_counts_add_up():
     # At 3 m/s the offsets -10 and -5 both clip to 0 (one duplicate speed); centred and still: the keep-lane move
     # and the keep-speed profile are the same for every duration.
-    lat = _one(np.array([5.55, 0, 0, 0, 3.0, 0]), lat_accel_max=10, lat_jerk_max=100, lon_accel_min=-20,
-               lon_jerk_max=100)
+    lat = _one(
+        np.array([5.55, 0, 0, 0, 3.0, 0]), lat_accel_max=10, lat_jerk_max=100, lon_accel_min=-20, lon_jerk_max=100
+    )
     c = lat.counts
     assert c["generated"] == 288 == c["kept"] + sum(c[r] for r in LATTICE_REASONS)
     speeds = lat.target_speed.tolist()
@@ -221,8 +271,7 @@ def test_duplicates_are_counted_once_and_counts_add_up():
     assert set(lat.lateral_duration[lat.lane_offset == 0].tolist()) == {2.0}
     # keep speed: one longitudinal duration only
     assert set(lat.longitudinal_duration[lat.target_speed == 3.0].tolist()) == {2.0}
-    keys = set(zip(lat.lane_offset.tolist(), lat.lateral_duration.tolist(), speeds,
-                   lat.longitudinal_duration.tolist()))
+    keys = set(zip(lat.lane_offset.tolist(), lat.lateral_duration.tolist(), speeds, lat.longitudinal_duration.tolist()))
     assert len(keys) == lat.counts["kept"]
 
 
@@ -231,8 +280,9 @@ def test_limits_match_a_fine_sampling(rng):
     exactly the relaxed lattice's candidates within the limits."""
     states, cur = _random_states(rng, 40)
     strict = LatticeOptions(road_margin=0.0)
-    loose = dataclasses.replace(strict, lon_accel_min=-1e9, lon_accel_max=1e9, lat_accel_max=1e9, lon_jerk_max=1e9,
-                                lat_jerk_max=1e9)
+    loose = dataclasses.replace(
+        strict, lon_accel_min=-1e9, lon_accel_max=1e9, lat_accel_max=1e9, lon_jerk_max=1e9, lat_jerk_max=1e9
+    )
     all_ = K.plan_lattice(states, LANES, cur, (-100, 100), loose)
     kept = K.plan_lattice(states, LANES, cur, (-100, 100), strict)
     n = all_.position.shape[0]
@@ -249,9 +299,18 @@ def test_limits_match_a_fine_sampling(rng):
         acc = npoly.polyval(tn, npoly.polyder(c4[i], 2))
         ok[i] &= (acc.min() >= -6.0) & (acc.max() <= 3.0)
         ok[i] &= np.abs(npoly.polyval(tn, npoly.polyder(c4[i], 3))).max() <= 10.0
-    key = lambda lat, rows: set(zip(lat.state[rows].tolist(), lat.lane_offset[rows].tolist(),  # noqa: E731
-                                    lat.lateral_duration[rows].tolist(), lat.target_speed[rows].tolist(),
-                                    lat.longitudinal_duration[rows].tolist()))
+
+    def key(lat, rows):
+        return set(
+            zip(
+                lat.state[rows].tolist(),
+                lat.lane_offset[rows].tolist(),
+                lat.lateral_duration[rows].tolist(),
+                lat.target_speed[rows].tolist(),
+                lat.longitudinal_duration[rows].tolist(),
+            )
+        )
+
     # the loose lattice has its own negative-speed rejections; those are in neither set
     assert key(kept, slice(None)) == key(all_, ok)
     assert kept.counts["kept"] < all_.counts["kept"]
@@ -259,12 +318,24 @@ def test_limits_match_a_fine_sampling(rng):
 
 # --------------------------------------------------------------------------------------------------- parity
 
-@pytest.mark.parametrize("options", [
-    LatticeOptions(),
-    LatticeOptions(include_t0=True),
-    LatticeOptions(lane_offsets=(-2, -1, 0, 1, 2), lateral_durations=(1.5, 3.5, 6.0), speed_offsets=(-20, -1, 0, 7),
-                   longitudinal_durations=(1.0, 4.5, 7.0), speed_max=30.0, steps=10, dt=0.5, road_margin=0.0),
-])
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        LatticeOptions(),
+        LatticeOptions(include_t0=True),
+        LatticeOptions(
+            lane_offsets=(-2, -1, 0, 1, 2),
+            lateral_durations=(1.5, 3.5, 6.0),
+            speed_offsets=(-20, -1, 0, 7),
+            longitudinal_durations=(1.0, 4.5, 7.0),
+            speed_max=30.0,
+            steps=10,
+            dt=0.5,
+            road_margin=0.0,
+        ),
+    ],
+)
 def test_cpp_matches_numpy_twin(rng, options):
     states, cur = _random_states(rng, 25)
     a = K.plan_lattice(states, LANES, cur, ROAD, options)
@@ -295,28 +366,32 @@ def test_empty_result(impl):
 
 # ------------------------------------------------------------------------------------------------ contract
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"state": np.r_[np.nan, CENTRED[1:]]}, "`state` has a non-finite value"),
-    ({"state": np.zeros(5)}, r"`state` must have shape \(6,\)"),
-    ({"state": np.r_[CENTRED[:4], -1.0, 0.0]}, "`state` has a negative speed"),
-    ({"lanes": np.zeros(0)}, "`lanes` must hold at least one lane centre"),
-    ({"lanes": np.array([5.55, 1.85, 9.25])}, "`lanes` must be strictly increasing"),
-    ({"current_lane": 4}, r"`current_lane` 4 .* out of range \[0, 4\)"),
-    ({"current_lane": -1}, "`current_lane` -1"),
-    ({"current_lane": np.array([1, 1])}, "`current_lane` must be an int or have shape"),
-    ({"road_bounds": (5.0, 1.0)}, "`road_bounds` must be"),
-    ({"options": LatticeOptions(lateral_durations=(2.0, 0.0))}, "`options.lateral_durations` must hold positive"),
-    ({"options": LatticeOptions(longitudinal_durations=(-1.0,))}, "`options.longitudinal_durations` must hold"),
-    ({"options": LatticeOptions(lateral_durations=(3.0, 2.0))}, "`options.lateral_durations` must be strictly"),
-    ({"options": LatticeOptions(lane_offsets=())}, "`options.lane_offsets` must not be empty"),
-    ({"options": LatticeOptions(speed_offsets=())}, "`options.speed_offsets` must not be empty"),
-    ({"options": LatticeOptions(longitudinal_durations=())}, "`options.longitudinal_durations` must not be empty"),
-    ({"options": LatticeOptions(lane_offsets=(0, 0))}, "`options.lane_offsets` must not repeat"),
-    ({"options": LatticeOptions(speed_max=0.0)}, "`options.speed_max` must be > 0"),
-    ({"options": LatticeOptions(lon_accel_min=3.0, lon_accel_max=2.0)}, "`options.lon_accel_min`"),
-    ({"options": LatticeOptions(steps=0)}, "`options.steps` must be >= 1"),
-    ({"options": LatticeOptions(road_margin=-1.0)}, "`options.road_margin` must be >= 0"),
-])
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"state": np.r_[np.nan, CENTRED[1:]]}, "`state` has a non-finite value"),
+        ({"state": np.zeros(5)}, r"`state` must have shape \(6,\)"),
+        ({"state": np.r_[CENTRED[:4], -1.0, 0.0]}, "`state` has a negative speed"),
+        ({"lanes": np.zeros(0)}, "`lanes` must hold at least one lane centre"),
+        ({"lanes": np.array([5.55, 1.85, 9.25])}, "`lanes` must be strictly increasing"),
+        ({"current_lane": 4}, r"`current_lane` 4 .* out of range \[0, 4\)"),
+        ({"current_lane": -1}, "`current_lane` -1"),
+        ({"current_lane": np.array([1, 1])}, "`current_lane` must be an int or have shape"),
+        ({"road_bounds": (5.0, 1.0)}, "`road_bounds` must be"),
+        ({"options": LatticeOptions(lateral_durations=(2.0, 0.0))}, "`options.lateral_durations` must hold positive"),
+        ({"options": LatticeOptions(longitudinal_durations=(-1.0,))}, "`options.longitudinal_durations` must hold"),
+        ({"options": LatticeOptions(lateral_durations=(3.0, 2.0))}, "`options.lateral_durations` must be strictly"),
+        ({"options": LatticeOptions(lane_offsets=())}, "`options.lane_offsets` must not be empty"),
+        ({"options": LatticeOptions(speed_offsets=())}, "`options.speed_offsets` must not be empty"),
+        ({"options": LatticeOptions(longitudinal_durations=())}, "`options.longitudinal_durations` must not be empty"),
+        ({"options": LatticeOptions(lane_offsets=(0, 0))}, "`options.lane_offsets` must not repeat"),
+        ({"options": LatticeOptions(speed_max=0.0)}, "`options.speed_max` must be > 0"),
+        ({"options": LatticeOptions(lon_accel_min=3.0, lon_accel_max=2.0)}, "`options.lon_accel_min`"),
+        ({"options": LatticeOptions(steps=0)}, "`options.steps` must be >= 1"),
+        ({"options": LatticeOptions(road_margin=-1.0)}, "`options.road_margin` must be >= 0"),
+    ],
+)
 def test_bad_input_names_the_argument(impl, kwargs, match):
     args = {"state": CENTRED, "lanes": LANES, "current_lane": 1, "road_bounds": ROAD, "options": None, **kwargs}
     with pytest.raises(ValueError, match=match):
@@ -342,18 +417,21 @@ def _core_args(**over):
     return dict(args, options=_core.LatticeOptions(**opts))
 
 
-@pytest.mark.parametrize("over, match", [
-    ({"state": np.r_[np.inf, CENTRED[1:]][None]}, "`state` has a non-finite value"),
-    ({"lanes": np.zeros(0)}, "`lanes` must hold at least one"),
-    ({"lanes": LANES[::-1].copy()}, "`lanes` must be strictly increasing"),
-    ({"current_lane": np.array([7])}, "`current_lane` 7"),
-    ({"lateral_durations": [0.0]}, "`options.lateral_durations`"),
-    ({"speed_offsets": []}, "`options.speed_offsets` must not be empty"),
-    ({"road_left": 20.0}, "`road_bounds`"),
-    ({"dt": 0.0}, r"`options.dt` must be > 0"),
-    ({"steps": 0}, "`options.steps` must be >= 1"),
-    ({"lat_jerk_max": float("nan")}, r"`options.lat_jerk_max` must be > 0 and finite; got nan"),
-])
+@pytest.mark.parametrize(
+    "over, match",
+    [
+        ({"state": np.r_[np.inf, CENTRED[1:]][None]}, "`state` has a non-finite value"),
+        ({"lanes": np.zeros(0)}, "`lanes` must hold at least one"),
+        ({"lanes": LANES[::-1].copy()}, "`lanes` must be strictly increasing"),
+        ({"current_lane": np.array([7])}, "`current_lane` 7"),
+        ({"lateral_durations": [0.0]}, "`options.lateral_durations`"),
+        ({"speed_offsets": []}, "`options.speed_offsets` must not be empty"),
+        ({"road_left": 20.0}, "`road_bounds`"),
+        ({"dt": 0.0}, r"`options.dt` must be > 0"),
+        ({"steps": 0}, "`options.steps` must be >= 1"),
+        ({"lat_jerk_max": float("nan")}, r"`options.lat_jerk_max` must be > 0 and finite; got nan"),
+    ],
+)
 def test_cpp_kernel_checks_its_own_arguments(over, match):
     """The C++ core validates (std::invalid_argument -> ValueError), once, for the wrapper, the NumPy twin
     (check_lattice) and callers that bypass both; its messages name the argument or option field and the limit."""
@@ -367,8 +445,9 @@ def test_cpp_kernel_checks_its_own_arguments(over, match):
 
 
 def test_core_options_struct_has_named_fields_and_no_protocol_default():
-    o = _core.LatticeOptions(**{k: list(v) if isinstance(v, tuple) else v
-                                for k, v in dataclasses.asdict(LatticeOptions()).items()})
+    o = _core.LatticeOptions(
+        **{k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(LatticeOptions()).items()}
+    )
     assert o.dt == SPEC.dt and o.steps == SPEC.future_steps and o.lane_offsets == [-1, 0, 1]
     assert repr(o).startswith("LatticeOptions(lane_offsets=[-1, 0, 1], ")
     o.steps = 3

@@ -3,14 +3,26 @@ import pytest
 import torch
 from scipy.stats import multivariate_normal
 
-from pip_native.models import (FT2_OFFSET, MODELS, ConstantVelocity, ManeuverNLL, MaskedMSE, PiP, Prediction,
-                               bivariate_log_density, build_model, count_parameters, mixture_nll)
 from pip_native.data.batch import Batch
+from pip_native.models import (
+    FT2_OFFSET,
+    MODELS,
+    ConstantVelocity,
+    ManeuverNLL,
+    MaskedMSE,
+    PiP,
+    Prediction,
+    bivariate_log_density,
+    build_model,
+    count_parameters,
+    mixture_nll,
+)
 from pip_native.models.common import gather_from_grid, scatter_to_grid
 
 
 def random_batch(seed=0, n_samples=4, nt=10, nn_=40, ln=30):
     g = torch.Generator().manual_seed(seed)
+
     # unique cells per owner, as the grid kernel guarantees
     def cells(owner, n_cells):
         out = torch.empty(owner.shape[0], dtype=torch.int64)
@@ -18,19 +30,29 @@ def random_batch(seed=0, n_samples=4, nt=10, nn_=40, ln=30):
             idx = (owner == o).nonzero()[:, 0]
             out[idx] = torch.randperm(n_cells, generator=g)[: idx.numel()]
         return out
+
     target_sample = torch.sort(torch.randint(0, n_samples, (nt,), generator=g)).values
     nbr_target = torch.sort(torch.randint(0, nt, (nn_,), generator=g)).values
     lane_nbr_target = torch.sort(torch.randint(0, nt, (ln,), generator=g)).values
     return Batch(
-        target_hist=torch.randn(nt, 16, 2, generator=g), nbr_hist=torch.randn(nn_, 16, 2, generator=g),
-        nbr_target=nbr_target, nbr_cell=cells(nbr_target, 125),
-        ego_cell=torch.randint(0, 125, (nt,), generator=g), plan=torch.randn(nt, 25, 2, generator=g) * 10,
-        target_sample=target_sample, target_cell=cells(target_sample, 125), sample_row=torch.arange(n_samples),
+        target_hist=torch.randn(nt, 16, 2, generator=g),
+        nbr_hist=torch.randn(nn_, 16, 2, generator=g),
+        nbr_target=nbr_target,
+        nbr_cell=cells(nbr_target, 125),
+        ego_cell=torch.randint(0, 125, (nt,), generator=g),
+        plan=torch.randn(nt, 25, 2, generator=g) * 10,
+        target_sample=target_sample,
+        target_cell=cells(target_sample, 125),
+        sample_row=torch.arange(n_samples),
         target_row=torch.arange(nt),
-        fut=torch.randn(nt, 25, 2, generator=g), fut_mask=torch.rand(nt, 25, generator=g) > 0.2,
-        lat=torch.randint(0, 3, (nt,), generator=g), lon=torch.randint(0, 2, (nt,), generator=g),
-        lane_nbr_hist=torch.randn(ln, 16, 2, generator=g), lane_nbr_target=lane_nbr_target,
-        lane_nbr_cell=cells(lane_nbr_target, 39))
+        fut=torch.randn(nt, 25, 2, generator=g),
+        fut_mask=torch.rand(nt, 25, generator=g) > 0.2,
+        lat=torch.randint(0, 3, (nt,), generator=g),
+        lon=torch.randint(0, 2, (nt,), generator=g),
+        lane_nbr_hist=torch.randn(ln, 16, 2, generator=g),
+        lane_nbr_target=lane_nbr_target,
+        lane_nbr_cell=cells(lane_nbr_target, 39),
+    )
 
 
 @pytest.mark.parametrize("name", sorted(MODELS))
@@ -89,8 +111,22 @@ def test_pip_is_equivariant_to_the_order_of_targets():
     batch = random_batch(seed=3)
     perm = torch.randperm(10)
     inv = torch.argsort(perm)
-    pb = batch.replace(**{k: getattr(batch, k)[perm] for k in ("target_hist", "ego_cell", "plan", "target_sample",
-                                                               "target_cell", "fut", "fut_mask", "lat", "lon")})
+    pb = batch.replace(
+        **{
+            k: getattr(batch, k)[perm]
+            for k in (
+                "target_hist",
+                "ego_cell",
+                "plan",
+                "target_sample",
+                "target_cell",
+                "fut",
+                "fut_mask",
+                "lat",
+                "lon",
+            )
+        }
+    )
     pb = pb.replace(nbr_target=inv[batch.nbr_target], lane_nbr_target=inv[batch.lane_nbr_target])
     with torch.no_grad():
         a, b = model(batch), model(pb)
@@ -127,18 +163,33 @@ def test_log_density_against_scipy():
 
 def test_mixture_nll_against_scipy():
     rng = np.random.default_rng(1)
-    traj = torch.tensor(np.concatenate([rng.normal(size=(2, 6, 25, 2)), rng.uniform(0.2, 2, size=(2, 6, 25, 2)),
-                                        rng.uniform(-0.9, 0.9, size=(2, 6, 25, 1))], axis=-1))
+    traj = torch.tensor(
+        np.concatenate(
+            [
+                rng.normal(size=(2, 6, 25, 2)),
+                rng.uniform(0.2, 2, size=(2, 6, 25, 2)),
+                rng.uniform(-0.9, 0.9, size=(2, 6, 25, 1)),
+            ],
+            axis=-1,
+        )
+    )
     prob = torch.tensor(rng.dirichlet(np.ones(6), size=2))
     fut = torch.tensor(rng.normal(size=(2, 25, 2)))
     got = mixture_nll(Prediction(traj, prob), fut)
     t = traj.numpy()
     for i in range(2):
         for s in (0, 24):
-            dens = sum(prob[i, m].item() * multivariate_normal(
-                t[i, m, s, :2], [[t[i, m, s, 2] ** 2, t[i, m, s, 4] * t[i, m, s, 2] * t[i, m, s, 3]],
-                                 [t[i, m, s, 4] * t[i, m, s, 2] * t[i, m, s, 3], t[i, m, s, 3] ** 2]]
-            ).pdf(fut[i, s].numpy()) for m in range(6))
+            dens = sum(
+                prob[i, m].item()
+                * multivariate_normal(
+                    t[i, m, s, :2],
+                    [
+                        [t[i, m, s, 2] ** 2, t[i, m, s, 4] * t[i, m, s, 2] * t[i, m, s, 3]],
+                        [t[i, m, s, 4] * t[i, m, s, 2] * t[i, m, s, 3], t[i, m, s, 3] ** 2],
+                    ],
+                ).pdf(fut[i, s].numpy())
+                for m in range(6)
+            )
             assert got[i, s].item() == pytest.approx(-np.log(dens), rel=1e-9)
     # a density per ft^2 is (1/0.3048)^2 times smaller: +2 ln(3.28084) = 2.3762 nats (not 2.3766)
     assert FT2_OFFSET == pytest.approx(2 * np.log(3.280839895), abs=1e-9)
@@ -175,8 +226,9 @@ def test_constant_velocity():
     hist = torch.zeros(2, 16, 2)
     hist[:, :, 1] = torch.arange(-15, 1) * 0.2 * 20.0  # 20 m/s longitudinal
     zero = torch.zeros(2, dtype=torch.int64)
-    pred = ConstantVelocity()(Batch(target_hist=hist, target_sample=zero, target_cell=zero, target_row=zero,
-                                    sample_row=zero[:1]))
+    pred = ConstantVelocity()(
+        Batch(target_hist=hist, target_sample=zero, target_cell=zero, target_row=zero, sample_row=zero[:1])
+    )
     torch.testing.assert_close(pred.mean[0, 0, :, 1], 20.0 * 0.2 * torch.arange(1, 26, dtype=torch.float32))
     torch.testing.assert_close(pred.mean[0, 0, :, 0], torch.zeros(25))
     with pytest.raises(ValueError, match="`window` must be >= 1"):

@@ -1,6 +1,7 @@
 import re
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 import pip_native
 from pip_native import _core, kernels, reference
@@ -30,10 +31,15 @@ def test_importing_the_source_tree_says_what_is_wrong(tmp_path):
     import sys
 
     src = Path(pip_native.__file__).resolve().parent
-    shutil.copytree(src, tmp_path / "pip_native",
-                    ignore=shutil.ignore_patterns("_core*", "__pycache__", "weights"))
-    run = subprocess.run([sys.executable, "-c", "import pip_native"], cwd=tmp_path, capture_output=True, text=True,
-                         env={"PATH": "/usr/bin:/bin"}, timeout=120)
+    shutil.copytree(src, tmp_path / "pip_native", ignore=shutil.ignore_patterns("_core*", "__pycache__", "weights"))
+    run = subprocess.run(
+        [sys.executable, "-c", "import pip_native"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={"PATH": "/usr/bin:/bin"},
+        timeout=120,
+    )
     assert run.returncode != 0
     last = run.stderr.strip().splitlines()[-1]
     assert last.startswith("ImportError: pip_native was imported from") and "no compiled core" in last, run.stderr
@@ -42,8 +48,14 @@ def test_importing_the_source_tree_says_what_is_wrong(tmp_path):
     # with the core beside it the same tree imports
     for core in src.glob("_core*"):
         shutil.copy(core, tmp_path / "pip_native")
-    ok = subprocess.run([sys.executable, "-c", "import pip_native, sys; print(pip_native.__file__)"], cwd=tmp_path,
-                        capture_output=True, text=True, env={"PATH": "/usr/bin:/bin"}, timeout=120)
+    ok = subprocess.run(
+        [sys.executable, "-c", "import pip_native, sys; print(pip_native.__file__)"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={"PATH": "/usr/bin:/bin"},
+        timeout=120,
+    )
     assert ok.returncode == 0, ok.stderr
     assert ok.stdout.strip() == str(tmp_path / "pip_native" / "__init__.py")
 
@@ -83,7 +95,7 @@ def _imported(path: Path, package: str) -> set:
                 continue
             if parts:
                 out.add(parts[0])
-            else:   # `from .. import x`: x are modules or names of pip_native itself
+            else:  # `from .. import x`: x are modules or names of pip_native itself
                 out.update(a.name for a in node.names)
     return out
 
@@ -96,5 +108,4 @@ def test_no_layer_imports_a_higher_one():
         package = ".".join(["pip_native", *rel.parts[:-1]])
         for name in _imported(path, package) - {top, "__version__"}:
             if (root / name).is_dir() or (root / f"{name}.py").exists() or name == "_core":
-                assert _layer(name) <= _layer(top), f"{rel} (layer {_layer(top)}) imports {name} " \
-                                                    f"(layer {_layer(name)})"
+                assert _layer(name) <= _layer(top), f"{rel} (layer {_layer(top)}) imports {name} (layer {_layer(name)})"

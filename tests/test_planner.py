@@ -8,8 +8,17 @@ import torch
 
 from pip_native.data import PiPDataset
 from pip_native.models import build_model
-from pip_native.planning import (Planner, Scene, default_plan, lane_centres, plan_lattice, predict_candidates,
-                                 predict_candidates_loop, scene_from_dataset, scene_from_state)
+from pip_native.planning import (
+    Planner,
+    Scene,
+    default_plan,
+    lane_centres,
+    plan_lattice,
+    predict_candidates,
+    predict_candidates_loop,
+    scene_from_dataset,
+    scene_from_state,
+)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -46,7 +55,7 @@ def _state_of_frame(ds, sample_index):
     before = np.minimum(a["row_before"][rows].astype(np.int64), 15)
     idx = rows[:, None] + np.maximum(np.arange(-15, 1)[None, :], -before[:, None])
     hist = np.stack((a["row_lat"][idx], a["row_lon"][idx]), axis=-1)
-    hist[np.arange(-15, 1)[None, :] < -before[:, None]] = np.nan          # unknown before the track starts
+    hist[np.arange(-15, 1)[None, :] < -before[:, None]] = np.nan  # unknown before the track starts
     size = np.stack((a["row_length"][rows], a["row_width"][rows]), -1)
     return rows, hist, before, size, int(np.flatnonzero(rows == ego_row)[0])
 
@@ -59,10 +68,20 @@ def test_scene_from_state_builds_the_batch_the_loader_builds(test_ds):
     live = scene_from_state(hist, before, size, ego, ref.lanes, lane=a["row_lane"][rows], ids=a["row_vehicle"][rows])
     assert live.n_targets == ref.n_targets >= 4
     np.testing.assert_array_equal(live.target_id, ref.target_id)
-    for key in ("target_hist", "target_cell", "ego_cell", "nbr_hist", "nbr_target", "nbr_cell", "lane_nbr_hist",
-                "lane_nbr_target", "lane_nbr_cell"):
-        np.testing.assert_allclose(getattr(live.batch, key).numpy(), getattr(ref.batch, key).numpy(), atol=1e-5,
-                                   err_msg=key)
+    for key in (
+        "target_hist",
+        "target_cell",
+        "ego_cell",
+        "nbr_hist",
+        "nbr_target",
+        "nbr_cell",
+        "lane_nbr_hist",
+        "lane_nbr_target",
+        "lane_nbr_cell",
+    ):
+        np.testing.assert_allclose(
+            getattr(live.batch, key).numpy(), getattr(ref.batch, key).numpy(), atol=1e-5, err_msg=key
+        )
     np.testing.assert_allclose(live.target_position, ref.target_position)
     np.testing.assert_allclose(live.ego_state, ref.ego_state, atol=1e-9)
     assert live.current_lane == ref.current_lane
@@ -74,8 +93,7 @@ def test_scene_from_dataset_holds_positions_and_futures(test_ds):
     np.testing.assert_allclose(sc.target_history[:, -1], sc.target_position)
     np.testing.assert_allclose(sc.ego_history[-1], sc.ego_state[[0, 3]])
     # the batch's relative histories are the absolute ones minus the position at t
-    np.testing.assert_allclose(sc.batch.target_hist.numpy(), sc.target_history - sc.target_position[:, None],
-                               atol=1e-4)
+    np.testing.assert_allclose(sc.batch.target_hist.numpy(), sc.target_history - sc.target_position[:, None], atol=1e-4)
     assert sc.ego_future.shape == (25, 2) and sc.target_future.shape == (sc.n_targets, 25, 2)
     assert sc.batch.plan is None
     ids, centres = lane_centres(test_ds.arrays["row_lat"], test_ds.arrays["row_lane"])
@@ -144,10 +162,11 @@ def test_planner_avoids_a_slower_leader(models):
     sc = _road_scene()
     assert sc.n_targets == 1
     from pip_native.models import ConstantVelocity
+
     result = Planner(ConstantVelocity(sigma0=0.1, sigma_rate=0.1).eval()).plan(sc)
     lat = result.lattice
     straight = np.flatnonzero((lat.lane_offset == 0) & np.isclose(lat.target_speed, sc.ego_state[4]))
-    assert straight.size and np.all(result.scores.terms["risk"][straight] > 0.1)   # keeping speed hits it
+    assert straight.size and np.all(result.scores.terms["risk"][straight] > 0.1)  # keeping speed hits it
     assert result.choice >= 0 and result.scores.terms["risk"][result.choice] == 0.0
     c = result.candidate(result.choice)
     assert c["chosen"] and (c["lane_offset"] != 0 or c["target_speed"] <= 18.0)
@@ -233,11 +252,31 @@ def test_a_lane_that_ends_counts_as_a_collision(models):
 
 
 def test_plan_command_writes_figure_json_and_gif(ds_path, tmp_path):
-    from pip_native.cli import main
     from pip_native.checkpoint import save_atomic
+    from pip_native.cli import main
+
     out = tmp_path / "plans"
-    assert main(["plan", "--data", str(ds_path), "--split", "all", "--find", "busy", "--model", "cv", "--out",
-                 str(out), "--gif", "--panels", "3"]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                "--data",
+                str(ds_path),
+                "--split",
+                "all",
+                "--find",
+                "busy",
+                "--model",
+                "cv",
+                "--out",
+                str(out),
+                "--gif",
+                "--panels",
+                "3",
+            ]
+        )
+        == 0
+    )
     files = sorted(p.name for p in out.iterdir())
     assert len(files) == 3 and any(f.endswith(".gif") for f in files) and any(f.endswith(".png") for f in files)
     record = json.loads(next(out.glob("plan_*.json")).read_text())
@@ -249,18 +288,47 @@ def test_plan_command_writes_figure_json_and_gif(ds_path, tmp_path):
     torch.manual_seed(0)
     model = build_model("pip")
     ckpt = tmp_path / "pip.pt"
-    save_atomic({"format": "pip_native-checkpoint", "version": 1, "model": "pip", "model_kwargs": {},
-                 "state_dict": model.state_dict()}, ckpt)
-    assert main(["plan", "--data", str(ds_path), "--split", "all", "--sample", "3", "--model", str(ckpt),
-                 "--out", str(out)]) == 0
+    save_atomic(
+        {
+            "format": "pip_native-checkpoint",
+            "version": 1,
+            "model": "pip",
+            "model_kwargs": {},
+            "state_dict": model.state_dict(),
+        },
+        ckpt,
+    )
+    assert (
+        main(
+            ["plan", "--data", str(ds_path), "--split", "all", "--sample", "3", "--model", str(ckpt), "--out", str(out)]
+        )
+        == 0
+    )
     assert main(["plan", "--data", str(tmp_path), "--model", "cv"]) == 2
-    assert main(["plan", "--data", str(ds_path), "--split", "all", "--sample", "99999999", "--model", "cv",
-                 "--out", str(out)]) == 2
+    assert (
+        main(
+            [
+                "plan",
+                "--data",
+                str(ds_path),
+                "--split",
+                "all",
+                "--sample",
+                "99999999",
+                "--model",
+                "cv",
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     assert main(["plan", "--data", str(ds_path), "--model", str(tmp_path / "missing.pt"), "--out", str(out)]) == 2
 
 
 def test_no_feasible_candidate_gives_no_choice(models):
     from pip_native.planning import LatticeOptions
+
     sc = _road_scene()
     # limits nothing can meet: every combination is rejected
     opts = LatticeOptions(lane_offsets=(0,), speed_offsets=(-10.0,), longitudinal_durations=(2.0,), lon_accel_min=-0.1)
@@ -285,6 +353,7 @@ def test_robust_planner_predicts_the_default_plan_in_the_same_batch(models, reac
     risk term equals scoring against predict_candidates of the default plan alone; the candidates' own
     predictions are unchanged."""
     from pip_native.planning import RiskOptions, collision_risk, predict_candidates, shared_prediction
+
     sc = _road_scene()
     planner = Planner(models["pip"], risk_options=RiskOptions(reactions=reactions))
     result = planner.plan(sc)
@@ -296,10 +365,17 @@ def test_robust_planner_predicts_the_default_plan_in_the_same_batch(models, reac
         return
     alone = predict_candidates(models["pip"], sc, default_plan(sc)[None], min_prob=planner.min_prob)
     n = lat.position.shape[0]
-    want = collision_risk(lat.poses()[:, 1:] if lat.times[0] == 0 else lat.poses(), sc.ego_size,
-                          *shared_prediction(alone.traj[0], alone.mode_prob[0], n), sc.target_position,
-                          sc.target_size, planner.risk_options).risk
+    want = collision_risk(
+        lat.poses()[:, 1:] if lat.times[0] == 0 else lat.poses(),
+        sc.ego_size,
+        *shared_prediction(alone.traj[0], alone.mode_prob[0], n),
+        sc.target_position,
+        sc.target_size,
+        planner.risk_options,
+    ).risk
     np.testing.assert_allclose(result.scores.terms["risk_default"], want, rtol=1e-5, atol=1e-6)
-    np.testing.assert_array_equal(result.scores.terms["risk"][:n],
-                                  np.maximum(result.scores.terms["risk_plan"], result.scores.terms["risk_default"])
-                                  + result.scores.terms["lane_end"])
+    np.testing.assert_array_equal(
+        result.scores.terms["risk"][:n],
+        np.maximum(result.scores.terms["risk_plan"], result.scores.terms["risk_default"])
+        + result.scores.terms["lane_end"],
+    )

@@ -24,8 +24,14 @@ T = 0.2 * np.arange(1, 26)
 def _box(x, y, heading, length, width):
     c, s = math.cos(heading), math.sin(heading)
     hl, hw = 0.5 * length, 0.5 * width
-    return shapely.Polygon([(x + c * hl - s * hw, y + s * hl + c * hw), (x - c * hl - s * hw, y - s * hl + c * hw),
-                            (x - c * hl + s * hw, y - s * hl - c * hw), (x + c * hl + s * hw, y + s * hl - c * hw)])
+    return shapely.Polygon(
+        [
+            (x + c * hl - s * hw, y + s * hl + c * hw),
+            (x - c * hl - s * hw, y - s * hl + c * hw),
+            (x - c * hl + s * hw, y - s * hl - c * hw),
+            (x + c * hl + s * hw, y + s * hl - c * hw),
+        ]
+    )
 
 
 def _cv_target(x, y, vx=0.0, vy=0.0, sx=0.3, sy=0.6):
@@ -38,22 +44,23 @@ def _cv_target(x, y, vx=0.0, vy=0.0, sx=0.3, sy=0.6):
 
 # -------------------------------------------------------------------------------------------- collision
 
+
 def test_collision_against_shapely(rng):
     """First colliding steps of hand-built ego plans and grown target boxes against shapely polygons."""
     n, m, k = 4, 3, 2
     # Ego plans: straight in lane 1, a left lane change (heading off pi/2), braking, a fast one.
     x = np.stack([np.full(25, 5.55), 5.55 - 3.7 * np.clip(T / 3.0, 0, 1), np.full(25, 5.55), np.full(25, 5.55)])
-    y = np.stack([25 * T, 25 * T, 25 * T - 2.0 * T ** 2, 32 * T])
+    y = np.stack([25 * T, 25 * T, 25 * T - 2.0 * T**2, 32 * T])
     vx = np.gradient(x, 0.2, axis=1)
     vy = np.gradient(y, 0.2, axis=1)
     ego = np.stack([x, y, np.arctan2(vy, vx)], axis=-1)
     pos = np.array([[5.55, 30.0], [1.85, 5.0], [9.25, -20.0]])
     traj = np.zeros((n, m, k, 25, 5))
-    traj[:, 0, 0] = _cv_target(0, 0, vy=15.0)[0]                        # slow leader
+    traj[:, 0, 0] = _cv_target(0, 0, vy=15.0)[0]  # slow leader
     traj[:, 0, 1] = _cv_target(0, 0, vx=0.9, vy=14.0, sx=0.5, sy=1.0)[0]  # leader drifting right
-    traj[:, 1, 0] = _cv_target(0, 0, vy=25.0)[0]                        # alongside on the left
-    traj[:, 1, 1] = _cv_target(0, 0, vx=0.8, vy=24.0)[0]                # ... cutting in
-    traj[:, 2, 0] = _cv_target(0, 0, vy=30.0)[0]                        # coming from behind on the right
+    traj[:, 1, 0] = _cv_target(0, 0, vy=25.0)[0]  # alongside on the left
+    traj[:, 1, 1] = _cv_target(0, 0, vx=0.8, vy=24.0)[0]  # ... cutting in
+    traj[:, 2, 0] = _cv_target(0, 0, vy=30.0)[0]  # coming from behind on the right
     traj[:, 2, 1] = _cv_target(0, 0, vx=-1.2, vy=31.0, sx=0.8, sy=0.2)[0]
     traj[..., 2:4] *= rng.uniform(0.5, 1.5, (n, m, k, 1, 2))
     traj[..., 4] = rng.uniform(-0.6, 0.6, (n, m, k, 1))
@@ -66,15 +73,14 @@ def test_collision_against_shapely(rng):
         want = np.full((n, m, k), -1)
         for i in range(n):
             for j in range(m):
-                mean = pos[j] + traj[i, j, :, :, :2]                    # (K, 25, 2)
+                mean = pos[j] + traj[i, j, :, :, :2]  # (K, 25, 2)
                 prev = np.concatenate([np.broadcast_to(pos[j], (k, 1, 2)), mean[:, :-1]], axis=1)
                 head = np.arctan2(*(mean - prev).transpose(2, 0, 1)[::-1])
                 sx, sy, rho = traj[i, j, ..., 2], traj[i, j, ..., 3], traj[i, j, ..., 4]
                 sig = {"min": np.minimum, "max": np.maximum}.get(sigma, lambda a, b: a)(sx, sy)
                 grow_l = grow_w = sig
-                if sigma == "axis":   # the covariance's standard deviation along and across each box's heading
-                    cov = np.stack([np.stack([sx * sx, rho * sx * sy], -1), np.stack([rho * sx * sy, sy * sy], -1)],
-                                   -1)
+                if sigma == "axis":  # the covariance's standard deviation along and across each box's heading
+                    cov = np.stack([np.stack([sx * sx, rho * sx * sy], -1), np.stack([rho * sx * sy, sy * sy], -1)], -1)
                     u = np.stack([np.cos(head), np.sin(head)], -1)
                     v = np.stack([-np.sin(head), np.cos(head)], -1)
                     grow_l = np.sqrt(np.einsum("...a,...ab,...b->...", u, cov, u))
@@ -84,8 +90,7 @@ def test_collision_against_shapely(rng):
                         continue
                     for s in range(25):
                         a = _box(*ego[i, s], *EGO)
-                        b = _box(*mean[q, s], head[q, s], size[j, 0] + 2 * grow_l[q, s],
-                                 size[j, 1] + 2 * grow_w[q, s])
+                        b = _box(*mean[q, s], head[q, s], size[j, 0] + 2 * grow_l[q, s], size[j, 1] + 2 * grow_w[q, s])
                         if a.intersects(b):
                             want[i, j, q] = s
                             break
@@ -128,6 +133,7 @@ def test_stopped_target_points_along_the_road():
 
 
 # ------------------------------------------------------------------------------------------- the choice
+
 
 def _scene(targets, state=(5.55, 0, 0, 0, 25.0, 0), lane=1, options=None):
     """Lattice from ``state`` and a shared constant-velocity prediction of ``targets`` [(x, y, vx, vy)]."""
@@ -181,8 +187,13 @@ def test_nothing_in_the_way_progress_wins():
 def test_cost_terms_add_up_and_records():
     lat, s = _scene([(5.55, 30.0, 0.0, 15.0)])
     w = s.weights
-    total = (w.risk * s.terms["risk"] - w.progress * s.terms["progress"] / s.reference_progress
-             + w.jerk * s.terms["jerk"] + w.lat_accel * s.terms["lat_accel"] + w.lane * s.terms["lane"])
+    total = (
+        w.risk * s.terms["risk"]
+        - w.progress * s.terms["progress"] / s.reference_progress
+        + w.jerk * s.terms["jerk"]
+        + w.lat_accel * s.terms["lat_accel"]
+        + w.lane * s.terms["lane"]
+    )
     np.testing.assert_allclose(s.cost, total, rtol=1e-12)
     np.testing.assert_allclose(sum(s.weighted.values()), s.cost, rtol=1e-12)
     rec = s.records()
@@ -260,39 +271,52 @@ def test_empty_lattice_has_no_choice():
 
 # ------------------------------------------------------------------------------------------------ contract
 
+
 def _risk_args(**over):
     n, m, k = 2, 1, 2
     ego = np.stack([np.full(25, 5.55), 25 * T, np.full(25, math.pi / 2)], axis=-1)[None].repeat(n, 0)
-    args = dict(ego_poses=ego, ego_size=EGO, traj=np.zeros((n, m, k, 25, 5)), mode_prob=np.full((n, m, k), 0.5),
-                target_position=np.array([[5.55, 30.0]]), target_size=np.array([CAR]))
+    args = dict(
+        ego_poses=ego,
+        ego_size=EGO,
+        traj=np.zeros((n, m, k, 25, 5)),
+        mode_prob=np.full((n, m, k), 0.5),
+        target_position=np.array([[5.55, 30.0]]),
+        target_size=np.array([CAR]),
+    )
     args.update(over)
     return args
 
 
-@pytest.mark.parametrize("over, match", [
-    ({"traj": np.zeros((3, 1, 2, 25, 5))}, "`traj` has 3 candidates; the plans have 2"),
-    ({"traj": np.zeros((2, 1, 2, 24, 5))}, "`traj` has 24 steps; the plans have 25"),
-    ({"traj": np.zeros((2, 1, 2, 25, 4))}, r"`traj` must have shape \(N, M, K, T, 5\)"),
-    ({"traj": np.full((2, 1, 2, 25, 5), np.nan)}, "`traj` has a non-finite value"),
-    ({"traj": np.full((2, 1, 2, 25, 5), -1.0)}, "`traj` has a negative sigma"),
-    ({"mode_prob": np.full((2, 1, 3), 0.3)}, r"`mode_prob` must have shape \(2, 1, 2\)"),
-    ({"mode_prob": np.full((2, 1, 2), 1.5)}, "`mode_prob` must be probabilities"),
-    ({"target_position": np.zeros((2, 2))}, r"`target_position` must have shape \(1, 2\)"),
-    ({"target_size": np.array([[4.8, 0.0]])}, "`target_size` must be > 0"),
-    ({"ego_size": np.array([4.8, -1.0])}, "`ego_size` must be > 0"),
-    ({"ego_poses": np.zeros((2, 25, 2))}, r"`ego_poses` must have shape \(N, T, 3\)"),
-])
+@pytest.mark.parametrize(
+    "over, match",
+    [
+        ({"traj": np.zeros((3, 1, 2, 25, 5))}, "`traj` has 3 candidates; the plans have 2"),
+        ({"traj": np.zeros((2, 1, 2, 24, 5))}, "`traj` has 24 steps; the plans have 25"),
+        ({"traj": np.zeros((2, 1, 2, 25, 4))}, r"`traj` must have shape \(N, M, K, T, 5\)"),
+        ({"traj": np.full((2, 1, 2, 25, 5), np.nan)}, "`traj` has a non-finite value"),
+        ({"traj": np.full((2, 1, 2, 25, 5), -1.0)}, "`traj` has a negative sigma"),
+        ({"mode_prob": np.full((2, 1, 3), 0.3)}, r"`mode_prob` must have shape \(2, 1, 2\)"),
+        ({"mode_prob": np.full((2, 1, 2), 1.5)}, "`mode_prob` must be probabilities"),
+        ({"target_position": np.zeros((2, 2))}, r"`target_position` must have shape \(1, 2\)"),
+        ({"target_size": np.array([[4.8, 0.0]])}, "`target_size` must be > 0"),
+        ({"ego_size": np.array([4.8, -1.0])}, "`ego_size` must be > 0"),
+        ({"ego_poses": np.zeros((2, 25, 2))}, r"`ego_poses` must have shape \(N, T, 3\)"),
+    ],
+)
 def test_risk_bad_input(over, match):
     with pytest.raises(ValueError, match=match):
         P.collision_risk(**_risk_args(**over))
 
 
-@pytest.mark.parametrize("options, match", [
-    (P.RiskOptions(sigma="median"), "`options.sigma` must be one of"),
-    (P.RiskOptions(sigma_scale=-1.0), "`options.sigma_scale` must be >= 0"),
-    (P.RiskOptions(min_mode_prob=2.0), r"`options.min_mode_prob` must be in \[0, 1\]"),
-    (P.RiskOptions(time_constant=0.0), "`options.time_constant` must be > 0"),
-])
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        (P.RiskOptions(sigma="median"), "`options.sigma` must be one of"),
+        (P.RiskOptions(sigma_scale=-1.0), "`options.sigma_scale` must be >= 0"),
+        (P.RiskOptions(min_mode_prob=2.0), r"`options.min_mode_prob` must be in \[0, 1\]"),
+        (P.RiskOptions(time_constant=0.0), "`options.time_constant` must be > 0"),
+    ],
+)
 def test_risk_bad_options(options, match):
     with pytest.raises(ValueError, match=match):
         P.collision_risk(**_risk_args(), options=options)
@@ -316,12 +340,14 @@ def test_score_bad_input():
 
 # ------------------------------------------------------------------------------- safety first, robust reactions
 
+
 def test_risk_slack_keeps_progress_from_buying_risk():
     """A leader 30 m ahead, 10 m/s slower, only in its most probable mode with p = 0.3 (else it pulls away): with
     a large risk slack (the plain lowest cost: progress outweighs a small risk), the choice may keep some risk;
     with the default slack it is within 0.05 of the least risky candidate."""
-    lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD,
-                       LatticeOptions(lane_offsets=(0,), lateral_durations=(3.0,)))
+    lat = plan_lattice(
+        np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD, LatticeOptions(lane_offsets=(0,), lateral_durations=(3.0,))
+    )
     n = lat.position.shape[0]
     traj = np.concatenate([_cv_target(0, 0, vy=15.0), _cv_target(0, 0, vy=40.0)])[None]
     prob = np.array([[0.3, 0.7]])
@@ -331,11 +357,11 @@ def test_risk_slack_keeps_progress_from_buying_risk():
     safe = P.score_plans(*args, weights=P.CostWeights(risk=1.0))
     assert plain.choice == int(np.argmin(plain.cost))
     risk = safe.terms["risk"]
-    assert risk[plain.choice] > risk.min() + 0.05            # the plain choice buys progress with risk
+    assert risk[plain.choice] > risk.min() + 0.05  # the plain choice buys progress with risk
     assert risk[safe.choice] <= risk.min() + 0.05
     eligible = np.flatnonzero(risk <= risk.min() + 0.05)
     assert safe.cost[safe.choice] == safe.cost[eligible].min()
-    np.testing.assert_array_equal(safe.cost, plain.cost)      # the slack changes the choice, not the costs
+    np.testing.assert_array_equal(safe.cost, plain.cost)  # the slack changes the choice, not the costs
 
 
 def test_robust_reactions_take_the_larger_risk():
@@ -351,8 +377,9 @@ def test_robust_reactions_take_the_larger_risk():
     robust = P.score_plans(*args, default_prediction=(_cv_target(0, 0, vy=15.0)[None], np.ones((1, 1))))
     assert np.all(trust.terms["risk"][yielding] == 0) and "risk_default" not in trust.terms
     np.testing.assert_array_equal(robust.terms["risk_plan"], trust.terms["risk"])
-    np.testing.assert_array_equal(robust.terms["risk"], np.maximum(robust.terms["risk_plan"],
-                                                                   robust.terms["risk_default"]))
+    np.testing.assert_array_equal(
+        robust.terms["risk"], np.maximum(robust.terms["risk_plan"], robust.terms["risk_default"])
+    )
     assert np.all(robust.terms["risk"][yielding & (lat.target_speed >= 20)] > 0)
     assert robust.terms["risk"][robust.choice] <= robust.terms["risk"].min() + 0.05
 
@@ -367,8 +394,12 @@ def test_a_shared_prediction_scores_like_its_copy():
     checked modes as the materialised (N, M, K, T, 5) copy, for every sigma mode."""
     lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD)
     n = lat.position.shape[0]
-    traj = np.stack([np.concatenate([_cv_target(0, 0, vy=v), _cv_target(0, 0, vx=0.7, vy=v, sx=0.5, sy=1.5)])
-                     for v in (15.0, 25.0, 30.0)])
+    traj = np.stack(
+        [
+            np.concatenate([_cv_target(0, 0, vy=v), _cv_target(0, 0, vx=0.7, vy=v, sx=0.5, sy=1.5)])
+            for v in (15.0, 25.0, 30.0)
+        ]
+    )
     traj[..., 4] = 0.3
     prob = np.array([[0.9, 0.1], [0.5, 0.5], [1.0, 0.0]])
     pos = np.array([[5.55, 30.0], [1.85, 2.0], [9.25, -15.0]])

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from pip_native import kernels, reference
@@ -47,8 +48,9 @@ def test_exact_quintic_is_reproduced(rng):
     out = kernels.quintic_fit(t, p[None, :, None], EVAL, 0)[0, :, 0]
     np.testing.assert_allclose(out, np.polynomial.polynomial.polyval(EVAL, c), rtol=1e-8, atol=1e-8)
     vel = kernels.quintic_fit(t, p[None, :, None], EVAL, 1)[0, :, 0]
-    np.testing.assert_allclose(vel, np.polynomial.polynomial.polyval(EVAL, np.polynomial.polynomial.polyder(c)),
-                               rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(
+        vel, np.polynomial.polynomial.polyval(EVAL, np.polynomial.polynomial.polyder(c)), rtol=1e-7, atol=1e-7
+    )
 
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
@@ -62,8 +64,9 @@ def test_property_pinned_point(values, k):
     out = kernels.quintic_fit(knots, w[None, :], np.array([0.0]), 0)
     assert abs(out[0, 0] - w[0]) <= 1e-9 * max(1.0, abs(w).max())
     if k == 6:  # six knots: the quintic interpolates every waypoint
-        np.testing.assert_allclose(kernels.quintic_fit(knots, w[None, :], knots, 0)[0], w,
-                                   atol=1e-7 * max(1.0, abs(w).max()))
+        np.testing.assert_allclose(
+            kernels.quintic_fit(knots, w[None, :], knots, 0)[0], w, atol=1e-7 * max(1.0, abs(w).max())
+        )
 
 
 def test_bvp_boundary_conditions(rng):
@@ -76,12 +79,12 @@ def test_bvp_boundary_conditions(rng):
     c4 = kernels.quartic_bvp(start, end[:, 1:], dur)
     np.testing.assert_allclose(c4, reference.quartic_bvp(start, end[:, 1:], dur), rtol=1e-8, atol=1e-8)
     for d in range(3):
-        at0 = np.array([kernels.poly_eval(c5[i:i + 1], [0.0], d)[0, 0] for i in range(b)])
-        atT = np.array([kernels.poly_eval(c5[i:i + 1], [dur[i]], d)[0, 0] for i in range(b)])
+        at0 = np.array([kernels.poly_eval(c5[i : i + 1], [0.0], d)[0, 0] for i in range(b)])
+        atT = np.array([kernels.poly_eval(c5[i : i + 1], [dur[i]], d)[0, 0] for i in range(b)])
         np.testing.assert_allclose(at0, start[:, d], atol=1e-9)
         np.testing.assert_allclose(atT, end[:, d], rtol=1e-7, atol=1e-7)
         if d >= 1:
-            atT4 = np.array([kernels.poly_eval(c4[i:i + 1], [dur[i]], d)[0, 0] for i in range(b)])
+            atT4 = np.array([kernels.poly_eval(c4[i : i + 1], [dur[i]], d)[0, 0] for i in range(b)])
             np.testing.assert_allclose(atT4, end[:, d], rtol=1e-7, atol=1e-7)
 
 
@@ -91,35 +94,58 @@ def test_eval_parity_and_hold(rng, derivative):
     dur = rng.uniform(1.0, 4.0, size=20)
     t = np.linspace(0, 5, 26)
     for d in (None, dur):
-        np.testing.assert_allclose(kernels.poly_eval(c, t, derivative, d), reference.poly_eval(c, t, derivative, d),
-                                   rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(
+            kernels.poly_eval(c, t, derivative, d), reference.poly_eval(c, t, derivative, d), rtol=1e-9, atol=1e-9
+        )
     held = kernels.poly_eval(c, t, derivative, dur)
     after = t[None, :] > dur[:, None]
     if derivative == 2:
         assert np.all(held[after] == 0.0)
     if derivative == 1:  # constant velocity after the duration: the velocity at the duration itself
-        v_end = np.array([kernels.poly_eval(c[i:i + 1], [dur[i]], 1)[0, 0] for i in range(20)])
+        v_end = np.array([kernels.poly_eval(c[i : i + 1], [dur[i]], 1)[0, 0] for i in range(20)])
         np.testing.assert_allclose(held, np.where(after, v_end[:, None], held), rtol=0, atol=0)
         assert after.any()
         np.testing.assert_allclose(held[after], np.broadcast_to(v_end[:, None], held.shape)[after], rtol=1e-12)
 
 
-@pytest.mark.parametrize("call, exc, message", [
-    (lambda k: k.quintic_fit(np.arange(5.0), np.zeros((1, 5, 2)), EVAL), ValueError,
-     "`knot_times` has 5 entries; a quintic needs at least 6"),
-    (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 5, 2)), EVAL), ValueError, r"`waypoints` must have shape \(B, 6, D\)"),
-    (lambda k: k.quintic_fit(KNOTS[::-1], np.zeros((1, 6, 2)), EVAL), ValueError, "strictly increasing"),
-    (lambda k: k.quintic_fit(KNOTS, np.full((1, 6, 2), np.nan), EVAL), ValueError, "`waypoints` has a non-finite"),
-    (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6, 2), dtype=complex), EVAL), TypeError, "`waypoints` must hold real"),
-    (lambda k: k.quintic_fit(KNOTS, np.zeros(6), EVAL), ValueError, "`waypoints` must have 2 or 3 dimensions"),
-    (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6)), EVAL, 3), ValueError, "`derivative` must be 0, 1 or 2"),
-    (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6)), EVAL, dtype=np.int32), TypeError, "`dtype` must be float64"),
-    (lambda k: k.quintic_bvp(np.zeros((2, 3)), np.zeros((2, 2)), [1, 1]), ValueError, r"`end` must have shape \(2, 3\)"),
-    (lambda k: k.quintic_bvp(np.zeros((2, 3)), np.zeros((2, 3)), [1, 0]), ValueError, "`duration` must be > 0"),
-    (lambda k: k.quartic_bvp(np.zeros((1, 3)), np.zeros((1, 2)), [np.inf]), ValueError, "`duration` has a non-finite"),
-    (lambda k: k.poly_eval(np.zeros((2, 0)), [0.0]), ValueError, "`coeffs` must have at least one"),
-    (lambda k: k.poly_eval(np.zeros((2, 3)), [0.0], 0, [1.0]), ValueError, r"`duration` must have shape \(2,\)"),
-])
+@pytest.mark.parametrize(
+    "call, exc, message",
+    [
+        (
+            lambda k: k.quintic_fit(np.arange(5.0), np.zeros((1, 5, 2)), EVAL),
+            ValueError,
+            "`knot_times` has 5 entries; a quintic needs at least 6",
+        ),
+        (
+            lambda k: k.quintic_fit(KNOTS, np.zeros((1, 5, 2)), EVAL),
+            ValueError,
+            r"`waypoints` must have shape \(B, 6, D\)",
+        ),
+        (lambda k: k.quintic_fit(KNOTS[::-1], np.zeros((1, 6, 2)), EVAL), ValueError, "strictly increasing"),
+        (lambda k: k.quintic_fit(KNOTS, np.full((1, 6, 2), np.nan), EVAL), ValueError, "`waypoints` has a non-finite"),
+        (
+            lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6, 2), dtype=complex), EVAL),
+            TypeError,
+            "`waypoints` must hold real",
+        ),
+        (lambda k: k.quintic_fit(KNOTS, np.zeros(6), EVAL), ValueError, "`waypoints` must have 2 or 3 dimensions"),
+        (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6)), EVAL, 3), ValueError, "`derivative` must be 0, 1 or 2"),
+        (lambda k: k.quintic_fit(KNOTS, np.zeros((1, 6)), EVAL, dtype=np.int32), TypeError, "`dtype` must be float64"),
+        (
+            lambda k: k.quintic_bvp(np.zeros((2, 3)), np.zeros((2, 2)), [1, 1]),
+            ValueError,
+            r"`end` must have shape \(2, 3\)",
+        ),
+        (lambda k: k.quintic_bvp(np.zeros((2, 3)), np.zeros((2, 3)), [1, 0]), ValueError, "`duration` must be > 0"),
+        (
+            lambda k: k.quartic_bvp(np.zeros((1, 3)), np.zeros((1, 2)), [np.inf]),
+            ValueError,
+            "`duration` has a non-finite",
+        ),
+        (lambda k: k.poly_eval(np.zeros((2, 0)), [0.0]), ValueError, "`coeffs` must have at least one"),
+        (lambda k: k.poly_eval(np.zeros((2, 3)), [0.0], 0, [1.0]), ValueError, r"`duration` must have shape \(2,\)"),
+    ],
+)
 def test_contracts(impl, call, exc, message):
     with pytest.raises(exc, match=message):
         call(impl)
@@ -127,6 +153,7 @@ def test_contracts(impl, call, exc, message):
 
 def test_cpp_validates_without_wrapper():
     from pip_native import _core
+
     with pytest.raises(ValueError, match="`knot_times` has 3 entries; a quintic needs at least 6"):
         _core.quintic_fit_matrix(np.arange(3.0), np.arange(3.0), 0)
     with pytest.raises(ValueError, match="`waypoints` has 5 values per plan; expected 6 knots x 1 dims"):
@@ -141,7 +168,11 @@ def test_out_buffer(rng):
     res = kernels.quintic_fit(KNOTS, w, EVAL, dtype=np.float32, out=out)
     assert res is out
     np.testing.assert_allclose(out, reference.quintic_fit(KNOTS, w, EVAL), rtol=1e-6, atol=1e-5)
-    for bad in (np.zeros((7, 25, 2)), np.zeros((7, 25, 3), np.float32), np.zeros((7, 2, 25), np.float32).swapaxes(1, 2)):
+    for bad in (
+        np.zeros((7, 25, 2)),
+        np.zeros((7, 25, 3), np.float32),
+        np.zeros((7, 2, 25), np.float32).swapaxes(1, 2),
+    ):
         with pytest.raises(ValueError, match="`out` must be a writeable C-contiguous float32"):
             kernels.quintic_fit(KNOTS, w, EVAL, dtype=np.float32, out=bad)
 

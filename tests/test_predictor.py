@@ -35,7 +35,7 @@ def scene(ds):
 def model(name):
     torch.manual_seed(0)
     m = build_model(name).eval()
-    for mod in m.modules():            # BatchNorm away from the identity
+    for mod in m.modules():  # BatchNorm away from the identity
         if isinstance(mod, torch.nn.BatchNorm2d):
             mod.running_mean.uniform_(-0.5, 0.5)
             mod.running_var.uniform_(0.5, 2.0)
@@ -71,8 +71,7 @@ def test_predict_for_n_plans_is_forward_under_each(name, batch):
     with torch.no_grad():
         obs = m.encode(batch)
         pred = m.predict(obs, plans, min_prob=0.05)
-        assert pred.traj.shape[:2] == (4, batch.n_targets) and pred.mode_prob.shape == (4, batch.n_targets,
-                                                                                        m.n_modes)
+        assert pred.traj.shape[:2] == (4, batch.n_targets) and pred.mode_prob.shape == (4, batch.n_targets, m.n_modes)
         for i in range(4):
             one = m(batch.replace(plan=plans[i]), min_prob=0.05)
             torch.testing.assert_close(pred.candidate(i).traj, one.traj, rtol=1e-5, atol=2e-5)
@@ -106,7 +105,8 @@ def _stages(m: PiP, scene, plans: np.ndarray, min_prob: float):
         enc = m.encode(batch).features
         pos = torch.as_tensor(scene.target_position, dtype=torch.float32)
         rel = (torch.as_tensor(plans, dtype=torch.float32)[:, None] - pos[None, :, None, :]).reshape(
-            n * k, SPEC.future_steps, 2)
+            n * k, SPEC.future_steps, 2
+        )
 
         def rep(x):
             return x.unsqueeze(0).expand(n, *x.shape).reshape(n * k, *x.shape[1:])

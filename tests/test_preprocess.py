@@ -12,8 +12,8 @@ import pytest
 
 from pip_native import cli
 from pip_native.data import format as fmt
-from pip_native.data import preprocessing as prep_mod
 from pip_native.data import preprocess, read_manifest
+from pip_native.data import preprocessing as prep_mod
 from pip_native.data.synthetic import highway_tracks, write_ngsim_txt
 from pip_native.io import Tracks
 
@@ -93,8 +93,10 @@ def sample_of(a, vehicle, frame):
 
 def targets_of(a, s):
     lo, hi = a["target_offsets"][s], a["target_offsets"][s + 1]
-    return {int(a["row_vehicle"][r]): (int(c), int(t)) for r, c, t in
-            zip(a["target_row"][lo:hi], a["target_cell"][lo:hi], range(lo, hi))}
+    return {
+        int(a["row_vehicle"][r]): (int(c), int(t))
+        for r, c, t in zip(a["target_row"][lo:hi], a["target_cell"][lo:hi], range(lo, hi))
+    }
 
 
 def nbrs_of(a, row, prefix="nbr"):
@@ -111,14 +113,14 @@ def grid_ds(tmp_path_factory):
 
 # ------------------------------------------------------------------------------------------ grids and membership
 
+
 def test_targets_of_hand_placed_vehicles(grid_ds):
     a = grid_ds
     s = sample_of(a, 1, 30)
     t = targets_of(a, s)
     # A ahead (10 m), B one lane left 5 m behind, D one lane right alongside; C 45 m ahead is outside, F has 1 s
     # of history only, the ego itself is never a target
-    assert {k: v[0] for k, v in t.items()} == {2: pip_cell(0, 10), 3: pip_cell(-LANE_W, -5),
-                                                4: pip_cell(LANE_W, 0)}
+    assert {k: v[0] for k, v in t.items()} == {2: pip_cell(0, 10), 3: pip_cell(-LANE_W, -5), 4: pip_cell(LANE_W, 0)}
     assert pip_cell(0, 10) == 66 and pip_cell(-LANE_W, -5) == 10 and pip_cell(LANE_W, 0) == 112
     # targets are rows at the sample's frame
     lo, hi = a["target_offsets"][s], a["target_offsets"][s + 1]
@@ -133,16 +135,19 @@ def test_neighbours_include_ego_and_short_histories(grid_ds):
     ra = row_of(a, 2, 30)
     nb = nbrs_of(a, ra)
     # target A's own grid: the ego behind it, B, D, and F (1 s of history: a neighbour, though not a target)
-    assert nb == {1: pip_cell(0, -10), 3: pip_cell(-LANE_W, -15), 4: pip_cell(LANE_W, -10),
-                  6: pip_cell(LANE_W, -22)}
+    assert nb == {1: pip_cell(0, -10), 3: pip_cell(-LANE_W, -15), 4: pip_cell(LANE_W, -10), 6: pip_cell(LANE_W, -22)}
     assert 2 not in nb
     # the ego as the neighbour of B (one lane right, 5 m ahead of it) and of D (one lane left, alongside)
     assert nbrs_of(a, row_of(a, 3, 30))[1] == pip_cell(LANE_W, 5)
     assert nbrs_of(a, row_of(a, 4, 30))[1] == pip_cell(-LANE_W, 0)
     assert set(t) == {2, 3, 4}
     # the CS-LSTM lane grid: one column per lane, 15 ft cells
-    assert nbrs_of(a, ra, "lane_nbr") == {1: lane_cell(0, -10), 3: lane_cell(-1, -15), 4: lane_cell(1, -10),
-                                          6: lane_cell(1, -22)}
+    assert nbrs_of(a, ra, "lane_nbr") == {
+        1: lane_cell(0, -10),
+        3: lane_cell(-1, -15),
+        4: lane_cell(1, -10),
+        6: lane_cell(1, -22),
+    }
     # neighbour lists exist only for target rows
     is_target = np.zeros(a["row_frame"].shape[0], bool)
     is_target[a["target_row"]] = True
@@ -176,20 +181,21 @@ def test_lane_grid_only(tmp_path):
 
 # -------------------------------------------------------------------------------------------------------- labels
 
+
 def test_maneuver_labels(tmp_path):
     stop_at = 6.0
 
     def braking(t):  # 20 m/s until 6 s, then 6 m/s^2 to a standstill
         tb = np.clip(t - stop_at, 0, 20 / 6)
-        return 120 + 20 * np.minimum(t, stop_at) + 20 * tb - 3 * tb ** 2
+        return 120 + 20 * np.minimum(t, stop_at) + 20 * tb - 3 * tb**2
 
     scene = [
         dict(id=1, lat=lane_centre(2), lane=2, lon=lin(100, 20)),
-        dict(id=2, lat=lane_centre(2), lane=lambda t: np.where(t < 9.0, 2, 3), lon=lin(110, 20)),   # right at +3 s
-        dict(id=3, lat=lane_centre(2), lane=lambda t: np.where(t < 9.0, 2, 1), lon=lin(90, 20)),    # left at +3 s
-        dict(id=4, lat=lane_centre(2), lane=2, lon=braking),                                        # hard stop
-        dict(id=5, lat=lane_centre(3), lane=3, lon=lin(100, 20)),                                   # keep, normal
-        dict(id=6, lat=lane_centre(1), lane=lambda t: np.where(t < 2.5, 2, 1), lon=lin(104, 20)),   # left 3.5 s ago
+        dict(id=2, lat=lane_centre(2), lane=lambda t: np.where(t < 9.0, 2, 3), lon=lin(110, 20)),  # right at +3 s
+        dict(id=3, lat=lane_centre(2), lane=lambda t: np.where(t < 9.0, 2, 1), lon=lin(90, 20)),  # left at +3 s
+        dict(id=4, lat=lane_centre(2), lane=2, lon=braking),  # hard stop
+        dict(id=5, lat=lane_centre(3), lane=3, lon=lin(100, 20)),  # keep, normal
+        dict(id=6, lat=lane_centre(1), lane=lambda t: np.where(t < 2.5, 2, 1), lon=lin(104, 20)),  # left 3.5 s ago
     ]
     preprocess(make_tracks(scene), tmp_path / "ds", progress=False)
     a = load(tmp_path / "ds")
@@ -207,6 +213,7 @@ def test_maneuver_labels(tmp_path):
 
 # --------------------------------------------------------------------------------------------------------- split
 
+
 def test_split_rule_on_ids():
     ids = np.arange(1, 11)
     assert prep_mod.split_of(ids, 10).tolist() == [0] * 7 + [1] + [2, 2]
@@ -219,8 +226,7 @@ def test_split_rule_on_ids():
             prep_mod.split_of(ids, 10, bad)
     assert prep_mod.recording_of("highd/01/dir1") == "highd/01"
     assert prep_mod.recording_of("highd/01/dir2") == "highd/01"
-    assert prep_mod.recording_of("ngsim/us-101/trajectories-0750am-0805am") == \
-        "ngsim/us-101/trajectories-0750am-0805am"
+    assert prep_mod.recording_of("ngsim/us-101/trajectories-0750am-0805am") == "ngsim/us-101/trajectories-0750am-0805am"
     assert prep_mod.recording_of("ngsim/peachtree/x/p1/sb") == "ngsim/peachtree/x/p1"
 
 
@@ -239,8 +245,8 @@ def test_split_is_per_recording(tmp_path):
     ego_road = a["row_road"][a["sample_row"]]
     want = np.where(ego_road < 2, prep_mod.split_of(ego_vehicle, 14), prep_mod.split_of(ego_vehicle, 4))
     assert np.array_equal(a["sample_split"], want)
-    assert set(a["sample_split"][ego_road == 0]) == {0}          # ids 1..4 <= 0.7 * 14: all train
-    assert set(a["sample_split"][ego_road == 1]) == {1, 2}        # 11 <= 0.8 * 14 < 12
+    assert set(a["sample_split"][ego_road == 0]) == {0}  # ids 1..4 <= 0.7 * 14: all train
+    assert set(a["sample_split"][ego_road == 1]) == {1, 2}  # 11 <= 0.8 * 14 < 12
     assert [r["recording"] for r in m["roads"]] == ["highd/07", "highd/07", "highd/08"]
     assert [r["max_vehicle_id"] for r in m["roads"]] == [4, 14, 4]
     for split, code in zip(fmt.SPLITS, range(3)):
@@ -248,6 +254,7 @@ def test_split_is_per_recording(tmp_path):
 
 
 # ------------------------------------------------------------------------------ determinism, atomicity, manifest
+
 
 @pytest.fixture(scope="module")
 def highway():
@@ -319,6 +326,7 @@ def test_failure_leaves_no_output(tmp_path, highway, monkeypatch):
 def test_manifest(tmp_path):
     src = write_ngsim_txt(tmp_path / "raw" / "synthetic.txt", 8_000, seed=2)
     from pip_native.io import read_ngsim
+
     tracks = read_ngsim(src)
     m = preprocess(tracks, tmp_path / "ds", stride=2, progress=False)
     assert read_manifest(tmp_path / "ds") == json.loads(json.dumps(m))
@@ -356,6 +364,7 @@ def test_cpp_and_numpy_pipelines_agree(tmp_path):
 
 # ------------------------------------------------------------------------------------------------- bad arguments
 
+
 def test_bad_arguments(tmp_path, highway):
     with pytest.raises(ValueError, match="grid"):
         preprocess(highway, tmp_path / "x", grid="square")
@@ -367,7 +376,7 @@ def test_bad_arguments(tmp_path, highway):
         preprocess({"lat": []}, tmp_path / "x")
     with pytest.raises(ValueError, match="no samples"):
         preprocess(highway.take(np.zeros(len(highway), bool)), tmp_path / "x")
-    with pytest.raises(ValueError, match="no samples"):   # 4 s tracks
+    with pytest.raises(ValueError, match="no samples"):  # 4 s tracks
         preprocess(highway.take(highway.time < 4.0), tmp_path / "x")
     with pytest.raises(FileNotFoundError):
         preprocess(highway, tmp_path / "x", sources=[tmp_path / "missing.txt"])
@@ -384,6 +393,7 @@ def test_bad_arguments(tmp_path, highway):
 
 # ------------------------------------------------------------------------------------------------------ the CLI
 
+
 def run_cli(capsys, *argv):
     rc = cli.main(["preprocess", *map(str, argv), "--no-progress"])
     out, err = capsys.readouterr()
@@ -392,8 +402,9 @@ def run_cli(capsys, *argv):
 
 def test_cli_ngsim(tmp_path, capsys):
     src = write_ngsim_txt(tmp_path / "us-101" / "trajectories-synthetic.txt", 10_000, seed=4)
-    rc, out, err = run_cli(capsys, "--source", "ngsim", src, "--out", tmp_path / "ds", "--stride", "2",
-                           "--workers", "2")
+    rc, out, err = run_cli(
+        capsys, "--source", "ngsim", src, "--out", tmp_path / "ds", "--stride", "2", "--workers", "2"
+    )
     assert rc == 0, err
     m = read_manifest(tmp_path / "ds")
     assert f"{m['counts']['samples']['all']} samples" in out
@@ -401,8 +412,7 @@ def test_cli_ngsim(tmp_path, capsys):
     assert m["parameters"]["stride"] == 2
     rc, out, err = run_cli(capsys, "--source", "ngsim", src, "--out", tmp_path / "ds")
     assert rc == 2 and "exists" in err and "--overwrite" in err
-    rc, out, err = run_cli(capsys, "--source", "ngsim", src, "--out", tmp_path / "ds", "--overwrite",
-                           "--grid", "pip")
+    rc, out, err = run_cli(capsys, "--source", "ngsim", src, "--out", tmp_path / "ds", "--overwrite", "--grid", "pip")
     assert rc == 0, err
     assert read_manifest(tmp_path / "ds")["parameters"]["grid"] == "pip"
     # a test-only dataset (e.g. a held-out simulation seed)
@@ -421,8 +431,7 @@ def test_cli_fixtures_are_too_short(tmp_path, capsys):
     assert rc == 2 and "no samples" in err
     rc, out, err = run_cli(capsys, "--source", "highd", DATA / "highd", "--out", tmp_path / "b")
     assert rc == 2 and "no samples" in err
-    rc, out, err = run_cli(capsys, "--source", "highd", DATA / "highd", "--recordings", "2", "--out",
-                           tmp_path / "b")
+    rc, out, err = run_cli(capsys, "--source", "highd", DATA / "highd", "--recordings", "2", "--out", tmp_path / "b")
     assert rc == 2 and "no samples" in err
     assert list(tmp_path.iterdir()) == []
 
@@ -434,10 +443,9 @@ def test_cli_bad_input(tmp_path, capsys):
     assert rc == 2 and "folder" in err and "--source highd" in err
     rc, out, err = run_cli(capsys, "--source", "highd", DATA / "ngsim_us101_tiny.txt", "--out", tmp_path / "ds")
     assert rc == 2 and "cannot read the highd input" in err
-    rc, out, err = run_cli(capsys, "--source", "highd", DATA / "highd", "--location", "i-80", "--out",
-                           tmp_path / "ds")
+    rc, out, err = run_cli(capsys, "--source", "highd", DATA / "highd", "--location", "i-80", "--out", tmp_path / "ds")
     assert rc == 2 and "--location" in err
-    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+    with pytest.raises(SystemExit, match="2"):  # a bad number is an argparse error (one line, exit 2)
         run_cli(capsys, "--source", "ngsim", DATA / "ngsim_us101_tiny.txt", "--out", tmp_path / "ds", "--stride", "0")
     assert "argument --stride" in capsys.readouterr().err
     with pytest.raises(SystemExit):

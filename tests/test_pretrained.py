@@ -17,14 +17,32 @@ import torch
 
 import pip_native
 from pip_native import cli, pretrained
-from pip_native.checkpoint import (FORMAT, WEIGHTS_FORMAT, file_sha256, load_checkpoint, load_model_file,
-                                   load_weights, model_from_checkpoint, save_atomic, tensors_sha256)
+from pip_native.checkpoint import (
+    FORMAT,
+    WEIGHTS_FORMAT,
+    file_sha256,
+    load_checkpoint,
+    load_model_file,
+    load_weights,
+    model_from_checkpoint,
+    save_atomic,
+    tensors_sha256,
+)
 from pip_native.data import PiPDataset
 from pip_native.models import build_model
 from pip_native.training import TrainConfig, train
 
-TINY = dict(epochs_mse=1, epochs_nll=1, batch_size=8, max_batches=2, val_batches=1, val_batch_size=16,
-            log_every=1, progress=False, threads=1)
+TINY = dict(
+    epochs_mse=1,
+    epochs_nll=1,
+    batch_size=8,
+    max_batches=2,
+    val_batches=1,
+    val_batch_size=16,
+    log_every=1,
+    progress=False,
+    threads=1,
+)
 
 
 @pytest.fixture(autouse=True)
@@ -58,13 +76,21 @@ def shipped(tmp_path, monkeypatch, run):
     pretrained.export_weights(run[1], d / "pip.safetensors", extra={"note": "tiny"})
     torch.manual_seed(0)
     cs = build_model("cslstm")
-    save_atomic({"format": FORMAT, "version": 1, "model": "cslstm", "model_kwargs": {},
-                 "state_dict": cs.state_dict(), "state": {"epoch": 0, "global_step": 0, "best_val": math.inf}},
-                tmp_path / "cs-run.pt")
+    save_atomic(
+        {
+            "format": FORMAT,
+            "version": 1,
+            "model": "cslstm",
+            "model_kwargs": {},
+            "state_dict": cs.state_dict(),
+            "state": {"epoch": 0, "global_step": 0, "best_val": math.inf},
+        },
+        tmp_path / "cs-run.pt",
+    )
     pretrained.export_weights(tmp_path / "cs-run.pt", d / "cslstm.safetensors")
     (d / "README.md").write_text("not weights")
-    (d / "old.pt").write_bytes(b"")   # not the suffix of shipped weights
-    (d / "sub.safetensors").mkdir()   # a directory, not a file
+    (d / "old.pt").write_bytes(b"")  # not the suffix of shipped weights
+    (d / "sub.safetensors").mkdir()  # a directory, not a file
     monkeypatch.setattr(pretrained, "WEIGHTS_DIR", d)
     return d
 
@@ -87,14 +113,14 @@ def test_float16_export_round_trip(run, batch, tmp_path):
         if original[k].is_floating_point():
             assert v.dtype == torch.float16, k
             torch.testing.assert_close(v.float(), original[k], rtol=1e-3, atol=1e-4)
-        else:   # BatchNorm's num_batches_tracked
+        else:  # BatchNorm's num_batches_tracked
             assert v.dtype == original[k].dtype and torch.equal(v, original[k]), k
     assert any(k.endswith("running_var") for k in stored) and any(k.endswith("num_batches_tracked") for k in stored)
     model = pretrained.load_file(out)
     assert not model.training
     assert all(p.dtype == torch.float32 for p in model.state_dict().values() if p.is_floating_point())
     a, b = predict(model, batch), predict(ref, batch)
-    assert not torch.equal(a.traj, b.traj)   # the weights did change, slightly
+    assert not torch.equal(a.traj, b.traj)  # the weights did change, slightly
     torch.testing.assert_close(a.traj, b.traj, rtol=5e-3, atol=5e-3)
     torch.testing.assert_close(a.mode_prob, b.mode_prob, rtol=0, atol=1e-3)
     assert not list(tmp_path.glob(".*tmp*"))
@@ -136,14 +162,16 @@ def test_available_info_and_load(shipped, run, batch, ds_path):
     assert len(meta["state"]["history"][-1]["val_rmse"]) == 25
     assert meta["source"] == {"file": "best.pt", "sha256": file_sha256(best)}
     assert meta["extra"] == {"note": "tiny"} and meta["pip_native_version"] == pip_native.__version__
-    assert meta["parameters"] == sum(v.numel() for v in build_model("pip").state_dict().values()
-                                     if v.is_floating_point())
-    json.dumps(meta)   # plain values throughout
+    assert meta["parameters"] == sum(
+        v.numel() for v in build_model("pip").state_dict().values() if v.is_floating_point()
+    )
+    json.dumps(meta)  # plain values throughout
     assert pretrained.info("cslstm")["model"] == "cslstm" and pretrained.info("cslstm")["state"]["best_val"] is None
     model = pip_native.load_pretrained("pip")
     assert pip_native.load_pretrained is pretrained.load and not model.training
-    assert torch.equal(predict(model, batch).traj,
-                       predict(pretrained.load_file(shipped / "pip.safetensors"), batch).traj)
+    assert torch.equal(
+        predict(model, batch).traj, predict(pretrained.load_file(shipped / "pip.safetensors"), batch).traj
+    )
     assert type(pretrained.load("cslstm")).__name__ == "CSLSTM"
 
 
@@ -206,7 +234,7 @@ def test_truncated_and_foreign_files_are_refused(run, shipped, tmp_path):
     with pytest.raises(ValueError, match="is a pip_native checkpoint, not a pip_native weights file"):
         load_weights(tmp_path / "cs-run.pt")
     with pytest.raises(ValueError, match="is a pip_native checkpoint, not a pip_native weights file"):
-        load_weights(best)   # RNG states and all: tensors and plain values only
+        load_weights(best)  # RNG states and all: tensors and plain values only
     with pytest.raises(ValueError, match="no marker"):
         model_from_checkpoint({"model": "pip"})
 
@@ -229,8 +257,9 @@ def test_export_refuses_what_it_cannot_store(run, tmp_path):
     with pytest.raises(ValueError, match="is a pip_native weights file, not a pip_native checkpoint"):
         pretrained.export_weights(tmp_path / "w.pt", tmp_path / "w2.pt")
 
-    meta = pretrained.export_weights(best, tmp_path / "np.pt", extra={"rmse": np.arange(3.0), "n": np.int64(2),
-                                                                      "pair": (1, 2)})
+    meta = pretrained.export_weights(
+        best, tmp_path / "np.pt", extra={"rmse": np.arange(3.0), "n": np.int64(2), "pair": (1, 2)}
+    )
     assert meta["extra"] == {"rmse": [0.0, 1.0, 2.0], "n": 2, "pair": [1, 2]}
     assert load_weights(tmp_path / "np.pt")["extra"] == meta["extra"]
 
@@ -240,8 +269,22 @@ def test_cli_export(run, tmp_path, capsys, ds_path):
     metrics = tmp_path / "eval.json"
     metrics.write_text(json.dumps({"metrics": {"PiP": {"rmse": [1.0, 2.0]}}}))
     out = tmp_path / "pip.safetensors"
-    assert cli.main(["export", "--checkpoint", str(best), "--out", str(out), "--description", "tiny run",
-                     "--metrics", str(metrics)]) == 0
+    assert (
+        cli.main(
+            [
+                "export",
+                "--checkpoint",
+                str(best),
+                "--out",
+                str(out),
+                "--description",
+                "tiny run",
+                "--metrics",
+                str(metrics),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert text.startswith(f"wrote {out}: pip,") and "float16" in text and "2 epoch(s) / 4 steps" in text
     w = load_weights(out)
@@ -250,8 +293,26 @@ def test_cli_export(run, tmp_path, capsys, ds_path):
     assert load_weights(tmp_path / "p32.pt")["dtype"] == "float32"
     capsys.readouterr()
     # evaluate reads exported files
-    assert cli.main(["evaluate", "--data", str(ds_path), "--checkpoint", str(out), "--no-cv", "--split", "val",
-                     "--max-batches", "1", "--batch-size", "16", "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--data",
+                str(ds_path),
+                "--checkpoint",
+                str(out),
+                "--no-cv",
+                "--split",
+                "val",
+                "--max-batches",
+                "1",
+                "--batch-size",
+                "16",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "PiP" in capsys.readouterr().out
 
     def err(*args):
@@ -264,8 +325,9 @@ def test_cli_export(run, tmp_path, capsys, ds_path):
     assert "not a pip_native checkpoint" in err("--checkpoint", out, "--out", tmp_path / "x.pt")
     assert "the checkpoint itself" in err("--checkpoint", best, "--out", best)
     (tmp_path / "bad.json").write_text("{")
-    assert "cannot read it as JSON" in err("--checkpoint", best, "--out", tmp_path / "x.pt",
-                                           "--metrics", tmp_path / "bad.json")
+    assert "cannot read it as JSON" in err(
+        "--checkpoint", best, "--out", tmp_path / "x.pt", "--metrics", tmp_path / "bad.json"
+    )
     assert not (tmp_path / "x.pt").exists()
     with pytest.raises(SystemExit):
         cli.main(["export", "--checkpoint", str(best), "--out", str(tmp_path / "x.pt"), "--dtype", "int8"])
@@ -288,8 +350,10 @@ def test_every_shipped_file_loads(batch):
 
 
 def test_import_stays_free_of_torch(tmp_path):
-    code = ("import sys, pip_native; assert 'torch' not in sys.modules, 'torch imported'; "
-            "f = pip_native.load_pretrained; assert 'torch' in sys.modules; "
-            "import pip_native.pretrained as p; assert f is p.load")
+    code = (
+        "import sys, pip_native; assert 'torch' not in sys.modules, 'torch imported'; "
+        "f = pip_native.load_pretrained; assert 'torch' in sys.modules; "
+        "import pip_native.pretrained as p; assert f is p.load"
+    )
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]

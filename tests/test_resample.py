@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pip_native import kernels, reference
 
@@ -17,8 +18,7 @@ def random_tracks(rng, n_vehicles=20, rate=10.0, gap_prob=0.02):
         time.append(t)
         values.append(rng.normal(size=(n, 3)).cumsum(axis=0))
         lane.append(rng.integers(1, 6, size=n))
-    return (np.concatenate(vehicle), np.concatenate(time), np.concatenate(values),
-            np.concatenate(lane)[:, None])
+    return (np.concatenate(vehicle), np.concatenate(time), np.concatenate(values), np.concatenate(lane)[:, None])
 
 
 @pytest.mark.parametrize("rate", [10.0, 25.0, 5.0, 3.0])
@@ -78,10 +78,13 @@ def test_edge_cases(impl):
     assert none.track.size == 0
 
 
-@pytest.mark.parametrize("times, message", [
-    ([0.0, 0.1, 0.1], "vehicle 3 has a duplicate time"),
-    ([0.0, 0.2, 0.1], "vehicle 3 has unsorted times"),
-])
+@pytest.mark.parametrize(
+    "times, message",
+    [
+        ([0.0, 0.1, 0.1], "vehicle 3 has a duplicate time"),
+        ([0.0, 0.2, 0.1], "vehicle 3 has unsorted times"),
+    ],
+)
 def test_bad_times_name_the_vehicle(impl, times, message):
     with pytest.raises(ValueError, match=message):
         impl.resample_tracks([3, 3, 3], times, [1.0, 2.0, 3.0])
@@ -92,18 +95,21 @@ def test_unsorted_vehicles(impl):
         impl.resample_tracks([2, 1], [0.0, 0.0], [1.0, 2.0])
 
 
-@pytest.mark.parametrize("kwargs, exc, message", [
-    (dict(vehicle=[0.0, 1.0]), TypeError, "`vehicle` must hold integers"),
-    (dict(time=[0.0, np.nan]), ValueError, "`time` has a non-finite value"),
-    (dict(time=[0.0]), ValueError, r"`time` must have shape \(2,\)"),
-    (dict(values=[[1.0], [np.inf]]), ValueError, "`values` has a non-finite"),
-    (dict(values=np.zeros((3, 1))), ValueError, "`values` must have shape"),
-    (dict(values=np.array(["a", "b"])), TypeError, "`values` must hold real numbers"),
-    (dict(discrete=[0.5, 1.5]), TypeError, "`discrete` must hold integers"),
-    (dict(dt=0.0), ValueError, "`dt` must be > 0"),
-    (dict(max_gap=-1.0), ValueError, "`max_gap` must be > 0"),
-    (dict(dt="0.2"), TypeError, "`dt` must be a number"),
-])
+@pytest.mark.parametrize(
+    "kwargs, exc, message",
+    [
+        (dict(vehicle=[0.0, 1.0]), TypeError, "`vehicle` must hold integers"),
+        (dict(time=[0.0, np.nan]), ValueError, "`time` has a non-finite value"),
+        (dict(time=[0.0]), ValueError, r"`time` must have shape \(2,\)"),
+        (dict(values=[[1.0], [np.inf]]), ValueError, "`values` has a non-finite"),
+        (dict(values=np.zeros((3, 1))), ValueError, "`values` must have shape"),
+        (dict(values=np.array(["a", "b"])), TypeError, "`values` must hold real numbers"),
+        (dict(discrete=[0.5, 1.5]), TypeError, "`discrete` must hold integers"),
+        (dict(dt=0.0), ValueError, "`dt` must be > 0"),
+        (dict(max_gap=-1.0), ValueError, "`max_gap` must be > 0"),
+        (dict(dt="0.2"), TypeError, "`dt` must be a number"),
+    ],
+)
 def test_contracts(impl, kwargs, exc, message):
     args = dict(vehicle=[1, 1], time=[0.0, 0.2], values=[[1.0], [2.0]], discrete=None, dt=0.2, max_gap=0.5)
     args.update(kwargs)

@@ -14,8 +14,9 @@ def table(lengths, start_frames=None):
 def random_table(rng, n_tracks=30):
     lengths = rng.integers(1, 90, size=n_tracks)
     track, frame = table(lengths, rng.integers(-5, 50, size=n_tracks))
-    lane = np.concatenate([np.clip(np.cumsum(rng.choice([-1, 0, 0, 0, 0, 0, 0, 0, 1], size=n)) + 3, 1, 6)
-                           for n in lengths]).astype(np.int64)
+    lane = np.concatenate(
+        [np.clip(np.cumsum(rng.choice([-1, 0, 0, 0, 0, 0, 0, 0, 1], size=n)) + 3, 1, 6) for n in lengths]
+    ).astype(np.int64)
     lon = np.concatenate([np.cumsum(rng.uniform(-0.5, 6.0, size=n)) for n in lengths])
     return track, frame, lane, lon
 
@@ -25,11 +26,13 @@ def test_parity_random(rng):
     for a, b in zip(kernels.track_extent(track, frame), reference.track_extent(track, frame)):
         np.testing.assert_array_equal(a, b)
     for stride in (1, 2, 5):
-        np.testing.assert_array_equal(kernels.sample_index(track, frame, stride=stride),
-                                      reference.sample_index(track, frame, stride=stride))
+        np.testing.assert_array_equal(
+            kernels.sample_index(track, frame, stride=stride), reference.sample_index(track, frame, stride=stride)
+        )
     rows = np.arange(track.size)
-    for a, b in zip(kernels.maneuver_labels(track, frame, lane, lon, rows),
-                    reference.maneuver_labels(track, frame, lane, lon, rows)):
+    for a, b in zip(
+        kernels.maneuver_labels(track, frame, lane, lon, rows), reference.maneuver_labels(track, frame, lane, lon, rows)
+    ):
         np.testing.assert_array_equal(a, b)
 
 
@@ -95,16 +98,19 @@ def test_layout_errors(impl):
         impl.track_extent([1, 0], [1, 1])
 
 
-@pytest.mark.parametrize("call, exc, message", [
-    (lambda k: k.sample_index([0, 0], [0.0, 1.0]), TypeError, "`frame` must hold integers"),
-    (lambda k: k.sample_index([0, 0], [0]), ValueError, r"`frame` must have shape \(2,\)"),
-    (lambda k: k.sample_index([0], [0], stride=0), ValueError, "`stride` must be >= 1"),
-    (lambda k: k.sample_index([0], [0], history=-1), ValueError, "`history` must be >= 0"),
-    (lambda k: k.maneuver_labels([0], [0], [1], [np.nan], [0]), ValueError, "`lon` has a non-finite"),
-    (lambda k: k.maneuver_labels([0], [0], [1], [1.0], [3]), ValueError, r"`rows` holds 3"),
-    (lambda k: k.maneuver_labels([0], [0], [1.5], [1.0], [0]), TypeError, "`lane` must hold integers"),
-    (lambda k: k.maneuver_labels([0], [0], [1], [1.0], [0], brake_ratio=0), ValueError, "`brake_ratio`"),
-])
+@pytest.mark.parametrize(
+    "call, exc, message",
+    [
+        (lambda k: k.sample_index([0, 0], [0.0, 1.0]), TypeError, "`frame` must hold integers"),
+        (lambda k: k.sample_index([0, 0], [0]), ValueError, r"`frame` must have shape \(2,\)"),
+        (lambda k: k.sample_index([0], [0], stride=0), ValueError, "`stride` must be >= 1"),
+        (lambda k: k.sample_index([0], [0], history=-1), ValueError, "`history` must be >= 0"),
+        (lambda k: k.maneuver_labels([0], [0], [1], [np.nan], [0]), ValueError, "`lon` has a non-finite"),
+        (lambda k: k.maneuver_labels([0], [0], [1], [1.0], [3]), ValueError, r"`rows` holds 3"),
+        (lambda k: k.maneuver_labels([0], [0], [1.5], [1.0], [0]), TypeError, "`lane` must hold integers"),
+        (lambda k: k.maneuver_labels([0], [0], [1], [1.0], [0], brake_ratio=0), ValueError, "`brake_ratio`"),
+    ],
+)
 def test_contracts(impl, call, exc, message):
     with pytest.raises(exc, match=message):
         call(impl)
@@ -112,6 +118,16 @@ def test_contracts(impl, call, exc, message):
 
 def test_cpp_validates_without_wrapper():
     from pip_native import _core
+
     with pytest.raises(ValueError, match="`rows` entry 0 is 5"):
-        _core.maneuver_labels(np.zeros(1, np.int64), np.zeros(1, np.int64), np.ones(1, np.int64), np.zeros(1),
-                              np.array([5], np.int64), 20, 15, 25, 0.8)
+        _core.maneuver_labels(
+            np.zeros(1, np.int64),
+            np.zeros(1, np.int64),
+            np.ones(1, np.int64),
+            np.zeros(1),
+            np.array([5], np.int64),
+            20,
+            15,
+            25,
+            0.8,
+        )

@@ -13,8 +13,8 @@ import pandas as pd
 import pytest
 
 from pip_native import cli
-from pip_native.sim import SCENARIOS, SumoNotFoundError, simulate
 from pip_native.io.ngsim_format import TXT_COLUMNS
+from pip_native.sim import SCENARIOS, SumoNotFoundError, simulate
 from pip_native.sim.scenarios import FT
 
 MINUTES = 2.5
@@ -47,8 +47,20 @@ def merge(tmp_path_factory):
 def lanedrop(tmp_path_factory):
     """Through the command line, so the CLI is covered end to end."""
     out = tmp_path_factory.mktemp("lanedrop")
-    rc = cli.main(["simulate", "--scenario", "lanedrop", "--minutes", str(MINUTES), "--seed", str(SEED),
-                   "--out", str(out), "--no-progress"])
+    rc = cli.main(
+        [
+            "simulate",
+            "--scenario",
+            "lanedrop",
+            "--minutes",
+            str(MINUTES),
+            "--seed",
+            str(SEED),
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     return Run(out / f"sumo-lanedrop-seed{SEED}.txt")
 
@@ -60,19 +72,19 @@ def run(request):
 
 # ---- layout ------------------------------------------------------------------------------------------------------
 
+
 def test_ngsim_layout_and_counts(run):
     lines = run.txt.read_text().splitlines()
     assert len(lines) == run.meta["rows"] == len(run.df)
     assert {len(line.split(" ")) for line in lines[:1000]} == {18}
     df = run.df
-    for c in ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "v_Class", "Lane_ID", "Preceding",
-              "Following"):
+    for c in ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "v_Class", "Lane_ID", "Preceding", "Following"):
         assert df[c].dtype.kind == "i", c
     assert df["Vehicle_ID"].nunique() == run.meta["vehicles"]
     assert df.groupby("Vehicle_ID").size().to_dict() == df.groupby("Vehicle_ID")["Total_Frames"].first().to_dict()
-    assert (df["Global_Time"] == df["Frame_ID"] * 100).all()        # 0.1 s frames, ms
+    assert (df["Global_Time"] == df["Frame_ID"] * 100).all()  # 0.1 s frames, ms
     assert df["Frame_ID"].min() == 1 and df["Frame_ID"].max() == round(MINUTES * 60 / STEP)
-    assert set(df["v_Class"].unique()) == {2, 3}                     # cars and trucks
+    assert set(df["v_Class"].unique()) == {2, 3}  # cars and trucks
     assert run.meta["cars"] + run.meta["trucks"] == run.meta["vehicles"]
     assert run.meta["seed"] == SEED and run.meta["minutes"] == MINUTES
     # every vehicle type keeps its own size
@@ -84,8 +96,14 @@ def test_ngsim_layout_and_counts(run):
 def test_generated_plain_xml_kept(run):
     files = {p.name for p in (run.txt.parent / "sumo").iterdir()}
     name = run.meta["scenario"]
-    assert {f"{name}.nod.xml", f"{name}.edg.xml", f"{name}.con.xml", f"{name}.rou.xml", f"{name}.net.xml",
-            f"{name}.sumocfg"} <= files
+    assert {
+        f"{name}.nod.xml",
+        f"{name}.edg.xml",
+        f"{name}.con.xml",
+        f"{name}.rou.xml",
+        f"{name}.net.xml",
+        f"{name}.sumocfg",
+    } <= files
     assert not any(f.endswith(".parquet") for f in files)  # the FCD is temporary unless asked for
 
 
@@ -103,6 +121,7 @@ def test_scenario_json_lane_layout(merge, lanedrop):
 
 
 # ---- realism -----------------------------------------------------------------------------------------------------
+
 
 def test_no_teleports_frames_contiguous(run):
     assert run.meta["sumo_statistics"]["teleports_total"] == 0
@@ -164,12 +183,16 @@ def test_neighbour_columns(run):
     has = df[df["Preceding"] > 0].sample(2000, random_state=0)
     lead = key.loc[list(zip(has["Preceding"], has["Frame_ID"]))]
     assert (lead["Lane_ID"].to_numpy() == has["Lane_ID"].to_numpy()).all()
-    np.testing.assert_allclose(has["Space_Headway"].to_numpy(),
-                               lead["Local_Y"].to_numpy() - has["Local_Y"].to_numpy(), atol=2e-3)
+    np.testing.assert_allclose(
+        has["Space_Headway"].to_numpy(), lead["Local_Y"].to_numpy() - has["Local_Y"].to_numpy(), atol=2e-3
+    )
     moving = has["v_Vel"] > 0
-    np.testing.assert_allclose(has.loc[moving, "Time_Headway"],
-                               np.minimum(has.loc[moving, "Space_Headway"] / has.loc[moving, "v_Vel"], 9999.99),
-                               rtol=2e-3, atol=2e-3)
+    np.testing.assert_allclose(
+        has.loc[moving, "Time_Headway"],
+        np.minimum(has.loc[moving, "Space_Headway"] / has.loc[moving, "v_Vel"], 9999.99),
+        rtol=2e-3,
+        atol=2e-3,
+    )
     none = df[df["Preceding"] == 0]
     assert (none["Space_Headway"] == 0).all()
     # following is the inverse relation of preceding
@@ -200,7 +223,7 @@ def test_ramp_vehicles_merge_before_the_acceleration_lane_ends(merge):
     assert len(ramp) >= 20
     assert (first.loc[ramp, "Local_Y"] <= lo_ft + 10).all()  # they enter where the ramp joins
     in_acc = df[df["Lane_ID"] == 5]
-    assert in_acc["Local_Y"].max() <= hi_ft                    # nobody drives past the lane's end
+    assert in_acc["Local_Y"].max() <= hi_ft  # nobody drives past the lane's end
     gone = last.index[last["Frame_ID"] < df["Frame_ID"].max()]  # vehicles that left the road before the end
     merged = last.loc[last.index.intersection(gone).intersection(ramp)]
     assert len(merged) >= 10 and (merged["Lane_ID"] <= 4).all()
@@ -215,7 +238,7 @@ def test_lanedrop_builds_congestion(lanedrop):
     up = df[df["Local_Y"] < drop_ft]
     down = df[df["Local_Y"] > drop_ft + 200]
     assert up["v_Vel"].mean() < 0.8 * down["v_Vel"].mean()
-    assert (df["v_Vel"] * FT).min() < 5.0                # the queue crawls somewhere upstream
+    assert (df["v_Vel"] * FT).min() < 5.0  # the queue crawls somewhere upstream
 
 
 def test_conversion_of_synthetic_fcd(tmp_path):
@@ -231,21 +254,29 @@ def test_conversion_of_synthetic_fcd(tmp_path):
     rows = [  # time, id, x, y, speed, accel, lane, type
         (120.0, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
         (120.0, "b", 90.0, -0.5 * w, 10.0, -1.0, "upstream_3", "semi"),
-        (120.0, "r", 50.0, -30.0, 20.0, 0.0, "ramp_0", "car"),            # on the ramp: not recorded
-        (120.0, "w", -5.0, -1.5 * w, 30.0, 0.0, "run_in_2", "car"),       # run-in: not recorded
+        (120.0, "r", 50.0, -30.0, 20.0, 0.0, "ramp_0", "car"),  # on the ramp: not recorded
+        (120.0, "w", -5.0, -1.5 * w, 30.0, 0.0, "run_in_2", "car"),  # run-in: not recorded
         (120.1, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
-        (120.1, "b", 91.0, -1.01 * w, 10.0, 0.0, "upstream_3", "semi"),   # crossing into lane 2
-        (120.1, "r", 810.0, -4.5 * w, 20.0, 0.0, ":n1_4_0", "car"),       # joined: acceleration lane
+        (120.1, "b", 91.0, -1.01 * w, 10.0, 0.0, "upstream_3", "semi"),  # crossing into lane 2
+        (120.1, "r", 810.0, -4.5 * w, 20.0, 0.0, ":n1_4_0", "car"),  # joined: acceleration lane
     ][::-1]  # in no particular order
     cols = list(zip(*rows))
-    table = pa.table({"timestep_time": cols[0], "vehicle_id": cols[1], "vehicle_x": cols[2], "vehicle_y": cols[3],
-                      "vehicle_speed": pa.array(cols[4], pa.float32()),
-                      "vehicle_acceleration": pa.array(cols[5], pa.float32()), "vehicle_lane": cols[6],
-                      "vehicle_type": cols[7]})
+    table = pa.table(
+        {
+            "timestep_time": cols[0],
+            "vehicle_id": cols[1],
+            "vehicle_x": cols[2],
+            "vehicle_y": cols[3],
+            "vehicle_speed": pa.array(cols[4], pa.float32()),
+            "vehicle_acceleration": pa.array(cols[5], pa.float32()),
+            "vehicle_lane": cols[6],
+            "vehicle_type": cols[7],
+        }
+    )
     pq.write_table(table, tmp_path / "fcd.parquet")
     conv = fcd_to_ngsim(tmp_path / "fcd.parquet", sc, record_begin=120.0)
     c = {k: v.tolist() for k, v in conv.columns.items()}
-    assert conv.sumo_ids == ["b", "a", "r"]          # ids by first appearance (ties: order in the file)
+    assert conv.sumo_ids == ["b", "a", "r"]  # ids by first appearance (ties: order in the file)
     # rows by (Vehicle_ID, Frame_ID): b (id 1), a (id 2), r (id 3)
     assert c["Vehicle_ID"] == [1, 1, 2, 2, 3] and c["Frame_ID"] == [1, 2, 1, 2, 2]
     assert c["Total_Frames"] == [2, 2, 2, 2, 1]
@@ -257,14 +288,28 @@ def test_conversion_of_synthetic_fcd(tmp_path):
     # frame 1: b follows a in lane 1, 10 m behind; a is stopped
     assert c["Preceding"] == [2, 0, 0, 0, 0] and c["Following"] == [0, 0, 1, 0, 0]
     assert c["Space_Headway"][0] == pytest.approx(10 / FT) and c["Time_Headway"][0] == pytest.approx(1.0)
-    assert c["Time_Headway"][2] == 0.0                # no preceding vehicle
+    assert c["Time_Headway"][2] == 0.0  # no preceding vehicle
     # a stopped vehicle with a leader: NGSIM's 9999.99
-    rows2 = [(120.0, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
-             (120.0, "b", 90.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car")]
+    rows2 = [
+        (120.0, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
+        (120.0, "b", 90.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
+    ]
     cols = list(zip(*rows2))
-    pq.write_table(pa.table({"timestep_time": cols[0], "vehicle_id": cols[1], "vehicle_x": cols[2],
-                             "vehicle_y": cols[3], "vehicle_speed": cols[4], "vehicle_acceleration": cols[5],
-                             "vehicle_lane": cols[6], "vehicle_type": cols[7]}), tmp_path / "stopped.parquet")
+    pq.write_table(
+        pa.table(
+            {
+                "timestep_time": cols[0],
+                "vehicle_id": cols[1],
+                "vehicle_x": cols[2],
+                "vehicle_y": cols[3],
+                "vehicle_speed": cols[4],
+                "vehicle_acceleration": cols[5],
+                "vehicle_lane": cols[6],
+                "vehicle_type": cols[7],
+            }
+        ),
+        tmp_path / "stopped.parquet",
+    )
     c = fcd_to_ngsim(tmp_path / "stopped.parquet", sc, record_begin=120.0).columns
     assert c["Time_Headway"].tolist() == [0.0, 9999.99]
 
@@ -276,15 +321,27 @@ def test_conversion_rejects_gaps(tmp_path):
 
     from pip_native.sim.ngsim import fcd_to_ngsim
 
-    pq.write_table(pa.table({"timestep_time": [120.0, 120.5], "vehicle_id": ["a", "a"],
-                             "vehicle_x": [10.0, 300.0], "vehicle_y": [-1.8, -1.8], "vehicle_speed": [30.0, 30.0],
-                             "vehicle_acceleration": [0.0, 0.0], "vehicle_lane": ["upstream_3", "upstream_3"],
-                             "vehicle_type": ["car", "car"]}), tmp_path / "fcd.parquet")
+    pq.write_table(
+        pa.table(
+            {
+                "timestep_time": [120.0, 120.5],
+                "vehicle_id": ["a", "a"],
+                "vehicle_x": [10.0, 300.0],
+                "vehicle_y": [-1.8, -1.8],
+                "vehicle_speed": [30.0, 30.0],
+                "vehicle_acceleration": [0.0, 0.0],
+                "vehicle_lane": ["upstream_3", "upstream_3"],
+                "vehicle_type": ["car", "car"],
+            }
+        ),
+        tmp_path / "fcd.parquet",
+    )
     with pytest.raises(RuntimeError, match="vehicle a has a gap in its frames"):
         fcd_to_ngsim(tmp_path / "fcd.parquet", SCENARIOS["merge"], record_begin=120.0)
 
 
 # ---- determinism -------------------------------------------------------------------------------------------------
+
 
 def test_same_seed_same_bytes_other_seed_differs(merge, tmp_path):
     again = simulate("merge", MINUTES, SEED, tmp_path / "again", progress=False)
@@ -300,13 +357,27 @@ def test_progress_follows_simulated_time(merge, tmp_path):
 
     sumo_dir = merge.txt.parent / "sumo"
     seen = []
-    run_sumo(find_binary("sumo"), ["-c", "merge.sumocfg", "--end", "40", "--fcd-output", tmp_path / "fcd.parquet",
-                                   "--statistic-output", tmp_path / "stats.xml"],
-             tmp_path / "sumo.log", cwd=sumo_dir, on_time=seen.append)
+    run_sumo(
+        find_binary("sumo"),
+        [
+            "-c",
+            "merge.sumocfg",
+            "--end",
+            "40",
+            "--fcd-output",
+            tmp_path / "fcd.parquet",
+            "--statistic-output",
+            tmp_path / "stats.xml",
+        ],
+        tmp_path / "sumo.log",
+        cwd=sumo_dir,
+        on_time=seen.append,
+    )
     assert len(seen) >= 3 and seen == sorted(seen) and seen[-1] == pytest.approx(40.0)
 
 
 # ---- errors ------------------------------------------------------------------------------------------------------
+
 
 @pytest.fixture
 def no_sumo(monkeypatch):
@@ -334,7 +405,7 @@ def test_bad_arguments(tmp_path, capsys):
         simulate("merge", 0, 1, tmp_path)
     with pytest.raises(ValueError, match="seed must be an integer"):
         simulate("merge", 1, 1.5, tmp_path)
-    with pytest.raises(SystemExit, match="2"):     # a bad number is an argparse error (one line, exit 2)
+    with pytest.raises(SystemExit, match="2"):  # a bad number is an argparse error (one line, exit 2)
         cli.main(["simulate", "--minutes", "-1", "--out", str(tmp_path)])
     assert "argument --minutes" in capsys.readouterr().err
     (tmp_path / "file").write_text("")
@@ -355,6 +426,7 @@ def test_one_simulation_per_directory(merge, capsys):
 
 # ---- the same reader as real data -----------------------------------------------------------------------------------
 
+
 def test_output_parses_back_through_the_ngsim_reader(run):
     from pip_native.io import read_ngsim
 
@@ -366,8 +438,7 @@ def test_output_parses_back_through_the_ngsim_reader(run):
     df = run.df
     first = df[df["Vehicle_ID"] == df["Vehicle_ID"].iloc[0]]
     sel = tracks.vehicle == first["Vehicle_ID"].iloc[0]
-    np.testing.assert_allclose(tracks.lon[sel], (first["Local_Y"] - first["v_Length"] / 2).to_numpy() * FT,
-                               atol=1e-6)
+    np.testing.assert_allclose(tracks.lon[sel], (first["Local_Y"] - first["v_Length"] / 2).to_numpy() * FT, atol=1e-6)
     np.testing.assert_allclose(tracks.lat[sel], first["Local_X"].to_numpy() * FT, atol=1e-6)
     assert np.all(np.diff(tracks.lon[sel]) >= -1e-6)
     assert set(np.unique(tracks.lane).tolist()) <= set(range(1, run.scenario.max_lane_id + 1))
@@ -383,8 +454,12 @@ def test_relative_output_directory(tmp_path, monkeypatch):
 def test_simulate_then_preprocess_has_every_maneuver_class(tmp_path, capsys):
     # The embedded default must teach every maneuver: keep/left/right and normal/brake, reported per split.
     sim, ds = tmp_path / "sim", tmp_path / "ds"
-    assert cli.main(["simulate", "--scenario", "lanedrop", "--minutes", "4", "--seed", "2", "--out", str(sim),
-                     "--no-progress"]) == 0
+    assert (
+        cli.main(
+            ["simulate", "--scenario", "lanedrop", "--minutes", "4", "--seed", "2", "--out", str(sim), "--no-progress"]
+        )
+        == 0
+    )
     txt = next(sim.glob("*.txt"))
     capsys.readouterr()
     assert cli.main(["preprocess", "--source", "ngsim", str(txt), "--out", str(ds), "--no-progress"]) == 0

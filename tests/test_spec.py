@@ -17,8 +17,17 @@ import pytest
 import torch
 
 from pip_native import cli
-from pip_native.checkpoint import (FORMAT, VERSION, file_sha256, load_checkpoint, load_model_file, load_weights,
-                                   model_from_checkpoint, save_atomic, spec_of)
+from pip_native.checkpoint import (
+    FORMAT,
+    VERSION,
+    file_sha256,
+    load_checkpoint,
+    load_model_file,
+    load_weights,
+    model_from_checkpoint,
+    save_atomic,
+    spec_of,
+)
 from pip_native.data import PiPDataset, read_manifest
 from pip_native.data.format import DatasetError, manifest_spec
 from pip_native.models import build_model
@@ -27,17 +36,18 @@ from pip_native.spec import FT, SPEC, GridSpec, spec_from_dict
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 ROOT = Path(__file__).resolve().parents[1]
-OTHER = replace(SPEC, future_steps=30)   # a protocol this pip_native does not implement
+OTHER = replace(SPEC, future_steps=30)  # a protocol this pip_native does not implement
 
 
 # ---- the spec itself ------------------------------------------------------------------------------------------
+
 
 def test_spec_round_trips_through_json():
     d = json.loads(json.dumps(SPEC.to_dict()))
     assert spec_from_dict(d) == SPEC
     assert spec_from_dict(json.loads(json.dumps(OTHER.to_dict()))) == OTHER
     SPEC.check_same(d, "x")
-    SPEC.check_same(None, "an old file")            # no spec recorded: the default
+    SPEC.check_same(None, "an old file")  # no spec recorded: the default
 
 
 def test_spec_values_are_the_protocol():
@@ -49,29 +59,38 @@ def test_spec_values_are_the_protocol():
     assert SPEC.pip_grid.centre == 62 and SPEC.lane_grid.centre == 19
 
 
-@pytest.mark.parametrize("change, field", [
-    ({"dt": 0.1}, "dt"), ({"history_steps": 11}, "history_steps"),
-    ({"pip_grid": {"n_lon": 21, "n_lat": 5, "cell_lon": 2.4384, "cell_lat": 2.1336}}, "pip_grid"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"dt": 0.1}, "dt"),
+        ({"history_steps": 11}, "history_steps"),
+        ({"pip_grid": {"n_lon": 21, "n_lat": 5, "cell_lon": 2.4384, "cell_lat": 2.1336}}, "pip_grid"),
+    ],
+)
 def test_check_same_names_the_fields_that_differ(change, field):
     with pytest.raises(ValueError, match=rf"the thing was made with another protocol spec: {field}"):
         SPEC.check_same({**SPEC.to_dict(), **change}, "the thing")
 
 
-@pytest.mark.parametrize("bad, match", [
-    ([], "must have the fields"), ({"dt": 0.2}, "must have the fields"),
-    ({**SPEC.to_dict(), "dt": "0.2"}, "'dt' must be a number"),
-    ({**SPEC.to_dict(), "future_steps": True}, "'future_steps' must be a whole number"),
-    ({**SPEC.to_dict(), "history_steps": 10 ** 9}, "'history_steps' must be a whole number"),
-    ({**SPEC.to_dict(), "pip_grid": {"n_lon": 24, "n_lat": 5, "cell_lon": 1.0, "cell_lat": 1.0}}, "odd"),
-    ({**SPEC.to_dict(), "lane_grid": [13, 3]}, "must be a grid"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ([], "must have the fields"),
+        ({"dt": 0.2}, "must have the fields"),
+        ({**SPEC.to_dict(), "dt": "0.2"}, "'dt' must be a number"),
+        ({**SPEC.to_dict(), "future_steps": True}, "'future_steps' must be a whole number"),
+        ({**SPEC.to_dict(), "history_steps": 10**9}, "'history_steps' must be a whole number"),
+        ({**SPEC.to_dict(), "pip_grid": {"n_lon": 24, "n_lat": 5, "cell_lon": 1.0, "cell_lat": 1.0}}, "odd"),
+        ({**SPEC.to_dict(), "lane_grid": [13, 3]}, "must be a grid"),
+    ],
+)
 def test_a_malformed_spec_is_refused(bad, match):
     with pytest.raises(ValueError, match=match):
         spec_from_dict(bad, "f.json")
 
 
 # ---- datasets --------------------------------------------------------------------------------------------------
+
 
 def _rewrite_manifest(src: Path, dst: Path, edit) -> Path:
     shutil.copytree(src, dst)
@@ -84,17 +103,28 @@ def _rewrite_manifest(src: Path, dst: Path, edit) -> Path:
 def test_preprocessing_writes_the_spec(ds_path):
     m = json.loads((ds_path / "manifest.json").read_text())
     assert m["spec"] == SPEC.to_dict() and manifest_spec(m) == SPEC
-    p = m["parameters"]      # the descriptive parameters are the spec's values
-    assert (p["dt"], p["history"], p["future"], p["lateral_window"], p["brake_ratio"]) == \
-        (SPEC.dt, SPEC.history_back, SPEC.future_steps, SPEC.lateral_window_steps, SPEC.brake_ratio)
-    assert (p["pip_grid"]["n_lon"], p["pip_grid"]["cell_lon"], p["lane_grid"]["cell_lon"]) == \
-        (SPEC.pip_grid.n_lon, SPEC.pip_grid.cell_lon, SPEC.lane_grid.cell_lon)
+    p = m["parameters"]  # the descriptive parameters are the spec's values
+    assert (p["dt"], p["history"], p["future"], p["lateral_window"], p["brake_ratio"]) == (
+        SPEC.dt,
+        SPEC.history_back,
+        SPEC.future_steps,
+        SPEC.lateral_window_steps,
+        SPEC.brake_ratio,
+    )
+    assert (p["pip_grid"]["n_lon"], p["pip_grid"]["cell_lon"], p["lane_grid"]["cell_lon"]) == (
+        SPEC.pip_grid.n_lon,
+        SPEC.pip_grid.cell_lon,
+        SPEC.lane_grid.cell_lon,
+    )
 
 
 def test_a_dataset_made_with_another_spec_is_refused_at_open(ds_path, tmp_path):
     other = _rewrite_manifest(ds_path, tmp_path / "other", lambda m: m.update(spec=OTHER.to_dict()))
-    with pytest.raises(DatasetError, match=r"made with another protocol spec: future_steps 30 \(here 25\).*"
-                                           r"preprocess the data again"):
+    with pytest.raises(
+        DatasetError,
+        match=r"made with another protocol spec: future_steps 30 \(here 25\).*"
+        r"preprocess the data again",
+    ):
         read_manifest(other)
     with pytest.raises(DatasetError, match="another protocol spec"):
         PiPDataset(other, "train")
@@ -115,12 +145,20 @@ def test_a_dataset_made_before_specs_is_the_default_spec(ds_path, tmp_path):
 
 # ---- checkpoints and weights ----------------------------------------------------------------------------------
 
+
 def _checkpoint(path, ds_path, spec="default", name="slstm"):
     torch.manual_seed(0)
     model = build_model(name)
-    ckpt = {"format": FORMAT, "version": VERSION, "model": name, "model_kwargs": {}, "state_dict": model.state_dict(),
-            "manifest_sha256": file_sha256(ds_path / "manifest.json"), "dataset": str(ds_path),
-            "state": {"epoch": 1, "global_step": 1}}
+    ckpt = {
+        "format": FORMAT,
+        "version": VERSION,
+        "model": name,
+        "model_kwargs": {},
+        "state_dict": model.state_dict(),
+        "manifest_sha256": file_sha256(ds_path / "manifest.json"),
+        "dataset": str(ds_path),
+        "state": {"epoch": 1, "global_step": 1},
+    }
     if spec is not None:
         ckpt["spec"] = (SPEC if spec == "default" else spec).to_dict()
     save_atomic(ckpt, path)
@@ -131,7 +169,7 @@ def test_spec_round_trips_through_the_checkpoint_format(ds_path, tmp_path):
     ck = load_checkpoint(_checkpoint(tmp_path / "a.pt", ds_path))
     assert ck["spec"] == SPEC.to_dict() and spec_of(ck) == SPEC
     assert spec_of(load_checkpoint(_checkpoint(tmp_path / "o.pt", ds_path, OTHER))) == OTHER
-    assert spec_of(load_checkpoint(_checkpoint(tmp_path / "n.pt", ds_path, None))) == SPEC   # before specs
+    assert spec_of(load_checkpoint(_checkpoint(tmp_path / "n.pt", ds_path, None))) == SPEC  # before specs
     model_from_checkpoint(tmp_path / "n.pt")
 
 
@@ -139,8 +177,16 @@ def test_training_and_export_carry_the_spec(ds_path, tmp_path):
     from pip_native.pretrained import export_weights
     from pip_native.training import TrainConfig, train
 
-    cfg = TrainConfig(data=str(ds_path), out=str(tmp_path / "run"), model="slstm", epochs_mse=1, epochs_nll=0,
-                      max_batches=1, val_batches=1, progress=False)
+    cfg = TrainConfig(
+        data=str(ds_path),
+        out=str(tmp_path / "run"),
+        model="slstm",
+        epochs_mse=1,
+        epochs_nll=0,
+        max_batches=1,
+        val_batches=1,
+        progress=False,
+    )
     train(cfg)
     ck = load_checkpoint(tmp_path / "run" / "last.pt")
     assert spec_of(ck) == SPEC and ck["spec"] == SPEC.to_dict()
@@ -155,26 +201,53 @@ def test_a_checkpoint_with_another_spec_is_refused(ds_path, tmp_path, capsys):
         model_from_checkpoint(path)
     with pytest.raises(ValueError, match="another protocol spec"):
         model_from_checkpoint(load_model_file(path))
-    assert cli.main(["evaluate", "--data", str(ds_path), "--checkpoint", str(path), "--no-cv", "--split", "val",
-                     "--max-batches", "1", "--no-progress"]) == 2
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--data",
+                str(ds_path),
+                "--checkpoint",
+                str(path),
+                "--no-cv",
+                "--split",
+                "val",
+                "--max-batches",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "another protocol spec: future_steps 30" in capsys.readouterr().err
 
 
 def test_a_model_and_a_dataset_of_different_specs_are_refused(ds_path, tmp_path):
     path = _checkpoint(tmp_path / "a.pt", ds_path)
     model_from_checkpoint(path, data_spec=SPEC)
-    with pytest.raises(ValueError, match=r"the dataset D was made with another protocol spec: dt 0.1 \(here 0.2\), "
-                                         r"not the protocol the model"):
+    with pytest.raises(
+        ValueError,
+        match=r"the dataset D was made with another protocol spec: dt 0.1 \(here 0.2\), "
+        r"not the protocol the model",
+    ):
         from pip_native.checkpoint import check_spec
+
         check_spec(load_model_file(path), replace(SPEC, dt=0.1), str(path), "the dataset D")
 
 
 def test_a_weights_file_with_a_malformed_spec_is_refused(ds_path, tmp_path):
     from pip_native.checkpoint import save_weights
+
     torch.manual_seed(0)
     sd = build_model("slstm").state_dict()
-    meta = {"format": "pip_native-weights", "version": 2, "model": "slstm", "model_kwargs": {}, "dtype": "float32",
-            "spec": {**SPEC.to_dict(), "future_steps": 0}}
+    meta = {
+        "format": "pip_native-weights",
+        "version": 2,
+        "model": "slstm",
+        "model_kwargs": {},
+        "dtype": "float32",
+        "spec": {**SPEC.to_dict(), "future_steps": 0},
+    }
     save_weights(meta, sd, tmp_path / "w.safetensors")
     with pytest.raises(ValueError, match=r"w.safetensors: field 'spec'.*'future_steps' must be a whole number"):
         load_weights(tmp_path / "w.safetensors")
@@ -182,15 +255,24 @@ def test_a_weights_file_with_a_malformed_spec_is_refused(ds_path, tmp_path):
 
 def test_shipped_weights_have_the_default_spec():
     from pip_native import pretrained
+
     for name in pretrained.available():
-        assert spec_of(pretrained.info(name)) == SPEC   # no spec recorded: made before specs, the default
+        assert spec_of(pretrained.info(name)) == SPEC  # no spec recorded: made before specs, the default
 
 
 def test_resume_refuses_a_checkpoint_of_another_spec(ds_path, tmp_path):
     from pip_native.training import RunError, TrainConfig, train
 
-    cfg = TrainConfig(data=str(ds_path), out=str(tmp_path / "run"), model="slstm", epochs_mse=2, epochs_nll=0,
-                      max_batches=1, val_batches=1, progress=False)
+    cfg = TrainConfig(
+        data=str(ds_path),
+        out=str(tmp_path / "run"),
+        model="slstm",
+        epochs_mse=2,
+        epochs_nll=0,
+        max_batches=1,
+        val_batches=1,
+        progress=False,
+    )
     train(cfg, stop_after_steps=1)
     last = tmp_path / "run" / "last.pt"
     ck = torch.load(last, weights_only=True)
@@ -201,6 +283,7 @@ def test_resume_refuses_a_checkpoint_of_another_spec(ds_path, tmp_path):
 
 
 # ---- one min_prob knob, one amp definition --------------------------------------------------------------------
+
 
 def test_one_mode_probability_knob():
     from pip_native.planning import Planner, RiskOptions
@@ -289,11 +372,12 @@ def _python_literals(path: Path, rel: str) -> list:
         try:
             value = int(text, 0) if re.fullmatch(r"0[xob][0-9a-f]+|\d+", text, re.I) else float(text)
         except ValueError:
-            continue          # complex literals
-        hit = (isinstance(value, int) and value in PROTOCOL_INTS) or \
-              (isinstance(value, float) and any(value == f for f in PROTOCOL_FLOATS))
+            continue  # complex literals
+        hit = (isinstance(value, int) and value in PROTOCOL_INTS) or (
+            isinstance(value, float) and any(value == f for f in PROTOCOL_FLOATS)
+        )
         if t.string == METRIC_STEPS[0]:
-            seq = [u.string for u in toks[i:i + 9] if u.type == tokenize.NUMBER]
+            seq = [u.string for u in toks[i : i + 9] if u.type == tokenize.NUMBER]
             hit = hit or tuple(seq[:5]) == METRIC_STEPS
         if hit and not _allowed(rel, t.string, t.line):
             out.append(f"{rel}:{t.start[0]}: {t.string}: {t.line.strip()}")
@@ -333,22 +417,29 @@ def test_the_literal_scan_finds_literals(tmp_path):
     (tmp_path / "pip_native").mkdir()
     (tmp_path / "pip_native" / "m.py").write_text(
         '"""0.2 s, 25 steps (docstring)."""\n'
-        'X = 25  # comment 0.2\n'
+        "X = 25  # comment 0.2\n"
         'Y = "16 and 0.3048"\n'
-        'dt = 0.20\n'
-        'steps = (4, 9, 14, 19, 24)\n'
-        'ok = 16.5 + 2 + 250\n')
+        "dt = 0.20\n"
+        "steps = (4, 9, 14, 19, 24)\n"
+        "ok = 16.5 + 2 + 250\n"
+    )
     (tmp_path / "cpp" / "include").mkdir(parents=True)
     (tmp_path / "cpp" / "include" / "a.hpp").write_text(
         "// 0.2 s\n/* 2.4384\n */ double dt = 0.2;\nint lanes[16];\nIndex steps = 25;  // default\n"
-        'for (int k = 2; k <= 16; k *= 2) f("0.2");\n')
+        'for (int k = 2; k <= 16; k *= 2) f("0.2");\n'
+    )
     got = protocol_literals(tmp_path)
     assert [g.split(": ")[0] + ": " + g.split(": ")[1] for g in got] == [
-        "pip_native/m.py:2: 25", "pip_native/m.py:4: 0.20", "pip_native/m.py:5: 4",
-        "cpp/include/a.hpp:3: 0.2", "cpp/include/a.hpp:5: 25"]
+        "pip_native/m.py:2: 25",
+        "pip_native/m.py:4: 0.20",
+        "pip_native/m.py:5: 4",
+        "cpp/include/a.hpp:3: 0.2",
+        "cpp/include/a.hpp:5: 25",
+    ]
 
 
 def test_no_protocol_literal_outside_the_spec():
     found = protocol_literals()
-    assert not found, "protocol literals outside pip_native/spec.py (read them from pip_native.spec.SPEC):\n" + \
-        "\n".join(found)
+    assert not found, (
+        "protocol literals outside pip_native/spec.py (read them from pip_native.spec.SPEC):\n" + "\n".join(found)
+    )

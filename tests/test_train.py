@@ -19,13 +19,21 @@ from pip_native.checkpoint import FORMAT, file_sha256, load_checkpoint, model_fr
 from pip_native.data import PiPDataset, preprocess
 from pip_native.data.synthetic import highway_tracks
 from pip_native.models import build_model
-from pip_native.training import (RunError, TrainConfig, epoch_batches, parameter_digest, train, train_step,
-                              training_loss)
+from pip_native.training import RunError, TrainConfig, epoch_batches, parameter_digest, train, train_step, training_loss
 
 TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
 #: a tiny run: 2 epochs (1 MSE + 1 NLL) of 3 batches of 8 samples, 1 validation batch
-TINY = dict(epochs_mse=1, epochs_nll=1, batch_size=8, max_batches=3, val_batches=1, val_batch_size=16,
-            log_every=1, progress=False, threads=1)
+TINY = dict(
+    epochs_mse=1,
+    epochs_nll=1,
+    batch_size=8,
+    max_batches=3,
+    val_batches=1,
+    val_batch_size=16,
+    log_every=1,
+    progress=False,
+    threads=1,
+)
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -68,6 +76,7 @@ def tensors_equal(a, b, where="") -> None:
 
 
 # ------------------------------------------------------------------------------------------------ steps, schedule
+
 
 @pytest.mark.parametrize("phase", ["mse", "nll"])
 @pytest.mark.parametrize("name", TRAINABLE)
@@ -116,7 +125,7 @@ def test_best_only_counts_the_final_phase(ds_path, tmp_path):
     cfg = TrainConfig(str(ds_path), str(tmp_path / "run"), model="slstm", **{**TINY, "epochs_nll": 2})
     result = train(cfg)
     hist = result["history"]
-    assert not hist[0].get("best")              # an MSE epoch never makes best.pt while NLL epochs follow
+    assert not hist[0].get("best")  # an MSE epoch never makes best.pt while NLL epochs follow
     assert hist[1].get("best")
     best = load_checkpoint(tmp_path / "run" / "best.pt")
     assert best["state"]["epoch"] == 1 + max(i for i, h in enumerate(hist) if h.get("best"))
@@ -134,6 +143,7 @@ def test_bf16_autocast_training(ds_path, tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ checkpoints
+
 
 def test_checkpoints_are_complete_and_restore_the_model(ds_path, tmp_path, fixed_batch):
     cfg = TrainConfig(str(ds_path), str(tmp_path / "run"), model="pip", **TINY)
@@ -156,17 +166,26 @@ def test_checkpoints_are_complete_and_restore_the_model(ds_path, tmp_path, fixed
     # a model in memory, saved and restored, predicts exactly what it did
     torch.manual_seed(1)
     live = build_model("pip-nofusion", temporal_conv=False).eval()
-    save_atomic({"format": FORMAT, "version": 1, "model": "pip-nofusion", "model_kwargs": {"temporal_conv": False},
-                 "state_dict": live.state_dict()}, tmp_path / "m.pt")
+    save_atomic(
+        {
+            "format": FORMAT,
+            "version": 1,
+            "model": "pip-nofusion",
+            "model_kwargs": {"temporal_conv": False},
+            "state_dict": live.state_dict(),
+        },
+        tmp_path / "m.pt",
+    )
     back = model_from_checkpoint(tmp_path / "m.pt")
     with torch.no_grad():
         assert torch.equal(live(fixed_batch).traj, back(fixed_batch).traj)
-    assert not list(tmp_path.glob("run/.*tmp*"))   # no temporary file left behind
+    assert not list(tmp_path.glob("run/.*tmp*"))  # no temporary file left behind
 
 
 # ------------------------------------------------------------------------------------------------ resume
 
-@pytest.mark.parametrize("k", [2, 3, 4])   # mid-epoch 1, at its end (before validation), mid-epoch 2
+
+@pytest.mark.parametrize("k", [2, 3, 4])  # mid-epoch 1, at its end (before validation), mid-epoch 2
 def test_resume_is_bit_for_bit(ds_path, tmp_path, k):
     a = TrainConfig(str(ds_path), str(tmp_path / "a"), model="pip", **TINY)
     b = TrainConfig(str(ds_path), str(tmp_path / "b"), model="pip", **TINY)
@@ -210,8 +229,7 @@ def test_resume_and_new_runs_are_refused_when_they_should_be(ds_path, other_ds, 
     # what may change: the dataset's path (same manifest), the device, workers, threads, progress
     moved = tmp_path / "moved"
     os.symlink(ds_path, moved)
-    r = train(TrainConfig(str(moved), cfg.out, model="cslstm", **{**TINY, "threads": 2, "device": "cpu"}),
-              resume=True)
+    r = train(TrainConfig(str(moved), cfg.out, model="cslstm", **{**TINY, "threads": 2, "device": "cpu"}), resume=True)
     assert r["global_step"] == 6
 
 
@@ -224,21 +242,50 @@ def test_dataset_without_the_models_grid_is_refused(tmp_path):
 
 # ------------------------------------------------------------------------------------------------ DDP
 
+
 def test_ddp_two_cpu_processes(ds_path, tmp_path):
     run = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "pip_native", "train", "--data", str(ds_path), "--out", str(run), "--model", "pip",
-           "--epochs-mse", "1", "--epochs-nll", "1", "--batch-size", "4", "--max-batches", "2",
-           "--val-batches", "1", "--val-batch-size", "8", "--device", "cpu", "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "pip_native",
+        "train",
+        "--data",
+        str(ds_path),
+        "--out",
+        str(run),
+        "--model",
+        "pip",
+        "--epochs-mse",
+        "1",
+        "--epochs-nll",
+        "1",
+        "--batch-size",
+        "4",
+        "--max-batches",
+        "2",
+        "--val-batches",
+        "1",
+        "--val-batch-size",
+        "8",
+        "--device",
+        "cpu",
+        "--no-progress",
+    ]
     # cwd away from the source tree: `python -m` puts the working directory first on sys.path, where the
     # source package (without its compiled core) would shadow the installed one
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240, cwd=tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    assert sorted(x.name for x in run.iterdir()) == sorted(["best.pt", "last.pt", "config.json", "log.csv"] +
-                                                           (["tensorboard"] if (run / "tensorboard").exists()
-                                                            else []))
-    assert p.stdout.count("pip trained 2 epoch(s)") == 1          # only rank 0 reports
+    assert sorted(x.name for x in run.iterdir()) == sorted(
+        ["best.pt", "last.pt", "config.json", "log.csv"] + (["tensorboard"] if (run / "tensorboard").exists() else [])
+    )
+    assert p.stdout.count("pip trained 2 epoch(s)") == 1  # only rank 0 reports
     ck = load_checkpoint(run / "last.pt")
     digests = ck["state"]["replica_sha256"]
     assert len(digests) == 2 and digests[0] == digests[1]
@@ -246,10 +293,11 @@ def test_ddp_two_cpu_processes(ds_path, tmp_path):
     # each process took every second batch: 2 steps per epoch per process
     assert ck["state"]["global_step"] == 4
     torch.manual_seed(0)
-    assert parameter_digest(build_model("pip")) != digests[0]   # and it did train
+    assert parameter_digest(build_model("pip")) != digests[0]  # and it did train
 
 
 # ------------------------------------------------------------------------------------------------ command line
+
 
 def run_cli(*args):
     return cli.main([str(a) for a in args])
@@ -257,8 +305,21 @@ def run_cli(*args):
 
 def test_cli_train_and_resume(ds_path, tmp_path, capsys):
     out = tmp_path / "run"
-    common = ["--max-batches", 2, "--val-batches", 1, "--batch-size", 8, "--epochs-mse", 1, "--epochs-nll", 1,
-              "--threads", 1, "--no-progress"]
+    common = [
+        "--max-batches",
+        2,
+        "--val-batches",
+        1,
+        "--batch-size",
+        8,
+        "--epochs-mse",
+        1,
+        "--epochs-nll",
+        1,
+        "--threads",
+        1,
+        "--no-progress",
+    ]
     assert run_cli("train", "--data", ds_path, "--out", out, "--model", "slstm", "--workers", 1, *common) == 0
     assert "slstm trained 2 epoch(s), 4 steps" in capsys.readouterr().out
     cfg = load_checkpoint(out / "last.pt")["config"]
@@ -294,7 +355,22 @@ def test_cli_train_user_errors(ds_path, tmp_path, capsys):
     with pytest.raises(SystemExit):
         run_cli("train", "--help")
     text = capsys.readouterr().out
-    for opt in ("--data", "--out", "--model", "--epochs-mse", "--epochs-nll", "--batch-size", "--lr", "--clip",
-                "--seed", "--device", "--amp", "--workers", "--max-batches", "--val-batches", "--resume",
-                "torchrun"):
+    for opt in (
+        "--data",
+        "--out",
+        "--model",
+        "--epochs-mse",
+        "--epochs-nll",
+        "--batch-size",
+        "--lr",
+        "--clip",
+        "--seed",
+        "--device",
+        "--amp",
+        "--workers",
+        "--max-batches",
+        "--val-batches",
+        "--resume",
+        "torchrun",
+    ):
         assert opt in text, opt

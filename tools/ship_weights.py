@@ -24,8 +24,16 @@ from pathlib import Path
 
 import torch
 
-from pip_native.checkpoint import (FORMAT, VERSION, WEIGHTS_VERSION, file_sha256, finite_or_none, load_weights,
-                                   save_atomic, save_weights)
+from pip_native.checkpoint import (
+    FORMAT,
+    VERSION,
+    WEIGHTS_VERSION,
+    file_sha256,
+    finite_or_none,
+    load_weights,
+    save_atomic,
+    save_weights,
+)
 from pip_native.data import PiPDataset
 from pip_native.models import ConstantVelocity
 from pip_native.pretrained import SUFFIX, WEIGHTS_DIR, _no_paths, export_weights
@@ -40,23 +48,36 @@ def convert(old: Path, new: Path) -> dict:
     if w.get("version") != 1:
         raise ValueError(f"{old} is a weights file of version {w.get('version')}, not 1: nothing to convert")
     sd = w.pop("state_dict")
-    meta = {**w, "version": WEIGHTS_VERSION, "config": _no_paths(w.get("config")),
-            "dataset": Path(w["dataset"]).name if w.get("dataset") else None}
+    meta = {
+        **w,
+        "version": WEIGHTS_VERSION,
+        "config": _no_paths(w.get("config")),
+        "dataset": Path(w["dataset"]).name if w.get("dataset") else None,
+    }
     save_weights(finite_or_none(meta), sd, new)
     back = load_weights(new)
     assert set(back["state_dict"]) == set(sd), f"{new}: other tensor names"
     for k, v in sd.items():
         b = back["state_dict"][k]
-        if b.dtype != v.dtype or b.shape != v.shape or \
-                b.reshape(-1).view(torch.uint8).numpy().tobytes() != v.reshape(-1).view(torch.uint8).numpy().tobytes():
+        if (
+            b.dtype != v.dtype
+            or b.shape != v.shape
+            or b.reshape(-1).view(torch.uint8).numpy().tobytes() != v.reshape(-1).view(torch.uint8).numpy().tobytes()
+        ):
             raise AssertionError(f"{new}: tensor {k!r} differs from {old}")
     return back
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--convert", nargs="+", type=Path, default=None, metavar="OLD.pt",
-                    help="convert version-1 weights files to safetensors beside them (nothing else is done)")
+    ap.add_argument(
+        "--convert",
+        nargs="+",
+        type=Path,
+        default=None,
+        metavar="OLD.pt",
+        help="convert version-1 weights files to safetensors beside them (nothing else is done)",
+    )
     ap.add_argument("--runs", type=Path)
     ap.add_argument("--models", nargs="+", default=list(NAMES))
     ap.add_argument("--train-data", type=Path, help="dataset whose training split calibrates CV")
@@ -68,8 +89,11 @@ def main(argv=None) -> int:
         for old in args.convert:
             new = old.with_suffix(SUFFIX)
             meta = convert(old, new)
-            print(f"{old} -> {new}: {len(meta['state_dict'])} tensors equal bit for bit, "
-                  f"tensors_sha256 {meta['tensors_sha256'][:16]}...", file=sys.stderr)
+            print(
+                f"{old} -> {new}: {len(meta['state_dict'])} tensors equal bit for bit, "
+                f"tensors_sha256 {meta['tensors_sha256'][:16]}...",
+                file=sys.stderr,
+            )
         return 0
     if args.runs is None or args.train_data is None:
         ap.error("--runs and --train-data are required (unless --convert)")
@@ -78,27 +102,50 @@ def main(argv=None) -> int:
     for name in args.models:
         ckpt = args.runs / name / "best.pt"
         m = metrics.get(NAMES.get(name, name), {})
-        extra = {"description": args.description,
-                 "test_metrics": {k: m[k] for k in ("rmse", "nll", "nll_ft2", "agent_rmse") if k in m}}
+        extra = {
+            "description": args.description,
+            "test_metrics": {k: m[k] for k in ("rmse", "nll", "nll_ft2", "agent_rmse") if k in m},
+        }
         info = export_weights(ckpt, args.out / f"{name}{SUFFIX}", "float16", extra=extra)
-        print(f"{name}: {info['size_bytes'] / 1e6:.1f} MB, {info['parameters']} values, "
-              f"epoch {info['state'].get('epoch')}, step {info['state'].get('global_step')}", file=sys.stderr)
+        print(
+            f"{name}: {info['size_bytes'] / 1e6:.1f} MB, {info['parameters']} values, "
+            f"epoch {info['state'].get('epoch')}, step {info['state'].get('global_step')}",
+            file=sys.stderr,
+        )
     # the constant-velocity baseline, calibrated on the training data
     train = PiPDataset(args.train_data, "train", plan="fitted")
     cv = ConstantVelocity()
     bs = 256
-    cv.calibrate(train.collate([train[i] for i in range(s, min(s + bs, len(train)))])
-                 for s in range(0, min(len(train), 50 * bs), bs))
+    cv.calibrate(
+        train.collate([train[i] for i in range(s, min(s + bs, len(train)))])
+        for s in range(0, min(len(train), 50 * bs), bs)
+    )
     tmp = args.out / ".cv-checkpoint.pt"
-    save_atomic({"format": FORMAT, "version": VERSION, "model": "cv", "model_kwargs": {},
-                 "state_dict": cv.state_dict(), "config": {"calibrated_on": args.train_data.name, "batches": 50},
-                 "dataset": str(args.train_data),
-                 "manifest_sha256": file_sha256(args.train_data / "manifest.json"), "state": {}}, tmp)
+    save_atomic(
+        {
+            "format": FORMAT,
+            "version": VERSION,
+            "model": "cv",
+            "model_kwargs": {},
+            "state_dict": cv.state_dict(),
+            "config": {"calibrated_on": args.train_data.name, "batches": 50},
+            "dataset": str(args.train_data),
+            "manifest_sha256": file_sha256(args.train_data / "manifest.json"),
+            "state": {},
+        },
+        tmp,
+    )
     try:
         m = metrics.get("CV", {})
-        export_weights(tmp, args.out / f"cv{SUFFIX}", "float32", extra={
-            "description": f"constant velocity, sigma(t) = RMS error on the training split; {args.description}",
-            "test_metrics": {k: m[k] for k in ("rmse", "nll", "nll_ft2", "agent_rmse") if k in m}})
+        export_weights(
+            tmp,
+            args.out / f"cv{SUFFIX}",
+            "float32",
+            extra={
+                "description": f"constant velocity, sigma(t) = RMS error on the training split; {args.description}",
+                "test_metrics": {k: m[k] for k in ("rmse", "nll", "nll_ft2", "agent_rmse") if k in m},
+            },
+        )
     finally:
         tmp.unlink(missing_ok=True)
     print(f"cv: sigma at 5 s {cv.sigma[-1].tolist()}", file=sys.stderr)

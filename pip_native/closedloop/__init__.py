@@ -24,6 +24,23 @@ from .motion import advance
 from .runner import aggregate, run_episode, run_episodes
 from .traffic import prepare_network, sumo_backend
 
-__all__ = ["EpisodeConfig", "QUICK", "CLOSED_LOOP_LATTICE", "QUICK_LATTICE", "MergeGeometry", "MergePlanner",
-           "NoCandidate", "make_planner", "sumo_backend", "prepare_network", "Episode", "advance", "run_episode",
-           "run_episodes", "aggregate", "config_dict", "OUTCOMES", "STEP"]
+__all__ = [
+    "EpisodeConfig",
+    "QUICK",
+    "CLOSED_LOOP_LATTICE",
+    "QUICK_LATTICE",
+    "MergeGeometry",
+    "MergePlanner",
+    "NoCandidate",
+    "make_planner",
+    "sumo_backend",
+    "prepare_network",
+    "Episode",
+    "advance",
+    "run_episode",
+    "run_episodes",
+    "aggregate",
+    "config_dict",
+    "OUTCOMES",
+    "STEP",
+]

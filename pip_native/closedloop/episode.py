@@ -68,9 +68,18 @@ class Collisions:
             where = "ahead" if before[1] > ego_before[1] else "behind"
         else:
             where = "side"
-        return (other, "+".join(sorted(hits[other])), where,
-                {"ego_speed_mps": float(np.hypot(*vel)), "other_speed_mps": float(t.speed[k]),
-                 "ego_lateral_m": float(p[0]), "other_lateral_m": float(t.centre[k, 0]), "dy_m": dy})
+        return (
+            other,
+            "+".join(sorted(hits[other])),
+            where,
+            {
+                "ego_speed_mps": float(np.hypot(*vel)),
+                "other_speed_mps": float(t.speed[k]),
+                "ego_lateral_m": float(p[0]),
+                "other_lateral_m": float(t.centre[k, 0]),
+                "dy_m": dy,
+            },
+        )
 
     def _hits(self, p: np.ndarray, near: np.ndarray) -> dict:
         """other vehicle id -> the sources ({"sumo", "box"}) that see it hit the ego this step."""
@@ -85,8 +94,7 @@ class Collisions:
             e = t.index[ego]
             others = np.concatenate([t.centre[near], t.heading[near, None]], axis=-1)[:, None]
             sizes = np.array([t.size[t.ids[k]] for k in near])
-            first = first_collision(np.array([[[p[0], p[1], t.heading[e]]]]), np.array(t.size[ego]), others,
-                                    sizes)[0]
+            first = first_collision(np.array([[[p[0], p[1], t.heading[e]]]]), np.array(t.size[ego]), others, sizes)[0]
             for k in near[first >= 0]:
                 hits.setdefault(t.ids[k], set()).add("box")
         return hits
@@ -99,8 +107,9 @@ class Margins:
     def __init__(self):
         self.min_gap = self.min_ttc = self.min_follower_acc = math.inf
 
-    def update(self, traffic: Traffic, ego: str, p: np.ndarray, ego_before: np.ndarray, near: np.ndarray,
-               vehicle) -> None:
+    def update(
+        self, traffic: Traffic, ego: str, p: np.ndarray, ego_before: np.ndarray, near: np.ndarray, vehicle
+    ) -> None:
         """After a step: ``p`` the ego's centre, ``ego_before`` a step before, ``near`` the indices of the
         vehicles near it, ``vehicle`` SUMO's vehicle API (for the follower)."""
         if near.size:
@@ -124,8 +133,12 @@ class Margins:
     def as_dict(self) -> dict:
         def finite(x):
             return None if math.isinf(x) else x
-        return {"min_gap_m": finite(self.min_gap), "min_ttc_s": finite(self.min_ttc),
-                "min_follower_accel_mps2": finite(self.min_follower_acc)}
+
+        return {
+            "min_gap_m": finite(self.min_gap),
+            "min_ttc_s": finite(self.min_ttc),
+            "min_follower_accel_mps2": finite(self.min_follower_acc),
+        }
 
 
 def merged_now(g: MergeGeometry, p: np.ndarray, length: float) -> bool:
@@ -190,8 +203,14 @@ class Episode:
         sumo.vehicletype.setColor(self.ego, (255, 0, 0, 255))
         lane_y = -(g.acc_lane - 0.5) * g.lane_width
         _, pos, _ = sumo.simulation.convertRoad(c.ego_depart_y + g.x0, lane_y, False)
-        self.v.add(self.ego, "ramp", typeID=self.ego, departPos=f"{pos:.3f}",
-                   departSpeed=f"{c.ego_depart_speed:g}", departLane="0")
+        self.v.add(
+            self.ego,
+            "ramp",
+            typeID=self.ego,
+            departPos=f"{pos:.3f}",
+            departSpeed=f"{c.ego_depart_speed:g}",
+            departLane="0",
+        )
 
     def _insert_obstacle(self) -> None:
         if self.config.obstacle is None:
@@ -201,8 +220,9 @@ class Episode:
         o_edge, o_pos, o_lane = sumo.simulation.convertRoad(y_front + g.x0, -(lane - 0.5) * g.lane_width, False)
         sumo.route.add("obstacle_route", [o_edge])
         obstacle = "obstacle"
-        v.add(obstacle, "obstacle_route", typeID=vtype, departPos=f"{o_pos:.3f}", departSpeed="0",
-              departLane=str(o_lane))
+        v.add(
+            obstacle, "obstacle_route", typeID=vtype, departPos=f"{o_pos:.3f}", departSpeed="0", departLane=str(o_lane)
+        )
         v.setSpeedMode(obstacle, 0)
         v.setLaneChangeMode(obstacle, 0)
         v.setSpeed(obstacle, 0.0)
@@ -327,6 +347,9 @@ class Episode:
             "sumo_s": self.sim_s,
         }
         if trace:
-            out["trace"] = {"recorded": rec, "commanded": np.array(self.commanded).reshape(-1, 2),
-                            "latency_s": np.array(self.latency)}
+            out["trace"] = {
+                "recorded": rec,
+                "commanded": np.array(self.commanded).reshape(-1, 2),
+                "latency_s": np.array(self.latency),
+            }
         return out

@@ -23,11 +23,19 @@ __all__ = ["CLOSED_LOOP_LATTICE", "QUICK_LATTICE", "MergeGeometry", "MergePlanne
 
 #: the closed loop's default candidate lattice: 3 lanes x 2 lateral durations x 6 speeds x 2 longitudinal
 #: durations (72 combinations before the limits), a quarter of the planner's default, for 10 Hz on a CPU
-CLOSED_LOOP_LATTICE = dict(lane_offsets=(-1, 0, 1), lateral_durations=(3.0, 4.5),
-                           speed_offsets=(-8.0, -4.0, -2.0, 0.0, 2.0, 4.0), longitudinal_durations=(2.0, 4.0))
+CLOSED_LOOP_LATTICE = dict(
+    lane_offsets=(-1, 0, 1),
+    lateral_durations=(3.0, 4.5),
+    speed_offsets=(-8.0, -4.0, -2.0, 0.0, 2.0, 4.0),
+    longitudinal_durations=(2.0, 4.0),
+)
 #: ``--quick``: 3 lanes x 1 x 4 x 1 (12 combinations)
-QUICK_LATTICE = dict(lane_offsets=(-1, 0, 1), lateral_durations=(3.0,), speed_offsets=(-6.0, -3.0, 0.0, 3.0),
-                     longitudinal_durations=(3.0,))
+QUICK_LATTICE = dict(
+    lane_offsets=(-1, 0, 1),
+    lateral_durations=(3.0,),
+    speed_offsets=(-6.0, -3.0, 0.0, 3.0),
+    longitudinal_durations=(3.0,),
+)
 
 
 @dataclass(frozen=True)
@@ -35,11 +43,11 @@ class MergeGeometry:
     """The merge scenario's lanes in the road frame."""
 
     lane_width: float
-    main_lanes: int          #: lanes 1 .. main_lanes run through
-    acc_lane: int            #: the acceleration lane's id (main_lanes + 1)
-    acc_start: float         #: [m] y where the acceleration lane opens beside lane main_lanes
-    acc_end: float           #: [m] y where it ends
-    x0: float                #: SUMO x of y = 0
+    main_lanes: int  #: lanes 1 .. main_lanes run through
+    acc_lane: int  #: the acceleration lane's id (main_lanes + 1)
+    acc_start: float  #: [m] y where the acceleration lane opens beside lane main_lanes
+    acc_end: float  #: [m] y where it ends
+    x0: float  #: SUMO x of y = 0
 
     @classmethod
     def of(cls, sc: Scenario) -> "MergeGeometry":
@@ -82,17 +90,17 @@ class MergeGeometry:
         """Road-frame centres (V, 2) and headings (V,) [rad from +x toward +y] from SUMO fronts and angles."""
         front = np.asarray(front, dtype=np.float64).reshape(-1, 2)
         a = np.radians(np.asarray(angle_deg, dtype=np.float64))
-        dx, dy = np.sin(a), np.cos(a)              # unit direction in SUMO's x, y
+        dx, dy = np.sin(a), np.cos(a)  # unit direction in SUMO's x, y
         cx = front[:, 0] - 0.5 * length * dx
         cy = front[:, 1] - 0.5 * length * dy
         centre = np.stack((-cy, cx - self.x0), axis=-1)
-        heading = np.arctan2(dx, -dy)              # road-frame direction (-dy_sumo, dx_sumo)
+        heading = np.arctan2(dx, -dy)  # road-frame direction (-dy_sumo, dx_sumo)
         return centre, heading
 
     def sumo_from_centre(self, centre, heading, length):
         """SUMO (front x, front y, angle in degrees) of a road-frame centre and heading."""
-        ux, uy = math.cos(heading), math.sin(heading)   # road frame (lateral, longitudinal)
-        sx, sy = uy, -ux                                 # in SUMO's x, y
+        ux, uy = math.cos(heading), math.sin(heading)  # road frame (lateral, longitudinal)
+        sx, sy = uy, -ux  # in SUMO's x, y
         fx = centre[1] + self.x0 + 0.5 * length * sx
         fy = -centre[0] + 0.5 * length * sy
         return fx, fy, math.degrees(math.atan2(sx, sy)) % 360.0
@@ -121,7 +129,7 @@ class MergePlanner:
         return (g.main_lanes - 0.5) * g.lane_width if scene.ego_state[0] > g.merge_line else None
 
     def plan(self, scene):
-        from ..planning import restrict_lattice   # (pip_native.planning imports torch: on first use)
+        from ..planning import restrict_lattice  # (pip_native.planning imports torch: on first use)
 
         p = self.planner
         timings: dict = {}
@@ -143,8 +151,15 @@ class NoCandidate:
     n_candidates: int = 0
 
 
-def make_planner(model, sc: "Scenario | str" = "merge", lattice=None, weights=None, speed_limit=None,
-                 min_prob: "float | None" = None, risk_options=None):
+def make_planner(
+    model,
+    sc: "Scenario | str" = "merge",
+    lattice=None,
+    weights=None,
+    speed_limit=None,
+    min_prob: "float | None" = None,
+    risk_options=None,
+):
     """A :class:`MergePlanner` around ``Planner(model)`` with the closed loop's lattice (``lattice``: a
     LatticeOptions, or a dict of its fields; default :data:`CLOSED_LOOP_LATTICE`) capped at the speed limit.
     ``risk_options``: a RiskOptions, default RiskOptions(); ``min_prob``, when given, sets its min_mode_prob (the
@@ -158,5 +173,7 @@ def make_planner(model, sc: "Scenario | str" = "merge", lattice=None, weights=No
         lattice = CLOSED_LOOP_LATTICE
     if isinstance(lattice, dict):
         lattice = LatticeOptions(**{"speed_max": vmax, **lattice})
-    return MergePlanner(Planner(model, lattice_options=lattice, weights=weights, risk_options=risk_options,
-                                min_prob=min_prob), MergeGeometry.of(sc))
+    return MergePlanner(
+        Planner(model, lattice_options=lattice, weights=weights, risk_options=risk_options, min_prob=min_prob),
+        MergeGeometry.of(sc),
+    )

@@ -16,19 +16,20 @@ from .config import STEP
 
 __all__ = ["advance", "quintic", "comfort_metrics", "BRAKE"]
 
-_H = SPEC.dt                      # [s] spacing of a plan's samples
-_HERMITE = np.linalg.inv(np.array([[_H ** 3, _H ** 4, _H ** 5], [3 * _H ** 2, 4 * _H ** 3, 5 * _H ** 4],
-                                   [6 * _H, 12 * _H ** 2, 20 * _H ** 3]]))
-BRAKE = 4.0                       #: [m/s^2] the fallback's deceleration when no candidate is left
+_H = SPEC.dt  # [s] spacing of a plan's samples
+_HERMITE = np.linalg.inv(
+    np.array([[_H**3, _H**4, _H**5], [3 * _H**2, 4 * _H**3, 5 * _H**4], [6 * _H, 12 * _H**2, 20 * _H**3]])
+)
+BRAKE = 4.0  #: [m/s^2] the fallback's deceleration when no candidate is left
 
 
 def quintic(p0, v0, a0, p1, v1, a1, t: float = STEP):
     """Position, velocity, acceleration at ``t`` of the quintic with (p, v, a) = (p0, v0, a0) at 0 and (p1, v1,
     a1) at 0.2 s (per axis): exact for the lattice's quintic / quartic candidates."""
-    c3, c4, c5 = _HERMITE @ np.stack((p1 - p0 - v0 * _H - 0.5 * a0 * _H ** 2, v1 - v0 - a0 * _H, a1 - a0))
-    p = p0 + v0 * t + 0.5 * a0 * t ** 2 + c3 * t ** 3 + c4 * t ** 4 + c5 * t ** 5
-    v = v0 + a0 * t + 3 * c3 * t ** 2 + 4 * c4 * t ** 3 + 5 * c5 * t ** 4
-    a = a0 + 6 * c3 * t + 12 * c4 * t ** 2 + 20 * c5 * t ** 3
+    c3, c4, c5 = _HERMITE @ np.stack((p1 - p0 - v0 * _H - 0.5 * a0 * _H**2, v1 - v0 - a0 * _H, a1 - a0))
+    p = p0 + v0 * t + 0.5 * a0 * t**2 + c3 * t**3 + c4 * t**4 + c5 * t**5
+    v = v0 + a0 * t + 3 * c3 * t**2 + 4 * c4 * t**3 + 5 * c5 * t**4
+    a = a0 + 6 * c3 * t + 12 * c4 * t**2 + 20 * c5 * t**3
     return p, v, a
 
 
@@ -54,9 +55,9 @@ def advance(result, state: np.ndarray) -> "tuple[np.ndarray, np.ndarray, np.ndar
         a1 = result.future(lattice.acceleration)[c][0]
         p, v, a = quintic(pos, vel, acc, plan[0], v1, a1)
         return p, v, a, False
-    c = (plan[1] - 2 * plan[0] + pos) / (2 * _H ** 2)
+    c = (plan[1] - 2 * plan[0] + pos) / (2 * _H**2)
     b = (4 * plan[0] - 3 * pos - plan[1]) / (2 * _H)
-    return pos + b * STEP + c * STEP ** 2, b + 2 * c * STEP, 2 * c, False
+    return pos + b * STEP + c * STEP**2, b + 2 * c * STEP, 2 * c, False
 
 
 def _rms(a) -> float:
@@ -69,7 +70,7 @@ def comfort_metrics(positions: np.ndarray) -> dict:
     out = {}
     p = np.asarray(positions)
     for order, name in ((2, "accel"), (3, "jerk")):
-        d = np.diff(p, n=order, axis=0) / STEP ** order if p.shape[0] > order else np.zeros((0, 2))
+        d = np.diff(p, n=order, axis=0) / STEP**order if p.shape[0] > order else np.zeros((0, 2))
         for axis, ax in ((1, "lon"), (0, "lat")):
             out[f"rms_{ax}_{name}"] = _rms(d[:, axis])
             out[f"max_abs_{ax}_{name}"] = float(np.abs(d[:, axis]).max()) if d.size else 0.0

@@ -23,8 +23,16 @@ from .traffic import prepare_network, sumo_args, sumo_backend
 __all__ = ["run_episode", "run_episodes", "aggregate"]
 
 
-def run_episode(planner, seed: int, config: EpisodeConfig = EpisodeConfig(), net=None, routes=None,  # noqa: B008 (frozen)
-                backend: str = "auto", trace: bool = False, workdir=None) -> dict:
+def run_episode(
+    planner,
+    seed: int,
+    config: EpisodeConfig = EpisodeConfig(),  # noqa: B008 (a frozen dataclass)
+    net=None,
+    routes=None,
+    backend: str = "auto",
+    trace: bool = False,
+    workdir=None,
+) -> dict:
     """One closed-loop episode with SUMO's random seed ``seed``; returns its metrics (a JSON-ready dict; with
     ``trace`` also "trace": per step the recorded and commanded ego centres and the planning latency).
 
@@ -57,20 +65,31 @@ def _as_planner(model_or_planner, sc, config: EpisodeConfig):
 
     if isinstance(model_or_planner, (str, Path)):
         from ..checkpoint import model_from_checkpoint
+
         model_or_planner = model_from_checkpoint(model_or_planner)
     if isinstance(model_or_planner, torch.nn.Module):
         return make_planner(model_or_planner, sc, speed_limit=config.speed_limit)
     from ..planning import Planner
+
     if isinstance(model_or_planner, Planner):
         return MergePlanner(model_or_planner, MergeGeometry.of(sc))
     if not callable(getattr(model_or_planner, "plan", None)):
-        raise TypeError("expected a model, a checkpoint path, a Planner or an object with plan(scene); got "
-                        f"{type(model_or_planner).__name__}")
+        raise TypeError(
+            "expected a model, a checkpoint path, a Planner or an object with plan(scene); got "
+            f"{type(model_or_planner).__name__}"
+        )
     return model_or_planner
 
 
-def run_episodes(model_or_planner, n_episodes: int, seed: int = 1, config: EpisodeConfig = EpisodeConfig(),  # noqa: B008 (frozen)
-                 backend: str = "auto", workdir=None, on_episode=None) -> list:
+def run_episodes(
+    model_or_planner,
+    n_episodes: int,
+    seed: int = 1,
+    config: EpisodeConfig = EpisodeConfig(),  # noqa: B008 (a frozen dataclass)
+    backend: str = "auto",
+    workdir=None,
+    on_episode=None,
+) -> list:
     """``n_episodes`` episodes with SUMO seeds ``seed``, ``seed + 1``, ... (the traffic and, through it, the
     ego's insertion differ per seed; the same seed gives the same episode). ``model_or_planner``: a pip_native
     model (planned with :func:`make_planner`), a checkpoint path, a Planner (wrapped in :class:`MergePlanner`)
@@ -80,7 +99,7 @@ def run_episodes(model_or_planner, n_episodes: int, seed: int = 1, config: Episo
         raise ValueError(f"n_episodes must be a positive integer; got {n_episodes!r}")
     sc = get_scenario(config.scenario)
     planner = _as_planner(model_or_planner, sc, config)
-    sumo_backend(backend)   # fail before building anything when SUMO is missing
+    sumo_backend(backend)  # fail before building anything when SUMO is missing
     out = []
     with tempfile.TemporaryDirectory(prefix="pip-loop-", dir=workdir) as tmp:
         net, routes = prepare_network(tmp, sc, config.sim_minutes(sc), config.demand_scale)
@@ -106,13 +125,26 @@ def aggregate(episodes: list) -> dict:
     n = len(episodes)
     if n == 0:
         raise ValueError("no episodes to aggregate")
-    out = {"episodes": n,
-           "collision_rate": sum(e["collision"] for e in episodes) / n,
-           "merge_success_rate": sum(e["merge_success"] for e in episodes) / n,
-           "merged_rate": sum(e["merged"] for e in episodes) / n,
-           "outcomes": {o: sum(e["outcome"] == o for e in episodes) for o in OUTCOMES}}
-    for key in ("progress_m", "mean_speed_mps", "duration_s", "rms_lon_accel", "rms_lat_accel", "rms_lon_jerk",
-                "rms_lat_jerk", "max_abs_lon_accel", "max_abs_lat_accel", "fallback_cycles", "mean_candidates"):
+    out = {
+        "episodes": n,
+        "collision_rate": sum(e["collision"] for e in episodes) / n,
+        "merge_success_rate": sum(e["merge_success"] for e in episodes) / n,
+        "merged_rate": sum(e["merged"] for e in episodes) / n,
+        "outcomes": {o: sum(e["outcome"] == o for e in episodes) for o in OUTCOMES},
+    }
+    for key in (
+        "progress_m",
+        "mean_speed_mps",
+        "duration_s",
+        "rms_lon_accel",
+        "rms_lat_accel",
+        "rms_lon_jerk",
+        "rms_lat_jerk",
+        "max_abs_lon_accel",
+        "max_abs_lat_accel",
+        "fallback_cycles",
+        "mean_candidates",
+    ):
         out[f"mean_{key}"] = _mean(e[key] for e in episodes)
     for key in ("min_gap_m", "min_ttc_s", "min_follower_accel_mps2"):
         vals = [e[key] for e in episodes if e[key] is not None]

@@ -36,18 +36,19 @@ def sumo_backend(name: str = "auto"):
             return libsumo, None
         except ImportError:
             if name == "libsumo":
-                raise SumoNotFoundError(f"the closed loop needs SUMO's libsumo Python module; {INSTALL_HINT}") \
-                    from None
+                raise SumoNotFoundError(f"the closed loop needs SUMO's libsumo Python module; {INSTALL_HINT}") from None
     try:
         import traci
     except ImportError:
-        raise SumoNotFoundError(f"the closed loop needs SUMO's libsumo (or traci) Python module; {INSTALL_HINT}") \
-            from None
+        raise SumoNotFoundError(
+            f"the closed loop needs SUMO's libsumo (or traci) Python module; {INSTALL_HINT}"
+        ) from None
     return traci, find_binary("sumo")
 
 
-def prepare_network(directory, sc: "Scenario | str" = "merge", minutes: float = 5.0,
-                    demand_scale: float = 1.0) -> "tuple[Path, Path]":
+def prepare_network(
+    directory, sc: "Scenario | str" = "merge", minutes: float = 5.0, demand_scale: float = 1.0
+) -> "tuple[Path, Path]":
     """Write the scenario's network (netconvert) and its demand scaled by ``demand_scale`` into ``directory``;
     returns (net, routes)."""
     sc = get_scenario(sc) if isinstance(sc, str) else sc
@@ -58,16 +59,33 @@ def prepare_network(directory, sc: "Scenario | str" = "merge", minutes: float = 
     netconvert = find_binary("netconvert")
     paths = sc.write_plain_xml(directory, minutes)
     net = directory / f"{sc.name}.net.xml"
-    run_tool(netconvert, ["--node-files", paths["nodes"].name, "--edge-files", paths["edges"].name,
-                          "--connection-files", paths["connections"].name, "--output-file", net.name,
-                          "--offset.disable-normalization", "true", "--no-turnarounds", "true",
-                          "--xml-validation", "never"], directory / "netconvert.log", cwd=directory)
+    run_tool(
+        netconvert,
+        [
+            "--node-files",
+            paths["nodes"].name,
+            "--edge-files",
+            paths["edges"].name,
+            "--connection-files",
+            paths["connections"].name,
+            "--output-file",
+            net.name,
+            "--offset.disable-normalization",
+            "true",
+            "--no-turnarounds",
+            "true",
+            "--xml-validation",
+            "never",
+        ],
+        directory / "netconvert.log",
+        cwd=directory,
+    )
     routes = paths["routes"]
     if demand_scale != 1.0:
         tree = ET.parse(routes)
         root = tree.getroot()
         for flow in list(root.iter("flow")):
-            rate = float(flow.get("period")[len("exp("):-1]) * demand_scale
+            rate = float(flow.get("period")[len("exp(") : -1]) * demand_scale
             if rate > 0:
                 flow.set("period", f"exp({rate:.6g})")
             else:
@@ -79,11 +97,36 @@ def prepare_network(directory, sc: "Scenario | str" = "merge", minutes: float = 
 def sumo_args(net: Path, routes: Path, sc: Scenario, seed: int) -> list:
     """The arguments of one episode's SUMO run (after the binary's name): 0.1 s steps, no teleports, collisions
     warned about (the loop judges them), SUMO's random seed ``seed``."""
-    return ["-n", str(net), "-r", str(routes), "--step-length", f"{STEP:g}", "--seed", str(int(seed)),
-            "--lanechange.duration", f"{sc.lanechange_duration:g}", "--time-to-teleport", "-1",
-            "--collision.action", "warn", "--collision.check-junctions", "true",
-            "--collision.mingap-factor", "0", "--no-step-log", "true", "--no-warnings", "true",
-            "--xml-validation", "never", "--xml-validation.net", "never", "--xml-validation.routes", "never"]
+    return [
+        "-n",
+        str(net),
+        "-r",
+        str(routes),
+        "--step-length",
+        f"{STEP:g}",
+        "--seed",
+        str(int(seed)),
+        "--lanechange.duration",
+        f"{sc.lanechange_duration:g}",
+        "--time-to-teleport",
+        "-1",
+        "--collision.action",
+        "warn",
+        "--collision.check-junctions",
+        "true",
+        "--collision.mingap-factor",
+        "0",
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--xml-validation",
+        "never",
+        "--xml-validation.net",
+        "never",
+        "--xml-validation.routes",
+        "never",
+    ]
 
 
 class Traffic:
@@ -133,14 +176,21 @@ class Traffic:
         n_hist = np.zeros(sel.size, dtype=np.int64)
         for r, k in enumerate(sel):
             buf = self.buffers[self.ids[k]]
-            pts = [buf[j] for j in range(len(buf) - 1, -1, -EVERY)][:HISTORY_POINTS]   # t, t - 0.2 s, ...
-            hist[r, HISTORY_POINTS - len(pts):] = pts[::-1]
+            pts = [buf[j] for j in range(len(buf) - 1, -1, -EVERY)][:HISTORY_POINTS]  # t, t - 0.2 s, ...
+            hist[r, HISTORY_POINTS - len(pts) :] = pts[::-1]
             n_hist[r] = len(pts) - 1
         ids = [self.ids[k] for k in sel]
         size = np.array([self.size[i] for i in ids])
         y = float(self.centre[sel[0], 1])
         lanes = self.g.lanes_at(y)
-        return scene_from_state(hist, n_hist, size, 0, lanes, lane=self.g.lane_of(hist[:, -1, 0]),
-                                ids=np.array([self.number[i] for i in ids]), road_bounds=(0.0, lanes[-1] +
-                                                                                          0.5 * self.g.lane_width),
-                                time=time_s)
+        return scene_from_state(
+            hist,
+            n_hist,
+            size,
+            0,
+            lanes,
+            lane=self.g.lane_of(hist[:, -1, 0]),
+            ids=np.array([self.number[i] for i in ids]),
+            road_bounds=(0.0, lanes[-1] + 0.5 * self.g.lane_width),
+            time=time_s,
+        )

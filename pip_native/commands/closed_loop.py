@@ -44,42 +44,91 @@ SIGMA_MAX = 10.0
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "closed-loop", help="drive an ego with the planner through SUMO's merge and compare predictors",
+        "closed-loop",
+        help="drive an ego with the planner through SUMO's merge and compare predictors",
         description="Closed-loop evaluation of the planner in SUMO's merge scenario (libsumo, 10 Hz replanning): "
-                    "per predictor, collision rate, merge success rate, mean progress, comfort and planning "
-                    "latency over the same episodes. Writes OUT/closed_loop.json and prints a table. Needs the "
-                    "simulation extra: pip install 'pip_native[sim]'.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=V.positive_count(EPISODES_MAX), default=10, metavar="N",
-                   help=f"episodes per model, 1 to {EPISODES_MAX} (default: 10)")
-    p.add_argument("--seed", type=V.int_range(0, V.SUMO_SEED_MAX, "a seed"), default=1, metavar="S",
-                   help="SUMO seed of the first episode; SEED + episodes must stay below 2**31 (default: 1)")
-    p.add_argument("--models", default="pip,pip-noplan,cv", metavar="LIST",
-                   help="comma-separated models to compare (default: pip,pip-noplan,cv)")
-    p.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
-                   help="the checkpoint of model NAME (best.pt of `pip-native train`); repeat per model")
-    p.add_argument("--untrained", action="store_true",
-                   help="models without a checkpoint get random weights (smoke tests and timings only)")
-    p.add_argument("--calibrate-cv", type=Path, default=None, metavar="DIR",
-                   help="set the CV baseline's sigma(t) from the training split of this dataset directory "
-                        "(default: its built-in placeholder, 0.1 m + 1 m/s x t)")
+        "per predictor, collision rate, merge success rate, mean progress, comfort and planning "
+        "latency over the same episodes. Writes OUT/closed_loop.json and prints a table. Needs the "
+        "simulation extra: pip install 'pip_native[sim]'.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--episodes",
+        type=V.positive_count(EPISODES_MAX),
+        default=10,
+        metavar="N",
+        help=f"episodes per model, 1 to {EPISODES_MAX} (default: 10)",
+    )
+    p.add_argument(
+        "--seed",
+        type=V.int_range(0, V.SUMO_SEED_MAX, "a seed"),
+        default=1,
+        metavar="S",
+        help="SUMO seed of the first episode; SEED + episodes must stay below 2**31 (default: 1)",
+    )
+    p.add_argument(
+        "--models",
+        default="pip,pip-noplan,cv",
+        metavar="LIST",
+        help="comma-separated models to compare (default: pip,pip-noplan,cv)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        action="append",
+        default=[],
+        metavar="NAME=PATH",
+        help="the checkpoint of model NAME (best.pt of `pip-native train`); repeat per model",
+    )
+    p.add_argument(
+        "--untrained",
+        action="store_true",
+        help="models without a checkpoint get random weights (smoke tests and timings only)",
+    )
+    p.add_argument(
+        "--calibrate-cv",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="set the CV baseline's sigma(t) from the training split of this dataset directory "
+        "(default: its built-in placeholder, 0.1 m + 1 m/s x t)",
+    )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
-    p.add_argument("--quick", action="store_true",
-                   help="short episodes (40 s warm-up, 12 s of control) and a 12-candidate lattice")
-    p.add_argument("--max-time", type=V.float_range(0.0, MAX_TIME_MAX, lo_open=True), default=None, metavar="S",
-                   help=f"seconds of planner control per episode, in (0, {MAX_TIME_MAX:g}] (default: 40, 12 with "
-                        f"--quick)")
-    p.add_argument("--demand-scale", type=V.float_range(0.0, DEMAND_MAX), default=1.0, metavar="F",
-                   help=f"multiply the scenario's traffic demand, 0 to {DEMAND_MAX:g} (default: 1)")
-    p.add_argument("--reactions", choices=("robust", "trust"), default="robust",
-                   help="PiP's risk: 'robust' (default) also scores each candidate against the prediction under "
-                        "the ego's default continuation and takes the larger risk; 'trust' relies on the "
-                        "predicted reaction to each candidate alone (RiskOptions.reactions)")
-    p.add_argument("--sigma-scale", type=V.float_range(0.0, SIGMA_MAX), default=None, metavar="K",
-                   help=f"grow the predicted boxes by K sigma along and across, 0 to {SIGMA_MAX:g} (default: 2, "
-                        f"RiskOptions)")
-    p.add_argument("--threads", type=V.threads, default=1, metavar="N",
-                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: 1)")
+    p.add_argument(
+        "--quick", action="store_true", help="short episodes (40 s warm-up, 12 s of control) and a 12-candidate lattice"
+    )
+    p.add_argument(
+        "--max-time",
+        type=V.float_range(0.0, MAX_TIME_MAX, lo_open=True),
+        default=None,
+        metavar="S",
+        help=f"seconds of planner control per episode, in (0, {MAX_TIME_MAX:g}] (default: 40, 12 with --quick)",
+    )
+    p.add_argument(
+        "--demand-scale",
+        type=V.float_range(0.0, DEMAND_MAX),
+        default=1.0,
+        metavar="F",
+        help=f"multiply the scenario's traffic demand, 0 to {DEMAND_MAX:g} (default: 1)",
+    )
+    p.add_argument(
+        "--reactions",
+        choices=("robust", "trust"),
+        default="robust",
+        help="PiP's risk: 'robust' (default) also scores each candidate against the prediction under "
+        "the ego's default continuation and takes the larger risk; 'trust' relies on the "
+        "predicted reaction to each candidate alone (RiskOptions.reactions)",
+    )
+    p.add_argument(
+        "--sigma-scale",
+        type=V.float_range(0.0, SIGMA_MAX),
+        default=None,
+        metavar="K",
+        help=f"grow the predicted boxes by K sigma along and across, 0 to {SIGMA_MAX:g} (default: 2, RiskOptions)",
+    )
+    p.add_argument(
+        "--threads", type=V.threads, default=1, metavar="N", help=f"torch threads, 1 to {V.THREADS_MAX} (default: 1)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -103,9 +152,9 @@ def _load_models(names: list, checkpoints: dict, untrained: bool, calibrate_cv) 
     """{name: model} and {name: where it came from}."""
     import torch
 
+    from .. import pretrained
     from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
     from ..errors import UserError
-    from .. import pretrained
     from ..models import MODELS, build_model
 
     shipped = pretrained.available()
@@ -119,31 +168,47 @@ def _load_models(names: list, checkpoints: dict, untrained: bool, calibrate_cv) 
             except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:
                 raise UserError(f"--checkpoint {name}={path}: {exc}") from None
             state = ckpt.get("state", {})
-            info[name] = {"source": "checkpoint", "path": str(path), "sha256": file_sha256(path),
-                          "model": ckpt["model"], "epochs": state.get("epoch"), "steps": state.get("global_step")}
+            info[name] = {
+                "source": "checkpoint",
+                "path": str(path),
+                "sha256": file_sha256(path),
+                "model": ckpt["model"],
+                "epochs": state.get("epoch"),
+                "steps": state.get("global_step"),
+            }
         elif name in shipped and not (name.lower() == "cv" and calibrate_cv):
             models[name] = pretrained.load(name)
             meta = pretrained.info(name)
-            info[name] = {"source": "shipped weights", "path": meta["path"], "model": meta["model"],
-                          "epochs": meta.get("state", {}).get("epoch"),
-                          "steps": meta.get("state", {}).get("global_step")}
+            info[name] = {
+                "source": "shipped weights",
+                "path": meta["path"],
+                "model": meta["model"],
+                "epochs": meta.get("state", {}).get("epoch"),
+                "steps": meta.get("state", {}).get("global_step"),
+            }
         elif name.lower() == "cv":
             models[name] = _cv(calibrate_cv)
-            info[name] = {"source": "constant velocity", "model": "cv",
-                          "calibrated_on": str(calibrate_cv) if calibrate_cv else None,
-                          "sigma_5s_m": models[name].sigma[-1].tolist()}
+            info[name] = {
+                "source": "constant velocity",
+                "model": "cv",
+                "calibrated_on": str(calibrate_cv) if calibrate_cv else None,
+                "sigma_5s_m": models[name].sigma[-1].tolist(),
+            }
         elif untrained:
             key = name.lower().replace("_", "-")
             if key not in MODELS:
-                raise UserError(f"unknown model {name!r}: choose from {', '.join(sorted(MODELS))} or give "
-                                f"--checkpoint {name}=PATH")
+                raise UserError(
+                    f"unknown model {name!r}: choose from {', '.join(sorted(MODELS))} or give --checkpoint {name}=PATH"
+                )
             torch.manual_seed(0)
             models[name] = build_model(key).eval()
             info[name] = {"source": "untrained (random weights, torch seed 0)", "model": key}
         else:
-            raise UserError(f"no checkpoint for model {name!r} and no shipped weights of that name (shipped: "
-                            f"{', '.join(shipped) or 'none'}): give --checkpoint {name}=PATH (or --untrained for "
-                            f"random weights)")
+            raise UserError(
+                f"no checkpoint for model {name!r} and no shipped weights of that name (shipped: "
+                f"{', '.join(shipped) or 'none'}): give --checkpoint {name}=PATH (or --untrained for "
+                f"random weights)"
+            )
     unused = sorted(set(checkpoints) - set(names))
     if unused:
         raise UserError(f"--checkpoint for {', '.join(unused)}, which --models does not list")
@@ -166,16 +231,24 @@ def _cv(data):
     if len(ds) == 0:
         raise UserError(f"--calibrate-cv {data}: no samples in the train split")
     batch = 256
-    model.calibrate(ds.collate([ds[i] for i in range(s, min(s + batch, len(ds)))])
-                    for s in list(range(0, len(ds), batch))[:50])
+    model.calibrate(
+        ds.collate([ds[i] for i in range(s, min(s + batch, len(ds)))]) for s in list(range(0, len(ds), batch))[:50]
+    )
     return model.eval()
 
 
-COLUMNS = (("collision", "collision_rate", "{:.0%}"), ("merge ok", "merge_success_rate", "{:.0%}"),
-           ("progress m", "mean_progress_m", "{:.0f}"), ("speed m/s", "mean_mean_speed_mps", "{:.1f}"),
-           ("lon acc", "mean_rms_lon_accel", "{:.2f}"), ("lon jerk", "mean_rms_lon_jerk", "{:.2f}"),
-           ("lat acc", "mean_rms_lat_accel", "{:.2f}"), ("lat jerk", "mean_rms_lat_jerk", "{:.2f}"),
-           ("min TTC s", "median_min_ttc_s", "{:.2f}"), ("ms/cycle", "latency_ms_median", "{:.1f}"))
+COLUMNS = (
+    ("collision", "collision_rate", "{:.0%}"),
+    ("merge ok", "merge_success_rate", "{:.0%}"),
+    ("progress m", "mean_progress_m", "{:.0f}"),
+    ("speed m/s", "mean_mean_speed_mps", "{:.1f}"),
+    ("lon acc", "mean_rms_lon_accel", "{:.2f}"),
+    ("lon jerk", "mean_rms_lon_jerk", "{:.2f}"),
+    ("lat acc", "mean_rms_lat_accel", "{:.2f}"),
+    ("lat jerk", "mean_rms_lat_jerk", "{:.2f}"),
+    ("min TTC s", "median_min_ttc_s", "{:.2f}"),
+    ("ms/cycle", "latency_ms_median", "{:.1f}"),
+)
 
 
 def format_table(results: dict) -> str:
@@ -184,30 +257,42 @@ def format_table(results: dict) -> str:
     rows = []
     for name, res in results.items():
         agg = res["aggregate"]
-        rows.append([name, str(agg["episodes"]),
-                     *[("-" if agg[k] is None else f.format(agg[k])) for _, k, f in COLUMNS]])
+        rows.append(
+            [name, str(agg["episodes"]), *[("-" if agg[k] is None else f.format(agg[k])) for _, k, f in COLUMNS]]
+        )
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
 
     def line(r):
         return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+
     return "\n".join([line(head), line(["-" * w for w in widths]), *map(line, rows)])
 
 
 def run(args) -> int:
-    import torch
-
     from dataclasses import asdict
 
+    import torch
+
     from .. import __version__
+    from ..closedloop import (
+        CLOSED_LOOP_LATTICE,
+        QUICK,
+        QUICK_LATTICE,
+        EpisodeConfig,
+        aggregate,
+        config_dict,
+        make_planner,
+        prepare_network,
+        run_episode,
+        sumo_backend,
+    )
     from ..errors import UserError
-    from ..closedloop import (CLOSED_LOOP_LATTICE, QUICK, QUICK_LATTICE, EpisodeConfig, aggregate, config_dict,
-                              make_planner, prepare_network, run_episode, sumo_backend)
     from ..planning import RiskOptions
     from ..sim.scenarios import get_scenario
 
     if args.episodes < 1:
         raise UserError(f"--episodes must be at least 1; got {args.episodes}")
-    if not 0 <= args.seed < 2 ** 31 - args.episodes:
+    if not 0 <= args.seed < 2**31 - args.episodes:
         raise UserError(f"--seed must be in [0, 2**31 - episodes); got {args.seed}")
     if args.max_time is not None and not args.max_time > 0:
         raise UserError(f"--max-time must be positive; got {args.max_time:g}")
@@ -223,21 +308,28 @@ def run(args) -> int:
     if len(set(names)) != len(names):
         raise UserError(f"--models lists a model twice: {args.models}")
     V.check_out_dir(args.out)
-    sumo, _ = sumo_backend()     # SumoNotFoundError (a UserError) with the install hint when SUMO is missing
+    sumo, _ = sumo_backend()  # SumoNotFoundError (a UserError) with the install hint when SUMO is missing
     torch.set_num_threads(args.threads)
     models, info = _load_models(names, _checkpoints(args.checkpoint), args.untrained, args.calibrate_cv)
 
     config = QUICK if args.quick else EpisodeConfig()
-    config = EpisodeConfig(**{**config_dict(config), "demand_scale": args.demand_scale,
-                              **({"max_time": args.max_time} if args.max_time is not None else {})})
+    config = EpisodeConfig(
+        **{
+            **config_dict(config),
+            "demand_scale": args.demand_scale,
+            **({"max_time": args.max_time} if args.max_time is not None else {}),
+        }
+    )
     lattice = QUICK_LATTICE if args.quick else CLOSED_LOOP_LATTICE
-    risk = RiskOptions(reactions=args.reactions,
-                       **({} if args.sigma_scale is None else {"sigma_scale": args.sigma_scale}))
+    risk = RiskOptions(
+        reactions=args.reactions, **({} if args.sigma_scale is None else {"sigma_scale": args.sigma_scale})
+    )
     sc = get_scenario(config.scenario)
     _atomic.ensure_dir(args.out, "--out")
     bar = None
     if not args.no_progress:
         from tqdm.auto import tqdm
+
         bar = tqdm(total=len(names) * args.episodes, unit="episode", desc="closed loop", dynamic_ncols=True)
     results = {}
     t0 = time.perf_counter()
@@ -259,18 +351,29 @@ def run(args) -> int:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
-    doc = {"scenario": sc.name, "episodes": args.episodes, "seed": args.seed, "seeds": [args.seed + i for i in
-                                                                                           range(args.episodes)],
-           "config": config_dict(config), "lattice": {k: list(v) for k, v in lattice.items()},
-           "risk_options": asdict(risk),
-           "quick": args.quick, "threads": args.threads, "backend": sumo.__name__,
-           "sumo_version": getattr(sumo, "__version__", None), "pip_native_version": __version__,
-           "wall_s": wall, "models": results}
+    doc = {
+        "scenario": sc.name,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "seeds": [args.seed + i for i in range(args.episodes)],
+        "config": config_dict(config),
+        "lattice": {k: list(v) for k, v in lattice.items()},
+        "risk_options": asdict(risk),
+        "quick": args.quick,
+        "threads": args.threads,
+        "backend": sumo.__name__,
+        "sumo_version": getattr(sumo, "__version__", None),
+        "pip_native_version": __version__,
+        "wall_s": wall,
+        "models": results,
+    }
     path = args.out / "closed_loop.json"
     _atomic.write_text(path, json.dumps(doc, indent=2) + "\n", what=path.name)
-    print(f"{sc.name}: {args.episodes} episodes per model, seeds {args.seed}..{args.seed + args.episodes - 1}, "
-          f"{'quick, ' if args.quick else ''}{config.max_time:g} s of control, demand x{config.demand_scale:g}; "
-          f"{wall:.0f} s")
+    print(
+        f"{sc.name}: {args.episodes} episodes per model, seeds {args.seed}..{args.seed + args.episodes - 1}, "
+        f"{'quick, ' if args.quick else ''}{config.max_time:g} s of control, demand x{config.demand_scale:g}; "
+        f"{wall:.0f} s"
+    )
     print(format_table(results))
     print(f"\nwrote {path}")
     return 0

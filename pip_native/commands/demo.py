@@ -40,23 +40,43 @@ EPILOG = EPILOG.replace("DEFAULT_TIME", DEFAULT_TIME)
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "demo", help="the main job: simulate, preprocess, evaluate the shipped models, plan, write a report",
+        "demo",
+        help="the main job: simulate, preprocess, evaluate the shipped models, plan, write a report",
         description="Simulate test traffic with SUMO, evaluate the shipped pretrained predictors against constant "
-                    "velocity, plan on telling scenes and write a report with figures and the JSON behind it.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        "velocity, plan on telling scenes and write a report with figures and the JSON behind it.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="report directory (created)")
     size = p.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="a small, fast run (tests, a first look)")
-    size.add_argument("--full", action="store_true",
-                      help="evaluate on a sample every 2 s per ego instead of every 20 s (ten times the samples)")
-    p.add_argument("--minutes", type=V.float_range(V.MINUTES_MIN, V.MINUTES_MAX), default=None, metavar="M",
-                   help=f"simulated minutes per scenario, {V.MINUTES_MIN:g} to {V.MINUTES_MAX:g} (default: 4, "
-                        f"quick: 1)")
-    p.add_argument("--seed", type=V.int_range(0, V.SUMO_SEED_MAX, "a seed"), default=None, metavar="SEED",
-                   help="SUMO seed of the test traffic, 0 to 2**31-1 (default: 101)")
-    p.add_argument("--threads", type=V.threads, default=None, metavar="N",
-                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: 1, which was 4-5x faster than 2 on a "
-                        f"2-core machine shared with other work)")
+    size.add_argument(
+        "--full",
+        action="store_true",
+        help="evaluate on a sample every 2 s per ego instead of every 20 s (ten times the samples)",
+    )
+    p.add_argument(
+        "--minutes",
+        type=V.float_range(V.MINUTES_MIN, V.MINUTES_MAX),
+        default=None,
+        metavar="M",
+        help=f"simulated minutes per scenario, {V.MINUTES_MIN:g} to {V.MINUTES_MAX:g} (default: 4, quick: 1)",
+    )
+    p.add_argument(
+        "--seed",
+        type=V.int_range(0, V.SUMO_SEED_MAX, "a seed"),
+        default=None,
+        metavar="SEED",
+        help="SUMO seed of the test traffic, 0 to 2**31-1 (default: 101)",
+    )
+    p.add_argument(
+        "--threads",
+        type=V.threads,
+        default=None,
+        metavar="N",
+        help=f"torch threads, 1 to {V.THREADS_MAX} (default: 1, which was 4-5x faster than 2 on a "
+        f"2-core machine shared with other work)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
     return p
@@ -69,12 +89,20 @@ def run(args) -> int:
 
     torch.set_num_threads(args.threads or 1)
     V.check_out_dir(args.out)
-    summary = run_demo(args.out, quick=args.quick, full=args.full, minutes=args.minutes,
-                       seed=DEMO_SEED if args.seed is None else args.seed, progress=not args.no_progress)
+    summary = run_demo(
+        args.out,
+        quick=args.quick,
+        full=args.full,
+        minutes=args.minutes,
+        seed=DEMO_SEED if args.seed is None else args.seed,
+        progress=not args.no_progress,
+    )
     st = summary["stages"]
-    print(f"\ndone in {st['total_s']:.0f} s: {summary['samples']} test samples, models "
-          f"{', '.join(['CV'] + [m for m in summary['models'] if m != 'CV'])}; "
-          f"{len(summary['plans'])} planning scene(s)")
+    print(
+        f"\ndone in {st['total_s']:.0f} s: {summary['samples']} test samples, models "
+        f"{', '.join(['CV'] + [m for m in summary['models'] if m != 'CV'])}; "
+        f"{len(summary['plans'])} planning scene(s)"
+    )
     print(f"stages: {format_stages(st)}; CPU time {summary['cpu_s']:.0f} s")
     for note in summary["notes"]:
         print(f"note: {note}")

@@ -24,23 +24,48 @@ examples:
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "export", help="write the small, float16 weights file of a training checkpoint (pretrained weights)",
+        "export",
+        help="write the small, float16 weights file of a training checkpoint (pretrained weights)",
         description="Export the weights of a checkpoint of `pip-native train` (best.pt or last.pt) to a small "
-                    "file that pip_native.pretrained loads: float16 by default, about half the size of the "
-                    "weights in float32, with the training configuration and dataset hash, without the "
-                    "optimiser.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, required=True, metavar="CKPT",
-                   help="training checkpoint to export (RUN/best.pt or RUN/last.pt of `pip-native train`)")
-    p.add_argument("--out", type=Path, required=True, metavar="FILE",
-                   help="weights file to write (replaced, atomically, if it exists)")
-    p.add_argument("--dtype", choices=("float16", "float32"), default="float16",
-                   help="dtype of the stored floating-point tensors (default: float16; loading casts them back "
-                        "to float32)")
-    p.add_argument("--description", default=None, metavar="TEXT",
-                   help="free text stored with the weights (what the model was trained on, how)")
-    p.add_argument("--metrics", type=Path, default=None, metavar="JSON",
-                   help="a JSON file to store with the weights, e.g. what `pip-native evaluate --json` wrote")
+        "file that pip_native.pretrained loads: float16 by default, about half the size of the "
+        "weights in float32, with the training configuration and dataset hash, without the "
+        "optimiser.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        required=True,
+        metavar="CKPT",
+        help="training checkpoint to export (RUN/best.pt or RUN/last.pt of `pip-native train`)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="FILE",
+        help="weights file to write (replaced, atomically, if it exists)",
+    )
+    p.add_argument(
+        "--dtype",
+        choices=("float16", "float32"),
+        default="float16",
+        help="dtype of the stored floating-point tensors (default: float16; loading casts them back to float32)",
+    )
+    p.add_argument(
+        "--description",
+        default=None,
+        metavar="TEXT",
+        help="free text stored with the weights (what the model was trained on, how)",
+    )
+    p.add_argument(
+        "--metrics",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="a JSON file to store with the weights, e.g. what `pip-native evaluate --json` wrote",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -68,9 +93,14 @@ def run(args) -> int:
     except OSError as exc:
         raise UserError(f"--out {args.out}: cannot write it: {exc.strerror or exc}") from None
     state = meta["state"]
-    trained = (f", trained {state['epoch']} epoch(s) / {state['global_step']} steps"
-               if "epoch" in state and "global_step" in state else "")
+    trained = (
+        f", trained {state['epoch']} epoch(s) / {state['global_step']} steps"
+        if "epoch" in state and "global_step" in state
+        else ""
+    )
     on = f" on {meta['dataset']}" if meta.get("dataset") else ""
-    print(f"wrote {args.out}: {meta['model']}, {meta['parameters']:,} values in {meta['dtype']}, "
-          f"{meta['size_bytes'] / 1e6:.2f} MB{trained}{on}")
+    print(
+        f"wrote {args.out}: {meta['model']}, {meta['parameters']:,} values in {meta['dtype']}, "
+        f"{meta['size_bytes'] / 1e6:.2f} MB{trained}{on}"
+    )
     return 0

@@ -45,7 +45,7 @@ def _cuda_bf16(device: str) -> bool:
     with torch.cuda.device(torch.device(device)):
         try:
             return bool(torch.cuda.is_bf16_supported(including_emulation=False))
-        except TypeError:   # an older torch without the argument
+        except TypeError:  # an older torch without the argument
             return bool(torch.cuda.is_bf16_supported())
 
 
@@ -63,10 +63,14 @@ def bf16_warning(device: str = "cpu") -> "str | None":
         return None
     if kind == "cuda":
         if torch.cuda.is_available() and not _cuda_bf16(device):
-            return (f"--amp bf16 on {torch.cuda.get_device_name(torch.device(device))}, which has no bfloat16 "
-                    f"units: autocast is emulated and much slower than --amp off")
+            return (
+                f"--amp bf16 on {torch.cuda.get_device_name(torch.device(device))}, which has no bfloat16 "
+                f"units: autocast is emulated and much slower than --amp off"
+            )
         return None
     if kind == "cpu" and cpu_has_bf16() is False:
-        return ("--amp bf16 on a CPU without bfloat16 units (no AVX512_BF16 / AMX-BF16 in its flags): autocast is "
-                "emulated and about 100x slower than --amp off; leave --amp off on this machine")
+        return (
+            "--amp bf16 on a CPU without bfloat16 units (no AVX512_BF16 / AMX-BF16 in its flags): autocast is "
+            "emulated and about 100x slower than --amp off; leave --amp off on this machine"
+        )
     return None

@@ -39,11 +39,13 @@ examples:
 
 
 #: what --find looks for (find_scenes), for the message when a split has none
-FIND_RULES = {"merge": "a merge: the ego leaves its road's highest-numbered lane, an on-ramp's acceleration lane "
-                       "on a freeway; an arterial may have none",
-              "slow-leader": "a slow leader: a target ahead in the ego's lane at least 3 m/s slower",
-              "lane-change": "a lane change: the ego in another lane 5 s later",
-              "busy": "the most targets"}
+FIND_RULES = {
+    "merge": "a merge: the ego leaves its road's highest-numbered lane, an on-ramp's acceleration lane "
+    "on a freeway; an arterial may have none",
+    "slow-leader": "a slow leader: a target ahead in the ego's lane at least 3 m/s slower",
+    "lane-change": "a lane change: the ego in another lane 5 s later",
+    "busy": "the most targets",
+}
 
 #: the most scenes one --find picks and the most panels of a figure
 COUNT_MAX = 1000
@@ -54,34 +56,74 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from ..planning.scene import SCENE_KINDS
 
     p = subparsers.add_parser(
-        "plan", help="one planning cycle on recorded scenes: what-if figures, GIF, every candidate's cost",
+        "plan",
+        help="one planning cycle on recorded scenes: what-if figures, GIF, every candidate's cost",
         description="Run the PiP planner (candidate lattice -> batched conditional prediction -> collision risk "
-                    "and cost -> choice) on recorded scenes of a dataset directory and write a what-if figure "
-                    "and a JSON of all candidates per scene.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        "and cost -> choice) on recorded scenes of a dataset directory and write a what-if figure "
+        "and a JSON of all candidates per scene.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset directory (pip-native preprocess)")
-    p.add_argument("--split", choices=("train", "val", "test", "all"), default="test",
-                   help="split the sample indices refer to (default: test)")
+    p.add_argument(
+        "--split",
+        choices=("train", "val", "test", "all"),
+        default="test",
+        help="split the sample indices refer to (default: test)",
+    )
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--sample", type=V.int_range(-10 ** 12, 10 ** 12, "a sample index"), nargs="+",
-                       metavar="IDX", help="sample indices within the split (negative: from its end)")
-    which.add_argument("--find", choices=SCENE_KINDS, default=None,
-                       help="pick scenes of a kind: merge (the ego leaves the on-ramp lane), slow-leader, "
-                            "lane-change, busy (most targets)")
-    p.add_argument("--count", type=V.positive_count(COUNT_MAX), default=1, metavar="N",
-                   help=f"scenes to pick with --find, 1 to {COUNT_MAX} (default: 1)")
-    p.add_argument("--model", default="pip", metavar="MODEL",
-                   help="checkpoint / exported weights path, a shipped model's name, or cv (default: pip)")
+    which.add_argument(
+        "--sample",
+        type=V.int_range(-(10**12), 10**12, "a sample index"),
+        nargs="+",
+        metavar="IDX",
+        help="sample indices within the split (negative: from its end)",
+    )
+    which.add_argument(
+        "--find",
+        choices=SCENE_KINDS,
+        default=None,
+        help="pick scenes of a kind: merge (the ego leaves the on-ramp lane), slow-leader, "
+        "lane-change, busy (most targets)",
+    )
+    p.add_argument(
+        "--count",
+        type=V.positive_count(COUNT_MAX),
+        default=1,
+        metavar="N",
+        help=f"scenes to pick with --find, 1 to {COUNT_MAX} (default: 1)",
+    )
+    p.add_argument(
+        "--model",
+        default="pip",
+        metavar="MODEL",
+        help="checkpoint / exported weights path, a shipped model's name, or cv (default: pip)",
+    )
     p.add_argument("--out", type=Path, default=Path("plans"), metavar="DIR", help="output directory (default: plans)")
-    p.add_argument("--panels", type=V.positive_count(PANELS_MAX), default=4, metavar="N",
-                   help=f"candidates drawn per figure, 1 to {PANELS_MAX} (default: 4)")
+    p.add_argument(
+        "--panels",
+        type=V.positive_count(PANELS_MAX),
+        default=4,
+        metavar="N",
+        help=f"candidates drawn per figure, 1 to {PANELS_MAX} (default: 4)",
+    )
     p.add_argument("--gif", action="store_true", help="also write an animation of the chosen plan")
-    p.add_argument("--min-prob", type=V.probability, default=MIN_MODE_PROB, metavar="P",
-                   help="maneuver modes below this probability are neither decoded nor checked, in [0, 1) "
-                        f"(default: {MIN_MODE_PROB:g}; RiskOptions.min_mode_prob)")
+    p.add_argument(
+        "--min-prob",
+        type=V.probability,
+        default=MIN_MODE_PROB,
+        metavar="P",
+        help="maneuver modes below this probability are neither decoded nor checked, in [0, 1) "
+        f"(default: {MIN_MODE_PROB:g}; RiskOptions.min_mode_prob)",
+    )
     p.add_argument("--amp", choices=AMP_CHOICES, default="off", help="bfloat16 autocast for the prediction")
-    p.add_argument("--threads", type=V.threads, default=None, metavar="N",
-                   help=f"torch threads, 1 to {V.THREADS_MAX} (default: torch's choice)")
+    p.add_argument(
+        "--threads",
+        type=V.threads,
+        default=None,
+        metavar="N",
+        help=f"torch threads, 1 to {V.THREADS_MAX} (default: torch's choice)",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -96,14 +138,17 @@ def load_model(spec: str, data_spec=None):
         if not path.is_file():
             raise UserError(f"{path} does not exist (a checkpoint: RUN/best.pt of `pip-native train`)")
         from ..checkpoint import model_from_checkpoint
+
         try:
             return model_from_checkpoint(path, data_spec=data_spec)
         except ValueError as exc:
             raise UserError(str(exc)) from None
     if spec == "cv":
         from ..models import ConstantVelocity
+
         return ConstantVelocity().eval()
     from .. import pretrained
+
     try:
         return pretrained.load(spec)
     except (KeyError, ValueError, FileNotFoundError) as exc:
@@ -114,9 +159,9 @@ def run(args) -> int:
     import torch
     from tqdm import tqdm
 
-    from ..errors import UserError
     from ..data import PiPDataset
     from ..data.format import manifest_spec
+    from ..errors import UserError
     from ..planning import Planner, find_scenes, scene_from_dataset
     from ..planning.figures import animate_plan, describe_candidate, what_if_figure
     from .hardware import bf16_warning
@@ -132,9 +177,11 @@ def run(args) -> int:
     if args.find:
         samples = find_scenes(ds, args.find, args.count)
         if not samples:
-            raise UserError(f"no {args.find} scene in the {args.split} split of {args.data} ({FIND_RULES[args.find]}; "
-                            f"scenes with fewer than 2 targets are left out); try another --split or --find, or "
-                            f"--sample IDX")
+            raise UserError(
+                f"no {args.find} scene in the {args.split} split of {args.data} ({FIND_RULES[args.find]}; "
+                f"scenes with fewer than 2 targets are left out); try another --split or --find, or "
+                f"--sample IDX"
+            )
     else:
         samples = args.sample if args.sample else [0]
     bad = [s for s in samples if not -len(ds) <= s < len(ds)]
@@ -152,12 +199,19 @@ def run(args) -> int:
     written = []
     for s in tqdm(samples, desc="planning", unit="scene", disable=len(samples) < 2):
         scene = scene_from_dataset(ds, s)
-        planner.plan(scene)                      # warm-up: the first call pays for lazy initialisation
+        planner.plan(scene)  # warm-up: the first call pays for lazy initialisation
         result = planner.plan(scene)
         result.model_name = name
         stem = f"{args.split}_{s}"
-        record = {"model": name, "model_spec": args.model, "dataset": str(args.data), "split": args.split,
-                  "amp": args.amp, "min_prob": args.min_prob, **result.to_dict()}
+        record = {
+            "model": name,
+            "model_spec": args.model,
+            "dataset": str(args.data),
+            "split": args.split,
+            "amp": args.amp,
+            "min_prob": args.min_prob,
+            **result.to_dict(),
+        }
         _atomic.write_text(args.out / f"plan_{stem}.json", json.dumps(record, indent=1))
         what_if_figure(result, args.out / f"what_if_{stem}.png", n_panels=args.panels)
         files = [f"plan_{stem}.json", f"what_if_{stem}.png"]
@@ -165,11 +219,17 @@ def run(args) -> int:
             animate_plan(result, args.out / f"plan_{stem}.gif")
             files.append(f"plan_{stem}.gif")
         c = result.candidate(result.choice) if result.choice >= 0 else None
-        chosen = f"#{result.choice} {describe_candidate(result, result.choice)}, cost {c['cost']:.2f}, risk " \
-                 f"{c['terms']['risk']:.2f}" if c else "none (no feasible candidate)"
-        print(f"{args.split}[{s}] {scene.meta.get('road', '')} t={scene.time:.1f} s: {scene.n_targets} targets, "
-              f"{result.n_candidates} candidates ({result.lattice.counts['generated']} generated), "
-              f"{1e3 * result.timings['total']:.0f} ms; chosen {chosen}")
+        chosen = (
+            f"#{result.choice} {describe_candidate(result, result.choice)}, cost {c['cost']:.2f}, risk "
+            f"{c['terms']['risk']:.2f}"
+            if c
+            else "none (no feasible candidate)"
+        )
+        print(
+            f"{args.split}[{s}] {scene.meta.get('road', '')} t={scene.time:.1f} s: {scene.n_targets} targets, "
+            f"{result.n_candidates} candidates ({result.lattice.counts['generated']} generated), "
+            f"{1e3 * result.timings['total']:.0f} ms; chosen {chosen}"
+        )
         written += files
     print(f"wrote {len(written)} files to {args.out}")
     return 0

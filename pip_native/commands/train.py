@@ -53,52 +53,120 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     d = TrainConfig.__dataclass_fields__
     S = argparse.SUPPRESS  # an option left out is not in the namespace: on --resume it comes from the run
     p = subparsers.add_parser(
-        "train", help="train PiP, its ablations, CS-LSTM or S-LSTM on a preprocessed dataset",
+        "train",
+        help="train PiP, its ablations, CS-LSTM or S-LSTM on a preprocessed dataset",
         description="Train a trajectory predictor on a dataset directory written by `pip-native preprocess`, "
-                    "following the PiP protocol, and write checkpoints and logs to a run directory.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", type=Path, default=S, metavar="DIR",
-                   help="dataset directory (pip-native preprocess); with --resume, default: the run's")
+        "following the PiP protocol, and write checkpoints and logs to a run directory.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=S,
+        metavar="DIR",
+        help="dataset directory (pip-native preprocess); with --resume, default: the run's",
+    )
     p.add_argument("--out", type=Path, required=True, metavar="RUN", help="run directory to write (or to resume)")
-    p.add_argument("--model", choices=TRAINABLE, default=S,
-                   help=f"predictor to train (default: {d['model'].default})")
+    p.add_argument("--model", choices=TRAINABLE, default=S, help=f"predictor to train (default: {d['model'].default})")
     epochs = V.int_range(0, V.EPOCHS_MAX)
-    p.add_argument("--epochs-mse", type=epochs, default=S, metavar="N",
-                   help=f"epochs of masked MSE, 0 to {V.EPOCHS_MAX} (default: {d['epochs_mse'].default})")
-    p.add_argument("--epochs-nll", type=epochs, default=S, metavar="N",
-                   help=f"then epochs of masked NLL + maneuver cross-entropy, 0 to {V.EPOCHS_MAX} (default: "
-                        f"{d['epochs_nll'].default})")
-    p.add_argument("--batch-size", type=V.positive_count(V.BATCH_MAX), default=S, metavar="N",
-                   help=f"samples (egos) per batch and process, 1 to {V.BATCH_MAX} (default: "
-                        f"{d['batch_size'].default})")
-    p.add_argument("--lr", type=V.float_range(0.0, LR_MAX, lo_open=True), default=S,
-                   help=f"Adam's learning rate, in (0, {LR_MAX:g}] (default: {d['lr'].default:g})")
-    p.add_argument("--clip", type=V.float_range(0.0, CLIP_MAX, lo_open=True), default=S, metavar="NORM",
-                   help=f"gradient-norm clipping, in (0, {CLIP_MAX:g}] (default: {d['clip'].default:g})")
-    p.add_argument("--seed", type=V.seed, default=S,
-                   help=f"seed of the initial weights and of the batch order, 0 to 2**32-1 (default: "
-                        f"{d['seed'].default})")
-    p.add_argument("--device", default=S,
-                   help="auto (CUDA when available, default), cpu, cuda or cuda:N")
-    p.add_argument("--amp", choices=AMP_CHOICES, default=S,
-                   help="bf16 autocast (fast on CPUs with AMX / AVX-512-BF16 and on recent GPUs; default: off)")
-    p.add_argument("--workers", type=V.int_range(0, V.THREADS_MAX), default=S, metavar="N",
-                   help=f"DataLoader worker processes, 0 to {V.THREADS_MAX} (default: 0, batches built in the "
-                        f"training process)")
-    p.add_argument("--threads", type=V.threads, default=S, metavar="N",
-                   help=f"torch intra-op threads, 1 to {V.THREADS_MAX} (default: torch's choice, one per core)")
-    p.add_argument("--max-batches", type=V.positive_count(), default=S, metavar="N",
-                   help="train on at most N batches per epoch, N >= 1 (quick runs; default: all)")
-    p.add_argument("--val-batches", type=V.positive_count(), default=S, metavar="N",
-                   help="validate on at most N batches, N >= 1 (default: the whole validation split)")
-    p.add_argument("--val-batch-size", type=V.positive_count(V.BATCH_MAX), default=S, metavar="N",
-                   help=f"samples per validation batch, 1 to {V.BATCH_MAX} (default: {d['val_batch_size'].default})")
-    p.add_argument("--checkpoint-every", type=V.positive_count(), default=S, metavar="STEPS",
-                   help=f"also write last.pt every this many steps of an epoch, >= 1 (default: "
-                        f"{d['checkpoint_every'].default})")
-    p.add_argument("--log-every", type=V.positive_count(), default=S, metavar="STEPS",
-                   help=f"a log.csv / TensorBoard row every this many steps, >= 1 (default: "
-                        f"{d['log_every'].default})")
+    p.add_argument(
+        "--epochs-mse",
+        type=epochs,
+        default=S,
+        metavar="N",
+        help=f"epochs of masked MSE, 0 to {V.EPOCHS_MAX} (default: {d['epochs_mse'].default})",
+    )
+    p.add_argument(
+        "--epochs-nll",
+        type=epochs,
+        default=S,
+        metavar="N",
+        help=f"then epochs of masked NLL + maneuver cross-entropy, 0 to {V.EPOCHS_MAX} (default: "
+        f"{d['epochs_nll'].default})",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=V.positive_count(V.BATCH_MAX),
+        default=S,
+        metavar="N",
+        help=f"samples (egos) per batch and process, 1 to {V.BATCH_MAX} (default: {d['batch_size'].default})",
+    )
+    p.add_argument(
+        "--lr",
+        type=V.float_range(0.0, LR_MAX, lo_open=True),
+        default=S,
+        help=f"Adam's learning rate, in (0, {LR_MAX:g}] (default: {d['lr'].default:g})",
+    )
+    p.add_argument(
+        "--clip",
+        type=V.float_range(0.0, CLIP_MAX, lo_open=True),
+        default=S,
+        metavar="NORM",
+        help=f"gradient-norm clipping, in (0, {CLIP_MAX:g}] (default: {d['clip'].default:g})",
+    )
+    p.add_argument(
+        "--seed",
+        type=V.seed,
+        default=S,
+        help=f"seed of the initial weights and of the batch order, 0 to 2**32-1 (default: {d['seed'].default})",
+    )
+    p.add_argument("--device", default=S, help="auto (CUDA when available, default), cpu, cuda or cuda:N")
+    p.add_argument(
+        "--amp",
+        choices=AMP_CHOICES,
+        default=S,
+        help="bf16 autocast (fast on CPUs with AMX / AVX-512-BF16 and on recent GPUs; default: off)",
+    )
+    p.add_argument(
+        "--workers",
+        type=V.int_range(0, V.THREADS_MAX),
+        default=S,
+        metavar="N",
+        help=f"DataLoader worker processes, 0 to {V.THREADS_MAX} (default: 0, batches built in the training process)",
+    )
+    p.add_argument(
+        "--threads",
+        type=V.threads,
+        default=S,
+        metavar="N",
+        help=f"torch intra-op threads, 1 to {V.THREADS_MAX} (default: torch's choice, one per core)",
+    )
+    p.add_argument(
+        "--max-batches",
+        type=V.positive_count(),
+        default=S,
+        metavar="N",
+        help="train on at most N batches per epoch, N >= 1 (quick runs; default: all)",
+    )
+    p.add_argument(
+        "--val-batches",
+        type=V.positive_count(),
+        default=S,
+        metavar="N",
+        help="validate on at most N batches, N >= 1 (default: the whole validation split)",
+    )
+    p.add_argument(
+        "--val-batch-size",
+        type=V.positive_count(V.BATCH_MAX),
+        default=S,
+        metavar="N",
+        help=f"samples per validation batch, 1 to {V.BATCH_MAX} (default: {d['val_batch_size'].default})",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=V.positive_count(),
+        default=S,
+        metavar="STEPS",
+        help=f"also write last.pt every this many steps of an epoch, >= 1 (default: {d['checkpoint_every'].default})",
+    )
+    p.add_argument(
+        "--log-every",
+        type=V.positive_count(),
+        default=S,
+        metavar="STEPS",
+        help=f"a log.csv / TensorBoard row every this many steps, >= 1 (default: {d['log_every'].default})",
+    )
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -106,8 +174,25 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 #: options of the command line that are fields of TrainConfig under the same name
-_FIELDS = ("data", "model", "epochs_mse", "epochs_nll", "batch_size", "lr", "clip", "seed", "device", "amp",
-           "workers", "threads", "max_batches", "val_batches", "val_batch_size", "checkpoint_every", "log_every")
+_FIELDS = (
+    "data",
+    "model",
+    "epochs_mse",
+    "epochs_nll",
+    "batch_size",
+    "lr",
+    "clip",
+    "seed",
+    "device",
+    "amp",
+    "workers",
+    "threads",
+    "max_batches",
+    "val_batches",
+    "val_batch_size",
+    "checkpoint_every",
+    "log_every",
+)
 
 
 def _saved_config(out: Path) -> dict:
@@ -141,8 +226,9 @@ def build_config(args):
     given["progress"] = not args.no_progress
     for name in ("workers", "threads", "max_batches", "val_batches"):
         if given.get(name) is not None and given[name] < (0 if name == "workers" else 1):
-            raise UserError(f"--{name.replace('_', '-')} must be at least {0 if name == 'workers' else 1}; "
-                            f"got {given[name]}")
+            raise UserError(
+                f"--{name.replace('_', '-')} must be at least {0 if name == 'workers' else 1}; got {given[name]}"
+            )
     if args.resume:
         saved = _saved_config(args.out)
         given_cfg = {**saved, **given}
@@ -152,10 +238,10 @@ def build_config(args):
             raise UserError(str(exc)) from None
         diff = [k for k in check_resume(saved, cfg) if k not in RESUME_FREE]
         if diff:
-            detail = ", ".join(f"--{k.replace('_', '-')} {given.get(k)!r} (the run has {saved.get(k)!r})"
-                               for k in diff)
-            raise UserError(f"{args.out} was trained with other options; resume with the run's options or leave "
-                            f"them out: {detail}")
+            detail = ", ".join(f"--{k.replace('_', '-')} {given.get(k)!r} (the run has {saved.get(k)!r})" for k in diff)
+            raise UserError(
+                f"{args.out} was trained with other options; resume with the run's options or leave them out: {detail}"
+            )
         return cfg
     if "data" not in given:
         raise UserError("--data is required (except with --resume)")
@@ -181,11 +267,10 @@ def run(args) -> int:
 
     shown = warnings.showwarning
 
-    def show(message, category, *rest, **kw):   # a run's notes as one line each, not as a Python warning
+    def show(message, category, *rest, **kw):  # a run's notes as one line each, not as a Python warning
         if not issubclass(category, RunWarning):
             return shown(message, category, *rest, **kw)
-        print(f"pip-native train: {'warning' if 'validation' in str(message) else 'note'}: {message}",
-              file=sys.stderr)
+        print(f"pip-native train: {'warning' if 'validation' in str(message) else 'note'}: {message}", file=sys.stderr)
 
     try:
         with warnings.catch_warnings():
@@ -199,11 +284,15 @@ def run(args) -> int:
         last = hist[-1] if hist else {}
         line = f"{cfg.out}: {cfg.model} trained {result['epoch']} epoch(s), {result['global_step']} steps"
         if "val_rmse" in last:
-            r, (s1, s3, s5) = last["val_rmse"], SPEC.metric_steps()[[0, 2, -1]]   # 1, 3 and 5 s
-            line += (f"; validation RMSE {r[s1]:.2f} / {r[s3]:.2f} / {r[s5]:.2f} m at 1 / 3 / 5 s, "
-                     f"NLL {last['val_nll'][s5]:.2f} nats/m^2 at 5 s")
+            r, (s1, s3, s5) = last["val_rmse"], SPEC.metric_steps()[[0, 2, -1]]  # 1, 3 and 5 s
+            line += (
+                f"; validation RMSE {r[s1]:.2f} / {r[s3]:.2f} / {r[s5]:.2f} m at 1 / 3 / 5 s, "
+                f"NLL {last['val_nll'][s5]:.2f} nats/m^2 at 5 s"
+            )
         print(line)
         best = "best" if "best" not in result else "= last: no validation split"
-        print(f"checkpoints: {Path(cfg.out) / 'best.pt'} ({best}), {Path(cfg.out) / 'last.pt'} (last); "
-              f"log: {Path(cfg.out) / 'log.csv'}")
+        print(
+            f"checkpoints: {Path(cfg.out) / 'best.pt'} ({best}), {Path(cfg.out) / 'last.pt'} (last); "
+            f"log: {Path(cfg.out) / 'log.csv'}"
+        )
     return 0

@@ -14,19 +14,35 @@ import argparse
 import math
 import os
 
-__all__ = ["int_range", "float_range", "probability", "seed", "threads", "positive_count", "recordings",
-           "check_out_dir", "check_out_file", "THREADS_MAX", "SEED_MAX", "SUMO_SEED_MAX", "BATCH_MAX", "COUNT_MAX",
-           "EPOCHS_MAX", "MINUTES_MIN", "MINUTES_MAX"]
+__all__ = [
+    "int_range",
+    "float_range",
+    "probability",
+    "seed",
+    "threads",
+    "positive_count",
+    "recordings",
+    "check_out_dir",
+    "check_out_file",
+    "THREADS_MAX",
+    "SEED_MAX",
+    "SUMO_SEED_MAX",
+    "BATCH_MAX",
+    "COUNT_MAX",
+    "EPOCHS_MAX",
+    "MINUTES_MIN",
+    "MINUTES_MAX",
+]
 
 #: torch threads / preprocessing workers / DataLoader processes: up to 4 per core (at least 8)
 THREADS_MAX = max(8, 4 * (os.cpu_count() or 1))
-SEED_MAX = 2 ** 32 - 1          #: numpy's and torch's seeds
-SUMO_SEED_MAX = 2 ** 31 - 1     #: SUMO's --seed is a C int
-BATCH_MAX = 65536               #: samples per batch
-COUNT_MAX = 10 ** 9             #: caps on batches, steps between checkpoints or log rows
+SEED_MAX = 2**32 - 1  #: numpy's and torch's seeds
+SUMO_SEED_MAX = 2**31 - 1  #: SUMO's --seed is a C int
+BATCH_MAX = 65536  #: samples per batch
+COUNT_MAX = 10**9  #: caps on batches, steps between checkpoints or log rows
 EPOCHS_MAX = 10_000
-MINUTES_MIN = 0.1               #: a simulation shorter than 6 s records almost nothing
-MINUTES_MAX = 24 * 60.0         #: a simulated day
+MINUTES_MIN = 0.1  #: a simulation shorter than 6 s records almost nothing
+MINUTES_MAX = 24 * 60.0  #: a simulated day
 
 
 def _fmt(v) -> str:
@@ -39,6 +55,7 @@ def _range_text(lo, hi, lo_open: bool = False, hi_open: bool = False) -> str:
 
 def int_range(lo: int, hi: int, what: str = "an integer"):
     """A ``type=`` function accepting whole numbers in [lo, hi] (written as integers: "1.5" and "1e3" are not)."""
+
     def parse(text: str) -> int:
         try:
             v = int(text.strip(), 10)
@@ -47,6 +64,7 @@ def int_range(lo: int, hi: int, what: str = "an integer"):
         if not lo <= v <= hi:
             raise argparse.ArgumentTypeError(f"must be {what} in {_range_text(lo, hi)}; got {v}")
         return v
+
     parse.__name__ = "int"
     return parse
 
@@ -66,6 +84,7 @@ def float_range(lo: float, hi: float, lo_open: bool = False, hi_open: bool = Fal
         if v < lo or v > hi or (lo_open and v == lo) or (hi_open and v == hi):
             raise argparse.ArgumentTypeError(f"must be {what} in {rng}; got {_fmt(v)}")
         return v
+
     parse.__name__ = "float"
     return parse
 
@@ -88,12 +107,12 @@ def recordings(text: str) -> list:
     stripped strings the reader expects."""
     parts = [p.strip() for p in text.split(",") if p.strip()]
     if not parts:
-        raise argparse.ArgumentTypeError(f"must list recording numbers separated by commas (e.g. 1,2,60); got "
-                                         f"{text!r}")
+        raise argparse.ArgumentTypeError(f"must list recording numbers separated by commas (e.g. 1,2,60); got {text!r}")
     bad = [p for p in parts if not p.isdigit() or len(p) > 6]
     if bad:
-        raise argparse.ArgumentTypeError(f"recording numbers are whole numbers (e.g. 1,2,60); got {bad[0]!r} in "
-                                         f"{text!r}")
+        raise argparse.ArgumentTypeError(
+            f"recording numbers are whole numbers (e.g. 1,2,60); got {bad[0]!r} in {text!r}"
+        )
     return parts
 
 

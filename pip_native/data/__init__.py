@@ -18,5 +18,6 @@ __all__ = ["preprocess", "PiPDataset", "read_manifest", "FORMAT_VERSION"]
 def __getattr__(name):
     if name == "PiPDataset":
         from .dataset import PiPDataset
+
         return PiPDataset
     raise AttributeError(f"module 'pip_native.data' has no attribute {name!r}")

@@ -25,11 +25,10 @@ from ..spec import SPEC
 from . import format as fmt
 from .batch import Batch, Neighbours, make_batch
 
-__all__ = ["PiPDataset", "HIST_STEPS", "FUT_STEPS", "PLAN_KNOTS", "flat_ranges", "required_grid",
-           "check_dataset"]
+__all__ = ["PiPDataset", "HIST_STEPS", "FUT_STEPS", "PLAN_KNOTS", "flat_ranges", "required_grid", "check_dataset"]
 
-HIST_STEPS = SPEC.history_steps   #: t-3 s ... t at 5 Hz
-FUT_STEPS = SPEC.future_steps     #: t+0.2 ... t+5 s
+HIST_STEPS = SPEC.history_steps  #: t-3 s ... t at 5 Hz
+FUT_STEPS = SPEC.future_steps  #: t+0.2 ... t+5 s
 #: steps of the fitted plan's 1 Hz waypoints (t, t+1 ... t+5 s)
 PLAN_KNOTS = (0,) + tuple(int(k) + 1 for k in SPEC.plan_knots())
 _HIST = np.arange(-SPEC.history_back, 1, dtype=np.int64)
@@ -77,8 +76,11 @@ class PiPDataset(Dataset):
         self.has_pip = "nbr_row" in a
         self.has_lane = "lane_nbr_row" in a
         split = a["sample_split"]
-        self.indices = np.arange(split.shape[0], dtype=np.int64) if self.split == "all" \
+        self.indices = (
+            np.arange(split.shape[0], dtype=np.int64)
+            if self.split == "all"
             else np.flatnonzero(split == fmt.SPLITS.index(self.split)).astype(np.int64)
+        )
 
     def __getstate__(self):
         # worker processes reopen the maps instead of pickling the data
@@ -125,13 +127,15 @@ class PiPDataset(Dataset):
         a = self.arrays
         s = np.asarray(indices).reshape(-1)
         if s.size and (s.dtype.kind not in "iu" or int(s.min()) < 0 or int(s.max()) >= a["sample_row"].shape[0]):
-            raise IndexError(f"collate: sample numbers must be whole numbers in [0, {a['sample_row'].shape[0]}) "
-                             f"(what __getitem__ returns); got {s.min()} ... {s.max()} ({s.dtype})")
+            raise IndexError(
+                f"collate: sample numbers must be whole numbers in [0, {a['sample_row'].shape[0]}) "
+                f"(what __getitem__ returns); got {s.min()} ... {s.max()} ({s.dtype})"
+            )
         s = s.astype(np.int64)
         off = a["target_offsets"]
         tflat, tsample = flat_ranges(off[s], off[s + 1])
         trow = a["target_row"][tflat]
-        txy = self._xy(trow)                                             # (Nt, 2)
+        txy = self._xy(trow)  # (Nt, 2)
         hist = self._xy(trow[:, None] + _HIST[None, :]) - txy[:, None, :]
         after = a["row_after"][trow].astype(np.int64)
         fut_mask = _FUT[None, :] <= after[:, None]
@@ -140,17 +144,27 @@ class PiPDataset(Dataset):
 
         ego = a["sample_row"][s]
         if self.plan == "truth":
-            plan_abs = self._xy(ego[:, None] + _FUT[None, :])            # (B, 25, 2)
+            plan_abs = self._xy(ego[:, None] + _FUT[None, :])  # (B, 25, 2)
         else:
             from ..kernels import quintic_fit
+
             way = self._xy(ego[:, None] + np.asarray(PLAN_KNOTS, dtype=np.int64)[None, :])
             plan_abs = quintic_fit(_KNOT_TIMES, way, _EVAL_TIMES)
         plan = plan_abs[tsample] - txy[:, None, :]
         return make_batch(
-            target_hist=hist, target_sample=tsample, target_cell=a["target_cell"][tflat], target_row=trow,
-            sample_row=ego, fut=fut, fut_mask=fut_mask, lat=a["target_lat"][tflat], lon=a["target_lon"][tflat],
-            plan=plan, pip=self._neighbours("nbr", trow, txy) if self.has_pip else None,
-            lane=self._neighbours("lane_nbr", trow, txy) if self.has_lane else None)
+            target_hist=hist,
+            target_sample=tsample,
+            target_cell=a["target_cell"][tflat],
+            target_row=trow,
+            sample_row=ego,
+            fut=fut,
+            fut_mask=fut_mask,
+            lat=a["target_lat"][tflat],
+            lon=a["target_lon"][tflat],
+            plan=plan,
+            pip=self._neighbours("nbr", trow, txy) if self.has_pip else None,
+            lane=self._neighbours("lane_nbr", trow, txy) if self.has_lane else None,
+        )
 
 
 def required_grid(model_name: str) -> "str | None":
@@ -165,5 +179,7 @@ def check_dataset(ds: PiPDataset, model_name: str) -> None:
     need = required_grid(model_name)
     have = {"pip": ds.has_pip, "lane": ds.has_lane}
     if need is not None and not have[need]:
-        raise RunError(f"{ds.path} was preprocessed without the {'25 x 5 PiP' if need == 'pip' else '13 x 3 lane'} "
-                       f"grid that {model_name} reads; preprocess it again with --grid {need} or both")
+        raise RunError(
+            f"{ds.path} was preprocessed without the {'25 x 5 PiP' if need == 'pip' else '13 x 3 lane'} "
+            f"grid that {model_name} reads; preprocess it again with --grid {need} or both"
+        )

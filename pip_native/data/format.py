@@ -71,9 +71,23 @@ import numpy as np
 from ..errors import DatasetError
 from ..spec import SPEC, Spec, spec_from_dict
 
-__all__ = ["DatasetError", "FORMAT_NAME", "FORMAT_VERSION", "ROW_COLUMNS", "ARRAYS", "SPLITS", "GRIDS", "PIP_ARRAYS",
-           "LANE_ARRAYS", "MANIFEST", "array_names", "read_manifest", "manifest_spec", "open_arrays",
-           "validate_arrays"]
+__all__ = [
+    "DatasetError",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "ROW_COLUMNS",
+    "ARRAYS",
+    "SPLITS",
+    "GRIDS",
+    "PIP_ARRAYS",
+    "LANE_ARRAYS",
+    "MANIFEST",
+    "array_names",
+    "read_manifest",
+    "manifest_spec",
+    "open_arrays",
+    "validate_arrays",
+]
 
 FORMAT_NAME = "pip_native-dataset"
 FORMAT_VERSION = 1
@@ -90,22 +104,40 @@ _BLOCK = 1 << 22  #: entries per block of the content checks (bounds their tempo
 
 #: row table columns: name -> dtype
 ROW_COLUMNS = {
-    "road": np.int32, "track": np.int64, "vehicle": np.int64, "frame": np.int64,
-    "lat": np.float64, "lon": np.float64, "lane": np.int32, "length": np.float32, "width": np.float32,
-    "cls": np.int8, "speed": np.float32, "before": np.int32, "after": np.int32,
+    "road": np.int32,
+    "track": np.int64,
+    "vehicle": np.int64,
+    "frame": np.int64,
+    "lat": np.float64,
+    "lon": np.float64,
+    "lane": np.int32,
+    "length": np.float32,
+    "width": np.float32,
+    "cls": np.int8,
+    "speed": np.float32,
+    "before": np.int32,
+    "after": np.int32,
 }
 
 #: every array: name -> dtype
 ARRAYS = {f"row_{k}": np.dtype(v) for k, v in ROW_COLUMNS.items()}
-ARRAYS.update({
-    "sample_row": np.dtype(np.int64), "sample_split": np.dtype(np.int8),
-    "target_offsets": np.dtype(np.int64), "target_row": np.dtype(np.int64), "target_cell": np.dtype(np.int16),
-    "target_lat": np.dtype(np.int8), "target_lon": np.dtype(np.int8),
-})
-PIP_ARRAYS = {"nbr_offsets": np.dtype(np.int64),
-              "nbr_row": np.dtype(np.int64), "nbr_cell": np.dtype(np.int16)}
-LANE_ARRAYS = {"lane_nbr_offsets": np.dtype(np.int64), "lane_nbr_row": np.dtype(np.int64),
-               "lane_nbr_cell": np.dtype(np.int16)}
+ARRAYS.update(
+    {
+        "sample_row": np.dtype(np.int64),
+        "sample_split": np.dtype(np.int8),
+        "target_offsets": np.dtype(np.int64),
+        "target_row": np.dtype(np.int64),
+        "target_cell": np.dtype(np.int16),
+        "target_lat": np.dtype(np.int8),
+        "target_lon": np.dtype(np.int8),
+    }
+)
+PIP_ARRAYS = {"nbr_offsets": np.dtype(np.int64), "nbr_row": np.dtype(np.int64), "nbr_cell": np.dtype(np.int16)}
+LANE_ARRAYS = {
+    "lane_nbr_offsets": np.dtype(np.int64),
+    "lane_nbr_row": np.dtype(np.int64),
+    "lane_nbr_cell": np.dtype(np.int16),
+}
 
 
 def array_names(grid: str) -> dict:
@@ -144,8 +176,9 @@ def read_manifest(path) -> dict:
     except DatasetError:
         raise
     except ValueError as exc:
-        raise DatasetError(f"{exc}; this pip_native implements {_spec_summary(SPEC)}: preprocess the data again")\
-            from None
+        raise DatasetError(
+            f"{exc}; this pip_native implements {_spec_summary(SPEC)}: preprocess the data again"
+        ) from None
     return manifest
 
 
@@ -163,8 +196,10 @@ def manifest_spec(manifest: dict, where="the dataset manifest") -> Spec:
 
 def _spec_summary(spec: Spec) -> str:
     p, q = spec.pip_grid, spec.lane_grid
-    return (f"dt {spec.dt:g} s, {spec.history_steps} history and {spec.future_steps} future steps, a "
-            f"{p.n_lon} x {p.n_lat} PiP grid and a {q.n_lon} x {q.n_lat} lane grid")
+    return (
+        f"dt {spec.dt:g} s, {spec.history_steps} history and {spec.future_steps} future steps, a "
+        f"{p.n_lon} x {p.n_lat} PiP grid and a {q.n_lon} x {q.n_lat} lane grid"
+    )
 
 
 def _is_int(v) -> bool:
@@ -190,14 +225,17 @@ def _short(v) -> str:
 
 def _check_manifest(mpath: Path, m) -> None:
     if not isinstance(m, dict):
-        raise DatasetError(f"{mpath} is not a pip_native dataset manifest: it holds a JSON {type(m).__name__}, "
-                           f"not an object")
+        raise DatasetError(
+            f"{mpath} is not a pip_native dataset manifest: it holds a JSON {type(m).__name__}, not an object"
+        )
     if m.get("format") != FORMAT_NAME:
         raise DatasetError(f"{mpath} is not a pip_native dataset manifest (format {_short(m.get('format'))})")
     version = m.get("format_version")
     if not _is_int(version) or version != FORMAT_VERSION:
-        raise DatasetError(f"{mpath.parent} has dataset format version {_short(version)}; this pip_native reads "
-                           f"version {FORMAT_VERSION}: preprocess the data again")
+        raise DatasetError(
+            f"{mpath.parent} has dataset format version {_short(version)}; this pip_native reads "
+            f"version {FORMAT_VERSION}: preprocess the data again"
+        )
     params = _get(mpath, m, "parameters", dict, "parameters")
     grid = _get(mpath, params, "grid", str, "parameters.grid")
     if grid not in GRIDS:
@@ -214,26 +252,32 @@ def _check_manifest(mpath: Path, m) -> None:
             if _get(mpath, c, split, int, f"counts.{kind}.{split}") < 0:
                 raise DatasetError(f"{mpath}: field 'counts.{kind}.{split}' is negative")
         if sum(c[s] for s in SPLITS) != c["all"]:
-            raise DatasetError(f"{mpath}: field 'counts.{kind}': train + val + test "
-                               f"({sum(c[s] for s in SPLITS)}) differs from all ({c['all']})")
+            raise DatasetError(
+                f"{mpath}: field 'counts.{kind}': train + val + test "
+                f"({sum(c[s] for s in SPLITS)}) differs from all ({c['all']})"
+            )
     arrays = _get(mpath, m, "arrays", dict, "arrays")
     want = array_names(grid)
     missing = [k for k in want if k not in arrays]
     extra = [k for k in arrays if k not in want]
     if missing or extra:
-        raise DatasetError(f"{mpath}: field 'arrays' " + "; ".join(
-            ([f"lacks {', '.join(missing)}"] if missing else [])
-            + ([f"lists {', '.join(map(_short, extra))}, not arrays of a grid {grid!r} dataset"] if extra else [])))
+        raise DatasetError(
+            f"{mpath}: field 'arrays' "
+            + "; ".join(
+                ([f"lacks {', '.join(missing)}"] if missing else [])
+                + ([f"lists {', '.join(map(_short, extra))}, not arrays of a grid {grid!r} dataset"] if extra else [])
+            )
+        )
     for name, dtype in want.items():
         spec = _get(mpath, arrays, name, dict, f"arrays.{name}")
         d = _get(mpath, spec, "dtype", str, f"arrays.{name}.dtype")
         if d != str(dtype):
-            raise DatasetError(f"{mpath}: field 'arrays.{name}.dtype' is {d!r}; the format stores {name} as "
-                               f"{dtype}")
+            raise DatasetError(f"{mpath}: field 'arrays.{name}.dtype' is {d!r}; the format stores {name} as {dtype}")
         shape = _get(mpath, spec, "shape", list, f"arrays.{name}.shape")
         if len(shape) != 1 or not _is_int(shape[0]) or shape[0] < 0:
-            raise DatasetError(f"{mpath}: field 'arrays.{name}.shape' must be [length] with a whole length >= 0; "
-                               f"it is {_short(shape)}")
+            raise DatasetError(
+                f"{mpath}: field 'arrays.{name}.shape' must be [length] with a whole length >= 0; it is {_short(shape)}"
+            )
     n = {k: arrays[k]["shape"][0] for k in want}
     R, S, T = n["row_road"], n["sample_row"], n["target_row"]
     same = {f"row_{c}": R for c in ROW_COLUMNS}
@@ -243,12 +287,13 @@ def _check_manifest(mpath: Path, m) -> None:
             same.update({f"{prefix}_offsets": R + 1, f"{prefix}_cell": n[f"{prefix}_row"]})
     for k, length in same.items():
         if n[k] != length:
-            raise DatasetError(f"{mpath}: field 'arrays.{k}.shape' is [{n[k]}]; with {R} rows, {S} samples and {T} "
-                               f"targets it must be [{length}]")
+            raise DatasetError(
+                f"{mpath}: field 'arrays.{k}.shape' is [{n[k]}]; with {R} rows, {S} samples and {T} "
+                f"targets it must be [{length}]"
+            )
     for kind, total in (("samples", S), ("targets", T)):
         if counts[kind]["all"] != total:
-            raise DatasetError(f"{mpath}: field 'counts.{kind}.all' is {counts[kind]['all']}; the arrays hold "
-                               f"{total}")
+            raise DatasetError(f"{mpath}: field 'counts.{kind}.all' is {counts[kind]['all']}; the arrays hold {total}")
 
 
 def _npy_header(f: Path):
@@ -288,8 +333,10 @@ def open_arrays(path, manifest: "dict | None" = None, mmap: bool = True, validat
         size = f.stat().st_size
         need = offset + want[0] * dtype.itemsize
         if size != need:
-            raise DatasetError(f"{f} is {size} bytes; its header ({dtype} {want}) needs {need}: "
-                               f"{'truncated' if size < need else 'trailing bytes'}")
+            raise DatasetError(
+                f"{f} is {size} bytes; its header ({dtype} {want}) needs {need}: "
+                f"{'truncated' if size < need else 'trailing bytes'}"
+            )
         try:  # the header is read already: map (or read) the data behind it
             if mmap and want[0]:
                 a = np.memmap(f, dtype=dtype, mode="r", offset=offset, shape=want)
@@ -341,7 +388,7 @@ def validate_arrays(path, manifest: dict, arrays: dict) -> None:
         if int(off[0]) != 0 or int(off[-1]) != n_entries:
             i = 0 if int(off[0]) != 0 else off.shape[0] - 1
             fail(name, i, f"is {off[i]}; the offsets over the {over} run from 0 to the {n_entries} entries")
-        i = _where(off[:-1], lambda b0, b1: off[b0 + 1:b1 + 1] < off[b0:b1])
+        i = _where(off[:-1], lambda b0, b1: off[b0 + 1 : b1 + 1] < off[b0:b1])
         if i is not None:
             fail(name, i + 1, f"is {off[i + 1]}, less than the entry before it ({off[i]}): offsets never decrease")
 
@@ -350,10 +397,13 @@ def validate_arrays(path, manifest: dict, arrays: dict) -> None:
     for name in ("row_before", "row_after"):
         in_range(name, 0, R, "steps within a track of the table")
     track, before, after = a["row_track"], a["row_before"], a["row_after"]
-    i = _where(track[:-1], lambda b0, b1: track[b0 + 1:b1 + 1] < track[b0:b1])
+    i = _where(track[:-1], lambda b0, b1: track[b0 + 1 : b1 + 1] < track[b0:b1])
     if i is not None:
-        fail("row_track", i + 1, f"is {track[i + 1]}, less than the row before it ({track[i]}): track ids increase "
-                                 f"with the row")
+        fail(
+            "row_track",
+            i + 1,
+            f"is {track[i + 1]}, less than the row before it ({track[i]}): track ids increase with the row",
+        )
     i = _where(before, lambda b0, b1: before[b0:b1] > np.arange(b0, b1))
     if i is not None:
         fail("row_before", i, f"is {before[i]}: the track would start before the first row of the table")
@@ -371,16 +421,23 @@ def validate_arrays(path, manifest: dict, arrays: dict) -> None:
     srow = a["sample_row"]
     i = _where(srow, lambda b0, b1: (before[srow[b0:b1]] < SAMPLE_HISTORY) | (after[srow[b0:b1]] < SAMPLE_FUTURE))
     if i is not None:
-        fail("sample_row", i, f"is row {srow[i]}, which has {before[srow[i]]} steps of history and "
-                              f"{after[srow[i]]} of future; a sample's ego has >= {SAMPLE_HISTORY} and "
-                              f">= {SAMPLE_FUTURE}")
+        fail(
+            "sample_row",
+            i,
+            f"is row {srow[i]}, which has {before[srow[i]]} steps of history and "
+            f"{after[srow[i]]} of future; a sample's ego has >= {SAMPLE_HISTORY} and "
+            f">= {SAMPLE_FUTURE}",
+        )
     offsets("target_offsets", T, f"{S} samples")
     in_range("target_row", 0, R, f"rows of the {R}-row table")
     trow = a["target_row"]
     i = _where(trow, lambda b0, b1: before[trow[b0:b1]] < TARGET_HISTORY)
     if i is not None:
-        fail("target_row", i, f"is row {trow[i]}, which has {before[trow[i]]} steps of history; a target has "
-                              f">= {TARGET_HISTORY}")
+        fail(
+            "target_row",
+            i,
+            f"is row {trow[i]}, which has {before[trow[i]]} steps of history; a target has >= {TARGET_HISTORY}",
+        )
     pg, lg = SPEC.pip_grid, SPEC.lane_grid
     pip_cells, lane_cells = pg.n_cells, lg.n_cells
     pip_name, lane_name = f"{pg.n_lon} x {pg.n_lat} PiP", f"{lg.n_lon} x {lg.n_lat} lane"
@@ -402,5 +459,7 @@ def validate_arrays(path, manifest: dict, arrays: dict) -> None:
     for k, code in zip(SPLITS, range(len(SPLITS))):
         for kind, got in (("samples", int(samples[code])), ("targets", int(targets[code]))):
             if counts[kind][k] != got:
-                raise DatasetError(f"{path / MANIFEST}: field 'counts.{kind}.{k}' is {counts[kind][k]}; "
-                                   f"sample_split.npy and target_offsets.npy give {got}")
+                raise DatasetError(
+                    f"{path / MANIFEST}: field 'counts.{kind}.{k}' is {counts[kind][k]}; "
+                    f"sample_split.npy and target_offsets.npy give {got}"
+                )

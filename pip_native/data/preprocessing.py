@@ -43,10 +43,10 @@ from . import format as fmt
 
 __all__ = ["preprocess", "recording_of", "split_of", "check_split", "PARAMETERS", "SPLIT"]
 
-DT = SPEC.dt                  #: resampled step [s] (5 Hz)
-MAX_GAP = 0.5                 #: a gap longer than this splits a vehicle's track [s]
-HISTORY = SPEC.history_back   #: steps of history a sample's ego and every target need (3 s)
-FUTURE = SPEC.future_steps    #: steps of future a sample's ego needs (5 s)
+DT = SPEC.dt  #: resampled step [s] (5 Hz)
+MAX_GAP = 0.5  #: a gap longer than this splits a vehicle's track [s]
+HISTORY = SPEC.history_back  #: steps of history a sample's ego and every target need (3 s)
+FUTURE = SPEC.future_steps  #: steps of future a sample's ego needs (5 s)
 LATERAL_WINDOW = SPEC.lateral_window_steps  #: steps before and after t whose lane ids give the lateral maneuver
 BRAKE_RATIO = SPEC.brake_ratio  #: brake when mean future speed < this x mean past speed
 SPLIT = (70, 10, 20)  #: percent of each recording's id range: train, val, test (the protocol's 70/10/20)
@@ -55,11 +55,17 @@ DISCRETE = ("lane", "cls")
 
 #: the parameters that decide the content of a dataset, as written to the manifest
 PARAMETERS = {
-    "dt": DT, "max_gap": MAX_GAP, "history": HISTORY, "future": FUTURE, "min_target_history": HISTORY,
-    "lateral_window": LATERAL_WINDOW, "brake_ratio": BRAKE_RATIO,
+    "dt": DT,
+    "max_gap": MAX_GAP,
+    "history": HISTORY,
+    "future": FUTURE,
+    "min_target_history": HISTORY,
+    "lateral_window": LATERAL_WINDOW,
+    "brake_ratio": BRAKE_RATIO,
     "split_rule": "id <= train% of max -> train, <= (train + val)% -> val, else test; max per recording "
-                  "(road name without /dir1, /dir2, /eb, /nb, /wb, /sb)",
-    "interpolated": list(VALUES), "nearest": list(DISCRETE),
+    "(road name without /dir1, /dir2, /eb, /nb, /wb, /sb)",
+    "interpolated": list(VALUES),
+    "nearest": list(DISCRETE),
     "targets": "ego-centric PiP grid, ego excluded, centre cell empty, one per cell (nearest)",
     "neighbours": "target-centric grids, ego included, centre cell empty, one per cell (nearest)",
 }
@@ -92,8 +98,13 @@ def _ids(values, what: str) -> np.ndarray:
         raise ValueError(f"{what} must be whole numbers (an integer array); got dtype {a.dtype}")
     if a.dtype.kind == "O":  # Python ints beyond int64 (or anything else)
         try:
-            a = np.array([int(x) if isinstance(x, (int, np.integer)) and not isinstance(x, bool) else None
-                          for x in a.reshape(-1)], dtype=object).reshape(a.shape)
+            a = np.array(
+                [
+                    int(x) if isinstance(x, (int, np.integer)) and not isinstance(x, bool) else None
+                    for x in a.reshape(-1)
+                ],
+                dtype=object,
+            ).reshape(a.shape)
         except (TypeError, ValueError):
             raise ValueError(f"{what} must be whole numbers") from None
         flat = a.reshape(-1)
@@ -134,15 +145,18 @@ def split_of(vehicle, max_id, split=SPLIT) -> np.ndarray:
     vehicle = _ids(vehicle, "vehicle ids")
     max_id = _ids(max_id, "max_id")
     if vehicle.size and int(vehicle.min()) < 0:
-        raise ValueError(f"vehicle id {int(vehicle.min())} is negative; the split rule (id <= {train}% of the "
-                         f"recording's largest id -> train ...) needs ids >= 0")
+        raise ValueError(
+            f"vehicle id {int(vehicle.min())} is negative; the split rule (id <= {train}% of the "
+            f"recording's largest id -> train ...) needs ids >= 0"
+        )
     if max_id.size and int(max_id.min()) < 0:
         raise ValueError(f"max_id {int(max_id.min())} is negative; the split rule needs ids >= 0")
     try:
         shape = np.broadcast_shapes(vehicle.shape, max_id.shape)
     except ValueError:
-        raise ValueError(f"`max_id` of shape {max_id.shape} does not broadcast against the {vehicle.shape} vehicle "
-                         f"ids") from None
+        raise ValueError(
+            f"`max_id` of shape {max_id.shape} does not broadcast against the {vehicle.shape} vehicle ids"
+        ) from None
     out = np.full(shape, 2, dtype=np.int8)
     if val:  # a share of 0 % takes no id, not even id 0 (a 0/0/100 dataset is test data only)
         out[vehicle <= _percent_of(max_id, train + val)] = 1
@@ -160,17 +174,21 @@ def _check_values(tracks: Tracks) -> None:
     for f in findings(tracks.columns, warn=False):
         i = int(f.rows[0])
         name = tracks.road_names[int(tracks.road[i])]
-        raise ValueError(f"tracks table, road {name!r} (recording {recording_of(name)!r}), vehicle "
-                         f"{int(tracks.vehicle[i])}, row {i} ({f.rows.shape[0]} such row"
-                         f"{'s' if f.rows.shape[0] > 1 else ''}): {f.problem}")
+        raise ValueError(
+            f"tracks table, road {name!r} (recording {recording_of(name)!r}), vehicle "
+            f"{int(tracks.vehicle[i])}, row {i} ({f.rows.shape[0]} such row"
+            f"{'s' if f.rows.shape[0] > 1 else ''}): {f.problem}"
+        )
 
 
 def _kernels(backend: str):
     if backend == "cpp":
         from .. import kernels
+
         return kernels
     if backend == "numpy":
         from .. import reference
+
         return reference
     raise ValueError(f"`backend` must be 'cpp' or 'numpy'; got {backend!r}")
 
@@ -186,6 +204,7 @@ def _grid_spec(kind: str) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------------- one road
+
 
 def _offsets_over_rows(n_rows: int, centres: np.ndarray, query: np.ndarray) -> np.ndarray:
     """CSR offsets (n_rows + 1,) over the rows from a placement whose entries are ordered by query."""
@@ -205,12 +224,16 @@ def _is_sorted(t: Tracks) -> bool:
     return bool(np.all((dr > 0) | ((dr == 0) & ((dv > 0) | ((dv == 0) & (dt >= 0))))))
 
 
-def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecutor | None",
-                  tick: Callable[[], None]) -> dict:
+def _process_road(
+    K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecutor | None", tick: Callable[[], None]
+) -> dict:
     """Everything of one road, rows local to the road; see the module documentation."""
     values = np.column_stack([cols[k] for k in VALUES]) if cols["vehicle"].size else np.zeros((0, len(VALUES)))
-    discrete = np.column_stack([cols[k] for k in DISCRETE]) if cols["vehicle"].size \
+    discrete = (
+        np.column_stack([cols[k] for k in DISCRETE])
+        if cols["vehicle"].size
         else np.zeros((0, len(DISCRETE)), dtype=np.int64)
+    )
     res = K.resample_tracks(cols["vehicle"], cols["time"], values, discrete, dt=DT, max_gap=MAX_GAP)
     del values, discrete
     track, frame = res.track, res.frame
@@ -218,9 +241,20 @@ def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecu
     lon = np.ascontiguousarray(res.values[:, 1])
     lane = np.ascontiguousarray(res.discrete[:, 0])
     n = track.shape[0]
-    out = {"n_rows": n, "n_tracks": int(track[-1]) + 1 if n else 0, "vehicle": res.vehicle, "track": track,
-           "frame": frame, "lat": lat, "lon": lon, "lane": lane, "cls": res.discrete[:, 1],
-           "length": res.values[:, 2], "width": res.values[:, 3], "speed": res.values[:, 4]}
+    out = {
+        "n_rows": n,
+        "n_tracks": int(track[-1]) + 1 if n else 0,
+        "vehicle": res.vehicle,
+        "track": track,
+        "frame": frame,
+        "lat": lat,
+        "lon": lon,
+        "lane": lane,
+        "cls": res.discrete[:, 1],
+        "length": res.values[:, 2],
+        "width": res.values[:, 3],
+        "speed": res.values[:, 4],
+    }
     tick()
 
     before, after = K.track_extent(track, frame)
@@ -279,6 +313,7 @@ def _process_road(K, cols: dict, stride: int, grid: str, inner: "ThreadPoolExecu
 
 # ------------------------------------------------------------------------------------------------------ writing
 
+
 def _source(path: str) -> dict:
     """A source file as the manifest records it: path, name, size, sha256."""
     p = Path(path)
@@ -292,8 +327,9 @@ def _write_concat(tmp: Path, name: str, dtype, pieces: Sequence[Callable[[], np.
     path = tmp / f"{name}.npy"
     dtype = np.dtype(dtype)
     with open(path, "wb") as f:
-        np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(dtype),
-                                                 "fortran_order": False, "shape": (int(total),)})
+        np.lib.format.write_array_header_1_0(
+            f, {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False, "shape": (int(total),)}
+        )
         at = 0
         if total:
             for piece in pieces:
@@ -337,19 +373,22 @@ def _foreign_files(out: Path) -> list:
 def _check_target(out: Path, overwrite: bool) -> None:
     if out.exists() or out.is_symlink():
         if not overwrite:
-            raise FileExistsError(17, "the output exists (pass overwrite=True / --overwrite to replace it)",
-                                  str(out))
+            raise FileExistsError(17, "the output exists (pass overwrite=True / --overwrite to replace it)", str(out))
         if not out.is_dir() or out.is_symlink():
-            raise FileExistsError(17, "the output exists and is not a dataset directory; not replacing it",
-                                  str(out))
+            raise FileExistsError(17, "the output exists and is not a dataset directory; not replacing it", str(out))
         foreign = _foreign_files(out)
         if foreign and not _is_dataset_dir(out):
-            raise FileExistsError(17, "the output is a non-empty directory that is not a pip_native dataset; "
-                                      "not replacing it", str(out))
+            raise FileExistsError(
+                17, "the output is a non-empty directory that is not a pip_native dataset; not replacing it", str(out)
+            )
         if foreign:
             shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
-            raise FileExistsError(17, f"the output dataset directory also holds files it did not write ({shown}); "
-                                      f"not replacing it (move them away first)", str(out))
+            raise FileExistsError(
+                17,
+                f"the output dataset directory also holds files it did not write ({shown}); "
+                f"not replacing it (move them away first)",
+                str(out),
+            )
     else:
         _atomic.check_writable_dir(out, "the output")
 
@@ -370,9 +409,20 @@ def _remove_dataset(old: Path) -> None:
 
 # -------------------------------------------------------------------------------------------------------- driver
 
-def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | None" = None, stride: int = 1,
-               backend: str = "cpp", sources: "Sequence | None" = None, overwrite: bool = False,
-               progress: "bool | None" = None, split=SPLIT) -> dict:
+
+def preprocess(
+    tracks: Tracks,
+    out_dir,
+    *,
+    grid: str = "both",
+    workers: "int | None" = None,
+    stride: int = 1,
+    backend: str = "cpp",
+    sources: "Sequence | None" = None,
+    overwrite: bool = False,
+    progress: "bool | None" = None,
+    split=SPLIT,
+) -> dict:
     """Preprocess ``tracks`` into the dataset directory ``out_dir`` and return its manifest.
 
     Parameters
@@ -423,14 +473,13 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
         raise ValueError(f"`stride` must be a positive integer; got {stride!r}")
     stride = int(stride)
     split_pct = check_split(split)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
-                                or workers < 1):
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
         raise ValueError(f"`workers` must be a positive integer or None; got {workers!r}")
     K = _kernels(backend)
     if len(tracks) == 0:
         raise ValueError("no samples: the tracks table is empty")
     out = Path(os.fspath(out_dir))
-    _atomic.clean_stale(out.parent, out.name, remove_old=_remove_dataset)   # what a killed run left
+    _atomic.clean_stale(out.parent, out.name, remove_old=_remove_dataset)  # what a killed run left
     _check_target(out, overwrite)
     if not _is_sorted(tracks):
         tracks = tracks.sorted()
@@ -447,6 +496,7 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
     workers = int(workers) if workers is not None else max(1, min(os.cpu_count() or 1, 8))
     show = sys.stderr.isatty() if progress is None else bool(progress)
     from tqdm.auto import tqdm
+
     bar = tqdm(total=3 * len(roads) + 1, desc="preprocess", unit="step", disable=not show, leave=False)
     lock = threading.Lock()
 
@@ -458,8 +508,7 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
         lo, hi = int(bounds[r]), int(bounds[r + 1])
         return {k: getattr(tracks, k)[lo:hi] for k in ("vehicle", "time", "lane", "cls") + VALUES}
 
-    outer = ThreadPoolExecutor(max_workers=min(workers, max(1, len(roads)) + 1),
-                               thread_name_prefix="pip-preprocess")
+    outer = ThreadPoolExecutor(max_workers=min(workers, max(1, len(roads)) + 1), thread_name_prefix="pip-preprocess")
     inner = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pip-grid") if workers > 1 else None
     try:
         hashes = outer.submit(lambda: [_source(os.fspath(s)) for s in src])
@@ -485,9 +534,11 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
     n_samples = sum(res["sample_row"].shape[0] for res in results)
     if n_samples == 0:
         bar.close()
-        raise ValueError("no samples: no vehicle has 3 s of history and 5 s of future with another vehicle "
-                         "(with 3 s of history) inside its 25 x 5 grid; are the tracks at least 8 s long and "
-                         "is there traffic around them?")
+        raise ValueError(
+            "no samples: no vehicle has 3 s of history and 5 s of future with another vehicle "
+            "(with 3 s of history) inside its 25 x 5 grid; are the tracks at least 8 s long and "
+            "is there traffic around them?"
+        )
 
     try:
         _atomic.ensure_dir(out.parent, "the output's parent directory")
@@ -498,8 +549,9 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
         raise
     try:
         try:
-            manifest = _write(tmp, tracks, roads, bounds, results, grid, stride, backend, workers, source_info,
-                              split_pct)
+            manifest = _write(
+                tmp, tracks, roads, bounds, results, grid, stride, backend, workers, source_info, split_pct
+            )
         except OSError as exc:
             raise _atomic.write_error(exc, "the dataset", out) from None
         tick()
@@ -525,8 +577,9 @@ def preprocess(tracks: Tracks, out_dir, *, grid: str = "both", workers: "int | N
     return manifest
 
 
-def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, backend, workers,
-           source_info, split_pct) -> dict:
+def _write(
+    tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, backend, workers, source_info, split_pct
+) -> dict:
     names = fmt.array_names(grid)
     row_base = np.cumsum([0] + [r["n_rows"] for r in results])
     track_base = np.cumsum([0] + [r["n_tracks"] for r in results])
@@ -541,8 +594,7 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
     # the row table
     for col in fmt.ROW_COLUMNS:
         if col == "road":
-            pieces = [lambda r=r, res=res: np.full(res["n_rows"], r, dtype=np.int32)
-                      for r, res in zip(roads, results)]
+            pieces = [lambda r=r, res=res: np.full(res["n_rows"], r, dtype=np.int32) for r, res in zip(roads, results)]
         elif col == "track":
             pieces = [lambda i=i, res=res: res["track"] + track_base[i] for i, res in enumerate(results)]
         else:
@@ -582,8 +634,7 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
 
     # the files are independent: written by several threads (NumPy copies and casts without the GIL)
     with ThreadPoolExecutor(max_workers=max(1, min(workers, 4)), thread_name_prefix="pip-write") as ex:
-        futures = [ex.submit(_write_concat, tmp, name, names[name], pieces, total)
-                   for name, pieces, total in jobs]
+        futures = [ex.submit(_write_concat, tmp, name, names[name], pieces, total) for name, pieces, total in jobs]
         try:
             for f in futures:
                 f.result()
@@ -598,15 +649,22 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
     lat_t = np.concatenate([r["target_lat"] for r in results])
     lon_t = np.concatenate([r["target_lon"] for r in results])
     from ..kernels.samples import LATERAL, LONGITUDINAL
-    counts = {"rows_in": int(len(tracks)), "rows": n_rows, "tracks": int(track_base[-1]),
-              "samples": {}, "targets": {}, "lateral": {}, "longitudinal": {}}
+
+    counts = {
+        "rows_in": int(len(tracks)),
+        "rows": n_rows,
+        "tracks": int(track_base[-1]),
+        "samples": {},
+        "targets": {},
+        "lateral": {},
+        "longitudinal": {},
+    }
     for code, split in enumerate(fmt.SPLITS):
         st = split_t == code
         counts["samples"][split] = int(np.count_nonzero(split_s == code))
         counts["targets"][split] = int(np.count_nonzero(st))
         counts["lateral"][split] = {n: int(c) for n, c in zip(LATERAL, np.bincount(lat_t[st], minlength=3))}
-        counts["longitudinal"][split] = {n: int(c) for n, c in
-                                         zip(LONGITUDINAL, np.bincount(lon_t[st], minlength=2))}
+        counts["longitudinal"][split] = {n: int(c) for n, c in zip(LONGITUDINAL, np.bincount(lon_t[st], minlength=2))}
     counts["samples"]["all"], counts["targets"]["all"] = n_s, n_t
     for prefix, c in counts_nbr.items():
         counts[f"{prefix}s"] = c
@@ -618,23 +676,33 @@ def _write(tmp: Path, tracks: Tracks, roads, bounds, results, grid, stride, back
         info = {"index": r, "name": name, "recording": recording_of(name), "rows_in": hi - lo}
         if r in by_road:
             res = results[by_road[r]]
-            info.update(max_vehicle_id=int(tracks.vehicle[lo:hi].max()), rows=res["n_rows"],
-                        tracks=res["n_tracks"], samples=int(res["sample_row"].shape[0]),
-                        targets=int(res["target_row"].shape[0]))
+            info.update(
+                max_vehicle_id=int(tracks.vehicle[lo:hi].max()),
+                rows=res["n_rows"],
+                tracks=res["n_tracks"],
+                samples=int(res["sample_row"].shape[0]),
+                targets=int(res["target_row"].shape[0]),
+            )
         else:
             info.update(max_vehicle_id=None, rows=0, tracks=0, samples=0, targets=0)
         road_info.append(info)
 
     from .. import __version__
+
     manifest = {
         "format": fmt.FORMAT_NAME,
         "format_version": fmt.FORMAT_VERSION,
         "pip_native_version": __version__,
         "sources": source_info,
         "spec": SPEC.to_dict(),
-        "parameters": {**PARAMETERS, "split": dict(zip(fmt.SPLITS, split_pct)), "grid": grid,
-                       "stride": stride,
-                       "pip_grid": _grid_spec("pip"), "lane_grid": _grid_spec("lane")},
+        "parameters": {
+            **PARAMETERS,
+            "split": dict(zip(fmt.SPLITS, split_pct)),
+            "grid": grid,
+            "stride": stride,
+            "pip_grid": _grid_spec("pip"),
+            "lane_grid": _grid_spec("lane"),
+        },
         "run": {"backend": backend, "workers": workers},
         "roads": road_info,
         "counts": counts,

@@ -24,9 +24,18 @@ from ..io.ngsim_format import FEET, STOPPED_HEADWAY, write_txt
 __all__ = ["simulate_highway", "highway_tracks", "write_ngsim_txt"]
 
 
-def simulate_highway(n_rows: int = 100_000, *, lanes: int = 6, road_length: float = 800.0,
-                     lane_width: float = 3.66, seed: int = 0, dt: float = 0.1, inflow: float = 1.0,
-                     lane_change_rate: float = 1 / 40.0, brake_rate: float = 1 / 150.0) -> dict:
+def simulate_highway(
+    n_rows: int = 100_000,
+    *,
+    lanes: int = 6,
+    road_length: float = 800.0,
+    lane_width: float = 3.66,
+    seed: int = 0,
+    dt: float = 0.1,
+    inflow: float = 1.0,
+    lane_change_rate: float = 1 / 40.0,
+    brake_rate: float = 1 / 150.0,
+) -> dict:
     """Simulate until ``n_rows`` rows (vehicle x frame) are recorded; returns the NGSIM columns (SI units inside
     except where noted) as a dict of arrays sorted by (vehicle, frame).
 
@@ -37,24 +46,23 @@ def simulate_highway(n_rows: int = 100_000, *, lanes: int = 6, road_length: floa
     if n_rows < 1:
         raise ValueError(f"`n_rows` must be positive; got {n_rows}")
     rng = np.random.default_rng(seed)
-    lane_speed = np.linspace(22.0, 15.0, lanes)          # left lanes faster [m/s]
+    lane_speed = np.linspace(22.0, 15.0, lanes)  # left lanes faster [m/s]
     # state of the vehicles on the road
     vid = np.zeros(0, np.int64)
-    lon = np.zeros(0)          # centre [m]
+    lon = np.zeros(0)  # centre [m]
     v = np.zeros(0)
-    v0 = np.zeros(0)           # desired speed
+    v0 = np.zeros(0)  # desired speed
     length = np.zeros(0)
     width = np.zeros(0)
     cls = np.zeros(0, np.int64)
-    lane_from = np.zeros(0, np.int64)   # lane being left (== lane_to when not changing)
+    lane_from = np.zeros(0, np.int64)  # lane being left (== lane_to when not changing)
     lane_to = np.zeros(0, np.int64)
-    lc_t = np.zeros(0)         # time into the current lane change [s]; lc_dur when idle
+    lc_t = np.zeros(0)  # time into the current lane change [s]; lc_dur when idle
     lc_dur = np.zeros(0)
     brake_until = np.zeros(0)
     acc = np.zeros(0)
     next_id = 1
-    out = {k: [] for k in ("vid", "frame", "lat", "lon", "length", "width", "cls", "v", "a", "lane", "lead",
-                           "gap")}
+    out = {k: [] for k in ("vid", "frame", "lat", "lon", "length", "width", "cls", "v", "a", "lane", "lead", "gap")}
     written = 0
     frame = 0
     # IDM parameters
@@ -100,8 +108,9 @@ def simulate_highway(n_rows: int = 100_000, *, lanes: int = 6, road_length: floa
             dv = np.zeros(n)
             dv[has] = v[has] - v[lead[has]]
             # --- lane-change wishes: to a free adjacent lane
-            wish = (rng.random(n) < lane_change_rate * dt) & (lc_t >= lc_dur) & (lon > 30.0) \
-                & (lon < road_length - 60.0)
+            wish = (
+                (rng.random(n) < lane_change_rate * dt) & (lc_t >= lc_dur) & (lon > 30.0) & (lon < road_length - 60.0)
+            )
             for i in np.flatnonzero(wish):
                 side = -1 if (rng.random() < 0.5 and lane_to[i] > 1) or lane_to[i] == lanes else 1
                 ln = lane_to[i] + side
@@ -112,8 +121,7 @@ def simulate_highway(n_rows: int = 100_000, *, lanes: int = 6, road_length: floa
                 ahead = d[d >= 0]
                 behind = -d[d < 0]
                 need = max(8.0, 1.0 * v[i])
-                if (ahead.size and ahead.min() - length[i] < need) or (behind.size and behind.min() - length[i]
-                                                                       < need):
+                if (ahead.size and ahead.min() - length[i] < need) or (behind.size and behind.min() - length[i] < need):
                     continue
                 lane_from[i] = lane_to[i]
                 lane_to[i] = ln
@@ -156,8 +164,9 @@ def simulate_highway(n_rows: int = 100_000, *, lanes: int = 6, road_length: floa
             stay = lon - 0.5 * length < road_length
             if not stay.all():
                 (vid, lon, v, v0, length, width, cls, lane_from, lane_to, lc_t, lc_dur, brake_until, acc) = (
-                    a[stay] for a in (vid, lon, v, v0, length, width, cls, lane_from, lane_to, lc_t, lc_dur,
-                                      brake_until, acc))
+                    a[stay]
+                    for a in (vid, lon, v, v0, length, width, cls, lane_from, lane_to, lc_t, lc_dur, brake_until, acc)
+                )
         frame += 1
     cols = {k: np.concatenate(a) for k, a in out.items()}
     # rows are recorded frame by frame: the first n_rows of them, then sorted by (vehicle, frame)
@@ -185,9 +194,19 @@ def highway_tracks(n_rows: int = 100_000, *, seed: int = 0, name: str = "synthet
     from ..io.tracks import Tracks
 
     c = simulate_highway(n_rows, seed=seed, **kwargs)
-    return Tracks(road=np.zeros(c["vid"].shape[0], np.int64), vehicle=c["vid"], time=(c["frame"] + 1) / 10.0,
-                  lat=c["lat"], lon=c["lon"], lane=c["lane"], length=c["length"], width=c["width"], cls=c["cls"],
-                  speed=c["v"], road_names=(name,))
+    return Tracks(
+        road=np.zeros(c["vid"].shape[0], np.int64),
+        vehicle=c["vid"],
+        time=(c["frame"] + 1) / 10.0,
+        lat=c["lat"],
+        lon=c["lon"],
+        lane=c["lane"],
+        length=c["length"],
+        width=c["width"],
+        cls=c["cls"],
+        speed=c["v"],
+        road_names=(name,),
+    )
 
 
 def write_ngsim_txt(path, n_rows: int = 100_000, *, seed: int = 0, **kwargs) -> Path:

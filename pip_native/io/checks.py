@@ -33,14 +33,13 @@ import numpy as np
 
 from ..errors import DataWarning, FormatError
 
-__all__ = ["MAX_POSITION", "MAX_SPEED", "MAX_LENGTH", "MAX_WIDTH", "MAX_TIME", "Finding", "findings",
-           "report_to_file"]
+__all__ = ["MAX_POSITION", "MAX_SPEED", "MAX_LENGTH", "MAX_WIDTH", "MAX_TIME", "Finding", "findings", "report_to_file"]
 
-MAX_POSITION = 1e6    #: [m] largest |lat|, |lon| accepted
-MAX_SPEED = 100.0     #: [m/s] speeds and jumps beyond this are reported (360 km/h)
-MAX_LENGTH = 100.0    #: [m] largest vehicle length accepted (4 x the longest truck)
-MAX_WIDTH = 20.0      #: [m] largest vehicle width accepted
-MAX_TIME = 1e9        #: [s] largest |time| accepted (about 32 years)
+MAX_POSITION = 1e6  #: [m] largest |lat|, |lon| accepted
+MAX_SPEED = 100.0  #: [m/s] speeds and jumps beyond this are reported (360 km/h)
+MAX_LENGTH = 100.0  #: [m] largest vehicle length accepted (4 x the longest truck)
+MAX_WIDTH = 20.0  #: [m] largest vehicle width accepted
+MAX_TIME = 1e9  #: [s] largest |time| accepted (about 32 years)
 _I32, _I8 = np.iinfo(np.int32), np.iinfo(np.int8)
 _F32_MAX = float(np.finfo(np.float32).max)
 
@@ -49,10 +48,10 @@ _F32_MAX = float(np.finfo(np.float32).max)
 class Finding:
     """Rows of one column that break one rule."""
 
-    field: str          #: the Tracks column ("position" for the jump check: lat and lon)
-    rows: np.ndarray    #: indices of the offending rows (at least one)
-    problem: str        #: what is wrong with the first of them, e.g. "speed 150 m/s is over 100 m/s"
-    fatal: bool         #: an error (True) or a warning (False)
+    field: str  #: the Tracks column ("position" for the jump check: lat and lon)
+    rows: np.ndarray  #: indices of the offending rows (at least one)
+    problem: str  #: what is wrong with the first of them, e.g. "speed 150 m/s is over 100 m/s"
+    fatal: bool  #: an error (True) or a warning (False)
 
 
 def _first(mask: np.ndarray):
@@ -75,41 +74,67 @@ def findings(cols: dict, *, warn: bool = True) -> list:
 
     v = cols.get("vehicle")
     if v is not None:
-        rule("vehicle", v < 0, lambda i: f"vehicle id {v[i]} is negative (the split places a vehicle by its id "
-                                         f"within 0 ... the recording's largest id)")
+        rule(
+            "vehicle",
+            v < 0,
+            lambda i: (
+                f"vehicle id {v[i]} is negative (the split places a vehicle by its id "
+                f"within 0 ... the recording's largest id)"
+            ),
+        )
     lane = cols.get("lane")
     if lane is not None:
-        rule("lane", (lane < _I32.min) | (lane > _I32.max),
-             lambda i: f"lane id {lane[i]} is outside the 32-bit range the dataset stores lane ids in")
+        rule(
+            "lane",
+            (lane < _I32.min) | (lane > _I32.max),
+            lambda i: f"lane id {lane[i]} is outside the 32-bit range the dataset stores lane ids in",
+        )
     cls = cols.get("cls")
     if cls is not None:
-        rule("cls", (cls < _I8.min) | (cls > _I8.max),
-             lambda i: f"class code {cls[i]} is outside the 8-bit range the dataset stores class codes in")
+        rule(
+            "cls",
+            (cls < _I8.min) | (cls > _I8.max),
+            lambda i: f"class code {cls[i]} is outside the 8-bit range the dataset stores class codes in",
+        )
     for name in ("lat", "lon"):
         a = cols.get(name)
         if a is not None:
-            rule(name, ~(np.abs(a) <= MAX_POSITION),
-                 lambda i, a=a, name=name: f"{name} {a[i]:.6g} m is not a position within {MAX_POSITION:g} m of "
-                                           f"the origin (wrong units?)")
+            rule(
+                name,
+                ~(np.abs(a) <= MAX_POSITION),
+                lambda i, a=a, name=name: (
+                    f"{name} {a[i]:.6g} m is not a position within {MAX_POSITION:g} m of the origin (wrong units?)"
+                ),
+            )
     for name, limit in (("length", MAX_LENGTH), ("width", MAX_WIDTH)):
         a = cols.get(name)
         if a is not None:
-            rule(name, ~((a > 0) & (a <= limit)),
-                 lambda i, a=a, name=name, limit=limit: f"vehicle {name} {a[i]:.6g} m is not a size in "
-                                                        f"(0, {limit:g}] m (wrong units?)")
+            rule(
+                name,
+                ~((a > 0) & (a <= limit)),
+                lambda i, a=a, name=name, limit=limit: (
+                    f"vehicle {name} {a[i]:.6g} m is not a size in (0, {limit:g}] m (wrong units?)"
+                ),
+            )
     t = cols.get("time")
     if t is not None:
-        rule("time", ~(np.abs(t) <= MAX_TIME),
-             lambda i: f"time {t[i]:.6g} s is further than {MAX_TIME:g} s from 0")
+        rule("time", ~(np.abs(t) <= MAX_TIME), lambda i: f"time {t[i]:.6g} s is further than {MAX_TIME:g} s from 0")
     speed = cols.get("speed")
     if speed is not None:
-        rule("speed", ~(np.abs(speed) <= _F32_MAX),
-             lambda i: f"speed {speed[i]:.6g} m/s does not fit the float32 the dataset stores speeds in")
+        rule(
+            "speed",
+            ~(np.abs(speed) <= _F32_MAX),
+            lambda i: f"speed {speed[i]:.6g} m/s does not fit the float32 the dataset stores speeds in",
+        )
     if not warn:
         return out
     if speed is not None:
-        rule("speed", np.abs(speed) > MAX_SPEED,
-             lambda i: f"speed {speed[i]:.6g} m/s is over {MAX_SPEED:g} m/s", fatal=False)
+        rule(
+            "speed",
+            np.abs(speed) > MAX_SPEED,
+            lambda i: f"speed {speed[i]:.6g} m/s is over {MAX_SPEED:g} m/s",
+            fatal=False,
+        )
     lat, lon = cols.get("lat"), cols.get("lon")
     if v is not None and t is not None and lat is not None and lon is not None and v.shape[0] > 1:
         same = v[1:] == v[:-1]
@@ -120,26 +145,35 @@ def findings(cols: dict, *, warn: bool = True) -> list:
         step = np.hypot(np.diff(lat), np.diff(lon))
         with np.errstate(invalid="ignore", divide="ignore"):
             fast = same & (dt > 0) & (step > MAX_SPEED * dt)
-        rule("position", np.r_[False, fast],
-             lambda i: f"the vehicle moves {step[i - 1]:.6g} m in {dt[i - 1]:.6g} s since its previous sample "
-                       f"({step[i - 1] / dt[i - 1]:.6g} m/s, over {MAX_SPEED:g} m/s)", fatal=False)
+        rule(
+            "position",
+            np.r_[False, fast],
+            lambda i: (
+                f"the vehicle moves {step[i - 1]:.6g} m in {dt[i - 1]:.6g} s since its previous sample "
+                f"({step[i - 1] / dt[i - 1]:.6g} m/s, over {MAX_SPEED:g} m/s)"
+            ),
+            fatal=False,
+        )
     out.sort(key=lambda f: not f.fatal)
     return out
 
 
-def report_to_file(path, found: list, line: np.ndarray, vehicle: np.ndarray, names: dict,
-                   stacklevel: int = 4) -> None:
+def report_to_file(path, found: list, line: np.ndarray, vehicle: np.ndarray, names: dict, stacklevel: int = 4) -> None:
     """FormatError for the first error (file, line, column as the file names it, vehicle); one DataWarning per
     warning rule, with its count and first row. ``names``: Tracks column -> the file's column name."""
     for f in found:
         if f.fatal:
             i = int(f.rows[0])
-            raise FormatError(path, f.problem, line=int(line[i]), column=names.get(f.field, f.field),
-                              vehicle=int(vehicle[i]))
+            raise FormatError(
+                path, f.problem, line=int(line[i]), column=names.get(f.field, f.field), vehicle=int(vehicle[i])
+            )
     for f in found:
         i = int(f.rows[0])
         n = f.rows.shape[0]
-        warnings.warn(DataWarning(
-            f"{path}, column {names.get(f.field, f.field)!r}: {n} row{'s' if n > 1 else ''} with implausible "
-            f"values, used as given; the first on line {int(line[i])}, vehicle {int(vehicle[i])}: {f.problem}"),
-            stacklevel=stacklevel)
+        warnings.warn(
+            DataWarning(
+                f"{path}, column {names.get(f.field, f.field)!r}: {n} row{'s' if n > 1 else ''} with implausible "
+                f"values, used as given; the first on line {int(line[i])}, vehicle {int(vehicle[i])}: {f.problem}"
+            ),
+            stacklevel=stacklevel,
+        )

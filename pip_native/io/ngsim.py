@@ -43,11 +43,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .checks import findings, report_to_file
-from .tables import (Layout, existing_file, first_line, looks_numeric, read_table, refuse_duplicates, split_fields,
-                   stem)
 from ..errors import FormatError
+from .checks import findings, report_to_file
 from .ngsim_format import CSV_COLUMNS, FEET, FRAME_RATE, INTEGER_COLUMNS, TXT_COLUMNS
+from .tables import Layout, existing_file, first_line, looks_numeric, read_table, refuse_duplicates, split_fields, stem
 from .tracks import Tracks
 
 __all__ = ["read_ngsim", "TXT_COLUMNS", "CSV_COLUMNS", "FEET", "FRAME_RATE", "LOCATIONS"]
@@ -64,23 +63,46 @@ US101_LANE_CLAMP = 6
 
 _USED = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "Lane_ID")
 #: Tracks column -> the column of the file it comes from, for the messages of the plausibility checks
-_CHECKED_AS = {"vehicle": "Vehicle_ID", "time": "Frame_ID", "lat": "Local_X", "lon": "Local_Y", "lane": "Lane_ID",
-               "length": "v_Length", "width": "v_Width", "cls": "v_Class", "speed": "v_Vel",
-               "position": "Local_X, Local_Y"}
+_CHECKED_AS = {
+    "vehicle": "Vehicle_ID",
+    "time": "Frame_ID",
+    "lat": "Local_X",
+    "lon": "Local_Y",
+    "lane": "Lane_ID",
+    "length": "v_Length",
+    "width": "v_Width",
+    "cls": "v_Class",
+    "speed": "v_Vel",
+    "position": "Local_X, Local_Y",
+}
 #: the recording periods as the original files and folders name them
-_WINDOWS = {"us-101": ("0750am-0805am", "0805am-0820am", "0820am-0835am"),
-            "i-80": ("0400pm-0415pm", "0500pm-0515pm", "0515pm-0530pm", "0400-0415", "0500-0515", "0515-0530")}
+_WINDOWS = {
+    "us-101": ("0750am-0805am", "0805am-0820am", "0820am-0835am"),
+    "i-80": ("0400pm-0415pm", "0500pm-0515pm", "0515pm-0530pm", "0400-0415", "0500-0515", "0515-0530"),
+}
 
 
 def _txt_layout(header: bool, sep) -> Layout:
-    return Layout(columns=TXT_COLUMNS, header=header, sep=sep, required=TXT_COLUMNS, integer=INTEGER_COLUMNS,
-                  what="an NGSIM trajectory file (.txt layout)")
+    return Layout(
+        columns=TXT_COLUMNS,
+        header=header,
+        sep=sep,
+        required=TXT_COLUMNS,
+        integer=INTEGER_COLUMNS,
+        what="an NGSIM trajectory file (.txt layout)",
+    )
 
 
 def _csv_layout(header: bool, sep) -> Layout:
-    return Layout(columns=CSV_COLUMNS, header=header, sep=sep, text=("Location",),
-                  required=_USED + ("Global_Time", "Location"), integer=INTEGER_COLUMNS + ("Direction",),
-                  what="the NGSIM portal CSV export")
+    return Layout(
+        columns=CSV_COLUMNS,
+        header=header,
+        sep=sep,
+        text=("Location",),
+        required=_USED + ("Global_Time", "Location"),
+        integer=INTEGER_COLUMNS + ("Direction",),
+        what="the NGSIM portal CSV export",
+    )
 
 
 def _location_key(name) -> str:
@@ -100,9 +122,13 @@ def _sniff(path: Path) -> Layout:
             return _txt_layout(False, sep)
         if len(tokens) == len(CSV_COLUMNS):
             return _csv_layout(False, sep)
-        raise FormatError(path, f"has {len(tokens)} fields; an NGSIM trajectory file has {len(TXT_COLUMNS)} "
-                                f"(the .txt layout, no header) or {len(CSV_COLUMNS)} (the portal CSV export, "
-                                f"with a header)", line=1)
+        raise FormatError(
+            path,
+            f"has {len(tokens)} fields; an NGSIM trajectory file has {len(TXT_COLUMNS)} "
+            f"(the .txt layout, no header) or {len(CSV_COLUMNS)} (the portal CSV export, "
+            f"with a header)",
+            line=1,
+        )
     names = {t.lower() for t in tokens}
     if "location" in names or len(names & {c.lower() for c in CSV_COLUMNS[14:20]}) >= 3:
         return _csv_layout(True, sep)
@@ -180,6 +206,7 @@ def read_ngsim(paths, location: "str | None" = None, *, clamp_us101_lanes: bool 
 
 # --------------------------------------------------------------------------------------------------- readers
 
+
 def _read_txt(path: Path, layout: Layout, location, clamp: bool) -> Tracks:
     keep = _USED + ("_line",)
     chunks = [c[list(keep)] for c in read_table(path, layout)]
@@ -195,7 +222,7 @@ def _read_txt(path: Path, layout: Layout, location, clamp: bool) -> Tracks:
 def _read_csv(path: Path, layout: Layout, location, clamp: bool) -> Tracks:
     want = None if location is None else _location_key(location)
     keep = _USED + ("Global_Time", "Direction", "Location", "_line")
-    present = {}   # location key -> name as written in the file
+    present = {}  # location key -> name as written in the file
     chunks = []
     for c in read_table(path, layout):
         codes, uniques = pd.factorize(c["Location"])
@@ -227,16 +254,23 @@ def _read_csv(path: Path, layout: Layout, location, clamp: bool) -> Tracks:
     clocks = np.unique(g0)
     starts = clocks[np.r_[True, np.diff(clocks) > PERIOD_GAP_MS]]
     if len(starts) > MAX_PERIODS:
-        raise FormatError(path, f"the rows of {loc} fall into {len(starts)} recording periods by their clock "
-                                f"(Global_Time - 100 x Frame_ID, the time of frame 0, differs by more than "
-                                f"{PERIOD_GAP_MS} ms between them); NGSIM locations have at most 3: is Global_Time "
-                                f"in milliseconds and Frame_ID in 0.1 s frames?")
+        raise FormatError(
+            path,
+            f"the rows of {loc} fall into {len(starts)} recording periods by their clock "
+            f"(Global_Time - 100 x Frame_ID, the time of frame 0, differs by more than "
+            f"{PERIOD_GAP_MS} ms between them); NGSIM locations have at most 3: is Global_Time "
+            f"in milliseconds and Frame_ID in 0.1 s frames?",
+        )
     period = np.searchsorted(starts, g0, side="right") - 1
     arterial = loc not in FREEWAYS and df["Direction"].notna().any()
     if arterial and df["Direction"].isna().any():
         i = int(np.argmax(df["Direction"].isna().to_numpy()))
-        raise FormatError(path, "missing Direction (other rows of this location have one)",
-                          line=int(df["_line"].iat[i]), column="Direction")
+        raise FormatError(
+            path,
+            "missing Direction (other rows of this location have one)",
+            line=int(df["_line"].iat[i]),
+            column="Direction",
+        )
 
     roads, names = [], []
     for k in range(len(starts)):
@@ -251,13 +285,15 @@ def _read_csv(path: Path, layout: Layout, location, clamp: bool) -> Tracks:
         direction = pdf["Direction"].to_numpy(np.int64)
         for code in np.unique(direction):
             dname = f"{pname}/{DIRECTIONS.get(int(code), f'dir{int(code)}')}"
-            roads.append(_road(path, pdf[direction == code], clamp=False, arterial=True, what=dname,
-                               direction=int(code)))
+            roads.append(
+                _road(path, pdf[direction == code], clamp=False, arterial=True, what=dname, direction=int(code))
+            )
             names.append(dname)
     return _tracks(roads, names, path)
 
 
 # --------------------------------------------------------------------------------------------------- one road
+
 
 def _road(path: Path, df: pd.DataFrame, *, clamp: bool, arterial: bool, what: str, direction: int = 0) -> dict:
     df = df.sort_values(["Vehicle_ID", "Frame_ID"], kind="stable")
@@ -297,13 +333,24 @@ def _road(path: Path, df: pd.DataFrame, *, clamp: bool, arterial: bool, what: st
     else:
         mirror = False
         if net < 0:
-            raise FormatError(path, f"the vehicles of {what} travel toward decreasing Local_Y "
-                                    f"({net:.1f} ft net); NGSIM freeway data travel toward increasing Local_Y")
+            raise FormatError(
+                path,
+                f"the vehicles of {what} travel toward decreasing Local_Y "
+                f"({net:.1f} ft net); NGSIM freeway data travel toward increasing Local_Y",
+            )
     length_m = length * FEET
     front = (-y if mirror else y) * FEET
-    out = dict(vehicle=vehicle, time=frame / FRAME_RATE, lat=(-x if mirror else x) * FEET,
-               lon=front - length_m / 2, lane=lane, length=length_m, width=width * FEET, cls=cls,
-               speed=speed * FEET)
+    out = dict(
+        vehicle=vehicle,
+        time=frame / FRAME_RATE,
+        lat=(-x if mirror else x) * FEET,
+        lon=front - length_m / 2,
+        lane=lane,
+        length=length_m,
+        width=width * FEET,
+        cls=cls,
+        speed=speed * FEET,
+    )
     report_to_file(path, findings(out), line, vehicle, _CHECKED_AS)  # before the clamp: Lane_ID as in the file
     if clamp:
         out["lane"] = np.minimum(lane, US101_LANE_CLAMP)
@@ -319,8 +366,12 @@ def _check_duplicates(path: Path, df: pd.DataFrame) -> None:
         i = int(np.argmax(dup))
         line = df["_line"].to_numpy(np.int64)
         first, second = sorted((int(line[i]), int(line[i + 1])))
-        raise FormatError(path, f"a second row for frame {frame[i]} (the first is on line {first})",
-                          line=second, vehicle=int(vehicle[i]))
+        raise FormatError(
+            path,
+            f"a second row for frame {frame[i]} (the first is on line {first})",
+            line=second,
+            vehicle=int(vehicle[i]),
+        )
 
 
 def _tracks(roads: list, names: list, path: Path) -> Tracks:

@@ -21,17 +21,38 @@ from ..spec import FT
 
 __all__ = ["FEET", "FRAME_RATE", "TXT_COLUMNS", "CSV_COLUMNS", "INTEGER_COLUMNS", "STOPPED_HEADWAY", "write_txt"]
 
-FEET = FT              #: metres per foot
-FRAME_RATE = 10       #: NGSIM frames per second (frames are 0.1 s apart)
+FEET = FT  #: metres per foot
+FRAME_RATE = 10  #: NGSIM frames per second (frames are 0.1 s apart)
 
 #: the 18 columns of an original NGSIM trajectory file, in order
-TXT_COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X", "Global_Y",
-               "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding", "Following",
-               "Space_Headway", "Time_Headway")
+TXT_COLUMNS = (
+    "Vehicle_ID",
+    "Frame_ID",
+    "Total_Frames",
+    "Global_Time",
+    "Local_X",
+    "Local_Y",
+    "Global_X",
+    "Global_Y",
+    "v_Length",
+    "v_Width",
+    "v_Class",
+    "v_Vel",
+    "v_Acc",
+    "Lane_ID",
+    "Preceding",
+    "Following",
+    "Space_Headway",
+    "Time_Headway",
+)
 #: the 25 columns of the portal's CSV export: the 18 with six zone and movement columns before Preceding, and
 #: Location last
-CSV_COLUMNS = TXT_COLUMNS[:14] + ("O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement") \
-    + TXT_COLUMNS[14:] + ("Location",)
+CSV_COLUMNS = (
+    TXT_COLUMNS[:14]
+    + ("O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement")
+    + TXT_COLUMNS[14:]
+    + ("Location",)
+)
 #: the columns that hold whole numbers (ids, counts, codes); Global_Time [ms] is written as one too
 INTEGER_COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "v_Class", "Lane_ID", "Preceding", "Following")
 #: NGSIM's Time_Headway of a stopped vehicle [s]
@@ -52,6 +73,7 @@ def write_txt(columns: dict, path) -> int:
         a = np.asarray(columns[name])
         arrays.append(pa.array(a.astype(np.int64) if name in _WRITTEN_AS_INTEGER else np.round(a, 3) + 0.0))
     table = pa.Table.from_arrays(arrays, names=list(TXT_COLUMNS))
-    pacsv.write_csv(table, str(path), write_options=pacsv.WriteOptions(include_header=False, delimiter=" ",
-                                                                       quoting_style="none"))
+    pacsv.write_csv(
+        table, str(path), write_options=pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
+    )
     return Path(path).stat().st_size

@@ -26,8 +26,19 @@ import pandas as pd
 from .._hash import file_sha256
 from ..errors import DataWarning, FormatError
 
-__all__ = ["existing_file", "refuse_duplicates", "open_text", "first_line", "raw_line",
-           "split_fields", "looks_numeric", "stem", "Layout", "read_table", "match_columns"]
+__all__ = [
+    "existing_file",
+    "refuse_duplicates",
+    "open_text",
+    "first_line",
+    "raw_line",
+    "split_fields",
+    "looks_numeric",
+    "stem",
+    "Layout",
+    "read_table",
+    "match_columns",
+]
 
 _COMPRESSED = {".gz": gzip.open, ".bz2": bz2.open, ".xz": lzma.open}
 #: rows per chunk pandas hands back; bounds the memory of a multi-gigabyte portal export
@@ -70,8 +81,11 @@ def refuse_duplicates(paths) -> None:
             except OSError:
                 continue
             if d in digests:
-                raise FormatError(p, f"has the same content as {digests[d]} (sha256 {d[:16]}...): the same data "
-                                     f"given twice would be counted twice; give each input once")
+                raise FormatError(
+                    p,
+                    f"has the same content as {digests[d]} (sha256 {d[:16]}...): the same data "
+                    f"given twice would be counted twice; give each input once",
+                )
             digests[d] = p
 
 
@@ -162,8 +176,11 @@ def match_columns(path: Path, found: Sequence[str], expected: Sequence[str], wha
             parts.append(f"missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
         if extra:
             parts.append(f"unexpected column{'s' if len(extra) > 1 else ''} {', '.join(extra)}")
-        raise FormatError(path, f"{' and '.join(parts)} in the header; {what} has the {len(expected)} columns "
-                                f"{', '.join(expected)}", line=1)
+        raise FormatError(
+            path,
+            f"{' and '.join(parts)} in the header; {what} has the {len(expected)} columns {', '.join(expected)}",
+            line=1,
+        )
     return mapping
 
 
@@ -174,14 +191,14 @@ class Layout:
     columns: tuple
     header: bool
     sep: "str | None"
-    text: tuple = ()        #: columns read as text; every other column must hold numbers
-    required: tuple = ()    #: columns that may hold no missing value (others may be empty)
-    integer: tuple = ()     #: columns whose values must be whole numbers
+    text: tuple = ()  #: columns read as text; every other column must hold numbers
+    required: tuple = ()  #: columns that may hold no missing value (others may be empty)
+    integer: tuple = ()  #: columns whose values must be whole numbers
     what: str = "the file"  #: the format's name, for messages
 
 
 _INT64_MAX = int(np.iinfo(np.int64).max)
-_EXACT_FLOAT_INT = float(2 ** 53)
+_EXACT_FLOAT_INT = float(2**53)
 _EXPECTED = re.compile(r"Expected (\d+) fields in line (\d+), saw (\d+)")
 
 
@@ -280,8 +297,9 @@ def _checked(path: Path, chunk: pd.DataFrame, layout: Layout, n_fields: int) -> 
         s = chunk[col]
         if s.dtype.kind == "u" and s.size and int(s.max()) > _INT64_MAX:  # pandas reads 2**63 ... 2**64 - 1 as uint64
             i = int(np.argmax(s.to_numpy() > _INT64_MAX))
-            raise FormatError(path, f"{int(s.iloc[i])} is outside the range of 64-bit integers",
-                              line=int(lines[i]), column=col)
+            raise FormatError(
+                path, f"{int(s.iloc[i])} is outside the range of 64-bit integers", line=int(lines[i]), column=col
+            )
         if s.dtype.kind in "iu":
             continue  # read exactly
         v = s.to_numpy(dtype=np.float64)
@@ -294,9 +312,14 @@ def _checked(path: Path, chunk: pd.DataFrame, layout: Layout, n_fields: int) -> 
         big = np.abs(v) > _EXACT_FLOAT_INT
         if big.any():
             i = int(np.argmax(big))
-            raise FormatError(path, f"{float(v[i]):.17g} is too large to be read exactly as a whole number "
-                                    f"(|value| > 2**53 in a column that also holds decimals or missing values, "
-                                    f"or beyond the 64-bit range)", line=int(lines[i]), column=col)
+            raise FormatError(
+                path,
+                f"{float(v[i]):.17g} is too large to be read exactly as a whole number "
+                f"(|value| > 2**53 in a column that also holds decimals or missing values, "
+                f"or beyond the 64-bit range)",
+                line=int(lines[i]),
+                column=col,
+            )
     return chunk
 
 
@@ -313,8 +336,13 @@ def _warn_if_cut(path: Path, last_line: int) -> None:
         f.seek(-1, os.SEEK_END)
         end = f.read(1)
     if end not in (b"\n", b"\r"):
-        warnings.warn(DataWarning(f"{path}, line {last_line}: the file does not end with a line break, so its last "
-                                  f"line may be cut short (a truncated copy?); it is read as it is"), stacklevel=3)
+        warnings.warn(
+            DataWarning(
+                f"{path}, line {last_line}: the file does not end with a line break, so its last "
+                f"line may be cut short (a truncated copy?); it is read as it is"
+            ),
+            stacklevel=3,
+        )
 
 
 def _is_last_line(path: Path, line: int) -> bool:

@@ -23,18 +23,18 @@ class Tracks:
     One row per (road, vehicle, time sample), sorted by (road, vehicle, time) (see :meth:`sorted`).
     """
 
-    road: np.ndarray     #: int64 index into road_names; a road is one file/recording (and highD direction)
+    road: np.ndarray  #: int64 index into road_names; a road is one file/recording (and highD direction)
     vehicle: np.ndarray  #: int64 vehicle id, unique within a road
-    time: np.ndarray     #: float64 [s]
-    lat: np.ndarray      #: float64 [m] lateral position of the centre, increasing toward higher lane ids
-    lon: np.ndarray      #: float64 [m] longitudinal position of the centre, increasing in the direction of travel
-    lane: np.ndarray     #: int64 lane id, 1 = the driver's leftmost lane
-    length: np.ndarray   #: float64 [m]
-    width: np.ndarray    #: float64 [m]
-    cls: np.ndarray      #: int64 class code (VEHICLE_CLASSES)
-    speed: np.ndarray    #: float64 [m/s]
+    time: np.ndarray  #: float64 [s]
+    lat: np.ndarray  #: float64 [m] lateral position of the centre, increasing toward higher lane ids
+    lon: np.ndarray  #: float64 [m] longitudinal position of the centre, increasing in the direction of travel
+    lane: np.ndarray  #: int64 lane id, 1 = the driver's leftmost lane
+    length: np.ndarray  #: float64 [m]
+    width: np.ndarray  #: float64 [m]
+    cls: np.ndarray  #: int64 class code (VEHICLE_CLASSES)
+    speed: np.ndarray  #: float64 [m/s]
     road_names: tuple = ()  #: names of the roads, e.g. "ngsim/us-101/trajectories-0750am-0805am" or "highd/01/dir1"
-    sources: tuple = ()     #: source files the table was read from
+    sources: tuple = ()  #: source files the table was read from
 
     def __post_init__(self):
         n = None
@@ -45,8 +45,9 @@ class Tracks:
             a = np.asarray(getattr(self, f.name))
             want = np.int64 if f.name in _INT else np.float64
             if a.dtype.kind not in ("iu" if want is np.int64 else "fiu"):
-                raise TypeError(f"Tracks.{f.name} must be {'integer' if want is np.int64 else 'numeric'}; "
-                                f"got dtype {a.dtype}")
+                raise TypeError(
+                    f"Tracks.{f.name} must be {'integer' if want is np.int64 else 'numeric'}; got dtype {a.dtype}"
+                )
             a = np.ascontiguousarray(a, dtype=want)
             if a.ndim != 1:
                 raise ValueError(f"Tracks.{f.name} must be one-dimensional; got shape {a.shape}")
@@ -61,8 +62,9 @@ class Tracks:
             a = getattr(self, name)
             if a.size and not np.isfinite(a).all():
                 i = int(np.argmax(~np.isfinite(a)))
-                raise ValueError(f"Tracks.{name} has a non-finite value at row {i} "
-                                 f"(road {self.road[i]}, vehicle {self.vehicle[i]})")
+                raise ValueError(
+                    f"Tracks.{name} has a non-finite value at row {i} (road {self.road[i]}, vehicle {self.vehicle[i]})"
+                )
 
     def __len__(self) -> int:
         return int(self.road.shape[0])
@@ -73,8 +75,9 @@ class Tracks:
 
     def take(self, index) -> "Tracks":
         """Rows selected by an index array or boolean mask, road names kept."""
-        return Tracks(**{k: v[index] for k, v in self.columns.items()}, road_names=self.road_names,
-                      sources=self.sources)
+        return Tracks(
+            **{k: v[index] for k, v in self.columns.items()}, road_names=self.road_names, sources=self.sources
+        )
 
     def sorted(self) -> "Tracks":
         """Sorted by (road, vehicle, time); stable, so already-sorted input is returned unchanged in order."""
@@ -98,13 +101,19 @@ class Tracks:
             names.extend(p.road_names)
             sources.extend(p.sources)
             offset += len(p.road_names)
-        return Tracks(**{k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()},
-                      road_names=tuple(names), sources=tuple(sources))
+        return Tracks(
+            **{k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()},
+            road_names=tuple(names),
+            sources=tuple(sources),
+        )
 
     def to_pandas(self):
         import pandas as pd
 
         df = pd.DataFrame(self.columns)
-        df["road"] = pd.Categorical.from_codes(self.road, categories=list(self.road_names)) \
-            if len(set(self.road_names)) == len(self.road_names) else self.road
+        df["road"] = (
+            pd.Categorical.from_codes(self.road, categories=list(self.road_names))
+            if len(set(self.road_names)) == len(self.road_names)
+            else self.road
+        )
         return df

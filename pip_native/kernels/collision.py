@@ -16,13 +16,13 @@ __all__ = ["first_collision"]
 class _Prepared(NamedTuple):
     """The C++ kernel's arguments: every array C-contiguous float64, poses flattened step-major."""
 
-    a_poses: np.ndarray    #: (P, T*3)
-    a_size: np.ndarray     #: (P, 2) or (1, 2)
-    b_poses: np.ndarray    #: (M, T*3), or (P*M, T*3) when per_plan
-    b_size: np.ndarray     #: (M, 2)
+    a_poses: np.ndarray  #: (P, T*3)
+    a_size: np.ndarray  #: (P, 2) or (1, 2)
+    b_poses: np.ndarray  #: (M, T*3), or (P*M, T*3) when per_plan
+    b_size: np.ndarray  #: (M, 2)
     b_inflate: np.ndarray  #: (M, T) or (P*M, T) matching b_poses, (M, 2T) / (P*M, 2T) per axis, or (0, 0)
-    steps: int             #: T
-    per_plan: bool         #: b_poses was (P, M, T, 3)
+    steps: int  #: T
+    per_plan: bool  #: b_poses was (P, M, T, 3)
 
 
 def _require_positive(name: str, a: np.ndarray) -> None:
@@ -44,13 +44,17 @@ def prepare(a_poses, a_size, b_poses, b_size, b_inflate) -> _Prepared:
     per_plan = b_poses.ndim == 4
     if per_plan:
         if b_poses.shape[0] != p or b_poses.shape[2:] != (t, 3):
-            raise ValueError(f"`b_poses` must have shape (M, {t}, 3) (shared) or ({p}, M, {t}, 3) (one future per "
-                             f"plan) like `a_poses` {a_poses.shape}; got {b_poses.shape}")
+            raise ValueError(
+                f"`b_poses` must have shape (M, {t}, 3) (shared) or ({p}, M, {t}, 3) (one future per "
+                f"plan) like `a_poses` {a_poses.shape}; got {b_poses.shape}"
+            )
         m = b_poses.shape[1]
     else:
         if b_poses.shape[1:] != (t, 3):
-            raise ValueError(f"`b_poses` must have shape (M, {t}, 3) (shared) or ({p}, M, {t}, 3) (one future per "
-                             f"plan) like `a_poses` {a_poses.shape}; got {b_poses.shape}")
+            raise ValueError(
+                f"`b_poses` must have shape (M, {t}, 3) (shared) or ({p}, M, {t}, 3) (one future per "
+                f"plan) like `a_poses` {a_poses.shape}; got {b_poses.shape}"
+            )
         m = b_poses.shape[0]
     b_size = as_float("b_size", b_size, shape=(m, 2))
     _require_positive("b_size", b_size)
@@ -59,22 +63,26 @@ def prepare(a_poses, a_size, b_poses, b_size, b_inflate) -> _Prepared:
     else:
         inflate = as_float("b_inflate", b_inflate)
         if inflate.shape not in (b_poses.shape[:-1], b_poses.shape[:-1] + (2,)):
-            raise ValueError(f"`b_inflate` must have shape {b_poses.shape[:-1]} (one margin per step) or "
-                             f"{b_poses.shape[:-1] + (2,)} (length and width margins per step), matching "
-                             f"`b_poses` {b_poses.shape}; got {inflate.shape}")
+            raise ValueError(
+                f"`b_inflate` must have shape {b_poses.shape[:-1]} (one margin per step) or "
+                f"{b_poses.shape[:-1] + (2,)} (length and width margins per step), matching "
+                f"`b_poses` {b_poses.shape}; got {inflate.shape}"
+            )
         if inflate.size and not np.all(inflate >= 0):
             bad = tuple(int(i) for i in np.argwhere(~(inflate >= 0))[0])
             raise ValueError(f"`b_inflate` must be >= 0; got {inflate[bad]} at index {bad}")
     rows = p * m if per_plan else m
     check_allocation("first_collision output (P x M)", p * m, 8)
-    if b_inflate is not None:   # (rows, T), or (rows, 2T) with a length and a width margin per step
+    if b_inflate is not None:  # (rows, T), or (rows, 2T) with a length and a width margin per step
         inflate = inflate.reshape(rows, 2 * t if inflate.ndim == b_poses.ndim else t)
-    return _Prepared(a_poses.reshape(p, 3 * t), a_size.reshape(-1, 2), b_poses.reshape(rows, 3 * t), b_size,
-                     inflate, t, per_plan)
+    return _Prepared(
+        a_poses.reshape(p, 3 * t), a_size.reshape(-1, 2), b_poses.reshape(rows, 3 * t), b_size, inflate, t, per_plan
+    )
 
 
-def first_collision(a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b_size: ArrayLike,
-                    b_inflate: "ArrayLike | None" = None) -> np.ndarray:
+def first_collision(
+    a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b_size: ArrayLike, b_inflate: "ArrayLike | None" = None
+) -> np.ndarray:
     """First step at which each plan's box overlaps each other vehicle's box, or -1; (P, M) int64.
 
     ``a_poses`` (P, T, 3): P plans (e.g. ego candidates), per step (x, y, heading), heading in rad from +x toward

@@ -24,7 +24,7 @@ GRID_KINDS: "dict[str, tuple[int, int, float, float]]" = {
 class GridPlacement(NamedTuple):
     query: np.ndarray  #: (K,) int64 position in ``centres`` of the grid's centre
     other: np.ndarray  #: (K,) int64 row placed in that grid
-    cell: np.ndarray   #: (K,) int64 its cell, column * n_lon + row
+    cell: np.ndarray  #: (K,) int64 its cell, column * n_lon + row
 
 
 def _flag(name: str, v: object) -> bool:
@@ -46,7 +46,9 @@ def prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, 
         cell_lon=as_scalar("cell_lon", d_cell_lon if cell_lon is None else cell_lon, finite=False),
         cell_lat=as_scalar("cell_lat", d_cell_lat if cell_lat is None else cell_lat, finite=False),
         mode=_core.GridMode.Lane if lane_mode else _core.GridMode.Position,
-        exclude_centre_cell=_flag("exclude_centre_cell", exclude_centre_cell), unique=_flag("unique", unique))
+        exclude_centre_cell=_flag("exclude_centre_cell", exclude_centre_cell),
+        unique=_flag("unique", unique),
+    )
     frame = as_int("frame", frame, ndim=1)
     x = as_float("x", x, ndim=1, finite=False)
     y = as_float("y", y, ndim=1, finite=False)
@@ -61,10 +63,20 @@ def prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, 
 _NO_LANE = np.zeros(0, dtype=np.int64)
 
 
-def place_on_grid(frame: ArrayLike, x: ArrayLike, y: ArrayLike, centres: ArrayLike, lane: "ArrayLike | None" = None,
-                  kind: str = "pip", n_lon: "int | None" = None, n_lat: "int | None" = None,
-                  cell_lon: "float | None" = None, cell_lat: "float | None" = None, exclude_centre_cell: bool = True,
-                  unique: bool = True) -> GridPlacement:
+def place_on_grid(
+    frame: ArrayLike,
+    x: ArrayLike,
+    y: ArrayLike,
+    centres: ArrayLike,
+    lane: "ArrayLike | None" = None,
+    kind: str = "pip",
+    n_lon: "int | None" = None,
+    n_lat: "int | None" = None,
+    cell_lon: "float | None" = None,
+    cell_lat: "float | None" = None,
+    exclude_centre_cell: bool = True,
+    unique: bool = True,
+) -> GridPlacement:
     """For each centre row, every other row at the same frame inside the centre's grid, with its cell.
 
     ``frame`` (N,) int grid step, ``x`` (N,) lateral and ``y`` (N,) longitudinal position in metres, ``lane``
@@ -82,6 +94,7 @@ def place_on_grid(frame: ArrayLike, x: ArrayLike, y: ArrayLike, centres: ArrayLi
     Returns :class:`GridPlacement` (query, other, cell), ordered by query (position in ``centres``), then cell,
     then distance, then row. O(N log N) single-threaded; the GIL is released.
     """
-    r = _core.place_on_grid(*prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat,
-                                      exclude_centre_cell, unique))
+    r = _core.place_on_grid(
+        *prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique)
+    )
     return GridPlacement(r.query, r.other, r.cell)

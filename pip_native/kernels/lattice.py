@@ -83,23 +83,23 @@ class Lattice(NamedTuple):
     speed longitudinally), zero acceleration and jerk.
     """
 
-    times: np.ndarray                  #: (T,) sample times [s] since the state
-    position: np.ndarray               #: (N, T, 2) [m]
-    velocity: np.ndarray               #: (N, T, 2) [m/s]
-    acceleration: np.ndarray           #: (N, T, 2) [m/s^2]
-    jerk: np.ndarray                   #: (N, T, 2) [m/s^3]
-    heading: np.ndarray                #: (N, T) [rad] atan2(vy, vx) from +x toward +y; pi/2 when |v| < 1e-6 m/s
-    state: np.ndarray                  #: (N,) int64, the row of ``states`` the candidate starts from
-    lane_offset: np.ndarray            #: (N,) int64, target lane - current lane
-    target_lane: np.ndarray            #: (N,) int64, index into ``lanes``
-    target_lateral: np.ndarray         #: (N,) [m] the target lane's centre
-    lateral_duration: np.ndarray       #: (N,) [s]
-    target_speed: np.ndarray           #: (N,) [m/s]
+    times: np.ndarray  #: (T,) sample times [s] since the state
+    position: np.ndarray  #: (N, T, 2) [m]
+    velocity: np.ndarray  #: (N, T, 2) [m/s]
+    acceleration: np.ndarray  #: (N, T, 2) [m/s^2]
+    jerk: np.ndarray  #: (N, T, 2) [m/s^3]
+    heading: np.ndarray  #: (N, T) [rad] atan2(vy, vx) from +x toward +y; pi/2 when |v| < 1e-6 m/s
+    state: np.ndarray  #: (N,) int64, the row of ``states`` the candidate starts from
+    lane_offset: np.ndarray  #: (N,) int64, target lane - current lane
+    target_lane: np.ndarray  #: (N,) int64, index into ``lanes``
+    target_lateral: np.ndarray  #: (N,) [m] the target lane's centre
+    lateral_duration: np.ndarray  #: (N,) [s]
+    target_speed: np.ndarray  #: (N,) [m/s]
     longitudinal_duration: np.ndarray  #: (N,) [s]
-    rejected_per_state: np.ndarray     #: (B, 7) int64, combinations not kept per state, in LATTICE_REASONS order
-    states: np.ndarray                 #: (B, 6) the input states (x, vx, ax, y, v, a)
-    current_lane: np.ndarray           #: (B,) int64
-    lanes: np.ndarray                  #: (L,) lane centres [m]
+    rejected_per_state: np.ndarray  #: (B, 7) int64, combinations not kept per state, in LATTICE_REASONS order
+    states: np.ndarray  #: (B, 6) the input states (x, vx, ax, y, v, a)
+    current_lane: np.ndarray  #: (B,) int64
+    lanes: np.ndarray  #: (L,) lane centres [m]
 
     @property
     def rejected(self) -> dict:
@@ -123,9 +123,9 @@ class _Args(NamedTuple):
     """The C++ kernel's arguments, converted (arrays C-contiguous float64 / int64, the options a C++ struct); the
     C++ core checks them (pip::check_lattice), for the kernel and its NumPy twin alike."""
 
-    state: np.ndarray                  #: (B, 6)
-    current_lane: np.ndarray           #: (B,)
-    lanes: np.ndarray                  #: (L,)
+    state: np.ndarray  #: (B, 6)
+    current_lane: np.ndarray  #: (B,)
+    lanes: np.ndarray  #: (L,)
     road_left: float
     road_right: float
     options: _core.LatticeOptions
@@ -147,11 +147,22 @@ def _core_options(o: LatticeOptions) -> _core.LatticeOptions:
         lateral_durations=_option_list("lateral_durations", o.lateral_durations),
         speed_offsets=_option_list("speed_offsets", o.speed_offsets),
         longitudinal_durations=_option_list("longitudinal_durations", o.longitudinal_durations),
-        steps=as_scalar("options.steps", o.steps, integer=True), include_t0=bool(o.include_t0), **number)
+        steps=as_scalar("options.steps", o.steps, integer=True),
+        include_t0=bool(o.include_t0),
+        **number,
+    )
 
 
-_NUMBERS = ("speed_max", "lon_accel_min", "lon_accel_max", "lat_accel_max", "lon_jerk_max", "lat_jerk_max",
-            "road_margin", "dt")
+_NUMBERS = (
+    "speed_max",
+    "lon_accel_min",
+    "lon_accel_max",
+    "lat_accel_max",
+    "lon_jerk_max",
+    "lat_jerk_max",
+    "road_margin",
+    "dt",
+)
 _CONVERTED: "dict[int, tuple[weakref.ref, _core.LatticeOptions]]" = {}
 
 
@@ -172,6 +183,7 @@ def _options(o: "LatticeOptions | None") -> _core.LatticeOptions:
         _CONVERTED[id(o)] = (weakref.ref(o), converted)
     return converted
 
+
 _LISTS = ("lane_offsets", "lateral_durations", "speed_offsets", "longitudinal_durations")
 
 
@@ -187,15 +199,17 @@ def prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Args, b
     lanes = as_float("lanes", lanes, ndim=1, finite=False)
     b = states.shape[0]
     if current_lane is None:  # the nearest lane centre (no lanes: C++ names the empty `lanes`)
-        current = (np.abs(states[:, 0:1] - lanes[None, :]).argmin(axis=1).astype(np.int64) if lanes.size
-                   else np.zeros(b, dtype=np.int64))
+        current = (
+            np.abs(states[:, 0:1] - lanes[None, :]).argmin(axis=1).astype(np.int64)
+            if lanes.size
+            else np.zeros(b, dtype=np.int64)
+        )
     else:
         if isinstance(current_lane, (int, np.integer)) and not isinstance(current_lane, (bool, np.bool_)):
             current_lane = np.full(b, int(current_lane), dtype=np.int64)
         current = as_int("current_lane", current_lane, ndim=1)
         if current.shape[0] != b:
-            raise ValueError(f"`current_lane` must be an int or have shape ({b},), one per state; got "
-                             f"{current.shape}")
+            raise ValueError(f"`current_lane` must be an int or have shape ({b},), one per state; got {current.shape}")
     bounds = as_float("road_bounds", road_bounds, shape=(2,), finite=False)
     return _Args(states, current, lanes, float(bounds[0]), float(bounds[1]), opts), single
 
@@ -203,16 +217,36 @@ def prepare(state, lanes, current_lane, road_bounds, options) -> "tuple[_Args, b
 def lattice_from_result(args: _Args, raw) -> Lattice:
     """Lattice from the kernel's result (a LatticeResult, or the twin's object with the same fields)."""
     n, t = raw.heading.shape
-    return Lattice(raw.times, *(raw.position.reshape(n, t, 2), raw.velocity.reshape(n, t, 2),
-                                raw.acceleration.reshape(n, t, 2), raw.jerk.reshape(n, t, 2)),
-                   raw.heading, raw.state, raw.lane_offset, raw.target_lane, raw.target_lateral,
-                   raw.lateral_duration, raw.target_speed, raw.longitudinal_duration, raw.rejected,
-                   args.state, args.current_lane, args.lanes)
+    return Lattice(
+        raw.times,
+        *(
+            raw.position.reshape(n, t, 2),
+            raw.velocity.reshape(n, t, 2),
+            raw.acceleration.reshape(n, t, 2),
+            raw.jerk.reshape(n, t, 2),
+        ),
+        raw.heading,
+        raw.state,
+        raw.lane_offset,
+        raw.target_lane,
+        raw.target_lateral,
+        raw.lateral_duration,
+        raw.target_speed,
+        raw.longitudinal_duration,
+        raw.rejected,
+        args.state,
+        args.current_lane,
+        args.lanes,
+    )
 
 
-def plan_lattice(state: ArrayLike, lanes: ArrayLike, current_lane: "int | ArrayLike | None" = None,
-                 road_bounds: "tuple[float, float] | ArrayLike | None" = None,
-                 options: "LatticeOptions | None" = None) -> Lattice:
+def plan_lattice(
+    state: ArrayLike,
+    lanes: ArrayLike,
+    current_lane: "int | ArrayLike | None" = None,
+    road_bounds: "tuple[float, float] | ArrayLike | None" = None,
+    options: "LatticeOptions | None" = None,
+) -> Lattice:
     """Candidate 5 s ego plans from ``state`` (6,) or (B, 6) = (x, vx, ax, y, v, a): lateral position [m], velocity
     [m/s], acceleration [m/s^2]; longitudinal position [m], speed [m/s] (>= 0), acceleration [m/s^2].
 

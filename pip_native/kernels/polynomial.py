@@ -26,8 +26,9 @@ def prepare_matrix(knot_times, eval_times, derivative):
         raise ValueError(f"`knot_times` has {knot_times.shape[0]} entries; a quintic needs at least 6")
     if np.any(np.diff(knot_times) <= 0):
         k = int(np.argmax(np.diff(knot_times) <= 0)) + 1
-        raise ValueError(f"`knot_times` must be strictly increasing; entry {k} ({knot_times[k]}) follows "
-                         f"{knot_times[k - 1]}")
+        raise ValueError(
+            f"`knot_times` must be strictly increasing; entry {k} ({knot_times[k]}) follows {knot_times[k - 1]}"
+        )
     if not np.isfinite(knot_times[-1] - knot_times[0]):
         raise ValueError(f"`knot_times` spans {knot_times[-1]} - {knot_times[0]}, which overflows a double")
     eval_times = as_float("eval_times", eval_times, ndim=1)
@@ -66,8 +67,14 @@ def quintic_fit_matrix(knot_times: ArrayLike, eval_times: ArrayLike, derivative:
     return _core.quintic_fit_matrix(*prepare_matrix(knot_times, eval_times, derivative))
 
 
-def quintic_fit(knot_times: ArrayLike, waypoints: ArrayLike, eval_times: ArrayLike, derivative: int = 0,
-                dtype: "DTypeLike" = np.float64, out: "np.ndarray | None" = None) -> np.ndarray:
+def quintic_fit(
+    knot_times: ArrayLike,
+    waypoints: ArrayLike,
+    eval_times: ArrayLike,
+    derivative: int = 0,
+    dtype: "DTypeLike" = np.float64,
+    out: "np.ndarray | None" = None,
+) -> np.ndarray:
     """Fit one quintic per plan and axis through K >= 6 waypoints, the first pinned, in the least-squares sense
     (exactly through all of them when K == 6), and evaluate it at ``eval_times``.
 
@@ -76,16 +83,22 @@ def quintic_fit(knot_times: ArrayLike, waypoints: ArrayLike, eval_times: ArrayLi
     the result in the model's input type (computed in float64, half the memory traffic). ``out``, a C-contiguous
     array of the result's shape and dtype, is filled and returned instead of a new array (reuse it every cycle).
     """
-    knot_times, w3, eval_times, derivative, squeeze = prepare_fit(knot_times, waypoints, eval_times, derivative,
-                                                                   check_finite=False)
+    knot_times, w3, eval_times, derivative, squeeze = prepare_fit(
+        knot_times, waypoints, eval_times, derivative, check_finite=False
+    )
     dtype = out_dtype(dtype)
     b, k, d = w3.shape
     t = eval_times.shape[0]
     shape = (b, t) if squeeze else (b, t, d)
     if out is None:
         out = np.empty(shape, dtype=dtype)
-    elif not isinstance(out, np.ndarray) or out.dtype != dtype or out.shape != shape \
-            or not out.flags.c_contiguous or not out.flags.writeable:
+    elif (
+        not isinstance(out, np.ndarray)
+        or out.dtype != dtype
+        or out.shape != shape
+        or not out.flags.c_contiguous
+        or not out.flags.writeable
+    ):
         got = f"{out.dtype} {out.shape}" if isinstance(out, np.ndarray) else type(out).__name__
         raise ValueError(f"`out` must be a writeable C-contiguous {dtype} array of shape {shape}; got {got}")
     _core.quintic_fit_into(knot_times, w3.reshape(b, k * d), d, eval_times, derivative, out.reshape(b, t * d))
@@ -134,8 +147,9 @@ def prepare_eval(coeffs, times, derivative, duration):
     return coeffs, times, _derivative(derivative), duration
 
 
-def poly_eval(coeffs: ArrayLike, times: ArrayLike, derivative: int = 0,
-              duration: "ArrayLike | None" = None) -> np.ndarray:
+def poly_eval(
+    coeffs: ArrayLike, times: ArrayLike, derivative: int = 0, duration: "ArrayLike | None" = None
+) -> np.ndarray:
     """Evaluate (B, n) polynomials (ascending powers) at ``times`` (T,), giving (B, T). With ``duration`` (B,),
     row b continues past ``duration[b]`` at its end velocity with zero acceleration (a plan that has reached its
     target lane or speed holds it)."""

@@ -18,10 +18,10 @@ MAX_GRID = 2.0**53  # |time / dt| must stay below: grid indices are exact intege
 
 
 class Resampled(NamedTuple):
-    track: np.ndarray     #: (M,) int64 track (segment) id, 0..S-1, in order of (vehicle, time)
-    vehicle: np.ndarray   #: (M,) int64 source vehicle id
-    frame: np.ndarray     #: (M,) int64 grid index k; time = k * dt
-    values: np.ndarray    #: (M, C) float64 linearly interpolated columns
+    track: np.ndarray  #: (M,) int64 track (segment) id, 0..S-1, in order of (vehicle, time)
+    vehicle: np.ndarray  #: (M,) int64 source vehicle id
+    frame: np.ndarray  #: (M,) int64 grid index k; time = k * dt
+    values: np.ndarray  #: (M, C) float64 linearly interpolated columns
     discrete: np.ndarray  #: (M, D) int64 nearest-sample columns
 
 
@@ -50,13 +50,21 @@ def prepare(vehicle, time, values, discrete, dt, max_gap):
         with np.errstate(over="ignore"):
             steps = (abs(time[i]) + EPS) / np.float64(dt)
         if not steps + 1.0 < MAX_GRID:
-            raise ValueError(f"`time` {time[i]} at row {i} is {steps} grid steps of dt = {dt} from 0; at most "
-                             f"2^53 are supported (|time / dt| < 2^53)")
+            raise ValueError(
+                f"`time` {time[i]} at row {i} is {steps} grid steps of dt = {dt} from 0; at most "
+                f"2^53 are supported (|time / dt| < 2^53)"
+            )
     return vehicle, time, values, np.ascontiguousarray(discrete), dt, max_gap
 
 
-def resample_tracks(vehicle: ArrayLike, time: ArrayLike, values: ArrayLike, discrete: "ArrayLike | None" = None,
-                    dt: float = SPEC.dt, max_gap: float = 0.5) -> Resampled:
+def resample_tracks(
+    vehicle: ArrayLike,
+    time: ArrayLike,
+    values: ArrayLike,
+    discrete: "ArrayLike | None" = None,
+    dt: float = SPEC.dt,
+    max_gap: float = 0.5,
+) -> Resampled:
     """Resample tracks onto the time grid ``k * dt`` by linear interpolation.
 
     Rows must be sorted by vehicle id and, within a vehicle, strictly increasing in time (duplicate or unsorted

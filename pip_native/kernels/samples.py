@@ -11,8 +11,7 @@ from .. import _core
 from .._validate import as_float, as_int, as_scalar
 from ..spec import SPEC
 
-__all__ = ["TrackExtent", "Labels", "track_extent", "sample_index", "maneuver_labels",
-           "LATERAL", "LONGITUDINAL"]
+__all__ = ["TrackExtent", "Labels", "track_extent", "sample_index", "maneuver_labels", "LATERAL", "LONGITUDINAL"]
 
 LATERAL = ("keep", "left", "right")
 LONGITUDINAL = ("normal", "brake")
@@ -20,11 +19,11 @@ LONGITUDINAL = ("normal", "brake")
 
 class TrackExtent(NamedTuple):
     before: np.ndarray  #: (M,) grid steps of the same track before each row
-    after: np.ndarray   #: (M,) grid steps of the same track after each row
+    after: np.ndarray  #: (M,) grid steps of the same track after each row
 
 
 class Labels(NamedTuple):
-    lateral: np.ndarray       #: (S,) 0 keep, 1 left, 2 right
+    lateral: np.ndarray  #: (S,) 0 keep, 1 left, 2 right
     longitudinal: np.ndarray  #: (S,) 0 normal, 1 brake
 
 
@@ -38,9 +37,13 @@ def prepare_table(track, frame):
 def prepare_index(track, frame, history, future, stride):
     """:func:`sample_index`'s arguments, checked and converted; shared with its NumPy twin."""
     track, frame = prepare_table(track, frame)
-    return (track, frame, as_scalar("history", history, integer=True, minimum=0),
-            as_scalar("future", future, integer=True, minimum=0),
-            as_scalar("stride", stride, integer=True, minimum=1))
+    return (
+        track,
+        frame,
+        as_scalar("history", history, integer=True, minimum=0),
+        as_scalar("future", future, integer=True, minimum=0),
+        as_scalar("stride", stride, integer=True, minimum=1),
+    )
 
 
 def prepare_labels(track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio):
@@ -53,11 +56,17 @@ def prepare_labels(track, frame, lane, lon, rows, lateral_window, history, futur
     if rows.size and (rows.min() < 0 or rows.max() >= n):
         bad = rows[(rows < 0) | (rows >= n)][0]
         raise ValueError(f"`rows` holds {bad}; expected row indices in [0, {n})")
-    return (track, frame, lane, lon, rows,
-            as_scalar("lateral_window", lateral_window, integer=True, minimum=1),
-            as_scalar("history", history, integer=True, minimum=1),
-            as_scalar("future", future, integer=True, minimum=1),
-            as_scalar("brake_ratio", brake_ratio, positive=True))
+    return (
+        track,
+        frame,
+        lane,
+        lon,
+        rows,
+        as_scalar("lateral_window", lateral_window, integer=True, minimum=1),
+        as_scalar("history", history, integer=True, minimum=1),
+        as_scalar("future", future, integer=True, minimum=1),
+        as_scalar("brake_ratio", brake_ratio, positive=True),
+    )
 
 
 def track_extent(track: ArrayLike, frame: ArrayLike) -> TrackExtent:
@@ -66,16 +75,29 @@ def track_extent(track: ArrayLike, frame: ArrayLike) -> TrackExtent:
     return TrackExtent(*_core.track_extent(*prepare_table(track, frame)))
 
 
-def sample_index(track: ArrayLike, frame: ArrayLike, history: int = SPEC.history_back, future: int = SPEC.future_steps,
-                 stride: int = 1) -> np.ndarray:
+def sample_index(
+    track: ArrayLike,
+    frame: ArrayLike,
+    history: int = SPEC.history_back,
+    future: int = SPEC.future_steps,
+    stride: int = 1,
+) -> np.ndarray:
     """Rows that can be a sample's ego: at least ``history`` steps of the same track before (3 s at 5 Hz), at
     least ``future`` after (5 s), and ``frame % stride == 0``."""
     return _core.sample_index(*prepare_index(track, frame, history, future, stride))
 
 
-def maneuver_labels(track: ArrayLike, frame: ArrayLike, lane: ArrayLike, lon: ArrayLike, rows: ArrayLike,
-                    lateral_window: int = SPEC.lateral_window_steps, history: int = SPEC.history_back,
-                    future: int = SPEC.future_steps, brake_ratio: float = SPEC.brake_ratio) -> Labels:
+def maneuver_labels(
+    track: ArrayLike,
+    frame: ArrayLike,
+    lane: ArrayLike,
+    lon: ArrayLike,
+    rows: ArrayLike,
+    lateral_window: int = SPEC.lateral_window_steps,
+    history: int = SPEC.history_back,
+    future: int = SPEC.future_steps,
+    brake_ratio: float = SPEC.brake_ratio,
+) -> Labels:
     """Maneuver labels of ``rows`` (CS-LSTM rules, see docs/protocol.md).
 
     Lateral: right (2) when the lane id increases from t - window to t or from t to t + window (windows clipped
@@ -84,5 +106,8 @@ def maneuver_labels(track: ArrayLike, frame: ArrayLike, lane: ArrayLike, lon: Ar
     (both from longitudinal displacement), else normal (0); normal when either window is empty or the past speed
     is not positive.
     """
-    return Labels(*_core.maneuver_labels(*prepare_labels(track, frame, lane, lon, rows, lateral_window, history,
-                                                          future, brake_ratio)))
+    return Labels(
+        *_core.maneuver_labels(
+            *prepare_labels(track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio)
+        )
+    )

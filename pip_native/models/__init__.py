@@ -35,7 +35,24 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
 
 
-__all__ = ["MODELS", "build_model", "count_parameters", "Prediction", "Predictor", "FixedPredictor",
-           "Observation", "PiP", "CSLSTM", "SLSTM",
-           "ConstantVelocity", "MaskedMSE", "ManeuverNLL", "mixture_nll", "squared_error",
-           "bivariate_log_density", "FT2_OFFSET", "N_MANEUVERS", "maneuver_index"]
+__all__ = [
+    "MODELS",
+    "build_model",
+    "count_parameters",
+    "Prediction",
+    "Predictor",
+    "FixedPredictor",
+    "Observation",
+    "PiP",
+    "CSLSTM",
+    "SLSTM",
+    "ConstantVelocity",
+    "MaskedMSE",
+    "ManeuverNLL",
+    "mixture_nll",
+    "squared_error",
+    "bivariate_log_density",
+    "FT2_OFFSET",
+    "N_MANEUVERS",
+    "maneuver_index",
+]

@@ -66,10 +66,10 @@ class Prediction:
     leading candidate axis (N, Nt, ...): :meth:`candidate` takes one of them.
     """
 
-    traj: torch.Tensor                       #: (Nt, M, 25, 5)
-    mode_prob: torch.Tensor                  #: (Nt, M)
-    lat_prob: "torch.Tensor | None" = None   #: (Nt, 3) P(keep, left, right), maneuver models only
-    lon_prob: "torch.Tensor | None" = None   #: (Nt, 2) P(normal, brake)
+    traj: torch.Tensor  #: (Nt, M, 25, 5)
+    mode_prob: torch.Tensor  #: (Nt, M)
+    lat_prob: "torch.Tensor | None" = None  #: (Nt, 3) P(keep, left, right), maneuver models only
+    lon_prob: "torch.Tensor | None" = None  #: (Nt, 2) P(normal, brake)
     lat_logits: "torch.Tensor | None" = None
     lon_logits: "torch.Tensor | None" = None
 
@@ -79,8 +79,9 @@ class Prediction:
         return self.traj[..., :2]
 
     def _map(self, fn) -> "Prediction":
-        return Prediction(**{f.name: None if getattr(self, f.name) is None else fn(getattr(self, f.name))
-                             for f in fields(self)})
+        return Prediction(
+            **{f.name: None if getattr(self, f.name) is None else fn(getattr(self, f.name)) for f in fields(self)}
+        )
 
     def expand(self, n: int) -> "Prediction":
         """This prediction shared by ``n`` candidates: a leading axis of length n (an expanded view, no copy)."""
@@ -106,8 +107,9 @@ def output_activation(raw: torch.Tensor) -> torch.Tensor:
     return torch.cat([mu, sigma, rho], dim=-1)
 
 
-def scatter_to_grid(enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n_owners: int, n_lon: int,
-                    n_lat: int) -> torch.Tensor:
+def scatter_to_grid(
+    enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n_owners: int, n_lon: int, n_lat: int
+) -> torch.Tensor:
     """Place encodings (K, C) of vehicles at ``cell`` (K,) of their owner's grid (``owner`` (K,) in
     [0, n_owners)) into a (n_owners, C, n_lon, n_lat) tensor; cell = column * n_lon + row. Empty cells are 0.
     Entries with cell < 0 are ignored."""
@@ -128,8 +130,17 @@ def gather_from_grid(grid: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor
     return grid[owner, :, cell % n_lon, cell // n_lon]
 
 
-def conv_from_cells(conv: nn.Conv2d, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n_owners: int,
-                    n_lon: int, n_lat: int, bias: bool = True, channels_last: bool = False) -> torch.Tensor:
+def conv_from_cells(
+    conv: nn.Conv2d,
+    enc: torch.Tensor,
+    owner: torch.Tensor,
+    cell: torch.Tensor,
+    n_owners: int,
+    n_lon: int,
+    n_lat: int,
+    bias: bool = True,
+    channels_last: bool = False,
+) -> torch.Tensor:
     """``conv(scatter_to_grid(enc, owner, cell, n_owners, n_lon, n_lat))`` without the grid: a grid holds a few
     vectors among its cells and zeros elsewhere, so each vector adds ``W[:, :, di, dj] @ v`` to the output
     positions its kernel reaches, and every position gets the bias. The same function as the dense convolution
@@ -146,16 +157,16 @@ def conv_from_cells(conv: nn.Conv2d, enc: torch.Tensor, owner: torch.Tensor, cel
     keep = cell >= 0
     if not bool(keep.all()):
         enc, owner, cell = enc[keep], owner[keep], cell[keep]
-    acc = torch.promote_types(enc.dtype, torch.float32)     # float32 sums under autocast; float64 stays
+    acc = torch.promote_types(enc.dtype, torch.float32)  # float32 sums under autocast; float64 stays
     out = torch.zeros(n_owners * ho * wo, cout, device=enc.device, dtype=acc)
     if enc.shape[0]:
         k = enc.shape[0]
         w = conv.weight.permute(1, 2, 3, 0).reshape(conv.in_channels, kh * kw * cout)
-        taps = (enc @ w).view(k, kh, kw, cout)                       # taps[k, di, dj] = W[:, :, di, dj] @ v_k
+        taps = (enc @ w).view(k, kh, kw, cout)  # taps[k, di, dj] = W[:, :, di, dj] @ v_k
         row, col = cell % n_lon, cell // n_lon
         orow = row[:, None, None] + ph - torch.arange(kh, device=enc.device)[None, :, None]
         ocol = col[:, None, None] + pw - torch.arange(kw, device=enc.device)[None, None, :]
-        valid = (orow >= 0) & (orow < ho) & (ocol >= 0) & (ocol < wo)          # (k, kh, kw)
+        valid = (orow >= 0) & (orow < ho) & (ocol >= 0) & (ocol < wo)  # (k, kh, kw)
         flat = (owner[:, None, None] * ho + orow) * wo + ocol
         out = out.index_add(0, flat[valid], taps[valid].to(acc))
     if bias and conv.bias is not None:
@@ -164,8 +175,9 @@ def conv_from_cells(conv: nn.Conv2d, enc: torch.Tensor, owner: torch.Tensor, cel
     return out if channels_last else out.contiguous()
 
 
-def grid_conv(conv: nn.Conv2d, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n_owners: int,
-              n_lon: int, n_lat: int) -> torch.Tensor:
+def grid_conv(
+    conv: nn.Conv2d, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n_owners: int, n_lon: int, n_lat: int
+) -> torch.Tensor:
     """The first convolution over a grid of encodings: :func:`conv_from_cells` on the fast path, the grid built
     and convolved on the dense one."""
     if fast_paths_enabled(enc):
@@ -195,7 +207,7 @@ def constant_input_lstm(lstm: nn.LSTM, gates_x: torch.Tensor, steps: int) -> tor
     perm = perm.to(gates_x.device)
     acc = torch.promote_types(gates_x.dtype, torch.float32)
     scale = torch.ones(4 * hid, device=gates_x.device, dtype=acc)
-    scale[3 * hid:] = 2.0
+    scale[3 * hid :] = 2.0
     gx = gates_x.to(acc).index_select(1, perm) * scale
     w_hh = lstm.weight_hh_l0.t().index_select(1, perm)
     autocast = torch.is_autocast_enabled(gx.device.type)
@@ -205,14 +217,14 @@ def constant_input_lstm(lstm: nn.LSTM, gates_x: torch.Tensor, steps: int) -> tor
     for t in range(steps):
         if t == 0:
             s = torch.sigmoid(gx)
-        elif autocast:   # the matmul in the autocast type, the sum in float32
+        elif autocast:  # the matmul in the autocast type, the sum in float32
             s = torch.sigmoid(gx + (h @ w_hh).to(acc))
         else:
             s = torch.sigmoid_(torch.addmm(gx, h, w_hh))
-        i, f, o, sg = s[:, :hid], s[:, hid:2 * hid], s[:, 2 * hid:3 * hid], s[:, 3 * hid:]
-        base = i * -2.0 if t == 0 else torch.mul(f, cell2).sub_(i, alpha=2.0)          # f C - 2 i
-        cell2 = torch.addcmul(base, i, sg, value=4.0)                                 # 2 c
-        h = torch.addcmul(-o, o, torch.sigmoid(cell2), value=2.0)                     # o tanh(c)
+        i, f, o, sg = s[:, :hid], s[:, hid : 2 * hid], s[:, 2 * hid : 3 * hid], s[:, 3 * hid :]
+        base = i * -2.0 if t == 0 else torch.mul(f, cell2).sub_(i, alpha=2.0)  # f C - 2 i
+        cell2 = torch.addcmul(base, i, sg, value=4.0)  # 2 c
+        h = torch.addcmul(-o, o, torch.sigmoid(cell2), value=2.0)  # o tanh(c)
         out.append(h)
     return torch.stack(out, dim=1)
 
@@ -265,8 +277,14 @@ class ManeuverDecoder(nn.Module):
         """(K, 4H) the decoder LSTM's input projection (with both biases) -> (K, 25, 5)."""
         return output_activation(self.out(constant_input_lstm(self.lstm, gates_x, self.steps)))
 
-    def forward(self, enc: torch.Tensor, lat: "torch.Tensor | None" = None, lon: "torch.Tensor | None" = None,
-                modes: str = "all", min_prob: float = 0.0) -> Prediction:
+    def forward(
+        self,
+        enc: torch.Tensor,
+        lat: "torch.Tensor | None" = None,
+        lon: "torch.Tensor | None" = None,
+        modes: str = "all",
+        min_prob: float = 0.0,
+    ) -> Prediction:
         n = enc.shape[0]
         if not self.maneuvers:
             traj = self.decode(enc).unsqueeze(1)
@@ -276,8 +294,10 @@ class ManeuverDecoder(nn.Module):
         if modes == "truth":
             if lat is None or lon is None:
                 raise ValueError("modes='truth' (teacher forcing) needs the true `lat` and `lon` maneuvers")
-            x = torch.cat([enc, nn.functional.one_hot(lat, N_LAT).to(enc.dtype),
-                           nn.functional.one_hot(lon, N_LON).to(enc.dtype)], dim=1)
+            x = torch.cat(
+                [enc, nn.functional.one_hot(lat, N_LAT).to(enc.dtype), nn.functional.one_hot(lon, N_LON).to(enc.dtype)],
+                dim=1,
+            )
             return Prediction(self.decode(x).unsqueeze(1), enc.new_ones(n, 1), lat_p, lon_p, lat_logits, lon_logits)
         if modes != "all":
             raise ValueError(f"`modes` must be 'all' or 'truth'; got {modes!r}")
@@ -287,13 +307,14 @@ class ManeuverDecoder(nn.Module):
             # the six modes share the encoding's projection; each adds its one-hot's columns of W_ih
             lstm, e = self.lstm, enc.shape[1]
             w = lstm.weight_ih_l0
-            gx = torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, enc, w[:, :e].t())            # (n, 4H)
-            mode_cols = oh_lat @ w[:, e:e + N_LAT].t() + oh_lon @ w[:, e + N_LAT:].t()         # (6, 4H)
-            gx = gx[:, None, :] + mode_cols[None]                                               # (n, 6, 4H)
+            gx = torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, enc, w[:, :e].t())  # (n, 4H)
+            mode_cols = oh_lat @ w[:, e : e + N_LAT].t() + oh_lon @ w[:, e + N_LAT :].t()  # (6, 4H)
+            gx = gx[:, None, :] + mode_cols[None]  # (n, 6, 4H)
             decode = self.decode_gates
         else:
-            gx = torch.cat([enc[:, None, :].expand(-1, N_MANEUVERS, -1), oh_lat.expand(n, -1, -1),
-                            oh_lon.expand(n, -1, -1)], dim=2)                                  # (n, 6, D)
+            gx = torch.cat(
+                [enc[:, None, :].expand(-1, N_MANEUVERS, -1), oh_lat.expand(n, -1, -1), oh_lon.expand(n, -1, -1)], dim=2
+            )  # (n, 6, D)
             decode = self.decode
         if min_prob > 0.0:
             # decode only the modes that matter; the others keep zero probability and a copy of the best mode

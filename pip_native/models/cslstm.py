@@ -20,8 +20,13 @@ class CSLSTM(FixedPredictor):
         super().__init__()
         self.encoder = TrajectoryEncoder(temporal_conv=False)
         self.dyn = nn.Sequential(nn.Linear(64, 32), nn.LeakyReLU(0.1))
-        self.social = nn.Sequential(nn.Conv2d(64, 64, 3), nn.LeakyReLU(0.1), nn.Conv2d(64, 16, (3, 1)),
-                                    nn.LeakyReLU(0.1), nn.MaxPool2d((2, 1), padding=(1, 0)))
+        self.social = nn.Sequential(
+            nn.Conv2d(64, 64, 3),
+            nn.LeakyReLU(0.1),
+            nn.Conv2d(64, 16, (3, 1)),
+            nn.LeakyReLU(0.1),
+            nn.MaxPool2d((2, 1), padding=(1, 0)),
+        )
         self.decoder = ManeuverDecoder(112, maneuvers=maneuvers)
 
     def encode(self, batch) -> Observation:

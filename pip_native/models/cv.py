@@ -21,9 +21,16 @@ class ConstantVelocity(FixedPredictor):
         if window < 1:
             raise ValueError(f"`window` must be >= 1; got {window}")
         self.window, self.dt = window, dt
-        self.register_buffer("sigma", torch.stack([
-            torch.full((FUT_LEN,), float(sigma0)) + sigma_rate * dt * torch.arange(1, FUT_LEN + 1),
-        ] * 2, dim=-1))  # (25, 2)
+        self.register_buffer(
+            "sigma",
+            torch.stack(
+                [
+                    torch.full((FUT_LEN,), float(sigma0)) + sigma_rate * dt * torch.arange(1, FUT_LEN + 1),
+                ]
+                * 2,
+                dim=-1,
+            ),
+        )  # (25, 2)
 
     def encode(self, batch) -> Observation:
         """Nothing to encode: the prediction reads the targets' histories."""
@@ -31,7 +38,7 @@ class ConstantVelocity(FixedPredictor):
 
     def decode(self, observation: Observation, modes: str = "all", min_prob: float = 0.0) -> Prediction:
         h = observation.batch.target_hist
-        v = (h[:, -1] - h[:, -1 - self.window]) / (self.window * self.dt)          # (Nt, 2) m/s
+        v = (h[:, -1] - h[:, -1 - self.window]) / (self.window * self.dt)  # (Nt, 2) m/s
         t = self.dt * torch.arange(1, FUT_LEN + 1, device=h.device, dtype=h.dtype)
         mu = h[:, -1, None, :] + v[:, None, :] * t[None, :, None]
         sig = self.sigma.to(h.dtype).expand(h.shape[0], -1, -1)

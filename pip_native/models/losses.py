@@ -40,8 +40,9 @@ class ManeuverNLL(nn.Module):
     """Masked NLL of the future under the true maneuver's Gaussians (teacher forcing, mode 0), plus the
     cross-entropy of both maneuver heads (the protocol's 'BCE on both heads')."""
 
-    def forward(self, pred: Prediction, fut: torch.Tensor, mask: torch.Tensor, lat: torch.Tensor,
-                lon: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, pred: Prediction, fut: torch.Tensor, mask: torch.Tensor, lat: torch.Tensor, lon: torch.Tensor
+    ) -> torch.Tensor:
         nll = masked_mean(-bivariate_log_density(pred.traj[:, 0], fut), mask)
         if pred.lat_logits is None:
             return nll
@@ -60,5 +61,13 @@ def squared_error(pred: Prediction, fut: torch.Tensor) -> torch.Tensor:
     return ((pred.most_probable() - fut) ** 2).sum(-1)
 
 
-__all__ = ["bivariate_log_density", "masked_mean", "MaskedMSE", "ManeuverNLL", "mixture_nll", "squared_error",
-           "FT2_OFFSET", "maneuver_index"]
+__all__ = [
+    "bivariate_log_density",
+    "masked_mean",
+    "MaskedMSE",
+    "ManeuverNLL",
+    "mixture_nll",
+    "squared_error",
+    "FT2_OFFSET",
+    "maneuver_index",
+]

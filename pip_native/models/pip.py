@@ -7,8 +7,18 @@ from typing import TYPE_CHECKING, Callable
 import torch
 from torch import nn
 
-from .common import (PIP_GRID, ManeuverDecoder, Prediction, TrajectoryEncoder, after_first, conv_from_cells,
-                     fast_paths_enabled, gather_from_grid, grid_conv, scatter_to_grid)
+from .common import (
+    PIP_GRID,
+    ManeuverDecoder,
+    Prediction,
+    TrajectoryEncoder,
+    after_first,
+    conv_from_cells,
+    fast_paths_enabled,
+    gather_from_grid,
+    grid_conv,
+    scatter_to_grid,
+)
 from .predictor import Observation, Predictor, _mark
 
 if TYPE_CHECKING:
@@ -21,8 +31,13 @@ class _Branch(nn.Sequential):
     """Conv2d(64 -> 64, 3) + LReLU -> MaxPool(3, stride 2) -> Conv2d(64 -> 16, (3, 1)) + LReLU: 25 x 5 -> 9 x 1."""
 
     def __init__(self, channels: int = 64):
-        super().__init__(nn.Conv2d(channels, 64, 3), nn.LeakyReLU(0.1), nn.MaxPool2d(3, stride=2),
-                         nn.Conv2d(64, 16, (3, 1)), nn.LeakyReLU(0.1))
+        super().__init__(
+            nn.Conv2d(channels, 64, 3),
+            nn.LeakyReLU(0.1),
+            nn.MaxPool2d(3, stride=2),
+            nn.Conv2d(64, 16, (3, 1)),
+            nn.LeakyReLU(0.1),
+        )
 
     def one_cell(self, enc: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
         """``self(scatter_to_grid(enc, arange(K), cell, K, 25, 5))`` (K, 16, 9, 1) for grids that hold one vector
@@ -43,14 +58,14 @@ class _Branch(nn.Sequential):
         row, col = cell % n_lon, cell // n_lon
         di = torch.arange(kh, device=enc.device)
         dj = torch.arange(kw, device=enc.device)
-        out_col = col[:, None] - dj[None, :]                                        # (K, kw)
+        out_col = col[:, None] - dj[None, :]  # (K, kw)
         col_ok = (out_col >= 0) & (out_col < wo) & (cell[:, None] >= 0)
         neg = torch.finfo(taps.dtype).min
-        best = taps.masked_fill(~col_ok[:, None, :, None], neg).amax(dim=2)       # (K, kh, C) per tap row
-        full = col_ok.sum(1) == wo                                                  # every column covered
+        best = taps.masked_fill(~col_ok[:, None, :, None], neg).amax(dim=2)  # (K, kh, C) per tap row
+        full = col_ok.sum(1) == wo  # every column covered
         best = torch.where(full[:, None, None], best, torch.maximum(best, bias))
         rows = bias.expand(k, ho, cout).clone()
-        out_row = row[:, None] - di[None, :]                                        # (K, kh)
+        out_row = row[:, None] - di[None, :]  # (K, kh)
         ok = (out_row >= 0) & (out_row < ho) & col_ok.any(1, keepdim=True)
         kk, rr = ok.nonzero(as_tuple=True)
         rows[kk, out_row[kk, rr]] = best[kk, rr]
@@ -59,22 +74,24 @@ class _Branch(nn.Sequential):
         return act2(out).unsqueeze(3)
 
 
-def transposed_conv_at(conv: nn.ConvTranspose2d, x: torch.Tensor, owner: torch.Tensor, row: torch.Tensor,
-                       col: torch.Tensor) -> torch.Tensor:
+def transposed_conv_at(
+    conv: nn.ConvTranspose2d, x: torch.Tensor, owner: torch.Tensor, row: torch.Tensor, col: torch.Tensor
+) -> torch.Tensor:
     """``conv(x)[owner, :, row, col]`` (K, C_out) without the rest of the output map: output (r, c) of a
     transposed convolution gets ``W[:, :, kr, kc]^T x[:, i, j]`` from every input (i, j) and tap (kr, kc) with
     i * stride - padding + kr = r (and the same for columns), plus the bias. Sums in float32 (or float64)."""
     if conv.groups != 1 or conv.dilation != (1, 1) or conv.output_padding != (0, 0):
-        raise ValueError("transposed_conv_at handles ungrouped, undilated transposed convolutions without "
-                         "output padding")
+        raise ValueError(
+            "transposed_conv_at handles ungrouped, undilated transposed convolutions without output padding"
+        )
     acc = torch.promote_types(x.dtype, torch.float32)
-    xs = x.permute(0, 2, 3, 1)                                                   # (n, h, w, C_in) view
+    xs = x.permute(0, 2, 3, 1)  # (n, h, w, C_in) view
     out = torch.zeros(owner.shape[0], conv.out_channels, device=x.device, dtype=acc)
     for kr, kc, ok, i, j in _taps(conv, row, col, x.shape[2], x.shape[3]):
         idx = ok.nonzero()[:, 0]
         if idx.numel() == 0:
             continue
-        v = xs[owner[idx], i[idx], j[idx]]                                        # (k, C_in)
+        v = xs[owner[idx], i[idx], j[idx]]  # (k, C_in)
         out.index_add_(0, idx, (v @ conv.weight[:, :, kr, kc]).to(acc))
     if conv.bias is not None:
         out = out + conv.bias.to(acc)
@@ -94,8 +111,9 @@ def _taps(conv: nn.ConvTranspose2d, row: torch.Tensor, col: torch.Tensor, h: int
             yield kr, kc, ok, num_r // sh, num_c // sw
 
 
-def _transposed_inputs(conv: nn.ConvTranspose2d, owner: torch.Tensor, row: torch.Tensor, col: torch.Tensor, h: int,
-                       w: int, n: int) -> torch.Tensor:
+def _transposed_inputs(
+    conv: nn.ConvTranspose2d, owner: torch.Tensor, row: torch.Tensor, col: torch.Tensor, h: int, w: int, n: int
+) -> torch.Tensor:
     """The distinct input positions (P, 3) = (owner, i, j) of an (h, w) map that ``conv``'s outputs at
     (owner, row, col) read (see :func:`transposed_conv_at`), in (owner, i, j) order."""
     need = torch.zeros(n, h, w, dtype=torch.bool, device=owner.device)
@@ -110,14 +128,17 @@ class TargetFusion(nn.Module):
     def __init__(self, channels: int = 112):
         super().__init__()
         c1, c2 = 2 * channels, 4 * channels
-        self.down1 = nn.Sequential(nn.Conv2d(channels, c1, 3, padding=1), nn.ReLU(), nn.BatchNorm2d(c1),
-                                   nn.MaxPool2d(2, ceil_mode=True))                         # 13 x 3
-        self.down2 = nn.Sequential(nn.Conv2d(c1, c2, 3, padding=1), nn.ReLU(), nn.BatchNorm2d(c2),
-                                   nn.MaxPool2d(2, ceil_mode=True))                         # 7 x 2
-        self.up1 = nn.ConvTranspose2d(c2, c1, 3, stride=2, padding=1)                      # 13 x 3
+        self.down1 = nn.Sequential(
+            nn.Conv2d(channels, c1, 3, padding=1), nn.ReLU(), nn.BatchNorm2d(c1), nn.MaxPool2d(2, ceil_mode=True)
+        )  # 13 x 3
+        self.down2 = nn.Sequential(
+            nn.Conv2d(c1, c2, 3, padding=1), nn.ReLU(), nn.BatchNorm2d(c2), nn.MaxPool2d(2, ceil_mode=True)
+        )  # 7 x 2
+        self.up1 = nn.ConvTranspose2d(c2, c1, 3, stride=2, padding=1)  # 13 x 3
         self.bn1 = nn.BatchNorm2d(c1)
-        self.up2 = nn.Sequential(nn.ConvTranspose2d(c1, channels, 3, stride=2, padding=1), nn.ReLU(),
-                                 nn.BatchNorm2d(channels))                                  # 25 x 5
+        self.up2 = nn.Sequential(
+            nn.ConvTranspose2d(c1, channels, 3, stride=2, padding=1), nn.ReLU(), nn.BatchNorm2d(channels)
+        )  # 25 x 5
 
     def forward(self, grid: torch.Tensor) -> torch.Tensor:
         return self._after_down1(self.down1(grid))
@@ -162,15 +183,23 @@ class TargetFusion(nn.Module):
         # there only (each output of a stride-2 transposed convolution takes one to four input positions)
         at, ar, ac = _transposed_inputs(self.up2[0], owner, row, col, skip.shape[2], skip.shape[3], n).unbind(1)
         mid = transposed_conv_at(self.up1, down, at, ar, ac)
-        mid = nn.functional.batch_norm(torch.relu(mid) + skip[at, :, ar, ac], self.bn1.running_mean,
-                                       self.bn1.running_var, self.bn1.weight, self.bn1.bias, False, 0.0,
-                                       self.bn1.eps)
+        mid = nn.functional.batch_norm(
+            torch.relu(mid) + skip[at, :, ar, ac],
+            self.bn1.running_mean,
+            self.bn1.running_var,
+            self.bn1.weight,
+            self.bn1.bias,
+            False,
+            0.0,
+            self.bn1.eps,
+        )
         x = mid.new_zeros(n, skip.shape[2], skip.shape[3], mid.shape[1])
         x[at, ar, ac] = mid
         up, relu, bn = self.up2
         out = transposed_conv_at(up, x.permute(0, 3, 1, 2), owner, row, col)
-        return nn.functional.batch_norm(relu(out), bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0,
-                                        bn.eps)
+        return nn.functional.batch_norm(
+            relu(out), bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps
+        )
 
     def _before_up2(self, skip: torch.Tensor, active: "torch.Tensor | None" = None) -> torch.Tensor:
         return self.bn1(torch.relu(self.up1(self._down2(skip, active))) + skip)
@@ -184,12 +213,12 @@ class TargetFusion(nn.Module):
         n, ch, h, w = skip.shape
         flat = active.reshape(-1)
         n_active = int(flat.sum())
-        if n_active > flat.numel() // 2:   # crowded: the dense convolution is cheaper
+        if n_active > flat.numel() // 2:  # crowded: the dense convolution is cheaper
             return self.down2(skip)
         conv = self.down2[0]
-        cells = skip.permute(0, 2, 3, 1).reshape(-1, ch)                            # (n * 13 * 3, C1)
-        c = cells[int((~flat).nonzero()[0, 0])]                                     # the background vector
-        base = conv(c.view(1, ch, 1, 1).expand(1, ch, h, w).contiguous())           # (1, C2, 13, 3), biased
+        cells = skip.permute(0, 2, 3, 1).reshape(-1, ch)  # (n * 13 * 3, C1)
+        c = cells[int((~flat).nonzero()[0, 0])]  # the background vector
+        base = conv(c.view(1, ch, 1, 1).expand(1, ch, h, w).contiguous())  # (1, C2, 13, 3), biased
         idx = flat.nonzero()[:, 0]
         owner, rem = idx // (h * w), idx % (h * w)
         out = conv_from_cells(conv, cells[idx] - c, owner, (rem % w) * h + rem // w, n, h, w, bias=False)
@@ -231,9 +260,11 @@ class PiP(Predictor):
 
     @property
     def name(self) -> str:
-        return "PiP" if self.use_plan and self.use_fusion else ("PiP-noPlan" if self.use_fusion else
-                                                                 "PiP-noFusion" if self.use_plan else
-                                                                 "PiP-noPlan-noFusion")
+        return (
+            "PiP"
+            if self.use_plan and self.use_fusion
+            else ("PiP-noPlan" if self.use_fusion else "PiP-noFusion" if self.use_plan else "PiP-noPlan-noFusion")
+        )
 
     def encode(self, batch: "Batch") -> Observation:
         """The observation side, which does not depend on the plan: every history through one LSTM call."""
@@ -250,7 +281,7 @@ class PiP(Predictor):
         encoded in reversed order (t + 5 s first)."""
         enc = self.plan_encoder(torch.flip(plan, dims=[1]))
         nt = plan.shape[0]
-        if fast_paths_enabled(enc) and not torch.is_grad_enabled():   # inference: without the 23 x 3 maps
+        if fast_paths_enabled(enc) and not torch.is_grad_enabled():  # inference: without the 23 x 3 maps
             return self.plan_branch.one_cell(enc, ego_cell)
         grid = grid_conv(self.plan_branch[0], enc, torch.arange(nt, device=plan.device), ego_cell, nt, *GRID)
         return after_first(self.plan_branch, grid)
@@ -260,17 +291,25 @@ class PiP(Predictor):
         planning branch, the plans (K, F, 2) relative to each target and the ego's cells (K,) in their grids."""
         obs = features["obs"]
         x = torch.cat([obs, self.plan_features(plan, ego_cell)], dim=3) if self.use_plan else obs
-        return torch.cat([self.merge(x).flatten(1), features["dyn"]], dim=1)   # (K, 80 + 32)
+        return torch.cat([self.merge(x).flatten(1), features["dyn"]], dim=1)  # (K, 80 + 32)
 
-    def fuse(self, target_enc: torch.Tensor, target_sample: torch.Tensor, target_cell: torch.Tensor,
-             n_samples: int) -> torch.Tensor:
+    def fuse(
+        self, target_enc: torch.Tensor, target_sample: torch.Tensor, target_cell: torch.Tensor, n_samples: int
+    ) -> torch.Tensor:
         if not self.use_fusion:
             return target_enc
         fused = self.fusion.forward_cells_at(target_enc, target_sample, target_cell, n_samples)
         return torch.cat([fused.to(target_enc.dtype), target_enc], dim=1)
 
-    def predict(self, observation: Observation, plans: "torch.Tensor | None", *, modes: str = "all",
-                min_prob: float = 0.0, stage: "Callable[[str], None] | None" = None) -> Prediction:
+    def predict(
+        self,
+        observation: Observation,
+        plans: "torch.Tensor | None",
+        *,
+        modes: str = "all",
+        min_prob: float = 0.0,
+        stage: "Callable[[str], None] | None" = None,
+    ) -> Prediction:
         """The prediction under each of N plans (N, Nt, F, 2), all in one batch: the observation's encodings
         repeated N times, the plan branch over N x Nt plans, the fusion over N x B ego grids (candidate j of
         sample b is grid j * B + b), the decoder over N x Nt targets. Without the planning branch (PiP-noPlan)
@@ -282,8 +321,10 @@ class PiP(Predictor):
         else:
             if plans is None or plans.dim() != 4 or plans.shape[1] != nt:
                 got = None if plans is None else tuple(plans.shape)
-                raise ValueError(f"{self.name}.predict: `plans` must be (N, {nt}, F, 2), each candidate relative to "
-                                 f"each of the {nt} targets; got {got}")
+                raise ValueError(
+                    f"{self.name}.predict: `plans` must be (N, {nt}, F, 2), each candidate relative to "
+                    f"each of the {nt} targets; got {got}"
+                )
             n, shared = int(plans.shape[0]), None
 
         def rep(x):

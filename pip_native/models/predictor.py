@@ -32,7 +32,7 @@ class Observation:
     batch itself (its cells and labels, for the plan-dependent part)."""
 
     batch: "Batch"
-    features: dict = field(default_factory=dict)   #: name -> tensor, the model's own
+    features: dict = field(default_factory=dict)  #: name -> tensor, the model's own
 
 
 def _mark(stage: "Callable[[str], None] | None", name: str) -> None:
@@ -61,8 +61,15 @@ class Predictor(nn.Module, abc.ABC):
         """The observation side of ``batch``, which does not depend on the plan."""
 
     @abc.abstractmethod
-    def predict(self, observation: Observation, plans: "torch.Tensor | None", *, modes: str = "all",
-                min_prob: float = 0.0, stage: "Callable[[str], None] | None" = None) -> Prediction:
+    def predict(
+        self,
+        observation: Observation,
+        plans: "torch.Tensor | None",
+        *,
+        modes: str = "all",
+        min_prob: float = 0.0,
+        stage: "Callable[[str], None] | None" = None,
+    ) -> Prediction:
         """The prediction under each of N plans, ``plans`` (N, Nt, F, 2) the ego's positions t + dt ... relative
         to each target (as ``batch.plan``); a model that is not plan-conditioned accepts None (N = 1).
 
@@ -90,8 +97,15 @@ class FixedPredictor(Predictor):
     def decode(self, observation: Observation, modes: str = "all", min_prob: float = 0.0) -> Prediction:
         """The prediction (Nt, M, F, 5) from the observation."""
 
-    def predict(self, observation: Observation, plans: "torch.Tensor | None" = None, *, modes: str = "all",
-                min_prob: float = 0.0, stage: "Callable[[str], None] | None" = None) -> Prediction:
+    def predict(
+        self,
+        observation: Observation,
+        plans: "torch.Tensor | None" = None,
+        *,
+        modes: str = "all",
+        min_prob: float = 0.0,
+        stage: "Callable[[str], None] | None" = None,
+    ) -> Prediction:
         pred = self.decode(observation, modes=modes, min_prob=min_prob)
         _mark(stage, "decode")
         return pred.expand(1 if plans is None else int(plans.shape[0]))

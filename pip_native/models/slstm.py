@@ -20,8 +20,7 @@ class SLSTM(FixedPredictor):
         super().__init__()
         self.encoder = TrajectoryEncoder(temporal_conv=False)
         self.dyn = nn.Sequential(nn.Linear(64, 32), nn.LeakyReLU(0.1))
-        self.social = nn.Sequential(nn.Flatten(), nn.Linear(64 * LANE_GRID[0] * LANE_GRID[1], 80),
-                                    nn.LeakyReLU(0.1))
+        self.social = nn.Sequential(nn.Flatten(), nn.Linear(64 * LANE_GRID[0] * LANE_GRID[1], 80), nn.LeakyReLU(0.1))
         self.decoder = ManeuverDecoder(112, maneuvers=False)
 
     def encode(self, batch) -> Observation:

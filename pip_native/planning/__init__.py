@@ -9,20 +9,59 @@ cost, the choice.
 """
 
 from ..kernels.lattice import LATTICE_REASONS, Lattice, LatticeOptions, plan_lattice
+from .cost import (
+    REACTIONS,
+    SIGMA_MODES,
+    CostWeights,
+    Risk,
+    RiskOptions,
+    Scores,
+    collision_risk,
+    score_plans,
+    shared_prediction,
+    target_poses,
+)
 from .planner import Planner, PlanResult, default_plan
-from .restrict import restrict_lattice
 from .predict import CandidatePrediction, predict_candidates, predict_candidates_loop, uses_plan
-from .scene import (SCENE_KINDS, Scene, ego_state_from_history, find_scenes, lane_centres, scene_from_dataset,
-                    scene_from_state)
-from .cost import (REACTIONS, SIGMA_MODES, CostWeights, Risk, RiskOptions, Scores, collision_risk, score_plans,
-                   shared_prediction, target_poses)
+from .restrict import restrict_lattice
+from .scene import (
+    SCENE_KINDS,
+    Scene,
+    ego_state_from_history,
+    find_scenes,
+    lane_centres,
+    scene_from_dataset,
+    scene_from_state,
+)
 
 __all__ = [
-    "LATTICE_REASONS", "Lattice", "LatticeOptions", "plan_lattice",
-    "REACTIONS", "SIGMA_MODES", "CostWeights", "Risk", "RiskOptions", "Scores", "collision_risk", "score_plans",
-    "shared_prediction", "target_poses",
-    "Planner", "PlanResult", "default_plan", "CandidatePrediction", "predict_candidates", "predict_candidates_loop",
-    "uses_plan", "restrict_lattice",
-    "Scene", "SCENE_KINDS", "ego_state_from_history", "find_scenes", "lane_centres", "scene_from_dataset",
+    "LATTICE_REASONS",
+    "Lattice",
+    "LatticeOptions",
+    "plan_lattice",
+    "REACTIONS",
+    "SIGMA_MODES",
+    "CostWeights",
+    "Risk",
+    "RiskOptions",
+    "Scores",
+    "collision_risk",
+    "score_plans",
+    "shared_prediction",
+    "target_poses",
+    "Planner",
+    "PlanResult",
+    "default_plan",
+    "CandidatePrediction",
+    "predict_candidates",
+    "predict_candidates_loop",
+    "uses_plan",
+    "restrict_lattice",
+    "Scene",
+    "SCENE_KINDS",
+    "ego_state_from_history",
+    "find_scenes",
+    "lane_centres",
+    "scene_from_dataset",
     "scene_from_state",
 ]

@@ -25,12 +25,23 @@ from ..kernels.collision import first_collision
 from ..kernels.lattice import Lattice
 from ..spec import SPEC
 
-__all__ = ["MIN_MODE_PROB", "RiskOptions", "CostWeights", "Risk", "Scores", "collision_risk", "score_plans",
-           "shared_prediction", "target_poses", "SIGMA_MODES", "REACTIONS"]
+__all__ = [
+    "MIN_MODE_PROB",
+    "RiskOptions",
+    "CostWeights",
+    "Risk",
+    "Scores",
+    "collision_risk",
+    "score_plans",
+    "shared_prediction",
+    "target_poses",
+    "SIGMA_MODES",
+    "REACTIONS",
+]
 
 _HALF_PI = 0.5 * np.pi
-_STILL = 1e-3      # [m] a target mean that moved less than this in a step points along the road
-_FAR = 1e7         # [m] where the boxes of skipped modes are put: the kernel rejects them at its cheapest test
+_STILL = 1e-3  # [m] a target mean that moved less than this in a step points along the road
+_FAR = 1e7  # [m] where the boxes of skipped modes are put: the kernel rejects them at its cheapest test
 
 #: How a target's box grows with its predicted (sigma_x, sigma_y, rho). "axis" (the default): the covariance
 #: projected on the box's own axes, its length grown by the standard deviation along its heading and its width by
@@ -106,20 +117,20 @@ class CostWeights:
 
 
 class Risk(NamedTuple):
-    risk: np.ndarray         #: (N,) sum over targets and modes of P(mode) * exp(-t_first / tau)
-    first_step: np.ndarray   #: (N, M, K) int64, first colliding step (0-based), -1 for none or a skipped mode
-    checked: np.ndarray      #: (N, M, K) bool, mode_prob >= min_mode_prob
+    risk: np.ndarray  #: (N,) sum over targets and modes of P(mode) * exp(-t_first / tau)
+    first_step: np.ndarray  #: (N, M, K) int64, first colliding step (0-based), -1 for none or a skipped mode
+    checked: np.ndarray  #: (N, M, K) bool, mode_prob >= min_mode_prob
 
 
 @dataclass
 class Scores:
     """Result of :func:`score_plans` for N candidates."""
 
-    choice: int                #: the lowest-cost candidate within the risk slack (first on ties); -1 if N == 0
-    cost: np.ndarray           #: (N,)
-    terms: dict                #: raw terms, each (N,): risk, progress [m], jerk, lat_accel, lane (see CostWeights)
-    weighted: dict             #: their contributions to the cost, each (N,) (progress as -w P / P_ref)
-    first_step: np.ndarray     #: (N, M, K) first colliding step per target and mode, -1 for none
+    choice: int  #: the lowest-cost candidate within the risk slack (first on ties); -1 if N == 0
+    cost: np.ndarray  #: (N,)
+    terms: dict  #: raw terms, each (N,): risk, progress [m], jerk, lat_accel, lane (see CostWeights)
+    weighted: dict  #: their contributions to the cost, each (N,) (progress as -w P / P_ref)
+    first_step: np.ndarray  #: (N, M, K) first colliding step per target and mode, -1 for none
     reference_progress: float  #: P_ref used
     weights: CostWeights = field(default_factory=CostWeights)
 
@@ -159,11 +170,14 @@ def _check_prediction(traj, mode_prob, target_position, target_size, n=None):
     traj = as_float("traj", _numpy(traj), ndim=5)
     n_, m, k, t, five = traj.shape
     if five != 5:
-        raise ValueError(f"`traj` must have shape (N, M, K, T, 5) (mu_x, mu_y, sigma_x, sigma_y, rho); got "
-                         f"{traj.shape}")
+        raise ValueError(
+            f"`traj` must have shape (N, M, K, T, 5) (mu_x, mu_y, sigma_x, sigma_y, rho); got {traj.shape}"
+        )
     if n is not None and n_ != n:
-        raise ValueError(f"`traj` has {n_} candidates; the plans have {n} (one prediction per candidate: "
-                         f"use shared_prediction for a single one)")
+        raise ValueError(
+            f"`traj` has {n_} candidates; the plans have {n} (one prediction per candidate: "
+            f"use shared_prediction for a single one)"
+        )
     mode_prob = as_float("mode_prob", _numpy(mode_prob), shape=(n_, m, k))
     if np.any(mode_prob < 0) or np.any(mode_prob > 1 + 1e-6):
         raise ValueError("`mode_prob` must be probabilities in [0, 1]")
@@ -225,8 +239,9 @@ def _sigma(traj, mode: str, cos=None, sin=None) -> np.ndarray:
     return sx if mode == "lateral" else sy
 
 
-def collision_risk(ego_poses, ego_size, traj, mode_prob, target_position, target_size,
-                   options: "RiskOptions | None" = None) -> Risk:
+def collision_risk(
+    ego_poses, ego_size, traj, mode_prob, target_position, target_size, options: "RiskOptions | None" = None
+) -> Risk:
     """Collision risk of N candidate plans against M predicted targets with K modes each.
 
     ``ego_poses`` (N, T, 3): (x, y, heading) of each plan at the T prediction steps (heading in rad from +x toward
@@ -248,28 +263,37 @@ def collision_risk(ego_poses, ego_size, traj, mode_prob, target_position, target
         raise ValueError(f"`ego_size` must be > 0 (length, width) [m]; got {tuple(ego_size)}")
     # one prediction for every candidate (a shared_prediction view): its boxes once, the kernel's shared path
     raw_traj, raw_prob = _numpy(traj), _numpy(mode_prob)
-    shared = all(isinstance(a, np.ndarray) and a.ndim >= 1 and a.shape[0] == n and n > 1 and a.strides[0] == 0
-                 for a in (raw_traj, raw_prob))
+    shared = all(
+        isinstance(a, np.ndarray) and a.ndim >= 1 and a.shape[0] == n and n > 1 and a.strides[0] == 0
+        for a in (raw_traj, raw_prob)
+    )
     if shared:
-        traj, prob1, target_position, target_size = _check_prediction(raw_traj[:1], raw_prob[:1], target_position,
-                                                                      target_size, 1)
+        traj, prob1, target_position, target_size = _check_prediction(
+            raw_traj[:1], raw_prob[:1], target_position, target_size, 1
+        )
         mode_prob = np.broadcast_to(prob1, (n,) + prob1.shape[1:])
     else:
-        traj, mode_prob, target_position, target_size = _check_prediction(traj, mode_prob, target_position,
-                                                                          target_size, n)
+        traj, mode_prob, target_position, target_size = _check_prediction(
+            traj, mode_prob, target_position, target_size, n
+        )
     m, k = traj.shape[1:3]
     if traj.shape[3] != t:
         raise ValueError(f"`traj` has {traj.shape[3]} steps; the plans have {t} (the same prediction steps)")
     checked = mode_prob >= options.min_mode_prob
-    b_poses, cos, sin = _poses_and_axes(traj, target_position)                # (N or 1, M, K, T, 3)
-    inflate = options.sigma_scale * _sigma(traj, options.sigma, cos, sin)     # (N or 1, M, K, T[, 2])
+    b_poses, cos, sin = _poses_and_axes(traj, target_position)  # (N or 1, M, K, T, 3)
+    inflate = options.sigma_scale * _sigma(traj, options.sigma, cos, sin)  # (N or 1, M, K, T[, 2])
     skip = ~checked[:1] if shared else ~checked
     if skip.any():
         b_poses[skip] = (_FAR, _FAR, 0.0)
         inflate[skip] = 0.0
     rows = (m * k,) if shared else (n, m * k)
-    first = first_collision(ego_poses, ego_size, b_poses.reshape(rows + (t, 3)), np.repeat(target_size, k, axis=0),
-                            inflate.reshape(rows + (t,) + inflate.shape[4:])).reshape(n, m, k)
+    first = first_collision(
+        ego_poses,
+        ego_size,
+        b_poses.reshape(rows + (t, 3)),
+        np.repeat(target_size, k, axis=0),
+        inflate.reshape(rows + (t,) + inflate.shape[4:]),
+    ).reshape(n, m, k)
     first[~checked] = -1
     hit = first >= 0
     discount = np.exp(-options.dt * (first + 1.0) / options.time_constant)
@@ -288,9 +312,19 @@ def shared_prediction(traj, mode_prob, n_candidates: int):
     return np.broadcast_to(traj, (n,) + traj.shape), np.broadcast_to(mode_prob, (n,) + mode_prob.shape)
 
 
-def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, target_size,
-                weights: "CostWeights | None" = None, risk_options: "RiskOptions | None" = None,
-                preferred_lateral=None, lane_ends=None, default_prediction=None) -> Scores:
+def score_plans(
+    plans: Lattice,
+    ego_size,
+    traj,
+    mode_prob,
+    target_position,
+    target_size,
+    weights: "CostWeights | None" = None,
+    risk_options: "RiskOptions | None" = None,
+    preferred_lateral=None,
+    lane_ends=None,
+    default_prediction=None,
+) -> Scores:
     """Scores the candidates of a lattice (:func:`pip_native.kernels.plan_lattice`) and chooses the cheapest.
 
     ``traj`` (N, M, K, T, 5), ``mode_prob`` (N, M, K): the targets' prediction for each candidate (see
@@ -315,8 +349,9 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
             if value is not None:
                 as_scalar(f"weights.{name}", value, positive=name == "reference_progress", minimum=0.0)
         else:
-            as_scalar(f"weights.{name}", value, positive=name == "lane_width", minimum=None if name == "lane_width"
-                      else 0.0)
+            as_scalar(
+                f"weights.{name}", value, positive=name == "lane_width", minimum=None if name == "lane_width" else 0.0
+            )
     risk_options = RiskOptions() if risk_options is None else risk_options
     future = slice(1, None) if plans.times.shape[0] and plans.times[0] == 0 else slice(None)
     times = plans.times[future]
@@ -324,8 +359,7 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
     dt = float(times[1] - times[0]) if t > 1 else float(times[0]) if t else risk_options.dt
     risk_options = RiskOptions(**{**asdict(risk_options), "dt": dt})
     ego_poses = plans.poses()[:, future]
-    risk = collision_risk(ego_poses, ego_size, traj, mode_prob, target_position, target_size,
-                          risk_options)
+    risk = collision_risk(ego_poses, ego_size, traj, mode_prob, target_position, target_size, risk_options)
     pos = plans.position[:, future]
     progress = pos[:, -1, 1] - plans.states[plans.state, 3] if t else np.zeros(n)
     jerk = ((plans.jerk[:, future] ** 2).sum(axis=(1, 2))) * dt
@@ -348,8 +382,9 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
     extra = {}
     if default_prediction is not None:
         d_traj, d_prob = shared_prediction(*default_prediction, n)
-        default_risk = collision_risk(ego_poses, ego_size, d_traj, d_prob, target_position,
-                                      target_size, risk_options).risk
+        default_risk = collision_risk(
+            ego_poses, ego_size, d_traj, d_prob, target_position, target_size, risk_options
+        ).risk
         extra = {"risk_plan": risk.risk, "risk_default": default_risk}
         total_risk = np.maximum(risk.risk, default_risk)
     end_term = np.zeros(n)
@@ -358,21 +393,34 @@ def score_plans(plans: Lattice, ego_size, traj, mode_prob, target_position, targ
         if np.any(np.isnan(ends)):
             raise ValueError("`lane_ends` has a NaN (use inf for a lane that does not end)")
         if t and n:
-            lane_of = np.abs(pos[..., 0, None] - plans.lanes[None, None, :]).argmin(axis=2)   # (N, T)
+            lane_of = np.abs(pos[..., 0, None] - plans.lanes[None, None, :]).argmin(axis=2)  # (N, T)
             front = pos[..., 1] + 0.5 * float(as_float("ego_size", _numpy(ego_size), shape=(2,))[0])
             past = front > ends[lane_of]
             hit = past.any(axis=1)
             first_past = past.argmax(axis=1)
             end_term = np.where(hit, np.exp(-dt * (first_past + 1.0) / risk_options.time_constant), 0.0)
             total_risk = total_risk + end_term
-    terms = {"risk": total_risk, **extra, "lane_end": end_term, "progress": progress, "jerk": jerk,
-             "lat_accel": lat_accel, "lane": lane}
-    weighted = {"risk": weights.risk * total_risk, "progress": weights.progress * (-progress / reference),
-                "jerk": weights.jerk * jerk, "lat_accel": weights.lat_accel * lat_accel, "lane": weights.lane * lane}
-    cost = sum(weighted.values()) if n else np.zeros(0)   # lane_end is inside risk, not weighted twice
+    terms = {
+        "risk": total_risk,
+        **extra,
+        "lane_end": end_term,
+        "progress": progress,
+        "jerk": jerk,
+        "lat_accel": lat_accel,
+        "lane": lane,
+    }
+    weighted = {
+        "risk": weights.risk * total_risk,
+        "progress": weights.progress * (-progress / reference),
+        "jerk": weights.jerk * jerk,
+        "lat_accel": weights.lat_accel * lat_accel,
+        "lane": weights.lane * lane,
+    }
+    cost = sum(weighted.values()) if n else np.zeros(0)  # lane_end is inside risk, not weighted twice
     choice = -1
     if n:
-        eligible = np.ones(n, bool) if weights.risk_slack is None else \
-            total_risk <= total_risk.min() + weights.risk_slack
+        eligible = (
+            np.ones(n, bool) if weights.risk_slack is None else total_risk <= total_risk.min() + weights.risk_slack
+        )
         choice = int(np.flatnonzero(eligible)[np.argmin(np.asarray(cost)[eligible])])
     return Scores(choice, np.asarray(cost, dtype=np.float64), terms, weighted, risk.first_step, reference, weights)

@@ -22,8 +22,10 @@ _DT = SPEC.dt
 
 def _mpl():
     import matplotlib
+
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
+
     return matplotlib, plt
 
 
@@ -35,8 +37,11 @@ def describe_candidate(result: PlanResult, i: int) -> str:
         move += f" in {lat.lateral_duration[i]:.0f} s"
     v0 = float(lat.states[lat.state[i], 4])
     dv = float(lat.target_speed[i]) - v0
-    speed = "hold speed" if abs(dv) < 0.05 else (f"{'+' if dv > 0 else ''}{dv:.1f} m/s in "
-                                                  f"{lat.longitudinal_duration[i]:.0f} s")
+    speed = (
+        "hold speed"
+        if abs(dv) < 0.05
+        else (f"{'+' if dv > 0 else ''}{dv:.1f} m/s in {lat.longitudinal_duration[i]:.0f} s")
+    )
     return f"{move}, {speed}"
 
 
@@ -62,7 +67,7 @@ def pick_candidates(result: PlanResult, n: int = 4) -> list:
             out.append(min(g, key=lambda i: cost[i]))
         if len(out) == n:
             break
-    for i in np.argsort(cost):   # fill with the next cheapest
+    for i in np.argsort(cost):  # fill with the next cheapest
         if len(out) >= n:
             break
         if int(i) not in out:
@@ -85,10 +90,17 @@ def _road(ax, scene, x_range):
 
 def _box(ax, x, y, length, width, heading=np.pi / 2, **kw):
     import matplotlib.patches as mpatches
+
     # road frame: x lateral, y longitudinal; plot: horizontal = y, vertical = x
     c, s = np.cos(heading), np.sin(heading)
-    corners = np.array([[0.5 * length, 0.5 * width], [0.5 * length, -0.5 * width],
-                        [-0.5 * length, -0.5 * width], [-0.5 * length, 0.5 * width]])
+    corners = np.array(
+        [
+            [0.5 * length, 0.5 * width],
+            [0.5 * length, -0.5 * width],
+            [-0.5 * length, -0.5 * width],
+            [-0.5 * length, 0.5 * width],
+        ]
+    )
     # heading is measured from +x toward +y; the long axis is (c, s) in (x, y)
     px = x + corners[:, 0] * c - corners[:, 1] * s
     py = y + corners[:, 0] * s + corners[:, 1] * c
@@ -98,12 +110,15 @@ def _box(ax, x, y, length, width, heading=np.pi / 2, **kw):
 def _panel(ax, result: PlanResult, i: int, cmap, norm, min_prob: float):
     sc = result.scene
     plan = result.future(result.lattice.position)[i]
-    traj = result.prediction.traj[i]            # (M, K, 25, 5)
-    prob = result.prediction.mode_prob[i]       # (M, K)
-    first = result.scores.first_step[i]         # (M, K)
+    traj = result.prediction.traj[i]  # (M, K, 25, 5)
+    prob = result.prediction.mode_prob[i]  # (M, K)
+    first = result.scores.first_step[i]  # (M, K)
     y0 = sc.ego_state[3]
-    far = max(60.0, float(plan[-1, 1] - y0) + 15.0,
-              float(np.max(traj[..., 1] + sc.target_position[:, None, None, 1] - y0, initial=0.0)) + 10.0)
+    far = max(
+        60.0,
+        float(plan[-1, 1] - y0) + 15.0,
+        float(np.max(traj[..., 1] + sc.target_position[:, None, None, 1] - y0, initial=0.0)) + 10.0,
+    )
     _road(ax, sc, (y0 - 40.0, y0 + far))
     for h in sc.target_history:
         ax.plot(h[:, 1], h[:, 0], color="0.55", lw=1.5, zorder=2)
@@ -114,8 +129,15 @@ def _panel(ax, result: PlanResult, i: int, cmap, norm, min_prob: float):
         _box(ax, p[0], p[1], s[0], s[1], fc="0.8", ec="0.3", lw=1.0, zorder=3)
     _box(ax, sc.ego_state[0], y0, sc.ego_size[0], sc.ego_size[1], fc="#d62728", ec="k", lw=1.0, zorder=4)
     if sc.ego_future is not None:
-        ax.plot(sc.ego_future[:, 1], sc.ego_future[:, 0], color="#1f77b4", lw=1.0, ls="--", zorder=3,
-                label="recorded ego future")
+        ax.plot(
+            sc.ego_future[:, 1],
+            sc.ego_future[:, 0],
+            color="#1f77b4",
+            lw=1.0,
+            ls="--",
+            zorder=3,
+            label="recorded ego future",
+        )
     ax.plot(plan[:, 1], plan[:, 0], color="#d62728", lw=2.0, marker="o", ms=2.5, zorder=5, label="candidate plan")
     t = _DT * np.arange(1, traj.shape[2] + 1)
     for m in range(traj.shape[0]):
@@ -133,8 +155,11 @@ def _panel(ax, result: PlanResult, i: int, cmap, norm, min_prob: float):
     c = result.candidate(i)
     chosen = "  [chosen]" if c["chosen"] else ""
     hit = f", first collision {c['first_collision_s']:.1f} s" if c["collides"] else ", no collision"
-    ax.set_title(f"#{i}: {describe_candidate(result, i)}{chosen}\ncost {c['cost']:.2f}  risk "
-                 f"{c['terms']['risk']:.2f}  progress {c['terms']['progress']:.0f} m{hit}", fontsize=9)
+    ax.set_title(
+        f"#{i}: {describe_candidate(result, i)}{chosen}\ncost {c['cost']:.2f}  risk "
+        f"{c['terms']['risk']:.2f}  progress {c['terms']['progress']:.0f} m{hit}",
+        fontsize=9,
+    )
     ax.set_ylabel("lateral [m]")
 
 
@@ -149,8 +174,9 @@ def what_if_figure(result: PlanResult, path=None, candidates=None, n_panels: int
         raise ValueError("no candidate plans to draw (the lattice kept none)")
     cmap = plt.get_cmap("viridis")
     norm = matplotlib.colors.Normalize(0.0, SPEC.horizon)
-    fig, axes = plt.subplots(len(candidates), 1, figsize=(11, 2.1 * len(candidates) + 0.8), squeeze=False,
-                             constrained_layout=True)
+    fig, axes = plt.subplots(
+        len(candidates), 1, figsize=(11, 2.1 * len(candidates) + 0.8), squeeze=False, constrained_layout=True
+    )
     for ax, i in zip(axes[:, 0], candidates):
         _panel(ax, result, int(i), cmap, norm, min_prob)
     axes[-1, 0].set_xlabel("longitudinal [m]")
@@ -158,10 +184,13 @@ def what_if_figure(result: PlanResult, path=None, candidates=None, n_panels: int
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=axes[:, 0].tolist(), shrink=0.6, label="prediction time [s]")
     kind = "conditional on each plan" if result.prediction.conditional else "one prediction for every plan"
-    fig.suptitle(f"what-if planning, {getattr(result, 'model_name', 'predictor')} ({kind}); "
-                 f"{result.n_candidates} candidates", fontsize=10)
+    fig.suptitle(
+        f"what-if planning, {getattr(result, 'model_name', 'predictor')} ({kind}); {result.n_candidates} candidates",
+        fontsize=10,
+    )
     if path is not None:
         from .._atomic import atomic_path
+
         with atomic_path(path) as part:
             fig.savefig(part, dpi=110, bbox_inches="tight")
         plt.close(fig)
@@ -182,7 +211,7 @@ def animate_plan(result: PlanResult, path, candidate: "int | None" = None, fps: 
     heading = result.future(result.lattice.heading)[i]
     traj, prob = result.prediction.traj[i], result.prediction.mode_prob[i]
     best = prob.argmax(axis=1) if prob.size else np.zeros(0, dtype=int)
-    means = traj[np.arange(traj.shape[0]), best, :, :2] + sc.target_position[:, None, :]   # (M, 25, 2)
+    means = traj[np.arange(traj.shape[0]), best, :, :2] + sc.target_position[:, None, :]  # (M, 25, 2)
     y0 = sc.ego_state[3]
     fig, ax = plt.subplots(figsize=(11, 2.6), constrained_layout=True)
     steps = plan.shape[0]
@@ -203,12 +232,15 @@ def animate_plan(result: PlanResult, path, candidate: "int | None" = None, fps: 
         for p, size in zip(tg, sc.target_size):
             _box(ax, p[0], p[1], size[0], size[1], fc="#9ecae1", ec="k", lw=0.8, zorder=4)
         _box(ax, ego_xy[0], ego_xy[1], sc.ego_size[0], sc.ego_size[1], ego_h, fc="#d62728", ec="k", lw=1.0, zorder=5)
-        ax.set_title(f"t + {s * _DT:.1f} s   #{i}: {describe_candidate(result, i)} (predicted traffic: blue; "
-                     f"recorded: dashed)", fontsize=9)
+        ax.set_title(
+            f"t + {s * _DT:.1f} s   #{i}: {describe_candidate(result, i)} (predicted traffic: blue; recorded: dashed)",
+            fontsize=9,
+        )
         return []
 
     anim = FuncAnimation(fig, draw, frames=steps + 1, blit=False)
     from .._atomic import atomic_path
+
     with atomic_path(path) as part:
         anim.save(str(part), writer=PillowWriter(fps=fps))
     plt.close(fig)

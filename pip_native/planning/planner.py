@@ -20,9 +20,9 @@ import numpy as np
 from .._validate import as_scalar
 from ..amp import check_amp
 from ..kernels.lattice import Lattice, LatticeOptions, plan_lattice
+from ..spec import SPEC
 from .cost import CostWeights, RiskOptions, Scores, score_plans
 from .predict import CandidatePrediction, plan_positions, predict_candidates, uses_plan
-from ..spec import SPEC
 from .scene import FUT_STEPS, Scene
 
 __all__ = ["Planner", "PlanResult", "default_plan"]
@@ -44,7 +44,7 @@ class PlanResult:
     lattice: Lattice
     prediction: CandidatePrediction
     scores: Scores
-    timings: dict = field(default_factory=dict)   #: seconds per stage: lattice, encode/plan/fusion/decode, cost
+    timings: dict = field(default_factory=dict)  #: seconds per stage: lattice, encode/plan/fusion/decode, cost
 
     @property
     def choice(self) -> int:
@@ -70,23 +70,35 @@ class PlanResult:
         """Everything about candidate ``i``: its lattice parameters, cost and terms."""
         lat, s = self.lattice, self.scores
         return {
-            "index": int(i), "chosen": bool(i == self.choice),
-            "lane_offset": int(lat.lane_offset[i]), "lateral_duration": float(lat.lateral_duration[i]),
-            "target_speed": float(lat.target_speed[i]), "longitudinal_duration": float(lat.longitudinal_duration[i]),
+            "index": int(i),
+            "chosen": bool(i == self.choice),
+            "lane_offset": int(lat.lane_offset[i]),
+            "lateral_duration": float(lat.lateral_duration[i]),
+            "target_speed": float(lat.target_speed[i]),
+            "longitudinal_duration": float(lat.longitudinal_duration[i]),
             "cost": float(s.cost[i]),
             "terms": {k: float(v[i]) for k, v in s.terms.items()},
             "weighted": {k: float(v[i]) for k, v in s.weighted.items()},
             "collides": bool((s.first_step[i] >= 0).any()),
-            "first_collision_s": (float((s.first_step[i][s.first_step[i] >= 0].min() + 1) * SPEC.dt)
-                                  if (s.first_step[i] >= 0).any() else None),
+            "first_collision_s": (
+                float((s.first_step[i][s.first_step[i] >= 0].min() + 1) * SPEC.dt)
+                if (s.first_step[i] >= 0).any()
+                else None
+            ),
         }
 
     def to_dict(self) -> dict:
         """JSON-ready: the scene's identity, lattice counts, timings, the choice and every candidate."""
         sc = self.scene
         return {
-            "scene": {"time": sc.time, "ego_id": sc.ego_id, "ego_state": sc.ego_state.tolist(),
-                      "targets": sc.target_id.tolist(), "lanes": sc.lanes.tolist(), **sc.meta},
+            "scene": {
+                "time": sc.time,
+                "ego_id": sc.ego_id,
+                "ego_state": sc.ego_state.tolist(),
+                "targets": sc.target_id.tolist(),
+                "lanes": sc.lanes.tolist(),
+                **sc.meta,
+            },
             "conditional": bool(self.prediction.conditional),
             "lattice": self.lattice.counts,
             "choice": self.choice,
@@ -103,9 +115,15 @@ class Planner:
     (see :func:`predict_candidates`) nor checked; ``min_prob``, when given, sets it (``risk_options``'s other
     fields kept). ``amp``: "bf16" autocast for the prediction (:mod:`pip_native.amp`)."""
 
-    def __init__(self, model, lattice_options: "LatticeOptions | None" = None,
-                 weights: "CostWeights | None" = None, risk_options: "RiskOptions | None" = None,
-                 min_prob: "float | None" = None, amp: str = "off"):
+    def __init__(
+        self,
+        model,
+        lattice_options: "LatticeOptions | None" = None,
+        weights: "CostWeights | None" = None,
+        risk_options: "RiskOptions | None" = None,
+        min_prob: "float | None" = None,
+        amp: str = "off",
+    ):
         self.model = model.eval()
         self.lattice_options = LatticeOptions() if lattice_options is None else lattice_options
         self.weights = CostWeights() if weights is None else weights
@@ -126,8 +144,7 @@ class Planner:
         return float(self.risk_options.min_mode_prob)
 
     def candidates(self, scene: Scene) -> Lattice:
-        return plan_lattice(scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds,
-                            self.lattice_options)
+        return plan_lattice(scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds, self.lattice_options)
 
     def plan(self, scene: Scene, lattice: "Lattice | None" = None, preferred_lateral=None) -> PlanResult:
         """One cycle on ``scene`` (a given ``lattice`` replaces the generated candidates; ``preferred_lateral``:
@@ -139,15 +156,13 @@ class Planner:
         if lattice is None:
             lattice = self.candidates(scene)
         timings["lattice"] = time.perf_counter() - t0
-        return self.score(scene, lattice, timings, t0, preferred_lateral=preferred_lateral,
-                          lane_ends=scene.lane_ends)
+        return self.score(scene, lattice, timings, t0, preferred_lateral=preferred_lateral, lane_ends=scene.lane_ends)
 
     def score(self, scene: Scene, lattice: Lattice, timings: dict, t0: float, **score_kw) -> PlanResult:
         """Prediction, risk and cost of the given candidates (the rest of :meth:`plan`): for a plan-conditioned
         model with RiskOptions.reactions "robust", the ego's :func:`default_plan` is predicted in the same batch
         as the candidates and scored against too."""
-        robust = self.risk_options.reactions == "robust" and uses_plan(self.model) and \
-            lattice.position.shape[0] > 0
+        robust = self.risk_options.reactions == "robust" and uses_plan(self.model) and lattice.position.shape[0] > 0
         plans = lattice
         if robust:
             plans = np.concatenate([plan_positions(lattice), default_plan(scene)[None]], axis=0)
@@ -157,9 +172,18 @@ class Planner:
             default = (pred.traj[-1], pred.mode_prob[-1])
             pred = CandidatePrediction(pred.traj[:-1], pred.mode_prob[:-1], pred.conditional)
         t1 = time.perf_counter()
-        scores = score_plans(lattice, scene.ego_size, pred.traj, pred.mode_prob, scene.target_position,
-                             scene.target_size, self.weights, self.risk_options, default_prediction=default,
-                             **score_kw)
+        scores = score_plans(
+            lattice,
+            scene.ego_size,
+            pred.traj,
+            pred.mode_prob,
+            scene.target_position,
+            scene.target_size,
+            self.weights,
+            self.risk_options,
+            default_prediction=default,
+            **score_kw,
+        )
         timings["cost"] = time.perf_counter() - t1
         timings["total"] = time.perf_counter() - t0
         return PlanResult(scene, lattice, pred, scores, timings)

@@ -30,9 +30,9 @@ __all__ = ["CandidatePrediction", "predict_candidates", "predict_candidates_loop
 
 
 class CandidatePrediction(NamedTuple):
-    traj: np.ndarray       #: (N, M, K, 25, 5) float32, means relative to each target's position at t
+    traj: np.ndarray  #: (N, M, K, 25, 5) float32, means relative to each target's position at t
     mode_prob: np.ndarray  #: (N, M, K) float32, sums to one over K
-    conditional: bool      #: whether the prediction depends on the candidate (a read-only broadcast if not)
+    conditional: bool  #: whether the prediction depends on the candidate (a read-only broadcast if not)
 
 
 def uses_plan(model) -> bool:
@@ -43,13 +43,15 @@ def uses_plan(model) -> bool:
 def plan_positions(plans, n_steps: int = FUT_STEPS) -> np.ndarray:
     """Candidate plans as checked float64 (N, ``n_steps``, 2) absolute positions at t + 0.2 ... t + 5 s: a
     Lattice (its samples after t), an array or a tensor. ValueError on another shape."""
-    if hasattr(plans, "position") and hasattr(plans, "times"):   # a Lattice
+    if hasattr(plans, "position") and hasattr(plans, "times"):  # a Lattice
         pos = np.asarray(plans.position)
         plans = pos[:, 1:] if plans.times.shape[0] == n_steps + 1 else pos
     plans = as_float("plans", plans.detach().cpu().numpy() if torch.is_tensor(plans) else plans, ndim=3)
     if plans.shape[1:] != (n_steps, 2):
-        raise ValueError(f"`plans` must have shape (N, {n_steps}, 2): absolute (x, y) of each candidate at "
-                         f"t + {SPEC.dt:g} ... t + {SPEC.horizon:g} s; got {plans.shape}")
+        raise ValueError(
+            f"`plans` must have shape (N, {n_steps}, 2): absolute (x, y) of each candidate at "
+            f"t + {SPEC.dt:g} ... t + {SPEC.horizon:g} s; got {plans.shape}"
+        )
     return plans
 
 
@@ -65,11 +67,15 @@ def _setup(model, scene, plans, amp):
 def _check(model, scene, amp="off"):
     check_amp(amp)
     if not isinstance(scene, Scene):
-        raise TypeError(f"`scene` must be a Scene (pip_native.planning.scene_from_dataset / scene_from_state); "
-                        f"got {type(scene).__name__}")
+        raise TypeError(
+            f"`scene` must be a Scene (pip_native.planning.scene_from_dataset / scene_from_state); "
+            f"got {type(scene).__name__}"
+        )
     if not isinstance(model, Predictor):
-        raise TypeError(f"`model` must be a pip_native predictor (pip_native.models.Predictor: build_model, "
-                        f"pretrained.load); got {type(model).__name__}")
+        raise TypeError(
+            f"`model` must be a pip_native predictor (pip_native.models.Predictor: build_model, "
+            f"pretrained.load); got {type(model).__name__}"
+        )
 
 
 def _device(model) -> torch.device:
@@ -102,8 +108,9 @@ def _empty(n: int, m: int, k: int) -> CandidatePrediction:
     return CandidatePrediction(np.zeros((n, m, k, FUT_STEPS, 5), np.float32), np.zeros((n, m, k), np.float32), False)
 
 
-def predict_candidates(model, scene: Scene, plans, *, min_prob: float = 0.0, amp: str = "off",
-                       profile: "dict | None" = None) -> CandidatePrediction:
+def predict_candidates(
+    model, scene: Scene, plans, *, min_prob: float = 0.0, amp: str = "off", profile: "dict | None" = None
+) -> CandidatePrediction:
     """Predict the scene's M targets under each of N candidate plans (``plans`` (N, 25, 2) absolute (x, y) at
     t + 0.2 ... t + 5 s, or a :class:`~pip_native.kernels.Lattice`), in one batch.
 
@@ -128,13 +135,14 @@ def predict_candidates(model, scene: Scene, plans, *, min_prob: float = 0.0, amp
             traj = pred.traj.float().cpu().numpy()
             prob = pred.mode_prob.float().cpu().numpy()
             stages.mark("output")
-            return CandidatePrediction(np.broadcast_to(traj, (n,) + traj.shape),
-                                       np.broadcast_to(prob, (n,) + prob.shape), False)
+            return CandidatePrediction(
+                np.broadcast_to(traj, (n,) + traj.shape), np.broadcast_to(prob, (n,) + prob.shape), False
+            )
         observation = model.encode(batch)
         stages.mark("encode")
         target_pos = torch.as_tensor(scene.target_position, dtype=torch.float32, device=device)
         plan_t = torch.as_tensor(plans, dtype=torch.float32, device=device)
-        rel = plan_t[:, None] - target_pos[None, :, None, :]                  # (N, M, 25, 2) relative to each target
+        rel = plan_t[:, None] - target_pos[None, :, None, :]  # (N, M, 25, 2) relative to each target
         pred = model.predict(observation, rel, min_prob=min_prob, stage=stages.mark)
         traj = pred.traj.float().reshape(n, m, k, FUT_STEPS, 5).cpu().numpy()
         prob = pred.mode_prob.float().reshape(n, m, k).cpu().numpy()
@@ -142,8 +150,9 @@ def predict_candidates(model, scene: Scene, plans, *, min_prob: float = 0.0, amp
     return CandidatePrediction(traj, prob, True)
 
 
-def predict_candidates_loop(model, scene: Scene, plans, *, min_prob: float = 0.0, amp: str = "off"
-                            ) -> CandidatePrediction:
+def predict_candidates_loop(
+    model, scene: Scene, plans, *, min_prob: float = 0.0, amp: str = "off"
+) -> CandidatePrediction:
     """:func:`predict_candidates` one candidate at a time, each through the model's whole ``forward`` (the
     observation side encoded again for every candidate): the plain definition, and the slow baseline."""
     plans, n, m, k = _setup(model, scene, plans, amp)

@@ -15,8 +15,20 @@ from ..kernels.lattice import LATTICE_REASONS, Lattice
 __all__ = ["restrict_lattice", "PER_CANDIDATE"]
 
 #: the Lattice fields with one entry per candidate (what a selection of candidates keeps)
-PER_CANDIDATE = ("position", "velocity", "acceleration", "jerk", "heading", "state", "lane_offset", "target_lane",
-                 "target_lateral", "lateral_duration", "target_speed", "longitudinal_duration")
+PER_CANDIDATE = (
+    "position",
+    "velocity",
+    "acceleration",
+    "jerk",
+    "heading",
+    "state",
+    "lane_offset",
+    "target_lane",
+    "target_lateral",
+    "lateral_duration",
+    "target_speed",
+    "longitudinal_duration",
+)
 
 
 def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lattice:
@@ -29,7 +41,7 @@ def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lat
     n = future.shape[0]
     if n == 0:
         return lattice
-    bad = area.forbidden(future, length, width)                   # (N, T)
+    bad = area.forbidden(future, length, width)  # (N, T)
     first_bad = np.where(bad.any(axis=1), bad.argmax(axis=1), bad.shape[1])
     keep = first_bad == bad.shape[1]
     if not keep.any():
@@ -38,5 +50,6 @@ def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lat
         return lattice
     rejected = lattice.rejected_per_state.copy()
     np.add.at(rejected[:, LATTICE_REASONS.index("off_road")], lattice.state[~keep], 1)
-    return lattice._replace(rejected_per_state=rejected,
-                            **{name: getattr(lattice, name)[keep] for name in PER_CANDIDATE})
+    return lattice._replace(
+        rejected_per_state=rejected, **{name: getattr(lattice, name)[keep] for name in PER_CANDIDATE}
+    )

@@ -22,8 +22,18 @@ from .._validate import as_float, as_int, as_scalar, check_finite
 from ..data.batch import Batch, Neighbours, make_batch
 from ..spec import SPEC
 
-__all__ = ["Scene", "scene_from_dataset", "scene_from_state", "lane_centres", "ego_state_from_history", "find_scenes",
-           "SCENE_KINDS", "HIST_STEPS", "FUT_STEPS", "DT"]
+__all__ = [
+    "Scene",
+    "scene_from_dataset",
+    "scene_from_state",
+    "lane_centres",
+    "ego_state_from_history",
+    "find_scenes",
+    "SCENE_KINDS",
+    "HIST_STEPS",
+    "FUT_STEPS",
+    "DT",
+]
 
 HIST_STEPS = SPEC.history_steps
 FUT_STEPS = SPEC.future_steps
@@ -34,22 +44,22 @@ DT = SPEC.dt
 class Scene:
     """What a planning cycle needs about the world at time t (M targets)."""
 
-    batch: Batch                   #: model input for one sample (B = 1), without a plan (``batch.plan`` None)
-    target_position: np.ndarray    #: (M, 2) targets' (x, y) at t [m]
-    target_size: np.ndarray        #: (M, 2) (length, width) [m]
-    target_id: np.ndarray          #: (M,) vehicle ids
-    target_history: np.ndarray     #: (M, 16, 2) absolute positions t - 3 s ... t
-    ego_history: np.ndarray        #: (16, 2) absolute positions t - 3 s ... t
-    ego_size: np.ndarray           #: (2,) (length, width) [m]
-    ego_state: np.ndarray          #: (6,) (x, vx, ax, y, v, a): the lattice's start state
-    lanes: np.ndarray              #: (L,) lane centres [m], increasing
-    current_lane: int              #: index into ``lanes``
-    road_bounds: tuple             #: (left, right) [m]
-    time: float = 0.0              #: [s]
+    batch: Batch  #: model input for one sample (B = 1), without a plan (``batch.plan`` None)
+    target_position: np.ndarray  #: (M, 2) targets' (x, y) at t [m]
+    target_size: np.ndarray  #: (M, 2) (length, width) [m]
+    target_id: np.ndarray  #: (M,) vehicle ids
+    target_history: np.ndarray  #: (M, 16, 2) absolute positions t - 3 s ... t
+    ego_history: np.ndarray  #: (16, 2) absolute positions t - 3 s ... t
+    ego_size: np.ndarray  #: (2,) (length, width) [m]
+    ego_state: np.ndarray  #: (6,) (x, vx, ax, y, v, a): the lattice's start state
+    lanes: np.ndarray  #: (L,) lane centres [m], increasing
+    current_lane: int  #: index into ``lanes``
+    road_bounds: tuple  #: (left, right) [m]
+    time: float = 0.0  #: [s]
     ego_id: int = -1
-    ego_future: "np.ndarray | None" = None      #: (25, 2) recorded future (dataset scenes)
-    target_future: "np.ndarray | None" = None   #: (M, 25, 2) recorded futures, NaN where the track ends
-    lane_ends: "np.ndarray | None" = None       #: (L,) where each lane ends [m] (inf: it does not); None: unknown
+    ego_future: "np.ndarray | None" = None  #: (25, 2) recorded future (dataset scenes)
+    target_future: "np.ndarray | None" = None  #: (M, 25, 2) recorded futures, NaN where the track ends
+    lane_ends: "np.ndarray | None" = None  #: (L,) where each lane ends [m] (inf: it does not); None: unknown
     others_position: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  #: (V, 2) non-targets at t
     others_size: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     meta: dict = field(default_factory=dict)
@@ -115,8 +125,11 @@ def _road_lanes(ds, road: int) -> "tuple[np.ndarray, np.ndarray, np.ndarray]":
                     keep_ids[-1], keep_c[-1], keep_n[-1] = i, c, k
                 continue
             keep_ids.append(i), keep_c.append(c), keep_e.append(e), keep_n.append(k)
-        cache[road] = (np.array(keep_ids, dtype=np.int64), np.array(keep_c, dtype=np.float64),
-                       np.array(keep_e, dtype=np.float64))
+        cache[road] = (
+            np.array(keep_ids, dtype=np.int64),
+            np.array(keep_c, dtype=np.float64),
+            np.array(keep_e, dtype=np.float64),
+        )
     return cache[road]
 
 
@@ -146,8 +159,9 @@ def scene_from_dataset(ds, index: int, lanes=None, road_bounds=None) -> Scene:
         _, lanes, lane_ends = _road_lanes(ds, road)
     lanes = as_float("lanes", lanes, ndim=1)
     state = ego_state_from_history(ego_hist)
-    bounds = (default_road_bounds(lanes) if road_bounds is None
-              else tuple(as_float("road_bounds", road_bounds, shape=(2,))))
+    bounds = (
+        default_road_bounds(lanes) if road_bounds is None else tuple(as_float("road_bounds", road_bounds, shape=(2,)))
+    )
     # the other vehicles at t that are not targets (drawn in figures, not predicted)
     frame = int(a["row_frame"][ego])
     road_rows = np.flatnonzero((a["row_road"] == road) & (a["row_frame"] == frame))
@@ -156,25 +170,47 @@ def scene_from_dataset(ds, index: int, lanes=None, road_bounds=None) -> Scene:
     others = others[near]
     return Scene(
         batch=batch.replace(plan=None),
-        target_position=target_pos, target_size=np.stack((a["row_length"][trow], a["row_width"][trow]), -1)
-        .astype(np.float64), target_id=a["row_vehicle"][trow].astype(np.int64), target_history=target_hist,
-        ego_history=ego_hist, ego_size=np.array([a["row_length"][ego], a["row_width"][ego]], dtype=np.float64),
-        ego_state=state, lanes=lanes, current_lane=int(np.abs(lanes - state[0]).argmin()),
-        road_bounds=(float(bounds[0]), float(bounds[1])), time=frame * DT, ego_id=int(a["row_vehicle"][ego]),
-        ego_future=xy(ego + fut_idx), target_future=target_fut, lane_ends=lane_ends, others_position=xy(others),
+        target_position=target_pos,
+        target_size=np.stack((a["row_length"][trow], a["row_width"][trow]), -1).astype(np.float64),
+        target_id=a["row_vehicle"][trow].astype(np.int64),
+        target_history=target_hist,
+        ego_history=ego_hist,
+        ego_size=np.array([a["row_length"][ego], a["row_width"][ego]], dtype=np.float64),
+        ego_state=state,
+        lanes=lanes,
+        current_lane=int(np.abs(lanes - state[0]).argmin()),
+        road_bounds=(float(bounds[0]), float(bounds[1])),
+        time=frame * DT,
+        ego_id=int(a["row_vehicle"][ego]),
+        ego_future=xy(ego + fut_idx),
+        target_future=target_fut,
+        lane_ends=lane_ends,
+        others_position=xy(others),
         others_size=np.stack((a["row_length"][others], a["row_width"][others]), -1).astype(np.float64),
-        meta={"road": ds.road_names[road], "sample": int(sample), "index": int(index)})
+        meta={"road": ds.road_names[road], "sample": int(sample), "index": int(index)},
+    )
 
 
 def _padded(hist: np.ndarray, n_hist: np.ndarray) -> np.ndarray:
     """Histories with the steps before the first valid one set to the first valid point."""
-    first = HIST_STEPS - 1 - n_hist                                       # index of the earliest valid point
+    first = HIST_STEPS - 1 - n_hist  # index of the earliest valid point
     idx = np.maximum(np.arange(HIST_STEPS)[None, :], first[:, None])
     return np.take_along_axis(hist, idx[..., None], axis=1)
 
 
-def scene_from_state(history, n_history, size, ego: int, lanes, lane=None, ids=None, road_bounds=None,
-                     time: float = 0.0, grid: str = "both", lane_ends=None) -> Scene:
+def scene_from_state(
+    history,
+    n_history,
+    size,
+    ego: int,
+    lanes,
+    lane=None,
+    ids=None,
+    road_bounds=None,
+    time: float = 0.0,
+    grid: str = "both",
+    lane_ends=None,
+) -> Scene:
     """A scene from live histories of V vehicles (the ego among them).
 
     ``history`` (V, 16, 2): absolute (x, y) at t - 3 s ... t (5 Hz); ``n_history`` (V,): how many steps before t
@@ -240,19 +276,38 @@ def scene_from_state(history, n_history, size, ego: int, lanes, lane=None, ids=N
         return Neighbours(h, nb.query, nb.other, nb.cell)
 
     # a live scene has no recorded future and no plan: the labels and the plan stay None
-    batch = make_batch(target_hist=hist[trow] - txy[:, None, :], target_sample=np.zeros(nt, dtype=np.int64),
-                       target_cell=tcell, target_row=trow, sample_row=np.array([ego], dtype=np.int64),
-                       pip=neighbours("pip") if grid in ("pip", "both") else None,
-                       lane=neighbours("lane") if grid in ("lane", "both") else None)
-    state = ego_state_from_history(hist[ego][HIST_STEPS - 1 - min(int(n_hist[ego]), HIST_STEPS - 1):])
-    bounds = (default_road_bounds(lanes) if road_bounds is None
-              else tuple(as_float("road_bounds", road_bounds, shape=(2,))))
+    batch = make_batch(
+        target_hist=hist[trow] - txy[:, None, :],
+        target_sample=np.zeros(nt, dtype=np.int64),
+        target_cell=tcell,
+        target_row=trow,
+        sample_row=np.array([ego], dtype=np.int64),
+        pip=neighbours("pip") if grid in ("pip", "both") else None,
+        lane=neighbours("lane") if grid in ("lane", "both") else None,
+    )
+    state = ego_state_from_history(hist[ego][HIST_STEPS - 1 - min(int(n_hist[ego]), HIST_STEPS - 1) :])
+    bounds = (
+        default_road_bounds(lanes) if road_bounds is None else tuple(as_float("road_bounds", road_bounds, shape=(2,)))
+    )
     others = np.setdiff1d(np.arange(v), np.concatenate([trow, [ego]]))
-    return Scene(batch=batch, target_position=txy.copy(), target_size=size[trow].copy(), target_id=ids[trow],
-                 target_history=hist[trow].copy(), ego_history=hist[ego].copy(), ego_size=size[ego].copy(),
-                 ego_state=state, lanes=lanes, current_lane=int(np.abs(lanes - state[0]).argmin()),
-                 road_bounds=(float(bounds[0]), float(bounds[1])), time=float(time), ego_id=int(ids[ego]),
-                 lane_ends=lane_ends, others_position=pos[others].copy(), others_size=size[others].copy())
+    return Scene(
+        batch=batch,
+        target_position=txy.copy(),
+        target_size=size[trow].copy(),
+        target_id=ids[trow],
+        target_history=hist[trow].copy(),
+        ego_history=hist[ego].copy(),
+        ego_size=size[ego].copy(),
+        ego_state=state,
+        lanes=lanes,
+        current_lane=int(np.abs(lanes - state[0]).argmin()),
+        road_bounds=(float(bounds[0]), float(bounds[1])),
+        time=float(time),
+        ego_id=int(ids[ego]),
+        lane_ends=lane_ends,
+        others_position=pos[others].copy(),
+        others_size=size[others].copy(),
+    )
 
 
 #: kinds of scene that :func:`find_scenes` looks for
@@ -290,7 +345,7 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
         mask = ok & (lane_later != lane_now)
         if kind == "merge":
             road = a["row_road"][ego].astype(np.int64)
-            top = np.full(len(ds.road_names), np.iinfo(np.int64).min, dtype=np.int64)   # a road without rows:
+            top = np.full(len(ds.road_names), np.iinfo(np.int64).min, dtype=np.int64)  # a road without rows:
             np.maximum.at(top, a["row_road"].astype(np.int64), a["row_lane"].astype(np.int64))  # no merges
             mask &= lane_now == top[road]
     else:
@@ -305,5 +360,5 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
     idx = np.flatnonzero(mask)
     if idx.size <= n:
         return [int(i) for i in idx]
-    pick = np.linspace(0, idx.size - 1, n).round().astype(np.int64)   # spread over the split
+    pick = np.linspace(0, idx.size - 1, n).round().astype(np.int64)  # spread over the split
     return [int(i) for i in idx[pick]]

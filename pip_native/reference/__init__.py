@@ -9,8 +9,15 @@ from .resample import resample_tracks
 from .samples import maneuver_labels, sample_index, track_extent
 
 __all__ = [
-    "resample_tracks", "track_extent", "sample_index", "maneuver_labels",
-    "quintic_fit_matrix", "quintic_fit", "quintic_bvp", "quartic_bvp", "poly_eval",
+    "resample_tracks",
+    "track_extent",
+    "sample_index",
+    "maneuver_labels",
+    "quintic_fit_matrix",
+    "quintic_fit",
+    "quintic_bvp",
+    "quartic_bvp",
+    "poly_eval",
     "first_collision",
     "place_on_grid",
     "plan_lattice",

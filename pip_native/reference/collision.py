@@ -25,25 +25,31 @@ def _overlap(pa, half_a, pb, half_b) -> bool:
     dx, dy = pb[0] - pa[0], pb[1] - pa[1]
     k = abs(ca * cb + sa * sb)
     j = abs(ca * sb - sa * cb)
-    offset = np.abs(np.array([dx * ca + dy * sa,    # on u_a
-                              dy * ca - dx * sa,    # on v_a
-                              dx * cb + dy * sb,    # on u_b
-                              dy * cb - dx * sb]))  # on v_b
-    reach = np.array([hla + (hlb * k + hwb * j),
-                      hwa + (hlb * j + hwb * k),
-                      hlb + (hla * k + hwa * j),
-                      hwb + (hla * j + hwa * k)])
+    offset = np.abs(
+        np.array(
+            [
+                dx * ca + dy * sa,  # on u_a
+                dy * ca - dx * sa,  # on v_a
+                dx * cb + dy * sb,  # on u_b
+                dy * cb - dx * sb,
+            ]
+        )
+    )  # on v_b
+    reach = np.array(
+        [hla + (hlb * k + hwb * j), hwa + (hlb * j + hwb * k), hlb + (hla * k + hwa * j), hwb + (hla * j + hwa * k)]
+    )
     return bool(np.all(offset <= reach))
 
 
-def first_collision(a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b_size: ArrayLike,
-                    b_inflate: "ArrayLike | None" = None) -> np.ndarray:
+def first_collision(
+    a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b_size: ArrayLike, b_inflate: "ArrayLike | None" = None
+) -> np.ndarray:
     args = prepare(a_poses, a_size, b_poses, b_size, b_inflate)
     t_steps = args.steps
     p_plans, m_others = args.a_poses.shape[0], args.b_size.shape[0]
     a = args.a_poses.reshape(p_plans, t_steps, 3)
     b = args.b_poses.reshape(args.b_poses.shape[0], t_steps, 3)
-    if args.b_inflate.size:   # (rows, T, 2): (length, width) margins; one margin per step serves both
+    if args.b_inflate.size:  # (rows, T, 2): (length, width) margins; one margin per step serves both
         inflate = args.b_inflate.reshape(b.shape[0], t_steps, -1)
         inflate = np.repeat(inflate, 2, axis=2) if inflate.shape[2] == 1 else inflate
     else:
@@ -55,8 +61,7 @@ def first_collision(a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b
         for m in range(m_others):
             row = p * m_others + m if args.per_plan else m
             for t in range(t_steps):
-                half_b = (0.5 * args.b_size[m, 0] + inflate[row, t, 0],
-                          0.5 * args.b_size[m, 1] + inflate[row, t, 1])
+                half_b = (0.5 * args.b_size[m, 0] + inflate[row, t, 0], 0.5 * args.b_size[m, 1] + inflate[row, t, 1])
                 if _overlap(a[p, t], half_a, b[row, t], half_b):
                     out[p, m] = t
                     break

@@ -8,8 +8,20 @@ from .. import _core
 from ..kernels.grid import GridPlacement, prepare
 
 
-def place_on_grid(frame, x, y, centres, lane=None, kind: str = "pip", n_lon=None, n_lat=None, cell_lon=None,
-                  cell_lat=None, exclude_centre_cell: bool = True, unique: bool = True) -> GridPlacement:
+def place_on_grid(
+    frame,
+    x,
+    y,
+    centres,
+    lane=None,
+    kind: str = "pip",
+    n_lon=None,
+    n_lat=None,
+    cell_lon=None,
+    cell_lat=None,
+    exclude_centre_cell: bool = True,
+    unique: bool = True,
+) -> GridPlacement:
     args = prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique)
     _core.check_grid(*args)  # the kernel's own checks, written once (C++)
     frame, x, y, lane, centres, spec = args

@@ -10,10 +10,10 @@ from types import SimpleNamespace
 import numpy as np
 
 from .. import _core
-from ..kernels.lattice import default_road_bounds, prepare, lattice_from_result
+from ..kernels.lattice import default_road_bounds, lattice_from_result, prepare
 
-_TOL = 1e-9       # "no move" for the duplicate rule; speed below -_TOL is negative
-_STILL2 = 1e-12   # |v|^2 below this: heading along the road
+_TOL = 1e-9  # "no move" for the duplicate rule; speed below -_TOL is negative
+_STILL2 = 1e-12  # |v|^2 below this: heading along the road
 _HALF_PI = 1.5707963267948966
 _OK = 7
 NO_LANE, DUPLICATE, OFF_ROAD, NEGATIVE_SPEED, LON_ACCEL, LAT_ACCEL, JERK = range(7)
@@ -31,9 +31,14 @@ def _quintic(p0, v0, a0, p1, v1, a1, t):
         h0 = p1 - (p0 + v0 * t + 0.5 * a0 * t2)
         h1 = v1 - (v0 + a0 * t)
         h2 = a1 - a0
-        return [p0, v0, 0.5 * a0, float((10.0 * h0 - 4.0 * h1 * t + 0.5 * h2 * t2) / t3),
-                float((-15.0 * h0 + 7.0 * h1 * t - h2 * t2) / t4),
-                float((6.0 * h0 - 3.0 * h1 * t + 0.5 * h2 * t2) / t5)]
+        return [
+            p0,
+            v0,
+            0.5 * a0,
+            float((10.0 * h0 - 4.0 * h1 * t + 0.5 * h2 * t2) / t3),
+            float((-15.0 * h0 + 7.0 * h1 * t - h2 * t2) / t4),
+            float((6.0 * h0 - 3.0 * h1 * t + 0.5 * h2 * t2) / t5),
+        ]
 
 
 def _quartic(p0, v0, a0, v1, a1, t):
@@ -117,8 +122,10 @@ def _max_abs(c, k, hi):
 def _require_finite(axis, c, b):
     """The C++ kernel's check of a kept profile's coefficients."""
     if not all(math.isfinite(v) for v in c):
-        raise ValueError(f"the {axis} profile of `states` row {b} overflows (a polynomial coefficient is not "
-                         "finite); states, lane centres and durations must be of physical magnitude")
+        raise ValueError(
+            f"the {axis} profile of `states` row {b} overflows (a polynomial coefficient is not "
+            "finite); states, lane centres and durations must be of physical magnitude"
+        )
 
 
 def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None):
@@ -133,9 +140,23 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
     future = slice(1 if o.include_t0 else 0, None)
     lo_x, hi_x = a.road_left + o.road_margin, a.road_right - o.road_margin
     n_lanes = a.lanes.shape[0]
-    rows = {k: [] for k in ("position", "velocity", "acceleration", "jerk", "heading", "state", "lane_offset",
-                            "target_lane", "target_lateral", "lateral_duration", "target_speed",
-                            "longitudinal_duration")}
+    rows = {
+        k: []
+        for k in (
+            "position",
+            "velocity",
+            "acceleration",
+            "jerk",
+            "heading",
+            "state",
+            "lane_offset",
+            "target_lane",
+            "target_lateral",
+            "lateral_duration",
+            "target_speed",
+            "longitudinal_duration",
+        )
+    }
     rejected = np.zeros((a.state.shape[0], 7), dtype=np.int64)
     for b, (x0, vx0, ax0, y0, v0, a0) in enumerate(a.state.tolist()):
         # Lateral profiles: (reason, lane, centre, duration, p, v, a, j).
@@ -194,11 +215,23 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
                 for key, k in (("position", 0), ("velocity", 1), ("acceleration", 2), ("jerk", 3)):
                     rows[key].append(np.stack([lat[k], lon[k]], axis=-1))
                 vx, vy = lat[1], lon[1]
-                rows["heading"].append(np.array([_HALF_PI if x * x + y * y < _STILL2 else math.atan2(y, x)
-                                                 for x, y in zip(vx.tolist(), vy.tolist())]))
-                for key, value in (("state", b), ("lane_offset", off), ("target_lane", lane),
-                                   ("target_lateral", centre), ("lateral_duration", lat_dur),
-                                   ("target_speed", vt), ("longitudinal_duration", lon_dur)):
+                rows["heading"].append(
+                    np.array(
+                        [
+                            _HALF_PI if x * x + y * y < _STILL2 else math.atan2(y, x)
+                            for x, y in zip(vx.tolist(), vy.tolist())
+                        ]
+                    )
+                )
+                for key, value in (
+                    ("state", b),
+                    ("lane_offset", off),
+                    ("target_lane", lane),
+                    ("target_lateral", centre),
+                    ("lateral_duration", lat_dur),
+                    ("target_speed", vt),
+                    ("longitudinal_duration", lon_dur),
+                ):
                     rows[key].append(value)
     t = times.shape[0]
     n = len(rows["state"])
@@ -207,13 +240,19 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
         return np.array(rows[key], dtype=np.float64).reshape(shape) if n else np.zeros(shape)
 
     raw = SimpleNamespace(
-        times=times, position=stacked("position", (n, 2 * t)), velocity=stacked("velocity", (n, 2 * t)),
-        acceleration=stacked("acceleration", (n, 2 * t)), jerk=stacked("jerk", (n, 2 * t)),
-        heading=stacked("heading", (n, t)), state=np.array(rows["state"], dtype=np.int64),
+        times=times,
+        position=stacked("position", (n, 2 * t)),
+        velocity=stacked("velocity", (n, 2 * t)),
+        acceleration=stacked("acceleration", (n, 2 * t)),
+        jerk=stacked("jerk", (n, 2 * t)),
+        heading=stacked("heading", (n, t)),
+        state=np.array(rows["state"], dtype=np.int64),
         lane_offset=np.array(rows["lane_offset"], dtype=np.int64),
         target_lane=np.array(rows["target_lane"], dtype=np.int64),
         target_lateral=np.array(rows["target_lateral"], dtype=np.float64),
         lateral_duration=np.array(rows["lateral_duration"], dtype=np.float64),
         target_speed=np.array(rows["target_speed"], dtype=np.float64),
-        longitudinal_duration=np.array(rows["longitudinal_duration"], dtype=np.float64), rejected=rejected)
+        longitudinal_duration=np.array(rows["longitudinal_duration"], dtype=np.float64),
+        rejected=rejected,
+    )
     return lattice_from_result(a, raw)

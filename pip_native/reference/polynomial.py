@@ -18,7 +18,7 @@ def _basis(t, t0, span, derivative):
         if derivative > j:
             cols.append(np.zeros_like(s))
         else:
-            cols.append(factorial(j) / factorial(j - derivative) * s ** (j - derivative) / span ** derivative)
+            cols.append(factorial(j) / factorial(j - derivative) * s ** (j - derivative) / span**derivative)
     return np.stack(cols, axis=-1)
 
 
@@ -48,8 +48,13 @@ def quintic_fit(knot_times, waypoints, eval_times, derivative: int = 0, dtype=np
     res = (res[:, :, 0] if squeeze else res).astype(dtype, copy=False)
     if out is None:
         return res
-    if not isinstance(out, np.ndarray) or out.dtype != dtype or out.shape != res.shape \
-            or not out.flags.c_contiguous or not out.flags.writeable:
+    if (
+        not isinstance(out, np.ndarray)
+        or out.dtype != dtype
+        or out.shape != res.shape
+        or not out.flags.c_contiguous
+        or not out.flags.writeable
+    ):
         got = f"{out.dtype} {out.shape}" if isinstance(out, np.ndarray) else type(out).__name__
         raise ValueError(f"`out` must be a writeable C-contiguous {dtype} array of shape {res.shape}; got {got}")
     out[...] = res
@@ -75,14 +80,17 @@ def quintic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.nda
     for b in range(start.shape[0]):
         t = duration[b]
         # rows: p(0), v(0), a(0), p(T), v(T), a(T) of sum c_j t^j
-        m = np.array([
-            [1, 0, 0, 0, 0, 0],
-            [0, 1, 0, 0, 0, 0],
-            [0, 0, 2, 0, 0, 0],
-            [1, t, t**2, t**3, t**4, t**5],
-            [0, 1, 2 * t, 3 * t**2, 4 * t**3, 5 * t**4],
-            [0, 0, 2, 6 * t, 12 * t**2, 20 * t**3],
-        ], dtype=np.float64)
+        m = np.array(
+            [
+                [1, 0, 0, 0, 0, 0],
+                [0, 1, 0, 0, 0, 0],
+                [0, 0, 2, 0, 0, 0],
+                [1, t, t**2, t**3, t**4, t**5],
+                [0, 1, 2 * t, 3 * t**2, 4 * t**3, 5 * t**4],
+                [0, 0, 2, 6 * t, 12 * t**2, 20 * t**3],
+            ],
+            dtype=np.float64,
+        )
         out[b] = _solve(m, np.concatenate([start[b], end[b]]), start[b])
     return out
 
@@ -92,24 +100,29 @@ def quartic_bvp(start: ArrayLike, end: ArrayLike, duration: ArrayLike) -> np.nda
     out = np.empty((start.shape[0], 5))
     for b in range(start.shape[0]):
         t = duration[b]
-        m = np.array([
-            [1, 0, 0, 0, 0],
-            [0, 1, 0, 0, 0],
-            [0, 0, 2, 0, 0],
-            [0, 1, 2 * t, 3 * t**2, 4 * t**3],
-            [0, 0, 2, 6 * t, 12 * t**2],
-        ], dtype=np.float64)
+        m = np.array(
+            [
+                [1, 0, 0, 0, 0],
+                [0, 1, 0, 0, 0],
+                [0, 0, 2, 0, 0],
+                [0, 1, 2 * t, 3 * t**2, 4 * t**3],
+                [0, 0, 2, 6 * t, 12 * t**2],
+            ],
+            dtype=np.float64,
+        )
         out[b] = _solve(m, np.concatenate([start[b], end[b]]), start[b])
     return out
 
 
 def _value(c, t, derivative):
-    return sum(factorial(j) / factorial(j - derivative) * c[j] * t ** (j - derivative)
-               for j in range(derivative, len(c)))
+    return sum(
+        factorial(j) / factorial(j - derivative) * c[j] * t ** (j - derivative) for j in range(derivative, len(c))
+    )
 
 
-def poly_eval(coeffs: ArrayLike, times: ArrayLike, derivative: int = 0,
-              duration: "ArrayLike | None" = None) -> np.ndarray:
+def poly_eval(
+    coeffs: ArrayLike, times: ArrayLike, derivative: int = 0, duration: "ArrayLike | None" = None
+) -> np.ndarray:
     coeffs, times, derivative, duration = prepare_eval(coeffs, times, derivative, duration)
     hold = duration.shape[0] > 0
     out = np.empty((coeffs.shape[0], times.shape[0]))
@@ -117,8 +130,13 @@ def poly_eval(coeffs: ArrayLike, times: ArrayLike, derivative: int = 0,
         for i, t in enumerate(times):
             if hold and t > duration[b]:
                 d = duration[b]
-                out[b, i] = ((_value(coeffs[b], d, 0) + _value(coeffs[b], d, 1) * (t - d)) if derivative == 0
-                             else _value(coeffs[b], d, 1) if derivative == 1 else 0.0)
+                out[b, i] = (
+                    (_value(coeffs[b], d, 0) + _value(coeffs[b], d, 1) * (t - d))
+                    if derivative == 0
+                    else _value(coeffs[b], d, 1)
+                    if derivative == 1
+                    else 0.0
+                )
             else:
                 out[b, i] = _value(coeffs[b], t, derivative)
     return out

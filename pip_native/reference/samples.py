@@ -17,11 +17,12 @@ def track_extent(track: ArrayLike, frame: ArrayLike) -> TrackExtent:
     for i in range(1, n):
         if track[i] == track[i - 1]:
             if int(frame[i]) != int(frame[i - 1]) + 1:  # Python ints: no wrap at int64's end
-                raise ValueError(f"track {track[i]}: frame {frame[i]} at row {i} does not follow frame "
-                                 f"{frame[i - 1]}; expected one row per grid step (the output of resample_tracks)")
+                raise ValueError(
+                    f"track {track[i]}: frame {frame[i]} at row {i} does not follow frame "
+                    f"{frame[i - 1]}; expected one row per grid step (the output of resample_tracks)"
+                )
         elif track[i] < track[i - 1]:
-            raise ValueError(f"rows are not sorted by track: row {i} (track {track[i]}) follows track "
-                             f"{track[i - 1]}")
+            raise ValueError(f"rows are not sorted by track: row {i} (track {track[i]}) follows track {track[i - 1]}")
     for i in range(n):
         j = i
         while j > 0 and track[j - 1] == track[i]:
@@ -34,20 +35,33 @@ def track_extent(track: ArrayLike, frame: ArrayLike) -> TrackExtent:
     return TrackExtent(before, after)
 
 
-def sample_index(track: ArrayLike, frame: ArrayLike, history: int = SPEC.history_back, future: int = SPEC.future_steps,
-                 stride: int = 1) -> np.ndarray:
+def sample_index(
+    track: ArrayLike,
+    frame: ArrayLike,
+    history: int = SPEC.history_back,
+    future: int = SPEC.future_steps,
+    stride: int = 1,
+) -> np.ndarray:
     track, frame, history, future, stride = prepare_index(track, frame, history, future, stride)
     before, after = track_extent(track, frame)
-    rows = [i for i in range(track.shape[0])
-            if before[i] >= history and after[i] >= future and frame[i] % stride == 0]
+    rows = [i for i in range(track.shape[0]) if before[i] >= history and after[i] >= future and frame[i] % stride == 0]
     return np.array(rows, dtype=np.int64)
 
 
-def maneuver_labels(track: ArrayLike, frame: ArrayLike, lane: ArrayLike, lon: ArrayLike, rows: ArrayLike,
-                    lateral_window: int = SPEC.lateral_window_steps, history: int = SPEC.history_back,
-                    future: int = SPEC.future_steps, brake_ratio: float = SPEC.brake_ratio) -> Labels:
+def maneuver_labels(
+    track: ArrayLike,
+    frame: ArrayLike,
+    lane: ArrayLike,
+    lon: ArrayLike,
+    rows: ArrayLike,
+    lateral_window: int = SPEC.lateral_window_steps,
+    history: int = SPEC.history_back,
+    future: int = SPEC.future_steps,
+    brake_ratio: float = SPEC.brake_ratio,
+) -> Labels:
     track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio = prepare_labels(
-        track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio)
+        track, frame, lane, lon, rows, lateral_window, history, future, brake_ratio
+    )
     before, after = track_extent(track, frame)
     lat = np.zeros(rows.shape[0], dtype=np.int64)
     lon_label = np.zeros(rows.shape[0], dtype=np.int64)

@@ -26,11 +26,10 @@ __all__ = ["FCD_ATTRIBUTES", "fcd_to_ngsim", "write_ngsim", "lane_changes"]
 FCD_ATTRIBUTES = ("id", "x", "y", "speed", "acceleration", "lane", "type")
 
 
-
 @dataclass
 class Converted:
-    columns: dict        #: NGSIM column name -> numpy array, rows sorted by (Vehicle_ID, Frame_ID)
-    sumo_ids: list       #: SUMO vehicle id of every Vehicle_ID (index Vehicle_ID - 1)
+    columns: dict  #: NGSIM column name -> numpy array, rows sorted by (Vehicle_ID, Frame_ID)
+    sumo_ids: list  #: SUMO vehicle id of every Vehicle_ID (index Vehicle_ID - 1)
 
 
 def _codes(column: pa.ChunkedArray) -> "tuple[np.ndarray, list]":
@@ -39,8 +38,11 @@ def _codes(column: pa.ChunkedArray) -> "tuple[np.ndarray, list]":
         column = column.dictionary_encode()
     column = column.unify_dictionaries()
     dictionary = column.chunk(0).dictionary.to_pylist() if column.num_chunks else []
-    codes = np.concatenate([c.indices.to_numpy(zero_copy_only=False).astype(np.int64, copy=False)
-                            for c in column.chunks]) if column.num_chunks else np.zeros(0, np.int64)
+    codes = (
+        np.concatenate([c.indices.to_numpy(zero_copy_only=False).astype(np.int64, copy=False) for c in column.chunks])
+        if column.num_chunks
+        else np.zeros(0, np.int64)
+    )
     return codes, dictionary
 
 
@@ -51,8 +53,11 @@ def _float(column: pa.ChunkedArray) -> np.ndarray:
 def fcd_to_ngsim(fcd: Path, scenario: Scenario, record_begin: float, step: float = 0.1) -> Converted:
     """Rows of the recorded area of ``scenario`` as NGSIM columns (feet, 0.1 s frames counted from
     ``record_begin``, front-bumper Local_Y, Local_X from the left edge)."""
-    table = pq.read_table(fcd, columns=[f"vehicle_{a}" for a in FCD_ATTRIBUTES] + ["timestep_time"],
-                          read_dictionary=["vehicle_id", "vehicle_lane", "vehicle_type"])
+    table = pq.read_table(
+        fcd,
+        columns=[f"vehicle_{a}" for a in FCD_ATTRIBUTES] + ["timestep_time"],
+        read_dictionary=["vehicle_id", "vehicle_lane", "vehicle_type"],
+    )
     lane_codes, lane_names = _codes(table["vehicle_lane"])
     x = _float(table["vehicle_x"])
     keep_lane = np.array([scenario.recorded(n) for n in lane_names], dtype=bool)
@@ -93,8 +98,10 @@ def fcd_to_ngsim(fcd: Path, scenario: Scenario, record_begin: float, step: float
         gaps = (np.diff(frame) != 1) & (vid[1:] == vid[:-1])
         if gaps.any():
             i = int(np.argmax(gaps))
-            raise RuntimeError(f"vehicle {veh_names[order[vid[i] - 1]]} has a gap in its frames "
-                               f"({frame[i]} -> {frame[i + 1]}): teleported or left the recorded area")
+            raise RuntimeError(
+                f"vehicle {veh_names[order[vid[i] - 1]]} has a gap in its frames "
+                f"({frame[i]} -> {frame[i + 1]}): teleported or left the recorded area"
+            )
         total = np.repeat(counts, counts)
     else:
         total = np.zeros(0, np.int64)
@@ -115,15 +122,29 @@ def fcd_to_ngsim(fcd: Path, scenario: Scenario, record_begin: float, step: float
     length = t_length[vtype]
     preceding, following, headway = _neighbours(frame, lane, local_y, vid)
     with np.errstate(divide="ignore", invalid="ignore"):
-        time_headway = np.where(preceding == 0, 0.0,
-                                np.where(vel > 0, headway / np.where(vel > 0, vel, 1.0), STOPPED_HEADWAY))
+        time_headway = np.where(
+            preceding == 0, 0.0, np.where(vel > 0, headway / np.where(vel > 0, vel, 1.0), STOPPED_HEADWAY)
+        )
 
     cols = {
-        "Vehicle_ID": vid, "Frame_ID": frame, "Total_Frames": total, "Global_Time": frame * int(round(step * 1000)),
-        "Local_X": local_x, "Local_Y": local_y, "Global_X": x / FT, "Global_Y": y / FT,
-        "v_Length": length, "v_Width": t_width[vtype], "v_Class": t_class[vtype],
-        "v_Vel": vel, "v_Acc": accel / FT, "Lane_ID": lane, "Preceding": preceding, "Following": following,
-        "Space_Headway": headway, "Time_Headway": np.minimum(time_headway, STOPPED_HEADWAY),
+        "Vehicle_ID": vid,
+        "Frame_ID": frame,
+        "Total_Frames": total,
+        "Global_Time": frame * int(round(step * 1000)),
+        "Local_X": local_x,
+        "Local_Y": local_y,
+        "Global_X": x / FT,
+        "Global_Y": y / FT,
+        "v_Length": length,
+        "v_Width": t_width[vtype],
+        "v_Class": t_class[vtype],
+        "v_Vel": vel,
+        "v_Acc": accel / FT,
+        "Lane_ID": lane,
+        "Preceding": preceding,
+        "Following": following,
+        "Space_Headway": headway,
+        "Time_Headway": np.minimum(time_headway, STOPPED_HEADWAY),
     }
     return Converted(columns=cols, sumo_ids=[veh_names[i] for i in order])
 
@@ -147,7 +168,7 @@ def _neighbours(frame, lane, local_y, vid):
     else:
         o = np.argsort((frame << (lane_bits + y_bits)) | (lane << y_bits) | y_milli, kind="stable")
     same = (frame[o][1:] == frame[o][:-1]) & (lane[o][1:] == lane[o][:-1])
-    ahead, behind = o[1:][same], o[:-1][same]   # `ahead` has the larger Local_Y
+    ahead, behind = o[1:][same], o[:-1][same]  # `ahead` has the larger Local_Y
     preceding[behind] = vid[ahead]
     following[ahead] = vid[behind]
     headway[behind] = local_y[ahead] - local_y[behind]

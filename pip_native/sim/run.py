@@ -34,8 +34,12 @@ def _errno_of(exc: OSError) -> OSError:
     if exc.errno is not None:
         return exc
     text = str(exc)
-    for code, words in ((errno.ENOSPC, "No space left"), (errno.EFBIG, "File too large"),
-                        (errno.EROFS, "Read-only file system"), (errno.EACCES, "Permission denied")):
+    for code, words in (
+        (errno.ENOSPC, "No space left"),
+        (errno.EFBIG, "File too large"),
+        (errno.EROFS, "Read-only file system"),
+        (errno.EACCES, "Permission denied"),
+    ):
         if words in text:
             return OSError(code, text)
     return exc
@@ -63,15 +67,28 @@ def _sumo_config(sc, paths: dict, net: Path, fcd: Path, stats: Path, seed: int, 
     cfg = ET.Element("configuration")
     groups = {
         "input": {"net-file": net.name, "route-files": paths["routes"].name},
-        "output": {"fcd-output": fcd.name, "fcd-output.attributes": ",".join(FCD_ATTRIBUTES),
-                   "output.compression": "snappy", "statistic-output": stats.name},
+        "output": {
+            "fcd-output": fcd.name,
+            "fcd-output.attributes": ",".join(FCD_ATTRIBUTES),
+            "output.compression": "snappy",
+            "statistic-output": stats.name,
+        },
         "time": {"begin": "0", "end": f"{end:g}", "step-length": f"{STEP:g}"},
-        "processing": {"time-to-teleport": "-1", "lanechange.duration": f"{sc.lanechange_duration:g}",
-                       "collision.action": "warn", "collision.check-junctions": "true"},
+        "processing": {
+            "time-to-teleport": "-1",
+            "lanechange.duration": f"{sc.lanechange_duration:g}",
+            "collision.action": "warn",
+            "collision.check-junctions": "true",
+        },
         "fcd_device": {"device.fcd.begin": f"{sc.warmup:g}"},
         "random_number": {"seed": str(seed)},
-        "report": {"step-log.period": "100", "duration-log.disable": "true", "xml-validation": "never",
-                   "xml-validation.net": "never", "xml-validation.routes": "never"},
+        "report": {
+            "step-log.period": "100",
+            "duration-log.disable": "true",
+            "xml-validation": "never",
+            "xml-validation.net": "never",
+            "xml-validation.routes": "never",
+        },
     }
     for group, options in groups.items():
         g = ET.SubElement(cfg, group)
@@ -84,8 +101,11 @@ def _sumo_config(sc, paths: dict, net: Path, fcd: Path, stats: Path, seed: int, 
 def _sumo_statistics(path: Path) -> dict:
     root = ET.parse(path).getroot()
     out = {}
-    for tag, keys in (("vehicles", ("loaded", "inserted", "running", "waiting")),
-                      ("teleports", ("total",)), ("safety", ("collisions", "emergencyStops", "emergencyBraking"))):
+    for tag, keys in (
+        ("vehicles", ("loaded", "inserted", "running", "waiting")),
+        ("teleports", ("total",)),
+        ("safety", ("collisions", "emergencyStops", "emergencyBraking")),
+    ):
         el = root.find(tag)
         if el is not None:
             for k in keys:
@@ -94,8 +114,9 @@ def _sumo_statistics(path: Path) -> dict:
     return out
 
 
-def _metadata(sc, cols: dict, n_vehicles: int, name: str, size: int, seed: int, minutes: float, version: str,
-              sumo_stats: dict) -> dict:
+def _metadata(
+    sc, cols: dict, n_vehicles: int, name: str, size: int, seed: int, minutes: float, version: str, sumo_stats: dict
+) -> dict:
     """The contents of scenario.json (deterministic: no wall times, no paths)."""
     if len(cols["Vehicle_ID"]):
         starts = np.r_[True, cols["Vehicle_ID"][1:] != cols["Vehicle_ID"][:-1]]
@@ -109,14 +130,15 @@ def _metadata(sc, cols: dict, n_vehicles: int, name: str, size: int, seed: int, 
     on_ramp = None
     if sc.ramp is not None:
         acc = sc.sections[sc.ramp_join]
-        on_ramp = {"lane_id": acc.lanes,
-                   "acceleration_lane_local_y_ft": [round((acc.x0 - origin) / FT, 3),
-                                                    round((acc.x1 - origin) / FT, 3)]}
+        on_ramp = {
+            "lane_id": acc.lanes,
+            "acceleration_lane_local_y_ft": [round((acc.x0 - origin) / FT, 3), round((acc.x1 - origin) / FT, 3)],
+        }
     return {
         "file": name,
         "format": "ngsim",
         "units": "ft, ft/s, ft/s^2; Frame_ID every 0.1 s from the start of recording; Local_Y = front bumper; "
-                 "Local_X = lateral distance of the front centre from the carriageway's left edge",
+        "Local_X = lateral distance of the front centre from the carriageway's left edge",
         "scenario": sc.name,
         "description": sc.description,
         "seed": seed,
@@ -139,16 +161,25 @@ def _metadata(sc, cols: dict, n_vehicles: int, name: str, size: int, seed: int, 
             "lanes": sc.lane_layout(),
             "on_ramp": on_ramp,
         },
-        "fleet": [{"type": vt.id, "v_Class": vt.ngsim_class, "share": vt.probability,
-                   "length_ft": round(vt.length / FT, 3), "width_ft": round(vt.width / FT, 3)} for vt in FLEET],
+        "fleet": [
+            {
+                "type": vt.id,
+                "v_Class": vt.ngsim_class,
+                "share": vt.probability,
+                "length_ft": round(vt.length / FT, 3),
+                "width_ft": round(vt.width / FT, 3),
+            }
+            for vt in FLEET
+        ],
         "demand_veh_per_h": [{"from_s": b, "to_s": e, "main": m, "ramp": r} for b, e, m, r in sc.demand],
         "demand_period_s": sc.demand_period,
         "sumo_statistics": sumo_stats,
     }
 
 
-def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool = True, fmt: str = "ngsim",
-             keep_fcd: bool = False) -> Path:
+def simulate(
+    scenario: str, minutes: float, seed: int, out_dir, progress: bool = True, fmt: str = "ngsim", keep_fcd: bool = False
+) -> Path:
     """Simulate ``minutes`` of recorded traffic (after the scenario's warm-up) on ``scenario`` ("merge",
     "lanedrop") with SUMO's random seed ``seed`` and write ``out_dir/sumo-<scenario>-seed<seed>.txt`` (NGSIM
     layout) with ``out_dir/scenario.json``; returns the path of the ``.txt``. The same arguments give a
@@ -160,7 +191,7 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
         raise ValueError(f"unknown output format {fmt!r}; choose one of {', '.join(FORMATS)}")
     if not minutes > 0:
         raise ValueError(f"minutes must be positive; got {minutes}")
-    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2 ** 31:
+    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2**31:
         raise ValueError(f"seed must be an integer in [0, 2**31); got {seed!r}")
     seed = int(seed)
     sumo, netconvert = find_binary("sumo"), find_binary("netconvert")
@@ -168,7 +199,7 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
 
     out_dir = Path(out_dir).resolve()  # SUMO runs in out_dir/sumo: every path it gets must be absolute
     _atomic.ensure_dir(out_dir, "the output directory")
-    _atomic.clean_stale(out_dir, _TEMP)   # what a killed run left
+    _atomic.clean_stale(out_dir, _TEMP)  # what a killed run left
     meta_path = out_dir / "scenario.json"
     if meta_path.exists():
         try:
@@ -176,19 +207,37 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
         except (ValueError, AttributeError):
             previous = None
         if previous != output_name(sc.name, seed):
-            raise FileExistsError(f"{out_dir} already holds another simulation ({previous or 'unreadable'} "
-                                  f"in {meta_path}); choose another output directory")
+            raise FileExistsError(
+                f"{out_dir} already holds another simulation ({previous or 'unreadable'} "
+                f"in {meta_path}); choose another output directory"
+            )
     sumo_dir = out_dir / "sumo"
     sumo_dir.mkdir(exist_ok=True)
     timings = {}
     t0 = time.perf_counter()
     paths = sc.write_plain_xml(sumo_dir, minutes)
     net = sumo_dir / f"{sc.name}.net.xml"
-    run_tool(netconvert, ["--node-files", paths["nodes"].name, "--edge-files", paths["edges"].name,
-                          "--connection-files", paths["connections"].name, "--output-file", net.name,
-                          "--offset.disable-normalization", "true", "--no-turnarounds", "true",
-                          "--xml-validation", "never"],
-             sumo_dir / "netconvert.log", cwd=sumo_dir)
+    run_tool(
+        netconvert,
+        [
+            "--node-files",
+            paths["nodes"].name,
+            "--edge-files",
+            paths["edges"].name,
+            "--connection-files",
+            paths["connections"].name,
+            "--output-file",
+            net.name,
+            "--offset.disable-normalization",
+            "true",
+            "--no-turnarounds",
+            "true",
+            "--xml-validation",
+            "never",
+        ],
+        sumo_dir / "netconvert.log",
+        cwd=sumo_dir,
+    )
     timings["netconvert_s"] = time.perf_counter() - t0
 
     end = sc.warmup + 60.0 * minutes
@@ -196,8 +245,9 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
     try:
         fcd, stats = tmp / "fcd.parquet", tmp / "statistics.xml"
         cfg = sumo_dir / f"{sc.name}.sumocfg"
-        ET.ElementTree(_sumo_config(sc, paths, net, fcd, stats, seed, end)).write(cfg, encoding="UTF-8",
-                                                                                xml_declaration=True)
+        ET.ElementTree(_sumo_config(sc, paths, net, fcd, stats, seed, end)).write(
+            cfg, encoding="UTF-8", xml_declaration=True
+        )
         args = ["-c", cfg.name, "--fcd-output", fcd, "--statistic-output", stats]
         t0 = time.perf_counter()
         bar = None
@@ -206,16 +256,19 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
 
             bar = tqdm(total=round(end), unit="sim s", desc=f"SUMO {sc.name}", leave=False, dynamic_ncols=True)
         try:
+
             def on_time(t):
                 if bar is not None:
                     bar.update(round(t) - bar.n)
+
             try:
                 run_sumo(sumo, args, sumo_dir / "sumo.log", cwd=sumo_dir, on_time=on_time)
             except RuntimeError as exc:
                 full = _no_space(out_dir, exc)
-                if full is not None:   # SUMO's own write failed for want of space: say so, in one line
-                    raise _atomic.write_error(OSError(full, ""), f"SUMO's output (see {sumo_dir / 'sumo.log'})",
-                                              out_dir) from None
+                if full is not None:  # SUMO's own write failed for want of space: say so, in one line
+                    raise _atomic.write_error(
+                        OSError(full, ""), f"SUMO's output (see {sumo_dir / 'sumo.log'})", out_dir
+                    ) from None
                 raise
             if bar is not None:
                 bar.update(bar.total - bar.n)
@@ -225,8 +278,10 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
         timings["sumo_s"] = time.perf_counter() - t0
         sumo_stats = _sumo_statistics(stats)
         if sumo_stats.get("teleports_total", 0):
-            raise RuntimeError(f"SUMO teleported {sumo_stats['teleports_total']} vehicles despite "
-                               f"--time-to-teleport -1; see {sumo_dir / 'sumo.log'}")
+            raise RuntimeError(
+                f"SUMO teleported {sumo_stats['teleports_total']} vehicles despite "
+                f"--time-to-teleport -1; see {sumo_dir / 'sumo.log'}"
+            )
 
         t0 = time.perf_counter()
         conv = fcd_to_ngsim(fcd, sc, record_begin=sc.warmup, step=STEP)
@@ -242,8 +297,7 @@ def simulate(scenario: str, minutes: float, seed: int, out_dir, progress: bool =
             size = write_ngsim(conv.columns, part)
             timings["write_s"] = time.perf_counter() - t0
 
-            meta = _metadata(sc, conv.columns, len(conv.sumo_ids), txt.name, size, seed, minutes, version,
-                             sumo_stats)
+            meta = _metadata(sc, conv.columns, len(conv.sumo_ids), txt.name, size, seed, minutes, version, sumo_stats)
             meta_part = tmp / meta_path.name
             meta_part.write_text(json.dumps(meta, indent=2) + "\n")
             for p in (part, meta_part):

@@ -26,41 +26,118 @@ class VehicleType:
 
     id: str
     ngsim_class: int
-    probability: float   #: share of the fleet
-    length: float        #: in [m]
-    width: float         #: in [m]
-    max_speed: float     #: in [m/s]
-    accel: float         #: in [m/s²]
-    decel: float         #: in [m/s²]
-    speed_factor: str    #: SUMO distribution of the driver's desired speed / speed limit, e.g. "normc(1,0.1,0.7,1.3)"
+    probability: float  #: share of the fleet
+    length: float  #: in [m]
+    width: float  #: in [m]
+    max_speed: float  #: in [m/s]
+    accel: float  #: in [m/s²]
+    decel: float  #: in [m/s²]
+    speed_factor: str  #: SUMO distribution of the driver's desired speed / speed limit, e.g. "normc(1,0.1,0.7,1.3)"
     sumo: dict = field(default_factory=dict)  #: further vType attributes (car following, lane changing)
 
     def element(self) -> ET.Element:
-        attrs = {"id": self.id, "probability": f"{self.probability:g}", "length": f"{self.length:g}",
-                 "width": f"{self.width:g}", "maxSpeed": f"{self.max_speed:g}", "accel": f"{self.accel:g}",
-                 "decel": f"{self.decel:g}", "speedFactor": self.speed_factor}
+        attrs = {
+            "id": self.id,
+            "probability": f"{self.probability:g}",
+            "length": f"{self.length:g}",
+            "width": f"{self.width:g}",
+            "maxSpeed": f"{self.max_speed:g}",
+            "accel": f"{self.accel:g}",
+            "decel": f"{self.decel:g}",
+            "speedFactor": self.speed_factor,
+        }
         attrs.update({k: str(v) for k, v in self.sumo.items()})
         return ET.Element("vType", attrs)
 
 
-_CAR_CF = {"vClass": "passenger", "carFollowModel": "Krauss", "sigma": "0.5", "sigmaStep": "1", "tau": "1.0",
-           "minGap": "2.0", "emergencyDecel": "9", "lcStrategic": "1", "lcCooperative": "1", "lcAssertive": "1",
-           "lcLookaheadLeft": "2.0", "lcSpeedGainRight": "0.5"}
-_TRUCK_CF = {"carFollowModel": "Krauss", "sigma": "0.3", "sigmaStep": "1", "minGap": "2.5", "emergencyDecel": "7",
-             "lcStrategic": "1", "lcCooperative": "1", "lcAssertive": "1", "lcSpeedGainRight": "0.1"}
+_CAR_CF = {
+    "vClass": "passenger",
+    "carFollowModel": "Krauss",
+    "sigma": "0.5",
+    "sigmaStep": "1",
+    "tau": "1.0",
+    "minGap": "2.0",
+    "emergencyDecel": "9",
+    "lcStrategic": "1",
+    "lcCooperative": "1",
+    "lcAssertive": "1",
+    "lcLookaheadLeft": "2.0",
+    "lcSpeedGainRight": "0.5",
+}
+_TRUCK_CF = {
+    "carFollowModel": "Krauss",
+    "sigma": "0.3",
+    "sigmaStep": "1",
+    "minGap": "2.5",
+    "emergencyDecel": "7",
+    "lcStrategic": "1",
+    "lcCooperative": "1",
+    "lcAssertive": "1",
+    "lcSpeedGainRight": "0.1",
+}
 
 #: mixed traffic: three car types and two truck types, each with its own size, dynamics and lane-change habits
 FLEET: tuple = (
-    VehicleType("car", 2, 0.50, 4.5, 1.8, 45.0, 2.6, 4.5, "normc(1.05,0.12,0.75,1.35)",
-                {**_CAR_CF, "lcSpeedGain": "2.0", "lcKeepRight": "1.5"}),
-    VehicleType("compact", 2, 0.12, 3.9, 1.7, 42.0, 2.2, 4.5, "normc(1.0,0.1,0.75,1.3)",
-                {**_CAR_CF, "lcSpeedGain": "1.5", "lcKeepRight": "2.0"}),
-    VehicleType("suv", 2, 0.22, 5.1, 2.0, 42.0, 2.3, 4.5, "normc(1.02,0.11,0.75,1.3)",
-                {**_CAR_CF, "tau": "1.1", "lcSpeedGain": "1.8", "lcKeepRight": "1.5"}),
-    VehicleType("truck", 3, 0.10, 9.5, 2.4, 29.0, 1.2, 4.0, "normc(0.92,0.05,0.8,1.0)",
-                {**_TRUCK_CF, "vClass": "truck", "tau": "1.4", "lcSpeedGain": "0.4", "lcKeepRight": "2.5"}),
-    VehicleType("semi", 3, 0.06, 16.5, 2.55, 27.0, 0.8, 3.5, "normc(0.88,0.04,0.8,0.95)",
-                {**_TRUCK_CF, "vClass": "trailer", "tau": "1.6", "lcSpeedGain": "0.2", "lcKeepRight": "3.0"}),
+    VehicleType(
+        "car",
+        2,
+        0.50,
+        4.5,
+        1.8,
+        45.0,
+        2.6,
+        4.5,
+        "normc(1.05,0.12,0.75,1.35)",
+        {**_CAR_CF, "lcSpeedGain": "2.0", "lcKeepRight": "1.5"},
+    ),
+    VehicleType(
+        "compact",
+        2,
+        0.12,
+        3.9,
+        1.7,
+        42.0,
+        2.2,
+        4.5,
+        "normc(1.0,0.1,0.75,1.3)",
+        {**_CAR_CF, "lcSpeedGain": "1.5", "lcKeepRight": "2.0"},
+    ),
+    VehicleType(
+        "suv",
+        2,
+        0.22,
+        5.1,
+        2.0,
+        42.0,
+        2.3,
+        4.5,
+        "normc(1.02,0.11,0.75,1.3)",
+        {**_CAR_CF, "tau": "1.1", "lcSpeedGain": "1.8", "lcKeepRight": "1.5"},
+    ),
+    VehicleType(
+        "truck",
+        3,
+        0.10,
+        9.5,
+        2.4,
+        29.0,
+        1.2,
+        4.0,
+        "normc(0.92,0.05,0.8,1.0)",
+        {**_TRUCK_CF, "vClass": "truck", "tau": "1.4", "lcSpeedGain": "0.4", "lcKeepRight": "2.5"},
+    ),
+    VehicleType(
+        "semi",
+        3,
+        0.06,
+        16.5,
+        2.55,
+        27.0,
+        0.8,
+        3.5,
+        "normc(0.88,0.04,0.8,0.95)",
+        {**_TRUCK_CF, "vClass": "trailer", "tau": "1.6", "lcSpeedGain": "0.2", "lcKeepRight": "3.0"},
+    ),
 )
 
 
@@ -78,10 +155,10 @@ class Section:
 class Ramp:
     """An on-ramp joining the right side of ``joins`` (whose rightmost lane is its acceleration lane)."""
 
-    joins: str                  #: the section whose extra right lane the ramp feeds
-    start: tuple                #: (x, y) of the ramp's first point [m]
-    bend_x: float               #: where the ramp turns parallel to the carriageway [m]
-    speed: float                #: speed limit on the ramp [m/s]
+    joins: str  #: the section whose extra right lane the ramp feeds
+    start: tuple  #: (x, y) of the ramp's first point [m]
+    bend_x: float  #: where the ramp turns parallel to the carriageway [m]
+    speed: float  #: speed limit on the ramp [m/s]
     edge: str = "ramp"
 
 
@@ -89,17 +166,17 @@ class Ramp:
 class Scenario:
     name: str
     description: str
-    sections: tuple             #: recorded main-road sections, upstream to downstream
+    sections: tuple  #: recorded main-road sections, upstream to downstream
     ramp: "Ramp | None"
     #: demand as (begin, end, main veh/h, ramp veh/h) over simulated time from 0 (warm-up included), repeated
     #: with period ``demand_period``
     demand: tuple
-    demand_period: float        #: [s]
-    warmup: float               #: simulated seconds before recording starts [s]
-    lane_width: float = 3.66    #: [m] (SUMO writes widths with 2 decimals; 3.66 m is 12.0 ft to 0.1 %)
-    speed_limit: float = 30.0   #: [m/s] on the main road (108 km/h, 67 mph)
+    demand_period: float  #: [s]
+    warmup: float  #: simulated seconds before recording starts [s]
+    lane_width: float = 3.66  #: [m] (SUMO writes widths with 2 decimals; 3.66 m is 12.0 ft to 0.1 %)
+    speed_limit: float = 30.0  #: [m/s] on the main road (108 km/h, 67 mph)
     main_lanes: int = 4
-    run_in: float = 250.0       #: length of the unrecorded upstream edge [m]
+    run_in: float = 250.0  #: length of the unrecorded upstream edge [m]
     lanechange_duration: float = 4.0  #: [s] of lateral motion per lane change (SUMO --lanechange.duration)
 
     @property
@@ -125,10 +202,14 @@ class Scenario:
             kind = "main" if lane <= self.main_lanes else "acceleration"
             if kind == "main" and hi < self.sections[-1].x1:
                 kind = "main, ends (lane drop)"
-            out.append({"lane_id": lane, "kind": kind,
-                        "local_x_ft": [round((lane - 1) * self.lane_width / FT, 3),
-                                       round(lane * self.lane_width / FT, 3)],
-                        "local_y_ft": [round(lo / FT, 3), round(hi / FT, 3)]})
+            out.append(
+                {
+                    "lane_id": lane,
+                    "kind": kind,
+                    "local_x_ft": [round((lane - 1) * self.lane_width / FT, 3), round(lane * self.lane_width / FT, 3)],
+                    "local_y_ft": [round(lo / FT, 3), round(hi / FT, 3)],
+                }
+            )
         return out
 
     def flows(self, minutes: float) -> list:
@@ -161,29 +242,49 @@ class Scenario:
             ET.SubElement(nodes, "node", {"id": nid, "x": f"{x:g}", "y": "0", "type": "priority"})
         edges = ET.Element("edges")
         common = {"speed": f"{self.speed_limit:g}", "width": f"{w:g}", "spreadType": "right", "priority": "10"}
-        ET.SubElement(edges, "edge", {"id": "run_in", "from": "n_in", "to": "n0",
-                                      "numLanes": str(self.sections[0].lanes), **common})
+        ET.SubElement(
+            edges,
+            "edge",
+            {"id": "run_in", "from": "n_in", "to": "n0", "numLanes": str(self.sections[0].lanes), **common},
+        )
         for i, s in enumerate(self.sections):
-            ET.SubElement(edges, "edge", {"id": s.edge, "from": f"n{i}", "to": f"n{i + 1}",
-                                          "numLanes": str(s.lanes), **common})
+            ET.SubElement(
+                edges, "edge", {"id": s.edge, "from": f"n{i}", "to": f"n{i + 1}", "numLanes": str(s.lanes), **common}
+            )
         cons = ET.Element("connections")
         chain = [Section("run_in", x_start - self.run_in, x_start, self.sections[0].lanes), *self.sections]
         for a, b in zip(chain, chain[1:]):
             # lanes keep their id from the left; a lane whose id the next section lacks ends (forced merge)
             for lane in range(1, min(a.lanes, b.lanes) + 1):
-                ET.SubElement(cons, "connection", {"from": a.edge, "to": b.edge, "fromLane": str(a.lanes - lane),
-                                                   "toLane": str(b.lanes - lane)})
+                ET.SubElement(
+                    cons,
+                    "connection",
+                    {"from": a.edge, "to": b.edge, "fromLane": str(a.lanes - lane), "toLane": str(b.lanes - lane)},
+                )
         if self.ramp is not None:
             r = self.ramp
             i = self.ramp_join
             join = self.sections[i]
             lane_y = -(join.lanes - 1) * w  # the ramp's left edge meets the acceleration lane's left edge
-            ET.SubElement(nodes, "node", {"id": "n_ramp", "x": f"{r.start[0]:g}", "y": f"{r.start[1]:g}",
-                                          "type": "priority"})
+            ET.SubElement(
+                nodes, "node", {"id": "n_ramp", "x": f"{r.start[0]:g}", "y": f"{r.start[1]:g}", "type": "priority"}
+            )
             shape = f"{r.start[0]:g},{r.start[1]:g} {r.bend_x:g},{lane_y:g} {join.x0:g},{lane_y:g}"
-            ET.SubElement(edges, "edge", {"id": r.edge, "from": "n_ramp", "to": f"n{i}", "numLanes": "1",
-                                          "speed": f"{r.speed:g}", "width": f"{w:g}", "spreadType": "right",
-                                          "priority": "5", "shape": shape})
+            ET.SubElement(
+                edges,
+                "edge",
+                {
+                    "id": r.edge,
+                    "from": "n_ramp",
+                    "to": f"n{i}",
+                    "numLanes": "1",
+                    "speed": f"{r.speed:g}",
+                    "width": f"{w:g}",
+                    "spreadType": "right",
+                    "priority": "5",
+                    "shape": shape,
+                },
+            )
             ET.SubElement(cons, "connection", {"from": r.edge, "to": join.edge, "fromLane": "0", "toLane": "0"})
 
         routes = ET.Element("routes")
@@ -193,14 +294,25 @@ class Scenario:
         main_edges = " ".join(["run_in"] + [s.edge for s in self.sections])
         ET.SubElement(routes, "route", {"id": "main", "edges": main_edges})
         if self.ramp is not None:
-            downstream = [s.edge for s in self.sections[self.ramp_join:]]
+            downstream = [s.edge for s in self.sections[self.ramp_join :]]
             ET.SubElement(routes, "route", {"id": "ramp", "edges": " ".join([self.ramp.edge] + downstream)})
         for fid, route, begin, end, rate in self.flows(minutes):
             # Poisson arrivals at the given rate; lane and speed at insertion chosen by SUMO
-            ET.SubElement(routes, "flow", {"id": fid, "type": "fleet", "route": route, "begin": f"{begin:g}",
-                                           "end": f"{end:g}", "period": f"exp({rate / 3600.0:.6g})",
-                                           "departLane": "random" if route == "main" else "0",
-                                           "departSpeed": "max", "departPos": "base"})
+            ET.SubElement(
+                routes,
+                "flow",
+                {
+                    "id": fid,
+                    "type": "fleet",
+                    "route": route,
+                    "begin": f"{begin:g}",
+                    "end": f"{end:g}",
+                    "period": f"exp({rate / 3600.0:.6g})",
+                    "departLane": "random" if route == "main" else "0",
+                    "departSpeed": "max",
+                    "departPos": "base",
+                },
+            )
         paths = {}
         for kind, root in (("nodes", nodes), ("edges", edges), ("connections", cons), ("routes", routes)):
             ET.indent(root)
@@ -221,9 +333,12 @@ SCENARIOS = {
     "merge": Scenario(
         name="merge",
         description="4-lane highway, 2 km recorded, with an on-ramp whose 300 m acceleration lane (lane 5) ends: "
-                    "ramp vehicles must merge into lane 4",
-        sections=(Section("upstream", 0.0, 800.0, 4), Section("acceleration", 800.0, 1100.0, 5),
-                  Section("downstream", 1100.0, 2000.0, 4)),
+        "ramp vehicles must merge into lane 4",
+        sections=(
+            Section("upstream", 0.0, 800.0, 4),
+            Section("acceleration", 800.0, 1100.0, 5),
+            Section("downstream", 1100.0, 2000.0, 4),
+        ),
         ramp=Ramp(joins="acceleration", start=(380.0, -62.0), bend_x=700.0, speed=25.0),
         demand=((0.0, 300.0, 5600.0, 800.0), (300.0, 600.0, 6200.0, 1000.0)),
         demand_period=600.0,
@@ -232,7 +347,7 @@ SCENARIOS = {
     "lanedrop": Scenario(
         name="lanedrop",
         description="4-lane highway, 2 km recorded, whose right lane (lane 4) ends at 1.4 km; demand near and above "
-                    "the capacity of the 3 remaining lanes builds a queue with stop-and-go waves",
+        "the capacity of the 3 remaining lanes builds a queue with stop-and-go waves",
         sections=(Section("upstream", 0.0, 1400.0, 4), Section("downstream", 1400.0, 2000.0, 3)),
         ramp=None,
         demand=((0.0, 300.0, 7800.0, 0.0), (300.0, 600.0, 4800.0, 0.0)),

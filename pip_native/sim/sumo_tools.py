@@ -16,8 +16,7 @@ from pathlib import Path
 
 from ..errors import UserError
 
-__all__ = ["SumoNotFoundError", "find_binary", "sumo_version", "sumo_env", "run_tool", "run_sumo",
-           "MIN_SUMO_VERSION"]
+__all__ = ["SumoNotFoundError", "find_binary", "sumo_version", "sumo_env", "run_tool", "run_sumo", "MIN_SUMO_VERSION"]
 
 #: first SUMO release with tabular (parquet) FCD output
 MIN_SUMO_VERSION = (1, 24, 0)
@@ -56,8 +55,10 @@ def find_binary(name: str) -> Path:
     for path in _candidates(name):
         if path.is_file() and os.access(path, os.X_OK):
             return path
-    raise SumoNotFoundError(f"SUMO's `{name}` binary was not found (looked in the eclipse-sumo package, "
-                            f"$SUMO_HOME/bin and PATH); {INSTALL_HINT}")
+    raise SumoNotFoundError(
+        f"SUMO's `{name}` binary was not found (looked in the eclipse-sumo package, "
+        f"$SUMO_HOME/bin and PATH); {INSTALL_HINT}"
+    )
 
 
 def sumo_env(binary: Path) -> dict:
@@ -71,12 +72,14 @@ def sumo_env(binary: Path) -> dict:
 
 @lru_cache(maxsize=None)
 def _version_of(binary: str) -> tuple:
-    out = subprocess.run([binary, "--version"], capture_output=True, text=True, env=sumo_env(Path(binary)),
-                         check=False).stdout
+    out = subprocess.run(
+        [binary, "--version"], capture_output=True, text=True, env=sumo_env(Path(binary)), check=False
+    ).stdout
     m = re.search(r"Version v?(\d+)[._](\d+)[._](\d+)", out) or re.search(r"sumo (\d+)\.(\d+)\.(\d+)", out)
     if not m:
-        raise SumoNotFoundError(f"cannot tell the version of {binary} (its --version said {out[:200]!r}); "
-                                f"{INSTALL_HINT}")
+        raise SumoNotFoundError(
+            f"cannot tell the version of {binary} (its --version said {out[:200]!r}); {INSTALL_HINT}"
+        )
     features = re.search(r"Build features:(.*)", out)
     return tuple(int(g) for g in m.groups()), (features.group(1).split() if features else [])
 
@@ -89,8 +92,9 @@ def sumo_version(binary: "Path | None" = None) -> str:
     text = ".".join(map(str, version))
     if version < MIN_SUMO_VERSION:
         need = ".".join(map(str, MIN_SUMO_VERSION))
-        raise SumoNotFoundError(f"SUMO {text} at {binary} is too old: columnar FCD output needs SUMO >= {need}; "
-                                f"{INSTALL_HINT}")
+        raise SumoNotFoundError(
+            f"SUMO {text} at {binary} is too old: columnar FCD output needs SUMO >= {need}; {INSTALL_HINT}"
+        )
     if features and "Parquet" not in features:
         raise SumoNotFoundError(f"SUMO {text} at {binary} was built without Parquet output; {INSTALL_HINT}")
     return text
@@ -99,8 +103,9 @@ def sumo_version(binary: "Path | None" = None) -> str:
 def run_tool(binary: Path, args: list, log: Path, cwd: Path) -> None:
     """Run a SUMO tool to completion, its console output in ``log``; failure raises RuntimeError with the log's end."""
     with open(log, "wb") as fh:
-        rc = subprocess.call([str(binary), *map(str, args)], stdout=fh, stderr=subprocess.STDOUT, cwd=cwd,
-                             env=sumo_env(binary))
+        rc = subprocess.call(
+            [str(binary), *map(str, args)], stdout=fh, stderr=subprocess.STDOUT, cwd=cwd, env=sumo_env(binary)
+        )
     if rc != 0:
         raise RuntimeError(f"{binary.name} failed (exit status {rc}); the end of {log}:\n{_tail(log)}")
 

@@ -43,21 +43,63 @@ def _smooth(t: float, t0: float, duration: float) -> float:
 #: acceleration ft/s^2, lateral plan [(lane, from frame offset, duration frames), ...], lane id override
 NGSIM_VEHICLES = [
     # car, lane 1 -> 2 (a change to the right)
-    dict(id=11, cls=2, length=15.5, width=6.2, start=100, frames=40, y0=60.0, v=44.0, a=0.0,
-         lanes=[(1, 0, 0), (2, 8, 20)]),
+    dict(
+        id=11,
+        cls=2,
+        length=15.5,
+        width=6.2,
+        start=100,
+        frames=40,
+        y0=60.0,
+        v=44.0,
+        a=0.0,
+        lanes=[(1, 0, 0), (2, 8, 20)],
+    ),
     # car, lane 3 throughout
     dict(id=12, cls=2, length=14.0, width=6.0, start=104, frames=36, y0=95.0, v=40.0, a=0.0, lanes=[(3, 0, 0)]),
     # truck, lane 2, slowing down
     dict(id=13, cls=3, length=42.0, width=8.5, start=100, frames=40, y0=150.0, v=36.0, a=-2.0, lanes=[(2, 0, 0)]),
     # car from the on-ramp (7) into the auxiliary lane (6) and on into lane 5
-    dict(id=14, cls=2, length=16.0, width=6.5, start=102, frames=38, y0=20.0, v=38.0, a=1.0,
-         lanes=[(6, 0, 0), (5, 18, 15)], ramp=(7, 10)),
+    dict(
+        id=14,
+        cls=2,
+        length=16.0,
+        width=6.5,
+        start=102,
+        frames=38,
+        y0=20.0,
+        v=38.0,
+        a=1.0,
+        lanes=[(6, 0, 0), (5, 18, 15)],
+        ramp=(7, 10),
+    ),
     # motorcycle from lane 5 onto the off-ramp (8)
-    dict(id=15, cls=1, length=7.0, width=2.5, start=106, frames=34, y0=120.0, v=50.0, a=0.0,
-         lanes=[(5, 0, 0), (6, 8, 12)], ramp=(8, 22)),
+    dict(
+        id=15,
+        cls=1,
+        length=7.0,
+        width=2.5,
+        start=106,
+        frames=34,
+        y0=120.0,
+        v=50.0,
+        a=0.0,
+        lanes=[(5, 0, 0), (6, 8, 12)],
+        ramp=(8, 22),
+    ),
     # car, lane 4 -> 3 (a change to the left)
-    dict(id=16, cls=2, length=15.0, width=6.1, start=100, frames=40, y0=40.0, v=48.0, a=0.0,
-         lanes=[(4, 0, 0), (3, 10, 25)]),
+    dict(
+        id=16,
+        cls=2,
+        length=15.0,
+        width=6.1,
+        start=100,
+        frames=40,
+        y0=40.0,
+        v=48.0,
+        a=0.0,
+        lanes=[(4, 0, 0), (3, 10, 25)],
+    ),
 ]
 GLOBAL_TIME_0 = 1118846979700  # ms at frame 0 (2005-06-15, the first US-101 period)
 ROTATION = math.radians(23.0)  # Global frame of the fixture: Local rotated and shifted
@@ -71,8 +113,9 @@ def _ngsim_rows():
             t = k / 10.0
             x = _lane_centre_ft(veh["lanes"][0][0])
             for lane, off, dur in veh["lanes"][1:]:
-                x += (_lane_centre_ft(lane) - _lane_centre_ft(veh["lanes"][0][0])) * _smooth(k, off, dur) \
-                    if dur else 0.0
+                x += (
+                    (_lane_centre_ft(lane) - _lane_centre_ft(veh["lanes"][0][0])) * _smooth(k, off, dur) if dur else 0.0
+                )
             # x is the lateral centre; the lane id is the lane the centre is in
             lane_id = min(max(int(x // LANE_FT) + 1, 1), 6)
             ramp = veh.get("ramp")
@@ -82,9 +125,21 @@ def _ngsim_rows():
                     lane_id = ramp_lane
             v = veh["v"] + veh["a"] * t
             y = veh["y0"] + veh["v"] * t + 0.5 * veh["a"] * t * t
-            rows.append(dict(vehicle=veh["id"], frame=veh["start"] + k, total=veh["frames"], x=x, y=y,
-                             length=veh["length"], width=veh["width"], cls=veh["cls"], v=v, a=veh["a"],
-                             lane=lane_id))
+            rows.append(
+                dict(
+                    vehicle=veh["id"],
+                    frame=veh["start"] + k,
+                    total=veh["frames"],
+                    x=x,
+                    y=y,
+                    length=veh["length"],
+                    width=veh["width"],
+                    cls=veh["cls"],
+                    v=v,
+                    a=veh["a"],
+                    lane=lane_id,
+                )
+            )
     # preceding / following: nearest front bumper ahead / behind in the same lane at the same frame
     by_frame: dict = {}
     for r in rows:
@@ -110,25 +165,79 @@ def write_ngsim(path: Path) -> None:
         gx = GLOBAL_ORIGIN[0] + c * r["x"] - s * r["y"]
         gy = GLOBAL_ORIGIN[1] + s * r["x"] + c * r["y"]
         gt = GLOBAL_TIME_0 + 100 * r["frame"]
-        lines.append(f"{r['vehicle']:5d} {r['frame']:5d} {r['total']:4d} {gt:13d} {r['x']:8.3f} {r['y']:9.3f} "
-                     f"{gx:12.3f} {gy:12.3f} {r['length']:5.1f} {r['width']:4.1f} {r['cls']:2d} {r['v']:6.2f} "
-                     f"{r['a']:6.2f} {r['lane']:2d} {r['preceding']:4d} {r['following']:4d} "
-                     f"{r['space']:7.2f} {r['time_hw']:7.2f}")
+        lines.append(
+            f"{r['vehicle']:5d} {r['frame']:5d} {r['total']:4d} {gt:13d} {r['x']:8.3f} {r['y']:9.3f} "
+            f"{gx:12.3f} {gy:12.3f} {r['length']:5.1f} {r['width']:4.1f} {r['cls']:2d} {r['v']:6.2f} "
+            f"{r['a']:6.2f} {r['lane']:2d} {r['preceding']:4d} {r['following']:4d} "
+            f"{r['space']:7.2f} {r['time_hw']:7.2f}"
+        )
     path.write_text("\n".join(lines) + "\n")
 
 
 # ----------------------------------------------------------------------------------------------------- highD
 
-HIGHD_TRACK_COLUMNS = ("frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity", "xAcceleration",
-                       "yAcceleration", "frontSightDistance", "backSightDistance", "dhw", "thw", "ttc",
-                       "precedingXVelocity", "precedingId", "followingId", "leftPrecedingId", "leftAlongsideId",
-                       "leftFollowingId", "rightPrecedingId", "rightAlongsideId", "rightFollowingId", "laneId")
-HIGHD_META_COLUMNS = ("id", "width", "height", "initialFrame", "finalFrame", "numFrames", "class",
-                      "drivingDirection", "traveledDistance", "minXVelocity", "maxXVelocity", "meanXVelocity",
-                      "minDHW", "minTHW", "minTTC", "numLaneChanges")
-HIGHD_RECORDING_COLUMNS = ("id", "frameRate", "locationId", "speedLimit", "month", "weekDay", "startTime",
-                           "duration", "totalDrivenDistance", "totalDrivenTime", "numVehicles", "numCars",
-                           "numTrucks", "upperLaneMarkings", "lowerLaneMarkings")
+HIGHD_TRACK_COLUMNS = (
+    "frame",
+    "id",
+    "x",
+    "y",
+    "width",
+    "height",
+    "xVelocity",
+    "yVelocity",
+    "xAcceleration",
+    "yAcceleration",
+    "frontSightDistance",
+    "backSightDistance",
+    "dhw",
+    "thw",
+    "ttc",
+    "precedingXVelocity",
+    "precedingId",
+    "followingId",
+    "leftPrecedingId",
+    "leftAlongsideId",
+    "leftFollowingId",
+    "rightPrecedingId",
+    "rightAlongsideId",
+    "rightFollowingId",
+    "laneId",
+)
+HIGHD_META_COLUMNS = (
+    "id",
+    "width",
+    "height",
+    "initialFrame",
+    "finalFrame",
+    "numFrames",
+    "class",
+    "drivingDirection",
+    "traveledDistance",
+    "minXVelocity",
+    "maxXVelocity",
+    "meanXVelocity",
+    "minDHW",
+    "minTHW",
+    "minTTC",
+    "numLaneChanges",
+)
+HIGHD_RECORDING_COLUMNS = (
+    "id",
+    "frameRate",
+    "locationId",
+    "speedLimit",
+    "month",
+    "weekDay",
+    "startTime",
+    "duration",
+    "totalDrivenDistance",
+    "totalDrivenTime",
+    "numVehicles",
+    "numCars",
+    "numTrucks",
+    "upperLaneMarkings",
+    "lowerLaneMarkings",
+)
 ROAD_LENGTH = 420.0
 RATE = 25
 
@@ -137,22 +246,38 @@ RATE = 25
 #: speed m/s (>0, along its direction), lane index *within its carriageway from the top of the image* at the start,
 #: optional lane change (to index, start frame offset, duration frames).
 RECORDINGS = {
-    1: dict(upper=(8.50, 12.25, 16.00, 19.75), lower=(24.00, 27.75, 31.50), location=2, month="09.2017",
-            weekday="Tue", start="08:38", vehicles=[
-                dict(id=1, cls="Car", w=4.55, h=1.92, dir=1, first=1, frames=50, x0=405.0, v=33.0, lane=2),
-                dict(id=2, cls="Truck", w=16.20, h=2.55, dir=1, first=1, frames=50, x0=380.0, v=24.0, lane=0),
-                dict(id=3, cls="Car", w=4.23, h=1.82, dir=1, first=6, frames=45, x0=408.0, v=30.0, lane=1,
-                     change=(2, 10, 25)),
-                dict(id=4, cls="Car", w=4.75, h=1.97, dir=2, first=1, frames=50, x0=5.0, v=31.0, lane=0,
-                     change=(1, 12, 25)),
-                dict(id=5, cls="Truck", w=12.40, h=2.50, dir=2, first=1, frames=50, x0=60.0, v=23.0, lane=1),
-                dict(id=6, cls="Car", w=4.45, h=1.88, dir=2, first=11, frames=40, x0=3.0, v=35.0, lane=0),
-            ]),
-    2: dict(upper=(9.00, 12.80, 16.60), lower=(21.50, 25.30, 29.10), location=3, month="10.2017",
-            weekday="Wed", start="10:12", vehicles=[
-                dict(id=1, cls="Car", w=4.40, h=1.90, dir=1, first=1, frames=30, x0=400.0, v=36.0, lane=1),
-                dict(id=2, cls="Truck", w=14.80, h=2.50, dir=2, first=1, frames=30, x0=30.0, v=25.0, lane=1),
-            ]),
+    1: dict(
+        upper=(8.50, 12.25, 16.00, 19.75),
+        lower=(24.00, 27.75, 31.50),
+        location=2,
+        month="09.2017",
+        weekday="Tue",
+        start="08:38",
+        vehicles=[
+            dict(id=1, cls="Car", w=4.55, h=1.92, dir=1, first=1, frames=50, x0=405.0, v=33.0, lane=2),
+            dict(id=2, cls="Truck", w=16.20, h=2.55, dir=1, first=1, frames=50, x0=380.0, v=24.0, lane=0),
+            dict(
+                id=3, cls="Car", w=4.23, h=1.82, dir=1, first=6, frames=45, x0=408.0, v=30.0, lane=1, change=(2, 10, 25)
+            ),
+            dict(
+                id=4, cls="Car", w=4.75, h=1.97, dir=2, first=1, frames=50, x0=5.0, v=31.0, lane=0, change=(1, 12, 25)
+            ),
+            dict(id=5, cls="Truck", w=12.40, h=2.50, dir=2, first=1, frames=50, x0=60.0, v=23.0, lane=1),
+            dict(id=6, cls="Car", w=4.45, h=1.88, dir=2, first=11, frames=40, x0=3.0, v=35.0, lane=0),
+        ],
+    ),
+    2: dict(
+        upper=(9.00, 12.80, 16.60),
+        lower=(21.50, 25.30, 29.10),
+        location=3,
+        month="10.2017",
+        weekday="Wed",
+        start="10:12",
+        vehicles=[
+            dict(id=1, cls="Car", w=4.40, h=1.90, dir=1, first=1, frames=30, x0=400.0, v=36.0, lane=1),
+            dict(id=2, cls="Truck", w=14.80, h=2.50, dir=2, first=1, frames=30, x0=30.0, v=25.0, lane=1),
+        ],
+    ),
 }
 
 
@@ -181,12 +306,28 @@ def _highd_states(rec: dict):
                 to, off, dur = change
                 yc += (centres[to] - centres[veh["lane"]]) * _smooth(k, off, dur)
                 if off < k < off + dur:
-                    vy = (centres[to] - centres[veh["lane"]]) * math.pi / (2 * dur / RATE) \
+                    vy = (
+                        (centres[to] - centres[veh["lane"]])
+                        * math.pi
+                        / (2 * dur / RATE)
                         * math.sin(math.pi * (k - off) / dur)
+                    )
             lane_index = max(i for i, m in enumerate(marks[:-1]) if yc >= m)
             xc = veh["x0"] + sign * veh["v"] * t
-            states.append(dict(frame=veh["first"] + k, id=veh["id"], xc=xc, yc=yc, w=veh["w"], h=veh["h"],
-                               vx=sign * veh["v"], vy=vy, dir=veh["dir"], laneId=ids[lane_index]))
+            states.append(
+                dict(
+                    frame=veh["first"] + k,
+                    id=veh["id"],
+                    xc=xc,
+                    yc=yc,
+                    w=veh["w"],
+                    h=veh["h"],
+                    vx=sign * veh["v"],
+                    vy=vy,
+                    dir=veh["dir"],
+                    laneId=ids[lane_index],
+                )
+            )
     return states
 
 
@@ -244,11 +385,33 @@ def write_highd(folder: Path, number: int, rec: dict) -> None:
     states.sort(key=lambda s: (s["id"], s["frame"]))
     out = [",".join(HIGHD_TRACK_COLUMNS)]
     for s in states:
-        vals = [s["frame"], s["id"], s["xc"] - s["w"] / 2, s["yc"] - s["h"] / 2, s["w"], s["h"], s["vx"], s["vy"],
-                0.0, 0.0, s["frontSight"], s["backSight"], s["dhw"], s["thw"], s["ttc"], s["precedingXVelocity"],
-                s["precedingId"], s["followingId"], s["leftPrecedingId"], s["leftAlongsideId"],
-                s["leftFollowingId"], s["rightPrecedingId"], s["rightAlongsideId"], s["rightFollowingId"],
-                s["laneId"]]
+        vals = [
+            s["frame"],
+            s["id"],
+            s["xc"] - s["w"] / 2,
+            s["yc"] - s["h"] / 2,
+            s["w"],
+            s["h"],
+            s["vx"],
+            s["vy"],
+            0.0,
+            0.0,
+            s["frontSight"],
+            s["backSight"],
+            s["dhw"],
+            s["thw"],
+            s["ttc"],
+            s["precedingXVelocity"],
+            s["precedingId"],
+            s["followingId"],
+            s["leftPrecedingId"],
+            s["leftAlongsideId"],
+            s["leftFollowingId"],
+            s["rightPrecedingId"],
+            s["rightAlongsideId"],
+            s["rightFollowingId"],
+            s["laneId"],
+        ]
         out.append(",".join(_fmt(v) for v in vals))
     (folder / f"{number:02d}_tracks.csv").write_text("\n".join(out) + "\n")
 
@@ -260,20 +423,50 @@ def write_highd(folder: Path, number: int, rec: dict) -> None:
         thws = [s["thw"] for s in mine if s["thw"] > 0]
         ttcs = [s["ttc"] for s in mine if s["ttc"] > 0]
         changes = sum(a["laneId"] != b["laneId"] for a, b in zip(mine[:-1], mine[1:]))
-        vals = [veh["id"], veh["w"], veh["h"], mine[0]["frame"], mine[-1]["frame"], len(mine), veh["cls"],
-                veh["dir"], abs(mine[-1]["xc"] - mine[0]["xc"]), min(vxs), max(vxs), sum(vxs) / len(vxs),
-                min(dhws) if dhws else -1.0, min(thws) if thws else -1.0, min(ttcs) if ttcs else -1.0, changes]
+        vals = [
+            veh["id"],
+            veh["w"],
+            veh["h"],
+            mine[0]["frame"],
+            mine[-1]["frame"],
+            len(mine),
+            veh["cls"],
+            veh["dir"],
+            abs(mine[-1]["xc"] - mine[0]["xc"]),
+            min(vxs),
+            max(vxs),
+            sum(vxs) / len(vxs),
+            min(dhws) if dhws else -1.0,
+            min(thws) if thws else -1.0,
+            min(ttcs) if ttcs else -1.0,
+            changes,
+        ]
         meta.append(",".join(_fmt(v) for v in vals))
     (folder / f"{number:02d}_tracksMeta.csv").write_text("\n".join(meta) + "\n")
 
     n_frames = max(s["frame"] for s in states)
     cars = sum(v["cls"] == "Car" for v in rec["vehicles"])
     driven = sum(abs(s["vx"]) / RATE for s in states)
-    vals = [number, RATE, rec["location"], -1.0, rec["month"], rec["weekday"], rec["start"], n_frames / RATE,
-            driven, len(states) / RATE, len(rec["vehicles"]), cars, len(rec["vehicles"]) - cars,
-            ";".join(f"{m:.2f}" for m in rec["upper"]), ";".join(f"{m:.2f}" for m in rec["lower"])]
+    vals = [
+        number,
+        RATE,
+        rec["location"],
+        -1.0,
+        rec["month"],
+        rec["weekday"],
+        rec["start"],
+        n_frames / RATE,
+        driven,
+        len(states) / RATE,
+        len(rec["vehicles"]),
+        cars,
+        len(rec["vehicles"]) - cars,
+        ";".join(f"{m:.2f}" for m in rec["upper"]),
+        ";".join(f"{m:.2f}" for m in rec["lower"]),
+    ]
     (folder / f"{number:02d}_recordingMeta.csv").write_text(
-        ",".join(HIGHD_RECORDING_COLUMNS) + "\n" + ",".join(_fmt(v) for v in vals) + "\n")
+        ",".join(HIGHD_RECORDING_COLUMNS) + "\n" + ",".join(_fmt(v) for v in vals) + "\n"
+    )
 
 
 def main() -> None:

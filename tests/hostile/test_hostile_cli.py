@@ -32,12 +32,12 @@ PEACHTREE_SHA256 = "84e0e92c57d1c36214026eaf8b0af5ddb74a3d83bebd4d2a940b021ffe6d
 # ------------------------------------------------------------------------------------ numeric options: the table
 
 NAN_INF = ["nan", "inf", "-inf", "abc", ""]
-HUGE_INT = str(10 ** 30)
-BAD = {   # kind of option -> values it must refuse
+HUGE_INT = str(10**30)
+BAD = {  # kind of option -> values it must refuse
     "pos_int": NAN_INF + ["-1", "0", "1.5", "1e-9", "1e3", HUGE_INT],
     "nonneg_int": NAN_INF + ["-1", "1.5", "1e-9", HUGE_INT],
-    "seed": NAN_INF + ["-1", "1.5", str(2 ** 32), HUGE_INT],
-    "sumo_seed": NAN_INF + ["-1", "1.5", str(2 ** 31), HUGE_INT],
+    "seed": NAN_INF + ["-1", "1.5", str(2**32), HUGE_INT],
+    "sumo_seed": NAN_INF + ["-1", "1.5", str(2**31), HUGE_INT],
     "threads": NAN_INF + ["-1", "0", "1.5", str(V.THREADS_MAX + 1), HUGE_INT],
     "minutes": NAN_INF + ["-1", "0", "1e-9", "1e400", str(V.MINUTES_MAX + 1), "1e30"],
     "pos_float": NAN_INF + ["-1", "0", "1e30", "1e400"],
@@ -52,17 +52,43 @@ OPTIONS = {
     "demo": {"--minutes": "minutes", "--seed": "sumo_seed", "--threads": "threads"},
     "simulate": {"--minutes": "minutes", "--seed": "sumo_seed"},
     "preprocess": {"--workers": "threads", "--stride": "pos_int"},
-    "train": {"--epochs-mse": "nonneg_int", "--epochs-nll": "nonneg_int", "--batch-size": "pos_int",
-              "--lr": "pos_float", "--clip": "pos_float", "--seed": "seed", "--workers": "nonneg_int",
-              "--threads": "threads", "--max-batches": "pos_int", "--val-batches": "pos_int",
-              "--val-batch-size": "pos_int", "--checkpoint-every": "pos_int", "--log-every": "pos_int"},
-    "evaluate": {"--batch-size": "pos_int", "--max-batches": "pos_int", "--min-prob": "probability",
-                 "--threads": "threads"},
+    "train": {
+        "--epochs-mse": "nonneg_int",
+        "--epochs-nll": "nonneg_int",
+        "--batch-size": "pos_int",
+        "--lr": "pos_float",
+        "--clip": "pos_float",
+        "--seed": "seed",
+        "--workers": "nonneg_int",
+        "--threads": "threads",
+        "--max-batches": "pos_int",
+        "--val-batches": "pos_int",
+        "--val-batch-size": "pos_int",
+        "--checkpoint-every": "pos_int",
+        "--log-every": "pos_int",
+    },
+    "evaluate": {
+        "--batch-size": "pos_int",
+        "--max-batches": "pos_int",
+        "--min-prob": "probability",
+        "--threads": "threads",
+    },
     "export": {},
-    "plan": {"--sample": "index", "--count": "pos_int", "--panels": "pos_int", "--min-prob": "probability",
-             "--threads": "threads"},
-    "closed-loop": {"--episodes": "pos_int", "--seed": "sumo_seed", "--max-time": "pos_float",
-                    "--demand-scale": "nonneg_float", "--sigma-scale": "nonneg_float", "--threads": "threads"},
+    "plan": {
+        "--sample": "index",
+        "--count": "pos_int",
+        "--panels": "pos_int",
+        "--min-prob": "probability",
+        "--threads": "threads",
+    },
+    "closed-loop": {
+        "--episodes": "pos_int",
+        "--seed": "sumo_seed",
+        "--max-time": "pos_float",
+        "--demand-scale": "nonneg_float",
+        "--sigma-scale": "nonneg_float",
+        "--threads": "threads",
+    },
 }
 
 CASES = [(cmd, opt, value) for cmd, opts in OPTIONS.items() for opt, kind in opts.items() for value in BAD[kind]]
@@ -103,8 +129,8 @@ def test_bad_number_is_one_line_exit_2(cmd, opt, value, capsys):
     assert exc.value.code == 2
     line = _one_error_line(capsys.readouterr().err)
     assert line.startswith(f"pip-native {cmd}: error: argument {opt}")
-    assert "; got " in line                                  # the value given ...
-    assert "[" in line or "(" in line                        # ... and the range it must be in
+    assert "; got " in line  # the value given ...
+    assert "[" in line or "(" in line  # ... and the range it must be in
 
 
 @pytest.mark.parametrize("cmd,opt", [("simulate", "--minutes"), ("plan", "--count"), ("train", "--seed")])
@@ -119,9 +145,24 @@ def test_the_bounds_themselves_are_accepted():
     parsers = _subparsers()
     ok = {
         "simulate": ["--out", "x", "--minutes", str(V.MINUTES_MIN), "--seed", str(V.SUMO_SEED_MAX)],
-        "train": ["--out", "x", "--epochs-mse", "0", "--epochs-nll", str(V.EPOCHS_MAX), "--batch-size",
-                  str(V.BATCH_MAX), "--lr", "1e-9", "--seed", str(V.SEED_MAX), "--workers", "0", "--threads",
-                  str(V.THREADS_MAX)],
+        "train": [
+            "--out",
+            "x",
+            "--epochs-mse",
+            "0",
+            "--epochs-nll",
+            str(V.EPOCHS_MAX),
+            "--batch-size",
+            str(V.BATCH_MAX),
+            "--lr",
+            "1e-9",
+            "--seed",
+            str(V.SEED_MAX),
+            "--workers",
+            "0",
+            "--threads",
+            str(V.THREADS_MAX),
+        ],
         "plan": ["--data", "d", "--sample", "0", "-3", "--min-prob", "0.999", "--panels", "16"],
         "closed-loop": ["--out", "x", "--demand-scale", "0", "--sigma-scale", "0", "--max-time", "1e-3"],
         "evaluate": ["--data", "d", "--min-prob", "0", "--batch-size", "1"],
@@ -135,8 +176,12 @@ def test_the_bounds_themselves_are_accepted():
 
 
 def test_help_texts_state_the_bounds(capsys):
-    for cmd, needle in (("simulate", f"{V.MINUTES_MAX:g}"), ("train", f"{V.BATCH_MAX}"), ("plan", "[0, 1)"),
-                        ("closed-loop", "3600")):
+    for cmd, needle in (
+        ("simulate", f"{V.MINUTES_MAX:g}"),
+        ("train", f"{V.BATCH_MAX}"),
+        ("plan", "[0, 1)"),
+        ("closed-loop", "3600"),
+    ):
         with pytest.raises(SystemExit, match="0"):
             cli.main([cmd, "--help"])
         assert needle in " ".join(capsys.readouterr().out.split()), cmd
@@ -152,22 +197,39 @@ def test_recordings_list_is_parsed_at_argument_time(capsys):
 
 
 def test_split_typo_is_refused_before_reading(tmp_path, capsys):
-    rc = cli.main(["preprocess", "--source", "ngsim", str(tmp_path / "missing.txt"), "--out", str(tmp_path / "o"),
-                   "--split", "nan/0/100", "--no-progress"])
+    rc = cli.main(
+        [
+            "preprocess",
+            "--source",
+            "ngsim",
+            str(tmp_path / "missing.txt"),
+            "--out",
+            str(tmp_path / "o"),
+            "--split",
+            "nan/0/100",
+            "--no-progress",
+        ]
+    )
     assert rc == 2 and "--split" in _one_error_line(capsys.readouterr().err)
 
 
 def test_the_real_command_line_in_a_subprocess(tmp_path):
     """The installed entry point (python -m pip_native): exit status 2, one stderr line, nothing written."""
     env = {**os.environ, "PYTHONPATH": str(Path(cli.__file__).resolve().parents[1])}
-    proc = subprocess.run([sys.executable, "-P", "-m", "pip_native", "simulate", "--minutes", "inf", "--out",
-                           str(tmp_path / "sim")], capture_output=True, text=True, env=env, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-P", "-m", "pip_native", "simulate", "--minutes", "inf", "--out", str(tmp_path / "sim")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr
     assert "argument --minutes" in _one_error_line(proc.stderr)
     assert not (tmp_path / "sim").exists()
 
 
 # ----------------------------------------------------------------------------------- OSError and error mapping
+
 
 @pytest.fixture
 def a_file(tmp_path) -> Path:
@@ -180,16 +242,44 @@ def a_file(tmp_path) -> Path:
 def peachtree_ds(tmp_path_factory) -> Path:
     """The real Peachtree sample preprocessed with the protocol's split (283 train, 46 test samples)."""
     out = tmp_path_factory.mktemp("peachtree") / "pt"
-    assert cli.main(["preprocess", "--source", "ngsim", str(PEACHTREE), "--location", "peachtree", "--out", str(out),
-                     "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "preprocess",
+                "--source",
+                "ngsim",
+                str(PEACHTREE),
+                "--location",
+                "peachtree",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     return out
 
 
 @pytest.fixture(scope="module")
 def peachtree_test_only(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("peachtree-test") / "pt"
-    assert cli.main(["preprocess", "--source", "ngsim", str(PEACHTREE), "--out", str(out), "--split", "0/0/100",
-                     "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "preprocess",
+                "--source",
+                "ngsim",
+                str(PEACHTREE),
+                "--out",
+                str(out),
+                "--split",
+                "0/0/100",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -230,8 +320,12 @@ def test_output_directory_that_is_a_file_is_one_line(cmd, a_file, peachtree_ds, 
 @pytest.mark.skipif(not Path("/sys/kernel").is_dir(), reason="needs a Linux /sys (a file system root cannot write)")
 def test_unwritable_file_system_is_one_line(capsys):
     """sysfs refuses new entries even to root (EPERM / EROFS / EACCES): one line naming the path."""
-    assert cli.main(["preprocess", "--source", "ngsim", str(PEACHTREE), "--out", "/sys/pip-native-hostile",
-                     "--no-progress"]) == 2
+    assert (
+        cli.main(
+            ["preprocess", "--source", "ngsim", str(PEACHTREE), "--out", "/sys/pip-native-hostile", "--no-progress"]
+        )
+        == 2
+    )
     line = _one_error_line(capsys.readouterr().err)
     assert line.startswith("pip-native preprocess: error: /sys/") and "Traceback" not in line
     assert not Path("/sys/pip-native-hostile").exists()
@@ -239,55 +333,68 @@ def test_unwritable_file_system_is_one_line(capsys):
 
 def test_disk_full_while_writing_plans_is_one_line(peachtree_ds, tmp_path, monkeypatch, capsys):
     """ENOSPC from a write deep inside a command: one line with the file and the system's reason."""
+
     def full(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
     monkeypatch.setattr(os, "fsync", full)
     assert cli.main(["plan", "--data", str(peachtree_ds), "--model", "cv", "--out", str(tmp_path / "p")]) == 2
     line = _one_error_line(capsys.readouterr().err)
     assert line.startswith(f"pip-native plan: error: {tmp_path / 'p'}") and "no space left on device" in line
-    assert not [p for p in (tmp_path / "p").iterdir() if ".tmp-" in p.name]     # no temporary left behind
+    assert not [p for p in (tmp_path / "p").iterdir() if ".tmp-" in p.name]  # no temporary left behind
 
 
 def test_user_message_maps_what_users_cause_and_nothing_else():
     m = cli.user_message
     assert m(FileNotFoundError(errno.ENOENT, "No such file or directory", "/x/y")) == "/x/y: No such file or directory"
-    assert m(OSError(errno.EXDEV, "Invalid cross-device link", "/a", None, "/b")) == \
-        "/a -> /b: Invalid cross-device link"
+    assert (
+        m(OSError(errno.EXDEV, "Invalid cross-device link", "/a", None, "/b")) == "/a -> /b: Invalid cross-device link"
+    )
     assert m(OSError(errno.EROFS, "Read-only file system", "/ro")) == "/ro: Read-only file system"
     assert m(FileExistsError("/d already holds another simulation")) == "/d already holds another simulation"
     assert m(ValueError("`lanes` must be\n  strictly increasing")) == "`lanes` must be strictly increasing"
     assert m(cli.UserError("two\nlines")) == "two lines"
     assert "pip install 'pip_native[sim]'" in m(ModuleNotFoundError("No module named 'libsumo'", name="libsumo"))
-    for bug in (ValueError(), ModuleNotFoundError("No module named 'pip_native.x'", name="pip_native.x"),
-                AttributeError("'list' object has no attribute 'get'"), KeyError("model"), TypeError("x"),
-                IndexError("index 9 is out of bounds")):
+    for bug in (
+        ValueError(),
+        ModuleNotFoundError("No module named 'pip_native.x'", name="pip_native.x"),
+        AttributeError("'list' object has no attribute 'get'"),
+        KeyError("model"),
+        TypeError("x"),
+        IndexError("index 9 is out of bounds"),
+    ):
         assert m(bug) is None
 
 
-@pytest.mark.parametrize("exc,one_line", [
-    (OSError(errno.EACCES, "Permission denied", "/root/x"), True),
-    (ValueError("bad cell in row 3"), True),
-    (ModuleNotFoundError("No module named 'sumolib'", name="sumolib"), True),
-    (AttributeError("'list' object has no attribute 'get'"), False),     # a bug: keeps its traceback
-    (KeyError("state"), False),
-    (ZeroDivisionError("division by zero"), False),
-])
+@pytest.mark.parametrize(
+    "exc,one_line",
+    [
+        (OSError(errno.EACCES, "Permission denied", "/root/x"), True),
+        (ValueError("bad cell in row 3"), True),
+        (ModuleNotFoundError("No module named 'sumolib'", name="sumolib"), True),
+        (AttributeError("'list' object has no attribute 'get'"), False),  # a bug: keeps its traceback
+        (KeyError("state"), False),
+        (ZeroDivisionError("division by zero"), False),
+    ],
+)
 def test_main_maps_user_errors_and_keeps_tracebacks_of_bugs(exc, one_line, tmp_path, monkeypatch, capsys):
     import pip_native.commands.export as export_cmd
 
     def boom(args):
         raise exc
+
     monkeypatch.setattr(export_cmd, "run", boom)
     argv = ["export", "--checkpoint", str(tmp_path / "c.pt"), "--out", str(tmp_path / "w.pt")]
     if one_line:
         assert cli.main(argv) == 2
         assert _one_error_line(capsys.readouterr().err).startswith("pip-native export: error: ")
-        monkeypatch.setenv("PIP_NATIVE_TRACEBACK", "1")       # asked for: the traceback of a mapped one too
+        monkeypatch.setenv("PIP_NATIVE_TRACEBACK", "1")  # asked for: the traceback of a mapped one too
     with pytest.raises(type(exc)):
         cli.main(argv)
 
 
 # ------------------------------------------------------------------------------- real data the planner must take
+
 
 def test_the_fixture_is_the_real_sample():
     assert hashlib.sha256(PEACHTREE.read_bytes()).hexdigest() == PEACHTREE_SHA256
@@ -297,20 +404,34 @@ def test_the_fixture_is_the_real_sample():
 def test_plan_on_the_real_peachtree_sample(peachtree_ds, tmp_path, capsys):
     """`lanes` used to be "not strictly increasing" here: lane 11, a left-turn bay, lies left of lane 1."""
     out = tmp_path / "plans"
-    assert cli.main(["plan", "--data", str(peachtree_ds), "--sample", "0", "-1", "--model", "cv", "--out",
-                     str(out)]) == 0
+    assert (
+        cli.main(["plan", "--data", str(peachtree_ds), "--sample", "0", "-1", "--model", "cv", "--out", str(out)]) == 0
+    )
     assert "chosen" in capsys.readouterr().out
     rec = json.loads((out / "plan_test_0.json").read_text())
     assert rec["model"] and (out / "what_if_test_0.png").stat().st_size > 0
-    assert cli.main(["plan", "--data", str(peachtree_ds), "--sample", "3", "--out", str(out)]) == 0   # shipped PiP
+    assert cli.main(["plan", "--data", str(peachtree_ds), "--sample", "3", "--out", str(out)]) == 0  # shipped PiP
     assert (out / "plan_test_3.json").is_file()
 
 
 @pytest.mark.parametrize("kind", ["merge", "slow-leader", "lane-change", "busy"])
 def test_find_on_the_real_peachtree_sample_is_a_clear_message(kind, peachtree_ds, tmp_path, capsys):
-    """"zero-size array to reduction operation maximum" used to end --find merge (a road without rows)."""
-    rc = cli.main(["plan", "--data", str(peachtree_ds), "--find", kind, "--count", "2", "--model", "cv", "--out",
-                   str(tmp_path / "p")])
+    """ "zero-size array to reduction operation maximum" used to end --find merge (a road without rows)."""
+    rc = cli.main(
+        [
+            "plan",
+            "--data",
+            str(peachtree_ds),
+            "--find",
+            kind,
+            "--count",
+            "2",
+            "--model",
+            "cv",
+            "--out",
+            str(tmp_path / "p"),
+        ]
+    )
     err = capsys.readouterr().err
     if rc == 0:
         assert err == "" or "warning" in err
@@ -329,7 +450,7 @@ def test_every_peachtree_scene_plans(peachtree_ds):
     assert len(ds) > 300
     nb = ds.road_names.index(next(n for n in ds.road_names if n.endswith("p1/nb")))
     ids, centres, ends = _road_lanes(ds, nb)
-    assert ids.tolist() == [11, 1, 2] and np.all(np.diff(centres) > 0)      # the turn bay is leftmost
+    assert ids.tolist() == [11, 1, 2] and np.all(np.diff(centres) > 0)  # the turn bay is leftmost
     planner = Planner(ConstantVelocity().eval())
     for i in range(0, len(ds), 7):
         scene = scene_from_dataset(ds, i)
@@ -368,22 +489,24 @@ def test_odd_and_repeated_lane_ids_plan(odd_lanes_ds, tmp_path, capsys):
     raw_ids, raw_centres = lane_centres(a["row_lat"], a["row_lane"])
     assert {11, 2, 20} <= set(raw_ids.tolist())
     ids, centres, _ = _road_lanes(ds, 0)
-    assert ids[0] == 11 and (2 in ids) != (20 in ids)                  # 2 and 20 are one lane
+    assert ids[0] == 11 and (2 in ids) != (20 in ids)  # 2 and 20 are one lane
     assert ids.size == raw_ids.size - 1 and np.all(np.diff(centres) >= MIN_LANE_SPACING)
     planner = Planner(ConstantVelocity().eval())
     for i in np.linspace(0, len(ds) - 1, 12).astype(int):
         scene = scene_from_dataset(ds, int(i))
         assert scene.lanes.tolist() == centres.tolist()
-        assert planner.plan(scene).lattice.counts["generated"] > 0    # (hard braking may leave none feasible)
+        assert planner.plan(scene).lattice.counts["generated"] > 0  # (hard braking may leave none feasible)
     for kind in ("merge", "lane-change"):
         assert all(0 <= j < len(ds) for j in find_scenes(ds, kind, 2))
-    assert cli.main(["plan", "--data", str(odd_lanes_ds), "--find", "lane-change", "--model", "cv", "--out",
-                     str(tmp_path / "p")]) in (0, 2)
+    assert cli.main(
+        ["plan", "--data", str(odd_lanes_ds), "--find", "lane-change", "--model", "cv", "--out", str(tmp_path / "p")]
+    ) in (0, 2)
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.splitlines()) <= 1
 
 
 # ------------------------------------------------------------------------------------------------- the warnings
+
 
 def _warnings(err: str, cmd: str) -> list:
     return [ln for ln in err.splitlines() if ln.startswith(f"pip-native {cmd}: warning: ")]
@@ -393,12 +516,38 @@ def test_uncalibrated_cv_on_a_test_only_dataset_is_warned(peachtree_test_only, p
     assert cli.main(["evaluate", "--data", str(peachtree_test_only), "--max-batches", "1", "--no-progress"]) == 0
     (line,) = _warnings(capsys.readouterr().err, "evaluate")
     assert "uncalibrated" in line and str(peachtree_test_only) in line and "--calibrate-data" in line
-    assert cli.main(["evaluate", "--data", str(peachtree_test_only), "--calibrate-data", str(peachtree_ds),
-                     "--max-batches", "1", "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--data",
+                str(peachtree_test_only),
+                "--calibrate-data",
+                str(peachtree_ds),
+                "--max-batches",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert _warnings(capsys.readouterr().err, "evaluate") == []
     # a calibration dataset that is itself test-only
-    assert cli.main(["evaluate", "--data", str(peachtree_ds), "--calibrate-data", str(peachtree_test_only),
-                     "--max-batches", "1", "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--data",
+                str(peachtree_ds),
+                "--calibrate-data",
+                str(peachtree_test_only),
+                "--max-batches",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     (line,) = _warnings(capsys.readouterr().err, "evaluate")
     assert "calibration dataset" in line and str(peachtree_test_only) in line
 
@@ -417,17 +566,43 @@ def test_uncalibrated_cv_warns_in_the_library_too(peachtree_test_only, peachtree
 @pytest.mark.parametrize("has_bf16", [False, True])
 def test_bf16_on_a_cpu_without_bf16_units_is_warned(has_bf16, peachtree_ds, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(hardware, "cpu_has_bf16", lambda *a, **k: has_bf16)
-    assert cli.main(["plan", "--data", str(peachtree_ds), "--model", "cv", "--amp", "bf16", "--out",
-                     str(tmp_path / "p")]) == 0
+    assert (
+        cli.main(["plan", "--data", str(peachtree_ds), "--model", "cv", "--amp", "bf16", "--out", str(tmp_path / "p")])
+        == 0
+    )
     found = _warnings(capsys.readouterr().err, "plan")
     if has_bf16:
         assert found == []
     else:
         (line,) = found
         assert "--amp bf16" in line and "bfloat16 units" in line and "100x" in line
-    assert cli.main(["train", "--data", str(peachtree_ds), "--out", str(tmp_path / "run"), "--model", "slstm",
-                     "--device", "cpu", "--amp", "bf16", "--epochs-mse", "1", "--epochs-nll", "0",
-                     "--max-batches", "1", "--val-batches", "1", "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "--data",
+                str(peachtree_ds),
+                "--out",
+                str(tmp_path / "run"),
+                "--model",
+                "slstm",
+                "--device",
+                "cpu",
+                "--amp",
+                "bf16",
+                "--epochs-mse",
+                "1",
+                "--epochs-nll",
+                "0",
+                "--max-batches",
+                "1",
+                "--val-batches",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     found = [ln for ln in _warnings(capsys.readouterr().err, "train") if "bf16" in ln]
     assert len(found) == (0 if has_bf16 else 1)
 
@@ -441,13 +616,17 @@ def test_no_bf16_warning_without_amp(peachtree_ds, tmp_path, monkeypatch, capsys
 def test_cpu_bf16_flags(tmp_path):
     x86 = "processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f {}\n\nprocessor\t: 1\nflags\t\t: fpu avx2 {}\n"
     arm = "processor\t: 0\nFeatures\t: fp asimd {}\nCPU implementer\t: 0x41\n"
-    for text, want in ((x86.format("", ""), False), (x86.format("avx512_bf16", "avx512_bf16"), True),
-                       (x86.format("amx_bf16 amx_tile", ""), True), (arm.format(""), False),
-                       (arm.format("bf16 i8mm"), True)):
+    for text, want in (
+        (x86.format("", ""), False),
+        (x86.format("avx512_bf16", "avx512_bf16"), True),
+        (x86.format("amx_bf16 amx_tile", ""), True),
+        (arm.format(""), False),
+        (arm.format("bf16 i8mm"), True),
+    ):
         f = tmp_path / "cpuinfo"
         f.write_text(text)
         assert hardware.cpu_has_bf16(f) is want, text
-    assert hardware.cpu_has_bf16(tmp_path / "none") in (True, False, None)   # torch's probe, or unknown
+    assert hardware.cpu_has_bf16(tmp_path / "none") in (True, False, None)  # torch's probe, or unknown
 
 
 def test_bf16_warning_on_cuda_without_bf16(monkeypatch):
@@ -460,4 +639,4 @@ def test_bf16_warning_on_cuda_without_bf16(monkeypatch):
     assert "Tesla V100" in hardware.bf16_warning("auto")
     monkeypatch.setattr(hardware, "_cuda_bf16", lambda device: True)
     assert hardware.bf16_warning("cuda") is None
-    assert hardware.bf16_warning("tpu9") is None          # an unknown device is reported where it is used
+    assert hardware.bf16_warning("tpu9") is None  # an unknown device is reported where it is used

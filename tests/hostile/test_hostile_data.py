@@ -65,6 +65,7 @@ def _raises(exc, parts, fn, *args, **kwargs):
 
 # ------------------------------------------------------------------------------------------------ raw files: NGSIM
 
+
 def _txt(tmp: Path, edit) -> Path:
     """The NGSIM fixture with ``edit(lines) -> lines`` applied (each line a list of its 18 fields)."""
     lines = [line.split() for line in NGSIM_TXT.read_text().splitlines()]
@@ -77,6 +78,7 @@ def _set(row: int, column: str, value: str):
     def edit(lines):
         lines[row][TXT_COLUMNS.index(column)] = value
         return lines
+
     return edit
 
 
@@ -86,34 +88,52 @@ def _set_column(column: str, fn):
         for f in lines:
             f[i] = fn(f[i])
         return lines
+
     return edit
 
 
 NGSIM_ERRORS = {
     # truncated, cut in the middle of a line (a field cut short, and the fields after it gone)
     "cut-mid-line": (lambda tmp: _cut(tmp, NGSIM_TXT.read_text(), 0.5), ["t.txt", "fields", "truncated"]),
-    "wrong-column-count": (lambda tmp: _txt(tmp, lambda ls: ls[:5] + [ls[5] + ["7"]] + ls[6:]),
-                           ["t.txt", "line 6", "has 19 fields", "18"]),
+    "wrong-column-count": (
+        lambda tmp: _txt(tmp, lambda ls: ls[:5] + [ls[5] + ["7"]] + ls[6:]),
+        ["t.txt", "line 6", "has 19 fields", "18"],
+    ),
     "non-numeric": (lambda tmp: _txt(tmp, _set(3, "v_Vel", "fast")), ["line 4", "'v_Vel'", "'fast' is not a number"]),
-    "negative-id": (lambda tmp: _txt(tmp, lambda ls: [[("-11" if i == 0 and f[0] == "11" else x)
-                                                       for i, x in enumerate(f)] for f in ls]),
-                    ["line 1", "'Vehicle_ID'", "vehicle -11", "negative"]),
-    "id-beyond-int64": (lambda tmp: _txt(tmp, _set(2, "Vehicle_ID", "99999999999999999999")),
-                        ["line 3", "'Vehicle_ID'", "too large to be read exactly"]),
-    "id-beyond-uint64-range": (lambda tmp: _txt(tmp, _set(2, "Vehicle_ID", "18446744073709551615")),
-                               ["line 3", "'Vehicle_ID'", "outside the range of 64-bit integers"]),
-    "id-inexact-float": (lambda tmp: _txt(tmp, lambda ls: _set(2, "Vehicle_ID", "90071992547409930")(
-        _set(4, "Vehicle_ID", "11.0")(ls))), ["line 3", "'Vehicle_ID'", "too large to be read exactly"]),
-    "lane-beyond-int32": (lambda tmp: _txt(tmp, _set(7, "Lane_ID", "3000000000")),
-                          ["line 8", "'Lane_ID'", "3000000000", "32-bit"]),
+    "negative-id": (
+        lambda tmp: _txt(
+            tmp, lambda ls: [[("-11" if i == 0 and f[0] == "11" else x) for i, x in enumerate(f)] for f in ls]
+        ),
+        ["line 1", "'Vehicle_ID'", "vehicle -11", "negative"],
+    ),
+    "id-beyond-int64": (
+        lambda tmp: _txt(tmp, _set(2, "Vehicle_ID", "99999999999999999999")),
+        ["line 3", "'Vehicle_ID'", "too large to be read exactly"],
+    ),
+    "id-beyond-uint64-range": (
+        lambda tmp: _txt(tmp, _set(2, "Vehicle_ID", "18446744073709551615")),
+        ["line 3", "'Vehicle_ID'", "outside the range of 64-bit integers"],
+    ),
+    "id-inexact-float": (
+        lambda tmp: _txt(tmp, lambda ls: _set(2, "Vehicle_ID", "90071992547409930")(_set(4, "Vehicle_ID", "11.0")(ls))),
+        ["line 3", "'Vehicle_ID'", "too large to be read exactly"],
+    ),
+    "lane-beyond-int32": (
+        lambda tmp: _txt(tmp, _set(7, "Lane_ID", "3000000000")),
+        ["line 8", "'Lane_ID'", "3000000000", "32-bit"],
+    ),
     "position": (lambda tmp: _txt(tmp, _set(5, "Local_X", "5e7")), ["line 6", "'Local_X'", "within 1e+06 m"]),
-    "position-y": (lambda tmp: _txt(tmp, _set_column("Local_Y", lambda v: str(float(v) + 4e6))),
-                   ["line 1", "'Local_Y'", "within 1e+06 m"]),
+    "position-y": (
+        lambda tmp: _txt(tmp, _set_column("Local_Y", lambda v: str(float(v) + 4e6))),
+        ["line 1", "'Local_Y'", "within 1e+06 m"],
+    ),
     "length-absurd": (lambda tmp: _txt(tmp, _set(9, "v_Length", "500")), ["line 10", "'v_Length'", "(0, 100] m"]),
     "width-absurd": (lambda tmp: _txt(tmp, _set(9, "v_Width", "90")), ["line 10", "'v_Width'", "(0, 20] m"]),
     "width-zero": (lambda tmp: _txt(tmp, _set(9, "v_Width", "0")), ["line 10", "v_Width 0.0 is not a positive"]),
-    "time-absurd": (lambda tmp: _txt(tmp, _set_column("Frame_ID", lambda v: str(int(v) + 10**11))),
-                    ["'Frame_ID'", "further than 1e+09 s"]),
+    "time-absurd": (
+        lambda tmp: _txt(tmp, _set_column("Frame_ID", lambda v: str(int(v) + 10**11))),
+        ["'Frame_ID'", "further than 1e+09 s"],
+    ),
 }
 
 
@@ -165,8 +185,11 @@ def test_ngsim_speed_and_jumps_warn_with_counts(tmp_path):
     assert t.speed.max() == pytest.approx(400 * 0.3048)  # used as given
     # a jump of 1000 ft in 0.1 s in the middle of a track: two steps over 100 m/s
     path = _txt(tmp_path, _set(10, "Local_Y", "1100"))
-    with pytest.warns(DataWarning, match=r"column 'Local_X, Local_Y': 2 rows .* line 11, vehicle 11: the vehicle "
-                                         r"moves .* m/s, over 100 m/s"):
+    with pytest.warns(
+        DataWarning,
+        match=r"column 'Local_X, Local_Y': 2 rows .* line 11, vehicle 11: the vehicle "
+        r"moves .* m/s, over 100 m/s",
+    ):
         read_ngsim(path)
 
 
@@ -199,6 +222,7 @@ def test_ngsim_huge_ids_are_read_exactly(tmp_path):
 
 # ----------------------------------------------------------------------------------------- raw files: highD
 
+
 def _highd(tmp: Path, name: str, edit) -> Path:
     folder = tmp / "highd"
     if not folder.exists():
@@ -212,27 +236,43 @@ def _cell(row, column, value):
     def edit(df):
         df.loc[row, column] = value
         return df
+
     return edit
 
 
 HIGHD_ERRORS = {
-    "cut-mid-line": (lambda tmp: _cut(_copy(tmp), (HIGHD / "01_tracks.csv").read_text(), 0.5, "01_tracks.csv")
-                     .parent, ["01_tracks.csv", "truncated"]),
-    "missing-column": (lambda tmp: _highd(tmp, "01_tracks.csv", lambda df: df.drop(columns="xVelocity")),
-                       ["01_tracks.csv", "missing column xVelocity"]),
-    "wrong-column-count": (lambda tmp: _lines(_copy(tmp) / "01_tracks.csv", 4, lambda line: line + ",7"),
-                           ["01_tracks.csv", "line 5", "26 fields", "25"]),
-    "non-numeric": (lambda tmp: _highd(tmp, "01_tracks.csv", _cell(3, "y", "north")),
-                    ["01_tracks.csv", "line 5", "'north' is not a number"]),
-    "negative-id": (lambda tmp: _highd(_highd(tmp, "01_tracksMeta.csv", _negate_ids).parent, "01_tracks.csv",
-                                       _negate_ids), ["01_tracks.csv", "'id'", "negative"]),
-    "position": (lambda tmp: _highd(tmp, "01_tracks.csv", lambda df: df.assign(x=(df["x"].astype(float) * 1e5)
-                                                                               .astype(str))),
-                 ["01_tracks.csv", "'x'", "within 1e+06 m"]),
-    "length-absurd": (lambda tmp: _highd(tmp, "01_tracks.csv", _cell(0, "width", "450")),
-                      ["01_tracks.csv", "line 2", "'width'", "(0, 100] m"]),
-    "width-absurd": (lambda tmp: _highd(tmp, "01_tracks.csv", _cell(0, "height", "45")),
-                     ["01_tracks.csv", "line 2", "'height'", "(0, 20] m"]),
+    "cut-mid-line": (
+        lambda tmp: _cut(_copy(tmp), (HIGHD / "01_tracks.csv").read_text(), 0.5, "01_tracks.csv").parent,
+        ["01_tracks.csv", "truncated"],
+    ),
+    "missing-column": (
+        lambda tmp: _highd(tmp, "01_tracks.csv", lambda df: df.drop(columns="xVelocity")),
+        ["01_tracks.csv", "missing column xVelocity"],
+    ),
+    "wrong-column-count": (
+        lambda tmp: _lines(_copy(tmp) / "01_tracks.csv", 4, lambda line: line + ",7"),
+        ["01_tracks.csv", "line 5", "26 fields", "25"],
+    ),
+    "non-numeric": (
+        lambda tmp: _highd(tmp, "01_tracks.csv", _cell(3, "y", "north")),
+        ["01_tracks.csv", "line 5", "'north' is not a number"],
+    ),
+    "negative-id": (
+        lambda tmp: _highd(_highd(tmp, "01_tracksMeta.csv", _negate_ids).parent, "01_tracks.csv", _negate_ids),
+        ["01_tracks.csv", "'id'", "negative"],
+    ),
+    "position": (
+        lambda tmp: _highd(tmp, "01_tracks.csv", lambda df: df.assign(x=(df["x"].astype(float) * 1e5).astype(str))),
+        ["01_tracks.csv", "'x'", "within 1e+06 m"],
+    ),
+    "length-absurd": (
+        lambda tmp: _highd(tmp, "01_tracks.csv", _cell(0, "width", "450")),
+        ["01_tracks.csv", "line 2", "'width'", "(0, 100] m"],
+    ),
+    "width-absurd": (
+        lambda tmp: _highd(tmp, "01_tracks.csv", _cell(0, "height", "45")),
+        ["01_tracks.csv", "line 2", "'height'", "(0, 20] m"],
+    ),
 }
 
 
@@ -263,12 +303,16 @@ def test_highd_bad_values_are_errors(tmp_path, case):
 
 def test_highd_speed_warns(tmp_path):
     folder = _highd(tmp_path, "01_tracks.csv", _cell(5, "xVelocity", "-150.0"))
-    with pytest.warns(DataWarning, match=r"01_tracks.csv, column 'xVelocity, yVelocity': 1 row .* line 7, "
-                                         r"vehicle 1: speed 150 m/s is over 100 m/s"):
+    with pytest.warns(
+        DataWarning,
+        match=r"01_tracks.csv, column 'xVelocity, yVelocity': 1 row .* line 7, "
+        r"vehicle 1: speed 150 m/s is over 100 m/s",
+    ):
         read_highd(folder)
 
 
 # ------------------------------------------------------------------------------------------------------------ BOM
+
 
 def test_bom_ngsim_txt(tmp_path):
     want = read_ngsim(NGSIM_TXT, location="us-101")
@@ -300,6 +344,7 @@ def test_bom_highd(tmp_path):
 
 # ------------------------------------------------------------------------------------------------ duplicate inputs
 
+
 def test_same_ngsim_file_twice(tmp_path):
     _raises(FormatError, [str(NGSIM_TXT), "given twice"], read_ngsim, [NGSIM_TXT, NGSIM_TXT])
     other = tmp_path / "sub" / ".." / NGSIM_TXT.name
@@ -329,22 +374,32 @@ def test_preprocess_refuses_duplicate_sources(tmp_path):
     _raises(FormatError, ["given twice"], preprocess, Tracks.concat([t, t]), tmp_path / "ds", progress=False)
     copy = tmp_path / "copy.txt"
     shutil.copy(NGSIM_TXT, copy)
-    _raises(FormatError, ["same content"], preprocess, t, tmp_path / "ds", sources=[NGSIM_TXT, copy],
-            progress=False)
+    _raises(FormatError, ["same content"], preprocess, t, tmp_path / "ds", sources=[NGSIM_TXT, copy], progress=False)
     assert not (tmp_path / "ds").exists()
 
 
 def test_cli_duplicate_inputs_one_line(tmp_path, capsys):
     from pip_native.cli import main
 
-    code = main(["preprocess", "--source", "ngsim", str(NGSIM_TXT), str(NGSIM_TXT), "--out", str(tmp_path / "o"),
-                 "--no-progress"])
+    code = main(
+        [
+            "preprocess",
+            "--source",
+            "ngsim",
+            str(NGSIM_TXT),
+            str(NGSIM_TXT),
+            "--out",
+            str(tmp_path / "o"),
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err.strip()
     assert code == 2 and "given twice" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "o").exists()
 
 
 # ------------------------------------------------------------------------------------------------------- the split
+
 
 def test_split_exact_for_huge_ids():
     ids = np.arange(1, 101, dtype=np.int64)
@@ -369,19 +424,22 @@ def test_split_exact_for_huge_ids():
 
 
 def test_split_single_and_zero_ids():
-    assert prep_mod.split_of([7], 7).tolist() == [2]     # a recording of one vehicle: 7 > 0.8 x 7
+    assert prep_mod.split_of([7], 7).tolist() == [2]  # a recording of one vehicle: 7 > 0.8 x 7
     assert prep_mod.split_of([0], 0).tolist() == [0]
     assert prep_mod.split_of([], 5).tolist() == []
 
 
-@pytest.mark.parametrize("ids, max_id, part", [
-    ([-1, 3], 3, "vehicle id -1 is negative"),
-    ([1, 2], -2, "max_id -2 is negative"),
-    ([2**63], 2**63, "outside the range of 64-bit integers"),
-    (np.array([2**63], dtype=np.uint64), 5, "outside the range of 64-bit integers"),
-    ([1.5, 2.0], 2, "whole numbers"),
-    ([True], 1, "whole numbers"),
-])
+@pytest.mark.parametrize(
+    "ids, max_id, part",
+    [
+        ([-1, 3], 3, "vehicle id -1 is negative"),
+        ([1, 2], -2, "max_id -2 is negative"),
+        ([2**63], 2**63, "outside the range of 64-bit integers"),
+        (np.array([2**63], dtype=np.uint64), 5, "outside the range of 64-bit integers"),
+        ([1.5, 2.0], 2, "whole numbers"),
+        ([True], 1, "whole numbers"),
+    ],
+)
 def test_split_refuses(ids, max_id, part):
     _raises(ValueError, [part], prep_mod.split_of, ids, max_id)
 
@@ -406,22 +464,26 @@ def test_preprocess_huge_ids_split_as_small_ones(tmp_path):
     assert {0, 1} <= set(np.unique(huge).tolist())
 
 
-@pytest.mark.parametrize("change, parts", [
-    (dict(vehicle=lambda v: v - 5), ["road 'synthetic/highway'", "recording", "negative"]),
-    (dict(lane=lambda v: v + 2**31), ["lane id", "32-bit"]),
-    (dict(cls=lambda v: v + 300), ["class code", "8-bit"]),
-    (dict(lat=lambda v: v + 2e6), ["lat", "within 1e+06 m"]),
-    (dict(lon=lambda v: v * 1e6), ["lon", "within 1e+06 m"]),
-    (dict(length=lambda v: v * 100), ["length", "(0, 100] m"]),
-    (dict(width=lambda v: v * 0), ["width", "(0, 20] m"]),
-    (dict(speed=lambda v: v * 1e38), ["speed", "float32"]),
-])
+@pytest.mark.parametrize(
+    "change, parts",
+    [
+        (dict(vehicle=lambda v: v - 5), ["road 'synthetic/highway'", "recording", "negative"]),
+        (dict(lane=lambda v: v + 2**31), ["lane id", "32-bit"]),
+        (dict(cls=lambda v: v + 300), ["class code", "8-bit"]),
+        (dict(lat=lambda v: v + 2e6), ["lat", "within 1e+06 m"]),
+        (dict(lon=lambda v: v * 1e6), ["lon", "within 1e+06 m"]),
+        (dict(length=lambda v: v * 100), ["length", "(0, 100] m"]),
+        (dict(width=lambda v: v * 0), ["width", "(0, 20] m"]),
+        (dict(speed=lambda v: v * 1e38), ["speed", "float32"]),
+    ],
+)
 def test_preprocess_refuses_impossible_values(tmp_path, change, parts):
     _raises(ValueError, ["tracks table"] + parts, preprocess, _table(**change), tmp_path / "ds", progress=False)
     assert not (tmp_path / "ds").exists()
 
 
 # ------------------------------------------------------------------------------------------- the dataset directory
+
 
 @pytest.fixture(scope="module")
 def good_ds(tmp_path_factory):
@@ -471,8 +533,7 @@ ALL_ARRAYS = list(fmt.array_names("both"))
 
 
 @pytest.mark.parametrize("name", ALL_ARRAYS)
-@pytest.mark.parametrize("kind", ["shorter", "longer", "dtype", "truncated", "not-npy", "missing", "2d",
-                                  "big-endian"])
+@pytest.mark.parametrize("kind", ["shorter", "longer", "dtype", "truncated", "not-npy", "missing", "2d", "big-endian"])
 def test_every_array_damaged(good_ds, tmp_path, name, kind):
     ds = _clone(good_ds, tmp_path / "ds")
     f = ds / f"{name}.npy"
@@ -494,7 +555,7 @@ def test_every_array_damaged(good_ds, tmp_path, name, kind):
     elif kind == "truncated":
         data = f.read_bytes()
         f.unlink()
-        f.write_bytes(data[:len(data) - 5])
+        f.write_bytes(data[: len(data) - 5])
         parts = [f.name, "truncated"]
     elif kind == "not-npy":
         f.unlink()
@@ -510,6 +571,7 @@ def _set_entry(i, value):
     def fn(a):
         a[i] = value
         return a
+
     return fn
 
 
@@ -569,6 +631,7 @@ def _drop(*keys):
             obj = obj[k]
         del obj[keys[-1]]
         return m
+
     return fn
 
 
@@ -579,31 +642,36 @@ def _put(value, *keys):
             obj = obj[k]
         obj[keys[-1]] = value
         return m
+
     return fn
 
 
 MANIFEST = {
-    "not-json": (lambda m: "{\"format\": ", ["manifest.json", "cannot be read as JSON"]),
+    "not-json": (lambda m: '{"format": ', ["manifest.json", "cannot be read as JSON"]),
     "binary": (lambda m: "\udcff", ["manifest.json"]),
     "deep": (lambda m: "[" * 100_000 + "]" * 100_000, ["manifest.json"]),
     "list": (lambda m: [m], ["manifest.json", "JSON list, not an object"]),
     "null": (lambda m: None, ["manifest.json", "JSON NoneType"]),
     "no-format": (_drop("format"), ["manifest.json", "not a pip_native dataset manifest"]),
     "format-version-missing": (_drop("format_version"), ["format version null"]),
-    "format-version-string": (_put("1", "format_version"), ["format version \"1\""]),
+    "format-version-string": (_put("1", "format_version"), ['format version "1"']),
     "format-version-bool": (_put(True, "format_version"), ["format version true"]),
     "no-parameters": (_drop("parameters"), ["manifest.json", "'parameters' is missing"]),
     "parameters-list": (_put([], "parameters"), ["'parameters' must be an object; it is list"]),
     "no-grid": (_drop("parameters", "grid"), ["'parameters.grid' is missing"]),
     "grid-unknown": (_put("hex", "parameters", "grid"), ["'parameters.grid' must be one of"]),
     "grid-number": (_put(3, "parameters", "grid"), ["'parameters.grid' must be a string"]),
-    "grid-disagrees": (_put("pip", "parameters", "grid"),
-                       ["'arrays' lists \"lane_nbr_offsets\"", "not arrays of a grid 'pip' dataset"]),
+    "grid-disagrees": (
+        _put("pip", "parameters", "grid"),
+        ["'arrays' lists \"lane_nbr_offsets\"", "not arrays of a grid 'pip' dataset"],
+    ),
     "no-arrays": (_drop("arrays"), ["'arrays' is missing"]),
     "arrays-list": (_put([1], "arrays"), ["'arrays' must be an object"]),
     "array-missing": (_drop("arrays", "nbr_cell"), ["'arrays' lacks nbr_cell"]),
-    "array-unknown": (_put({"dtype": "int64", "shape": [1]}, "arrays", "../../etc/passwd"),
-                      ["'arrays' lists \"../../etc/passwd\""]),
+    "array-unknown": (
+        _put({"dtype": "int64", "shape": [1]}, "arrays", "../../etc/passwd"),
+        ["'arrays' lists \"../../etc/passwd\""],
+    ),
     "array-spec-string": (_put("int64", "arrays", "row_road"), ["'arrays.row_road' must be an object"]),
     "dtype-missing": (_drop("arrays", "target_row", "dtype"), ["'arrays.target_row.dtype' is missing"]),
     "dtype-wrong": (_put("float64", "arrays", "target_row", "dtype"), ["'arrays.target_row.dtype' is 'float64'"]),
@@ -624,16 +692,26 @@ MANIFEST = {
     "counts-samples-missing": (_drop("counts", "samples"), ["'counts.samples' is missing"]),
     "count-string": (_put("5", "counts", "samples", "train"), ["'counts.samples.train' must be an integer"]),
     "count-negative": (_put(-1, "counts", "targets", "val"), ["'counts.targets.val' is negative"]),
-    "count-sum": (lambda m: _put(m["counts"]["samples"]["train"] + 1, "counts", "samples", "train")(m),
-                  ["'counts.samples'", "differs from all"]),
-    "count-wrong": (lambda m: _put(m["counts"]["samples"]["test"] + 1, "counts", "samples", "test")(
-        _put(m["counts"]["samples"]["train"] - 1, "counts", "samples", "train")(m)),
-        ["'counts.samples.train'", "sample_split.npy"]),
-    "count-all": (lambda m: _put(m["counts"]["targets"]["all"] + 1, "counts", "targets", "all")(
-        _put(m["counts"]["targets"]["test"] + 1, "counts", "targets", "test")(m)),
-        ["'counts.targets.all'", "the arrays hold"]),
-    "lengths-disagree": (lambda m: _put([m["arrays"]["row_road"]["shape"][0] + 1], "arrays", "row_speed", "shape")(m),
-                         ["'arrays.row_speed.shape'", "it must be"]),
+    "count-sum": (
+        lambda m: _put(m["counts"]["samples"]["train"] + 1, "counts", "samples", "train")(m),
+        ["'counts.samples'", "differs from all"],
+    ),
+    "count-wrong": (
+        lambda m: _put(m["counts"]["samples"]["test"] + 1, "counts", "samples", "test")(
+            _put(m["counts"]["samples"]["train"] - 1, "counts", "samples", "train")(m)
+        ),
+        ["'counts.samples.train'", "sample_split.npy"],
+    ),
+    "count-all": (
+        lambda m: _put(m["counts"]["targets"]["all"] + 1, "counts", "targets", "all")(
+            _put(m["counts"]["targets"]["test"] + 1, "counts", "targets", "test")(m)
+        ),
+        ["'counts.targets.all'", "the arrays hold"],
+    ),
+    "lengths-disagree": (
+        lambda m: _put([m["arrays"]["row_road"]["shape"][0] + 1], "arrays", "row_speed", "shape")(m),
+        ["'arrays.row_speed.shape'", "it must be"],
+    ),
 }
 
 

@@ -24,24 +24,38 @@ from pathlib import Path
 import pytest
 import torch
 
+import pip_native
 from pip_native import _atomic, cli
 from pip_native.checkpoint import load_checkpoint, save_atomic
 from pip_native.data import preprocess
-import pip_native
 from pip_native.data.synthetic import highway_tracks
 from pip_native.training import RunError, RunWarning, TrainConfig, train
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY = dict(epochs_mse=1, epochs_nll=1, batch_size=4, max_batches=3, val_batches=1, val_batch_size=8,
-            checkpoint_every=100, log_every=1, progress=False, threads=1)
+TINY = dict(
+    epochs_mse=1,
+    epochs_nll=1,
+    batch_size=4,
+    max_batches=3,
+    val_batches=1,
+    val_batch_size=8,
+    checkpoint_every=100,
+    log_every=1,
+    progress=False,
+    threads=1,
+)
 N_ROWS = 12_000
 
 
 def _env():
     """The subprocesses import the pip_native under test (installed, sanitized or a source tree with its core)."""
     here = str(Path(pip_native.__file__).resolve().parents[1])
-    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": here + os.pathsep +
-            os.environ.get("PYTHONPATH", ""), "PYTHONUNBUFFERED": "1"}
+    return {
+        **os.environ,
+        "OMP_NUM_THREADS": "1",
+        "PYTHONPATH": here + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        "PYTHONUNBUFFERED": "1",
+    }
 
 
 def _python(*parts: str, timeout=240, wait=True, cwd=None):
@@ -96,8 +110,9 @@ def dataset(tmp_path, tracks):
 @contextlib.contextmanager
 def tmpfs(where: Path, size: str, options: str = ""):
     where.mkdir(parents=True, exist_ok=True)
-    p = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}{options}", "tmpfs", str(where)],
-                       capture_output=True, text=True)
+    p = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}{options}", "tmpfs", str(where)], capture_output=True, text=True
+    )
     if p.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here (needs root and mount permission): {p.stderr.strip()}")
     try:
@@ -108,6 +123,7 @@ def tmpfs(where: Path, size: str, options: str = ""):
 
 # ------------------------------------------------------------------------------------------ disk full: tmpfs
 
+
 def test_preprocess_into_a_full_tmpfs_is_an_error_not_a_sigbus(tmp_path):
     """The dataset (~900 kB) does not fit a 256 kB tmpfs: ENOSPC, named, nothing left (the memory-mapped writer
     this replaces died of SIGBUS here)."""
@@ -116,14 +132,14 @@ def test_preprocess_into_a_full_tmpfs_is_an_error_not_a_sigbus(tmp_path):
             from pip_native.data import preprocess
             from pip_native.data.synthetic import highway_tracks
             try:
-                preprocess(highway_tracks({N_ROWS}, seed=3), {str(mnt / 'ds')!r}, progress=False)
+                preprocess(highway_tracks({N_ROWS}, seed=3), {str(mnt / "ds")!r}, progress=False)
             except OSError as exc:
                 print("ERRNO", exc.errno, "|", exc.strerror, "|", exc.filename)
             """)
         assert p.returncode == 0, f"died with {p.returncode} (-7 is SIGBUS): {p.stderr[-2000:]}"
         assert f"ERRNO {errno.ENOSPC} | " in p.stdout and "no space left on device" in p.stdout
         assert str(mnt / "ds") in p.stdout
-        assert list(mnt.iterdir()) == []          # no temporary directory left
+        assert list(mnt.iterdir()) == []  # no temporary directory left
 
 
 def test_read_only_output_is_refused_up_front(tmp_path, tracks):
@@ -139,9 +155,12 @@ def test_read_only_output_is_refused_up_front(tmp_path, tracks):
 
 # ------------------------------------------------------------------------------- disk full: RLIMIT_FSIZE
 
+
 def test_preprocess_past_the_file_size_limit_keeps_the_old_dataset(dataset):
     before = _files(dataset)
-    p = _python(LIMIT, f"""
+    p = _python(
+        LIMIT,
+        f"""
         from pip_native.data import preprocess
         from pip_native.data.synthetic import highway_tracks
         tracks = highway_tracks({N_ROWS}, seed=4)
@@ -150,10 +169,11 @@ def test_preprocess_past_the_file_size_limit_keeps_the_old_dataset(dataset):
             preprocess(tracks, {str(dataset)!r}, overwrite=True, progress=False)
         except OSError as exc:
             print("ERRNO", exc.errno, "|", exc.strerror, "|", exc.filename)
-        """)
+        """,
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     assert f"ERRNO {errno.EFBIG} | file size limit exceeded while writing the dataset" in p.stdout
-    assert _files(dataset) == before                       # the previous dataset, byte for byte
+    assert _files(dataset) == before  # the previous dataset, byte for byte
     assert _temps(dataset.parent) == []
 
 
@@ -161,10 +181,33 @@ def test_checkpoint_past_the_file_size_limit_then_restart(dataset, tmp_path, cap
     """A checkpoint that cannot be written: a clear error, no temporary file; the run died before its first
     checkpoint, so the same command again starts it from scratch (with a note) and completes."""
     run = tmp_path / "run"
-    argv = ["train", "--data", dataset, "--out", run, "--model", "slstm", "--epochs-mse", 1, "--epochs-nll", 0,
-            "--batch-size", 4, "--max-batches", 2, "--val-batches", 1, "--threads", 1, "--log-every", 1,
-            "--no-progress"]
-    p = _python(LIMIT, f"""
+    argv = [
+        "train",
+        "--data",
+        dataset,
+        "--out",
+        run,
+        "--model",
+        "slstm",
+        "--epochs-mse",
+        1,
+        "--epochs-nll",
+        0,
+        "--batch-size",
+        4,
+        "--max-batches",
+        2,
+        "--val-batches",
+        1,
+        "--threads",
+        1,
+        "--log-every",
+        1,
+        "--no-progress",
+    ]
+    p = _python(
+        LIMIT,
+        f"""
         import sys
         from pip_native import cli
         limit(30_000)   # config.json and log.csv fit; a checkpoint (~100 kB) does not
@@ -172,7 +215,8 @@ def test_checkpoint_past_the_file_size_limit_then_restart(dataset, tmp_path, cap
             cli.main({[str(a) for a in argv]!r})
         except OSError as exc:
             print("ERRNO", exc.errno, "|", exc.strerror, "|", exc.filename)
-        """)
+        """,
+    )
     assert p.returncode in (0, 2), p.stderr[-2000:]
     text = p.stdout + p.stderr
     assert "file size limit exceeded while writing last.pt" in text, text[-2000:]
@@ -187,6 +231,7 @@ def test_checkpoint_past_the_file_size_limit_then_restart(dataset, tmp_path, cap
 def test_simulate_past_the_file_size_limit_keeps_the_old_output(tmp_path):
     from pip_native.sim import SumoNotFoundError
     from pip_native.sim.sumo_tools import find_binary
+
     try:
         find_binary("sumo")
     except SumoNotFoundError as exc:
@@ -202,7 +247,7 @@ def test_simulate_past_the_file_size_limit_keeps_the_old_output(tmp_path):
     p = _python(code)
     assert p.returncode == 0 and "ERRNO" not in p.stdout, p.stderr[-2000:]
     before = _files(out)
-    for limit in (200_000, 3_000_000):     # SUMO's own output fails; then the NGSIM file
+    for limit in (200_000, 3_000_000):  # SUMO's own output fails; then the NGSIM file
         p = _python(LIMIT, f"limit({limit})", code)
         assert p.returncode == 0, p.stderr[-2000:]
         assert f"ERRNO {errno.EFBIG} | file size limit exceeded" in p.stdout, p.stdout + p.stderr[-2000:]
@@ -210,6 +255,7 @@ def test_simulate_past_the_file_size_limit_keeps_the_old_output(tmp_path):
 
 
 # --------------------------------------------------------------------------- an output under a regular file
+
 
 def test_output_under_a_regular_file(tmp_path, tracks, dataset, capsys):
     f = tmp_path / "file"
@@ -222,6 +268,7 @@ def test_output_under_a_regular_file(tmp_path, tracks, dataset, capsys):
     with pytest.raises(NotADirectoryError, match="regular file"):
         save_atomic({"x": 1}, f / "w.pt")
     from pip_native.evaluation import write_json
+
     with pytest.raises(NotADirectoryError, match="regular file"):
         write_json({}, f / "r.json")
     with pytest.raises(NotADirectoryError):
@@ -245,7 +292,9 @@ def test_kill_during_preprocess_writes_then_rerun(dataset, tmp_path):
     intact, the stale temporary is recognised as a dead run's and removed by the next run, which succeeds."""
     before = _files(dataset)
     for n in (1, 12):
-        p = _python(KILLER, f"""
+        p = _python(
+            KILLER,
+            f"""
             from pip_native.data import preprocessing
             from pip_native.data.synthetic import highway_tracks
             real, calls = preprocessing._write_concat, []
@@ -258,13 +307,16 @@ def test_kill_during_preprocess_writes_then_rerun(dataset, tmp_path):
             preprocessing._write_concat = write
             preprocessing.preprocess(highway_tracks({N_ROWS}, seed=4), {str(dataset)!r}, overwrite=True,
                                 progress=False, workers=1)
-            """)
+            """,
+        )
         assert p.returncode == -signal.SIGKILL, p.stderr[-2000:]
         stale = _temps(tmp_path)
         assert len(stale) == 1 and stale[0].startswith(".ds.tmp-")
         assert _files(dataset) == before
     # a rename interrupted: the old dataset moved aside, the new one not yet in place
-    p = _python(KILLER, f"""
+    p = _python(
+        KILLER,
+        f"""
         import os
         from pip_native.data import preprocessing
         from pip_native.data.synthetic import highway_tracks
@@ -276,7 +328,8 @@ def test_kill_during_preprocess_writes_then_rerun(dataset, tmp_path):
             return real(a, b)
         os.rename = rename
         preprocessing.preprocess(highway_tracks({N_ROWS}, seed=4), {str(dataset)!r}, overwrite=True, progress=False)
-        """)
+        """,
+    )
     assert p.returncode == -signal.SIGKILL
     assert not dataset.exists() and any(n.startswith(".ds.old-") for n in _temps(tmp_path))
     # the next run puts the previous dataset back first: without --overwrite it is refused, and intact
@@ -291,6 +344,7 @@ def test_kill_at_random_moments_of_preprocess(dataset, tmp_path):
     """SIGKILL after a delay: whatever the moment, the output is the old dataset or the whole new one, and the
     next run cleans up and succeeds."""
     from pip_native.data.format import open_arrays, read_manifest
+
     before = _files(dataset)
     code = f"""
         from pip_native.data import preprocess
@@ -300,13 +354,13 @@ def test_kill_at_random_moments_of_preprocess(dataset, tmp_path):
         """
     for delay in (0.2, 0.6, 1.0, 1.4):
         proc = _python(code, wait=False)
-        proc.stdout.readline()            # imports done
+        proc.stdout.readline()  # imports done
         time.sleep(delay)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=60)
-        if not dataset.exists():          # between its two renames: the old dataset is aside, not lost
+        if not dataset.exists():  # between its two renames: the old dataset is aside, not lost
             assert any(n.startswith(".ds.old-") for n in _temps(tmp_path))
-        elif _files(dataset) != before:   # it finished in time: a complete dataset
+        elif _files(dataset) != before:  # it finished in time: a complete dataset
             open_arrays(dataset, read_manifest(dataset))
         # the next run on the same output removes what the killed one left, and succeeds
         preprocess(highway_tracks(N_ROWS, seed=3), dataset, overwrite=True, progress=False)
@@ -329,6 +383,7 @@ def test_a_live_runs_temporary_is_left_alone(tmp_path):
 
 # ----------------------------------------------------------------------------------------------- overwrite
 
+
 def test_overwrite_refuses_a_dataset_directory_with_a_users_file(dataset, tracks):
     before = _files(dataset)
     (dataset / "my_notes.txt").write_text("keep me")
@@ -350,6 +405,7 @@ def test_overwrite_of_a_dataset_deletes_only_its_files(tmp_path, tracks):
     """The old dataset is moved aside and only the files its manifest lists are deleted: a file that appears in
     it meanwhile (here: while the new one is being written) survives."""
     from pip_native.data import preprocessing
+
     out = tmp_path / "ds"
     preprocess(tracks, out, progress=False)
     old = out.with_name(".ds.old-1-00000000")
@@ -361,10 +417,13 @@ def test_overwrite_of_a_dataset_deletes_only_its_files(tmp_path, tracks):
 
 # ---------------------------------------------------------------------- runs that died before a checkpoint
 
+
 def _unstarted(cfg: TrainConfig):
     """A run killed before its first checkpoint: config.json and some log rows, no last.pt."""
     out = Path(cfg.out)
-    p = _python(KILLER, f"""
+    p = _python(
+        KILLER,
+        f"""
         from pip_native import training as T
         real, calls = T.train_step, []
         def step(*a, **k):
@@ -374,7 +433,8 @@ def _unstarted(cfg: TrainConfig):
             return real(*a, **k)
         T.train_step = step
         T.train(T.TrainConfig(**{cfg.__dict__!r}))
-        """)
+        """,
+    )
     assert p.returncode == -signal.SIGKILL, p.stderr[-2000:]
     assert (out / "config.json").is_file() and (out / "log.csv").is_file() and not (out / "last.pt").exists()
     return out
@@ -392,8 +452,12 @@ def test_restart_of_a_run_that_died_before_its_first_checkpoint(dataset, tmp_pat
     assert r["global_step"] == 6 and _temps(out) == []
     ref = TrainConfig(str(dataset), str(tmp_path / "ref"), model="slstm", **TINY)
     train(ref)
-    torch.testing.assert_close(load_checkpoint(out / "last.pt")["state_dict"],
-                               load_checkpoint(tmp_path / "ref" / "last.pt")["state_dict"], rtol=0, atol=0)
+    torch.testing.assert_close(
+        load_checkpoint(out / "last.pt")["state_dict"],
+        load_checkpoint(tmp_path / "ref" / "last.pt")["state_dict"],
+        rtol=0,
+        atol=0,
+    )
     assert _log(out) == _log(tmp_path / "ref")
 
 
@@ -423,11 +487,14 @@ def _log(run: Path) -> list:
 
 # ---------------------------------------------------------------------------------------- log.csv on resume
 
+
 def test_log_has_no_repeated_rows_after_a_kill_and_resume(dataset, tmp_path):
     """Killed before step 6, its last checkpoint at step 5; rows after it (one whole, one cut by the kill) are
     dropped on resume, and the log equals an uninterrupted run's."""
     cfg = TrainConfig(str(dataset), str(tmp_path / "b"), model="slstm", **{**TINY, "checkpoint_every": 2})
-    p = _python(KILLER, f"""
+    p = _python(
+        KILLER,
+        f"""
         from pip_native import training as T
         real, calls = T.train_step, []
         def step(*a, **k):
@@ -437,7 +504,8 @@ def test_log_has_no_repeated_rows_after_a_kill_and_resume(dataset, tmp_path):
             return real(*a, **k)
         T.train_step = step
         T.train(T.TrainConfig(**{cfg.__dict__!r}))
-        """)
+        """,
+    )
     assert p.returncode == -signal.SIGKILL, p.stderr[-2000:]
     assert load_checkpoint(tmp_path / "b" / "last.pt")["state"]["global_step"] == 5
     # a row cut by a kill and one written after the checkpoint
@@ -456,7 +524,7 @@ def test_log_is_rewritten_by_step_for_a_checkpoint_without_a_row_count(dataset, 
     cfg = TrainConfig(str(dataset), str(tmp_path / "b"), model="slstm", **TINY)
     train(cfg, stop_after_steps=2)
     ck = load_checkpoint(tmp_path / "b" / "last.pt")
-    del ck["state"]["log_rows"]                    # as written before rows were counted
+    del ck["state"]["log_rows"]  # as written before rows were counted
     save_atomic(ck, tmp_path / "b" / "last.pt")
     with open(tmp_path / "b" / "log.csv", "a") as f:
         f.write("1.0,1,3,mse,train,0.5,1,0.001,,,,,,\n")
@@ -466,6 +534,7 @@ def test_log_is_rewritten_by_step_for_a_checkpoint_without_a_row_count(dataset, 
 
 
 # ------------------------------------------------------------------------------ no validation split: loudly
+
 
 def test_training_without_a_validation_split_says_so(tmp_path, tracks, capsys):
     data = tmp_path / "noval"
@@ -478,9 +547,28 @@ def test_training_without_a_validation_split_says_so(tmp_path, tracks, capsys):
     assert any("no validation samples" in n for n in notes)
     best, last = load_checkpoint(tmp_path / "run" / "best.pt"), load_checkpoint(tmp_path / "run" / "last.pt")
     torch.testing.assert_close(best["state_dict"], last["state_dict"], rtol=0, atol=0)
-    rc = cli.main(["train", "--data", str(data), "--out", str(tmp_path / "cli"), "--model", "slstm",
-                   "--epochs-mse", "1", "--epochs-nll", "0", "--max-batches", "1", "--batch-size", "4",
-                   "--threads", "1", "--no-progress"])
+    rc = cli.main(
+        [
+            "train",
+            "--data",
+            str(data),
+            "--out",
+            str(tmp_path / "cli"),
+            "--model",
+            "slstm",
+            "--epochs-mse",
+            "1",
+            "--epochs-nll",
+            "0",
+            "--max-batches",
+            "1",
+            "--batch-size",
+            "4",
+            "--threads",
+            "1",
+            "--no-progress",
+        ]
+    )
     out, err = capsys.readouterr()
     assert rc == 0 and "pip-native train: warning:" in err and "no validation samples" in err
     assert "= last: no validation split" in out

@@ -21,15 +21,48 @@ from pip_native import _core, kernels, reference
 from pip_native.kernels import LatticeOptions
 
 ALLOWED = (ValueError, TypeError, OverflowError, MemoryError)
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow],
-                database=None)
+FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None)
 
 # 6 * WRAP_DIMS = 2 (mod 2**64): a `dims` whose product with 6 knots (or 6 eval times) wraps to a small number.
 WRAP_DIMS = (2**64 + 2) // 6
-INTS = [0, 1, -1, 2, 3, 7, 2**31 - 1, 2**31, -2**31, 2**32, 2**62, 2**63 - 1, -2**63, -2**63 + 1, WRAP_DIMS,
-        -WRAP_DIMS, 2**64, -(2**64)]
-FLOATS = [0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1e-300, 1e300, -1e300, 1.7976931348623157e308,
-          -1.7976931348623157e308, float("inf"), float("-inf"), float("nan"), 0.5, -0.5, 1e16]
+INTS = [
+    0,
+    1,
+    -1,
+    2,
+    3,
+    7,
+    2**31 - 1,
+    2**31,
+    -(2**31),
+    2**32,
+    2**62,
+    2**63 - 1,
+    -(2**63),
+    -(2**63) + 1,
+    WRAP_DIMS,
+    -WRAP_DIMS,
+    2**64,
+    -(2**64),
+]
+FLOATS = [
+    0.0,
+    -0.0,
+    5e-324,
+    -5e-324,
+    2.2250738585072014e-308,
+    1e-300,
+    1e300,
+    -1e300,
+    1.7976931348623157e308,
+    -1.7976931348623157e308,
+    float("inf"),
+    float("-inf"),
+    float("nan"),
+    0.5,
+    -0.5,
+    1e16,
+]
 ODD = [None, True, "3", b"3", 1 + 2j, [1, 2], object()]
 
 ints = st.sampled_from(INTS)
@@ -54,7 +87,7 @@ def hostile_arrays(base: np.ndarray):
         st.just(base.reshape(-1)),
         st.just(base[..., None]),
         st.just(np.asarray(base.reshape(-1)[0] if base.size else 0)),
-        st.just(np.repeat(base, 2, axis=0)[::2]),                    # non-contiguous, same shape
+        st.just(np.repeat(base, 2, axis=0)[::2]),  # non-contiguous, same shape
         st.just(np.asfortranarray(base)),
         st.just(base.astype(np.float32)),
         st.just(base.astype(np.float64)),
@@ -69,7 +102,7 @@ def hostile_arrays(base: np.ndarray):
         st.just(np.zeros((0, 2**40), dtype=base.dtype)),
     ]
     if base.size:
-        vals = FLOATS if base.dtype.kind == "f" else [v for v in INTS if -2**63 <= v < 2**63]
+        vals = FLOATS if base.dtype.kind == "f" else [v for v in INTS if -(2**63) <= v < 2**63]
 
         def poke(args):
             value, where = args
@@ -118,32 +151,75 @@ def _table():
 TRACK, FRAME, LANE, LON = _table()
 N = TRACK.size
 
-RESAMPLE = dict(vehicle=np.array([1, 1, 1, 2, 2], dtype=np.int64), time=np.array([0.0, 0.2, 0.4, 0.1, 0.3]),
-                values=np.arange(10.0).reshape(5, 2), discrete=np.arange(5, dtype=np.int64).reshape(5, 1),
-                dt=0.2, max_gap=0.5)
+RESAMPLE = dict(
+    vehicle=np.array([1, 1, 1, 2, 2], dtype=np.int64),
+    time=np.array([0.0, 0.2, 0.4, 0.1, 0.3]),
+    values=np.arange(10.0).reshape(5, 2),
+    discrete=np.arange(5, dtype=np.int64).reshape(5, 1),
+    dt=0.2,
+    max_gap=0.5,
+)
 EXTENT = dict(track=TRACK, frame=FRAME)
 INDEX = dict(track=TRACK, frame=FRAME, history=1, future=1, stride=1)
-LABELS = dict(track=TRACK, frame=FRAME, lane=LANE, lon=LON, rows=np.array([0, 2, 5], dtype=np.int64),
-              lateral_window=2, history=1, future=1, brake_ratio=0.8)
+LABELS = dict(
+    track=TRACK,
+    frame=FRAME,
+    lane=LANE,
+    lon=LON,
+    rows=np.array([0, 2, 5], dtype=np.int64),
+    lateral_window=2,
+    history=1,
+    future=1,
+    brake_ratio=0.8,
+)
 KNOTS = np.arange(6.0)
 EVAL = np.linspace(0.2, 5.0, 4)
 MATRIX = dict(knot_times=KNOTS, eval_times=EVAL, derivative=0)
 FIT = dict(knot_times=KNOTS, waypoints=np.arange(24.0).reshape(2, 6, 2), eval_times=EVAL, derivative=1)
-BVP5 = dict(start=np.array([[0.0, 1.0, 0.5], [1.0, 0.0, 0.0]]), end=np.array([[3.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
-            duration=np.array([2.0, 3.0]))
+BVP5 = dict(
+    start=np.array([[0.0, 1.0, 0.5], [1.0, 0.0, 0.0]]),
+    end=np.array([[3.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+    duration=np.array([2.0, 3.0]),
+)
 BVP4 = dict(start=BVP5["start"], end=np.array([[3.0, 0.0], [0.0, 1.0]]), duration=np.array([2.0, 3.0]))
 EVALP = dict(coeffs=np.arange(10.0).reshape(2, 5), times=EVAL, derivative=0, duration=np.array([1.0, 2.0]))
 POSES_A = np.stack([np.stack([np.linspace(0, 10, 3), np.zeros(3), np.zeros(3)], axis=-1)] * 2)  # (2, 3, 3)
-POSES_B = POSES_A[:1] + np.array([5.0, 0.5, 0.3])                                            # (1, 3, 3)
-COLLIDE = dict(a_poses=POSES_A, a_size=np.array([4.0, 2.0]), b_poses=POSES_B, b_size=np.array([[4.0, 2.0]]),
-               b_inflate=np.full((1, 3), 0.2))
-GRID = dict(frame=FRAME, x=np.array([0.0, 1.0, -3.0, 2.0, 0.0, 0.5, 9.0]), y=LON * 3, centres=np.array([0, 3, 6]),
-            lane=LANE, kind="pip", n_lon=None, n_lat=None, cell_lon=None, cell_lat=None, exclude_centre_cell=True,
-            unique=True)
-LATTICE = dict(state=np.array([[0.0, 0.0, 0.0, 0.0, 20.0, 0.0], [3.7, 0.1, 0.0, 5.0, 10.0, 0.5]]),
-               lanes=np.array([0.0, 3.7, 7.4]), current_lane=None, road_bounds=(-1.85, 9.25), options=None)
-LATTICE_SMALL = LatticeOptions(lane_offsets=(-1, 0, 1), lateral_durations=(3.0, 5.0), speed_offsets=(-2.0, 0.0, 2.0),
-                               longitudinal_durations=(3.0,), steps=5)
+POSES_B = POSES_A[:1] + np.array([5.0, 0.5, 0.3])  # (1, 3, 3)
+COLLIDE = dict(
+    a_poses=POSES_A,
+    a_size=np.array([4.0, 2.0]),
+    b_poses=POSES_B,
+    b_size=np.array([[4.0, 2.0]]),
+    b_inflate=np.full((1, 3), 0.2),
+)
+GRID = dict(
+    frame=FRAME,
+    x=np.array([0.0, 1.0, -3.0, 2.0, 0.0, 0.5, 9.0]),
+    y=LON * 3,
+    centres=np.array([0, 3, 6]),
+    lane=LANE,
+    kind="pip",
+    n_lon=None,
+    n_lat=None,
+    cell_lon=None,
+    cell_lat=None,
+    exclude_centre_cell=True,
+    unique=True,
+)
+LATTICE = dict(
+    state=np.array([[0.0, 0.0, 0.0, 0.0, 20.0, 0.0], [3.7, 0.1, 0.0, 5.0, 10.0, 0.5]]),
+    lanes=np.array([0.0, 3.7, 7.4]),
+    current_lane=None,
+    road_bounds=(-1.85, 9.25),
+    options=None,
+)
+LATTICE_SMALL = LatticeOptions(
+    lane_offsets=(-1, 0, 1),
+    lateral_durations=(3.0, 5.0),
+    speed_offsets=(-2.0, 0.0, 2.0),
+    longitudinal_durations=(3.0,),
+    steps=5,
+)
 
 
 # --------------------------------------------------------------------------- documented shapes of the results
@@ -182,6 +258,7 @@ def check_fit(r, args):
 def check_bvp(cols):
     def check(r, args):
         assert r.shape == (np.asarray(args["start"]).shape[0], cols)
+
     return check
 
 
@@ -212,24 +289,43 @@ KERNELS = [
     ("resample_tracks", RESAMPLE, ("dt", "max_gap"), ("vehicle", "time", "values", "discrete"), check_resampled),
     ("track_extent", EXTENT, (), ("track", "frame"), check_extent),
     ("sample_index", INDEX, ("history", "future", "stride"), ("track", "frame"), check_index),
-    ("maneuver_labels", LABELS, ("lateral_window", "history", "future", "brake_ratio"),
-     ("track", "frame", "lane", "lon", "rows"), check_labels),
+    (
+        "maneuver_labels",
+        LABELS,
+        ("lateral_window", "history", "future", "brake_ratio"),
+        ("track", "frame", "lane", "lon", "rows"),
+        check_labels,
+    ),
     ("quintic_fit_matrix", MATRIX, ("derivative",), ("knot_times", "eval_times"), check_matrix),
     ("quintic_fit", FIT, ("derivative",), ("knot_times", "waypoints", "eval_times"), check_fit),
     ("quintic_bvp", BVP5, (), ("start", "end", "duration"), check_bvp(6)),
     ("quartic_bvp", BVP4, (), ("start", "end", "duration"), check_bvp(5)),
     ("poly_eval", EVALP, ("derivative",), ("coeffs", "times", "duration"), check_poly),
     ("first_collision", COLLIDE, (), ("a_poses", "a_size", "b_poses", "b_size", "b_inflate"), check_collision),
-    ("place_on_grid", GRID, ("n_lon", "n_lat", "cell_lon", "cell_lat", "exclude_centre_cell", "unique", "kind"),
-     ("frame", "x", "y", "centres", "lane"), check_grid),
+    (
+        "place_on_grid",
+        GRID,
+        ("n_lon", "n_lat", "cell_lon", "cell_lat", "exclude_centre_cell", "unique", "kind"),
+        ("frame", "x", "y", "centres", "lane"),
+        check_grid,
+    ),
     ("plan_lattice", LATTICE, ("current_lane",), ("state", "lanes", "road_bounds"), check_lattice),
 ]
 
 
 def test_every_kernel_is_fuzzed():
     assert {k[0] for k in KERNELS} == set(kernels.__all__) - {
-        "Resampled", "TrackExtent", "Labels", "LATERAL", "LONGITUDINAL", "GRID_KINDS", "GridPlacement",
-        "LATTICE_REASONS", "Lattice", "LatticeOptions"}
+        "Resampled",
+        "TrackExtent",
+        "Labels",
+        "LATERAL",
+        "LONGITUDINAL",
+        "GRID_KINDS",
+        "GridPlacement",
+        "LATTICE_REASONS",
+        "Lattice",
+        "LatticeOptions",
+    }
 
 
 # ------------------------------------------------------------------------------------ regressions (segfaults)
@@ -266,7 +362,7 @@ def test_quintic_fit_into_refuses_aliasing_out():
 
 
 def test_frame_at_int64_max_does_not_wrap(impl):
-    frame = np.array([2**63 - 2, 2**63 - 1, -2**63], dtype=np.int64)
+    frame = np.array([2**63 - 2, 2**63 - 1, -(2**63)], dtype=np.int64)
     track = np.zeros(3, dtype=np.int64)
     with pytest.raises(ValueError, match="does not follow"):
         impl.track_extent(track, frame)
@@ -278,8 +374,7 @@ def test_resample_time_far_from_the_grid_is_refused(impl):
     with pytest.raises(ValueError, match="2\\^53"):
         impl.resample_tracks([1, 1], [0.0, 0.2], [[0.0], [1.0]], dt=5e-324)
     with pytest.raises(ValueError, match="2\\^53"):
-        _core.resample_tracks(np.array([1]), np.array([1e300]), np.zeros((1, 1)), np.zeros((1, 0), np.int64),
-                              0.2, 0.5)
+        _core.resample_tracks(np.array([1]), np.array([1e300]), np.zeros((1, 1)), np.zeros((1, 0), np.int64), 0.2, 0.5)
 
 
 def test_resample_output_larger_than_memory_is_refused(impl):
@@ -290,18 +385,29 @@ def test_resample_output_larger_than_memory_is_refused(impl):
 def test_lattice_steps_and_products(impl):
     for steps in (2**62, 2**63 - 1):
         with pytest.raises((MemoryError, OverflowError, ValueError)):
-            impl.plan_lattice(LATTICE["state"], LATTICE["lanes"], options=dataclasses.replace(LATTICE_SMALL,
-                                                                                             steps=steps))
+            impl.plan_lattice(
+                LATTICE["state"], LATTICE["lanes"], options=dataclasses.replace(LATTICE_SMALL, steps=steps)
+            )
     with pytest.raises(ValueError, match="overflows"):
-        impl.plan_lattice(LATTICE["state"], LATTICE["lanes"],
-                          options=dataclasses.replace(LATTICE_SMALL, dt=1e300, steps=10**10))
+        impl.plan_lattice(
+            LATTICE["state"], LATTICE["lanes"], options=dataclasses.replace(LATTICE_SMALL, dt=1e300, steps=10**10)
+        )
     # lane offsets at the ends of int64: no wrapped sum reaches a lane
-    r = impl.plan_lattice(LATTICE["state"], LATTICE["lanes"], current_lane=2,
-                          options=dataclasses.replace(LATTICE_SMALL, lane_offsets=(2**63 - 1, -2**63, 0)))
+    r = impl.plan_lattice(
+        LATTICE["state"],
+        LATTICE["lanes"],
+        current_lane=2,
+        options=dataclasses.replace(LATTICE_SMALL, lane_offsets=(2**63 - 1, -(2**63), 0)),
+    )
     assert set(r.lane_offset.tolist()) <= {0}
     with pytest.raises(ValueError, match="profile of `states` row 0 overflows"):
-        impl.plan_lattice(np.array([0.0, 1.7e308, 1.7e308, 0.0, 20.0, 0.0]), [0.0, 3.7], current_lane=0,
-                          road_bounds=(-1e308, 1e308), options=LATTICE_SMALL)
+        impl.plan_lattice(
+            np.array([0.0, 1.7e308, 1.7e308, 0.0, 20.0, 0.0]),
+            [0.0, 3.7],
+            current_lane=0,
+            road_bounds=(-1e308, 1e308),
+            options=LATTICE_SMALL,
+        )
 
 
 def test_grid_extreme_cells_and_positions(impl):
@@ -363,12 +469,17 @@ def test_fuzz_lattice_options(impl, twins):
     def value(field):
         default = getattr(LATTICE_SMALL, field)
         if isinstance(default, tuple):
-            return st.one_of(scalars, st.lists(st.one_of(ints, floats), max_size=3).map(tuple),
-                             st.just(()), st.just(np.array(default)))
+            return st.one_of(
+                scalars,
+                st.lists(st.one_of(ints, floats), max_size=3).map(tuple),
+                st.just(()),
+                st.just(np.array(default)),
+            )
         return scalars
 
-    options = st.lists(st.sampled_from(LATTICE_FIELDS).flatmap(lambda f: st.tuples(st.just(f), value(f))),
-                       min_size=1, max_size=3).map(lambda ch: dataclasses.replace(LATTICE_SMALL, **dict(ch)))
+    options = st.lists(
+        st.sampled_from(LATTICE_FIELDS).flatmap(lambda f: st.tuples(st.just(f), value(f))), min_size=1, max_size=3
+    ).map(lambda ch: dataclasses.replace(LATTICE_SMALL, **dict(ch)))
 
     @FUZZ
     @given(o=options)
@@ -391,52 +502,98 @@ def _raw_valid():
     b = COLLIDE["b_poses"].reshape(1, 9)
     opts = LATTICE_SMALL
     return {
-        "resample_tracks": (dict(vehicle=RESAMPLE["vehicle"], time=RESAMPLE["time"], values=RESAMPLE["values"],
-                                 discrete=RESAMPLE["discrete"], dt=0.2, max_gap=0.5), ("dt", "max_gap")),
+        "resample_tracks": (
+            dict(
+                vehicle=RESAMPLE["vehicle"],
+                time=RESAMPLE["time"],
+                values=RESAMPLE["values"],
+                discrete=RESAMPLE["discrete"],
+                dt=0.2,
+                max_gap=0.5,
+            ),
+            ("dt", "max_gap"),
+        ),
         "track_extent": (dict(track=TRACK, frame=FRAME), ()),
-        "sample_index": (dict(track=TRACK, frame=FRAME, history=1, future=1, stride=1),
-                         ("history", "future", "stride")),
+        "sample_index": (
+            dict(track=TRACK, frame=FRAME, history=1, future=1, stride=1),
+            ("history", "future", "stride"),
+        ),
         "maneuver_labels": (dict(LABELS), ("lateral_window", "history", "future", "brake_ratio")),
         "quintic_fit_matrix": (dict(MATRIX), ("derivative",)),
-        "quintic_fit_into": (dict(knot_times=KNOTS, waypoints=fit_w, dims=2, eval_times=EVAL, derivative=0,
-                                  out=np.empty((2, 8))), ("dims", "derivative")),
+        "quintic_fit_into": (
+            dict(knot_times=KNOTS, waypoints=fit_w, dims=2, eval_times=EVAL, derivative=0, out=np.empty((2, 8))),
+            ("dims", "derivative"),
+        ),
         "quintic_bvp": (dict(BVP5), ()),
         "quartic_bvp": (dict(BVP4), ()),
         "poly_eval": (dict(EVALP), ("derivative",)),
-        "first_collision": (dict(a_poses=a, a_size=np.array([[4.0, 2.0]]), b_poses=b, b_size=np.array([[4.0, 2.0]]),
-                                 b_inflate=np.full((1, 3), 0.2), steps=3, per_plan=False), ("steps", "per_plan")),
-        "place_on_grid": (dict(frame=FRAME, x=GRID["x"], y=GRID["y"], lane=LANE, centres=np.array([0, 3, 6]),
-                               **GRID_SPEC), tuple(GRID_SPEC)),
-        "check_grid": (dict(frame=FRAME, x=GRID["x"], y=GRID["y"], lane=LANE, centres=np.array([0, 3, 6]),
-                            **GRID_SPEC), tuple(GRID_SPEC)),
-        "plan_lattice": (dict(state=LATTICE["state"], current_lane=np.array([0, 1]), lanes=LATTICE["lanes"],
-                              road_left=-1.85, road_right=9.25, **_lattice_options(opts)),
-                         ("road_left", "road_right") + tuple(_lattice_options(opts))),
-        "check_lattice": (dict(state=LATTICE["state"], current_lane=np.array([0, 1]), lanes=LATTICE["lanes"],
-                               road_left=-1.85, road_right=9.25, **_lattice_options(opts)),
-                          ("road_left", "road_right") + tuple(_lattice_options(opts))),
+        "first_collision": (
+            dict(
+                a_poses=a,
+                a_size=np.array([[4.0, 2.0]]),
+                b_poses=b,
+                b_size=np.array([[4.0, 2.0]]),
+                b_inflate=np.full((1, 3), 0.2),
+                steps=3,
+                per_plan=False,
+            ),
+            ("steps", "per_plan"),
+        ),
+        "place_on_grid": (
+            dict(frame=FRAME, x=GRID["x"], y=GRID["y"], lane=LANE, centres=np.array([0, 3, 6]), **GRID_SPEC),
+            tuple(GRID_SPEC),
+        ),
+        "check_grid": (
+            dict(frame=FRAME, x=GRID["x"], y=GRID["y"], lane=LANE, centres=np.array([0, 3, 6]), **GRID_SPEC),
+            tuple(GRID_SPEC),
+        ),
+        "plan_lattice": (
+            dict(
+                state=LATTICE["state"],
+                current_lane=np.array([0, 1]),
+                lanes=LATTICE["lanes"],
+                road_left=-1.85,
+                road_right=9.25,
+                **_lattice_options(opts),
+            ),
+            ("road_left", "road_right") + tuple(_lattice_options(opts)),
+        ),
+        "check_lattice": (
+            dict(
+                state=LATTICE["state"],
+                current_lane=np.array([0, 1]),
+                lanes=LATTICE["lanes"],
+                road_left=-1.85,
+                road_right=9.25,
+                **_lattice_options(opts),
+            ),
+            ("road_left", "road_right") + tuple(_lattice_options(opts)),
+        ),
     }
 
 
 #: The grid's fields, valid: the raw fuzz builds a _core.GridSpec from them (hostile ones included) and calls.
-GRID_SPEC = dict(n_lon=25, n_lat=5, cell_lon=2.4, cell_lat=2.1, mode="Position", exclude_centre_cell=True,
-                 unique=True)
+GRID_SPEC = dict(n_lon=25, n_lat=5, cell_lon=2.4, cell_lat=2.1, mode="Position", exclude_centre_cell=True, unique=True)
 
 
 def _lattice_options(o: LatticeOptions) -> dict:
     """The fields of _core.LatticeOptions (lists as Python lists), valid."""
-    return {f.name: list(getattr(o, f.name)) if isinstance(getattr(o, f.name), tuple) else getattr(o, f.name)
-            for f in dataclasses.fields(o)}
+    return {
+        f.name: list(getattr(o, f.name)) if isinstance(getattr(o, f.name), tuple) else getattr(o, f.name)
+        for f in dataclasses.fields(o)
+    }
 
 
 def _with_struct(f, struct, fields):
     """f called with the struct built from its fields (a constructor that refuses a field is a TypeError too)."""
+
     def call_it(**args):
         built = {k: args.pop(k) for k in fields}
         if isinstance(built.get("mode"), str) and built["mode"] in ("Position", "Lane"):
             built["mode"] = getattr(_core.GridMode, built["mode"])
         args["spec" if struct is _core.GridSpec else "options"] = struct(**built)
         return f(**args)
+
     return call_it
 
 
@@ -462,8 +619,9 @@ def test_every_core_function_is_fuzzed():
     assert {n for n in public if isinstance(getattr(_core, n), type)} == CORE_CLASSES
 
 
-@pytest.mark.parametrize("cls, valid", [(_core.GridSpec, GRID_SPEC), (_core.LatticeOptions, None)],
-                         ids=["GridSpec", "LatticeOptions"])
+@pytest.mark.parametrize(
+    "cls, valid", [(_core.GridSpec, GRID_SPEC), (_core.LatticeOptions, None)], ids=["GridSpec", "LatticeOptions"]
+)
 def test_core_struct_fields_take_hostile_values(cls, valid):
     """Every field of the bound structs, assigned every hostile value: stored, or a TypeError (never a crash);
     the values are checked when a kernel gets the struct."""
@@ -496,16 +654,27 @@ def test_fuzz_core(name):
     run()
 
 
-@pytest.mark.parametrize("dims,t", [(1, 4), (2, 4), (3, 4), (4, 4), (5, 4), (WRAP_DIMS, 6), (2**62, 4),
-                                    (2**63 - 1, 1), (0, 4), (-1, 4)])
+@pytest.mark.parametrize(
+    "dims,t", [(1, 4), (2, 4), (3, 4), (4, 4), (5, 4), (WRAP_DIMS, 6), (2**62, 4), (2**63 - 1, 1), (0, 4), (-1, 4)]
+)
 def test_quintic_fit_into_dims_and_out_buffers(dims, t):
     """The out buffer of quintic_fit_into: shape, dtype, layout, writeability and aliasing are all checked."""
     knots, eval_times = KNOTS, np.linspace(0.0, 5.0, t)
     d = dims if 0 < dims < 8 else 2
     w = np.ones((3, 6 * d))
     good = np.empty((3, t * d))
-    outs = [good, good.astype(np.float32), good[:, ::2], np.asfortranarray(good), good[:2], good.astype(np.int64),
-            np.empty((3, t * d + 1)), np.empty((3, 2)), np.empty((0, 0)), np.empty(3 * t * d)]
+    outs = [
+        good,
+        good.astype(np.float32),
+        good[:, ::2],
+        np.asfortranarray(good),
+        good[:2],
+        good.astype(np.int64),
+        np.empty((3, t * d + 1)),
+        np.empty((3, 2)),
+        np.empty((0, 0)),
+        np.empty(3 * t * d),
+    ]
     ro = good.copy()
     ro.flags.writeable = False
     outs.append(ro)
