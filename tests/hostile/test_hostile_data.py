@@ -33,18 +33,7 @@ I64 = np.iinfo(np.int64).max
 BOM = b"\xef\xbb\xbf"
 
 
-def _shared_data() -> Path:
-    """As in tests/test_io.py: $PIP_NATIVE_SHARED_DATA, or shared/data next to or inside the checkout."""
-    root = Path(__file__).resolve().parents[2]
-    candidates = [Path(os.environ["PIP_NATIVE_SHARED_DATA"])] if os.environ.get("PIP_NATIVE_SHARED_DATA") else []
-    candidates += [root / "shared" / "data", root.parent / "shared" / "data"]
-    for c in candidates:
-        if (c / "ngsim_peachtree_sample.csv").is_file():
-            return c
-    raise FileNotFoundError("ngsim_peachtree_sample.csv not found in " + ", ".join(map(str, candidates)))
-
-
-PEACHTREE = _shared_data() / "ngsim_peachtree_sample.csv"
+PEACHTREE = DATA / "ngsim_peachtree_sample.csv"  # the real NGSIM portal sample the repository carries
 
 
 def _same(a: Tracks, b: Tracks):
