@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..sim.run import build_network
 from ..sim.scenarios import Scenario, get_scenario
-from ..sim.sumo_tools import INSTALL_HINT, SumoNotFoundError, find_binary, run_tool
+from ..sim.sumo_tools import INSTALL_HINT, SumoNotFoundError, find_binary
 from .config import BUFFER, EVERY, HISTORY_POINTS, STEP
 from .merge import MergeGeometry
 
@@ -56,30 +57,7 @@ def prepare_network(
         raise ValueError(f"demand_scale must be >= 0; got {demand_scale}")
     directory = Path(directory).resolve()
     directory.mkdir(parents=True, exist_ok=True)
-    netconvert = find_binary("netconvert")
-    paths = sc.write_plain_xml(directory, minutes)
-    net = directory / f"{sc.name}.net.xml"
-    run_tool(
-        netconvert,
-        [
-            "--node-files",
-            paths["nodes"].name,
-            "--edge-files",
-            paths["edges"].name,
-            "--connection-files",
-            paths["connections"].name,
-            "--output-file",
-            net.name,
-            "--offset.disable-normalization",
-            "true",
-            "--no-turnarounds",
-            "true",
-            "--xml-validation",
-            "never",
-        ],
-        directory / "netconvert.log",
-        cwd=directory,
-    )
+    paths, net = build_network(sc, directory, minutes)
     routes = paths["routes"]
     if demand_scale != 1.0:
         tree = ET.parse(routes)

@@ -18,7 +18,7 @@ from .ngsim import FCD_ATTRIBUTES, fcd_to_ngsim, lane_changes, write_ngsim
 from .scenarios import FLEET, FT, get_scenario
 from .sumo_tools import find_binary, run_sumo, run_tool, sumo_version
 
-__all__ = ["simulate", "output_name", "STEP"]
+__all__ = ["simulate", "build_network", "output_name", "STEP"]
 
 #: simulation step and NGSIM frame [s]
 STEP = 0.1
@@ -57,6 +57,37 @@ def _no_space(directory: Path, failure: RuntimeError) -> "int | None":
     except OSError:
         pass
     return None
+
+
+def build_network(sc, directory: Path, minutes: float, netconvert: "Path | None" = None) -> "tuple[dict, Path]":
+    """The scenario's plain XML (nodes, edges, connections, routes for ``minutes``) and its network, built by
+    netconvert, in ``directory``; returns (the plain XML paths, the network file). The one network build of the
+    simulation and of the closed loop."""
+    netconvert = netconvert or find_binary("netconvert")
+    paths = sc.write_plain_xml(directory, minutes)
+    net = directory / f"{sc.name}.net.xml"
+    run_tool(
+        netconvert,
+        [
+            "--node-files",
+            paths["nodes"].name,
+            "--edge-files",
+            paths["edges"].name,
+            "--connection-files",
+            paths["connections"].name,
+            "--output-file",
+            net.name,
+            "--offset.disable-normalization",
+            "true",
+            "--no-turnarounds",
+            "true",
+            "--xml-validation",
+            "never",
+        ],
+        directory / "netconvert.log",
+        cwd=directory,
+    )
+    return paths, net
 
 
 def output_name(scenario: str, seed: int) -> str:
@@ -215,29 +246,7 @@ def simulate(
     sumo_dir.mkdir(exist_ok=True)
     timings = {}
     t0 = time.perf_counter()
-    paths = sc.write_plain_xml(sumo_dir, minutes)
-    net = sumo_dir / f"{sc.name}.net.xml"
-    run_tool(
-        netconvert,
-        [
-            "--node-files",
-            paths["nodes"].name,
-            "--edge-files",
-            paths["edges"].name,
-            "--connection-files",
-            paths["connections"].name,
-            "--output-file",
-            net.name,
-            "--offset.disable-normalization",
-            "true",
-            "--no-turnarounds",
-            "true",
-            "--xml-validation",
-            "never",
-        ],
-        sumo_dir / "netconvert.log",
-        cwd=sumo_dir,
-    )
+    paths, net = build_network(sc, sumo_dir, minutes, netconvert)
     timings["netconvert_s"] = time.perf_counter() - t0
 
     end = sc.warmup + 60.0 * minutes
