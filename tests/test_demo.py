@@ -158,7 +158,7 @@ def test_demo_without_the_sim_extra_is_one_line(tmp_path):
     )
     env = {k: v for k, v in __import__("os").environ.items() if k not in ("SUMO_HOME",)}
     env["PATH"] = "/nonexistent"
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    run = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert run.returncode == 2, run.stderr
     line = _one_line(run.stderr)
     assert line.startswith("pip-native demo: error: ") and "pip_native[sim]" in line, line
