@@ -34,7 +34,7 @@ examples:
 """
 
 #: the default run's measured wall time, shown in --help (and the README)
-DEFAULT_TIME = "166 s and 185 s in two runs (AMD EPYC VM, 1 torch thread, load average 2.1-3.7, 2026-12-18)"
+DEFAULT_TIME = "168 s on an idle 2-core AMD EPYC VM; 166-185 s while other work shared it (1 torch thread, 2026-12-18)"
 EPILOG = EPILOG.replace("DEFAULT_TIME", DEFAULT_TIME)
 
 
