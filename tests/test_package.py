@@ -26,18 +26,22 @@ def test_every_kernel_has_a_numpy_twin():
 def test_importing_the_source_tree_says_what_is_wrong(tmp_path):
     """`import pip_native` where the source tree (without the compiled core) shadows the installed package: one
     ImportError that says so and what to do, not Python's misleading "circular import"."""
+    import os
     import shutil
     import subprocess
     import sys
 
     src = Path(pip_native.__file__).resolve().parent
     shutil.copytree(src, tmp_path / "pip_native", ignore=shutil.ignore_patterns("_core*", "__pycache__", "weights"))
+    # a bare environment, but the sanitizer runtimes stay preloaded when the core under test is the sanitized one
+    keep = ("LD_PRELOAD", "ASAN_OPTIONS", "UBSAN_OPTIONS")
+    env = {"PATH": "/usr/bin:/bin", **{k: os.environ[k] for k in keep if k in os.environ}}
     run = subprocess.run(
         [sys.executable, "-c", "import pip_native"],
         cwd=tmp_path,
         capture_output=True,
         text=True,
-        env={"PATH": "/usr/bin:/bin"},
+        env=env,
         timeout=120,
     )
     assert run.returncode != 0
@@ -53,7 +57,7 @@ def test_importing_the_source_tree_says_what_is_wrong(tmp_path):
         cwd=tmp_path,
         capture_output=True,
         text=True,
-        env={"PATH": "/usr/bin:/bin"},
+        env=env,
         timeout=120,
     )
     assert ok.returncode == 0, ok.stderr
