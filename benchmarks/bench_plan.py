@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import emit_report, machine_info  # noqa: E402
 
 from pip_native.amp import AMP_CHOICES  # noqa: E402
-from pip_native.kernels.lattice import Lattice  # noqa: E402
+from pip_native.kernels.lattice import PER_CANDIDATE, Lattice  # noqa: E402
 from pip_native.models import build_model  # noqa: E402
 from pip_native.planning import Planner, predict_candidates, predict_candidates_loop, scene_from_state  # noqa: E402
 
@@ -72,20 +72,7 @@ def take(lat: Lattice, n: int) -> Lattice:
     """The first n candidates of a lattice, repeated when it has fewer."""
     idx = np.arange(n) % lat.position.shape[0]
     per = {name: getattr(lat, name) for name in Lattice._fields}
-    for name in (
-        "position",
-        "velocity",
-        "acceleration",
-        "jerk",
-        "heading",
-        "state",
-        "lane_offset",
-        "target_lane",
-        "target_lateral",
-        "lateral_duration",
-        "target_speed",
-        "longitudinal_duration",
-    ):
+    for name in PER_CANDIDATE:
         per[name] = per[name][idx]
     return Lattice(**per)
 

@@ -18,7 +18,7 @@ from .. import _core
 from .._validate import as_float, as_int, as_scalar
 from ..spec import SPEC
 
-__all__ = ["LatticeOptions", "Lattice", "LATTICE_REASONS", "plan_lattice"]
+__all__ = ["LatticeOptions", "Lattice", "LATTICE_REASONS", "PER_CANDIDATE", "plan_lattice"]
 
 #: Why a combination of the lattice was not kept, in the order in which they are tested: a combination is counted
 #: under the first that applies, so ``generated == kept + sum(rejected)``. ``no_lane`` (the target lane does not
@@ -117,6 +117,23 @@ class Lattice(NamedTuple):
     def poses(self) -> np.ndarray:
         """(N, T, 3) (x, y, heading), the layout of :func:`pip_native.kernels.first_collision`."""
         return np.concatenate([self.position, self.heading[..., None]], axis=-1)
+
+
+#: the Lattice fields with one entry per candidate (what a selection of candidates keeps)
+PER_CANDIDATE = (
+    "position",
+    "velocity",
+    "acceleration",
+    "jerk",
+    "heading",
+    "state",
+    "lane_offset",
+    "target_lane",
+    "target_lateral",
+    "lateral_duration",
+    "target_speed",
+    "longitudinal_duration",
+)
 
 
 class _Args(NamedTuple):

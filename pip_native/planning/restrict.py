@@ -10,25 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kernels.lattice import LATTICE_REASONS, Lattice
+from ..kernels.lattice import LATTICE_REASONS, PER_CANDIDATE, Lattice
 
 __all__ = ["restrict_lattice", "PER_CANDIDATE"]
-
-#: the Lattice fields with one entry per candidate (what a selection of candidates keeps)
-PER_CANDIDATE = (
-    "position",
-    "velocity",
-    "acceleration",
-    "jerk",
-    "heading",
-    "state",
-    "lane_offset",
-    "target_lane",
-    "target_lateral",
-    "lateral_duration",
-    "target_speed",
-    "longitudinal_duration",
-)
 
 
 def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lattice:

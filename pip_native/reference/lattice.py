@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .. import _core
-from ..kernels.lattice import default_road_bounds, lattice_from_result, prepare
+from ..kernels.lattice import PER_CANDIDATE, default_road_bounds, lattice_from_result, prepare
 
 _TOL = 1e-9  # "no move" for the duplicate rule; speed below -_TOL is negative
 _STILL2 = 1e-12  # |v|^2 below this: heading along the road
@@ -140,23 +140,7 @@ def plan_lattice(state, lanes, current_lane=None, road_bounds=None, options=None
     future = slice(1 if o.include_t0 else 0, None)
     lo_x, hi_x = a.road_left + o.road_margin, a.road_right - o.road_margin
     n_lanes = a.lanes.shape[0]
-    rows = {
-        k: []
-        for k in (
-            "position",
-            "velocity",
-            "acceleration",
-            "jerk",
-            "heading",
-            "state",
-            "lane_offset",
-            "target_lane",
-            "target_lateral",
-            "lateral_duration",
-            "target_speed",
-            "longitudinal_duration",
-        )
-    }
+    rows = {k: [] for k in PER_CANDIDATE}
     rejected = np.zeros((a.state.shape[0], 7), dtype=np.int64)
     for b, (x0, vx0, ax0, y0, v0, a0) in enumerate(a.state.tolist()):
         # Lateral profiles: (reason, lane, centre, duration, p, v, a, j).
