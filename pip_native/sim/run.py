@@ -165,6 +165,14 @@ def _metadata(
             "lane_id": acc.lanes,
             "acceleration_lane_local_y_ft": [round((acc.x0 - origin) / FT, 3), round((acc.x1 - origin) / FT, 3)],
         }
+    off_ramp = None
+    if sc.off_ramp is not None:
+        leave = sc.sections[sc.off_ramp_leave]
+        off_ramp = {
+            "lane_id": leave.lanes,
+            "leaves_at_local_y_ft": round((leave.x1 - origin) / FT, 3),
+            "exit_share": {"main": sc.exit_share[0], "ramp": sc.exit_share[1] if sc.ramp is not None else 0.0},
+        }
     return {
         "file": name,
         "format": "ngsim",
@@ -191,6 +199,7 @@ def _metadata(
             "speed_limit_ft_s": round(sc.speed_limit / FT, 3),
             "lanes": sc.lane_layout(),
             "on_ramp": on_ramp,
+            "off_ramp": off_ramp,
         },
         "fleet": [
             {
@@ -212,7 +221,7 @@ def simulate(
     scenario: str, minutes: float, seed: int, out_dir, progress: bool = True, fmt: str = "ngsim", keep_fcd: bool = False
 ) -> Path:
     """Simulate ``minutes`` of recorded traffic (after the scenario's warm-up) on ``scenario`` ("merge",
-    "lanedrop") with SUMO's random seed ``seed`` and write ``out_dir/sumo-<scenario>-seed<seed>.txt`` (NGSIM
+    "lanedrop", "weave") with SUMO's random seed ``seed`` and write ``out_dir/sumo-<scenario>-seed<seed>.txt`` (NGSIM
     layout) with ``out_dir/scenario.json``; returns the path of the ``.txt``. The same arguments give a
     byte-identical file. The SUMO inputs (plain XML, network, configuration, log) are kept in ``out_dir/sumo/``.
     A directory holds one simulation: rerunning the same scenario and seed overwrites it, another raises

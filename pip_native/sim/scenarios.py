@@ -6,7 +6,10 @@ is straight and left-aligned (SUMO's default ``spreadType="right"`` puts the lan
 geometry line), so lane *k* counted from the left (lane id *k*, 1 = leftmost) occupies ``(k-1)·w <= -y < k·w`` on
 every edge, whatever the number of lanes there; an auxiliary lane on the right (the acceleration lane of an on-ramp)
 simply gets the next id. Recording covers ``0 <= x <= length`` of the main road; an unrecorded run-in edge upstream
-lets inserted vehicles settle first, and the ramp is recorded from where it joins the carriageway.
+lets inserted vehicles settle first, and the ramp is recorded from where it joins the carriageway. An off-ramp leaves
+from the rightmost lane of a section (an auxiliary lane that carries on only into the off-ramp, so through traffic
+must leave it before the section ends); the off-ramp itself is not recorded: an exiting vehicle's track ends where
+it leaves the carriageway.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from pathlib import Path
 
 from ..spec import FT
 
-__all__ = ["SCENARIOS", "Scenario", "Section", "Ramp", "VehicleType", "FLEET", "get_scenario"]
+__all__ = ["SCENARIOS", "Scenario", "Section", "Ramp", "OffRamp", "VehicleType", "FLEET", "get_scenario"]
 
 
 @dataclass(frozen=True)
@@ -163,13 +166,25 @@ class Ramp:
 
 
 @dataclass(frozen=True)
+class OffRamp:
+    """An off-ramp leaving the right side of ``leaves`` at its end: the section's rightmost lane (an auxiliary lane,
+    one more than the next section has) carries on into the off-ramp only."""
+
+    leaves: str  #: the section whose extra right lane becomes the off-ramp
+    end: tuple  #: (x, y) of the off-ramp's last point [m]
+    bend_x: float  #: where the off-ramp turns away from the carriageway [m]
+    speed: float  #: speed limit on the off-ramp [m/s]
+    edge: str = "offramp"
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     description: str
     sections: tuple  #: recorded main-road sections, upstream to downstream
     ramp: "Ramp | None"
     #: demand as (begin, end, main veh/h, ramp veh/h) over simulated time from 0 (warm-up included), repeated
-    #: with period ``demand_period``
+    #: with period ``demand_period``; with an off-ramp, the shares in ``exit_share`` of each take it
     demand: tuple
     demand_period: float  #: [s]
     warmup: float  #: simulated seconds before recording starts [s]
@@ -178,6 +193,9 @@ class Scenario:
     main_lanes: int = 4
     run_in: float = 250.0  #: length of the unrecorded upstream edge [m]
     lanechange_duration: float = 4.0  #: [s] of lateral motion per lane change (SUMO --lanechange.duration)
+    off_ramp: "OffRamp | None" = None
+    #: (share of the main-road demand, share of the ramp demand) that leaves by the off-ramp
+    exit_share: tuple = (0.0, 0.0)
 
     @property
     def length(self) -> float:
@@ -190,6 +208,11 @@ class Scenario:
         return next(i for i, s in enumerate(self.sections) if s.edge == self.ramp.joins)
 
     @property
+    def off_ramp_leave(self) -> int:
+        """Index in ``sections`` of the section whose extra right lane becomes the off-ramp."""
+        return next(i for i, s in enumerate(self.sections) if s.edge == self.off_ramp.leaves)
+
+    @property
     def max_lane_id(self) -> int:
         return max(s.lanes for s in self.sections)
 
@@ -199,7 +222,7 @@ class Scenario:
         for lane in range(1, self.max_lane_id + 1):
             spans = [(s.x0, s.x1) for s in self.sections if s.lanes >= lane]
             lo, hi = min(a for a, _ in spans), max(b for _, b in spans)
-            kind = "main" if lane <= self.main_lanes else "acceleration"
+            kind = "main" if lane <= self.main_lanes else self._extra_lane_kind(lane)
             if kind == "main" and hi < self.sections[-1].x1:
                 kind = "main, ends (lane drop)"
             out.append(
@@ -212,6 +235,13 @@ class Scenario:
             )
         return out
 
+    def _extra_lane_kind(self, lane: int) -> str:
+        """'acceleration' (fed by the on-ramp, ends), 'auxiliary' (on-ramp to off-ramp: a weaving section) or
+        'deceleration' (becomes the off-ramp) for a lane right of the main lanes."""
+        fed = self.ramp is not None and self.sections[self.ramp_join].lanes == lane
+        leaves = self.off_ramp is not None and self.sections[self.off_ramp_leave].lanes == lane
+        return "auxiliary" if fed and leaves else "deceleration" if leaves else "acceleration"
+
     def flows(self, minutes: float) -> list:
         """(id, route, begin, end, veh/h) of every flow, covering warm-up plus ``minutes`` of recording."""
         end = self.warmup + 60.0 * minutes
@@ -221,9 +251,17 @@ class Scenario:
                 lo, hi = t + b, min(t + e, end)
                 if lo >= hi:
                     continue
-                out.append((f"main{k}", "main", lo, hi, main))
-                if self.ramp is not None and ramp > 0:
-                    out.append((f"ramp{k}", "ramp", lo, hi, ramp))
+                if self.off_ramp is None:
+                    out.append((f"main{k}", "main", lo, hi, main))
+                    if self.ramp is not None and ramp > 0:
+                        out.append((f"ramp{k}", "ramp", lo, hi, ramp))
+                else:
+                    for origin, rate, share in (("main", main, self.exit_share[0]), ("ramp", ramp, self.exit_share[1])):
+                        if origin == "ramp" and self.ramp is None:
+                            continue
+                        for route, r in ((origin, rate * (1.0 - share)), (f"{origin}_off", rate * share)):
+                            if r > 0:
+                                out.append((f"{route.replace('_', '')}{k}", route, lo, hi, r))
                 k += 1
             t += self.demand_period
         return out
@@ -286,6 +324,31 @@ class Scenario:
                 },
             )
             ET.SubElement(cons, "connection", {"from": r.edge, "to": join.edge, "fromLane": "0", "toLane": "0"})
+        if self.off_ramp is not None:
+            o = self.off_ramp
+            i = self.off_ramp_leave
+            leave = self.sections[i]
+            lane_y = -(leave.lanes - 1) * w  # the off-ramp's left edge continues the auxiliary lane's left edge
+            ET.SubElement(
+                nodes, "node", {"id": "n_off", "x": f"{o.end[0]:g}", "y": f"{o.end[1]:g}", "type": "priority"}
+            )
+            shape = f"{leave.x1:g},{lane_y:g} {o.bend_x:g},{lane_y:g} {o.end[0]:g},{o.end[1]:g}"
+            ET.SubElement(
+                edges,
+                "edge",
+                {
+                    "id": o.edge,
+                    "from": f"n{i + 1}",
+                    "to": "n_off",
+                    "numLanes": "1",
+                    "speed": f"{o.speed:g}",
+                    "width": f"{w:g}",
+                    "spreadType": "right",
+                    "priority": "5",
+                    "shape": shape,
+                },
+            )
+            ET.SubElement(cons, "connection", {"from": leave.edge, "to": o.edge, "fromLane": "0", "toLane": "0"})
 
         routes = ET.Element("routes")
         dist = ET.SubElement(routes, "vTypeDistribution", {"id": "fleet"})
@@ -296,6 +359,13 @@ class Scenario:
         if self.ramp is not None:
             downstream = [s.edge for s in self.sections[self.ramp_join :]]
             ET.SubElement(routes, "route", {"id": "ramp", "edges": " ".join([self.ramp.edge] + downstream)})
+        if self.off_ramp is not None:
+            leave = self.off_ramp_leave
+            to_off = [s.edge for s in self.sections[: leave + 1]] + [self.off_ramp.edge]
+            ET.SubElement(routes, "route", {"id": "main_off", "edges": " ".join(["run_in"] + to_off)})
+            if self.ramp is not None:
+                edges_off = [self.ramp.edge] + to_off[self.ramp_join :]
+                ET.SubElement(routes, "route", {"id": "ramp_off", "edges": " ".join(edges_off)})
         for fid, route, begin, end, rate in self.flows(minutes):
             # Poisson arrivals at the given rate; lane and speed at insertion chosen by SUMO
             ET.SubElement(
@@ -308,7 +378,7 @@ class Scenario:
                     "begin": f"{begin:g}",
                     "end": f"{end:g}",
                     "period": f"exp({rate / 3600.0:.6g})",
-                    "departLane": "random" if route == "main" else "0",
+                    "departLane": "random" if route.startswith("main") else "0",
                     "departSpeed": "max",
                     "departPos": "base",
                 },
@@ -353,6 +423,23 @@ SCENARIOS = {
         demand=((0.0, 300.0, 7800.0, 0.0), (300.0, 600.0, 4800.0, 0.0)),
         demand_period=600.0,
         warmup=180.0,
+    ),
+    "weave": Scenario(
+        name="weave",
+        description="4-lane highway, 2 km recorded, with an on-ramp at 800 m whose auxiliary lane (lane 5) leaves as "
+        "an off-ramp at 1.3 km: main-road vehicles bound for the off-ramp move right into lane 5 while ramp vehicles "
+        "move left out of it; demand near the weaving section's capacity",
+        sections=(
+            Section("upstream", 0.0, 800.0, 4),
+            Section("weave", 800.0, 1300.0, 5),
+            Section("downstream", 1300.0, 2000.0, 4),
+        ),
+        ramp=Ramp(joins="weave", start=(380.0, -62.0), bend_x=700.0, speed=25.0),
+        demand=((0.0, 300.0, 5400.0, 1100.0), (300.0, 600.0, 6000.0, 1300.0)),
+        demand_period=600.0,
+        warmup=150.0,
+        off_ramp=OffRamp(leaves="weave", end=(1720.0, -62.0), bend_x=1400.0, speed=25.0),
+        exit_share=(0.15, 0.3),
     ),
 }
 
