@@ -435,11 +435,11 @@ SCENARIOS = {
             Section("downstream", 1300.0, 2000.0, 4),
         ),
         ramp=Ramp(joins="weave", start=(380.0, -62.0), bend_x=700.0, speed=25.0),
-        demand=((0.0, 300.0, 5400.0, 1100.0), (300.0, 600.0, 6000.0, 1300.0)),
+        demand=((0.0, 300.0, 5800.0, 1200.0), (300.0, 600.0, 6400.0, 1400.0)),
         demand_period=600.0,
         warmup=150.0,
         off_ramp=OffRamp(leaves="weave", end=(1720.0, -62.0), bend_x=1400.0, speed=25.0),
-        exit_share=(0.15, 0.3),
+        exit_share=(0.22, 0.3),
     ),
 }
 
