@@ -7,6 +7,8 @@ Needs the ``sim`` extra (eclipse-sumo).
 import json
 import shutil
 import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -20,6 +22,8 @@ from pip_native.sim.scenarios import FT
 MINUTES = 2.5
 SEED = 7
 STEP = 0.1
+#: the plain XML (15 minutes of demand) that merge and lanedrop had before the weave scenario was added
+PLAIN_XML = Path(__file__).parent / "data" / "sim_plain_xml"
 
 
 def _read(path):
@@ -65,7 +69,13 @@ def lanedrop(tmp_path_factory):
     return Run(out / f"sumo-lanedrop-seed{SEED}.txt")
 
 
-@pytest.fixture(params=["merge", "lanedrop"])
+@pytest.fixture(scope="module")
+def weave(tmp_path_factory):
+    out = tmp_path_factory.mktemp("weave")
+    return Run(simulate("weave", MINUTES, SEED, out, progress=False))
+
+
+@pytest.fixture(params=["merge", "lanedrop", "weave"])
 def run(request):
     return request.getfixturevalue(request.param)
 
@@ -118,6 +128,75 @@ def test_scenario_json_lane_layout(merge, lanedrop):
     assert [lane["lane_id"] for lane in drop] == [1, 2, 3, 4]
     assert drop[3]["kind"].startswith("main, ends")
     assert drop[3]["local_y_ft"][1] < lanedrop.meta["road"]["length_ft"]
+
+
+def test_plain_xml_of_merge_and_lanedrop_unchanged(tmp_path):
+    """The off-ramp (and its routes and flows) exists only where a scenario has one: merge and lanedrop write
+    byte for byte the plain XML they wrote before."""
+    for name in ("merge", "lanedrop"):
+        assert SCENARIOS[name].off_ramp is None
+        paths = SCENARIOS[name].write_plain_xml(tmp_path, 15)
+        for kind, path in paths.items():
+            assert path.read_bytes() == (PLAIN_XML / path.name).read_bytes(), (name, kind)
+
+
+def test_weave_plain_xml(tmp_path):
+    """The weave's auxiliary lane 5 is fed by the on-ramp and continues only into the off-ramp; four routes, the
+    demand split between them by the exit shares."""
+    sc = SCENARIOS["weave"]
+    w = sc.lane_width
+    paths = sc.write_plain_xml(tmp_path, 12)
+    edges = {e.get("id"): e.attrib for e in ET.parse(paths["edges"]).getroot()}
+    nodes = {n.get("id"): n.attrib for n in ET.parse(paths["nodes"]).getroot()}
+    weave = next(s for s in sc.sections if s.edge == sc.off_ramp.leaves)
+    assert weave.edge == sc.ramp.joins and weave.lanes == sc.main_lanes + 1
+    off = edges[sc.off_ramp.edge]
+    assert off["from"] == edges[weave.edge]["to"] and off["numLanes"] == "1"
+    assert float(nodes[off["from"]]["x"]) == weave.x1
+    first = [float(c) for c in off["shape"].split()[0].split(",")]
+    assert first == pytest.approx([weave.x1, -(weave.lanes - 1) * w])  # continues lane 5's left edge
+    last = [float(c) for c in off["shape"].split()[-1].split(",")]
+    assert last == pytest.approx(list(sc.off_ramp.end)) and last[1] < -weave.lanes * w  # away from the road
+    cons = [c.attrib for c in ET.parse(paths["connections"]).getroot()]
+    from_weave = sorted((c["fromLane"], c["to"], c["toLane"]) for c in cons if c["from"] == weave.edge)
+    # SUMO lane 0 (lane id 5) to the off-ramp only; lanes 1-4 (ids 4..1) keep their id into the 4-lane section
+    assert from_weave == [("0", sc.off_ramp.edge, "0")] + [(str(k), "downstream", str(k - 1)) for k in range(1, 5)]
+    root = ET.parse(paths["routes"]).getroot()
+    routes = {r.get("id"): r.get("edges").split() for r in root.iter("route")}
+    assert routes == {
+        "main": ["run_in", "upstream", "weave", "downstream"],
+        "ramp": ["ramp", "weave", "downstream"],
+        "main_off": ["run_in", "upstream", "weave", "offramp"],
+        "ramp_off": ["ramp", "weave", "offramp"],
+    }
+    flows = list(root.iter("flow"))
+    assert len({f.get("id") for f in flows}) == len(flows)
+    rate = {}
+    for f in flows:
+        key = (float(f.get("begin")), f.get("route"))
+        rate[key] = rate.get(key, 0.0) + float(f.get("period")[len("exp(") : -1]) * 3600.0
+        assert f.get("departLane") == ("random" if f.get("route").startswith("main") else "0")
+    begins = sorted({b for b, _ in rate})
+    assert len(begins) >= 3  # two demand periods' worth of steps
+    share_main, share_ramp = sc.exit_share
+    for b in begins:
+        main, ramp = next((m, r) for lo, _, m, r in sc.demand if (b - lo) % sc.demand_period == 0)
+        assert rate[b, "main"] + rate[b, "main_off"] == pytest.approx(main, rel=1e-5)
+        assert rate[b, "main_off"] == pytest.approx(share_main * main, rel=1e-5)
+        assert rate[b, "ramp"] + rate[b, "ramp_off"] == pytest.approx(ramp, rel=1e-5)
+        assert rate[b, "ramp_off"] == pytest.approx(share_ramp * ramp, rel=1e-5)
+
+
+def test_weave_scenario_json(weave, merge):
+    lanes = weave.meta["road"]["lanes"]
+    assert [lane["lane_id"] for lane in lanes] == [1, 2, 3, 4, 5]
+    assert lanes[4]["kind"] == "auxiliary" and all(lane["kind"] == "main" for lane in lanes[:4])
+    assert lanes[4]["local_y_ft"] == pytest.approx([800 / FT, 1300 / FT], abs=1e-3)
+    off = weave.meta["road"]["off_ramp"]
+    assert off["lane_id"] == 5 and off["leaves_at_local_y_ft"] == pytest.approx(1300 / FT, abs=1e-3)
+    assert off["exit_share"] == {"main": SCENARIOS["weave"].exit_share[0], "ramp": SCENARIOS["weave"].exit_share[1]}
+    assert weave.meta["road"]["on_ramp"]["lane_id"] == 5
+    assert merge.meta["road"]["off_ramp"] is None
 
 
 # ---- realism -----------------------------------------------------------------------------------------------------
@@ -231,6 +310,89 @@ def test_ramp_vehicles_merge_before_the_acceleration_lane_ends(merge):
     assert set(in_acc["Vehicle_ID"]) <= set(ramp)
 
 
+def _ends(run):
+    """Per vehicle: its first and last row, and whether it left the recorded road before recording stopped."""
+    df = run.df
+    first, last = df.groupby("Vehicle_ID").first(), df.groupby("Vehicle_ID").last()
+    return first, last, last["Frame_ID"] < df["Frame_ID"].max()
+
+
+#: how far past the section's end a vehicle bound for the off-ramp is still recorded (the junction) [m]
+JUNCTION = 5.0
+
+
+def test_weave_vehicles_leave_by_the_off_ramp_or_the_road_end(weave):
+    """Every vehicle that leaves the recorded road does so at its end or, in lane 5, where the off-ramp leaves:
+    its track ends there. All four flows are seen, and through traffic never drives on past lane 5's end."""
+    df = weave.df
+    off_ft = weave.meta["road"]["off_ramp"]["leaves_at_local_y_ft"]
+    end_ft = weave.meta["road"]["length_ft"]
+    first, last, gone = _ends(weave)
+    at_end = gone & (last["Local_Y"] >= end_ft - 10 / FT)
+    exited = gone & (last["Lane_ID"] == 5) & (np.abs(last["Local_Y"] - off_ft) <= JUNCTION / FT)
+    assert (at_end | exited)[gone].all()
+    assert df.loc[df["Lane_ID"] == 5, "Local_Y"].max() <= off_ft + JUNCTION / FT
+    entered = first["Frame_ID"] > 1  # (where those already on the road at the first frame came from is unknown)
+    from_ramp = entered & (first["Lane_ID"] == 5)
+    from_main = entered & (first["Lane_ID"] <= 4)
+    assert (first.loc[from_ramp, "Local_Y"] <= 800 / FT + 10).all()  # ramp vehicles enter where the ramp joins
+    assert (first.loc[from_main, "Local_Y"] <= 10).all()  # the others at the road's start
+    counts = {
+        "main->main": int((from_main & at_end).sum()),
+        "main->off": int((from_main & exited).sum()),
+        "ramp->main": int((from_ramp & at_end).sum()),
+        "ramp->off": int((from_ramp & exited).sum()),
+    }
+    assert counts["main->main"] >= 40 and counts["main->off"] >= 15, counts
+    assert counts["ramp->main"] >= 5 and counts["ramp->off"] >= 2, counts
+    # the vehicles that reached the road's end left lane 5 in time
+    assert (last.loc[at_end, "Lane_ID"] <= 4).all()
+
+
+def test_weaving_lane_changes_both_ways(weave):
+    """In the weaving section main-road vehicles bound for the off-ramp move right into lane 5 and ramp vehicles
+    bound for the main road move left out of it."""
+    df = weave.df
+    lane, y = df["Lane_ID"].to_numpy(), df["Local_Y"].to_numpy()
+    in_weave = weave.same & (y[1:] >= 800 / FT) & (y[1:] <= 1300 / FT)
+    into5 = in_weave & (lane[:-1] == 4) & (lane[1:] == 5)
+    out5 = in_weave & (lane[:-1] == 5) & (lane[1:] == 4)
+    assert into5.sum() >= 20 and out5.sum() >= 10
+    first, _, _ = _ends(weave)
+    vid = df["Vehicle_ID"].to_numpy()[1:]
+    # of the vehicles that entered during recording, who moves into lane 5 came from the main road; most who move
+    # out of it, from the ramp (the others had moved in)
+    entered = first.index[first["Frame_ID"] > 1]
+    movers_in = np.intersect1d(np.unique(vid[into5]), entered)
+    movers_out = np.intersect1d(np.unique(vid[out5]), entered)
+    assert len(movers_in) >= 10 and len(movers_out) >= 10
+    assert (first.loc[movers_in, "Lane_ID"] <= 4).all()
+    assert (first.loc[movers_out, "Lane_ID"] == 5).mean() > 0.5
+
+
+def test_weave_congests_the_weaving_section(weave):
+    df = weave.df
+    y, v = df["Local_Y"].to_numpy() * FT, df["v_Vel"].to_numpy() * FT
+    section, down = (y >= 800) & (y < 1300), y >= 1400
+    assert v[section].mean() < 0.85 * v[down].mean()
+    # the right lanes, where the weaving happens, are slower than the left
+    lane = df["Lane_ID"].to_numpy()
+    assert v[section & (lane >= 4)].mean() < 0.8 * v[section & (lane == 1)].mean()
+
+
+def test_weave_stats_and_preprocess(weave, tmp_path, capsys):
+    """`pip-native stats` and `pip-native preprocess` read the weave's output like the other scenarios'."""
+    out = weave.txt.parent
+    assert cli.main(["stats", str(out), "--json", str(tmp_path / "stats.json"), "--no-progress"]) == 0
+    assert "lane changes per vehicle-km" in capsys.readouterr().out
+    assert json.loads((tmp_path / "stats.json").read_text())
+    ds = tmp_path / "ds"
+    assert cli.main(["preprocess", "--source", "ngsim", str(weave.txt), "--out", str(ds), "--no-progress"]) == 0
+    counts = json.loads((ds / "manifest.json").read_text())["counts"]
+    lat = counts["lateral"]["train"]
+    assert min(lat["keep"], lat["left"], lat["right"]) > 0, lat
+
+
 def test_lanedrop_builds_congestion(lanedrop):
     df = lanedrop.df
     drop_ft = lanedrop.meta["road"]["lanes"][3]["local_y_ft"][1]
@@ -312,6 +474,49 @@ def test_conversion_of_synthetic_fcd(tmp_path):
     )
     c = fcd_to_ngsim(tmp_path / "stopped.parquet", sc, record_begin=120.0).columns
     assert c["Time_Headway"].tolist() == [0.0, 9999.99]
+
+
+def test_conversion_ends_tracks_at_the_off_ramp(tmp_path):
+    """A vehicle leaving by the weave's off-ramp is recorded up to the junction at the auxiliary lane's end, in
+    lane 5, and not on the off-ramp."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from pip_native.sim.ngsim import fcd_to_ngsim
+
+    sc = SCENARIOS["weave"]
+    w = sc.lane_width
+    rows = [  # time, id, x, y, lane
+        (150.0, "o", 1297.0, -4.5 * w, "weave_0"),
+        (150.1, "o", 1300.0, -4.5 * w, ":n2_0_0"),
+        (150.2, "o", 1303.0, -4.5 * w, "offramp_0"),
+        (150.3, "o", 1306.0, -4.5 * w, "offramp_0"),
+        (150.0, "t", 1297.0, -3.5 * w, "weave_1"),
+        (150.1, "t", 1300.0, -3.5 * w, ":n2_1_0"),
+        (150.2, "t", 1303.0, -3.5 * w, "downstream_0"),
+    ]
+    cols = list(zip(*rows))
+    n = len(rows)
+    pq.write_table(
+        pa.table(
+            {
+                "timestep_time": cols[0],
+                "vehicle_id": cols[1],
+                "vehicle_x": cols[2],
+                "vehicle_y": cols[3],
+                "vehicle_speed": [30.0] * n,
+                "vehicle_acceleration": [0.0] * n,
+                "vehicle_lane": cols[4],
+                "vehicle_type": ["car"] * n,
+            }
+        ),
+        tmp_path / "fcd.parquet",
+    )
+    conv = fcd_to_ngsim(tmp_path / "fcd.parquet", sc, record_begin=150.0)
+    c = {k: v.tolist() for k, v in conv.columns.items()}
+    assert conv.sumo_ids == ["o", "t"]
+    assert c["Vehicle_ID"] == [1, 1, 2, 2, 2] and c["Frame_ID"] == [1, 2, 1, 2, 3]
+    assert c["Lane_ID"] == [5, 5, 4, 4, 4] and c["Total_Frames"] == [2, 2, 3, 3, 3]
 
 
 def test_conversion_rejects_gaps(tmp_path):

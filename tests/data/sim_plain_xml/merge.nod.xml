@@ -1,0 +1,9 @@
+<?xml version='1.0' encoding='UTF-8'?>
+<nodes>
+  <node id="n_in" x="-250" y="0" type="priority" />
+  <node id="n0" x="0" y="0" type="priority" />
+  <node id="n1" x="800" y="0" type="priority" />
+  <node id="n2" x="1100" y="0" type="priority" />
+  <node id="n3" x="2000" y="0" type="priority" />
+  <node id="n_ramp" x="380" y="-62" type="priority" />
+</nodes>
