@@ -4,7 +4,8 @@ The FCD table has one row per (time step, vehicle) with the front-bumper centre 
 and vType. On the scenarios' straight, left-aligned road (:mod:`pip_native.sim.scenarios`) the longitudinal
 coordinate is x and the lateral distance from the carriageway's left edge is -y, so a lane change (spread over
 ``--lanechange.duration`` seconds by SUMO) moves Local_X continuously; the lane id is the lane whose markings hold
-that lateral position (1 = leftmost), as a video tracker would assign it.
+that lateral position (1 = leftmost), as a video tracker would assign it. Only the main sections and the junctions
+between them are recorded: a vehicle leaving by an off-ramp ends its track at the auxiliary lane's end.
 """
 
 from __future__ import annotations
