@@ -335,8 +335,9 @@ def test_weave_vehicles_leave_by_the_off_ramp_or_the_road_end(weave):
     entered = first["Frame_ID"] > 1  # (where those already on the road at the first frame came from is unknown)
     from_ramp = entered & (first["Lane_ID"] == 5)
     from_main = entered & (first["Lane_ID"] <= 4)
-    assert (first.loc[from_ramp, "Local_Y"] <= 800 / FT + 10).all()  # ramp vehicles enter where the ramp joins
-    assert (first.loc[from_main, "Local_Y"] <= 10).all()  # the others at the road's start
+    # ramp vehicles enter where the ramp joins, the others at the road's start (within a 0.1 s step at 40 m/s)
+    assert (first.loc[from_ramp, "Local_Y"] <= (800 + 4) / FT).all()
+    assert (first.loc[from_main, "Local_Y"] <= 4 / FT).all()
     counts = {
         "main->main": int((from_main & at_end).sum()),
         "main->off": int((from_main & exited).sum()),

@@ -435,7 +435,7 @@ SCENARIOS = {
             Section("downstream", 1300.0, 2000.0, 4),
         ),
         ramp=Ramp(joins="weave", start=(380.0, -62.0), bend_x=700.0, speed=25.0),
-        demand=((0.0, 300.0, 5800.0, 1200.0), (300.0, 600.0, 6400.0, 1400.0)),
+        demand=((0.0, 300.0, 5000.0, 1000.0), (300.0, 600.0, 6400.0, 1400.0)),
         demand_period=600.0,
         warmup=150.0,
         off_ramp=OffRamp(leaves="weave", end=(1720.0, -62.0), bend_x=1400.0, speed=25.0),
