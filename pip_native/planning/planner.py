@@ -24,6 +24,7 @@ from ..spec import SPEC
 from .cost import CostWeights, RiskOptions, Scores, score_plans
 from .predict import CandidatePrediction, plan_positions, predict_candidates, uses_plan
 from .scene import FUT_STEPS, Scene
+from .topology import MergeOptions, expect_merges
 
 __all__ = ["Planner", "PlanResult", "default_plan"]
 
@@ -113,7 +114,9 @@ class Planner:
     predictions on each candidate). One knob, ``risk_options.min_mode_prob`` (default
     :data:`~pip_native.planning.cost.MIN_MODE_PROB`): maneuver modes below this probability are neither decoded
     (see :func:`predict_candidates`) nor checked; ``min_prob``, when given, sets it (``risk_options``'s other
-    fields kept). ``amp``: "bf16" autocast for the prediction (:mod:`pip_native.amp`)."""
+    fields kept). ``amp``: "bf16" autocast for the prediction (:mod:`pip_native.amp`). ``merge_options``: how
+    targets in a lane that ends are expected to leave it (:mod:`.topology`; ``MergeOptions(enabled=False)``:
+    not at all)."""
 
     def __init__(
         self,
@@ -123,6 +126,7 @@ class Planner:
         risk_options: "RiskOptions | None" = None,
         min_prob: "float | None" = None,
         amp: str = "off",
+        merge_options: "MergeOptions | None" = None,
     ):
         self.model = model.eval()
         self.lattice_options = LatticeOptions() if lattice_options is None else lattice_options
@@ -137,6 +141,7 @@ class Planner:
             risk_options = replace(risk_options, min_mode_prob=min_prob)
         self.risk_options = risk_options
         self.amp = check_amp(amp)
+        self.merge_options = MergeOptions() if merge_options is None else merge_options  # see .topology
 
     @property
     def min_prob(self) -> float:
@@ -167,6 +172,7 @@ class Planner:
         if robust:
             plans = np.concatenate([plan_positions(lattice), default_plan(scene)[None]], axis=0)
         pred = predict_candidates(self.model, scene, plans, min_prob=self.min_prob, amp=self.amp, profile=timings)
+        pred = expect_merges(scene, pred, self.merge_options)  # targets leave lanes that end (.topology)
         default = None
         if robust:
             default = (pred.traj[-1], pred.mode_prob[-1])
