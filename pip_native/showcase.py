@@ -10,10 +10,23 @@ import platform
 import time
 from pathlib import Path
 
+import numpy as np
+
 from . import _atomic
 from .spec import SPEC
 
-__all__ = ["run_demo", "DEMO_SEED", "SCENE_PLAN", "DEFAULT_STRIDE", "FULL_STRIDE", "format_stages"]
+__all__ = [
+    "run_demo",
+    "DEMO_SEED",
+    "SCENE_PLAN",
+    "DEFAULT_STRIDE",
+    "FULL_STRIDE",
+    "format_stages",
+    "SCENE_AIMS",
+    "shows_kind",
+    "choose_scene",
+    "timed_cycles",
+]
 
 DEMO_SEED = 101  #: SUMO seed of the demo's test traffic (the shipped models trained on seeds 1, 2)
 #: 5 Hz frames between an ego's samples: the default run takes a sample every 20 s per ego (about 1,100 target
@@ -24,6 +37,19 @@ FULL_STRIDE = 10
 QUICK_STRIDE = 5
 #: (scene kind, scenario) pairs planned on, in order; the first also gets a GIF
 SCENE_PLAN = (("merge", "merge"), ("slow-leader", "lanedrop"), ("lane-change", "merge"))
+#: what the chosen plan of each kind of scene is to show (:func:`shows_kind`)
+SCENE_AIMS = {
+    "merge": "a merge out of the ego's ending (acceleration) lane",
+    "lane-change": "a lane change between lanes that do not end",
+    "slow-leader": "braking or a lane change behind the slower leader",
+    "busy": "any plan",
+}
+#: scenes of a kind planned on (spread over the kind's samples) to find one whose chosen plan shows its aim
+SCENE_TRIES, QUICK_SCENE_TRIES = 8, 3
+#: planning cycles timed on each shown scene after its warm-up call (the median is reported)
+TIMED_CYCLES, QUICK_TIMED_CYCLES = 5, 3
+#: [m/s] a target speed this far below the ego's counts as braking (slow-leader scenes)
+_BRAKING = 0.5
 _MODEL_ORDER = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm", "cv")
 
 
@@ -66,6 +92,82 @@ def _rmse_figure(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def _lane_ends_here(scene, lane: int) -> bool:
+    return scene.lane_ends is not None and bool(np.isfinite(scene.lane_ends[lane]))
+
+
+def shows_kind(result, kind: str) -> bool:
+    """Whether the chosen plan of ``result`` (a :class:`~pip_native.planning.PlanResult`) shows what a scene of
+    ``kind`` is named for (:data:`SCENE_AIMS`): a merge out of the ego's lane when that lane ends; a lane change
+    between two lanes that do not end; braking or a lane change behind a slow leader; anything on a busy road."""
+    if kind not in SCENE_AIMS:
+        raise ValueError(f"`kind` must be one of {tuple(SCENE_AIMS)}; got {kind!r}")
+    c = result.choice
+    if c < 0:
+        return False
+    sc, lat = result.scene, result.lattice
+    off = int(lat.lane_offset[c])
+    if kind == "merge":
+        return off != 0 and _lane_ends_here(sc, sc.current_lane)
+    if kind == "lane-change":
+        return off != 0 and not _lane_ends_here(sc, sc.current_lane) and not _lane_ends_here(sc, lat.target_lane[c])
+    if kind == "slow-leader":
+        return off != 0 or float(lat.target_speed[c]) < float(lat.states[lat.state[c], 4]) - _BRAKING
+    return True
+
+
+def choose_scene(ds, planner, kind: str, scenario: "str | None", tries: int = SCENE_TRIES) -> dict:
+    """A scene of ``kind`` (:func:`~pip_native.planning.find_scenes`) on a road of ``scenario`` (None: any) whose
+    planned choice shows the kind's aim (:func:`shows_kind`): up to ``tries`` samples spread over the kind's
+    samples are planned on, from the middle outwards; the first that shows it, else the middle one (``shows``
+    False). Returns {"index", "scene", "shows", "tried"}; every tried scene has been planned on once (the warm-up
+    of :func:`timed_cycles`)."""
+    from .planning import find_scenes, scene_from_dataset
+
+    a = ds.arrays
+
+    def on_road(i):
+        return scenario is None or scenario in ds.road_names[int(a["row_road"][a["sample_row"][ds[i]]])]
+
+    pool = [i for i in find_scenes(ds, kind, 60) if on_road(i)]
+    if not pool:
+        pool = find_scenes(ds, kind, 1) or find_scenes(ds, "busy", 1)
+    middle = len(pool) // 2
+    order = sorted(range(len(pool)), key=lambda j: (abs(j - middle), j))
+    step = max(1, len(pool) // max(tries, 1))
+    picked = [pool[j] for j in order if (j - middle) % step == 0][:tries]
+    first = None
+    for n, idx in enumerate(picked, 1):
+        scene = scene_from_dataset(ds, idx)
+        result = planner.plan(scene)
+        if first is None:
+            first = (idx, scene)
+        if shows_kind(result, kind):
+            return {"index": idx, "scene": scene, "shows": True, "tried": n}
+    return {"index": first[0], "scene": first[1], "shows": False, "tried": len(picked)}
+
+
+def timed_cycles(planner, scene, repeats: int = TIMED_CYCLES) -> tuple:
+    """(the last result, {"median_ms", "min_ms", "max_ms", "cycles", "threads", "warm_up"}): ``repeats`` planning
+    cycles on ``scene``, timed by the planner (:attr:`PlanResult.timings` "total", wall clock), after one untimed
+    warm-up call (the first call's start-up, allocator and caches, out of the figures)."""
+    import torch
+
+    planner.plan(scene)  # warm-up, not timed
+    totals, result = [], None
+    for _ in range(max(int(repeats), 1)):
+        result = planner.plan(scene)
+        totals.append(1e3 * result.timings["total"])
+    return result, {
+        "median_ms": float(np.median(totals)),
+        "min_ms": float(np.min(totals)),
+        "max_ms": float(np.max(totals)),
+        "cycles": len(totals),
+        "threads": torch.get_num_threads(),
+        "warm_up": True,
+    }
+
+
 def _shipped_models() -> "tuple[dict, list]":
     from . import pretrained
 
@@ -102,8 +204,8 @@ def run_demo(
     from .evaluation import evaluate
     from .io import read_ngsim
     from .models import ConstantVelocity
-    from .planning import Planner, find_scenes, scene_from_dataset
-    from .planning.figures import animate_plan, describe_candidate, what_if_figure
+    from .planning import Planner
+    from .planning.figures import animate_plan, describe_candidate, risk_label, what_if_figure
     from .sim import simulate
 
     if quick and full:
@@ -191,21 +293,16 @@ def run_demo(
     wanted = SCENE_PLAN[:1] if quick else SCENE_PLAN
     for kind, scenario in wanted:
         t0 = time.perf_counter()
-        road_ok = [
-            i
-            for i in find_scenes(ds, kind, 60)
-            if scenario in ds.road_names[int(ds.arrays["row_road"][ds.arrays["sample_row"][ds[i]]])]
-        ]
-        if not road_ok:
-            road_ok = find_scenes(ds, kind, 1) or find_scenes(ds, "busy", 1)
-        idx = road_ok[len(road_ok) // 2]
-        scene = scene_from_dataset(ds, idx)
-        log(f"[4/4] planning on a {kind} scene (test sample {idx}, {scene.n_targets} targets) ...")
-        planner.plan(scene)  # warm-up
-        result = planner.plan(scene)
+        pick = choose_scene(ds, planner, kind, scenario, tries=QUICK_SCENE_TRIES if quick else SCENE_TRIES)
+        idx, scene = pick["index"], pick["scene"]
+        log(
+            f"[4/4] planning on a {kind} scene (test sample {idx}, {scene.n_targets} targets; "
+            f"{pick['tried']} scene(s) tried) ..."
+        )
+        result, cycle = timed_cycles(planner, scene, QUICK_TIMED_CYCLES if quick else TIMED_CYCLES)
         result.model_name = getattr(planner_model, "name", "predictor")
         stem = kind.replace("-", "_")
-        record = {"kind": kind, "model": result.model_name, **result.to_dict()}
+        record = {"kind": kind, "model": result.model_name, "cycle": cycle, **result.to_dict()}
         _atomic.write_text(plans_dir / f"plan_{stem}.json", json.dumps(record, indent=1) + "\n")
         stages[f"plan_{stem}_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -231,10 +328,14 @@ def run_demo(
                 "chosen": describe_candidate(result, result.choice) if c else None,
                 "cost": c["cost"] if c else None,
                 "risk": c["terms"]["risk"] if c else None,
+                "risk_label": risk_label(result, result.choice) if c else None,
                 "colliding_candidates": int(
                     sum((result.scores.first_step[i] >= 0).any() for i in range(result.n_candidates))
                 ),
-                "cycle_ms": 1e3 * result.timings["total"],
+                "shows": pick["shows"],
+                "tried": pick["tried"],
+                "cycle_ms": cycle["median_ms"],
+                "cycle": cycle,
                 "files": files,
             }
         )
@@ -274,7 +375,13 @@ def run_demo(
     return summary
 
 
+def _ordinal(n: int) -> str:
+    return {1: "first", 2: "second", 3: "third"}.get(n, f"{n}th")
+
+
 def _report(s: dict, results: dict) -> str:
+    from .planning.figures import CAPTION
+
     lines = [
         "# pip_native demo report",
         "",
@@ -311,18 +418,29 @@ def _report(s: dict, results: dict) -> str:
     lines += [
         "## Planning: what-if predictions for candidate plans",
         "",
-        "Each figure: the ego red, history grey, a candidate plan red, the predicted futures of the targets "
-        "coloured by time (PiP predicts them anew for every candidate), predicted collisions as a star (ego) "
-        "and a cross (target).",
+        f"Each figure, one panel per candidate plan: {CAPTION}. Cycle times: the planner's wall clock per cycle "
+        "(lattice, prediction of every candidate, risk and cost), the median of repeated cycles on the same "
+        "scene after one untimed warm-up call, in this process with the torch threads given above, on whatever "
+        "else the machine was running (the load average above); `benchmarks/bench_plan.py` measures the planner "
+        "alone.",
         "",
     ]
     for p in s["plans"]:
         lines += [
             f"### {p['kind']} (test sample {p['sample']}, {p['road']}, t = {p['time']:.1f} s)",
             "",
+            f"Aim: {SCENE_AIMS[p['kind']]}"
+            + (
+                f" (shown by the {_ordinal(p['tried'])} scene tried)."
+                if p["shows"]
+                else f"; none of the {p['tried']} scenes tried shows it: the first of them is shown."
+            ),
+            "",
             f"{p['targets']} targets, {p['candidates']} candidates kept of {p['generated']}, "
             f"{p['colliding_candidates']} with a predicted collision; chosen #{p['choice']}: {p['chosen']} "
-            f"(cost {p['cost']:.2f}, risk {p['risk']:.2f}); cycle {p['cycle_ms']:.0f} ms.",
+            f"(cost {p['cost']:.2f}, {p['risk_label']}); cycle {p['cycle']['median_ms']:.0f} ms (median of "
+            f"{p['cycle']['cycles']} cycles after a warm-up call, {p['cycle']['min_ms']:.0f}-"
+            f"{p['cycle']['max_ms']:.0f} ms, {p['cycle']['threads']} torch thread(s)).",
             "",
         ]
         lines += [f"![{p['kind']}]({f})" for f in p["files"] if f.endswith((".png", ".gif"))] + [""]

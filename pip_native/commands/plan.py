@@ -20,6 +20,10 @@ pass, the observation side encoded once), the collision risk of each candidate a
 at the predicted means grown by 2 sigma along and across, weighted by maneuver probability; for PiP the larger of
 the risks under the candidate's own prediction and under the prediction for the ego's default continuation), the
 cost (risk, progress, comfort, lane) and the choice, the cheapest within 0.05 of the least risky candidate.
+Between the prediction and the risk, targets in a lane that ends (an on-ramp's acceleration lane, a lane drop)
+are moved into the lane they merge into before its end when their predicted modes keep them in it past the end
+(pip_native.planning.topology; --no-expect-merges: used as predicted); the ego driving past the end of its own
+lane counts in its risk like a collision (the "lane end" part of the risk in the figures).
 Models that ignore the plan (pip-noplan, cslstm, cv) give one prediction for every candidate. With --device cuda
 the predictor runs on the GPU (the scene and the candidates copied there once per cycle, the predictions back
 once); the lattice, risk and cost kernels run on the CPU.
@@ -30,8 +34,10 @@ p; print(p.available())"`), or cv.
 
 Outputs in --out, per scene: plan_<split>_<index>.json (the scene, the timings, the choice and every candidate's
 lattice parameters and cost terms), what_if_<split>_<index>.png (panels: the chosen plan and other telling
-candidates; history grey, candidate red, predictions coloured by time, predicted collisions: star = ego, cross =
-target) and with --gif plan_<split>_<index>.gif (the chosen plan against the predicted traffic).
+candidates; the ego red, histories grey, the candidate orange, predictions coloured by time, predicted
+collisions: star = ego, cross = target, a lane's end: a black bar) and with --gif plan_<split>_<index>.gif (the
+chosen plan against the predicted traffic). The cycle time printed is the median of 3 cycles on the scene after
+an untimed warm-up call.
 
 examples:
   pip-native plan --data data/merge-test --sample 120 --out plans
@@ -45,9 +51,12 @@ FIND_RULES = {
     "merge": "a merge: the ego leaves its road's highest-numbered lane, an on-ramp's acceleration lane "
     "on a freeway; an arterial may have none",
     "slow-leader": "a slow leader: a target ahead in the ego's lane at least 3 m/s slower",
-    "lane-change": "a lane change: the ego in another lane 5 s later",
+    "lane-change": "a lane change on the main road: the ego in another lane 5 s later, neither lane ending",
     "busy": "the most targets",
 }
+
+#: cycles timed per scene after its warm-up call (the median is printed)
+TIMED_CYCLES = 3
 
 #: the most scenes one --find picks and the most panels of a figure
 COUNT_MAX = 1000
@@ -118,6 +127,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="maneuver modes below this probability are neither decoded nor checked, in [0, 1) "
         f"(default: {MIN_MODE_PROB:g}; RiskOptions.min_mode_prob)",
     )
+    p.add_argument(
+        "--no-expect-merges",
+        action="store_true",
+        help="use the predictions as they are for targets in a lane that ends (default: they are expected to "
+        "merge before its end)",
+    )
     p.add_argument("--amp", choices=AMP_CHOICES, default="off", help="bfloat16 autocast for the prediction")
     p.add_argument("--device", type=V.device, default="auto", help=f"where the predictor runs: {V.DEVICE_HELP}")
     p.add_argument(
@@ -166,7 +181,9 @@ def run(args) -> int:
     from ..data.format import manifest_spec
     from ..errors import UserError
     from ..planning import Planner, find_scenes, scene_from_dataset
-    from ..planning.figures import animate_plan, describe_candidate, what_if_figure
+    from ..planning.figures import animate_plan, describe_candidate, risk_label, what_if_figure
+    from ..planning.topology import MergeOptions
+    from ..showcase import timed_cycles
     from .hardware import bf16_warning, resolve_device
 
     device = resolve_device(args.device)
@@ -196,14 +213,14 @@ def run(args) -> int:
         slow = bf16_warning(str(device))
         if slow:
             warnings.warn(slow, UserWarning, stacklevel=1)
-    planner = Planner(model, min_prob=args.min_prob, amp=args.amp)
+    merges = MergeOptions(enabled=not args.no_expect_merges)
+    planner = Planner(model, min_prob=args.min_prob, amp=args.amp, merge_options=merges)
     name = getattr(model, "name", type(model).__name__)
     _atomic.ensure_dir(args.out, "--out")
     written = []
     for s in tqdm(samples, desc="planning", unit="scene", disable=len(samples) < 2):
         scene = scene_from_dataset(ds, s)
-        planner.plan(scene)  # warm-up: the first call pays for lazy initialisation
-        result = planner.plan(scene)
+        result, cycle = timed_cycles(planner, scene, TIMED_CYCLES)  # after a warm-up: lazy initialisation
         result.model_name = name
         stem = f"{args.split}_{s}"
         record = {
@@ -214,6 +231,8 @@ def run(args) -> int:
             "amp": args.amp,
             "min_prob": args.min_prob,
             "device": str(device),
+            "expect_merges": merges.enabled,
+            "cycle": cycle,
             **result.to_dict(),
         }
         _atomic.write_text(args.out / f"plan_{stem}.json", json.dumps(record, indent=1))
@@ -224,15 +243,16 @@ def run(args) -> int:
             files.append(f"plan_{stem}.gif")
         c = result.candidate(result.choice) if result.choice >= 0 else None
         chosen = (
-            f"#{result.choice} {describe_candidate(result, result.choice)}, cost {c['cost']:.2f}, risk "
-            f"{c['terms']['risk']:.2f}"
+            f"#{result.choice} {describe_candidate(result, result.choice)}, cost {c['cost']:.2f}, "
+            f"{risk_label(result, result.choice)}"
             if c
             else "none (no feasible candidate)"
         )
         print(
             f"{args.split}[{s}] {scene.meta.get('road', '')} t={scene.time:.1f} s: {scene.n_targets} targets, "
             f"{result.n_candidates} candidates ({result.lattice.counts['generated']} generated), "
-            f"{1e3 * result.timings['total']:.0f} ms; chosen {chosen}"
+            f"{cycle['median_ms']:.0f} ms (median of {cycle['cycles']} cycles after a warm-up, "
+            f"{cycle['threads']} torch thread(s)); chosen {chosen}"
         )
         written += files
     print(f"wrote {len(written)} files to {args.out}")

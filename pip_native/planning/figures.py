@@ -1,6 +1,6 @@
-"""What-if figures of a planning cycle, in the style of the PiP paper's figures 4 and 5: histories grey, the
-candidate plan red, the predicted futures coloured by time, predicted collisions marked with a star (the ego)
-and a cross (the target); and an animation of a plan against the predicted traffic.
+"""What-if figures of a planning cycle, in the style of the PiP paper's figures 4 and 5 (:data:`CAPTION` says
+what is drawn how); and an animation of a plan against the predicted traffic. Where a lane ends, a black bar
+across it and the lane beyond shaded.
 
 The road runs left to right (longitudinal position on the horizontal axis); the lateral axis points down, so the
 leftmost lane is on top, as seen from above when driving to the right.
@@ -15,9 +15,31 @@ import numpy as np
 from ..spec import SPEC
 from .planner import PlanResult
 
-__all__ = ["pick_candidates", "describe_candidate", "what_if_figure", "animate_plan"]
+__all__ = [
+    "pick_candidates",
+    "describe_candidate",
+    "risk_label",
+    "lane_end_time",
+    "lane_edges",
+    "what_if_figure",
+    "animate_plan",
+    "CAPTION",
+]
 
 _DT = SPEC.dt
+#: below these the ego counts as centred in its lane [m], at a constant speed [m/s] / acceleration [m/s^2] (labels)
+_STILL_LATERAL, _STILL_SPEED, _STILL_ACCEL = 0.05, 0.05, 0.05
+#: what the what-if figures show, in words (for a report's caption)
+CAPTION = (
+    "the ego a red box (its history dark grey, its recorded future blue dashed), the candidate plan orange, the "
+    "targets grey boxes with grey histories, other vehicles white boxes, the targets' predicted futures coloured "
+    "by time (PiP predicts them anew for every candidate), a predicted collision as a gold star (ego) and a black "
+    "cross (target), the end of a lane as a black bar with the lane beyond shaded; each panel's risk is split "
+    "into its collision part and its lane-end part (driving past the end of the ego's lane counts like a "
+    "collision then)"
+)
+#: colours: the ego's box, the candidate plan, the recorded ego future, predicted target boxes in the GIF
+EGO_COLOUR, PLAN_COLOUR, RECORDED_COLOUR, PREDICTED_COLOUR = "#d62728", "#ff7f0e", "#1f77b4", "#9ecae1"
 
 
 def _mpl():
@@ -30,24 +52,32 @@ def _mpl():
 
 
 def describe_candidate(result: PlanResult, i: int) -> str:
+    """A short label of candidate ``i``: its lateral move and its speed change, with every parameter that makes
+    it differ from its neighbours in the lattice (a re-centring's duration when the ego is off its lane's centre
+    or moving sideways, a speed hold's duration when the ego accelerates), so that different plans get different
+    labels."""
     lat = result.lattice
     off = int(lat.lane_offset[i])
-    move = "keep lane" if off == 0 else f"change {'left' if off < 0 else 'right'}"
+    state = lat.states[lat.state[i]]
+    x0, vx0, ax0, v0, a0 = (float(state[j]) for j in (0, 1, 2, 4, 5))
     if off != 0:
-        move += f" in {lat.lateral_duration[i]:.0f} s"
-    v0 = float(lat.states[lat.state[i], 4])
+        move = f"change {'left' if off < 0 else 'right'} in {lat.lateral_duration[i]:.0f} s"
+    elif abs(float(lat.target_lateral[i]) - x0) > _STILL_LATERAL or abs(vx0) > _STILL_SPEED or abs(ax0) > _STILL_ACCEL:
+        move = f"keep lane, re-centre in {lat.lateral_duration[i]:.0f} s"
+    else:
+        move = "keep lane"
     dv = float(lat.target_speed[i]) - v0
-    speed = (
-        "hold speed"
-        if abs(dv) < 0.05
-        else (f"{'+' if dv > 0 else ''}{dv:.1f} m/s in {lat.longitudinal_duration[i]:.0f} s")
-    )
+    if abs(dv) < _STILL_SPEED:
+        speed = "hold speed" + (f" in {lat.longitudinal_duration[i]:.0f} s" if abs(a0) > _STILL_ACCEL else "")
+    else:
+        speed = f"{'+' if dv > 0 else ''}{dv:.1f} m/s in {lat.longitudinal_duration[i]:.0f} s"
     return f"{move}, {speed}"
 
 
 def pick_candidates(result: PlanResult, n: int = 4) -> list:
     """Up to ``n`` telling candidates: the chosen one, keeping lane and speed, the cheapest move to the left and
-    to the right, and the cheapest hard brake (in that order of preference, no repeats)."""
+    to the right, and the cheapest hard brake (in that order of preference), then the next cheapest; no two with
+    the same label (:func:`describe_candidate`)."""
     lat, cost = result.lattice, result.scores.cost
     if result.n_candidates == 0:
         return []
@@ -61,31 +91,90 @@ def pick_candidates(result: PlanResult, n: int = 4) -> list:
         np.flatnonzero((lat.lane_offset == 0) & (dv <= -5.0)),
     ]
     out: list = []
+    labels: set = set()
+
+    def fresh(i) -> bool:  # not picked, and not a twin (the same label) of one picked
+        return int(i) not in out and describe_candidate(result, int(i)) not in labels
+
     for g in groups:
-        g = [int(i) for i in g if int(i) not in out]
+        g = [int(i) for i in g if fresh(i)]
         if g:
             out.append(min(g, key=lambda i: cost[i]))
+            labels.add(describe_candidate(result, out[-1]))
         if len(out) == n:
             break
-    for i in np.argsort(cost):  # fill with the next cheapest
+    for i in np.argsort(cost, kind="stable"):  # fill with the next cheapest
         if len(out) >= n:
             break
-        if int(i) not in out:
+        if fresh(i):
             out.append(int(i))
+            labels.add(describe_candidate(result, int(i)))
     return out
 
 
-def _road(ax, scene, x_range):
-    lanes = scene.lanes
+def lane_edges(scene) -> np.ndarray:
+    """(L, 2) each lane's (left, right) edge [m]: halfway to the next lane's centre, the road's bounds outside."""
+    lanes = np.asarray(scene.lanes, dtype=np.float64)
+    mids = 0.5 * (lanes[1:] + lanes[:-1])
     left, right = scene.road_bounds
-    bounds = 0.5 * (lanes[1:] + lanes[:-1])
+    return np.stack((np.concatenate([[left], mids]), np.concatenate([mids, [right]])), axis=-1)
+
+
+def _road(ax, scene, x_range, label_ends: bool = True):
+    """The road (lanes dashed, bounds solid) over the longitudinal ``x_range``; where a lane ends
+    (``scene.lane_ends``) a black bar across it and the lane beyond shaded, labelled "lane ends"."""
+    left, right = scene.road_bounds
+    edges = lane_edges(scene)
     ax.axhspan(left, right, color="#f2f2f2", zorder=0)
-    for b in bounds:
+    for b in edges[1:, 0]:
         ax.axhline(b, color="0.6", lw=0.8, ls=(0, (6, 6)), zorder=1)
     for b in (left, right):
         ax.axhline(b, color="0.3", lw=1.2, zorder=1)
+    ends = scene.lane_ends if scene.lane_ends is not None else np.full(edges.shape[0], np.inf)
+    for (lo, hi), end in zip(edges, ends):
+        if not np.isfinite(end) or end > x_range[1]:
+            continue
+        ax.fill_between([end, max(x_range[1], end)], lo, hi, color="0.8", zorder=1)
+        ax.plot([end, end], [lo, hi], color="k", lw=3.0, zorder=2, solid_capstyle="butt")
+        if label_ends and end >= x_range[0]:
+            ax.annotate(
+                f"lane ends ({end:.0f} m)",
+                (end, 0.5 * (lo + hi)),
+                xytext=(4, 0),
+                textcoords="offset points",
+                va="center",
+                ha="left",
+                fontsize=7,
+                zorder=9,
+                bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
+            )
     ax.set_xlim(*x_range)
     ax.set_ylim(right + 1.0, left - 1.0)
+
+
+def lane_end_time(result: PlanResult, i: int) -> "float | None":
+    """[s] when candidate ``i``'s front first passes the end of the lane its centre is in (the planner's lane-end
+    rule, :func:`~pip_native.planning.score_plans`), None if it never does or the lane ends are unknown."""
+    sc = result.scene
+    if sc.lane_ends is None:
+        return None
+    plan = result.future(result.lattice.position)[i]
+    lanes = np.asarray(result.lattice.lanes, dtype=np.float64)
+    lane_of = np.abs(plan[:, 0, None] - lanes[None, :]).argmin(axis=1)
+    past = plan[:, 1] + 0.5 * float(sc.ego_size[0]) > np.asarray(sc.lane_ends, dtype=np.float64)[lane_of]
+    return float(_DT * (np.argmax(past) + 1)) if past.any() else None
+
+
+def risk_label(result: PlanResult, i: int) -> str:
+    """Candidate ``i``'s risk with its parts named: "risk 0.50 = collision 0.00 + lane end 0.50 (passes it at
+    2.8 s)"; "collision risk 0.12" when it does not pass the end of a lane."""
+    terms = result.candidate(i)["terms"]
+    total, end = terms["risk"], terms.get("lane_end", 0.0)
+    if end <= 0.0:
+        return f"collision risk {total:.2f}"
+    at = lane_end_time(result, i)
+    when = f" at {at:.1f} s" if at is not None else ""
+    return f"risk {total:.2f} = collision {total - end:.2f} + lane end {end:.2f} (passes it{when})"
 
 
 def _box(ax, x, y, length, width, heading=np.pi / 2, **kw):
@@ -127,18 +216,18 @@ def _panel(ax, result: PlanResult, i: int, cmap, norm, min_prob: float):
         _box(ax, p[0], p[1], s[0], s[1], fc="white", ec="0.7", lw=0.8, zorder=3)
     for p, s in zip(sc.target_position, sc.target_size):
         _box(ax, p[0], p[1], s[0], s[1], fc="0.8", ec="0.3", lw=1.0, zorder=3)
-    _box(ax, sc.ego_state[0], y0, sc.ego_size[0], sc.ego_size[1], fc="#d62728", ec="k", lw=1.0, zorder=4)
+    _box(ax, sc.ego_state[0], y0, sc.ego_size[0], sc.ego_size[1], fc=EGO_COLOUR, ec="k", lw=1.0, zorder=4)
     if sc.ego_future is not None:
         ax.plot(
             sc.ego_future[:, 1],
             sc.ego_future[:, 0],
-            color="#1f77b4",
+            color=RECORDED_COLOUR,
             lw=1.0,
             ls="--",
             zorder=3,
             label="recorded ego future",
         )
-    ax.plot(plan[:, 1], plan[:, 0], color="#d62728", lw=2.0, marker="o", ms=2.5, zorder=5, label="candidate plan")
+    ax.plot(plan[:, 1], plan[:, 0], color=PLAN_COLOUR, lw=2.0, marker="o", ms=2.5, zorder=5, label="candidate plan")
     t = _DT * np.arange(1, traj.shape[2] + 1)
     for m in range(traj.shape[0]):
         for k in range(traj.shape[1]):
@@ -154,10 +243,10 @@ def _panel(ax, result: PlanResult, i: int, cmap, norm, min_prob: float):
                 ax.scatter([ys[s_]], [xs[s_]], marker="X", s=90, c="k", zorder=8)
     c = result.candidate(i)
     chosen = "  [chosen]" if c["chosen"] else ""
-    hit = f", first collision {c['first_collision_s']:.1f} s" if c["collides"] else ", no collision"
+    hit = f"predicted collision at {c['first_collision_s']:.1f} s" if c["collides"] else "no predicted collision"
     ax.set_title(
-        f"#{i}: {describe_candidate(result, i)}{chosen}\ncost {c['cost']:.2f}  risk "
-        f"{c['terms']['risk']:.2f}  progress {c['terms']['progress']:.0f} m{hit}",
+        f"#{i}: {describe_candidate(result, i)}{chosen}\ncost {c['cost']:.2f} | {risk_label(result, i)} | "
+        f"progress {c['terms']['progress']:.0f} m | {hit}",
         fontsize=9,
     )
     ax.set_ylabel("lateral [m]")
@@ -220,7 +309,7 @@ def animate_plan(result: PlanResult, path, candidate: "int | None" = None, fps: 
         ax.clear()
         centre = y0 if s == 0 else plan[s - 1, 1]
         _road(ax, sc, (centre - 40.0, centre + 70.0))
-        ax.plot(plan[:, 1], plan[:, 0], color="#d62728", lw=1.0, alpha=0.5)
+        ax.plot(plan[:, 1], plan[:, 0], color=PLAN_COLOUR, lw=1.5, alpha=0.8)
         if s == 0:
             ego_xy, ego_h, tg = (sc.ego_state[0], y0), np.pi / 2, sc.target_position
         else:
@@ -230,12 +319,15 @@ def animate_plan(result: PlanResult, path, candidate: "int | None" = None, fps: 
                 if np.all(np.isfinite(p)):
                     _box(ax, p[0], p[1], size[0], size[1], fc="none", ec="0.6", ls="--", lw=0.8, zorder=3)
         for p, size in zip(tg, sc.target_size):
-            _box(ax, p[0], p[1], size[0], size[1], fc="#9ecae1", ec="k", lw=0.8, zorder=4)
-        _box(ax, ego_xy[0], ego_xy[1], sc.ego_size[0], sc.ego_size[1], ego_h, fc="#d62728", ec="k", lw=1.0, zorder=5)
+            _box(ax, p[0], p[1], size[0], size[1], fc=PREDICTED_COLOUR, ec="k", lw=0.8, zorder=4)
+        _box(ax, ego_xy[0], ego_xy[1], sc.ego_size[0], sc.ego_size[1], ego_h, fc=EGO_COLOUR, ec="k", lw=1.0, zorder=5)
         ax.set_title(
-            f"t + {s * _DT:.1f} s   #{i}: {describe_candidate(result, i)} (predicted traffic: blue; recorded: dashed)",
+            f"t + {s * _DT:.1f} s   #{i}: {describe_candidate(result, i)}   ego red, its plan orange; targets at "
+            "their most probable predicted mode blue, recorded dashed",
             fontsize=9,
         )
+        ax.set_xlabel("longitudinal [m]")
+        ax.set_ylabel("lateral [m]")
         return []
 
     anim = FuncAnimation(fig, draw, frames=steps + 1, blit=False)

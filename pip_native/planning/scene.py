@@ -310,6 +310,18 @@ def scene_from_state(
     )
 
 
+def _ends(ds, road: np.ndarray, lane: np.ndarray) -> np.ndarray:
+    """(S,) bool: whether lane id ``lane[i]`` of road ``road[i]`` ends (:func:`_road_lanes`; a lane id merged
+    into a neighbour's by MIN_LANE_SPACING, or not on the road, counts as not ending)."""
+    out = np.zeros(lane.shape[0], dtype=bool)
+    for r in np.unique(road):
+        ids, _, ends = _road_lanes(ds, int(r))
+        ending = ids[np.isfinite(ends)]
+        sel = road == r
+        out[sel] = np.isin(lane[sel], ending)
+    return out
+
+
 #: kinds of scene that :func:`find_scenes` looks for
 SCENE_KINDS = ("merge", "slow-leader", "lane-change", "busy")
 
@@ -321,7 +333,8 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
       scenario; on an arterial such as NGSIM Peachtree, a turn bay: few or no merges) and is in another lane 5 s
       later;
     * "slow-leader": a target in the ego's lane ahead of it, at least 3 m/s slower than the ego;
-    * "lane-change": the ego changes lane within the 5 s;
+    * "lane-change": the ego changes lane within the 5 s between two lanes that do not end (on the main road:
+      not a merge from an acceleration lane, not out of a lane that drops; see :func:`_road_lanes`);
     * "busy": the most targets.
 
     Samples with fewer than ``min_targets`` targets are left out. Returns fewer than ``n`` (maybe none) when
@@ -343,6 +356,9 @@ def find_scenes(ds, kind: str, n: int = 1, min_targets: int = 2) -> list:
         return [int(i) for i in order[ok[order]][:n]]
     if kind in ("merge", "lane-change"):
         mask = ok & (lane_later != lane_now)
+        if kind == "lane-change":
+            road = a["row_road"][ego].astype(np.int64)
+            mask &= ~_ends(ds, road, lane_now) & ~_ends(ds, road, lane_later)
         if kind == "merge":
             road = a["row_road"][ego].astype(np.int64)
             top = np.full(len(ds.road_names), np.iinfo(np.int64).min, dtype=np.int64)  # a road without rows:
