@@ -35,6 +35,8 @@ DEMO_SEED = 101  #: SUMO seed of the demo's test traffic (the shipped models tra
 DEFAULT_STRIDE = 100
 FULL_STRIDE = 10
 QUICK_STRIDE = 5
+#: 5 Hz frames between an ego's samples in the dataset the planning scenes are looked for in (every second)
+SCENE_STRIDE = QUICK_STRIDE
 #: (scene kind, scenario) pairs planned on, in order; the first also gets a GIF
 SCENE_PLAN = (("merge", "merge"), ("slow-leader", "lanedrop"), ("lane-change", "merge"))
 #: what the chosen plan of each kind of scene is to show (:func:`shows_kind`)
@@ -233,6 +235,12 @@ def run_demo(
     stride = QUICK_STRIDE if quick else FULL_STRIDE if full else DEFAULT_STRIDE
     manifest = preprocess(tracks, data_dir, split=(0, 0, 100), stride=stride, overwrite=True, progress=progress)
     ds = PiPDataset(data_dir, "test", plan="fitted")
+    # the planning scenes come from a sample every second per ego of the same traffic (a merge from the ramp
+    # lasts a few seconds: a sample every 20 s per ego rarely catches one)
+    scene_ds = ds
+    if stride != SCENE_STRIDE:
+        preprocess(tracks, out / "data-scenes", split=(0, 0, 100), stride=SCENE_STRIDE, overwrite=True, progress=False)
+        scene_ds = PiPDataset(out / "data-scenes", "test", plan="fitted")
     stages["preprocess_s"] = time.perf_counter() - t0
 
     # 3. evaluation: the shipped models and constant velocity, one at a time (each timed)
@@ -293,7 +301,7 @@ def run_demo(
     wanted = SCENE_PLAN[:1] if quick else SCENE_PLAN
     for kind, scenario in wanted:
         t0 = time.perf_counter()
-        pick = choose_scene(ds, planner, kind, scenario, tries=QUICK_SCENE_TRIES if quick else SCENE_TRIES)
+        pick = choose_scene(scene_ds, planner, kind, scenario, tries=QUICK_SCENE_TRIES if quick else SCENE_TRIES)
         idx, scene = pick["index"], pick["scene"]
         log(
             f"[4/4] planning on a {kind} scene (test sample {idx}, {scene.n_targets} targets; "

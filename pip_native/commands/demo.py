@@ -13,8 +13,11 @@ shipped models were not trained on; (2) preprocess them into a test-only dataset
 (about 1,100 target vehicles; --full: every 2 s, ten times the samples); (3) evaluate the shipped pretrained
 models (PiP, PiP-noPlan, PiP-noFusion, CS-LSTM) and the constant-velocity baseline on it (RMSE and NLL at 1-5 s,
 each with a 95 % confidence interval from a bootstrap over the target vehicles); (4) run planning cycles with PiP
-on a merge, a slow leader and a lane change, with what-if figures and a GIF. The stage times are printed at the
-end and kept in summary.json.
+on a merge out of the on-ramp, a slow leader and a lane change on the main road, each scene the first of up to 8
+of its kind (a sample every second per ego) whose planned choice shows what it is named for, with what-if figures
+(the risk split into its collision and lane-end parts, lane ends marked) and a GIF; each scene's cycle time is
+the median of 5 cycles after an untimed warm-up call. The stage times are printed at the end and kept in
+summary.json.
 
 Time of the default run on a 2-core machine:
   DEFAULT_TIME.
@@ -23,7 +26,8 @@ scenario, a few batches, one scene) takes well under a minute.
 
 Writes into DIR: report.md (tables and figures), results.json (every metric and its interval), summary.json
 (settings, stage timings, planning outcomes), rmse_horizon.png, plans/ (what-if PNGs, plan JSONs, a GIF), raw/
-(the simulated NGSIM-format trajectories) and data/ (the preprocessed dataset).
+(the simulated NGSIM-format trajectories), data/ (the preprocessed dataset) and data-scenes/ (the same traffic
+with a sample every second per ego, where the planning scenes are looked for; not with --quick).
 
 Needs the simulation extra: pip install 'pip_native[sim]'.
 

@@ -136,10 +136,10 @@ def _road(ax, scene, x_range, label_ends: bool = True):
             continue
         ax.fill_between([end, max(x_range[1], end)], lo, hi, color="0.8", zorder=1)
         ax.plot([end, end], [lo, hi], color="k", lw=3.0, zorder=2, solid_capstyle="butt")
-        if label_ends and end >= x_range[0]:
+        if label_ends:
             ax.annotate(
-                f"lane ends ({end:.0f} m)",
-                (end, 0.5 * (lo + hi)),
+                f"lane ends ({end:.0f} m)" if end >= x_range[0] else f"lane ended ({end:.0f} m)",
+                (max(end, x_range[0]), 0.5 * (lo + hi)),
                 xytext=(4, 0),
                 textcoords="offset points",
                 va="center",
