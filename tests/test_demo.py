@@ -110,6 +110,21 @@ def test_quick_demo_times_every_stage(quick_demo, capsys):
     assert summary["evaluated"]["vehicles"] > 1 and not summary["full"]
 
 
+def test_quick_demo_scenes_show_their_kind_and_cycles_are_timed_after_a_warm_up(quick_demo):
+    summary = json.loads((quick_demo / "summary.json").read_text())
+    report = (quick_demo / "report.md").read_text()
+    for p in summary["plans"]:
+        plan = json.loads((quick_demo / p["files"][0]).read_text())
+        chosen = plan["candidates"][p["choice"]]
+        if p["kind"] == "merge" and p["shows"]:  # a merge out of the ramp: the chosen plan changes lane
+            assert chosen["lane_offset"] != 0
+        cycle = p["cycle"]
+        assert cycle["warm_up"] and cycle["cycles"] >= 3 and cycle["min_ms"] <= cycle["median_ms"] <= cycle["max_ms"]
+        assert f"cycle {cycle['median_ms']:.0f} ms (median of {cycle['cycles']} cycles after a warm-up call" in report
+        assert p["risk_label"] in report and "no collision" not in report
+    assert "the candidate plan orange" in report and "the ego a red box" in report
+
+
 def _one_line(err: str) -> str:
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1, err

@@ -34,7 +34,8 @@ CAPTION = (
     "the ego a red box (its history dark grey, its recorded future blue dashed), the candidate plan orange, the "
     "targets grey boxes with grey histories, other vehicles white boxes, the targets' predicted futures coloured "
     "by time (PiP predicts them anew for every candidate), a predicted collision as a gold star (ego) and a black "
-    "cross (target), the end of a lane as a black bar with the lane beyond shaded; each panel's risk is split "
+    "cross (target) (modes below 5 % probability not drawn; P: the probability of the colliding modes of the "
+    "target most likely hit), the end of a lane as a black bar with the lane beyond shaded; each panel's risk is split "
     "into its collision part and its lane-end part (driving past the end of the ego's lane counts like a "
     "collision then)"
 )
@@ -243,7 +244,11 @@ def _panel(ax, result: PlanResult, i: int, cmap, norm, min_prob: float):
                 ax.scatter([ys[s_]], [xs[s_]], marker="X", s=90, c="k", zorder=8)
     c = result.candidate(i)
     chosen = "  [chosen]" if c["chosen"] else ""
-    hit = f"predicted collision at {c['first_collision_s']:.1f} s" if c["collides"] else "no predicted collision"
+    if c["collides"]:
+        p_hit = float(np.max(np.where(first >= 0, prob, 0.0).sum(axis=1)))  # the likeliest target to be hit
+        hit = f"collision predicted at {c['first_collision_s']:.1f} s (P {p_hit:.2f})"
+    else:
+        hit = "no predicted collision"
     ax.set_title(
         f"#{i}: {describe_candidate(result, i)}{chosen}\ncost {c['cost']:.2f} | {risk_label(result, i)} | "
         f"progress {c['terms']['progress']:.0f} m | {hit}",
