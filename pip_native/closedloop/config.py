@@ -11,8 +11,8 @@ __all__ = ["STEP", "OUTCOMES", "HISTORY_POINTS", "EVERY", "BUFFER", "EpisodeConf
 
 #: simulation step and replanning period [s]
 STEP = 0.1
-#: how an episode ends: the ego reached the finish line, hit a vehicle, reached the end of the acceleration lane
-#: still in it, or ran out of time
+#: how an episode ends: the ego reached the finish line, hit a vehicle, reached the end of a lane (its starting
+#: lane: the acceleration lane, the dropped lane) still in it, or ran out of time
 OUTCOMES = ("completed", "collision", "lane_end", "timeout")
 #: 5 Hz history points of a scene, t - 3 s ... t
 HISTORY_POINTS = SPEC.history_steps
@@ -24,13 +24,16 @@ BUFFER = EVERY * (HISTORY_POINTS - 1) + 1
 
 @dataclass(frozen=True)
 class EpisodeConfig:
-    """One episode of the merge scenario. Lengths in m (road frame), times in s."""
+    """One episode of a scenario (:data:`pip_native.sim.scenarios.SCENARIOS`). Lengths in m (road frame), times
+    in s."""
 
     scenario: str = "merge"
     warmup: "float | None" = None
     """SUMO-only traffic before the ego enters; None: the scenario's warm-up (120 s for merge)."""
-    ego_depart_y: float = 705.0
-    """where the ego's front is put on the ramp (its straight part starts at 700 m)."""
+    ego_depart_y: "float | None" = None
+    """where the ego's front is put in its starting lane; None: the road's (:class:`~.road.RoadGeometry`
+    ``depart_y``: 5 m past the ramp's bend, 705 m in the merge, or 500 m upstream of the end of the lane that
+    ends)."""
     ego_depart_speed: float = 20.0
     handover: float = 1.0
     """SUMO drives the ego this long after its insertion (its first history points), then the planner does."""

@@ -3,8 +3,9 @@ the planner plan and moves the ego along the plan (:func:`~pip_native.closedloop
 collisions (:class:`Collisions`) and the outcome (:func:`outcome_of`), and keeps the safety margins
 (:class:`Margins`) and the per-cycle records its metrics come from (:meth:`Episode.metrics`).
 
-The ego enters on the on-ramp (SUMO drives it for a short hand-over, which fills its history), then SUMO's own
-control of it is switched off and every step the planner's chosen plan is applied for 0.1 s by placing the ego
+The ego enters in its starting lane (:class:`~pip_native.closedloop.road.RoadGeometry`: on the on-ramp, or in the
+lane that ends upstream of its end; SUMO drives it for a short hand-over, which fills its history), then SUMO's own
+control of it is switched off (not for the "sumo" anchor: SUMO's models drive it all the way) and every step the planner's chosen plan is applied for 0.1 s by placing the ego
 exactly where the plan puts it (``vehicle.moveToXY``, keepRoute=2, lateral offset kept). Every other vehicle stays
 SUMO-driven and reacts to the ego as to any vehicle on the lane its centre is on (car following, cut-ins).
 Collisions are SUMO's (bumper gaps, ``--collision.mingap-factor 0``) and the vehicles' boxes overlapping (exact
@@ -25,11 +26,23 @@ import numpy as np
 from ..kernels.collision import first_collision
 from ..sim.scenarios import Scenario
 from .config import STEP, EpisodeConfig
-from .merge import MergeGeometry
 from .motion import advance, comfort_metrics
+from .road import RoadGeometry
 from .traffic import Traffic
 
-__all__ = ["Episode", "Collisions", "Margins", "outcome_of", "merged_now", "EGO", "NEAR", "FOLLOWER_RANGE"]
+__all__ = [
+    "Episode",
+    "Collisions",
+    "Margins",
+    "outcome_of",
+    "merged_now",
+    "collision_kind",
+    "EGO",
+    "NEAR",
+    "FOLLOWER_RANGE",
+    "COLLISION_KINDS",
+    "FAULTS",
+]
 
 #: the ego's SUMO vehicle id (and vType)
 EGO = "ego"
@@ -39,6 +52,59 @@ NEAR = 30.0
 FOLLOWER_RANGE = 60.0
 #: [s] longest wait for the ego's spot on the ramp to be free
 MAX_ENTRY_WAIT = 60.0
+#: what the ego's collisions are, by where the other vehicle was a step before (ahead, behind, beside)
+COLLISION_KINDS = {"ahead": "ego_into_leader", "behind": "rear_ended", "side": "side_swipe"}
+#: whose fault a collision is
+FAULTS = ("ego", "other", "both")
+#: [s] how far back the lateral motion that decides the fault is measured
+FAULT_WINDOW = 1.0
+#: [m] lateral motion toward the other vehicle over FAULT_WINDOW that counts as moving into it (a cut-in)
+CUT_IN = 0.3
+
+
+def _toward(buf, other_now: np.ndarray) -> float:
+    """[m] how far a vehicle (10 Hz buffer of centres) moved laterally toward ``other_now`` over FAULT_WINDOW."""
+    back = min(len(buf) - 1, int(round(FAULT_WINDOW / STEP)))
+    moved = float(buf[-1][0] - buf[-1 - back][0])
+    return moved * float(np.sign(other_now[0] - buf[-1][0]))
+
+
+def collision_kind(traffic: Traffic, ego: str, other: str, where: str) -> "tuple[str, str]":
+    """(kind, fault) of a collision between ``ego`` and ``other`` whose relative position a step before was
+    ``where`` ("ahead", "behind", "side"). Kind: :data:`COLLISION_KINDS`. Fault, from the last
+    :data:`FAULT_WINDOW` of both vehicles' lateral motion (``m_ego``, ``m_other``: how far each moved laterally
+    toward the other):
+
+    * ego into a leader: the ego's, unless the leader cut in (``m_other >= CUT_IN`` and ``m_other > m_ego``);
+    * rear-ended: the follower closed the gap: the other's, unless the ego cut in in front of it (``m_ego >=
+      CUT_IN`` and ``m_ego > m_other``);
+    * side-swipe: the one that moved into the other (the larger of ``m_ego``, ``m_other`` when it is at least
+      CUT_IN; "both" when both are and they differ by less than CUT_IN); when neither moved, the one whose box
+      reaches across the lane marking into the other's lane (both or neither: "both")."""
+    t = traffic
+    be, bo = t.buffers[ego], t.buffers[other]
+    m_ego, m_other = _toward(be, bo[-1]), _toward(bo, be[-1])
+    kind = COLLISION_KINDS[where]
+    if where == "ahead":
+        return kind, "other" if m_other >= CUT_IN and m_other > m_ego else "ego"
+    if where == "behind":
+        return kind, "ego" if m_ego >= CUT_IN and m_ego > m_other else "other"
+    if max(m_ego, m_other) >= CUT_IN:
+        if min(m_ego, m_other) >= CUT_IN and abs(m_ego - m_other) < CUT_IN:
+            return kind, "both"
+        return kind, "ego" if m_ego > m_other else "other"
+    w = t.g.lane_width
+
+    def intrudes(me, buf_me, buf_other) -> bool:
+        lane_other = int(t.g.lane_of(buf_other[-1][0]))
+        half = 0.5 * t.size[me][1]
+        return bool(buf_me[-1][0] + half > (lane_other - 1) * w and buf_me[-1][0] - half < lane_other * w)
+
+    ego_in = intrudes(ego, be, bo) and int(t.g.lane_of(be[-1][0])) != int(t.g.lane_of(bo[-1][0]))
+    other_in = intrudes(other, bo, be) and int(t.g.lane_of(be[-1][0])) != int(t.g.lane_of(bo[-1][0]))
+    if ego_in != other_in:
+        return kind, "ego" if ego_in else "other"
+    return kind, "both"
 
 
 class Collisions:
@@ -51,7 +117,8 @@ class Collisions:
 
     def check(self, p: np.ndarray, ego_before: np.ndarray, vel: np.ndarray, near: np.ndarray) -> "tuple | None":
         """The ego's collision after a step, or None: (other id, source "sumo" / "box" / "box+sumo", where the
-        other was ("ahead", "behind", "side"), the state at impact). ``p``: the ego's centre now, ``ego_before``:
+        other was ("ahead", "behind", "side"), the state at impact, the kind and the fault of
+        :func:`collision_kind`). ``p``: the ego's centre now, ``ego_before``:
         a step before, ``vel``: its velocity, ``near``: indices of the vehicles near it (the ego excluded)."""
         hits = self._hits(p, near)
         if not hits:
@@ -68,6 +135,7 @@ class Collisions:
             where = "ahead" if before[1] > ego_before[1] else "behind"
         else:
             where = "side"
+        kind, fault = collision_kind(t, ego, other, where)
         return (
             other,
             "+".join(sorted(hits[other])),
@@ -79,6 +147,8 @@ class Collisions:
                 "other_lateral_m": float(t.centre[k, 0]),
                 "dy_m": dy,
             },
+            kind,
+            fault,
         )
 
     def _hits(self, p: np.ndarray, near: np.ndarray) -> dict:
@@ -141,17 +211,19 @@ class Margins:
         }
 
 
-def merged_now(g: MergeGeometry, p: np.ndarray, length: float) -> bool:
-    """Whether an ego centred at ``p`` is on the main road (left of the merge line) beside the acceleration lane."""
+def merged_now(g: RoadGeometry, p: np.ndarray, length: float) -> bool:
+    """Whether an ego centred at ``p`` is in a lane that does not end, beside its starting lane (its front past
+    where that lane opens and not past its end)."""
     front = p[1] + 0.5 * length
-    return bool(p[0] < g.merge_line and g.acc_start <= front <= g.acc_end)
+    return bool(not g.ends(int(g.lane_of(p[0]))) and g.acc_start <= front <= g.acc_end)
 
 
-def outcome_of(g: MergeGeometry, config: EpisodeConfig, p: np.ndarray, length: float) -> "str | None":
+def outcome_of(g: RoadGeometry, config: EpisodeConfig, p: np.ndarray, length: float) -> "str | None":
     """How the episode ends with the ego (not colliding) centred at ``p``: "lane_end" (its front past the end of
-    the acceleration lane, still in it), "completed" (``finish_after`` beyond that end), or None (it goes on)."""
+    the lane its centre is in), "completed" (``finish_after`` beyond the end of its starting lane), or None (it
+    goes on)."""
     front = p[1] + 0.5 * length
-    if p[0] > g.merge_line and front > g.acc_end:
+    if front > g.lane_end[int(g.lane_of(p[0])) - 1]:
         return "lane_end"
     if p[1] >= g.acc_end + config.finish_after:
         return "completed"
@@ -161,9 +233,10 @@ def outcome_of(g: MergeGeometry, config: EpisodeConfig, p: np.ndarray, length: f
 class Episode:
     """One episode on a started SUMO (``sumo``: libsumo or traci): :meth:`enter` (warm-up, the ego's insertion
     and hand-over), :meth:`step` until it ends or ``config.max_time`` runs out, :meth:`metrics`. :meth:`run`
-    does all three."""
+    does all three. ``planner`` None: SUMO's own car-following and lane-change models drive the ego all the way
+    (never taken over), measured exactly as a planner's ego (no planning latency)."""
 
-    def __init__(self, sumo, planner, seed: int, config: EpisodeConfig, sc: Scenario, g: MergeGeometry):
+    def __init__(self, sumo, planner, seed: int, config: EpisodeConfig, sc: Scenario, g: RoadGeometry):
         self.sumo, self.planner, self.seed, self.config, self.sc, self.g = sumo, planner, int(seed), config, sc, g
         self.v = sumo.vehicle
         self.ego = EGO
@@ -198,18 +271,29 @@ class Episode:
         self._take_control()
 
     def _insert_ego(self) -> None:
-        sumo, g, c = self.sumo, self.g, self.config
+        """The ego in its starting lane (on the ramp when there is one) with its front at ``ego_depart_y``
+        (default: the geometry's), routed along the main road from there."""
+        sumo, g, c, sc = self.sumo, self.g, self.config, self.sc
         sumo.vehicletype.copy("car", self.ego)
         sumo.vehicletype.setColor(self.ego, (255, 0, 0, 255))
-        lane_y = -(g.acc_lane - 0.5) * g.lane_width
-        _, pos, _ = sumo.simulation.convertRoad(c.ego_depart_y + g.x0, lane_y, False)
+        lane_y = -(g.ego_lane - 0.5) * g.lane_width
+        depart_y = g.depart_y if c.ego_depart_y is None else c.ego_depart_y
+        edge, pos, lane = sumo.simulation.convertRoad(depart_y + g.x0, lane_y, False)
+        edges = [s.edge for s in sc.sections]
+        if sc.ramp is not None and edge == sc.ramp.edge:
+            route = [edge, *edges[sc.ramp_join :]]
+        elif edge in edges:
+            route = edges[edges.index(edge) :]
+        else:
+            raise ValueError(f"the ego's start y = {depart_y:g} m is not on the ramp or the main road ({edge!r})")
+        sumo.route.add("ego_route", route)
         self.v.add(
             self.ego,
-            "ramp",
+            "ego_route",
             typeID=self.ego,
             departPos=f"{pos:.3f}",
             departSpeed=f"{c.ego_depart_speed:g}",
-            departLane="0",
+            departLane=str(lane),
         )
 
     def _insert_obstacle(self) -> None:
@@ -238,8 +322,12 @@ class Episode:
 
     def _take_control(self) -> None:
         v, t, ego = self.v, self.traffic, self.ego
-        v.setSpeedMode(ego, 0)
-        v.setLaneChangeMode(ego, 0)
+        if self.planner is not None:
+            v.setSpeedMode(ego, 0)
+            v.setLaneChangeMode(ego, 0)
+            reset = getattr(self.planner, "reset", None)  # a planner with a state per episode (IDMPlanner)
+            if callable(reset):
+                reset()
         self.t_start = self.sumo.simulation.getTime()
         self.length = t.size[ego][0]
         e = t.index[ego]
@@ -255,9 +343,16 @@ class Episode:
         """Plan at t = t_start + step * 0.1 s, move the ego, step SUMO, judge the step; True when it ended the
         episode."""
         now = self.t_start + step * STEP
-        vel, acc = self._plan_and_move(now)
-        self._simulate(now)
-        p = self._observe(vel, acc)
+        if self.planner is None:
+            self._simulate(now)
+            e = self.traffic.index[self.ego]
+            h = float(self.traffic.heading[e])
+            vel = float(self.traffic.speed[e]) * np.array([math.cos(h), math.sin(h)])
+            p = self._observe(vel, np.array([0.0, self.v.getAcceleration(self.ego)]))
+        else:
+            vel, acc = self._plan_and_move(now)
+            self._simulate(now)
+            p = self._observe(vel, acc)
         near = self.traffic.near(self.ego, NEAR)[1:]
         hit = self.collisions.check(p, self.recorded[-2], vel, near)
         self.margins.update(self.traffic, self.ego, p, self.recorded[-2], near, self.v)
@@ -315,7 +410,8 @@ class Episode:
         duration = (rec.shape[0] - 1) * STEP
         progress = float(rec[-1, 1] - rec[0, 1])
         lat = np.array(self.latency) * 1e3
-        collided_with, collision_source, collision_where, collision_info = self.collision or (None,) * 4
+        planned = self.planner is not None
+        collided_with, collision_source, collision_where, collision_info, kind, fault = self.collision or (None,) * 6
         out = {
             "seed": self.seed,
             "outcome": self.outcome,
@@ -324,6 +420,8 @@ class Episode:
             "collision_source": collision_source,
             "collision_where": collision_where,
             "collision_state": collision_info,
+            "collision_kind": kind,
+            "collision_fault": fault,
             "merged": self.merged_at is not None,
             "merge_success": self.merged_at is not None and self.outcome in ("completed", "timeout"),
             "merge": self.merged_at,
@@ -338,9 +436,9 @@ class Episode:
             "other_collisions": self.collisions.other,
             "fallback_cycles": self.fallbacks,
             "cycles": len(self.latency),
-            "mean_candidates": float(np.mean(self.candidates)) if self.candidates else 0.0,
-            "latency_ms_median": float(np.median(lat)) if lat.size else 0.0,
-            "latency_ms_p95": float(np.percentile(lat, 95)) if lat.size else 0.0,
+            "mean_candidates": (float(np.mean(self.candidates)) if self.candidates else 0.0) if planned else None,
+            "latency_ms_median": (float(np.median(lat)) if lat.size else 0.0) if planned else None,
+            "latency_ms_p95": (float(np.percentile(lat, 95)) if lat.size else 0.0) if planned else None,
             "ego_start_time_s": float(self.t_start),
             "wall_s": time.perf_counter() - t_wall,
             "plan_s": self.plan_s,

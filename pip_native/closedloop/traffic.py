@@ -20,7 +20,7 @@ from ..sim.run import build_network
 from ..sim.scenarios import Scenario, get_scenario
 from ..sim.sumo_tools import INSTALL_HINT, SumoNotFoundError, find_binary
 from .config import BUFFER, EVERY, HISTORY_POINTS, STEP
-from .merge import MergeGeometry
+from .road import RoadGeometry
 
 __all__ = ["sumo_backend", "prepare_network", "sumo_args", "Traffic"]
 
@@ -110,7 +110,7 @@ def sumo_args(net: Path, routes: Path, sc: Scenario, seed: int) -> list:
 class Traffic:
     """Positions of every vehicle each step, 10 Hz buffers of their centres, their sizes."""
 
-    def __init__(self, sumo, geometry: MergeGeometry):
+    def __init__(self, sumo, geometry: RoadGeometry):
         self.sumo, self.g = sumo, geometry
         self.buffers: dict = {}
         self.size: dict = {}
@@ -146,7 +146,10 @@ class Traffic:
 
     def scene(self, ego: str, window: float, time_s: float):
         """The planner's scene at ``time_s``: the 5 Hz histories (every second buffered centre back from now) of
-        the vehicles within ``window`` of the ego, the ego first, and the lanes at the ego's position."""
+        the vehicles within ``window`` of the ego, the ego first, the lanes at the ego's position and where each
+        ends (``lane_ends``, inf: it does not). ``scene.meta["vehicles"]``: every one of those vehicles' id,
+        centre, velocity (SUMO's speed along its heading) and size now, the ego first (for rule-based planners,
+        which need the speeds of the vehicles beyond the prediction's grid too)."""
         from ..planning import scene_from_state
 
         sel = self.near(ego, window)
@@ -161,7 +164,7 @@ class Traffic:
         size = np.array([self.size[i] for i in ids])
         y = float(self.centre[sel[0], 1])
         lanes = self.g.lanes_at(y)
-        return scene_from_state(
+        scene = scene_from_state(
             hist,
             n_hist,
             size,
@@ -171,4 +174,13 @@ class Traffic:
             ids=np.array([self.number[i] for i in ids]),
             road_bounds=(0.0, lanes[-1] + 0.5 * self.g.lane_width),
             time=time_s,
+            lane_ends=self.g.lane_ends_at(y),
         )
+        heading = self.heading[sel]
+        scene.meta["vehicles"] = {
+            "id": ids,
+            "position": self.centre[sel].copy(),
+            "velocity": self.speed[sel, None] * np.stack((np.cos(heading), np.sin(heading)), axis=-1),
+            "size": size,
+        }
+        return scene

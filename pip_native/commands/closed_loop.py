@@ -1,5 +1,6 @@
-"""``pip-native closed-loop``: the planner drives an ego through SUMO's merge, once per predictor, over many
-episodes; collision rate, merge success rate, progress, comfort and latency per predictor."""
+"""``pip-native closed-loop``: the planner drives an ego through one of SUMO's scenarios, once per predictor, over
+many episodes, beside two anchors on the same seeds (SUMO's own driver, IDM + MOBIL); collision rate and merge
+success rate with 95 % Wilson intervals, the collisions' kinds and faults, progress, comfort and latency per row."""
 
 from __future__ import annotations
 
@@ -9,46 +10,64 @@ import time
 from pathlib import Path
 
 from .. import _atomic
+from ..sim.scenarios import SCENARIOS
 from . import validators as V
 
 EPILOG = """\
-Each episode: SUMO traffic warms up, the ego enters the on-ramp, and from then on the planner (lattice ->
-predictions of the others under each candidate -> risk and cost -> choice) replans every 0.1 s and the ego is
-moved along the chosen plan; the other vehicles stay SUMO-driven and react to it. Episode i uses SUMO seed
-SEED + i, the same for every model. An episode ends when the ego is 150 m past the end of the acceleration lane
-(completed), hits a vehicle (collision), reaches that end still in the acceleration lane (lane_end), or after
-40 s (timeout). Merge success: the ego entered lane 4 before the end and neither collided nor reached the end
-in lane 5. Comfort: RMS of the ego's longitudinal / lateral acceleration and jerk (10 Hz finite differences).
+Each episode: SUMO traffic warms up, the ego enters in the lane it must leave (merge, weave: on the on-ramp;
+lanedrop: 500 m upstream of the end of the dropped lane 4), and from then on the planner (lattice -> predictions
+of the others under each candidate -> risk and cost -> choice) replans every 0.1 s and the ego is moved along the
+chosen plan; the other vehicles stay SUMO-driven and react to it. Episode i uses SUMO seed SEED + i, the same for
+every model. An episode ends when the ego is 150 m past the end of its starting lane (completed), hits a vehicle
+(collision), reaches the end of the lane it is in (lane_end), or after 40 s (timeout). Merge success: the ego
+entered a lane that does not end before its own lane ended, and neither collided nor reached a lane's end.
+Anchors (rows of the same table, the same seeds): "sumo", the ego driven by SUMO's own car-following and
+lane-change models all the way (no planning latency); "idm", IDM for the speed and MOBIL for lane changes on the
+planners' scene, the end of a lane a standing obstacle. Rates: k of n with the 95 % Wilson interval [lo-hi].
+Collisions: ego into a leader / rear-ended / side-swipe (where the other was a step before), and whose fault
+(ego / other / both): who moved laterally into the other over the last second (a cut-in), else the follower
+for a rear-end collision and the one reaching across the lane marking for a side-swipe.
+Comfort: RMS of the ego's longitudinal / lateral acceleration and jerk (10 Hz finite differences).
 Min TTC: median over episodes of the smallest time to collision with a vehicle overlapping the ego laterally.
 Latency: median wall time of one planning cycle (scene, lattice, prediction, cost) per episode, then the median
 over episodes. With --device cuda the predictors run on the GPU (each cycle's scene copied there once, the
 predictions back once); SUMO, the lattice and the risk kernels on the CPU.
 
 Models: every NAME given a checkpoint or exported weights file with --checkpoint NAME=PATH; otherwise the
-shipped pretrained weights of that name (pip, pip-noplan, pip-nofusion, cslstm, cv); "cv" without shipped
+shipped pretrained weights of that name (pip, pip-noplan, pip-nofusion, cslstm, cv); "sumo" and "idm" are the anchors; "cv" without
+shipped
 weights is constant velocity with its placeholder sigma, or calibrated with --calibrate-cv as `pip-native
 evaluate` does; --untrained plans with randomly initialised weights instead (smoke tests, timings only).
+
+--workers N runs the episodes in N processes, each with its own SUMO and one torch thread (the same results
+as one process: each episode depends on its seed only).
 
 examples:
   pip-native closed-loop --episodes 10 --models pip,pip-noplan,cv --checkpoint pip=runs/pip/best.pt \\
       --checkpoint pip-noplan=runs/pip-noplan/best.pt --calibrate-cv data/train --out results/loop
+  pip-native closed-loop --scenario lanedrop --episodes 100 --seed 1001 --models pip,pip-noplan,cv,sumo,idm \\
+      --workers 2 --out results/loop-lanedrop
   pip-native closed-loop --episodes 2 --models cv --quick --out /tmp/loop      # a short smoke run
 """
 
 
-#: bounds of the numeric options: episodes per model, seconds of control per episode, demand and sigma factors
+#: bounds of the numeric options: episodes per model, seconds of control per episode, demand and sigma factors,
+#: worker processes
 EPISODES_MAX = 10_000
 MAX_TIME_MAX = 3600.0
 DEMAND_MAX = 10.0
 SIGMA_MAX = 10.0
+#: most --workers processes
+WORKERS_MAX = 64
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "closed-loop",
-        help="drive an ego with the planner through SUMO's merge and compare predictors",
-        description="Closed-loop evaluation of the planner in SUMO's merge scenario (libsumo, 10 Hz replanning): "
-        "per predictor, collision rate, merge success rate, mean progress, comfort and planning "
+        help="drive an ego with the planner through a SUMO scenario and compare predictors and anchors",
+        description="Closed-loop evaluation of the planner in a SUMO scenario (libsumo, 10 Hz replanning): "
+        "per predictor and per anchor (SUMO's own driver, IDM + MOBIL), collision rate and merge success rate "
+        "(95 % Wilson intervals), the collisions' kinds and faults, mean progress, comfort and planning "
         "latency over the same episodes. Writes OUT/closed_loop.json and prints a table. Needs the "
         "simulation extra: pip install 'pip_native[sim]'.",
         epilog=EPILOG,
@@ -69,10 +88,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="SUMO seed of the first episode; SEED + episodes must stay below 2**31 (default: 1)",
     )
     p.add_argument(
+        "--scenario",
+        default="merge",
+        metavar="NAME",
+        help=f"the SUMO scenario: {', '.join(SCENARIOS)} (default: merge)",
+    )
+    p.add_argument(
         "--models",
         default="pip,pip-noplan,cv",
         metavar="LIST",
-        help="comma-separated models to compare (default: pip,pip-noplan,cv)",
+        help="comma-separated models to compare, the anchors 'sumo' (SUMO's own driver) and 'idm' (IDM + MOBIL) "
+        "among them if wanted (default: pip,pip-noplan,cv)",
     )
     p.add_argument(
         "--checkpoint",
@@ -129,6 +155,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--threads", type=V.threads, default=1, metavar="N", help=f"torch threads, 1 to {V.THREADS_MAX} (default: 1)"
+    )
+    p.add_argument(
+        "--workers",
+        type=V.int_range(1, WORKERS_MAX, "a worker count"),
+        default=1,
+        metavar="N",
+        help=f"run the episodes in N processes (1 to {WORKERS_MAX}), each with its own SUMO and one torch thread "
+        "(default: 1, in this process); the predictors then run on the CPU",
     )
     p.add_argument("--device", type=V.device, default="auto", help=f"where the predictors run: {V.DEVICE_HELP}")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -239,9 +273,29 @@ def _cv(data):
     return model.eval()
 
 
+#: what the anchors' rows say about where they came from
+ANCHOR_INFO = {
+    "sumo": {"source": "anchor", "model": "SUMO's own car-following and lane-change models (never taken over)"},
+    "idm": {"source": "anchor", "model": "IDM + MOBIL on the planners' scene (closedloop.idm.IDMPlanner)"},
+}
+
+
+def _rate(agg: dict, key: str) -> str:
+    """A rate with its 95 % Wilson interval, in percent: "5% [2-11]"."""
+    lo, hi = agg[f"{key}_ci95"]
+    return f"{agg[key]:.0%} [{100 * lo:.0f}-{100 * hi:.0f}]"
+
+
+def _counts(d: dict) -> str:
+    return "/".join(str(v) for v in d.values())
+
+
+#: the table's columns: (header, aggregate key or a function of the aggregate, format)
 COLUMNS = (
-    ("collision", "collision_rate", "{:.0%}"),
-    ("merge ok", "merge_success_rate", "{:.0%}"),
+    ("collision [95% CI]", lambda a: _rate(a, "collision_rate"), None),
+    ("lead/rear/side", lambda a: _counts(a["collision_kinds"]), None),
+    ("fault ego/oth/both", lambda a: _counts(a["collision_faults"]), None),
+    ("merge ok [95% CI]", lambda a: _rate(a, "merge_success_rate"), None),
     ("progress m", "mean_progress_m", "{:.0f}"),
     ("speed m/s", "mean_mean_speed_mps", "{:.1f}"),
     ("lon acc", "mean_rms_lon_accel", "{:.2f}"),
@@ -253,15 +307,21 @@ COLUMNS = (
 )
 
 
+def _cell(agg: dict, key, fmt) -> str:
+    if callable(key):
+        return key(agg)
+    return "-" if agg[key] is None else fmt.format(agg[key])
+
+
 def format_table(results: dict) -> str:
-    """One row per model: rates, means and the per-cycle latency (comfort: RMS, m/s^2 and m/s^3)."""
+    """One row per model or anchor: rates with their 95 % Wilson intervals, the collisions' kinds (ego into a
+    leader / rear-ended / side-swipe) and faults, means and the per-cycle latency (comfort: RMS, m/s^2 and
+    m/s^3; "-": none, e.g. the latency of the "sumo" anchor)."""
     head = ["model", "episodes", *[c[0] for c in COLUMNS]]
     rows = []
     for name, res in results.items():
         agg = res["aggregate"]
-        rows.append(
-            [name, str(agg["episodes"]), *[("-" if agg[k] is None else f.format(agg[k])) for _, k, f in COLUMNS]]
-        )
+        rows.append([name, str(agg["episodes"]), *[_cell(agg, k, f) for _, k, f in COLUMNS]])
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
 
     def line(r):
@@ -283,11 +343,13 @@ def run(args) -> int:
         EpisodeConfig,
         aggregate,
         config_dict,
+        make_idm_planner,
         make_planner,
         prepare_network,
-        run_episode,
+        run_episodes,
         sumo_backend,
     )
+    from ..closedloop.runner import ANCHORS
     from ..errors import UserError
     from ..planning import RiskOptions
     from ..sim.scenarios import get_scenario
@@ -305,22 +367,34 @@ def run(args) -> int:
         raise UserError(f"--threads must be at least 1; got {args.threads}")
     if args.sigma_scale is not None and not args.sigma_scale >= 0:
         raise UserError(f"--sigma-scale must be >= 0; got {args.sigma_scale:g}")
+    if args.scenario not in SCENARIOS:
+        raise UserError(f"--scenario: unknown scenario {args.scenario!r}; choose one of {', '.join(SCENARIOS)}")
     names = [n.strip() for n in args.models.split(",") if n.strip()]
     if not names:
         raise UserError("--models is empty")
     if len(set(names)) != len(names):
         raise UserError(f"--models lists a model twice: {args.models}")
     device = resolve_device(args.device)
+    if args.workers > 1 and device.type != "cpu":
+        raise UserError(f"--workers {args.workers} runs the predictors on the CPU: give --device cpu (got {device})")
     V.check_out_dir(args.out)
     sumo, _ = sumo_backend()  # SumoNotFoundError (a UserError) with the install hint when SUMO is missing
     torch.set_num_threads(args.threads)
-    models, info = _load_models(names, _checkpoints(args.checkpoint), args.untrained, args.calibrate_cv)
+    checkpoints = _checkpoints(args.checkpoint)
+    anchors = [n for n in names if n in ANCHORS]
+    for name in anchors:
+        if name in checkpoints:
+            raise UserError(f"--checkpoint {name}: {name!r} is an anchor ({', '.join(ANCHORS)}), not a model")
+    predictors = [n for n in names if n not in ANCHORS]
+    models, info = _load_models(predictors, checkpoints, args.untrained, args.calibrate_cv)
     models = {name: model.to(device) for name, model in models.items()}  # CV calibrated on the CPU first
+    info.update({name: dict(ANCHOR_INFO[name]) for name in anchors})
 
     config = QUICK if args.quick else EpisodeConfig()
     config = EpisodeConfig(
         **{
             **config_dict(config),
+            "scenario": args.scenario,
             "demand_scale": args.demand_scale,
             **({"max_time": args.max_time} if args.max_time is not None else {}),
         }
@@ -340,17 +414,30 @@ def run(args) -> int:
     t0 = time.perf_counter()
     try:
         net, routes = prepare_network(args.out / "sumo", sc, config.sim_minutes(sc), config.demand_scale)
-        for name, model in models.items():
-            planner = make_planner(model, sc, lattice=lattice, speed_limit=config.speed_limit, risk_options=risk)
-            episodes = []
-            for i in range(args.episodes):
-                if bar is not None:
-                    bar.set_postfix_str(f"{name} seed {args.seed + i}")
-                ep = run_episode(planner, args.seed + i, config, net, routes)
-                ep["episode"] = i
-                episodes.append(ep)
+        for name in names:
+            if name in ANCHORS:
+                planner = None if name == "sumo" else make_idm_planner(sc, config)
+            else:
+                planner = make_planner(
+                    models[name], sc, lattice=lattice, speed_limit=config.speed_limit, risk_options=risk
+                )
+            if bar is not None:
+                bar.set_postfix_str(name)
+
+            def tick(i, ep):
                 if bar is not None:
                     bar.update(1)
+
+            episodes = run_episodes(
+                planner if planner is not None else "sumo",
+                args.episodes,
+                seed=args.seed,
+                config=config,
+                on_episode=tick,
+                workers=args.workers,
+                net=net,
+                routes=routes,
+            )
             results[name] = {**info[name], "aggregate": aggregate(episodes), "episodes": episodes}
     finally:
         if bar is not None:
@@ -366,6 +453,7 @@ def run(args) -> int:
         "risk_options": asdict(risk),
         "quick": args.quick,
         "threads": args.threads,
+        "workers": args.workers,
         "device": str(device),
         "backend": sumo.__name__,
         "sumo_version": getattr(sumo, "__version__", None),
@@ -376,7 +464,7 @@ def run(args) -> int:
     path = args.out / "closed_loop.json"
     _atomic.write_text(path, json.dumps(doc, indent=2) + "\n", what=path.name)
     print(
-        f"{sc.name}: {args.episodes} episodes per model, seeds {args.seed}..{args.seed + args.episodes - 1}, "
+        f"{sc.name}: {args.episodes} episodes per row, seeds {args.seed}..{args.seed + args.episodes - 1}, "
         f"{'quick, ' if args.quick else ''}{config.max_time:g} s of control, demand x{config.demand_scale:g}; "
         f"{wall:.0f} s"
     )
