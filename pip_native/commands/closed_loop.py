@@ -190,6 +190,7 @@ def _load_models(names: list, checkpoints: dict, untrained: bool, calibrate_cv) 
 
     from .. import pretrained
     from ..checkpoint import file_sha256, load_model_file, model_from_checkpoint
+    from ..closedloop.runner import ANCHORS
     from ..errors import UserError
     from ..models import MODELS, build_model
 
@@ -242,8 +243,8 @@ def _load_models(names: list, checkpoints: dict, untrained: bool, calibrate_cv) 
         else:
             raise UserError(
                 f"no checkpoint for model {name!r} and no shipped weights of that name (shipped: "
-                f"{', '.join(shipped) or 'none'}): give --checkpoint {name}=PATH (or --untrained for "
-                f"random weights)"
+                f"{', '.join(shipped) or 'none'}; anchors: {', '.join(ANCHORS)}): give --checkpoint {name}=PATH "
+                f"(or --untrained for random weights)"
             )
     unused = sorted(set(checkpoints) - set(names))
     if unused:

@@ -1,0 +1,368 @@
+"""The closed loop beyond the merge: every scenario's road from its sections, the anchors ("sumo": SUMO's own driver;
+"idm": IDM + MOBIL), Wilson intervals, the collisions' kinds and faults, episodes in worker processes, and the
+command line's --scenario / --models / --workers errors.
+
+Short episodes (an empty road, or QUICK's warm-up with a few seconds of control). Needs the ``sim`` extra for the
+tests that run SUMO; without it they are skipped with the reason.
+"""
+
+import math
+from collections import deque
+from dataclasses import replace
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from pip_native import cli
+from pip_native import closedloop as cl
+from pip_native.models import build_model
+from pip_native.planning import scene_from_state
+from pip_native.sim.scenarios import SCENARIOS, Ramp, Scenario, Section, get_scenario
+from pip_native.sim.sumo_tools import SumoNotFoundError, find_binary
+
+
+def _sumo_missing():
+    try:
+        cl.sumo_backend()
+        find_binary("netconvert")
+    except SumoNotFoundError as exc:
+        return str(exc)
+    return None
+
+
+MISSING = _sumo_missing()
+needs_sumo = pytest.mark.skipif(MISSING is not None, reason=f"SUMO is not installed: {MISSING}")
+
+MERGE, DROP = cl.RoadGeometry.of(get_scenario("merge")), cl.RoadGeometry.of(get_scenario("lanedrop"))
+W = get_scenario("merge").lane_width
+ALONE = replace(cl.QUICK, demand_scale=0.0, warmup=1.0, max_time=30.0)
+QUICK = replace(cl.QUICK, max_time=3.0)
+TIMING = ("wall_s", "plan_s", "sumo_s", "latency_ms_median", "latency_ms_p95", "episode")
+
+#: a weaving section as the weave scenario describes it: the on-ramp's lane 5 runs through the section "weave" and
+#: ends where it does (an off-ramp goes on from there)
+WEAVE = Scenario(
+    name="weave-test",
+    description="test geometry",
+    sections=(
+        Section("upstream", 0.0, 600.0, 4),
+        Section("weave", 600.0, 1200.0, 5),
+        Section("down", 1200.0, 2000.0, 4),
+    ),
+    ramp=Ramp(joins="weave", start=(300.0, -62.0), bend_x=500.0, speed=25.0),
+    demand=((0.0, 600.0, 4000.0, 800.0),),
+    demand_period=600.0,
+    warmup=60.0,
+)
+
+
+# ---- the road from the sections ------------------------------------------------------------------------------
+
+
+def test_road_of_every_scenario():
+    """Lane k exists over the sections that have it; the ego starts in the lane that ends (the ramp's when there
+    is one) and must reach the nearest lane that does not end."""
+    assert MERGE.lane_end == (math.inf,) * 4 + (1100.0,) and MERGE.lane_start[4] == 800.0
+    assert MERGE.lane_start[:4] == (-math.inf,) * 4
+    assert (MERGE.ramp_lane, MERGE.ego_lane, MERGE.target_lane, MERGE.depart_y) == (5, 5, 4, 705.0)
+    assert MERGE.merge_line == pytest.approx(4 * W) and (MERGE.acc_start, MERGE.acc_end) == (800.0, 1100.0)
+    assert DROP.lane_end == (math.inf,) * 3 + (1400.0,) and DROP.lane_start == (-math.inf,) * 4
+    assert (DROP.ramp_lane, DROP.ego_lane, DROP.target_lane, DROP.depart_y) == (None, 4, 3, 900.0)
+    assert DROP.merge_line == pytest.approx(3 * W)
+    weave = cl.RoadGeometry.of(WEAVE)
+    assert (weave.lane_start[4], weave.lane_end[4], weave.ego_lane, weave.target_lane) == (600.0, 1200.0, 5, 4)
+    assert weave.depart_y == 505.0
+    for sc in SCENARIOS.values():
+        g = cl.RoadGeometry.of(sc)
+        assert g.ends(g.ego_lane) and not g.ends(g.target_lane)
+        assert g.depart_y < g.acc_end
+
+
+def test_lanes_and_lane_ends_at_a_position():
+    assert DROP.lane_ids_at(1000.0).tolist() == [1, 2, 3, 4] and DROP.lane_ids_at(1400.0).tolist() == [1, 2, 3]
+    np.testing.assert_array_equal(DROP.lane_ends_at(1000.0), [math.inf] * 3 + [1400.0])
+    np.testing.assert_allclose(DROP.lanes_at(1000.0), (np.arange(4) + 0.5) * W)
+    assert DROP.lane_ends_at(1500.0).tolist() == [math.inf] * 3
+    # the merge's ramp lane counts before it opens (the ramp runs there), not after its end
+    assert MERGE.lane_ids_at(750.0).tolist() == [1, 2, 3, 4, 5] and MERGE.lane_ids_at(1100.0).size == 4
+    assert MERGE.route_lateral(16.5) == pytest.approx(3.5 * W) and MERGE.route_lateral(12.0) is None
+    assert DROP.route_lateral(13.0) == pytest.approx(2.5 * W) and DROP.route_lateral(9.0) is None
+
+
+def test_forbidden_in_the_lane_drop():
+    """Any part of the box in lane 4 once the front passes 1400 m; no barrier anywhere (lane 4 exists from the
+    road's start)."""
+    f = lambda x, y: bool(DROP.forbidden(np.array([x, y]), 4.5, 1.8))  # noqa: E731
+    assert not f(3.5 * W, 1397.0) and f(3.5 * W, 1398.0)
+    assert f(3 * W - 0.8, 1398.0) and not f(3 * W - 1.0, 1398.0)
+    assert not f(3 * W, 100.0)  # straddling lanes 3 and 4 upstream: allowed
+    out = DROP.forbidden(np.array([[[3.5 * W, 1300.0], [3.5 * W, 1420.0]]]), 4.5, 1.8)
+    assert out.shape == (1, 2) and out.tolist() == [[False, True]]
+
+
+def test_geometry_errors():
+    gap = replace(
+        WEAVE, sections=(Section("a", 0.0, 100.0, 5), Section("b", 100.0, 200.0, 4), Section("c", 200.0, 300.0, 5))
+    )
+    with pytest.raises(ValueError, match="lane 5 is missing from a section"):
+        cl.RoadGeometry.of(gap)
+    plain = replace(WEAVE, ramp=None, sections=(Section("a", 0.0, 100.0, 4),))
+    with pytest.raises(ValueError, match="no on-ramp and no lane that ends"):
+        cl.RoadGeometry.of(plain)
+
+
+# ---- rates and collisions ------------------------------------------------------------------------------------
+
+
+def test_wilson_interval():
+    lo, hi = cl.wilson(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    np.testing.assert_allclose(cl.wilson(5, 10), [0.2366, 0.7634], atol=1e-4)
+    np.testing.assert_allclose(cl.wilson(2, 40), [0.01383, 0.16501], atol=1e-4)
+    assert cl.wilson(10, 10)[1] == 1.0 and cl.wilson(10, 10)[0] == pytest.approx(1 - 0.2775, abs=1e-4)
+    for k, n in ((-1, 5), (6, 5), (0, 0)):
+        with pytest.raises(ValueError):
+            cl.wilson(k, n)
+
+
+def _traffic(ego_x, other_x, ego_dx=0.0, other_dx=0.0, other_dy=0.0):
+    """A stand-in Traffic with 1 s of 10 Hz centres: each vehicle moved laterally by its dx over that second."""
+    buffers = {}
+    for vid, x, dx, y in (("ego", ego_x, ego_dx, 0.0), ("o", other_x, other_dx, other_dy)):
+        buffers[vid] = deque([np.array([x - dx * (1 - s / 10), y]) for s in range(11)])
+    return SimpleNamespace(buffers=buffers, size={"ego": (4.5, 1.8), "o": (4.5, 1.8)}, g=MERGE)
+
+
+def test_collision_kinds_and_faults():
+    c = 1.5 * W  # the centre of lane 2
+    assert cl.collision_kind(_traffic(c, c), "ego", "o", "ahead") == ("ego_into_leader", "ego")
+    # the leader cut in from lane 3 over the last second
+    assert cl.collision_kind(_traffic(c, c + 0.5, other_dx=-2.0), "ego", "o", "ahead") == ("ego_into_leader", "other")
+    assert cl.collision_kind(_traffic(c, c), "ego", "o", "behind") == ("rear_ended", "other")
+    assert cl.collision_kind(_traffic(c + 0.5, c, ego_dx=-2.0), "ego", "o", "behind") == ("rear_ended", "ego")
+    # side by side: who moved toward the other; both by about as much; neither: who reaches across the marking
+    assert cl.collision_kind(_traffic(c, c + 2.0, ego_dx=1.0), "ego", "o", "side") == ("side_swipe", "ego")
+    assert cl.collision_kind(_traffic(c, c + 2.0, other_dx=-1.0), "ego", "o", "side") == ("side_swipe", "other")
+    assert cl.collision_kind(_traffic(c, c + 2.0, 1.0, -1.1), "ego", "o", "side") == ("side_swipe", "both")
+    assert cl.collision_kind(_traffic(2 * W - 0.3, 2.5 * W), "ego", "o", "side") == ("side_swipe", "ego")
+    assert cl.collision_kind(_traffic(c, 2 * W + 0.3), "ego", "o", "side") == ("side_swipe", "other")
+
+
+def test_aggregate_has_intervals_kinds_and_faults():
+    base = dict(
+        collision=False,
+        merge_success=True,
+        merged=True,
+        outcome="completed",
+        collision_where=None,
+        collision_kind=None,
+        collision_fault=None,
+        merge={"y_m": 900.0},
+        latency_ms_median=None,
+        latency_ms_p95=None,
+        wall_s=1.0,
+        **{k: 1.0 for k in ("progress_m", "mean_speed_mps", "duration_s", "rms_lon_accel", "rms_lat_accel")},
+        **{k: 1.0 for k in ("rms_lon_jerk", "rms_lat_jerk", "max_abs_lon_accel", "max_abs_lat_accel")},
+        fallback_cycles=0,
+        mean_candidates=None,
+        min_gap_m=1.0,
+        min_ttc_s=None,
+        min_follower_accel_mps2=-1.0,
+    )
+    hit = {
+        **base,
+        "collision": True,
+        "merge_success": False,
+        "outcome": "collision",
+        "collision_where": "side",
+        "collision_kind": "side_swipe",
+        "collision_fault": "other",
+    }
+    agg = cl.aggregate([base, base, base, hit])
+    assert agg["collisions"] == 1 and agg["collision_rate"] == 0.25
+    assert agg["collision_rate_ci95"] == cl.wilson(1, 4) and agg["merge_success_rate_ci95"] == cl.wilson(3, 4)
+    assert agg["collision_kinds"] == {"ego_into_leader": 0, "rear_ended": 0, "side_swipe": 1}
+    assert agg["collision_faults"] == {"ego": 0, "other": 1, "both": 0}
+    assert agg["latency_ms_median"] is None and agg["latency_ms_p95"] is None  # the "sumo" anchor plans nothing
+
+
+# ---- IDM + MOBIL ---------------------------------------------------------------------------------------------
+
+
+def _scene(g, ego_xy, v, others=()):
+    """A live scene as Traffic.scene builds it: the ego (at speed v along the road) first, then ``others`` as
+    (x, y, speed) standing on their lane centre, with 3 s of history each."""
+    t = 0.2 * np.arange(-15, 1)
+    rows = [(ego_xy[0], ego_xy[1], v), *others]
+    hist = np.stack([np.stack((np.full(16, x), y + s * t), -1) for x, y, s in rows])
+    size = np.array([[4.5, 1.8]] * len(rows))
+    y = ego_xy[1]
+    scene = scene_from_state(
+        hist,
+        np.full(len(rows), 15),
+        size,
+        0,
+        g.lanes_at(y),
+        lane=g.lane_of(hist[:, -1, 0]),
+        lane_ends=g.lane_ends_at(y),
+    )
+    scene.ego_state = np.array([ego_xy[0], 0.0, 0.0, ego_xy[1], v, 0.0])
+    scene.meta["vehicles"] = {
+        "id": list(range(len(rows))),
+        "position": hist[:, -1].copy(),
+        "velocity": np.array([[0.0, s] for _, _, s in rows]),
+        "size": size,
+    }
+    return scene
+
+
+def test_idm_acceleration():
+    o = cl.IDMOptions()
+    assert cl.idm_acceleration(20.0, 0.0, math.inf, o) == pytest.approx(o.accel * (1 - (20 / 30) ** 4))
+    assert cl.idm_acceleration(30.0, 30.0, math.inf, o) == pytest.approx(0.0)
+    assert cl.idm_acceleration(20.0, 0.0, 5.0, o) == -o.max_brake  # a standing obstacle close ahead
+    # at the equilibrium gap behind a leader at the same speed, nearly no acceleration from the interaction
+    s = o.min_gap + 20.0 * o.time_headway
+    assert cl.idm_acceleration(20.0, 20.0, s, o) == pytest.approx(o.accel * (1 - (20 / 30) ** 4 - 1), abs=1e-9)
+    with pytest.raises(ValueError, match="time_headway"):
+        cl.IDMOptions(time_headway=0.0)
+    with pytest.raises(ValueError, match="politeness"):
+        cl.IDMOptions(politeness=-0.1)
+
+
+def test_idm_changes_out_of_an_ending_lane_and_brakes_for_its_end():
+    g = DROP
+    idm = cl.IDMPlanner(g)
+    lane4, lane3 = 3.5 * W, 2.5 * W
+    free = idm.plan(_scene(g, (lane4, 1300.0), 20.0))
+    assert free.target_lane == 3 and free.lane_change and free.plan.shape == (25, 2)
+    assert free.plan[-1, 0] < lane4 - 0.5 * W  # heads for lane 3
+    # a car beside it in lane 3: no change (the new follower would have to brake hard), braking for the end
+    idm.reset()
+    blocked = idm.plan(_scene(g, (lane4, 1370.0), 15.0, [(lane3, 1368.0, 15.0)]))
+    assert blocked.target_lane == 4 and not blocked.lane_change and blocked.accel < -2.0
+    assert not g.forbidden(blocked.plan, 4.5, 1.8).any()  # it stops before the end
+    # a plan the loop executes: the quadratic through its first two samples
+    pos, vel, acc, fallback = cl.advance(blocked, np.array([lane4, 0.0, 0.0, 1370.0, 15.0, 0.0]))
+    assert not fallback and acc[1] == pytest.approx(blocked.accel) and pos[0] == pytest.approx(lane4)
+
+
+def test_idm_respects_the_ramp_barrier():
+    idm = cl.IDMPlanner(MERGE)
+    ramp = 4.5 * W
+    before = idm.plan(_scene(MERGE, (ramp, 720.0), 20.0))
+    assert before.target_lane == 5  # the barrier between the ramp and lane 4 until 800 m
+    idm.reset()
+    beside = idm.plan(_scene(MERGE, (ramp, 850.0), 20.0))
+    assert beside.target_lane == 4
+    with pytest.raises(ValueError, match="meta"):
+        scene = _scene(MERGE, (ramp, 850.0), 20.0)
+        scene.meta.clear()
+        idm.plan(scene)
+
+
+# ---- with SUMO -----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def drop_empty(tmp_path_factory):
+    if MISSING:
+        pytest.skip(f"SUMO is not installed: {MISSING}")
+    sc = get_scenario("lanedrop")
+    return cl.prepare_network(tmp_path_factory.mktemp("drop"), sc, ALONE.sim_minutes(sc), 0.0)
+
+
+class Recorder:
+    """The CV planner, keeping every scene it was given."""
+
+    def __init__(self, sc):
+        self.inner = cl.make_planner(build_model("cv"), sc, lattice=cl.QUICK_LATTICE)
+        self.scenes = []
+
+    def plan(self, scene):
+        self.scenes.append(scene)
+        return self.inner.plan(scene)
+
+
+@needs_sumo
+def test_lane_drop_planner_and_idm_leave_the_ending_lane(drop_empty):
+    """On the empty lane drop the ego starts in lane 4, 500 m before its end, and both the planner and IDM +
+    MOBIL reach lane 3 before the end; the scene carries the lanes' ends and the vehicles."""
+    config = replace(ALONE, scenario="lanedrop")
+    rec = Recorder(get_scenario("lanedrop"))
+    ep = cl.run_episode(rec, 1, config, *drop_empty)
+    assert ep["merge_success"] and ep["outcome"] == "completed"
+    assert ep["start_y_m"] == pytest.approx(900.0 - 2.25, abs=25.0) and ep["merge"]["y_m"] < 1400.0
+    first = rec.scenes[0]
+    np.testing.assert_array_equal(first.lane_ends, DROP.lane_ends_at(float(first.ego_state[3])))
+    assert first.lane_ends[-1] == 1400.0 and first.meta["vehicles"]["position"].shape == (1, 2)
+    idm = cl.run_episodes("idm", 1, seed=1, config=config, net=drop_empty[0], routes=drop_empty[1])[0]
+    assert idm["merge_success"] and idm["outcome"] == "completed" and idm["latency_ms_median"] > 0
+
+
+@needs_sumo
+def test_sumo_anchor_drives_the_ego_itself(drop_empty):
+    """The "sumo" anchor: SUMO's models merge out of the dropped lane; measured like a planner, without latency."""
+    config = replace(ALONE, scenario="lanedrop")
+    ep = cl.run_episodes("sumo", 1, seed=1, config=config, net=drop_empty[0], routes=drop_empty[1])[0]
+    assert ep["merge_success"] and ep["outcome"] == "completed" and not ep["collision"]
+    assert ep["cycles"] == 0 and ep["latency_ms_median"] is None and ep["mean_candidates"] is None
+    assert ep["progress_m"] > 500 and math.isfinite(ep["rms_lon_accel"])
+
+
+@needs_sumo
+def test_workers_give_the_same_episodes(tmp_path):
+    """Two worker processes (each its own SUMO) give exactly the one-process episodes, in seed order."""
+    config = replace(QUICK, max_time=2.0)
+    one = cl.run_episodes("idm", 2, seed=3, config=config, workdir=tmp_path)
+    seen = []
+    two = cl.run_episodes(
+        "idm", 2, seed=3, config=config, workdir=tmp_path, workers=2, on_episode=lambda i, e: seen.append(i)
+    )
+    assert seen == [0, 1] and [e["seed"] for e in two] == [3, 4]
+    strip = lambda e: {k: v for k, v in e.items() if k not in TIMING}  # noqa: E731
+    assert [strip(e) for e in one] == [strip(e) for e in two]
+    with pytest.raises(ValueError, match="workers"):
+        cl.run_episodes("idm", 1, workers=0)
+
+
+def test_cli_rejects_bad_scenario_and_workers(tmp_path, capsys):
+    rc = cli.main(["closed-loop", "--scenario", "nope", "--models", "cv", "--out", str(tmp_path), "--no-progress"])
+    assert rc == 2 and "unknown scenario 'nope'" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="2"):
+        cli.main(["closed-loop", "--workers", "0", "--out", str(tmp_path), "--no-progress"])
+    assert "argument --workers" in capsys.readouterr().err
+
+
+@needs_sumo
+def test_cli_anchor_names(tmp_path, capsys):
+    rc = cli.main(
+        ["closed-loop", "--models", "sumo", "--checkpoint", "sumo=x.pt", "--out", str(tmp_path), "--no-progress"]
+    )
+    assert rc == 2 and "'sumo' is an anchor" in capsys.readouterr().err
+    rc = cli.main(["closed-loop", "--models", "idmm", "--out", str(tmp_path), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "'idmm'" in err and "sumo, idm" in err
+
+
+@needs_sumo
+def test_cli_anchor_rows(tmp_path, capsys):
+    """--models cv,sumo,idm on the lane drop: three rows over the same seeds, with intervals in table and JSON."""
+    import json
+
+    out = tmp_path / "loop"
+    args = ["closed-loop", "--scenario", "lanedrop", "--episodes", "1", "--models", "cv,sumo,idm", "--quick"]
+    rc = cli.main([*args, "--max-time", "2", "--seed", "7", "--out", str(out), "--no-progress", "--device", "cpu"])
+    assert rc == 0
+    doc = json.loads((out / "closed_loop.json").read_text())
+    assert doc["scenario"] == "lanedrop" and doc["config"]["scenario"] == "lanedrop" and doc["workers"] == 1
+    assert list(doc["models"]) == ["cv", "sumo", "idm"]
+    for res in doc["models"].values():
+        assert [e["seed"] for e in res["episodes"]] == [7]
+        assert len(res["aggregate"]["collision_rate_ci95"]) == 2 and "collision_kinds" in res["aggregate"]
+    assert (
+        doc["models"]["sumo"]["source"] == "anchor" and doc["models"]["sumo"]["aggregate"]["latency_ms_median"] is None
+    )
+    printed = capsys.readouterr().out
+    assert "collision [95% CI]" in printed and "\nsumo " in printed and "\nidm " in printed
