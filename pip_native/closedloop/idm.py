@@ -9,10 +9,12 @@ others are taken as they are now.
   ego's box overlaps (and the lane it changes to), the smallest of them; the end of a lane that ends is a standing
   virtual obstacle, so the ego stops before it rather than driving off its lane.
 * Lane changes (MOBIL, Kesting et al. 2007): to a neighbouring lane when the ego's gain plus ``politeness`` times
-  the gain of the two followers concerned exceeds ``threshold`` (``route_bias`` is added toward the lane the ego
-  must reach while it is in a lane that ends: a mandatory change), and the new follower need not brake harder
-  than ``safe_decel``; never into a lane that ends unless its own does, never across the ramp's barrier
-  (:meth:`~pip_native.closedloop.road.RoadGeometry.forbidden` along the first 3 s of the manoeuvre).
+  the gain of the two followers concerned exceeds ``threshold``, and the new follower need not brake harder than
+  ``safe_decel``; never into a lane that ends unless its own does, never across the ramp's barrier
+  (:meth:`~pip_native.closedloop.road.RoadGeometry.forbidden` along the first 3 s of the manoeuvre). In a lane
+  that ends, a change toward the lane the ego must reach is mandatory: taken whenever it is safe, the accepted
+  braking of the new follower rising from ``safe_decel`` to ``urgent_decel`` over the last ``urgency_distance``
+  before the end.
 * The plan (what the loop executes, :func:`~pip_native.closedloop.motion.advance`): constant acceleration along
   the road and a critically damped approach (rate ``lateral_rate``, at most ``max_lat_accel``) to the target lane's
   centre, sampled at t + 0.2 ... t + 5 s.
@@ -33,6 +35,9 @@ __all__ = ["IDMOptions", "IDMPlanner", "IDMPlan", "idm_acceleration"]
 _T = SPEC.dt * np.arange(1, SPEC.future_steps + 1)  # the plan's sample times, t + 0.2 ... t + 5 s
 #: [m] how far a box must reach into a lane to count as in it
 IN_LANE = 0.3
+#: [m], [m/s]: a lane change is over when the ego is this close to the target lane's centre and moves laterally
+#: slower than this
+DONE_OFFSET = DONE_SPEED = 0.25
 #: [s] of a lane change's plan checked against the road's forbidden areas before it starts
 CHECK_AHEAD = 3.0
 
@@ -49,9 +54,10 @@ class IDMOptions:
     delta: float = 4.0
     max_brake: float = 8.0  #: the IDM deceleration is capped here
     politeness: float = 0.3
-    threshold: float = 0.2
+    threshold: float = 0.1
     safe_decel: float = 3.0
-    route_bias: float = 1.0
+    urgent_decel: float = 4.5
+    urgency_distance: float = 150.0
     lateral_rate: float = 1.2  #: [1/s] of the critically damped lateral approach
     max_lat_accel: float = 1.5
 
@@ -145,7 +151,7 @@ class IDMPlanner:
         lanes_here = set(g.lane_ids_at(y).tolist())
         current = int(g.lane_of(x))
         if self.target is not None:
-            done = abs(x - (self.target - 0.5) * g.lane_width) < 0.2 and abs(vx) < 0.2
+            done = abs(x - (self.target - 0.5) * g.lane_width) < DONE_OFFSET and abs(vx) < DONE_SPEED
             if done or self.target not in lanes_here:
                 self.target = None
         if self.target is None:
@@ -165,6 +171,9 @@ class IDMPlanner:
         lead_gap, lead_v, old_f, old_f_gap = self._neighbours(veh, current, y, length)
         a_cur = idm_acceleration(v, lead_v, lead_gap, o)
         route = g.route_lateral(x)
+        to_end = g.lane_end[current - 1] - (y + 0.5 * length)
+        urgency = min(max(1.0 - to_end / o.urgency_distance, 0.0), 1.0)
+        safe = o.safe_decel + urgency * max(o.urgent_decel - o.safe_decel, 0.0)
         best, best_gain = current, -math.inf
         for lane in (current - 1, current + 1):
             if lane not in lanes_here or (g.ends(lane) and not g.ends(current)):
@@ -177,7 +186,7 @@ class IDMPlanner:
             if new_f is not None:
                 fv = float(veh["velocity"][1 + new_f, 1])
                 f_after = idm_acceleration(fv, v, new_f_gap, o)
-                if f_after < -o.safe_decel:
+                if f_after < -safe:
                     continue
                 f_gap_before = new_f_gap + length + n_gap if math.isfinite(n_gap) else math.inf
                 gain += o.politeness * (f_after - idm_acceleration(fv, n_v, f_gap_before, o))
@@ -187,7 +196,7 @@ class IDMPlanner:
                 after = idm_acceleration(fv, lead_v, old_f_gap + length + lead_gap, o)
                 gain += o.politeness * (after - before)
             if route is not None and (lane - current) * (route - x) > 0:
-                gain += o.route_bias
+                gain = math.inf  # mandatory: leave the lane that ends whenever it is safe
             plan = self._trajectory(x, 0.0, y, v, min(a_new, a_cur), (lane - 0.5) * g.lane_width)
             if g.forbidden(plan[: int(round(CHECK_AHEAD / SPEC.dt))], length, width).any():
                 continue

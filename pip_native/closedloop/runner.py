@@ -125,7 +125,8 @@ def run_episodes(
     any object with ``plan(scene)``, or an anchor's name (:data:`ANCHORS`: "sumo", SUMO's own driver; "idm",
     :func:`make_idm_planner`). ``on_episode(index, metrics)`` is called after each (in seed order).
     ``workers`` > 1: the episodes run in that many processes (spawned; each with its own SUMO and one torch
-    thread), with the same results as in one process. ``net``/``routes``: a network from
+    thread), with the same results as in one process (a script that calls this needs the ``if __name__ ==
+    "__main__":`` guard: the workers are spawned). ``net``/``routes``: a network from
     :func:`prepare_network` (default: one built in a temporary directory). Returns the episodes' metric dicts
     (:func:`run_episode`) in seed order."""
     if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
