@@ -73,6 +73,14 @@ def test_road_of_every_scenario():
     weave = cl.RoadGeometry.of(WEAVE)
     assert (weave.lane_start[4], weave.lane_end[4], weave.ego_lane, weave.target_lane) == (600.0, 1200.0, 5, 4)
     assert weave.depart_y == 505.0
+    real = cl.RoadGeometry.of(get_scenario("weave"))  # the auxiliary lane 5 ends where the section does
+    assert (real.lane_start[4], real.lane_end[4], real.ramp_lane, real.ego_lane, real.target_lane) == (
+        800.0,
+        1300.0,
+        5,
+        5,
+        4,
+    )
     for sc in SCENARIOS.values():
         g = cl.RoadGeometry.of(sc)
         assert g.ends(g.ego_lane) and not g.ends(g.target_lane)
@@ -309,6 +317,17 @@ def test_sumo_anchor_drives_the_ego_itself(drop_empty):
     assert ep["merge_success"] and ep["outcome"] == "completed" and not ep["collision"]
     assert ep["cycles"] == 0 and ep["latency_ms_median"] is None and ep["mean_candidates"] is None
     assert ep["progress_m"] > 500 and math.isfinite(ep["rms_lon_accel"])
+
+
+@needs_sumo
+def test_weave_anchors_leave_the_auxiliary_lane(tmp_path):
+    """On the empty weave, IDM + MOBIL and SUMO's own driver leave the auxiliary lane for lane 4 before it turns
+    into the off-ramp, and the episode completes on the main road."""
+    config = replace(ALONE, scenario="weave")
+    for anchor in ("idm", "sumo"):
+        ep = cl.run_episodes(anchor, 1, seed=1, config=config, workdir=tmp_path)[0]
+        assert ep["merge_success"] and ep["outcome"] == "completed", anchor
+        assert 800.0 <= ep["merge"]["y_m"] < 1300.0
 
 
 @needs_sumo
