@@ -342,6 +342,11 @@ def test_workers_give_the_same_episodes(tmp_path):
     assert seen == [0, 1] and [e["seed"] for e in two] == [3, 4]
     strip = lambda e: {k: v for k, v in e.items() if k not in TIMING}  # noqa: E731
     assert [strip(e) for e in one] == [strip(e) for e in two]
+    # a predictor's planner (its torch model pickled into each worker) too
+    planner = cl.make_planner(build_model("cv"), get_scenario("merge"), lattice=cl.QUICK_LATTICE)
+    one = cl.run_episodes(planner, 2, seed=3, config=config, workdir=tmp_path)
+    two = cl.run_episodes(planner, 2, seed=3, config=config, workdir=tmp_path, workers=2)
+    assert [strip(e) for e in one] == [strip(e) for e in two] and all(e["cycles"] == 20 for e in two)
     with pytest.raises(ValueError, match="workers"):
         cl.run_episodes("idm", 1, workers=0)
 
