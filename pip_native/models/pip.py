@@ -122,6 +122,20 @@ def _transposed_inputs(
     return need.nonzero()
 
 
+def _pool_size(pool: nn.MaxPool2d) -> "tuple[tuple[int, int], tuple[int, int]]":
+    """A max pooling's kernel size and stride as pairs."""
+    ks, st = pool.kernel_size, pool.stride
+    return (ks, ks) if isinstance(ks, int) else tuple(ks), (st, st) if isinstance(st, int) else tuple(st)
+
+
+def _batch_norm_eval(bn: nn.BatchNorm2d, x: torch.Tensor) -> torch.Tensor:
+    """``bn`` in eval mode (its running statistics) over the channels of x (..., C) or (n, C, h, w)."""
+    channels_first = x.dim() == 4
+    y = x if channels_first else x.reshape(-1, x.shape[-1])
+    y = nn.functional.batch_norm(y, bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps)
+    return y if channels_first else y.view(x.shape)
+
+
 class TargetFusion(nn.Module):
     """The symmetric FCN over the ego-centric 25 x 5 grid of target encodings (112 channels), with the skip sum."""
 
@@ -176,30 +190,126 @@ class TargetFusion(nn.Module):
         the map is computed in full.)"""
         if self.training or not fast_paths_enabled(enc):
             return gather_from_grid(self.forward_cells(enc, owner, cell, n), owner, cell)
-        skip, active = self._down1_cells(enc, owner, cell, n)
-        down = self._down2(skip, active)
+        skip, active, background = self._down1_at_windows(enc, owner, cell, n)
         row, col = cell % GRID[0], cell // GRID[0]
         # the 13 x 3 positions that the last layer reads at the targets' cells: up1, its skip sum and BatchNorm
-        # there only (each output of a stride-2 transposed convolution takes one to four input positions)
-        at, ar, ac = _transposed_inputs(self.up2[0], owner, row, col, skip.shape[2], skip.shape[3], n).unbind(1)
+        # there only (each output of a stride-2 transposed convolution takes one to four input positions); the
+        # 7 x 2 positions that up1 reads there, and the second convolution's outputs in their pooling windows
+        h, w = skip.shape[2], skip.shape[3]
+        at, ar, ac = _transposed_inputs(self.up2[0], owner, row, col, h, w, n).unbind(1)
+        down = self._down2_eval(skip, active, background, self._pooled_windows(at, ar, ac, n, h, w))
         mid = transposed_conv_at(self.up1, down, at, ar, ac)
-        mid = nn.functional.batch_norm(
-            torch.relu(mid) + skip[at, :, ar, ac],
-            self.bn1.running_mean,
-            self.bn1.running_var,
-            self.bn1.weight,
-            self.bn1.bias,
-            False,
-            0.0,
-            self.bn1.eps,
-        )
+        mid = _batch_norm_eval(self.bn1, torch.relu(mid) + skip[at, :, ar, ac])
         x = mid.new_zeros(n, skip.shape[2], skip.shape[3], mid.shape[1])
         x[at, ar, ac] = mid
         up, relu, bn = self.up2
-        out = transposed_conv_at(up, x.permute(0, 3, 1, 2), owner, row, col)
-        return nn.functional.batch_norm(
-            relu(out), bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps
-        )
+        return _batch_norm_eval(bn, relu(transposed_conv_at(up, x.permute(0, 3, 1, 2), owner, row, col)))
+
+    def _pooled_windows(self, at, ar, ac, n: int, h: int, w: int) -> torch.Tensor:
+        """(n, h, w) bool: the second block's convolution outputs that its pooling takes to the (7 x 2) positions
+        that ``up1`` reads at the 13 x 3 positions (at, ar, ac)."""
+        ks, st = _pool_size(self.down2[3])
+        ph_, pw_ = -(-h // st[0]), -(-w // st[1])
+        down_at = _transposed_inputs(self.up1, at, ar, ac, ph_, pw_, n)
+        need = torch.zeros(n, h, w, dtype=torch.bool, device=at.device)
+        for a in range(ks[0]):
+            for b in range(ks[1]):
+                r, c = down_at[:, 1] * st[0] + a, down_at[:, 2] * st[1] + b
+                ok = (r < h) & (c < w)
+                need[down_at[ok, 0], r[ok], c[ok]] = True
+        return need
+
+    def _down1_at_windows(self, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n: int):
+        """The first block in eval mode, (n, C1, 13, 3) in the channels-last layout, computed at the pooled cells
+        that an occupied cell's footprint reaches only: everywhere else it is the background vector c (C1,) =
+        BatchNorm(act(bias)), the block's response to an empty neighbourhood. The first convolution is summed
+        at the 2 x 2 pooling windows of those cells from the occupied cells' taps (as :func:`conv_from_cells`),
+        then activation, BatchNorm and the maximum over each window. Returns the map, the touched pooled cells
+        (P,) as flat (owner, row, column) indices of the 13 x 3 maps, and c."""
+        conv, act, bn, pool = self.down1
+        (kh, kw), (ph, pw), (n_lon, n_lat) = conv.kernel_size, conv.padding, GRID
+        ho, wo = n_lon + 2 * ph - kh + 1, n_lat + 2 * pw - kw + 1
+        ks, st = _pool_size(pool)
+        if conv.stride != (1, 1) or conv.dilation != (1, 1) or conv.groups != 1 or ks != st or not pool.ceil_mode:
+            raise ValueError("the first block must be a stride-1 convolution and a non-overlapping ceil-mode pooling")
+        h, w = -(-ho // ks[0]), -(-wo // ks[1])
+        acc = torch.promote_types(enc.dtype, torch.float32)
+        dev, cout = enc.device, conv.out_channels
+        bias = conv.bias.to(acc)
+        background = _batch_norm_eval(bn, act(bias[None]))[0]
+        taps = (enc @ conv.weight.permute(1, 2, 3, 0).reshape(conv.in_channels, kh * kw * cout)).to(acc)
+        row, col = cell % n_lon, cell // n_lon
+        orow = row[:, None, None] + ph - torch.arange(kh, device=dev)[None, :, None]
+        ocol = col[:, None, None] + pw - torch.arange(kw, device=dev)[None, None, :]
+        valid = (orow >= 0) & (orow < ho) & (ocol >= 0) & (ocol < wo) & (cell >= 0)[:, None, None]
+        orow, ocol = orow.expand(valid.shape)[valid], ocol.expand(valid.shape)[valid]
+        tap_owner = owner[:, None, None].expand(valid.shape)[valid]
+        touched = torch.unique((tap_owner * h + orow // ks[0]) * w + ocol // ks[1])  # (P,) sorted
+        t_owner, t_rem = touched // (h * w), touched % (h * w)
+        wr = (t_rem // w)[:, None, None] * ks[0] + torch.arange(ks[0], device=dev)[None, :, None]
+        wc = (t_rem % w)[:, None, None] * ks[1] + torch.arange(ks[1], device=dev)[None, None, :]
+        in_map = (wr < ho) & (wc < wo)  # ceil mode: the last windows reach past the map
+        position = ((t_owner[:, None, None] * ho + wr) * wo + wc)[in_map]  # each at most once: windows are disjoint
+        lookup = torch.full((n * ho * wo,), -1, dtype=torch.long, device=dev)
+        lookup[position] = torch.arange(position.shape[0], device=dev)
+        first = torch.zeros(position.shape[0], cout, device=dev, dtype=acc)
+        first.index_add_(0, lookup[(tap_owner * ho + orow) * wo + ocol], taps.view(-1, kh, kw, cout)[valid])
+        windows = first.new_full((touched.shape[0], ks[0], ks[1], cout), float("-inf"))
+        windows[in_map] = _batch_norm_eval(bn, act(first + bias))
+        skip = background.expand(n * h * w, cout).clone()
+        skip[touched] = windows.amax(dim=(1, 2))
+        return skip.view(n, h, w, cout).permute(0, 3, 1, 2), touched, background
+
+    def _down2_eval(
+        self, skip: torch.Tensor, touched: torch.Tensor, background: torch.Tensor, need: torch.Tensor
+    ) -> torch.Tensor:
+        """The second block in eval mode on the map of :meth:`_down1_at_windows`, (n, C2, 7, 2), exact at the
+        pooled positions whose windows ``need`` (n, 13, 3) covers (the rest are not read): the convolution as
+        ``conv(c) + conv(z - c)`` (see :meth:`forward_cells`), ``conv(c)`` from the kernel's taps of c, and
+        ``conv(z - c)`` from the touched cells' taps that land on a needed output only (one product per tap: the
+        map's edges and the outputs that no target reads take a third to two thirds of the taps)."""
+        n, ch, h, w = skip.shape
+        conv = self.down2[0]
+        (kh, kw), (ph, pw) = conv.kernel_size, conv.padding
+        if (
+            conv.stride != (1, 1)
+            or conv.dilation != (1, 1)
+            or conv.groups != 1
+            or (h, w)
+            != (
+                h + 2 * ph - kh + 1,
+                w + 2 * pw - kw + 1,
+            )
+        ):
+            raise ValueError("the second block's convolution must be stride 1 and keep the map's size")
+        dev = skip.device
+        owner, rem = touched // (h * w), touched % (h * w)
+        row, col = rem // w, rem % w
+        pairs = []  # per tap: the touched cells whose tap lands on a needed output, and that output
+        for di in range(kh):
+            for dj in range(kw):
+                orow, ocol = row + ph - di, col + pw - dj
+                ok = (orow >= 0) & (orow < h) & (ocol >= 0) & (ocol < w)
+                idx = ok.nonzero()[:, 0]
+                out_at = (owner[idx] * h + orow[idx]) * w + ocol[idx]
+                keep = need.reshape(-1)[out_at]
+                pairs.append((di, dj, idx[keep], out_at[keep]))
+        if sum(p[2].shape[0] for p in pairs) > 0.8 * n * h * w * kh * kw:  # crowded: the dense one is cheaper
+            return after_first(self.down2, conv(skip))
+        # (kh, kw, C2): the taps of c, from the weight as it is laid out (a transposed copy costs more)
+        tap_c = (background @ conv.weight.to(background.dtype).flatten(2)).t().reshape(kh, kw, -1)
+        rows_in = torch.arange(h, device=dev)[:, None] + torch.arange(kh, device=dev)[None, :] - ph
+        cols_in = torch.arange(w, device=dev)[:, None] + torch.arange(kw, device=dev)[None, :] - pw
+        r_ok = ((rows_in >= 0) & (rows_in < h)).to(tap_c.dtype)
+        c_ok = ((cols_in >= 0) & (cols_in < w)).to(tap_c.dtype)
+        base = torch.einsum("rk,cl,klo->rco", r_ok, c_ok, tap_c) + conv.bias.to(tap_c.dtype)  # conv(c): (h, w, C2)
+        diff = skip.permute(0, 2, 3, 1).reshape(-1, ch)[touched] - background  # z - c at the touched cells
+        weight = conv.weight.permute(2, 3, 1, 0).to(diff.dtype)  # (kh, kw, C1, C2) views
+        out = base.expand(n, h, w, -1).reshape(n * h * w, -1).clone()
+        for di, dj, idx, out_at in pairs:
+            if idx.shape[0]:
+                out.index_add_(0, out_at, (diff[idx] @ weight[di, dj]).to(out.dtype))
+        return after_first(self.down2, out.view(n, h, w, -1).permute(0, 3, 1, 2))
 
     def _before_up2(self, skip: torch.Tensor, active: "torch.Tensor | None" = None) -> torch.Tensor:
         return self.bn1(torch.relu(self.up1(self._down2(skip, active))) + skip)
