@@ -260,6 +260,51 @@ def test_fusion_at_the_targets_cells_equals_the_gathered_dense_fusion(crowded):
     torch.testing.assert_close(transposed_conv_at(fusion.up2[0], x, o, c % 25, c // 25), full[o, :, c % 25, c // 25])
 
 
+@pytest.mark.parametrize("layout", ["edges", "eight", "one_and_many"])
+def test_fusion_in_eval_from_the_touched_cells_equals_the_dense_fusion(layout):
+    """The eval path's first block at the touched pooled windows and its second convolution from the taps that
+    land on an output some target reads: lone targets at the grid's corners and edges (the ceil-mode windows
+    past the map), eight per grid (the benchmark's and the planner's occupancy: decomposed, not dense), and a
+    lone target beside a crowded grid; float64 against the dense fusion read at the targets' cells, and the
+    float32 path to rounding."""
+    from pip_native.models.common import gather_from_grid
+    from pip_native.models.pip import TargetFusion
+
+    torch.manual_seed(0)
+    fusion = TargetFusion(112).double().eval()
+    for mod in fusion.modules():  # running statistics away from (0, 1), some negative scales
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.uniform_(-0.5, 0.5)
+            mod.running_var.uniform_(0.5, 2.0)
+            mod.weight.data = torch.empty_like(mod.weight).uniform_(-1.5, 1.5)
+    g = torch.Generator().manual_seed(4)
+    if layout == "edges":
+        cells = [0, 24, 100, 124, 12, 112, 1, 23, 50, 74, 62]  # corners, edge rows and columns, the centre
+        owner, cell = list(range(len(cells))), cells
+    elif layout == "eight":
+        owner = [s for s in range(8) for _ in range(8)]
+        cell = [c for _ in range(8) for c in torch.randperm(125, generator=g)[:8].tolist()]
+    else:
+        owner = [0] + [1] * 90
+        cell = [124] + torch.randperm(125, generator=g)[:90].tolist()
+    owner, cell = torch.tensor(owner), torch.tensor(cell)
+    n = int(owner.max()) + 1
+    enc = torch.randn(owner.shape[0], 112, generator=g, dtype=torch.float64)
+    dense_calls = []
+    hook = fusion.down2.register_forward_hook(lambda *a: dense_calls.append(1))
+    with torch.no_grad():
+        at = fusion.forward_cells_at(enc, owner, cell, n)
+        hook.remove()
+        with dense_reference():
+            dense = gather_from_grid(fusion(scatter_to_grid(enc, owner, cell, n, 25, 5)), owner, cell)
+        torch.testing.assert_close(at, dense, rtol=1e-12, atol=1e-12)
+        assert not dense_calls  # every layout here takes the decomposed second convolution
+        fusion.float()
+        torch.testing.assert_close(
+            fusion.forward_cells_at(enc.float(), owner, cell, n), dense.float(), rtol=1e-4, atol=1e-4
+        )
+
+
 def test_plan_branch_at_one_cell_equals_the_dense_branch():
     """The planning tensor's branch from its single occupied cell, at every cell of the grid and off it (-1),
     in float64 and float32."""

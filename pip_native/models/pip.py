@@ -255,7 +255,8 @@ class TargetFusion(nn.Module):
         first = torch.zeros(position.shape[0], cout, device=dev, dtype=acc)
         first.index_add_(0, lookup[(tap_owner * ho + orow) * wo + ocol], taps.view(-1, kh, kw, cout)[valid])
         windows = first.new_full((touched.shape[0], ks[0], ks[1], cout), float("-inf"))
-        windows[in_map] = _batch_norm_eval(bn, act(first + bias))
+        slots = in_map.reshape(-1).nonzero()[:, 0]  # (index_copy_: a boolean index_put is several times slower)
+        windows.view(-1, cout).index_copy_(0, slots, _batch_norm_eval(bn, act(first + bias)))
         skip = background.expand(n * h * w, cout).clone()
         skip[touched] = windows.amax(dim=(1, 2))
         return skip.view(n, h, w, cout).permute(0, 3, 1, 2), touched, background
@@ -271,16 +272,8 @@ class TargetFusion(nn.Module):
         n, ch, h, w = skip.shape
         conv = self.down2[0]
         (kh, kw), (ph, pw) = conv.kernel_size, conv.padding
-        if (
-            conv.stride != (1, 1)
-            or conv.dilation != (1, 1)
-            or conv.groups != 1
-            or (h, w)
-            != (
-                h + 2 * ph - kh + 1,
-                w + 2 * pw - kw + 1,
-            )
-        ):
+        same_size = (h + 2 * ph - kh + 1, w + 2 * pw - kw + 1) == (h, w)
+        if conv.stride != (1, 1) or conv.dilation != (1, 1) or conv.groups != 1 or not same_size:
             raise ValueError("the second block's convolution must be stride 1 and keep the map's size")
         dev = skip.device
         owner, rem = touched // (h * w), touched % (h * w)
@@ -294,7 +287,8 @@ class TargetFusion(nn.Module):
                 out_at = (owner[idx] * h + orow[idx]) * w + ocol[idx]
                 keep = need.reshape(-1)[out_at]
                 pairs.append((di, dj, idx[keep], out_at[keep]))
-        if sum(p[2].shape[0] for p in pairs) > 0.8 * n * h * w * kh * kw:  # crowded: the dense one is cheaper
+        # crowded (a full 13 x 3 map lands 74 % of its taps, all needed): the dense convolution is cheaper
+        if sum(p[2].shape[0] for p in pairs) > 0.6 * n * h * w * kh * kw:
             return after_first(self.down2, conv(skip))
         # (kh, kw, C2): the taps of c, from the weight as it is laid out (a transposed copy costs more)
         tap_c = (background @ conv.weight.to(background.dtype).flatten(2)).t().reshape(kh, kw, -1)
@@ -305,7 +299,7 @@ class TargetFusion(nn.Module):
         base = torch.einsum("rk,cl,klo->rco", r_ok, c_ok, tap_c) + conv.bias.to(tap_c.dtype)  # conv(c): (h, w, C2)
         diff = skip.permute(0, 2, 3, 1).reshape(-1, ch)[touched] - background  # z - c at the touched cells
         weight = conv.weight.permute(2, 3, 1, 0).to(diff.dtype)  # (kh, kw, C1, C2) views
-        out = base.expand(n, h, w, -1).reshape(n * h * w, -1).clone()
+        out = base.expand(n, h, w, -1).reshape(n * h * w, -1)  # a copy (or base itself: n = 1), written below
         for di, dj, idx, out_at in pairs:
             if idx.shape[0]:
                 out.index_add_(0, out_at, (diff[idx] @ weight[di, dj]).to(out.dtype))
