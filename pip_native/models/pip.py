@@ -86,29 +86,39 @@ def transposed_conv_at(
         )
     acc = torch.promote_types(x.dtype, torch.float32)
     xs = x.permute(0, 2, 3, 1)  # (n, h, w, C_in) view
+    ok, i, j = _taps(conv, row, col, x.shape[2], x.shape[3])
+    kw = conv.kernel_size[1]
+    k, kr, kc = ok.nonzero(as_tuple=True)
+    v = xs[owner[k], i[k, kr, kc], j[k, kr, kc]]  # (pairs, C_in), one gather for every tap
     out = torch.zeros(owner.shape[0], conv.out_channels, device=x.device, dtype=acc)
-    for kr, kc, ok, i, j in _taps(conv, row, col, x.shape[2], x.shape[3]):
-        idx = ok.nonzero()[:, 0]
-        if idx.numel() == 0:
-            continue
-        v = xs[owner[idx], i[idx], j[idx]]  # (k, C_in)
-        out.index_add_(0, idx, (v @ conv.weight[:, :, kr, kc]).to(acc))
+    if k.numel():
+        out.index_add_(0, *_per_tap_products(v, k, kr * kw + kc, lambda t: conv.weight[:, :, t // kw, t % kw], acc))
     if conv.bias is not None:
         out = out + conv.bias.to(acc)
     return out
 
 
+def _per_tap_products(v: torch.Tensor, dest: torch.Tensor, tap: torch.Tensor, weight_of, acc: torch.dtype):
+    """The rows v (P, C_in) times their tap's weight ``weight_of(t)`` (C_in, C_out), one matmul per tap: the rows
+    grouped by tap (a stable sort, so that each destination still adds its taps in order), and their
+    destinations; as the arguments (index, source) of ``index_add_(0, ...)``."""
+    order = torch.argsort(tap, stable=True)
+    counts = torch.bincount(tap).tolist()
+    parts = [vt @ weight_of(t) for t, vt in enumerate(v.index_select(0, order).split(counts)) if vt.shape[0]]
+    return dest.index_select(0, order), torch.cat(parts).to(acc)
+
+
 def _taps(conv: nn.ConvTranspose2d, row: torch.Tensor, col: torch.Tensor, h: int, w: int):
-    """Per kernel tap (kr, kc) of a transposed convolution over an (h, w) input: which outputs (row, col) it
-    reaches (``ok``) and from which input position (i, j): i * stride - padding + kr = row, likewise for col."""
+    """For every output (row, col) (K,) of a transposed convolution over an (h, w) input and every kernel tap
+    (kr, kc): whether the tap reaches it (``ok`` (K, kh, kw)) and from which input position (i, j) (K, kh, kw):
+    i * stride - padding + kr = row, likewise for col."""
     (kh, kw), (sh, sw), (ph, pw) = conv.kernel_size, conv.stride, conv.padding
-    for kr in range(kh):
-        num_r = row + ph - kr
-        ok_r = (num_r >= 0) & (num_r % sh == 0) & (num_r // sh < h)
-        for kc in range(kw):
-            num_c = col + pw - kc
-            ok = ok_r & (num_c >= 0) & (num_c % sw == 0) & (num_c // sw < w)
-            yield kr, kc, ok, num_r // sh, num_c // sw
+    num_r = row[:, None] + ph - torch.arange(kh, device=row.device)  # (K, kh)
+    num_c = col[:, None] + pw - torch.arange(kw, device=row.device)  # (K, kw)
+    ok_r = (num_r >= 0) & (num_r % sh == 0) & (num_r // sh < h)
+    ok_c = (num_c >= 0) & (num_c % sw == 0) & (num_c // sw < w)
+    ok = ok_r[:, :, None] & ok_c[:, None, :]
+    return ok, (num_r // sh)[:, :, None].expand(ok.shape), (num_c // sw)[:, None, :].expand(ok.shape)
 
 
 def _transposed_inputs(
@@ -117,8 +127,8 @@ def _transposed_inputs(
     """The distinct input positions (P, 3) = (owner, i, j) of an (h, w) map that ``conv``'s outputs at
     (owner, row, col) read (see :func:`transposed_conv_at`), in (owner, i, j) order."""
     need = torch.zeros(n, h, w, dtype=torch.bool, device=owner.device)
-    for _, _, ok, i, j in _taps(conv, row, col, h, w):
-        need[owner[ok], i[ok], j[ok]] = True
+    ok, i, j = _taps(conv, row, col, h, w)
+    need[owner[:, None, None].expand(ok.shape)[ok], i[ok], j[ok]] = True
     return need.nonzero()
 
 
@@ -278,18 +288,16 @@ class TargetFusion(nn.Module):
         dev = skip.device
         owner, rem = touched // (h * w), touched % (h * w)
         row, col = rem // w, rem % w
-        pairs = []  # per tap: the touched cells whose tap lands on a needed output, and that output
-        for di in range(kh):
-            for dj in range(kw):
-                orow, ocol = row + ph - di, col + pw - dj
-                ok = (orow >= 0) & (orow < h) & (ocol >= 0) & (ocol < w)
-                idx = ok.nonzero()[:, 0]
-                out_at = (owner[idx] * h + orow[idx]) * w + ocol[idx]
-                keep = need.reshape(-1)[out_at]
-                pairs.append((di, dj, idx[keep], out_at[keep]))
+        # every touched cell's taps that land on the map at an output some target reads
+        orow = row[:, None] + ph - torch.arange(kh, device=dev)  # (P, kh)
+        ocol = col[:, None] + pw - torch.arange(kw, device=dev)  # (P, kw)
+        ok = ((orow >= 0) & (orow < h))[:, :, None] & ((ocol >= 0) & (ocol < w))[:, None, :]
+        out_at = ((owner[:, None, None] * h + orow[:, :, None]) * w + ocol[:, None, :]).clamp(0, n * h * w - 1)
+        ok &= need.reshape(-1)[out_at]
         # crowded (a full 13 x 3 map lands 74 % of its taps, all needed): the dense convolution is cheaper
-        if sum(p[2].shape[0] for p in pairs) > 0.6 * n * h * w * kh * kw:
+        if int(ok.sum()) > 0.6 * n * h * w * kh * kw:
             return after_first(self.down2, conv(skip))
+        cell_at, tr, tc = ok.nonzero(as_tuple=True)
         # (kh, kw, C2): the taps of c, from the weight as it is laid out (a transposed copy costs more)
         tap_c = (background @ conv.weight.to(background.dtype).flatten(2)).t().reshape(kh, kw, -1)
         rows_in = torch.arange(h, device=dev)[:, None] + torch.arange(kh, device=dev)[None, :] - ph
@@ -300,9 +308,11 @@ class TargetFusion(nn.Module):
         diff = skip.permute(0, 2, 3, 1).reshape(-1, ch)[touched] - background  # z - c at the touched cells
         weight = conv.weight.permute(2, 3, 1, 0).to(diff.dtype)  # (kh, kw, C1, C2) views
         out = base.expand(n, h, w, -1).reshape(n * h * w, -1)  # a copy (or base itself: n = 1), written below
-        for di, dj, idx, out_at in pairs:
-            if idx.shape[0]:
-                out.index_add_(0, out_at, (diff[idx] @ weight[di, dj]).to(out.dtype))
+        if cell_at.numel():
+            dest = out_at[cell_at, tr, tc]
+            out.index_add_(
+                0, *_per_tap_products(diff[cell_at], dest, tr * kw + tc, lambda t: weight[t // kw, t % kw], out.dtype)
+            )
         return after_first(self.down2, out.view(n, h, w, -1).permute(0, 3, 1, 2))
 
     def _before_up2(self, skip: torch.Tensor, active: "torch.Tensor | None" = None) -> torch.Tensor:
