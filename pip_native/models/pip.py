@@ -86,29 +86,39 @@ def transposed_conv_at(
         )
     acc = torch.promote_types(x.dtype, torch.float32)
     xs = x.permute(0, 2, 3, 1)  # (n, h, w, C_in) view
+    ok, i, j = _taps(conv, row, col, x.shape[2], x.shape[3])
+    kw = conv.kernel_size[1]
+    k, kr, kc = ok.nonzero(as_tuple=True)
+    v = xs[owner[k], i[k, kr, kc], j[k, kr, kc]]  # (pairs, C_in), one gather for every tap
     out = torch.zeros(owner.shape[0], conv.out_channels, device=x.device, dtype=acc)
-    for kr, kc, ok, i, j in _taps(conv, row, col, x.shape[2], x.shape[3]):
-        idx = ok.nonzero()[:, 0]
-        if idx.numel() == 0:
-            continue
-        v = xs[owner[idx], i[idx], j[idx]]  # (k, C_in)
-        out.index_add_(0, idx, (v @ conv.weight[:, :, kr, kc]).to(acc))
+    if k.numel():
+        out.index_add_(0, *_per_tap_products(v, k, kr * kw + kc, lambda t: conv.weight[:, :, t // kw, t % kw], acc))
     if conv.bias is not None:
         out = out + conv.bias.to(acc)
     return out
 
 
+def _per_tap_products(v: torch.Tensor, dest: torch.Tensor, tap: torch.Tensor, weight_of, acc: torch.dtype):
+    """The rows v (P, C_in) times their tap's weight ``weight_of(t)`` (C_in, C_out), one matmul per tap: the rows
+    grouped by tap (a stable sort, so that each destination still adds its taps in order), and their
+    destinations; as the arguments (index, source) of ``index_add_(0, ...)``."""
+    order = torch.argsort(tap, stable=True)
+    counts = torch.bincount(tap).tolist()
+    parts = [vt @ weight_of(t) for t, vt in enumerate(v.index_select(0, order).split(counts)) if vt.shape[0]]
+    return dest.index_select(0, order), torch.cat(parts).to(acc)
+
+
 def _taps(conv: nn.ConvTranspose2d, row: torch.Tensor, col: torch.Tensor, h: int, w: int):
-    """Per kernel tap (kr, kc) of a transposed convolution over an (h, w) input: which outputs (row, col) it
-    reaches (``ok``) and from which input position (i, j): i * stride - padding + kr = row, likewise for col."""
+    """For every output (row, col) (K,) of a transposed convolution over an (h, w) input and every kernel tap
+    (kr, kc): whether the tap reaches it (``ok`` (K, kh, kw)) and from which input position (i, j) (K, kh, kw):
+    i * stride - padding + kr = row, likewise for col."""
     (kh, kw), (sh, sw), (ph, pw) = conv.kernel_size, conv.stride, conv.padding
-    for kr in range(kh):
-        num_r = row + ph - kr
-        ok_r = (num_r >= 0) & (num_r % sh == 0) & (num_r // sh < h)
-        for kc in range(kw):
-            num_c = col + pw - kc
-            ok = ok_r & (num_c >= 0) & (num_c % sw == 0) & (num_c // sw < w)
-            yield kr, kc, ok, num_r // sh, num_c // sw
+    num_r = row[:, None] + ph - torch.arange(kh, device=row.device)  # (K, kh)
+    num_c = col[:, None] + pw - torch.arange(kw, device=row.device)  # (K, kw)
+    ok_r = (num_r >= 0) & (num_r % sh == 0) & (num_r // sh < h)
+    ok_c = (num_c >= 0) & (num_c % sw == 0) & (num_c // sw < w)
+    ok = ok_r[:, :, None] & ok_c[:, None, :]
+    return ok, (num_r // sh)[:, :, None].expand(ok.shape), (num_c // sw)[:, None, :].expand(ok.shape)
 
 
 def _transposed_inputs(
@@ -117,9 +127,23 @@ def _transposed_inputs(
     """The distinct input positions (P, 3) = (owner, i, j) of an (h, w) map that ``conv``'s outputs at
     (owner, row, col) read (see :func:`transposed_conv_at`), in (owner, i, j) order."""
     need = torch.zeros(n, h, w, dtype=torch.bool, device=owner.device)
-    for _, _, ok, i, j in _taps(conv, row, col, h, w):
-        need[owner[ok], i[ok], j[ok]] = True
+    ok, i, j = _taps(conv, row, col, h, w)
+    need[owner[:, None, None].expand(ok.shape)[ok], i[ok], j[ok]] = True
     return need.nonzero()
+
+
+def _pool_size(pool: nn.MaxPool2d) -> "tuple[tuple[int, int], tuple[int, int]]":
+    """A max pooling's kernel size and stride as pairs."""
+    ks, st = pool.kernel_size, pool.stride
+    return (ks, ks) if isinstance(ks, int) else tuple(ks), (st, st) if isinstance(st, int) else tuple(st)
+
+
+def _batch_norm_eval(bn: nn.BatchNorm2d, x: torch.Tensor) -> torch.Tensor:
+    """``bn`` in eval mode (its running statistics) over the channels of x (..., C) or (n, C, h, w)."""
+    channels_first = x.dim() == 4
+    y = x if channels_first else x.reshape(-1, x.shape[-1])
+    y = nn.functional.batch_norm(y, bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps)
+    return y if channels_first else y.view(x.shape)
 
 
 class TargetFusion(nn.Module):
@@ -176,30 +200,120 @@ class TargetFusion(nn.Module):
         the map is computed in full.)"""
         if self.training or not fast_paths_enabled(enc):
             return gather_from_grid(self.forward_cells(enc, owner, cell, n), owner, cell)
-        skip, active = self._down1_cells(enc, owner, cell, n)
-        down = self._down2(skip, active)
+        skip, active, background = self._down1_at_windows(enc, owner, cell, n)
         row, col = cell % GRID[0], cell // GRID[0]
         # the 13 x 3 positions that the last layer reads at the targets' cells: up1, its skip sum and BatchNorm
-        # there only (each output of a stride-2 transposed convolution takes one to four input positions)
-        at, ar, ac = _transposed_inputs(self.up2[0], owner, row, col, skip.shape[2], skip.shape[3], n).unbind(1)
+        # there only (each output of a stride-2 transposed convolution takes one to four input positions); the
+        # 7 x 2 positions that up1 reads there, and the second convolution's outputs in their pooling windows
+        h, w = skip.shape[2], skip.shape[3]
+        at, ar, ac = _transposed_inputs(self.up2[0], owner, row, col, h, w, n).unbind(1)
+        down = self._down2_eval(skip, active, background, self._pooled_windows(at, ar, ac, n, h, w))
         mid = transposed_conv_at(self.up1, down, at, ar, ac)
-        mid = nn.functional.batch_norm(
-            torch.relu(mid) + skip[at, :, ar, ac],
-            self.bn1.running_mean,
-            self.bn1.running_var,
-            self.bn1.weight,
-            self.bn1.bias,
-            False,
-            0.0,
-            self.bn1.eps,
-        )
+        mid = _batch_norm_eval(self.bn1, torch.relu(mid) + skip[at, :, ar, ac])
         x = mid.new_zeros(n, skip.shape[2], skip.shape[3], mid.shape[1])
         x[at, ar, ac] = mid
         up, relu, bn = self.up2
-        out = transposed_conv_at(up, x.permute(0, 3, 1, 2), owner, row, col)
-        return nn.functional.batch_norm(
-            relu(out), bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps
-        )
+        return _batch_norm_eval(bn, relu(transposed_conv_at(up, x.permute(0, 3, 1, 2), owner, row, col)))
+
+    def _pooled_windows(self, at, ar, ac, n: int, h: int, w: int) -> torch.Tensor:
+        """(n, h, w) bool: the second block's convolution outputs that its pooling takes to the (7 x 2) positions
+        that ``up1`` reads at the 13 x 3 positions (at, ar, ac)."""
+        ks, st = _pool_size(self.down2[3])
+        ph_, pw_ = -(-h // st[0]), -(-w // st[1])
+        down_at = _transposed_inputs(self.up1, at, ar, ac, ph_, pw_, n)
+        need = torch.zeros(n, h, w, dtype=torch.bool, device=at.device)
+        for a in range(ks[0]):
+            for b in range(ks[1]):
+                r, c = down_at[:, 1] * st[0] + a, down_at[:, 2] * st[1] + b
+                ok = (r < h) & (c < w)
+                need[down_at[ok, 0], r[ok], c[ok]] = True
+        return need
+
+    def _down1_at_windows(self, enc: torch.Tensor, owner: torch.Tensor, cell: torch.Tensor, n: int):
+        """The first block in eval mode, (n, C1, 13, 3) in the channels-last layout, computed at the pooled cells
+        that an occupied cell's footprint reaches only: everywhere else it is the background vector c (C1,) =
+        BatchNorm(act(bias)), the block's response to an empty neighbourhood. The first convolution is summed
+        at the 2 x 2 pooling windows of those cells from the occupied cells' taps (as :func:`conv_from_cells`),
+        then activation, BatchNorm and the maximum over each window. Returns the map, the touched pooled cells
+        (P,) as flat (owner, row, column) indices of the 13 x 3 maps, and c."""
+        conv, act, bn, pool = self.down1
+        (kh, kw), (ph, pw), (n_lon, n_lat) = conv.kernel_size, conv.padding, GRID
+        ho, wo = n_lon + 2 * ph - kh + 1, n_lat + 2 * pw - kw + 1
+        ks, st = _pool_size(pool)
+        if conv.stride != (1, 1) or conv.dilation != (1, 1) or conv.groups != 1 or ks != st or not pool.ceil_mode:
+            raise ValueError("the first block must be a stride-1 convolution and a non-overlapping ceil-mode pooling")
+        h, w = -(-ho // ks[0]), -(-wo // ks[1])
+        acc = torch.promote_types(enc.dtype, torch.float32)
+        dev, cout = enc.device, conv.out_channels
+        bias = conv.bias.to(acc)
+        background = _batch_norm_eval(bn, act(bias[None]))[0]
+        taps = (enc @ conv.weight.permute(1, 2, 3, 0).reshape(conv.in_channels, kh * kw * cout)).to(acc)
+        row, col = cell % n_lon, cell // n_lon
+        orow = row[:, None, None] + ph - torch.arange(kh, device=dev)[None, :, None]
+        ocol = col[:, None, None] + pw - torch.arange(kw, device=dev)[None, None, :]
+        valid = (orow >= 0) & (orow < ho) & (ocol >= 0) & (ocol < wo) & (cell >= 0)[:, None, None]
+        orow, ocol = orow.expand(valid.shape)[valid], ocol.expand(valid.shape)[valid]
+        tap_owner = owner[:, None, None].expand(valid.shape)[valid]
+        touched = torch.unique((tap_owner * h + orow // ks[0]) * w + ocol // ks[1])  # (P,) sorted
+        t_owner, t_rem = touched // (h * w), touched % (h * w)
+        wr = (t_rem // w)[:, None, None] * ks[0] + torch.arange(ks[0], device=dev)[None, :, None]
+        wc = (t_rem % w)[:, None, None] * ks[1] + torch.arange(ks[1], device=dev)[None, None, :]
+        in_map = (wr < ho) & (wc < wo)  # ceil mode: the last windows reach past the map
+        position = ((t_owner[:, None, None] * ho + wr) * wo + wc)[in_map]  # each at most once: windows are disjoint
+        lookup = torch.full((n * ho * wo,), -1, dtype=torch.long, device=dev)
+        lookup[position] = torch.arange(position.shape[0], device=dev)
+        first = torch.zeros(position.shape[0], cout, device=dev, dtype=acc)
+        first.index_add_(0, lookup[(tap_owner * ho + orow) * wo + ocol], taps.view(-1, kh, kw, cout)[valid])
+        windows = first.new_full((touched.shape[0], ks[0], ks[1], cout), float("-inf"))
+        slots = in_map.reshape(-1).nonzero()[:, 0]  # (index_copy_: a boolean index_put is several times slower)
+        windows.view(-1, cout).index_copy_(0, slots, _batch_norm_eval(bn, act(first + bias)))
+        skip = background.expand(n * h * w, cout).clone()
+        skip[touched] = windows.amax(dim=(1, 2))
+        return skip.view(n, h, w, cout).permute(0, 3, 1, 2), touched, background
+
+    def _down2_eval(
+        self, skip: torch.Tensor, touched: torch.Tensor, background: torch.Tensor, need: torch.Tensor
+    ) -> torch.Tensor:
+        """The second block in eval mode on the map of :meth:`_down1_at_windows`, (n, C2, 7, 2), exact at the
+        pooled positions whose windows ``need`` (n, 13, 3) covers (the rest are not read): the convolution as
+        ``conv(c) + conv(z - c)`` (see :meth:`forward_cells`), ``conv(c)`` from the kernel's taps of c, and
+        ``conv(z - c)`` from the touched cells' taps that land on a needed output only (one product per tap: the
+        map's edges and the outputs that no target reads take a third to two thirds of the taps)."""
+        n, ch, h, w = skip.shape
+        conv = self.down2[0]
+        (kh, kw), (ph, pw) = conv.kernel_size, conv.padding
+        same_size = (h + 2 * ph - kh + 1, w + 2 * pw - kw + 1) == (h, w)
+        if conv.stride != (1, 1) or conv.dilation != (1, 1) or conv.groups != 1 or not same_size:
+            raise ValueError("the second block's convolution must be stride 1 and keep the map's size")
+        dev = skip.device
+        owner, rem = touched // (h * w), touched % (h * w)
+        row, col = rem // w, rem % w
+        # every touched cell's taps that land on the map at an output some target reads
+        orow = row[:, None] + ph - torch.arange(kh, device=dev)  # (P, kh)
+        ocol = col[:, None] + pw - torch.arange(kw, device=dev)  # (P, kw)
+        ok = ((orow >= 0) & (orow < h))[:, :, None] & ((ocol >= 0) & (ocol < w))[:, None, :]
+        out_at = ((owner[:, None, None] * h + orow[:, :, None]) * w + ocol[:, None, :]).clamp(0, n * h * w - 1)
+        ok &= need.reshape(-1)[out_at]
+        # crowded (a full 13 x 3 map lands 74 % of its taps, all needed): the dense convolution is cheaper
+        if int(ok.sum()) > 0.6 * n * h * w * kh * kw:
+            return after_first(self.down2, conv(skip))
+        cell_at, tr, tc = ok.nonzero(as_tuple=True)
+        # (kh, kw, C2): the taps of c, from the weight as it is laid out (a transposed copy costs more)
+        tap_c = (background @ conv.weight.to(background.dtype).flatten(2)).t().reshape(kh, kw, -1)
+        rows_in = torch.arange(h, device=dev)[:, None] + torch.arange(kh, device=dev)[None, :] - ph
+        cols_in = torch.arange(w, device=dev)[:, None] + torch.arange(kw, device=dev)[None, :] - pw
+        r_ok = ((rows_in >= 0) & (rows_in < h)).to(tap_c.dtype)
+        c_ok = ((cols_in >= 0) & (cols_in < w)).to(tap_c.dtype)
+        base = torch.einsum("rk,cl,klo->rco", r_ok, c_ok, tap_c) + conv.bias.to(tap_c.dtype)  # conv(c): (h, w, C2)
+        diff = skip.permute(0, 2, 3, 1).reshape(-1, ch)[touched] - background  # z - c at the touched cells
+        weight = conv.weight.permute(2, 3, 1, 0).to(diff.dtype)  # (kh, kw, C1, C2) views
+        out = base.expand(n, h, w, -1).reshape(n * h * w, -1)  # a copy (or base itself: n = 1), written below
+        if cell_at.numel():
+            dest = out_at[cell_at, tr, tc]
+            out.index_add_(
+                0, *_per_tap_products(diff[cell_at], dest, tr * kw + tc, lambda t: weight[t // kw, t % kw], out.dtype)
+            )
+        return after_first(self.down2, out.view(n, h, w, -1).permute(0, 3, 1, 2))
 
     def _before_up2(self, skip: torch.Tensor, active: "torch.Tensor | None" = None) -> torch.Tensor:
         return self.bn1(torch.relu(self.up1(self._down2(skip, active))) + skip)
