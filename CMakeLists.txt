@@ -47,6 +47,7 @@ python_add_library(_core MODULE WITH_SOABI
   cpp/bindings/collision.cpp
   cpp/bindings/grid.cpp
   cpp/bindings/lattice.cpp
+  cpp/bindings/risk.cpp
 )
 target_link_libraries(_core PRIVATE pip_core pybind11::headers)
 target_compile_definitions(_core PRIVATE PIP_NATIVE_VERSION="${PROJECT_VERSION}")

@@ -5,6 +5,7 @@ add_library(pip_core STATIC
   src/collision.cpp
   src/grid.cpp
   src/lattice.cpp
+  src/risk.cpp
 )
 set_target_properties(pip_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_include_directories(pip_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

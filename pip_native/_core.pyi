@@ -1,12 +1,12 @@
 """
-pip_native C++ core: resampling, sample index, labels, grids, quintic plans, collision checking, plan lattice
+pip_native C++ core: resampling, sample index, labels, grids, quintic plans, collision checking, plan lattice, collision probability
 """
 from __future__ import annotations
 import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['GridMode', 'GridPlacement', 'GridSpec', 'LatticeOptions', 'LatticeResult', 'check_grid', 'check_lattice', 'first_collision', 'maneuver_labels', 'place_on_grid', 'plan_lattice', 'poly_eval', 'quartic_bvp', 'quintic_bvp', 'quintic_fit_into', 'quintic_fit_matrix', 'resample_tracks', 'sample_index', 'track_extent']
+__all__: list[str] = ['GridMode', 'GridPlacement', 'GridSpec', 'LatticeOptions', 'LatticeResult', 'check_grid', 'check_lattice', 'collision_probability', 'first_collision', 'maneuver_labels', 'place_on_grid', 'plan_lattice', 'poly_eval', 'quartic_bvp', 'quintic_bvp', 'quintic_fit_into', 'quintic_fit_matrix', 'resample_tracks', 'sample_index', 'track_extent']
 class GridMode:
     """
     How a row's lateral column is found.
@@ -337,6 +337,10 @@ def check_grid(frame: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1
 def check_lattice(state: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], current_lane: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], lanes: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"], road_left: typing.SupportsFloat | typing.SupportsIndex, road_right: typing.SupportsFloat | typing.SupportsIndex, options: LatticeOptions) -> None:
     """
     The checks plan_lattice runs first: ValueError naming the argument or option field and its limit.
+    """
+def collision_probability(a_poses: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], a_size: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_poses: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_size: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_cov: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], steps: typing.SupportsInt | typing.SupportsIndex, per_plan: bool) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]"]:
+    """
+    P x (M*T) per-step probability that box a meets box b whose centre is a bivariate Gaussian.
     """
 def first_collision(a_poses: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], a_size: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_poses: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_size: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_inflate: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], steps: typing.SupportsInt | typing.SupportsIndex, per_plan: bool) -> typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, n]"]:
     """

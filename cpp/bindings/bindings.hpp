@@ -15,5 +15,6 @@ void bind_polynomial(py::module_& m);
 void bind_collision(py::module_& m);
 void bind_grid(py::module_& m);
 void bind_lattice(py::module_& m);
+void bind_risk(py::module_& m);
 
 }  // namespace pip::bindings

@@ -9,7 +9,8 @@ namespace py = pybind11;
 
 PYBIND11_MODULE(_core, m) {
   m.doc() =
-      "pip_native C++ core: resampling, sample index, labels, grids, quintic plans, collision checking, plan lattice";
+      "pip_native C++ core: resampling, sample index, labels, grids, quintic plans, collision checking, plan lattice, "
+      "collision probability";
   m.attr("__version__") = PIP_NATIVE_VERSION;
   py::register_exception_translator([](std::exception_ptr p) {
     try {
@@ -24,4 +25,5 @@ PYBIND11_MODULE(_core, m) {
   pip::bindings::bind_collision(m);
   pip::bindings::bind_grid(m);
   pip::bindings::bind_lattice(m);
+  pip::bindings::bind_risk(m);
 }

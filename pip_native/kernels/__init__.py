@@ -5,6 +5,7 @@ from .grid import GRID_KINDS, GridPlacement, place_on_grid
 from .lattice import LATTICE_REASONS, Lattice, LatticeOptions, plan_lattice
 from .polynomial import poly_eval, quartic_bvp, quintic_bvp, quintic_fit, quintic_fit_matrix
 from .resample import Resampled, resample_tracks
+from .risk import collision_probability
 from .samples import LATERAL, LONGITUDINAL, Labels, TrackExtent, maneuver_labels, sample_index, track_extent
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "quartic_bvp",
     "poly_eval",
     "first_collision",
+    "collision_probability",
     "GRID_KINDS",
     "GridPlacement",
     "place_on_grid",

@@ -6,6 +6,7 @@ from .grid import place_on_grid
 from .lattice import plan_lattice
 from .polynomial import poly_eval, quartic_bvp, quintic_bvp, quintic_fit, quintic_fit_matrix
 from .resample import resample_tracks
+from .risk import collision_probability
 from .samples import maneuver_labels, sample_index, track_extent
 
 __all__ = [
@@ -19,6 +20,7 @@ __all__ = [
     "quartic_bvp",
     "poly_eval",
     "first_collision",
+    "collision_probability",
     "place_on_grid",
     "plan_lattice",
 ]

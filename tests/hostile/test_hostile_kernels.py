@@ -192,6 +192,13 @@ COLLIDE = dict(
     b_size=np.array([[4.0, 2.0]]),
     b_inflate=np.full((1, 3), 0.2),
 )
+RISK = dict(
+    a_poses=POSES_A,
+    a_size=np.array([4.0, 2.0]),
+    b_poses=POSES_B,
+    b_size=np.array([[4.0, 2.0]]),
+    b_cov=np.tile([0.5, 1.5, 0.1], (1, 3, 1)),
+)
 GRID = dict(
     frame=FRAME,
     x=np.array([0.0, 1.0, -3.0, 2.0, 0.0, 0.5, 9.0]),
@@ -272,6 +279,14 @@ def check_collision(r, args):
     assert r.shape == (np.asarray(args["a_poses"]).shape[0], m) and r.dtype == np.int64
 
 
+def check_probability(r, args):
+    b = np.asarray(args["b_poses"])
+    m = b.shape[1] if b.ndim == 4 else b.shape[0]
+    a = np.asarray(args["a_poses"])
+    assert r.shape == (a.shape[0], m, a.shape[1]) and r.dtype == np.float64
+    assert np.all((r >= 0) & (r <= 1))
+
+
 def check_grid(r, args):
     q = np.asarray(args["centres"]).shape[0]
     assert r.query.shape == r.other.shape == r.cell.shape
@@ -302,6 +317,7 @@ KERNELS = [
     ("quartic_bvp", BVP4, (), ("start", "end", "duration"), check_bvp(5)),
     ("poly_eval", EVALP, ("derivative",), ("coeffs", "times", "duration"), check_poly),
     ("first_collision", COLLIDE, (), ("a_poses", "a_size", "b_poses", "b_size", "b_inflate"), check_collision),
+    ("collision_probability", RISK, (), ("a_poses", "a_size", "b_poses", "b_size", "b_cov"), check_probability),
     (
         "place_on_grid",
         GRID,
@@ -534,6 +550,18 @@ def _raw_valid():
                 b_poses=b,
                 b_size=np.array([[4.0, 2.0]]),
                 b_inflate=np.full((1, 3), 0.2),
+                steps=3,
+                per_plan=False,
+            ),
+            ("steps", "per_plan"),
+        ),
+        "collision_probability": (
+            dict(
+                a_poses=a,
+                a_size=np.array([[4.0, 2.0]]),
+                b_poses=b,
+                b_size=np.array([[4.0, 2.0]]),
+                b_cov=np.tile([0.5, 1.5, 0.1], (1, 3)),
                 steps=3,
                 per_plan=False,
             ),
