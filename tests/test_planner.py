@@ -167,7 +167,7 @@ def test_planner_avoids_a_slower_leader(models):
     lat = result.lattice
     straight = np.flatnonzero((lat.lane_offset == 0) & np.isclose(lat.target_speed, sc.ego_state[4]))
     assert straight.size and np.all(result.scores.terms["risk"][straight] > 0.1)  # keeping speed hits it
-    assert result.choice >= 0 and result.scores.terms["risk"][result.choice] == 0.0
+    assert result.choice >= 0 and result.scores.terms["risk"][result.choice] < 0.01  # a collision probability
     c = result.candidate(result.choice)
     assert c["chosen"] and (c["lane_offset"] != 0 or c["target_speed"] <= 18.0)
     assert result.plan.shape == (25, 2)
@@ -328,15 +328,22 @@ def test_plan_command_writes_figure_json_and_gif(ds_path, tmp_path):
 
 def test_no_feasible_candidate_gives_no_choice(models):
     from pip_native.planning import LatticeOptions
+    from pip_native.planning.restrict import PER_CANDIDATE
 
     sc = _road_scene()
     # limits nothing can meet: every combination is rejected
     opts = LatticeOptions(lane_offsets=(0,), speed_offsets=(-10.0,), longitudinal_durations=(2.0,), lon_accel_min=-0.1)
     result = Planner(models["pip"], lattice_options=opts).plan(sc)
-    assert result.n_candidates == 0 and result.choice == -1
-    assert result.prediction.traj.shape == (0, sc.n_targets, 6, 25, 5)
+    # only the safe fallback is left (braking within the options' limit): it is the choice
+    assert result.n_candidates == 1 and result.choice == 0 and result.lattice.lateral_duration[0] == 0
+    assert result.prediction.traj.shape == (1, sc.n_targets, 6, 25, 5)
+    assert np.all(result.lattice.acceleration[0, :, 1] >= opts.lon_accel_min)
+    empty = Planner(models["pip"], lattice_options=opts).score(
+        sc, result.lattice._replace(**{k: getattr(result.lattice, k)[:0] for k in PER_CANDIDATE}), {}, 0.0
+    )
+    assert empty.n_candidates == 0 and empty.choice == -1
     with pytest.raises(ValueError, match="no candidate"):
-        _ = result.plan
+        _ = empty.plan
 
 
 def test_default_plan_holds_lane_and_speed():
@@ -355,7 +362,11 @@ def test_robust_planner_predicts_the_default_plan_in_the_same_batch(models, reac
     from pip_native.planning import RiskOptions, collision_risk, predict_candidates, shared_prediction
 
     sc = _road_scene()
-    planner = Planner(models["pip"], risk_options=RiskOptions(reactions=reactions))
+    from pip_native.planning import CostWeights
+
+    # every relation weighted 1: risk_default is then collision_risk's plain sum
+    weights = CostWeights(risk_follower=1.0)
+    planner = Planner(models["pip"], weights=weights, risk_options=RiskOptions(reactions=reactions))
     result = planner.plan(sc)
     lat = result.lattice
     own = predict_candidates(models["pip"], sc, lat, min_prob=planner.min_prob)

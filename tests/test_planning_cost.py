@@ -18,6 +18,8 @@ LANES = np.array([1.85, 5.55, 9.25])  # three 3.7 m lanes, x to the right
 ROAD = (0.0, 11.1)
 EGO = np.array([4.8, 1.9])
 CAR = np.array([4.8, 1.9])
+#: the grown-box risk model, which most of these tests check exactly (tests/test_risk_model.py: the probability one)
+BOXES = P.RiskOptions(model="boxes")
 T = 0.2 * np.arange(1, 26)
 
 
@@ -68,7 +70,7 @@ def test_collision_against_shapely(rng):
     prob[3, 2] = [1.0, 0.0]  # a zero-probability mode is never checked
     size = np.array([[4.8, 1.9], [5.2, 2.0], [12.0, 2.5]])
     for sigma in ("axis", "min", "max", "lateral"):
-        opts = P.RiskOptions(sigma_scale=1.0, sigma=sigma, time_constant=3.0)
+        opts = P.RiskOptions(model="boxes", sigma_scale=1.0, sigma=sigma, time_constant=3.0)
         got = P.collision_risk(ego, EGO, traj, prob, pos, size, opts)
         want = np.full((n, m, k), -1)
         for i in range(n):
@@ -109,18 +111,20 @@ def test_risk_is_probability_times_discount():
     traj[0, 0, 1, :, 0] = 3.7  # the second mode is in the next lane
     for p_hit in (0.25, 0.8):
         prob = np.array([[[p_hit, 1 - p_hit]]])
-        r = P.collision_risk(ego, EGO, traj, prob, [[5.55, 20.4]], [CAR], P.RiskOptions(time_constant=2.0))
+        r = P.collision_risk(
+            ego, EGO, traj, prob, [[5.55, 20.4]], [CAR], P.RiskOptions(time_constant=2.0, model="boxes")
+        )
         assert r.first_step.tolist() == [[[3, -1]]]
         np.testing.assert_allclose(r.risk, [p_hit * math.exp(-0.8 / 2.0)], rtol=1e-14)
     # negligible modes are skipped: no risk even though it collides
-    r = P.collision_risk(ego, EGO, traj, np.array([[[1e-4, 1 - 1e-4]]]), [[5.55, 20.4]], [CAR])
+    r = P.collision_risk(ego, EGO, traj, np.array([[[1e-4, 1 - 1e-4]]]), [[5.55, 20.4]], [CAR], BOXES)
     assert r.risk[0] == 0 and r.first_step[0, 0, 0] == -1
     # sigma grows the box: a car 2.4 m to the side (1.9 m between the sides at sigma 0) is hit with k sigma = 1 m
     side = np.zeros((1, 1, 1, 25, 5))
     side[..., 1] = 25 * T
-    r0 = P.collision_risk(ego, EGO, side, [[[1.0]]], [[7.95, 0.0]], [CAR])
+    r0 = P.collision_risk(ego, EGO, side, [[[1.0]]], [[7.95, 0.0]], [CAR], BOXES)
     side[..., 2:4] = 1.0
-    r1 = P.collision_risk(ego, EGO, side, [[[1.0]]], [[7.95, 0.0]], [CAR])
+    r1 = P.collision_risk(ego, EGO, side, [[[1.0]]], [[7.95, 0.0]], [CAR], BOXES)
     assert r0.first_step[0, 0, 0] == -1 and r1.first_step[0, 0, 0] == 0
     assert r1.risk[0] == pytest.approx(math.exp(-0.2 / 4.0))
 
@@ -144,7 +148,7 @@ def _scene(targets, state=(5.55, 0, 0, 0, 25.0, 0), lane=1, options=None):
     prob = np.ones((len(targets), 1))
     traj_n, prob_n = P.shared_prediction(traj, prob, n)
     sizes = np.broadcast_to(CAR, (len(targets), 2))
-    return lat, P.score_plans(lat, EGO, traj_n, prob_n, pos, sizes)
+    return lat, P.score_plans(lat, EGO, traj_n, prob_n, pos, sizes, risk_options=BOXES)
 
 
 def _straight_keep_speed(lat):
@@ -197,7 +201,19 @@ def test_cost_terms_add_up_and_records():
     np.testing.assert_allclose(s.cost, total, rtol=1e-12)
     np.testing.assert_allclose(sum(s.weighted.values()), s.cost, rtol=1e-12)
     rec = s.records()
-    assert rec.dtype.names == ("cost", "risk", "lane_end", "progress", "jerk", "lat_accel", "lane")
+    assert rec.dtype.names == (
+        "cost",
+        "risk",
+        "risk_leader",
+        "risk_follower",
+        "risk_side",
+        "leader_collision",
+        "lane_end",
+        "progress",
+        "jerk",
+        "lat_accel",
+        "lane",
+    )
     assert int(np.argmin(rec["cost"])) == s.choice
     # hand checks of two terms: the progress of a candidate, the lane term of the straight plan
     keep = _straight_keep_speed(lat)
@@ -231,7 +247,7 @@ def test_per_candidate_predictions_are_used():
     traj[yielding, 0, 0, :, 1] = 40.0 * T  # the target pulls away from those plans
     pos = np.array([[5.55, 6.0]])
     traj[~yielding, 0, 0, :, 1] = 15.0 * T
-    s = P.score_plans(lat, EGO, traj, np.ones((n, 1, 1)), pos, [CAR])
+    s = P.score_plans(lat, EGO, traj, np.ones((n, 1, 1)), pos, [CAR], risk_options=BOXES)
     assert np.all(s.terms["risk"][yielding] == 0)
     assert np.all(s.terms["risk"][~yielding] > 0)
 
@@ -256,7 +272,7 @@ def test_constant_velocity_model_as_the_fixed_prediction():
     pred = ConstantVelocity(sigma0=0.1, sigma_rate=0.1)(SimpleNamespace(target_hist=hist))
     lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD)
     traj, prob = P.shared_prediction(pred.traj[0:1], pred.mode_prob[0:1], lat.position.shape[0])
-    s = P.score_plans(lat, EGO, traj, prob, [[5.55, 30.0]], [CAR])
+    s = P.score_plans(lat, EGO, traj, prob, [[5.55, 30.0]], [CAR], risk_options=BOXES)
     keep = _straight_keep_speed(lat)
     assert s.terms["risk"][keep] > 0 and s.terms["risk"][s.choice] == 0
 
@@ -265,7 +281,7 @@ def test_empty_lattice_has_no_choice():
     lat = plan_lattice(np.array([5.55, 0, 0, 0, 20.0, -8.0]), LANES, 1, ROAD)
     assert lat.position.shape[0] == 0
     traj, prob = P.shared_prediction(_cv_target(5.55, 30.0)[None], np.ones((1, 1)), 0)
-    s = P.score_plans(lat, EGO, traj, prob, [[5.55, 30.0]], [CAR])
+    s = P.score_plans(lat, EGO, traj, prob, [[5.55, 30.0]], [CAR], risk_options=BOXES)
     assert s.choice == -1 and s.cost.shape == (0,)
 
 
@@ -353,8 +369,9 @@ def test_risk_slack_keeps_progress_from_buying_risk():
     prob = np.array([[0.3, 0.7]])
     traj_n, prob_n = P.shared_prediction(traj, prob, n)
     args = (lat, EGO, traj_n, prob_n, [[5.55, 30.0]], [CAR])
-    plain = P.score_plans(*args, weights=P.CostWeights(risk=1.0, risk_slack=None))
-    safe = P.score_plans(*args, weights=P.CostWeights(risk=1.0))
+    loose = P.RiskOptions(model="boxes", collision_threshold=1.0)  # p = 0.3: no predicted leader collision
+    plain = P.score_plans(*args, weights=P.CostWeights(risk=1.0, risk_slack=None), risk_options=loose)
+    safe = P.score_plans(*args, weights=P.CostWeights(risk=1.0), risk_options=loose)
     assert plain.choice == int(np.argmin(plain.cost))
     risk = safe.terms["risk"]
     assert risk[plain.choice] > risk.min() + 0.05  # the plain choice buys progress with risk

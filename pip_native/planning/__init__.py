@@ -4,13 +4,17 @@ cost, the choice.
 * :func:`plan_lattice` (C++ kernel, :mod:`pip_native.kernels.lattice`): candidate plans from the ego state and the
   lane layout, infeasible ones removed with the reason counted.
 * :func:`collision_risk`, :func:`score_plans` (:mod:`.cost`): risk from per-candidate predictions with
-  :func:`pip_native.kernels.first_collision`, cost terms and the chosen candidate; :func:`shared_prediction` for
+  :func:`pip_native.kernels.collision_probability` (or grown boxes, :func:`pip_native.kernels.first_collision`),
+  split by leader / follower / side, cost terms and the chosen candidate; :func:`shared_prediction` for
   predictors that ignore the plan (the constant-velocity / fixed-prediction baseline).
+* :func:`with_fallback` (:mod:`.fallback`): the braking candidate that :meth:`Planner.candidates` always appends.
 """
 
 from ..kernels.lattice import LATTICE_REASONS, Lattice, LatticeOptions, plan_lattice
 from .cost import (
     REACTIONS,
+    RELATIONS,
+    RISK_MODELS,
     SIGMA_MODES,
     CostWeights,
     Risk,
@@ -21,6 +25,7 @@ from .cost import (
     shared_prediction,
     target_poses,
 )
+from .fallback import is_fallback, with_fallback
 from .planner import Planner, PlanResult, default_plan
 from .predict import CandidatePrediction, predict_candidates, predict_candidates_loop, uses_plan
 from .restrict import restrict_lattice
@@ -40,6 +45,10 @@ __all__ = [
     "LatticeOptions",
     "plan_lattice",
     "REACTIONS",
+    "RELATIONS",
+    "RISK_MODELS",
+    "with_fallback",
+    "is_fallback",
     "SIGMA_MODES",
     "CostWeights",
     "Risk",

@@ -6,7 +6,16 @@ relative to the target's position at t, steps at dt, 2 dt, ... (0.2 .. 5 s). For
 the ego plan, hence one prediction per candidate: traj (N, M, K, T, 5), mode_prob (N, M, K). A planner that
 predicts once for every candidate (constant velocity, or PiP fed a fixed plan) uses :func:`shared_prediction`.
 
-Collision: every target's box sits at its predicted mean, pointing along the mean's displacement since the last
+Collision, model "probability" (the default, RiskOptions.model): every target's box sits at its predicted
+mean's centre, its centre the predicted bivariate Gaussian, pointing along the mean's displacement (below);
+:func:`pip_native.kernels.collision_probability` gives the probability that the ego's and the target's boxes
+overlap at each step, p_t. Steps along one predicted trajectory are strongly correlated (one mode's error is a
+drift that persists), so the probability of a collision within the horizon is taken as max_t p_t (exact for
+fully correlated steps, a lower bound of the union; independent steps would give 1 - prod(1 - p_t), which
+counts one persistent near miss 25 times), discounted: max_t p_t exp(-t / tau). A mode's "first step" is the
+first with p_t >= RiskOptions.collision_threshold.
+
+Collision, model "boxes" (the previous default): every target's box sits at its predicted mean, pointing along the mean's displacement since the last
 step (along the road, pi/2, when it moved less than 1 mm), its length grown by ``sigma_scale`` times the predicted
 standard deviation along that heading and its width by the one across it (see SIGMA_MODES); the ego's box follows
 the plan with its heading. :func:`pip_native.kernels.first_collision` (per-plan others, or shared ones for a
@@ -23,6 +32,7 @@ import numpy as np
 from .._validate import as_float, as_scalar
 from ..kernels.collision import first_collision
 from ..kernels.lattice import Lattice
+from ..kernels.risk import collision_probability
 from ..spec import SPEC
 
 __all__ = [
@@ -37,6 +47,8 @@ __all__ = [
     "target_poses",
     "SIGMA_MODES",
     "REACTIONS",
+    "RISK_MODELS",
+    "RELATIONS",
 ]
 
 _HALF_PI = 0.5 * np.pi
@@ -58,10 +70,27 @@ MIN_MODE_PROB = 0.01
 #: How a plan-conditioned prediction enters the risk, see RiskOptions.reactions.
 REACTIONS = ("robust", "trust")
 
+#: How predictions become a per-mode risk, see RiskOptions.model.
+RISK_MODELS = ("probability", "boxes")
+
+#: Where a target is relative to the ego at the step that sets its risk (ego frame: along and across the ego's
+#: heading): "leader" ahead within half a lane (``CostWeights.lane_width``) across, the ego runs into it;
+#: "follower" behind within half a lane, it runs into the ego; "side" otherwise.
+RELATIONS = ("leader", "follower", "side")
+
 
 @dataclass(frozen=True)
 class RiskOptions:
     """How predictions become a collision risk."""
+
+    model: str = "probability"
+    """"probability": the per-step collision probability of the Gaussian predictions
+    (:func:`~pip_native.kernels.collision_probability`), max over the steps, discounted; "boxes": the first
+    overlap of boxes grown by ``sigma_scale`` sigma (:func:`~pip_native.kernels.first_collision`), discounted
+    (``sigma_scale`` and ``sigma`` apply to "boxes" only). See RISK_MODELS and the module's docstring."""
+    collision_threshold: float = 0.25
+    """model "probability": a step whose collision probability is at least this counts as a predicted collision
+    (Risk.first_step, the figures' and JSON's "collides", and the safe fallback's rule in :func:`score_plans`)."""
 
     sigma_scale: float = 2.0
     """k: a target's box grows by k * sigma [m] at each step, ahead and behind / to both sides (0: boxes at the
@@ -88,8 +117,10 @@ class RiskOptions:
 class CostWeights:
     """cost = risk * R + progress * (-P / P_ref) + jerk * J + lat_accel * A + lane * D, lower is better, with
 
-    * R: the collision risk, sum over targets and modes of P(mode) * exp(-t_first / tau) (0 when nothing hits);
-      in [0, number of targets], plus exp(-t / tau) when the ego passes the end of its lane at t (``lane_ends``
+    * R: the collision risk, sum over targets and modes of P(mode) * w * the mode's risk (RiskOptions.model:
+      max_t p_t exp(-t / tau), or exp(-t_first / tau) for "boxes"; 0 when nothing hits), w = ``risk_leader``,
+      ``risk_follower`` or ``risk_side`` by where the target is at the step that sets it (RELATIONS): in
+      [0, number of targets], plus exp(-t / tau) when the ego passes the end of its lane at t (``lane_ends``
       of :func:`score_plans`). A likely collision outweighs everything else with the defaults.
     * P: progress, the longitudinal distance covered over the horizon [m]; P_ref = ``reference_progress`` or, if
       None, the largest P among the candidates (at least 1 m), so -P / P_ref is in [-1, 0].
@@ -101,6 +132,13 @@ class CostWeights:
     """
 
     risk: float = 10.0
+    risk_leader: float = 1.0
+    """w of a target ahead in the ego's lane at the colliding step: the ego runs into it."""
+    risk_follower: float = 0.5
+    """w of a target behind in the ego's lane: a follower that does not brake as predicted runs into the ego (it
+    can still brake; the ego braking hard for a leader must not be ruled out by it)."""
+    risk_side: float = 1.0
+    """w of a target beside (more than half a lane across): cut-ins, merges, the ego's own lane changes."""
     progress: float = 1.0
     jerk: float = 0.002
     lat_accel: float = 0.01
@@ -113,13 +151,24 @@ class CostWeights:
     """safety first: only the candidates whose risk R is at most the smallest R among them plus this are chosen
     from (by cost), so that progress and comfort never buy risk beyond it; when every candidate is likely to
     collide, the choice is then the one that collides least or latest (typically the hardest braking). None:
-    the plain lowest cost."""
+    the plain lowest cost. Before it, the safe fallback's rule: a candidate with a predicted collision with a
+    leader (term "leader_collision", the sum over leaders of P(mode) * the mode's collision probability within
+    the horizon, at least RiskOptions.collision_threshold) is chosen only when every candidate has one."""
 
 
 class Risk(NamedTuple):
-    risk: np.ndarray  #: (N,) sum over targets and modes of P(mode) * exp(-t_first / tau)
+    risk: np.ndarray  #: (N,) sum over targets and modes of P(mode) * the mode's discounted risk
     first_step: np.ndarray  #: (N, M, K) int64, first colliding step (0-based), -1 for none or a skipped mode
     checked: np.ndarray  #: (N, M, K) bool, mode_prob >= min_mode_prob
+    #: (N, M, K) the mode's discounted risk: "probability" max_t p_t exp(-t / tau), "boxes" exp(-t_first / tau)
+    mode_risk: "np.ndarray | None" = None
+    #: (N, M, K) int64, the step that sets it (argmax; "boxes": the first hit), -1 where the risk is 0
+    risk_step: "np.ndarray | None" = None
+    #: (N, M, K) undiscounted collision probability within the horizon ("boxes": 1 where they overlap)
+    probability: "np.ndarray | None" = None
+    #: (N, M, K, 2) the target's predicted mean relative to the ego at risk_step, along and across the ego's
+    #: heading [m] (NaN where risk_step is -1)
+    offset: "np.ndarray | None" = None
 
 
 @dataclass
@@ -154,6 +203,11 @@ def _numpy(x):
 def _check_options(options: RiskOptions):
     if not isinstance(options, RiskOptions):
         raise TypeError(f"`options` must be a RiskOptions; got {type(options).__name__}")
+    if options.model not in RISK_MODELS:
+        raise ValueError(f"`options.model` must be one of {RISK_MODELS}; got {options.model!r}")
+    c = as_scalar("options.collision_threshold", options.collision_threshold, positive=True)
+    if c > 1:
+        raise ValueError(f"`options.collision_threshold` must be in (0, 1]; got {c}")
     as_scalar("options.sigma_scale", options.sigma_scale, minimum=0.0)
     if options.sigma not in SIGMA_MODES:
         raise ValueError(f"`options.sigma` must be one of {SIGMA_MODES}; got {options.sigma!r}")
@@ -249,8 +303,10 @@ def collision_risk(
     ``mode_prob`` (N, M, K): the prediction made for each candidate; ``target_position`` (M, 2) the targets'
     current (x, y) [m]; ``target_size`` (M, 2) (length, width) [m].
 
-    risk[n] = sum over (m, k) with mode_prob >= min_mode_prob of mode_prob[n, m, k] * exp(-t / tau), t the time of
-    the first step at which the ego's box and the target's grown box overlap (no term when they never do).
+    risk[n] = sum over (m, k) with mode_prob >= min_mode_prob of mode_prob[n, m, k] * the mode's risk: model
+    "probability" max over the steps of p_t exp(-t / tau), p_t the probability that the boxes overlap at step t
+    (t its time); model "boxes" exp(-t / tau), t the time of the first step at which the ego's box and the
+    target's grown box overlap (no term when they never do).
     """
     options = RiskOptions() if options is None else options
     _check_options(options)
@@ -281,24 +337,83 @@ def collision_risk(
         raise ValueError(f"`traj` has {traj.shape[3]} steps; the plans have {t} (the same prediction steps)")
     checked = mode_prob >= options.min_mode_prob
     b_poses, cos, sin = _poses_and_axes(traj, target_position)  # (N or 1, M, K, T, 3)
-    inflate = options.sigma_scale * _sigma(traj, options.sigma, cos, sin)  # (N or 1, M, K, T[, 2])
     skip = ~checked[:1] if shared else ~checked
-    if skip.any():
-        b_poses[skip] = (_FAR, _FAR, 0.0)
-        inflate[skip] = 0.0
     rows = (m * k,) if shared else (n, m * k)
-    first = first_collision(
-        ego_poses,
-        ego_size,
-        b_poses.reshape(rows + (t, 3)),
-        np.repeat(target_size, k, axis=0),
-        inflate.reshape(rows + (t,) + inflate.shape[4:]),
-    ).reshape(n, m, k)
-    first[~checked] = -1
-    hit = first >= 0
-    discount = np.exp(-options.dt * (first + 1.0) / options.time_constant)
-    risk = np.where(hit, mode_prob * discount, 0.0).sum(axis=(1, 2))
-    return Risk(risk, first, checked)
+    times = options.dt * (np.arange(t) + 1.0)
+    discount = np.exp(-times / options.time_constant)  # (T,)
+    if options.model == "probability":
+        cov = np.ascontiguousarray(traj[..., 2:5])
+        if skip.any():
+            b_poses[skip] = (_FAR, _FAR, 0.0)
+            cov[skip] = (0.0, 0.0, 0.0)
+        per_step = collision_probability(
+            ego_poses,
+            ego_size,
+            b_poses.reshape(rows + (t, 3)),
+            np.repeat(target_size, k, axis=0),
+            cov.reshape(rows + (t, 3)),
+        ).reshape(n, m, k, t)
+        per_step[~checked] = 0.0
+        weighted = per_step * discount
+        risk_step = weighted.argmax(axis=3) if t else np.zeros((n, m, k), np.int64)
+        mode_risk = np.take_along_axis(weighted, risk_step[..., None], axis=3)[..., 0] if t else np.zeros((n, m, k))
+        probability = per_step.max(axis=3) if t else np.zeros((n, m, k))
+        above = per_step >= options.collision_threshold
+        first = np.where(above.any(axis=3), above.argmax(axis=3), -1) if t else np.full((n, m, k), -1, np.int64)
+    else:
+        inflate = options.sigma_scale * _sigma(traj, options.sigma, cos, sin)  # (N or 1, M, K, T[, 2])
+        if skip.any():
+            b_poses[skip] = (_FAR, _FAR, 0.0)
+            inflate[skip] = 0.0
+        first = first_collision(
+            ego_poses,
+            ego_size,
+            b_poses.reshape(rows + (t, 3)),
+            np.repeat(target_size, k, axis=0),
+            inflate.reshape(rows + (t,) + inflate.shape[4:]),
+        ).reshape(n, m, k)
+        first[~checked] = -1
+        hit = first >= 0
+        mode_risk = np.where(hit, np.exp(-options.dt * (first + 1.0) / options.time_constant), 0.0)
+        risk_step, probability = first, hit.astype(np.float64)
+    risk_step = np.where(mode_risk > 0, risk_step, -1)
+    risk = (mode_prob * mode_risk).sum(axis=(1, 2))
+    return Risk(risk, first, checked, mode_risk, risk_step, probability, _offset(ego_poses, b_poses, risk_step))
+
+
+def _offset(ego_poses, b_poses, step):
+    """(N, M, K, 2) the targets' means at ``step`` (N, M, K) relative to the ego there, in the ego's frame."""
+    n, m, k = step.shape
+    if ego_poses.shape[1] == 0:
+        return np.full((n, m, k, 2), np.nan)
+    s = np.maximum(step, 0)
+    target = np.take_along_axis(
+        np.broadcast_to(b_poses[..., :2], (n, m, k) + b_poses.shape[3:4] + (2,)), s[..., None, None], axis=3
+    )[..., 0, :]
+    ego = ego_poses[np.arange(n)[:, None, None], s]  # (N, M, K, 3)
+    dx, dy = target[..., 0] - ego[..., 0], target[..., 1] - ego[..., 1]
+    c, sn = np.cos(ego[..., 2]), np.sin(ego[..., 2])
+    out = np.stack([dx * c + dy * sn, dy * c - dx * sn], axis=-1)
+    out[step < 0] = np.nan
+    return out
+
+
+def relations(offset, lane_width: float) -> np.ndarray:
+    """(...) int64 index into RELATIONS of each (..., 2) ``offset`` (along, across the ego's heading): leader
+    (0) ahead within half a lane across, follower (1) behind within it, side (2) otherwise (and where NaN)."""
+    along, across = offset[..., 0], offset[..., 1]
+    in_lane = np.abs(across) < 0.5 * lane_width
+    return np.where(in_lane & (along >= 0), 0, np.where(in_lane & (along < 0), 1, 2))
+
+
+def _split(risk: Risk, mode_prob, weights: CostWeights):
+    """Per candidate the risk by RELATIONS ({name: (N,)}, unweighted) and the leaders' collision probability
+    (sum over (target, mode) classed leader of P(mode) * the mode's probability within the horizon)."""
+    rel = relations(risk.offset, weights.lane_width)
+    prob = np.where(risk.checked, np.asarray(mode_prob, dtype=np.float64), 0.0)
+    contrib = prob * risk.mode_risk
+    parts = {name: np.where(rel == i, contrib, 0.0).sum(axis=(1, 2)) for i, name in enumerate(RELATIONS)}
+    return parts, np.where(rel == 0, prob * risk.probability, 0.0).sum(axis=(1, 2))
 
 
 def shared_prediction(traj, mode_prob, n_candidates: int):
@@ -378,15 +493,21 @@ def score_plans(
         reference = float(weights.reference_progress)
     else:
         reference = max(float(progress.max()) if n else 0.0, 1.0)
-    total_risk = risk.risk
+    parts, leader = _split(risk, _numpy(mode_prob), weights)
+    total_risk = sum(getattr(weights, f"risk_{name}") * parts[name] for name in RELATIONS) if n else np.zeros(0)
     extra = {}
     if default_prediction is not None:
         d_traj, d_prob = shared_prediction(*default_prediction, n)
-        default_risk = collision_risk(
-            ego_poses, ego_size, d_traj, d_prob, target_position, target_size, risk_options
-        ).risk
-        extra = {"risk_plan": risk.risk, "risk_default": default_risk}
-        total_risk = np.maximum(risk.risk, default_risk)
+        d_risk = collision_risk(ego_poses, ego_size, d_traj, d_prob, target_position, target_size, risk_options)
+        d_parts, d_leader = _split(d_risk, d_prob, weights)
+        default_risk = sum(getattr(weights, f"risk_{name}") * d_parts[name] for name in RELATIONS)
+        extra = {"risk_plan": total_risk, "risk_default": default_risk}
+        use_default = default_risk > total_risk
+        parts = {name: np.where(use_default, d_parts[name], parts[name]) for name in RELATIONS}
+        leader = np.maximum(leader, d_leader)
+        total_risk = np.maximum(total_risk, default_risk)
+    extra.update({f"risk_{name}": parts[name] for name in RELATIONS})
+    extra["leader_collision"] = leader
     end_term = np.zeros(n)
     if lane_ends is not None:
         ends = as_float("lane_ends", _numpy(lane_ends), shape=(plans.lanes.shape[0],), finite=False)
@@ -419,8 +540,9 @@ def score_plans(
     cost = sum(weighted.values()) if n else np.zeros(0)  # lane_end is inside risk, not weighted twice
     choice = -1
     if n:
-        eligible = (
-            np.ones(n, bool) if weights.risk_slack is None else total_risk <= total_risk.min() + weights.risk_slack
-        )
+        safe = leader < risk_options.collision_threshold
+        eligible = safe if safe.any() else np.ones(n, bool)
+        if weights.risk_slack is not None:
+            eligible &= total_risk <= total_risk[eligible].min() + weights.risk_slack
         choice = int(np.flatnonzero(eligible)[np.argmin(np.asarray(cost)[eligible])])
     return Scores(choice, np.asarray(cost, dtype=np.float64), terms, weighted, risk.first_step, reference, weights)

@@ -22,6 +22,7 @@ from ..amp import check_amp
 from ..kernels.lattice import Lattice, LatticeOptions, plan_lattice
 from ..spec import SPEC
 from .cost import CostWeights, RiskOptions, Scores, score_plans
+from .fallback import with_fallback
 from .predict import CandidatePrediction, plan_positions, predict_candidates, uses_plan
 from .scene import FUT_STEPS, Scene
 
@@ -144,7 +145,12 @@ class Planner:
         return float(self.risk_options.min_mode_prob)
 
     def candidates(self, scene: Scene) -> Lattice:
-        return plan_lattice(scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds, self.lattice_options)
+        """The lattice's candidates and, last, the safe fallback (:func:`~pip_native.planning.with_fallback`: brake
+        to a stop in lane)."""
+        lattice = plan_lattice(
+            scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds, self.lattice_options
+        )
+        return with_fallback(lattice, self.lattice_options)
 
     def plan(self, scene: Scene, lattice: "Lattice | None" = None, preferred_lateral=None) -> PlanResult:
         """One cycle on ``scene`` (a given ``lattice`` replaces the generated candidates; ``preferred_lateral``:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..kernels.lattice import LATTICE_REASONS, PER_CANDIDATE, Lattice
+from .fallback import is_fallback
 
 __all__ = ["restrict_lattice", "PER_CANDIDATE"]
 
@@ -19,7 +20,8 @@ def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lat
     """The lattice without the candidates whose ego box (``length`` x ``width`` [m], centred on the candidate's
     position) ``area.forbidden(position (N, T, 2), length, width) -> (N, T) bool`` rejects at any future sample;
     they are counted as ``off_road`` in ``rejected_per_state``. When every candidate is rejected, those that enter
-    the forbidden area last are kept (the ego then brakes or merges as late as it can)."""
+    the forbidden area last are kept (the ego then brakes or merges as late as it can). The safe fallback
+    (:func:`~pip_native.planning.fallback.is_fallback`, the braking candidate) is never dropped."""
     pos = lattice.position
     future = pos[:, 1:] if lattice.times.shape[0] and lattice.times[0] == 0 else pos
     n = future.shape[0]
@@ -30,6 +32,7 @@ def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lat
     keep = first_bad == bad.shape[1]
     if not keep.any():
         keep = first_bad == first_bad.max()
+    keep |= is_fallback(lattice)
     if keep.all():
         return lattice
     rejected = lattice.rejected_per_state.copy()
