@@ -49,6 +49,7 @@ __all__ = [
     "REACTIONS",
     "RISK_MODELS",
     "RELATIONS",
+    "relations",
 ]
 
 _HALF_PI = 0.5 * np.pi

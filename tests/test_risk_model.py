@@ -1,0 +1,145 @@
+"""The collision-probability risk model of planning.cost: its per-mode risk from the kernel's per-step
+probabilities, the first predicted step, the leader / follower / side split and its weights, the safe fallback
+(a braking candidate always there, never dropped by restrict_lattice) and the no-leader-collision rule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pip_native import planning as P
+from pip_native.kernels import LatticeOptions, collision_probability, plan_lattice
+
+LANES = np.array([1.85, 5.55, 9.25])
+ROAD = (0.0, 11.1)
+EGO = np.array([4.8, 1.9])
+CAR = np.array([4.8, 1.9])
+T = 0.2 * np.arange(1, 26)
+
+
+def _straight(x=5.55, y0=0.0, v=25.0):
+    ego = np.zeros((1, 25, 3))
+    ego[0, :, 0], ego[0, :, 1], ego[0, :, 2] = x, y0 + v * T, 0.5 * math.pi
+    return ego
+
+
+def _target(vx=0.0, vy=0.0, sx=0.3, sy=0.6, rho=0.0):
+    traj = np.zeros((1, 1, 1, 25, 5))
+    traj[..., 0], traj[..., 1], traj[..., 2], traj[..., 3], traj[..., 4] = vx * T, vy * T, sx, sy, rho
+    return traj
+
+
+def test_mode_risk_is_the_discounted_max_of_the_kernel():
+    ego, traj = _straight(), _target(vy=18.0, sx=0.4, sy=1.5)
+    opts = P.RiskOptions(time_constant=3.0)
+    r = P.collision_risk(ego, EGO, traj, [[[0.7]]], [[5.55, 25.0]], [CAR], opts)
+    # the kernel on the same boxes: the target's means, heading along the road (it moves straight ahead)
+    poses = np.stack([np.full(25, 5.55), 25.0 + 18.0 * T, np.full(25, 0.5 * math.pi)], -1)[None]
+    p = collision_probability(ego, EGO, poses, [CAR], np.tile([0.4, 1.5, 0.0], (1, 25, 1)))[0, 0]
+    weighted = p * np.exp(-T / 3.0)
+    assert r.mode_risk[0, 0, 0] == pytest.approx(weighted.max(), rel=1e-12)
+    assert r.risk[0] == pytest.approx(0.7 * weighted.max(), rel=1e-12)
+    assert r.risk_step[0, 0, 0] == weighted.argmax()
+    assert r.probability[0, 0, 0] == pytest.approx(p.max(), rel=1e-12)
+    assert r.first_step[0, 0, 0] == np.flatnonzero(p >= opts.collision_threshold)[0]
+    assert P.relations(r.offset, 3.7)[0, 0, 0] == P.RELATIONS.index("leader")
+
+
+def test_probability_grows_with_uncertainty_where_the_boxes_miss():
+    """A target one lane over: its means never touch the ego, a wide lateral sigma gives it a probability."""
+    ego = _straight(v=20.0)
+    near = P.collision_risk(ego, EGO, _target(vy=20.0, sx=0.2), [[[1.0]]], [[9.25, 0.0]], [CAR])
+    wide = P.collision_risk(ego, EGO, _target(vy=20.0, sx=2.0), [[[1.0]]], [[9.25, 0.0]], [CAR])
+    assert near.risk[0] < 1e-6 < wide.risk[0] < 0.5
+    assert P.relations(wide.offset, 3.7)[0, 0, 0] == P.RELATIONS.index("side")
+
+
+def test_skipped_modes_add_nothing():
+    r = P.collision_risk(
+        _straight(), EGO, np.concatenate([_target()] * 2, axis=2), [[[1e-4, 0.3]]], [[5.55, 20.0]], [CAR]
+    )
+    assert r.mode_risk[0, 0, 0] == 0 and r.risk_step[0, 0, 0] == -1 and r.first_step[0, 0, 0] == -1
+    assert r.risk[0] == pytest.approx(0.3 * r.mode_risk[0, 0, 1])
+
+
+def test_relations():
+    offsets = np.array([[10.0, 0.5], [-8.0, -1.0], [0.5, 3.0], [-20.0, 2.0], [np.nan, np.nan]])
+    assert P.relations(offsets, 3.7).tolist() == [0, 1, 2, 2, 2]
+
+
+def _lattice(v=25.0):
+    return plan_lattice(np.array([5.55, 0, 0, 0, v, 0]), LANES, 1, ROAD)
+
+
+def test_follower_weighs_less_than_a_leader():
+    """The same closing speed and gap, once ahead (the ego runs into it), once behind (it runs into the ego)."""
+    lat = P.with_fallback(_lattice(25.0))
+    n = lat.position.shape[0]
+    lead = P.shared_prediction(_target(vy=10.0)[0], [[1.0]], n)
+    follow = P.shared_prediction(_target(vy=40.0)[0], [[1.0]], n)
+    s_lead = P.score_plans(lat, EGO, *lead, [[5.55, 30.0]], [CAR], risk_options=P.RiskOptions(reactions="trust"))
+    s_follow = P.score_plans(lat, EGO, *follow, [[5.55, -30.0]], [CAR])
+    w = P.CostWeights()
+    for s, name in ((s_lead, "risk_leader"), (s_follow, "risk_follower")):
+        others = [k for k in ("risk_leader", "risk_follower", "risk_side") if k != name]
+        assert s.terms[name].max() > 0.3
+        np.testing.assert_allclose(
+            s.terms["risk"],
+            getattr(w, name) * s.terms[name] + sum(getattr(w, k) * s.terms[k] for k in others) + s.terms["lane_end"],
+        )
+    assert w.risk_follower < w.risk_leader
+
+
+def test_brake_profile_within_limits_and_stops():
+    times = 0.2 * np.arange(1, 26)
+    y, v, a, j, stop = P.fallback.brake_profile(12.0, 1.0, times, 6.0, 10.0)
+    assert np.all(np.diff(y) >= -1e-12) and np.all(v >= 0) and np.all(a >= -6.0 - 1e-12) and np.all(np.abs(j) <= 10.0)
+    # the ramp from +1 to -6 m/s^2 takes 0.7 s; then -6 m/s^2: v(0.7) = 12 + 0.7 - 0.5 * 10 * 0.49 = 10.25
+    assert stop == pytest.approx(0.7 + 10.25 / 6.0, abs=2e-3)
+    assert v[-1] == 0 and y[-1] == pytest.approx(y[times > stop + 0.2][0])
+
+
+def test_fallback_is_always_a_candidate_and_never_restricted():
+    opts = LatticeOptions()
+    lat = P.with_fallback(_lattice(), opts)
+    fb = P.is_fallback(lat)
+    assert fb.sum() == 1 and fb[-1]
+    i = lat.position.shape[0] - 1
+    assert lat.lane_offset[i] == 0 and lat.target_speed[i] == 0
+    np.testing.assert_array_equal(lat.position[i, :, 0], 5.55)
+    assert np.all(lat.acceleration[i, :, 1] >= opts.lon_accel_min - 1e-12)
+
+    class Everything:  # an area that forbids every position
+        def forbidden(self, position, length, width):
+            return np.ones(position.shape[:2], bool)
+
+    kept = P.restrict_lattice(lat, Everything(), *EGO)
+    assert P.is_fallback(kept).any()
+
+
+def test_choice_never_prefers_a_leader_collision():
+    """A leader stopped 40 m ahead, certain; progress weighted so high that the plain cost would run into it:
+    the choice is a plan without a predicted leader collision (the fallback brakes in time)."""
+    lat = P.with_fallback(
+        plan_lattice(np.array([5.55, 0, 0, 0, 15.0, 0]), LANES, 1, ROAD, LatticeOptions(lane_offsets=(0,)))
+    )
+    n = lat.position.shape[0]
+    traj, prob = P.shared_prediction(_target(sx=0.1, sy=0.2)[0], [[1.0]], n)
+    weights = P.CostWeights(risk=0.01, progress=100.0, risk_slack=None)
+    s = P.score_plans(lat, EGO, traj, prob, [[5.55, 40.0]], [CAR], weights=weights)
+    leader = s.terms["leader_collision"]
+    assert (leader >= 0.25).any() and (leader < 0.25).any()
+    assert leader[s.choice] < 0.25
+    assert int(np.argmin(s.cost)) != s.choice  # the plain lowest cost would have hit it
+
+
+def test_boxes_model_kept_and_options_checked():
+    ego, traj = _straight(), _target(vy=15.0)
+    boxes = P.collision_risk(ego, EGO, traj, [[[1.0]]], [[5.55, 20.0]], [CAR], P.RiskOptions(model="boxes"))
+    assert boxes.first_step[0, 0, 0] >= 0 and boxes.probability[0, 0, 0] == 1.0
+    assert boxes.mode_risk[0, 0, 0] == pytest.approx(math.exp(-0.2 * (boxes.first_step[0, 0, 0] + 1) / 4.0))
+    for bad, match in (({"model": "maybe"}, "options.model"), ({"collision_threshold": 0.0}, "collision_threshold")):
+        with pytest.raises(ValueError, match=match):
+            P.collision_risk(ego, EGO, traj, [[[1.0]]], [[5.55, 20.0]], [CAR], P.RiskOptions(**bad))
