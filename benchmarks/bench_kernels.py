@@ -17,7 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import emit_report, machine_info  # noqa: E402
 
-AREAS = ["tracks", "grid", "polynomial", "collision", "lattice"]
+AREAS = ["tracks", "grid", "polynomial", "collision", "risk", "lattice"]
 
 
 def main(argv=None) -> int:

@@ -15,6 +15,7 @@ KERNELS = {
     "grid_lane",
     "quintic_fit",
     "collision",
+    "collision_probability",
     "lattice",
 }
 

@@ -10,7 +10,7 @@ namespace {
 
 constexpr double kMinSigma = 1e-6;      // [m] smaller standard deviations count as this (a point mass, in effect)
 constexpr double kMaxRho = 1.0 - 1e-6;  // larger |rho| counts as this (a degenerate Gaussian, in effect)
-constexpr double kFar = 8.5;            // [sigma] beyond: P(outside) < 1e-16 per half-plane
+constexpr double kFar = 6.0;            // [sigma] beyond: P(outside) < 1e-9 per half-plane
 constexpr double kAngle = 4.0;          // d at or beyond: the triangle integral in the angle
 constexpr double kInner = 2.0;          // |s| up to: Gauss-Legendre in s; beyond, in 1/s
 constexpr double kTwoPi = 6.283185307179586;

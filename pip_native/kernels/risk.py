@@ -62,8 +62,8 @@ def collision_probability(
     Gaussian's whitened frame, the signed sum over the octagon's 8 edges of the triangle masses (mean, edge), each
     by 8-point Gauss-Legendre quadrature in a variable chosen by the mean's distance from the edge (error below
     2e-7 per triangle against the exact Owen's T form, about 1e-6 per step at worst; tests/test_risk.py measures
-    it against Monte Carlo too). Steps whose mean lies 8.5 sigma beyond one of the four box axes give exactly 0,
-    8.5 sigma inside all four exactly 1 (error below 1e-15); the bounding circles reject far ones first.
+    it against Monte Carlo too). Steps whose mean lies 6 sigma beyond one of the four box axes give exactly 0,
+    6 sigma inside all four exactly 1 (error below 1e-8); the bounding circles reject far ones first.
     Single thread, GIL released.
     """
     args = prepare_probability(a_poses, a_size, b_poses, b_size, b_cov)

@@ -12,7 +12,7 @@ from ..kernels.risk import prepare_probability
 
 MIN_SIGMA = 1e-6  #: [m] smaller standard deviations count as this
 MAX_RHO = 1.0 - 1e-6  #: larger |rho| counts as this
-FAR = 8.5  #: [sigma] rejects, and edges whose triangle is its angle / 2 pi
+FAR = 6.0  #: [sigma] rejects, and edges whose triangle is its angle / 2 pi
 ANGLE = 4.0  #: a mean this far (whitened) from an edge's line: the triangle integral in the angle
 INNER = 2.0  #: |s| up to this: Gauss-Legendre in s, beyond in 1 / s
 NODES, WEIGHTS = np.polynomial.legendre.leggauss(8)

@@ -23,9 +23,9 @@ namespace pip {
 //! signed sum over its 8 edges of the mass of the triangle (mean, edge start, edge end), each a 1-D integral along
 //! the edge of d g(d^2 + s^2) with g(x) = (1 - exp(-x/2)) / x (d: the mean's distance from the edge's line), by
 //! 8-point Gauss-Legendre in s for |s| <= 2, in 1/s beyond, or in the angle when d >= 4 (a triangle's mass within
-//! 2e-7 of the exact one, Owen's T). Edges at d >= 8.5 take their angle / 2 pi exactly. A step whose mean lies
-//! more than 8.5 standard deviations (along one of the four box axes) outside the octagon gives 0, more than that
-//! inside on every axis 1 (error < 1e-15). All inputs finite, else std::invalid_argument naming the argument.
+//! 2e-7 of the exact one, Owen's T). Edges at d >= 6 take their angle / 2 pi (error < 1e-8). A step whose mean lies
+//! more than 6 standard deviations (along one of the four box axes) outside the octagon gives 0, more than that
+//! inside on every axis 1 (error < 1e-8). All inputs finite, else std::invalid_argument naming the argument.
 //! Single thread.
 MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
                            const RefMatD& b_cov, Index steps, bool per_plan);
