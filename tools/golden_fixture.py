@@ -279,6 +279,53 @@ def collision_cases(w: Writer, rng):
     collision_case(w, "touching", ea, [4.0, 2.0], eb, np.array([[4.0, 2.0]] * 3), None, exact=True)
 
 
+def probability_case(w: Writer, label, a, a_size, b, b_size, cov):
+    p, t = a.shape[:2]
+    per_plan = b.ndim == 4
+    rows = p * b.shape[1] if per_plan else b.shape[0]
+    want = R.collision_probability(a, a_size, b, b_size, cov)
+    assert ((want > 0) & (want < 1)).any(), label  # the quadrature, not only the rejects
+    w.case(
+        "collision_probability",
+        label,
+        # libm's cos/sin may differ in the last bit between CPUs; a 6-sigma reject then changes a value by < 1e-8
+        (1e-9, 1e-8),
+        a_poses=a.reshape(p, -1),
+        a_size=np.asarray(a_size, dtype=np.float64).reshape(-1, 2),
+        b_poses=b.reshape(rows, -1),
+        b_size=b_size,
+        b_cov=cov.reshape(rows, -1),
+        steps=t,
+        per_plan=per_plan,
+        want=want.reshape(p, -1),
+    )
+
+
+def probability_cases(w: Writer, rng):
+    t = SPEC.future_steps
+    a = traffic(rng, 6, t, 30.0)
+    b = traffic(rng, 8, t, 40.0)
+    b_size = short(np.column_stack([rng.uniform(3.5, 12, 8), rng.uniform(1.6, 2.6, 8)]))
+
+    def cov(lead):
+        grow = np.linspace(0.2, 1.0, t)
+        return short(
+            np.stack(
+                [
+                    rng.uniform(0.1, 1.0, lead + (1,)) * grow,
+                    rng.uniform(0.3, 3.0, lead + (1,)) * grow,
+                    np.broadcast_to(rng.uniform(-0.8, 0.8, lead + (1,)), lead + (t,)),
+                ],
+                axis=-1,
+            )
+        )
+
+    probability_case(w, "shared", a, [4.5, 1.8], b, b_size, cov((8,)))
+    a_size = short(np.column_stack([rng.uniform(3.5, 5, 6), rng.uniform(1.6, 2.0, 6)]))
+    per = traffic(rng, 6 * 3, t, 40.0).reshape(6, 3, t, 3)
+    probability_case(w, "per_plan", a, a_size, per, b_size[:3], cov((6, 3)))
+
+
 def grid_cases(w: Writer, rng):
     _, _, cell_lon, cell_lat = GRID_KINDS["pip"]
     n = 400
@@ -415,6 +462,7 @@ def fixture() -> str:
     collision_cases(w, rng)
     grid_cases(w, rng)
     lattice_cases(w, rng)
+    probability_cases(w, rng)  # last: the cases before it keep their random draws
     return w.out.getvalue()
 
 

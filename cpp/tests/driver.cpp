@@ -24,6 +24,7 @@
 #include "pip/lattice.hpp"
 #include "pip/polynomial.hpp"
 #include "pip/resample.hpp"
+#include "pip/risk.hpp"
 #include "pip/samples.hpp"
 #include "pip/simd.hpp"
 
@@ -263,6 +264,12 @@ void run_collision(Report& r, const Case& c) {
   check_int(r, c, "want", out, -2);  // -2: undecided in the fixture (tools/golden_fixture.py)
 }
 
+void run_probability(Report& r, const Case& c) {
+  const MatD out = pip::collision_probability(c.matd("a_poses"), c.matd("a_size"), c.matd("b_poses"), c.matd("b_size"),
+                                              c.matd("b_cov"), c.integer("steps"), c.integer("per_plan") != 0);
+  check_float(r, c, "want", out);
+}
+
 pip::GridSpec grid_spec(const Case& c) {
   pip::GridSpec s;
   s.n_lon = c.integer("n_lon");
@@ -407,6 +414,7 @@ int main(int argc, char** argv) {
       {"quartic_bvp", [](Report& rr, const Case& c) { run_bvp(rr, c, false); }},
       {"poly_eval", run_poly_eval},
       {"first_collision", run_collision},
+      {"collision_probability", run_probability},
       {"place_on_grid", run_grid},
       {"plan_lattice", run_lattice},
   };
