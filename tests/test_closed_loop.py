@@ -150,7 +150,7 @@ def test_step_follows_the_chosen_candidate_exactly():
     dense = plan_lattice(
         scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds, replace(options, dt=0.1, steps=50)
     )
-    assert dense.position.shape[0] == result.n_candidates
+    assert dense.position.shape[0] == result.n_candidates - 1  # and, last, the braking fallback
     pos, vel, acc, fallback = cl.advance(result, scene.ego_state)
     assert not fallback
     c = result.choice
