@@ -360,7 +360,7 @@ def test_score_bad_input():
 def test_risk_slack_keeps_progress_from_buying_risk():
     """A leader 30 m ahead, 10 m/s slower, only in its most probable mode with p = 0.3 (else it pulls away): with
     a large risk slack (the plain lowest cost: progress outweighs a small risk), the choice may keep some risk;
-    with the default slack it is within 0.05 of the least risky candidate."""
+    with the default slack it is within that slack of the least risky candidate."""
     lat = plan_lattice(
         np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD, LatticeOptions(lane_offsets=(0,), lateral_durations=(3.0,))
     )
@@ -374,9 +374,10 @@ def test_risk_slack_keeps_progress_from_buying_risk():
     safe = P.score_plans(*args, weights=P.CostWeights(risk=1.0), risk_options=loose)
     assert plain.choice == int(np.argmin(plain.cost))
     risk = safe.terms["risk"]
-    assert risk[plain.choice] > risk.min() + 0.05  # the plain choice buys progress with risk
-    assert risk[safe.choice] <= risk.min() + 0.05
-    eligible = np.flatnonzero(risk <= risk.min() + 0.05)
+    slack = P.CostWeights().risk_slack
+    assert risk[plain.choice] > risk.min() + slack  # the plain choice buys progress with risk
+    assert risk[safe.choice] <= risk.min() + slack
+    eligible = np.flatnonzero(risk <= risk.min() + slack)
     assert safe.cost[safe.choice] == safe.cost[eligible].min()
     np.testing.assert_array_equal(safe.cost, plain.cost)  # the slack changes the choice, not the costs
 

@@ -129,9 +129,9 @@ def test_choice_never_prefers_a_leader_collision():
     traj, prob = P.shared_prediction(_target(sx=0.1, sy=0.2)[0], [[1.0]], n)
     weights = P.CostWeights(risk=0.01, progress=100.0, risk_slack=None)
     s = P.score_plans(lat, EGO, traj, prob, [[5.55, 40.0]], [CAR], weights=weights)
-    leader = s.terms["leader_collision"]
-    assert (leader >= 0.25).any() and (leader < 0.25).any()
-    assert leader[s.choice] < 0.25
+    leader, threshold = s.terms["leader_collision"], P.RiskOptions().collision_threshold
+    assert (leader >= threshold).any() and (leader < threshold).any()
+    assert leader[s.choice] < threshold
     assert int(np.argmin(s.cost)) != s.choice  # the plain lowest cost would have hit it
 
 

@@ -89,9 +89,11 @@ class RiskOptions:
     (:func:`~pip_native.kernels.collision_probability`), max over the steps, discounted; "boxes": the first
     overlap of boxes grown by ``sigma_scale`` sigma (:func:`~pip_native.kernels.first_collision`), discounted
     (``sigma_scale`` and ``sigma`` apply to "boxes" only). See RISK_MODELS and the module's docstring."""
-    collision_threshold: float = 0.25
+    collision_threshold: float = 0.1
     """model "probability": a step whose collision probability is at least this counts as a predicted collision
-    (Risk.first_step, the figures' and JSON's "collides", and the safe fallback's rule in :func:`score_plans`)."""
+    (Risk.first_step, the figures' and JSON's "collides", and the safe fallback's rule in :func:`score_plans`).
+    0.1 with CostWeights.risk_slack 0.01: on tuning seeds 1-10 of the closed-loop merge, 0.25 with 0.05 let PiP
+    run into a vehicle cutting in once (README, "Closed loop")."""
 
     sigma_scale: float = 2.0
     """k: a target's box grows by k * sigma [m] at each step, ahead and behind / to both sides (0: boxes at the
@@ -148,7 +150,7 @@ class CostWeights:
     """[m] lateral distance that counts as one lane in D."""
     reference_progress: "float | None" = None
     """[m] P_ref; None: the best candidate's progress."""
-    risk_slack: "float | None" = 0.05
+    risk_slack: "float | None" = 0.01
     """safety first: only the candidates whose risk R is at most the smallest R among them plus this are chosen
     from (by cost), so that progress and comfort never buy risk beyond it; when every candidate is likely to
     collide, the choice is then the one that collides least or latest (typically the hardest braking). None:
