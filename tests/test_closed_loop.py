@@ -287,6 +287,8 @@ def test_cli_writes_json(tmp_path, capsys):
             "--no-progress",
             "--reactions",
             "trust",
+            "--risk-model",
+            "boxes",
             "--sigma-scale",
             "1.5",
             "--device",
@@ -298,6 +300,7 @@ def test_cli_writes_json(tmp_path, capsys):
     assert doc["device"] == "cpu"
     assert doc["seeds"] == [4, 5] and doc["quick"] and doc["config"]["max_time"] == 3.0
     assert doc["risk_options"]["reactions"] == "trust" and doc["risk_options"]["sigma_scale"] == 1.5
+    assert doc["risk_options"]["model"] == "boxes"
     res = doc["models"]["cv"]
     assert res["aggregate"]["episodes"] == 2 and len(res["episodes"]) == 2
     assert [e["seed"] for e in res["episodes"]] == [4, 5]
@@ -323,6 +326,9 @@ def test_cli_needs_a_checkpoint_or_shipped_weights(tmp_path, capsys):
     with pytest.raises(SystemExit, match="2"):  # a bad number is an argparse error (one line, exit 2)
         cli.main(["closed-loop", "--models", "cv", "--sigma-scale", "-1", "--out", str(tmp_path), "--no-progress"])
     assert "argument --sigma-scale" in capsys.readouterr().err
+    # a box margin means nothing to the probability risk: refused instead of ignored
+    rc = cli.main(["closed-loop", "--models", "cv", "--sigma-scale", "1", "--out", str(tmp_path), "--no-progress"])
+    assert rc == 2 and "--sigma-scale applies to --risk-model boxes only" in capsys.readouterr().err
 
 
 @needs_sumo

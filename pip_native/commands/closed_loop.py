@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from .. import _atomic
+from ..planning.cost import RISK_MODELS
 from ..sim.scenarios import SCENARIOS
 from . import validators as V
 
@@ -147,11 +148,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "predicted reaction to each candidate alone (RiskOptions.reactions)",
     )
     p.add_argument(
+        "--risk-model",
+        choices=RISK_MODELS,
+        default=RISK_MODELS[0],
+        help="how predictions become a risk: 'probability' (default), the probability that the ego's box meets a "
+        "target's box whose centre is the predicted Gaussian; 'boxes', the ego's box against the target's box "
+        "grown by --sigma-scale sigma (RiskOptions.model)",
+    )
+    p.add_argument(
         "--sigma-scale",
         type=V.float_range(0.0, SIGMA_MAX),
         default=None,
         metavar="K",
-        help=f"grow the predicted boxes by K sigma along and across, 0 to {SIGMA_MAX:g} (default: 2, RiskOptions)",
+        help=f"with --risk-model boxes: grow the predicted boxes by K sigma along and across, 0 to {SIGMA_MAX:g} "
+        "(default: 2, RiskOptions.sigma_scale)",
     )
     p.add_argument(
         "--threads", type=V.threads, default=1, metavar="N", help=f"torch threads, 1 to {V.THREADS_MAX} (default: 1)"
@@ -368,6 +378,8 @@ def run(args) -> int:
         raise UserError(f"--threads must be at least 1; got {args.threads}")
     if args.sigma_scale is not None and not args.sigma_scale >= 0:
         raise UserError(f"--sigma-scale must be >= 0; got {args.sigma_scale:g}")
+    if args.sigma_scale is not None and args.risk_model != "boxes":
+        raise UserError(f"--sigma-scale applies to --risk-model boxes only (got --risk-model {args.risk_model})")
     if args.scenario not in SCENARIOS:
         raise UserError(f"--scenario: unknown scenario {args.scenario!r}; choose one of {', '.join(SCENARIOS)}")
     names = [n.strip() for n in args.models.split(",") if n.strip()]
@@ -402,7 +414,9 @@ def run(args) -> int:
     )
     lattice = QUICK_LATTICE if args.quick else CLOSED_LOOP_LATTICE
     risk = RiskOptions(
-        reactions=args.reactions, **({} if args.sigma_scale is None else {"sigma_scale": args.sigma_scale})
+        model=args.risk_model,
+        reactions=args.reactions,
+        **({} if args.sigma_scale is None else {"sigma_scale": args.sigma_scale}),
     )
     sc = get_scenario(config.scenario)
     _atomic.ensure_dir(args.out, "--out")

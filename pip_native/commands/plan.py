@@ -16,10 +16,13 @@ from . import validators as V
 EPILOG = """\
 A planning cycle: the lattice of candidate plans (lateral quintics to the lane centres x longitudinal quartics to
 target speeds, infeasible ones removed), every target's predicted future under each candidate (PiP: one batched
-pass, the observation side encoded once), the collision risk of each candidate against those predictions (boxes
-at the predicted means grown by 2 sigma along and across, weighted by maneuver probability; for PiP the larger of
-the risks under the candidate's own prediction and under the prediction for the ego's default continuation), the
-cost (risk, progress, comfort, lane) and the choice, the cheapest within 0.05 of the least risky candidate.
+pass, the observation side encoded once), the collision risk of each candidate against those predictions (the
+probability that the ego's box meets a target's box whose centre is the predicted Gaussian, per maneuver and step;
+a maneuver counts its largest step times exp(-t / 4 s), weighted by its probability and by where the target is:
+leader, side or follower; for PiP the larger of the risks under the candidate's own prediction and under the
+prediction for the ego's default continuation), the cost (risk, progress, comfort, lane) and the choice: the
+cheapest within 0.01 (CostWeights.risk_slack) of the least risky candidate, never one with a predicted collision
+with a leader while another has none; a braking plan in lane is always among the candidates.
 Between the prediction and the risk, targets in a lane that ends (an on-ramp's acceleration lane, a lane drop)
 are moved into the lane they merge into before its end when their predicted modes keep them in it past the end
 (pip_native.planning.topology; --no-expect-merges: used as predicted); the ego driving past the end of its own
