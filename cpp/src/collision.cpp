@@ -215,15 +215,36 @@ ChunkMasksFn pick_chunk_masks() {
 #endif
 }
 
+void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
+                  const RefMatD& b_inflate, Index steps, bool per_plan) {
+  const Index rows = detail::check_box_pairs(a_poses, a_size, b_poses, b_size, steps, per_plan);
+  if (b_inflate.rows() != 0 || b_inflate.cols() != 0) {
+    require_size("b_inflate", b_inflate.rows(), rows, "rows");
+    if (b_inflate.cols() != steps && b_inflate.cols() != 2 * steps)
+      fail("`b_inflate` has ", b_inflate.cols(), " columns; expected ", steps, " (one margin per step) or ", 2 * steps,
+           " (length and width margins per step)");
+  }
+  require_finite("b_inflate", b_inflate);
+  for (Index i = 0; i < b_inflate.rows(); ++i)
+    for (Index j = 0; j < b_inflate.cols(); ++j)
+      if (!(b_inflate(i, j) >= 0.0)) fail("`b_inflate` must be >= 0, got ", b_inflate(i, j), " at [", i, ", ", j, "]");
+}
+
+}  // namespace
+
+namespace detail {
+
+namespace {
 void check_sizes(const char* name, const RefMatD& size) {
   require_finite(name, size);
   for (Index i = 0; i < size.rows(); ++i)
     for (Index j = 0; j < 2; ++j)
       if (!(size(i, j) > 0.0)) fail("`", name, "` must be > 0, got ", size(i, j), " at [", i, ", ", j, "]");
 }
+}  // namespace
 
-void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
-                  const RefMatD& b_inflate, Index steps, bool per_plan) {
+Index check_box_pairs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
+                      Index steps, bool per_plan) {
   constexpr Index kMax = std::numeric_limits<Index>::max();
   if (steps < 0 || steps > kMax / 3) fail("`steps` must be in [0, ", kMax / 3, "], got ", steps);
   const Index P = a_poses.rows(), M = b_size.rows();
@@ -241,23 +262,14 @@ void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& 
   }
   if (b_poses.cols() != 3 * steps)
     fail("`b_poses` has ", b_poses.cols(), " columns; expected ", steps, " steps x 3 (x, y, heading) = ", 3 * steps);
-  if (b_inflate.rows() != 0 || b_inflate.cols() != 0) {
-    require_size("b_inflate", b_inflate.rows(), rows, "rows");
-    if (b_inflate.cols() != steps && b_inflate.cols() != 2 * steps)
-      fail("`b_inflate` has ", b_inflate.cols(), " columns; expected ", steps, " (one margin per step) or ", 2 * steps,
-           " (length and width margins per step)");
-  }
   require_finite("a_poses", a_poses);
   require_finite("b_poses", b_poses);
   check_sizes("a_size", a_size);
   check_sizes("b_size", b_size);
-  require_finite("b_inflate", b_inflate);
-  for (Index i = 0; i < b_inflate.rows(); ++i)
-    for (Index j = 0; j < b_inflate.cols(); ++j)
-      if (!(b_inflate(i, j) >= 0.0)) fail("`b_inflate` must be >= 0, got ", b_inflate(i, j), " at [", i, ", ", j, "]");
+  return rows;
 }
 
-}  // namespace
+}  // namespace detail
 
 MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
                      const RefMatD& b_inflate, Index steps, bool per_plan) {

@@ -1,5 +1,7 @@
 #include "pip/risk.hpp"
 
+#include "pip/collision.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -158,39 +160,17 @@ inline void cos_sin(double h, double& c, double& s) {
 #endif
 }
 
-void check_sizes(const char* name, const RefMatD& size) {
-  require_finite(name, size);
-  for (Index i = 0; i < size.rows(); ++i)
-    for (Index j = 0; j < 2; ++j)
-      if (!(size(i, j) > 0.0)) fail("`", name, "` must be > 0, got ", size(i, j), " at [", i, ", ", j, "]");
-}
-
 void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
                   const RefMatD& b_cov, Index steps, bool per_plan) {
-  constexpr Index kMax = std::numeric_limits<Index>::max();
-  if (steps < 0 || steps > kMax / 3) fail("`steps` must be in [0, ", kMax / 3, "], got ", steps);
-  const Index P = a_poses.rows(), M = b_size.rows();
-  if (a_poses.cols() != 3 * steps)
-    fail("`a_poses` has ", a_poses.cols(), " columns; expected ", steps, " steps x 3 (x, y, heading) = ", 3 * steps);
-  if (a_size.cols() != 2) fail("`a_size` has ", a_size.cols(), " columns; expected 2 (length, width)");
-  if (a_size.rows() != 1 && a_size.rows() != P)
-    fail("`a_size` has ", a_size.rows(), " rows; expected 1 (shared) or ", P, " (one per plan)");
-  if (b_size.cols() != 2) fail("`b_size` has ", b_size.cols(), " columns; expected 2 (length, width)");
-  if (per_plan && M != 0 && P > kMax / M) fail("P x M = ", P, " x ", M, " is too large");
-  const Index rows = per_plan ? P * M : M;
-  for (const auto& [name, arr, what] :
-       {std::tuple{"b_poses", &b_poses, "(x, y, heading)"}, std::tuple{"b_cov", &b_cov, "(sigma_x, sigma_y, rho)"}}) {
-    if (arr->rows() != rows) {
-      if (per_plan) fail("`", name, "` has ", arr->rows(), " rows; expected P x M = ", P, " x ", M, " = ", rows);
-      fail("`", name, "` has ", arr->rows(), " rows; expected M = ", M, " (one per row of `b_size`)");
-    }
-    if (arr->cols() != 3 * steps)
-      fail("`", name, "` has ", arr->cols(), " columns; expected ", steps, " steps x 3 ", what, " = ", 3 * steps);
+  const Index rows = detail::check_box_pairs(a_poses, a_size, b_poses, b_size, steps, per_plan);
+  if (b_cov.rows() != rows) {
+    if (per_plan)
+      fail("`b_cov` has ", b_cov.rows(), " rows; expected P x M = ", a_poses.rows(), " x ", b_size.rows(), " = ", rows);
+    fail("`b_cov` has ", b_cov.rows(), " rows; expected M = ", b_size.rows(), " (one per row of `b_size`)");
   }
-  require_finite("a_poses", a_poses);
-  require_finite("b_poses", b_poses);
-  check_sizes("a_size", a_size);
-  check_sizes("b_size", b_size);
+  if (b_cov.cols() != 3 * steps)
+    fail("`b_cov` has ", b_cov.cols(), " columns; expected ", steps,
+         " steps x 3 (sigma_x, sigma_y, rho) = ", 3 * steps);
   require_finite("b_cov", b_cov);
   for (Index i = 0; i < rows; ++i)
     for (Index t = 0; t < steps; ++t) {

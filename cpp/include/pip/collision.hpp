@@ -27,4 +27,12 @@ namespace pip {
 MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
                      const RefMatD& b_inflate, Index steps, bool per_plan);
 
+namespace detail {
+//! The checks every box-pair kernel (first_collision, collision_probability) makes of its common arguments, as
+//! documented above: steps, the shapes of a_poses, a_size, b_poses and b_size, finite poses, sizes > 0. Returns the
+//! number of b rows (M, or P*M when per_plan); std::invalid_argument naming the argument otherwise.
+Index check_box_pairs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
+                      Index steps, bool per_plan);
+}  // namespace detail
+
 }  // namespace pip
