@@ -253,37 +253,37 @@ class LatticeResult:
     def __repr__(self) -> str:
         ...
     @property
-    def acceleration(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]"]:
+    def acceleration(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.writeable", "flags.c_contiguous"]:
         """
         (N, T*2) [m/s^2]
         """
     @property
-    def heading(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]"]:
+    def heading(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.writeable", "flags.c_contiguous"]:
         """
         (N, T) [rad]
         """
     @property
-    def jerk(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]"]:
+    def jerk(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.writeable", "flags.c_contiguous"]:
         """
         (N, T*2) [m/s^3]
         """
     @property
-    def lane_offset(self) -> typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"]:
+    def lane_offset(self) -> typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]", "flags.writeable"]:
         """
         (N,)
         """
     @property
-    def lateral_duration(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"]:
+    def lateral_duration(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]", "flags.writeable"]:
         """
         (N,) [s]
         """
     @property
-    def longitudinal_duration(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"]:
+    def longitudinal_duration(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]", "flags.writeable"]:
         """
         (N,) [s]
         """
     @property
-    def position(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]"]:
+    def position(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.writeable", "flags.c_contiguous"]:
         """
         (N, T*2) [m]
         """
@@ -293,22 +293,22 @@ class LatticeResult:
         (B, 7) combinations not kept per state and reason
         """
     @property
-    def state(self) -> typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"]:
+    def state(self) -> typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]", "flags.writeable"]:
         """
         (N,) row of `state`
         """
     @property
-    def target_lane(self) -> typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"]:
+    def target_lane(self) -> typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]", "flags.writeable"]:
         """
         (N,) index into `lanes`
         """
     @property
-    def target_lateral(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"]:
+    def target_lateral(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]", "flags.writeable"]:
         """
         (N,) [m]
         """
     @property
-    def target_speed(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"]:
+    def target_speed(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]", "flags.writeable"]:
         """
         (N,) [m/s]
         """
@@ -318,7 +318,7 @@ class LatticeResult:
         (T,) [s]
         """
     @property
-    def velocity(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]"]:
+    def velocity(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.writeable", "flags.c_contiguous"]:
         """
         (N, T*2) [m/s]
         """
