@@ -270,6 +270,18 @@ def test_idm_respects_the_ramp_barrier():
         idm.plan(scene)
 
 
+def test_idm_barrier_check_uses_the_egos_lateral_speed():
+    """775 m: a lane change from rest across reaches the barrier's end (800 m) in time; one already moving
+    toward lane 4 at 1 m/s touches the barrier first, so MOBIL keeps the ramp."""
+    ramp = 4.5 * W
+    lanes = []
+    for vx in (0.0, -1.0):
+        scene = _scene(MERGE, (ramp, 775.0), 20.0)
+        scene.ego_state[1] = vx
+        lanes.append(cl.IDMPlanner(MERGE).plan(scene).target_lane)
+    assert lanes == [4, 5]
+
+
 # ---- with SUMO -----------------------------------------------------------------------------------------------
 
 

@@ -155,7 +155,7 @@ class IDMPlanner:
             if done or self.target not in lanes_here:
                 self.target = None
         if self.target is None:
-            self.target = self._mobil(veh, current, x, y, v, length, width, lanes_here)
+            self.target = self._mobil(veh, current, x, vx, y, v, length, width, lanes_here)
         target = self.target
         occupied = [k for k in range(1, g.n_lanes + 1) if self._in_lane(x, width, k)] or [current]
         acc = min(
@@ -165,8 +165,9 @@ class IDMPlanner:
         plan = self._trajectory(x, vx, y, v, acc, (target - 0.5) * g.lane_width)
         return IDMPlan(plan, acc, target, target != current)
 
-    def _mobil(self, veh, current, x, y, v, length, width, lanes_here) -> int:
-        """The lane the ego heads for: ``current`` or a neighbour MOBIL accepts (the best of them)."""
+    def _mobil(self, veh, current, x, vx, y, v, length, width, lanes_here) -> int:
+        """The lane the ego heads for: ``current`` or a neighbour MOBIL accepts (the best of them); the lane
+        change's check against the road's forbidden area starts from the ego's lateral speed ``vx``."""
         g, o = self.geometry, self.options
         lead_gap, lead_v, old_f, old_f_gap = self._neighbours(veh, current, y, length)
         a_cur = idm_acceleration(v, lead_v, lead_gap, o)
@@ -197,7 +198,7 @@ class IDMPlanner:
                 gain += o.politeness * (after - before)
             if route is not None and (lane - current) * (route - x) > 0:
                 gain = math.inf  # mandatory: leave the lane that ends whenever it is safe
-            plan = self._trajectory(x, 0.0, y, v, min(a_new, a_cur), (lane - 0.5) * g.lane_width)
+            plan = self._trajectory(x, vx, y, v, min(a_new, a_cur), (lane - 0.5) * g.lane_width)
             if g.forbidden(plan[: int(round(CHECK_AHEAD / SPEC.dt))], length, width).any():
                 continue
             if gain > o.threshold and gain > best_gain:
