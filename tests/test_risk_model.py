@@ -74,22 +74,26 @@ def _lattice(v=25.0):
 
 
 def test_follower_weighs_less_than_a_leader():
-    """The same closing speed and gap, once ahead (the ego runs into it), once behind (it runs into the ego)."""
-    lat = P.with_fallback(_lattice(25.0))
-    n = lat.position.shape[0]
-    lead = P.shared_prediction(_target(vy=10.0)[0], [[1.0]], n)
-    follow = P.shared_prediction(_target(vy=40.0)[0], [[1.0]], n)
-    s_lead = P.score_plans(lat, EGO, *lead, [[5.55, 30.0]], [CAR], risk_options=P.RiskOptions(reactions="trust"))
-    s_follow = P.score_plans(lat, EGO, *follow, [[5.55, -30.0]], [CAR])
+    """A mirrored scene: one plan at constant speed, a target 30 m ahead closing at 15 m/s (the ego runs into it)
+    or 30 m behind closing at 15 m/s (it runs into the ego); same reactions. The follower's risk is
+    risk_follower / risk_leader (0.5 by default) times the leader's."""
+    one = LatticeOptions(
+        lane_offsets=(0,), lateral_durations=(2.0,), speed_offsets=(0.0,), longitudinal_durations=(2.0,)
+    )
+    lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD, one)
+    assert lat.position.shape[0] == 1
     w = P.CostWeights()
-    for s, name in ((s_lead, "risk_leader"), (s_follow, "risk_follower")):
-        others = [k for k in ("risk_leader", "risk_follower", "risk_side") if k != name]
-        assert s.terms[name].max() > 0.3
-        np.testing.assert_allclose(
-            s.terms["risk"],
-            getattr(w, name) * s.terms[name] + sum(getattr(w, k) * s.terms[k] for k in others) + s.terms["lane_end"],
-        )
-    assert w.risk_follower < w.risk_leader
+    scores = {}
+    for name, vy, y0 in (("risk_leader", 10.0, 30.0), ("risk_follower", 40.0, -30.0)):
+        pred = P.shared_prediction(_target(vy=vy)[0], [[1.0]], 1)
+        scores[name] = P.score_plans(lat, EGO, *pred, [[5.55, y0]], [CAR], weights=w)
+    lead, follow = scores["risk_leader"], scores["risk_follower"]
+    assert lead.terms["risk_leader"][0] > 0.3 and lead.terms["risk_follower"][0] == 0
+    assert follow.terms["risk_follower"][0] == pytest.approx(lead.terms["risk_leader"][0], rel=1e-9)
+    assert follow.terms["risk_leader"][0] == 0 and lead.terms["risk_side"][0] == follow.terms["risk_side"][0] == 0
+    ratio = w.risk_follower / w.risk_leader
+    assert ratio == 0.5
+    assert follow.terms["risk"][0] == pytest.approx(ratio * lead.terms["risk"][0], rel=1e-9)
 
 
 def test_brake_profile_within_limits_and_stops():

@@ -90,8 +90,9 @@ class RiskOptions:
     overlap of boxes grown by ``sigma_scale`` sigma (:func:`~pip_native.kernels.first_collision`), discounted
     (``sigma_scale`` and ``sigma`` apply to "boxes" only). See RISK_MODELS and the module's docstring."""
     collision_threshold: float = 0.1
-    """model "probability": a step whose collision probability is at least this counts as a predicted collision
-    (Risk.first_step, the figures' and JSON's "collides", and the safe fallback's rule in :func:`score_plans`).
+    """a step whose collision probability (model "probability"; model "boxes": 1 at an overlap, else 0) is at
+    least this counts as a predicted collision (Risk.first_step, the figures' and JSON's "collides", and the
+    no-leader-collision rule in :func:`score_plans`, for both models).
     0.1 with CostWeights.risk_slack 0.01: on tuning seeds 1-10 of the closed-loop merge, 0.25 with 0.05 let PiP
     run into a vehicle cutting in once (README, "Closed loop")."""
 
