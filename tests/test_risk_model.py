@@ -44,7 +44,7 @@ def test_mode_risk_is_the_discounted_max_of_the_kernel():
     assert r.risk_step[0, 0, 0] == weighted.argmax()
     assert r.probability[0, 0, 0] == pytest.approx(p.max(), rel=1e-12)
     assert r.first_step[0, 0, 0] == np.flatnonzero(p >= opts.collision_threshold)[0]
-    assert P.relations(r.offset, 3.7)[0, 0, 0] == P.RELATIONS.index("leader")
+    assert P.relations(r.offset, 1.9, 1.9)[0, 0, 0] == P.RELATIONS.index("leader")
 
 
 def test_probability_grows_with_uncertainty_where_the_boxes_miss():
@@ -53,7 +53,7 @@ def test_probability_grows_with_uncertainty_where_the_boxes_miss():
     near = P.collision_risk(ego, EGO, _target(vy=20.0, sx=0.2), [[[1.0]]], [[9.25, 0.0]], [CAR])
     wide = P.collision_risk(ego, EGO, _target(vy=20.0, sx=2.0), [[[1.0]]], [[9.25, 0.0]], [CAR])
     assert near.risk[0] < 1e-6 < wide.risk[0] < 0.5
-    assert P.relations(wide.offset, 3.7)[0, 0, 0] == P.RELATIONS.index("side")
+    assert P.relations(wide.offset, 1.9, 1.9)[0, 0, 0] == P.RELATIONS.index("side")
 
 
 def test_skipped_modes_add_nothing():
@@ -66,7 +66,34 @@ def test_skipped_modes_add_nothing():
 
 def test_relations():
     offsets = np.array([[10.0, 0.5], [-8.0, -1.0], [0.5, 3.0], [-20.0, 2.0], [np.nan, np.nan]])
-    assert P.relations(offsets, 3.7).tolist() == [0, 1, 2, 2, 2]
+    assert P.relations(offsets, 1.9, 1.9).tolist() == [0, 1, 2, 2, 2]
+
+
+def test_relations_on_lateral_box_overlap():
+    """Leader / follower while the boxes overlap across: |across| < (ego width + target width) / 2, both sides
+    of that boundary, both signs, per target width (half a lane, 1.85 m, would call 1.89 m "side")."""
+    across = np.array([1.89, 1.91, -1.89, -1.91, 1.9])
+    ahead, behind = np.stack([np.full(5, 6.0), across], -1), np.stack([np.full(5, -6.0), across], -1)
+    assert P.relations(ahead, 1.9, 1.9).tolist() == [0, 2, 0, 2, 2]
+    assert P.relations(behind, 1.9, 1.9).tolist() == [1, 2, 1, 2, 2]
+    # per target: a 2.5 m wide truck overlaps up to 2.2 m, a 1.5 m car up to 1.7 m
+    pair = np.array([[[6.0, 2.1], [6.0, 2.1]], [[6.0, 1.69], [6.0, 1.71]]])
+    assert P.relations(pair, 1.9, np.array([2.5, 1.5])).tolist() == [[0, 2], [0, 2]]
+
+
+def test_a_cut_in_touching_the_ego_is_a_leader_in_the_scores():
+    """score_plans' split uses the boxes' widths: a target 1.88 m across, closing from ahead, is a leader (and
+    counts in the no-leader-collision rule), 1.92 m across it is beside."""
+    one = LatticeOptions(
+        lane_offsets=(0,), lateral_durations=(2.0,), speed_offsets=(0.0,), longitudinal_durations=(2.0,)
+    )
+    lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD, one)
+    pred = P.shared_prediction(_target(vy=10.0, sx=0.2)[0], [[1.0]], 1)
+    near = P.score_plans(lat, EGO, *pred, [[5.55 + 1.88, 30.0]], [CAR])
+    far = P.score_plans(lat, EGO, *pred, [[5.55 + 1.92, 30.0]], [CAR])
+    assert near.terms["risk_leader"][0] > 0.05 and near.terms["risk_side"][0] == 0
+    assert near.terms["leader_collision"][0] > 0
+    assert far.terms["risk_side"][0] > 0 and far.terms["risk_leader"][0] == 0 and far.terms["leader_collision"][0] == 0
 
 
 def _lattice(v=25.0):

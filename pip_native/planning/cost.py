@@ -75,8 +75,9 @@ REACTIONS = ("robust", "trust")
 RISK_MODELS = ("probability", "boxes")
 
 #: Where a target is relative to the ego at the step that sets its risk (ego frame: along and across the ego's
-#: heading): "leader" ahead within half a lane (``CostWeights.lane_width``) across, the ego runs into it;
-#: "follower" behind within half a lane, it runs into the ego; "side" otherwise.
+#: heading): "leader" ahead with the two boxes overlapping across (|across| < (ego width + target width) / 2,
+#: the side-by-side contact distance), the ego runs into it; "follower" behind with that overlap, it runs into
+#: the ego; "side" otherwise. See :func:`relations`.
 RELATIONS = ("leader", "follower", "side")
 
 
@@ -137,12 +138,12 @@ class CostWeights:
 
     risk: float = 10.0
     risk_leader: float = 1.0
-    """w of a target ahead in the ego's lane at the colliding step: the ego runs into it."""
+    """w of a target ahead, the boxes overlapping across, at the colliding step: the ego runs into it."""
     risk_follower: float = 0.5
-    """w of a target behind in the ego's lane: a follower that does not brake as predicted runs into the ego (it
+    """w of a target behind, the boxes overlapping across: a follower that does not brake as predicted runs into the ego (it
     can still brake; the ego braking hard for a leader must not be ruled out by it)."""
     risk_side: float = 1.0
-    """w of a target beside (more than half a lane across): cut-ins, merges, the ego's own lane changes."""
+    """w of a target beside (the boxes apart across): cut-ins, merges, the ego's own lane changes."""
     progress: float = 1.0
     jerk: float = 0.002
     lat_accel: float = 0.01
@@ -402,18 +403,26 @@ def _offset(ego_poses, b_poses, step):
     return out
 
 
-def relations(offset, lane_width: float) -> np.ndarray:
+def relations(offset, ego_width, target_width) -> np.ndarray:
     """(...) int64 index into RELATIONS of each (..., 2) ``offset`` (along, across the ego's heading): leader
-    (0) ahead within half a lane across, follower (1) behind within it, side (2) otherwise (and where NaN)."""
+    (0) ahead with the boxes overlapping across, |across| < (``ego_width`` + ``target_width``) / 2 [m] (the
+    distance of side-by-side contact; ``target_width`` broadcast against ``offset[..., 0]``), follower (1)
+    behind with that overlap, side (2) otherwise (also at exactly that distance, and where NaN). A box overlap,
+    not a lane: a cut-in is a leader from the moment it can touch the ego's front, not from half a lane."""
     along, across = offset[..., 0], offset[..., 1]
-    in_lane = np.abs(across) < 0.5 * lane_width
+    in_lane = np.abs(across) < 0.5 * (np.asarray(ego_width, dtype=np.float64) + np.asarray(target_width, np.float64))
     return np.where(in_lane & (along >= 0), 0, np.where(in_lane & (along < 0), 1, 2))
 
 
-def _split(risk: Risk, mode_prob, weights: CostWeights):
+def _box_widths(target_size) -> np.ndarray:
+    """(M,) the targets' widths [m] of a checked ``target_size`` (M, 2)."""
+    return np.asarray(_numpy(target_size), dtype=np.float64).reshape(-1, 2)[:, 1]
+
+
+def _split(risk: Risk, mode_prob, ego_width, target_width):
     """Per candidate the risk by RELATIONS ({name: (N,)}, unweighted) and the leaders' collision probability
     (sum over (target, mode) classed leader of P(mode) * the mode's probability within the horizon)."""
-    rel = relations(risk.offset, weights.lane_width)
+    rel = relations(risk.offset, ego_width, target_width[None, :, None])
     prob = np.where(risk.checked, np.asarray(mode_prob, dtype=np.float64), 0.0)
     contrib = prob * risk.mode_risk
     parts = {name: np.where(rel == i, contrib, 0.0).sum(axis=(1, 2)) for i, name in enumerate(RELATIONS)}
@@ -497,13 +506,15 @@ def score_plans(
         reference = float(weights.reference_progress)
     else:
         reference = max(float(progress.max()) if n else 0.0, 1.0)
-    parts, leader = _split(risk, _numpy(mode_prob), weights)
+    # collision_risk checked the sizes: (2,) and (M, 2), (length, width)
+    widths = float(np.asarray(_numpy(ego_size), dtype=np.float64)[1]), _box_widths(target_size)
+    parts, leader = _split(risk, _numpy(mode_prob), *widths)
     total_risk = sum(getattr(weights, f"risk_{name}") * parts[name] for name in RELATIONS) if n else np.zeros(0)
     extra = {}
     if default_prediction is not None:
         d_traj, d_prob = shared_prediction(*default_prediction, n)
         d_risk = collision_risk(ego_poses, ego_size, d_traj, d_prob, target_position, target_size, risk_options)
-        d_parts, d_leader = _split(d_risk, d_prob, weights)
+        d_parts, d_leader = _split(d_risk, d_prob, *widths)
         default_risk = sum(getattr(weights, f"risk_{name}") * d_parts[name] for name in RELATIONS)
         extra = {"risk_plan": total_risk, "risk_default": default_risk}
         use_default = default_risk > total_risk
