@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pip_native import planning as P
-from pip_native.kernels import LatticeOptions, collision_probability, plan_lattice
+from pip_native.kernels import LatticeOptions, collision_probability, plan_lattice, quintic_bvp
 
 LANES = np.array([1.85, 5.55, 9.25])
 ROAD = (0.0, 11.1)
@@ -148,6 +148,53 @@ def test_fallback_is_always_a_candidate_and_never_restricted():
 
     kept = P.restrict_lattice(lat, Everything(), *EGO)
     assert P.is_fallback(kept).any()
+
+
+@pytest.mark.parametrize(
+    "x0, vx0, ax0",
+    [(5.55, 1.0, 0.0), (6.4, 1.0, 0.5), (4.0, -1.5, 0.0), (7.2, -0.8, -1.0), (5.0, 0.0, 0.0)],
+)
+def test_fallback_recentres_from_a_sideways_moving_start_within_the_lateral_limits(x0, vx0, ax0):
+    """Off-centre and moving sideways: the fallback starts from the ego's lateral state (no jump in x, vx, ax),
+    stays within the lattice's lateral acceleration and jerk limits, and ends at rest on the lane centre it names
+    (not straddling a marking); its positions follow its velocities; restrict_lattice keeps it."""
+    opts = LatticeOptions(include_t0=True)
+    state = np.array([x0, vx0, ax0, 0.0, 25.0, 0.0])
+    lat = P.with_fallback(plan_lattice(state, LANES, 1, ROAD, opts), opts)
+    i = lat.position.shape[0] - 1
+    assert P.is_fallback(lat)[i] and lat.target_lateral[i] == LANES[1]
+    x, vx, ax, jx = lat.position[i, :, 0], lat.velocity[i, :, 0], lat.acceleration[i, :, 0], lat.jerk[i, :, 0]
+    assert (x[0], vx[0], ax[0]) == (x0, vx0, ax0)
+    assert np.abs(ax).max() <= opts.lat_accel_max + 1e-9 and np.abs(jx).max() <= opts.lat_jerk_max + 1e-9
+    assert x[-1] == pytest.approx(LANES[1], abs=1e-9) and vx[-1] == 0 and ax[-1] == 0
+    dt = np.diff(lat.times)
+    np.testing.assert_allclose(np.diff(x), 0.5 * (vx[1:] + vx[:-1]) * dt, atol=1e-2)  # trapezoid, |jerk| <= 10
+    np.testing.assert_allclose(np.diff(vx), 0.5 * (ax[1:] + ax[:-1]) * dt, atol=0.05)
+    vy = lat.velocity[i, :, 1]
+    heading = np.where((vx == 0) & (vy == 0), 0.5 * math.pi, np.arctan2(vy, vx))  # along the road once stopped
+    np.testing.assert_allclose(lat.heading[i], heading, atol=1e-12)
+
+    class Everything:
+        def forbidden(self, position, length, width):
+            return np.ones(position.shape[:2], bool)
+
+    kept = P.restrict_lattice(lat, Everything(), *EGO)
+    np.testing.assert_array_equal(kept.position[P.is_fallback(kept)][0], lat.position[i])
+
+
+def test_recentre_profile_is_the_shortest_within_limits():
+    fine = np.linspace(0.0, 6.0, 6001)
+    x, vx, ax, jx, d = P.fallback.recentre_profile(6.4, 1.0, 0.0, 5.55, fine, 3.0, 10.0)
+    assert np.abs(ax).max() <= 3.0 + 1e-9 and np.abs(jx).max() <= 10.0 + 1e-9 and np.all(x[fine >= d] == 5.55)
+    # 0.05 s shorter breaks a limit
+    c = quintic_bvp([[6.4, 1.0, 0.0]], [[5.55, 0.0, 0.0]], [d - 0.05])
+    t = np.linspace(0.0, d - 0.05, 4001)
+    poly = np.polynomial.polynomial
+    peak_a, peak_j = (np.abs(poly.polyval(t, poly.polyder(c[0], k))).max() for k in (2, 3))
+    assert peak_a > 3.0 or peak_j > 10.0
+    # |ax0| above the limit: no duration is within it; the acceleration then only decays and the jerk is in it
+    _, _, ax, jx, _ = P.fallback.recentre_profile(5.55, 0.3, 4.0, 5.55, fine, 3.0, 10.0)
+    assert np.abs(ax).max() == pytest.approx(4.0) and np.abs(jx).max() <= 10.0 + 1e-9
 
 
 def test_choice_never_prefers_a_leader_collision():

@@ -1,10 +1,13 @@
 """The safe fallback: a braking candidate in the ego's lane, always among the candidates.
 
-:func:`with_fallback` appends to a lattice, per start state, one candidate that keeps its lateral position and
-brakes to a stop at the lattice's hardest allowed deceleration (``LatticeOptions.lon_accel_min``, reached at the
-jerk limit ``lon_jerk_max``): whatever the lattice's target speeds and durations keep, the planner can always
-brake. It is marked by ``lateral_duration`` 0 (no lateral manoeuvre; :func:`is_fallback`), and
-:func:`~pip_native.planning.restrict_lattice` never drops it.
+:func:`with_fallback` appends to a lattice, per start state, one candidate that brakes to a stop at the lattice's
+hardest allowed deceleration (``LatticeOptions.lon_accel_min``, reached at the jerk limit ``lon_jerk_max``) and
+re-centres in the current lane: a lateral quintic from the ego's lateral state (x, vx, ax) to the lane centre at
+rest (:func:`recentre_profile`), the quickest one within the lattice's lateral limits (``lat_accel_max``,
+``lat_jerk_max``), so that a sideways-moving or off-centre ego neither jumps sideways nor stops straddling a lane
+marking. Whatever the lattice's target speeds and durations keep, the planner can always brake. It is marked by
+``lateral_duration`` 0 (its re-centring time is not one of the lattice's lateral durations; :func:`is_fallback`),
+and :func:`~pip_native.planning.restrict_lattice` never drops it.
 """
 
 from __future__ import annotations
@@ -12,10 +15,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..kernels.lattice import PER_CANDIDATE, Lattice, LatticeOptions
+from ..kernels.polynomial import quintic_bvp
 
-__all__ = ["brake_profile", "with_fallback", "is_fallback"]
+__all__ = ["brake_profile", "recentre_profile", "with_fallback", "is_fallback"]
 
 _FINE = 1e-3  # [s] step of the profile's integration (acceleration piecewise linear: velocity exact, position ~1e-6 m)
+_DURATIONS = 0.05 * np.arange(1, 401)  # [s] the re-centring durations tried, 0.05 .. 20 s
 
 
 def brake_profile(v0: float, a0: float, times, decel: float, jerk: float):
@@ -36,6 +41,50 @@ def brake_profile(v0: float, a0: float, times, decel: float, jerk: float):
     return y[pick], v[pick], a[pick], j[pick], stop
 
 
+def _quintic(c: np.ndarray, t: np.ndarray, derivative: int) -> np.ndarray:
+    """The ``derivative`` of quintics ``c`` (..., 6) (ascending powers) at ``t`` (broadcast against c[..., 0])."""
+    out = np.zeros(np.broadcast_shapes(c.shape[:-1], np.shape(t)))
+    for p in range(5, derivative - 1, -1):  # Horner
+        factor = float(np.prod(np.arange(p - derivative + 1, p + 1)))
+        out = out * t + factor * c[..., p]
+    return out
+
+
+def _peaks(c: np.ndarray, duration: np.ndarray):
+    """(B,) the exact peak |acceleration| and |jerk| over [0, ``duration``] of quintics ``c`` (B, 6): at the ends,
+    the jerk's extremum and the acceleration's extrema (the jerk's roots) where they fall inside."""
+    c3, c4, c5 = c[:, 3], c[:, 4], c[:, 5]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = np.sqrt(576.0 * c4 * c4 - 1440.0 * c3 * c5)  # NaN where the jerk has no real root
+        inner_a = np.stack([(-24.0 * c4 - root) / (120.0 * c5), (-24.0 * c4 + root) / (120.0 * c5)], axis=-1)
+        inner_j = -c4 / (5.0 * c5)
+    ends = np.stack([np.zeros_like(duration), duration], axis=-1)
+    # a point outside [0, duration] (or NaN, inf where c5 = 0) is moved onto an end: the ends count anyway
+    at_a = np.clip(np.nan_to_num(np.concatenate([ends, inner_a], axis=-1)), 0.0, duration[:, None])
+    at_j = np.clip(np.nan_to_num(np.concatenate([ends, inner_j[:, None]], axis=-1)), 0.0, duration[:, None])
+    return np.abs(_quintic(c[:, None, :], at_a, 2)).max(axis=1), np.abs(_quintic(c[:, None, :], at_j, 3)).max(axis=1)
+
+
+def recentre_profile(x0: float, vx0: float, ax0: float, x_target: float, times, accel_max: float, jerk_max: float):
+    """(x, vx, ax, jerk) at ``times`` (T,) of a quintic from (``x0``, ``vx0``, ``ax0``) to (``x_target``, 0, 0),
+    held there after its end; and its duration: the shortest of 0.05, 0.1, .., 20 s whose peak |acceleration|
+    and |jerk| are at most ``accel_max`` and ``jerk_max``. Where none is (|``ax0``| > ``accel_max``), the
+    acceleration's excess over its limit is the smallest there is, then the jerk's."""
+    times = np.asarray(times, dtype=np.float64)
+    n = _DURATIONS.shape[0]
+    c = quintic_bvp(np.tile([x0, vx0, ax0], (n, 1)), np.tile([x_target, 0.0, 0.0], (n, 1)), _DURATIONS)
+    peak_a, peak_j = _peaks(c, _DURATIONS)
+    over_a, over_j = np.maximum(peak_a / accel_max, 1.0), np.maximum(peak_j / jerk_max, 1.0)
+    best_a = over_a <= over_a.min() * (1.0 + 1e-12)
+    i = int(np.argmin(np.where(best_a, over_j, np.inf)))  # the first (shortest) of the ties
+    duration, coeffs = float(_DURATIONS[i]), c[i]
+    moving = times < duration
+    t = np.minimum(times, duration)
+    x = np.where(moving, _quintic(coeffs, t, 0), x_target)
+    vx, ax, jx = (np.where(moving, _quintic(coeffs, t, d), 0.0) for d in (1, 2, 3))
+    return x, vx, ax, jx, duration
+
+
 def is_fallback(lattice: Lattice) -> np.ndarray:
     """(N,) bool: the candidates :func:`with_fallback` appended (``lateral_duration`` 0)."""
     return lattice.lateral_duration == 0.0
@@ -46,18 +95,21 @@ def with_fallback(lattice: Lattice, options: "LatticeOptions | None" = None) -> 
     the lattice's (its ``lon_accel_min`` and ``lon_jerk_max``), default LatticeOptions()."""
     options = LatticeOptions() if options is None else options
     decel, jerk = -float(options.lon_accel_min), float(options.lon_jerk_max)
+    lat_limits = float(options.lat_accel_max), float(options.lat_jerk_max)
     times = lattice.times
     t = times.shape[0]
     rows = {name: [] for name in PER_CANDIDATE}
-    for b, (x, _, _, y, v, a) in enumerate(lattice.states.astype(np.float64)):
+    for b, (x, vx, ax, y, v, a) in enumerate(lattice.states.astype(np.float64)):
         dy, vy, ay, jy, stop = brake_profile(max(v, 0.0), a, times, decel, jerk)
-        zero = np.zeros(t)
-        rows["position"].append(np.stack([np.full(t, x), y + dy], axis=-1))
-        rows["velocity"].append(np.stack([zero, vy], axis=-1))
-        rows["acceleration"].append(np.stack([zero, ay], axis=-1))
-        rows["jerk"].append(np.stack([zero, jy], axis=-1))
-        rows["heading"].append(np.full(t, 0.5 * np.pi))
         lane = int(lattice.current_lane[b])
+        xs, vxs, axs, jxs, _ = recentre_profile(x, vx, ax, float(lattice.lanes[lane]), times, *lat_limits)
+        rows["position"].append(np.stack([xs, y + dy], axis=-1))
+        rows["velocity"].append(np.stack([vxs, vy], axis=-1))
+        rows["acceleration"].append(np.stack([axs, ay], axis=-1))
+        rows["jerk"].append(np.stack([jxs, jy], axis=-1))
+        # as the lattice: atan2 of the velocity, along the road (pi/2) when it is below 1e-6 m/s
+        still = np.hypot(vxs, vy) < 1e-6
+        rows["heading"].append(np.where(still, 0.5 * np.pi, np.arctan2(vy, np.where(still, 1.0, vxs))))
         for name, value in (
             ("state", b),
             ("lane_offset", 0),
