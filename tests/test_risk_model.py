@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pip_native import planning as P
-from pip_native.kernels import LatticeOptions, collision_probability, plan_lattice
+from pip_native.kernels import LatticeOptions, collision_probability, plan_lattice, quintic_bvp
 
 LANES = np.array([1.85, 5.55, 9.25])
 ROAD = (0.0, 11.1)
@@ -44,7 +44,7 @@ def test_mode_risk_is_the_discounted_max_of_the_kernel():
     assert r.risk_step[0, 0, 0] == weighted.argmax()
     assert r.probability[0, 0, 0] == pytest.approx(p.max(), rel=1e-12)
     assert r.first_step[0, 0, 0] == np.flatnonzero(p >= opts.collision_threshold)[0]
-    assert P.relations(r.offset, 3.7)[0, 0, 0] == P.RELATIONS.index("leader")
+    assert P.relations(r.offset, 1.9, 1.9)[0, 0, 0] == P.RELATIONS.index("leader")
 
 
 def test_probability_grows_with_uncertainty_where_the_boxes_miss():
@@ -53,7 +53,7 @@ def test_probability_grows_with_uncertainty_where_the_boxes_miss():
     near = P.collision_risk(ego, EGO, _target(vy=20.0, sx=0.2), [[[1.0]]], [[9.25, 0.0]], [CAR])
     wide = P.collision_risk(ego, EGO, _target(vy=20.0, sx=2.0), [[[1.0]]], [[9.25, 0.0]], [CAR])
     assert near.risk[0] < 1e-6 < wide.risk[0] < 0.5
-    assert P.relations(wide.offset, 3.7)[0, 0, 0] == P.RELATIONS.index("side")
+    assert P.relations(wide.offset, 1.9, 1.9)[0, 0, 0] == P.RELATIONS.index("side")
 
 
 def test_skipped_modes_add_nothing():
@@ -66,7 +66,34 @@ def test_skipped_modes_add_nothing():
 
 def test_relations():
     offsets = np.array([[10.0, 0.5], [-8.0, -1.0], [0.5, 3.0], [-20.0, 2.0], [np.nan, np.nan]])
-    assert P.relations(offsets, 3.7).tolist() == [0, 1, 2, 2, 2]
+    assert P.relations(offsets, 1.9, 1.9).tolist() == [0, 1, 2, 2, 2]
+
+
+def test_relations_on_lateral_box_overlap():
+    """Leader / follower while the boxes overlap across: |across| < (ego width + target width) / 2, both sides
+    of that boundary, both signs, per target width (half a lane, 1.85 m, would call 1.89 m "side")."""
+    across = np.array([1.89, 1.91, -1.89, -1.91, 1.9])
+    ahead, behind = np.stack([np.full(5, 6.0), across], -1), np.stack([np.full(5, -6.0), across], -1)
+    assert P.relations(ahead, 1.9, 1.9).tolist() == [0, 2, 0, 2, 2]
+    assert P.relations(behind, 1.9, 1.9).tolist() == [1, 2, 1, 2, 2]
+    # per target: a 2.5 m wide truck overlaps up to 2.2 m, a 1.5 m car up to 1.7 m
+    pair = np.array([[[6.0, 2.1], [6.0, 2.1]], [[6.0, 1.69], [6.0, 1.71]]])
+    assert P.relations(pair, 1.9, np.array([2.5, 1.5])).tolist() == [[0, 2], [0, 2]]
+
+
+def test_a_cut_in_touching_the_ego_is_a_leader_in_the_scores():
+    """score_plans' split uses the boxes' widths: a target 1.88 m across, closing from ahead, is a leader (and
+    counts in the no-leader-collision rule), 1.92 m across it is beside."""
+    one = LatticeOptions(
+        lane_offsets=(0,), lateral_durations=(2.0,), speed_offsets=(0.0,), longitudinal_durations=(2.0,)
+    )
+    lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD, one)
+    pred = P.shared_prediction(_target(vy=10.0, sx=0.2)[0], [[1.0]], 1)
+    near = P.score_plans(lat, EGO, *pred, [[5.55 + 1.88, 30.0]], [CAR])
+    far = P.score_plans(lat, EGO, *pred, [[5.55 + 1.92, 30.0]], [CAR])
+    assert near.terms["risk_leader"][0] > 0.05 and near.terms["risk_side"][0] == 0
+    assert near.terms["leader_collision"][0] > 0
+    assert far.terms["risk_side"][0] > 0 and far.terms["risk_leader"][0] == 0 and far.terms["leader_collision"][0] == 0
 
 
 def _lattice(v=25.0):
@@ -74,22 +101,26 @@ def _lattice(v=25.0):
 
 
 def test_follower_weighs_less_than_a_leader():
-    """The same closing speed and gap, once ahead (the ego runs into it), once behind (it runs into the ego)."""
-    lat = P.with_fallback(_lattice(25.0))
-    n = lat.position.shape[0]
-    lead = P.shared_prediction(_target(vy=10.0)[0], [[1.0]], n)
-    follow = P.shared_prediction(_target(vy=40.0)[0], [[1.0]], n)
-    s_lead = P.score_plans(lat, EGO, *lead, [[5.55, 30.0]], [CAR], risk_options=P.RiskOptions(reactions="trust"))
-    s_follow = P.score_plans(lat, EGO, *follow, [[5.55, -30.0]], [CAR])
+    """A mirrored scene: one plan at constant speed, a target 30 m ahead closing at 15 m/s (the ego runs into it)
+    or 30 m behind closing at 15 m/s (it runs into the ego); same reactions. The follower's risk is
+    risk_follower / risk_leader (0.5 by default) times the leader's."""
+    one = LatticeOptions(
+        lane_offsets=(0,), lateral_durations=(2.0,), speed_offsets=(0.0,), longitudinal_durations=(2.0,)
+    )
+    lat = plan_lattice(np.array([5.55, 0, 0, 0, 25.0, 0]), LANES, 1, ROAD, one)
+    assert lat.position.shape[0] == 1
     w = P.CostWeights()
-    for s, name in ((s_lead, "risk_leader"), (s_follow, "risk_follower")):
-        others = [k for k in ("risk_leader", "risk_follower", "risk_side") if k != name]
-        assert s.terms[name].max() > 0.3
-        np.testing.assert_allclose(
-            s.terms["risk"],
-            getattr(w, name) * s.terms[name] + sum(getattr(w, k) * s.terms[k] for k in others) + s.terms["lane_end"],
-        )
-    assert w.risk_follower < w.risk_leader
+    scores = {}
+    for name, vy, y0 in (("risk_leader", 10.0, 30.0), ("risk_follower", 40.0, -30.0)):
+        pred = P.shared_prediction(_target(vy=vy)[0], [[1.0]], 1)
+        scores[name] = P.score_plans(lat, EGO, *pred, [[5.55, y0]], [CAR], weights=w)
+    lead, follow = scores["risk_leader"], scores["risk_follower"]
+    assert lead.terms["risk_leader"][0] > 0.3 and lead.terms["risk_follower"][0] == 0
+    assert follow.terms["risk_follower"][0] == pytest.approx(lead.terms["risk_leader"][0], rel=1e-9)
+    assert follow.terms["risk_leader"][0] == 0 and lead.terms["risk_side"][0] == follow.terms["risk_side"][0] == 0
+    ratio = w.risk_follower / w.risk_leader
+    assert ratio == 0.5
+    assert follow.terms["risk"][0] == pytest.approx(ratio * lead.terms["risk"][0], rel=1e-9)
 
 
 def test_brake_profile_within_limits_and_stops():
@@ -117,6 +148,53 @@ def test_fallback_is_always_a_candidate_and_never_restricted():
 
     kept = P.restrict_lattice(lat, Everything(), *EGO)
     assert P.is_fallback(kept).any()
+
+
+@pytest.mark.parametrize(
+    "x0, vx0, ax0",
+    [(5.55, 1.0, 0.0), (6.4, 1.0, 0.5), (4.0, -1.5, 0.0), (7.2, -0.8, -1.0), (5.0, 0.0, 0.0)],
+)
+def test_fallback_recentres_from_a_sideways_moving_start_within_the_lateral_limits(x0, vx0, ax0):
+    """Off-centre and moving sideways: the fallback starts from the ego's lateral state (no jump in x, vx, ax),
+    stays within the lattice's lateral acceleration and jerk limits, and ends at rest on the lane centre it names
+    (not straddling a marking); its positions follow its velocities; restrict_lattice keeps it."""
+    opts = LatticeOptions(include_t0=True)
+    state = np.array([x0, vx0, ax0, 0.0, 25.0, 0.0])
+    lat = P.with_fallback(plan_lattice(state, LANES, 1, ROAD, opts), opts)
+    i = lat.position.shape[0] - 1
+    assert P.is_fallback(lat)[i] and lat.target_lateral[i] == LANES[1]
+    x, vx, ax, jx = lat.position[i, :, 0], lat.velocity[i, :, 0], lat.acceleration[i, :, 0], lat.jerk[i, :, 0]
+    assert (x[0], vx[0], ax[0]) == (x0, vx0, ax0)
+    assert np.abs(ax).max() <= opts.lat_accel_max + 1e-9 and np.abs(jx).max() <= opts.lat_jerk_max + 1e-9
+    assert x[-1] == pytest.approx(LANES[1], abs=1e-9) and vx[-1] == 0 and ax[-1] == 0
+    dt = np.diff(lat.times)
+    np.testing.assert_allclose(np.diff(x), 0.5 * (vx[1:] + vx[:-1]) * dt, atol=1e-2)  # trapezoid, |jerk| <= 10
+    np.testing.assert_allclose(np.diff(vx), 0.5 * (ax[1:] + ax[:-1]) * dt, atol=0.05)
+    vy = lat.velocity[i, :, 1]
+    heading = np.where((vx == 0) & (vy == 0), 0.5 * math.pi, np.arctan2(vy, vx))  # along the road once stopped
+    np.testing.assert_allclose(lat.heading[i], heading, atol=1e-12)
+
+    class Everything:
+        def forbidden(self, position, length, width):
+            return np.ones(position.shape[:2], bool)
+
+    kept = P.restrict_lattice(lat, Everything(), *EGO)
+    np.testing.assert_array_equal(kept.position[P.is_fallback(kept)][0], lat.position[i])
+
+
+def test_recentre_profile_is_the_shortest_within_limits():
+    fine = np.linspace(0.0, 6.0, 6001)
+    x, vx, ax, jx, d = P.fallback.recentre_profile(6.4, 1.0, 0.0, 5.55, fine, 3.0, 10.0)
+    assert np.abs(ax).max() <= 3.0 + 1e-9 and np.abs(jx).max() <= 10.0 + 1e-9 and np.all(x[fine >= d] == 5.55)
+    # 0.05 s shorter breaks a limit
+    c = quintic_bvp([[6.4, 1.0, 0.0]], [[5.55, 0.0, 0.0]], [d - 0.05])
+    t = np.linspace(0.0, d - 0.05, 4001)
+    poly = np.polynomial.polynomial
+    peak_a, peak_j = (np.abs(poly.polyval(t, poly.polyder(c[0], k))).max() for k in (2, 3))
+    assert peak_a > 3.0 or peak_j > 10.0
+    # |ax0| above the limit: no duration is within it; the acceleration then only decays and the jerk is in it
+    _, _, ax, jx, _ = P.fallback.recentre_profile(5.55, 0.3, 4.0, 5.55, fine, 3.0, 10.0)
+    assert np.abs(ax).max() == pytest.approx(4.0) and np.abs(jx).max() <= 10.0 + 1e-9
 
 
 def test_choice_never_prefers_a_leader_collision():
