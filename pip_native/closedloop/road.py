@@ -8,7 +8,8 @@ A lane exists over the sections that have it (``Section.lanes >= k``): it starts
 (-inf for a lane of the first section: it comes from the run-in) and ends where the last of them ends (inf for a
 lane of the last section: it does not end). So the merge's lane 5 (the acceleration lane) spans 800 - 1100 m, the
 lane drop's lane 4 ends at 1400 m, and a weaving section's auxiliary lane ends where the section does (what goes on
-from there is an off-ramp, not the ego's road). An on-ramp runs beside the lane it feeds before that lane starts,
+from there is an off-ramp, not the ego's road: ``lane_exit``, so the planner does not expect the traffic in it to
+leave it, though the ego must). An on-ramp runs beside the lane it feeds before that lane starts,
 with a barrier between them. The ego starts in the lane that ends first (the on-ramp's lane when there is one) and
 must leave it for the nearest lane that does not end (its *target lane*) before its end.
 """
@@ -37,6 +38,7 @@ class RoadGeometry:
     lane_width: float
     lane_start: tuple  #: [m] per lane id 1 .. n: y where the lane opens (-inf: from the road's start)
     lane_end: tuple  #: [m] per lane id 1 .. n: y where it ends (inf: it does not end)
+    lane_exit: tuple  #: per lane id 1 .. n: True where the lane goes on as the off-ramp at its end
     ramp_lane: "int | None"  #: the lane id an on-ramp feeds (the ramp runs beside it before it starts), or None
     ego_lane: int  #: the lane id the ego starts in: the ramp's, or the lane that ends first
     target_lane: int  #: the nearest lane id to ``ego_lane`` that does not end (the left one on a tie)
@@ -55,6 +57,11 @@ class RoadGeometry:
             start.append(-math.inf if have[0] == 0 else sc.sections[have[0]].x0 - x0)
             end.append(math.inf if have[-1] == len(sc.sections) - 1 else sc.sections[have[-1]].x1 - x0)
         ramp_lane = None if sc.ramp is None else sc.sections[sc.ramp_join].lanes
+        exit_ = [False] * n
+        if sc.off_ramp is not None:
+            leave = sc.sections[sc.off_ramp_leave]
+            if end[leave.lanes - 1] == leave.x1 - x0:  # the off-ramp goes on from where that lane ends
+                exit_[leave.lanes - 1] = True
         ending = [k for k in range(1, n + 1) if math.isfinite(end[k - 1])]
         if ramp_lane is not None:
             ego_lane = ramp_lane
@@ -70,7 +77,9 @@ class RoadGeometry:
             depart = sc.ramp.bend_x - x0 + RAMP_LEAD
         else:
             depart = end[ego_lane - 1] - EGO_LEAD
-        return cls(float(sc.lane_width), tuple(start), tuple(end), ramp_lane, ego_lane, target, float(depart), x0)
+        return cls(
+            float(sc.lane_width), tuple(start), tuple(end), tuple(exit_), ramp_lane, ego_lane, target, float(depart), x0
+        )
 
     # ---- lanes ---------------------------------------------------------------------------------------------------
 
@@ -120,6 +129,21 @@ class RoadGeometry:
     def lane_ends_at(self, y: float) -> np.ndarray:
         """Where each of :meth:`lanes_at`'s lanes ends [m] (inf: it does not), the scene's ``lane_ends``."""
         return np.array([self.lane_end[k - 1] for k in self.lane_ids_at(y)], dtype=np.float64)
+
+    def lane_exits_at(self, y: float) -> np.ndarray:
+        """Whether each of :meth:`lanes_at`'s lanes goes on as the off-ramp (bool), the scene's ``lane_exits``."""
+        return np.array([self.lane_exit[k - 1] for k in self.lane_ids_at(y)], dtype=bool)
+
+    def road_lanes(self):
+        """Every lane id's centre, extent and exit flag (:class:`pip_native.planning.scene.RoadLanes`), the scene's
+        ``road_lanes``: the ramp's lane counts from the road's start (the ramp runs beside the main road there)."""
+        from ..planning.scene import RoadLanes
+
+        ids = np.arange(1, self.n_lanes + 1)
+        start = np.array(self.lane_start, dtype=np.float64)
+        if self.ramp_lane is not None:
+            start[self.ramp_lane - 1] = -math.inf
+        return RoadLanes((ids - 0.5) * self.lane_width, start, np.array(self.lane_end), np.array(self.lane_exit))
 
     def ends(self, lane: int) -> bool:
         return math.isfinite(self.lane_end[lane - 1])

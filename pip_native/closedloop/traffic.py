@@ -112,6 +112,7 @@ class Traffic:
 
     def __init__(self, sumo, geometry: RoadGeometry):
         self.sumo, self.g = sumo, geometry
+        self._road_lanes = geometry.road_lanes()
         self.buffers: dict = {}
         self.size: dict = {}
         self.number: dict = {}
@@ -146,8 +147,9 @@ class Traffic:
 
     def scene(self, ego: str, window: float, time_s: float):
         """The planner's scene at ``time_s``: the 5 Hz histories (every second buffered centre back from now) of
-        the vehicles within ``window`` of the ego, the ego first, the lanes at the ego's position and where each
-        ends (``lane_ends``, inf: it does not). ``scene.meta["vehicles"]``: every one of those vehicles' id,
+        the vehicles within ``window`` of the ego, the ego first, the lanes at the ego's position, where each
+        ends (``lane_ends``, inf: it does not) and which go on as the off-ramp (``lane_exits``), and the road's every
+        lane (``road_lanes``: each target's lane is looked up where the target is). ``scene.meta["vehicles"]``: every one of those vehicles' id,
         centre, velocity (SUMO's speed along its heading) and size now, the ego first (for rule-based planners,
         which need the speeds of the vehicles beyond the prediction's grid too)."""
         from ..planning import scene_from_state
@@ -175,6 +177,8 @@ class Traffic:
             road_bounds=(0.0, lanes[-1] + 0.5 * self.g.lane_width),
             time=time_s,
             lane_ends=self.g.lane_ends_at(y),
+            lane_exits=self.g.lane_exits_at(y),
+            road_lanes=self._road_lanes,
         )
         heading = self.heading[sel]
         scene.meta["vehicles"] = {

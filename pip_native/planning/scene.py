@@ -23,6 +23,7 @@ from ..data.batch import Batch, Neighbours, make_batch
 from ..spec import SPEC
 
 __all__ = [
+    "RoadLanes",
     "Scene",
     "scene_from_dataset",
     "scene_from_state",
@@ -38,6 +39,40 @@ __all__ = [
 HIST_STEPS = SPEC.history_steps
 FUT_STEPS = SPEC.future_steps
 DT = SPEC.dt
+
+
+@dataclass(frozen=True)
+class RoadLanes:
+    """Every lane of a road (R lanes, left to right), wherever it exists: a target's lanes are those at its own
+    position (:meth:`at`), not the ego's."""
+
+    centre: np.ndarray  #: (R,) lane centres [m], increasing
+    start: np.ndarray  #: (R,) y where each lane opens [m] (-inf: from the road's start)
+    end: np.ndarray  #: (R,) y where each lane ends [m] (inf: it does not)
+    exit: np.ndarray  #: (R,) bool: the lane goes on as an exit at its end (a vehicle in it need not leave it)
+
+    def __post_init__(self):
+        centre = as_float("road_lanes.centre", self.centre, ndim=1)
+        check_finite("road_lanes.centre", centre)
+        if centre.size == 0 or np.any(np.diff(centre) <= 0):
+            raise ValueError("`road_lanes.centre` must hold at least one lane centre, strictly increasing")
+        r = centre.shape[0]
+        start = as_float("road_lanes.start", self.start, shape=(r,), finite=False)
+        end = as_float("road_lanes.end", self.end, shape=(r,), finite=False)
+        if np.any(np.isnan(start)) or np.any(np.isnan(end)):
+            raise ValueError("`road_lanes.start` / `road_lanes.end` has a NaN (use -inf / inf for an open end)")
+        if np.any(start >= end):
+            raise ValueError("`road_lanes`: every lane must start before it ends")
+        exit_ = np.asarray(self.exit)
+        if exit_.shape != (r,) or exit_.dtype != np.bool_:
+            raise ValueError(f"`road_lanes.exit` must be a bool array of shape ({r},); got {exit_.dtype} {exit_.shape}")
+        for name, value in (("centre", centre), ("start", start), ("end", end), ("exit", exit_)):
+            object.__setattr__(self, name, value)
+
+    def present(self, y) -> np.ndarray:
+        """(..., R) bool: whether each lane exists at longitudinal positions ``y`` (...)."""
+        y = np.asarray(y, dtype=np.float64)[..., None]
+        return (y >= self.start) & (y < self.end)
 
 
 @dataclass
@@ -60,6 +95,8 @@ class Scene:
     ego_future: "np.ndarray | None" = None  #: (25, 2) recorded future (dataset scenes)
     target_future: "np.ndarray | None" = None  #: (M, 25, 2) recorded futures, NaN where the track ends
     lane_ends: "np.ndarray | None" = None  #: (L,) where each lane ends [m] (inf: it does not); None: unknown
+    lane_exits: "np.ndarray | None" = None  #: (L,) bool: the lane goes on as an exit at its end; None: none does
+    road_lanes: "RoadLanes | None" = None  #: every lane of the road (to look targets' lanes up where they are)
     others_position: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  #: (V, 2) non-targets at t
     others_size: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     meta: dict = field(default_factory=dict)
@@ -210,6 +247,8 @@ def scene_from_state(
     time: float = 0.0,
     grid: str = "both",
     lane_ends=None,
+    lane_exits=None,
+    road_lanes: "RoadLanes | None" = None,
 ) -> Scene:
     """A scene from live histories of V vehicles (the ego among them).
 
@@ -217,7 +256,9 @@ def scene_from_state(
     are valid (0 .. 15; the earlier entries are ignored, padded with the earliest valid point); ``size`` (V, 2)
     (length, width); ``ego``: the ego's index; ``lanes`` (L,) lane centres; ``lane`` (V,) lane ids (1 = leftmost;
     needed for the CS-LSTM lane grid, ``grid`` "lane" or "both"); ``ids`` (V,) vehicle ids (default 0..V-1).
-    ``lane_ends`` (L,): where each lane ends [m] (inf: it does not), for the planner's cost. Targets need a full
+    ``lane_ends`` (L,): where each lane ends [m] (inf: it does not), for the planner's cost; ``lane_exits`` (L,)
+    bool: which of them go on as an exit (targets in it need not leave it; None: none does); ``road_lanes``: the
+    road's every lane (:class:`RoadLanes`), to look each target's lane up at its own position. Targets need a full
     history (n_history == 15). The ego's state for the lattice comes from its last three
     points, so it needs n_history >= 2.
     """
@@ -259,6 +300,14 @@ def scene_from_state(
         lane_ends = as_float("lane_ends", lane_ends, shape=(lanes.shape[0],), finite=False)
         if np.any(np.isnan(lane_ends)):
             raise ValueError("`lane_ends` has a NaN (use inf for a lane that does not end)")
+    if lane_exits is not None:
+        lane_exits = np.asarray(lane_exits)
+        if lane_exits.shape != lanes.shape or lane_exits.dtype != np.bool_:
+            raise ValueError(
+                f"`lane_exits` must be a bool array of shape {lanes.shape}; got {lane_exits.dtype} {lane_exits.shape}"
+            )
+    if road_lanes is not None and not isinstance(road_lanes, RoadLanes):
+        raise TypeError(f"`road_lanes` must be a RoadLanes; got {type(road_lanes).__name__}")
 
     frame = np.zeros(v, dtype=np.int64)
     x = np.ascontiguousarray(hist[:, -1, 0])
@@ -305,6 +354,8 @@ def scene_from_state(
         time=float(time),
         ego_id=int(ids[ego]),
         lane_ends=lane_ends,
+        lane_exits=lane_exits,
+        road_lanes=road_lanes,
         others_position=pos[others].copy(),
         others_size=size[others].copy(),
     )

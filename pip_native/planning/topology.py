@@ -5,8 +5,10 @@ predicted to keep its lane, straight through the lane's end (and, in the closed 
 moment into the ego). The planner knows where each lane ends (:attr:`Scene.lane_ends`), so between the prediction
 and the risk (:meth:`pip_native.planning.Planner.score`) :func:`expect_merges` corrects it, for every predictor:
 
-* a target's lane is the lane whose centre is nearest its position at t; the lanes that end are those with a
-  finite :attr:`Scene.lane_ends`;
+* a target's lane is the lane whose centre is nearest its position at t, among the lanes there (the road's
+  lanes that exist at the target's own position, :attr:`Scene.road_lanes`; without them the scene's lanes, those
+  at the ego's position); the lanes that end are those with a finite end; a lane that goes on as an exit
+  (:attr:`Scene.lane_exits`, ``RoadLanes.exit``) is not left: its targets may take the exit;
 * the lane it merges into is the adjacent lane that runs on further (the one that does not end, else the one that
   ends later; between two such, the one that ends later, then the left one);
 * a predicted mode (of any candidate) "runs past the end" when the target's front comes within ``margin`` metres
@@ -14,9 +16,13 @@ and the risk (:meth:`pip_native.planning.Planner.score`) :func:`expect_merges` c
   first such step, t_d = (s_d + 1) dt;
 * such a mode's lateral mean x(t) is blended into the merge lane's centre c with the quintic smoothstep
   q(u) = 10 u^3 - 15 u^4 + 6 u^5 (zero lateral speed and acceleration change at both ends):
-  x'(t) = x(t) + (c - x(t)) q(u), u = clip((t - t_d + d) / d, 0, 1), d = min(``duration``, t_d): the move takes
-  ``duration`` seconds and is complete at the deadline (it starts at once when the deadline is nearer than that);
-  x'(t) = c from t_d on;
+  x'(t) = x(t) + (c - x(t)) q(u), u = clip((t - t_s) / d, 0, 1), d = max(min(``duration``, t_d), 1.875 |c - x0| /
+  ``max_lateral_speed``), t_s = max(t_d - d, 0): the move takes ``duration`` seconds and is complete at the
+  deadline (it starts at once when the deadline is nearer than that, and when even that would be faster than
+  ``max_lateral_speed`` it ends after the deadline);
+* the moved x' is then followed step by step no faster sideways than ``max_lateral_speed`` and than
+  tan(``max_heading_deg``) times the step's longitudinal displacement: the risk takes each box's heading from the
+  displacement, so no box turns across the road, and a car standing at its lane's end stays in it;
 * everything else is kept: the longitudinal means, the sigmas and rho, the mode probabilities, the modes that
   leave the lane or stop before its end, the targets in lanes that do not end, shapes and dtypes.
 
@@ -36,6 +42,8 @@ from .scene import Scene
 
 __all__ = ["MergeOptions", "merge_lanes", "expect_merges", "smoothstep"]
 
+_PEAK = 1.875  # the quintic smoothstep's peak slope (at u = 1/2)
+
 
 @dataclass(frozen=True)
 class MergeOptions:
@@ -47,6 +55,13 @@ class MergeOptions:
     """[m] the target's front is to be out of the ending lane this far before the lane's end."""
     duration: float = 3.0
     """[s] the lateral move's duration (shorter when the deadline is nearer than this)."""
+    max_lateral_speed: float = 3.5
+    """[m/s] the move's lateral speed at most: a move that would be faster takes longer, finishing after the
+    deadline (a car queued at the end of its lane does not jump a lane in one step)."""
+    max_heading_deg: float = 20.0
+    """[deg] at most this far off the road's direction (lateral step at most tan(angle) times the step's
+    longitudinal one): the risk takes each box's heading from its step's displacement, so a slow or standing car
+    moves sideways only as fast as it moves on, and never lies across the lane it merges into."""
 
 
 def smoothstep(u) -> np.ndarray:
@@ -79,20 +94,63 @@ def _check(options: MergeOptions) -> MergeOptions:
         raise TypeError(f"`options` must be a MergeOptions; got {type(options).__name__}")
     as_scalar("options.margin", options.margin, minimum=0.0)
     as_scalar("options.duration", options.duration, positive=True)
+    as_scalar("options.max_lateral_speed", options.max_lateral_speed, positive=True)
+    as_scalar("options.max_heading_deg", options.max_heading_deg, positive=True)
+    if not options.max_heading_deg < 90.0:
+        raise ValueError(f"`options.max_heading_deg` must be < 90; got {options.max_heading_deg}")
     return options
 
 
-def _merge_modes(traj, target_position, target_size, lanes, ends, into, dt, options) -> "np.ndarray | None":
+def _target_lanes(scene: Scene, into_road) -> "tuple":
+    """Per target: the road's lanes (centres (R,)), the index of the target's lane among them, where that lane
+    ends and the lane it merges into (-1: none). A target's lane is looked up where the target is (among the road's
+    lanes that exist there, :attr:`Scene.road_lanes`), else among the scene's lanes (those at the ego's position)."""
+    pos = scene.target_position
+    road = scene.road_lanes
+    if road is None:
+        centre = np.asarray(scene.lanes, dtype=np.float64)
+        ends = np.asarray(scene.lane_ends, dtype=np.float64)
+        exits = np.zeros(centre.shape, bool) if scene.lane_exits is None else np.asarray(scene.lane_exits, bool)
+        present = np.ones((pos.shape[0], centre.shape[0]), dtype=bool)
+    else:
+        centre, ends, exits = road.centre, road.end, road.exit
+        present = road.present(pos[:, 1])
+        present[~present.any(axis=1)] = True  # off every lane: the nearest of all
+    gap = np.where(present, np.abs(pos[:, 0, None] - centre[None, :]), np.inf)
+    lane = gap.argmin(axis=1)  # (M,)
+    into = np.full(lane.shape, -1, dtype=np.int64)
+    for m, k in enumerate(lane):
+        if exits[k]:
+            continue  # it may leave by the exit: it need not merge
+        masked = np.where(present[m], ends, -np.inf)  # a neighbour not there yet (or no more) is no merge lane
+        into[m] = into_road(centre, masked)[k]
+    return centre, lane, ends[lane], into
+
+
+def _capped(x, x0, y_step, cap, tan_heading):
+    """The lateral means ``x`` (..., T) followed step by step at most ``cap`` [m per step] sideways and at most
+    ``tan_heading`` times the step's longitudinal displacement ``y_step`` (..., T): no box turns across the road."""
+    out = np.empty_like(x)
+    prev = np.broadcast_to(x0, x.shape[:-1]).astype(np.float64)
+    for s in range(x.shape[-1]):
+        limit = np.minimum(cap, tan_heading * np.abs(y_step[..., s]))
+        prev = prev + np.clip(x[..., s] - prev, -limit, limit)
+        out[..., s] = prev
+    return out
+
+
+def _merge_modes(traj, scene, dt, options) -> "np.ndarray | None":
     """``traj`` (N, M, K, T, 5) with the modes that run past their lane's end moved (a copy), or None if none
     does."""
-    lane = np.abs(target_position[:, 0, None] - lanes[None, :]).argmin(axis=1)  # (M,)
-    end = ends[lane]
+    target_position, target_size = scene.target_position, scene.target_size
+    lanes, lane, end, into = _target_lanes(scene, merge_lanes)
     front0 = target_position[:, 1] + 0.5 * target_size[:, 0]
-    movers = np.flatnonzero((into[lane] >= 0) & (front0 < end))  # in an ending lane, not yet past its end
+    movers = np.flatnonzero((into >= 0) & (front0 < end))  # in an ending lane, not yet past its end
     if movers.size == 0:
         return None
     sub = traj[:, movers]  # (N, m', K, T, 5)
-    x = sub[..., 0].astype(np.float64) + target_position[movers, 0][None, :, None, None]
+    x0 = target_position[movers, 0][None, :, None, None]
+    x = sub[..., 0].astype(np.float64) + x0
     front = sub[..., 1].astype(np.float64) + front0[movers][None, :, None, None]
     in_lane = np.abs(x[..., None] - lanes).argmin(axis=-1) == lane[movers][None, :, None, None]
     late = (front >= (end[movers] - options.margin)[None, :, None, None]) & in_lane  # (N, m', K, T)
@@ -101,10 +159,16 @@ def _merge_modes(traj, target_position, target_size, lanes, ends, into, dt, opti
         return None
     t = dt * np.arange(1, traj.shape[3] + 1)
     t_d = dt * (late.argmax(axis=-1) + 1.0)  # (N, m', K) the deadline
-    d = np.minimum(options.duration, t_d)
-    q = smoothstep((t - t_d[..., None] + d[..., None]) / d[..., None])  # (N, m', K, T)
-    centre = lanes[into[lane[movers]]][None, :, None, None]
-    moved_x = x + (centre - x) * q - target_position[movers, 0][None, :, None, None]
+    centre = lanes[into[movers]][None, :, None, None]
+    # the quintic's peak lateral speed is 1.875 distance / d: no faster than max_lateral_speed (past the deadline)
+    d_min = _PEAK * np.abs(centre - x0)[..., 0] / options.max_lateral_speed
+    d = np.maximum(np.minimum(options.duration, t_d), d_min)
+    start = np.maximum(t_d - d, 0.0)
+    q = smoothstep((t - start[..., None]) / d[..., None])  # (N, m', K, T)
+    rel_y = sub[..., 1].astype(np.float64)
+    y_step = np.diff(rel_y, axis=-1, prepend=0.0)
+    tan_heading = np.tan(np.radians(options.max_heading_deg))
+    moved_x = _capped(x + (centre - x) * q, x0[..., 0], y_step, options.max_lateral_speed * dt, tan_heading) - x0
     out = np.array(traj, copy=True)
     block = out[:, movers]
     block[..., 0] = np.where(runs[..., None], moved_x, block[..., 0]).astype(traj.dtype)
@@ -133,15 +197,13 @@ def expect_merges(
             f"`prediction.traj` must have shape (N, {scene.n_targets}, K, T, 5) for the scene's "
             f"{scene.n_targets} targets; got {traj.shape}"
         )
-    lanes = np.asarray(scene.lanes, dtype=np.float64)
-    into = merge_lanes(lanes, scene.lane_ends)
+    road = scene.road_lanes
+    into = merge_lanes(*((road.centre, road.end) if road is not None else (scene.lanes, scene.lane_ends)))
     if traj.shape[0] == 0 or not (into >= 0).any():
         return prediction
-    ends = np.asarray(scene.lane_ends, dtype=np.float64)
     shared = not prediction.conditional
     base = traj[:1] if shared else traj  # a shared prediction: move its one copy
-    args = (scene.target_position, scene.target_size, lanes, ends, into, float(dt), options)
-    moved = _merge_modes(base, *args)
+    moved = _merge_modes(base, scene, float(dt), options)
     if moved is None:
         return prediction
     if shared:
