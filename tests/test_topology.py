@@ -1,12 +1,16 @@
 """Lane topology in the prediction (pip_native.planning.topology): a target in a lane that ends is predicted to
 merge into the lane that goes on before the end; nothing else changes."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from pip_native import pretrained
 from pip_native.models import ConstantVelocity
 from pip_native.planning import Planner, plan_lattice, predict_candidates, scene_from_state
+from pip_native.planning.cost import _poses_and_axes
+from pip_native.planning.scene import RoadLanes
 from pip_native.planning.topology import MergeOptions, expect_merges, merge_lanes, smoothstep
 from pip_native.spec import SPEC
 
@@ -167,3 +171,74 @@ def test_bad_merge_arguments_give_clear_errors():
         expect_merges(sc, (pred.traj, pred.mode_prob))
     with pytest.raises(ValueError, match="targets"):
         expect_merges(sc, type(pred)(pred.traj[:, :1], pred.mode_prob[:, :1], False))
+
+
+def _one_target(x, y, speed, lanes=LANES, lane_ends=(np.inf, np.inf, 160.0), ego=(5.55, 140.0), **kw):
+    """The ego (in the middle lane, at 25 m/s) and one target at (x, y) driving straight at ``speed``."""
+    hist = np.stack(
+        (
+            np.stack((np.full(T.shape[0], ego[0]), ego[1] + 25.0 * T), -1),
+            np.stack((np.full(T.shape[0], x), y + speed * T), -1),
+        )
+    )
+    lane = np.abs(np.array([ego[0], x])[:, None] - LANES).argmin(axis=1) + 1
+    return scene_from_state(
+        hist, [SPEC.history_back] * 2, [SIZE] * 2, 0, lanes, lane=lane, lane_ends=np.array(lane_ends), **kw
+    )
+
+
+def test_a_target_in_a_lane_that_goes_on_as_an_exit_is_not_moved():
+    sc = _scene()
+    ramp, _ = _targets(sc)
+    pred = predict_candidates(_cv(), sc, _lattice(sc))
+    assert expect_merges(sc, pred) is not pred  # a lane that ends: moved (the test above)
+    exit_ = replace(sc, lane_exits=np.array([False, False, True]))
+    assert expect_merges(exit_, pred) is pred  # it may leave by the exit
+    road = RoadLanes(LANES, np.full(3, -np.inf), sc.lane_ends, np.array([False, False, True]))
+    assert expect_merges(replace(sc, road_lanes=road), pred) is pred
+    with pytest.raises(ValueError, match="lane_exits"):
+        _one_target(9.25, 100.0, 25.0, lane_exits=np.array([0, 0, 1]))
+
+
+@pytest.mark.parametrize("speed", [0.0, 3.0, 25.0])
+def test_a_target_at_its_lanes_end_does_not_jump_a_lane_and_keeps_its_heading(speed):
+    """A target whose front is already within the margin of its lane's end (deadline: the first step) moves at most
+    max_lateral_speed sideways and at most max_heading_deg off the road's direction, as the risk sees it; standing,
+    it stays in its lane (queued)."""
+    o = MergeOptions()
+    sc = _one_target(9.25, 160.0 - 0.5 * SIZE[0] - 1.0, speed)
+    pred = predict_candidates(_cv(), sc, _lattice(sc))
+    moved = expect_merges(sc, pred, o)
+    x = moved.traj[0, 0, :, :, 0].astype(np.float64)  # (K, T) relative lateral means
+    step = np.abs(np.diff(x, axis=-1, prepend=0.0))
+    assert step.max() <= o.max_lateral_speed * SPEC.dt + 1e-5
+    _, cos, sin = _poses_and_axes(moved.traj[:1].astype(np.float64), sc.target_position)
+    off_road = np.degrees(np.abs(np.arctan2(np.abs(cos), sin)))  # 0: along the road (+y)
+    assert off_road.max() <= o.max_heading_deg + 1e-3
+    if speed == 0.0:
+        np.testing.assert_allclose(x, 0.0, atol=1e-6)  # queued: it cannot move sideways without moving on
+    if speed == 25.0:
+        assert x[:, 0].min() < 0.0 and x[:, -1].max() == pytest.approx(LANES[1] - LANES[2], abs=1e-5)  # merges
+
+
+def test_a_target_is_looked_up_in_the_lanes_at_its_own_position():
+    """The ego is past the end of the acceleration lane (its scene's lanes are the two main lanes); a ramp car
+    behind it, still in the acceleration lane, is expected to merge before that lane's end."""
+    road = RoadLanes(LANES, np.full(3, -np.inf), np.array([np.inf, np.inf, 140.0]), np.zeros(3, bool))
+    kw = dict(lanes=LANES[:2], lane_ends=(np.inf, np.inf), ego=(5.55, 150.0))
+    sc = _one_target(9.25, 125.0, 25.0, road_lanes=road, **kw)
+    pred = predict_candidates(_cv(), sc, _lattice(sc))
+    moved = expect_merges(sc, pred)
+    x = moved.traj[0, 0, :, -1, 0] + sc.target_position[0, 0]
+    np.testing.assert_allclose(x, LANES[1], atol=1e-5)  # in the main lane at the horizon's end
+    assert expect_merges(_one_target(9.25, 125.0, 25.0, **kw), pred) is pred  # without the road: not known
+    # a car past the end of its lane (the lane is not there where it is) is left as predicted
+    late = _one_target(9.25, 142.0, 25.0, road_lanes=road, **kw)
+    late_pred = predict_candidates(_cv(), late, _lattice(late))
+    assert late.n_targets == 1 and expect_merges(late, late_pred) is late_pred
+    with pytest.raises(ValueError, match="start before it ends"):
+        RoadLanes(LANES, np.full(3, np.inf), np.full(3, np.inf), np.zeros(3, bool))
+    with pytest.raises(ValueError, match="exit"):
+        RoadLanes(LANES, np.full(3, -np.inf), np.full(3, np.inf), np.zeros(3))
+    with pytest.raises(TypeError, match="RoadLanes"):
+        _one_target(9.25, 100.0, 25.0, road_lanes=(1, 2))
