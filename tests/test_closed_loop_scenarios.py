@@ -390,3 +390,66 @@ def test_cli_anchor_rows(tmp_path, capsys):
     )
     printed = capsys.readouterr().out
     assert "collision [95% CI]" in printed and "\nsumo " in printed and "\nidm " in printed
+
+
+# ---- lanes for the prediction's lane-end rule (planning.topology) ------------------------------------------------
+
+
+def test_the_weaves_auxiliary_lane_goes_on_as_an_exit():
+    weave = cl.RoadGeometry.of(get_scenario("weave"))
+    assert weave.lane_exit == (False,) * 4 + (True,) and weave.ends(5)  # the ego must still leave it
+    assert MERGE.lane_exit == (False,) * 5 and DROP.lane_exit == (False,) * 4
+    assert weave.lane_exits_at(1000.0).tolist() == [False] * 4 + [True] and weave.lane_exits_at(1300.0).size == 4
+    road = MERGE.road_lanes()
+    np.testing.assert_allclose(road.centre, (np.arange(5) + 0.5) * W)
+    assert road.start.tolist() == [-math.inf] * 5  # the ramp runs beside the main road before lane 5 opens
+    assert road.end.tolist() == [math.inf] * 4 + [1100.0] and not road.exit.any()
+    assert DROP.road_lanes().end.tolist() == [math.inf] * 3 + [1400.0]
+
+
+def _merge_scene(g, ego_y, target_y, lane):
+    """A scene as Traffic.scene builds it on ``g``: the ego at ``ego_y`` in the lane left of the target's, a target
+    in ``lane`` at ``target_y``, both at 25 m/s."""
+    t = 0.2 * np.arange(-15, 1)
+    rows = [((lane - 1.5) * W, ego_y), ((lane - 0.5) * W, target_y)]
+    hist = np.stack([np.stack((np.full(16, x), y + 25.0 * t), -1) for x, y in rows])
+    return scene_from_state(
+        hist,
+        np.full(2, 15),
+        np.array([[4.5, 1.8]] * 2),
+        0,
+        g.lanes_at(ego_y),
+        lane=g.lane_of(hist[:, -1, 0]),
+        lane_ends=g.lane_ends_at(ego_y),
+        lane_exits=g.lane_exits_at(ego_y),
+        road_lanes=g.road_lanes(),
+    )
+
+
+@pytest.mark.parametrize(
+    "name, ego_y, target_y, lane, merges",
+    [
+        ("merge", 1050.0, 1060.0, 5, True),  # in the acceleration lane beside the ego
+        ("merge", 1110.0, 1085.0, 5, True),  # behind an ego already past the lane's end
+        ("lanedrop", 1410.0, 1385.0, 4, True),  # behind an ego already past the dropped lane's end
+        ("weave", 1250.0, 1260.0, 5, False),  # the auxiliary lane goes on as the off-ramp
+    ],
+)
+def test_targets_are_expected_to_merge_where_their_own_lane_ends(name, ego_y, target_y, lane, merges):
+    from pip_native.models import ConstantVelocity
+    from pip_native.planning import plan_lattice, predict_candidates
+    from pip_native.planning.topology import expect_merges
+
+    g = cl.RoadGeometry.of(get_scenario(name))
+    sc = _merge_scene(g, ego_y, target_y, lane)
+    assert sc.n_targets == 1
+    lat = plan_lattice(sc.ego_state, sc.lanes, sc.current_lane, sc.road_bounds)
+    pred = predict_candidates(ConstantVelocity(sigma0=0.1, sigma_rate=0.5).eval(), sc, lat)
+    moved = expect_merges(sc, pred)
+    x = moved.traj[0, 0, :, -1, 0] + sc.target_position[0, 0]
+    if merges:
+        np.testing.assert_allclose(x, (lane - 1.5) * W, atol=1e-4)  # in the lane to its left by the horizon
+    else:
+        assert moved is pred
+    # the ego's own lane-end term is unchanged: the auxiliary lane still ends for it
+    assert np.isfinite(sc.lane_ends).sum() == np.isfinite(g.lane_ends_at(ego_y)).sum()
