@@ -122,7 +122,8 @@ def choose_scene(ds, planner, kind: str, scenario: "str | None", tries: int = SC
     """A scene of ``kind`` (:func:`~pip_native.planning.find_scenes`) on a road of ``scenario`` (None: any) whose
     planned choice shows the kind's aim (:func:`shows_kind`): up to ``tries`` samples spread over the kind's
     samples are planned on, from the middle outwards; the first that shows it, else the middle one (``shows``
-    False). Returns {"index", "scene", "shows", "tried"}; every tried scene has been planned on once (the warm-up
+    False). With no sample of ``kind`` at all, the busiest sample (``shows`` False); a ValueError naming the kind
+    when the dataset has no sample with a target. Returns {"index", "scene", "shows", "tried"}; every tried scene has been planned on once (the warm-up
     of :func:`timed_cycles`)."""
     from .planning import find_scenes, scene_from_dataset
 
@@ -133,7 +134,13 @@ def choose_scene(ds, planner, kind: str, scenario: "str | None", tries: int = SC
 
     pool = [i for i in find_scenes(ds, kind, 60) if on_road(i)]
     if not pool:
-        pool = find_scenes(ds, kind, 1) or find_scenes(ds, "busy", 1)
+        pool = find_scenes(ds, kind, 1) or find_scenes(ds, "busy", 1) or find_scenes(ds, "busy", 1, min_targets=1)
+    if not pool:
+        raise ValueError(
+            f"no scene to plan on for {kind!r}: the dataset ({len(ds)} samples) has no {kind!r} sample and no "
+            "sample with a target (simulate more minutes or more traffic)"
+        )
+    tries = max(int(tries), 1)
     middle = len(pool) // 2
     order = sorted(range(len(pool)), key=lambda j: (abs(j - middle), j))
     step = max(1, len(pool) // max(tries, 1))

@@ -6,7 +6,7 @@ import pytest
 
 from pip_native.data import PiPDataset
 from pip_native.models import ConstantVelocity
-from pip_native.planning import Planner, find_scenes, scene_from_state
+from pip_native.planning import Planner, find_scenes, is_fallback, scene_from_state
 from pip_native.planning.figures import (
     animate_plan,
     describe_candidate,
@@ -15,7 +15,7 @@ from pip_native.planning.figures import (
     risk_label,
     what_if_figure,
 )
-from pip_native.showcase import shows_kind, timed_cycles
+from pip_native.showcase import choose_scene, shows_kind, timed_cycles
 from pip_native.spec import SPEC
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -119,3 +119,31 @@ def test_lane_change_scenes_leave_out_lanes_that_end(ds_path):
     egos = a["sample_row"][ds.indices[again]]
     assert len(again) < len(found) and set(again) <= set(found)
     assert not np.any(a["row_lane"][egos] == lane) and not np.any(a["row_lane"][egos + SPEC.future_steps] == lane)
+
+
+def test_the_braking_fallback_is_labelled_as_such():
+    result = Planner(_cv()).plan(_ego_only())
+    fallback = is_fallback(result.lattice)
+    assert fallback.any()
+    labels = [describe_candidate(result, i) for i in range(result.n_candidates)]
+    assert {labels[i] for i in np.flatnonzero(fallback)} == {"brake to a stop (fallback)"}
+    assert not any("fallback" in labels[i] or " 0 s" in labels[i] for i in np.flatnonzero(~fallback))
+
+
+def test_choose_scene_without_a_scene_of_the_kind(ds_path, monkeypatch):
+    import pip_native.planning as planning
+
+    ds = PiPDataset(ds_path, "all", plan="fitted")
+    real = planning.find_scenes
+    busiest = real(ds, "busy", 1, min_targets=1)
+    assert busiest
+
+    def only_one_target(ds_, kind, n=1, min_targets=2):  # a split with no sample of two targets
+        return real(ds_, kind, n, min_targets) if min_targets <= 1 and kind == "busy" else []
+
+    monkeypatch.setattr(planning, "find_scenes", only_one_target)
+    pick = choose_scene(ds, Planner(_cv()), "merge", None)
+    assert pick["index"] == busiest[0] and pick["shows"] is False and pick["tried"] == 1
+    monkeypatch.setattr(planning, "find_scenes", lambda *a, **k: [])
+    with pytest.raises(ValueError, match="no scene to plan on for 'merge'"):
+        choose_scene(ds, Planner(_cv()), "merge", None)

@@ -14,9 +14,9 @@ shipped models were not trained on; (2) preprocess them into a test-only dataset
 models (PiP, PiP-noPlan, PiP-noFusion, CS-LSTM) and the constant-velocity baseline on it (RMSE and NLL at 1-5 s,
 each with a 95 % confidence interval from a bootstrap over the target vehicles); (4) run planning cycles with PiP
 on a merge out of the on-ramp, a slow leader and a lane change on the main road, each scene the first of up to 8
-of its kind (a sample every second per ego) whose planned choice shows what it is named for, with what-if figures
-(the risk split into its collision and lane-end parts, lane ends marked) and a GIF; each scene's cycle time is
-the median of 5 cycles after an untimed warm-up call. The stage times are printed at the end and kept in
+(--quick: 3) of its kind (a sample every second per ego) whose planned choice shows what it is named for, with
+what-if figures (the risk split into its collision and lane-end parts, lane ends marked) and a GIF; each scene's
+cycle time is the median of 5 (--quick: 3) cycles after an untimed warm-up call. The stage times are printed at the end and kept in
 summary.json.
 
 Time of the default run on a 2-core machine:

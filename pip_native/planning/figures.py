@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..spec import SPEC
+from .fallback import is_fallback
 from .planner import PlanResult
 
 __all__ = [
@@ -56,11 +57,14 @@ def describe_candidate(result: PlanResult, i: int) -> str:
     """A short label of candidate ``i``: its lateral move and its speed change, with every parameter that makes
     it differ from its neighbours in the lattice (a re-centring's duration when the ego is off its lane's centre
     or moving sideways, a speed hold's duration when the ego accelerates), so that different plans get different
-    labels."""
+    labels. The braking fallback (:func:`~pip_native.planning.fallback.is_fallback`) is "brake to a stop
+    (fallback)"."""
     lat = result.lattice
     off = int(lat.lane_offset[i])
     state = lat.states[lat.state[i]]
     x0, vx0, ax0, v0, a0 = (float(state[j]) for j in (0, 1, 2, 4, 5))
+    if is_fallback(lat)[i]:
+        return "brake to a stop (fallback)"
     if off != 0:
         move = f"change {'left' if off < 0 else 'right'} in {lat.lateral_duration[i]:.0f} s"
     elif abs(float(lat.target_lateral[i]) - x0) > _STILL_LATERAL or abs(vx0) > _STILL_SPEED or abs(ax0) > _STILL_ACCEL:
