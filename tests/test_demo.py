@@ -188,3 +188,12 @@ def test_readme_python_example_runs(ds_path, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exec(compile(code, "README.md", "exec"), {})
     assert (tmp_path / "what_if.png").is_file()
+
+
+def test_demo_help_gives_the_scene_tries_and_timed_cycles_of_both_runs():
+    from pip_native import showcase
+    from pip_native.commands.demo import EPILOG
+
+    text = " ".join(EPILOG.split())
+    assert f"up to {showcase.SCENE_TRIES} (--quick: {showcase.QUICK_SCENE_TRIES}) of its kind" in text
+    assert f"the median of {showcase.TIMED_CYCLES} (--quick: {showcase.QUICK_TIMED_CYCLES}) cycles" in text
