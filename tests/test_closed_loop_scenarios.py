@@ -453,3 +453,12 @@ def test_targets_are_expected_to_merge_where_their_own_lane_ends(name, ego_y, ta
         assert moved is pred
     # the ego's own lane-end term is unchanged: the auxiliary lane still ends for it
     assert np.isfinite(sc.lane_ends).sum() == np.isfinite(g.lane_ends_at(ego_y)).sum()
+
+
+def test_a_stop_within_the_step_does_not_reverse_the_ego():
+    """The quintic through the ego's state and the chosen candidate's 0.2 s point can undershoot zero speed where
+    the candidate stops: the next state's speed is zero (the lattice refuses a negative speed)."""
+    lattice = SimpleNamespace(velocity=np.zeros((1, 25, 2)), acceleration=np.zeros((1, 25, 2)))
+    result = SimpleNamespace(choice=0, plan=np.array([[0.0, 100.001]]), lattice=lattice, future=lambda a: a)
+    pos, vel, acc, fallback = cl.advance(result, np.array([0.0, 0.0, 0.0, 100.0, 0.1, -1.0]))
+    assert not fallback and vel[1] == 0.0 and acc[1] == 0.0 and pos[1] == pytest.approx(100.0, abs=0.01)

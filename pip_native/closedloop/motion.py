@@ -38,7 +38,8 @@ def advance(result, state: np.ndarray) -> "tuple[np.ndarray, np.ndarray, np.ndar
     planning ``result``, and whether it is the in-lane braking fallback (no candidate).
 
     A :class:`~pip_native.planning.PlanResult`: the chosen candidate itself (quintic through the state and the
-    candidate's position, velocity and acceleration at 0.2 s). Any other result: the quadratic through the
+    candidate's position, velocity and acceleration at 0.2 s; a speed below zero, where the candidate stops, is
+    zero: the lattice drives forward). Any other result: the quadratic through the
     state's position and the plan's first two samples. No candidate: brake at 4 m/s^2 in lane."""
     pos, vel, acc = state[[0, 3]], state[[1, 4]], state[[2, 5]]
     if getattr(result, "choice", 0) < 0:
@@ -54,6 +55,8 @@ def advance(result, state: np.ndarray) -> "tuple[np.ndarray, np.ndarray, np.ndar
         v1 = result.future(lattice.velocity)[c][0]
         a1 = result.future(lattice.acceleration)[c][0]
         p, v, a = quintic(pos, vel, acc, plan[0], v1, a1)
+        if v[1] < 0.0:  # a stop within the step: the quintic undershoots zero, the ego does not reverse
+            v, a = np.array([v[0], 0.0]), np.array([a[0], 0.0])
         return p, v, a, False
     c = (plan[1] - 2 * plan[0] + pos) / (2 * _H**2)
     b = (4 * plan[0] - 3 * pos - plan[1]) / (2 * _H)
