@@ -130,11 +130,13 @@ def _target_lanes(scene: Scene, into_road) -> "tuple":
 def _capped(x, x0, y_step, cap, tan_heading):
     """The lateral means ``x`` (..., T) followed step by step at most ``cap`` [m per step] sideways and at most
     ``tan_heading`` times the step's longitudinal displacement ``y_step`` (..., T): no box turns across the road."""
+    limit = np.minimum(cap, tan_heading * np.abs(y_step))
+    if np.all(np.abs(np.diff(x, axis=-1, prepend=np.broadcast_to(x0[..., None], x.shape[:-1] + (1,)))) <= limit):
+        return x  # no step is over the caps
     out = np.empty_like(x)
     prev = np.broadcast_to(x0, x.shape[:-1]).astype(np.float64)
     for s in range(x.shape[-1]):
-        limit = np.minimum(cap, tan_heading * np.abs(y_step[..., s]))
-        prev = prev + np.clip(x[..., s] - prev, -limit, limit)
+        prev = prev + np.clip(x[..., s] - prev, -limit[..., s], limit[..., s])
         out[..., s] = prev
     return out
 
