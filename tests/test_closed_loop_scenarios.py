@@ -305,6 +305,7 @@ def test_lane_drop_planner_and_idm_leave_the_ending_lane(drop_empty):
     first = rec.scenes[0]
     np.testing.assert_array_equal(first.lane_ends, DROP.lane_ends_at(float(first.ego_state[3])))
     assert first.lane_ends[-1] == 1400.0 and first.meta["vehicles"]["position"].shape == (1, 2)
+    assert not first.lane_exits.any() and first.road_lanes.end.tolist() == [math.inf] * 3 + [1400.0]
     idm = cl.run_episodes("idm", 1, seed=1, config=config, net=drop_empty[0], routes=drop_empty[1])[0]
     assert idm["merge_success"] and idm["outcome"] == "completed" and idm["latency_ms_median"] > 0
 
