@@ -351,6 +351,7 @@ def test_plan_command_device_cpu_equals_the_default(ds_path, tmp_path):
         assert cli.main(argv + ["--out", str(out), *extra]) == 0
         (doc,) = [json.loads(p.read_text()) for p in out.glob("plan_*.json")]
         doc.pop("timings_ms")
+        doc.pop("cycle")  # wall times of the timed cycles
         docs[len(extra)] = doc
     assert docs[2].pop("device") == "cpu" and docs[0].pop("device") == ("cuda" if CUDA else "cpu")
     assert docs[0] == docs[2]

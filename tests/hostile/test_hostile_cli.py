@@ -93,6 +93,7 @@ OPTIONS = {
         "--demand-scale": "nonneg_float",
         "--sigma-scale": "nonneg_float",
         "--threads": "threads",
+        "--workers": "pos_int",
         "--device": "device",
     },
 }
