@@ -7,6 +7,7 @@ tests that run SUMO; without it they are skipped with the reason.
 """
 
 import math
+import os
 from collections import deque
 from dataclasses import replace
 from types import SimpleNamespace
@@ -475,3 +476,58 @@ def test_a_stop_within_the_step_does_not_reverse_the_ego():
     result = SimpleNamespace(choice=0, plan=np.array([[0.0, 100.001]]), lattice=lattice, future=lambda a: a)
     pos, vel, acc, fallback = cl.advance(result, np.array([0.0, 0.0, 0.0, 100.0, 0.1, -1.0]))
     assert not fallback and vel[1] == 0.0 and acc[1] == 0.0 and pos[1] == pytest.approx(100.0, abs=0.01)
+
+
+def test_a_worker_exits_once_its_parent_is_gone():
+    """exit_with_parent ends a worker whose parent died (it would otherwise run on with no one collecting)."""
+    import threading
+
+    called = threading.Event()
+    cl.runner.exit_with_parent(-1, period=0.01, exit=lambda code: called.set())  # -1: never this process's parent
+    assert called.wait(2.0)
+    stays = threading.Event()
+    cl.runner.exit_with_parent(os.getppid(), period=0.01, exit=lambda code: stays.set())
+    assert not stays.wait(0.2)
+
+
+_ORPHAN = """
+import multiprocessing, os, sys, time
+from pip_native.closedloop.runner import exit_with_parent
+
+def child(parent):
+    exit_with_parent(parent, period=0.05)
+    time.sleep(60)
+
+if __name__ == "__main__":
+    p = multiprocessing.get_context("spawn").Process(target=child, args=(os.getpid(),))
+    p.start()
+    print(p.pid, flush=True)
+    time.sleep(0.5)
+    os._exit(0)  # the parent dies without stopping its child
+"""
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            state = next(line for line in f if line.startswith("State:"))
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return " Z " not in state and "zombie" not in state
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="process states are read from /proc")
+def test_a_spawned_worker_dies_with_its_killed_parent(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "orphan.py"
+    script.write_text(_ORPHAN)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    out = subprocess.run([sys.executable, "-P", str(script)], capture_output=True, text=True, env=env, timeout=60)
+    pid = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 10.0
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _running(pid), "the orphaned worker is still running"

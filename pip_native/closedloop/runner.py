@@ -11,7 +11,9 @@ SUMO comes from ``libsumo`` (in-process, the ``sim`` extra), or TraCI with the `
 from __future__ import annotations
 
 import math
+import os
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -162,7 +164,8 @@ def _run_all(planner, seeds, config, net, routes, backend, on_episode, workers) 
 
     ctx = multiprocessing.get_context("spawn")
     n = min(workers, len(seeds))
-    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker, initargs=(planner,)) as pool:
+    initargs = (planner, os.getpid())
+    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker, initargs=initargs) as pool:
         futures = [pool.submit(_worker_episode, s, config, str(net), str(routes), backend) for s in seeds]
         for i, f in enumerate(futures):
             done(i, f.result())
@@ -172,10 +175,30 @@ def _run_all(planner, seeds, config, net, routes, backend, on_episode, workers) 
 _WORKER: dict = {}
 
 
-def _init_worker(planner) -> None:
-    """A worker process: one torch thread, the planner it plans every episode with."""
+#: [s] how often a worker checks that the process that started it is still there
+PARENT_CHECK = 1.0
+
+
+def exit_with_parent(parent: int, period: float = PARENT_CHECK, exit=os._exit) -> threading.Thread:
+    """Ends this process (``exit(1)``) once its parent is no longer process ``parent``: a worker whose parent was
+    killed (a signal, an out-of-memory kill) would otherwise go on running episodes nobody collects. A daemon
+    thread that checks every ``period`` seconds; returns it."""
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(period)
+        exit(1)
+
+    thread = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
+    thread.start()
+    return thread
+
+
+def _init_worker(planner, parent: int) -> None:
+    """A worker process: one torch thread, the planner it plans every episode with, gone with its parent."""
     import torch
 
+    exit_with_parent(parent)
     torch.set_num_threads(1)
     _WORKER["planner"] = planner
 
