@@ -31,16 +31,7 @@ inline double padded(double radius) { return radius * (1.0 + kPadRel) + kPadAbs;
 // and one that overflows an infinite radius, which rejects nothing.
 inline double norm2(double a, double b) { return std::sqrt(a * a + b * b); }
 
-// cos and sin of h from libm, as the NumPy twin's math.cos and math.sin (glibc's sincos computes both with the
-// same code as cos and sin).
-inline void cos_sin(double h, double& c, double& s) {
-#if defined(__GLIBC__)
-  sincos(h, &s, &c);
-#else
-  c = std::cos(h);
-  s = std::sin(h);
-#endif
-}
+using detail::cos_sin;
 
 // Closed separating-axis test of two oriented boxes; (dx, dy) = centre of b - centre of a, (c, s) = cos and sin of
 // the heading, (hl, hw) = half length and half width. With u = (c, s), v = (-s, c): |u_a.u_b| = |v_a.v_b| = K and

@@ -4,7 +4,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <limits>
 #include <vector>
 
 namespace pip {
@@ -23,41 +22,36 @@ constexpr double kNode[8] = {-0.9602898564975363, -0.7966664774136267, -0.525532
 constexpr double kWeight[8] = {0.1012285362903763, 0.2223810344533745, 0.3137066458778873, 0.3626837833783620,
                                0.3626837833783620, 0.3137066458778873, 0.2223810344533745, 0.1012285362903763};
 
-// g(d^2 + s^2) = (1 - exp(-(d^2 + s^2) / 2)) / (d^2 + s^2), integrated over s in [lo, hi].
-double inner(double d2, double lo, double hi) {
+// The 8-point Gauss-Legendre rule for the integral of f over [lo, hi] (0 when the interval is empty).
+template <class F>
+double gauss_legendre(double lo, double hi, F f) {
   if (!(hi > lo)) return 0.0;
   const double half = 0.5 * (hi - lo), mid = 0.5 * (hi + lo);
   double sum = 0.0;
-  for (int i = 0; i < 8; ++i) {
-    const double s = half * kNode[i] + mid;
-    const double x = d2 + s * s;
-    sum += kWeight[i] * (x > 0.0 ? -std::expm1(-0.5 * x) / x : 0.5);
-  }
+  for (int i = 0; i < 8; ++i) sum += kWeight[i] * f(half * kNode[i] + mid);
   return half * sum;
+}
+
+// g(d^2 + s^2) = (1 - exp(-(d^2 + s^2) / 2)) / (d^2 + s^2), integrated over s in [lo, hi].
+double inner(double d2, double lo, double hi) {
+  return gauss_legendre(lo, hi, [d2](double s) {
+    const double x = d2 + s * s;
+    return x > 0.0 ? -std::expm1(-0.5 * x) / x : 0.5;
+  });
 }
 
 // The same integral over s in [1 / hi, 1 / lo] (0 < lo < hi: 1 / s in [lo, hi]), in w = 1 / s.
 double outer(double d2, double lo, double hi) {
-  if (!(hi > lo)) return 0.0;
-  const double half = 0.5 * (hi - lo), mid = 0.5 * (hi + lo);
-  double sum = 0.0;
-  for (int i = 0; i < 8; ++i) {
-    const double w = half * kNode[i] + mid;
-    sum += kWeight[i] * (-std::expm1(-0.5 * (d2 + 1.0 / (w * w))) / (d2 * w * w + 1.0));
-  }
-  return half * sum;
+  return gauss_legendre(lo, hi,
+                        [d2](double w) { return -std::expm1(-0.5 * (d2 + 1.0 / (w * w))) / (d2 * w * w + 1.0); });
 }
 
 // 1 - exp(-d^2 / (2 cos^2 psi)) integrated over psi in [lo, hi].
 double angular(double d2, double lo, double hi) {
-  if (!(hi > lo)) return 0.0;
-  const double half = 0.5 * (hi - lo), mid = 0.5 * (hi + lo);
-  double sum = 0.0;
-  for (int i = 0; i < 8; ++i) {
-    const double c = std::cos(half * kNode[i] + mid);
-    sum += kWeight[i] * (-std::expm1(-0.5 * d2 / (c * c)));
-  }
-  return half * sum;
+  return gauss_legendre(lo, hi, [d2](double psi) {
+    const double c = std::cos(psi);
+    return -std::expm1(-0.5 * d2 / (c * c));
+  });
 }
 
 // Standard normal mass of the triangle (0, d n + a t, d n + b t), a < b, d >= 0: the origin at distance d from
@@ -151,14 +145,7 @@ double pair_probability(const Box& a, const Box& b, double mx, double my, const 
   return std::min(std::max(p, 0.0), 1.0);
 }
 
-inline void cos_sin(double h, double& c, double& s) {
-#if defined(__GLIBC__)
-  sincos(h, &s, &c);
-#else
-  c = std::cos(h);
-  s = std::sin(h);
-#endif
-}
+using detail::cos_sin;
 
 void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
                   const RefMatD& b_cov, Index steps, bool per_plan) {

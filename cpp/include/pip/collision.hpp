@@ -1,6 +1,8 @@
 // Collision checking of oriented boxes over time with the separating-axis test.
 #pragma once
 
+#include <cmath>
+
 #include "pip/types.hpp"
 
 namespace pip {
@@ -28,6 +30,17 @@ MatI first_collision(const RefMatD& a_poses, const RefMatD& a_size, const RefMat
                      const RefMatD& b_inflate, Index steps, bool per_plan);
 
 namespace detail {
+//! cos and sin of h from libm, as the NumPy twins' math.cos and math.sin (glibc's sincos computes both with the
+//! same code as cos and sin); shared by the box-pair kernels.
+inline void cos_sin(double h, double& c, double& s) {
+#if defined(__GLIBC__)
+  sincos(h, &s, &c);
+#else
+  c = std::cos(h);
+  s = std::sin(h);
+#endif
+}
+
 //! The checks every box-pair kernel (first_collision, collision_probability) makes of its common arguments, as
 //! documented above: steps, the shapes of a_poses, a_size, b_poses and b_size, finite poses, sizes > 0. Returns the
 //! number of b rows (M, or P*M when per_plan); std::invalid_argument naming the argument otherwise.
