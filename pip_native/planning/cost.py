@@ -440,6 +440,15 @@ def shared_prediction(traj, mode_prob, n_candidates: int):
     return np.broadcast_to(traj, (n,) + traj.shape), np.broadcast_to(mode_prob, (n,) + mode_prob.shape)
 
 
+def first_past_lane_end(position: np.ndarray, lanes: np.ndarray, lane_ends: np.ndarray, length: float) -> np.ndarray:
+    """(N,) the first step (0-based) at which each plan's front passes the end of the lane its centre is in, -1
+    when it never does: ``position`` (N, T, 2) centres, ``lanes`` (L,) lane centres, ``lane_ends`` (L,) where each
+    ends (inf: it does not), ``length`` the ego's [m]. The lane-end rule of :func:`score_plans`."""
+    lane_of = np.abs(position[..., 0, None] - lanes[None, None, :]).argmin(axis=2)  # (N, T)
+    past = position[..., 1] + 0.5 * length > lane_ends[lane_of]
+    return np.where(past.any(axis=1), past.argmax(axis=1), -1)
+
+
 def score_plans(
     plans: Lattice,
     ego_size,
@@ -529,12 +538,9 @@ def score_plans(
         if np.any(np.isnan(ends)):
             raise ValueError("`lane_ends` has a NaN (use inf for a lane that does not end)")
         if t and n:
-            lane_of = np.abs(pos[..., 0, None] - plans.lanes[None, None, :]).argmin(axis=2)  # (N, T)
-            front = pos[..., 1] + 0.5 * float(as_float("ego_size", _numpy(ego_size), shape=(2,))[0])
-            past = front > ends[lane_of]
-            hit = past.any(axis=1)
-            first_past = past.argmax(axis=1)
-            end_term = np.where(hit, np.exp(-dt * (first_past + 1.0) / risk_options.time_constant), 0.0)
+            length = float(as_float("ego_size", _numpy(ego_size), shape=(2,))[0])
+            first_past = first_past_lane_end(pos, plans.lanes, ends, length)
+            end_term = np.where(first_past >= 0, np.exp(-dt * (first_past + 1.0) / risk_options.time_constant), 0.0)
             total_risk = total_risk + end_term
     terms = {
         "risk": total_risk,

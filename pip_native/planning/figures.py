@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..spec import SPEC
+from .cost import first_past_lane_end
 from .fallback import is_fallback
 from .planner import PlanResult
 
@@ -163,11 +164,10 @@ def lane_end_time(result: PlanResult, i: int) -> "float | None":
     sc = result.scene
     if sc.lane_ends is None:
         return None
-    plan = result.future(result.lattice.position)[i]
+    plan = result.future(result.lattice.position)[i : i + 1]
     lanes = np.asarray(result.lattice.lanes, dtype=np.float64)
-    lane_of = np.abs(plan[:, 0, None] - lanes[None, :]).argmin(axis=1)
-    past = plan[:, 1] + 0.5 * float(sc.ego_size[0]) > np.asarray(sc.lane_ends, dtype=np.float64)[lane_of]
-    return float(_DT * (np.argmax(past) + 1)) if past.any() else None
+    first = int(first_past_lane_end(plan, lanes, np.asarray(sc.lane_ends, dtype=np.float64), float(sc.ego_size[0]))[0])
+    return float(_DT * (first + 1)) if first >= 0 else None
 
 
 def risk_label(result: PlanResult, i: int) -> str:
