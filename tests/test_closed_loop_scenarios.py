@@ -14,26 +14,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from test_closed_loop import MISSING, needs_sumo
 
 from pip_native import cli
 from pip_native import closedloop as cl
 from pip_native.models import build_model
 from pip_native.planning import scene_from_state
 from pip_native.sim.scenarios import SCENARIOS, Ramp, Scenario, Section, get_scenario
-from pip_native.sim.sumo_tools import SumoNotFoundError, find_binary
-
-
-def _sumo_missing():
-    try:
-        cl.sumo_backend()
-        find_binary("netconvert")
-    except SumoNotFoundError as exc:
-        return str(exc)
-    return None
-
-
-MISSING = _sumo_missing()
-needs_sumo = pytest.mark.skipif(MISSING is not None, reason=f"SUMO is not installed: {MISSING}")
 
 MERGE, DROP = cl.RoadGeometry.of(get_scenario("merge")), cl.RoadGeometry.of(get_scenario("lanedrop"))
 W = get_scenario("merge").lane_width

@@ -404,6 +404,17 @@ def test_lanedrop_builds_congestion(lanedrop):
     assert (df["v_Vel"] * FT).min() < 5.0  # the queue crawls somewhere upstream
 
 
+def _write_fcd(path, rows):
+    """A floating-car-data parquet file of SUMO's columns from (time, id, x, y, speed, acceleration, lane, type)
+    rows."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    names = ("timestep_time", "vehicle_id", "vehicle_x", "vehicle_y", "vehicle_speed", "vehicle_acceleration")
+    names += ("vehicle_lane", "vehicle_type")
+    pq.write_table(pa.table(dict(zip(names, map(list, zip(*rows))))), path)
+
+
 def test_conversion_of_synthetic_fcd(tmp_path):
     """The FCD -> NGSIM mapping on a hand-made table: units, frame numbering, lane ids from the lateral position,
     recorded area, neighbours and the stopped-vehicle headway."""
@@ -457,22 +468,7 @@ def test_conversion_of_synthetic_fcd(tmp_path):
         (120.0, "a", 100.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
         (120.0, "b", 90.0, -0.5 * w, 0.0, 0.0, "upstream_3", "car"),
     ]
-    cols = list(zip(*rows2))
-    pq.write_table(
-        pa.table(
-            {
-                "timestep_time": cols[0],
-                "vehicle_id": cols[1],
-                "vehicle_x": cols[2],
-                "vehicle_y": cols[3],
-                "vehicle_speed": cols[4],
-                "vehicle_acceleration": cols[5],
-                "vehicle_lane": cols[6],
-                "vehicle_type": cols[7],
-            }
-        ),
-        tmp_path / "stopped.parquet",
-    )
+    _write_fcd(tmp_path / "stopped.parquet", rows2)
     c = fcd_to_ngsim(tmp_path / "stopped.parquet", sc, record_begin=120.0).columns
     assert c["Time_Headway"].tolist() == [0.0, 9999.99]
 
@@ -480,9 +476,6 @@ def test_conversion_of_synthetic_fcd(tmp_path):
 def test_conversion_ends_tracks_at_the_off_ramp(tmp_path):
     """A vehicle leaving by the weave's off-ramp is recorded up to the junction at the auxiliary lane's end, in
     lane 5, and not on the off-ramp."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     from pip_native.sim.ngsim import fcd_to_ngsim
 
     sc = SCENARIOS["weave"]
@@ -496,23 +489,7 @@ def test_conversion_ends_tracks_at_the_off_ramp(tmp_path):
         (150.1, "t", 1300.0, -3.5 * w, ":n2_1_0"),
         (150.2, "t", 1303.0, -3.5 * w, "downstream_0"),
     ]
-    cols = list(zip(*rows))
-    n = len(rows)
-    pq.write_table(
-        pa.table(
-            {
-                "timestep_time": cols[0],
-                "vehicle_id": cols[1],
-                "vehicle_x": cols[2],
-                "vehicle_y": cols[3],
-                "vehicle_speed": [30.0] * n,
-                "vehicle_acceleration": [0.0] * n,
-                "vehicle_lane": cols[4],
-                "vehicle_type": ["car"] * n,
-            }
-        ),
-        tmp_path / "fcd.parquet",
-    )
+    _write_fcd(tmp_path / "fcd.parquet", [(t, v, x, y, 30.0, 0.0, lane, "car") for t, v, x, y, lane in rows])
     conv = fcd_to_ngsim(tmp_path / "fcd.parquet", sc, record_begin=150.0)
     c = {k: v.tolist() for k, v in conv.columns.items()}
     assert conv.sumo_ids == ["o", "t"]
@@ -522,26 +499,10 @@ def test_conversion_ends_tracks_at_the_off_ramp(tmp_path):
 
 def test_conversion_rejects_gaps(tmp_path):
     """A vehicle that vanishes and reappears (a teleport) is an error, not a silently broken track."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     from pip_native.sim.ngsim import fcd_to_ngsim
 
-    pq.write_table(
-        pa.table(
-            {
-                "timestep_time": [120.0, 120.5],
-                "vehicle_id": ["a", "a"],
-                "vehicle_x": [10.0, 300.0],
-                "vehicle_y": [-1.8, -1.8],
-                "vehicle_speed": [30.0, 30.0],
-                "vehicle_acceleration": [0.0, 0.0],
-                "vehicle_lane": ["upstream_3", "upstream_3"],
-                "vehicle_type": ["car", "car"],
-            }
-        ),
-        tmp_path / "fcd.parquet",
-    )
+    rows = [(t, "a", x, -1.8, 30.0, 0.0, "upstream_3", "car") for t, x in ((120.0, 10.0), (120.5, 300.0))]
+    _write_fcd(tmp_path / "fcd.parquet", rows)
     with pytest.raises(RuntimeError, match="vehicle a has a gap in its frames"):
         fcd_to_ngsim(tmp_path / "fcd.parquet", SCENARIOS["merge"], record_begin=120.0)
 
