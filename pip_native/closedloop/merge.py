@@ -93,11 +93,13 @@ def make_planner(
     speed_limit=None,
     min_prob: "float | None" = None,
     risk_options=None,
+    gap_options=None,
 ):
     """A :class:`MergePlanner` around ``Planner(model)`` with the closed loop's lattice (``lattice``: a
     LatticeOptions, or a dict of its fields; default :data:`CLOSED_LOOP_LATTICE`) capped at the speed limit.
     ``risk_options``: a RiskOptions, default RiskOptions(); ``min_prob``, when given, sets its min_mode_prob (the
-    planner's one mode-probability knob, see :class:`~pip_native.planning.Planner`)."""
+    planner's one mode-probability knob, see :class:`~pip_native.planning.Planner`); ``gap_options``: a
+    GapOptions (:mod:`pip_native.planning.safety`), default GapOptions()."""
     from ..kernels.lattice import LatticeOptions
     from ..planning import Planner
 
@@ -108,6 +110,13 @@ def make_planner(
     if isinstance(lattice, dict):
         lattice = LatticeOptions(**{"speed_max": vmax, **lattice})
     return MergePlanner(
-        Planner(model, lattice_options=lattice, weights=weights, risk_options=risk_options, min_prob=min_prob),
+        Planner(
+            model,
+            lattice_options=lattice,
+            weights=weights,
+            risk_options=risk_options,
+            min_prob=min_prob,
+            gap_options=gap_options,
+        ),
         MergeGeometry.of(sc),
     )

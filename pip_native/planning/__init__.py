@@ -8,6 +8,8 @@ cost, the choice.
   split by leader / follower / side, cost terms and the chosen candidate; :func:`shared_prediction` for
   predictors that ignore the plan (the constant-velocity / fixed-prediction baseline).
 * :func:`with_fallback` (:mod:`.fallback`): the braking candidate that :meth:`Planner.candidates` always appends.
+* :func:`gap_margin`, :class:`GapOptions` (:mod:`.safety`): the safe-gap rule, a plan kept only if the ego could
+  still stop behind every vehicle in its path should that vehicle brake hard now.
 """
 
 from ..kernels.lattice import LATTICE_REASONS, Lattice, LatticeOptions, plan_lattice
@@ -30,6 +32,7 @@ from .fallback import is_fallback, with_fallback
 from .planner import Planner, PlanResult, default_plan
 from .predict import CandidatePrediction, predict_candidates, predict_candidates_loop, uses_plan
 from .restrict import restrict_lattice
+from .safety import GapOptions, gap_margin, target_velocity
 from .scene import (
     SCENE_KINDS,
     Scene,
@@ -68,6 +71,9 @@ __all__ = [
     "predict_candidates_loop",
     "uses_plan",
     "restrict_lattice",
+    "GapOptions",
+    "gap_margin",
+    "target_velocity",
     "Scene",
     "SCENE_KINDS",
     "ego_state_from_history",

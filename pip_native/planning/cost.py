@@ -37,6 +37,7 @@ from ..spec import SPEC
 
 __all__ = [
     "MIN_MODE_PROB",
+    "GAP_TIE",
     "RiskOptions",
     "CostWeights",
     "Risk",
@@ -55,6 +56,8 @@ __all__ = [
 _HALF_PI = 0.5 * np.pi
 _STILL = 1e-3  # [m] a target mean that moved less than this in a step points along the road
 _FAR = 1e7  # [m] where the boxes of skipped modes are put: the kernel rejects them at its cheapest test
+#: [m] when no candidate keeps the safe gap (:mod:`.safety`), those within this of the largest margin are chosen from
+GAP_TIE = 0.5
 
 #: How a target's box grows with its predicted (sigma_x, sigma_y, rho). "axis" (the default): the covariance
 #: projected on the box's own axes, its length grown by the standard deviation along its heading and its width by
@@ -150,15 +153,24 @@ class CostWeights:
     lane: float = 0.1
     lane_width: float = 3.7
     """[m] lateral distance that counts as one lane in D."""
+    gap: float = 0.0
+    """G, with a safe-gap margin (:func:`score_plans`'s ``gap_margin``): cost + G * clip(1 - margin /
+    ``gap_buffer``, 0, 1), so that a plan nearing the rule's boundary costs more before the rule forces a hard
+    stop (term "gap"; 0: the rule alone)."""
+    gap_buffer: float = 10.0
+    """[m] the margin below which G starts to count."""
     reference_progress: "float | None" = None
     """[m] P_ref; None: the best candidate's progress."""
     risk_slack: "float | None" = 0.01
     """safety first: only the candidates whose risk R is at most the smallest R among them plus this are chosen
     from (by cost), so that progress and comfort never buy risk beyond it; when every candidate is likely to
     collide, the choice is then the one that collides least or latest (typically the hardest braking). None:
-    the plain lowest cost. Before it, the safe fallback's rule: a candidate with a predicted collision with a
-    leader (term "leader_collision", the sum over leaders of P(mode) * the mode's collision probability within
-    the horizon, at least RiskOptions.collision_threshold) is chosen only when every candidate has one."""
+    the plain lowest cost. Before it, two rules: the safe-gap rule (:mod:`.safety`, when
+    :func:`score_plans` is given ``gap_margin``: only candidates that keep the safe gap to every vehicle in their
+    path, or, when none does, those with about the largest margin), then the safe fallback's rule: a candidate
+    with a predicted collision with a leader (term "leader_collision", the sum over leaders of P(mode) * the
+    mode's collision probability within the horizon, at least RiskOptions.collision_threshold) is chosen only
+    when every candidate left has one."""
 
 
 class Risk(NamedTuple):
@@ -461,6 +473,7 @@ def score_plans(
     preferred_lateral=None,
     lane_ends=None,
     default_prediction=None,
+    gap_margin=None,
 ) -> Scores:
     """Scores the candidates of a lattice (:func:`pip_native.kernels.plan_lattice`) and chooses the cheapest.
 
@@ -474,7 +487,10 @@ def score_plans(
     exp(-t / tau) at the first such step into its risk, like a certain collision (term "lane_end", also in
     "risk"). ``default_prediction`` (traj (M, K, T, 5), mode_prob (M, K)): the targets' prediction under the
     ego's default continuation (RiskOptions.reactions "robust"): each candidate's collision risk is then the larger
-    of its risks under its own prediction (term "risk_plan") and under this one ("risk_default").
+    of its risks under its own prediction (term "risk_plan") and under this one ("risk_default"). ``gap_margin``
+    (N,): each candidate's safe-gap margin [m] (:func:`pip_native.planning.safety.gap_margin`, term "gap_margin"):
+    the choice is made among the candidates with a margin >= 0, or, when none has one, among those within
+    GAP_TIE of the largest margin (the hardest braking, typically).
     """
     if not isinstance(plans, Lattice):
         raise TypeError(f"`plans` must be a Lattice (pip_native.kernels.plan_lattice); got {type(plans).__name__}")
@@ -487,7 +503,10 @@ def score_plans(
                 as_scalar(f"weights.{name}", value, positive=name == "reference_progress", minimum=0.0)
         else:
             as_scalar(
-                f"weights.{name}", value, positive=name == "lane_width", minimum=None if name == "lane_width" else 0.0
+                f"weights.{name}",
+                value,
+                positive=name in ("lane_width", "gap_buffer"),
+                minimum=None if name in ("lane_width", "gap_buffer") else 0.0,
             )
     risk_options = RiskOptions() if risk_options is None else risk_options
     future = slice(1, None) if plans.times.shape[0] and plans.times[0] == 0 else slice(None)
@@ -532,6 +551,11 @@ def score_plans(
         total_risk = np.maximum(total_risk, default_risk)
     extra.update({f"risk_{name}": parts[name] for name in RELATIONS})
     extra["leader_collision"] = leader
+    if gap_margin is not None:
+        gap_margin = as_float("gap_margin", _numpy(gap_margin), shape=(n,), finite=False)
+        if np.any(np.isnan(gap_margin)):
+            raise ValueError("`gap_margin` has a NaN (use inf for a candidate with nothing in its path)")
+        extra["gap_margin"] = gap_margin
     end_term = np.zeros(n)
     if lane_ends is not None:
         ends = as_float("lane_ends", _numpy(lane_ends), shape=(plans.lanes.shape[0],), finite=False)
@@ -558,11 +582,20 @@ def score_plans(
         "lat_accel": weights.lat_accel * lat_accel,
         "lane": weights.lane * lane,
     }
+    if gap_margin is not None:
+        near = np.clip(1.0 - gap_margin / weights.gap_buffer, 0.0, 1.0) if n else np.zeros(0)
+        terms["gap"] = near
+        weighted["gap"] = weights.gap * near
     cost = sum(weighted.values()) if n else np.zeros(0)  # lane_end is inside risk, not weighted twice
     choice = -1
     if n:
-        safe = leader < risk_options.collision_threshold
-        eligible = safe if safe.any() else np.ones(n, bool)
+        eligible = np.ones(n, bool)
+        if gap_margin is not None:
+            kept = gap_margin >= 0.0
+            eligible = kept if kept.any() else gap_margin >= gap_margin.max() - GAP_TIE
+        safe = eligible & (leader < risk_options.collision_threshold)
+        if safe.any():
+            eligible = safe
         if weights.risk_slack is not None:
             eligible &= total_risk <= total_risk[eligible].min() + weights.risk_slack
         choice = int(np.flatnonzero(eligible)[np.argmin(np.asarray(cost)[eligible])])

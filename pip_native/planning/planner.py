@@ -19,11 +19,12 @@ import numpy as np
 
 from .._validate import as_scalar
 from ..amp import check_amp
-from ..kernels.lattice import Lattice, LatticeOptions, plan_lattice
+from ..kernels.lattice import PER_CANDIDATE, Lattice, LatticeOptions, plan_lattice
 from ..spec import SPEC
-from .cost import CostWeights, RiskOptions, Scores, score_plans
-from .fallback import with_fallback
+from .cost import GAP_TIE, CostWeights, RiskOptions, Scores, score_plans
+from .fallback import is_fallback, with_fallback
 from .predict import CandidatePrediction, plan_positions, predict_candidates, uses_plan
+from .safety import GapOptions, gap_margin, target_velocity
 from .scene import FUT_STEPS, Scene
 from .topology import MergeOptions, expect_merges
 
@@ -117,7 +118,7 @@ class Planner:
     (see :func:`predict_candidates`) nor checked; ``min_prob``, when given, sets it (``risk_options``'s other
     fields kept). ``amp``: "bf16" autocast for the prediction (:mod:`pip_native.amp`). ``merge_options``: how
     targets in a lane that ends are expected to leave it (:mod:`.topology`; ``MergeOptions(enabled=False)``:
-    not at all)."""
+    not at all). ``gap_options``: the safe-gap rule (:mod:`.safety`; ``GapOptions(enabled=False)``: none)."""
 
     def __init__(
         self,
@@ -128,6 +129,7 @@ class Planner:
         min_prob: "float | None" = None,
         amp: str = "off",
         merge_options: "MergeOptions | None" = None,
+        gap_options: "GapOptions | None" = None,
     ):
         self.model = model.eval()
         self.lattice_options = LatticeOptions() if lattice_options is None else lattice_options
@@ -143,6 +145,10 @@ class Planner:
         self.risk_options = risk_options
         self.amp = check_amp(amp)
         self.merge_options = MergeOptions() if merge_options is None else merge_options  # see .topology
+        gap_options = GapOptions() if gap_options is None else gap_options
+        if not isinstance(gap_options, GapOptions):
+            raise TypeError(f"`gap_options` must be a GapOptions; got {type(gap_options).__name__}")
+        self.gap_options = gap_options.check()
 
     @property
     def min_prob(self) -> float:
@@ -173,6 +179,21 @@ class Planner:
         """Prediction, risk and cost of the given candidates (the rest of :meth:`plan`): for a plan-conditioned
         model with RiskOptions.reactions "robust", the ego's :func:`default_plan` is predicted in the same batch
         as the candidates and scored against too."""
+        margin = None
+        if self.gap_options.enabled:
+            tg = time.perf_counter()
+            margin = gap_margin(
+                lattice,
+                scene.ego_size,
+                scene.target_position,
+                target_velocity(scene.target_history, SPEC.dt),
+                scene.target_size,
+                -float(self.lattice_options.lon_accel_min),
+                self.gap_options,
+            )
+            if self.gap_options.prune:
+                lattice, margin, score_kw = _prune(lattice, margin, score_kw)
+            timings["gap"] = time.perf_counter() - tg
         robust = self.risk_options.reactions == "robust" and uses_plan(self.model) and lattice.position.shape[0] > 0
         plans = lattice
         if robust:
@@ -194,8 +215,24 @@ class Planner:
             self.weights,
             self.risk_options,
             default_prediction=default,
+            gap_margin=margin,
             **score_kw,
         )
         timings["cost"] = time.perf_counter() - t1
         timings["total"] = time.perf_counter() - t0
         return PlanResult(scene, lattice, pred, scores, timings)
+
+
+def _prune(lattice: Lattice, margin: np.ndarray, score_kw: dict):
+    """The candidates the choice could take under the safe-gap rule (margin >= 0, or within GAP_TIE of the largest
+    when none has one) and the safe fallback; per-candidate ``score_kw`` (``preferred_lateral``) cut alike."""
+    if margin.shape[0] == 0:
+        return lattice, margin, score_kw
+    ok = margin >= 0.0
+    keep = (ok if ok.any() else margin >= margin.max() - GAP_TIE) | is_fallback(lattice)
+    if keep.all():
+        return lattice, margin, score_kw
+    pref = score_kw.get("preferred_lateral")
+    if pref is not None and np.ndim(pref) == 1:
+        score_kw = {**score_kw, "preferred_lateral": np.asarray(pref)[keep]}
+    return lattice._replace(**{name: getattr(lattice, name)[keep] for name in PER_CANDIDATE}), margin[keep], score_kw

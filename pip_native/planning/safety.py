@@ -1,0 +1,134 @@
+"""The safe-gap rule: a plan is kept only if, along its first moments, the ego could still stop behind every
+vehicle in its path even if that vehicle braked as hard as it can from now.
+
+The probabilistic risk (:mod:`.cost`) scores what the predictor expects; a leader that brakes harder than predicted
+is outside it. This rule is deterministic and uses only what is seen now (each target's position, speed from its
+last two history samples, lateral speed, size), like the safe distance of SUMO's Krauss driver or of RSS
+(Shalev-Shwartz et al., 2017, "On a formal model of safe and scalable self-driving cars"):
+
+* a target is *in the path* of a plan when it is ahead of the ego now (centre ahead of the ego's centre) and the
+  two boxes overlap across at some step of the plan, the target's lateral position extrapolated with its lateral
+  speed for at most ``GapOptions.lateral_lookahead`` (a vehicle cutting in counts before it is in the lane; a lane
+  change counts the leader of the lane it goes to);
+* at every plan step t up to ``GapOptions.horizon``, with the target braking at ``leader_decel`` from now
+  (position y_L(t), speed v_L(t)) and the ego at the plan's (y_E(t), v_E(t)) reacting after ``reaction`` and then
+  braking at ``ego_decel`` (the lattice's hardest braking), the gap between the boxes must be at least
+  ``min_gap`` + v_E ``reaction`` + v_E^2 / (2 ego_decel) - v_L^2 / (2 leader_decel);
+* the plan's margin is the smallest (gap - required) over its in-path targets and checked steps (+inf with none).
+
+Replanning every cycle makes the first steps the ones that matter: a plan whose first steps keep the margin can be
+followed by the braking fallback (:mod:`.fallback`) whatever the leader then does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .._validate import as_float, as_scalar
+from ..kernels.lattice import Lattice
+
+__all__ = ["GapOptions", "gap_margin", "target_velocity"]
+
+
+@dataclass(frozen=True)
+class GapOptions:
+    """The safe-gap rule's parameters (see the module's docstring); ``enabled`` False: no rule."""
+
+    enabled: bool = True
+    reaction: float = 0.3
+    """[s] before the ego brakes: the planning cycle (0.1 s) and the plan's first step, with a margin."""
+    min_gap: float = 2.0
+    """[m] between the boxes when both have stopped (SUMO's minGap of cars)."""
+    leader_decel: float = 6.0
+    """[m/s^2] the hardest braking assumed of a leader (SUMO's cars brake at up to 4.5 normally, 9 in emergencies)."""
+    horizon: float = 1.0
+    """[s] plan steps checked (at least the first)."""
+    lateral_lookahead: float = 1.0
+    """[s] a target's lateral position is extrapolated with its lateral speed for at most this long."""
+    prune: bool = True
+    """:class:`~pip_native.planning.Planner` predicts and scores only the candidates the choice could take (those
+    that keep the margin, or, when none does, those within GAP_TIE of the largest) and the safe fallback: the
+    others are left out of its result, which saves their prediction."""
+
+    def check(self) -> "GapOptions":
+        for name in ("enabled", "prune"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"`gap_options.{name}` must be a bool; got {type(getattr(self, name)).__name__}")
+        for name, value in asdict(self).items():
+            if name not in ("enabled", "prune"):
+                as_scalar(f"gap_options.{name}", value, minimum=0.0, positive=name == "leader_decel")
+        return self
+
+
+def target_velocity(history: np.ndarray, dt: float) -> np.ndarray:
+    """(M, 2) each target's (lateral, longitudinal) velocity [m/s] from the last two samples of ``history``
+    (M, H, 2), ``dt`` apart."""
+    history = as_float("target_history", history, ndim=3)
+    if history.shape[1] < 2 or history.shape[2] != 2:
+        raise ValueError(f"`target_history` must have shape (M, H >= 2, 2); got {history.shape}")
+    return (history[:, -1] - history[:, -2]) / as_scalar("dt", dt, positive=True)
+
+
+def _braking(y0, v0, decel, t):
+    """Position and speed at ``t`` of a vehicle at (``y0``, ``v0``) braking at ``decel`` to a stop and staying."""
+    stop = v0 / decel
+    tt = np.minimum(t, stop)
+    return y0 + v0 * tt - 0.5 * decel * tt * tt, np.maximum(v0 - decel * t, 0.0)
+
+
+def gap_margin(
+    plans: Lattice,
+    ego_size,
+    target_position,
+    target_velocity,
+    target_size,
+    ego_decel: float,
+    options: "GapOptions | None" = None,
+) -> np.ndarray:
+    """(N,) each plan's safe-gap margin [m] (see the module's docstring): the smallest gap minus the required gap
+    over its in-path targets and its steps up to ``options.horizon``; +inf where no target is in its path.
+
+    ``plans``: the lattice (N candidates; its t = 0 sample, if any, left out); ``ego_size`` (2,) and
+    ``target_size`` (M, 2) (length, width) [m]; ``target_position`` and ``target_velocity`` (M, 2) (lateral,
+    longitudinal) now; ``ego_decel`` [m/s^2] > 0 the ego's hardest braking."""
+    options = (GapOptions() if options is None else options).check()
+    if not isinstance(plans, Lattice):
+        raise TypeError(f"`plans` must be a Lattice; got {type(plans).__name__}")
+    ego_size = as_float("ego_size", ego_size, shape=(2,))
+    target_position = as_float("target_position", target_position, ndim=2)
+    m = target_position.shape[0]
+    if target_position.shape[1] != 2:
+        raise ValueError(f"`target_position` must have shape (M, 2); got {target_position.shape}")
+    target_velocity = as_float("target_velocity", target_velocity, shape=(m, 2))
+    target_size = as_float("target_size", target_size, shape=(m, 2))
+    ego_decel = as_scalar("ego_decel", ego_decel, positive=True)
+    future = slice(1, None) if plans.times.shape[0] and plans.times[0] == 0 else slice(None)
+    times = plans.times[future]
+    n = plans.position.shape[0]
+    out = np.full(n, np.inf)
+    if n == 0 or m == 0 or times.shape[0] == 0:
+        return out
+    pos = plans.position[:, future]  # (N, T, 2)
+    speed = np.maximum(plans.velocity[:, future, 1], 0.0)
+    y0 = plans.states[plans.state, 3]  # (N,) the ego's longitudinal position now
+    # in the path: ahead now, and the boxes overlapping across at some step of the plan
+    lateral = target_position[:, 0, None] + target_velocity[:, 0, None] * np.minimum(times, options.lateral_lookahead)
+    half_width = 0.5 * (ego_size[1] + target_size[:, 1])  # (M,)
+    overlap = np.abs(pos[:, None, :, 0] - lateral[None]) < half_width[None, :, None]  # (N, M, T)
+    in_path = overlap.any(axis=2) & (target_position[None, :, 1] > y0[:, None])  # (N, M)
+    if not in_path.any():
+        return out
+    checked = times <= max(options.horizon, float(times[0]))
+    t = times[checked]
+    v_lead0 = np.maximum(target_velocity[:, 1], 0.0)
+    y_lead, v_lead = _braking(target_position[:, 1, None], v_lead0[:, None], options.leader_decel, t[None])  # (M, S)
+    y_ego, v_ego = pos[:, checked, 1], speed[:, checked]  # (N, S)
+    half_length = 0.5 * (ego_size[0] + target_size[:, 0])  # (M,)
+    gap = y_lead[None] - y_ego[:, None] - half_length[None, :, None]  # (N, M, S)
+    required = (options.min_gap + v_ego * options.reaction + v_ego * v_ego / (2.0 * ego_decel))[:, None, :] - (
+        v_lead * v_lead / (2.0 * options.leader_decel)
+    )[None]
+    margin = (gap - required).min(axis=2)  # (N, M)
+    return np.where(in_path, margin, np.inf).min(axis=1)

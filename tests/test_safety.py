@@ -1,0 +1,189 @@
+"""The safe-gap rule (pip_native.planning.safety): its margin against a simulated emergency stop, which targets are
+in a plan's path, its place in the choice, and the argument contract."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pip_native import planning as P
+from pip_native.kernels import LatticeOptions, plan_lattice
+from pip_native.kernels.lattice import PER_CANDIDATE
+from pip_native.planning.cost import GAP_TIE
+from pip_native.planning.safety import GapOptions, gap_margin, target_velocity
+
+LANES = np.array([1.85, 5.55, 9.25])  # three 3.7 m lanes, x to the right
+ROAD = (0.0, 11.1)
+EGO = np.array([4.8, 1.9])
+CAR = np.array([4.8, 1.9])
+T = 0.2 * np.arange(1, 26)
+DECEL = 6.0
+
+
+def _lattice(v=25.0, lane=1, options=None):
+    return plan_lattice(np.array([LANES[lane], 0, 0, 0, v, 0], dtype=float), LANES, lane, ROAD, options)
+
+
+def _hold(lat, v):
+    """Index of the in-lane candidate that holds speed ``v``."""
+    rows = np.flatnonzero((lat.lane_offset == 0) & np.isclose(lat.target_speed, v))
+    return int(rows[0])
+
+
+def _margin(lat, targets, options=None):
+    pos = np.array([[t[0], t[1]] for t in targets], dtype=float).reshape(-1, 2)
+    vel = np.array([[t[2], t[3]] for t in targets], dtype=float).reshape(-1, 2)
+    return gap_margin(lat, EGO, pos, vel, np.broadcast_to(CAR, (len(targets), 2)), DECEL, options)
+
+
+def _stops_clear(gap, v_ego, v_lead, options, dt=1e-4):
+    """Whether an ego ``gap`` [m] behind a leader, both at the given speeds, keeps ``min_gap`` when the leader
+    brakes at ``leader_decel`` now and the ego at DECEL after ``reaction`` (simulated in small steps)."""
+    t = np.arange(0.0, 40.0, dt)
+    v_l = np.maximum(v_lead - options.leader_decel * t, 0.0)
+    v_e = np.where(t < options.reaction, v_ego, np.maximum(v_ego - DECEL * (t - options.reaction), 0.0))
+    closing = np.cumsum(v_e - v_l) * dt
+    return bool(gap - closing.max() >= options.min_gap)
+
+
+@pytest.mark.parametrize("v_ego, v_lead", [(25.0, 25.0), (25.0, 15.0), (30.0, 0.0), (12.0, 20.0), (20.0, 19.0)])
+def test_margin_is_the_slack_of_an_emergency_stop(v_ego, v_lead):
+    options = GapOptions(horizon=0.0)  # the first step only
+    lat = _lattice(v_ego)
+    i = _hold(lat, v_ego)
+    y_ego = float(lat.position[i, 1, 1] if lat.times[0] == 0 else lat.position[i, 0, 1])  # the ego at the first step
+    for gap in (1.0, 5.0, 10.0, 20.0, 40.0, 80.0):
+        y_lead = gap + CAR[0]  # centre of a leader whose back is ``gap`` ahead of the ego's front now
+        m = _margin(lat, [(LANES[1], y_lead, 0.0, v_lead)], options)[i]
+        # the leader at the first step, braking from now
+        t1 = T[0]
+        s = min(t1, v_lead / options.leader_decel)
+        lead_1 = y_lead + v_lead * s - 0.5 * options.leader_decel * s * s
+        v_lead_1 = max(v_lead - options.leader_decel * t1, 0.0)
+        gap_1 = lead_1 - y_ego - CAR[0]
+        if abs(m) > 0.05:  # away from the boundary the sign says whether the stop is clear
+            assert (m >= 0) == _stops_clear(gap_1, v_ego, v_lead_1, options), (gap, m)
+
+
+def test_holding_speed_behind_a_close_leader_breaks_the_rule_braking_keeps_it():
+    lat = _lattice(25.0)
+    m = _margin(lat, [(LANES[1], 14.0, 0.0, 25.0)])  # 9.2 m between the boxes at the same speed
+    hold = _hold(lat, 25.0)
+    assert m[hold] < 0
+    slow = (lat.lane_offset == 0) & (lat.target_speed <= 15.0)
+    assert slow.any() and (m[slow] > m[hold]).all()
+    # far enough, the same plan keeps it
+    assert _margin(lat, [(LANES[1], 40.0, 0.0, 25.0)])[hold] > 0
+
+
+def test_only_targets_in_the_path_count():
+    lat = _lattice(25.0)
+    hold = _hold(lat, 25.0)
+    left = np.flatnonzero(lat.lane_offset == -1)
+    assert left.size
+    beside = _margin(lat, [(LANES[0], 12.0, 0.0, 25.0)])  # a close car in the left lane
+    assert beside[hold] == np.inf  # not in the path of the plan that keeps the lane
+    assert np.isfinite(beside[left]).all() and (beside[left] < 0).any()  # in the path of a change into its lane
+    behind = _margin(lat, [(LANES[1], -12.0, 0.0, 25.0)])  # a follower is never a leader
+    assert np.all(behind == np.inf)
+    # a car in the left lane moving right at 2 m/s is in the path of the plan that keeps the lane
+    cutting_in = _margin(lat, [(LANES[0] + 0.5, 12.0, 2.0, 25.0)])
+    assert cutting_in[hold] < 0
+    assert _margin(lat, [(LANES[0] + 0.5, 12.0, 2.0, 25.0)], GapOptions(lateral_lookahead=0.0))[hold] == np.inf
+
+
+def test_no_targets_and_no_candidates():
+    lat = _lattice(25.0)
+    assert np.all(_margin(lat, []) == np.inf)
+    empty = lat._replace(**{k: getattr(lat, k)[:0] for k in PER_CANDIDATE})
+    assert _margin(empty, [(LANES[1], 14.0, 0.0, 25.0)]).shape == (0,)
+
+
+def test_target_velocity_from_the_last_two_samples():
+    hist = np.zeros((2, 16, 2))
+    hist[0, :, 1] = 5.0 * np.arange(16)  # 5 m per 0.2 s
+    hist[1, :, 0] = 0.1 * np.arange(16)
+    np.testing.assert_allclose(target_velocity(hist, 0.2), [[0.0, 25.0], [0.5, 0.0]])
+    with pytest.raises(ValueError, match="target_history"):
+        target_velocity(np.zeros((2, 1, 2)), 0.2)
+    with pytest.raises(ValueError, match="dt"):
+        target_velocity(hist, 0.0)
+
+
+def _scores(lat, targets, margin):
+    n = lat.position.shape[0]
+    pos = np.array([[t[0], t[1]] for t in targets], dtype=float).reshape(-1, 2)
+    traj = np.zeros((len(targets), 1, 25, 5))
+    for j, t in enumerate(targets):  # the prediction: constant velocity, tight
+        traj[j, 0, :, 0], traj[j, 0, :, 1] = t[2] * T, t[3] * T
+        traj[j, 0, :, 2:4] = (0.3, 0.6)
+    traj_n, prob_n = P.shared_prediction(traj, np.ones((len(targets), 1)), n)
+    return P.score_plans(lat, EGO, traj_n, prob_n, pos, np.broadcast_to(CAR, (len(targets), 2)), gap_margin=margin)
+
+
+def test_the_choice_keeps_the_gap_the_prediction_would_give_up():
+    # a leader 29 m ahead at our speed, predicted to hold it: the risk lets the ego speed up, the rule does not
+    lat = _lattice(25.0)
+    targets = [(LANES[1], 34.0, 0.0, 25.0), (LANES[0], 0.0, 0.0, 25.0), (LANES[2], 0.0, 0.0, 25.0)]
+    free = _scores(lat, targets, None)
+    margin = _margin(lat, targets)
+    assert margin[free.choice] < 0  # without the rule the chosen plan could not stop if the leader braked
+    kept = _scores(lat, targets, margin)
+    assert margin[kept.choice] >= 0
+    np.testing.assert_array_equal(kept.terms["gap_margin"], margin)
+
+
+def test_with_no_plan_keeping_the_gap_the_largest_margin_wins():
+    options = LatticeOptions()
+    lat = P.with_fallback(_lattice(25.0, options=options), options)
+    targets = [(LANES[1], 6.0, 0.0, 20.0), (LANES[0], 0.0, 0.0, 25.0), (LANES[2], 0.0, 0.0, 25.0)]
+    margin = _margin(lat, targets)
+    assert (margin < 0).all()
+    s = _scores(lat, targets, margin)
+    assert margin[s.choice] >= margin.max() - GAP_TIE
+
+
+def test_bad_input():
+    lat = _lattice(25.0)
+    n = lat.position.shape[0]
+    with pytest.raises(ValueError, match="gap_margin"):
+        _scores(lat, [], np.full(n, np.nan))
+    with pytest.raises(ValueError, match="gap_margin"):
+        _scores(lat, [], np.zeros(n + 1))
+    with pytest.raises(ValueError, match="target_velocity"):
+        gap_margin(lat, EGO, np.zeros((2, 2)), np.zeros((3, 2)), np.ones((2, 2)), DECEL)
+    with pytest.raises(ValueError, match="target_position"):
+        gap_margin(lat, EGO, np.zeros((2, 3)), np.zeros((2, 2)), np.ones((2, 2)), DECEL)
+    with pytest.raises(ValueError, match="ego_decel"):
+        gap_margin(lat, EGO, np.zeros((2, 2)), np.zeros((2, 2)), np.ones((2, 2)), 0.0)
+    with pytest.raises(ValueError, match="target_velocity"):
+        gap_margin(lat, EGO, np.zeros((1, 2)), [[np.nan, 1.0]], np.ones((1, 2)), DECEL)
+    with pytest.raises(TypeError, match="Lattice"):
+        gap_margin(object(), EGO, np.zeros((1, 2)), np.zeros((1, 2)), np.ones((1, 2)), DECEL)
+    for bad in ({"reaction": -0.1}, {"leader_decel": 0.0}, {"min_gap": float("nan")}, {"enabled": 1}):
+        with pytest.raises((ValueError, TypeError), match="gap_options"):
+            GapOptions(**bad).check()
+    with pytest.raises(TypeError, match="gap_options"):
+        P.Planner(__import__("pip_native.models", fromlist=["build_model"]).build_model("cv"), gap_options={})
+
+
+def test_the_gap_term_counts_below_the_buffer_only():
+    lat = _lattice(25.0)
+    targets = [(LANES[1], 50.0, 0.0, 25.0)]
+    margin = _margin(lat, targets)
+    n = lat.position.shape[0]
+    pos = np.array([[LANES[1], 50.0]])
+    traj = np.zeros((1, 1, 25, 5))
+    traj[0, 0, :, 1], traj[0, 0, :, 2:4] = 25.0 * T, (0.3, 0.6)
+    traj_n, prob_n = P.shared_prediction(traj, np.ones((1, 1)), n)
+    w = P.CostWeights(gap=2.0, gap_buffer=8.0)
+    s = P.score_plans(lat, EGO, traj_n, prob_n, pos, CAR[None], weights=w, gap_margin=margin)
+    expected = np.clip(1.0 - margin / 8.0, 0.0, 1.0)
+    np.testing.assert_allclose(s.terms["gap"], expected)
+    np.testing.assert_allclose(s.weighted["gap"], 2.0 * expected)
+    assert ((expected > 0) & (expected < 1)).any() and (expected == 0).any()
+    assert s.cost == pytest.approx(sum(s.weighted.values()))
+    # without a margin there is no gap term
+    assert "gap" not in P.score_plans(lat, EGO, traj_n, prob_n, pos, CAR[None], weights=w).terms
+    with pytest.raises(ValueError, match="gap_buffer"):
+        P.score_plans(lat, EGO, traj_n, prob_n, pos, CAR[None], weights=P.CostWeights(gap_buffer=0.0))
