@@ -363,3 +363,128 @@ def test_make_planner_takes_risk_options():
     own = cl.make_planner(build_model("cv"), risk_options=RiskOptions(min_mode_prob=0.05)).planner
     assert own.min_prob == own.risk_options.min_mode_prob == 0.05
     assert cl.make_planner(build_model("cv")).planner.risk_options.sigma_scale == RiskOptions().sigma_scale
+
+
+def test_index_done_places_episodes_by_seed():
+    seeds = [4, 5, 6]
+    out = cl.index_done([{"seed": 6, "x": 1}, {"seed": 4, "episode": 9}], seeds)
+    assert out == {2: {"seed": 6, "x": 1, "episode": 2}, 0: {"seed": 4, "episode": 0}}
+    assert cl.index_done(None, seeds) == {} == cl.index_done([], seeds)
+    for done, match in (
+        ([{"seed": 7}], "seed must be one of 4..6; got 7"),
+        ([{"x": 1}], "got None"),
+        ([{"seed": True}], "got True"),
+        ([{"seed": 4.0}], "got 4.0"),
+        ([{"seed": 5}, {"seed": 5}], "two done episodes have seed 5"),
+        ([[5]], "must be a dict of metrics; got list"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            cl.index_done(done, seeds)
+
+
+#: a short run of two rows (a predictor and an anchor) x 3 episodes, cut and resumed below
+CUT_ARGS = ["closed-loop", "--models", "cv,idm", "--episodes", "3", "--quick", "--max-time", "2", "--seed", "4"]
+CUT_ARGS += ["--no-progress", "--device", "cpu"]
+#: what differs between a run and the same run cut and resumed: wall times and latencies
+RUN_TIMING = ("wall_s", "workers")
+ROW_TIMING = ("wall_s", "latency_ms_median", "latency_ms_p95")
+
+
+def _cut_after(monkeypatch, n: int) -> "tuple[list, list]":
+    """Makes the closed-loop command stop (KeyboardInterrupt, as a kill would, right after the JSON is written)
+    once ``n`` episodes have been run; returns the seeds run and, per call of run_episodes, how many episodes it
+    was given as done."""
+    real, ran, calls = cl.run_episodes, [], []
+
+    def cut(*args, on_episode, done, **kwargs):
+        calls.append(len(done))
+
+        def tick(i, ep):
+            on_episode(i, ep)
+            ran.append(ep["seed"])
+            if len(ran) == n:
+                raise KeyboardInterrupt
+
+        return real(*args, on_episode=tick, done=done, **kwargs)
+
+    monkeypatch.setattr(cl, "run_episodes", cut)
+    return ran, calls
+
+
+def _strip(doc: dict) -> dict:
+    out = {k: v for k, v in doc.items() if k not in RUN_TIMING}
+    out["models"] = {
+        name: {
+            **{k: v for k, v in row.items() if k not in ("aggregate", "episodes")},
+            "aggregate": {k: v for k, v in row["aggregate"].items() if k not in ROW_TIMING},
+            "episodes": [{k: v for k, v in e.items() if k not in TIMING} for e in row["episodes"]],
+        }
+        for name, row in doc["models"].items()
+    }
+    return out
+
+
+@needs_sumo
+def test_cli_resumes_a_cut_run(tmp_path, monkeypatch, capsys):
+    """A run cut after its first model, resumed and cut again after one episode of the second, then resumed with
+    --workers 2: no episode runs twice, the JSON says how far it got each time, and the final JSON is the uncut
+    run's (apart from wall times and latencies)."""
+    uncut, out = tmp_path / "uncut", tmp_path / "cut"
+    assert cli.main([*CUT_ARGS, "--out", str(uncut)]) == 0
+    whole = json.loads((uncut / "closed_loop.json").read_text())
+    assert whole["complete"] and whole["episodes_done"] == {"cv": 3, "idm": 3}
+    capsys.readouterr()
+
+    ran, calls = _cut_after(monkeypatch, 3)
+    assert cli.main([*CUT_ARGS, "--out", str(out)]) == 130
+    part = json.loads((out / "closed_loop.json").read_text())
+    assert not part["complete"] and part["episodes_done"] == {"cv": 3, "idm": 0} and list(part["models"]) == ["cv"]
+    assert _strip(part)["models"]["cv"] == _strip(whole)["models"]["cv"] and (ran, calls) == ([4, 5, 6], [0])
+    assert "interrupted" in capsys.readouterr().err
+
+    ran, calls = _cut_after(monkeypatch, 1)
+    assert cli.main([*CUT_ARGS, "--out", str(out), "--resume"]) == 130
+    part = json.loads((out / "closed_loop.json").read_text())
+    assert not part["complete"] and part["episodes_done"] == {"cv": 3, "idm": 1}
+    assert part["models"]["idm"]["aggregate"]["episodes"] == 1 and (ran, calls) == ([4], [0])
+
+    ran, calls = _cut_after(monkeypatch, 99)
+    assert cli.main([*CUT_ARGS, "--out", str(out), "--resume", "--workers", "2"]) == 0
+    final = json.loads((out / "closed_loop.json").read_text())
+    assert final["complete"] and final["workers"] == 2 and (ran, calls) == ([5, 6], [1])
+    assert _strip(final) == _strip(whole)
+    printed = capsys.readouterr().out
+    assert "resumed: 4 of 6 episodes" in printed and "\ncv " in printed and "\nidm " in printed
+
+
+@needs_sumo
+def test_cli_resume_refuses_other_arguments(tmp_path, capsys):
+    """--resume compares what the JSON records with this run's arguments: a difference is one line naming the
+    argument, and the JSON is left as it was."""
+    out = tmp_path / "loop"
+    args = ["closed-loop", "--models", "sumo", "--episodes", "1", "--quick", "--max-time", "1", "--seed", "3"]
+    args += ["--no-progress", "--out", str(out)]
+    assert cli.main(args) == 0
+    written = (out / "closed_loop.json").read_bytes()
+    capsys.readouterr()
+    for change, named in (
+        (["--scenario", "lanedrop"], '--scenario = "merge" (this run: "lanedrop")'),
+        (["--max-time", "2"], "--max-time = 1.0 (this run: 2.0)"),
+        (["--seed", "4"], "--seed = 3 (this run: 4)"),
+        (["--episodes", "2"], "--episodes = 1 (this run: 2)"),
+        (["--models", "sumo,idm"], '--models = "sumo" (this run: "sumo,idm")'),
+        (["--risk-model", "boxes"], '--risk-model = "probability" (this run: "boxes")'),
+        (["--reactions", "trust"], '--reactions = "robust" (this run: "trust")'),
+        (["--demand-scale", "0.5"], "--demand-scale = 1.0 (this run: 0.5)"),
+        (["--threads", "2"], "--threads = 1 (this run: 2)"),
+    ):
+        assert cli.main([*args, *change, "--resume"]) == 2, change
+        err = capsys.readouterr().err.splitlines()
+        assert len(err) == 1 and named in err[0] and "closed_loop.json was written with" in err[0], err
+    quick = [a for a in args if a != "--quick"]
+    assert cli.main([*quick, "--resume"]) == 2 and "--quick = true (this run: false)" in capsys.readouterr().err
+    assert (out / "closed_loop.json").read_bytes() == written
+    # the same arguments (other --workers) resume the complete run: nothing runs, the same episodes
+    assert cli.main([*args, "--resume", "--workers", "2"]) == 0
+    again = json.loads((out / "closed_loop.json").read_text())
+    assert _strip(again) == _strip(json.loads(written)) and "resumed: 1 of 1" in capsys.readouterr().out

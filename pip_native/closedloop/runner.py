@@ -27,7 +27,7 @@ from .merge import MergePlanner, make_planner
 from .road import RoadGeometry
 from .traffic import prepare_network, sumo_args, sumo_backend
 
-__all__ = ["run_episode", "run_episodes", "aggregate", "wilson", "make_idm_planner", "ANCHORS"]
+__all__ = ["run_episode", "run_episodes", "index_done", "aggregate", "wilson", "make_idm_planner", "ANCHORS"]
 
 #: the anchors ``run_episodes`` takes by name: SUMO's own driver models, and IDM + MOBIL (:class:`IDMPlanner`)
 ANCHORS = ("sumo", "idm")
@@ -120,6 +120,7 @@ def run_episodes(
     workers: int = 1,
     net=None,
     routes=None,
+    done=None,
 ) -> list:
     """``n_episodes`` episodes with SUMO seeds ``seed``, ``seed + 1``, ... (the traffic and, through it, the
     ego's insertion differ per seed; the same seed gives the same episode). ``model_or_planner``: a pip_native
@@ -129,8 +130,11 @@ def run_episodes(
     ``workers`` > 1: the episodes run in that many processes (spawned; each with its own SUMO and one torch
     thread), with the same results as in one process (a script that calls this needs the ``if __name__ ==
     "__main__":`` guard: the workers are spawned). ``net``/``routes``: a network from
-    :func:`prepare_network` (default: one built in a temporary directory). Returns the episodes' metric dicts
-    (:func:`run_episode`) in seed order."""
+    :func:`prepare_network` (default: one built in a temporary directory). ``done``: episodes already run (the
+    metric dicts of an earlier call with the same arguments, e.g. read back from the JSON of a run that was cut
+    short, each with its "seed"): their seeds are not run again (nor passed to ``on_episode``) and the dicts are
+    returned in their places (:func:`index_done`). Returns the episodes' metric dicts (:func:`run_episode`) in
+    seed order."""
     if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
         raise ValueError(f"n_episodes must be a positive integer; got {n_episodes!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -139,37 +143,60 @@ def run_episodes(
     planner = _as_planner(model_or_planner, sc, config)
     sumo_backend(backend)  # fail before building anything when SUMO is missing
     seeds = [seed + i for i in range(int(n_episodes))]
+    out = index_done(done, seeds)
+    if len(out) == len(seeds):
+        return [out[i] for i in range(len(seeds))]
     if net is None or routes is None:
         with tempfile.TemporaryDirectory(prefix="pip-loop-", dir=workdir) as tmp:
             net, routes = prepare_network(tmp, sc, config.sim_minutes(sc), config.demand_scale)
-            return _run_all(planner, seeds, config, net, routes, backend, on_episode, workers)
-    return _run_all(planner, seeds, config, net, routes, backend, on_episode, workers)
+            return _run_all(planner, seeds, out, config, net, routes, backend, on_episode, workers)
+    return _run_all(planner, seeds, out, config, net, routes, backend, on_episode, workers)
 
 
-def _run_all(planner, seeds, config, net, routes, backend, on_episode, workers) -> list:
-    out = []
+def index_done(done, seeds: list) -> dict:
+    """{index in ``seeds``: episode} of the episodes ``done`` (None: none), each a metric dict with the "seed" it
+    was run with (its "episode" set to that index). ValueError when one is not a dict, has no "seed" of
+    ``seeds``, or repeats another's."""
+    index = {s: i for i, s in enumerate(seeds)}
+    out = {}
+    for ep in done or ():
+        if not isinstance(ep, dict):
+            raise ValueError(f"a done episode must be a dict of metrics; got {type(ep).__name__}")
+        s = ep.get("seed")
+        if isinstance(s, bool) or not isinstance(s, int) or s not in index:
+            raise ValueError(f"a done episode's seed must be one of {seeds[0]}..{seeds[-1]}; got {s!r}")
+        if index[s] in out:
+            raise ValueError(f"two done episodes have seed {s}")
+        out[index[s]] = {**ep, "episode": index[s]}
+    return out
 
-    def done(i, ep):
+
+def _run_all(planner, seeds, out, config, net, routes, backend, on_episode, workers) -> list:
+    """Runs the episodes of ``seeds`` whose index is not in ``out`` ({index: episode}, added to); all in seed
+    order."""
+    todo = [i for i in range(len(seeds)) if i not in out]
+
+    def finish(i, ep):
         ep["episode"] = i
-        out.append(ep)
+        out[i] = ep
         if on_episode is not None:
             on_episode(i, ep)
 
-    if workers == 1 or len(seeds) == 1:
-        for i, s in enumerate(seeds):
-            done(i, run_episode(planner, s, config, net, routes, backend))
-        return out
+    if workers == 1 or len(todo) == 1:
+        for i in todo:
+            finish(i, run_episode(planner, seeds[i], config, net, routes, backend))
+        return [out[i] for i in range(len(seeds))]
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     ctx = multiprocessing.get_context("spawn")
-    n = min(workers, len(seeds))
+    n = min(workers, len(todo))
     initargs = (planner, os.getpid())
     with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker, initargs=initargs) as pool:
-        futures = [pool.submit(_worker_episode, s, config, str(net), str(routes), backend) for s in seeds]
-        for i, f in enumerate(futures):
-            done(i, f.result())
-    return out
+        futures = [(i, pool.submit(_worker_episode, seeds[i], config, str(net), str(routes), backend)) for i in todo]
+        for i, f in futures:
+            finish(i, f.result())
+    return [out[i] for i in range(len(seeds))]
 
 
 _WORKER: dict = {}

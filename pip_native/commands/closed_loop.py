@@ -43,11 +43,20 @@ evaluate` does; --untrained plans with randomly initialised weights instead (smo
 --workers N runs the episodes in N processes, each with its own SUMO and one torch thread (the same results
 as one process: each episode depends on its seed only).
 
+OUT/closed_loop.json is written (atomically) once the network is built and again after every episode, with
+"complete": false and "episodes_done" per model until the last episode, then "complete": true; the table is
+printed at the end. Every episode's record is in it, under its model. --resume with the same --out and the same
+arguments (--workers may differ) runs only the episodes it does not hold yet: the JSON then equals that of a run
+that was never cut (apart from wall times and latencies). Arguments other than the recorded ones are refused,
+naming the first that differs.
+
 examples:
   pip-native closed-loop --episodes 10 --models pip,pip-noplan,cv --checkpoint pip=runs/pip/best.pt \\
       --checkpoint pip-noplan=runs/pip-noplan/best.pt --calibrate-cv data/train --out results/loop
   pip-native closed-loop --scenario lanedrop --episodes 100 --seed 1001 --models pip,pip-noplan,cv,sumo,idm \\
       --workers 2 --out results/loop-lanedrop
+  pip-native closed-loop --scenario lanedrop --episodes 100 --seed 1001 --models pip,pip-noplan,cv,sumo,idm \
+      --workers 2 --out results/loop-lanedrop --resume           # after a kill: only the episodes not yet run
   pip-native closed-loop --episodes 2 --models cv --quick --out /tmp/loop      # a short smoke run
 """
 
@@ -69,8 +78,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description="Closed-loop evaluation of the planner in a SUMO scenario (libsumo, 10 Hz replanning): "
         "per predictor and per anchor (SUMO's own driver, IDM + MOBIL), collision rate and merge success rate "
         "(95 % Wilson intervals), the collisions' kinds and faults, mean progress, comfort and planning "
-        "latency over the same episodes. Writes OUT/closed_loop.json and prints a table. Needs the "
-        "simulation extra: pip install 'pip_native[sim]'.",
+        "latency over the same episodes. Writes OUT/closed_loop.json (after every episode, so that --resume "
+        "can continue a run that was cut short) and prints a table. Needs the simulation extra: pip install "
+        "'pip_native[sim]'.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -175,6 +185,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "(default: 1, in this process); the predictors then run on the CPU",
     )
     p.add_argument("--device", type=V.device, default="auto", help=f"where the predictors run: {V.DEVICE_HELP}")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run whose OUT/closed_loop.json is in --out (the same arguments): episodes it holds "
+        "are not run again",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -352,7 +368,6 @@ def run(args) -> int:
         QUICK,
         QUICK_LATTICE,
         EpisodeConfig,
-        aggregate,
         config_dict,
         make_idm_planner,
         make_planner,
@@ -419,46 +434,7 @@ def run(args) -> int:
         **({} if args.sigma_scale is None else {"sigma_scale": args.sigma_scale}),
     )
     sc = get_scenario(config.scenario)
-    _atomic.ensure_dir(args.out, "--out")
-    bar = None
-    if not args.no_progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(names) * args.episodes, unit="episode", desc="closed loop", dynamic_ncols=True)
-    results = {}
-    t0 = time.perf_counter()
-    try:
-        net, routes = prepare_network(args.out / "sumo", sc, config.sim_minutes(sc), config.demand_scale)
-        for name in names:
-            if name in ANCHORS:
-                planner = None if name == "sumo" else make_idm_planner(sc, config)
-            else:
-                planner = make_planner(
-                    models[name], sc, lattice=lattice, speed_limit=config.speed_limit, risk_options=risk
-                )
-            if bar is not None:
-                bar.set_postfix_str(name)
-
-            def tick(i, ep):
-                if bar is not None:
-                    bar.update(1)
-
-            episodes = run_episodes(
-                planner if planner is not None else "sumo",
-                args.episodes,
-                seed=args.seed,
-                config=config,
-                on_episode=tick,
-                workers=args.workers,
-                net=net,
-                routes=routes,
-            )
-            results[name] = {**info[name], "aggregate": aggregate(episodes), "episodes": episodes}
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - t0
-    doc = {
+    header = {
         "scenario": sc.name,
         "episodes": args.episodes,
         "seed": args.seed,
@@ -473,16 +449,171 @@ def run(args) -> int:
         "backend": sumo.__name__,
         "sumo_version": getattr(sumo, "__version__", None),
         "pip_native_version": __version__,
-        "wall_s": wall,
-        "models": results,
     }
+    header = json.loads(json.dumps(header))  # as the JSON records it (tuples as lists), for --resume to compare
     path = args.out / "closed_loop.json"
-    _atomic.write_text(path, json.dumps(doc, indent=2) + "\n", what=path.name)
+    runs, wall0 = _resumed(path, header, names, info) if args.resume else ({name: {} for name in names}, 0.0)
+    resumed = sum(map(len, runs.values()))
+    _atomic.ensure_dir(args.out, "--out")
+    bar = None
+    if not args.no_progress:
+        from tqdm.auto import tqdm
+
+        total = len(names) * args.episodes
+        bar = tqdm(total=total, initial=resumed, unit="episode", desc="closed loop", dynamic_ncols=True)
+    t0 = time.perf_counter()
+
+    def save(complete: bool = False) -> dict:
+        doc = _document(header, names, info, runs, wall0 + time.perf_counter() - t0, complete)
+        _atomic.write_text(path, json.dumps(doc, indent=2) + "\n", what=path.name)
+        return doc
+
+    try:
+        net, routes = prepare_network(args.out / "sumo", sc, config.sim_minutes(sc), config.demand_scale)
+        save()
+        for name in names:
+            if len(runs[name]) == args.episodes:
+                continue
+            if name in ANCHORS:
+                planner = None if name == "sumo" else make_idm_planner(sc, config)
+            else:
+                planner = make_planner(
+                    models[name], sc, lattice=lattice, speed_limit=config.speed_limit, risk_options=risk
+                )
+            if bar is not None:
+                bar.set_postfix_str(name)
+
+            def tick(i, ep, row=runs[name]):
+                row[i] = ep
+                save()
+                if bar is not None:
+                    bar.update(1)
+
+            run_episodes(
+                planner if planner is not None else "sumo",
+                args.episodes,
+                seed=args.seed,
+                config=config,
+                on_episode=tick,
+                workers=args.workers,
+                net=net,
+                routes=routes,
+                done=list(runs[name].values()),
+            )
+    finally:
+        if bar is not None:
+            bar.close()
+    doc = save(complete=True)
     print(
         f"{sc.name}: {args.episodes} episodes per row, seeds {args.seed}..{args.seed + args.episodes - 1}, "
         f"{'quick, ' if args.quick else ''}{config.max_time:g} s of control, demand x{config.demand_scale:g}; "
-        f"{wall:.0f} s"
+        f"{time.perf_counter() - t0:.0f} s"
+        + (f" (resumed: {resumed} of {len(names) * args.episodes} episodes from {path.name})" if args.resume else "")
     )
-    print(format_table(results))
+    print(format_table(doc["models"]))
     print(f"\nwrote {path}")
     return 0
+
+
+def _document(header: dict, names: list, info: dict, runs: dict, wall: float, complete: bool) -> dict:
+    """The JSON of a run: ``header`` (what it was run with), whether it is complete, the episodes done per model,
+    and per model with at least one episode where it came from, the aggregate and every episode's record."""
+    from ..closedloop import aggregate
+
+    models = {}
+    for name in names:
+        episodes = [runs[name][i] for i in sorted(runs[name])]
+        if episodes:
+            models[name] = {**info[name], "aggregate": aggregate(episodes), "episodes": episodes}
+    done = {name: len(runs[name]) for name in names}
+    return {**header, "complete": complete, "episodes_done": done, "wall_s": wall, "models": models}
+
+
+#: what --resume compares: the JSON's field and the argument that sets it, in the order they are checked (the
+#: configuration's other fields and the lattice are --quick's)
+RESUME_FIELDS = (
+    ("scenario", "--scenario"),
+    ("quick", "--quick"),
+    ("seed", "--seed"),
+    ("episodes", "--episodes"),
+    ("config.max_time", "--max-time"),
+    ("config.demand_scale", "--demand-scale"),
+    ("risk_options.model", "--risk-model"),
+    ("risk_options.reactions", "--reactions"),
+    ("risk_options.sigma_scale", "--sigma-scale"),
+    ("config", "--quick"),
+    ("lattice", "--quick"),
+    ("risk_options", "the risk options"),
+    ("threads", "--threads"),
+    ("device", "--device"),
+    ("backend", "SUMO's backend"),
+    ("sumo_version", "SUMO's version"),
+    ("pip_native_version", "pip_native's version"),
+)
+_MISSING = object()
+
+
+def _field(doc: dict, key: str):
+    for part in key.split("."):
+        doc = doc.get(part, _MISSING) if isinstance(doc, dict) else _MISSING
+    return doc
+
+
+def _difference(doc: dict, header: dict, names: list, info: dict) -> "tuple[str, object, object] | None":
+    """(argument, recorded value, this run's) of the first argument of this run that differs from the run that
+    wrote ``doc``, or None: the models (their names and order, then where each came from) and
+    :data:`RESUME_FIELDS`."""
+    recorded = list(doc["episodes_done"])
+    if recorded != names:
+        return "--models", ",".join(map(str, recorded)), ",".join(names)
+    for name, row in doc["models"].items():
+        if name not in info:
+            return "--models", ",".join(doc["models"]), ",".join(names)
+        for key in sorted(set(row) - {"aggregate", "episodes"} | set(info[name])):
+            if row.get(key, _MISSING) != info[name].get(key, _MISSING):
+                return f"model {name}'s {key}", row.get(key), info[name].get(key)
+    for key, arg in RESUME_FIELDS:
+        old = _field(doc, key)
+        if old != _field(header, key):
+            return arg, None if old is _MISSING else old, _field(header, key)
+    return None
+
+
+def _resumed(path: Path, header: dict, names: list, info: dict) -> "tuple[dict, float]":
+    """({model: {episode index: record}}, wall time so far) of the run in ``path`` that --resume continues; a
+    UserError when there is none, it is not a closed-loop run's JSON, or it was written with other arguments
+    (naming the first that differs)."""
+    from ..closedloop.runner import index_done
+    from ..errors import UserError
+
+    if not path.is_file():
+        raise UserError(f"nothing to resume: {path} does not exist")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise UserError(f"--resume: {path} cannot be read as JSON: {exc}") from None
+    if not (
+        isinstance(doc, dict) and isinstance(doc.get("models"), dict) and isinstance(doc.get("episodes_done"), dict)
+    ):
+        raise UserError(f"--resume: {path} is not the JSON of a closed-loop run (no models and episodes_done)")
+    for name, row in doc["models"].items():
+        if not isinstance(row, dict):
+            raise UserError(f"--resume: {path}: model {name}: its row must be an object; got {type(row).__name__}")
+    diff = _difference(doc, header, names, info)
+    if diff is not None:
+        arg, old, new = diff
+        raise UserError(
+            f"--resume: {path} was written with {arg} = {json.dumps(old)} (this run: {json.dumps(new)}): give the "
+            "arguments of that run, or leave out --resume to start over"
+        )
+    runs = {}
+    for name in names:
+        episodes = doc["models"].get(name, {}).get("episodes", [])
+        try:
+            if not isinstance(episodes, list):
+                raise ValueError(f"episodes must be a list; got {type(episodes).__name__}")
+            runs[name] = index_done(episodes, header["seeds"])
+        except ValueError as exc:
+            raise UserError(f"--resume: {path}: model {name}: {exc}") from None
+    wall = doc.get("wall_s")
+    return runs, float(wall) if isinstance(wall, (int, float)) and wall >= 0 else 0.0

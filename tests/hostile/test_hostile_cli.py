@@ -327,6 +327,60 @@ def test_output_directory_that_is_a_file_is_one_line(cmd, a_file, peachtree_ds, 
     assert a_file.read_text() == "not a directory\n"
 
 
+#: closed-loop --resume on a closed_loop.json that is not what a run wrote: (how it is broken, the message)
+RESUME_FILES = [
+    ("truncated", lambda doc: b"{", "cannot be read as JSON"),
+    ("not UTF-8", lambda doc: b"\xff\xfe{}", "cannot be read as JSON"),
+    ("a list", lambda doc: [], "is not the JSON of a closed-loop run"),
+    ("no episodes_done", lambda doc: {**doc, "episodes_done": None}, "is not the JSON of a closed-loop run"),
+    ("a row not an object", lambda doc: {**doc, "models": {"sumo": 1}}, "model sumo: its row must be an object"),
+    ("other arguments", lambda doc: {**doc, "seed": 4}, "was written with --seed = 4 (this run: 3)"),
+    ("an unknown seed", lambda doc: _episodes(doc, [{"seed": 99}]), "model sumo: a done episode's seed must be"),
+    ("a repeated seed", lambda doc: _episodes(doc, [{"seed": 3}] * 2), "model sumo: two done episodes have seed 3"),
+    ("episodes not a list", lambda doc: _episodes(doc, {}), "model sumo: episodes must be a list; got dict"),
+]
+
+
+def _episodes(doc: dict, episodes) -> dict:
+    return {**doc, "models": {"sumo": {**doc["models"]["sumo"], "episodes": episodes}}}
+
+
+@pytest.fixture(scope="module")
+def closed_loop_json(tmp_path_factory) -> dict:
+    """The closed_loop.json of one short episode of the "sumo" anchor (seed 3)."""
+    pytest.importorskip("libsumo", reason="closed-loop needs the [sim] extra (libsumo)")
+    out = tmp_path_factory.mktemp("loop")
+    assert cli.main(["closed-loop", *CLOSED_LOOP_ARGS, "--out", str(out)]) == 0
+    return json.loads((out / "closed_loop.json").read_text())
+
+
+CLOSED_LOOP_ARGS = ["--models", "sumo", "--episodes", "1", "--quick", "--max-time", "0.5", "--seed", "3"]
+CLOSED_LOOP_ARGS += ["--no-progress"]
+
+
+@pytest.mark.parametrize("broken,message", [(b, m) for b, _, m in RESUME_FILES], ids=[b for b, _, _ in RESUME_FILES])
+def test_closed_loop_resume_of_a_broken_json_is_one_line(broken, message, closed_loop_json, tmp_path, capsys):
+    """closed-loop --resume refuses a closed_loop.json it did not write as it is (one line naming the file and
+    what is wrong with it) and leaves the file as it was."""
+    make = {b: f for b, f, _ in RESUME_FILES}[broken]
+    content = make(closed_loop_json)
+    data = content if isinstance(content, bytes) else json.dumps(content).encode()
+    (tmp_path / "closed_loop.json").write_bytes(data)
+    capsys.readouterr()
+    assert cli.main(["closed-loop", *CLOSED_LOOP_ARGS, "--out", str(tmp_path), "--resume"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert message in line and str(tmp_path / "closed_loop.json") in line, line
+    assert (tmp_path / "closed_loop.json").read_bytes() == data
+
+
+def test_closed_loop_resume_without_a_json_is_one_line(tmp_path, capsys):
+    pytest.importorskip("libsumo", reason="closed-loop needs the [sim] extra (libsumo)")
+    assert cli.main(["closed-loop", *CLOSED_LOOP_ARGS, "--out", str(tmp_path / "none"), "--resume"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert f"nothing to resume: {tmp_path / 'none' / 'closed_loop.json'} does not exist" in line
+    assert not (tmp_path / "none").exists()
+
+
 @pytest.mark.skipif(not Path("/sys/kernel").is_dir(), reason="needs a Linux /sys (a file system root cannot write)")
 def test_unwritable_file_system_is_one_line(capsys):
     """sysfs refuses new entries even to root (EPERM / EROFS / EACCES): one line naming the path."""
