@@ -9,7 +9,9 @@
 #           [tool.ruff]); fix with `ruff check --fix` and `ruff format`.
 #   clang: clang-format --dry-run --Werror over cpp/** (.clang-format at the repository root); fix with
 #          `clang-format -i $(git ls-files 'cpp/*.cpp' 'cpp/*.hpp')`.
-#   stubs: regenerates pip_native/_core.pyi from the importable pip_native._core and fails if it differs.
+#   stubs: regenerates pip_native/_core.pyi from the compiled core and fails if it differs: the core imported as
+#          the tests import it (python -P: the installed package, or the one on PYTHONPATH, never the source tree,
+#          which holds no core); the check names the core it read.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin="${1:-}"
@@ -44,27 +46,27 @@ check_python() {
 }
 
 check_stubs() {
-  local py tmp
+  local py tmp core
   py="$(tool python)"
   [[ -n "$py" ]] || py="$(tool python3)"
   tmp="$(mktemp -d)"
   trap 'rm -rf "$tmp"' RETURN
-  "$py" -m pybind11_stubgen pip_native._core -o "$tmp" --numpy-array-use-type-var >/dev/null
+  core="$("$py" -P -c 'import pip_native._core as c; print(c.__file__)')"
+  "$py" -P -m pybind11_stubgen pip_native._core -o "$tmp" --numpy-array-use-type-var >/dev/null
   if ! diff -u pip_native/_core.pyi "$tmp/pip_native/_core.pyi"; then
-    echo "lint.sh: pip_native/_core.pyi is out of date; regenerate: python -m pybind11_stubgen pip_native._core" \
-      "-o . --numpy-array-use-type-var" >&2
+    echo "lint.sh: pip_native/_core.pyi is out of date with $core; regenerate: python -P -m pybind11_stubgen" \
+      "pip_native._core -o . --numpy-array-use-type-var" >&2
     return 1
   fi
-  echo "stubs: pip_native/_core.pyi matches the compiled core"
+  echo "stubs: pip_native/_core.pyi matches the compiled core ($core)"
 }
 
-# ci: what tools/test.sh runs (the stub check is a test of its own, tests/test_core_stubs.py, which needs no
-# generator and so no particular pybind11 release)
+# ci: what tools/test.sh runs, everything (the stubs need the installed core and the pybind11 it was built with:
+# tools/test.sh pins that with --build-constraint; tests/test_core_stubs.py checks names and signatures alone)
 case "$what" in
   python) check_python ;;
   clang) check_clang ;;
   stubs) check_stubs ;;
-  ci) check_python && check_clang ;;
-  all) check_python && check_clang && check_stubs ;;
+  ci | all) check_python && check_clang && check_stubs ;;
   *) echo "lint.sh: unknown check '$what' (python, clang, stubs, ci or all)" >&2; exit 2 ;;
 esac
