@@ -18,6 +18,7 @@ import torch
 
 from pip_native import cli
 from pip_native import closedloop as cl
+from pip_native.closedloop.runner import index_done
 from pip_native.kernels.lattice import LatticeOptions, plan_lattice
 from pip_native.models import build_model
 from pip_native.planning import Planner, restrict_lattice, scene_from_state
@@ -367,9 +368,9 @@ def test_make_planner_takes_risk_options():
 
 def test_index_done_places_episodes_by_seed():
     seeds = [4, 5, 6]
-    out = cl.index_done([{"seed": 6, "x": 1}, {"seed": 4, "episode": 9}], seeds)
+    out = index_done([{"seed": 6, "x": 1}, {"seed": 4, "episode": 9}], seeds)
     assert out == {2: {"seed": 6, "x": 1, "episode": 2}, 0: {"seed": 4, "episode": 0}}
-    assert cl.index_done(None, seeds) == {} == cl.index_done([], seeds)
+    assert index_done(None, seeds) == {} == index_done([], seeds)
     for done, match in (
         ([{"seed": 7}], "seed must be one of 4..6; got 7"),
         ([{"x": 1}], "got None"),
@@ -379,7 +380,7 @@ def test_index_done_places_episodes_by_seed():
         ([[5]], "must be a dict of metrics; got list"),
     ):
         with pytest.raises(ValueError, match=match):
-            cl.index_done(done, seeds)
+            index_done(done, seeds)
 
 
 #: a short run of two rows (a predictor and an anchor) x 3 episodes, cut and resumed below

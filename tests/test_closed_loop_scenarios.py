@@ -518,3 +518,39 @@ def test_a_spawned_worker_dies_with_its_killed_parent(tmp_path):
     while _running(pid) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _running(pid), "the orphaned worker is still running"
+
+
+@needs_sumo
+def test_a_killed_closed_loop_run_resumes(tmp_path):
+    """kill -9 of `pip-native closed-loop --workers 2` once its JSON holds an episode: that JSON is whole and says
+    "complete": false; --resume (in one process) runs the remaining episodes only (the kept records, wall times
+    included, are the killed run's) and completes the run."""
+    import json
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "loop"
+    args = ["closed-loop", "--models", "idm", "--episodes", "6", "--quick", "--max-time", "2", "--seed", "2"]
+    args += ["--no-progress", "--device", "cpu", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    cmd = [sys.executable, "-P", "-m", "pip_native", *args, "--workers", "2"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    path, deadline = out / "closed_loop.json", time.monotonic() + 300.0
+    try:
+        while proc.poll() is None and time.monotonic() < deadline:
+            if path.is_file() and json.loads(path.read_text())["episodes_done"]["idm"] >= 1:
+                break
+            time.sleep(0.05)
+    finally:
+        proc.kill()
+        _, err = proc.communicate(timeout=60)
+    part = json.loads(path.read_text())
+    assert not part["complete"] and 1 <= part["episodes_done"]["idm"] < 6, err
+    kept = part["models"]["idm"]["episodes"]
+    assert [e["seed"] for e in kept] == list(range(2, 2 + len(kept)))
+    assert cli.main([*args, "--resume"]) == 0
+    final = json.loads(path.read_text())
+    assert final["complete"] and final["episodes_done"] == {"idm": 6} and final["workers"] == 1
+    assert [e["seed"] for e in final["models"]["idm"]["episodes"]] == list(range(2, 8))
+    assert final["models"]["idm"]["episodes"][: len(kept)] == kept
