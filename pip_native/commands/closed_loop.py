@@ -599,7 +599,7 @@ def _resumed(path: Path, header: dict, names: list, info: dict) -> "tuple[dict, 
     for name, row in doc["models"].items():
         if not isinstance(row, dict):
             raise UserError(f"--resume: {path}: model {name}: its row must be an object; got {type(row).__name__}")
-    diff = _difference(doc, header, names, info)
+    diff = _difference(doc, header, names, json.loads(json.dumps(info)))  # info as the JSON records it
     if diff is not None:
         arg, old, new = diff
         raise UserError(

@@ -335,14 +335,23 @@ RESUME_FILES = [
     ("no episodes_done", lambda doc: {**doc, "episodes_done": None}, "is not the JSON of a closed-loop run"),
     ("a row not an object", lambda doc: {**doc, "models": {"sumo": 1}}, "model sumo: its row must be an object"),
     ("other arguments", lambda doc: {**doc, "seed": 4}, "was written with --seed = 4 (this run: 3)"),
+    (
+        "another model",
+        lambda doc: _row(doc, source="x"),
+        'was written with model sumo\'s source = "x" (this run: "anchor")',
+    ),
     ("an unknown seed", lambda doc: _episodes(doc, [{"seed": 99}]), "model sumo: a done episode's seed must be"),
     ("a repeated seed", lambda doc: _episodes(doc, [{"seed": 3}] * 2), "model sumo: two done episodes have seed 3"),
     ("episodes not a list", lambda doc: _episodes(doc, {}), "model sumo: episodes must be a list; got dict"),
 ]
 
 
+def _row(doc: dict, **fields) -> dict:
+    return {**doc, "models": {"sumo": {**doc["models"]["sumo"], **fields}}}
+
+
 def _episodes(doc: dict, episodes) -> dict:
-    return {**doc, "models": {"sumo": {**doc["models"]["sumo"], "episodes": episodes}}}
+    return _row(doc, episodes=episodes)
 
 
 @pytest.fixture(scope="module")
