@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 
 from ..io.ngsim_format import STOPPED_HEADWAY, write_txt
 from ..spec import FT
-from .scenarios import FLEET, Scenario
+from .scenarios import Scenario, base_type_id
 
 __all__ = ["FCD_ATTRIBUTES", "fcd_to_ngsim", "write_ngsim", "lane_changes"]
 
@@ -107,13 +107,15 @@ def fcd_to_ngsim(fcd: Path, scenario: Scenario, record_begin: float, step: float
     else:
         total = np.zeros(0, np.int64)
 
-    by_type = {vt.id: vt for vt in FLEET}
-    unknown = [t for t in type_names if t not in by_type]
+    # a sampled driver's vType (heterogeneous scenarios) has its class's size and v_Class
+    by_type = {vt.id: vt for vt in scenario.fleet()}
+    unknown = [t for t in type_names if base_type_id(t) not in by_type]
     if unknown:
         raise RuntimeError(f"SUMO output has vehicle types {unknown} that the fleet does not define")
-    t_length = np.array([by_type[t].length for t in type_names]) / FT
-    t_width = np.array([by_type[t].width for t in type_names]) / FT
-    t_class = np.array([by_type[t].ngsim_class for t in type_names], np.int64)
+    classes = [by_type[base_type_id(t)] for t in type_names]
+    t_length = np.array([vt.length for vt in classes]) / FT
+    t_width = np.array([vt.width for vt in classes]) / FT
+    t_class = np.array([vt.ngsim_class for vt in classes], np.int64)
 
     local_x = -y / FT
     local_y = (x - scenario.sections[0].x0) / FT

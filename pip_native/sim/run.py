@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import _atomic
 from .ngsim import FCD_ATTRIBUTES, fcd_to_ngsim, lane_changes, write_ngsim
-from .scenarios import FLEET, FT, get_scenario
+from .scenarios import DRIVER_RANGES, FT, get_scenario
 from .sumo_tools import find_binary, run_sumo, run_tool, sumo_version
 
 __all__ = ["simulate", "build_network", "output_name", "STEP"]
@@ -59,12 +59,14 @@ def _no_space(directory: Path, failure: RuntimeError) -> "int | None":
     return None
 
 
-def build_network(sc, directory: Path, minutes: float, netconvert: "Path | None" = None) -> "tuple[dict, Path]":
-    """The scenario's plain XML (nodes, edges, connections, routes for ``minutes``) and its network, built by
-    netconvert, in ``directory``; returns (the plain XML paths, the network file). The one network build of the
-    simulation and of the closed loop."""
+def build_network(
+    sc, directory: Path, minutes: float, netconvert: "Path | None" = None, seed: int = 0
+) -> "tuple[dict, Path]":
+    """The scenario's plain XML (nodes, edges, connections, routes for ``minutes``, drivers drawn from ``seed`` where
+    the scenario is heterogeneous) and its network, built by netconvert, in ``directory``; returns (the plain XML
+    paths, the network file). The one network build of the simulation and of the closed loop."""
     netconvert = netconvert or find_binary("netconvert")
-    paths = sc.write_plain_xml(directory, minutes)
+    paths = sc.write_plain_xml(directory, minutes, seed)
     net = directory / f"{sc.name}.net.xml"
     run_tool(
         netconvert,
@@ -209,8 +211,13 @@ def _metadata(
                 "length_ft": round(vt.length / FT, 3),
                 "width_ft": round(vt.width / FT, 3),
             }
-            for vt in FLEET
+            for vt in sc.fleet()
         ],
+        "drivers": {
+            "per_class": sc.heterogeneity,
+            "drawn_from_seed": seed if sc.heterogeneity else None,
+            "ranges": {k: list(v) for k, v in DRIVER_RANGES.items()} if sc.heterogeneity else None,
+        },
         "demand_veh_per_h": [{"from_s": b, "to_s": e, "main": m, "ramp": r} for b, e, m, r in sc.demand],
         "demand_period_s": sc.demand_period,
         "sumo_statistics": sumo_stats,
@@ -220,8 +227,8 @@ def _metadata(
 def simulate(
     scenario: str, minutes: float, seed: int, out_dir, progress: bool = True, fmt: str = "ngsim", keep_fcd: bool = False
 ) -> Path:
-    """Simulate ``minutes`` of recorded traffic (after the scenario's warm-up) on ``scenario`` ("merge",
-    "lanedrop", "weave") with SUMO's random seed ``seed`` and write ``out_dir/sumo-<scenario>-seed<seed>.txt`` (NGSIM
+    """Simulate ``minutes`` of recorded traffic (after the scenario's warm-up) on ``scenario`` (a key of
+    :data:`~pip_native.sim.scenarios.SCENARIOS`) with SUMO's random seed ``seed`` and write ``out_dir/sumo-<scenario>-seed<seed>.txt`` (NGSIM
     layout) with ``out_dir/scenario.json``; returns the path of the ``.txt``. The same arguments give a
     byte-identical file. The SUMO inputs (plain XML, network, configuration, log) are kept in ``out_dir/sumo/``.
     A directory holds one simulation: rerunning the same scenario and seed overwrites it, another raises
@@ -255,7 +262,7 @@ def simulate(
     sumo_dir.mkdir(exist_ok=True)
     timings = {}
     t0 = time.perf_counter()
-    paths, net = build_network(sc, sumo_dir, minutes, netconvert)
+    paths, net = build_network(sc, sumo_dir, minutes, netconvert, seed)
     timings["netconvert_s"] = time.perf_counter() - t0
 
     end = sc.warmup + 60.0 * minutes

@@ -10,17 +10,38 @@ lets inserted vehicles settle first, and the ramp is recorded from where it join
 from the rightmost lane of a section (an auxiliary lane that carries on only into the off-ramp, so through traffic
 must leave it before the section ends); the off-ramp itself is not recorded: an exiting vehicle's track ends where
 it leaves the carriageway.
+
+Driver heterogeneity (a scenario's ``heterogeneity`` > 0): instead of one vType per fleet class, each class is
+written as that many vTypes whose car-following and lane-change parameters are drawn from
+:data:`DRIVER_RANGES` by a numpy Generator seeded with the simulation's seed (:func:`sample_fleet`), so the same
+seed gives the same drivers, byte for byte. A sampled vType is named ``<class id>.<k>`` (:func:`base_type_id` maps it
+back); the classes' own vTypes stay defined beside them (the closed loop copies "car" for its ego).
 """
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+
+import numpy as np
 
 from ..spec import FT
 
-__all__ = ["SCENARIOS", "Scenario", "Section", "Ramp", "OffRamp", "VehicleType", "FLEET", "get_scenario"]
+__all__ = [
+    "SCENARIOS",
+    "Scenario",
+    "Section",
+    "Ramp",
+    "OffRamp",
+    "VehicleType",
+    "FLEET",
+    "DRIVER_RANGES",
+    "sample_fleet",
+    "base_type_id",
+    "get_scenario",
+]
 
 
 @dataclass(frozen=True)
@@ -144,6 +165,77 @@ FLEET: tuple = (
 )
 
 
+#: the separator of a sampled vType's id: ``<class id>.<k>``
+SAMPLED_SEP = "."
+
+#: how a heterogeneous fleet's vTypes are drawn, per parameter: ("scale", lo, hi) multiplies the class's own value by
+#: a uniform draw from [lo, hi], ("set", lo, hi) draws the value itself. Chosen (not calibrated) to span plausible
+#: drivers around the classes' values, which are SUMO's defaults for Krauss cars (tau 1 s, sigma 0.5, accel 2.6,
+#: decel 4.5 m/s²) and slower, longer-gapped trucks: desired time gaps (tau) of 0.7-1.4 s for cars and 1-2.2 s for
+#: trucks, sigma (driver imperfection, SUMO's range 0-1) 0.25-0.7 for cars, desired speeds shifted by up to ±5 % on
+#: top of each vehicle's own speedFactor draw; lcAssertive (SUMO: > 1 accepts smaller gaps) 0.7-1.8, lcCooperative
+#: (SUMO's range 0-1) 0.6-1, and the class's lcSpeedGain and lcKeepRight halved to 1.6-fold.
+DRIVER_RANGES = {
+    "tau": ("scale", 0.7, 1.4),
+    "accel": ("scale", 0.75, 1.25),
+    "decel": ("scale", 0.85, 1.15),
+    "sigma": ("scale", 0.5, 1.4),
+    "speedFactor": ("scale", 0.95, 1.05),
+    "lcAssertive": ("set", 0.7, 1.8),
+    "lcSpeedGain": ("scale", 0.5, 1.6),
+    "lcCooperative": ("set", 0.6, 1.0),
+    "lcKeepRight": ("scale", 0.5, 1.6),
+}
+
+_NORMC = re.compile(r"normc\(([^,()]+),(.*)\)")
+
+
+def _scaled_speed_factor(speed_factor: str, scale: float) -> str:
+    """A SUMO ``normc(mean,dev,lo,hi)`` speed-factor distribution with its mean times ``scale``."""
+    m = _NORMC.fullmatch(speed_factor)
+    if m is None:
+        raise ValueError(f"cannot scale the speed factor {speed_factor!r}: expected normc(mean,dev,lo,hi)")
+    return f"normc({float(m.group(1)) * scale:.4g},{m.group(2)})"
+
+
+def _sampled(vt: VehicleType, k: int, per_class: int, rng: np.random.Generator) -> VehicleType:
+    """Driver ``k`` of ``per_class`` of the class ``vt``, its parameters drawn from :data:`DRIVER_RANGES`."""
+    draw = {name: float(rng.uniform(lo, hi)) for name, (_, lo, hi) in DRIVER_RANGES.items()}
+
+    def value(name: str, base: float) -> str:
+        how = DRIVER_RANGES[name][0]
+        return f"{(base * draw[name] if how == 'scale' else draw[name]):.4g}"
+
+    sumo = dict(vt.sumo)
+    for name in ("tau", "sigma", "lcAssertive", "lcSpeedGain", "lcCooperative", "lcKeepRight"):
+        sumo[name] = value(name, float(sumo.get(name, 1.0)))
+    return replace(
+        vt,
+        id=f"{vt.id}{SAMPLED_SEP}{k}",
+        probability=vt.probability / per_class,
+        accel=float(value("accel", vt.accel)),
+        decel=float(value("decel", vt.decel)),
+        speed_factor=_scaled_speed_factor(vt.speed_factor, draw["speedFactor"]),
+        sumo=sumo,
+    )
+
+
+def sample_fleet(fleet: tuple, per_class: int, seed: int) -> tuple:
+    """``per_class`` drivers of every class of ``fleet`` (class by class, in order), drawn by a numpy Generator
+    seeded with ``seed``: the same arguments give the same vTypes."""
+    if isinstance(per_class, bool) or int(per_class) != per_class or per_class < 1:
+        raise ValueError(f"per_class must be a positive integer; got {per_class!r}")
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer; got {seed!r}")
+    rng = np.random.default_rng(int(seed))
+    return tuple(_sampled(vt, k, int(per_class), rng) for vt in fleet for k in range(int(per_class)))
+
+
+def base_type_id(type_id: str) -> str:
+    """The fleet class of a vType id: itself for a class's own vType, ``<class id>`` for a sampled ``<class id>.<k>``."""
+    return type_id.split(SAMPLED_SEP, 1)[0]
+
+
 @dataclass(frozen=True)
 class Section:
     """A straight, left-aligned main-road edge from x0 to x1 [m] with ``lanes`` lanes (ids 1..lanes)."""
@@ -196,6 +288,35 @@ class Scenario:
     off_ramp: "OffRamp | None" = None
     #: (share of the main-road demand, share of the ramp demand) that leaves by the off-ramp
     exit_share: tuple = (0.0, 0.0)
+    #: drivers sampled per fleet class from the simulation's seed (:func:`sample_fleet`); 0: the classes' own vTypes
+    heterogeneity: int = 0
+    #: share of trucks (v_Class 3) among the vehicles, the fleet's class shares scaled to it; None: the fleet's own
+    truck_share: "float | None" = None
+    #: top speed of the trucks [m/s] (a speed limiter), where lower than their vType's; None: the vType's
+    truck_max_speed: "float | None" = None
+
+    def fleet(self) -> tuple:
+        """The fleet classes' vTypes with this scenario's truck share and truck top speed."""
+        if self.truck_share is None and self.truck_max_speed is None:
+            return FLEET
+        trucks = sum(vt.probability for vt in FLEET if vt.ngsim_class == 3)
+        cars = sum(vt.probability for vt in FLEET if vt.ngsim_class != 3)
+        out = []
+        for vt in FLEET:
+            truck = vt.ngsim_class == 3
+            if self.truck_share is not None:
+                share = self.truck_share / trucks if truck else (1.0 - self.truck_share) / cars
+                vt = replace(vt, probability=round(vt.probability * share, 6))
+            if truck and self.truck_max_speed is not None:
+                vt = replace(vt, max_speed=min(vt.max_speed, self.truck_max_speed))
+            out.append(vt)
+        return tuple(out)
+
+    def vehicle_types(self, seed: int) -> tuple:
+        """The vTypes the flows draw from: the fleet, or ``heterogeneity`` drivers per class drawn from ``seed``."""
+        if self.heterogeneity == 0:
+            return self.fleet()
+        return sample_fleet(self.fleet(), self.heterogeneity, seed)
 
     @property
     def length(self) -> float:
@@ -268,8 +389,9 @@ class Scenario:
 
     # ---- SUMO plain XML ------------------------------------------------------------------------------------------
 
-    def write_plain_xml(self, directory: Path, minutes: float) -> dict:
-        """Nodes, edges, connections and routes for netconvert and sumo; returns their paths by kind."""
+    def write_plain_xml(self, directory: Path, minutes: float, seed: int = 0) -> dict:
+        """Nodes, edges, connections and routes for netconvert and sumo; returns their paths by kind. ``seed``
+        draws the drivers of a heterogeneous scenario (unused where ``heterogeneity`` is 0)."""
         directory = Path(directory)
         w = self.lane_width
         x_start = self.sections[0].x0
@@ -351,8 +473,11 @@ class Scenario:
             ET.SubElement(cons, "connection", {"from": leave.edge, "to": o.edge, "fromLane": "0", "toLane": "0"})
 
         routes = ET.Element("routes")
+        if self.heterogeneity:
+            for vt in self.fleet():  # the classes' own vTypes, outside the distribution the flows draw from
+                routes.append(vt.element())
         dist = ET.SubElement(routes, "vTypeDistribution", {"id": "fleet"})
-        for vt in FLEET:
+        for vt in self.vehicle_types(seed):
             dist.append(vt.element())
         main_edges = " ".join(["run_in"] + [s.edge for s in self.sections])
         ET.SubElement(routes, "route", {"id": "main", "edges": main_edges})
@@ -440,6 +565,66 @@ SCENARIOS = {
         warmup=150.0,
         off_ramp=OffRamp(leaves="weave", end=(1720.0, -62.0), bend_x=1400.0, speed=25.0),
         exit_share=(0.22, 0.3),
+    ),
+    "i80": Scenario(
+        name="i80",
+        description="I-80-like: 6-lane freeway, 500 m recorded (NGSIM I-80's study area is about 500 m of 6 lanes "
+        "with an on-ramp), with an on-ramp at 100 m whose 220 m acceleration lane (lane 7) ends; main and ramp "
+        "demand above the merge's capacity: heavy congestion, stop-and-go; heterogeneous drivers",
+        sections=(
+            Section("upstream", 0.0, 100.0, 6),
+            Section("acceleration", 100.0, 320.0, 7),
+            Section("downstream", 320.0, 500.0, 6),
+        ),
+        ramp=Ramp(joins="acceleration", start=(-240.0, -70.0), bend_x=20.0, speed=20.0),
+        demand=((0.0, 300.0, 11500.0, 1800.0), (300.0, 600.0, 13000.0, 2200.0)),
+        demand_period=600.0,
+        warmup=240.0,
+        speed_limit=29.0,
+        main_lanes=6,
+        heterogeneity=8,
+    ),
+    "us101": Scenario(
+        name="us101",
+        description="US-101-like: 5-lane freeway, 640 m recorded (NGSIM US-101's study area: 640 m, 5 lanes and an "
+        "auxiliary lane between an on-ramp and an off-ramp), with an on-ramp at 120 m whose auxiliary lane (lane 6) "
+        "leaves as an off-ramp at 520 m: weaving near capacity; heterogeneous drivers",
+        sections=(
+            Section("upstream", 0.0, 120.0, 5),
+            Section("weave", 120.0, 520.0, 6),
+            Section("downstream", 520.0, 640.0, 5),
+        ),
+        ramp=Ramp(joins="weave", start=(-240.0, -70.0), bend_x=40.0, speed=22.0),
+        demand=((0.0, 300.0, 7800.0, 1200.0), (300.0, 600.0, 9000.0, 1500.0)),
+        demand_period=600.0,
+        warmup=200.0,
+        speed_limit=29.0,
+        main_lanes=5,
+        off_ramp=OffRamp(leaves="weave", end=(900.0, -70.0), bend_x=600.0, speed=22.0),
+        exit_share=(0.12, 0.25),
+        heterogeneity=8,
+    ),
+    "highd": Scenario(
+        name="highd",
+        description="highD-like: free-flowing 3-lane motorway, 420 m recorded (highD's road segments are about "
+        "420 m), 3.75 m lanes, 130 km/h, an on-ramp at 150 m whose 180 m acceleration lane (lane 4) ends, many trucks "
+        "(22 % of the vehicles, limited to 25 m/s), demand well below capacity; "
+        "heterogeneous drivers",
+        sections=(
+            Section("upstream", 0.0, 150.0, 3),
+            Section("acceleration", 150.0, 330.0, 4),
+            Section("downstream", 330.0, 420.0, 3),
+        ),
+        ramp=Ramp(joins="acceleration", start=(-150.0, -60.0), bend_x=80.0, speed=25.0),
+        demand=((0.0, 300.0, 3000.0, 150.0), (300.0, 600.0, 3800.0, 250.0)),
+        demand_period=600.0,
+        warmup=90.0,
+        lane_width=3.75,
+        speed_limit=36.1,  # 130 km/h, the German motorways' advisory speed
+        main_lanes=3,
+        heterogeneity=8,
+        truck_share=0.22,
+        truck_max_speed=25.0,
     ),
 }
 
