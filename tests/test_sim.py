@@ -17,7 +17,7 @@ import pytest
 from pip_native import cli
 from pip_native.io.ngsim_format import TXT_COLUMNS
 from pip_native.sim import SCENARIOS, SumoNotFoundError, simulate
-from pip_native.sim.scenarios import FT
+from pip_native.sim.scenarios import DRIVER_RANGES, FLEET, FT, base_type_id, sample_fleet
 
 MINUTES = 2.5
 SEED = 7
@@ -75,7 +75,14 @@ def weave(tmp_path_factory):
     return Run(simulate("weave", MINUTES, SEED, out, progress=False))
 
 
-@pytest.fixture(params=["merge", "lanedrop", "weave"])
+@pytest.fixture(scope="module")
+def i80(tmp_path_factory):
+    """A heterogeneous scenario (drivers drawn from the seed) on the realism tests too."""
+    out = tmp_path_factory.mktemp("i80")
+    return Run(simulate("i80", MINUTES, SEED, out, progress=False))
+
+
+@pytest.fixture(params=["merge", "lanedrop", "weave", "i80"])
 def run(request):
     return request.getfixturevalue(request.param)
 
@@ -187,6 +194,134 @@ def test_weave_plain_xml(tmp_path):
         assert rate[b, "ramp_off"] == pytest.approx(share_ramp * ramp, rel=1e-5)
 
 
+#: the new scenarios: (main lanes, the extra lane's kind, recorded length [m]) as the datasets' study areas
+NEW_SCENARIOS = {
+    "i80": (6, "acceleration", 500.0),
+    "us101": (5, "auxiliary", 640.0),
+    "highd": (3, "acceleration", 420.0),
+}
+
+
+@pytest.mark.parametrize("name", sorted(NEW_SCENARIOS))
+def test_new_scenarios_plain_xml(name, tmp_path):
+    """Lane counts, the on-ramp's acceleration or auxiliary lane (and US-101's off-ramp) and the recorded length
+    of the dataset-like scenarios, in their plain XML and lane layout."""
+    sc = SCENARIOS[name]
+    main, kind, length = NEW_SCENARIOS[name]
+    assert sc.main_lanes == main and sc.length == length and sc.heterogeneity > 0
+    paths = sc.write_plain_xml(tmp_path, 3, seed=1)
+    edges = {e.get("id"): e.attrib for e in ET.parse(paths["edges"]).getroot()}
+    for s in sc.sections:
+        assert int(edges[s.edge]["numLanes"]) == s.lanes and float(edges[s.edge]["width"]) == sc.lane_width
+    assert [s.lanes for s in sc.sections] == [main, main + 1, main]
+    layout = sc.lane_layout()
+    assert [lane["kind"] for lane in layout] == ["main"] * main + [kind]
+    join = sc.sections[sc.ramp_join]
+    assert edges[sc.ramp.edge]["to"] == edges[join.edge]["from"] and join.lanes == main + 1
+    routes = {r.get("id") for r in ET.parse(paths["routes"]).getroot().iter("route")}
+    if kind == "auxiliary":
+        assert sc.off_ramp.leaves == sc.ramp.joins
+        assert edges[sc.off_ramp.edge]["from"] == edges[join.edge]["to"]
+        assert routes == {"main", "ramp", "main_off", "ramp_off"}
+    else:
+        assert sc.off_ramp is None and routes == {"main", "ramp"}
+
+
+def _drivers(path):
+    root = ET.parse(path).getroot()
+    return [vt.attrib for vt in root.find("vTypeDistribution")], [vt.attrib for vt in root.findall("vType")]
+
+
+@pytest.mark.parametrize("name", sorted(NEW_SCENARIOS))
+def test_heterogeneous_drivers_come_from_the_seed(name, tmp_path):
+    """The flows draw from ``heterogeneity`` sampled drivers per fleet class, each parameter within its range of
+    DRIVER_RANGES around the class's value; the same seed writes the same routes byte for byte, another seed other
+    drivers; the classes' own vTypes stay defined (the closed loop copies "car")."""
+    sc = SCENARIOS[name]
+    dirs = [tmp_path / k for k in "abc"]
+    for d in dirs:
+        d.mkdir()
+    one, again, other = (sc.write_plain_xml(d, 3, seed=seed) for d, seed in zip(dirs, (1, 1, 2)))
+    assert one["routes"].read_bytes() == again["routes"].read_bytes()
+    assert one["routes"].read_bytes() != other["routes"].read_bytes()
+    for kind in ("nodes", "edges", "connections"):  # the seed draws drivers only
+        assert one[kind].read_bytes() == other[kind].read_bytes()
+    drivers, classes = _drivers(one["routes"])
+    fleet = {vt.id: vt for vt in sc.fleet()}
+    assert [c["id"] for c in classes] == list(fleet) == [vt.id for vt in FLEET]
+    assert len(drivers) == sc.heterogeneity * len(FLEET)
+    assert len({d["id"] for d in drivers}) == len(drivers)
+    assert sum(float(d["probability"]) for d in drivers) == pytest.approx(1.0, abs=1e-5)
+    values = {}
+    for d in drivers:
+        base = fleet[base_type_id(d["id"])]
+        assert d["length"] == f"{base.length:g}" and d["vClass"] == base.sumo["vClass"]
+        for name_, (how, lo, hi) in DRIVER_RANGES.items():
+            if name_ == "speedFactor":
+                got = float(d[name_][len("normc(") :].split(",")[0])
+                ref = float(base.speed_factor[len("normc(") :].split(",")[0])
+                assert d[name_].split(",")[1:] == base.speed_factor.split(",")[1:]
+            else:
+                got = float(d[name_])
+                ref = {"accel": base.accel, "decel": base.decel}.get(name_) or float(base.sumo.get(name_, 1.0))
+            scale = ref if how == "scale" else 1.0
+            assert lo * scale * (1 - 1e-3) <= got <= hi * scale * (1 + 1e-3), (d["id"], name_, got)
+            values.setdefault(name_, set()).add(got)
+    assert all(len(v) > len(FLEET) for v in values.values())  # drivers differ within a class
+    for c in classes:  # the classes' own values, unsampled
+        assert c["tau"] == fleet[c["id"]].sumo["tau"]
+
+
+def test_old_scenarios_have_no_sampled_drivers(tmp_path):
+    for name in ("merge", "lanedrop", "weave"):
+        sc = SCENARIOS[name]
+        assert sc.heterogeneity == 0 and sc.fleet() is FLEET
+        drivers, classes = _drivers(sc.write_plain_xml(tmp_path, 3, seed=5)["routes"])
+        assert [d["id"] for d in drivers] == [vt.id for vt in FLEET] and classes == []
+
+
+def test_sample_fleet():
+    a, b = sample_fleet(FLEET, 3, 11), sample_fleet(FLEET, 3, 11)
+    assert a == b and a != sample_fleet(FLEET, 3, 12)
+    assert [base_type_id(vt.id) for vt in a] == [vt.id for vt in FLEET for _ in range(3)]
+    assert [vt.id for vt in a[:3]] == ["car.0", "car.1", "car.2"] and base_type_id("car") == "car"
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="per_class"):
+            sample_fleet(FLEET, bad, 1)
+    with pytest.raises(ValueError, match="seed"):
+        sample_fleet(FLEET, 2, -1)
+
+
+def test_highd_truck_share_and_speed():
+    """highD-like: the fleet's class shares scaled to the scenario's truck share, trucks at most its top speed."""
+    sc = SCENARIOS["highd"]
+    fleet = sc.fleet()
+    assert sum(vt.probability for vt in fleet) == pytest.approx(1.0, abs=1e-5)
+    assert sum(vt.probability for vt in fleet if vt.ngsim_class == 3) == pytest.approx(sc.truck_share, abs=1e-5)
+    assert all(vt.max_speed <= sc.truck_max_speed for vt in fleet if vt.ngsim_class == 3)
+    cars = [vt for vt in fleet if vt.ngsim_class == 2]
+    ref = [vt for vt in FLEET if vt.ngsim_class == 2]
+    ratios = [a.probability / b.probability for a, b in zip(cars, ref)]
+    assert max(ratios) == pytest.approx(min(ratios), rel=1e-4)  # car classes keep their proportions
+    assert [vt.max_speed for vt in cars] == [vt.max_speed for vt in ref]
+
+
+def test_i80_congests_with_sampled_drivers(i80):
+    """Stop-and-go on the I-80-like road; the drivers in scenario.json; vehicles of sampled vTypes keep their
+    class's size (the FCD's vType ids map back to the fleet)."""
+    df = i80.df
+    v, lane = df["v_Vel"].to_numpy() * FT, df["Lane_ID"].to_numpy()
+    assert (v < 5.0).mean() > 0.05  # a real share of crawling traffic
+    assert v[lane >= 5].mean() < 0.8 * v[lane <= 2].mean()  # the merge side is slower
+    drivers = i80.meta["drivers"]
+    assert drivers["per_class"] == SCENARIOS["i80"].heterogeneity and drivers["drawn_from_seed"] == SEED
+    assert drivers["ranges"] == {k: list(r) for k, r in DRIVER_RANGES.items()}
+    types = {vt.get("id") for vt in ET.parse(i80.txt.parent / "sumo" / "i80.rou.xml").getroot().iter("vType")}
+    assert {f"car.{k}" for k in range(drivers["per_class"])} <= types
+    lengths = {round(vt.length / FT, 2) for vt in FLEET}
+    assert set(df["v_Length"].round(2).unique()) <= lengths
+
+
 def test_weave_scenario_json(weave, merge):
     lanes = weave.meta["road"]["lanes"]
     assert [lane["lane_id"] for lane in lanes] == [1, 2, 3, 4, 5]
@@ -265,7 +400,8 @@ def test_neighbour_columns(run):
     np.testing.assert_allclose(
         has["Space_Headway"].to_numpy(), lead["Local_Y"].to_numpy() - has["Local_Y"].to_numpy(), atol=2e-3
     )
-    moving = has["v_Vel"] > 0
+    # (from the file's rounded speeds: below 1 ft/s their rounding alone moves the ratio by more than 0.2 %)
+    moving = has["v_Vel"] > 1.0
     np.testing.assert_allclose(
         has.loc[moving, "Time_Headway"],
         np.minimum(has.loc[moving, "Space_Headway"] / has.loc[moving, "v_Vel"], 9999.99),

@@ -33,7 +33,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--seed",
         type=V.int_range(0, V.SUMO_SEED_MAX, "a seed"),
         default=1,
-        help="SUMO's random seed, 0 to 2**31-1; the same seed gives the same file (default: 1)",
+        help="SUMO's random seed, 0 to 2**31-1, and the seed the drivers of a scenario with heterogeneous drivers ("
+        + ", ".join(k for k, v in SCENARIOS.items() if v.heterogeneity)
+        + ") are drawn from; the same seed gives the same file (default: 1)",
     )
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--format", choices=FORMATS, default="ngsim", help="raw layout of the output (default: ngsim)")
