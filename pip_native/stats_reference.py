@@ -61,7 +61,8 @@ NOT_FOUND = {
         "speed distribution",
         "time headway distribution",
         "acceleration distribution",
-        "truck share",
+        "truck share (searched again for the highD-like scenario, 2026: the abstract and Tactics2D's summary say "
+        "'cars and trucks' without shares; the scenario's 22 % is the project's unsourced working figure of 'about 20-25 %')",
         "lane-change duration",
     ],
     "ngsim-us101": [

@@ -257,7 +257,9 @@ def test_heterogeneous_drivers_come_from_the_seed(name, tmp_path):
         base = fleet[base_type_id(d["id"])]
         assert d["length"] == f"{base.length:g}" and d["vClass"] == base.sumo["vClass"]
         for name_, (how, lo, hi) in DRIVER_RANGES.items():
-            if name_ == "speedFactor":
+            if name_ == "laneChangeDuration":  # written as the lateral speed that crosses a lane in that time
+                got, ref = sc.lane_width / float(d["maxSpeedLat"]), 1.0
+            elif name_ == "speedFactor":
                 got = float(d[name_][len("normc(") :].split(",")[0])
                 ref = float(base.speed_factor[len("normc(") :].split(",")[0])
                 assert d[name_].split(",")[1:] == base.speed_factor.split(",")[1:]
@@ -281,15 +283,18 @@ def test_old_scenarios_have_no_sampled_drivers(tmp_path):
 
 
 def test_sample_fleet():
-    a, b = sample_fleet(FLEET, 3, 11), sample_fleet(FLEET, 3, 11)
-    assert a == b and a != sample_fleet(FLEET, 3, 12)
+    a, b = sample_fleet(FLEET, 3, 11, 3.66), sample_fleet(FLEET, 3, 11, 3.66)
+    assert a == b and a != sample_fleet(FLEET, 3, 12, 3.66)
     assert [base_type_id(vt.id) for vt in a] == [vt.id for vt in FLEET for _ in range(3)]
     assert [vt.id for vt in a[:3]] == ["car.0", "car.1", "car.2"] and base_type_id("car") == "car"
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="per_class"):
-            sample_fleet(FLEET, bad, 1)
+            sample_fleet(FLEET, bad, 1, 3.66)
     with pytest.raises(ValueError, match="seed"):
-        sample_fleet(FLEET, 2, -1)
+        sample_fleet(FLEET, 2, -1, 3.66)
+    for bad in (0.0, -3.0, float("nan")):
+        with pytest.raises(ValueError, match="lane_width"):
+            sample_fleet(FLEET, 2, 1, bad)
 
 
 def test_highd_truck_share_and_speed():
@@ -320,6 +325,15 @@ def test_i80_congests_with_sampled_drivers(i80):
     assert {f"car.{k}" for k in range(drivers["per_class"])} <= types
     lengths = {round(vt.length / FT, 2) for vt in FLEET}
     assert set(df["v_Length"].round(2).unique()) <= lengths
+    # lane changes take each driver's own time: runs of lateral motion from well under to well over 4 s
+    x = df["Local_X"].to_numpy()
+    moving = np.r_[False, (np.abs(np.diff(x)) > 1e-3) & i80.same]
+    edges = np.flatnonzero(np.diff(np.r_[0, moving.astype(int), 0]))
+    runs = (edges[1::2] - edges[::2]) * STEP
+    runs = runs[runs > 1.0]
+    lo, hi = DRIVER_RANGES["laneChangeDuration"][1:]
+    assert lo <= np.median(runs) <= hi  # (a run cut by the track's start or end, or two back to back, is not)
+    assert np.quantile(runs, 0.1) < 4.2 and np.quantile(runs, 0.9) > 5.8
 
 
 def test_weave_scenario_json(weave, merge):
@@ -358,7 +372,7 @@ def test_lateral_motion_is_smooth(run):
     """No lateral step between consecutive 0.1 s frames larger than a lane change over
     --lanechange.duration allows: no jumps across a lane, not even at the junctions where lanes start or end."""
     w = run.meta["road"]["lane_width_ft"]
-    per_frame = w / (run.scenario.lanechange_duration / STEP)
+    per_frame = w / (run.scenario.shortest_lane_change / STEP)
     dx = np.abs(np.diff(run.df["Local_X"].to_numpy()))[run.same]
     assert dx.max() <= 1.05 * per_frame + 1e-3
     # lateral position stays on the carriageway and agrees with the lane id

@@ -174,7 +174,10 @@ SAMPLED_SEP = "."
 #: decel 4.5 m/s²) and slower, longer-gapped trucks: desired time gaps (tau) of 0.7-1.4 s for cars and 1-2.2 s for
 #: trucks, sigma (driver imperfection, SUMO's range 0-1) 0.25-0.7 for cars, desired speeds shifted by up to ±5 % on
 #: top of each vehicle's own speedFactor draw; lcAssertive (SUMO: > 1 accepts smaller gaps) 0.7-1.8, lcCooperative
-#: (SUMO's range 0-1) 0.6-1, and the class's lcSpeedGain and lcKeepRight halved to 1.6-fold.
+#: (SUMO's range 0-1) 0.6-1, and the class's lcSpeedGain and lcKeepRight halved to 1.6-fold. laneChangeDuration
+#: [s] is the lateral motion of one lane change (3.5-7 s, around the 5-6 s average the literature gives, Toledo &
+#: Zohar 2007), written as the vType's maxSpeedLat = lane width / duration, which SUMO's continuous lane change
+#: (--lanechange.duration) uses in place of the global duration.
 DRIVER_RANGES = {
     "tau": ("scale", 0.7, 1.4),
     "accel": ("scale", 0.75, 1.25),
@@ -185,6 +188,7 @@ DRIVER_RANGES = {
     "lcSpeedGain": ("scale", 0.5, 1.6),
     "lcCooperative": ("set", 0.6, 1.0),
     "lcKeepRight": ("scale", 0.5, 1.6),
+    "laneChangeDuration": ("set", 3.5, 7.0),
 }
 
 _NORMC = re.compile(r"normc\(([^,()]+),(.*)\)")
@@ -198,7 +202,7 @@ def _scaled_speed_factor(speed_factor: str, scale: float) -> str:
     return f"normc({float(m.group(1)) * scale:.4g},{m.group(2)})"
 
 
-def _sampled(vt: VehicleType, k: int, per_class: int, rng: np.random.Generator) -> VehicleType:
+def _sampled(vt: VehicleType, k: int, per_class: int, lane_width: float, rng: np.random.Generator) -> VehicleType:
     """Driver ``k`` of ``per_class`` of the class ``vt``, its parameters drawn from :data:`DRIVER_RANGES`."""
     draw = {name: float(rng.uniform(lo, hi)) for name, (_, lo, hi) in DRIVER_RANGES.items()}
 
@@ -209,6 +213,7 @@ def _sampled(vt: VehicleType, k: int, per_class: int, rng: np.random.Generator) 
     sumo = dict(vt.sumo)
     for name in ("tau", "sigma", "lcAssertive", "lcSpeedGain", "lcCooperative", "lcKeepRight"):
         sumo[name] = value(name, float(sumo.get(name, 1.0)))
+    sumo["maxSpeedLat"] = f"{lane_width / draw['laneChangeDuration']:.4g}"
     return replace(
         vt,
         id=f"{vt.id}{SAMPLED_SEP}{k}",
@@ -220,15 +225,17 @@ def _sampled(vt: VehicleType, k: int, per_class: int, rng: np.random.Generator) 
     )
 
 
-def sample_fleet(fleet: tuple, per_class: int, seed: int) -> tuple:
-    """``per_class`` drivers of every class of ``fleet`` (class by class, in order), drawn by a numpy Generator
-    seeded with ``seed``: the same arguments give the same vTypes."""
+def sample_fleet(fleet: tuple, per_class: int, seed: int, lane_width: float) -> tuple:
+    """``per_class`` drivers of every class of ``fleet`` (class by class, in order) for lanes ``lane_width`` [m]
+    wide, drawn by a numpy Generator seeded with ``seed``: the same arguments give the same vTypes."""
     if isinstance(per_class, bool) or int(per_class) != per_class or per_class < 1:
         raise ValueError(f"per_class must be a positive integer; got {per_class!r}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer; got {seed!r}")
+    if not lane_width > 0:
+        raise ValueError(f"lane_width must be positive; got {lane_width!r}")
     rng = np.random.default_rng(int(seed))
-    return tuple(_sampled(vt, k, int(per_class), rng) for vt in fleet for k in range(int(per_class)))
+    return tuple(_sampled(vt, k, int(per_class), float(lane_width), rng) for vt in fleet for k in range(int(per_class)))
 
 
 def base_type_id(type_id: str) -> str:
@@ -316,7 +323,13 @@ class Scenario:
         """The vTypes the flows draw from: the fleet, or ``heterogeneity`` drivers per class drawn from ``seed``."""
         if self.heterogeneity == 0:
             return self.fleet()
-        return sample_fleet(self.fleet(), self.heterogeneity, seed)
+        return sample_fleet(self.fleet(), self.heterogeneity, seed, self.lane_width)
+
+    @property
+    def shortest_lane_change(self) -> float:
+        """[s] of lateral motion of the quickest lane change a driver makes: --lanechange.duration, or the shortest
+        sampled duration where the drivers are heterogeneous."""
+        return DRIVER_RANGES["laneChangeDuration"][1] if self.heterogeneity else self.lanechange_duration
 
     @property
     def length(self) -> float:
