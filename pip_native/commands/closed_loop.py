@@ -166,6 +166,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "grown by --sigma-scale sigma (RiskOptions.model)",
     )
     p.add_argument(
+        "--safe-gap",
+        choices=("on", "off"),
+        default="on",
+        help="the safe-gap rule (default: on): a plan is taken only if the ego could still stop behind every "
+        "vehicle in its path should that vehicle brake hard now (pip_native.planning.safety, GapOptions)",
+    )
+    p.add_argument(
         "--sigma-scale",
         type=V.float_range(0.0, SIGMA_MAX),
         default=None,
@@ -377,7 +384,7 @@ def run(args) -> int:
     )
     from ..closedloop.runner import ANCHORS
     from ..errors import UserError
-    from ..planning import RiskOptions
+    from ..planning import GapOptions, RiskOptions
     from ..sim.scenarios import get_scenario
     from .hardware import resolve_device
 
@@ -433,6 +440,7 @@ def run(args) -> int:
         reactions=args.reactions,
         **({} if args.sigma_scale is None else {"sigma_scale": args.sigma_scale}),
     )
+    gap = GapOptions(enabled=args.safe_gap == "on")
     sc = get_scenario(config.scenario)
     header = {
         "scenario": sc.name,
@@ -442,6 +450,7 @@ def run(args) -> int:
         "config": config_dict(config),
         "lattice": {k: list(v) for k, v in lattice.items()},
         "risk_options": asdict(risk),
+        "gap_options": asdict(gap),
         "quick": args.quick,
         "threads": args.threads,
         "workers": args.workers,
@@ -478,7 +487,12 @@ def run(args) -> int:
                 planner = None if name == "sumo" else make_idm_planner(sc, config)
             else:
                 planner = make_planner(
-                    models[name], sc, lattice=lattice, speed_limit=config.speed_limit, risk_options=risk
+                    models[name],
+                    sc,
+                    lattice=lattice,
+                    speed_limit=config.speed_limit,
+                    risk_options=risk,
+                    gap_options=gap,
                 )
             if bar is not None:
                 bar.set_postfix_str(name)
@@ -544,6 +558,8 @@ RESUME_FIELDS = (
     ("config", "--quick"),
     ("lattice", "--quick"),
     ("risk_options", "the risk options"),
+    ("gap_options.enabled", "--safe-gap"),
+    ("gap_options", "the safe-gap options"),
     ("threads", "--threads"),
     ("device", "--device"),
     ("backend", "SUMO's backend"),
