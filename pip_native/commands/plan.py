@@ -22,7 +22,10 @@ a maneuver counts its largest step times exp(-t / 4 s), weighted by its probabil
 leader, side or follower; for PiP the larger of the risks under the candidate's own prediction and under the
 prediction for the ego's default continuation), the cost (risk, progress, comfort, lane) and the choice: the
 cheapest within 0.01 (CostWeights.risk_slack) of the least risky candidate, never one with a predicted collision
-with a leader while another has none; a braking plan in lane is always among the candidates.
+with a leader while another has none; a braking plan in lane is always among the candidates. First of all, the
+safe gap (pip_native.planning.safety): only candidates over whose first second the ego could still stop behind
+every vehicle in its path, should it brake at 6 m/s² now, are predicted and chosen from (when none can, those with
+about the largest margin); the JSON lists those and the fallback.
 Between the prediction and the risk, targets in a lane that ends (an on-ramp's acceleration lane, a lane drop)
 are moved into the lane they merge into before its end when their predicted modes keep them in it past the end
 (pip_native.planning.topology; --no-expect-merges: used as predicted); the ego driving past the end of its own
