@@ -21,7 +21,7 @@ from pip_native import closedloop as cl
 from pip_native.closedloop.runner import index_done
 from pip_native.kernels.lattice import LatticeOptions, plan_lattice
 from pip_native.models import build_model
-from pip_native.planning import Planner, restrict_lattice, scene_from_state
+from pip_native.planning import GapOptions, Planner, restrict_lattice, scene_from_state
 from pip_native.sim.scenarios import get_scenario
 from pip_native.sim.sumo_tools import SumoNotFoundError, find_binary
 
@@ -147,7 +147,8 @@ def test_step_follows_the_chosen_candidate_exactly():
     )
     scene.ego_state = np.array([16.47, -0.3, 0.2, 800.0, 22.0, 0.5])
     options = LatticeOptions(**cl.CLOSED_LOOP_LATTICE)
-    result = Planner(build_model("cv"), lattice_options=options).plan(scene)
+    # every candidate kept (no safe-gap pruning) so that the dense lattice lines up with them
+    result = Planner(build_model("cv"), lattice_options=options, gap_options=GapOptions(prune=False)).plan(scene)
     dense = plan_lattice(
         scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds, replace(options, dt=0.1, steps=50)
     )

@@ -187,3 +187,38 @@ def test_the_gap_term_counts_below_the_buffer_only():
     assert "gap" not in P.score_plans(lat, EGO, traj_n, prob_n, pos, CAR[None], weights=w).terms
     with pytest.raises(ValueError, match="gap_buffer"):
         P.score_plans(lat, EGO, traj_n, prob_n, pos, CAR[None], weights=P.CostWeights(gap_buffer=0.0))
+
+
+def test_a_target_leaving_the_path_counts_until_it_has_left():
+    # a car half in our lane, 12 m ahead, moving left out of it at 2 m/s: it may stop halfway
+    lat = _lattice(25.0)
+    hold = _hold(lat, 25.0)
+    leaving = _margin(lat, [(LANES[1] - 1.5, 12.0, -2.0, 25.0)])
+    assert leaving[hold] < 0
+    gone = _margin(lat, [(LANES[0], 12.0, -2.0, 25.0)])  # already in the left lane and moving away
+    assert gone[hold] == np.inf
+
+
+def test_no_lateral_moves_at_a_crawl():
+    from pip_native.planning.restrict import limit_heading
+
+    options = LatticeOptions()
+    fast = P.with_fallback(_lattice(25.0, options=options), options)
+    assert limit_heading(fast, 25.0).position.shape[0] == fast.position.shape[0]  # highway lane changes stay
+    slow = P.with_fallback(_lattice(0.5, options=options), options)
+    kept = limit_heading(slow, 25.0)
+    dev = np.abs((slow.heading[:, 1:] if slow.times[0] == 0 else slow.heading) - 0.5 * np.pi).max(axis=1)
+    turning = (dev > np.radians(25.0)) & ~P.is_fallback(slow)
+    assert turning.any() and (slow.lane_offset[turning] != 0).all()  # lane changes at a crawl, dropped
+    assert kept.position.shape[0] == slow.position.shape[0] - turning.sum()
+    assert P.is_fallback(kept).sum() == 1 and P.is_fallback(kept)[-1]
+    deviation = np.abs(kept.heading[~P.is_fallback(kept)] - 0.5 * np.pi)
+    assert deviation.max() <= np.radians(25.0)
+    for bad in (0.0, 90.0, float("nan")):
+        with pytest.raises(ValueError, match="max_heading_deg"):
+            limit_heading(slow, bad)
+    # the Planner applies it to its candidates
+    from pip_native.models import build_model
+
+    with pytest.raises(ValueError, match="max_heading_deg"):
+        P.Planner(build_model("cv"), max_heading_deg=95.0)

@@ -24,6 +24,7 @@ from ..spec import SPEC
 from .cost import GAP_TIE, CostWeights, RiskOptions, Scores, score_plans
 from .fallback import is_fallback, with_fallback
 from .predict import CandidatePrediction, plan_positions, predict_candidates, uses_plan
+from .restrict import MAX_HEADING_DEG, limit_heading
 from .safety import GapOptions, gap_margin, target_velocity
 from .scene import FUT_STEPS, Scene
 from .topology import MergeOptions, expect_merges
@@ -118,7 +119,9 @@ class Planner:
     (see :func:`predict_candidates`) nor checked; ``min_prob``, when given, sets it (``risk_options``'s other
     fields kept). ``amp``: "bf16" autocast for the prediction (:mod:`pip_native.amp`). ``merge_options``: how
     targets in a lane that ends are expected to leave it (:mod:`.topology`; ``MergeOptions(enabled=False)``:
-    not at all). ``gap_options``: the safe-gap rule (:mod:`.safety`; ``GapOptions(enabled=False)``: none)."""
+    not at all). ``gap_options``: the safe-gap rule (:mod:`.safety`; ``GapOptions(enabled=False)``: none).
+    ``max_heading_deg``: candidates whose motion turns further than this from the road's direction are dropped
+    (:func:`~pip_native.planning.restrict.limit_heading`: no lateral moves at a standstill; None: kept)."""
 
     def __init__(
         self,
@@ -130,6 +133,7 @@ class Planner:
         amp: str = "off",
         merge_options: "MergeOptions | None" = None,
         gap_options: "GapOptions | None" = None,
+        max_heading_deg: "float | None" = MAX_HEADING_DEG,
     ):
         self.model = model.eval()
         self.lattice_options = LatticeOptions() if lattice_options is None else lattice_options
@@ -149,6 +153,11 @@ class Planner:
         if not isinstance(gap_options, GapOptions):
             raise TypeError(f"`gap_options` must be a GapOptions; got {type(gap_options).__name__}")
         self.gap_options = gap_options.check()
+        if max_heading_deg is not None:
+            max_heading_deg = as_scalar("max_heading_deg", max_heading_deg, positive=True)
+            if not max_heading_deg < 90.0:
+                raise ValueError(f"`max_heading_deg` must be below 90; got {max_heading_deg}")
+        self.max_heading_deg = max_heading_deg
 
     @property
     def min_prob(self) -> float:
@@ -157,11 +166,12 @@ class Planner:
 
     def candidates(self, scene: Scene) -> Lattice:
         """The lattice's candidates and, last, the safe fallback (:func:`~pip_native.planning.with_fallback`: brake
-        to a stop in lane)."""
+        to a stop in lane), without those that turn further than ``max_heading_deg`` from the road."""
         lattice = plan_lattice(
             scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds, self.lattice_options
         )
-        return with_fallback(lattice, self.lattice_options)
+        lattice = with_fallback(lattice, self.lattice_options)
+        return lattice if self.max_heading_deg is None else limit_heading(lattice, self.max_heading_deg)
 
     def plan(self, scene: Scene, lattice: "Lattice | None" = None, preferred_lateral=None) -> PlanResult:
         """One cycle on ``scene`` (a given ``lattice`` replaces the generated candidates; ``preferred_lateral``:

@@ -13,7 +13,12 @@ import numpy as np
 from ..kernels.lattice import LATTICE_REASONS, PER_CANDIDATE, Lattice
 from .fallback import is_fallback
 
-__all__ = ["restrict_lattice", "PER_CANDIDATE"]
+__all__ = ["restrict_lattice", "limit_heading", "PER_CANDIDATE", "MAX_HEADING_DEG"]
+
+#: [deg] the largest angle between a candidate's direction of motion and the road's that the Planner keeps
+#: (:func:`limit_heading`): a car moves sideways only while it moves forward (at 25 m/s a 3 s lane change peaks
+#: near 4 deg; at 5 m/s near 21 deg)
+MAX_HEADING_DEG = 25.0
 
 
 def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lattice:
@@ -40,3 +45,20 @@ def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lat
     return lattice._replace(
         rejected_per_state=rejected, **{name: getattr(lattice, name)[keep] for name in PER_CANDIDATE}
     )
+
+
+def limit_heading(lattice: Lattice, max_heading_deg: float = MAX_HEADING_DEG) -> Lattice:
+    """The lattice without the candidates whose direction of motion leaves the road's (+y) by more than
+    ``max_heading_deg`` at any future sample: lateral moves at a crawl or a standstill, which a car cannot make
+    (the lattice kernel times its lateral quintics without regard to the speed). The safe fallback is never
+    dropped; the dropped ones are not counted in ``rejected_per_state`` (its reasons are the kernel's)."""
+    limit = float(max_heading_deg)
+    if not 0.0 < limit < 90.0:
+        raise ValueError(f"`max_heading_deg` must be in (0, 90); got {max_heading_deg}")
+    heading = lattice.heading[:, 1:] if lattice.times.shape[0] and lattice.times[0] == 0 else lattice.heading
+    if heading.shape[0] == 0:
+        return lattice
+    keep = (np.abs(heading - 0.5 * np.pi) <= np.radians(limit)).all(axis=1) | is_fallback(lattice)
+    if keep.all():
+        return lattice
+    return lattice._replace(**{name: getattr(lattice, name)[keep] for name in PER_CANDIDATE})

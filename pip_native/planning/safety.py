@@ -7,9 +7,10 @@ last two history samples, lateral speed, size), like the safe distance of SUMO's
 (Shalev-Shwartz et al., 2017, "On a formal model of safe and scalable self-driving cars"):
 
 * a target is *in the path* of a plan when it is ahead of the ego now (centre ahead of the ego's centre) and the
-  two boxes overlap across at some step of the plan, the target's lateral position extrapolated with its lateral
-  speed for at most ``GapOptions.lateral_lookahead`` (a vehicle cutting in counts before it is in the lane; a lane
-  change counts the leader of the lane it goes to);
+  two boxes overlap across at some step of the plan, with the target where it is now or where its lateral speed
+  takes it (extrapolated for at most ``GapOptions.lateral_lookahead``): a vehicle cutting in counts before it is
+  in the lane, one leaving the lane until it has left (it may stop halfway), and a lane change counts the leader
+  of the lane it goes to;
 * at every plan step t up to ``GapOptions.horizon``, with the target braking at ``leader_decel`` from now
   (position y_L(t), speed v_L(t)) and the ego at the plan's (y_E(t), v_E(t)) reacting after ``reaction`` and then
   braking at ``ego_decel`` (the lattice's hardest braking), the gap between the boxes must be at least
@@ -116,7 +117,10 @@ def gap_margin(
     # in the path: ahead now, and the boxes overlapping across at some step of the plan
     lateral = target_position[:, 0, None] + target_velocity[:, 0, None] * np.minimum(times, options.lateral_lookahead)
     half_width = 0.5 * (ego_size[1] + target_size[:, 1])  # (M,)
-    overlap = np.abs(pos[:, None, :, 0] - lateral[None]) < half_width[None, :, None]  # (N, M, T)
+    # where it is going (its lateral speed held) or where it is (it may stop moving sideways, e.g. abort a change)
+    overlap = (np.abs(pos[:, None, :, 0] - lateral[None]) < half_width[None, :, None]) | (
+        np.abs(pos[:, None, :, 0] - target_position[None, :, 0, None]) < half_width[None, :, None]
+    )  # (N, M, T)
     in_path = overlap.any(axis=2) & (target_position[None, :, 1] > y0[:, None])  # (N, M)
     if not in_path.any():
         return out
