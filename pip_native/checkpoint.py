@@ -73,6 +73,8 @@ _CHECKPOINT_FIELDS = {
     "rng": (dict,),
     "dtype": (str,),
     "spec": (dict,),
+    "scheduler": (dict,),
+    "initialised_from": (dict, type(None)),
 }
 #: what ``--resume`` needs besides the model
 RESUME_FIELDS = {"config": dict, "manifest_sha256": str, "optimizer": dict, "state": dict, "rng": dict}

@@ -2,6 +2,11 @@
 cross-entropy; Adam, batch 64, gradient-norm clip 10, teacher forcing. Validation each epoch on the 1 Hz fitted
 plan. Checkpoints (last and best) are written atomically and ``resume`` continues bit for bit. One process, or
 many with ``torchrun`` (DistributedDataParallel: gloo on CPU, NCCL on GPU).
+
+Besides the protocol's constant learning rate, ``schedule="warmup-cosine"`` (a CPU recipe): a linear warm-up over
+``warmup_steps`` steps, then a cosine decay to ``lr_min`` at the run's last step (:func:`learning_rate`). ``init``
+starts a new run from the weights of a shipped model, an exported weights file or a checkpoint (fine-tuning: the
+weights only, a fresh optimiser, epoch 0; :func:`read_init`).
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ import os
 import random
 import time
 import warnings
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +29,7 @@ from torch import nn
 
 from . import _atomic
 from .amp import autocast, check_amp
-from .checkpoint import FORMAT, VERSION, check_spec, file_sha256, load_checkpoint, save_atomic
+from .checkpoint import FORMAT, VERSION, check_spec, check_state_dict, file_sha256, load_checkpoint, save_atomic
 from .data import PiPDataset
 from .data.dataset import check_dataset
 from .errors import RunError, RunWarning
@@ -46,12 +51,20 @@ __all__ = [
     "check_resume",
     "check_dataset",
     "parameter_digest",
+    "learning_rate",
+    "steps_per_epoch",
+    "read_init",
     "RESUME_FREE",
     "RUN_FILES",
+    "SCHEDULES",
 ]
 
 #: options that may change between a run and its resumption (they do not change what is computed)
 RESUME_FREE = ("data", "out", "progress", "workers", "device", "threads", "checkpoint_every")
+#: learning-rate schedules: the protocol's constant Adam rate, or linear warm-up then cosine decay
+SCHEDULES = ("protocol", "warmup-cosine")
+#: warmup-cosine decays to lr / LR_MIN_DIVISOR unless ``lr_min`` is given
+LR_MIN_DIVISOR = 20
 
 
 @dataclass
@@ -60,11 +73,16 @@ class TrainConfig:
     out: str  #: run directory: checkpoints, log.csv, tensorboard/
     model: str = "pip"  #: pip, pip-noplan, pip-nofusion, cslstm, slstm
     model_kwargs: dict = field(default_factory=dict)
+    #: start from these weights (a shipped name, an exported .safetensors file or a checkpoint .pt), not at random
+    init: "str | None" = None
     epochs_mse: int = 5  #: epochs of masked MSE
     epochs_nll: int = 10  #: then epochs of masked NLL + maneuver cross-entropy
     batch_size: int = 64
     lr: float = 1e-3
     clip: float = 10.0
+    schedule: str = "protocol"  #: protocol (constant lr) or warmup-cosine
+    warmup_steps: int = 500  #: warmup-cosine: steps of linear warm-up to ``lr``
+    lr_min: "float | None" = None  #: warmup-cosine: the lr at the run's last step (None: lr / LR_MIN_DIVISOR)
     seed: int = 0
     device: str = "auto"  #: auto (CUDA when available), cpu, cuda, cuda:1 ...
     amp: str = "off"  #: off or bf16 (autocast)
@@ -91,11 +109,43 @@ class TrainConfig:
                 raise ValueError(f"`{name}` must be >= 1; got {getattr(self, name)}")
         if not self.lr > 0 or not self.clip > 0:
             raise ValueError(f"`lr` and `clip` must be > 0; got {self.lr}, {self.clip}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"`schedule` must be one of {', '.join(SCHEDULES)}; got {self.schedule!r}")
+        if not isinstance(self.warmup_steps, int) or isinstance(self.warmup_steps, bool) or self.warmup_steps < 0:
+            raise ValueError(f"`warmup_steps` must be an integer >= 0; got {self.warmup_steps!r}")
+        if self.lr_min is not None and not 0 <= self.lr_min <= self.lr:
+            raise ValueError(f"`lr_min` must be in [0, lr] = [0, {self.lr:g}]; got {self.lr_min}")
+        if self.init is not None and (not isinstance(self.init, str) or not self.init.strip()):
+            raise ValueError(f"`init` must be the name of shipped weights or a file; got {self.init!r}")
         check_amp(self.amp)
 
     @property
     def epochs(self) -> int:
         return self.epochs_mse + self.epochs_nll
+
+    @property
+    def lr_end(self) -> float:
+        """The learning rate of the last step under warmup-cosine: ``lr_min``, by default lr / LR_MIN_DIVISOR."""
+        return self.lr / LR_MIN_DIVISOR if self.lr_min is None else self.lr_min
+
+
+def learning_rate(cfg: TrainConfig, step: int, total_steps: int) -> float:
+    """The learning rate of optimiser step ``step`` (0-based) of a run of ``total_steps`` steps. "protocol": ``lr``
+    throughout. "warmup-cosine": ``lr * (step + 1) / warmup_steps`` for the first ``warmup_steps`` steps (the
+    last of them at ``lr``), then ``lr_end + (lr - lr_end) * (1 + cos(pi * t)) / 2`` with ``t`` going from 0 at
+    the first step after the warm-up to 1 at the run's last step (``lr_end`` there)."""
+    if cfg.schedule == "protocol":
+        return cfg.lr
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    t = min(1.0, (step - cfg.warmup_steps) / max(1, total_steps - 1 - cfg.warmup_steps))
+    return cfg.lr_end + (cfg.lr - cfg.lr_end) * 0.5 * (1.0 + math.cos(math.pi * t))
+
+
+def steps_per_epoch(n: int, cfg: TrainConfig, world: int = 1) -> int:
+    """Optimiser steps in each epoch of a run on ``n`` training samples with ``world`` processes (the same in
+    every epoch: :func:`epoch_batches`)."""
+    return len(epoch_batches(n, cfg.batch_size, cfg.seed, 0, 0, world, cfg.max_batches))
 
 
 def resolve_device(name: str) -> torch.device:
@@ -288,13 +338,15 @@ def _set_rng_state(state: dict, where: str = "checkpoint") -> None:
 
 
 def _check_resume_state(ckpt: dict, cfg: "TrainConfig", where: str) -> None:
-    """ValueError naming the field unless a checkpoint's weights, optimiser, training and RNG states fit the run
-    (checked before anything is written or loaded)."""
-    from .checkpoint import check_state_dict
-
+    """ValueError naming the field unless a checkpoint's weights, optimiser, scheduler, training and RNG states fit
+    the run (checked before anything is written or loaded)."""
     with torch.device("meta"):
         model = build_model(cfg.model, **cfg.model_kwargs)
     check_state_dict(model, ckpt["state_dict"], where)
+    sched = ckpt.get("scheduler")
+    total = sched.get("total_steps") if isinstance(sched, dict) else None
+    if sched is not None and (not isinstance(total, int) or isinstance(total, bool) or total < 0):
+        raise ValueError(f"{where}: field 'scheduler.total_steps' must be an integer >= 0; got {total!r}")
     st = ckpt["state"]
     for k in ("epoch", "step_in_epoch", "global_step", "log_n"):
         if not isinstance(st.get(k), int) or isinstance(st.get(k), bool) or st[k] < 0:
@@ -419,6 +471,23 @@ def _row_step(line: str, col: int) -> float:
         return math.inf
 
 
+def _val_row(val: dict, epoch: int, step: int, phase: str) -> dict:
+    """The log row of a validation: RMSE and NLL at 1, 3 and 5 s."""
+    return {
+        "time": time.time(),
+        "epoch": epoch,
+        "step": step,
+        "phase": phase,
+        "kind": "val",
+        "val_rmse_1s": val["rmse"][4],
+        "val_rmse_3s": val["rmse"][14],
+        "val_rmse_5s": val["rmse"][24],
+        "val_nll_1s": val["nll"][4],
+        "val_nll_3s": val["nll"][14],
+        "val_nll_5s": val["nll"][24],
+    }
+
+
 _MSE, _NLL = MaskedMSE(), ManeuverNLL()
 
 
@@ -466,7 +535,12 @@ def check_resume(saved: dict, cfg: TrainConfig) -> list:
     """The options (sorted names) whose values differ between a run's saved configuration and ``cfg``, leaving
     out those that may change on resumption (:data:`RESUME_FREE`)."""
     now = asdict(cfg)
-    return sorted(k for k in set(saved) | set(now) if k not in RESUME_FREE and saved.get(k) != now.get(k))
+    default = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
+    return sorted(
+        k
+        for k in set(saved) | set(now)
+        if k not in RESUME_FREE and saved.get(k, default.get(k)) != now.get(k, default.get(k))
+    )
 
 
 def parameter_digest(model: nn.Module) -> str:
@@ -526,10 +600,58 @@ def _check_restart(cfg: TrainConfig, out: Path) -> None:
         )
 
 
+def read_init(init: str) -> tuple:
+    """The file ``init`` names (:func:`pip_native.pretrained.resolve`: the name of shipped weights, or a path to
+    an exported weights file or a training checkpoint) and what it holds, read without running code (safetensors,
+    or ``torch.load(weights_only=True)``), checksums verified, weights finite: (path, the loaded dict). RunError
+    naming the file otherwise."""
+    from . import pretrained
+    from .checkpoint import load_model_file
+
+    try:
+        path = pretrained.resolve(init)
+        return path, load_model_file(path)
+    except (FileNotFoundError, ValueError) as exc:
+        raise RunError(f"--init: {exc}") from None
+
+
+def _init_weights(cfg: TrainConfig, train_ds: PiPDataset) -> dict:
+    """The weights a new run with ``cfg.init`` starts from, checked before anything is written: the file's model
+    and constructor arguments are the run's, its protocol spec is the dataset's, its tensors have the model's
+    names and shapes. Returns the float32 state dict and the record of where it came from."""
+    from .data.format import manifest_spec
+
+    path, payload = read_init(cfg.init)
+    model, kwargs = payload["model"], payload.get("model_kwargs", {})
+    if model != cfg.model or kwargs != cfg.model_kwargs:
+        have = f"{model}" + (f" with model_kwargs {kwargs}" if kwargs else "")
+        want = f"{cfg.model}" + (f" with model_kwargs {cfg.model_kwargs}" if cfg.model_kwargs else "")
+        raise RunError(
+            f"--init {cfg.init}: {path} holds a {have} model, but the run trains {want}; "
+            f"leave --model out (it comes from the weights) or give --model {model}"
+        )
+    try:
+        check_spec(payload, manifest_spec(train_ds.manifest), str(path), f"the dataset {cfg.data}")
+        with torch.device("meta"):
+            check_state_dict(build_model(cfg.model, **cfg.model_kwargs), payload["state_dict"], str(path))
+    except ValueError as exc:
+        raise RunError(f"--init: {exc}") from None
+    state_dict = {k: v.float() if v.is_floating_point() else v for k, v in payload["state_dict"].items()}
+    record = {
+        "init": cfg.init,
+        "path": str(path),
+        "sha256": file_sha256(path),
+        "format": payload["format"],
+        "dtype": payload.get("dtype", "float32"),
+    }
+    return {"state_dict": state_dict, "record": record}
+
+
 def _check_run(cfg: TrainConfig, resume: bool):
     """Everything that can refuse a run, before any process writes anything. Returns (manifest hash, the
     checkpoint to resume from or None, the training and validation datasets, whether the run directory holds a
-    run that stopped before its first checkpoint and starts again from scratch)."""
+    run that stopped before its first checkpoint and starts again from scratch, the weights of ``cfg.init`` for a
+    new run or None)."""
     out = Path(cfg.out)
     manifest = Path(cfg.data) / "manifest.json"
     if not manifest.is_file():
@@ -589,7 +711,8 @@ def _check_run(cfg: TrainConfig, resume: bool):
             check_spec(ckpt, manifest_spec(train_ds.manifest, str(manifest)), str(last_path), f"the dataset {cfg.data}")
         except ValueError as exc:
             raise RunError(str(exc)) from None
-    return manifest_hash, ckpt, train_ds, val_ds, restart
+    init = _init_weights(cfg, train_ds) if ckpt is None and cfg.init is not None else None
+    return manifest_hash, ckpt, train_ds, val_ds, restart, init
 
 
 def _clear_unstarted(out: Path) -> None:
@@ -621,15 +744,27 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
 
     Raises :class:`RunError` for what the user can fix, before anything is written: no dataset, a dataset without
     the model's grid, an existing run (without ``resume``), a resume with other options or another dataset, CUDA
-    asked for but absent, a run directory that cannot be written. A run directory whose run stopped before its
+    asked for but absent, a run directory that cannot be written, ``init`` weights that cannot be read or do not
+    fit the run's model or the dataset's spec, a warmup-cosine run resumed with another number of steps (another
+    number of processes). A new run from ``init`` starts from those weights (a fresh optimiser, epoch 0), validates
+    them first (a "val" log row at step 0, phase "init"; ``state["init_val"]``) and records the file and its
+    SHA-256 (config.json's and the checkpoints' "initialised_from"). A run directory whose run stopped before its
     first checkpoint (no last.pt) is started again from scratch, with or without ``resume``, when its
     config.json has the same options (a :class:`RunWarning` says so); a dataset without validation samples is
     trained on with a RunWarning (best.pt is then the last epoch's weights; config.json's "notes" say so).
     A full disk while writing is an OSError naming the file; the previous checkpoint stays intact."""
     out = Path(cfg.out)
     device = resolve_device(cfg.device)
-    manifest_hash, ckpt, train_ds, val_ds, restart = _check_run(cfg, resume)
+    manifest_hash, ckpt, train_ds, val_ds, restart, init = _check_run(cfg, resume)
     dist = _Dist(device)  # every process has passed the checks; from here on only rank 0 writes
+    total_steps = cfg.epochs * steps_per_epoch(len(train_ds), cfg, dist.world)
+    saved_total = (ckpt.get("scheduler") or {}).get("total_steps") if ckpt is not None else None
+    if cfg.schedule != "protocol" and saved_total is not None and saved_total != total_steps:
+        dist.close()
+        raise RunError(
+            f"{out / 'last.pt'}: its {cfg.schedule} schedule spans {saved_total} steps, this run {total_steps} "
+            f"(another number of processes?); resume it as it was started"
+        )
     if dist.enabled and device.type == "cuda":
         device = torch.device("cuda", dist.local_rank)
         torch.cuda.set_device(device)
@@ -641,8 +776,12 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
-    model = build_model(cfg.model, **cfg.model_kwargs).to(device)
+    model = build_model(cfg.model, **cfg.model_kwargs)
+    if init is not None:  # after the seeded initialisation: the RNG streams are those of a run from scratch
+        model.load_state_dict(init["state_dict"])
+    model = model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    initialised_from = init["record"] if init is not None else None
     state = {
         "epoch": 0,
         "step_in_epoch": 0,
@@ -658,6 +797,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
         opt.load_state_dict(ckpt["optimizer"])
         state.update(ckpt["state"])
         _set_rng_state(ckpt["rng"], str(last_path))
+        initialised_from = ckpt.get("initialised_from")
         # log.csv back to the rows the checkpoint had written (those after it are written again)
         keep_rows = state.get("log_rows")
         keep_step = state["global_step"] if keep_rows is None else None
@@ -675,11 +815,15 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
             _clear_unstarted(out)
         for text in notes:
             _note(text)
+        if init is not None:
+            r = init["record"]
+            _note(f"initialised from {r['init']} ({r['path']}, SHA-256 {r['sha256']})")
         _atomic.ensure_dir(out, "the run directory")
+        extra = {"notes": notes} if notes else {}
+        if initialised_from is not None:
+            extra["initialised_from"] = initialised_from
         _atomic.write_text(
-            out / "config.json",
-            json.dumps({**asdict(cfg), **({"notes": notes} if notes else {})}, indent=2) + "\n",
-            what="config.json",
+            out / "config.json", json.dumps({**asdict(cfg), **extra}, indent=2) + "\n", what="config.json"
         )
     dist.barrier()
 
@@ -708,6 +852,13 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
                 "state": state,
                 "rng": _rng_state(),
                 "spec": SPEC.to_dict(),
+                "scheduler": {
+                    "schedule": cfg.schedule,
+                    "total_steps": total_steps,
+                    "step": state["global_step"],
+                    "lr": opt.param_groups[0]["lr"],
+                },
+                "initialised_from": initialised_from,
             },
             path,
         )
@@ -715,6 +866,12 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
     steps_this_call = 0
     try:
         from tqdm.auto import tqdm
+
+        if init is not None and dist.main and len(val_ds):  # the starting point of a fine-tuning, on its data
+            val = validate(model, val_ds, device, cfg.val_batch_size, cfg.val_batches, cfg.amp)
+            state["init_val"] = {"val_rmse": val["rmse"], "val_nll": val["nll"]}
+            log.write(_val_row(val, 0, 0, "init"), 0)
+        dist.barrier()
 
         while state["epoch"] < cfg.epochs:
             epoch = state["epoch"]
@@ -745,6 +902,10 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
             t0, seen = time.perf_counter(), 0
             for batch in loader:
                 batch = batch_to(batch, device)
+                lr = learning_rate(cfg, state["global_step"], total_steps)
+                if cfg.schedule != "protocol":  # the protocol's rate stays the one Adam was made with
+                    for group in opt.param_groups:
+                        group["lr"] = lr
                 value = train_step(net, model, opt, batch, phase, cfg.clip, cfg.amp, device)
                 state["step_in_epoch"] += 1
                 state["global_step"] += 1
@@ -767,7 +928,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
                             "kind": "train",
                             "loss": state["log_sum"] / state["log_n"],
                             "samples_per_s": rate,
-                            "lr": cfg.lr,
+                            "lr": lr,
                         },
                         state["global_step"],
                     )
@@ -796,22 +957,7 @@ def train(cfg: TrainConfig, resume: bool = False, stop_after_steps: "int | None"
             if val is not None:
                 score = float(np.mean(val["nll"])) if phase == "nll" else float(np.mean(val["rmse"]))
                 record.update(val_rmse=val["rmse"], val_nll=val["nll"], score=score)
-                log.write(
-                    {
-                        "time": time.time(),
-                        "epoch": epoch + 1,
-                        "step": state["global_step"],
-                        "phase": phase,
-                        "kind": "val",
-                        "val_rmse_1s": val["rmse"][4],
-                        "val_rmse_3s": val["rmse"][14],
-                        "val_rmse_5s": val["rmse"][24],
-                        "val_nll_1s": val["nll"][4],
-                        "val_nll_3s": val["nll"][14],
-                        "val_nll_5s": val["nll"][24],
-                    },
-                    state["global_step"],
-                )
+                log.write(_val_row(val, epoch + 1, state["global_step"], phase), state["global_step"])
                 # best: lowest mean validation NLL in the NLL phase (mean RMSE while only MSE epochs exist)
                 final_phase = "nll" if cfg.epochs_nll else "mse"
                 if phase == final_phase and score < state["best_val"]:

@@ -17,11 +17,19 @@ TRAINABLE = ("pip", "pip-noplan", "pip-nofusion", "cslstm", "slstm")
 EPILOG = """\
 The schedule is the PiP protocol's: EPOCHS_MSE epochs of masked MSE, then EPOCHS_NLL epochs of the masked NLL
 under the true maneuver plus the maneuver cross-entropy; Adam, gradient-norm clipping, teacher forcing on the true
-maneuver. Each epoch ends with a validation on the 1 Hz quintic plan (the test protocol). The run directory gets
+maneuver. Each epoch ends with a validation on the 1 Hz quintic plan (the test protocol). --schedule protocol
+(the default, and what the shipped weights were trained with) keeps Adam's --lr constant; --schedule
+warmup-cosine raises it linearly over --warmup-steps steps to --lr, then lowers it along a cosine to --lr-min at
+the run's last step (log.csv's lr column shows the rate of every row). The run directory gets
 last.pt (written atomically after every epoch and every --checkpoint-every steps: an interrupted run resumes
 from the latest), best.pt (the lowest mean validation NLL of the NLL epochs; the lowest RMSE if there are none),
 config.json, log.csv and tensorboard/ (TensorBoard event files). A dataset without validation samples is
 trained on with a warning: best.pt is then the last epoch's weights (config.json notes it).
+
+Fine-tuning: --init NAME|FILE starts from shipped weights (pip, cslstm ...: pip_native.pretrained.available()),
+an exported weights file (pip-native export) or a run's checkpoint instead of random weights; the model (and its
+arguments) come from the file, the optimiser and the epochs start afresh. The initial weights are validated
+first (a log.csv row at step 0, phase init) and config.json records the file and its SHA-256.
 
 Resuming: `pip-native train --out RUN --resume` continues RUN from last.pt exactly where it stopped (the same
 batches, weights and optimiser state as an uninterrupted run). Options left out are taken from the run; options
@@ -38,6 +46,8 @@ examples:
   pip-native train --data data/us101 --out runs/pip --model pip
   pip-native train --data data/us101 --out runs/cs --model cslstm --epochs-mse 5 --epochs-nll 10 --amp bf16
   pip-native train --data data/us101 --out runs/quick --max-batches 50 --val-batches 10 --epochs-nll 1
+  pip-native train --data data/mine --out runs/ft --init pip --epochs-mse 0 --epochs-nll 3 --lr 3e-4
+  pip-native train --data data/us101 --out runs/wc --schedule warmup-cosine --warmup-steps 500 --lr 2e-3
   pip-native train --out runs/pip --resume
 """
 
@@ -48,7 +58,7 @@ CLIP_MAX = 1e6
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from ..training import TrainConfig
+    from ..training import LR_MIN_DIVISOR, SCHEDULES, TrainConfig
 
     d = TrainConfig.__dataclass_fields__
     S = argparse.SUPPRESS  # an option left out is not in the namespace: on --resume it comes from the run
@@ -68,7 +78,19 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="dataset directory (pip-native preprocess); with --resume, default: the run's",
     )
     p.add_argument("--out", type=Path, required=True, metavar="RUN", help="run directory to write (or to resume)")
-    p.add_argument("--model", choices=TRAINABLE, default=S, help=f"predictor to train (default: {d['model'].default})")
+    p.add_argument(
+        "--model",
+        choices=TRAINABLE,
+        default=S,
+        help=f"predictor to train (default: {d['model'].default}; with --init, the weights' model)",
+    )
+    p.add_argument(
+        "--init",
+        default=S,
+        metavar="NAME|FILE",
+        help="start from these weights, not random ones: a shipped name (pip, cslstm ...), an exported "
+        ".safetensors file or a checkpoint .pt (a fresh optimiser, epoch 0)",
+    )
     epochs = V.int_range(0, V.EPOCHS_MAX)
     p.add_argument(
         "--epochs-mse",
@@ -97,6 +119,26 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=V.float_range(0.0, LR_MAX, lo_open=True),
         default=S,
         help=f"Adam's learning rate, in (0, {LR_MAX:g}] (default: {d['lr'].default:g})",
+    )
+    p.add_argument(
+        "--schedule",
+        choices=SCHEDULES,
+        default=S,
+        help="learning rate: protocol (constant --lr, the default) or warmup-cosine (linear warm-up, then cosine "
+        "decay to --lr-min)",
+    )
+    p.add_argument(
+        "--warmup-steps",
+        type=V.int_range(0, V.COUNT_MAX),
+        default=S,
+        metavar="N",
+        help=f"warmup-cosine: steps of linear warm-up, 0 to {V.COUNT_MAX} (default: {d['warmup_steps'].default})",
+    )
+    p.add_argument(
+        "--lr-min",
+        type=V.float_range(0.0, LR_MAX),
+        default=S,
+        help=f"warmup-cosine: the lr at the run's last step, in [0, --lr] (default: --lr / {LR_MIN_DIVISOR})",
     )
     p.add_argument(
         "--clip",
@@ -177,10 +219,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 _FIELDS = (
     "data",
     "model",
+    "init",
     "epochs_mse",
     "epochs_nll",
     "batch_size",
     "lr",
+    "schedule",
+    "warmup_steps",
+    "lr_min",
     "clip",
     "seed",
     "device",
@@ -214,6 +260,26 @@ def _saved_config(out: Path) -> dict:
         raise UserError(str(exc)) from None
 
 
+def _model_from_init(given: dict) -> None:
+    """``given``'s model and model_kwargs from the weights its --init names (read without running code); a
+    --model that disagrees is a UserError, before anything is written."""
+    from ..errors import RunError, UserError
+    from ..training import read_init
+
+    try:
+        path, payload = read_init(given["init"])
+    except RunError as exc:
+        raise UserError(str(exc)) from None
+    model = payload["model"]
+    if "model" in given and given["model"] != model:
+        raise UserError(
+            f"--model {given['model']} disagrees with --init {given['init']}: {path} holds a {model} model "
+            f"(leave --model out: it comes from the weights)"
+        )
+    given["model"] = model
+    given["model_kwargs"] = payload.get("model_kwargs", {})
+
+
 def build_config(args):
     """The TrainConfig of a parsed command line (for --resume: the run's, with the options given checked)."""
     from ..errors import UserError
@@ -229,8 +295,18 @@ def build_config(args):
             raise UserError(
                 f"--{name.replace('_', '-')} must be at least {0 if name == 'workers' else 1}; got {given[name]}"
             )
+    if args.resume and "init" in given:
+        raise UserError(
+            "--init and --resume exclude each other: --resume continues the run in --out from its last.pt, "
+            "--init starts a new run from other weights"
+        )
+    if "init" in given:
+        _model_from_init(given)
+    saved = _saved_config(args.out) if args.resume else {}
+    stray = [f"--{k.replace('_', '-')}" for k in ("warmup_steps", "lr_min") if k in given]
+    if stray and given.get("schedule", saved.get("schedule", "protocol")) == "protocol":
+        raise UserError(f"{' and '.join(stray)} only apply to --schedule warmup-cosine (the protocol's lr is constant)")
     if args.resume:
-        saved = _saved_config(args.out)
         given_cfg = {**saved, **given}
         try:
             cfg = TrainConfig(**given_cfg)
@@ -247,7 +323,7 @@ def build_config(args):
         raise UserError("--data is required (except with --resume)")
     try:
         return TrainConfig(**given)
-    except ValueError as exc:
+    except (TypeError, ValueError) as exc:  # TypeError: model_kwargs of an --init file the model does not take
         raise UserError(str(exc)) from None
 
 
