@@ -185,10 +185,20 @@ def test_checkpoints_are_complete_and_restore_the_model(ds_path, tmp_path, fixed
 # ------------------------------------------------------------------------------------------------ resume
 
 
-@pytest.mark.parametrize("k", [2, 3, 4])  # mid-epoch 1, at its end (before validation), mid-epoch 2
-def test_resume_is_bit_for_bit(ds_path, tmp_path, k):
-    a = TrainConfig(str(ds_path), str(tmp_path / "a"), model="pip", **TINY)
-    b = TrainConfig(str(ds_path), str(tmp_path / "b"), model="pip", **TINY)
+#: a warmup-cosine run whose warm-up ends in its first epoch, cut during the warm-up, at the epoch's end and in
+#: the decay; and a fine-tuning run (--init) under it
+WARMUP_COSINE = dict(schedule="warmup-cosine", warmup_steps=2, lr_min=1e-4)
+
+
+@pytest.mark.filterwarnings("ignore:initialised from pip")
+@pytest.mark.parametrize(
+    "k, extra",
+    [(2, {}), (3, {}), (4, {}), (1, WARMUP_COSINE), (3, WARMUP_COSINE), (5, {**WARMUP_COSINE, "init": "pip"})],
+    ids=["protocol-2", "protocol-3", "protocol-4", "warmup-cosine-1", "warmup-cosine-3", "warmup-cosine-init-5"],
+)  # protocol: mid-epoch 1, at its end (before validation), mid-epoch 2
+def test_resume_is_bit_for_bit(ds_path, tmp_path, k, extra):
+    a = TrainConfig(str(ds_path), str(tmp_path / "a"), model="pip", **TINY, **extra)
+    b = TrainConfig(str(ds_path), str(tmp_path / "b"), model="pip", **TINY, **extra)
     ra = train(a)
     rb = train(b, stop_after_steps=k)
     assert rb["stopped"] and rb["global_step"] == k
@@ -202,10 +212,13 @@ def test_resume_is_bit_for_bit(ds_path, tmp_path, k):
         tensors_equal(ca["optimizer"], cb["optimizer"], f"{name} optimiser")
         tensors_equal(ca["state"], cb["state"], f"{name} state")
         tensors_equal(ca["rng"]["torch"], cb["rng"]["torch"], f"{name} rng")
+        assert ca["scheduler"] == cb["scheduler"] and ca["initialised_from"] == cb["initialised_from"]
     drop = ("time", "samples_per_s")
     la = [{c: v for c, v in r.items() if c not in drop} for r in read_log(tmp_path / "a" / "log.csv")]
     lb = [{c: v for c, v in r.items() if c not in drop} for r in read_log(tmp_path / "b" / "log.csv")]
-    assert la == lb and len(la) == 6 + 2
+    assert la == lb and len(la) == 6 + 2 + ("init" in extra)
+    # warmup-cosine: 6 steps, 5 rates (the last warm-up step and the first of the decay are both at the peak)
+    assert len({r["lr"] for r in la if r["kind"] == "train"}) == (1 if not extra else 5)
 
 
 def test_resume_and_new_runs_are_refused_when_they_should_be(ds_path, other_ds, tmp_path):

@@ -198,8 +198,10 @@ def test_cli_entry_points_run_no_code(hostile, ds_path, tmp_path, capsys):
         run.mkdir()
         shutil.copy(path, run / "last.pt")
         _cli_refuses(capsys, ["train", "--out", run, "--resume", "--no-progress"], run / "last.pt")
+        _cli_refuses(capsys, ["train", "--data", ds_path, "--out", tmp_path / "ft", "--init", path], path)
         assert not marker.exists(), kind
     assert not (tmp_path / "w.safetensors").exists() and not (tmp_path / "plans").exists()
+    assert not (tmp_path / "ft").exists()
 
 
 def test_closed_loop_runs_no_code(hostile, tmp_path, capsys):
@@ -235,6 +237,9 @@ def test_train_resume_api_runs_no_code(hostile, ds_path, tmp_path):
     with pytest.raises(RunError, match="holds objects other than tensors"):
         train(TrainConfig(str(ds_path), str(run), model="cslstm", **TINY), resume=True)
     assert not marker.exists()
+    with pytest.raises(RunError, match="holds objects other than tensors"):  # nor does fine-tuning from it
+        train(TrainConfig(str(ds_path), str(tmp_path / "ft"), model="cslstm", init=str(path), **TINY))
+    assert not marker.exists() and not (tmp_path / "ft").exists()
 
 
 def test_a_subprocess_refuses_in_one_line(hostile, ds_path, tmp_path):
