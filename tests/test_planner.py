@@ -9,6 +9,7 @@ import torch
 from pip_native.data import PiPDataset
 from pip_native.models import build_model
 from pip_native.planning import (
+    GapOptions,
     Planner,
     Scene,
     default_plan,
@@ -163,10 +164,15 @@ def test_planner_avoids_a_slower_leader(models):
     assert sc.n_targets == 1
     from pip_native.models import ConstantVelocity
 
-    result = Planner(ConstantVelocity(sigma0=0.1, sigma_rate=0.1).eval()).plan(sc)
+    cv = ConstantVelocity(sigma0=0.1, sigma_rate=0.1).eval()
+    result = Planner(cv, gap_options=GapOptions(prune=False)).plan(sc)  # every candidate kept in the result
     lat = result.lattice
     straight = np.flatnonzero((lat.lane_offset == 0) & np.isclose(lat.target_speed, sc.ego_state[4]))
     assert straight.size and np.all(result.scores.terms["risk"][straight] > 0.1)  # keeping speed hits it
+    assert np.all(result.scores.terms["gap_margin"][straight] < 0)  # and the safe-gap rule says so too
+    pruned = Planner(cv).plan(sc)  # by default those are not even predicted
+    assert pruned.n_candidates < result.n_candidates and pruned.choice >= 0
+    assert not ((pruned.lattice.lane_offset == 0) & np.isclose(pruned.lattice.target_speed, sc.ego_state[4])).any()
     assert result.choice >= 0 and result.scores.terms["risk"][result.choice] < 0.01  # a collision probability
     c = result.candidate(result.choice)
     assert c["chosen"] and (c["lane_offset"] != 0 or c["target_speed"] <= 18.0)
