@@ -38,6 +38,7 @@ from ..spec import SPEC
 __all__ = [
     "MIN_MODE_PROB",
     "GAP_TIE",
+    "gap_eligible",
     "RiskOptions",
     "CostWeights",
     "Risk",
@@ -461,6 +462,14 @@ def first_past_lane_end(position: np.ndarray, lanes: np.ndarray, lane_ends: np.n
     return np.where(past.any(axis=1), past.argmax(axis=1), -1)
 
 
+def gap_eligible(gap_margin: np.ndarray) -> np.ndarray:
+    """(N,) bool, N >= 1: the candidates the safe-gap rule lets the choice take, those whose ``gap_margin``
+    (:func:`pip_native.planning.safety.gap_margin`) is >= 0, or, when none is, those within GAP_TIE of the
+    largest."""
+    kept = gap_margin >= 0.0
+    return kept if kept.any() else gap_margin >= gap_margin.max() - GAP_TIE
+
+
 def score_plans(
     plans: Lattice,
     ego_size,
@@ -589,10 +598,7 @@ def score_plans(
     cost = sum(weighted.values()) if n else np.zeros(0)  # lane_end is inside risk, not weighted twice
     choice = -1
     if n:
-        eligible = np.ones(n, bool)
-        if gap_margin is not None:
-            kept = gap_margin >= 0.0
-            eligible = kept if kept.any() else gap_margin >= gap_margin.max() - GAP_TIE
+        eligible = np.ones(n, bool) if gap_margin is None else gap_eligible(gap_margin)
         safe = eligible & (leader < risk_options.collision_threshold)
         if safe.any():
             eligible = safe

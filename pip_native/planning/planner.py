@@ -21,10 +21,10 @@ from .._validate import as_scalar
 from ..amp import check_amp
 from ..kernels.lattice import PER_CANDIDATE, Lattice, LatticeOptions, plan_lattice
 from ..spec import SPEC
-from .cost import GAP_TIE, CostWeights, RiskOptions, Scores, score_plans
+from .cost import CostWeights, RiskOptions, Scores, gap_eligible, score_plans
 from .fallback import is_fallback, with_fallback
 from .predict import CandidatePrediction, plan_positions, predict_candidates, uses_plan
-from .restrict import MAX_HEADING_DEG, limit_heading
+from .restrict import MAX_HEADING_DEG, check_max_heading, limit_heading
 from .safety import GapOptions, gap_margin, target_velocity
 from .scene import FUT_STEPS, Scene
 from .topology import MergeOptions, expect_merges
@@ -153,11 +153,7 @@ class Planner:
         if not isinstance(gap_options, GapOptions):
             raise TypeError(f"`gap_options` must be a GapOptions; got {type(gap_options).__name__}")
         self.gap_options = gap_options.check()
-        if max_heading_deg is not None:
-            max_heading_deg = as_scalar("max_heading_deg", max_heading_deg, positive=True)
-            if not max_heading_deg < 90.0:
-                raise ValueError(f"`max_heading_deg` must be below 90; got {max_heading_deg}")
-        self.max_heading_deg = max_heading_deg
+        self.max_heading_deg = None if max_heading_deg is None else check_max_heading(max_heading_deg)
 
     @property
     def min_prob(self) -> float:
@@ -234,12 +230,11 @@ class Planner:
 
 
 def _prune(lattice: Lattice, margin: np.ndarray, score_kw: dict):
-    """The candidates the choice could take under the safe-gap rule (margin >= 0, or within GAP_TIE of the largest
-    when none has one) and the safe fallback; per-candidate ``score_kw`` (``preferred_lateral``) cut alike."""
+    """The candidates the choice could take under the safe-gap rule (:func:`~.cost.gap_eligible`) and the safe
+    fallback; per-candidate ``score_kw`` (``preferred_lateral``) cut alike."""
     if margin.shape[0] == 0:
         return lattice, margin, score_kw
-    ok = margin >= 0.0
-    keep = (ok if ok.any() else margin >= margin.max() - GAP_TIE) | is_fallback(lattice)
+    keep = gap_eligible(margin) | is_fallback(lattice)
     if keep.all():
         return lattice, margin, score_kw
     pref = score_kw.get("preferred_lateral")

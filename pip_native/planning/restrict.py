@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._validate import as_scalar
 from ..kernels.lattice import LATTICE_REASONS, PER_CANDIDATE, Lattice
 from .fallback import is_fallback
 
-__all__ = ["restrict_lattice", "limit_heading", "PER_CANDIDATE", "MAX_HEADING_DEG"]
+__all__ = ["restrict_lattice", "limit_heading", "check_max_heading", "PER_CANDIDATE", "MAX_HEADING_DEG"]
 
 #: [deg] the largest angle between a candidate's direction of motion and the road's that the Planner keeps
 #: (:func:`limit_heading`): a car moves sideways only while it moves forward (at 25 m/s a 3 s lane change peaks
@@ -47,14 +48,20 @@ def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lat
     )
 
 
+def check_max_heading(max_heading_deg) -> float:
+    """``max_heading_deg`` as a float in (0, 90) [deg]; ValueError naming it otherwise."""
+    limit = as_scalar("max_heading_deg", max_heading_deg, positive=True)
+    if not limit < 90.0:
+        raise ValueError(f"`max_heading_deg` must be in (0, 90); got {max_heading_deg}")
+    return limit
+
+
 def limit_heading(lattice: Lattice, max_heading_deg: float = MAX_HEADING_DEG) -> Lattice:
     """The lattice without the candidates whose direction of motion leaves the road's (+y) by more than
     ``max_heading_deg`` at any future sample: lateral moves at a crawl or a standstill, which a car cannot make
     (the lattice kernel times its lateral quintics without regard to the speed). The safe fallback is never
     dropped; the dropped ones are not counted in ``rejected_per_state`` (its reasons are the kernel's)."""
-    limit = float(max_heading_deg)
-    if not 0.0 < limit < 90.0:
-        raise ValueError(f"`max_heading_deg` must be in (0, 90); got {max_heading_deg}")
+    limit = check_max_heading(max_heading_deg)
     heading = lattice.heading[:, 1:] if lattice.times.shape[0] and lattice.times[0] == 0 else lattice.heading
     if heading.shape[0] == 0:
         return lattice
