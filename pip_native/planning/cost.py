@@ -113,6 +113,12 @@ class RiskOptions:
     and ``pip-native plan --min-prob`` set it)."""
     time_constant: float = 4.0
     """[s] tau: a collision first found at time t counts exp(-t / tau) (at 0.2 s: 0.95, at 5 s: 0.29)."""
+    lane_end_speed: "float | None" = 10.0
+    """[m/s] v_end: a candidate that ends its horizon T still in a lane that ends, its front d [m] before the end,
+    counts exp(-(T + d / v_end) / tau) into its lane-end risk (``lane_ends`` of :func:`score_plans`): it must still
+    leave the lane later, from where it stopped, as if it reached the end at v_end after the horizon; the tail of
+    the lane-end rule beyond the horizon, so that the nearer the end, the more a merge's risk is worth taking
+    (20 m before the end: 0.17; 100 m: 0.02). None: no tail, only a candidate passing the end counts."""
     dt: float = SPEC.dt
     """[s] step of the predictions: step s (0-based) is at (s + 1) dt."""
     reactions: str = "robust"
@@ -235,6 +241,8 @@ def _check_options(options: RiskOptions):
     if options.reactions not in REACTIONS:
         raise ValueError(f"`options.reactions` must be one of {REACTIONS}; got {options.reactions!r}")
     as_scalar("options.time_constant", options.time_constant, positive=True)
+    if options.lane_end_speed is not None:
+        as_scalar("options.lane_end_speed", options.lane_end_speed, positive=True)
     as_scalar("options.dt", options.dt, positive=True)
 
 
@@ -457,9 +465,32 @@ def first_past_lane_end(position: np.ndarray, lanes: np.ndarray, lane_ends: np.n
     """(N,) the first step (0-based) at which each plan's front passes the end of the lane its centre is in, -1
     when it never does: ``position`` (N, T, 2) centres, ``lanes`` (L,) lane centres, ``lane_ends`` (L,) where each
     ends (inf: it does not), ``length`` the ego's [m]. The lane-end rule of :func:`score_plans`."""
+    return _lane_end_distance(position, lanes, lane_ends, length)[1]
+
+
+def _lane_end_distance(position, lanes, lane_ends, length):
+    """((N,) each plan's front's distance [m] before the end of the lane its centre is in at its last step (inf
+    where that lane does not end), (N,) :func:`first_past_lane_end`)."""
     lane_of = np.abs(position[..., 0, None] - lanes[None, None, :]).argmin(axis=2)  # (N, T)
-    past = position[..., 1] + 0.5 * length > lane_ends[lane_of]
-    return np.where(past.any(axis=1), past.argmax(axis=1), -1)
+    left = lane_ends[lane_of] - (position[..., 1] + 0.5 * length)  # (N, T)
+    past = left < 0
+    return left[:, -1], np.where(past.any(axis=1), past.argmax(axis=1), -1)
+
+
+def lane_end_term(position, lanes, lane_ends, length: float, dt: float, options: "RiskOptions") -> np.ndarray:
+    """(N,) the lane-end part of each plan's risk (see :func:`score_plans`): exp(-t / tau) at the first step t
+    whose front passes the end of the lane its centre is in; for a plan that ends its horizon T before the end
+    of such a lane, d [m] from it, exp(-(T + d / v_end) / tau) with v_end = ``options.lane_end_speed`` (0 when
+    None); 0 in a lane that does not end."""
+    left, first_past = _lane_end_distance(position, lanes, lane_ends, length)
+    tau = options.time_constant
+    term = np.where(first_past >= 0, np.exp(-dt * (first_past + 1.0) / tau), 0.0)
+    if options.lane_end_speed is not None and position.shape[1]:
+        horizon = dt * position.shape[1]
+        with np.errstate(over="ignore", invalid="ignore"):
+            tail = np.exp(-(horizon + np.maximum(left, 0.0) / options.lane_end_speed) / tau)
+        term = np.where((first_past < 0) & np.isfinite(left), tail, term)
+    return term
 
 
 def gap_eligible(gap_margin: np.ndarray) -> np.ndarray:
@@ -493,8 +524,9 @@ def score_plans(
     of each candidate's current lane. ``risk_options.dt`` is taken from the lattice's sample spacing.
     ``lane_ends`` (L,): the longitudinal position [m] where each of the lattice's lanes ends (inf: it does not; an
     on-ramp's acceleration lane does): a candidate whose front passes the end of the lane its centre is in counts
-    exp(-t / tau) at the first such step into its risk, like a certain collision (term "lane_end", also in
-    "risk"). ``default_prediction`` (traj (M, K, T, 5), mode_prob (M, K)): the targets' prediction under the
+    exp(-t / tau) at the first such step into its risk, like a certain collision, and one that ends its horizon
+    still in such a lane counts the rule's tail (``RiskOptions.lane_end_speed``, :func:`lane_end_term`; term
+    "lane_end", also in "risk"). ``default_prediction`` (traj (M, K, T, 5), mode_prob (M, K)): the targets' prediction under the
     ego's default continuation (RiskOptions.reactions "robust"): each candidate's collision risk is then the larger
     of its risks under its own prediction (term "risk_plan") and under this one ("risk_default"). ``gap_margin``
     (N,): each candidate's safe-gap margin [m] (:func:`pip_native.planning.safety.gap_margin`, term "gap_margin"):
@@ -572,8 +604,7 @@ def score_plans(
             raise ValueError("`lane_ends` has a NaN (use inf for a lane that does not end)")
         if t and n:
             length = float(as_float("ego_size", _numpy(ego_size), shape=(2,))[0])
-            first_past = first_past_lane_end(pos, plans.lanes, ends, length)
-            end_term = np.where(first_past >= 0, np.exp(-dt * (first_past + 1.0) / risk_options.time_constant), 0.0)
+            end_term = lane_end_term(pos, plans.lanes, ends, length, dt, risk_options)
             total_risk = total_risk + end_term
     terms = {
         "risk": total_risk,

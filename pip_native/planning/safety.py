@@ -124,15 +124,24 @@ def gap_margin(
     in_path = overlap.any(axis=2) & (target_position[None, :, 1] > y0[:, None])  # (N, M)
     if not in_path.any():
         return out
-    checked = times <= max(options.horizon, float(times[0]))
-    t = times[checked]
-    v_lead0 = np.maximum(target_velocity[:, 1], 0.0)
-    y_lead, v_lead = _braking(target_position[:, 1, None], v_lead0[:, None], options.leader_decel, t[None])  # (M, S)
-    y_ego, v_ego = pos[:, checked, 1], speed[:, checked]  # (N, S)
+    # when the plan enters the target's lane: its first overlapping step (now for a target in the ego's lane)
+    enter = times[overlap.argmax(axis=2)] - times[0]  # (N, M)
+    brake = np.maximum(enter - options.horizon, 0.0)  # the target brakes from here on (now for a leader in the lane)
+    last = np.maximum(brake + max(options.horizon, float(times[0])), enter + times[0])
+    checked = overlap & (times[None, None] > brake[..., None]) & (times[None, None] <= last[..., None] + 1e-9)
+    v_lead0 = np.maximum(target_velocity[:, 1], 0.0)[None, :, None]  # (1, M, 1)
+    cruise = np.minimum(times[None, None], brake[..., None])  # (N, M, T) the target at its speed until it brakes
+    y_lead, v_lead = _braking(
+        target_position[None, :, 1, None] + v_lead0 * cruise, v_lead0, options.leader_decel, times - cruise
+    )
+    y_ego, v_ego = pos[:, None, :, 1], speed[:, None, :]  # (N, 1, T)
     half_length = 0.5 * (ego_size[0] + target_size[:, 0])  # (M,)
-    gap = y_lead[None] - y_ego[:, None] - half_length[None, :, None]  # (N, M, S)
-    required = (options.min_gap + v_ego * options.reaction + v_ego * v_ego / (2.0 * ego_decel))[:, None, :] - (
-        v_lead * v_lead / (2.0 * options.leader_decel)
-    )[None]
-    margin = (gap - required).min(axis=2)  # (N, M)
+    gap = y_lead - y_ego - half_length[None, :, None]  # (N, M, T)
+    required = (
+        options.min_gap
+        + v_ego * options.reaction
+        + v_ego * v_ego / (2.0 * ego_decel)
+        - (v_lead * v_lead / (2.0 * options.leader_decel))
+    )
+    margin = np.where(checked, gap - required, np.inf).min(axis=2)  # (N, M)
     return np.where(in_path, margin, np.inf).min(axis=1)
