@@ -431,3 +431,45 @@ def test_a_shared_prediction_scores_like_its_copy():
         np.testing.assert_array_equal(a.risk, b.risk)
         np.testing.assert_array_equal(a.checked, b.checked)
         assert (a.first_step >= 0).any() and (a.first_step < 0).any()
+
+
+def test_the_lane_end_rule_counts_a_plan_that_stops_before_the_end_by_the_room_left():
+    from pip_native.planning.cost import first_past_lane_end, lane_end_term
+
+    lanes, ends, length, dt = np.array([1.85, 5.55]), np.array([np.inf, 200.0]), 4.5, 0.2
+    tau = P.RiskOptions().time_constant
+
+    def straight(x, y0, v):
+        return np.stack([np.full(T.shape, x), y0 + v * T], -1)
+
+    change = straight(5.55, 100.0, 15.0)
+    change[:, 0] = 5.55 - 3.7 * np.clip(T / 4.0, 0.0, 1.0)  # into the lane that goes on within 4 s
+    pos = np.stack(
+        [
+            straight(5.55, 120.0, 20.0),  # its front passes the end at 3.89 s: the step at 4.0 s
+            straight(5.55, 0.0, 10.0),  # 147.75 m left at the horizon
+            straight(5.55, 180.0, 0.0),  # stopped 17.75 m before the end
+            straight(1.85, 180.0, 20.0),  # in the lane that does not end
+            change,
+        ]
+    )
+    term = lane_end_term(pos, lanes, ends, length, dt, P.RiskOptions())
+    np.testing.assert_allclose(
+        term, [math.exp(-4.0 / tau), math.exp(-(5.0 + 14.775) / tau), math.exp(-(5.0 + 1.775) / tau), 0.0, 0.0]
+    )
+    assert term[2] > term[1]  # the nearer the end, the more staying in its lane counts
+    off = lane_end_term(pos, lanes, ends, length, dt, P.RiskOptions(lane_end_speed=None))
+    np.testing.assert_allclose(off, [math.exp(-4.0 / tau), 0.0, 0.0, 0.0, 0.0])
+    assert first_past_lane_end(pos, lanes, ends, length).tolist() == [19, -1, -1, -1, -1]
+    # in score_plans: a lattice in an ending lane gets the tail in its risk
+    lat = plan_lattice(np.array([5.55, 0, 0, 150.0, 8.0, 0]), lanes, 1, (0.0, 7.4))
+    n = lat.position.shape[0]
+    traj, prob = np.zeros((n, 0, 1, 25, 5)), np.zeros((n, 0, 1))
+    s = P.score_plans(lat, EGO, traj, prob, np.zeros((0, 2)), np.zeros((0, 2)), lane_ends=[np.inf, 200.0])
+    stays = lat.lane_offset == 0
+    assert (s.terms["lane_end"][stays] > 0).all() and (s.terms["lane_end"][lat.lane_offset == -1] == 0).all()
+    np.testing.assert_allclose(s.terms["risk"], s.terms["lane_end"])
+    with pytest.raises(ValueError, match="lane_end_speed"):
+        P.score_plans(
+            lat, EGO, traj, prob, np.zeros((0, 2)), np.zeros((0, 2)), risk_options=P.RiskOptions(lane_end_speed=0.0)
+        )

@@ -222,3 +222,51 @@ def test_no_lateral_moves_at_a_crawl():
 
     with pytest.raises(ValueError, match="max_heading_deg"):
         P.Planner(build_model("cv"), max_heading_deg=95.0)
+
+
+def _enter_check(lat, i, car, options):
+    """For candidate ``i`` and a car (x, y, v) ahead that it reaches across: the steps the rule checks and, at each,
+    whether the ego could stop clear (simulated) should the car brake at ``leader_decel`` from a second before
+    the plan enters its lane (from now when that is within the first second) while the ego follows its plan to
+    that step and then brakes after its reaction."""
+    x, y, v = car
+    future = slice(1, None) if lat.times[0] == 0 else slice(None)
+    times, pos, vel = lat.times[future], lat.position[i, future], lat.velocity[i, future, 1]
+    overlap = np.abs(pos[:, 0] - x) < 0.5 * (EGO[1] + CAR[1])
+    enter = times[int(np.argmax(overlap))] - times[0]
+    brake = max(enter - options.horizon, 0.0)
+    clear = []
+    for s in np.flatnonzero(
+        overlap & (times > brake) & (times <= max(brake + options.horizon, enter + times[0]) + 1e-9)
+    ):
+        tb = times[s] - brake  # braking for this long at this step
+        stop = min(tb, v / options.leader_decel)
+        y_lead = y + v * brake + v * stop - 0.5 * options.leader_decel * stop * stop
+        v_lead = max(v - options.leader_decel * tb, 0.0)
+        gap = y_lead - pos[s, 1] - 0.5 * (EGO[0] + CAR[0])
+        clear.append(_stops_clear(gap, max(vel[s], 0.0), v_lead, options))
+    return clear
+
+
+@pytest.mark.parametrize("v_car, y_car", [(30.0, 12.0), (30.0, 25.0), (25.0, 25.0), (25.0, 40.0), (20.0, 40.0)])
+def test_a_lane_change_counts_a_car_in_the_new_lane_from_when_it_enters_that_lane(v_car, y_car):
+    options = GapOptions()
+    lat = _lattice(25.0)
+    left = np.flatnonzero(lat.lane_offset == -1)
+    m = _margin(lat, [(LANES[0], y_car, 0.0, v_car)], options)
+    for i in left:
+        clear = _enter_check(lat, i, (LANES[0], y_car, v_car), options)
+        assert clear, i  # a change into the car's lane meets it across at some step
+        if abs(m[i]) > 0.05:
+            assert (m[i] >= 0) == all(clear), (i, m[i], clear)
+
+
+def test_a_car_pulling_away_in_the_next_lane_leaves_room_for_a_change_a_slower_one_does_not():
+    lat = _lattice(25.0)
+    left = lat.lane_offset == -1
+    away = _margin(lat, [(LANES[0], 12.0, 0.0, 30.0)])  # 7 m between the boxes, 5 m/s faster than the ego
+    slower = _margin(lat, [(LANES[0], 12.0, 0.0, 20.0)])
+    assert (away[left] >= 0).any() and (slower[left] < 0).all()
+    # the same car in the ego's own lane is checked braking from now: holding speed 7 m behind it breaks the rule
+    same_lane = _margin(lat, [(LANES[1], 12.0, 0.0, 30.0)])
+    assert same_lane[_hold(lat, 25.0)] < 0

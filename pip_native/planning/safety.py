@@ -15,6 +15,11 @@ last two history samples, lateral speed, size), like the safe distance of SUMO's
   (position y_L(t), speed v_L(t)) and the ego at the plan's (y_E(t), v_E(t)) reacting after ``reaction`` and then
   braking at ``ego_decel`` (the lattice's hardest braking), the gap between the boxes must be at least
   ``min_gap`` + v_E ``reaction`` + v_E^2 / (2 ego_decel) - v_L^2 / (2 leader_decel);
+* a target that the plan reaches across only later (a vehicle in the lane a lane change goes to, first met at
+  t_e > ``horizon``) is checked the same way from when the plan enters its lane: at the overlapping steps up to
+  the entering step, the target holding its speed until t_e - ``horizon`` and braking from then. Until then the
+  ego is still in its own lane and the next cycles can keep it there if that vehicle brakes (for a target in the
+  ego's lane, t_e = 0: braking from now, as above);
 * the plan's margin is the smallest (gap - required) over its in-path targets and checked steps (+inf with none).
 
 Replanning every cycle makes the first steps the ones that matter: a plan whose first steps keep the margin can be
