@@ -12,7 +12,8 @@ own neighbours), on the CPU:
   changes (largest difference of the most probable mode's mean, share of modes decoded).
 
 N candidates: the default lattice of the scene's ego (about 100-150 kept) cut or repeated to N, so that every N
-runs the real lattice, prediction and cost. Weights: a checkpoint or shipped model (--model), else the shipped
+runs the real lattice, prediction and cost, every one of the N predicted (the safe-gap rule is computed but
+does not prune: ``GapOptions(prune=False)``). Weights: a checkpoint or shipped model (--model), else the shipped
 "pip" when there is one, else random weights (mode probabilities then are near uniform, so min_prob skips little).
 
     python benchmarks/bench_plan.py --json bench_plan.json
@@ -38,6 +39,11 @@ from pip_native.amp import AMP_CHOICES  # noqa: E402
 from pip_native.kernels.lattice import PER_CANDIDATE, Lattice  # noqa: E402
 from pip_native.models import build_model  # noqa: E402
 from pip_native.planning import Planner, predict_candidates, predict_candidates_loop, scene_from_state  # noqa: E402
+from pip_native.planning.safety import GapOptions  # noqa: E402
+
+#: every one of the N candidates is predicted: the safe-gap rule is computed (its time is in the cycle) but does
+#: not prune (in the closed loop it sends fewer candidates to the predictor; here N is what is timed)
+NO_PRUNE = GapOptions(prune=False)
 
 LANES = np.array([1.83, 5.49, 9.15, 12.81])
 
@@ -161,7 +167,7 @@ def main(argv=None) -> int:
         "results": [],
     }
     for amp in amps:
-        planner = Planner(model, min_prob=args.min_prob, amp=amp)
+        planner = Planner(model, min_prob=args.min_prob, amp=amp, gap_options=NO_PRUNE)
         for n in args.sizes:
             lat = take(base, n)
             stages: dict = {}
@@ -171,6 +177,8 @@ def main(argv=None) -> int:
                 planner.candidates(scene)  # the lattice is generated every cycle ...
                 t_lat = time.perf_counter() - t0
                 r = planner.plan(scene, lattice=lat)  # ... and cut to N for the rest of the cycle
+                if r.lattice.position.shape[0] != n:
+                    raise RuntimeError(f"the cycle scored {r.lattice.position.shape[0]} candidates, not {n}")
                 r.timings["lattice"] = t_lat
                 for k, v in r.timings.items():
                     stages.setdefault(k, []).append(v)
