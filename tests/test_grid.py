@@ -128,6 +128,50 @@ def test_parity_sparse_frames_and_any_row_order(path):
         assert_same(*both(frame, x, y, centres, lane=lane, kind=kind))
 
 
+def track_table(rng, n_veh, frames=60, gap_every=0, repeat_every=0):
+    """A table in (vehicle, frame) order as resample_tracks returns it: vehicles entering along the road at
+    lane-dependent speeds (overtaking), optionally tracks with a missing frame (a new head) and rows repeated at
+    the same frame (a row whose predecessor is not at the frame before)."""
+    rows = []
+    for v in range(n_veh):
+        k0 = int(rng.integers(0, frames))
+        n = int(rng.integers(1, frames))
+        ks = np.arange(k0, k0 + n)
+        if gap_every and v % gap_every == 0 and n > 2:
+            ks = np.delete(ks, n // 2)
+        if repeat_every and v % repeat_every == 0:
+            ks = np.sort(np.concatenate([ks, ks[:2]]))
+        lane = int(rng.integers(1, 5))
+        speed = 20.0 + 3.0 * lane + rng.normal(0.0, 2.0)
+        y0 = rng.uniform(-50.0, 150.0)
+        y = y0 + speed * 0.2 * (ks - k0) + rng.normal(0.0, 0.3, len(ks))
+        x = (lane - 0.5) * 3.7 + rng.normal(0.0, 0.4, len(ks))
+        rows.append((ks, x, y, np.full(len(ks), lane)))
+    frame, x, y, lane = (np.concatenate([r[i] for r in rows]) for i in range(4))
+    # Some rows on cell borders relative to others, and exact duplicates of a position at the same frame.
+    k = rng.integers(0, len(y), len(y) // 10)
+    y[k] = np.round(y[k] / PIP_CELL_LON) * PIP_CELL_LON
+    return frame.astype(np.int64), x, y, lane.astype(np.int64)
+
+
+@pytest.mark.parametrize("gap_every, repeat_every", [(0, 0), (3, 0), (0, 4), (2, 2)])
+def test_parity_tables_in_track_order(path, gap_every, repeat_every):
+    # A table in (vehicle, frame) order is indexed frame by frame from the previous frame's order (few track
+    # heads); broken tracks, repeated frames and a shuffled table (many heads: the general index) agree with
+    # the twin.
+    rng = np.random.default_rng([gap_every, repeat_every])
+    frame, x, y, lane = track_table(rng, 120, gap_every=gap_every, repeat_every=repeat_every)
+    n = len(frame)
+    partly = np.arange(n)
+    partly[: n // 20] = rng.permutation(n // 20)  # a few heads more, still few
+    for order in (np.arange(n), partly, rng.permutation(n)):
+        f, u, v, ln = frame[order], x[order], y[order], lane[order]
+        centres = rng.integers(0, len(f), 400)
+        for kind in ("pip", "lane"):
+            for unique in (True, False):
+                assert_same(*both(f, u, v, centres, lane=ln, kind=kind, unique=unique))
+
+
 @pytest.mark.parametrize("offset", [0, -(2**40), 2**31 - 3, 2**62])
 def test_parity_lane_ids_of_any_span(path, offset):
     # Lane ids spanning less than 2^31 are stored narrow, wider spans as int64: the same columns either way.

@@ -57,6 +57,7 @@ constexpr double kMax = std::numeric_limits<double>::max();
 constexpr Index kBlock = 8;         // slots evaluated at a time
 constexpr Index kPad = 2 * kBlock;  // sentinels on either side of a frame's run
 constexpr Index kMaskCells = 256;   // grids up to this many cells take the bit-set path for unique placement
+constexpr Index kTrackHeads = 8;    // a table with at most N / kTrackHeads track heads is indexed track by track
 
 void check_spec(const GridSpec& s) {
   for (const auto& [name, n] : {std::pair<const char*, Index>{"n_lon", s.n_lon}, {"n_lat", s.n_lat}})
@@ -242,14 +243,25 @@ class RunSorter {
     for (Index i = 0; i < n; ++i)
       rec_[start_[bucket_[i]]++] = {y[i], x[i], lane ? static_cast<Index>(lane[i]) : 0, row[i]};
     insertion_sort();
+    store(ix, lanes, a);
+  }
+
+  // Sorts the rows listed in the slots [a, b) (ix.row, nearly in order of y already: the previous frame's order)
+  // by y, reading their positions from the table, and fills the slots (y, x, lane - base, row) and pos. The same
+  // insertion sort with its budget: the order listed changes only the time taken (and the order of rows with
+  // equal y, which no result depends on).
+  template <typename LaneT>
+  void sort_listed(RoadIndex& ix, LaneT* lanes, const RefVecD& x, const RefVecD& y, const RefVecI& lane, Index a,
+                   Index b) {
+    const Index n = b - a;
+    const Row* row = ix.row.data() + a;
+    rec_.resize(static_cast<std::size_t>(n));
     for (Index i = 0; i < n; ++i) {
-      const Rec& v = rec_[i];
-      y[i] = v.y;
-      x[i] = v.x;
-      row[i] = v.row;
-      if (lane) lane[i] = static_cast<LaneT>(v.lane);
-      ix.pos[v.row] = static_cast<Row>(a + i);
+      const Row r = row[i];
+      rec_[i] = {y[r], x[r], lanes ? lane[r] - ix.lane_base : 0, r};
     }
+    insertion_sort();
+    store(ix, lanes, a);
   }
 
  private:
@@ -259,6 +271,24 @@ class RunSorter {
     Row row;
     bool operator<(const Rec& o) const { return y < o.y; }
   };
+
+  // Writes the sorted records to the slots from a and records each row's slot.
+  template <typename LaneT>
+  void store(RoadIndex& ix, LaneT* lanes, Index a) {
+    const Index n = static_cast<Index>(rec_.size());
+    double* y = ix.y.data() + a;
+    double* x = ix.x.data() + a;
+    Row* row = ix.row.data() + a;
+    LaneT* lane = lanes ? lanes + a : nullptr;
+    for (Index i = 0; i < n; ++i) {
+      const Rec& v = rec_[i];
+      y[i] = v.y;
+      x[i] = v.x;
+      row[i] = v.row;
+      if (lane) lane[i] = static_cast<LaneT>(v.lane);
+      ix.pos[v.row] = static_cast<Row>(a + i);
+    }
+  }
 
   void insertion_sort() {
     const Index n = static_cast<Index>(rec_.size());
@@ -322,23 +352,74 @@ void build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const
                  : static_cast<Index>(ranked[i]);
   };
 
-  // Slots: the run of frame f occupies [first[f], first[f] + count[f]), kPad sentinels on either side.
+  // Slots: the run of frame f occupies [first[f], first[f] + count[f]), kPad sentinels on either side. Heads:
+  // the rows whose table predecessor is not at the frame before theirs (the first row of each track when the
+  // table is in (vehicle, frame) order, as resample_tracks returns it); collected while there are few.
   std::vector<Index> first(static_cast<std::size_t>(F), 0);
-  for (Index i = 0; i < N; ++i) ++first[key(i)];
-  std::vector<std::pair<Index, Index>> runs;
+  const Index max_heads = dense ? N / kTrackHeads : 0;
+  std::vector<Row> heads;
+  Index n_heads = 0;
+  for (Index i = 0; i < N; ++i) {
+    const Index k = key(i);
+    ++first[k];
+    if (i == 0 || k != key(i - 1) + 1) {
+      if (++n_heads <= max_heads) heads.push_back(static_cast<Row>(i));
+    }
+  }
+  const bool tracks = dense && n_heads <= max_heads;
+  struct Run {
+    Index frame, a, b;  // frame key, slots [a, b)
+  };
+  std::vector<Run> runs;
   Index slots = 0;
   for (Index f = 0; f < F; ++f) {
     const Index c = first[f];
     if (c == 0) continue;
     first[f] = slots + kPad;
-    runs.emplace_back(slots + kPad, slots + kPad + c);
+    runs.push_back({f, slots + kPad, slots + kPad + c});
     slots += c + 2 * kPad;
   }
   ix.y.ensure(slots);
   ix.x.ensure(slots);
   ix.row.ensure(slots);
   ix.pos.ensure(N);
-  const auto fill = [&](auto* lanes) {  // lanes: the lane column of the index, nullptr in Position mode
+  const auto pad = [&](auto* lanes, Index a, Index b) {
+    for (Index k = 1; k <= kPad; ++k) {
+      ix.y[a - k] = -kInf;
+      ix.y[b + k - 1] = kInf;
+      ix.x[a - k] = ix.x[b + k - 1] = 0.0;
+      ix.row[a - k] = ix.row[b + k - 1] = 0;
+      if (lanes) lanes[a - k] = lanes[b + k - 1] = 0;
+    }
+  };
+  RunSorter sorter(scan.y_lo, scan.y_hi);
+  const auto fill_tracks = [&](auto* lanes) {
+    // Frame by frame: a frame's rows are its heads, then the successors (row + 1) of the previous frame's rows
+    // that are at this frame, in the previous frame's order of y: vehicles keep their order from one step to
+    // the next but for overtaking, so the insertion sort has little to do. Every row is listed once: a row that
+    // is not a head follows its predecessor, which is at the frame before. Heads are few: a counting sort.
+    std::vector<Index> head_at(static_cast<std::size_t>(F) + 1, 0);
+    for (const Row h : heads) ++head_at[key(h) + 1];
+    for (Index f = 0; f < F; ++f) head_at[f + 1] += head_at[f];
+    std::vector<Row> by_frame(heads.size());
+    for (const Row h : heads) by_frame[head_at[key(h)]++] = h;  // head_at[f] now ends frame f's heads
+    Index prev_a = 0, prev_b = 0, prev_f = -2;
+    for (const Run& r : runs) {
+      Row* out = ix.row.data() + r.a;
+      for (Index h = r.frame == 0 ? 0 : head_at[r.frame - 1]; h < head_at[r.frame]; ++h) *out++ = by_frame[h];
+      if (prev_f == r.frame - 1)
+        for (Index t = prev_a; t < prev_b; ++t) {
+          const Index next = static_cast<Index>(ix.row[t]) + 1;
+          if (next < N && key(next) == r.frame) *out++ = static_cast<Row>(next);
+        }
+      pad(lanes, r.a, r.b);
+      sorter.sort_listed(ix, lanes, x, y, lane, r.a, r.b);
+      prev_a = r.a;
+      prev_b = r.b;
+      prev_f = r.frame;
+    }
+  };
+  const auto fill_scatter = [&](auto* lanes) {
     // Scatter in table order: consecutive rows of a track land in consecutive frames, so the write cursors in
     // use at any time are few and stay cached.
     for (Index i = 0; i < N; ++i) {
@@ -348,17 +429,16 @@ void build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const
       ix.row[s] = static_cast<Row>(i);
       if (lanes) lanes[s] = static_cast<std::remove_pointer_t<decltype(lanes)>>(lane[i] - ix.lane_base);
     }
-    RunSorter sorter(scan.y_lo, scan.y_hi);
-    for (const auto& [a, b] : runs) {
-      for (Index k = 1; k <= kPad; ++k) {
-        ix.y[a - k] = -kInf;
-        ix.y[b + k - 1] = kInf;
-        ix.x[a - k] = ix.x[b + k - 1] = 0.0;
-        ix.row[a - k] = ix.row[b + k - 1] = 0;
-        if (lanes) lanes[a - k] = lanes[b + k - 1] = 0;
-      }
-      sorter.sort(ix, lanes, a, b);
+    for (const Run& r : runs) {
+      pad(lanes, r.a, r.b);
+      sorter.sort(ix, lanes, r.a, r.b);
     }
+  };
+  const auto fill = [&](auto* lanes) {  // lanes: the lane column of the index, nullptr in Position mode
+    if (tracks)
+      fill_tracks(lanes);
+    else
+      fill_scatter(lanes);
   };
   if (!lane_mode) {
     fill(static_cast<Index*>(nullptr));
