@@ -9,6 +9,7 @@
 #include <limits>
 #include <memory>
 #include <new>
+#include <stdexcept>
 #include <string>
 #include <type_traits>
 #include <utility>
@@ -246,20 +247,21 @@ class RunSorter {
     store(ix, lanes, a);
   }
 
-  // Sorts the rows listed in the slots [a, b) (ix.row, nearly in order of y already: the previous frame's order)
-  // by y, reading their positions from the table, and fills the slots (y, x, lane - base, row) and pos. The same
-  // insertion sort with its budget: the order listed changes only the time taken (and the order of rows with
-  // equal y, which no result depends on).
-  template <typename LaneT>
+  // Sorts the rows that `list` names (calling its argument with each, every row of the run once), nearly in
+  // order of y already (the previous frame's order), into the slots [a, b): reads their positions from the
+  // table, fills the slots (y, x, lane - base, row) and pos. The same insertion sort with its budget: the order
+  // listed changes only the time taken (and the order of rows with equal y, which no result depends on).
+  template <typename LaneT, typename List>
   void sort_listed(RoadIndex& ix, LaneT* lanes, const RefVecD& x, const RefVecD& y, const RefVecI& lane, Index a,
-                   Index b) {
-    const Index n = b - a;
-    const Row* row = ix.row.data() + a;
-    rec_.resize(static_cast<std::size_t>(n));
-    for (Index i = 0; i < n; ++i) {
-      const Row r = row[i];
-      rec_[i] = {y[r], x[r], lanes ? lane[r] - ix.lane_base : 0, r};
-    }
+                   Index b, List&& list) {
+    rec_.resize(static_cast<std::size_t>(b - a));
+    Rec* out = rec_.data();
+    Rec* const end = out + (b - a);
+    list([&](Row r) {
+      if (PIP_UNLIKELY(out == end)) throw std::logic_error("place_on_grid: a frame lists more rows than it has");
+      *out++ = {y[r], x[r], lanes ? lane[r] - ix.lane_base : 0, r};
+    });
+    if (out != end) throw std::logic_error("place_on_grid: a frame lists fewer rows than it has");
     insertion_sort();
     store(ix, lanes, a);
   }
@@ -359,12 +361,16 @@ void build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const
   const Index max_heads = dense ? N / kTrackHeads : 0;
   std::vector<Row> heads;
   Index n_heads = 0;
-  for (Index i = 0; i < N; ++i) {
-    const Index k = key(i);
-    ++first[k];
-    if (i == 0 || k != key(i - 1) + 1) {
-      if (++n_heads <= max_heads) heads.push_back(static_cast<Row>(i));
+  if (dense) {
+    Index before = -2;  // key of the row before
+    for (Index i = 0; i < N; ++i) {
+      const Index k = key(i);
+      ++first[k];
+      if (k != before + 1 && ++n_heads <= max_heads) heads.push_back(static_cast<Row>(i));
+      before = k;
     }
+  } else {
+    for (Index i = 0; i < N; ++i) ++first[key(i)];
   }
   const bool tracks = dense && n_heads <= max_heads;
   struct Run {
@@ -399,21 +405,26 @@ void build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const
     // the next but for overtaking, so the insertion sort has little to do. Every row is listed once: a row that
     // is not a head follows its predecessor, which is at the frame before. Heads are few: a counting sort.
     std::vector<Index> head_at(static_cast<std::size_t>(F) + 1, 0);
-    for (const Row h : heads) ++head_at[key(h) + 1];
+    std::vector<std::uint64_t> is_head(static_cast<std::size_t>(N / 64 + 1), 0);
+    for (const Row h : heads) {
+      ++head_at[key(h) + 1];
+      is_head[h >> 6] |= std::uint64_t{1} << (h & 63);
+    }
     for (Index f = 0; f < F; ++f) head_at[f + 1] += head_at[f];
     std::vector<Row> by_frame(heads.size());
     for (const Row h : heads) by_frame[head_at[key(h)]++] = h;  // head_at[f] now ends frame f's heads
     Index prev_a = 0, prev_b = 0, prev_f = -2;
     for (const Run& r : runs) {
-      Row* out = ix.row.data() + r.a;
-      for (Index h = r.frame == 0 ? 0 : head_at[r.frame - 1]; h < head_at[r.frame]; ++h) *out++ = by_frame[h];
-      if (prev_f == r.frame - 1)
-        for (Index t = prev_a; t < prev_b; ++t) {
-          const Index next = static_cast<Index>(ix.row[t]) + 1;
-          if (next < N && key(next) == r.frame) *out++ = static_cast<Row>(next);
-        }
       pad(lanes, r.a, r.b);
-      sorter.sort_listed(ix, lanes, x, y, lane, r.a, r.b);
+      const bool follows = prev_f == r.frame - 1;
+      sorter.sort_listed(ix, lanes, x, y, lane, r.a, r.b, [&](auto&& emit) {
+        for (Index h = r.frame == 0 ? 0 : head_at[r.frame - 1]; h < head_at[r.frame]; ++h) emit(by_frame[h]);
+        if (follows)
+          for (Index t = prev_a; t < prev_b; ++t) {
+            const Row next = ix.row[t] + 1;  // at this frame unless it is a head (or past the table)
+            if (next < N && !(is_head[next >> 6] >> (next & 63) & 1)) emit(next);
+          }
+      });
       prev_a = r.a;
       prev_b = r.b;
       prev_f = r.frame;
@@ -691,17 +702,20 @@ struct Avx2Block {
     __m256d dx[2], dy[2];
   };
 
-  // As near_integer: the products, unless one lane is next to an integer, then the divisions.
-  PIP_AVX2 static __m256d quotient(__m256d v, double c, double inv_c, double n_d) {
-    const __m256d q = _mm256_mul_pd(v, _mm256_set1_pd(inv_c));
-    const __m256d gap = _mm256_andnot_pd(
-        _mm256_set1_pd(-0.0), _mm256_sub_pd(q, _mm256_round_pd(q, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC)));
-    const __m256d near =
-        _mm256_and_pd(_mm256_and_pd(_mm256_cmp_pd(gap, _mm256_set1_pd(1e-12 * (n_d + 2.0)), _CMP_LE_OQ),
-                                    _mm256_cmp_pd(q, _mm256_set1_pd(-2.0), _CMP_GE_OQ)),
-                      _mm256_cmp_pd(q, _mm256_set1_pd(n_d + 2.0), _CMP_LE_OQ));
-    if (PIP_UNLIKELY(_mm256_movemask_pd(near) != 0)) return _mm256_div_pd(v, _mm256_set1_pd(c));
-    return q;
+  // The quotient v / c: the product with 1 / c, and in `near` the lanes where it lies next to an integer (as
+  // near_integer, without its range test: a block with any such lane is evaluated again with the divisions, which
+  // are exact, so a lane far outside the grid that triggers it costs time only); Exact: the division.
+  template <bool Exact>
+  PIP_AVX2 static __m256d quotient(__m256d v, double c, double inv_c, double n_d, __m256d& near) {
+    if constexpr (Exact) {
+      return _mm256_div_pd(v, _mm256_set1_pd(c));
+    } else {
+      const __m256d q = _mm256_mul_pd(v, _mm256_set1_pd(inv_c));
+      const __m256d gap = _mm256_andnot_pd(
+          _mm256_set1_pd(-0.0), _mm256_sub_pd(q, _mm256_round_pd(q, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC)));
+      near = _mm256_or_pd(near, _mm256_cmp_pd(gap, _mm256_set1_pd(1e-12 * (n_d + 2.0)), _CMP_LE_OQ));
+      return q;
+    }
   }
 
   PIP_AVX2 static __m256d in_range(__m256d v, double n_d) {
@@ -709,7 +723,16 @@ struct Avx2Block {
                          _mm256_cmp_pd(v, _mm256_set1_pd(n_d), _CMP_LT_OQ));
   }
 
+  // One test and branch for the whole block: the products, unless a lane of them is next to an integer.
   PIP_AVX2 Lanes eval(Index s, double yc, double xc, std::uint64_t lc) const {
+    __m256d near = _mm256_setzero_pd();
+    const Lanes v = eval_with<false>(s, yc, xc, lc, near);
+    if (PIP_UNLIKELY(_mm256_movemask_pd(near) != 0)) return eval_with<true>(s, yc, xc, lc, near);
+    return v;
+  }
+
+  template <bool Exact>
+  PIP_AVX2 Lanes eval_with(Index s, double yc, double xc, std::uint64_t lc, __m256d& near) const {
     Lanes v;
     __m128i cell[2];
     v.inside = 0;
@@ -717,8 +740,8 @@ struct Avx2Block {
       const Index t = s + 4 * h;
       v.dy[h] = _mm256_sub_pd(_mm256_loadu_pd(y + t), _mm256_set1_pd(yc));
       v.dx[h] = _mm256_sub_pd(_mm256_loadu_pd(x + t), _mm256_set1_pd(xc));
-      const __m256d r =
-          quotient(_mm256_add_pd(v.dy[h], _mm256_set1_pd(g.half_lon)), g.cell_lon, g.inv_cell_lon, g.n_lon_d);
+      const __m256d r = quotient<Exact>(_mm256_add_pd(v.dy[h], _mm256_set1_pd(g.half_lon)), g.cell_lon, g.inv_cell_lon,
+                                        g.n_lon_d, near);
       __m256d inside = in_range(r, g.n_lon_d);
       __m128i col;
       if constexpr (LaneMode) {
@@ -735,8 +758,8 @@ struct Avx2Block {
         inside = _mm256_and_pd(inside, _mm256_castsi256_pd(in_lane));
         col = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(cu, _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6)));
       } else {
-        const __m256d k =
-            quotient(_mm256_add_pd(v.dx[h], _mm256_set1_pd(g.half_lat)), g.cell_lat, g.inv_cell_lat, g.n_lat_d);
+        const __m256d k = quotient<Exact>(_mm256_add_pd(v.dx[h], _mm256_set1_pd(g.half_lat)), g.cell_lat,
+                                          g.inv_cell_lat, g.n_lat_d, near);
         inside = _mm256_and_pd(inside, in_range(k, g.n_lat_d));
         col = _mm256_cvttpd_epi32(k);  // out-of-range lanes convert to a defined indefinite value, masked off
       }
@@ -749,13 +772,30 @@ struct Avx2Block {
     return v;
   }
 
+  // The permutation that packs the lanes set in `inside` to the front, in order.
+  PIP_AVX2 static __m256i packing(unsigned inside) {
+    return _mm256_and_si256(_mm256_srlv_epi32(_mm256_set1_epi32(static_cast<int>(kCompress.lanes8[inside])),
+                                              _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28)),
+                            _mm256_set1_epi32(15));
+  }
+
+  // Appends the cells and rows of the slots inside to the candidates, not their distances (the common case needs
+  // none: one row per cell); the stores run up to a block past the end.
+  PIP_AVX2 void cells(Index s, double yc, double xc, std::uint64_t lc, Candidates& c) const {
+    const Lanes v = eval(s, yc, xc, lc);
+    const __m256i perm = packing(v.inside);
+    const Index n = c.size;
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(c.cell.data() + n), _mm256_permutevar8x32_epi32(v.cell, perm));
+    _mm256_storeu_si256(
+        reinterpret_cast<__m256i*>(c.row.data() + n),
+        _mm256_permutevar8x32_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(row + s)), perm));
+    c.size = n + _mm_popcnt_u32(v.inside);
+  }
+
   // Appends the slots inside to the candidates (compressed by table; the stores run up to a block past the end).
   PIP_AVX2 void operator()(Index s, double yc, double xc, std::uint64_t lc, Candidates& c) const {
     const Lanes v = eval(s, yc, xc, lc);
-    const __m256i perm =
-        _mm256_and_si256(_mm256_srlv_epi32(_mm256_set1_epi32(static_cast<int>(kCompress.lanes8[v.inside])),
-                                           _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28)),
-                         _mm256_set1_epi32(15));
+    const __m256i perm = packing(v.inside);
     const Index n = c.size;
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(c.cell.data() + n), _mm256_permutevar8x32_epi32(v.cell, perm));
     _mm256_storeu_si256(
@@ -1003,20 +1043,27 @@ class QueryPlacer {
     emit(q, out);
   }
 
-  // The candidates of one query: the slots inside its grid, in slot order of the blocks evaluated.
+  // The candidates of one query: the slots inside its grid, in slot order of the blocks evaluated. Without
+  // Distances (blocks that have `cells`), their cells and rows only.
+  template <bool Distances = true>
   void collect(const Centre& w) {
     const double* sy = ix_.y.data();
     c_.size = 0;
+    const auto add = [&](Index s) {
+      c_.ensure(kBlock);
+      if constexpr (Distances)
+        block_(s, w.yc, w.xc, w.lc, c_);
+      else
+        block_.cells(s, w.yc, w.xc, w.lc, c_);
+    };
     Index s = w.p + 1;  // forward from the centre, while the last slot evaluated is still inside the window
     do {
-      c_.ensure(kBlock);
-      block_(s, w.yc, w.xc, w.lc, c_);
+      add(s);
       s += kBlock;
     } while (sy[s - 1] <= w.yhi);
     s = w.p - kBlock;  // backward, while the first slot evaluated is still inside
     do {
-      c_.ensure(kBlock);
-      block_(s, w.yc, w.xc, w.lc, c_);
+      add(s);
       s -= kBlock;
     } while (sy[s + kBlock] >= w.ylo);
   }
@@ -1235,6 +1282,31 @@ bool cpu_has_avx512() { return false; }
 #endif
 
 #if PIP_GRID_AVX2
+// One step of the bitonic network on 8 int32 lanes: each lane meets its partner lane ^ J and keeps the minimum,
+// or the maximum in the lanes set in TakesMax (immediate shuffles and blends: no constant registers).
+template <int J, int TakesMax>
+PIP_AVX2 inline __m256i sort8_step(__m256i key) {
+  __m256i other;
+  if constexpr (J == 1)
+    other = _mm256_shuffle_epi32(key, _MM_SHUFFLE(2, 3, 0, 1));
+  else if constexpr (J == 2)
+    other = _mm256_shuffle_epi32(key, _MM_SHUFFLE(1, 0, 3, 2));
+  else
+    other = _mm256_permute2x128_si256(key, key, 0x01);
+  return _mm256_blend_epi32(_mm256_min_epi32(key, other), _mm256_max_epi32(key, other), TakesMax);
+}
+
+// The bitonic network for 8 int32 lanes, ascending: steps (k, j) = (2, 1), (4, 2), (4, 1), (8, 4), (8, 2),
+// (8, 1); lane i takes the maximum where (i & j != 0) != (i & k != 0).
+PIP_AVX2 inline __m256i sort8(__m256i key) {
+  key = sort8_step<1, 0x66>(key);
+  key = sort8_step<2, 0x3C>(key);
+  key = sort8_step<1, 0x5A>(key);
+  key = sort8_step<4, 0xF0>(key);
+  key = sort8_step<2, 0xCC>(key);
+  return sort8_step<1, 0xAA>(key);
+}
+
 // The AVX2 query loop: the candidates are collected block by block (general path); up to 8 of them, the common
 // case, are ordered in a register: keys cell * 8 + lane (free lanes: INT32_MAX) sorted by the first 6 steps of
 // the bitonic network; with no two candidates in one cell the first n keys are the answer, written with
@@ -1247,29 +1319,20 @@ PIP_AVX2 PIP_FLATTEN void place_avx2(const RoadIndex& ix, const RefVecI& centres
   const Candidates& c = placer.candidates();
   const LaneT* lanes = LaneMode ? ix.lanes<LaneT>() : nullptr;
   const bool fast = static_cast<Index>(g.n_lon) * g.n_lat < (Index{1} << 27);  // cell * 8 + 7 < INT32_MAX
-  constexpr int kSteps = 6;  // the steps of the network that sort lanes 0-7
-  __m256i net_perm[kSteps], net_max[kSteps];
-  for (int k = 0; k < kSteps; ++k) {
-    net_perm[k] = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(kSortNet16.perm[k]));
-    const __m256i bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
-    net_max[k] = _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(kSortNet16.takes_max[k]), bit), bit);
-  }
   const __m256i lane_id = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
   const __m256i previous = _mm256_setr_epi32(0, 0, 1, 2, 3, 4, 5, 6);
   const __m256i none = _mm256_set1_epi32(std::numeric_limits<std::int32_t>::max());
   const Index Q = centres.size();
   for (Index q = 0; q < Q; ++q) {
     if (q + kAhead < Q) prefetch_centre(ix, lanes, ix.pos[centres[q + kAhead]]);
-    placer.collect(Centre(ix, g, lanes, ix.pos[centres[q]]));
+    const Centre w(ix, g, lanes, ix.pos[centres[q]]);
+    placer.template collect<false>(w);
     const Index n = c.size;
     if (fast && n <= 8) {
       const __m256i used = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(n)), lane_id);
       const __m256i cells = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(c.cell.data()));
       __m256i key = _mm256_blendv_epi8(none, _mm256_add_epi32(_mm256_slli_epi32(cells, 3), lane_id), used);
-      for (int k = 0; k < kSteps; ++k) {
-        const __m256i other = _mm256_permutevar8x32_epi32(key, net_perm[k]);
-        key = _mm256_blendv_epi8(_mm256_min_epi32(key, other), _mm256_max_epi32(key, other), net_max[k]);
-      }
+      key = sort8(key);
       const __m256i sorted_cells = _mm256_srai_epi32(key, 3);
       const unsigned later = ((1u << n) - 1) & ~1u;
       const __m256i same = _mm256_cmpeq_epi32(sorted_cells, _mm256_permutevar8x32_epi32(sorted_cells, previous));
@@ -1295,7 +1358,7 @@ PIP_AVX2 PIP_FLATTEN void place_avx2(const RoadIndex& ix, const RefVecI& centres
         continue;
       }
     }
-    placer.emit(q, out);
+    placer.place(q, w, out);  // the general ordering needs the distances: collected again with them
   }
 }
 
@@ -1428,6 +1491,17 @@ Path active_path() {
   return static_cast<Path>(std::min(static_cast<int>(best_path()), g_path_limit.load(std::memory_order_relaxed)));
 }
 
+// The calling thread's index storage, kept between calls. Reached through this function, not named in
+// place_on_grid: GCC would otherwise specialise the query loops on the thread-local's address and look it up
+// (a call to __tls_get_addr in a shared library) once per query.
+#if defined(__GNUC__) || defined(__clang__)
+__attribute__((noinline))
+#endif
+RoadIndex& thread_index() {
+  thread_local RoadIndex kept;
+  return kept;
+}
+
 // The checks of place_on_grid before its row scan (which also tells whether the positions are finite).
 void check_sizes(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const GridSpec& spec) {
   check_spec(spec);
@@ -1471,14 +1545,13 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
   check_centres(centres, N);
   if (centres.size() == 0) return GridPlacement{VecI(0), VecI(0), VecI(0)};
 
-  thread_local RoadIndex kept;
+  RoadIndex& ix = thread_index();
   struct Keep {  // the storage stays for the thread's next call unless it is large
     RoadIndex& ix;
     ~Keep() {
       if (ix.bytes() > kKeepIndexBytes) ix.release();
     }
-  } keep{kept};
-  RoadIndex& ix = kept;
+  } keep{ix};
   build_index(frame, x, y, lane, lane_mode, scan, ix);
   Output out;
   out.reserve(std::max<Index>(1024, 8 * centres.size()));
