@@ -172,6 +172,31 @@ def test_parity_tables_in_track_order(path, gap_every, repeat_every):
                 assert_same(*both(f, u, v, centres, lane=ln, kind=kind, unique=unique))
 
 
+@pytest.mark.parametrize("kind", ["pip", "lane"])
+@pytest.mark.parametrize("unique", [True, False])
+def test_parity_register_paths_counts_and_shared_cells(path, kind, unique):
+    # Queries with 0 to 20 candidates, several rows in one cell for many of them: the counts the SIMD loops
+    # order in one register (up to 8), in two (9 to 16) or on the general path, each with and without shared
+    # cells (the distance rule settled in place), against the twin.
+    rng = np.random.default_rng([len(kind), unique])
+    parts = []
+    for k, per_frame in enumerate((4, 10, 18, 30, 45, 60)):
+        n = per_frame
+        lane = rng.integers(1, 4, n)
+        x = (lane - 0.5) * 3.7 + rng.normal(0.0, 0.5, n)
+        y = rng.uniform(0.0, 70.0, n)
+        twins = rng.integers(0, n, n // 4)  # a second row next to some: the same cell, another distance
+        x[twins[1:]] = x[twins[:-1]] + 0.3
+        y[twins[1:]] = y[twins[:-1]] + 0.4
+        parts.append((np.full(n, k), x, y, lane))
+    frame, x, y, lane = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    centres = np.arange(frame.shape[0])
+    got = K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique)
+    assert_same(got, R.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique))
+    counts = np.bincount(got.query, minlength=centres.shape[0])
+    assert counts.min() <= 8 and (counts > 8).any()
+
+
 @pytest.mark.parametrize("offset", [0, -(2**40), 2**31 - 3, 2**62])
 def test_parity_lane_ids_of_any_span(path, offset):
     # Lane ids spanning less than 2^31 are stored narrow, wider spans as int64: the same columns either way.

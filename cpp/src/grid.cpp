@@ -779,19 +779,6 @@ struct Avx2Block {
                             _mm256_set1_epi32(15));
   }
 
-  // Appends the cells and rows of the slots inside to the candidates, not their distances (the common case needs
-  // none: one row per cell); the stores run up to a block past the end.
-  PIP_AVX2 void cells(Index s, double yc, double xc, std::uint64_t lc, Candidates& c) const {
-    const Lanes v = eval(s, yc, xc, lc);
-    const __m256i perm = packing(v.inside);
-    const Index n = c.size;
-    _mm256_storeu_si256(reinterpret_cast<__m256i*>(c.cell.data() + n), _mm256_permutevar8x32_epi32(v.cell, perm));
-    _mm256_storeu_si256(
-        reinterpret_cast<__m256i*>(c.row.data() + n),
-        _mm256_permutevar8x32_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(row + s)), perm));
-    c.size = n + _mm_popcnt_u32(v.inside);
-  }
-
   // Appends the slots inside to the candidates (compressed by table; the stores run up to a block past the end).
   PIP_AVX2 void operator()(Index s, double yc, double xc, std::uint64_t lc, Candidates& c) const {
     const Lanes v = eval(s, yc, xc, lc);
@@ -1043,27 +1030,20 @@ class QueryPlacer {
     emit(q, out);
   }
 
-  // The candidates of one query: the slots inside its grid, in slot order of the blocks evaluated. Without
-  // Distances (blocks that have `cells`), their cells and rows only.
-  template <bool Distances = true>
+  // The candidates of one query: the slots inside its grid, in slot order of the blocks evaluated.
   void collect(const Centre& w) {
     const double* sy = ix_.y.data();
     c_.size = 0;
-    const auto add = [&](Index s) {
-      c_.ensure(kBlock);
-      if constexpr (Distances)
-        block_(s, w.yc, w.xc, w.lc, c_);
-      else
-        block_.cells(s, w.yc, w.xc, w.lc, c_);
-    };
     Index s = w.p + 1;  // forward from the centre, while the last slot evaluated is still inside the window
     do {
-      add(s);
+      c_.ensure(kBlock);
+      block_(s, w.yc, w.xc, w.lc, c_);
       s += kBlock;
     } while (sy[s - 1] <= w.yhi);
     s = w.p - kBlock;  // backward, while the first slot evaluated is still inside
     do {
-      add(s);
+      c_.ensure(kBlock);
+      block_(s, w.yc, w.xc, w.lc, c_);
       s -= kBlock;
     } while (sy[s + kBlock] >= w.ylo);
   }
@@ -1298,67 +1278,193 @@ PIP_AVX2 inline __m256i sort8_step(__m256i key) {
 
 // The bitonic network for 8 int32 lanes, ascending: steps (k, j) = (2, 1), (4, 2), (4, 1), (8, 4), (8, 2),
 // (8, 1); lane i takes the maximum where (i & j != 0) != (i & k != 0).
+// Descending: lanes 8-15 of the 16-lane network, whose (8, j) steps take the other side.
+template <bool Descending = false>
 PIP_AVX2 inline __m256i sort8(__m256i key) {
   key = sort8_step<1, 0x66>(key);
   key = sort8_step<2, 0x3C>(key);
   key = sort8_step<1, 0x5A>(key);
-  key = sort8_step<4, 0xF0>(key);
-  key = sort8_step<2, 0xCC>(key);
-  return sort8_step<1, 0xAA>(key);
+  key = sort8_step<4, Descending ? 0x0F : 0xF0>(key);
+  key = sort8_step<2, Descending ? 0x33 : 0xCC>(key);
+  return sort8_step<1, Descending ? 0x55 : 0xAA>(key);
 }
 
-// The AVX2 query loop: the candidates are collected block by block (general path); up to 8 of them, the common
-// case, are ordered in a register: keys cell * 8 + lane (free lanes: INT32_MAX) sorted by the first 6 steps of
-// the bitonic network; with no two candidates in one cell the first n keys are the answer, written with
-// full-width stores (the output keeps 8 entries of slack). More candidates, or cells shared by several rows,
-// take the general ordering.
+// The bitonic network for 16 int32 lanes in two registers (lanes 0-7 in a, 8-15 in b), ascending: a sorted up
+// and b down make a bitonic sequence, merged by the steps (16, 8) (a keeps the minima), (16, 4), (16, 2), (16, 1).
+PIP_AVX2 inline void sort16(__m256i& a, __m256i& b) {
+  a = sort8(a);
+  b = sort8<true>(b);
+  const __m256i lo = _mm256_min_epi32(a, b);
+  b = _mm256_max_epi32(a, b);
+  a = lo;
+  a = sort8_step<1, 0xAA>(sort8_step<2, 0xCC>(sort8_step<4, 0xF0>(a)));
+  b = sort8_step<1, 0xAA>(sort8_step<2, 0xCC>(sort8_step<4, 0xF0>(b)));
+}
+
+// Writes entries [0, 8) of query q at o: the rows (uint32) and cells (int32) of two 4-lane halves.
+PIP_AVX2 inline void store8(Index q, __m256i other, __m256i cells, Index* oq, Index* oo, Index* oc) {
+  const __m256i qv = _mm256_set1_epi64x(q);
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oq), qv);
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oq + 4), qv);
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oo), _mm256_cvtepu32_epi64(_mm256_castsi256_si128(other)));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oo + 4), _mm256_cvtepu32_epi64(_mm256_extracti128_si256(other, 1)));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oc), _mm256_cvtepi32_epi64(_mm256_castsi256_si128(cells)));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oc + 4), _mm256_cvtepi32_epi64(_mm256_extracti128_si256(cells, 1)));
+}
+
+// The AVX2 query loop. The common case, a window within two blocks on either side of the centre with at most 8
+// candidates a side, stays in registers: each side's cells and rows are packed into two registers block by block;
+// up to 8 in all are ordered in one register (keys cell * 8 + lane, free lanes INT32_MAX, the 8-lane bitonic
+// network), 9 to 16 in two (keys cell * 16 + lane, the 16-lane network). With no two candidates in one cell the
+// first n keys are the answer, written with full-width stores (the output keeps 16 entries of slack); cells
+// shared by several rows are settled by the distance rule on the spot. Wider windows, or more candidates, go
+// through the general path.
 template <bool LaneMode, typename LaneT>
 PIP_AVX2 PIP_FLATTEN void place_avx2(const RoadIndex& ix, const RefVecI& centres, const GridSpec& spec, Output& out) {
   QueryPlacer<LaneMode, Avx2Block<LaneMode, LaneT>> placer(ix, spec);
   const Geometry& g = placer.geometry();
-  const Candidates& c = placer.candidates();
+  const Avx2Block<LaneMode, LaneT>& block = placer.block();
   const LaneT* lanes = LaneMode ? ix.lanes<LaneT>() : nullptr;
-  const bool fast = static_cast<Index>(g.n_lon) * g.n_lat < (Index{1} << 27);  // cell * 8 + 7 < INT32_MAX
+  const bool fast = static_cast<Index>(g.n_lon) * g.n_lat < (Index{1} << 27);  // cell * 16 + 15 < INT32_MAX
   const __m256i lane_id = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  const __m256i lane_bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+  const __m256i nibble = _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28);
   const __m256i previous = _mm256_setr_epi32(0, 0, 1, 2, 3, 4, 5, 6);
   const __m256i none = _mm256_set1_epi32(std::numeric_limits<std::int32_t>::max());
+  const double* sy = ix.y.data();
+  const Row* srow = ix.row.data();
+  const bool unique = spec.unique;
+  // Up to 16 candidates sorted by cell, some cells shared by several rows: each such group ordered by distance,
+  // then row (the same d2 as the general path, from the same copies of x and y), the first kept if unique.
+  struct {
+    alignas(32) std::int32_t cell[16];
+    alignas(32) Row row[16];
+  } sorted;
+  const auto settle = [&](Index q, const Centre& w, unsigned n) {
+    Index* oq = out.p.query.data() + out.size;
+    Index* oo = out.p.other.data() + out.size;
+    Index* oc = out.p.cell.data() + out.size;
+    Index m = 0;
+    for (unsigned i = 0, j; i < n; i = j) {
+      for (j = i + 1; j < n && sorted.cell[j] == sorted.cell[i];) ++j;
+      Candidate group[16];
+      for (unsigned k = i; k < j; ++k) {
+        const Index slot = ix.pos[sorted.row[k]];
+        const double dx = ix.x[slot] - w.xc, dy = sy[slot] - w.yc;
+        group[k - i] = Candidate{sorted.cell[k], sorted.row[k], dx * dx + dy * dy};
+      }
+      sort_candidates(group, j - i);
+      for (unsigned k = 0; k < (unique ? 1u : j - i); ++k) {
+        oq[m] = q;
+        oo[m] = group[k].row;
+        oc[m] = group[k].cell;
+        ++m;
+      }
+    }
+    out.size += m;
+  };
   const Index Q = centres.size();
   for (Index q = 0; q < Q; ++q) {
     if (q + kAhead < Q) prefetch_centre(ix, lanes, ix.pos[centres[q + kAhead]]);
     const Centre w(ix, g, lanes, ix.pos[centres[q]]);
-    placer.template collect<false>(w);
-    const Index n = c.size;
-    if (fast && n <= 8) {
-      const __m256i used = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(n)), lane_id);
-      const __m256i cells = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(c.cell.data()));
-      __m256i key = _mm256_blendv_epi8(none, _mm256_add_epi32(_mm256_slli_epi32(cells, 3), lane_id), used);
-      key = sort8(key);
+    if (!fast || sy[w.p + 2 * kBlock] <= w.yhi || sy[w.p - 2 * kBlock] >= w.ylo) {
+      placer.place(q, w, out);
+      continue;
+    }
+    // Two blocks either side at most. The cells and rows of the slots inside are packed into the next free
+    // lanes of two registers per side (the block's packing permutation shifted by the lanes in use, then a
+    // blend), while they fit: up to 8 a side.
+    const __m256i zero = _mm256_setzero_si256();
+    __m256i cells[2] = {zero, zero}, rows[2] = {zero, zero};
+    unsigned used[2] = {0, 0};
+    const auto add = [&](int side, Index s) PIP_AVX2 {
+      const auto v = block.eval(s, w.yc, w.xc, w.lc);
+      const unsigned n = used[side], k = static_cast<unsigned>(_mm_popcnt_u32(v.inside));
+      if (n + k > 8) return false;
+      const auto shifted = static_cast<std::uint32_t>(std::uint64_t{kCompress.lanes8[v.inside]} << (4 * n));
+      const __m256i perm = _mm256_and_si256(_mm256_srlv_epi32(_mm256_set1_epi32(static_cast<int>(shifted)), nibble),
+                                            _mm256_set1_epi32(15));
+      const unsigned to = ((1u << (n + k)) - 1) ^ ((1u << n) - 1);
+      const __m256i sel =
+          _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(static_cast<int>(to)), lane_bit), lane_bit);
+      cells[side] = _mm256_blendv_epi8(cells[side], _mm256_permutevar8x32_epi32(v.cell, perm), sel);
+      rows[side] = _mm256_blendv_epi8(
+          rows[side], _mm256_permutevar8x32_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(srow + s)), perm),
+          sel);
+      used[side] = n + k;
+      return true;
+    };
+    bool fits = add(0, w.p + 1) && add(1, w.p - kBlock);
+    if (fits && sy[w.p + kBlock] <= w.yhi) fits = add(0, w.p + 1 + kBlock);
+    if (fits && sy[w.p - kBlock] >= w.ylo) fits = add(1, w.p - 2 * kBlock);
+    const unsigned n = used[0] + used[1];
+    if (fits && n <= 8) {
+      // One register: the backward side's lanes moved behind the forward side's; keys cell * 8 + lane.
+      const __m256i from = _mm256_sub_epi32(lane_id, _mm256_set1_epi32(static_cast<int>(used[0])));
+      const __m256i forward = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(used[0])), lane_id);
+      const __m256i c = _mm256_blendv_epi8(_mm256_permutevar8x32_epi32(cells[1], from), cells[0], forward);
+      const __m256i r = _mm256_blendv_epi8(_mm256_permutevar8x32_epi32(rows[1], from), rows[0], forward);
+      const __m256i in_use = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(n)), lane_id);
+      const __m256i key = sort8(_mm256_blendv_epi8(none, _mm256_add_epi32(_mm256_slli_epi32(c, 3), lane_id), in_use));
       const __m256i sorted_cells = _mm256_srai_epi32(key, 3);
       const unsigned later = ((1u << n) - 1) & ~1u;
       const __m256i same = _mm256_cmpeq_epi32(sorted_cells, _mm256_permutevar8x32_epi32(sorted_cells, previous));
+      const __m256i other = _mm256_permutevar8x32_epi32(r, _mm256_and_si256(key, _mm256_set1_epi32(7)));
+      out.reserve(out.size + 16);
       if (!PIP_UNLIKELY(static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(same))) & later)) {
         // One row per cell: the sorted keys are the answer.
-        const __m256i rows = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(c.row.data()));
-        const __m256i other = _mm256_permutevar8x32_epi32(rows, _mm256_and_si256(key, _mm256_set1_epi32(7)));
-        out.reserve(out.size + 8);
+        store8(q, other, sorted_cells, out.p.query.data() + out.size, out.p.other.data() + out.size,
+               out.p.cell.data() + out.size);
+        out.size += n;
+      } else {
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.cell), sorted_cells);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.row), other);
+        settle(q, w, n);
+      }
+      continue;
+    } else if (fits) {
+      // 9 to 16: keys cell * 16 + lane over both registers (the backward side's lanes 8-15), the 16-lane network.
+      const auto keys = [&](int side) PIP_AVX2 {
+        const __m256i in_use = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(used[side])), lane_id);
+        const __m256i lane = _mm256_add_epi32(lane_id, _mm256_set1_epi32(8 * side));
+        return _mm256_blendv_epi8(none, _mm256_add_epi32(_mm256_slli_epi32(cells[side], 4), lane), in_use);
+      };
+      __m256i ka = keys(0), kb = keys(1);
+      sort16(ka, kb);
+      const __m256i ca = _mm256_srai_epi32(ka, 4), cb = _mm256_srai_epi32(kb, 4);
+      const __m256i before_b = _mm256_blend_epi32(_mm256_permutevar8x32_epi32(cb, previous),
+                                                  _mm256_permutevar8x32_epi32(ca, _mm256_set1_epi32(7)), 0x01);
+      const unsigned same =
+          static_cast<unsigned>(_mm256_movemask_ps(
+              _mm256_castsi256_ps(_mm256_cmpeq_epi32(ca, _mm256_permutevar8x32_epi32(ca, previous))))) |
+          static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(cb, before_b)))) << 8;
+      const unsigned later = ((1u << n) - 1) & ~1u;
+      // The row of key lane l: lane l & 7 of the forward (l < 8) or backward register.
+      const auto row_of = [&](__m256i key) PIP_AVX2 {
+        const __m256i lane = _mm256_and_si256(key, _mm256_set1_epi32(15));
+        return _mm256_blendv_epi8(_mm256_permutevar8x32_epi32(rows[0], lane),
+                                  _mm256_permutevar8x32_epi32(rows[1], lane),
+                                  _mm256_cmpgt_epi32(lane, _mm256_set1_epi32(7)));
+      };
+      const __m256i ra = row_of(ka), rb = row_of(kb);
+      out.reserve(out.size + 16);
+      if (!PIP_UNLIKELY(same & later)) {
         Index* oq = out.p.query.data() + out.size;
         Index* oo = out.p.other.data() + out.size;
         Index* oc = out.p.cell.data() + out.size;
-        const __m256i qv = _mm256_set1_epi64x(q);
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oq), qv);
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oq + 4), qv);
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oo), _mm256_cvtepu32_epi64(_mm256_castsi256_si128(other)));
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oo + 4),
-                            _mm256_cvtepu32_epi64(_mm256_extracti128_si256(other, 1)));
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oc),
-                            _mm256_cvtepi32_epi64(_mm256_castsi256_si128(sorted_cells)));
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oc + 4),
-                            _mm256_cvtepi32_epi64(_mm256_extracti128_si256(sorted_cells, 1)));
+        store8(q, ra, ca, oq, oo, oc);
+        store8(q, rb, cb, oq + 8, oo + 8, oc + 8);
         out.size += n;
-        continue;
+      } else {
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.cell), ca);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.cell + 8), cb);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.row), ra);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.row + 8), rb);
+        settle(q, w, n);
       }
+      continue;
     }
-    placer.place(q, w, out);  // the general ordering needs the distances: collected again with them
+    placer.place(q, w, out);  // more than 8 candidates a side: the general path
   }
 }
 
