@@ -1,8 +1,10 @@
 // Grid placement: for many centre rows, every other vehicle at the same frame inside the centre's grid, with its
-// cell. O(N log N) over a road: rows are bucketed by frame and sorted by longitudinal position once (a counting
-// sort by frame, then a bucket + insertion sort of each frame's run, std::sort past a budget), then each query
-// evaluates blocks of 8 slots outwards from its centre's own slot until its longitudinal window is covered
-// (AVX-512 or AVX2 where the CPU has it, else SSE2 on any x86-64 CPU, plain C++ otherwise; identical results).
+// cell. O(N log N) over a road: rows are bucketed by frame and sorted by longitudinal position once (a table in
+// (vehicle, frame) order frame by frame, each frame listed in the previous frame's order and finished by
+// insertion sort; any other table by a counting sort by frame, then a bucket + insertion sort of each frame's
+// run; std::sort past a budget of moves), then each query evaluates blocks of 8 slots outwards from its centre's
+// own slot until its longitudinal window is covered (AVX-512 or AVX2 where the CPU has it, else SSE2 on any
+// x86-64 CPU, plain C++ otherwise; identical results).
 #pragma once
 
 #include <string>
