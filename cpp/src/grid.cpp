@@ -9,6 +9,7 @@
 #include <limits>
 #include <memory>
 #include <new>
+#include <stdexcept>
 #include <string>
 #include <type_traits>
 #include <utility>
@@ -57,6 +58,7 @@ constexpr double kMax = std::numeric_limits<double>::max();
 constexpr Index kBlock = 8;         // slots evaluated at a time
 constexpr Index kPad = 2 * kBlock;  // sentinels on either side of a frame's run
 constexpr Index kMaskCells = 256;   // grids up to this many cells take the bit-set path for unique placement
+constexpr Index kTrackHeads = 8;    // a table with at most N / kTrackHeads track heads is indexed track by track
 
 void check_spec(const GridSpec& s) {
   for (const auto& [name, n] : {std::pair<const char*, Index>{"n_lon", s.n_lon}, {"n_lat", s.n_lat}})
@@ -242,14 +244,26 @@ class RunSorter {
     for (Index i = 0; i < n; ++i)
       rec_[start_[bucket_[i]]++] = {y[i], x[i], lane ? static_cast<Index>(lane[i]) : 0, row[i]};
     insertion_sort();
-    for (Index i = 0; i < n; ++i) {
-      const Rec& v = rec_[i];
-      y[i] = v.y;
-      x[i] = v.x;
-      row[i] = v.row;
-      if (lane) lane[i] = static_cast<LaneT>(v.lane);
-      ix.pos[v.row] = static_cast<Row>(a + i);
-    }
+    store(ix, lanes, a);
+  }
+
+  // Sorts the rows that `list` names (calling its argument with each, every row of the run once), nearly in
+  // order of y already (the previous frame's order), into the slots [a, b): reads their positions from the
+  // table, fills the slots (y, x, lane - base, row) and pos. The same insertion sort with its budget: the order
+  // listed changes only the time taken (and the order of rows with equal y, which no result depends on).
+  template <typename LaneT, typename List>
+  void sort_listed(RoadIndex& ix, LaneT* lanes, const RefVecD& x, const RefVecD& y, const RefVecI& lane, Index a,
+                   Index b, List&& list) {
+    rec_.resize(static_cast<std::size_t>(b - a));
+    Rec* out = rec_.data();
+    Rec* const end = out + (b - a);
+    list([&](Row r) {
+      if (PIP_UNLIKELY(out == end)) throw std::logic_error("place_on_grid: a frame lists more rows than it has");
+      *out++ = {y[r], x[r], lanes ? lane[r] - ix.lane_base : 0, r};
+    });
+    if (out != end) throw std::logic_error("place_on_grid: a frame lists fewer rows than it has");
+    insertion_sort();
+    store(ix, lanes, a);
   }
 
  private:
@@ -259,6 +273,24 @@ class RunSorter {
     Row row;
     bool operator<(const Rec& o) const { return y < o.y; }
   };
+
+  // Writes the sorted records to the slots from a and records each row's slot.
+  template <typename LaneT>
+  void store(RoadIndex& ix, LaneT* lanes, Index a) {
+    const Index n = static_cast<Index>(rec_.size());
+    double* y = ix.y.data() + a;
+    double* x = ix.x.data() + a;
+    Row* row = ix.row.data() + a;
+    LaneT* lane = lanes ? lanes + a : nullptr;
+    for (Index i = 0; i < n; ++i) {
+      const Rec& v = rec_[i];
+      y[i] = v.y;
+      x[i] = v.x;
+      row[i] = v.row;
+      if (lane) lane[i] = static_cast<LaneT>(v.lane);
+      ix.pos[v.row] = static_cast<Row>(a + i);
+    }
+  }
 
   void insertion_sort() {
     const Index n = static_cast<Index>(rec_.size());
@@ -322,23 +354,83 @@ void build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const
                  : static_cast<Index>(ranked[i]);
   };
 
-  // Slots: the run of frame f occupies [first[f], first[f] + count[f]), kPad sentinels on either side.
+  // Slots: the run of frame f occupies [first[f], first[f] + count[f]), kPad sentinels on either side. Heads:
+  // the rows whose table predecessor is not at the frame before theirs (the first row of each track when the
+  // table is in (vehicle, frame) order, as resample_tracks returns it); collected while there are few.
   std::vector<Index> first(static_cast<std::size_t>(F), 0);
-  for (Index i = 0; i < N; ++i) ++first[key(i)];
-  std::vector<std::pair<Index, Index>> runs;
+  const Index max_heads = dense ? N / kTrackHeads : 0;
+  std::vector<Row> heads;
+  Index n_heads = 0;
+  if (dense) {
+    Index before = -2;  // key of the row before
+    for (Index i = 0; i < N; ++i) {
+      const Index k = key(i);
+      ++first[k];
+      if (k != before + 1 && ++n_heads <= max_heads) heads.push_back(static_cast<Row>(i));
+      before = k;
+    }
+  } else {
+    for (Index i = 0; i < N; ++i) ++first[key(i)];
+  }
+  const bool tracks = dense && n_heads <= max_heads;
+  struct Run {
+    Index frame, a, b;  // frame key, slots [a, b)
+  };
+  std::vector<Run> runs;
   Index slots = 0;
   for (Index f = 0; f < F; ++f) {
     const Index c = first[f];
     if (c == 0) continue;
     first[f] = slots + kPad;
-    runs.emplace_back(slots + kPad, slots + kPad + c);
+    runs.push_back({f, slots + kPad, slots + kPad + c});
     slots += c + 2 * kPad;
   }
   ix.y.ensure(slots);
   ix.x.ensure(slots);
   ix.row.ensure(slots);
   ix.pos.ensure(N);
-  const auto fill = [&](auto* lanes) {  // lanes: the lane column of the index, nullptr in Position mode
+  const auto pad = [&](auto* lanes, Index a, Index b) {
+    for (Index k = 1; k <= kPad; ++k) {
+      ix.y[a - k] = -kInf;
+      ix.y[b + k - 1] = kInf;
+      ix.x[a - k] = ix.x[b + k - 1] = 0.0;
+      ix.row[a - k] = ix.row[b + k - 1] = 0;
+      if (lanes) lanes[a - k] = lanes[b + k - 1] = 0;
+    }
+  };
+  RunSorter sorter(scan.y_lo, scan.y_hi);
+  const auto fill_tracks = [&](auto* lanes) {
+    // Frame by frame: a frame's rows are its heads, then the successors (row + 1) of the previous frame's rows
+    // that are at this frame, in the previous frame's order of y: vehicles keep their order from one step to
+    // the next but for overtaking, so the insertion sort has little to do. Every row is listed once: a row that
+    // is not a head follows its predecessor, which is at the frame before. Heads are few: a counting sort.
+    std::vector<Index> head_at(static_cast<std::size_t>(F) + 1, 0);
+    std::vector<std::uint64_t> is_head(static_cast<std::size_t>(N / 64 + 1), 0);
+    for (const Row h : heads) {
+      ++head_at[key(h) + 1];
+      is_head[h >> 6] |= std::uint64_t{1} << (h & 63);
+    }
+    for (Index f = 0; f < F; ++f) head_at[f + 1] += head_at[f];
+    std::vector<Row> by_frame(heads.size());
+    for (const Row h : heads) by_frame[head_at[key(h)]++] = h;  // head_at[f] now ends frame f's heads
+    Index prev_a = 0, prev_b = 0, prev_f = -2;
+    for (const Run& r : runs) {
+      pad(lanes, r.a, r.b);
+      const bool follows = prev_f == r.frame - 1;
+      sorter.sort_listed(ix, lanes, x, y, lane, r.a, r.b, [&](auto&& emit) {
+        for (Index h = r.frame == 0 ? 0 : head_at[r.frame - 1]; h < head_at[r.frame]; ++h) emit(by_frame[h]);
+        if (follows)
+          for (Index t = prev_a; t < prev_b; ++t) {
+            const Row next = ix.row[t] + 1;  // at this frame unless it is a head (or past the table)
+            if (next < N && !(is_head[next >> 6] >> (next & 63) & 1)) emit(next);
+          }
+      });
+      prev_a = r.a;
+      prev_b = r.b;
+      prev_f = r.frame;
+    }
+  };
+  const auto fill_scatter = [&](auto* lanes) {
     // Scatter in table order: consecutive rows of a track land in consecutive frames, so the write cursors in
     // use at any time are few and stay cached.
     for (Index i = 0; i < N; ++i) {
@@ -348,17 +440,16 @@ void build_index(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const
       ix.row[s] = static_cast<Row>(i);
       if (lanes) lanes[s] = static_cast<std::remove_pointer_t<decltype(lanes)>>(lane[i] - ix.lane_base);
     }
-    RunSorter sorter(scan.y_lo, scan.y_hi);
-    for (const auto& [a, b] : runs) {
-      for (Index k = 1; k <= kPad; ++k) {
-        ix.y[a - k] = -kInf;
-        ix.y[b + k - 1] = kInf;
-        ix.x[a - k] = ix.x[b + k - 1] = 0.0;
-        ix.row[a - k] = ix.row[b + k - 1] = 0;
-        if (lanes) lanes[a - k] = lanes[b + k - 1] = 0;
-      }
-      sorter.sort(ix, lanes, a, b);
+    for (const Run& r : runs) {
+      pad(lanes, r.a, r.b);
+      sorter.sort(ix, lanes, r.a, r.b);
     }
+  };
+  const auto fill = [&](auto* lanes) {  // lanes: the lane column of the index, nullptr in Position mode
+    if (tracks)
+      fill_tracks(lanes);
+    else
+      fill_scatter(lanes);
   };
   if (!lane_mode) {
     fill(static_cast<Index*>(nullptr));
@@ -611,17 +702,20 @@ struct Avx2Block {
     __m256d dx[2], dy[2];
   };
 
-  // As near_integer: the products, unless one lane is next to an integer, then the divisions.
-  PIP_AVX2 static __m256d quotient(__m256d v, double c, double inv_c, double n_d) {
-    const __m256d q = _mm256_mul_pd(v, _mm256_set1_pd(inv_c));
-    const __m256d gap = _mm256_andnot_pd(
-        _mm256_set1_pd(-0.0), _mm256_sub_pd(q, _mm256_round_pd(q, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC)));
-    const __m256d near =
-        _mm256_and_pd(_mm256_and_pd(_mm256_cmp_pd(gap, _mm256_set1_pd(1e-12 * (n_d + 2.0)), _CMP_LE_OQ),
-                                    _mm256_cmp_pd(q, _mm256_set1_pd(-2.0), _CMP_GE_OQ)),
-                      _mm256_cmp_pd(q, _mm256_set1_pd(n_d + 2.0), _CMP_LE_OQ));
-    if (PIP_UNLIKELY(_mm256_movemask_pd(near) != 0)) return _mm256_div_pd(v, _mm256_set1_pd(c));
-    return q;
+  // The quotient v / c: the product with 1 / c, and in `near` the lanes where it lies next to an integer (as
+  // near_integer, without its range test: a block with any such lane is evaluated again with the divisions, which
+  // are exact, so a lane far outside the grid that triggers it costs time only); Exact: the division.
+  template <bool Exact>
+  PIP_AVX2 static __m256d quotient(__m256d v, double c, double inv_c, double n_d, __m256d& near) {
+    if constexpr (Exact) {
+      return _mm256_div_pd(v, _mm256_set1_pd(c));
+    } else {
+      const __m256d q = _mm256_mul_pd(v, _mm256_set1_pd(inv_c));
+      const __m256d gap = _mm256_andnot_pd(
+          _mm256_set1_pd(-0.0), _mm256_sub_pd(q, _mm256_round_pd(q, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC)));
+      near = _mm256_or_pd(near, _mm256_cmp_pd(gap, _mm256_set1_pd(1e-12 * (n_d + 2.0)), _CMP_LE_OQ));
+      return q;
+    }
   }
 
   PIP_AVX2 static __m256d in_range(__m256d v, double n_d) {
@@ -629,7 +723,16 @@ struct Avx2Block {
                          _mm256_cmp_pd(v, _mm256_set1_pd(n_d), _CMP_LT_OQ));
   }
 
+  // One test and branch for the whole block: the products, unless a lane of them is next to an integer.
   PIP_AVX2 Lanes eval(Index s, double yc, double xc, std::uint64_t lc) const {
+    __m256d near = _mm256_setzero_pd();
+    const Lanes v = eval_with<false>(s, yc, xc, lc, near);
+    if (PIP_UNLIKELY(_mm256_movemask_pd(near) != 0)) return eval_with<true>(s, yc, xc, lc, near);
+    return v;
+  }
+
+  template <bool Exact>
+  PIP_AVX2 Lanes eval_with(Index s, double yc, double xc, std::uint64_t lc, __m256d& near) const {
     Lanes v;
     __m128i cell[2];
     v.inside = 0;
@@ -637,8 +740,8 @@ struct Avx2Block {
       const Index t = s + 4 * h;
       v.dy[h] = _mm256_sub_pd(_mm256_loadu_pd(y + t), _mm256_set1_pd(yc));
       v.dx[h] = _mm256_sub_pd(_mm256_loadu_pd(x + t), _mm256_set1_pd(xc));
-      const __m256d r =
-          quotient(_mm256_add_pd(v.dy[h], _mm256_set1_pd(g.half_lon)), g.cell_lon, g.inv_cell_lon, g.n_lon_d);
+      const __m256d r = quotient<Exact>(_mm256_add_pd(v.dy[h], _mm256_set1_pd(g.half_lon)), g.cell_lon, g.inv_cell_lon,
+                                        g.n_lon_d, near);
       __m256d inside = in_range(r, g.n_lon_d);
       __m128i col;
       if constexpr (LaneMode) {
@@ -655,8 +758,8 @@ struct Avx2Block {
         inside = _mm256_and_pd(inside, _mm256_castsi256_pd(in_lane));
         col = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(cu, _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6)));
       } else {
-        const __m256d k =
-            quotient(_mm256_add_pd(v.dx[h], _mm256_set1_pd(g.half_lat)), g.cell_lat, g.inv_cell_lat, g.n_lat_d);
+        const __m256d k = quotient<Exact>(_mm256_add_pd(v.dx[h], _mm256_set1_pd(g.half_lat)), g.cell_lat,
+                                          g.inv_cell_lat, g.n_lat_d, near);
         inside = _mm256_and_pd(inside, in_range(k, g.n_lat_d));
         col = _mm256_cvttpd_epi32(k);  // out-of-range lanes convert to a defined indefinite value, masked off
       }
@@ -669,13 +772,17 @@ struct Avx2Block {
     return v;
   }
 
+  // The permutation that packs the lanes set in `inside` to the front, in order.
+  PIP_AVX2 static __m256i packing(unsigned inside) {
+    return _mm256_and_si256(_mm256_srlv_epi32(_mm256_set1_epi32(static_cast<int>(kCompress.lanes8[inside])),
+                                              _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28)),
+                            _mm256_set1_epi32(15));
+  }
+
   // Appends the slots inside to the candidates (compressed by table; the stores run up to a block past the end).
   PIP_AVX2 void operator()(Index s, double yc, double xc, std::uint64_t lc, Candidates& c) const {
     const Lanes v = eval(s, yc, xc, lc);
-    const __m256i perm =
-        _mm256_and_si256(_mm256_srlv_epi32(_mm256_set1_epi32(static_cast<int>(kCompress.lanes8[v.inside])),
-                                           _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28)),
-                         _mm256_set1_epi32(15));
+    const __m256i perm = packing(v.inside);
     const Index n = c.size;
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(c.cell.data() + n), _mm256_permutevar8x32_epi32(v.cell, perm));
     _mm256_storeu_si256(
@@ -1155,67 +1262,209 @@ bool cpu_has_avx512() { return false; }
 #endif
 
 #if PIP_GRID_AVX2
-// The AVX2 query loop: the candidates are collected block by block (general path); up to 8 of them, the common
-// case, are ordered in a register: keys cell * 8 + lane (free lanes: INT32_MAX) sorted by the first 6 steps of
-// the bitonic network; with no two candidates in one cell the first n keys are the answer, written with
-// full-width stores (the output keeps 8 entries of slack). More candidates, or cells shared by several rows,
-// take the general ordering.
+// One step of the bitonic network on 8 int32 lanes: each lane meets its partner lane ^ J and keeps the minimum,
+// or the maximum in the lanes set in TakesMax (immediate shuffles and blends: no constant registers).
+template <int J, int TakesMax>
+PIP_AVX2 inline __m256i sort8_step(__m256i key) {
+  __m256i other;
+  if constexpr (J == 1)
+    other = _mm256_shuffle_epi32(key, _MM_SHUFFLE(2, 3, 0, 1));
+  else if constexpr (J == 2)
+    other = _mm256_shuffle_epi32(key, _MM_SHUFFLE(1, 0, 3, 2));
+  else
+    other = _mm256_permute2x128_si256(key, key, 0x01);
+  return _mm256_blend_epi32(_mm256_min_epi32(key, other), _mm256_max_epi32(key, other), TakesMax);
+}
+
+// The bitonic network for 8 int32 lanes, ascending: steps (k, j) = (2, 1), (4, 2), (4, 1), (8, 4), (8, 2),
+// (8, 1); lane i takes the maximum where (i & j != 0) != (i & k != 0).
+// Descending: lanes 8-15 of the 16-lane network, whose (8, j) steps take the other side.
+template <bool Descending = false>
+PIP_AVX2 inline __m256i sort8(__m256i key) {
+  key = sort8_step<1, 0x66>(key);
+  key = sort8_step<2, 0x3C>(key);
+  key = sort8_step<1, 0x5A>(key);
+  key = sort8_step<4, Descending ? 0x0F : 0xF0>(key);
+  key = sort8_step<2, Descending ? 0x33 : 0xCC>(key);
+  return sort8_step<1, Descending ? 0x55 : 0xAA>(key);
+}
+
+// The bitonic network for 16 int32 lanes in two registers (lanes 0-7 in a, 8-15 in b), ascending: a sorted up
+// and b down make a bitonic sequence, merged by the steps (16, 8) (a keeps the minima), (16, 4), (16, 2), (16, 1).
+PIP_AVX2 inline void sort16(__m256i& a, __m256i& b) {
+  a = sort8(a);
+  b = sort8<true>(b);
+  const __m256i lo = _mm256_min_epi32(a, b);
+  b = _mm256_max_epi32(a, b);
+  a = lo;
+  a = sort8_step<1, 0xAA>(sort8_step<2, 0xCC>(sort8_step<4, 0xF0>(a)));
+  b = sort8_step<1, 0xAA>(sort8_step<2, 0xCC>(sort8_step<4, 0xF0>(b)));
+}
+
+// Writes entries [0, 8) of query q at o: the rows (uint32) and cells (int32) of two 4-lane halves.
+PIP_AVX2 inline void store8(Index q, __m256i other, __m256i cells, Index* oq, Index* oo, Index* oc) {
+  const __m256i qv = _mm256_set1_epi64x(q);
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oq), qv);
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oq + 4), qv);
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oo), _mm256_cvtepu32_epi64(_mm256_castsi256_si128(other)));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oo + 4), _mm256_cvtepu32_epi64(_mm256_extracti128_si256(other, 1)));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oc), _mm256_cvtepi32_epi64(_mm256_castsi256_si128(cells)));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(oc + 4), _mm256_cvtepi32_epi64(_mm256_extracti128_si256(cells, 1)));
+}
+
+// The AVX2 query loop. The common case, a window within two blocks on either side of the centre with at most 8
+// candidates a side, stays in registers: each side's cells and rows are packed into two registers block by block;
+// up to 8 in all are ordered in one register (keys cell * 8 + lane, free lanes INT32_MAX, the 8-lane bitonic
+// network), 9 to 16 in two (keys cell * 16 + lane, the 16-lane network). With no two candidates in one cell the
+// first n keys are the answer, written with full-width stores (the output keeps 16 entries of slack); cells
+// shared by several rows are settled by the distance rule on the spot. Wider windows, or more candidates, go
+// through the general path.
 template <bool LaneMode, typename LaneT>
 PIP_AVX2 PIP_FLATTEN void place_avx2(const RoadIndex& ix, const RefVecI& centres, const GridSpec& spec, Output& out) {
   QueryPlacer<LaneMode, Avx2Block<LaneMode, LaneT>> placer(ix, spec);
   const Geometry& g = placer.geometry();
-  const Candidates& c = placer.candidates();
+  const Avx2Block<LaneMode, LaneT>& block = placer.block();
   const LaneT* lanes = LaneMode ? ix.lanes<LaneT>() : nullptr;
-  const bool fast = static_cast<Index>(g.n_lon) * g.n_lat < (Index{1} << 27);  // cell * 8 + 7 < INT32_MAX
-  constexpr int kSteps = 6;  // the steps of the network that sort lanes 0-7
-  __m256i net_perm[kSteps], net_max[kSteps];
-  for (int k = 0; k < kSteps; ++k) {
-    net_perm[k] = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(kSortNet16.perm[k]));
-    const __m256i bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
-    net_max[k] = _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(kSortNet16.takes_max[k]), bit), bit);
-  }
+  const bool fast = static_cast<Index>(g.n_lon) * g.n_lat < (Index{1} << 27);  // cell * 16 + 15 < INT32_MAX
   const __m256i lane_id = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  const __m256i lane_bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+  const __m256i nibble = _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28);
   const __m256i previous = _mm256_setr_epi32(0, 0, 1, 2, 3, 4, 5, 6);
   const __m256i none = _mm256_set1_epi32(std::numeric_limits<std::int32_t>::max());
+  const double* sy = ix.y.data();
+  const Row* srow = ix.row.data();
+  const bool unique = spec.unique;
+  // Up to 16 candidates sorted by cell, some cells shared by several rows: each such group ordered by distance,
+  // then row (the same d2 as the general path, from the same copies of x and y), the first kept if unique.
+  struct {
+    alignas(32) std::int32_t cell[16];
+    alignas(32) Row row[16];
+  } sorted;
+  const auto settle = [&](Index q, const Centre& w, unsigned n) {
+    Index* oq = out.p.query.data() + out.size;
+    Index* oo = out.p.other.data() + out.size;
+    Index* oc = out.p.cell.data() + out.size;
+    Index m = 0;
+    for (unsigned i = 0, j; i < n; i = j) {
+      for (j = i + 1; j < n && sorted.cell[j] == sorted.cell[i];) ++j;
+      Candidate group[16];
+      for (unsigned k = i; k < j; ++k) {
+        const Index slot = ix.pos[sorted.row[k]];
+        const double dx = ix.x[slot] - w.xc, dy = sy[slot] - w.yc;
+        group[k - i] = Candidate{sorted.cell[k], sorted.row[k], dx * dx + dy * dy};
+      }
+      sort_candidates(group, j - i);
+      for (unsigned k = 0; k < (unique ? 1u : j - i); ++k) {
+        oq[m] = q;
+        oo[m] = group[k].row;
+        oc[m] = group[k].cell;
+        ++m;
+      }
+    }
+    out.size += m;
+  };
   const Index Q = centres.size();
   for (Index q = 0; q < Q; ++q) {
     if (q + kAhead < Q) prefetch_centre(ix, lanes, ix.pos[centres[q + kAhead]]);
-    placer.collect(Centre(ix, g, lanes, ix.pos[centres[q]]));
-    const Index n = c.size;
-    if (fast && n <= 8) {
-      const __m256i used = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(n)), lane_id);
-      const __m256i cells = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(c.cell.data()));
-      __m256i key = _mm256_blendv_epi8(none, _mm256_add_epi32(_mm256_slli_epi32(cells, 3), lane_id), used);
-      for (int k = 0; k < kSteps; ++k) {
-        const __m256i other = _mm256_permutevar8x32_epi32(key, net_perm[k]);
-        key = _mm256_blendv_epi8(_mm256_min_epi32(key, other), _mm256_max_epi32(key, other), net_max[k]);
-      }
+    const Centre w(ix, g, lanes, ix.pos[centres[q]]);
+    if (!fast || sy[w.p + 2 * kBlock] <= w.yhi || sy[w.p - 2 * kBlock] >= w.ylo) {
+      placer.place(q, w, out);
+      continue;
+    }
+    // Two blocks either side at most. The cells and rows of the slots inside are packed into the next free
+    // lanes of two registers per side (the block's packing permutation shifted by the lanes in use, then a
+    // blend), while they fit: up to 8 a side.
+    const __m256i zero = _mm256_setzero_si256();
+    __m256i cells[2] = {zero, zero}, rows[2] = {zero, zero};
+    unsigned used[2] = {0, 0};
+    const auto add = [&](int side, Index s) PIP_AVX2 {
+      const auto v = block.eval(s, w.yc, w.xc, w.lc);
+      const unsigned n = used[side], k = static_cast<unsigned>(_mm_popcnt_u32(v.inside));
+      if (n + k > 8) return false;
+      const auto shifted = static_cast<std::uint32_t>(std::uint64_t{kCompress.lanes8[v.inside]} << (4 * n));
+      const __m256i perm = _mm256_and_si256(_mm256_srlv_epi32(_mm256_set1_epi32(static_cast<int>(shifted)), nibble),
+                                            _mm256_set1_epi32(15));
+      const unsigned to = ((1u << (n + k)) - 1) ^ ((1u << n) - 1);
+      const __m256i sel =
+          _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(static_cast<int>(to)), lane_bit), lane_bit);
+      cells[side] = _mm256_blendv_epi8(cells[side], _mm256_permutevar8x32_epi32(v.cell, perm), sel);
+      rows[side] = _mm256_blendv_epi8(
+          rows[side], _mm256_permutevar8x32_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(srow + s)), perm),
+          sel);
+      used[side] = n + k;
+      return true;
+    };
+    bool fits = add(0, w.p + 1) && add(1, w.p - kBlock);
+    if (fits && sy[w.p + kBlock] <= w.yhi) fits = add(0, w.p + 1 + kBlock);
+    if (fits && sy[w.p - kBlock] >= w.ylo) fits = add(1, w.p - 2 * kBlock);
+    const unsigned n = used[0] + used[1];
+    if (fits && n <= 8) {
+      // One register: the backward side's lanes moved behind the forward side's; keys cell * 8 + lane.
+      const __m256i from = _mm256_sub_epi32(lane_id, _mm256_set1_epi32(static_cast<int>(used[0])));
+      const __m256i forward = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(used[0])), lane_id);
+      const __m256i c = _mm256_blendv_epi8(_mm256_permutevar8x32_epi32(cells[1], from), cells[0], forward);
+      const __m256i r = _mm256_blendv_epi8(_mm256_permutevar8x32_epi32(rows[1], from), rows[0], forward);
+      const __m256i in_use = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(n)), lane_id);
+      const __m256i key = sort8(_mm256_blendv_epi8(none, _mm256_add_epi32(_mm256_slli_epi32(c, 3), lane_id), in_use));
       const __m256i sorted_cells = _mm256_srai_epi32(key, 3);
       const unsigned later = ((1u << n) - 1) & ~1u;
       const __m256i same = _mm256_cmpeq_epi32(sorted_cells, _mm256_permutevar8x32_epi32(sorted_cells, previous));
+      const __m256i other = _mm256_permutevar8x32_epi32(r, _mm256_and_si256(key, _mm256_set1_epi32(7)));
+      out.reserve(out.size + 16);
       if (!PIP_UNLIKELY(static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(same))) & later)) {
         // One row per cell: the sorted keys are the answer.
-        const __m256i rows = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(c.row.data()));
-        const __m256i other = _mm256_permutevar8x32_epi32(rows, _mm256_and_si256(key, _mm256_set1_epi32(7)));
-        out.reserve(out.size + 8);
+        store8(q, other, sorted_cells, out.p.query.data() + out.size, out.p.other.data() + out.size,
+               out.p.cell.data() + out.size);
+        out.size += n;
+      } else {
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.cell), sorted_cells);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.row), other);
+        settle(q, w, n);
+      }
+      continue;
+    } else if (fits) {
+      // 9 to 16: keys cell * 16 + lane over both registers (the backward side's lanes 8-15), the 16-lane network.
+      const auto keys = [&](int side) PIP_AVX2 {
+        const __m256i in_use = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(used[side])), lane_id);
+        const __m256i lane = _mm256_add_epi32(lane_id, _mm256_set1_epi32(8 * side));
+        return _mm256_blendv_epi8(none, _mm256_add_epi32(_mm256_slli_epi32(cells[side], 4), lane), in_use);
+      };
+      __m256i ka = keys(0), kb = keys(1);
+      sort16(ka, kb);
+      const __m256i ca = _mm256_srai_epi32(ka, 4), cb = _mm256_srai_epi32(kb, 4);
+      const __m256i before_b = _mm256_blend_epi32(_mm256_permutevar8x32_epi32(cb, previous),
+                                                  _mm256_permutevar8x32_epi32(ca, _mm256_set1_epi32(7)), 0x01);
+      const unsigned same =
+          static_cast<unsigned>(_mm256_movemask_ps(
+              _mm256_castsi256_ps(_mm256_cmpeq_epi32(ca, _mm256_permutevar8x32_epi32(ca, previous))))) |
+          static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(cb, before_b)))) << 8;
+      const unsigned later = ((1u << n) - 1) & ~1u;
+      // The row of key lane l: lane l & 7 of the forward (l < 8) or backward register.
+      const auto row_of = [&](__m256i key) PIP_AVX2 {
+        const __m256i lane = _mm256_and_si256(key, _mm256_set1_epi32(15));
+        return _mm256_blendv_epi8(_mm256_permutevar8x32_epi32(rows[0], lane),
+                                  _mm256_permutevar8x32_epi32(rows[1], lane),
+                                  _mm256_cmpgt_epi32(lane, _mm256_set1_epi32(7)));
+      };
+      const __m256i ra = row_of(ka), rb = row_of(kb);
+      out.reserve(out.size + 16);
+      if (!PIP_UNLIKELY(same & later)) {
         Index* oq = out.p.query.data() + out.size;
         Index* oo = out.p.other.data() + out.size;
         Index* oc = out.p.cell.data() + out.size;
-        const __m256i qv = _mm256_set1_epi64x(q);
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oq), qv);
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oq + 4), qv);
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oo), _mm256_cvtepu32_epi64(_mm256_castsi256_si128(other)));
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oo + 4),
-                            _mm256_cvtepu32_epi64(_mm256_extracti128_si256(other, 1)));
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oc),
-                            _mm256_cvtepi32_epi64(_mm256_castsi256_si128(sorted_cells)));
-        _mm256_storeu_si256(reinterpret_cast<__m256i*>(oc + 4),
-                            _mm256_cvtepi32_epi64(_mm256_extracti128_si256(sorted_cells, 1)));
+        store8(q, ra, ca, oq, oo, oc);
+        store8(q, rb, cb, oq + 8, oo + 8, oc + 8);
         out.size += n;
-        continue;
+      } else {
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.cell), ca);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.cell + 8), cb);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.row), ra);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.row + 8), rb);
+        settle(q, w, n);
       }
+      continue;
     }
-    placer.emit(q, out);
+    placer.place(q, w, out);  // more than 8 candidates a side: the general path
   }
 }
 
@@ -1348,6 +1597,17 @@ Path active_path() {
   return static_cast<Path>(std::min(static_cast<int>(best_path()), g_path_limit.load(std::memory_order_relaxed)));
 }
 
+// The calling thread's index storage, kept between calls. Reached through this function, not named in
+// place_on_grid: GCC would otherwise specialise the query loops on the thread-local's address and look it up
+// (a call to __tls_get_addr in a shared library) once per query.
+#if defined(__GNUC__) || defined(__clang__)
+__attribute__((noinline))
+#endif
+RoadIndex& thread_index() {
+  thread_local RoadIndex kept;
+  return kept;
+}
+
 // The checks of place_on_grid before its row scan (which also tells whether the positions are finite).
 void check_sizes(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const GridSpec& spec) {
   check_spec(spec);
@@ -1391,14 +1651,13 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
   check_centres(centres, N);
   if (centres.size() == 0) return GridPlacement{VecI(0), VecI(0), VecI(0)};
 
-  thread_local RoadIndex kept;
+  RoadIndex& ix = thread_index();
   struct Keep {  // the storage stays for the thread's next call unless it is large
     RoadIndex& ix;
     ~Keep() {
       if (ix.bytes() > kKeepIndexBytes) ix.release();
     }
-  } keep{kept};
-  RoadIndex& ix = kept;
+  } keep{ix};
   build_index(frame, x, y, lane, lane_mode, scan, ix);
   Output out;
   out.reserve(std::max<Index>(1024, 8 * centres.size()));
