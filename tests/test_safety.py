@@ -270,3 +270,33 @@ def test_a_car_pulling_away_in_the_next_lane_leaves_room_for_a_change_a_slower_o
     # the same car in the ego's own lane is checked braking from now: holding speed 7 m behind it breaks the rule
     same_lane = _margin(lat, [(LANES[1], 12.0, 0.0, 30.0)])
     assert same_lane[_hold(lat, 25.0)] < 0
+
+
+def test_a_lane_change_leaves_room_for_the_vehicle_behind_in_the_new_lane():
+    options = GapOptions()
+    lat = _lattice(20.0)
+    left = lat.lane_offset == -1
+    hold = _hold(lat, 20.0)
+    fast_close = _margin(lat, [(LANES[0], -10.0, 0.0, 27.0)], options)  # 7 m/s faster, 5 m between the boxes now
+    assert (fast_close[left] < 0).all() and fast_close[hold] == np.inf  # no change in front of it; the lane is kept
+    far = _margin(lat, [(LANES[0], -120.0, 0.0, 27.0)], options)
+    assert (far[left] >= 0).any()
+    # the margin at a change's entering step is the gap minus min_gap + dv reaction + dv^2 / (2 decel)
+    i = int(np.flatnonzero(left)[0])
+    future = slice(1, None) if lat.times[0] == 0 else slice(None)
+    times, pos, v = lat.times[future], lat.position[i, future], lat.velocity[i, future, 1]
+    overlap = np.abs(pos[:, 0] - LANES[0]) < 0.5 * (EGO[1] + CAR[1])
+    steps = np.flatnonzero(overlap & (times <= times[int(np.argmax(overlap))] + options.horizon + 1e-9))
+    gap = pos[steps, 1] - (-120.0 + 27.0 * times[steps]) - 0.5 * (EGO[0] + CAR[0])
+    dv = np.maximum(27.0 - v[steps], 0.0)
+    need = options.min_gap + dv * options.follower_reaction + dv**2 / (2 * options.follower_decel)
+    assert far[i] == pytest.approx((gap - need).min())
+    # a slower vehicle just behind, already clear of the ego by more than min_gap, leaves room to changes that do
+    # not brake in front of it
+    slow = _margin(lat, [(LANES[0], -9.0, 0.0, 15.0)], options)
+    assert (slow[left & (lat.target_speed >= 20.0)] >= 0).all()
+    # a vehicle behind in the ego's own lane is its follower, not checked; follower_decel None: none is
+    assert np.all(_margin(lat, [(LANES[1], -8.0, 0.0, 27.0)], options) == np.inf)
+    assert np.all(_margin(lat, [(LANES[0], -10.0, 0.0, 27.0)], GapOptions(follower_decel=None)) == np.inf)
+    with pytest.raises(ValueError, match="follower_decel"):
+        _margin(lat, [(LANES[0], -10.0, 0.0, 27.0)], GapOptions(follower_decel=0.0))

@@ -20,6 +20,10 @@ last two history samples, lateral speed, size), like the safe distance of SUMO's
   the entering step, the target holding its speed until t_e - ``horizon`` and braking from then. Until then the
   ego is still in its own lane and the next cycles can keep it there if that vehicle brakes (for a target in the
   ego's lane, t_e = 0: braking from now, as above);
+* a vehicle behind the ego in a lane the plan changes into (first met across at a later step t_e), at its speed
+  held, must have room to settle in behind the ego: at the overlapping steps from t_e for ``horizon``, at least
+  ``min_gap`` + dv ``follower_reaction`` + dv^2 / (2 ``follower_decel``) between the boxes, dv >= 0 how much faster
+  it is than the ego (a lane change must not ask it for more than comfortable braking after a human reaction);
 * the plan's margin is the smallest (gap - required) over its in-path targets and checked steps (+inf with none).
 
 Replanning every cycle makes the first steps the ones that matter: a plan whose first steps keep the margin can be
@@ -53,6 +57,11 @@ class GapOptions:
     """[s] plan steps checked (at least the first)."""
     lateral_lookahead: float = 1.0
     """[s] a target's lateral position is extrapolated with its lateral speed for at most this long."""
+    follower_reaction: float = 1.0
+    """[s] a vehicle behind in the lane a plan changes into: how long it takes to react to the ego's arrival."""
+    follower_decel: "float | None" = 3.0
+    """[m/s^2] the braking that vehicle is asked for at most (comfortable, below SUMO's cars' 4.5); None: vehicles
+    behind are not checked."""
     prune: bool = True
     """:class:`~pip_native.planning.Planner` predicts and scores only the candidates the choice could take (those
     that keep the margin, or, when none does, those within GAP_TIE of the largest) and the safe fallback: the
@@ -63,8 +72,10 @@ class GapOptions:
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"`gap_options.{name}` must be a bool; got {type(getattr(self, name)).__name__}")
         for name, value in asdict(self).items():
-            if name not in ("enabled", "prune"):
-                as_scalar(f"gap_options.{name}", value, minimum=0.0, positive=name == "leader_decel")
+            if name not in ("enabled", "prune") and not (name == "follower_decel" and value is None):
+                as_scalar(
+                    f"gap_options.{name}", value, minimum=0.0, positive=name in ("leader_decel", "follower_decel")
+                )
         return self
 
 
@@ -126,7 +137,15 @@ def gap_margin(
     overlap = (np.abs(pos[:, None, :, 0] - lateral[None]) < half_width[None, :, None]) | (
         np.abs(pos[:, None, :, 0] - target_position[None, :, 0, None]) < half_width[None, :, None]
     )  # (N, M, T)
-    in_path = overlap.any(axis=2) & (target_position[None, :, 1] > y0[:, None])  # (N, M)
+    ahead = target_position[None, :, 1] > y0[:, None]  # (N, M)
+    in_path = overlap.any(axis=2) & ahead
+    if options.follower_decel is not None:
+        out = np.minimum(
+            out,
+            _follower_margin(
+                pos, speed, times, overlap, ahead, target_position, target_velocity, ego_size, target_size, options
+            ),
+        )
     if not in_path.any():
         return out
     # when the plan enters the target's lane: its first overlapping step (now for a target in the ego's lane)
@@ -149,4 +168,28 @@ def gap_margin(
         - (v_lead * v_lead / (2.0 * options.leader_decel))
     )
     margin = np.where(checked, gap - required, np.inf).min(axis=2)  # (N, M)
-    return np.where(in_path, margin, np.inf).min(axis=1)
+    return np.minimum(out, np.where(in_path, margin, np.inf).min(axis=1))
+
+
+def _follower_margin(
+    pos, speed, times, overlap, ahead, target_position, target_velocity, ego_size, target_size, options
+):
+    """(N,) the margin [m] that each plan leaves the vehicles behind it in a lane it changes into (+inf with none):
+    a target behind the ego now that the plan first meets across at a later step t_e (not at its first step: a
+    vehicle behind in the ego's own lane is not checked), at its speed held, must be at least ``min_gap`` +
+    dv ``follower_reaction`` + dv^2 / (2 ``follower_decel``) behind the ego's box at the overlapping steps from t_e
+    for ``horizon`` (dv = how much faster it is than the ego then, >= 0): it can still settle in behind the ego
+    braking at ``follower_decel`` at most after reacting."""
+    joins = overlap.any(axis=2) & ~overlap[:, :, 0] & ~ahead  # (N, M)
+    n = pos.shape[0]
+    if not joins.any():
+        return np.full(n, np.inf)
+    enter = times[overlap.argmax(axis=2)]  # (N, M)
+    checked = overlap & (times[None, None] <= enter[..., None] + max(options.horizon, 0.0) + 1e-9)
+    v_f = np.maximum(target_velocity[:, 1], 0.0)
+    y_f = target_position[:, 1, None] + v_f[:, None] * times[None]  # (M, T) at its speed
+    gap = pos[:, None, :, 1] - y_f[None] - (0.5 * (ego_size[0] + target_size[:, 0]))[None, :, None]  # (N, M, T)
+    dv = np.maximum(v_f[None, :, None] - speed[:, None, :], 0.0)
+    required = options.min_gap + dv * options.follower_reaction + dv * dv / (2.0 * options.follower_decel)
+    margin = np.where(checked, gap - required, np.inf).min(axis=2)
+    return np.where(joins, margin, np.inf).min(axis=1)
