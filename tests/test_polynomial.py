@@ -178,13 +178,43 @@ def test_out_buffer(rng):
 
 
 def test_pip_fast_path_matches_generic_path(rng):
-    # 6 knots x 25 steps x 2 axes takes the hand-vectorised path; 7 plans with 3 axes padded away take the generic
-    # one: the same values, bit for bit.
+    # 6 knots x 25 steps x 2 axes at times not symmetric about the middle one take the hand-vectorised map; 7 plans
+    # with 3 axes padded away take the generic one: the same values, bit for bit.
     w = rng.normal(scale=30.0, size=(9, 6, 2))
-    fast = kernels.quintic_fit(KNOTS, w, EVAL)
+    uneven = EVAL.copy()
+    uneven[3] += 0.01
+    fast = kernels.quintic_fit(KNOTS, w, uneven)
     w4 = np.concatenate([w, np.zeros((9, 6, 2))], axis=2)
-    generic = kernels.quintic_fit(KNOTS, w4, EVAL)[:, :, :2]
+    generic = kernels.quintic_fit(KNOTS, w4, uneven)[:, :, :2]
     np.testing.assert_array_equal(fast, generic)
+    np.testing.assert_allclose(fast, reference.quintic_fit(KNOTS, w, uneven), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("derivative", [0, 1, 2])
+@pytest.mark.parametrize(
+    "knots, times",
+    [
+        (KNOTS, EVAL),  # the PiP plan
+        (np.array([0.0, 0.7, 1.3, 2.0, 3.1, 4.2]), EVAL),  # uneven knots
+        (KNOTS, np.linspace(-1.0, 7.0, 25)),  # extrapolated on both sides
+        (KNOTS + 1e3, EVAL[::-1] + 1e3),  # far from 0, descending
+    ],
+)
+def test_pip_symmetric_path_matches_generic_path(rng, knots, times, derivative):
+    # At times symmetric about the middle one the PiP plan is evaluated from its Taylor coefficients there (another
+    # factorisation of the same map): the generic path's and the twin's values within the parity tolerance, float32
+    # too, and a NaN waypoint still refused.
+    w = rng.normal(scale=30.0, size=(9, 6, 2))
+    fast = kernels.quintic_fit(knots, w, times, derivative)
+    w4 = np.concatenate([w, np.zeros((9, 6, 2))], axis=2)
+    generic = kernels.quintic_fit(knots, w4, times, derivative)[:, :, :2]
+    np.testing.assert_allclose(fast, generic, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fast, reference.quintic_fit(knots, w, times, derivative), rtol=1e-9, atol=1e-9)
+    f32 = kernels.quintic_fit(knots, w, times, derivative, dtype=np.float32)
+    np.testing.assert_array_equal(f32, fast.astype(np.float32))
+    w[4, 2, 1] = np.nan
+    with pytest.raises(ValueError, match="`waypoints` has a non-finite"):
+        kernels.quintic_fit(knots, w, times, derivative)
 
 
 def test_fit_follows_changed_times(rng):

@@ -3,6 +3,7 @@
 #include <Eigen/Dense>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <vector>
 
 #include "pip/simd.hpp"
@@ -277,6 +278,119 @@ PIP_ALWAYS_INLINE double fit_rows_pip_portable(const double* __restrict V, const
   return probe[0] + probe[1];
 }
 
+// The PiP plan at times symmetric about the middle one (t_12 -/+ u_k, k = 1..12, as 0.2 ... 5.0 s), from the Taylor
+// coefficients e_0..e_5 of the fitted polynomial (or its derivative) about t_12, each a 6-term map of the waypoints:
+// with A_k = e_0 + e_2 u_k^2 + e_4 u_k^4 and B_k = e_1 u_k + e_3 u_k^3 + e_5 u_k^5, the values are A_k + B_k at
+// t_12 + u_k and A_k - B_k at t_12 - u_k: 5 products and 6 sums per pair of steps instead of 12 and 10, and the
+// map (66 operations per plan) small enough for L1. One (x, y) pair per 128-bit register; `C2` (36 entries, m-major)
+// and `U2` (12 x (u, u^2, u^3, u^4, u^5)) hold every constant twice, one per axis. The same operations in every
+// version (SSE2, the same code VEX-encoded for AVX2 CPUs, portable C++), so the result does not depend on the CPU.
+// The probe is the sum of waypoint * 0 (see fit_rows_tiled).
+constexpr int kPipT = 25, kPipMid = 12;
+
+struct SymmetricMap {
+  alignas(16) double C2[2 * kPipK * kPipK];  // e_m = sum_k C(m, k) w_k at [2 (6 m + k)], twice
+  alignas(16) double U2[2 * 5 * kPipMid];    // u_k^j, j = 1..5, at [2 (5 (k - 1) + j - 1)], twice
+};
+
+#if defined(__SSE2__)
+template <typename Out>
+PIP_ALWAYS_INLINE void store_pair(Out* o, int t, __m128d v) {
+  if constexpr (sizeof(Out) == sizeof(double))
+    _mm_storeu_pd(reinterpret_cast<double*>(o) + 2 * t, v);
+  else
+    _mm_store_sd(reinterpret_cast<double*>(o + 2 * t), _mm_castps_pd(_mm_cvtpd_ps(v)));
+}
+
+template <typename Out>
+PIP_ALWAYS_INLINE double fit_rows_symmetric_sse2(const SymmetricMap& map, const double* __restrict W, Out* __restrict O,
+                                                 Index B) {
+  const double* __restrict C2 = map.C2;
+  const double* __restrict U2 = map.U2;
+  __m128d probe = _mm_setzero_pd();
+  const __m128d zero = _mm_setzero_pd();
+  for (Index b = 0; b < B; ++b) {
+    const double* w = W + b * 12;
+    __m128d wk[kPipK];
+    for (int k = 0; k < kPipK; ++k) {
+      wk[k] = _mm_loadu_pd(w + 2 * k);
+      probe = _mm_add_pd(probe, _mm_mul_pd(wk[k], zero));
+    }
+    __m128d e[kPipK];
+    for (int m = 0; m < kPipK; ++m) {
+      __m128d acc = _mm_mul_pd(_mm_load_pd(C2 + 2 * (m * kPipK)), wk[0]);
+      for (int k = 1; k < kPipK; ++k) acc = _mm_add_pd(acc, _mm_mul_pd(_mm_load_pd(C2 + 2 * (m * kPipK + k)), wk[k]));
+      e[m] = acc;
+    }
+    Out* o = O + b * kPipTD;
+    store_pair(o, kPipMid, e[0]);
+    for (int k = 1; k <= kPipMid; ++k) {
+      const double* u = U2 + 10 * (k - 1);
+      const __m128d even =
+          _mm_add_pd(_mm_add_pd(e[0], _mm_mul_pd(e[2], _mm_load_pd(u + 2))), _mm_mul_pd(e[4], _mm_load_pd(u + 6)));
+      const __m128d odd = _mm_add_pd(_mm_add_pd(_mm_mul_pd(e[1], _mm_load_pd(u)), _mm_mul_pd(e[3], _mm_load_pd(u + 4))),
+                                     _mm_mul_pd(e[5], _mm_load_pd(u + 8)));
+      store_pair(o, kPipMid + k, _mm_add_pd(even, odd));
+      store_pair(o, kPipMid - k, _mm_sub_pd(even, odd));
+    }
+  }
+  alignas(16) double p[2];
+  _mm_store_pd(p, probe);
+  return p[0] + p[1];
+}
+#endif
+
+#if PIP_HAVE_X86_DISPATCH
+// The SSE2 kernel compiled for AVX2 (three-operand VEX forms, fewer moves): 128-bit operations stay the fastest
+// on CPUs that split 256-bit ones (AMD Zen 1), and the results are those of the SSE2 kernel.
+template <typename Out>
+__attribute__((target("avx2"))) double fit_rows_symmetric_avx2(const SymmetricMap& map, const double* __restrict W,
+                                                               Out* __restrict O, Index B) {
+  return fit_rows_symmetric_sse2(map, W, O, B);
+}
+#endif
+
+// The same operations in portable C++ (other architectures).
+template <typename Out>
+PIP_ALWAYS_INLINE double fit_rows_symmetric_portable(const SymmetricMap& map, const double* __restrict W,
+                                                     Out* __restrict O, Index B) {
+  double probe[2] = {0.0, 0.0};
+  for (Index b = 0; b < B; ++b) {
+    const double* w = W + b * 12;
+    Out* o = O + b * kPipTD;
+    for (int d = 0; d < 2; ++d) {
+      for (int k = 0; k < kPipK; ++k) probe[d] += w[2 * k + d] * 0.0;
+      double e[kPipK];
+      for (int m = 0; m < kPipK; ++m) {
+        double acc = map.C2[2 * (m * kPipK)] * w[d];
+        for (int k = 1; k < kPipK; ++k) acc += map.C2[2 * (m * kPipK + k)] * w[2 * k + d];
+        e[m] = acc;
+      }
+      o[2 * kPipMid + d] = static_cast<Out>(e[0]);
+      for (int k = 1; k <= kPipMid; ++k) {
+        const double* u = map.U2 + 10 * (k - 1);
+        const double even = (e[0] + e[2] * u[2]) + e[4] * u[6];
+        const double odd = (e[1] * u[0] + e[3] * u[4]) + e[5] * u[8];
+        o[2 * (kPipMid + k) + d] = static_cast<Out>(even + odd);
+        o[2 * (kPipMid - k) + d] = static_cast<Out>(even - odd);
+      }
+    }
+  }
+  return probe[0] + probe[1];
+}
+
+template <typename Out>
+double fit_rows_symmetric(const SymmetricMap& map, const double* W, Out* O, Index B) {
+#if PIP_HAVE_X86_DISPATCH
+  if (__builtin_cpu_supports("avx2")) return fit_rows_symmetric_avx2(map, W, O, B);
+#endif
+#if defined(__SSE2__)
+  return fit_rows_symmetric_sse2(map, W, O, B);
+#else
+  return fit_rows_symmetric_portable(map, W, O, B);
+#endif
+}
+
 template <typename Out>
 double fit_rows_pip(const double* V, const double* W, Out* O, Index B) {
 #if PIP_HAVE_X86_DISPATCH
@@ -305,24 +419,86 @@ PIP_MULTIVERSION double fit_rows(const double* V, Index K, Index TD, Index D, co
   }
 }
 
-// The fit map expanded to interleaved outputs, V(k, t * D + d) = M(t, k), for these times: remembered per thread
-// for the last times seen (callers fit with the same times every call; the QR and the checks cost more than a
-// small batch). Times equal bit for bit to checked ones need no new checks.
-const MatD& expanded_map(const RefVecD& knot_times, const RefVecD& eval_times, int derivative, Index dims) {
-  struct Cached {
-    std::vector<double> knots, evals;
-    int derivative = -1;
-    Index dims = 0;
-    MatD V;
-  };
-  thread_local Cached cache;
+// The symmetric form of the PiP plan's map (see fit_rows_symmetric) for these times, or false where the 25 times
+// are not symmetric about the middle one to within 64 ulps of their offsets (then the expanded map serves). In the
+// scaled time s = (t - t0) / span of quintic_fit_matrix: the pinned fit's power-basis coefficients a_j (a_0 = w_0,
+// a_1..5 = P (w_1..5 - w_0), P as there), the derivative's q(s) = span^-d sum_j a_j j! / (j - d)! s^(j - d), and
+// its Taylor coefficients about s_c, e_m = sum_j a_j span^-d j! / (j - d)! C(j - d, m) s_c^(j - d - m).
+bool symmetric_map(const RefVecD& knot_times, const RefVecD& eval_times, int derivative, SymmetricMap& out) {
+  if (knot_times.size() != kPipK || eval_times.size() != kPipT) return false;
+  const double t0 = knot_times[0];
+  const double span = knot_times[kPipK - 1] - t0;
+  const double sc = (eval_times[kPipMid] - t0) / span;
+  double u[kPipMid + 1] = {};
+  for (int k = 1; k <= kPipMid; ++k) {
+    const double up = (eval_times[kPipMid + k] - t0) / span - sc;
+    const double down = sc - (eval_times[kPipMid - k] - t0) / span;
+    if (!(std::abs(up - down) <= 64.0 * std::numeric_limits<double>::epsilon() * (std::abs(sc) + std::abs(up))))
+      return false;
+    u[k] = up;
+  }
+  Eigen::Matrix<double, kPipK - 1, kPipK - 1> S;
+  for (int k = 1; k < kPipK; ++k) {
+    const double sk = (knot_times[k] - t0) / span;
+    for (int j = 1; j < kPipK; ++j) S(k - 1, j - 1) = power_derivative(sk, j, 0);
+  }
+  const Eigen::Matrix<double, kPipK - 1, kPipK - 1> P =
+      S.colPivHouseholderQr().solve(Eigen::Matrix<double, kPipK - 1, kPipK - 1>::Identity());
+  double a[kPipK][kPipK] = {};  // a_j = sum_k a[j][k] w_k
+  a[0][0] = 1.0;
+  for (int j = 1; j < kPipK; ++j)
+    for (int k = 1; k < kPipK; ++k) {
+      a[j][k] = P(j - 1, k - 1);
+      a[j][0] -= P(j - 1, k - 1);
+    }
+  const double scale = std::pow(span, -derivative);
+  for (int m = 0; m < kPipK; ++m)
+    for (int k = 0; k < kPipK; ++k) {
+      double c = 0.0;
+      for (int j = derivative + m; j < kPipK; ++j) {
+        double binom = 1.0;  // C(j - d, m)
+        for (int i = 0; i < m; ++i)
+          binom = binom * static_cast<double>(j - derivative - i) / static_cast<double>(i + 1);
+        c += a[j][k] * power_derivative(1.0, j, derivative) * binom * power_derivative(sc, j - derivative - m, 0);
+      }
+      out.C2[2 * (m * kPipK + k)] = out.C2[2 * (m * kPipK + k) + 1] = c * scale;
+    }
+  for (int k = 1; k <= kPipMid; ++k) {
+    double pw = 1.0;
+    for (int j = 0; j < 5; ++j) {
+      pw *= u[k];
+      out.U2[2 * (5 * (k - 1) + j)] = out.U2[2 * (5 * (k - 1) + j) + 1] = pw;
+    }
+  }
+  for (double x : out.C2)
+    if (!std::isfinite(x)) return false;
+  for (double x : out.U2)
+    if (!std::isfinite(x)) return false;
+  return true;
+}
+
+// The fit map expanded to interleaved outputs, V(k, t * D + d) = M(t, k), for these times, and for the PiP plan at
+// symmetric times its symmetric form: remembered per thread for the last times seen (callers fit with the same times
+// every call; the QR and the checks cost more than a small batch). Times equal bit for bit to checked ones need no
+// new checks.
+struct FitMap {
+  std::vector<double> knots, evals;
+  int derivative = -1;
+  Index dims = 0;
+  MatD V;
+  bool symmetric = false;
+  SymmetricMap sym;
+};
+
+const FitMap& expanded_map(const RefVecD& knot_times, const RefVecD& eval_times, int derivative, Index dims) {
+  thread_local FitMap cache;
   const auto same = [](const std::vector<double>& a, const RefVecD& b) {
     return static_cast<Index>(a.size()) == b.size() &&
            (b.size() == 0 || std::memcmp(a.data(), b.data(), a.size() * sizeof(double)) == 0);
   };
   if (cache.derivative == derivative && cache.dims == dims && same(cache.knots, knot_times) &&
       same(cache.evals, eval_times))
-    return cache.V;
+    return cache;
   const MatD M = quintic_fit_matrix(knot_times, eval_times, derivative);
   const Index K = knot_times.size(), T = eval_times.size();
   require_allocatable("quintic_fit expanded map", K, checked_mul("`out` columns", T, dims), sizeof(double));
@@ -331,11 +507,12 @@ const MatD& expanded_map(const RefVecD& knot_times, const RefVecD& eval_times, i
   for (Index k = 0; k < K; ++k)
     for (Index t = 0; t < T; ++t)
       for (Index d = 0; d < dims; ++d) cache.V(k, t * dims + d) = M(t, k);
+  cache.symmetric = dims == 2 && symmetric_map(knot_times, eval_times, derivative, cache.sym);
   cache.knots.assign(knot_times.data(), knot_times.data() + K);
   cache.evals.assign(eval_times.data(), eval_times.data() + T);
   cache.dims = dims;
   cache.derivative = derivative;
-  return cache.V;
+  return cache;
 }
 
 template <typename Out, typename OutRef>
@@ -368,14 +545,17 @@ void quintic_fit_impl(const RefVecD& knot_times, const RefMatD& waypoints, Index
       overlaps(knot_times.data(), knot_times.size(), sizeof(double)) ||
       overlaps(eval_times.data(), eval_times.size(), sizeof(double)))
     fail("`out` shares memory with an input (`waypoints`, `knot_times` or `eval_times`); pass a separate array");
-  const MatD& V = expanded_map(knot_times, eval_times, derivative, dims);
+  const FitMap& map = expanded_map(knot_times, eval_times, derivative, dims);
+  const MatD& V = map.V;
   if (B == 0) return;
   if (TD == 0) {
     require_finite("waypoints", waypoints);
     return;
   }
   double probe;
-  if (dims == 2 && K == kPipK && TD == kPipTD) {
+  if (map.symmetric) {
+    probe = fit_rows_symmetric<Out>(map.sym, waypoints.data(), out.data(), B);
+  } else if (dims == 2 && K == kPipK && TD == kPipTD) {
     probe = fit_rows_pip<Out>(V.data(), waypoints.data(), out.data(), B);
   } else {
     std::vector<double> acc(static_cast<std::size_t>(TD));
