@@ -398,38 +398,53 @@ PIP_ALWAYS_INLINE void headings_scalar(double* out, const double* v, Index t, In
 }
 
 // heading_atan2's operations lane by lane (min, max, selects, the table read per lane): the same results. One
-// long loop over a block of candidates (not one per candidate of 25 steps): the iterations' latency chains overlap.
+// long loop over a block of candidates (not one per candidate of 25 steps), N vectors per iteration in lockstep,
+// each step for all N before the next: one vector's chain (two divisions, the polynomial: ~130 cycles) is latency
+// bound, and the out-of-order window alone does not overlap enough of them (twice the throughput on AMD Zen 1).
 #if PIP_HAVE_X86_DISPATCH
-__attribute__((target("avx2"))) void headings_avx2(double* out, const double* v, Index n) {
+#define PIP_EACH for (int j = 0; j < N; ++j)
+template <int N>
+__attribute__((target("avx2"), always_inline)) inline void headings_avx2_block(double* out, const double* v,
+                                                                               __m256i table_low, __m256i table_high) {
   const __m256d sign = _mm256_set1_pd(-0.0), zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
-  const __m256i table_low = _mm256_castpd_si256(_mm256_loadu_pd(kAtan.v));
-  const __m256i table_high = _mm256_castpd_si256(_mm256_loadu_pd(kAtan.v + 4));
-  Index t = 0;
-  for (; t + 4 <= n; t += 4) {
-    // lanes in the order 0, 2, 1, 3 (unpack of two pairs of pairs), put back by the same permutation at the store
-    const __m256d p0 = _mm256_loadu_pd(v + 2 * t), p1 = _mm256_loadu_pd(v + 2 * t + 4);
+  __m256d x[N], y[N], still[N], swap[N], lo[N], hi[N], r[N], r2[N], poly[N], a[N];
+  __m128i i[N];
+  PIP_EACH {
+    const __m256d p0 = _mm256_loadu_pd(v + 8 * j), p1 = _mm256_loadu_pd(v + 8 * j + 4);
     const __m256d x0 = _mm256_unpacklo_pd(p0, p1), y0 = _mm256_unpackhi_pd(p0, p1);
-    const __m256d still =
+    still[j] =
         _mm256_cmp_pd(_mm256_add_pd(_mm256_mul_pd(x0, x0), _mm256_mul_pd(y0, y0)), _mm256_set1_pd(kStill2), _CMP_LT_OQ);
-    const __m256d x = _mm256_blendv_pd(x0, zero, still), y = _mm256_blendv_pd(y0, one, still);
-    const __m256d ax = _mm256_andnot_pd(sign, x), ay = _mm256_andnot_pd(sign, y);
-    const __m256d swap = _mm256_cmp_pd(ay, ax, _CMP_GT_OQ);
-    const __m256d lo = _mm256_min_pd(ay, ax), hi = _mm256_max_pd(ay, ax);
-    const __m128 zf0 = _mm_div_ps(_mm256_cvtpd_ps(lo), _mm256_cvtpd_ps(hi));
+    x[j] = _mm256_blendv_pd(x0, zero, still[j]);
+    y[j] = _mm256_blendv_pd(y0, one, still[j]);
+  }
+  PIP_EACH {
+    const __m256d ax = _mm256_andnot_pd(sign, x[j]), ay = _mm256_andnot_pd(sign, y[j]);
+    swap[j] = _mm256_cmp_pd(ay, ax, _CMP_GT_OQ);
+    lo[j] = _mm256_min_pd(ay, ax);
+    hi[j] = _mm256_max_pd(ay, ax);
+  }
+  PIP_EACH {
+    const __m128 zf0 = _mm_div_ps(_mm256_cvtpd_ps(lo[j]), _mm256_cvtpd_ps(hi[j]));
     const __m128 zf = _mm_and_ps(zf0, _mm_cmple_ps(zf0, _mm_set1_ps(1.0f)));
-    const __m128i i = _mm_cvttps_epi32(_mm_add_ps(_mm_mul_ps(zf, _mm_set1_ps(8.0f)), _mm_set1_ps(0.5f)));
-    const __m256d c = _mm256_mul_pd(_mm256_cvtepi32_pd(i), _mm256_set1_pd(0.125));
-    const __m256d r = _mm256_div_pd(_mm256_sub_pd(lo, _mm256_mul_pd(c, hi)), _mm256_add_pd(hi, _mm256_mul_pd(c, lo)));
-    const __m256d r2 = _mm256_mul_pd(r, r);
-    __m256d poly = _mm256_set1_pd(-1.0 / 13.0);
-    poly = _mm256_add_pd(_mm256_mul_pd(poly, r2), _mm256_set1_pd(1.0 / 11.0));
-    poly = _mm256_sub_pd(_mm256_mul_pd(poly, r2), _mm256_set1_pd(1.0 / 9.0));
-    poly = _mm256_add_pd(_mm256_mul_pd(poly, r2), _mm256_set1_pd(1.0 / 7.0));
-    poly = _mm256_sub_pd(_mm256_mul_pd(poly, r2), _mm256_set1_pd(1.0 / 5.0));
-    poly = _mm256_add_pd(_mm256_mul_pd(poly, r2), _mm256_set1_pd(1.0 / 3.0));
-    // the table read by two register permutations (a gather is slow on AMD): entries 0-3 and 4-7 picked by the
-    // 32-bit halves (2 (i & 3), 2 (i & 3) + 1) of each lane, then the half, then entry 8
-    const __m256i i64 = _mm256_cvtepi32_epi64(i);
+    i[j] = _mm_cvttps_epi32(_mm_add_ps(_mm_mul_ps(zf, _mm_set1_ps(8.0f)), _mm_set1_ps(0.5f)));
+  }
+  PIP_EACH {
+    const __m256d c = _mm256_mul_pd(_mm256_cvtepi32_pd(i[j]), _mm256_set1_pd(0.125));
+    r[j] = _mm256_div_pd(_mm256_sub_pd(lo[j], _mm256_mul_pd(c, hi[j])), _mm256_add_pd(hi[j], _mm256_mul_pd(c, lo[j])));
+  }
+  PIP_EACH {
+    r2[j] = _mm256_mul_pd(r[j], r[j]);
+    poly[j] = _mm256_set1_pd(-1.0 / 13.0);
+  }
+  PIP_EACH poly[j] = _mm256_add_pd(_mm256_mul_pd(poly[j], r2[j]), _mm256_set1_pd(1.0 / 11.0));
+  PIP_EACH poly[j] = _mm256_sub_pd(_mm256_mul_pd(poly[j], r2[j]), _mm256_set1_pd(1.0 / 9.0));
+  PIP_EACH poly[j] = _mm256_add_pd(_mm256_mul_pd(poly[j], r2[j]), _mm256_set1_pd(1.0 / 7.0));
+  PIP_EACH poly[j] = _mm256_sub_pd(_mm256_mul_pd(poly[j], r2[j]), _mm256_set1_pd(1.0 / 5.0));
+  PIP_EACH poly[j] = _mm256_add_pd(_mm256_mul_pd(poly[j], r2[j]), _mm256_set1_pd(1.0 / 3.0));
+  // the table read by two register permutations (a gather is slow on AMD): entries 0-3 and 4-7 picked by the
+  // 32-bit halves (2 (i & 3), 2 (i & 3) + 1) of each lane, then the half, then entry 8
+  PIP_EACH {
+    const __m256i i64 = _mm256_cvtepi32_epi64(i[j]);
     const __m256i twice = _mm256_slli_epi64(_mm256_and_si256(i64, _mm256_set1_epi64x(3)), 1);
     const __m256i halves =
         _mm256_or_si256(twice, _mm256_slli_epi64(_mm256_add_epi64(twice, _mm256_set1_epi64x(1)), 32));
@@ -438,18 +453,30 @@ __attribute__((target("avx2"))) void headings_avx2(double* out, const double* v,
     const __m256d upper = _mm256_castsi256_pd(_mm256_cmpgt_epi64(i64, _mm256_set1_epi64x(3)));
     const __m256d last = _mm256_castsi256_pd(_mm256_cmpeq_epi64(i64, _mm256_set1_epi64x(8)));
     const __m256d table = _mm256_blendv_pd(_mm256_blendv_pd(low, high, upper), _mm256_set1_pd(kAtan.v[8]), last);
-    const __m256d a = _mm256_add_pd(table, _mm256_sub_pd(r, _mm256_mul_pd(r, _mm256_mul_pd(r2, poly))));
-    const __m256d a_swapped =
-        _mm256_add_pd(_mm256_sub_pd(_mm256_set1_pd(kAtanHalfPiHi), a), _mm256_set1_pd(kAtanHalfPiLo));
-    const __m256d b = _mm256_blendv_pd(a, a_swapped, swap);
-    const __m256d b_left = _mm256_add_pd(_mm256_sub_pd(_mm256_set1_pd(kAtanPiHi), b), _mm256_set1_pd(kAtanPiLo));
-    const __m256d q = _mm256_blendv_pd(b, b_left, _mm256_cmp_pd(x, zero, _CMP_LT_OQ));
-    const __m256d h = _mm256_or_pd(_mm256_andnot_pd(sign, q), _mm256_and_pd(sign, y));
-    const __m256d res = _mm256_blendv_pd(h, _mm256_set1_pd(kHalfPi), still);
-    _mm256_storeu_pd(out + t, _mm256_permute4x64_pd(res, 0xd8));
+    a[j] = _mm256_add_pd(table, _mm256_sub_pd(r[j], _mm256_mul_pd(r[j], _mm256_mul_pd(r2[j], poly[j]))));
   }
+  PIP_EACH {
+    const __m256d a_swapped =
+        _mm256_add_pd(_mm256_sub_pd(_mm256_set1_pd(kAtanHalfPiHi), a[j]), _mm256_set1_pd(kAtanHalfPiLo));
+    const __m256d b = _mm256_blendv_pd(a[j], a_swapped, swap[j]);
+    const __m256d b_left = _mm256_add_pd(_mm256_sub_pd(_mm256_set1_pd(kAtanPiHi), b), _mm256_set1_pd(kAtanPiLo));
+    const __m256d q = _mm256_blendv_pd(b, b_left, _mm256_cmp_pd(x[j], zero, _CMP_LT_OQ));
+    const __m256d h = _mm256_or_pd(_mm256_andnot_pd(sign, q), _mm256_and_pd(sign, y[j]));
+    const __m256d res = _mm256_blendv_pd(h, _mm256_set1_pd(kHalfPi), still[j]);
+    _mm256_storeu_pd(out + 4 * j, _mm256_permute4x64_pd(res, 0xd8));
+  }
+}
+
+__attribute__((target("avx2"))) void headings_avx2(double* out, const double* v, Index n) {
+  const __m256i table_low = _mm256_castpd_si256(_mm256_loadu_pd(kAtan.v));
+  const __m256i table_high = _mm256_castpd_si256(_mm256_loadu_pd(kAtan.v + 4));
+  constexpr int N = 4;
+  Index t = 0;
+  for (; t + 4 * N <= n; t += 4 * N) headings_avx2_block<N>(out + t, v + 2 * t, table_low, table_high);
+  for (; t + 4 <= n; t += 4) headings_avx2_block<1>(out + t, v + 2 * t, table_low, table_high);
   headings_scalar(out, v, t, n);
 }
+#undef PIP_EACH
 #endif
 
 #if defined(__SSE2__)
@@ -457,40 +484,66 @@ inline __m128d select_pd(__m128d mask, __m128d if_true, __m128d if_false) {
   return _mm_or_pd(_mm_and_pd(mask, if_true), _mm_andnot_pd(mask, if_false));
 }
 
-void headings_sse2(double* out, const double* v, Index n) {
+#define PIP_EACH for (int j = 0; j < N; ++j)
+template <int N>
+PIP_ALWAYS_INLINE void headings_sse2_block(double* out, const double* v) {
   const __m128d sign = _mm_set1_pd(-0.0), zero = _mm_setzero_pd(), one = _mm_set1_pd(1.0);
-  Index t = 0;
-  for (; t + 2 <= n; t += 2) {
-    const __m128d p0 = _mm_loadu_pd(v + 2 * t), p1 = _mm_loadu_pd(v + 2 * t + 2);
+  __m128d x[N], y[N], still[N], swap[N], lo[N], hi[N], r[N], r2[N], poly[N], a[N];
+  __m128i i[N];
+  PIP_EACH {
+    const __m128d p0 = _mm_loadu_pd(v + 4 * j), p1 = _mm_loadu_pd(v + 4 * j + 2);
     const __m128d x0 = _mm_unpacklo_pd(p0, p1), y0 = _mm_unpackhi_pd(p0, p1);
-    const __m128d still = _mm_cmplt_pd(_mm_add_pd(_mm_mul_pd(x0, x0), _mm_mul_pd(y0, y0)), _mm_set1_pd(kStill2));
-    const __m128d x = select_pd(still, zero, x0), y = select_pd(still, one, y0);
-    const __m128d ax = _mm_andnot_pd(sign, x), ay = _mm_andnot_pd(sign, y);
-    const __m128d swap = _mm_cmpgt_pd(ay, ax);
-    const __m128d lo = _mm_min_pd(ay, ax), hi = _mm_max_pd(ay, ax);
-    const __m128 zf0 = _mm_div_ps(_mm_cvtpd_ps(lo), _mm_cvtpd_ps(hi));
-    const __m128 zf = _mm_and_ps(zf0, _mm_cmple_ps(zf0, _mm_set1_ps(1.0f)));
-    const __m128i i = _mm_cvttps_epi32(_mm_add_ps(_mm_mul_ps(zf, _mm_set1_ps(8.0f)), _mm_set1_ps(0.5f)));
-    const __m128d c = _mm_mul_pd(_mm_cvtepi32_pd(i), _mm_set1_pd(0.125));
-    const __m128d r = _mm_div_pd(_mm_sub_pd(lo, _mm_mul_pd(c, hi)), _mm_add_pd(hi, _mm_mul_pd(c, lo)));
-    const __m128d r2 = _mm_mul_pd(r, r);
-    __m128d poly = _mm_set1_pd(-1.0 / 13.0);
-    poly = _mm_add_pd(_mm_mul_pd(poly, r2), _mm_set1_pd(1.0 / 11.0));
-    poly = _mm_sub_pd(_mm_mul_pd(poly, r2), _mm_set1_pd(1.0 / 9.0));
-    poly = _mm_add_pd(_mm_mul_pd(poly, r2), _mm_set1_pd(1.0 / 7.0));
-    poly = _mm_sub_pd(_mm_mul_pd(poly, r2), _mm_set1_pd(1.0 / 5.0));
-    poly = _mm_add_pd(_mm_mul_pd(poly, r2), _mm_set1_pd(1.0 / 3.0));
-    const __m128d table = _mm_set_pd(kAtan.v[_mm_cvtsi128_si32(_mm_srli_si128(i, 4))], kAtan.v[_mm_cvtsi128_si32(i)]);
-    const __m128d a = _mm_add_pd(table, _mm_sub_pd(r, _mm_mul_pd(r, _mm_mul_pd(r2, poly))));
-    const __m128d a_swapped = _mm_add_pd(_mm_sub_pd(_mm_set1_pd(kAtanHalfPiHi), a), _mm_set1_pd(kAtanHalfPiLo));
-    const __m128d b = select_pd(swap, a_swapped, a);
-    const __m128d b_left = _mm_add_pd(_mm_sub_pd(_mm_set1_pd(kAtanPiHi), b), _mm_set1_pd(kAtanPiLo));
-    const __m128d q = select_pd(_mm_cmplt_pd(x, zero), b_left, b);
-    const __m128d h = _mm_or_pd(_mm_andnot_pd(sign, q), _mm_and_pd(sign, y));
-    _mm_storeu_pd(out + t, select_pd(still, _mm_set1_pd(kHalfPi), h));
+    still[j] = _mm_cmplt_pd(_mm_add_pd(_mm_mul_pd(x0, x0), _mm_mul_pd(y0, y0)), _mm_set1_pd(kStill2));
+    x[j] = select_pd(still[j], zero, x0);
+    y[j] = select_pd(still[j], one, y0);
   }
+  PIP_EACH {
+    const __m128d ax = _mm_andnot_pd(sign, x[j]), ay = _mm_andnot_pd(sign, y[j]);
+    swap[j] = _mm_cmpgt_pd(ay, ax);
+    lo[j] = _mm_min_pd(ay, ax);
+    hi[j] = _mm_max_pd(ay, ax);
+  }
+  PIP_EACH {
+    const __m128 zf0 = _mm_div_ps(_mm_cvtpd_ps(lo[j]), _mm_cvtpd_ps(hi[j]));
+    const __m128 zf = _mm_and_ps(zf0, _mm_cmple_ps(zf0, _mm_set1_ps(1.0f)));
+    i[j] = _mm_cvttps_epi32(_mm_add_ps(_mm_mul_ps(zf, _mm_set1_ps(8.0f)), _mm_set1_ps(0.5f)));
+  }
+  PIP_EACH {
+    const __m128d c = _mm_mul_pd(_mm_cvtepi32_pd(i[j]), _mm_set1_pd(0.125));
+    r[j] = _mm_div_pd(_mm_sub_pd(lo[j], _mm_mul_pd(c, hi[j])), _mm_add_pd(hi[j], _mm_mul_pd(c, lo[j])));
+  }
+  PIP_EACH {
+    r2[j] = _mm_mul_pd(r[j], r[j]);
+    poly[j] = _mm_set1_pd(-1.0 / 13.0);
+  }
+  PIP_EACH poly[j] = _mm_add_pd(_mm_mul_pd(poly[j], r2[j]), _mm_set1_pd(1.0 / 11.0));
+  PIP_EACH poly[j] = _mm_sub_pd(_mm_mul_pd(poly[j], r2[j]), _mm_set1_pd(1.0 / 9.0));
+  PIP_EACH poly[j] = _mm_add_pd(_mm_mul_pd(poly[j], r2[j]), _mm_set1_pd(1.0 / 7.0));
+  PIP_EACH poly[j] = _mm_sub_pd(_mm_mul_pd(poly[j], r2[j]), _mm_set1_pd(1.0 / 5.0));
+  PIP_EACH poly[j] = _mm_add_pd(_mm_mul_pd(poly[j], r2[j]), _mm_set1_pd(1.0 / 3.0));
+  PIP_EACH {
+    const __m128d table =
+        _mm_set_pd(kAtan.v[_mm_cvtsi128_si32(_mm_srli_si128(i[j], 4))], kAtan.v[_mm_cvtsi128_si32(i[j])]);
+    a[j] = _mm_add_pd(table, _mm_sub_pd(r[j], _mm_mul_pd(r[j], _mm_mul_pd(r2[j], poly[j]))));
+  }
+  PIP_EACH {
+    const __m128d a_swapped = _mm_add_pd(_mm_sub_pd(_mm_set1_pd(kAtanHalfPiHi), a[j]), _mm_set1_pd(kAtanHalfPiLo));
+    const __m128d b = select_pd(swap[j], a_swapped, a[j]);
+    const __m128d b_left = _mm_add_pd(_mm_sub_pd(_mm_set1_pd(kAtanPiHi), b), _mm_set1_pd(kAtanPiLo));
+    const __m128d q = select_pd(_mm_cmplt_pd(x[j], zero), b_left, b);
+    const __m128d h = _mm_or_pd(_mm_andnot_pd(sign, q), _mm_and_pd(sign, y[j]));
+    _mm_storeu_pd(out + 2 * j, select_pd(still[j], _mm_set1_pd(kHalfPi), h));
+  }
+}
+
+void headings_sse2(double* out, const double* v, Index n) {
+  constexpr int N = 6;  // as headings_avx2: N vectors in lockstep
+  Index t = 0;
+  for (; t + 2 * N <= n; t += 2 * N) headings_sse2_block<N>(out + t, v + 2 * t);
+  for (; t + 2 <= n; t += 2) headings_sse2_block<1>(out + t, v + 2 * t);
   headings_scalar(out, v, t, n);
 }
+#undef PIP_EACH
 #endif
 
 using HeadingsFn = void (*)(double*, const double*, Index);
