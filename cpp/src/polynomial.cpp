@@ -134,11 +134,12 @@ PIP_ALWAYS_INLINE double fit_rows_any(const double* V, Index K, Index TD, Index 
   return probe;
 }
 
-// The PiP plan (6 knots, 25 steps x 2 axes), hand-blocked: the six (x, y) waypoint pairs of a plan stay in
-// registers, broadcast to every lane, and each vector of outputs is one chain v0 * w0 + v1 * w1 + ... + v5 * w5 over
-// the rows of the map (padded to PADDED lanes, read from L1), stored at once: no accumulator array, no zero-fill.
-// Every version (AVX-512, AVX2, SSE2, the portable loop) runs the same operations in the same order, so the result
-// does not depend on the CPU. The probe is the sum of waypoint * 0 (see fit_rows_tiled).
+// The PiP plan (6 knots, 25 steps x 2 axes) at times without the symmetry fit_rows_symmetric uses, hand-blocked: the
+// six (x, y) waypoint pairs of a plan stay in registers, broadcast to every lane, and each vector of outputs is one
+// chain v0 * w0 + v1 * w1 + ... + v5 * w5 over the rows of the map (padded to PADDED lanes, read from L1), stored at
+// once: no accumulator array, no zero-fill. Every version (AVX-512, AVX2, SSE2, the portable loop) runs the same
+// operations in the same order, so the result does not depend on the CPU. The probe is the sum of waypoint * 0 (see
+// fit_rows_tiled).
 constexpr int kPipK = 6, kPipTD = 50;
 
 #if PIP_HAVE_X86_DISPATCH
