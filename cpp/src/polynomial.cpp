@@ -342,12 +342,69 @@ PIP_ALWAYS_INLINE double fit_rows_symmetric_sse2(const SymmetricMap& map, const 
 #endif
 
 #if PIP_HAVE_X86_DISPATCH
-// The SSE2 kernel compiled for AVX2 (three-operand VEX forms, fewer moves): 128-bit operations stay the fastest
-// on CPUs that split 256-bit ones (AMD Zen 1), and the results are those of the SSE2 kernel.
+// The SSE2 kernel compiled for AVX2 (three-operand VEX forms, fewer moves): 128-bit operations are the fastest on
+// CPUs that split 256-bit ones into two (AMD Zen 1), and the results are those of the SSE2 kernel.
 template <typename Out>
-__attribute__((target("avx2"))) double fit_rows_symmetric_avx2(const SymmetricMap& map, const double* __restrict W,
-                                                               Out* __restrict O, Index B) {
+__attribute__((target("avx2"))) double fit_rows_symmetric_avx2_128(const SymmetricMap& map, const double* __restrict W,
+                                                                   Out* __restrict O, Index B) {
   return fit_rows_symmetric_sse2(map, W, O, B);
+}
+
+// out_b0[t] and out_b1[t] from the two halves of v (the (x, y) pairs of two plans).
+template <typename Out>
+__attribute__((target("avx2"), always_inline)) inline void store_pairs(Out* o0, Out* o1, int t, __m256d v) {
+  if constexpr (sizeof(Out) == sizeof(double)) {
+    _mm_storeu_pd(reinterpret_cast<double*>(o0) + 2 * t, _mm256_castpd256_pd128(v));
+    _mm_storeu_pd(reinterpret_cast<double*>(o1) + 2 * t, _mm256_extractf128_pd(v, 1));
+  } else {
+    const __m128 f = _mm256_cvtpd_ps(v);
+    _mm_storel_pi(reinterpret_cast<__m64*>(o0 + 2 * t), f);
+    _mm_storeh_pi(reinterpret_cast<__m64*>(o1 + 2 * t), f);
+  }
+}
+
+// Two plans per 256-bit register (x0, y0, x1, y1), for CPUs with full-width 256-bit units (and those with
+// AVX-512): per lane the SSE2 kernel's operations, so the same results; an odd last plan by the SSE2 kernel.
+template <typename Out>
+__attribute__((target("avx2"))) double fit_rows_symmetric_avx2_256(const SymmetricMap& map, const double* __restrict W,
+                                                                   Out* __restrict O, Index B) {
+  const double* __restrict C2 = map.C2;
+  const double* __restrict U2 = map.U2;
+  __m256d probe = _mm256_setzero_pd();
+  const __m256d zero = _mm256_setzero_pd();
+  Index b = 0;
+  for (; b + 2 <= B; b += 2) {
+    const double* w = W + b * 12;
+    __m256d wk[kPipK];
+    for (int k = 0; k < kPipK; ++k) {
+      wk[k] = _mm256_loadu2_m128d(w + 12 + 2 * k, w + 2 * k);
+      probe = _mm256_add_pd(probe, _mm256_mul_pd(wk[k], zero));
+    }
+    __m256d e[kPipK];
+    for (int m = 0; m < kPipK; ++m) {
+      __m256d acc = _mm256_mul_pd(_mm256_broadcast_sd(C2 + 2 * (m * kPipK)), wk[0]);
+      for (int k = 1; k < kPipK; ++k)
+        acc = _mm256_add_pd(acc, _mm256_mul_pd(_mm256_broadcast_sd(C2 + 2 * (m * kPipK + k)), wk[k]));
+      e[m] = acc;
+    }
+    Out* o0 = O + b * kPipTD;
+    Out* o1 = o0 + kPipTD;
+    store_pairs(o0, o1, kPipMid, e[0]);
+    for (int k = 1; k <= kPipMid; ++k) {
+      const double* u = U2 + 10 * (k - 1);
+      const __m256d even = _mm256_add_pd(_mm256_add_pd(e[0], _mm256_mul_pd(e[2], _mm256_broadcast_sd(u + 2))),
+                                         _mm256_mul_pd(e[4], _mm256_broadcast_sd(u + 6)));
+      const __m256d odd = _mm256_add_pd(
+          _mm256_add_pd(_mm256_mul_pd(e[1], _mm256_broadcast_sd(u)), _mm256_mul_pd(e[3], _mm256_broadcast_sd(u + 4))),
+          _mm256_mul_pd(e[5], _mm256_broadcast_sd(u + 8)));
+      store_pairs(o0, o1, kPipMid + k, _mm256_add_pd(even, odd));
+      store_pairs(o0, o1, kPipMid - k, _mm256_sub_pd(even, odd));
+    }
+  }
+  alignas(32) double p[4];
+  _mm256_store_pd(p, probe);
+  const double tail = b < B ? fit_rows_symmetric_sse2(map, W + b * 12, O + b * kPipTD, B - b) : 0.0;
+  return ((p[0] + p[1]) + (p[2] + p[3])) + tail;
 }
 #endif
 
@@ -383,7 +440,11 @@ PIP_ALWAYS_INLINE double fit_rows_symmetric_portable(const SymmetricMap& map, co
 template <typename Out>
 double fit_rows_symmetric(const SymmetricMap& map, const double* W, Out* O, Index B) {
 #if PIP_HAVE_X86_DISPATCH
-  if (__builtin_cpu_supports("avx2")) return fit_rows_symmetric_avx2(map, W, O, B);
+  if (__builtin_cpu_supports("avx2")) {
+    static const bool split_256 = __builtin_cpu_is("znver1");  // 256-bit operations as two 128-bit ones
+    if (split_256) return fit_rows_symmetric_avx2_128(map, W, O, B);
+    return fit_rows_symmetric_avx2_256(map, W, O, B);
+  }
 #endif
 #if defined(__SSE2__)
   return fit_rows_symmetric_sse2(map, W, O, B);
