@@ -287,7 +287,7 @@ PIP_ALWAYS_INLINE double fit_rows_pip_portable(const double* __restrict V, const
 // and `U2` (12 x (u, u^2, u^3, u^4, u^5)) hold every constant twice, one per axis. The same operations in every
 // version (SSE2, the same code VEX-encoded for AVX2 CPUs, portable C++), so the result does not depend on the CPU.
 // The probe is the sum of waypoint * 0 (see fit_rows_tiled).
-constexpr int kPipT = 25, kPipMid = 12;
+constexpr int kPipT = kPipTD / 2, kPipMid = kPipT / 2;  // the steps of one axis; the middle one
 
 struct SymmetricMap {
   alignas(16) double C2[2 * kPipK * kPipK];  // e_m = sum_k C(m, k) w_k at [2 (6 m + k)], twice
