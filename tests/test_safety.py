@@ -300,3 +300,19 @@ def test_a_lane_change_leaves_room_for_the_vehicle_behind_in_the_new_lane():
     assert np.all(_margin(lat, [(LANES[0], -10.0, 0.0, 27.0)], GapOptions(follower_decel=None)) == np.inf)
     with pytest.raises(ValueError, match="follower_decel"):
         _margin(lat, [(LANES[0], -10.0, 0.0, 27.0)], GapOptions(follower_decel=0.0))
+
+
+def test_leaving_a_lane_that_ends_the_vehicles_behind_are_not_checked():
+    from pip_native.planning.planner import gap_options_for
+
+    lanes = np.array([1.85, 5.55])
+    hist = np.stack((np.full(16, 5.55), 50.0 + 20.0 * np.arange(-15, 1) * 0.2), -1)[None]
+    ending = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2], lane_ends=[np.inf, 200.0])
+    going_on = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2], lane_ends=[200.0, np.inf])
+    unknown = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2])
+    options = GapOptions()
+    assert gap_options_for(ending, options).follower_decel is None  # a mandatory change: they make room
+    assert gap_options_for(ending, options).leader_decel == options.leader_decel  # leaders still count
+    assert gap_options_for(going_on, options) == options and gap_options_for(unknown, options) == options
+    off = GapOptions(follower_decel=None)
+    assert gap_options_for(going_on, off) == off

@@ -195,7 +195,7 @@ class Planner:
                 target_velocity(scene.target_history, SPEC.dt),
                 scene.target_size,
                 -float(self.lattice_options.lon_accel_min),
-                self.gap_options,
+                gap_options_for(scene, self.gap_options),
             )
             if self.gap_options.prune:
                 lattice, margin, score_kw = _prune(lattice, margin, score_kw)
@@ -227,6 +227,17 @@ class Planner:
         timings["cost"] = time.perf_counter() - t1
         timings["total"] = time.perf_counter() - t0
         return PlanResult(scene, lattice, pred, scores, timings)
+
+
+def gap_options_for(scene: Scene, options: GapOptions) -> GapOptions:
+    """The safe-gap rule's options for this cycle: while the ego is in a lane that ends (``scene.lane_ends``), its
+    lane change is mandatory and the vehicles behind in the lane it goes to are not checked
+    (``follower_decel`` None: they make room, as SUMO's drivers do for a strategic change; in dense traffic the
+    check left no gap to merge into); a discretionary change from any other lane leaves them room."""
+    ends = scene.lane_ends
+    if options.follower_decel is None or ends is None or not np.isfinite(ends[scene.current_lane]):
+        return options
+    return replace(options, follower_decel=None)
 
 
 def _prune(lattice: Lattice, margin: np.ndarray, score_kw: dict):
