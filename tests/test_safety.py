@@ -9,6 +9,7 @@ import pytest
 from pip_native import planning as P
 from pip_native.kernels import LatticeOptions, plan_lattice
 from pip_native.kernels.lattice import PER_CANDIDATE
+from pip_native.models import build_model
 from pip_native.planning.cost import GAP_TIE
 from pip_native.planning.safety import GapOptions, gap_margin, target_velocity
 
@@ -316,3 +317,31 @@ def test_leaving_a_lane_that_ends_the_vehicles_behind_are_not_checked():
     assert gap_options_for(going_on, options) == options and gap_options_for(unknown, options) == options
     off = GapOptions(follower_decel=None)
     assert gap_options_for(going_on, off) == off
+
+
+def test_the_rule_sees_every_vehicle_the_scene_knows_beyond_the_predictors_grid():
+    from pip_native.planning.planner import gap_vehicles
+
+    lanes = np.array([1.85, 5.55])
+    hist = np.stack((np.full(16, 5.55), 50.0 + 30.0 * np.arange(-15, 1) * 0.2), -1)[None]
+    sc = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2])
+    assert gap_vehicles(sc)[0].shape == (0, 2)  # no targets in the grid
+    # a car 45 m ahead at 15 m/s, outside the 25 x 5 grid: the scene's vehicles carry it
+    sc.meta["vehicles"] = {
+        "position": np.array([[5.55, 50.0], [5.55, 95.0]]),
+        "velocity": np.array([[0.0, 30.0], [0.0, 15.0]]),
+        "size": np.array([[4.5, 1.8], [4.5, 1.8]]),
+    }
+    pos, vel, size = gap_vehicles(sc)
+    np.testing.assert_array_equal(pos, [[5.55, 95.0]])
+    np.testing.assert_array_equal(vel, [[0.0, 15.0]])
+    planner = P.Planner(build_model("cv"))
+    lat = planner.candidates(sc)
+    hold = int(np.flatnonzero((lat.lane_offset == 0) & np.isclose(lat.target_speed, 30.0))[0])
+    m = gap_margin(lat, sc.ego_size, pos, vel, size, 6.0)
+    assert m[hold] < 0  # 40 m is not enough at 30 m/s behind 15 m/s (about 64 m are)
+    r = planner.plan(sc)
+    assert r.scores.terms["gap_margin"][r.choice] >= 0 or not (r.scores.terms["gap_margin"] >= 0).any()
+    sc.meta["vehicles"]["velocity"] = np.zeros((3, 2))
+    with pytest.raises(ValueError, match="meta"):
+        gap_vehicles(sc)

@@ -191,9 +191,7 @@ class Planner:
             margin = gap_margin(
                 lattice,
                 scene.ego_size,
-                scene.target_position,
-                target_velocity(scene.target_history, SPEC.dt),
-                scene.target_size,
+                *gap_vehicles(scene),
                 -float(self.lattice_options.lon_accel_min),
                 gap_options_for(scene, self.gap_options),
             )
@@ -227,6 +225,24 @@ class Planner:
         timings["cost"] = time.perf_counter() - t1
         timings["total"] = time.perf_counter() - t0
         return PlanResult(scene, lattice, pred, scores, timings)
+
+
+def gap_vehicles(scene: Scene):
+    """(position (V, 2), velocity (V, 2), size (V, 2)) of the vehicles the safe-gap rule checks: every vehicle the
+    scene knows around the ego (``scene.meta["vehicles"]``, the ego first, as the closed loop's scenes carry them:
+    within 120 m, beyond the predictor's 25 x 5 grid of about +-30 m, which at 30 m/s behind a car 15 m/s slower
+    is too short to stop in), else the predictor's targets (velocity from their last two history samples)."""
+    vehicles = scene.meta.get("vehicles") if isinstance(scene.meta, dict) else None
+    if vehicles is None:
+        return scene.target_position, target_velocity(scene.target_history, SPEC.dt), scene.target_size
+    pos, vel, size = (np.asarray(vehicles[k], dtype=np.float64) for k in ("position", "velocity", "size"))
+    n = pos.shape[0]
+    if n == 0 or pos.shape != (n, 2) or vel.shape != (n, 2) or size.shape != (n, 2):
+        raise ValueError(
+            "scene.meta['vehicles'] must hold position, velocity and size of shape (V, 2), the ego first; got "
+            f"{pos.shape}, {vel.shape}, {size.shape}"
+        )
+    return pos[1:], vel[1:], size[1:]
 
 
 def gap_options_for(scene: Scene, options: GapOptions) -> GapOptions:
