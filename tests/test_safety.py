@@ -31,10 +31,10 @@ def _hold(lat, v):
     return int(rows[0])
 
 
-def _margin(lat, targets, options=None):
+def _margin(lat, targets, options=None, **kw):
     pos = np.array([[t[0], t[1]] for t in targets], dtype=float).reshape(-1, 2)
     vel = np.array([[t[2], t[3]] for t in targets], dtype=float).reshape(-1, 2)
-    return gap_margin(lat, EGO, pos, vel, np.broadcast_to(CAR, (len(targets), 2)), DECEL, options)
+    return gap_margin(lat, EGO, pos, vel, np.broadcast_to(CAR, (len(targets), 2)), DECEL, options, **kw)
 
 
 def _stops_clear(gap, v_ego, v_lead, options, dt=1e-4):
@@ -304,19 +304,31 @@ def test_a_lane_change_leaves_room_for_the_vehicle_behind_in_the_new_lane():
 
 
 def test_leaving_a_lane_that_ends_the_vehicles_behind_are_not_checked():
-    from pip_native.planning.planner import gap_options_for
+    from pip_native.planning.planner import in_ending_lane
 
     lanes = np.array([1.85, 5.55])
     hist = np.stack((np.full(16, 5.55), 50.0 + 20.0 * np.arange(-15, 1) * 0.2), -1)[None]
     ending = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2], lane_ends=[np.inf, 200.0])
     going_on = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2], lane_ends=[200.0, np.inf])
     unknown = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2])
-    options = GapOptions()
-    assert gap_options_for(ending, options).follower_decel is None  # a mandatory change: they make room
-    assert gap_options_for(ending, options).leader_decel == options.leader_decel  # leaders still count
-    assert gap_options_for(going_on, options) == options and gap_options_for(unknown, options) == options
-    off = GapOptions(follower_decel=None)
-    assert gap_options_for(going_on, off) == off
+    assert in_ending_lane(ending) and not in_ending_lane(going_on) and not in_ending_lane(unknown)
+    # a mandatory change: the vehicle behind in the lane it goes to is not checked (it makes room); leaders are
+    lat = _lattice()
+    left = lat.target_lateral == LANES[0]
+    behind = [(LANES[0], -10.0, 0.0, 27.0)]
+    checked = _margin(lat, behind, GapOptions())
+    assert np.isfinite(checked[left]).all()
+    assert np.all(_margin(lat, behind, GapOptions(), mandatory_change=True) == np.inf)
+    assert np.all(
+        _margin(lat, behind, GapOptions(), mandatory_change=True)
+        == _margin(lat, behind, GapOptions(follower_decel=None))
+    )
+    ahead = [(LANES[0], 15.0, 0.0, 10.0)]
+    np.testing.assert_array_equal(
+        _margin(lat, ahead, GapOptions(), mandatory_change=True), _margin(lat, ahead, GapOptions())
+    )
+    with pytest.raises(TypeError, match="mandatory_change"):
+        _margin(lat, behind, GapOptions(), mandatory_change="yes")
 
 
 def test_the_rule_sees_every_vehicle_the_scene_knows_beyond_the_predictors_grid():

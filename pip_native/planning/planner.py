@@ -193,7 +193,8 @@ class Planner:
                 scene.ego_size,
                 *gap_vehicles(scene),
                 -float(self.lattice_options.lon_accel_min),
-                gap_options_for(scene, self.gap_options),
+                self.gap_options,
+                mandatory_change=in_ending_lane(scene),
             )
             if self.gap_options.prune:
                 lattice, margin, score_kw = _prune(lattice, margin, score_kw)
@@ -245,15 +246,11 @@ def gap_vehicles(scene: Scene):
     return pos[1:], vel[1:], size[1:]
 
 
-def gap_options_for(scene: Scene, options: GapOptions) -> GapOptions:
-    """The safe-gap rule's options for this cycle: while the ego is in a lane that ends (``scene.lane_ends``), its
-    lane change is mandatory and the vehicles behind in the lane it goes to are not checked
-    (``follower_decel`` None: they make room, as SUMO's drivers do for a strategic change; in dense traffic the
-    check left no gap to merge into); a discretionary change from any other lane leaves them room."""
+def in_ending_lane(scene: Scene) -> bool:
+    """Whether the ego is in a lane that ends ahead (``scene.lane_ends`` finite at its lane; False where the scene
+    has no lane ends): its lane change is then mandatory (the safe-gap rule's ``mandatory_change``)."""
     ends = scene.lane_ends
-    if options.follower_decel is None or ends is None or not np.isfinite(ends[scene.current_lane]):
-        return options
-    return replace(options, follower_decel=None)
+    return ends is not None and bool(np.isfinite(ends[scene.current_lane]))
 
 
 def _prune(lattice: Lattice, margin: np.ndarray, score_kw: dict):

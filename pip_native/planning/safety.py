@@ -24,6 +24,8 @@ last two history samples, lateral speed, size), like the safe distance of SUMO's
   held, must have room to settle in behind the ego: at the overlapping steps from t_e for ``horizon``, at least
   ``min_gap`` + dv ``follower_reaction`` + dv^2 / (2 ``follower_decel``) between the boxes, dv >= 0 how much faster
   it is than the ego (a lane change must not ask it for more than comfortable braking after a human reaction);
+  not while the ego's lane ends (``mandatory_change``): such a change is mandatory, and the vehicles behind make
+  room, as SUMO's drivers do for a strategic change (in dense traffic the check left no gap to merge into);
 * the plan's margin is the smallest (gap - required) over its in-path targets and checked steps (+inf with none).
 
 Replanning every cycle makes the first steps the ones that matter: a plan whose first steps keep the margin can be
@@ -103,14 +105,18 @@ def gap_margin(
     target_size,
     ego_decel: float,
     options: "GapOptions | None" = None,
+    mandatory_change: bool = False,
 ) -> np.ndarray:
     """(N,) each plan's safe-gap margin [m] (see the module's docstring): the smallest gap minus the required gap
     over its in-path targets and its steps up to ``options.horizon``; +inf where no target is in its path.
 
     ``plans``: the lattice (N candidates; its t = 0 sample, if any, left out); ``ego_size`` (2,) and
     ``target_size`` (M, 2) (length, width) [m]; ``target_position`` and ``target_velocity`` (M, 2) (lateral,
-    longitudinal) now; ``ego_decel`` [m/s^2] > 0 the ego's hardest braking."""
+    longitudinal) now; ``ego_decel`` [m/s^2] > 0 the ego's hardest braking; ``mandatory_change`` True while the
+    ego's lane ends: the vehicles behind in the lane a plan changes into are not checked."""
     options = (GapOptions() if options is None else options).check()
+    if not isinstance(mandatory_change, (bool, np.bool_)):
+        raise TypeError(f"`mandatory_change` must be a bool; got {type(mandatory_change).__name__}")
     if not isinstance(plans, Lattice):
         raise TypeError(f"`plans` must be a Lattice; got {type(plans).__name__}")
     ego_size = as_float("ego_size", ego_size, shape=(2,))
@@ -139,17 +145,16 @@ def gap_margin(
     )  # (N, M, T)
     ahead = target_position[None, :, 1] > y0[:, None]  # (N, M)
     in_path = overlap.any(axis=2) & ahead
-    if options.follower_decel is not None:
-        out = np.minimum(
-            out,
-            _follower_margin(
-                pos, speed, times, overlap, ahead, target_position, target_velocity, ego_size, target_size, options
-            ),
+    first = times[overlap.argmax(axis=2)]  # (N, M) when the plan enters the target's lane (its first overlap)
+    half_length = 0.5 * (ego_size[0] + target_size[:, 0])  # (M,)
+    if options.follower_decel is not None and not mandatory_change:
+        follower = _follower_margin(
+            pos, speed, times, overlap, ahead, first, half_length, target_position, target_velocity, options
         )
+        out = np.minimum(out, follower)
     if not in_path.any():
         return out
-    # when the plan enters the target's lane: its first overlapping step (now for a target in the ego's lane)
-    enter = times[overlap.argmax(axis=2)] - times[0]  # (N, M)
+    enter = first - times[0]  # now (0) for a target in the ego's lane
     brake = np.maximum(enter - options.horizon, 0.0)  # the target brakes from here on (now for a leader in the lane)
     last = np.maximum(brake + max(options.horizon, float(times[0])), enter + times[0])
     checked = overlap & (times[None, None] > brake[..., None]) & (times[None, None] <= last[..., None] + 1e-9)
@@ -159,7 +164,6 @@ def gap_margin(
         target_position[None, :, 1, None] + v_lead0 * cruise, v_lead0, options.leader_decel, times - cruise
     )
     y_ego, v_ego = pos[:, None, :, 1], speed[:, None, :]  # (N, 1, T)
-    half_length = 0.5 * (ego_size[0] + target_size[:, 0])  # (M,)
     gap = y_lead - y_ego - half_length[None, :, None]  # (N, M, T)
     required = (
         options.min_gap
@@ -171,24 +175,20 @@ def gap_margin(
     return np.minimum(out, np.where(in_path, margin, np.inf).min(axis=1))
 
 
-def _follower_margin(
-    pos, speed, times, overlap, ahead, target_position, target_velocity, ego_size, target_size, options
-):
+def _follower_margin(pos, speed, times, overlap, ahead, first, half_length, target_position, target_velocity, options):
     """(N,) the margin [m] that each plan leaves the vehicles behind it in a lane it changes into (+inf with none):
-    a target behind the ego now that the plan first meets across at a later step t_e (not at its first step: a
-    vehicle behind in the ego's own lane is not checked), at its speed held, must be at least ``min_gap`` +
-    dv ``follower_reaction`` + dv^2 / (2 ``follower_decel``) behind the ego's box at the overlapping steps from t_e
-    for ``horizon`` (dv = how much faster it is than the ego then, >= 0): it can still settle in behind the ego
-    braking at ``follower_decel`` at most after reacting."""
+    a target behind the ego now that the plan first meets across at a later step t_e = ``first`` (not at its first
+    step: a vehicle behind in the ego's own lane is not checked), at its speed held, must be at least ``min_gap`` +
+    dv ``follower_reaction`` + dv^2 / (2 ``follower_decel``) behind the ego's box (``half_length`` the two boxes'
+    half lengths) at the overlapping steps from t_e for ``horizon`` (dv = how much faster it is than the ego then,
+    >= 0): it can still settle in behind the ego braking at ``follower_decel`` at most after reacting."""
     joins = overlap.any(axis=2) & ~overlap[:, :, 0] & ~ahead  # (N, M)
-    n = pos.shape[0]
     if not joins.any():
-        return np.full(n, np.inf)
-    enter = times[overlap.argmax(axis=2)]  # (N, M)
-    checked = overlap & (times[None, None] <= enter[..., None] + max(options.horizon, 0.0) + 1e-9)
+        return np.full(pos.shape[0], np.inf)
+    checked = overlap & (times[None, None] <= first[..., None] + options.horizon + 1e-9)
     v_f = np.maximum(target_velocity[:, 1], 0.0)
     y_f = target_position[:, 1, None] + v_f[:, None] * times[None]  # (M, T) at its speed
-    gap = pos[:, None, :, 1] - y_f[None] - (0.5 * (ego_size[0] + target_size[:, 0]))[None, :, None]  # (N, M, T)
+    gap = pos[:, None, :, 1] - y_f[None] - half_length[None, :, None]  # (N, M, T)
     dv = np.maximum(v_f[None, :, None] - speed[:, None, :], 0.0)
     required = options.min_gap + dv * options.follower_reaction + dv * dv / (2.0 * options.follower_decel)
     margin = np.where(checked, gap - required, np.inf).min(axis=2)
