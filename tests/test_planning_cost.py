@@ -433,7 +433,7 @@ def test_a_shared_prediction_scores_like_its_copy():
         assert (a.first_step >= 0).any() and (a.first_step < 0).any()
 
 
-def test_the_lane_end_rule_counts_a_plan_that_stops_before_the_end_by_the_room_left():
+def test_the_lane_end_rule_counts_a_plan_that_stays_in_an_ending_lane_by_the_room_left_now():
     from pip_native.planning.cost import first_past_lane_end, lane_end_term
 
     lanes, ends, length, dt = np.array([1.85, 5.55]), np.array([np.inf, 200.0]), 4.5, 0.2
@@ -447,20 +447,23 @@ def test_the_lane_end_rule_counts_a_plan_that_stops_before_the_end_by_the_room_l
     pos = np.stack(
         [
             straight(5.55, 120.0, 20.0),  # its front passes the end at 3.89 s: the step at 4.0 s
-            straight(5.55, 0.0, 10.0),  # 147.75 m left at the horizon
-            straight(5.55, 180.0, 0.0),  # stopped 17.75 m before the end
+            straight(5.55, 0.0, 10.0),  # its front 197.75 m before the end now: 19.775 s at 10 m/s
+            straight(5.55, 0.0, 30.0),  # as fast as it goes: the same
+            straight(5.55, 180.0, 0.0),  # stopped 17.75 m before the end: not before the horizon
             straight(1.85, 180.0, 20.0),  # in the lane that does not end
             change,
         ]
     )
-    term = lane_end_term(pos, lanes, ends, length, dt, P.RiskOptions())
+    start = np.array([120.0, 0.0, 0.0, 180.0, 180.0, 100.0])
+    term = lane_end_term(pos, start, lanes, ends, length, dt, P.RiskOptions())
     np.testing.assert_allclose(
-        term, [math.exp(-4.0 / tau), math.exp(-(5.0 + 14.775) / tau), math.exp(-(5.0 + 1.775) / tau), 0.0, 0.0]
+        term, [math.exp(-4.0 / tau), math.exp(-19.775 / tau), math.exp(-19.775 / tau), math.exp(-5.0 / tau), 0, 0]
     )
-    assert term[2] > term[1]  # the nearer the end, the more staying in its lane counts
-    off = lane_end_term(pos, lanes, ends, length, dt, P.RiskOptions(lane_end_speed=None))
-    np.testing.assert_allclose(off, [math.exp(-4.0 / tau), 0.0, 0.0, 0.0, 0.0])
-    assert first_past_lane_end(pos, lanes, ends, length).tolist() == [19, -1, -1, -1, -1]
+    assert term[3] > term[1]  # the nearer the end, the more staying in its lane counts
+    assert term[1] == term[2]  # and slowing down in it does not lower that
+    off = lane_end_term(pos, start, lanes, ends, length, dt, P.RiskOptions(lane_end_speed=None))
+    np.testing.assert_allclose(off, [math.exp(-4.0 / tau), 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert first_past_lane_end(pos, lanes, ends, length).tolist() == [19, -1, -1, -1, -1, -1]
     # in score_plans: a lattice in an ending lane gets the tail in its risk
     lat = plan_lattice(np.array([5.55, 0, 0, 150.0, 8.0, 0]), lanes, 1, (0.0, 7.4))
     n = lat.position.shape[0]
@@ -468,6 +471,9 @@ def test_the_lane_end_rule_counts_a_plan_that_stops_before_the_end_by_the_room_l
     s = P.score_plans(lat, EGO, traj, prob, np.zeros((0, 2)), np.zeros((0, 2)), lane_ends=[np.inf, 200.0])
     stays = lat.lane_offset == 0
     assert (s.terms["lane_end"][stays] > 0).all() and (s.terms["lane_end"][lat.lane_offset == -1] == 0).all()
+    kept = stays & (first_past_lane_end(lat.position[:, 1:], lanes, ends, length) < 0)  # stay and stop before the end
+    assert kept.sum() >= 2
+    np.testing.assert_allclose(s.terms["lane_end"][kept], math.exp(-5.0 / tau))  # 47.75 m now: the horizon's
     np.testing.assert_allclose(s.terms["risk"], s.terms["lane_end"])
     with pytest.raises(ValueError, match="lane_end_speed"):
         P.score_plans(

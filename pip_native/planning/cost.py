@@ -114,11 +114,14 @@ class RiskOptions:
     time_constant: float = 4.0
     """[s] tau: a collision first found at time t counts exp(-t / tau) (at 0.2 s: 0.95, at 5 s: 0.29)."""
     lane_end_speed: "float | None" = 10.0
-    """[m/s] v_end: a candidate that ends its horizon T still in a lane that ends, its front d [m] before the end,
-    counts exp(-(T + d / v_end) / tau) into its lane-end risk (``lane_ends`` of :func:`score_plans`): it must still
-    leave the lane later, from where it stopped, as if it reached the end at v_end after the horizon; the tail of
-    the lane-end rule beyond the horizon, so that the nearer the end, the more a merge's risk is worth taking
-    (20 m before the end: 0.17; 100 m: 0.02). None: no tail, only a candidate passing the end counts."""
+    """[m/s] v_end: a candidate that ends its horizon T still in a lane that ends, the ego's front d [m] before the
+    end now, counts exp(-max(T, d / v_end) / tau) into its lane-end risk (``lane_ends`` of :func:`score_plans`): it
+    must still leave the lane later, as if it reached the end at v_end from now, but not before the horizon; the
+    tail of the lane-end rule beyond the horizon, so that the nearer the end, the more a merge's risk is worth
+    taking (50 m before the end or less: 0.29; 100 m: 0.08; 200 m: 0.007). The same for every candidate that stays
+    in the lane, whatever its speed: a tail from where the candidate ends its horizon made slowing down look safer
+    (fresh seed 5066 braked from 18 to 5 m/s 130 m before the end, only the slowest plans within the risk slack,
+    and then found no gap in 17 m/s traffic). None: no tail, only a candidate passing the end counts."""
     dt: float = SPEC.dt
     """[s] step of the predictions: step s (0-based) is at (s + 1) dt."""
     reactions: str = "robust"
@@ -477,18 +480,20 @@ def _lane_end_distance(position, lanes, lane_ends, length):
     return left[:, -1], np.where(past.any(axis=1), past.argmax(axis=1), -1)
 
 
-def lane_end_term(position, lanes, lane_ends, length: float, dt: float, options: "RiskOptions") -> np.ndarray:
+def lane_end_term(position, start, lanes, lane_ends, length: float, dt: float, options: "RiskOptions") -> np.ndarray:
     """(N,) the lane-end part of each plan's risk (see :func:`score_plans`): exp(-t / tau) at the first step t
     whose front passes the end of the lane its centre is in; for a plan that ends its horizon T before the end
-    of such a lane, d [m] from it, exp(-(T + d / v_end) / tau) with v_end = ``options.lane_end_speed`` (0 when
-    None); 0 in a lane that does not end."""
+    of such a lane, exp(-max(T, d / v_end) / tau), d [m] the distance of the ego's front now (``start`` (N,), the
+    longitudinal position of its centre) to that lane's end and v_end = ``options.lane_end_speed`` (0 when None);
+    0 in a lane that does not end."""
     left, first_past = _lane_end_distance(position, lanes, lane_ends, length)
     tau = options.time_constant
     term = np.where(first_past >= 0, np.exp(-dt * (first_past + 1.0) / tau), 0.0)
     if options.lane_end_speed is not None and position.shape[1]:
         horizon = dt * position.shape[1]
+        now = left + position[:, -1, 1] - start  # from the front now to the end of the lane it stays in
         with np.errstate(over="ignore", invalid="ignore"):
-            tail = np.exp(-(horizon + np.maximum(left, 0.0) / options.lane_end_speed) / tau)
+            tail = np.exp(-np.maximum(horizon, now / options.lane_end_speed) / tau)
         term = np.where((first_past < 0) & np.isfinite(left), tail, term)
     return term
 
@@ -604,7 +609,8 @@ def score_plans(
             raise ValueError("`lane_ends` has a NaN (use inf for a lane that does not end)")
         if t and n:
             length = float(as_float("ego_size", _numpy(ego_size), shape=(2,))[0])
-            end_term = lane_end_term(pos, plans.lanes, ends, length, dt, risk_options)
+            start = plans.states[plans.state, 3]
+            end_term = lane_end_term(pos, start, plans.lanes, ends, length, dt, risk_options)
             total_risk = total_risk + end_term
     terms = {
         "risk": total_risk,
