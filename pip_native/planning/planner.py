@@ -191,11 +191,10 @@ class Planner:
             margin = gap_margin(
                 lattice,
                 scene.ego_size,
-                scene.target_position,
-                target_velocity(scene.target_history, SPEC.dt),
-                scene.target_size,
+                *gap_vehicles(scene),
                 -float(self.lattice_options.lon_accel_min),
-                gap_options_for(scene, self.gap_options),
+                self.gap_options,
+                mandatory_change=in_ending_lane(scene),
             )
             if self.gap_options.prune:
                 lattice, margin, score_kw = _prune(lattice, margin, score_kw)
@@ -229,15 +228,29 @@ class Planner:
         return PlanResult(scene, lattice, pred, scores, timings)
 
 
-def gap_options_for(scene: Scene, options: GapOptions) -> GapOptions:
-    """The safe-gap rule's options for this cycle: while the ego is in a lane that ends (``scene.lane_ends``), its
-    lane change is mandatory and the vehicles behind in the lane it goes to are not checked
-    (``follower_decel`` None: they make room, as SUMO's drivers do for a strategic change; in dense traffic the
-    check left no gap to merge into); a discretionary change from any other lane leaves them room."""
+def gap_vehicles(scene: Scene):
+    """(position (V, 2), velocity (V, 2), size (V, 2)) of the vehicles the safe-gap rule checks: every vehicle the
+    scene knows around the ego (``scene.meta["vehicles"]``, the ego first, as the closed loop's scenes carry them:
+    within 120 m, beyond the predictor's 25 x 5 grid of about +-30 m, which at 30 m/s behind a car 15 m/s slower
+    is too short to stop in), else the predictor's targets (velocity from their last two history samples)."""
+    vehicles = scene.meta.get("vehicles") if isinstance(scene.meta, dict) else None
+    if vehicles is None:
+        return scene.target_position, target_velocity(scene.target_history, SPEC.dt), scene.target_size
+    pos, vel, size = (np.asarray(vehicles[k], dtype=np.float64) for k in ("position", "velocity", "size"))
+    n = pos.shape[0]
+    if n == 0 or pos.shape != (n, 2) or vel.shape != (n, 2) or size.shape != (n, 2):
+        raise ValueError(
+            "scene.meta['vehicles'] must hold position, velocity and size of shape (V, 2), the ego first; got "
+            f"{pos.shape}, {vel.shape}, {size.shape}"
+        )
+    return pos[1:], vel[1:], size[1:]
+
+
+def in_ending_lane(scene: Scene) -> bool:
+    """Whether the ego is in a lane that ends ahead (``scene.lane_ends`` finite at its lane; False where the scene
+    has no lane ends): its lane change is then mandatory (the safe-gap rule's ``mandatory_change``)."""
     ends = scene.lane_ends
-    if options.follower_decel is None or ends is None or not np.isfinite(ends[scene.current_lane]):
-        return options
-    return replace(options, follower_decel=None)
+    return ends is not None and bool(np.isfinite(ends[scene.current_lane]))
 
 
 def _prune(lattice: Lattice, margin: np.ndarray, score_kw: dict):
