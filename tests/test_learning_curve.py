@@ -84,7 +84,12 @@ def test_the_json_holds_what_evaluate_reports(curve, ds_path, tmp_path):
         assert r["name"] == "CS-LSTM" and r["checkpoint"] == "best.pt"
         assert r["steps"] == (r["epochs_mse"] + r["epochs_nll"]) * r["max_batches"] >= math.ceil(r["budget"] / 8)
         assert r["samples_seen"] == r["steps"] * 8
-        assert r["train_wall_s"] > 0 and r["samples_per_s"] > 0 and len(r["load_before"]) == 3
+        assert (
+            r["train_wall_s"] > 0
+            and r["samples_per_s"] > 0
+            and r["train_samples_per_s"] > r["samples_per_s"]
+            and len(r["load_before"]) == 3
+        )
         assert [h["phase"] for h in r["val_history"]] == ["mse"] * r["epochs_mse"] + ["nll"] * r["epochs_nll"]
         # the metrics are those `pip-native evaluate --json` writes for that checkpoint on that test split
         out = tmp_path / f"eval-{r['budget']}.json"

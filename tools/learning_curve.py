@@ -21,8 +21,9 @@ over the target vehicles) on the test split of every --test dataset (e.g. test-o
 ``pip-native preprocess --split 0/0/100``), and so is the constant-velocity baseline calibrated on the training
 split of --train-data (the horizontal reference of the figure). --json gets, per run, the metrics at 1-5 s with
 their CIs per scenario (the keys ``pip-native evaluate --json`` writes, less the per-step arrays), the
-recipe, the training wall time, samples/s and the machine's load average (before and after); it is rewritten
-atomically after every run. --figure draws RMSE and NLL at 5 s against samples seen (log x): one column of
+recipe, the training wall time (validations included), samples/s over it (samples_per_s) and of the training
+steps alone (train_samples_per_s, the median of log.csv's rows, a row every 20 steps or every epoch if shorter)
+and the machine's load average (before and after); it is rewritten atomically after every run. --figure draws RMSE and NLL at 5 s against samples seen (log x): one column of
 panels per scenario, one line per model (and training set), CV dashed.
 
 Resumable: a (training set, model, budget) already in --json with every scenario is skipped (its results are
@@ -34,10 +35,12 @@ another --train-data: runs are keyed by --label (default: the training directory
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import os
 import platform
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -50,6 +53,8 @@ from pip_native.evaluation import SECONDS, TABLES, evaluate
 from pip_native.models import build_model
 from pip_native.training import SCHEDULES, TrainConfig, steps_per_epoch, train
 
+#: a log.csv row every this many steps (or every epoch, where shorter)
+LOG_EVERY = 20
 #: JSON layout version
 VERSION = 1
 #: the metric keys kept per scenario: those of ``pip-native evaluate --json`` at 1-5 s (and their CIs)
@@ -113,6 +118,13 @@ def load() -> list:
     return [round(v, 2) for v in os.getloadavg()]
 
 
+def logged_rate(run: Path) -> "float | None":
+    """The median samples/s of the run's log.csv training rows: the training steps alone, without validation."""
+    with open(run / "log.csv", newline="") as f:
+        rates = [float(r["samples_per_s"]) for r in csv.DictReader(f) if r["kind"] == "train" and r["samples_per_s"]]
+    return round(statistics.median(rates), 1) if rates else None
+
+
 def check_same(recorded: dict, now: dict, what: str) -> None:
     """ValueError where a dataset recorded in the JSON under a name is another one now."""
     if recorded["manifest_sha256"] != now["manifest_sha256"]:
@@ -157,6 +169,7 @@ def run_one(args, label: str, model: str, budget: int, n_train: int, tests: dict
         val_batches=args.val_batches,
         threads=args.threads,
         progress=False,
+        log_every=min(LOG_EVERY, recipe["max_batches"]),
         device="cpu",
         **recipe,
     )
@@ -183,7 +196,9 @@ def run_one(args, label: str, model: str, budget: int, n_train: int, tests: dict
             samples_seen=state["global_step"] * args.batch_size,
             resumed=resume,
             train_wall_s=round(wall, 1),
-            samples_per_s=round(state["global_step"] * args.batch_size / wall, 1),
+            # a resumed run's wall time covers only this call: no rate then
+            samples_per_s=None if resume else round(state["global_step"] * args.batch_size / wall, 1),
+            train_samples_per_s=logged_rate(out),
             load_before=before,
             load_after=load(),
             best_epoch=next((h["epoch"] for h in reversed(state["history"]) if h.get("best")), None),
