@@ -167,3 +167,11 @@ def test_a_json_of_something_else_is_refused(ds_path, tmp_path, capsys):
     with pytest.raises(SystemExit):
         lc.main(args_for(ds_path, tmp_path))
     assert "is not a learning-curve JSON" in capsys.readouterr().err
+
+
+def test_a_rerun_with_another_evaluation_is_refused(curve, ds_path, capsys):
+    argv = args_for(ds_path, curve)
+    argv[argv.index("--eval-max-batches") + 1] = "1"
+    with pytest.raises(SystemExit):
+        lc.main(argv)
+    assert "evaluated with other options (eval_max_batches)" in capsys.readouterr().err

@@ -61,6 +61,8 @@ VERSION = 1
 KEYS = ("targets", "agents") + TABLES + tuple(f"{k}_ci" for k in TABLES)
 #: recipe options that must be the same when a JSON is resumed (a finished run is kept only under them)
 RECIPE = ("batch_size", "epochs_mse", "epochs_nll", "lr", "schedule", "warmup_steps", "seed", "val_batches")
+#: evaluation options that must be the same when a JSON is resumed (they change the metrics, CV's too)
+EVAL = ("eval_batch_size", "eval_max_batches")
 
 
 def parse_tests(items: list) -> dict:
@@ -302,7 +304,12 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--checkpoint", choices=("best", "last"), default="best", help="what is evaluated (default best)")
     ap.add_argument("--eval-batch-size", type=positive_int, default=256)
-    ap.add_argument("--eval-max-batches", type=positive_int, default=None, help="test batches (default: all)")
+    ap.add_argument(
+        "--eval-max-batches",
+        type=positive_int,
+        default=None,
+        help="evaluate the first N batches of each test split (its first vehicles; default: all)",
+    )
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     args = ap.parse_args(argv)
     if not args.models:
@@ -341,6 +348,10 @@ def main(argv=None) -> int:
             results["test_data"][name] = now
     except ValueError as exc:
         ap.error(str(exc))
+    evaluation = {k: getattr(args, k) for k in EVAL}
+    if results.setdefault("evaluation", evaluation) != evaluation:
+        other = [k for k in EVAL if results["evaluation"].get(k) != evaluation[k]]
+        ap.error(f"{args.json} was evaluated with other options ({', '.join(other)}): give those, or another --json")
     results["train_data"][label] = train_rec
     results.setdefault("machine", {}).update(
         platform=platform.platform(),
