@@ -24,7 +24,7 @@ their CIs per scenario (the keys ``pip-native evaluate --json`` writes, less the
 recipe, the training wall time (validations included), samples/s over it (samples_per_s) and of the training
 steps alone (train_samples_per_s, the median of log.csv's rows, a row every 20 steps or every epoch if shorter)
 and the machine's load average (before and after); it is rewritten atomically after every run. --figure draws RMSE and NLL at 5 s against samples seen (log x): one column of
-panels per scenario, one line per model (and training set), CV dashed.
+panels per scenario, one line per model (and training set), CV dashed; RMSE on a log scale too.
 
 Resumable: a (training set, model, budget) already in --json with every scenario is skipped (its results are
 kept); one missing scenarios is only evaluated on those; an interrupted training resumes from its last.pt under
@@ -221,12 +221,21 @@ def run_one(args, label: str, model: str, budget: int, n_train: int, tests: dict
     return record
 
 
+def _minor_label(value: float, _pos=None) -> str:
+    """Labels of a log axis' minor ticks: 2 and 5 times a power of ten only."""
+    if value <= 0:
+        return ""
+    mantissa = value / 10 ** math.floor(math.log10(value))
+    return f"{value:g}" if round(mantissa) in (2, 5) and abs(mantissa - round(mantissa)) < 1e-6 else ""
+
+
 def draw(results: dict, path: Path) -> None:
     """RMSE and NLL at the horizon's last second against samples seen (log x): a column per scenario."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     scenarios = list(results["test_data"])
     runs = [r for r in results["runs"] if r.get("samples_seen")]
@@ -250,6 +259,12 @@ def draw(results: dict, path: Path) -> None:
             if cv is not None:
                 ax.axhline(cv[key][-1], color="0.5", ls="--", lw=1, label="CV")
             ax.set_xscale("log")
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g} k"))
+            ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: _minor_label(v / 1000) and f"{v / 1000:g} k"))
+            if key == "rmse":  # the short runs' errors are many times the long ones'
+                ax.set_yscale("log")
+                ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+                ax.yaxis.set_minor_formatter(FuncFormatter(_minor_label))
             ax.grid(True, alpha=0.3)
             if row == 0:
                 ax.set_title(sc)
