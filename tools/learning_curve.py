@@ -47,6 +47,8 @@ from pathlib import Path
 
 from pip_native import __version__, _atomic
 from pip_native.checkpoint import file_sha256, load_model_file, model_from_checkpoint
+from pip_native.commands import validators as V
+from pip_native.commands.train import LR_MAX
 from pip_native.data import PiPDataset
 from pip_native.data.format import manifest_spec
 from pip_native.evaluation import SECONDS, TABLES, evaluate
@@ -281,14 +283,8 @@ def draw(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer; got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive number of samples; got {value}")
-    return value
+#: a budget: training samples seen, >= 1 (the message that tests and users read says what the number is)
+BUDGET = V.int_range(1, V.COUNT_MAX, what="a positive number of samples")
 
 
 def main(argv=None) -> int:
@@ -301,31 +297,46 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--models", nargs="+", default=["pip", "cslstm"], help="models to train (default: pip cslstm)")
     ap.add_argument(
-        "--budgets", nargs="+", type=positive_int, required=True, metavar="N", help="training samples seen per run"
+        "--budgets", nargs="+", type=BUDGET, required=True, metavar="N", help="training samples seen per run"
     )
     ap.add_argument("--runs", type=Path, required=True, metavar="DIR", help="where the run directories go")
     ap.add_argument("--json", type=Path, required=True, metavar="OUT", help="results (read first to resume)")
     ap.add_argument("--figure", type=Path, default=None, metavar="PNG", help="the figure (default: none)")
     ap.add_argument("--label", default=None, help="name of the training set in the JSON (default: its directory)")
-    ap.add_argument("--epochs-mse", type=int, default=2, help="MSE share of the epochs (default: 2, of 2 + 5)")
-    ap.add_argument("--epochs-nll", type=int, default=5, help="NLL share of the epochs (default: 5, of 2 + 5)")
-    ap.add_argument("--batch-size", type=positive_int, default=64)
-    ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--schedule", choices=SCHEDULES, default="protocol", help="passed to train (default: protocol)")
-    ap.add_argument("--warmup-steps", type=int, default=500, help="warmup-cosine: warm-up steps (default: 500)")
-    ap.add_argument("--seed", type=int, default=0, help="training seed of every run (default: 0)")
     ap.add_argument(
-        "--val-batches", type=positive_int, default=10, help="validation batches (of 256) per epoch (default: 10)"
+        "--epochs-mse",
+        type=V.int_range(0, V.EPOCHS_MAX),
+        default=2,
+        help="MSE share of the epochs (default: 2, of 2 + 5)",
+    )
+    ap.add_argument(
+        "--epochs-nll",
+        type=V.int_range(0, V.EPOCHS_MAX),
+        default=5,
+        help="NLL share of the epochs (default: 5, of 2 + 5)",
+    )
+    ap.add_argument("--batch-size", type=V.positive_count(V.BATCH_MAX), default=64)
+    ap.add_argument("--lr", type=V.float_range(0.0, LR_MAX, lo_open=True), default=1e-3)
+    ap.add_argument("--schedule", choices=SCHEDULES, default="protocol", help="passed to train (default: protocol)")
+    ap.add_argument(
+        "--warmup-steps",
+        type=V.int_range(0, V.COUNT_MAX),
+        default=500,
+        help="warmup-cosine: warm-up steps (default: 500)",
+    )
+    ap.add_argument("--seed", type=V.seed, default=0, help="training seed of every run (default: 0)")
+    ap.add_argument(
+        "--val-batches", type=V.positive_count(), default=10, help="validation batches (of 256) per epoch (default: 10)"
     )
     ap.add_argument("--checkpoint", choices=("best", "last"), default="best", help="what is evaluated (default best)")
-    ap.add_argument("--eval-batch-size", type=positive_int, default=256)
+    ap.add_argument("--eval-batch-size", type=V.positive_count(V.BATCH_MAX), default=256)
     ap.add_argument(
         "--eval-max-batches",
-        type=positive_int,
+        type=V.positive_count(),
         default=None,
         help="evaluate the first N batches of each test split (its first vehicles; default: all)",
     )
-    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    ap.add_argument("--threads", type=V.threads, default=None, help="torch threads (default: torch's choice)")
     args = ap.parse_args(argv)
     if not args.models:
         ap.error("--models: give at least one model")
@@ -336,7 +347,7 @@ def main(argv=None) -> int:
             ap.error(f"--models {model}: {exc}")
         if model == "cv":
             ap.error("--models cv: the constant-velocity baseline has nothing to train (it is drawn anyway)")
-    if args.epochs_mse < 0 or args.epochs_nll < 0 or args.epochs_mse + args.epochs_nll < 1:
+    if args.epochs_mse + args.epochs_nll < 1:  # each >= 0 by its parser
         ap.error("--epochs-mse and --epochs-nll must be >= 0, with at least one epoch")
     if not (args.train_data / "manifest.json").is_file():
         ap.error(f"--train-data {args.train_data} is not a dataset directory (no manifest.json)")
