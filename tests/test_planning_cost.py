@@ -479,3 +479,39 @@ def test_the_lane_end_rule_counts_a_plan_that_stays_in_an_ending_lane_by_the_roo
         P.score_plans(
             lat, EGO, traj, prob, np.zeros((0, 2)), np.zeros((0, 2)), risk_options=P.RiskOptions(lane_end_speed=0.0)
         )
+
+
+@pytest.mark.parametrize(
+    "change, error, match",
+    [
+        ({"start": np.zeros(3)}, ValueError, r"`start` must have shape \(2,\)"),
+        ({"start": 0.0}, ValueError, "`start` must have shape"),
+        ({"start": np.array([0.0, np.nan])}, ValueError, "`start` has a non-finite"),
+        ({"position": np.zeros((2, 25))}, ValueError, "`position` must have shape"),
+        ({"lanes": np.zeros(0)}, ValueError, "`lanes` must hold at least one"),
+        ({"lane_ends": np.array([np.inf])}, ValueError, "`lane_ends` must have shape"),
+        ({"lane_ends": np.array([np.inf, np.nan])}, ValueError, "`lane_ends` has a NaN"),
+        ({"length": 0.0}, ValueError, "`length` must be > 0"),
+        ({"dt": -0.2}, ValueError, "`dt` must be > 0"),
+        ({"options": {"time_constant": 1.0}}, TypeError, "`options` must be a RiskOptions"),
+    ],
+)
+def test_the_lane_end_term_refuses_bad_arguments_by_name(change, error, match):
+    from pip_native.planning.cost import first_past_lane_end, lane_end_term
+
+    args = {
+        "position": np.stack([np.full(25, 5.55), 100.0 + 10.0 * T], -1)[None].repeat(2, 0),
+        "start": np.array([100.0, 100.0]),
+        "lanes": np.array([1.85, 5.55]),
+        "lane_ends": np.array([np.inf, 200.0]),
+        "length": 4.5,
+        "dt": 0.2,
+        "options": P.RiskOptions(),
+    }
+    assert lane_end_term(**args).shape == (2,)
+    with pytest.raises(error, match=match):
+        lane_end_term(**{**args, **change})
+    if set(change) <= {"position", "lanes", "lane_ends", "length"}:
+        bad = {**args, **change}
+        with pytest.raises(error, match=match):
+            first_past_lane_end(bad["position"], bad["lanes"], bad["lane_ends"], bad["length"])

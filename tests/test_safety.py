@@ -357,3 +357,34 @@ def test_the_rule_sees_every_vehicle_the_scene_knows_beyond_the_predictors_grid(
     sc.meta["vehicles"]["velocity"] = np.zeros((3, 2))
     with pytest.raises(ValueError, match="meta"):
         gap_vehicles(sc)
+
+
+@pytest.mark.parametrize(
+    "vehicles, error, match",
+    [
+        ([[5.55, 50.0]], ValueError, "must be a dict of position, velocity, size; got list"),
+        ({"position": np.zeros((2, 2)), "size": np.ones((2, 2))}, ValueError, r"got \['position', 'size'\]"),
+        ({"position": np.zeros((2, 2)), "velocity": "fast", "size": np.ones((2, 2))}, TypeError, "velocity"),
+        (
+            {"position": np.zeros((2, 2)), "velocity": [[0, 1], [0, np.nan]], "size": np.ones((2, 2))},
+            ValueError,
+            r"\['velocity'\].*non-finite",
+        ),
+        ({"position": np.zeros((2, 2)), "velocity": np.zeros((2, 2)), "size": [[1, 2], [3]]}, TypeError, "size"),
+        ({"position": 0.0, "velocity": np.zeros((2, 2)), "size": np.ones((2, 2))}, ValueError, "shape"),
+        (
+            {"position": np.zeros((2, 2), bool), "velocity": np.zeros((2, 2)), "size": np.ones((2, 2))},
+            TypeError,
+            "position",
+        ),
+    ],
+)
+def test_malformed_scene_vehicles_are_refused_by_name(vehicles, error, match):
+    from pip_native.planning.planner import gap_vehicles
+
+    lanes = np.array([1.85, 5.55])
+    hist = np.stack((np.full(16, 5.55), 50.0 + 30.0 * np.arange(-15, 1) * 0.2), -1)[None]
+    sc = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2])
+    sc.meta["vehicles"] = vehicles
+    with pytest.raises(error, match=match):
+        gap_vehicles(sc)

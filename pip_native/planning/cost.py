@@ -468,7 +468,21 @@ def first_past_lane_end(position: np.ndarray, lanes: np.ndarray, lane_ends: np.n
     """(N,) the first step (0-based) at which each plan's front passes the end of the lane its centre is in, -1
     when it never does: ``position`` (N, T, 2) centres, ``lanes`` (L,) lane centres, ``lane_ends`` (L,) where each
     ends (inf: it does not), ``length`` the ego's [m]. The lane-end rule of :func:`score_plans`."""
-    return _lane_end_distance(position, lanes, lane_ends, length)[1]
+    return _lane_end_distance(*_lane_end_args(position, lanes, lane_ends, length))[1]
+
+
+def _lane_end_args(position, lanes, lane_ends, length):
+    """The lane-end rule's arguments checked (ValueError / TypeError naming the one that is wrong): ``position``
+    (N, T, 2) finite, ``lanes`` (L,) finite with L >= 1, ``lane_ends`` (L,) without NaN (inf: a lane that does not
+    end), ``length`` > 0."""
+    position = as_float("position", _numpy(position), shape=(None, None, 2))
+    lanes = as_float("lanes", _numpy(lanes), shape=(None,))
+    if lanes.shape[0] == 0:
+        raise ValueError("`lanes` must hold at least one lane centre; got none")
+    ends = as_float("lane_ends", _numpy(lane_ends), shape=(lanes.shape[0],), finite=False)
+    if np.any(np.isnan(ends)):
+        raise ValueError("`lane_ends` has a NaN (use inf for a lane that does not end)")
+    return position, lanes, ends, as_scalar("length", length, positive=True)
 
 
 def _lane_end_distance(position, lanes, lane_ends, length):
@@ -486,6 +500,11 @@ def lane_end_term(position, start, lanes, lane_ends, length: float, dt: float, o
     of such a lane, exp(-max(T, d / v_end) / tau), d [m] the distance of the ego's front now (``start`` (N,), the
     longitudinal position of its centre) to that lane's end and v_end = ``options.lane_end_speed`` (0 when None);
     0 in a lane that does not end."""
+    position, lanes, lane_ends, length = _lane_end_args(position, lanes, lane_ends, length)
+    start = as_float("start", _numpy(start), shape=(position.shape[0],))
+    dt = as_scalar("dt", dt, positive=True)
+    if not isinstance(options, RiskOptions):
+        raise TypeError(f"`options` must be a RiskOptions; got {type(options).__name__}")
     left, first_past = _lane_end_distance(position, lanes, lane_ends, length)
     tau = options.time_constant
     term = np.where(first_past >= 0, np.exp(-dt * (first_past + 1.0) / tau), 0.0)

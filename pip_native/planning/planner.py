@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .._validate import as_scalar
+from .._validate import as_float, as_scalar
 from ..amp import check_amp
 from ..kernels.lattice import PER_CANDIDATE, Lattice, LatticeOptions, plan_lattice
 from ..spec import SPEC
@@ -236,8 +236,12 @@ def gap_vehicles(scene: Scene):
     vehicles = scene.meta.get("vehicles") if isinstance(scene.meta, dict) else None
     if vehicles is None:
         return scene.target_position, target_velocity(scene.target_history, SPEC.dt), scene.target_size
-    pos, vel, size = (np.asarray(vehicles[k], dtype=np.float64) for k in ("position", "velocity", "size"))
-    n = pos.shape[0]
+    keys = ("position", "velocity", "size")
+    if not isinstance(vehicles, dict) or any(k not in vehicles for k in keys):
+        got = sorted(map(str, vehicles)) if isinstance(vehicles, dict) else type(vehicles).__name__
+        raise ValueError(f"scene.meta['vehicles'] must be a dict of {', '.join(keys)}; got {got}")
+    pos, vel, size = (as_float(f"scene.meta['vehicles']['{k}']", vehicles[k]) for k in keys)
+    n = pos.shape[0] if pos.ndim else 0
     if n == 0 or pos.shape != (n, 2) or vel.shape != (n, 2) or size.shape != (n, 2):
         raise ValueError(
             "scene.meta['vehicles'] must hold position, velocity and size of shape (V, 2), the ego first; got "
