@@ -538,6 +538,7 @@ def score_plans(
     lane_ends=None,
     default_prediction=None,
     gap_margin=None,
+    progress_cap=None,
 ) -> Scores:
     """Scores the candidates of a lattice (:func:`pip_native.kernels.plan_lattice`) and chooses the cheapest.
 
@@ -555,7 +556,9 @@ def score_plans(
     of its risks under its own prediction (term "risk_plan") and under this one ("risk_default"). ``gap_margin``
     (N,): each candidate's safe-gap margin [m] (:func:`pip_native.planning.safety.gap_margin`, term "gap_margin"):
     the choice is made among the candidates with a margin >= 0, or, when none has one, among those within
-    GAP_TIE of the largest margin (the hardest braking, typically).
+    GAP_TIE of the largest margin (the hardest braking, typically). ``progress_cap`` [m]: progress beyond it earns
+    nothing (term "progress" is min(P, cap); the planner's merge-speed rule, :func:`~.planner.merge_speed`); None:
+    no cap.
     """
     if not isinstance(plans, Lattice):
         raise TypeError(f"`plans` must be a Lattice (pip_native.kernels.plan_lattice); got {type(plans).__name__}")
@@ -583,6 +586,8 @@ def score_plans(
     risk = collision_risk(ego_poses, ego_size, traj, mode_prob, target_position, target_size, risk_options)
     pos = plans.position[:, future]
     progress = pos[:, -1, 1] - plans.states[plans.state, 3] if t else np.zeros(n)
+    if progress_cap is not None:
+        progress = np.minimum(progress, as_scalar("progress_cap", _numpy(progress_cap), minimum=0.0))
     jerk = ((plans.jerk[:, future] ** 2).sum(axis=(1, 2))) * dt
     lat_accel = (plans.acceleration[:, future, 0] ** 2).sum(axis=1) * dt
     if preferred_lateral is None:

@@ -29,7 +29,7 @@ from .safety import GapOptions, gap_margin, target_velocity
 from .scene import FUT_STEPS, Scene
 from .topology import MergeOptions, expect_merges
 
-__all__ = ["Planner", "PlanResult", "default_plan"]
+__all__ = ["Planner", "PlanResult", "default_plan", "merge_speed", "MERGE_SPEED_RANGE"]
 
 
 def default_plan(scene: Scene, dt: float = SPEC.dt) -> np.ndarray:
@@ -121,7 +121,10 @@ class Planner:
     targets in a lane that ends are expected to leave it (:mod:`.topology`; ``MergeOptions(enabled=False)``:
     not at all). ``gap_options``: the safe-gap rule (:mod:`.safety`; ``GapOptions(enabled=False)``: none).
     ``max_heading_deg``: candidates whose motion turns further than this from the road's direction are dropped
-    (:func:`~pip_native.planning.restrict.limit_heading`: no lateral moves at a standstill; None: kept)."""
+    (:func:`~pip_native.planning.restrict.limit_heading`: no lateral moves at a standstill; None: kept).
+    ``merge_speed_cap``: while the ego is in a lane that ends, progress beyond holding the speed of the traffic in
+    the lane it must merge into (:func:`merge_speed`) earns nothing, so that it matches that lane's speed and
+    waits for a gap there instead of racing past the traffic it must merge into (False: progress uncapped)."""
 
     def __init__(
         self,
@@ -134,6 +137,7 @@ class Planner:
         merge_options: "MergeOptions | None" = None,
         gap_options: "GapOptions | None" = None,
         max_heading_deg: "float | None" = MAX_HEADING_DEG,
+        merge_speed_cap: bool = True,
     ):
         self.model = model.eval()
         self.lattice_options = LatticeOptions() if lattice_options is None else lattice_options
@@ -154,6 +158,9 @@ class Planner:
             raise TypeError(f"`gap_options` must be a GapOptions; got {type(gap_options).__name__}")
         self.gap_options = gap_options.check()
         self.max_heading_deg = None if max_heading_deg is None else check_max_heading(max_heading_deg)
+        if not isinstance(merge_speed_cap, bool):
+            raise TypeError(f"`merge_speed_cap` must be a bool; got {type(merge_speed_cap).__name__}")
+        self.merge_speed_cap = merge_speed_cap
 
     @property
     def min_prob(self) -> float:
@@ -186,6 +193,13 @@ class Planner:
         model with RiskOptions.reactions "robust", the ego's :func:`default_plan` is predicted in the same batch
         as the candidates and scored against too."""
         margin = None
+        if self.merge_speed_cap and lattice.position.shape[0] and in_ending_lane(scene):
+            speed = merge_speed(scene)
+            if speed is not None:
+                score_kw = {
+                    **score_kw,
+                    "progress_cap": speed * float(self.lattice_options.steps * self.lattice_options.dt),
+                }
         if self.gap_options.enabled:
             tg = time.perf_counter()
             margin = gap_margin(
@@ -248,6 +262,26 @@ def gap_vehicles(scene: Scene):
             f"{pos.shape}, {vel.shape}, {size.shape}"
         )
     return pos[1:], vel[1:], size[1:]
+
+
+#: [m] how far ahead of and behind the ego the vehicles that set :func:`merge_speed` are looked for
+MERGE_SPEED_RANGE = 60.0
+
+
+def merge_speed(scene: Scene, reach: float = MERGE_SPEED_RANGE) -> "float | None":
+    """[m/s] the median longitudinal speed of the vehicles (:func:`gap_vehicles`) within ``reach`` metres ahead of
+    or behind the ego in the lane it must merge into: the nearest lane to its own that does not end
+    (``scene.lane_ends``); None where no lane ends, or none of them is there."""
+    ends = scene.lane_ends
+    if ends is None or not np.isfinite(ends[scene.current_lane]) or np.isfinite(ends).all():
+        return None
+    lanes = np.asarray(scene.lanes, dtype=np.float64)
+    open_lanes = np.flatnonzero(~np.isfinite(ends))
+    target = open_lanes[np.abs(open_lanes - scene.current_lane).argmin()]
+    half = 0.5 * float(np.diff(lanes).min()) if lanes.shape[0] > 1 else 1.85
+    pos, vel, _ = gap_vehicles(scene)
+    near = (np.abs(pos[:, 0] - lanes[target]) < half) & (np.abs(pos[:, 1] - float(scene.ego_state[3])) <= reach)
+    return float(np.median(vel[near, 1])) if near.any() else None
 
 
 def in_ending_lane(scene: Scene) -> bool:
