@@ -29,7 +29,7 @@ from .safety import GapOptions, gap_margin, target_velocity
 from .scene import FUT_STEPS, Scene
 from .topology import MergeOptions, expect_merges
 
-__all__ = ["Planner", "PlanResult", "default_plan", "merge_speed", "MERGE_SPEED_RANGE"]
+__all__ = ["Planner", "PlanResult", "default_plan", "merge_speed", "in_merge_zone", "MERGE_SPEED_RANGE", "MERGE_ZONE"]
 
 
 def default_plan(scene: Scene, dt: float = SPEC.dt) -> np.ndarray:
@@ -122,8 +122,8 @@ class Planner:
     not at all). ``gap_options``: the safe-gap rule (:mod:`.safety`; ``GapOptions(enabled=False)``: none).
     ``max_heading_deg``: candidates whose motion turns further than this from the road's direction are dropped
     (:func:`~pip_native.planning.restrict.limit_heading`: no lateral moves at a standstill; None: kept).
-    ``merge_speed_cap``: while the ego is in a lane that ends, progress beyond holding the speed of the traffic in
-    the lane it must merge into (:func:`merge_speed`) earns nothing, so that it matches that lane's speed and
+    ``merge_speed_cap``: while the ego is near the end of a lane that ends (:func:`in_merge_zone`), progress beyond
+    holding the speed of the traffic in the lane it must merge into (:func:`merge_speed`) earns nothing, so that it matches that lane's speed and
     waits for a gap there instead of racing past the traffic it must merge into (False: progress uncapped)."""
 
     def __init__(
@@ -193,7 +193,7 @@ class Planner:
         model with RiskOptions.reactions "robust", the ego's :func:`default_plan` is predicted in the same batch
         as the candidates and scored against too."""
         margin = None
-        if self.merge_speed_cap and lattice.position.shape[0] and in_ending_lane(scene):
+        if self.merge_speed_cap and lattice.position.shape[0] and in_merge_zone(scene):
             speed = merge_speed(scene)
             if speed is not None:
                 score_kw = {
@@ -266,6 +266,21 @@ def gap_vehicles(scene: Scene):
 
 #: [m] how far ahead of and behind the ego the vehicles that set :func:`merge_speed` are looked for
 MERGE_SPEED_RANGE = 60.0
+#: (seconds at the ego's speed, metres at least): how near the end of its lane the ego is in the merge zone
+#: (:func:`in_merge_zone`), where the planner matches the speed of the lane it must merge into
+MERGE_ZONE = (6.0, 100.0)
+
+
+def in_merge_zone(scene: Scene, zone=MERGE_ZONE) -> bool:
+    """Whether the ego is in a lane that ends (:func:`in_ending_lane`) and its front is within ``zone`` = (s, m)
+    of that end: max(m, s x its speed) metres. Farther upstream it drives as in any lane (an empty lane that ends
+    is driven to near its end, as people do, and merged from there)."""
+    if not in_ending_lane(scene):
+        return False
+    seconds, metres = zone
+    x, _, _, y, v, _ = (float(a) for a in scene.ego_state)
+    left = float(scene.lane_ends[scene.current_lane]) - (y + 0.5 * float(scene.ego_size[0]))
+    return left <= max(metres, seconds * max(v, 0.0))
 
 
 def merge_speed(scene: Scene, reach: float = MERGE_SPEED_RANGE) -> "float | None":
