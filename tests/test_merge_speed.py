@@ -65,6 +65,9 @@ def test_in_an_ending_lane_the_planner_does_not_race_past_the_lane_it_must_merge
     assert lat_f.target_speed[free.choice] > 13.0  # progress pays: it speeds up past the traffic beside
     assert lat_c.target_speed[capped.choice] <= 12.0 + 1e-9  # capped: nothing gained beyond 11 m/s
     assert capped.scores.terms["progress"].max() <= 11.0 * 5.0 + 1e-9
+    # a lane that moves backwards (a malformed scene, or a reversing car) caps progress at 0, not an error
+    back = P.Planner(model).plan(_scene(v=12.0, lane_ends=(np.inf, 200.0), others=((1.85, 80.0, -1.0),)))
+    assert (back.scores.terms["progress"] == 0.0).all()
     # where the ego's lane goes on, the cap is not applied: the same choice as without it
     on = _scene(lane_ends=(np.inf, np.inf))
     a, b = P.Planner(model).plan(on), P.Planner(model, merge_speed_cap=False).plan(on)

@@ -198,7 +198,7 @@ class Planner:
             if speed is not None:
                 score_kw = {
                     **score_kw,
-                    "progress_cap": speed * float(self.lattice_options.steps * self.lattice_options.dt),
+                    "progress_cap": max(speed, 0.0) * float(self.lattice_options.steps * self.lattice_options.dt),
                 }
         if self.gap_options.enabled:
             tg = time.perf_counter()
