@@ -8,28 +8,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_closed_loop import needs_sumo
 
-from pip_native import closedloop as cl
 from pip_native import planning as P
 from pip_native.closedloop.merge import NoCandidate
 from pip_native.models import build_model
-from pip_native.sim.sumo_tools import SumoNotFoundError, find_binary
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 import trace_episode as te  # noqa: E402
 
 
-def _sumo_missing():
-    try:
-        cl.sumo_backend()
-        find_binary("netconvert")
-    except SumoNotFoundError as exc:
-        return str(exc)
-    return None
-
-
-MISSING = _sumo_missing()
-needs_sumo = pytest.mark.skipif(MISSING is not None, reason=f"SUMO is not installed: {MISSING}")
 LANES = np.array([1.85, 5.55])
 
 
