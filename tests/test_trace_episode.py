@@ -17,7 +17,6 @@ from pip_native.models import build_model
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 import trace_episode as te  # noqa: E402
 
-
 LANES = np.array([1.85, 5.55])
 
 
