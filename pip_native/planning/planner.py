@@ -123,8 +123,9 @@ class Planner:
     ``max_heading_deg``: candidates whose motion turns further than this from the road's direction are dropped
     (:func:`~pip_native.planning.restrict.limit_heading`: no lateral moves at a standstill; None: kept).
     ``merge_speed_cap``: while the ego is near the end of a lane that ends (:func:`in_merge_zone`), progress beyond
-    holding the speed of the traffic in the lane it must merge into (:func:`merge_speed`) earns nothing, so that it matches that lane's speed and
-    waits for a gap there instead of racing past the traffic it must merge into (False: progress uncapped)."""
+    holding the speed of the traffic in the lane it must merge into (:func:`merge_speed`) earns nothing, so that
+    it matches that lane's speed and waits for a gap there instead of racing past the traffic it must merge into
+    (False: progress uncapped)."""
 
     def __init__(
         self,
@@ -287,13 +288,12 @@ def merge_speed(scene: Scene, reach: float = MERGE_SPEED_RANGE) -> "float | None
     """[m/s] the median longitudinal speed of the vehicles (:func:`gap_vehicles`) within ``reach`` metres ahead of
     or behind the ego in the lane it must merge into: the nearest lane to its own that does not end
     (``scene.lane_ends``); None where no lane ends, or none of them is there."""
-    ends = scene.lane_ends
-    if ends is None or not np.isfinite(ends[scene.current_lane]) or np.isfinite(ends).all():
+    if not in_ending_lane(scene) or np.isfinite(scene.lane_ends).all():
         return None
-    lanes = np.asarray(scene.lanes, dtype=np.float64)
-    open_lanes = np.flatnonzero(~np.isfinite(ends))
+    lanes = np.asarray(scene.lanes, dtype=np.float64)  # two or more: the ego's, which ends, and one that does not
+    open_lanes = np.flatnonzero(~np.isfinite(scene.lane_ends))
     target = open_lanes[np.abs(open_lanes - scene.current_lane).argmin()]
-    half = 0.5 * float(np.diff(lanes).min()) if lanes.shape[0] > 1 else 1.85
+    half = 0.5 * float(np.diff(lanes).min())
     pos, vel, _ = gap_vehicles(scene)
     near = (np.abs(pos[:, 0] - lanes[target]) < half) & (np.abs(pos[:, 1] - float(scene.ego_state[3])) <= reach)
     return float(np.median(vel[near, 1])) if near.any() else None
