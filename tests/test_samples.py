@@ -190,3 +190,40 @@ def test_parity_long_runs_strides_and_unsorted_rows(seed):
         kernels.maneuver_labels(track, frame, lane, lon, rows), reference.maneuver_labels(track, frame, lane, lon, rows)
     ):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("window, history, future", [(20, 15, 25), (1, 1, 1), (30, 5, 40), (3, 60, 2)])
+def test_parity_runs_of_consecutive_rows(seed, window, history, future):
+    # Rows as sample_index gives them (consecutive stretches of every length, labelled together by the C++ core),
+    # stretches that start or end within a window of a track's ends or cross into the next track, duplicates and
+    # stretches out of order: the same labels as the row-by-row NumPy twin.
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(1, 400, size=15)
+    track, frame = table(lengths, rng.integers(-50, 50, size=lengths.size))
+    n = track.size
+    lane = np.clip(3 + np.cumsum(rng.random(n) < 0.03) % 3 - 1, 1, 5).astype(np.int64)
+    speed = np.clip(20 + np.cumsum(rng.normal(0, 1.5, size=n)) % 30 - 10, -1.0, None)
+    lon = np.cumsum(speed * 0.2)
+    pieces = []
+    for _ in range(60):
+        start = int(rng.integers(0, n))
+        pieces.append(np.arange(start, min(n, start + int(rng.integers(1, 120)))))
+    rows = np.concatenate([np.arange(n)] + pieces + [[0, 0, n - 1, n - 1]])
+    for a, b in zip(
+        kernels.maneuver_labels(track, frame, lane, lon, rows, window, history, future),
+        reference.maneuver_labels(track, frame, lane, lon, rows, window, history, future),
+    ):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_bad_row_after_a_run_of_consecutive_rows_is_named():
+    from pip_native import _core
+
+    track, frame = table([200])
+    rows = np.concatenate([np.arange(10, 150), [200]])
+    lane, lon = np.ones(200, dtype=np.int64), np.arange(200.0)
+    with pytest.raises(ValueError, match=r"`rows` holds 200"):
+        kernels.maneuver_labels(track, frame, lane, lon, rows)
+    with pytest.raises(ValueError, match="entry 140 is 200"):  # the C++ core's own check, without the wrapper
+        _core.maneuver_labels(track, frame, lane, lon, rows, 20, 15, 25, 0.8)

@@ -97,6 +97,31 @@ inline Index floor_div(Index x, Index s) {
   return (x % s < 0) ? q - 1 : q;
 }
 
+// The labels of the samples at rows i0, i0 + 1, ..., i0 + m - 1 of one track whose windows are all inside the
+// track (i0 - max(window, history) and i0 + m - 1 + max(window, future) in its run): the windows are then the
+// same for every sample, so the loads are contiguous and the loop vectorises (the row-by-row loop of
+// maneuver_labels, with the clipping gone; the same operations, so the same results).
+PIP_MULTIVERSION void label_stretch(const Index* __restrict ln, const double* __restrict x, Index i0, Index m,
+                                    Index window, Index history, Index future, double ratio,
+                                    Index* __restrict lat_out, Index* __restrict lon_out) {
+  const Index* l = ln + i0;
+  const Index* lb = ln + i0 - window;
+  const Index* la = ln + i0 + window;
+  const double* xi = x + i0;
+  const double* xb = x + i0 - history;
+  const double* xf = x + i0 + future;
+  const double hb = static_cast<double>(history), fa = static_cast<double>(future);
+  for (Index k = 0; k < m; ++k) {
+    const Index l_i = l[k], l_b = lb[k], l_a = la[k];
+    const Index right = (l_a > l_i) | (l_i > l_b);
+    const Index left = (l_a < l_i) | (l_i < l_b);
+    lat_out[k] = right ? 2 : left;
+    const double v_hist = (xi[k] - xb[k]) / hb;
+    const double v_fut = (xf[k] - xi[k]) / fa;
+    lon_out[k] = (v_hist > 0.0) & (v_fut < ratio * v_hist);
+  }
+}
+
 }  // namespace
 
 TrackExtent track_extent(const RefVecI& track, const RefVecI& frame) {
@@ -170,6 +195,8 @@ Labels maneuver_labels(const RefVecI& track, const RefVecI& frame, const RefVecI
   Index* lon_out = out.longitudinal.data();
   const Index window = options.lateral_window, history = options.history, future = options.future;
   const double ratio = options.brake_ratio;
+  const Index reach_back = std::max(window, history), reach_ahead = std::max(window, future);
+  constexpr Index kStretch = 8;  // shorter stretches go row by row
   // The run holding the previous row: rows usually come sorted, so the next one mostly falls in the same run.
   Index run_start = runs[0], run_end = runs[1];
   for (Index q = 0; q < S; ++q) {
@@ -183,6 +210,17 @@ Labels maneuver_labels(const RefVecI& track, const RefVecI& frame, const RefVecI
       run_end = *it;
     }
     const Index before = i - run_start, after = run_end - 1 - i;
+    if (before >= reach_back && after >= reach_ahead) {
+      // Rows i, i + 1, ... (as sample_index gives them) whose windows all lie inside this run: labelled together.
+      const Index limit = std::min(S - q, after - reach_ahead + 1);
+      Index m = 1;
+      while (m < limit && row[q + m] == i + m) ++m;
+      if (m >= kStretch) {
+        label_stretch(ln, x, i, m, window, history, future, ratio, lat_out + q, lon_out + q);
+        q += m - 1;
+        continue;
+      }
+    }
     // Lateral (CS-LSTM rule): right when the lane id increases over the 4 s before or after t, else left when
     // it decreases, else keep. Windows are clipped to the track.
     const Index l_i = ln[i], l_b = ln[i - std::min(window, before)], l_a = ln[i + std::min(window, after)];
