@@ -331,6 +331,28 @@ def test_leaving_a_lane_that_ends_the_vehicles_behind_are_not_checked():
         _margin(lat, behind, GapOptions(), mandatory_change="yes")
 
 
+@pytest.mark.parametrize("v_lat, checked", [(0.8, True), (0.3, True), (0.2, False), (0.0, False), (-0.8, False)])
+def test_leaving_a_lane_that_ends_a_car_cutting_into_the_same_lane_from_the_far_side_is_checked(v_lat, checked):
+    # The ego in lane 2, which ends, changes into lane 1; a car half a length behind it is changing from lane 0
+    # into lane 1 too (moving sideways toward the ego): it is not making room, so it is checked as any follower
+    # (weave seed 9082: both met in lane 1). Drifting slower than cut_in_speed, or away from the ego, it is not.
+    lat = _lattice(20.0, lane=2)
+    change = lat.target_lateral == LANES[1]
+    car = [(0.5 * (LANES[0] + LANES[1]), -3.0, v_lat, 20.0)]
+    mandatory = _margin(lat, car, GapOptions(), mandatory_change=True)
+    free = _margin(lat, car, GapOptions())
+    # checked (not mandatory): every change meets it across; those that do not speed away leave it no room
+    assert np.isfinite(free[change]).all() and (free[change & (lat.target_speed <= 20.0)] < 0).all()
+    if checked:
+        np.testing.assert_array_equal(mandatory, free)
+    else:
+        assert np.all(mandatory == np.inf)
+    # the threshold is an option; it takes no negative value
+    assert np.all(_margin(lat, car, GapOptions(cut_in_speed=10.0), mandatory_change=True) == np.inf)
+    with pytest.raises(ValueError, match="cut_in_speed"):
+        _margin(lat, car, GapOptions(cut_in_speed=-1.0), mandatory_change=True)
+
+
 def test_the_rule_sees_every_vehicle_the_scene_knows_beyond_the_predictors_grid():
     from pip_native.planning.planner import gap_vehicles
 
