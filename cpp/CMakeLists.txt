@@ -9,7 +9,8 @@ add_library(pip_core STATIC
 )
 set_target_properties(pip_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_include_directories(pip_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(pip_core PUBLIC Eigen3::Eigen)
+find_package(Threads REQUIRED)  # collision_probability's threads
+target_link_libraries(pip_core PUBLIC Eigen3::Eigen Threads::Threads)
 # Bit-for-bit parity with the NumPy twins: no fused multiply-add contraction, no fast-math.
 target_compile_options(pip_core PUBLIC -ffp-contract=off)
 if(CMAKE_BUILD_TYPE STREQUAL "Release")

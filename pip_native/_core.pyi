@@ -338,7 +338,7 @@ def check_lattice(state: typing.Annotated[numpy.typing.NDArray[numpy.float64], "
     """
     The checks plan_lattice runs first: ValueError naming the argument or option field and its limit.
     """
-def collision_probability(a_poses: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], a_size: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_poses: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_size: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_cov: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], steps: typing.SupportsInt | typing.SupportsIndex, per_plan: bool) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]"]:
+def collision_probability(a_poses: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], a_size: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_poses: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_size: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], b_cov: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], steps: typing.SupportsInt | typing.SupportsIndex, per_plan: bool, threads: typing.SupportsInt | typing.SupportsIndex = 1) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]"]:
     """
     P x (M*T) per-step probability that box a meets box b whose centre is a bivariate Gaussian.
     """

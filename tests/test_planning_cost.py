@@ -331,11 +331,31 @@ def test_risk_bad_input(over, match):
         (P.RiskOptions(sigma_scale=-1.0), "`options.sigma_scale` must be >= 0"),
         (P.RiskOptions(min_mode_prob=2.0), r"`options.min_mode_prob` must be in \[0, 1\]"),
         (P.RiskOptions(time_constant=0.0), "`options.time_constant` must be > 0"),
+        (P.RiskOptions(threads=0), "`options.threads` must be >= 1"),
+        (P.RiskOptions(threads=1000), "`options.threads` must be at most 256"),
     ],
 )
 def test_risk_bad_options(options, match):
     with pytest.raises(ValueError, match=match):
         P.collision_risk(**_risk_args(), options=options)
+
+
+def test_risk_threads_default_to_torchs_and_change_nothing(monkeypatch):
+    import torch
+
+    from pip_native.planning import cost
+
+    seen = []
+    kernel = cost.collision_probability
+    monkeypatch.setattr(cost, "collision_probability", lambda *a, threads: seen.append(threads) or kernel(*a))
+    base = P.collision_risk(**_risk_args())
+    assert seen == [torch.get_num_threads()]
+    for threads in (1, 3):
+        r = P.collision_risk(**_risk_args(), options=P.RiskOptions(threads=threads))
+        assert seen[-1] == threads
+        np.testing.assert_array_equal(r.risk, base.risk)
+    with pytest.raises(TypeError, match="`options.threads` must be a number"):
+        P.collision_risk(**_risk_args(), options=P.RiskOptions(threads="2"))
 
 
 def test_score_bad_input():

@@ -148,3 +148,66 @@ def test_raw_core_checks():
         _core.collision_probability(a, np.ones((1, 2)), b, np.ones((1, 2)), np.array([[-1.0, 0, 0]]), 1, False)
     with pytest.raises(ValueError, match="rho"):
         _core.collision_probability(a, np.ones((1, 2)), b, np.ones((1, 2)), np.array([[1.0, 1, 2]]), 1, False)
+    with pytest.raises(ValueError, match="threads"):
+        _core.collision_probability(a, np.ones((1, 2)), b, np.ones((1, 2)), np.zeros((1, 3)), 1, False, 0)
+    with pytest.raises(ValueError, match="threads"):
+        _core.collision_probability(a, np.ones((1, 2)), b, np.ones((1, 2)), np.zeros((1, 3)), 1, False, 257)
+
+
+@pytest.mark.parametrize("per_plan", [False, True])
+def test_threads_give_the_same_result(per_plan):
+    # Enough plans that the kernel splits them (blocks of plans per thread), and counts that do not divide them
+    rng = np.random.default_rng(5)
+    a, b, cov = _scene(rng, 37, 6, 25, per_plan)
+    size_b = np.tile(OTHER, (6, 1))
+    one = K.collision_probability(a, EGO, b, size_b, cov)
+    assert (one > 0).mean() > 0.2
+    for threads in (2, 3, 8, 37, 256):
+        np.testing.assert_array_equal(K.collision_probability(a, EGO, b, size_b, cov, threads=threads), one)
+    np.testing.assert_allclose(one, R.collision_probability(a, EGO, b, size_b, cov), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize(
+    "threads, error, match",
+    [
+        (0, ValueError, ">= 1"),
+        (257, ValueError, "at most 256"),
+        (1.5, TypeError, "integer"),
+        (True, TypeError, "number"),
+        ("2", TypeError, "number"),
+    ],
+)
+def test_bad_threads(threads, error, match):
+    with pytest.raises(error, match=match):
+        K.collision_probability(
+            np.zeros((1, 1, 3)), EGO, np.zeros((1, 1, 3)), [OTHER], np.ones((1, 1, 3)) * 0.5, threads=threads
+        )
+
+
+@pytest.mark.parametrize("fn", [K.collision_probability, R.collision_probability], ids=["cpp", "twin"])
+@pytest.mark.parametrize(
+    "which, size", [("a_size", (4.0, np.finfo(float).max)), ("a_size", (1e5, 2.0)), ("b_size", [(2e4, 1.0)])]
+)
+def test_astronomical_boxes_are_refused(fn, which, size):
+    # (a width of 1.8e308 m gave NaN, a length of it 0: both silent; found by tests/hostile's fuzzing)
+    args = dict(a_poses=np.zeros((1, 2, 3)), a_size=EGO, b_poses=np.zeros((1, 2, 3)), b_size=[OTHER])
+    args[which] = size
+    with pytest.raises(ValueError, match=f"`{which}` has .* box sizes above 10000 m are not supported"):
+        fn(**args, b_cov=np.full((1, 2, 3), 0.5))
+    args[which] = np.minimum(np.asarray(size), 1e4)  # 10 km: taken, and an overlap but for the tails across
+    assert (fn(**args, b_cov=np.full((1, 2, 3), 0.5)) > 0.99).all()
+
+
+@pytest.mark.parametrize("fn", [K.collision_probability, R.collision_probability], ids=["cpp", "twin"])
+def test_huge_sigmas_count_as_1e12_m(fn):
+    # (a sigma of 1.8e308 m gave NaN) a Gaussian spread over 1e12 m or more leaves no mass on two cars' boxes
+    rng = np.random.default_rng(6)
+    a, b, cov = _scene(rng, 2, 3, 4)
+    size_b = np.tile(OTHER, (3, 1))
+    for big in (1e12, 1e200, np.finfo(float).max):
+        c = cov.copy()
+        c[0, :, 0] = big
+        c[1, :, 1] = big
+        got = fn(a, EGO, b, size_b, c)
+        assert np.isfinite(got).all() and (got[:, :2] < 1e-10).all()
+        np.testing.assert_array_equal(got, fn(a, EGO, b, size_b, np.where(c > 1e12, 1e12, c)))

@@ -6,7 +6,7 @@ namespace pip::bindings {
 
 void bind_risk(py::module_& m) {
   m.def("collision_probability", &collision_probability, py::arg("a_poses"), py::arg("a_size"), py::arg("b_poses"),
-        py::arg("b_size"), py::arg("b_cov"), py::arg("steps"), py::arg("per_plan"),
+        py::arg("b_size"), py::arg("b_cov"), py::arg("steps"), py::arg("per_plan"), py::arg("threads") = 1,
         py::call_guard<py::gil_scoped_release>(),
         "P x (M*T) per-step probability that box a meets box b whose centre is a bivariate Gaussian.");
 }

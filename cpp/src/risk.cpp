@@ -4,17 +4,23 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
+#include <system_error>
+#include <thread>
+#include <utility>
 #include <vector>
 
 namespace pip {
 namespace {
 
 constexpr double kMinSigma = 1e-6;      // [m] smaller standard deviations count as this (a point mass, in effect)
+constexpr double kMaxSigma = 1e12;      // [m] larger ones count as this (the probability is below 1e-8 anyway)
 constexpr double kMaxRho = 1.0 - 1e-6;  // larger |rho| counts as this (a degenerate Gaussian, in effect)
 constexpr double kFar = 6.0;            // [sigma] beyond: P(outside) < 1e-9 per half-plane
 constexpr double kAngle = 4.0;          // d at or beyond: the triangle integral in the angle
 constexpr double kInner = 2.0;          // |s| up to: Gauss-Legendre in s; beyond, in 1/s
 constexpr double kTwoPi = 6.283185307179586;
+constexpr Index kPairsPerThread = 2048;  // plan-other-steps below this per thread: fewer threads
 
 // 8-point Gauss-Legendre nodes and weights on [-1, 1] (numpy.polynomial.legendre.leggauss(8)).
 constexpr double kNode[8] = {-0.9602898564975363, -0.7966664774136267, -0.5255324099163290, -0.1834346424956498,
@@ -57,10 +63,10 @@ double angular(double d2, double lo, double hi) {
 // Standard normal mass of the triangle (0, d n + a t, d n + b t), a < b, d >= 0: the origin at distance d from
 // the edge's line, a and b the edge's ends along it.
 double triangle(double d, double a, double b) {
-  const double pa = std::atan2(a, d), pb = std::atan2(b, d);
-  if (d >= kFar) return (pb - pa) / kTwoPi;
   const double d2 = d * d;
-  if (d >= kAngle) {
+  if (d >= kAngle) {  // (the angles only here: near the edge they are not needed)
+    const double pa = std::atan2(a, d), pb = std::atan2(b, d);
+    if (d >= kFar) return (pb - pa) / kTwoPi;
     if (pa < 0.0 && pb > 0.0) return (angular(d2, pa, 0.0) + angular(d2, 0.0, pb)) / kTwoPi;
     return angular(d2, pa, pb) / kTwoPi;
   }
@@ -74,8 +80,8 @@ double triangle(double d, double a, double b) {
 struct Whiten {
   double sx, sy, rho, q;
   Whiten(double sigma_x, double sigma_y, double r)
-      : sx(std::max(sigma_x, kMinSigma)),
-        sy(std::max(sigma_y, kMinSigma)),
+      : sx(std::min(std::max(sigma_x, kMinSigma), kMaxSigma)),
+        sy(std::min(std::max(sigma_y, kMinSigma), kMaxSigma)),
         rho(std::min(std::max(r, -kMaxRho), kMaxRho)),
         q(std::sqrt(1.0 - rho * rho)) {}
   void apply(double px, double py, double& zx, double& zy) const {
@@ -158,6 +164,12 @@ void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& 
   if (b_cov.cols() != 3 * steps)
     fail("`b_cov` has ", b_cov.cols(), " columns; expected ", steps,
          " steps x 3 (sigma_x, sigma_y, rho) = ", 3 * steps);
+  for (const auto& [name, size] : {std::pair<const char*, const RefMatD*>{"a_size", &a_size}, {"b_size", &b_size}})
+    for (Index i = 0; i < size->rows(); ++i)
+      for (Index j = 0; j < size->cols(); ++j)
+        if (!((*size)(i, j) <= kMaxBoxSize))
+          fail("`", name, "` has ", (*size)(i, j), " m at [", i, ", ", j, "]; box sizes above ", kMaxBoxSize,
+               " m are not supported");
   require_finite("b_cov", b_cov);
   for (Index i = 0; i < rows; ++i)
     for (Index t = 0; t < steps; ++t) {
@@ -167,17 +179,13 @@ void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& 
     }
 }
 
-}  // namespace
-
-MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
-                           const RefMatD& b_cov, Index steps, bool per_plan) {
-  check_inputs(a_poses, a_size, b_poses, b_size, b_cov, steps, per_plan);
-  const Index P = a_poses.rows(), M = b_size.rows(), T = steps;
-  require_allocatable("collision_probability output (P x M x T)", P, checked_mul("M x T", M, T), sizeof(double));
-  MatD out = MatD::Zero(P, M * T);
-  if (P == 0 || M == 0 || T == 0) return out;
-  std::vector<double> ac(static_cast<std::size_t>(T)), as(static_cast<std::size_t>(T));
-  for (Index p = 0; p < P; ++p) {
+// Rows [p0, p1) of collision_probability's output (the plans p0 .. p1 - 1), written into `out`; `ac` and `as`:
+// room for T values each (allocated by the caller: nothing here throws, as a thread of its own must not).
+void probability_rows(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
+                      const RefMatD& b_cov, Index T, bool per_plan, Index p0, Index p1, double* ac, double* as,
+                      MatD& out) noexcept {
+  const Index M = b_size.rows();
+  for (Index p = p0; p < p1; ++p) {
     const Index sa = a_size.rows() == 1 ? 0 : p;
     const double hla = 0.5 * a_size(sa, 0), hwa = 0.5 * a_size(sa, 1), ra = std::sqrt(hla * hla + hwa * hwa);
     const double* ap = a_poses.row(p).data();
@@ -192,7 +200,8 @@ MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const 
         const double mx = bp[3 * t] - ap[3 * t], my = bp[3 * t + 1] - ap[3 * t + 1];
         // Bounding circles: the mean farther than kFar times the largest standard deviation (at most |sigma|)
         // beyond them -> 0 (the axis test below would say so too, at a higher cost).
-        const double sx = std::max(cov[3 * t], kMinSigma), sy = std::max(cov[3 * t + 1], kMinSigma);
+        const double sx = std::min(std::max(cov[3 * t], kMinSigma), kMaxSigma);
+        const double sy = std::min(std::max(cov[3 * t + 1], kMinSigma), kMaxSigma);
         const double gap = std::sqrt(mx * mx + my * my) - reach;
         if (gap > 0.0 && gap * gap > kFar * kFar * (sx * sx + sy * sy)) continue;
         double bc, bs;
@@ -202,6 +211,40 @@ MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const 
       }
     }
   }
+}
+
+}  // namespace
+
+MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
+                           const RefMatD& b_cov, Index steps, bool per_plan, Index threads) {
+  if (threads < 1 || threads > kMaxThreads) fail("`threads` must be in [1, ", kMaxThreads, "], got ", threads);
+  check_inputs(a_poses, a_size, b_poses, b_size, b_cov, steps, per_plan);
+  const Index P = a_poses.rows(), M = b_size.rows(), T = steps;
+  require_allocatable("collision_probability output (P x M x T)", P, checked_mul("M x T", M, T), sizeof(double));
+  MatD out = MatD::Zero(P, M * T);
+  if (P == 0 || M == 0 || T == 0) return out;
+  // Each thread takes a contiguous block of plans (rows of `out`: no two write the same entry), so the result does
+  // not depend on `threads`. Small problems stay on the calling thread (starting one costs tens of microseconds).
+  const Index pairs = checked_mul("P x M x T", P, M * T);
+  const Index n = std::min({threads, P, std::max<Index>(1, pairs / kPairsPerThread)});
+  std::vector<double> scratch(static_cast<std::size_t>(2 * n * T));  // each thread's cos and sin of a's steps
+  std::vector<std::thread> pool;
+  pool.reserve(static_cast<std::size_t>(n));
+  Index p0 = 0;
+  for (Index k = 1; k < n; ++k) {
+    const Index p1 = P * k / n;
+    double* ac = scratch.data() + 2 * k * T;
+    try {
+      pool.emplace_back(probability_rows, std::cref(a_poses), std::cref(a_size), std::cref(b_poses), std::cref(b_size),
+                        std::cref(b_cov), T, per_plan, p0, p1, ac, ac + T, std::ref(out));
+    } catch (const std::system_error&) {
+      break;  // no thread to be had: the calling thread does the rest
+    }
+    p0 = p1;
+  }
+  probability_rows(a_poses, a_size, b_poses, b_size, b_cov, T, per_plan, p0, P, scratch.data(), scratch.data() + T,
+                   out);
+  for (auto& th : pool) th.join();
   return out;
 }
 

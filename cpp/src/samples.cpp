@@ -102,8 +102,8 @@ inline Index floor_div(Index x, Index s) {
 // same for every sample, so the loads are contiguous and the loop vectorises (the row-by-row loop of
 // maneuver_labels, with the clipping gone; the same operations, so the same results).
 PIP_MULTIVERSION void label_stretch(const Index* __restrict ln, const double* __restrict x, Index i0, Index m,
-                                    Index window, Index history, Index future, double ratio,
-                                    Index* __restrict lat_out, Index* __restrict lon_out) {
+                                    Index window, Index history, Index future, double ratio, Index* __restrict lat_out,
+                                    Index* __restrict lon_out) {
   const Index* l = ln + i0;
   const Index* lb = ln + i0 - window;
   const Index* la = ln + i0 + window;

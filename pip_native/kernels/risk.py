@@ -8,10 +8,18 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _core
-from .._validate import as_float, check_allocation
+from .._validate import as_float, as_scalar, check_allocation
 from .collision import prepare
 
 __all__ = ["collision_probability"]
+
+
+#: [m] the longest box side :func:`collision_probability` takes (its quadrature in the Gaussian's whitened frame,
+#: whose sigmas may be as small as 1e-6 m, would overflow or lose all precision for sides of astronomical length)
+MAX_BOX_SIZE = 1e4
+
+#: the most threads :func:`collision_probability` takes
+MAX_THREADS = 256
 
 
 class _Prepared(NamedTuple):
@@ -42,20 +50,35 @@ def prepare_probability(a_poses, a_size, b_poses, b_size, b_cov) -> _Prepared:
     if cov.size and not np.all(np.abs(cov[..., 2]) <= 1):
         bad = tuple(int(i) for i in np.argwhere(~(np.abs(cov[..., 2]) <= 1))[0])
         raise ValueError(f"`b_cov` has rho = {cov[bad + (2,)]} outside [-1, 1] at index {bad}")
+    for name, size in (("a_size", base.a_size), ("b_size", base.b_size)):
+        if size.size and not np.all(size <= MAX_BOX_SIZE):
+            bad = tuple(int(i) for i in np.argwhere(~(size <= MAX_BOX_SIZE))[0])
+            raise ValueError(
+                f"`{name}` has {size[bad]} m at index {bad}; box sizes above {MAX_BOX_SIZE:g} m are not supported"
+            )
     p, m = base.a_poses.shape[0], base.b_size.shape[0]
     check_allocation("collision_probability output (P x M x T)", p * m * base.steps, 8)
     return _Prepared(*base[:4], cov.reshape(base.b_poses.shape), base.steps, base.per_plan)
 
 
+def check_threads(threads) -> int:
+    """``threads`` as an int in [1, MAX_THREADS], else TypeError / ValueError naming it."""
+    v = as_scalar("threads", threads, integer=True, minimum=1)
+    if v > MAX_THREADS:
+        raise ValueError(f"`threads` must be at most {MAX_THREADS}; got {v}")
+    return v
+
+
 def collision_probability(
-    a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b_size: ArrayLike, b_cov: ArrayLike
+    a_poses: ArrayLike, a_size: ArrayLike, b_poses: ArrayLike, b_size: ArrayLike, b_cov: ArrayLike, threads: int = 1
 ) -> np.ndarray:
     """Per step, the probability that each plan's box overlaps each other vehicle's box; (P, M, T) float64.
 
     ``a_poses`` (P, T, 3), ``a_size`` (2,) or (P, 2), ``b_poses`` (M, T, 3) shared or (P, M, T, 3) per plan and
     ``b_size`` (M, 2) as in :func:`~pip_native.kernels.first_collision`, where b's (x, y) is the mean of its
     centre; ``b_cov`` like ``b_poses``: (sigma_x, sigma_y, rho) of its centre per step (sigma >= 0 [m], rho in
-    [-1, 1]; sigmas below 1e-6 m count as 1e-6 m, |rho| above 1 - 1e-6 as 1 - 1e-6).
+    [-1, 1]; sigmas below 1e-6 m count as 1e-6 m, above 1e12 m as 1e12 m, |rho| above 1 - 1e-6 as 1 - 1e-6; box
+    sides up to MAX_BOX_SIZE, 10 km).
 
     The probability is the Gaussian mass of b's centre over the Minkowski sum of the two boxes (the octagon where
     the closed separating-axis test finds no separating axis). It is computed deterministically: in the
@@ -64,8 +87,10 @@ def collision_probability(
     2e-7 per triangle against the exact Owen's T form, about 1e-6 per step at worst; tests/test_risk.py measures
     it against Monte Carlo too). Steps whose mean lies 6 sigma beyond one of the four box axes give exactly 0,
     6 sigma inside all four exactly 1 (error below 1e-8); the bounding circles reject far ones first.
-    Single thread, GIL released.
+    ``threads`` (1 .. MAX_THREADS): how many threads share the plans (the result is the same for any; small
+    problems use fewer). GIL released.
     """
+    threads = check_threads(threads)
     args = prepare_probability(a_poses, a_size, b_poses, b_size, b_cov)
-    out = _core.collision_probability(*args)
+    out = _core.collision_probability(*args, threads=threads)
     return out.reshape(args.a_poses.shape[0], args.b_size.shape[0], args.steps)

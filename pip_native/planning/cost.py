@@ -32,7 +32,7 @@ import numpy as np
 from .._validate import as_float, as_scalar
 from ..kernels.collision import first_collision
 from ..kernels.lattice import Lattice
-from ..kernels.risk import collision_probability
+from ..kernels.risk import MAX_THREADS, check_threads, collision_probability
 from ..spec import SPEC
 
 __all__ = [
@@ -129,6 +129,9 @@ class RiskOptions:
     reaction to it alone; "robust" also against their prediction under the ego's default continuation (its
     lane and speed held; :class:`~pip_native.planning.Planner` predicts it in the same batch) and takes the larger
     risk: the others cannot see the ego's plan, only its motion, and may not yield as predicted."""
+    threads: "int | None" = None
+    """threads of the collision-probability kernel (model "probability"); None: as many as torch uses
+    (``torch.get_num_threads()``, which the planner's prediction runs on). The risk is the same for any."""
 
 
 @dataclass(frozen=True)
@@ -227,6 +230,17 @@ def _numpy(x):
     return x
 
 
+def _risk_threads(options: RiskOptions) -> int:
+    """RiskOptions.threads, or torch's thread count where None (1 without torch)."""
+    if options.threads is not None:
+        return int(options.threads)
+    try:
+        import torch
+    except ImportError:
+        return 1
+    return max(1, min(int(torch.get_num_threads()), MAX_THREADS))
+
+
 def _check_options(options: RiskOptions):
     if not isinstance(options, RiskOptions):
         raise TypeError(f"`options` must be a RiskOptions; got {type(options).__name__}")
@@ -247,6 +261,11 @@ def _check_options(options: RiskOptions):
     if options.lane_end_speed is not None:
         as_scalar("options.lane_end_speed", options.lane_end_speed, positive=True)
     as_scalar("options.dt", options.dt, positive=True)
+    if options.threads is not None:
+        try:
+            check_threads(options.threads)
+        except (TypeError, ValueError) as e:
+            raise type(e)(str(e).replace("`threads`", "`options.threads`")) from None
 
 
 def _check_prediction(traj, mode_prob, target_position, target_size, n=None):
@@ -381,6 +400,7 @@ def collision_risk(
             b_poses.reshape(rows + (t, 3)),
             np.repeat(target_size, k, axis=0),
             cov.reshape(rows + (t, 3)),
+            threads=_risk_threads(options),
         ).reshape(n, m, k, t)
         per_step[~checked] = 0.0
         weighted = per_step * discount

@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike
 from ..kernels.risk import prepare_probability
 
 MIN_SIGMA = 1e-6  #: [m] smaller standard deviations count as this
+MAX_SIGMA = 1e12  #: [m] larger standard deviations count as this (the probability is then below 1e-8 anyway)
 MAX_RHO = 1.0 - 1e-6  #: larger |rho| counts as this
 FAR = 6.0  #: [sigma] rejects, and edges whose triangle is its angle / 2 pi
 ANGLE = 4.0  #: a mean this far (whitened) from an edge's line: the triangle integral in the angle
@@ -80,7 +81,7 @@ def octagon_edges(box_a, box_b):
 
 def pair_probability(box_a, box_b, mx, my, sx, sy, rho) -> float:
     """P(boxes overlap) for b's centre ~ N((mx, my), (sx, sy, rho)) relative to a's centre."""
-    sx, sy = max(sx, MIN_SIGMA), max(sy, MIN_SIGMA)
+    sx, sy = min(max(sx, MIN_SIGMA), MAX_SIGMA), min(max(sy, MIN_SIGMA), MAX_SIGMA)
     rho = min(max(rho, -MAX_RHO), MAX_RHO)
     q = math.sqrt(1.0 - rho * rho)
     ac, as_, ahl, ahw = box_a
@@ -139,7 +140,8 @@ def collision_probability(
             reach = math.sqrt(hla * hla + hwa * hwa) + math.sqrt(hlb * hlb + hwb * hwb)
             for t in range(t_steps):
                 mx, my = b[row, t, 0] - a[p, t, 0], b[row, t, 1] - a[p, t, 1]
-                sx, sy = max(cov[row, t, 0], MIN_SIGMA), max(cov[row, t, 1], MIN_SIGMA)
+                sx = min(max(cov[row, t, 0], MIN_SIGMA), MAX_SIGMA)
+                sy = min(max(cov[row, t, 1], MIN_SIGMA), MAX_SIGMA)
                 gap = math.sqrt(mx * mx + my * my) - reach
                 if gap > 0 and gap * gap > FAR * FAR * (sx * sx + sy * sy):
                     continue

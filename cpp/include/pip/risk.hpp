@@ -5,17 +5,24 @@
 
 namespace pip {
 
+//! [m] The longest box side collision_probability takes (longer ones: std::invalid_argument; its quadrature in
+//! the Gaussian's whitened frame would overflow or lose all precision).
+inline constexpr double kMaxBoxSize = 1e4;
+//! The most threads collision_probability takes.
+inline constexpr Index kMaxThreads = 256;
+
 //! Per step, the probability that box a (at its pose) and box b (its centre bivariate Gaussian, its heading given)
 //! overlap: the Gaussian mass of b's centre over the Minkowski sum of the two boxes about a's centre (an octagon,
 //! the set where the separating-axis test finds no separating axis, as first_collision's closed boxes).
 //!
 //! a_poses: P x (T*3)      the P plans, step-major (x, y, heading per step)
-//! a_size:  P x 2 or 1 x 2 (length, width) in [m], > 0
+//! a_size:  P x 2 or 1 x 2 (length, width) in [m], > 0 and at most kMaxBoxSize (10 km)
 //! b_poses: M x (T*3)      others shared by every plan, or (P*M) x (T*3) when per_plan (row p*M + m): the mean
 //!                         (mu_x, mu_y) and the heading of b per step
-//! b_size:  M x 2          (length, width) in [m], > 0
+//! b_size:  M x 2          (length, width) in [m], > 0 and at most kMaxBoxSize (as a_size)
 //! b_cov:   M x (T*3), or (P*M) x (T*3) when per_plan: (sigma_x, sigma_y, rho) per step, sigma >= 0 [m],
-//!          rho in [-1, 1]; sigmas below kMinSigma count as kMinSigma and |rho| above kMaxRho as kMaxRho
+//!          rho in [-1, 1]; sigmas below 1e-6 m count as 1e-6 m, above 1e12 m as 1e12 m, |rho| above 1 - 1e-6
+//!          as 1 - 1e-6
 //! steps:   T >= 0
 //! Returns P x (M*T): entry (p, m*T + t) the probability at step t, in [0, 1].
 //!
@@ -26,8 +33,9 @@ namespace pip {
 //! 2e-7 of the exact one, Owen's T). Edges at d >= 6 take their angle / 2 pi (error < 1e-8). A step whose mean lies
 //! more than 6 standard deviations (along one of the four box axes) outside the octagon gives 0, more than that
 //! inside on every axis 1 (error < 1e-8). All inputs finite, else std::invalid_argument naming the argument.
-//! Single thread.
+//! On up to `threads` threads (1 .. kMaxThreads, else std::invalid_argument), each a block of plans: the result
+//! does not depend on it; small problems use fewer.
 MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
-                           const RefMatD& b_cov, Index steps, bool per_plan);
+                           const RefMatD& b_cov, Index steps, bool per_plan, Index threads = 1);
 
 }  // namespace pip
