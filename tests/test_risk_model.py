@@ -182,6 +182,43 @@ def test_fallback_recentres_from_a_sideways_moving_start_within_the_lateral_limi
     np.testing.assert_array_equal(kept.position[P.is_fallback(kept)][0], lat.position[i])
 
 
+@pytest.mark.parametrize("v, x0, vx0", [(0.0, 6.4, 0.0), (0.0, 6.4, 0.6), (2.0, 7.0, 0.8), (4.0, 4.2, -1.0)])
+def test_a_slow_or_stopped_fallback_settles_sideways_instead_of_sliding_to_the_centre(v, x0, vx0):
+    """Re-centring at a crawl or a standstill would move the ego sideways faster than it moves forward (weave seed
+    9235: at 0 m/s its box turned across the road into a stopped car): the fallback then brings the lateral motion
+    to rest where it is going, within the heading limit wherever the ego moves, holding x at a standstill."""
+    opts = LatticeOptions(include_t0=True)
+    state = np.array([x0, vx0, 0.0, 0.0, v, 0.0])
+    lat = P.with_fallback(plan_lattice(state, LANES, 1, ROAD, opts), opts)
+    i = lat.position.shape[0] - 1
+    x, vx, vy = lat.position[i, :, 0], lat.velocity[i, :, 0], lat.velocity[i, :, 1]
+    assert (x[0], vx[0]) == (x0, vx0) and vx[-1] == 0 and x[-1] != pytest.approx(LANES[1], abs=0.05)
+    _, _, _, _, d = P.fallback.settle_profile(x0, vx0, 0.0, lat.times, opts.lat_accel_max, opts.lat_jerk_max)
+    assert x[-1] == pytest.approx(x0 + 0.5 * vx0 * d)
+    if vx0 == 0.0:
+        np.testing.assert_array_equal(x, x0)
+        np.testing.assert_array_equal(lat.heading[i], 0.5 * math.pi)  # along the road: the box does not turn
+    # (re-centring would have broken the heading limit at some step)
+    xr, vxr, _, _, _ = P.fallback.recentre_profile(
+        x0, vx0, 0.0, LANES[1], lat.times, opts.lat_accel_max, opts.lat_jerk_max
+    )
+    assert (np.abs(vxr) > math.tan(math.radians(25.0)) * vy + 1e-6).any()
+    # the settled motion is done sooner and sideways less than the re-centring
+    assert np.abs(vx).sum() < np.abs(vxr).sum()
+    # max_heading_deg None: re-centred as before, whatever the speed; a bad limit is refused by name
+    old = P.with_fallback(plan_lattice(state, LANES, 1, ROAD, opts), opts, max_heading_deg=None)
+    np.testing.assert_allclose(old.position[-1, :, 0], xr, atol=1e-12)
+    with pytest.raises(ValueError, match="max_heading_deg"):
+        P.with_fallback(plan_lattice(state, LANES, 1, ROAD, opts), opts, max_heading_deg=95.0)
+
+
+def test_a_fast_fallback_still_recentres():
+    opts = LatticeOptions(include_t0=True)
+    state = np.array([6.6, 0.7, 0.0, 0.0, 12.0, 0.0])  # half a lane off at 12 m/s: re-centring stays within 25 deg
+    lat = P.with_fallback(plan_lattice(state, LANES, 1, ROAD, opts), opts)
+    assert lat.position[-1, -1, 0] == pytest.approx(LANES[1], abs=1e-9)
+
+
 def test_recentre_profile_is_the_shortest_within_limits():
     fine = np.linspace(0.0, 6.0, 6001)
     x, vx, ax, jx, d = P.fallback.recentre_profile(6.4, 1.0, 0.0, 5.55, fine, 3.0, 10.0)

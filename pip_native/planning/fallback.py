@@ -5,7 +5,11 @@ hardest allowed deceleration (``LatticeOptions.lon_accel_min``, reached at the j
 re-centres in the current lane: a lateral quintic from the ego's lateral state (x, vx, ax) to the lane centre at
 rest (:func:`recentre_profile`), the quickest one within the lattice's lateral limits (``lat_accel_max``,
 ``lat_jerk_max``), so that a sideways-moving or off-centre ego neither jumps sideways nor stops straddling a lane
-marking. Whatever the lattice's target speeds and durations keep, the planner can always brake. It is marked by
+marking. Where the re-centring would move the ego sideways faster than its braking speed allows (its direction of
+motion more than ``max_heading_deg`` from the road's at some step: slow, or stopped, half across a marking), the
+fallback instead brings its lateral motion to rest where it is going (:func:`settle_profile`): a car does not move
+sideways at a standstill (weave seed 9235: re-centring at 0 m/s turned the ego's box across the road into a
+stopped car). Whatever the lattice's target speeds and durations keep, the planner can always brake. It is marked by
 ``lateral_duration`` 0 (its re-centring time is not one of the lattice's lateral durations; :func:`is_fallback`),
 and :func:`~pip_native.planning.restrict_lattice` never drops it.
 """
@@ -14,10 +18,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._validate import as_scalar
 from ..kernels.lattice import PER_CANDIDATE, Lattice, LatticeOptions
 from ..kernels.polynomial import quintic_bvp
 
-__all__ = ["brake_profile", "recentre_profile", "with_fallback", "is_fallback"]
+__all__ = ["brake_profile", "recentre_profile", "settle_profile", "with_fallback", "is_fallback"]
+
+#: [deg] the largest angle between a candidate's direction of motion and the road's that the Planner keeps
+#: (:func:`limit_heading`): a car moves sideways only while it moves forward (at 25 m/s a 3 s lane change peaks
+#: near 4 deg; at 5 m/s near 21 deg)
+MAX_HEADING_DEG = 25.0
 
 _FINE = 1e-3  # [s] step of the profile's integration (acceleration piecewise linear: velocity exact, position ~1e-6 m)
 _DURATIONS = 0.05 * np.arange(1, 401)  # [s] the re-centring durations tried, 0.05 .. 20 s
@@ -70,9 +80,22 @@ def recentre_profile(x0: float, vx0: float, ax0: float, x_target: float, times, 
     held there after its end; and its duration: the shortest of 0.05, 0.1, .., 20 s whose peak |acceleration|
     and |jerk| are at most ``accel_max`` and ``jerk_max``. Where none is (|``ax0``| > ``accel_max``), the
     acceleration's excess over its limit is the smallest there is, then the jerk's."""
+    return _to_rest(x0, vx0, ax0, np.full(_DURATIONS.shape[0], float(x_target)), times, accel_max, jerk_max)
+
+
+def settle_profile(x0: float, vx0: float, ax0: float, times, accel_max: float, jerk_max: float):
+    """As :func:`recentre_profile`, but to rest wherever the lateral motion takes it: for a duration D the quintic
+    from (``x0``, ``vx0``, ``ax0``) to (``x0`` + ``vx0`` D / 2, 0, 0), the shortest D within the limits. At rest
+    (``vx0`` = ``ax0`` = 0) the ego holds ``x0``."""
+    return _to_rest(x0, vx0, ax0, x0 + 0.5 * vx0 * _DURATIONS, times, accel_max, jerk_max)
+
+
+def _to_rest(x0, vx0, ax0, targets, times, accel_max, jerk_max):
+    """The shortest of the quintics from (x0, vx0, ax0) to (targets[i], 0, 0) over _DURATIONS[i] within the limits
+    (see :func:`recentre_profile`), sampled at ``times`` and held after its end; and its duration."""
     times = np.asarray(times, dtype=np.float64)
     n = _DURATIONS.shape[0]
-    c = quintic_bvp(np.tile([x0, vx0, ax0], (n, 1)), np.tile([x_target, 0.0, 0.0], (n, 1)), _DURATIONS)
+    c = quintic_bvp(np.tile([x0, vx0, ax0], (n, 1)), np.stack([targets, np.zeros(n), np.zeros(n)], -1), _DURATIONS)
     peak_a, peak_j = _peaks(c, _DURATIONS)
     over_a, over_j = np.maximum(peak_a / accel_max, 1.0), np.maximum(peak_j / jerk_max, 1.0)
     best_a = over_a <= over_a.min() * (1.0 + 1e-12)
@@ -80,9 +103,17 @@ def recentre_profile(x0: float, vx0: float, ax0: float, x_target: float, times, 
     duration, coeffs = float(_DURATIONS[i]), c[i]
     moving = times < duration
     t = np.minimum(times, duration)
-    x = np.where(moving, _quintic(coeffs, t, 0), x_target)
+    x = np.where(moving, _quintic(coeffs, t, 0), targets[i])
     vx, ax, jx = (np.where(moving, _quintic(coeffs, t, d), 0.0) for d in (1, 2, 3))
     return x, vx, ax, jx, duration
+
+
+def check_max_heading(max_heading_deg) -> float:
+    """``max_heading_deg`` as a float in (0, 90) [deg]; ValueError naming it otherwise."""
+    limit = as_scalar("max_heading_deg", max_heading_deg, positive=True)
+    if not limit < 90.0:
+        raise ValueError(f"`max_heading_deg` must be in (0, 90); got {max_heading_deg}")
+    return limit
 
 
 def is_fallback(lattice: Lattice) -> np.ndarray:
@@ -90,10 +121,22 @@ def is_fallback(lattice: Lattice) -> np.ndarray:
     return lattice.lateral_duration == 0.0
 
 
-def with_fallback(lattice: Lattice, options: "LatticeOptions | None" = None) -> Lattice:
+def _within_heading(vx: np.ndarray, vy: np.ndarray, limit_deg: "float | None") -> bool:
+    """Whether lateral speeds ``vx`` beside longitudinal speeds ``vy`` (>= 0) keep the direction of motion within
+    ``limit_deg`` of the road's at every sample (None: no limit)."""
+    return limit_deg is None or bool(np.all(np.abs(vx) <= np.tan(np.radians(limit_deg)) * vy + 1e-6))
+
+
+def with_fallback(
+    lattice: Lattice, options: "LatticeOptions | None" = None, max_heading_deg: "float | None" = MAX_HEADING_DEG
+) -> Lattice:
     """``lattice`` with one braking candidate per start state appended (see the module's docstring); ``options``
-    the lattice's (its ``lon_accel_min`` and ``lon_jerk_max``), default LatticeOptions()."""
+    the lattice's (its ``lon_accel_min`` and ``lon_jerk_max``), default LatticeOptions(); ``max_heading_deg``:
+    where re-centring would turn the motion further than this from the road's, the lateral motion settles instead
+    (None: always re-centre)."""
     options = LatticeOptions() if options is None else options
+    if max_heading_deg is not None:
+        max_heading_deg = check_max_heading(max_heading_deg)
     decel, jerk = -float(options.lon_accel_min), float(options.lon_jerk_max)
     lat_limits = float(options.lat_accel_max), float(options.lat_jerk_max)
     times = lattice.times
@@ -103,6 +146,8 @@ def with_fallback(lattice: Lattice, options: "LatticeOptions | None" = None) -> 
         dy, vy, ay, jy, stop = brake_profile(max(v, 0.0), a, times, decel, jerk)
         lane = int(lattice.current_lane[b])
         xs, vxs, axs, jxs, _ = recentre_profile(x, vx, ax, float(lattice.lanes[lane]), times, *lat_limits)
+        if not _within_heading(vxs, vy, max_heading_deg):
+            xs, vxs, axs, jxs, _ = settle_profile(x, vx, ax, times, *lat_limits)
         rows["position"].append(np.stack([xs, y + dy], axis=-1))
         rows["velocity"].append(np.stack([vxs, vy], axis=-1))
         rows["acceleration"].append(np.stack([axs, ay], axis=-1))

@@ -170,11 +170,12 @@ class Planner:
 
     def candidates(self, scene: Scene) -> Lattice:
         """The lattice's candidates and, last, the safe fallback (:func:`~pip_native.planning.with_fallback`: brake
-        to a stop in lane), without those that turn further than ``max_heading_deg`` from the road."""
+        to a stop in lane, its lateral motion settling where re-centring would turn further than
+        ``max_heading_deg``), without those that turn further than ``max_heading_deg`` from the road."""
         lattice = plan_lattice(
             scene.ego_state, scene.lanes, scene.current_lane, scene.road_bounds, self.lattice_options
         )
-        lattice = with_fallback(lattice, self.lattice_options)
+        lattice = with_fallback(lattice, self.lattice_options, self.max_heading_deg)
         return lattice if self.max_heading_deg is None else limit_heading(lattice, self.max_heading_deg)
 
     def plan(self, scene: Scene, lattice: "Lattice | None" = None, preferred_lateral=None) -> PlanResult:

@@ -10,16 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import as_scalar
 from ..kernels.lattice import LATTICE_REASONS, PER_CANDIDATE, Lattice
-from .fallback import is_fallback
+from .fallback import MAX_HEADING_DEG, check_max_heading, is_fallback
 
 __all__ = ["restrict_lattice", "limit_heading", "check_max_heading", "PER_CANDIDATE", "MAX_HEADING_DEG"]
-
-#: [deg] the largest angle between a candidate's direction of motion and the road's that the Planner keeps
-#: (:func:`limit_heading`): a car moves sideways only while it moves forward (at 25 m/s a 3 s lane change peaks
-#: near 4 deg; at 5 m/s near 21 deg)
-MAX_HEADING_DEG = 25.0
 
 
 def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lattice:
@@ -46,14 +40,6 @@ def restrict_lattice(lattice: Lattice, area, length: float, width: float) -> Lat
     return lattice._replace(
         rejected_per_state=rejected, **{name: getattr(lattice, name)[keep] for name in PER_CANDIDATE}
     )
-
-
-def check_max_heading(max_heading_deg) -> float:
-    """``max_heading_deg`` as a float in (0, 90) [deg]; ValueError naming it otherwise."""
-    limit = as_scalar("max_heading_deg", max_heading_deg, positive=True)
-    if not limit < 90.0:
-        raise ValueError(f"`max_heading_deg` must be in (0, 90); got {max_heading_deg}")
-    return limit
 
 
 def limit_heading(lattice: Lattice, max_heading_deg: float = MAX_HEADING_DEG) -> Lattice:

@@ -24,10 +24,13 @@ last two history samples, lateral speed, size), like the safe distance of SUMO's
   held, must have room to settle in behind the ego: at the overlapping steps from t_e for ``horizon``, at least
   ``min_gap`` + dv ``follower_reaction`` + dv^2 / (2 ``follower_decel``) between the boxes, dv >= 0 how much faster
   it is than the ego (a lane change must not ask it for more than comfortable braking after a human reaction);
-  not while the ego's lane ends (``mandatory_change``): such a change is mandatory, and the vehicles behind make
-  room, as SUMO's drivers do for a strategic change (in dense traffic the check left no gap to merge into), except
-  a vehicle that is itself moving sideways toward the ego (at ``cut_in_speed`` or more: changing into the lane
-  the ego merges into from the other side, it is not yielding to the ego: weave seed 9082, both cars met there);
+  while the ego's lane ends (``mandatory_change``) the change is mandatory and the vehicles behind make room, as
+  SUMO's drivers do for a strategic change (in dense traffic the comfortable check left no gap to merge into):
+  they are asked for more, ``mandatory_follower_reaction`` and ``mandatory_follower_decel`` (SUMO's cars' normal
+  braking; without any check, weave seed 9293 merged 2 m in front of a car 1.6 m/s faster, which ran into it),
+  except a vehicle that is itself moving sideways toward the ego (at ``cut_in_speed`` or more: changing into the
+  lane the ego merges into from the other side, it is not yielding to the ego; weave seed 9082, both cars met
+  there), checked as above;
 * the plan's margin is the smallest (gap - required) over its in-path targets and checked steps (+inf with none).
 
 Replanning every cycle makes the first steps the ones that matter: a plan whose first steps keep the margin can be
@@ -69,6 +72,12 @@ class GapOptions:
     cut_in_speed: float = 0.3
     """[m/s] while the ego's lane ends (``mandatory_change``), a vehicle behind moving sideways toward the ego at
     this lateral speed or more is checked as any follower is (it is changing lanes itself, not making room)."""
+    mandatory_follower_reaction: float = 0.5
+    """[s] while the ego's lane ends: how long a vehicle behind in the lane the ego merges into takes to react
+    (it sees the merge coming)."""
+    mandatory_follower_decel: "float | None" = 4.5
+    """[m/s^2] while the ego's lane ends: the braking that vehicle is asked for at most (SUMO's cars' normal
+    deceleration); None: such vehicles are not checked."""
     prune: bool = True
     """:class:`~pip_native.planning.Planner` predicts and scores only the candidates the choice could take (those
     that keep the margin, or, when none does, those within GAP_TIE of the largest) and the safe fallback: the
@@ -79,10 +88,9 @@ class GapOptions:
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"`gap_options.{name}` must be a bool; got {type(getattr(self, name)).__name__}")
         for name, value in asdict(self).items():
-            if name not in ("enabled", "prune") and not (name == "follower_decel" and value is None):
-                as_scalar(
-                    f"gap_options.{name}", value, minimum=0.0, positive=name in ("leader_decel", "follower_decel")
-                )
+            optional = ("follower_decel", "mandatory_follower_decel")
+            if name not in ("enabled", "prune") and not (name in optional and value is None):
+                as_scalar(f"gap_options.{name}", value, minimum=0.0, positive=name in ("leader_decel",) + optional)
         return self
 
 
@@ -118,8 +126,8 @@ def gap_margin(
     ``plans``: the lattice (N candidates; its t = 0 sample, if any, left out); ``ego_size`` (2,) and
     ``target_size`` (M, 2) (length, width) [m]; ``target_position`` and ``target_velocity`` (M, 2) (lateral,
     longitudinal) now; ``ego_decel`` [m/s^2] > 0 the ego's hardest braking; ``mandatory_change`` True while the
-    ego's lane ends: the vehicles behind in the lane a plan changes into are not checked, but for those moving
-    sideways toward the ego (``options.cut_in_speed``)."""
+    ego's lane ends: the vehicles behind in the lane a plan changes into are asked for more (the
+    ``mandatory_follower_*`` options), but for those moving sideways toward the ego (``options.cut_in_speed``)."""
     options = (GapOptions() if options is None else options).check()
     if not isinstance(mandatory_change, (bool, np.bool_)):
         raise TypeError(f"`mandatory_change` must be a bool; got {type(mandatory_change).__name__}")
@@ -153,17 +161,33 @@ def gap_margin(
     in_path = overlap.any(axis=2) & ahead
     first = times[overlap.argmax(axis=2)]  # (N, M) when the plan enters the target's lane (its first overlap)
     half_length = 0.5 * (ego_size[0] + target_size[:, 0])  # (M,)
-    if options.follower_decel is not None:
-        behind = ~ahead  # (N, M) the targets the follower check may see
-        if mandatory_change:  # only those cutting toward the ego from the side (see the module's docstring)
-            x0 = plans.states[plans.state, 0]  # (N,) the ego's lateral position now
-            v_lat = target_velocity[None, :, 0]
-            toward = v_lat * (x0[:, None] - target_position[None, :, 0]) > 0
-            behind &= toward & (np.abs(v_lat) >= options.cut_in_speed)
-        follower = _follower_margin(
-            pos, speed, times, overlap, behind, first, half_length, target_position, target_velocity, options
-        )
-        out = np.minimum(out, follower)
+    behind = ~ahead  # (N, M) the targets the follower check may see
+    checks = []  # (targets, reaction, decel) of each follower check
+    if mandatory_change:  # the cutting-in ones as any follower, the others asked for more (module's docstring)
+        x0 = plans.states[plans.state, 0]  # (N,) the ego's lateral position now
+        v_lat = target_velocity[None, :, 0]
+        cut_in = (v_lat * (x0[:, None] - target_position[None, :, 0]) > 0) & (np.abs(v_lat) >= options.cut_in_speed)
+        checks.append((behind & cut_in, options.follower_reaction, options.follower_decel))
+        checks.append((behind & ~cut_in, options.mandatory_follower_reaction, options.mandatory_follower_decel))
+    else:
+        checks.append((behind, options.follower_reaction, options.follower_decel))
+    for targets, reaction, decel in checks:
+        if decel is not None and targets.any():
+            follower = _follower_margin(
+                pos,
+                speed,
+                times,
+                overlap,
+                targets,
+                first,
+                half_length,
+                target_position,
+                target_velocity,
+                reaction,
+                decel,
+                options,
+            )
+            out = np.minimum(out, follower)
     if not in_path.any():
         return out
     enter = first - times[0]  # now (0) for a target in the ego's lane
@@ -187,13 +211,16 @@ def gap_margin(
     return np.minimum(out, np.where(in_path, margin, np.inf).min(axis=1))
 
 
-def _follower_margin(pos, speed, times, overlap, behind, first, half_length, target_position, target_velocity, options):
+def _follower_margin(
+    pos, speed, times, overlap, behind, first, half_length, target_position, target_velocity, reaction, decel, options
+):
     """(N,) the margin [m] that each plan leaves the vehicles behind it in a lane it changes into (+inf with none):
-    a target behind the ego now (``behind`` (N, M), those to check) that the plan first meets across at a later step t_e = ``first`` (not at its first
-    step: a vehicle behind in the ego's own lane is not checked), at its speed held, must be at least ``min_gap`` +
-    dv ``follower_reaction`` + dv^2 / (2 ``follower_decel``) behind the ego's box (``half_length`` the two boxes'
-    half lengths) at the overlapping steps from t_e for ``horizon`` (dv = how much faster it is than the ego then,
-    >= 0): it can still settle in behind the ego braking at ``follower_decel`` at most after reacting."""
+    a target behind the ego now (``behind`` (N, M): those to check) that the plan first meets across at a later
+    step t_e = ``first`` (not at its first step: a vehicle behind in the ego's own lane is not checked), at its
+    speed held, must be at least ``min_gap`` + dv ``reaction`` + dv^2 / (2 ``decel``) behind the ego's box
+    (``half_length`` the two boxes' half lengths) at the overlapping steps from t_e for ``horizon`` (dv = how much
+    faster it is than the ego then, >= 0): it can still settle in behind the ego braking at ``decel`` at most after
+    reacting."""
     joins = overlap.any(axis=2) & ~overlap[:, :, 0] & behind  # (N, M)
     if not joins.any():
         return np.full(pos.shape[0], np.inf)
@@ -202,6 +229,6 @@ def _follower_margin(pos, speed, times, overlap, behind, first, half_length, tar
     y_f = target_position[:, 1, None] + v_f[:, None] * times[None]  # (M, T) at its speed
     gap = pos[:, None, :, 1] - y_f[None] - half_length[None, :, None]  # (N, M, T)
     dv = np.maximum(v_f[None, :, None] - speed[:, None, :], 0.0)
-    required = options.min_gap + dv * options.follower_reaction + dv * dv / (2.0 * options.follower_decel)
+    required = options.min_gap + dv * reaction + dv * dv / (2.0 * decel)
     margin = np.where(checked, gap - required, np.inf).min(axis=2)
     return np.where(joins, margin, np.inf).min(axis=1)
