@@ -311,10 +311,11 @@ def test_a_lane_change_leaves_room_for_the_vehicle_behind_in_the_new_lane():
         _margin(lat, [(LANES[0], -10.0, 0.0, 27.0)], GapOptions(follower_decel=0.0))
 
 
-RELAXED = GapOptions(follower_reaction=0.5, follower_decel=4.5)  # the mandatory_follower_* defaults
+RELAXED = GapOptions(follower_reaction=0.5, follower_decel=4.5)  # as GapOptions(mandatory_follower_decel=4.5)
+ASK = GapOptions(mandatory_follower_decel=4.5)
 
 
-def test_leaving_a_lane_that_ends_the_vehicles_behind_are_asked_for_more():
+def test_leaving_a_lane_that_ends_the_vehicles_behind_are_not_checked_or_asked_for_more():
     from pip_native.planning.planner import in_ending_lane
 
     lanes = np.array([1.85, 5.55])
@@ -323,22 +324,23 @@ def test_leaving_a_lane_that_ends_the_vehicles_behind_are_asked_for_more():
     going_on = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2], lane_ends=[200.0, np.inf])
     unknown = P.scene_from_state(hist, [15], [[4.5, 1.8]], 0, lanes, lane=[2])
     assert in_ending_lane(ending) and not in_ending_lane(going_on) and not in_ending_lane(unknown)
-    # a mandatory change: the vehicle behind in the lane it goes to makes room, but only within SUMO's cars' normal
-    # braking after half a second (weave seed 9293: unchecked, the ego merged 2 m in front of a faster car)
+    # a mandatory change: the vehicle behind in the lane it goes to is not checked (it makes room); leaders are
     lat = _lattice()
     left = lat.target_lateral == LANES[0]
     behind = [(LANES[0], -10.0, 0.0, 27.0)]
     checked = _margin(lat, behind, GapOptions())
     assert np.isfinite(checked[left]).all()
-    mandatory = _margin(lat, behind, GapOptions(), mandatory_change=True)
-    np.testing.assert_array_equal(mandatory, _margin(lat, behind, RELAXED))
-    assert (mandatory[left] >= checked[left]).all() and (mandatory[left] > checked[left]).any()  # asked for less
-    close = [(LANES[0], -6.5, 0.0, 26.6)]  # 9293: 1.7 m between the boxes, 1.6 m/s faster: no change in front
-    assert (_margin(lat, close, GapOptions(), mandatory_change=True)[left & (lat.target_speed <= 25.0)] < 0).all()
-    # mandatory_follower_decel None: not checked at all
-    unchecked = _margin(lat, behind, GapOptions(mandatory_follower_decel=None), mandatory_change=True)
+    unchecked = _margin(lat, behind, GapOptions(), mandatory_change=True)
     assert np.all(unchecked == np.inf)
     np.testing.assert_array_equal(unchecked, _margin(lat, behind, GapOptions(follower_decel=None)))
+    # asked for at most mandatory_follower_decel after mandatory_follower_reaction instead: less than a
+    # discretionary change asks, and enough to refuse weave seed 9293's merge (1.7 m between the boxes, 1.6 m/s)
+    asked = _margin(lat, behind, ASK, mandatory_change=True)
+    np.testing.assert_array_equal(asked, _margin(lat, behind, RELAXED))
+    assert (asked[left] >= checked[left]).all() and (asked[left] > checked[left]).any()
+    close = [(LANES[0], -6.5, 0.0, 26.6)]
+    assert (_margin(lat, close, ASK, mandatory_change=True)[left & (lat.target_speed <= 25.0)] < 0).all()
+    assert np.all(_margin(lat, close, GapOptions(), mandatory_change=True) == np.inf)
     ahead = [(LANES[0], 15.0, 0.0, 10.0)]
     np.testing.assert_array_equal(
         _margin(lat, ahead, GapOptions(), mandatory_change=True), _margin(lat, ahead, GapOptions())
@@ -352,7 +354,7 @@ def test_leaving_a_lane_that_ends_a_car_cutting_into_the_same_lane_from_the_far_
     # The ego in lane 2, which ends, changes into lane 1; a car half a length behind it is changing from lane 0
     # into lane 1 too (moving sideways toward the ego): it is not making room, so it is checked as any follower
     # (weave seed 9082: both met in lane 1). Drifting slower than cut_in_speed, or away from the ego, it is taken to
-    # make room as the others behind are.
+    # make room, as the others behind are.
     lat = _lattice(20.0, lane=2)
     change = lat.target_lateral == LANES[1]
     car = [(0.5 * (LANES[0] + LANES[1]), -3.0, v_lat, 20.0)]
@@ -360,12 +362,15 @@ def test_leaving_a_lane_that_ends_a_car_cutting_into_the_same_lane_from_the_far_
     free = _margin(lat, car, GapOptions())
     # checked (not mandatory): every change meets it across; those that do not speed away leave it no room
     assert np.isfinite(free[change]).all() and (free[change & (lat.target_speed <= 20.0)] < 0).all()
-    # checked as any follower is; otherwise as a vehicle that makes room (RELAXED)
-    np.testing.assert_array_equal(mandatory, free if checked else _margin(lat, car, RELAXED))
+    # checked as any follower is; otherwise as a vehicle that makes room: not at all, or as ASK says
+    if checked:
+        np.testing.assert_array_equal(mandatory, free)
+        np.testing.assert_array_equal(_margin(lat, car, ASK, mandatory_change=True), free)
+    else:
+        assert np.all(mandatory == np.inf)
+        np.testing.assert_array_equal(_margin(lat, car, ASK, mandatory_change=True), _margin(lat, car, RELAXED))
     # the threshold is an option; it takes no negative value
-    np.testing.assert_array_equal(
-        _margin(lat, car, GapOptions(cut_in_speed=10.0), mandatory_change=True), _margin(lat, car, RELAXED)
-    )
+    assert np.all(_margin(lat, car, GapOptions(cut_in_speed=10.0), mandatory_change=True) == np.inf)
     with pytest.raises(ValueError, match="cut_in_speed"):
         _margin(lat, car, GapOptions(cut_in_speed=-1.0), mandatory_change=True)
 

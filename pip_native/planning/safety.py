@@ -25,12 +25,14 @@ last two history samples, lateral speed, size), like the safe distance of SUMO's
   ``min_gap`` + dv ``follower_reaction`` + dv^2 / (2 ``follower_decel``) between the boxes, dv >= 0 how much faster
   it is than the ego (a lane change must not ask it for more than comfortable braking after a human reaction);
   while the ego's lane ends (``mandatory_change``) the change is mandatory and the vehicles behind make room, as
-  SUMO's drivers do for a strategic change (in dense traffic the comfortable check left no gap to merge into):
-  they are asked for more, ``mandatory_follower_reaction`` and ``mandatory_follower_decel`` (SUMO's cars' normal
-  braking; without any check, weave seed 9293 merged 2 m in front of a car 1.6 m/s faster, which ran into it),
-  except a vehicle that is itself moving sideways toward the ego (at ``cut_in_speed`` or more: changing into the
-  lane the ego merges into from the other side, it is not yielding to the ego; weave seed 9082, both cars met
-  there), checked as above;
+  SUMO's drivers do for a strategic change (in dense traffic the comfortable check left no gap to merge into): by
+  default they are not checked (``mandatory_follower_decel`` None; a braking limit there asks them for at most
+  that after ``mandatory_follower_reaction``), except a vehicle that is itself moving sideways toward the ego (at
+  ``cut_in_speed`` or more: changing into the lane the ego merges into from the other side, it is not yielding to
+  the ego; weave seed 9082, both cars met there), checked as above. (Asking the others for SUMO's cars' normal
+  braking, 4.5 m/s^2 after 0.5 s, or only ``min_gap`` behind the ego, avoided weave seed 9293, where the ego merged
+  2 m in front of a car 1.6 m/s faster and was run into, but left the lane drop's ego standing at the end of its
+  lane in 51 of 100 fresh episodes: it merges in dense traffic only into gaps whose followers must brake.)
 * the plan's margin is the smallest (gap - required) over its in-path targets and checked steps (+inf with none).
 
 Replanning every cycle makes the first steps the ones that matter: a plan whose first steps keep the margin can be
@@ -74,10 +76,10 @@ class GapOptions:
     this lateral speed or more is checked as any follower is (it is changing lanes itself, not making room)."""
     mandatory_follower_reaction: float = 0.5
     """[s] while the ego's lane ends: how long a vehicle behind in the lane the ego merges into takes to react
-    (it sees the merge coming)."""
-    mandatory_follower_decel: "float | None" = 4.5
-    """[m/s^2] while the ego's lane ends: the braking that vehicle is asked for at most (SUMO's cars' normal
-    deceleration); None: such vehicles are not checked."""
+    (it sees the merge coming), where ``mandatory_follower_decel`` is set."""
+    mandatory_follower_decel: "float | None" = None
+    """[m/s^2] while the ego's lane ends: the braking that vehicle is asked for at most (e.g. 4.5, SUMO's cars'
+    normal deceleration); None (the default): such vehicles are not checked (see the module's docstring)."""
     prune: bool = True
     """:class:`~pip_native.planning.Planner` predicts and scores only the candidates the choice could take (those
     that keep the margin, or, when none does, those within GAP_TIE of the largest) and the safe fallback: the
@@ -126,8 +128,9 @@ def gap_margin(
     ``plans``: the lattice (N candidates; its t = 0 sample, if any, left out); ``ego_size`` (2,) and
     ``target_size`` (M, 2) (length, width) [m]; ``target_position`` and ``target_velocity`` (M, 2) (lateral,
     longitudinal) now; ``ego_decel`` [m/s^2] > 0 the ego's hardest braking; ``mandatory_change`` True while the
-    ego's lane ends: the vehicles behind in the lane a plan changes into are asked for more (the
-    ``mandatory_follower_*`` options), but for those moving sideways toward the ego (``options.cut_in_speed``)."""
+    ego's lane ends: the vehicles behind in the lane a plan changes into are not checked (or as the
+    ``mandatory_follower_*`` options say), but for those moving sideways toward the ego (``options.cut_in_speed``),
+    checked as any follower."""
     options = (GapOptions() if options is None else options).check()
     if not isinstance(mandatory_change, (bool, np.bool_)):
         raise TypeError(f"`mandatory_change` must be a bool; got {type(mandatory_change).__name__}")
