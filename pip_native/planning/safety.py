@@ -166,7 +166,7 @@ def gap_margin(
     half_length = 0.5 * (ego_size[0] + target_size[:, 0])  # (M,)
     behind = ~ahead  # (N, M) the targets the follower check may see
     checks = []  # (targets, reaction, decel) of each follower check
-    if mandatory_change:  # the cutting-in ones as any follower, the others asked for more (module's docstring)
+    if mandatory_change:  # the cutting-in ones as any follower, the others as mandatory_follower_* say
         x0 = plans.states[plans.state, 0]  # (N,) the ego's lateral position now
         v_lat = target_velocity[None, :, 0]
         cut_in = (v_lat * (x0[:, None] - target_position[None, :, 0]) > 0) & (np.abs(v_lat) >= options.cut_in_speed)
