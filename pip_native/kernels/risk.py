@@ -61,11 +61,11 @@ def prepare_probability(a_poses, a_size, b_poses, b_size, b_cov) -> _Prepared:
     return _Prepared(*base[:4], cov.reshape(base.b_poses.shape), base.steps, base.per_plan)
 
 
-def check_threads(threads) -> int:
-    """``threads`` as an int in [1, MAX_THREADS], else TypeError / ValueError naming it."""
-    v = as_scalar("threads", threads, integer=True, minimum=1)
+def check_threads(threads, name: str = "threads") -> int:
+    """``threads`` as an int in [1, MAX_THREADS], else TypeError / ValueError naming it ``name``."""
+    v = as_scalar(name, threads, integer=True, minimum=1)
     if v > MAX_THREADS:
-        raise ValueError(f"`threads` must be at most {MAX_THREADS}; got {v}")
+        raise ValueError(f"`{name}` must be at most {MAX_THREADS}; got {v}")
     return v
 
 

@@ -262,10 +262,7 @@ def _check_options(options: RiskOptions):
         as_scalar("options.lane_end_speed", options.lane_end_speed, positive=True)
     as_scalar("options.dt", options.dt, positive=True)
     if options.threads is not None:
-        try:
-            check_threads(options.threads)
-        except (TypeError, ValueError) as e:
-            raise type(e)(str(e).replace("`threads`", "`options.threads`")) from None
+        check_threads(options.threads, "options.threads")
 
 
 def _check_prediction(traj, mode_prob, target_position, target_size, n=None):
