@@ -338,9 +338,11 @@ def test_leaving_a_lane_that_ends_the_vehicles_behind_are_not_checked_or_asked_f
     asked = _margin(lat, behind, ASK, mandatory_change=True)
     np.testing.assert_array_equal(asked, _margin(lat, behind, RELAXED))
     assert (asked[left] >= checked[left]).all() and (asked[left] > checked[left]).any()
-    close = [(LANES[0], -6.5, 0.0, 26.6)]
+    close = [(LANES[0], -6.5, 0.0, 26.6)]  # 1.7 m behind the ego's box
     assert (_margin(lat, close, ASK, mandatory_change=True)[left & (lat.target_speed <= 25.0)] < 0).all()
-    assert np.all(_margin(lat, close, GapOptions(), mandatory_change=True) == np.inf)
+    # closer than alongside_gap (2 m): checked as any follower; with a smaller alongside_gap, not checked
+    np.testing.assert_array_equal(_margin(lat, close, GapOptions(), mandatory_change=True), _margin(lat, close))
+    assert np.all(_margin(lat, close, GapOptions(alongside_gap=1.5), mandatory_change=True) == np.inf)
     ahead = [(LANES[0], 15.0, 0.0, 10.0)]
     np.testing.assert_array_equal(
         _margin(lat, ahead, GapOptions(), mandatory_change=True), _margin(lat, ahead, GapOptions())
@@ -351,13 +353,13 @@ def test_leaving_a_lane_that_ends_the_vehicles_behind_are_not_checked_or_asked_f
 
 @pytest.mark.parametrize("v_lat, checked", [(0.8, True), (0.3, True), (0.2, False), (0.0, False), (-0.8, False)])
 def test_leaving_a_lane_that_ends_a_car_cutting_into_the_same_lane_from_the_far_side_is_checked(v_lat, checked):
-    # The ego in lane 2, which ends, changes into lane 1; a car half a length behind it is changing from lane 0
+    # The ego in lane 2, which ends, changes into lane 1; a car a length behind it is changing from lane 0
     # into lane 1 too (moving sideways toward the ego): it is not making room, so it is checked as any follower
     # (weave seed 9082: both met in lane 1). Drifting slower than cut_in_speed, or away from the ego, it is taken to
     # make room, as the others behind are.
     lat = _lattice(20.0, lane=2)
     change = lat.target_lateral == LANES[1]
-    car = [(0.5 * (LANES[0] + LANES[1]), -3.0, v_lat, 20.0)]
+    car = [(0.5 * (LANES[0] + LANES[1]), -8.0, v_lat, 22.0)]  # 3.2 m behind the ego's box, 2 m/s faster
     mandatory = _margin(lat, car, GapOptions(), mandatory_change=True)
     free = _margin(lat, car, GapOptions())
     # checked (not mandatory): every change meets it across; those that do not speed away leave it no room
@@ -373,6 +375,35 @@ def test_leaving_a_lane_that_ends_a_car_cutting_into_the_same_lane_from_the_far_
     assert np.all(_margin(lat, car, GapOptions(cut_in_speed=10.0), mandatory_change=True) == np.inf)
     with pytest.raises(ValueError, match="cut_in_speed"):
         _margin(lat, car, GapOptions(cut_in_speed=-1.0), mandatory_change=True)
+
+
+@pytest.mark.parametrize("dy, length, checked", [(-1.0, 16.5, True), (-6.0, 4.8, True), (-7.0, 4.8, False)])
+def test_leaving_a_lane_that_ends_a_vehicle_beside_the_ego_is_checked(dy, length, checked):
+    # The ego in lane 2, which ends, changes into lane 1, where a vehicle is beside it or just behind: a truck
+    # 16.5 m long whose centre is 1 m behind the ego's (lane drop seed 9417: the ego changed into it), a car whose
+    # box is 1.2 m behind the ego's (within alongside_gap, 2 m) are checked as any follower; a car 2.2 m behind is
+    # taken to make room, as the others behind are.
+    lat = _lattice(20.0, lane=2)
+    change = lat.target_lateral == LANES[1]
+    pos, vel = np.array([[LANES[1], dy]]), np.array([[0.0, 22.0]])
+    size = np.array([[length, 2.5]])
+
+    def margin(options=None, **kw):
+        return gap_margin(lat, EGO, pos, vel, size, DECEL, options, **kw)
+
+    free = margin()
+    assert np.isfinite(free[change]).all() and (free[change & (lat.target_speed <= 20.0)] < 0).all()
+    mandatory = margin(mandatory_change=True)
+    if checked:
+        np.testing.assert_array_equal(mandatory, free)
+    else:
+        assert np.all(mandatory == np.inf)
+    # the distance is an option (no negative value); at 0 only vehicles whose boxes overlap the ego's along the road
+    np.testing.assert_array_equal(
+        margin(GapOptions(alongside_gap=0.0), mandatory_change=True), free if length > 5 else np.inf
+    )
+    with pytest.raises(ValueError, match="alongside_gap"):
+        margin(GapOptions(alongside_gap=-1.0), mandatory_change=True)
 
 
 def test_the_rule_sees_every_vehicle_the_scene_knows_beyond_the_predictors_grid():
