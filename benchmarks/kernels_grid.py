@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 from _timing import best_cpu_time, best_time, entry, machine_info  # noqa: E402  (sets single-thread env first)
 
 from pip_native import _core  # noqa: E402
-from pip_native.kernels import place_on_grid  # noqa: E402
+from pip_native.kernels import GridPlacement, place_on_grid  # noqa: E402
 from pip_native.kernels.grid import prepare  # noqa: E402
 
 LANES = 6
@@ -251,6 +251,10 @@ def bench(quick: bool = False) -> dict:
         _check(f"ckdtree ({kind})", ckdtree_place_on_grid(*args, **kw), ref)
         path = _core._grid_path("avx512")  # the best path this CPU and build have
         cpp_s = best_time(lambda: place_on_grid(*args, **kw), repeat)
+        # Into reused output arrays (out=): the same result without fresh output pages to fault in and zero.
+        buffers = GridPlacement(*(np.empty(ref.query.shape[0], np.int64) for _ in range(3)))
+        into_s = best_time(lambda: place_on_grid(*args, **kw, out=buffers), repeat)
+        _check(f"out= ({kind})", place_on_grid(*args, **kw, out=buffers), ref)
         # The slower paths: SSE2 (every x86-64 CPU, the portable build's best) and plain C++ (other CPUs).
         slower = {}
         for limit in ("sse2", "portable"):
@@ -275,6 +279,9 @@ def bench(quick: bool = False) -> dict:
             placed=int(ref.query.shape[0]),
             peer_items_per_s={"scipy.cKDTree": q / kd_s},
             cpp_path=path,
+            cpp_into_s=into_s,
+            cpp_into_items_per_s=q / into_s,
+            cpp_into_speedup=numpy_s / into_s,
             cpp_cpu_s=cpp_cpu_s,
             numpy_cpu_s=numpy_cpu_s,
             speedup_cpu=numpy_cpu_s / cpp_cpu_s,

@@ -6,7 +6,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['GridMode', 'GridPlacement', 'GridSpec', 'LatticeOptions', 'LatticeResult', 'check_grid', 'check_lattice', 'collision_probability', 'first_collision', 'maneuver_labels', 'place_on_grid', 'plan_lattice', 'poly_eval', 'quartic_bvp', 'quintic_bvp', 'quintic_fit_into', 'quintic_fit_matrix', 'resample_tracks', 'sample_index', 'track_extent']
+__all__: list[str] = ['GridMode', 'GridPlacement', 'GridSpec', 'LatticeOptions', 'LatticeResult', 'check_grid', 'check_lattice', 'collision_probability', 'first_collision', 'maneuver_labels', 'place_on_grid', 'place_on_grid_into', 'plan_lattice', 'poly_eval', 'quartic_bvp', 'quintic_bvp', 'quintic_fit_into', 'quintic_fit_matrix', 'resample_tracks', 'sample_index', 'track_extent']
 class GridMode:
     """
     How a row's lateral column is found.
@@ -353,6 +353,10 @@ def maneuver_labels(track: typing.Annotated[numpy.typing.NDArray[numpy.int64], "
 def place_on_grid(frame: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], x: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"], y: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"], lane: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], centres: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], spec: GridSpec) -> GridPlacement:
     """
     Rows at each centre's frame inside its grid; returns a GridPlacement.
+    """
+def place_on_grid_into(frame: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], x: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"], y: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"], lane: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], centres: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], spec: GridSpec, query: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]", "flags.writeable"], other: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]", "flags.writeable"], cell: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]", "flags.writeable"]) -> typing.Any:
+    """
+    place_on_grid writing into the given int64 arrays (equal lengths, writeable, not overlapping one another or the inputs): returns (K, None) with the result in their first K entries, or (K, GridPlacement) where K exceeds their length.
     """
 def plan_lattice(state: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, n]", "flags.c_contiguous"], current_lane: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], lanes: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"], road_left: typing.SupportsFloat | typing.SupportsIndex, road_right: typing.SupportsFloat | typing.SupportsIndex, options: LatticeOptions) -> LatticeResult:
     """

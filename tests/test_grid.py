@@ -568,3 +568,108 @@ def test_paths_agree_on_crowds_and_sparse_frames(path, kind, unique):
     got = K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique)
     assert_same(got, R.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique))
     assert np.bincount(got.query).max() > 8
+
+
+# --- writing into the caller's arrays (out=) ----------------------------------------------------------------
+
+
+def _buffers(n, fill=-7):
+    return K.GridPlacement(*(np.full(n, fill, np.int64) for _ in range(3)))
+
+
+@pytest.mark.parametrize("kind", ["pip", "lane"])
+@pytest.mark.parametrize("unique", [True, False])
+def test_out_reuses_the_callers_arrays_while_the_result_fits(path, kind, unique):
+    # Crowded frames (more than 8 candidates a query, shared cells: every writer of the kernel) and sparse ones.
+    rng = np.random.default_rng([3, len(kind), unique])
+    parts = [random_road(rng, n, frames=1, length=length) for n, length in ((2, 10.0), (60, 60.0), (400, 90.0))]
+    frame = np.concatenate([p[0] + k for k, p in enumerate(parts)])
+    x, y, lane = (np.concatenate([p[i] for p in parts]) for i in (1, 2, 3))
+    centres = rng.integers(0, frame.shape[0], 500)
+    want = R.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique)
+    k = want.query.size
+    assert k > 100
+    for capacity in (0, 1, 17, k // 2, k - 1, k, k + 1, k + 16, 3 * k):
+        out = _buffers(capacity)
+        got = K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique, out=out)
+        assert_same(got, want)
+        fits = capacity >= k
+        for name, a, b in zip(got._fields, got, out):
+            assert np.shares_memory(a, b) == fits, (capacity, name)
+        if fits:
+            # the result is the first K entries; the entries past it are the kernel's working space or untouched
+            assert all(a.base is b or a.base is b.base for a, b in zip(got, out))
+    # the result of an earlier call reused: the same arrays, overwritten with the same result
+    first = K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique)
+    again = K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, unique=unique, out=first)
+    assert_same(again, want)
+    assert np.shares_memory(again.query, first.query)
+    # no centres: an empty view
+    none = K.place_on_grid(frame, x, y, np.zeros(0, np.int64), lane=lane, kind=kind, out=_buffers(4))
+    assert none.query.size == 0 and none.query.dtype == np.int64
+
+
+def test_out_is_checked_before_anything_is_written():
+    frame, x, y = np.array([0, 0]), np.array([0.0, 1.0]), np.array([0.0, 3.0])
+    centres = np.array([0, 1], np.int64)
+    good = _buffers(8)
+    bad = [
+        ([1, 2, 3], TypeError, "`out` must be a GridPlacement"),
+        ((good.query, good.other), TypeError, "`out` must be a GridPlacement"),
+        (good._replace(cell=[0] * 8), TypeError, "`out.cell` must be a NumPy array"),
+        (good._replace(other=np.zeros(8, np.int32)), TypeError, "`out.other` must be a 1-D int64 array; got 1-D int32"),
+        (good._replace(query=np.zeros((2, 4), np.int64)), TypeError, "`out.query` must be a 1-D int64"),
+        (good._replace(cell=np.zeros(16, np.int64)[::2]), ValueError, "`out.cell` must be C-contiguous"),
+        (good._replace(cell=np.zeros(8, np.int64)), None, None),
+        (good._replace(other=np.zeros(5, np.int64)), ValueError, r"one length; got \[8, 5, 8\]"),
+        (K.GridPlacement(good.query, good.query, good.cell), ValueError, "arrays `query` and `other` overlap"),
+        (K.GridPlacement(*np.zeros((3, 8), np.int64)[[0, 1, 1]]), None, None),  # copies: apart
+        (
+            K.GridPlacement(np.zeros(2, np.int64), np.zeros(2, np.int64), centres),
+            ValueError,
+            "array `cell` shares memory with the input `centres`",
+        ),
+        (_buffers(2)._replace(other=frame.astype(np.int64)), None, None),  # a copy of frame, not frame itself
+    ]
+    read_only = np.zeros(8, np.int64)
+    read_only.flags.writeable = False
+    bad.append((good._replace(other=read_only), ValueError, "`out.other` must be C-contiguous and writeable"))
+    halves = np.zeros(16, np.int64)
+    bad.append((K.GridPlacement(halves[:8], halves[4:12], good.cell), ValueError, "arrays `query` and `other` overlap"))
+    for out, exc, words in bad:
+        before = [np.array(a, copy=True) for a in out] if isinstance(out, tuple) else None
+        if exc is None:
+            got = K.place_on_grid(frame, x, y, centres, out=out)
+            assert_same(got, R.place_on_grid(frame, x, y, centres))
+            continue
+        with pytest.raises(exc, match=words):
+            K.place_on_grid(frame, x, y, centres, out=out)
+        if before is not None:
+            for a, b in zip(out, before):
+                if isinstance(a, np.ndarray):
+                    np.testing.assert_array_equal(a, b)
+    frame64 = np.array([0, 0], np.int64)
+    with pytest.raises(ValueError, match="array `other` shares memory with the input `frame`"):
+        K.place_on_grid(frame64, x, y, centres, out=_buffers(2)._replace(other=frame64))
+
+
+def test_core_refuses_output_arrays_of_different_lengths():
+    spec = _core.GridSpec(
+        n_lon=PIP_LON,
+        n_lat=PIP_LAT,
+        cell_lon=PIP_CELL_LON,
+        cell_lat=PIP_CELL_LAT,
+        mode=_core.GridMode.Position,
+        exclude_centre_cell=True,
+        unique=True,
+    )
+    args = (np.array([0, 0]), np.array([0.0, 1.0]), np.array([0.0, 3.0]), np.zeros(0, np.int64), np.array([0, 1]))
+    with pytest.raises(ValueError, match="the output arrays must have the same length; got 4, 3, 4"):
+        _core.place_on_grid_into(*args, spec, np.zeros(4, np.int64), np.zeros(3, np.int64), np.zeros(4, np.int64))
+    same = np.zeros(4, np.int64)
+    with pytest.raises(ValueError, match="the output arrays `query` and `cell` overlap"):
+        _core.place_on_grid_into(*args, spec, same, np.zeros(4, np.int64), same)
+    with pytest.raises(ValueError, match="the output array `other` shares memory with the input `centres`"):
+        _core.place_on_grid_into(*args, spec, np.zeros(2, np.int64), args[4], np.zeros(2, np.int64))
+    k, grown = _core.place_on_grid_into(*args, spec, *(np.zeros(0, np.int64) for _ in range(3)))
+    assert k == 2 and grown.query.tolist() == [0, 1] and grown.other.tolist() == [1, 0]

@@ -1,6 +1,8 @@
 #include "pip/grid.hpp"
 
 #include <sstream>
+#include <stdexcept>
+#include <string>
 
 #include "bindings.hpp"
 
@@ -53,6 +55,29 @@ void bind_grid(py::module_& m) {
   m.def("place_on_grid", &place_on_grid, py::arg("frame"), py::arg("x"), py::arg("y"), py::arg("lane"),
         py::arg("centres"), py::arg("spec"), py::call_guard<py::gil_scoped_release>(),
         "Rows at each centre's frame inside its grid; returns a GridPlacement.");
+  m.def(
+      "place_on_grid_into",
+      [](const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const RefVecI& centres,
+         const GridSpec& spec, Eigen::Ref<VecI> query, Eigen::Ref<VecI> other, Eigen::Ref<VecI> cell) -> py::object {
+        if (other.size() != query.size() || cell.size() != query.size())
+          throw std::invalid_argument("the output arrays must have the same length; got " +
+                                      std::to_string(query.size()) + ", " + std::to_string(other.size()) + ", " +
+                                      std::to_string(cell.size()));
+        GridPlacement grown;
+        Index k;
+        {
+          py::gil_scoped_release release;
+          k = place_on_grid_into(frame, x, y, lane, centres, spec,
+                                 GridBuffers{query.data(), other.data(), cell.data(), query.size()}, grown);
+        }
+        if (grown.query.size() == k && k > 0) return py::make_tuple(k, py::cast(std::move(grown)));
+        return py::make_tuple(k, py::none());
+      },
+      py::arg("frame"), py::arg("x"), py::arg("y"), py::arg("lane"), py::arg("centres"), py::arg("spec"),
+      py::arg("query"), py::arg("other"), py::arg("cell"),
+      "place_on_grid writing into the given int64 arrays (equal lengths, writeable, not overlapping one another or "
+      "the inputs): returns (K, None) with the result in their first K entries, or (K, GridPlacement) where K "
+      "exceeds their length.");
   m.def("_grid_simd", &set_grid_simd, py::arg("enabled"),
         "Test hook: allow or forbid the SIMD paths (AVX-512, AVX2, SSE2) of place_on_grid; returns whether one is "
         "in use.");

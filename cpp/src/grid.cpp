@@ -696,26 +696,22 @@ struct Avx2Block {
   const Row* row;
   const Geometry& g;
 
+  // Named registers, no arrays, and one object built along one path: the compiler keeps them in registers (an
+  // array member, or a second object returned on the rare path, made GCC copy the struct through the stack,
+  // with 128-bit loads of 32-bit stores that cannot be forwarded: a fifth of the query loop's time).
   struct Lanes {
-    __m256i cell;     // cell of each slot (meaningless where not inside)
-    unsigned inside;  // bit i: slot s + i inside the grid, and not in an excluded centre cell
-    __m256d dx[2], dy[2];
+    __m256i cell;                // cell of each slot (meaningless where not inside)
+    unsigned inside;             // bit i: slot s + i inside the grid, and not in an excluded centre cell
+    __m256d dx0, dx1, dy0, dy1;  // offsets of slots s..s+3 and s+4..s+7
   };
 
-  // The quotient v / c: the product with 1 / c, and in `near` the lanes where it lies next to an integer (as
-  // near_integer, without its range test: a block with any such lane is evaluated again with the divisions, which
-  // are exact, so a lane far outside the grid that triggers it costs time only); Exact: the division.
-  template <bool Exact>
-  PIP_AVX2 static __m256d quotient(__m256d v, double c, double inv_c, double n_d, __m256d& near) {
-    if constexpr (Exact) {
-      return _mm256_div_pd(v, _mm256_set1_pd(c));
-    } else {
-      const __m256d q = _mm256_mul_pd(v, _mm256_set1_pd(inv_c));
-      const __m256d gap = _mm256_andnot_pd(
-          _mm256_set1_pd(-0.0), _mm256_sub_pd(q, _mm256_round_pd(q, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC)));
-      near = _mm256_or_pd(near, _mm256_cmp_pd(gap, _mm256_set1_pd(1e-12 * (n_d + 2.0)), _CMP_LE_OQ));
-      return q;
-    }
+  // Lanes where the product q = v * (1 / c) lies next to an integer (as near_integer, without its range test: a
+  // block with any such lane takes the divisions, which are exact, so a lane far outside the grid that triggers
+  // it costs time only).
+  PIP_AVX2 static __m256d near_integer(__m256d q, double n_d) {
+    const __m256d gap = _mm256_andnot_pd(
+        _mm256_set1_pd(-0.0), _mm256_sub_pd(q, _mm256_round_pd(q, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC)));
+    return _mm256_cmp_pd(gap, _mm256_set1_pd(1e-12 * (n_d + 2.0)), _CMP_LE_OQ);
   }
 
   PIP_AVX2 static __m256d in_range(__m256d v, double n_d) {
@@ -723,52 +719,69 @@ struct Avx2Block {
                          _mm256_cmp_pd(v, _mm256_set1_pd(n_d), _CMP_LT_OQ));
   }
 
-  // One test and branch for the whole block: the products, unless a lane of them is next to an integer.
-  PIP_AVX2 Lanes eval(Index s, double yc, double xc, std::uint64_t lc) const {
-    __m256d near = _mm256_setzero_pd();
-    const Lanes v = eval_with<false>(s, yc, xc, lc, near);
-    if (PIP_UNLIKELY(_mm256_movemask_pd(near) != 0)) return eval_with<true>(s, yc, xc, lc, near);
-    return v;
+  // The lateral column of slots t..t+3 in Lane mode (int32 in the low half), and whether each is in [0, n_lat).
+  PIP_AVX2 __m128i lane_column(Index t, std::uint64_t lc, __m256d& inside) const {
+    __m256i lv;
+    if constexpr (std::is_same_v<LaneT, std::int32_t>)
+      lv = _mm256_cvtepi32_epi64(_mm_loadu_si128(reinterpret_cast<const __m128i*>(lane + t)));
+    else
+      lv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(lane + t));
+    // Unsigned cu < n_lat as a signed comparison of both with the sign bit flipped.
+    const __m256i cu = _mm256_sub_epi64(lv, _mm256_set1_epi64x(static_cast<long long>(lc)));
+    const __m256i sign = _mm256_set1_epi64x(std::numeric_limits<long long>::min());
+    const __m256i in_lane =
+        _mm256_cmpgt_epi64(_mm256_xor_si256(_mm256_set1_epi64x(g.n_lat), sign), _mm256_xor_si256(cu, sign));
+    inside = _mm256_and_pd(inside, _mm256_castsi256_pd(in_lane));
+    return _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(cu, _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6)));
   }
 
-  template <bool Exact>
-  PIP_AVX2 Lanes eval_with(Index s, double yc, double xc, std::uint64_t lc, __m256d& near) const {
+  // The slots' quotients are the products with 1 / cell; a block with a lane next to an integer takes the
+  // divisions instead (one test and branch for the whole block).
+  PIP_AVX2 Lanes eval(Index s, double yc, double xc, std::uint64_t lc) const {
     Lanes v;
-    __m128i cell[2];
-    v.inside = 0;
-    for (int h = 0; h < 2; ++h) {
-      const Index t = s + 4 * h;
-      v.dy[h] = _mm256_sub_pd(_mm256_loadu_pd(y + t), _mm256_set1_pd(yc));
-      v.dx[h] = _mm256_sub_pd(_mm256_loadu_pd(x + t), _mm256_set1_pd(xc));
-      const __m256d r = quotient<Exact>(_mm256_add_pd(v.dy[h], _mm256_set1_pd(g.half_lon)), g.cell_lon, g.inv_cell_lon,
-                                        g.n_lon_d, near);
-      __m256d inside = in_range(r, g.n_lon_d);
-      __m128i col;
-      if constexpr (LaneMode) {
-        __m256i lv;
-        if constexpr (std::is_same_v<LaneT, std::int32_t>)
-          lv = _mm256_cvtepi32_epi64(_mm_loadu_si128(reinterpret_cast<const __m128i*>(lane + t)));
-        else
-          lv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(lane + t));
-        // Unsigned cu < n_lat as a signed comparison of both with the sign bit flipped.
-        const __m256i cu = _mm256_sub_epi64(lv, _mm256_set1_epi64x(static_cast<long long>(lc)));
-        const __m256i sign = _mm256_set1_epi64x(std::numeric_limits<long long>::min());
-        const __m256i in_lane =
-            _mm256_cmpgt_epi64(_mm256_xor_si256(_mm256_set1_epi64x(g.n_lat), sign), _mm256_xor_si256(cu, sign));
-        inside = _mm256_and_pd(inside, _mm256_castsi256_pd(in_lane));
-        col = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(cu, _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6)));
-      } else {
-        const __m256d k = quotient<Exact>(_mm256_add_pd(v.dx[h], _mm256_set1_pd(g.half_lat)), g.cell_lat,
-                                          g.inv_cell_lat, g.n_lat_d, near);
-        inside = _mm256_and_pd(inside, in_range(k, g.n_lat_d));
-        col = _mm256_cvttpd_epi32(k);  // out-of-range lanes convert to a defined indefinite value, masked off
-      }
-      cell[h] = _mm_add_epi32(_mm_mullo_epi32(col, _mm_set1_epi32(g.n_lon)), _mm256_cvttpd_epi32(r));
-      v.inside |= static_cast<unsigned>(_mm256_movemask_pd(inside)) << (4 * h);
+    v.dy0 = _mm256_sub_pd(_mm256_loadu_pd(y + s), _mm256_set1_pd(yc));
+    v.dy1 = _mm256_sub_pd(_mm256_loadu_pd(y + s + 4), _mm256_set1_pd(yc));
+    v.dx0 = _mm256_sub_pd(_mm256_loadu_pd(x + s), _mm256_set1_pd(xc));
+    v.dx1 = _mm256_sub_pd(_mm256_loadu_pd(x + s + 4), _mm256_set1_pd(xc));
+    const __m256d vr0 = _mm256_add_pd(v.dy0, _mm256_set1_pd(g.half_lon));
+    const __m256d vr1 = _mm256_add_pd(v.dy1, _mm256_set1_pd(g.half_lon));
+    __m256d r0 = _mm256_mul_pd(vr0, _mm256_set1_pd(g.inv_cell_lon));
+    __m256d r1 = _mm256_mul_pd(vr1, _mm256_set1_pd(g.inv_cell_lon));
+    __m256d near = _mm256_or_pd(near_integer(r0, g.n_lon_d), near_integer(r1, g.n_lon_d));
+    __m256d vk0, vk1, k0, k1;
+    if constexpr (!LaneMode) {
+      vk0 = _mm256_add_pd(v.dx0, _mm256_set1_pd(g.half_lat));
+      vk1 = _mm256_add_pd(v.dx1, _mm256_set1_pd(g.half_lat));
+      k0 = _mm256_mul_pd(vk0, _mm256_set1_pd(g.inv_cell_lat));
+      k1 = _mm256_mul_pd(vk1, _mm256_set1_pd(g.inv_cell_lat));
+      near = _mm256_or_pd(near, _mm256_or_pd(near_integer(k0, g.n_lat_d), near_integer(k1, g.n_lat_d)));
     }
-    v.cell = _mm256_set_m128i(cell[1], cell[0]);
+    if (PIP_UNLIKELY(_mm256_movemask_pd(near) != 0)) {
+      r0 = _mm256_div_pd(vr0, _mm256_set1_pd(g.cell_lon));
+      r1 = _mm256_div_pd(vr1, _mm256_set1_pd(g.cell_lon));
+      if constexpr (!LaneMode) {
+        k0 = _mm256_div_pd(vk0, _mm256_set1_pd(g.cell_lat));
+        k1 = _mm256_div_pd(vk1, _mm256_set1_pd(g.cell_lat));
+      }
+    }
+    __m256d in0 = in_range(r0, g.n_lon_d), in1 = in_range(r1, g.n_lon_d);
+    __m128i col0, col1;
+    if constexpr (LaneMode) {
+      col0 = lane_column(s, lc, in0);
+      col1 = lane_column(s + 4, lc, in1);
+    } else {
+      in0 = _mm256_and_pd(in0, in_range(k0, g.n_lat_d));
+      in1 = _mm256_and_pd(in1, in_range(k1, g.n_lat_d));
+      col0 = _mm256_cvttpd_epi32(k0);  // out-of-range lanes convert to a defined indefinite value, masked off
+      col1 = _mm256_cvttpd_epi32(k1);
+    }
+    const __m128i n_lon = _mm_set1_epi32(g.n_lon);
+    const __m128i cell0 = _mm_add_epi32(_mm_mullo_epi32(col0, n_lon), _mm256_cvttpd_epi32(r0));
+    const __m128i cell1 = _mm_add_epi32(_mm_mullo_epi32(col1, n_lon), _mm256_cvttpd_epi32(r1));
+    v.cell = _mm256_inserti128_si256(_mm256_castsi128_si256(cell0), cell1, 1);
     const __m256i centre = _mm256_cmpeq_epi32(v.cell, _mm256_set1_epi32(g.centre_cell));
-    v.inside &= ~static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(centre)));
+    v.inside = (static_cast<unsigned>(_mm256_movemask_pd(in0)) | static_cast<unsigned>(_mm256_movemask_pd(in1)) << 4) &
+               ~static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(centre)));
     return v;
   }
 
@@ -789,13 +802,14 @@ struct Avx2Block {
         reinterpret_cast<__m256i*>(c.row.data() + n),
         _mm256_permutevar8x32_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(row + s)), perm));
     Index m = n;
-    for (int h = 0; h < 2; ++h) {
-      const unsigned bits = (v.inside >> (4 * h)) & 15u;
-      const __m256d d2 = _mm256_add_pd(_mm256_mul_pd(v.dx[h], v.dx[h]), _mm256_mul_pd(v.dy[h], v.dy[h]));
+    const auto half = [&](unsigned bits, __m256d dx, __m256d dy) PIP_AVX2 {
+      const __m256d d2 = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy));
       const __m256i pairs = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(kCompress.pairs4[bits]));
       _mm256_storeu_pd(c.d2.data() + m, _mm256_castps_pd(_mm256_permutevar8x32_ps(_mm256_castpd_ps(d2), pairs)));
       m += _mm_popcnt_u32(bits);
-    }
+    };
+    half(v.inside & 15u, v.dx0, v.dy0);
+    half(v.inside >> 4, v.dx1, v.dy1);
     c.size = m;
   }
 };
@@ -819,20 +833,15 @@ struct Sse2Block {
     __m128d dx[4], dy[4];
   };
 
-  // The quotient v / c: the product with 1 / c, and in `near` the lanes where it lies next to an integer (as
-  // near_integer, without its range test: a block with any such lane is evaluated again with the divisions, which
-  // are exact, so a lane far outside the grid that triggers it costs time only); Exact: the division.
-  template <bool Exact>
-  static __m128d quotient(__m128d v, double c, double inv_c, double n_d, __m128d& near) {
-    if constexpr (Exact) {
-      return _mm_div_pd(v, _mm_set1_pd(c));
-    } else {
-      const __m128d q = _mm_mul_pd(v, _mm_set1_pd(inv_c));
-      const __m128d round = _mm_set1_pd(6755399441055744.0);  // 1.5 * 2^52
-      const __m128d gap = _mm_andnot_pd(_mm_set1_pd(-0.0), _mm_sub_pd(q, _mm_sub_pd(_mm_add_pd(q, round), round)));
-      near = _mm_or_pd(near, _mm_cmple_pd(gap, _mm_set1_pd(1e-12 * (n_d + 2.0))));
-      return q;
-    }
+  // The quotient v / c as the product with inv_c = 1 / c, and in `near` the lanes where it lies next to an integer
+  // (as near_integer, without its range test: a block with any such lane takes the divisions, which are exact,
+  // so a lane far outside the grid that triggers it costs time only).
+  static __m128d product(__m128d v, double inv_c, double n_d, __m128d& near) {
+    const __m128d q = _mm_mul_pd(v, _mm_set1_pd(inv_c));
+    const __m128d round = _mm_set1_pd(6755399441055744.0);  // 1.5 * 2^52
+    const __m128d gap = _mm_andnot_pd(_mm_set1_pd(-0.0), _mm_sub_pd(q, _mm_sub_pd(_mm_add_pd(q, round), round)));
+    near = _mm_or_pd(near, _mm_cmple_pd(gap, _mm_set1_pd(1e-12 * (n_d + 2.0))));
+    return q;
   }
 
   static __m128d in_range(__m128d v, double n_d) {
@@ -859,38 +868,44 @@ struct Sse2Block {
     return _mm_shuffle_epi32(cu, _MM_SHUFFLE(3, 1, 2, 0));  // the low halves in lanes 0, 1
   }
 
-  // One test and branch for the whole block: the products, unless a lane of them is next to an integer.
+  // One test and branch for the whole block: the products, unless a lane of them is next to an integer, then the
+  // divisions. One object along one path (a second one returned on the rare path made GCC copy the struct
+  // through the stack).
   Lanes eval(Index s, double yc, double xc, std::uint64_t lc) const {
-    __m128d near = _mm_setzero_pd();
-    const Lanes v = eval_with<false>(s, yc, xc, lc, near);
-    if (PIP_UNLIKELY(_mm_movemask_pd(near) != 0)) return eval_with<true>(s, yc, xc, lc, near);
-    return v;
-  }
-
-  template <bool Exact>
-  Lanes eval_with(Index s, double yc, double xc, std::uint64_t lc, __m128d& near) const {
     Lanes v;
-    __m128i pair[4];
-    v.inside = 0;
+    __m128d vr[4], vk[4], r[4], k[4];
+    __m128d near = _mm_setzero_pd();
     for (int h = 0; h < 4; ++h) {
       const Index t = s + 2 * h;
       v.dy[h] = _mm_sub_pd(_mm_loadu_pd(y + t), _mm_set1_pd(yc));
       v.dx[h] = _mm_sub_pd(_mm_loadu_pd(x + t), _mm_set1_pd(xc));
-      const __m128d r =
-          quotient<Exact>(_mm_add_pd(v.dy[h], _mm_set1_pd(g.half_lon)), g.cell_lon, g.inv_cell_lon, g.n_lon_d, near);
-      __m128d inside = in_range(r, g.n_lon_d);
+      vr[h] = _mm_add_pd(v.dy[h], _mm_set1_pd(g.half_lon));
+      r[h] = product(vr[h], g.inv_cell_lon, g.n_lon_d, near);
+      if constexpr (!LaneMode) {
+        vk[h] = _mm_add_pd(v.dx[h], _mm_set1_pd(g.half_lat));
+        k[h] = product(vk[h], g.inv_cell_lat, g.n_lat_d, near);
+      }
+    }
+    if (PIP_UNLIKELY(_mm_movemask_pd(near) != 0)) {
+      for (int h = 0; h < 4; ++h) {
+        r[h] = _mm_div_pd(vr[h], _mm_set1_pd(g.cell_lon));
+        if constexpr (!LaneMode) k[h] = _mm_div_pd(vk[h], _mm_set1_pd(g.cell_lat));
+      }
+    }
+    __m128i pair[4];
+    v.inside = 0;
+    for (int h = 0; h < 4; ++h) {
+      __m128d inside = in_range(r[h], g.n_lon_d);
       __m128i col;
       if constexpr (LaneMode) {
-        col = lane_offsets(t, lc, inside);
+        col = lane_offsets(s + 2 * h, lc, inside);
       } else {
-        const __m128d k =
-            quotient<Exact>(_mm_add_pd(v.dx[h], _mm_set1_pd(g.half_lat)), g.cell_lat, g.inv_cell_lat, g.n_lat_d, near);
-        inside = _mm_and_pd(inside, in_range(k, g.n_lat_d));
-        col = _mm_cvttpd_epi32(k);  // out-of-range lanes convert to a defined indefinite value, masked off
+        inside = _mm_and_pd(inside, in_range(k[h], g.n_lat_d));
+        col = _mm_cvttpd_epi32(k[h]);  // out-of-range lanes convert to a defined indefinite value, masked off
       }
       // col * n_lon in lanes 0, 1 (no 32-bit multiply in SSE2: the unsigned 32 x 32 -> 64 one, low halves kept).
       const __m128i prod = _mm_mul_epu32(_mm_shuffle_epi32(col, _MM_SHUFFLE(1, 1, 0, 0)), _mm_set1_epi32(g.n_lon));
-      pair[h] = _mm_add_epi32(_mm_shuffle_epi32(prod, _MM_SHUFFLE(3, 1, 2, 0)), _mm_cvttpd_epi32(r));
+      pair[h] = _mm_add_epi32(_mm_shuffle_epi32(prod, _MM_SHUFFLE(3, 1, 2, 0)), _mm_cvttpd_epi32(r[h]));
       v.inside |= static_cast<unsigned>(_mm_movemask_pd(inside)) << (2 * h);
     }
     const __m128i centre = _mm_set1_epi32(g.centre_cell);
@@ -965,25 +980,81 @@ inline int count_trailing_zeros(std::uint64_t v) {
 #endif
 }
 
-// Output arrays grown geometrically (realloc: large buffers move by remapping, not copying), trimmed at the end.
+// The output arrays. Writers reserve room first (the fast paths write full-width blocks up to 16 entries past
+// the result's end), then write at q(), o(), c(). Arrays of its own are grown geometrically (realloc: large
+// buffers move by remapping, not copying) and trimmed at the end. Into the caller's arrays (GridBuffers): while
+// they have room; past that, the entries from `base` on go to arrays of its own (nothing is copied then), and at
+// the end they are copied back behind the caller's entries if the whole result fits there, else the two parts
+// are joined into arrays of its own.
 struct Output {
-  GridPlacement p;
-  Index size = 0, capacity = 0;
+  Index size = 0;
+  Index hint = 1024;  // the least capacity of arrays of its own
+
+  Output() = default;
+  explicit Output(const GridBuffers& into) : ext_(into), external_(true) {
+    at_[0] = into.query;
+    at_[1] = into.other;
+    at_[2] = into.cell;
+    capacity_ = into.capacity;
+  }
+
+  Index* q() { return at_[0] + (size - base_); }
+  Index* o() { return at_[1] + (size - base_); }
+  Index* c() { return at_[2] + (size - base_); }
 
   void reserve(Index n) {
-    if (n <= capacity) return;
-    capacity = std::max(n, 2 * capacity);
-    for (VecI* v : {&p.query, &p.other, &p.cell}) {
-      v->conservativeResize(capacity);
-      advise_huge_pages(v->data(), static_cast<std::size_t>(capacity) * sizeof(Index));
+    if (n <= base_ + capacity_) return;
+    if (writing_external()) {
+      base_ = size;  // the caller's arrays hold entries [0, size); the rest goes to arrays of its own
+      external_ = false;
+      capacity_ = 0;
     }
+    const Index grown = std::max({n - base_, 2 * capacity_, hint});
+    for (int k = 0; k < 3; ++k) {
+      own_[k].conservativeResize(grown);
+      advise_huge_pages(own_[k].data(), static_cast<std::size_t>(grown) * sizeof(Index));
+      at_[k] = own_[k].data();
+    }
+    capacity_ = grown;
   }
+
+  // Whether the result is in the caller's arrays (their first `size` entries) after finish().
+  bool in_buffers() const { return in_buffers_; }
+
+  // The result: in the caller's arrays (in_buffers(); the GridPlacement returned is empty), or arrays of its own.
   GridPlacement finish() {
-    p.query.conservativeResize(size);
-    p.other.conservativeResize(size);
-    p.cell.conservativeResize(size);
-    return std::move(p);
+    Index* ext[3] = {ext_.query, ext_.other, ext_.cell};
+    if (writing_external() || (ext_.capacity > 0 && size <= ext_.capacity && base_ > 0)) {
+      if (!writing_external())
+        for (int k = 0; k < 3; ++k)
+          std::memcpy(ext[k] + base_, own_[k].data(), static_cast<std::size_t>(size - base_) * sizeof(Index));
+      in_buffers_ = true;
+      return GridPlacement{};
+    }
+    VecI out[3];
+    for (int k = 0; k < 3; ++k) {
+      if (base_ == 0) {
+        own_[k].conservativeResize(size);
+        out[k] = std::move(own_[k]);
+      } else {  // the caller's entries, then the rest
+        out[k].resize(size);
+        std::memcpy(out[k].data(), ext[k], static_cast<std::size_t>(base_) * sizeof(Index));
+        std::memcpy(out[k].data() + base_, own_[k].data(), static_cast<std::size_t>(size - base_) * sizeof(Index));
+      }
+    }
+    return GridPlacement{std::move(out[0]), std::move(out[1]), std::move(out[2])};
   }
+
+ private:
+  bool writing_external() const { return external_ && base_ == 0; }
+
+  GridBuffers ext_{};
+  bool external_ = false;  // writing into the caller's arrays
+  bool in_buffers_ = false;
+  Index base_ = 0;      // entries before the arrays written now
+  Index capacity_ = 0;  // of the arrays written now
+  Index* at_[3] = {nullptr, nullptr, nullptr};
+  VecI own_[3];
 };
 
 // A query's centre and the longitudinal window its blocks must cover: a slight superset of
@@ -1054,9 +1125,9 @@ class QueryPlacer {
   void emit(Index q, Output& out) {
     const Index n = c_.size;
     out.reserve(out.size + n);
-    Index* oq = out.p.query.data() + out.size;
-    Index* oo = out.p.other.data() + out.size;
-    Index* oc = out.p.cell.data() + out.size;
+    Index* oq = out.q();
+    Index* oo = out.o();
+    Index* oc = out.c();
     Index m = 0;
     if (use_mask_) {
       // One row per cell, in cell order, without sorting: the nearest row of each occupied cell is kept in
@@ -1203,9 +1274,9 @@ PIP_AVX512 PIP_FLATTEN void place_avx512(const RoadIndex& ix, const RefVecI& cen
       const __m512i sorted_cells = _mm512_srai_epi32(key, 4);
       const __m512i other = _mm512_permutexvar_epi32(_mm512_and_si512(key, _mm512_set1_epi32(15)), rows);
       out.reserve(out.size + 16);
-      Index* oq = out.p.query.data() + out.size;
-      Index* oo = out.p.other.data() + out.size;
-      Index* oc = out.p.cell.data() + out.size;
+      Index* oq = out.q();
+      Index* oo = out.o();
+      Index* oc = out.c();
       const __mmask16 later = static_cast<__mmask16>(((1u << n) - 1) & ~1u);
       if (!PIP_UNLIKELY(
               _mm512_mask_cmpeq_epi32_mask(later, sorted_cells, _mm512_permutexvar_epi32(previous, sorted_cells)))) {
@@ -1334,6 +1405,24 @@ PIP_AVX2 PIP_FLATTEN void place_avx2(const RoadIndex& ix, const RefVecI& centres
   const double* sy = ix.y.data();
   const Row* srow = ix.row.data();
   const bool unique = spec.unique;
+  // The slot of a candidate row: one of the slots [p - 2 kBlock, p + 2 kBlock] the fast path evaluates, found by
+  // comparing their rows with it (in cache; pos[row] is a cache miss per row); the sentinels among them (row 0,
+  // y infinite) are passed over.
+  const auto local_slot = [&](const Centre& w, Row r) PIP_AVX2 -> Index {
+    const Index a = w.p - 2 * kBlock;
+    const __m256i key = _mm256_set1_epi32(static_cast<int>(r));
+    std::uint64_t hits = static_cast<std::uint64_t>(srow[a + 4 * kBlock] == r) << (4 * kBlock);
+    for (Index k = 0; k < 4; ++k) {
+      const __m256i rows8 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(srow + a + kBlock * k));
+      const auto eq = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(rows8, key))));
+      hits |= static_cast<std::uint64_t>(eq) << (kBlock * k);
+    }
+    for (; hits; hits &= hits - 1) {
+      const Index t = a + count_trailing_zeros(hits);
+      if (std::isfinite(sy[t])) return t;
+    }
+    return ix.pos[r];
+  };
   // Up to 16 candidates sorted by cell, some cells shared by several rows: each such group ordered by distance,
   // then row (the same d2 as the general path, from the same copies of x and y), the first kept if unique.
   struct {
@@ -1341,15 +1430,15 @@ PIP_AVX2 PIP_FLATTEN void place_avx2(const RoadIndex& ix, const RefVecI& centres
     alignas(32) Row row[16];
   } sorted;
   const auto settle = [&](Index q, const Centre& w, unsigned n) {
-    Index* oq = out.p.query.data() + out.size;
-    Index* oo = out.p.other.data() + out.size;
-    Index* oc = out.p.cell.data() + out.size;
+    Index* oq = out.q();
+    Index* oo = out.o();
+    Index* oc = out.c();
     Index m = 0;
     for (unsigned i = 0, j; i < n; i = j) {
       for (j = i + 1; j < n && sorted.cell[j] == sorted.cell[i];) ++j;
       Candidate group[16];
       for (unsigned k = i; k < j; ++k) {
-        const Index slot = ix.pos[sorted.row[k]];
+        const Index slot = local_slot(w, sorted.row[k]);
         const double dx = ix.x[slot] - w.xc, dy = sy[slot] - w.yc;
         group[k - i] = Candidate{sorted.cell[k], sorted.row[k], dx * dx + dy * dy};
       }
@@ -1413,8 +1502,7 @@ PIP_AVX2 PIP_FLATTEN void place_avx2(const RoadIndex& ix, const RefVecI& centres
       out.reserve(out.size + 16);
       if (!PIP_UNLIKELY(static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(same))) & later)) {
         // One row per cell: the sorted keys are the answer.
-        store8(q, other, sorted_cells, out.p.query.data() + out.size, out.p.other.data() + out.size,
-               out.p.cell.data() + out.size);
+        store8(q, other, sorted_cells, out.q(), out.o(), out.c());
         out.size += n;
       } else {
         _mm256_store_si256(reinterpret_cast<__m256i*>(sorted.cell), sorted_cells);
@@ -1449,9 +1537,9 @@ PIP_AVX2 PIP_FLATTEN void place_avx2(const RoadIndex& ix, const RefVecI& centres
       const __m256i ra = row_of(ka), rb = row_of(kb);
       out.reserve(out.size + 16);
       if (!PIP_UNLIKELY(same & later)) {
-        Index* oq = out.p.query.data() + out.size;
-        Index* oo = out.p.other.data() + out.size;
-        Index* oc = out.p.cell.data() + out.size;
+        Index* oq = out.q();
+        Index* oo = out.o();
+        Index* oc = out.c();
         store8(q, ra, ca, oq, oo, oc);
         store8(q, rb, cb, oq + 8, oo + 8, oc + 8);
         out.size += n;
@@ -1556,9 +1644,9 @@ PIP_FLATTEN void place_sse2(const RoadIndex& ix, const RefVecI& centres, const G
       if (!PIP_UNLIKELY(same & later)) {
         // One row per cell: the sorted keys are the answer.
         out.reserve(out.size + 8);
-        Index* oq = out.p.query.data() + out.size;
-        Index* oo = out.p.other.data() + out.size;
-        Index* oc = out.p.cell.data() + out.size;
+        Index* oq = out.q();
+        Index* oo = out.o();
+        Index* oc = out.c();
         const __m128i qv = _mm_set1_epi64x(q);
         for (int k = 0; k < 8; k += 2) _mm_storeu_si128(reinterpret_cast<__m128i*>(oq + k), qv);
         // Cells are non-negative: zero extension.
@@ -1638,8 +1726,11 @@ void check_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const 
   check_centres(centres, frame.size());
 }
 
-GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
-                            const RefVecI& centres, const GridSpec& spec) {
+namespace {
+
+// The whole placement into `out`: checks, index, queries.
+void place(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const RefVecI& centres,
+           const GridSpec& spec, Output& out, bool into_caller) {
   check_sizes(frame, x, y, lane, spec);
   const Index N = frame.size();
   const bool lane_mode = spec.mode == GridMode::Lane;
@@ -1649,7 +1740,7 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
     require_finite("y", y);
   }
   check_centres(centres, N);
-  if (centres.size() == 0) return GridPlacement{VecI(0), VecI(0), VecI(0)};
+  if (centres.size() == 0) return;
 
   RoadIndex& ix = thread_index();
   struct Keep {  // the storage stays for the thread's next call unless it is large
@@ -1659,8 +1750,8 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
     }
   } keep{ix};
   build_index(frame, x, y, lane, lane_mode, scan, ix);
-  Output out;
-  out.reserve(std::max<Index>(1024, 8 * centres.size()));
+  out.hint = std::max<Index>(1024, 8 * centres.size());
+  out.reserve(into_caller ? 0 : out.hint);
   const bool narrow = lane_mode && ix.narrow;
   const Path path = active_path();
 #if PIP_GRID_AVX512
@@ -1671,7 +1762,7 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
       place_avx512<true, std::int32_t>(ix, centres, spec, out);
     else
       place_avx512<true, Index>(ix, centres, spec, out);
-    return out.finish();
+    return;
   }
 #endif
 #if PIP_GRID_AVX2
@@ -1682,7 +1773,7 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
       place_avx2<true, std::int32_t>(ix, centres, spec, out);
     else
       place_avx2<true, Index>(ix, centres, spec, out);
-    return out.finish();
+    return;
   }
 #endif
 #if PIP_GRID_SSE2
@@ -1693,7 +1784,7 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
       place_sse2<true, std::int32_t>(ix, centres, spec, out);
     else
       place_sse2<true, Index>(ix, centres, spec, out);
-    return out.finish();
+    return;
   }
 #endif
   (void)path;
@@ -1703,7 +1794,49 @@ GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVec
     place_portable<true, std::int32_t>(ix, centres, spec, out);
   else
     place_portable<true, Index>(ix, centres, spec, out);
+}
+
+}  // namespace
+
+GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
+                            const RefVecI& centres, const GridSpec& spec) {
+  Output out;
+  place(frame, x, y, lane, centres, spec, out, false);
   return out.finish();
+}
+
+Index place_on_grid_into(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
+                         const RefVecI& centres, const GridSpec& spec, const GridBuffers& into, GridPlacement& grown) {
+  if (into.capacity < 0 || (into.capacity > 0 && (!into.query || !into.other || !into.cell)))
+    fail("the output buffers must hold capacity >= 0 entries each; got ", into.capacity);
+  // The outputs are written while the inputs are read: apart from them and from one another.
+  struct Span {
+    const char* name;
+    std::uintptr_t a, b;
+  };
+  const auto span = [](const char* name, const void* p, Index n, std::size_t elem) {
+    const auto a = reinterpret_cast<std::uintptr_t>(p);
+    return Span{name, a, n > 0 ? a + static_cast<std::uintptr_t>(n) * elem : a};
+  };
+  const Index C = into.capacity;
+  const Span outs[] = {span("query", into.query, C, sizeof(Index)), span("other", into.other, C, sizeof(Index)),
+                       span("cell", into.cell, C, sizeof(Index))};
+  const Span ins[] = {span("frame", frame.data(), frame.size(), sizeof(Index)),
+                      span("x", x.data(), x.size(), sizeof(double)), span("y", y.data(), y.size(), sizeof(double)),
+                      span("lane", lane.data(), lane.size(), sizeof(Index)),
+                      span("centres", centres.data(), centres.size(), sizeof(Index))};
+  const auto meet = [](const Span& u, const Span& v) { return u.a < u.b && v.a < v.b && u.a < v.b && v.a < u.b; };
+  for (int i = 0; i < 3; ++i) {
+    for (int j = i + 1; j < 3; ++j)
+      if (meet(outs[i], outs[j])) fail("the output arrays `", outs[i].name, "` and `", outs[j].name, "` overlap");
+    for (const Span& v : ins)
+      if (meet(outs[i], v)) fail("the output array `", outs[i].name, "` shares memory with the input `", v.name, "`");
+  }
+  Output out(into);
+  place(frame, x, y, lane, centres, spec, out, true);
+  GridPlacement result = out.finish();
+  if (!out.in_buffers()) grown = std::move(result);
+  return out.size;
 }
 
 bool set_grid_simd(bool enabled) {

@@ -76,6 +76,7 @@ def place_on_grid(
     cell_lat: "float | None" = None,
     exclude_centre_cell: bool = True,
     unique: bool = True,
+    out: "GridPlacement | None" = None,
 ) -> GridPlacement:
     """For each centre row, every other row at the same frame inside the centre's grid, with its cell.
 
@@ -93,8 +94,37 @@ def place_on_grid(
 
     Returns :class:`GridPlacement` (query, other, cell), ordered by query (position in ``centres``), then cell,
     then distance, then row. O(N log N) single-threaded; the GIL is released.
+
+    ``out``: arrays to write the result into, reusing their memory (a fresh result's pages are faulted in and
+    zeroed by the operating system, about a sixth of a large call's time): a GridPlacement of three int64,
+    one-dimensional, C-contiguous, writeable arrays of one length, e.g. the result of an earlier call (which is
+    then overwritten) or ``GridPlacement(*(np.empty(n, np.int64) for _ in range(3)))``. The result is a view of
+    their first K entries when K is at most their length, otherwise arrays of its own (and ``out`` holds an
+    unspecified prefix). They must not overlap one another or the inputs.
     """
-    r = _core.place_on_grid(
-        *prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique)
-    )
-    return GridPlacement(r.query, r.other, r.cell)
+    args = prepare(frame, x, y, centres, lane, kind, n_lon, n_lat, cell_lon, cell_lat, exclude_centre_cell, unique)
+    if out is None:
+        r = _core.place_on_grid(*args)
+        return GridPlacement(r.query, r.other, r.cell)
+    buffers = _buffers(out)
+    k, grown = _core.place_on_grid_into(*args, *buffers)
+    if grown is not None:
+        return GridPlacement(grown.query, grown.other, grown.cell)
+    return GridPlacement(*(b[:k] for b in buffers))
+
+
+def _buffers(out) -> "tuple[np.ndarray, np.ndarray, np.ndarray]":
+    """``out``'s three arrays, checked: int64, 1-D, C-contiguous, writeable, one length."""
+    if not isinstance(out, tuple) or len(out) != 3:
+        raise TypeError(f"`out` must be a GridPlacement (query, other, cell); got {type(out).__name__}")
+    names = GridPlacement._fields
+    for name, a in zip(names, out):
+        if not isinstance(a, np.ndarray):
+            raise TypeError(f"`out.{name}` must be a NumPy array; got {type(a).__name__}")
+        if a.dtype != np.int64 or a.ndim != 1:
+            raise TypeError(f"`out.{name}` must be a 1-D int64 array; got {a.ndim}-D {a.dtype}")
+        if not a.flags.c_contiguous or not a.flags.writeable:
+            raise ValueError(f"`out.{name}` must be C-contiguous and writeable")
+    if not out[0].shape == out[1].shape == out[2].shape:
+        raise ValueError(f"`out`'s arrays must have one length; got {[a.shape[0] for a in out]}")
+    return out[0], out[1], out[2]  # apart from one another and the inputs: checked in C++

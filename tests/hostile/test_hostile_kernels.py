@@ -575,6 +575,20 @@ def _raw_valid():
             dict(frame=FRAME, x=GRID["x"], y=GRID["y"], lane=LANE, centres=np.array([0, 3, 6]), **GRID_SPEC),
             tuple(GRID_SPEC),
         ),
+        "place_on_grid_into": (
+            dict(
+                frame=FRAME,
+                x=GRID["x"],
+                y=GRID["y"],
+                lane=LANE,
+                centres=np.array([0, 3, 6]),
+                query=np.zeros(40, np.int64),
+                other=np.zeros(40, np.int64),
+                cell=np.zeros(40, np.int64),
+                **GRID_SPEC,
+            ),
+            tuple(GRID_SPEC),
+        ),
         "plan_lattice": (
             dict(
                 state=LATTICE["state"],
@@ -631,7 +645,7 @@ CORE_CLASSES = {"GridMode", "GridSpec", "GridPlacement", "LatticeOptions", "Latt
 
 def _raw_callable(name):
     f = getattr(_core, name)
-    if name in ("place_on_grid", "check_grid"):
+    if name in ("place_on_grid", "check_grid", "place_on_grid_into"):
         return _with_struct(f, _core.GridSpec, GRID_SPEC)
     if name in ("plan_lattice", "check_lattice"):
         return _with_struct(f, _core.LatticeOptions, _lattice_options(LATTICE_SMALL))

@@ -52,6 +52,22 @@ struct GridPlacement {
 GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
                             const RefVecI& centres, const GridSpec& spec);
 
+//! The caller's output arrays for place_on_grid_into: capacity entries each, not overlapping one another or the
+//! inputs.
+struct GridBuffers {
+  Index* query = nullptr;
+  Index* other = nullptr;
+  Index* cell = nullptr;
+  Index capacity = 0;
+};
+
+//! place_on_grid writing into the caller's arrays, whose memory is reused (fresh output memory is faulted in and
+//! zeroed by the kernel: a sixth of a call's time on a large road): returns the number of entries K. The result
+//! is in the first K entries of `into` when K <= into.capacity (`grown` left empty); otherwise it is in `grown`
+//! (arrays of its own) and `into` holds an unspecified prefix.
+Index place_on_grid_into(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
+                         const RefVecI& centres, const GridSpec& spec, const GridBuffers& into, GridPlacement& grown);
+
 //! The checks place_on_grid runs first (the NumPy twin calls them too): std::invalid_argument naming the argument
 //! or the grid field and its limit.
 void check_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const RefVecI& centres,
