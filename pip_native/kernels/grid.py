@@ -96,7 +96,7 @@ def place_on_grid(
     then distance, then row. O(N log N) single-threaded; the GIL is released.
 
     ``out``: arrays to write the result into, reusing their memory (a fresh result's pages are faulted in and
-    zeroed by the operating system, about a sixth of a large call's time): a GridPlacement of three int64,
+    zeroed by the operating system: 2-12 % of a large call's time in the benchmark): a GridPlacement of three int64,
     one-dimensional, C-contiguous, writeable arrays of one length, e.g. the result of an earlier call (which is
     then overwritten) or ``GridPlacement(*(np.empty(n, np.int64) for _ in range(3)))``. The result is a view of
     their first K entries when K is at most their length, otherwise arrays of its own (and ``out`` holds an

@@ -62,9 +62,9 @@ struct GridBuffers {
 };
 
 //! place_on_grid writing into the caller's arrays, whose memory is reused (fresh output memory is faulted in and
-//! zeroed by the kernel: a sixth of a call's time on a large road): returns the number of entries K. The result
-//! is in the first K entries of `into` when K <= into.capacity (`grown` left empty); otherwise it is in `grown`
-//! (arrays of its own) and `into` holds an unspecified prefix.
+//! zeroed by the kernel: 2-12 % of a large call's time in benchmarks/kernels_grid.py): returns the number of
+//! entries K. The result is in the first K entries of `into` when K <= into.capacity (`grown` left empty);
+//! otherwise it is in `grown` (arrays of its own) and `into` holds an unspecified prefix.
 Index place_on_grid_into(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
                          const RefVecI& centres, const GridSpec& spec, const GridBuffers& into, GridPlacement& grown);
 
