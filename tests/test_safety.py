@@ -340,8 +340,10 @@ def test_leaving_a_lane_that_ends_the_vehicles_behind_are_not_checked_or_asked_f
     assert (asked[left] >= checked[left]).all() and (asked[left] > checked[left]).any()
     close = [(LANES[0], -6.5, 0.0, 26.6)]  # 1.7 m behind the ego's box
     assert (_margin(lat, close, ASK, mandatory_change=True)[left & (lat.target_speed <= 25.0)] < 0).all()
-    # closer than alongside_gap (2 m): checked as any follower; with a smaller alongside_gap, not checked
-    np.testing.assert_array_equal(_margin(lat, close, GapOptions(), mandatory_change=True), _margin(lat, close))
+    assert np.all(_margin(lat, close, GapOptions(), mandatory_change=True) == np.inf)
+    # closer than alongside_gap (set: 2 m): checked as any follower; with a smaller alongside_gap, not checked
+    wide = GapOptions(alongside_gap=2.0)
+    np.testing.assert_array_equal(_margin(lat, close, wide, mandatory_change=True), _margin(lat, close))
     assert np.all(_margin(lat, close, GapOptions(alongside_gap=1.5), mandatory_change=True) == np.inf)
     ahead = [(LANES[0], 15.0, 0.0, 10.0)]
     np.testing.assert_array_equal(
@@ -379,10 +381,10 @@ def test_leaving_a_lane_that_ends_a_car_cutting_into_the_same_lane_from_the_far_
 
 @pytest.mark.parametrize("dy, length, checked", [(-1.0, 16.5, True), (-6.0, 4.8, True), (-7.0, 4.8, False)])
 def test_leaving_a_lane_that_ends_a_vehicle_beside_the_ego_is_checked(dy, length, checked):
-    # The ego in lane 2, which ends, changes into lane 1, where a vehicle is beside it or just behind: a truck
-    # 16.5 m long whose centre is 1 m behind the ego's (lane drop seed 9417: the ego changed into it), a car whose
-    # box is 1.2 m behind the ego's (within alongside_gap, 2 m) are checked as any follower; a car 2.2 m behind is
-    # taken to make room, as the others behind are.
+    # The ego in lane 2, which ends, changes into lane 1, where a vehicle is beside it or just behind: with
+    # alongside_gap 2 m, a truck 16.5 m long whose centre is 1 m behind the ego's (lane drop seed 9417: the ego
+    # changed into it) and a car whose box is 1.2 m behind the ego's are checked as any follower; a car 2.2 m behind
+    # is taken to make room, as the others behind are. By default (None) none of them is checked.
     lat = _lattice(20.0, lane=2)
     change = lat.target_lateral == LANES[1]
     pos, vel = np.array([[LANES[1], dy]]), np.array([[0.0, 22.0]])
@@ -393,7 +395,8 @@ def test_leaving_a_lane_that_ends_a_vehicle_beside_the_ego_is_checked(dy, length
 
     free = margin()
     assert np.isfinite(free[change]).all() and (free[change & (lat.target_speed <= 20.0)] < 0).all()
-    mandatory = margin(mandatory_change=True)
+    assert np.all(margin(mandatory_change=True) == np.inf)
+    mandatory = margin(GapOptions(alongside_gap=2.0), mandatory_change=True)
     if checked:
         np.testing.assert_array_equal(mandatory, free)
     else:

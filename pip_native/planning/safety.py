@@ -29,8 +29,9 @@ last two history samples, lateral speed, size), like the safe distance of SUMO's
   default they are not checked (``mandatory_follower_decel`` None; a braking limit there asks them for at most
   that after ``mandatory_follower_reaction``), except a vehicle that is itself moving sideways toward the ego (at
   ``cut_in_speed`` or more: changing into the lane the ego merges into from the other side, it is not yielding to
-  the ego; weave seed 9082, both cars met there), or one beside the ego (its box less than ``alongside_gap``
-  behind the ego's now: too close to make room by braking; lane drop seed 9417), checked as above. (Asking the
+  the ego; weave seed 9082, both cars met there), checked as above; where ``alongside_gap`` is set (None by
+  default), so is one beside the ego (its box less than that behind the ego's now: it cannot make room by
+  braking; lane drop seed 9417, but it left the ego standing at the end of its lane more often). (Asking the
   others for SUMO's cars' normal braking, 4.5 m/s^2 after 0.5 s, or only ``min_gap`` behind the ego, avoided weave
   seed 9293, where the ego merged 2 m in front of a car 1.6 m/s faster and was run into, but left the lane drop's
   ego standing at the end of its lane in 51 of 100 fresh episodes: it merges in dense traffic only into gaps whose
@@ -76,10 +77,12 @@ class GapOptions:
     cut_in_speed: float = 0.3
     """[m/s] while the ego's lane ends (``mandatory_change``), a vehicle behind moving sideways toward the ego at
     this lateral speed or more is checked as any follower is (it is changing lanes itself, not making room)."""
-    alongside_gap: float = 2.0
+    alongside_gap: "float | None" = None
     """[m] while the ego's lane ends, a vehicle behind whose box is less than this behind the ego's box now (or
-    beside it, the boxes overlapping along the road) is checked as any follower is: it is too close to make room
-    by braking (lane drop seed 9417: the ego changed into a car 1 m behind its centre)."""
+    beside it, the boxes overlapping along the road) is checked as any follower is: it cannot make room by braking
+    (lane drop seed 9417: the ego changed into a truck whose centre was 1 m behind its own). None (the default):
+    not checked; at 2 m the lane drop's seeds 9501-9600 gave 1 collision and 95 successes against none and 99
+    without the check (the ego standing at the end of its lane, a queue passing beside it)."""
     mandatory_follower_reaction: float = 0.5
     """[s] while the ego's lane ends: how long a vehicle behind in the lane the ego merges into takes to react
     (it sees the merge coming), where ``mandatory_follower_decel`` is set."""
@@ -96,9 +99,10 @@ class GapOptions:
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"`gap_options.{name}` must be a bool; got {type(getattr(self, name)).__name__}")
         for name, value in asdict(self).items():
-            optional = ("follower_decel", "mandatory_follower_decel")
+            optional = ("follower_decel", "mandatory_follower_decel", "alongside_gap")
             if name not in ("enabled", "prune") and not (name in optional and value is None):
-                as_scalar(f"gap_options.{name}", value, minimum=0.0, positive=name in ("leader_decel",) + optional)
+                positive = name in ("leader_decel", "follower_decel", "mandatory_follower_decel")
+                as_scalar(f"gap_options.{name}", value, minimum=0.0, positive=positive)
         return self
 
 
@@ -136,7 +140,7 @@ def gap_margin(
     longitudinal) now; ``ego_decel`` [m/s^2] > 0 the ego's hardest braking; ``mandatory_change`` True while the
     ego's lane ends: the vehicles behind in the lane a plan changes into are not checked (or as the
     ``mandatory_follower_*`` options say), but for those moving sideways toward the ego (``options.cut_in_speed``)
-    or beside it (``options.alongside_gap``), checked as any follower."""
+    or, where ``options.alongside_gap`` is set, beside it, checked as any follower."""
     options = (GapOptions() if options is None else options).check()
     if not isinstance(mandatory_change, (bool, np.bool_)):
         raise TypeError(f"`mandatory_change` must be a bool; got {type(mandatory_change).__name__}")
@@ -176,9 +180,12 @@ def gap_margin(
         x0 = plans.states[plans.state, 0]  # (N,) the ego's lateral position now
         v_lat = target_velocity[None, :, 0]
         cut_in = (v_lat * (x0[:, None] - target_position[None, :, 0]) > 0) & (np.abs(v_lat) >= options.cut_in_speed)
-        # alongside: the gap between the boxes along the road now (negative where they overlap) below alongside_gap
-        alongside = (y0[:, None] - target_position[None, :, 1]) - half_length[None, :] < options.alongside_gap
-        strict = cut_in | alongside
+        strict = cut_in
+        if options.alongside_gap is not None:
+            # the gap between the boxes along the road now (negative where they overlap) below alongside_gap
+            strict = strict | (
+                (y0[:, None] - target_position[None, :, 1]) - half_length[None, :] < options.alongside_gap
+            )
         checks.append((behind & strict, options.follower_reaction, options.follower_decel))
         checks.append((behind & ~strict, options.mandatory_follower_reaction, options.mandatory_follower_decel))
     else:
