@@ -609,6 +609,26 @@ def test_out_reuses_the_callers_arrays_while_the_result_fits(path, kind, unique)
     assert none.query.size == 0 and none.query.dtype == np.int64
 
 
+@pytest.mark.parametrize("kind", ["pip", "lane"])
+def test_out_holds_a_small_result_that_fits_even_where_a_query_reserves_more(path, kind):
+    # The SIMD paths reserve room for 16 (AVX2, AVX-512) or 8 more entries before each query: with a capacity
+    # below that the first query already goes to arrays of the kernel's own, and a result that fits after all is
+    # copied back into the caller's arrays (it was returned in arrays of its own before).
+    rng = np.random.default_rng(12)
+    frame, x, y, lane = random_road(rng, 6, frames=1, length=12.0)
+    centres = np.array([0, 3])
+    want = R.place_on_grid(frame, x, y, centres, lane=lane, kind=kind)
+    k = want.query.size
+    assert 0 < k < 16
+    for capacity in range(k, k + 17):
+        out = _buffers(capacity)
+        got = K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, out=out)
+        assert_same(got, want)
+        assert all(np.shares_memory(a, b) for a, b in zip(got, out)), capacity
+    assert not np.shares_memory(K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, out=_buffers(k - 1)).query,
+                                out.query)
+
+
 def test_out_is_checked_before_anything_is_written():
     frame, x, y = np.array([0, 0]), np.array([0.0, 1.0]), np.array([0.0, 3.0])
     centres = np.array([0, 1], np.int64)

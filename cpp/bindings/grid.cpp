@@ -64,14 +64,14 @@ void bind_grid(py::module_& m) {
                                       std::to_string(query.size()) + ", " + std::to_string(other.size()) + ", " +
                                       std::to_string(cell.size()));
         GridPlacement grown;
-        Index k;
+        GridInto wrote;
         {
           py::gil_scoped_release release;
-          k = place_on_grid_into(frame, x, y, lane, centres, spec,
-                                 GridBuffers{query.data(), other.data(), cell.data(), query.size()}, grown);
+          wrote = place_on_grid_into(frame, x, y, lane, centres, spec,
+                                     GridBuffers{query.data(), other.data(), cell.data(), query.size()}, grown);
         }
-        if (grown.query.size() == k && k > 0) return py::make_tuple(k, py::cast(std::move(grown)));
-        return py::make_tuple(k, py::none());
+        if (wrote.in_buffers) return py::make_tuple(wrote.size, py::none());
+        return py::make_tuple(wrote.size, py::cast(std::move(grown)));
       },
       py::arg("frame"), py::arg("x"), py::arg("y"), py::arg("lane"), py::arg("centres"), py::arg("spec"),
       py::arg("query"), py::arg("other"), py::arg("cell"),

@@ -988,7 +988,6 @@ inline int count_trailing_zeros(std::uint64_t v) {
 // are joined into arrays of its own.
 struct Output {
   Index size = 0;
-  Index hint = 1024;  // the least capacity of arrays of its own
 
   Output() = default;
   explicit Output(const GridBuffers& into) : ext_(into), external_(true) {
@@ -998,18 +997,25 @@ struct Output {
     capacity_ = into.capacity;
   }
 
+  // Before the first entry: `hint` is the least capacity of arrays of its own (at least 1024), reserved now
+  // unless it writes into the caller's arrays.
+  void begin(Index hint) {
+    hint_ = std::max<Index>(1024, hint);
+    if (!external_) reserve(hint_);
+  }
+
   Index* q() { return at_[0] + (size - base_); }
   Index* o() { return at_[1] + (size - base_); }
   Index* c() { return at_[2] + (size - base_); }
 
   void reserve(Index n) {
     if (n <= base_ + capacity_) return;
-    if (writing_external()) {
+    if (external_) {
       base_ = size;  // the caller's arrays hold entries [0, size); the rest goes to arrays of its own
       external_ = false;
       capacity_ = 0;
     }
-    const Index grown = std::max({n - base_, 2 * capacity_, hint});
+    const Index grown = std::max({n - base_, 2 * capacity_, hint_});
     for (int k = 0; k < 3; ++k) {
       own_[k].conservativeResize(grown);
       advise_huge_pages(own_[k].data(), static_cast<std::size_t>(grown) * sizeof(Index));
@@ -1021,11 +1027,14 @@ struct Output {
   // Whether the result is in the caller's arrays (their first `size` entries) after finish().
   bool in_buffers() const { return in_buffers_; }
 
-  // The result: in the caller's arrays (in_buffers(); the GridPlacement returned is empty), or arrays of its own.
+  // The result: in the caller's arrays whenever they can hold it (in_buffers(); the entries that went to arrays
+  // of its own are copied back; the GridPlacement returned is empty), else in arrays of its own (the caller's
+  // entries first, where it began in them). Without the caller's arrays (capacity 0) only an empty result is
+  // "in" them.
   GridPlacement finish() {
     Index* ext[3] = {ext_.query, ext_.other, ext_.cell};
-    if (writing_external() || (ext_.capacity > 0 && size <= ext_.capacity && base_ > 0)) {
-      if (!writing_external())
+    if (size <= ext_.capacity) {
+      if (!external_ && size > base_)
         for (int k = 0; k < 3; ++k)
           std::memcpy(ext[k] + base_, own_[k].data(), static_cast<std::size_t>(size - base_) * sizeof(Index));
       in_buffers_ = true;
@@ -1046,11 +1055,10 @@ struct Output {
   }
 
  private:
-  bool writing_external() const { return external_ && base_ == 0; }
-
   GridBuffers ext_{};
-  bool external_ = false;  // writing into the caller's arrays
+  bool external_ = false;  // writing into the caller's arrays (base_ is 0 while it is)
   bool in_buffers_ = false;
+  Index hint_ = 1024;
   Index base_ = 0;      // entries before the arrays written now
   Index capacity_ = 0;  // of the arrays written now
   Index* at_[3] = {nullptr, nullptr, nullptr};
@@ -1730,7 +1738,7 @@ namespace {
 
 // The whole placement into `out`: checks, index, queries.
 void place(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane, const RefVecI& centres,
-           const GridSpec& spec, Output& out, bool into_caller) {
+           const GridSpec& spec, Output& out) {
   check_sizes(frame, x, y, lane, spec);
   const Index N = frame.size();
   const bool lane_mode = spec.mode == GridMode::Lane;
@@ -1750,8 +1758,7 @@ void place(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVe
     }
   } keep{ix};
   build_index(frame, x, y, lane, lane_mode, scan, ix);
-  out.hint = std::max<Index>(1024, 8 * centres.size());
-  out.reserve(into_caller ? 0 : out.hint);
+  out.begin(8 * centres.size());
   const bool narrow = lane_mode && ix.narrow;
   const Path path = active_path();
 #if PIP_GRID_AVX512
@@ -1801,42 +1808,38 @@ void place(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVe
 GridPlacement place_on_grid(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
                             const RefVecI& centres, const GridSpec& spec) {
   Output out;
-  place(frame, x, y, lane, centres, spec, out, false);
+  place(frame, x, y, lane, centres, spec, out);
   return out.finish();
 }
 
-Index place_on_grid_into(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
-                         const RefVecI& centres, const GridSpec& spec, const GridBuffers& into, GridPlacement& grown) {
+GridInto place_on_grid_into(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
+                            const RefVecI& centres, const GridSpec& spec, const GridBuffers& into,
+                            GridPlacement& grown) {
   if (into.capacity < 0 || (into.capacity > 0 && (!into.query || !into.other || !into.cell)))
     fail("the output buffers must hold capacity >= 0 entries each; got ", into.capacity);
   // The outputs are written while the inputs are read: apart from them and from one another.
-  struct Span {
-    const char* name;
-    std::uintptr_t a, b;
-  };
-  const auto span = [](const char* name, const void* p, Index n, std::size_t elem) {
-    const auto a = reinterpret_cast<std::uintptr_t>(p);
-    return Span{name, a, n > 0 ? a + static_cast<std::uintptr_t>(n) * elem : a};
-  };
   const Index C = into.capacity;
-  const Span outs[] = {span("query", into.query, C, sizeof(Index)), span("other", into.other, C, sizeof(Index)),
-                       span("cell", into.cell, C, sizeof(Index))};
-  const Span ins[] = {span("frame", frame.data(), frame.size(), sizeof(Index)),
-                      span("x", x.data(), x.size(), sizeof(double)), span("y", y.data(), y.size(), sizeof(double)),
-                      span("lane", lane.data(), lane.size(), sizeof(Index)),
-                      span("centres", centres.data(), centres.size(), sizeof(Index))};
-  const auto meet = [](const Span& u, const Span& v) { return u.a < u.b && v.a < v.b && u.a < v.b && v.a < u.b; };
+  const ByteRange outs[] = {byte_range("query", into.query, C, sizeof(Index)),
+                            byte_range("other", into.other, C, sizeof(Index)),
+                            byte_range("cell", into.cell, C, sizeof(Index))};
+  const ByteRange ins[] = {byte_range("frame", frame.data(), frame.size(), sizeof(Index)),
+                           byte_range("x", x.data(), x.size(), sizeof(double)),
+                           byte_range("y", y.data(), y.size(), sizeof(double)),
+                           byte_range("lane", lane.data(), lane.size(), sizeof(Index)),
+                           byte_range("centres", centres.data(), centres.size(), sizeof(Index))};
   for (int i = 0; i < 3; ++i) {
     for (int j = i + 1; j < 3; ++j)
-      if (meet(outs[i], outs[j])) fail("the output arrays `", outs[i].name, "` and `", outs[j].name, "` overlap");
-    for (const Span& v : ins)
-      if (meet(outs[i], v)) fail("the output array `", outs[i].name, "` shares memory with the input `", v.name, "`");
+      if (ranges_overlap(outs[i], outs[j]))
+        fail("the output arrays `", outs[i].name, "` and `", outs[j].name, "` overlap");
+    for (const ByteRange& v : ins)
+      if (ranges_overlap(outs[i], v))
+        fail("the output array `", outs[i].name, "` shares memory with the input `", v.name, "`");
   }
   Output out(into);
-  place(frame, x, y, lane, centres, spec, out, true);
+  place(frame, x, y, lane, centres, spec, out);
   GridPlacement result = out.finish();
   if (!out.in_buffers()) grown = std::move(result);
-  return out.size;
+  return GridInto{out.size, out.in_buffers()};
 }
 
 bool set_grid_simd(bool enabled) {

@@ -6,6 +6,7 @@
 #include <limits>
 #include <vector>
 
+#include "pip/memory.hpp"
 #include "pip/simd.hpp"
 
 #if defined(__SSE2__)
@@ -596,16 +597,10 @@ void quintic_fit_impl(const RefVecD& knot_times, const RefMatD& waypoints, Index
       (out.size() > 0 && out.outerStride() != out.cols()))
     fail("`waypoints` and `out` must be C-contiguous");
   // `out` is written while the inputs are read: it must not share memory with them.
-  const auto overlaps = [&](const void* p, Index n, std::size_t elem) {
-    const auto a = reinterpret_cast<std::uintptr_t>(out.data());
-    const auto b = a + static_cast<std::uintptr_t>(out.size()) * sizeof(Out);
-    const auto c = reinterpret_cast<std::uintptr_t>(p);
-    const auto d = c + static_cast<std::uintptr_t>(n) * elem;
-    return out.size() > 0 && n > 0 && a < d && c < b;
-  };
-  if (overlaps(waypoints.data(), waypoints.size(), sizeof(double)) ||
-      overlaps(knot_times.data(), knot_times.size(), sizeof(double)) ||
-      overlaps(eval_times.data(), eval_times.size(), sizeof(double)))
+  const ByteRange written = byte_range("out", out.data(), out.size(), sizeof(Out));
+  if (ranges_overlap(written, byte_range("waypoints", waypoints.data(), waypoints.size(), sizeof(double))) ||
+      ranges_overlap(written, byte_range("knot_times", knot_times.data(), knot_times.size(), sizeof(double))) ||
+      ranges_overlap(written, byte_range("eval_times", eval_times.data(), eval_times.size(), sizeof(double))))
     fail("`out` shares memory with an input (`waypoints`, `knot_times` or `eval_times`); pass a separate array");
   const FitMap& map = expanded_map(knot_times, eval_times, derivative, dims);
   const MatD& V = map.V;

@@ -61,12 +61,20 @@ struct GridBuffers {
   Index capacity = 0;
 };
 
+//! What place_on_grid_into wrote: `size` entries, in the caller's arrays (their first `size` entries) when
+//! `in_buffers`, else in its `grown` argument.
+struct GridInto {
+  Index size = 0;
+  bool in_buffers = false;
+};
+
 //! place_on_grid writing into the caller's arrays, whose memory is reused (fresh output memory is faulted in and
-//! zeroed by the kernel: 2-12 % of a large call's time in benchmarks/kernels_grid.py): returns the number of
-//! entries K. The result is in the first K entries of `into` when K <= into.capacity (`grown` left empty);
-//! otherwise it is in `grown` (arrays of its own) and `into` holds an unspecified prefix.
-Index place_on_grid_into(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
-                         const RefVecI& centres, const GridSpec& spec, const GridBuffers& into, GridPlacement& grown);
+//! zeroed by the kernel: 2-12 % of a large call's time in benchmarks/kernels_grid.py). The K entries are in the
+//! first K entries of `into` whenever K <= into.capacity (in_buffers; `grown` left empty); otherwise in `grown`
+//! (arrays of its own) and `into` holds an unspecified prefix.
+GridInto place_on_grid_into(const RefVecI& frame, const RefVecD& x, const RefVecD& y, const RefVecI& lane,
+                            const RefVecI& centres, const GridSpec& spec, const GridBuffers& into,
+                            GridPlacement& grown);
 
 //! The checks place_on_grid runs first (the NumPy twin calls them too): std::invalid_argument naming the argument
 //! or the grid field and its limit.
