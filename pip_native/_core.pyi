@@ -330,6 +330,10 @@ def _grid_simd(enabled: bool) -> bool:
     """
     Test hook: allow or forbid the SIMD paths (AVX-512, AVX2, SSE2) of place_on_grid; returns whether one is in use.
     """
+def _risk_path(limit: str = '') -> str:
+    """
+    Test hook: the quadrature collision_probability uses ("avx2" or "portable", the same results); a limit caps it first.
+    """
 def check_grid(frame: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], x: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"], y: typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"], lane: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], centres: typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 1]"], spec: GridSpec) -> None:
     """
     The checks place_on_grid runs first: ValueError naming the argument or grid field and its limit.

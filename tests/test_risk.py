@@ -36,6 +36,67 @@ def test_kernel_matches_twin(per_plan):
     assert 0.05 < got.mean() < 0.95  # the scene exercises the quadrature, not only the rejects
 
 
+@pytest.fixture
+def risk_paths():
+    """The quadratures this machine and build can run ("portable", and "avx2" where the CPU has it); the
+    kernel's own choice restored after the test."""
+    from pip_native import _core
+
+    paths = ["portable"] + (["avx2"] if _core._risk_path("avx2") == "avx2" else [])
+    try:
+        yield paths
+    finally:
+        _core._risk_path("avx2")
+
+
+def test_quadrature_paths_agree_bit_for_bit_and_with_the_twin(risk_paths, monkeypatch):
+    """The AVX2 quadrature (8 abscissas in two vectors, its own exp and cos) computes the same operations in the
+    same order as the scalar one: equal bits, both within rounding of the twin (np.expm1 / math.cos), on a scene
+    whose triangles take every branch: near edges (in s, with the tails in 1 / s), the angle (d in [4, 6)), the
+    far angle only (d >= 6)."""
+    from pip_native import _core
+
+    rng = np.random.default_rng(11)
+    p, m, t = 4, 6, 9
+    a = np.stack([rng.normal(0, 1.5, (p, t)), rng.normal(0, 4, (p, t)), rng.uniform(-3, 3, (p, t))], -1)
+    b = np.stack([rng.normal(0, 3, (m, t)), rng.normal(0, 6, (m, t)), rng.uniform(-3, 3, (m, t))], -1)
+    cov = np.stack(
+        [10 ** rng.uniform(-1.5, 0.5, (m, t)), 10 ** rng.uniform(-1.5, 0.7, (m, t)), rng.uniform(-0.9, 0.9, (m, t))],
+        -1,
+    )
+    size_b = np.tile(OTHER, (m, 1))
+    seen = []
+    triangle = twin.triangle
+
+    def spy(d, lo, hi):
+        seen.append((d, lo, hi))
+        return triangle(d, lo, hi)
+
+    monkeypatch.setattr(twin, "triangle", spy)
+    want = R.collision_probability(a, EGO, b, size_b, cov)
+    d, lo, hi = np.array(seen).T
+    assert ((d < 4) & ((hi > 2) | (lo < -2))).sum() > 50  # edges in s with a tail in 1 / s
+    assert ((d < 4) & (hi <= 2) & (lo >= -2)).sum() > 10  # in s only
+    assert ((d >= 4) & (d < 6)).sum() > 50  # in the angle
+    assert (d >= 6).sum() > 50  # the angle alone
+    got = {}
+    for path in risk_paths:
+        assert _core._risk_path(path) == path
+        got[path] = K.collision_probability(a, EGO, b, size_b, cov)
+        np.testing.assert_allclose(got[path], want, rtol=0, atol=1e-14)
+    assert 0.05 < (got["portable"] > 1e-3).mean() < 0.95
+    for path in risk_paths:
+        np.testing.assert_array_equal(got[path], got["portable"])
+
+
+def test_risk_path_hook_refuses_other_names():
+    from pip_native import _core
+
+    with pytest.raises(ValueError, match="`limit` must be"):
+        _core._risk_path("sse2")
+    assert _core._risk_path() in ("avx2", "portable")
+
+
 def test_shared_equals_per_plan():
     rng = np.random.default_rng(2)
     a, b, cov = _scene(rng, 3, 2, 5)

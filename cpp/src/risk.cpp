@@ -1,10 +1,15 @@
 #include "pip/risk.hpp"
 
 #include "pip/collision.hpp"
+#include "pip/simd.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <functional>
+#include <string>
 #include <system_error>
 #include <thread>
 #include <utility>
@@ -28,51 +33,197 @@ constexpr double kNode[8] = {-0.9602898564975363, -0.7966664774136267, -0.525532
 constexpr double kWeight[8] = {0.1012285362903763, 0.2223810344533745, 0.3137066458778873, 0.3626837833783620,
                                0.3626837833783620, 0.3137066458778873, 0.2223810344533745, 0.1012285362903763};
 
-// The 8-point Gauss-Legendre rule for the integral of f over [lo, hi] (0 when the interval is empty).
-template <class F>
-double gauss_legendre(double lo, double hi, F f) {
+// e^y - 1 for y <= 0, within about 2 ulp, from arithmetic alone (the same operations in the scalar and the AVX2
+// versions, so both give the same bits): y clamped at -40 (e^-40 < 2^-57: the result rounds to -1 there anyway),
+// y = k ln 2 + r with |r| <= ln 2 / 2, e^r - 1 by its Taylor series to r^13 (truncation below 1e-17 relative),
+// then 2^k (e^r - 1) + (2^k - 1): exactly e^r - 1 where k = 0, so no cancellation near 0.
+constexpr double kExpMinArg = -40.0;
+constexpr double kLog2e = 1.4426950408889634;
+constexpr double kLn2Hi = 6.93147180369123816490e-01;    // ln 2's leading 32 bits: k * kLn2Hi is exact for |k| < 2^20
+constexpr double kLn2Lo = 1.90821492927058770002e-10;    // ln 2 - kLn2Hi
+constexpr double kRound = 6755399441055744.0;            // 1.5 * 2^52: (x + kRound) - kRound rounds x to an integer
+constexpr std::int64_t kRoundBits = 0x4338000000000000;  // the bits of kRound
+// 1 / n! for n = 2 .. 13: e^r - 1 = r + r^2 (c[0] + r (c[1] + ... + r c[11]))
+constexpr double kExpC[12] = {1.0 / 2,       1.0 / 6,        1.0 / 24,        1.0 / 120,
+                              1.0 / 720,     1.0 / 5040,     1.0 / 40320,     1.0 / 362880,
+                              1.0 / 3628800, 1.0 / 39916800, 1.0 / 479001600, 1.0 / 6227020800};
+// cos(u) = 1 + u^2 (c[0] + u^2 (c[1] + ...)) to u^16, sin(u) = u (1 + u^2 (s[0] + ...)) to u^17, on |u| <= pi / 4
+// (truncation below 1e-17)
+constexpr double kCosC[8] = {-1.0 / 2,       1.0 / 24,        -1.0 / 720,         1.0 / 40320,
+                             -1.0 / 3628800, 1.0 / 479001600, -1.0 / 87178291200, 1.0 / 20922789888000};
+constexpr double kSinC[8] = {-1.0 / 6,        1.0 / 120,        -1.0 / 5040,          1.0 / 362880,
+                             -1.0 / 39916800, 1.0 / 6227020800, -1.0 / 1307674368000, 1.0 / 355687428096000};
+constexpr double kPio4 = 0.78539816339744830962;
+constexpr double kPio2Hi = 1.57079632679489655800e+00;  // pi / 2 rounded to a double
+constexpr double kPio2Lo = 6.12323399573676603587e-17;  // pi / 2 - kPio2Hi
+
+double expm1_neg(double y) {
+  y = y > kExpMinArg ? y : kExpMinArg;
+  const double t = y * kLog2e + kRound;
+  const double k = t - kRound;
+  const double r = (y - k * kLn2Hi) - k * kLn2Lo;
+  double q = kExpC[11];
+  for (int i = 10; i >= 0; --i) q = q * r + kExpC[i];
+  const double em = r + (r * r) * q;
+  std::int64_t bits;
+  std::memcpy(&bits, &t, sizeof bits);
+  const std::int64_t scale_bits = (bits - kRoundBits + 1023) << 52;
+  double scale;
+  std::memcpy(&scale, &scale_bits, sizeof scale);
+  return scale * em + (scale - 1.0);
+}
+
+// cos(psi) for |psi| <= pi / 2 (the angles of atan2(., d), d > 0): the cosine series up to pi / 4, beyond it the
+// sine series of pi / 2 - |psi| (with pi / 2 in two parts, so that it keeps its precision near pi / 2).
+double cos_half_pi(double psi) {
+  const double a = std::abs(psi);
+  const bool big = a > kPio4;
+  const double u = big ? (kPio2Hi - a) + kPio2Lo : a;
+  const double z = u * u;
+  double pc = kCosC[7], ps = kSinC[7];
+  for (int i = 6; i >= 0; --i) {
+    pc = pc * z + kCosC[i];
+    ps = ps * z + kSinC[i];
+  }
+  return big ? u + u * (z * ps) : 1.0 + z * pc;
+}
+
+// The integrands of the triangle mass (see triangle()), each for one abscissa.
+// g(d^2 + s^2) = (1 - exp(-(d^2 + s^2) / 2)) / (d^2 + s^2), over s.
+double inner_f(double d2, double s) {
+  const double x = d2 + s * s;
+  return x > 0.0 ? -expm1_neg(-0.5 * x) / x : 0.5;
+}
+// The same over w = 1 / s.
+double outer_f(double d2, double w) { return -expm1_neg(-0.5 * (d2 + 1.0 / (w * w))) / (d2 * w * w + 1.0); }
+// 1 - exp(-d^2 / (2 cos^2 psi)), over the angle psi.
+double angular_f(double d2, double psi) {
+  const double c = cos_half_pi(psi);
+  return -expm1_neg(-0.5 * d2 / (c * c));
+}
+
+// The 8-point Gauss-Legendre rule for the integral of f(d2, .) over [lo, hi] (0 when the interval is empty), the
+// weighted values summed in the order of the AVX2 version: (w0 f0 + w4 f4) + (w2 f2 + w6 f6) + ((w1 f1 + w5 f5) +
+// (w3 f3 + w7 f7)).
+template <double (*F)(double, double)>
+double gauss_legendre(double d2, double lo, double hi) {
   if (!(hi > lo)) return 0.0;
   const double half = 0.5 * (hi - lo), mid = 0.5 * (hi + lo);
-  double sum = 0.0;
-  for (int i = 0; i < 8; ++i) sum += kWeight[i] * f(half * kNode[i] + mid);
-  return half * sum;
+  double s[4];
+  for (int j = 0; j < 4; ++j)
+    s[j] = kWeight[j] * F(d2, half * kNode[j] + mid) + kWeight[j + 4] * F(d2, half * kNode[j + 4] + mid);
+  return half * ((s[0] + s[2]) + (s[1] + s[3]));
 }
 
-// g(d^2 + s^2) = (1 - exp(-(d^2 + s^2) / 2)) / (d^2 + s^2), integrated over s in [lo, hi].
-double inner(double d2, double lo, double hi) {
-  return gauss_legendre(lo, hi, [d2](double s) {
-    const double x = d2 + s * s;
-    return x > 0.0 ? -std::expm1(-0.5 * x) / x : 0.5;
-  });
+#if PIP_HAVE_X86_DISPATCH
+#define PIP_RISK_AVX2 __attribute__((target("avx2"), always_inline)) inline
+
+PIP_RISK_AVX2 __m256d expm1_neg4(__m256d y) {
+  y = _mm256_max_pd(y, _mm256_set1_pd(kExpMinArg));  // y > min ? y : min, as the scalar version
+  const __m256d t = _mm256_add_pd(_mm256_mul_pd(y, _mm256_set1_pd(kLog2e)), _mm256_set1_pd(kRound));
+  const __m256d k = _mm256_sub_pd(t, _mm256_set1_pd(kRound));
+  const __m256d r = _mm256_sub_pd(_mm256_sub_pd(y, _mm256_mul_pd(k, _mm256_set1_pd(kLn2Hi))),
+                                  _mm256_mul_pd(k, _mm256_set1_pd(kLn2Lo)));
+  __m256d q = _mm256_set1_pd(kExpC[11]);
+  for (int i = 10; i >= 0; --i) q = _mm256_add_pd(_mm256_mul_pd(q, r), _mm256_set1_pd(kExpC[i]));
+  const __m256d em = _mm256_add_pd(r, _mm256_mul_pd(_mm256_mul_pd(r, r), q));
+  const __m256i bits = _mm256_add_epi64(_mm256_sub_epi64(_mm256_castpd_si256(t), _mm256_set1_epi64x(kRoundBits)),
+                                        _mm256_set1_epi64x(1023));
+  const __m256d scale = _mm256_castsi256_pd(_mm256_slli_epi64(bits, 52));
+  return _mm256_add_pd(_mm256_mul_pd(scale, em), _mm256_sub_pd(scale, _mm256_set1_pd(1.0)));
 }
 
-// The same integral over s in [1 / hi, 1 / lo] (0 < lo < hi: 1 / s in [lo, hi]), in w = 1 / s.
-double outer(double d2, double lo, double hi) {
-  return gauss_legendre(lo, hi,
-                        [d2](double w) { return -std::expm1(-0.5 * (d2 + 1.0 / (w * w))) / (d2 * w * w + 1.0); });
+PIP_RISK_AVX2 __m256d cos_half_pi4(__m256d psi) {
+  const __m256d a = _mm256_andnot_pd(_mm256_set1_pd(-0.0), psi);
+  const __m256d big = _mm256_cmp_pd(a, _mm256_set1_pd(kPio4), _CMP_GT_OQ);
+  const __m256d far = _mm256_add_pd(_mm256_sub_pd(_mm256_set1_pd(kPio2Hi), a), _mm256_set1_pd(kPio2Lo));
+  const __m256d u = _mm256_blendv_pd(a, far, big);
+  const __m256d z = _mm256_mul_pd(u, u);
+  __m256d pc = _mm256_set1_pd(kCosC[7]), ps = _mm256_set1_pd(kSinC[7]);
+  for (int i = 6; i >= 0; --i) {
+    pc = _mm256_add_pd(_mm256_mul_pd(pc, z), _mm256_set1_pd(kCosC[i]));
+    ps = _mm256_add_pd(_mm256_mul_pd(ps, z), _mm256_set1_pd(kSinC[i]));
+  }
+  const __m256d sin_u = _mm256_add_pd(u, _mm256_mul_pd(u, _mm256_mul_pd(z, ps)));
+  const __m256d cos_u = _mm256_add_pd(_mm256_set1_pd(1.0), _mm256_mul_pd(z, pc));
+  return _mm256_blendv_pd(cos_u, sin_u, big);
 }
 
-// 1 - exp(-d^2 / (2 cos^2 psi)) integrated over psi in [lo, hi].
-double angular(double d2, double lo, double hi) {
-  return gauss_legendre(lo, hi, [d2](double psi) {
-    const double c = std::cos(psi);
-    return -std::expm1(-0.5 * d2 / (c * c));
-  });
+PIP_RISK_AVX2 __m256d neg(__m256d x) { return _mm256_xor_pd(x, _mm256_set1_pd(-0.0)); }
+
+PIP_RISK_AVX2 __m256d inner_f4(__m256d d2, __m256d s) {
+  const __m256d x = _mm256_add_pd(d2, _mm256_mul_pd(s, s));
+  const __m256d v = _mm256_div_pd(neg(expm1_neg4(_mm256_mul_pd(_mm256_set1_pd(-0.5), x))), x);
+  return _mm256_blendv_pd(_mm256_set1_pd(0.5), v, _mm256_cmp_pd(x, _mm256_setzero_pd(), _CMP_GT_OQ));
+}
+
+PIP_RISK_AVX2 __m256d outer_f4(__m256d d2, __m256d w) {
+  const __m256d ww = _mm256_mul_pd(w, w);
+  const __m256d arg = _mm256_mul_pd(_mm256_set1_pd(-0.5), _mm256_add_pd(d2, _mm256_div_pd(_mm256_set1_pd(1.0), ww)));
+  const __m256d den = _mm256_add_pd(_mm256_mul_pd(_mm256_mul_pd(d2, w), w), _mm256_set1_pd(1.0));
+  return _mm256_div_pd(neg(expm1_neg4(arg)), den);
+}
+
+PIP_RISK_AVX2 __m256d angular_f4(__m256d d2, __m256d psi) {
+  const __m256d c = cos_half_pi4(psi);
+  return neg(expm1_neg4(_mm256_div_pd(_mm256_mul_pd(_mm256_set1_pd(-0.5), d2), _mm256_mul_pd(c, c))));
+}
+
+// gauss_legendre with the 8 abscissas in two vectors (the same operations and order of sums).
+template <__m256d (*F)(__m256d, __m256d)>
+__attribute__((target("avx2"))) double gauss_legendre_avx2(double d2, double lo, double hi) {
+  if (!(hi > lo)) return 0.0;
+  const double half = 0.5 * (hi - lo), mid = 0.5 * (hi + lo);
+  const __m256d vh = _mm256_set1_pd(half), vm = _mm256_set1_pd(mid), vd2 = _mm256_set1_pd(d2);
+  const __m256d x0 = _mm256_add_pd(_mm256_mul_pd(vh, _mm256_loadu_pd(kNode)), vm);
+  const __m256d x1 = _mm256_add_pd(_mm256_mul_pd(vh, _mm256_loadu_pd(kNode + 4)), vm);
+  const __m256d s = _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(kWeight), F(vd2, x0)),
+                                  _mm256_mul_pd(_mm256_loadu_pd(kWeight + 4), F(vd2, x1)));
+  const __m128d pair = _mm_add_pd(_mm256_castpd256_pd128(s), _mm256_extractf128_pd(s, 1));  // s0 + s2, s1 + s3
+  return half * _mm_cvtsd_f64(_mm_add_sd(pair, _mm_unpackhi_pd(pair, pair)));
+}
+#undef PIP_RISK_AVX2
+#endif
+
+// The three quadratures, the scalar versions or the AVX2 ones (the same results).
+struct Quadrature {
+  double (*inner)(double, double, double);
+  double (*outer)(double, double, double);
+  double (*angular)(double, double, double);
+};
+
+// risk_path's limit: whether the AVX2 quadrature may be used (a test hook; both give the same results).
+std::atomic<bool> g_allow_avx2{true};
+
+bool avx2_quadrature() {
+#if PIP_HAVE_X86_DISPATCH
+  return g_allow_avx2.load(std::memory_order_relaxed) && __builtin_cpu_supports("avx2");
+#else
+  return false;
+#endif
+}
+
+Quadrature pick_quadrature() {
+#if PIP_HAVE_X86_DISPATCH
+  if (avx2_quadrature())
+    return {gauss_legendre_avx2<inner_f4>, gauss_legendre_avx2<outer_f4>, gauss_legendre_avx2<angular_f4>};
+#endif
+  return {gauss_legendre<inner_f>, gauss_legendre<outer_f>, gauss_legendre<angular_f>};
 }
 
 // Standard normal mass of the triangle (0, d n + a t, d n + b t), a < b, d >= 0: the origin at distance d from
 // the edge's line, a and b the edge's ends along it.
-double triangle(double d, double a, double b) {
+double triangle(const Quadrature& q, double d, double a, double b) {
   const double d2 = d * d;
   if (d >= kAngle) {  // (the angles only here: near the edge they are not needed)
     const double pa = std::atan2(a, d), pb = std::atan2(b, d);
     if (d >= kFar) return (pb - pa) / kTwoPi;
-    if (pa < 0.0 && pb > 0.0) return (angular(d2, pa, 0.0) + angular(d2, 0.0, pb)) / kTwoPi;
-    return angular(d2, pa, pb) / kTwoPi;
+    if (pa < 0.0 && pb > 0.0) return (q.angular(d2, pa, 0.0) + q.angular(d2, 0.0, pb)) / kTwoPi;
+    return q.angular(d2, pa, pb) / kTwoPi;
   }
-  double sum = inner(d2, std::max(a, -kInner), std::min(b, kInner));
-  if (b > kInner) sum += outer(d2, 1.0 / b, 1.0 / std::max(a, kInner));
-  if (a < -kInner) sum += outer(d2, -1.0 / a, -1.0 / std::min(b, -kInner));
+  double sum = q.inner(d2, std::max(a, -kInner), std::min(b, kInner));
+  if (b > kInner) sum += q.outer(d2, 1.0 / b, 1.0 / std::max(a, kInner));
+  if (a < -kInner) sum += q.outer(d2, -1.0 / a, -1.0 / std::min(b, -kInner));
   return d * sum / kTwoPi;
 }
 
@@ -103,8 +254,8 @@ struct Box {
 // Signed mass contributions of the edges of A + B whose outward normals are +-w, w an axis of box X (half extent
 // h along w, h2 along its other axis), Y the other box; tie: which way Y's corner goes along the edge when Y's face
 // is parallel (-1 for X = a, +1 for X = b, so that the two parallel faces' edges tile the sum's edge).
-double edges(const Whiten& g, double mx, double my, double wx, double wy, double h, double h2, const Box& y,
-             double tie) {
+double edges(const Quadrature& q, const Whiten& g, double mx, double my, double wx, double wy, double h, double h2,
+             const Box& y, double tie) {
   double sum = 0.0;
   for (double sign = -1.0; sign <= 1.0; sign += 2.0) {
     const double nx = sign * wx, ny = sign * wy;
@@ -124,14 +275,14 @@ double edges(const Whiten& g, double mx, double my, double wx, double wy, double
     const double cross = px * qy - py * qx;
     const double d = std::abs(cross) / len;
     const double a = (px * ex + py * ey) / len, b = (qx * ex + qy * ey) / len;
-    const double m = triangle(d, a, b);
+    const double m = triangle(q, d, a, b);
     sum += cross > 0.0 ? m : cross < 0.0 ? -m : 0.0;
   }
   return sum;
 }
 
 // Probability that b's centre, N((mx, my), cov) relative to a's centre, puts the boxes in overlap.
-double pair_probability(const Box& a, const Box& b, double mx, double my, const Whiten& g) {
+double pair_probability(const Quadrature& q, const Box& a, const Box& b, double mx, double my, const Whiten& g) {
   // Rejects on the four separating axes: mean beyond an axis' slab by kFar sigma -> 0, inside all by kFar -> 1.
   const double K = std::abs(a.c * b.c + a.s * b.s), J = std::abs(a.c * b.s - a.s * b.c);
   const double axis[4][3] = {{a.c, a.s, a.hl + (b.hl * K + b.hw * J)},
@@ -146,8 +297,8 @@ double pair_probability(const Box& a, const Box& b, double mx, double my, const 
     deep = deep && off < -sd;
   }
   if (deep) return 1.0;
-  double p = edges(g, mx, my, a.c, a.s, a.hl, a.hw, b, -1.0) + edges(g, mx, my, -a.s, a.c, a.hw, a.hl, b, -1.0) +
-             edges(g, mx, my, b.c, b.s, b.hl, b.hw, a, 1.0) + edges(g, mx, my, -b.s, b.c, b.hw, b.hl, a, 1.0);
+  double p = edges(q, g, mx, my, a.c, a.s, a.hl, a.hw, b, -1.0) + edges(q, g, mx, my, -a.s, a.c, a.hw, a.hl, b, -1.0) +
+             edges(q, g, mx, my, b.c, b.s, b.hl, b.hw, a, 1.0) + edges(q, g, mx, my, -b.s, b.c, b.hw, b.hl, a, 1.0);
   return std::min(std::max(p, 0.0), 1.0);
 }
 
@@ -185,6 +336,7 @@ void probability_rows(const RefMatD& a_poses, const RefMatD& a_size, const RefMa
                       const RefMatD& b_cov, Index T, bool per_plan, Index p0, Index p1, double* ac, double* as,
                       MatD& out) noexcept {
   const Index M = b_size.rows();
+  const Quadrature q = pick_quadrature();
   for (Index p = p0; p < p1; ++p) {
     const Index sa = a_size.rows() == 1 ? 0 : p;
     const double hla = 0.5 * a_size(sa, 0), hwa = 0.5 * a_size(sa, 1), ra = std::sqrt(hla * hla + hwa * hwa);
@@ -207,7 +359,7 @@ void probability_rows(const RefMatD& a_poses, const RefMatD& a_size, const RefMa
         double bc, bs;
         cos_sin(bp[3 * t + 2], bc, bs);
         const Whiten g(cov[3 * t], cov[3 * t + 1], cov[3 * t + 2]);
-        out(p, m * T + t) = pair_probability({ac[t], as[t], hla, hwa}, {bc, bs, hlb, hwb}, mx, my, g);
+        out(p, m * T + t) = pair_probability(q, {ac[t], as[t], hla, hwa}, {bc, bs, hlb, hwb}, mx, my, g);
       }
     }
   }
@@ -246,6 +398,14 @@ MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const 
                    out);
   for (auto& th : pool) th.join();
   return out;
+}
+
+std::string risk_path(const std::string& limit) {
+  if (limit == "portable" || limit == "avx2")
+    g_allow_avx2.store(limit == "avx2", std::memory_order_relaxed);
+  else if (!limit.empty())
+    fail("`limit` must be \"portable\" or \"avx2\", got \"", limit, "\"");
+  return avx2_quadrature() ? "avx2" : "portable";
 }
 
 }  // namespace pip

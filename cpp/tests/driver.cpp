@@ -265,9 +265,15 @@ void run_collision(Report& r, const Case& c) {
 }
 
 void run_probability(Report& r, const Case& c) {
-  const MatD out = pip::collision_probability(c.matd("a_poses"), c.matd("a_size"), c.matd("b_poses"), c.matd("b_size"),
-                                              c.matd("b_cov"), c.integer("steps"), c.integer("per_plan") != 0);
-  check_float(r, c, "want", out);
+  // Both quadratures where the CPU has the AVX2 one (the same bits); the portable one everywhere.
+  for (const char* limit : {"avx2", "portable"}) {
+    if (pip::risk_path(limit) != limit) continue;
+    const MatD out =
+        pip::collision_probability(c.matd("a_poses"), c.matd("a_size"), c.matd("b_poses"), c.matd("b_size"),
+                                   c.matd("b_cov"), c.integer("steps"), c.integer("per_plan") != 0);
+    check_float(r, c, "want", out);
+  }
+  pip::risk_path("avx2");
 }
 
 pip::GridSpec grid_spec(const Case& c) {
@@ -393,8 +399,8 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "usage: %s tests/data/golden/kernels.txt\n", argv[0]);
     return 2;
   }
-  std::printf("pip_driver: %s; grid AVX-512 evaluator %s\n", pip::kSimdBuild,
-              pip::set_grid_simd(true) ? "in use" : "not available");
+  std::printf("pip_driver: %s; grid AVX-512 evaluator %s; collision probability quadrature %s\n", pip::kSimdBuild,
+              pip::set_grid_simd(true) ? "in use" : "not available", pip::risk_path("avx2").c_str());
   Report r;
   std::vector<Case> cases;
   try {

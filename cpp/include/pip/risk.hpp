@@ -3,6 +3,8 @@
 
 #include "pip/types.hpp"
 
+#include <string>
+
 namespace pip {
 
 //! [m] The longest box side collision_probability takes (longer ones: std::invalid_argument; its quadrature in
@@ -32,10 +34,18 @@ inline constexpr Index kMaxThreads = 256;
 //! 8-point Gauss-Legendre in s for |s| <= 2, in 1/s beyond, or in the angle when d >= 4 (a triangle's mass within
 //! 2e-7 of the exact one, Owen's T). Edges at d >= 6 take their angle / 2 pi (error < 1e-8). A step whose mean lies
 //! more than 6 standard deviations (along one of the four box axes) outside the octagon gives 0, more than that
-//! inside on every axis 1 (error < 1e-8). All inputs finite, else std::invalid_argument naming the argument.
+//! inside on every axis 1 (error < 1e-8). The integrands' e^x - 1 and cos come from series of their own (within a
+//! few ulp of libm's); where the CPU has AVX2 the 8 abscissas of a rule are evaluated in two vectors, the same
+//! operations in the same order as the scalar path (the same bits; risk_path). All inputs finite, else
+//! std::invalid_argument naming the argument.
 //! On up to `threads` threads (1 .. kMaxThreads, else std::invalid_argument), each a block of plans: the result
 //! does not depend on it; small problems use fewer.
 MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
                            const RefMatD& b_cov, Index steps, bool per_plan, Index threads = 1);
+
+//! Test hook: the quadrature collision_probability uses, "avx2" (8 abscissas in two AVX2 vectors, where the CPU
+//! and the build have them) or "portable" (scalar); a limit ("portable" or "avx2", else std::invalid_argument)
+//! caps it first. Both compute the same operations in the same order: the same results, bit for bit.
+std::string risk_path(const std::string& limit = "");
 
 }  // namespace pip
