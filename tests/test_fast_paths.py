@@ -99,6 +99,26 @@ def test_constant_input_lstm_with_a_head_equals_the_head_of_the_hidden_states():
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize("with_head", [False, True])
+@pytest.mark.parametrize("mode", ["inference", "no_grad"])
+def test_constant_input_lstm_without_autograd_writes_into_buffers_and_equals_nn_lstm(with_head, mode):
+    # without autograd (inference) the loop writes into a few reused buffers: the same values, float64
+    torch.manual_seed(2)
+    lstm, head = nn.LSTM(7, 9, batch_first=True).double(), nn.Linear(9, 5).double()
+    x = torch.randn(6, 7, dtype=torch.float64)
+    gx = x @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
+    context = torch.inference_mode() if mode == "inference" else torch.no_grad()
+    with context:
+        ref = lstm(x[:, None].expand(-1, 13, -1))[0]
+        ref = head(ref) if with_head else ref
+        got = constant_input_lstm(lstm, gx, 13, head if with_head else None)
+        with torch.enable_grad():  # the autograd path, for comparison (no graph is recorded in inference mode)
+            listed = constant_input_lstm(lstm, gx, 13, head if with_head else None)
+    assert got.shape == ref.shape and got.is_contiguous()
+    torch.testing.assert_close(got, ref, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(got, listed, rtol=1e-13, atol=1e-13)
+
+
 @pytest.mark.parametrize("rows", [None, 7])
 @pytest.mark.parametrize("temporal_conv", [True, False])
 def test_trajectory_encoder_in_blocks_equals_the_whole_batch(monkeypatch, rows, temporal_conv):

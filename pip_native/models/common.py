@@ -222,6 +222,8 @@ def constant_input_lstm(
     w_hh = lstm.weight_hh_l0.t().index_select(1, perm)
     autocast = torch.is_autocast_enabled(gx.device.type)
     w_hh = (w_hh * scale.to(w_hh.dtype)) if autocast else (w_hh.to(acc) * scale)
+    if not autocast and not torch.is_grad_enabled():
+        return _constant_input_lstm_buffers(gx, w_hh, hid, steps, head)
     out = []
     h = cell2 = None
     for t in range(steps):
@@ -237,6 +239,38 @@ def constant_input_lstm(
         h = torch.addcmul(-o, o, torch.sigmoid(cell2), value=2.0)  # o tanh(c)
         out.append(h if head is None else head(h))
     return torch.stack(out, dim=1)
+
+
+def _constant_input_lstm_buffers(
+    gx: torch.Tensor, w_hh: torch.Tensor, hid: int, steps: int, head: "nn.Linear | None"
+) -> torch.Tensor:
+    """The loop of :func:`constant_input_lstm` without autograd or autocast (inference), on gates ``gx`` and
+    ``w_hh`` already reordered and scaled: each step writes into the same few buffers (``out=`` and in-place
+    operations) instead of allocating eight tensors, and each step's output goes into its own contiguous row of one
+    (steps, K, out) tensor; the same operations otherwise."""
+    k = gx.shape[0]
+    s = torch.empty_like(gx)
+    cell2, sig = gx.new_empty(k, hid), gx.new_empty(k, hid)
+    h = gx.new_empty(k, hid)
+    out = gx.new_empty(steps, k, hid if head is None else head.out_features)
+    head_w = None if head is None else head.weight.t()
+    for t in range(steps):
+        if t == 0:
+            torch.sigmoid(gx, out=s)
+        else:
+            torch.addmm(gx, h, w_hh, out=s).sigmoid_()
+        i, f, o, sg = s[:, :hid], s[:, hid : 2 * hid], s[:, 2 * hid : 3 * hid], s[:, 3 * hid :]
+        if t == 0:
+            torch.mul(i, -2.0, out=cell2)
+        else:
+            cell2.mul_(f).sub_(i, alpha=2.0)  # f C - 2 i
+        cell2.addcmul_(i, sg, value=4.0)  # 2 c
+        torch.sigmoid(cell2, out=sig)
+        h = out[t] if head is None else h
+        torch.mul(o, sig, out=h).mul_(2.0).sub_(o)  # o tanh(c) = 2 o sigmoid(2 c) - o
+        if head is not None:
+            torch.addmm(head.bias, h, head_w, out=out[t])
+    return out.transpose(0, 1).contiguous()
 
 
 #: trajectories per call of an encoder's LSTM on the CPU fast path: a block's gates and states (512 x 4 x 64
