@@ -92,7 +92,8 @@ def transposed_conv_at(
     v = xs[owner[k], i[k, kr, kc], j[k, kr, kc]]  # (pairs, C_in), one gather for every tap
     out = torch.zeros(owner.shape[0], conv.out_channels, device=x.device, dtype=acc)
     if k.numel():
-        out.index_add_(0, *_per_tap_products(v, k, kr * kw + kc, lambda t: conv.weight[:, :, t // kw, t % kw], acc))
+        weight = conv.weight.permute(2, 3, 0, 1).contiguous()  # (kh, kw, C_in, C_out): each tap's block contiguous
+        out.index_add_(0, *_per_tap_products(v, k, kr * kw + kc, lambda t: weight[t // kw, t % kw], acc))
     if conv.bias is not None:
         out = out + conv.bias.to(acc)
     return out
@@ -306,7 +307,7 @@ class TargetFusion(nn.Module):
         c_ok = ((cols_in >= 0) & (cols_in < w)).to(tap_c.dtype)
         base = torch.einsum("rk,cl,klo->rco", r_ok, c_ok, tap_c) + conv.bias.to(tap_c.dtype)  # conv(c): (h, w, C2)
         diff = skip.permute(0, 2, 3, 1).reshape(-1, ch)[touched] - background  # z - c at the touched cells
-        weight = conv.weight.permute(2, 3, 1, 0).to(diff.dtype)  # (kh, kw, C1, C2) views
+        weight = conv.weight.permute(2, 3, 1, 0).to(diff.dtype).contiguous()  # (kh, kw, C1, C2), once per call
         out = base.expand(n, h, w, -1).reshape(n * h * w, -1)  # a copy (or base itself: n = 1), written below
         if cell_at.numel():
             dest = out_at[cell_at, tr, tc]

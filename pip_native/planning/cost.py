@@ -293,11 +293,12 @@ def target_poses(traj, target_position) -> np.ndarray:
     """(..., M, K, T, 3) absolute (x, y, heading) of the predicted means: ``traj`` (..., M, K, T, >=2) relative
     to ``target_position`` (M, 2); the heading points along each step's displacement (from the current position
     for the first step), pi/2 (along the road) when it is below 1 mm."""
-    return _poses_and_axes(traj, target_position)[0]
+    return _poses_and_axes(traj, target_position, axes=False)[0]
 
 
-def _poses_and_axes(traj, target_position):
-    """:func:`target_poses` and the cosine and sine of each heading (from the displacement, without trig)."""
+def _poses_and_axes(traj, target_position, axes: bool = True):
+    """:func:`target_poses` and the cosine and sine of each heading (from the displacement, without trig; None
+    without ``axes``)."""
     rel_x, rel_y = traj[..., 0], traj[..., 1]
     out = np.empty(traj.shape[:-1] + (3,))
     np.add(rel_x, target_position[:, 0, None, None], out=out[..., 0])
@@ -312,6 +313,8 @@ def _poses_and_axes(traj, target_position):
     heading = np.arctan2(dy, dx)
     heading[still] = _HALF_PI
     out[..., 2] = heading
+    if not axes:
+        return out, None, None
     norm[still] = 1.0
     cos, sin = dx / norm, dy / norm
     cos[still], sin[still] = 0.0, 1.0
@@ -381,7 +384,8 @@ def collision_risk(
     if traj.shape[3] != t:
         raise ValueError(f"`traj` has {traj.shape[3]} steps; the plans have {t} (the same prediction steps)")
     checked = mode_prob >= options.min_mode_prob
-    b_poses, cos, sin = _poses_and_axes(traj, target_position)  # (N or 1, M, K, T, 3)
+    # (N or 1, M, K, T, 3); the boxes' axes for the box model only
+    b_poses, cos, sin = _poses_and_axes(traj, target_position, axes=options.model != "probability")
     skip = ~checked[:1] if shared else ~checked
     rows = (m * k,) if shared else (n, m * k)
     times = options.dt * (np.arange(t) + 1.0)
