@@ -625,8 +625,9 @@ def test_out_holds_a_small_result_that_fits_even_where_a_query_reserves_more(pat
         got = K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, out=out)
         assert_same(got, want)
         assert all(np.shares_memory(a, b) for a, b in zip(got, out)), capacity
-    assert not np.shares_memory(K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, out=_buffers(k - 1)).query,
-                                out.query)
+    assert not np.shares_memory(
+        K.place_on_grid(frame, x, y, centres, lane=lane, kind=kind, out=_buffers(k - 1)).query, out.query
+    )
 
 
 def test_out_is_checked_before_anything_is_written():
