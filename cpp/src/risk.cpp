@@ -330,13 +330,13 @@ void check_inputs(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& 
     }
 }
 
-// Rows [p0, p1) of collision_probability's output (the plans p0 .. p1 - 1), written into `out`; `ac` and `as`:
-// room for T values each (allocated by the caller: nothing here throws, as a thread of its own must not).
-void probability_rows(const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses, const RefMatD& b_size,
-                      const RefMatD& b_cov, Index T, bool per_plan, Index p0, Index p1, double* ac, double* as,
-                      MatD& out) noexcept {
+// Rows [p0, p1) of collision_probability's output (the plans p0 .. p1 - 1), written into `out` with the quadrature
+// `q`; `ac` and `as`: room for T values each (allocated by the caller: nothing here throws, as a thread of its own
+// must not).
+void probability_rows(const Quadrature& q, const RefMatD& a_poses, const RefMatD& a_size, const RefMatD& b_poses,
+                      const RefMatD& b_size, const RefMatD& b_cov, Index T, bool per_plan, Index p0, Index p1,
+                      double* ac, double* as, MatD& out) noexcept {
   const Index M = b_size.rows();
-  const Quadrature q = pick_quadrature();
   for (Index p = p0; p < p1; ++p) {
     const Index sa = a_size.rows() == 1 ? 0 : p;
     const double hla = 0.5 * a_size(sa, 0), hwa = 0.5 * a_size(sa, 1), ra = std::sqrt(hla * hla + hwa * hwa);
@@ -380,6 +380,7 @@ MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const 
   const Index pairs = checked_mul("P x M x T", P, M * T);
   const Index n = std::min({threads, P, std::max<Index>(1, pairs / kPairsPerThread)});
   std::vector<double> scratch(static_cast<std::size_t>(2 * n * T));  // each thread's cos and sin of a's steps
+  const Quadrature q = pick_quadrature();  // once: every thread uses the same (both give the same bits anyway)
   std::vector<std::thread> pool;
   pool.reserve(static_cast<std::size_t>(n));
   Index p0 = 0;
@@ -387,14 +388,14 @@ MatD collision_probability(const RefMatD& a_poses, const RefMatD& a_size, const 
     const Index p1 = P * k / n;
     double* ac = scratch.data() + 2 * k * T;
     try {
-      pool.emplace_back(probability_rows, std::cref(a_poses), std::cref(a_size), std::cref(b_poses), std::cref(b_size),
-                        std::cref(b_cov), T, per_plan, p0, p1, ac, ac + T, std::ref(out));
+      pool.emplace_back(probability_rows, std::cref(q), std::cref(a_poses), std::cref(a_size), std::cref(b_poses),
+                        std::cref(b_size), std::cref(b_cov), T, per_plan, p0, p1, ac, ac + T, std::ref(out));
     } catch (const std::system_error&) {
       break;  // no thread to be had: the calling thread does the rest
     }
     p0 = p1;
   }
-  probability_rows(a_poses, a_size, b_poses, b_size, b_cov, T, per_plan, p0, P, scratch.data(), scratch.data() + T,
+  probability_rows(q, a_poses, a_size, b_poses, b_size, b_cov, T, per_plan, p0, P, scratch.data(), scratch.data() + T,
                    out);
   for (auto& th : pool) th.join();
   return out;

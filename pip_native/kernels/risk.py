@@ -86,8 +86,9 @@ def collision_probability(
     by 8-point Gauss-Legendre quadrature in a variable chosen by the mean's distance from the edge (error below
     2e-7 per triangle against the exact Owen's T form, about 1e-6 per step at worst; tests/test_risk.py measures
     it against Monte Carlo too), e^x - 1 and cos from series of the kernel's own; with AVX2 the 8 abscissas in
-    two vectors (the same bits as the scalar path). Steps whose mean lies 6 sigma beyond one of the four box axes give exactly 0,
-    6 sigma inside all four exactly 1 (error below 1e-8); the bounding circles reject far ones first.
+    two vectors (the same bits as the scalar path). Steps whose mean lies 6 sigma beyond one of the four box axes
+    give exactly 0, 6 sigma inside all four exactly 1 (error below 1e-8); the bounding circles reject far ones
+    first.
     ``threads`` (1 .. MAX_THREADS): how many threads share the plans (the result is the same for any; small
     problems use fewer). GIL released.
     """
