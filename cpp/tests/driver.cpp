@@ -399,8 +399,9 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "usage: %s tests/data/golden/kernels.txt\n", argv[0]);
     return 2;
   }
-  std::printf("pip_driver: %s; grid AVX-512 evaluator %s; collision probability quadrature %s\n", pip::kSimdBuild,
-              pip::set_grid_simd(true) ? "in use" : "not available", pip::risk_path("avx2").c_str());
+  pip::set_grid_simd(true);  // the best grid path the CPU and build have (avx512, avx2, sse2 or portable)
+  std::printf("pip_driver: %s; grid evaluator %s; collision probability quadrature %s\n", pip::kSimdBuild,
+              pip::grid_path("").c_str(), pip::risk_path("avx2").c_str());
   Report r;
   std::vector<Case> cases;
   try {
