@@ -212,6 +212,33 @@ def test_a_slow_or_stopped_fallback_settles_sideways_instead_of_sliding_to_the_c
         P.with_fallback(plan_lattice(state, LANES, 1, ROAD, opts), opts, max_heading_deg=95.0)
 
 
+@pytest.mark.parametrize("v, a, x0, vx0", [(9.9, 0.0, 4.4, -1.5), (12.0, -3.0, 3.9, -1.0), (14.0, -4.0, 4.0, -1.5)])
+def test_a_slow_fallback_moving_out_of_its_lane_comes_back_as_far_as_the_heading_limit_allows(v, a, x0, vx0):
+    """Lane drop seed 9302: a slow ego half across a marking, moving away from its lane, braking: re-centring breaks
+    the heading limit, and settling where the lateral motion goes left the box across the marking in front of a
+    faster car in the next lane. The fallback instead comes to rest nearer its lane centre than settling, within
+    the lateral limits and the heading limit at every sample, from the ego's lateral state."""
+    opts = LatticeOptions(include_t0=True)
+    state = np.array([x0, vx0, 0.0, 0.0, v, a])
+    lat = P.with_fallback(plan_lattice(state, LANES, 1, ROAD, opts), opts)
+    i = lat.position.shape[0] - 1
+    assert P.is_fallback(lat)[i] and lat.target_lateral[i] == LANES[1]
+    x, vx, ax, jx = lat.position[i, :, 0], lat.velocity[i, :, 0], lat.acceleration[i, :, 0], lat.jerk[i, :, 0]
+    vy = lat.velocity[i, :, 1]
+    assert (x[0], vx[0], ax[0]) == (x0, vx0, 0.0) and vx[-1] == 0.0 and ax[-1] == 0.0
+    assert np.abs(ax).max() <= opts.lat_accel_max * (1 + 1e-9) and np.abs(jx).max() <= opts.lat_jerk_max * (1 + 1e-9)
+    assert (np.abs(vx) <= math.tan(math.radians(25.0)) * vy + 1e-6).all()
+    limits = opts.lat_accel_max, opts.lat_jerk_max
+    xr, vxr, _, _, _ = P.fallback.recentre_profile(x0, vx0, 0.0, LANES[1], lat.times, *limits)
+    assert (np.abs(vxr) > math.tan(math.radians(25.0)) * vy + 1e-6).any()  # re-centring breaks the limit
+    xs, _, _, _, _ = P.fallback.settle_profile(x0, vx0, 0.0, lat.times, *limits)
+    assert abs(x[-1] - LANES[1]) < abs(xs[-1] - LANES[1]) - 0.1
+    # the same profile from the function itself; None where nothing keeps the heading (a standstill, moving)
+    got = P.fallback.toward_lane_profile(x0, vx0, 0.0, LANES[1], lat.times, vy, *limits, 25.0)
+    np.testing.assert_array_equal(got[0], x)
+    assert P.fallback.toward_lane_profile(x0, vx0, 0.0, LANES[1], lat.times, 0.0 * vy, *limits, 25.0) is None
+
+
 def test_a_fast_fallback_still_recentres():
     opts = LatticeOptions(include_t0=True)
     state = np.array([6.6, 0.7, 0.0, 0.0, 12.0, 0.0])  # half a lane off at 12 m/s: re-centring stays within 25 deg

@@ -7,9 +7,11 @@ rest (:func:`recentre_profile`), the quickest one within the lattice's lateral l
 ``lat_jerk_max``), so that a sideways-moving or off-centre ego neither jumps sideways nor stops straddling a lane
 marking. Where the re-centring would move the ego sideways faster than its braking speed allows (its direction of
 motion more than ``max_heading_deg`` from the road's at some step: slow, or stopped, half across a marking), the
-fallback instead brings its lateral motion to rest where it is going (:func:`settle_profile`): a car does not move
-sideways at a standstill (weave seed 9235: re-centring at 0 m/s turned the ego's box across the road into a
-stopped car). Whatever the lattice's target speeds and durations keep, the planner can always brake. It is marked by
+fallback instead brings its lateral motion to rest as near the lane centre as it can within that limit
+(:func:`toward_lane_profile`: a slow ego moving away from its lane stops moving sideways as hard as the lateral
+limits allow and comes back as far as its speed lets it turn), and where no lateral move keeps within it, where it
+is going (:func:`settle_profile`): a car does not move sideways at a standstill (weave seed 9235: re-centring at
+0 m/s turned the ego's box across the road into a stopped car). Whatever the lattice's target speeds and durations keep, the planner can always brake. It is marked by
 ``lateral_duration`` 0 (its re-centring time is not one of the lattice's lateral durations; :func:`is_fallback`),
 and :func:`~pip_native.planning.restrict_lattice` never drops it.
 """
@@ -22,7 +24,14 @@ from .._validate import as_scalar
 from ..kernels.lattice import PER_CANDIDATE, Lattice, LatticeOptions
 from ..kernels.polynomial import quintic_bvp
 
-__all__ = ["brake_profile", "recentre_profile", "settle_profile", "with_fallback", "is_fallback"]
+__all__ = [
+    "brake_profile",
+    "recentre_profile",
+    "settle_profile",
+    "toward_lane_profile",
+    "with_fallback",
+    "is_fallback",
+]
 
 #: [deg] the largest angle between a candidate's direction of motion and the road's that the Planner keeps
 #: (:func:`limit_heading`): a car moves sideways only while it moves forward (at 25 m/s a 3 s lane change peaks
@@ -90,6 +99,59 @@ def settle_profile(x0: float, vx0: float, ax0: float, times, accel_max: float, j
     return _to_rest(x0, vx0, ax0, x0 + 0.5 * vx0 * _DURATIONS, times, accel_max, jerk_max)
 
 
+def toward_lane_profile(
+    x0: float,
+    vx0: float,
+    ax0: float,
+    x_lane: float,
+    times,
+    vy,
+    accel_max: float,
+    jerk_max: float,
+    max_heading_deg: float,
+    steps: int = 20,
+):
+    """(x, vx, ax, jerk) at ``times`` (T,) of the lateral move to rest that ends nearest the lane centre
+    ``x_lane`` among those that keep the direction of motion within ``max_heading_deg`` of the road's beside the
+    longitudinal speeds ``vy`` (T,) and the lateral limits; and its duration; None where none does. For a
+    duration D the ends tried are the settling point s = ``x0`` + ``vx0`` D / 2 (:func:`settle_profile`) and
+    ``steps`` points from there to ``x_lane`` (s + (x_lane - s) k / steps); the end nearest ``x_lane`` wins, then
+    the shortest D. A slow ego half across a marking, moving away from its lane, thus stops its lateral motion
+    as hard as the limits allow and comes back as far as its speed lets it turn, instead of settling across the
+    marking (lane drop seed 9302: it settled 1.6 m into the next lane in front of a faster car there)."""
+    times = np.asarray(times, dtype=np.float64)
+    vy = np.asarray(vy, dtype=np.float64)
+    slope = np.tan(np.radians(max_heading_deg))
+    # durations up to the stop (no lateral motion at a standstill) or, without one, up to the last time
+    stopped = (vy <= 0.0) & (times > 0.0)
+    last = times[stopped.argmax()] if stopped.any() else (times[-1] if times.shape[0] else 0.0)
+    durations = _DURATIONS[_DURATIONS <= last + 1e-9]
+    if durations.shape[0] == 0:
+        return None
+    n, k = durations.shape[0], steps + 1
+    settle = x0 + 0.5 * vx0 * durations
+    frac = np.arange(k, dtype=np.float64)[::-1] / steps  # nearest the lane first
+    ends = (settle[None, :] + (x_lane - settle)[None, :] * frac[:, None]).ravel()  # (k * n,) row-major in k
+    d = np.tile(durations, k)
+    c = quintic_bvp(np.tile([x0, vx0, ax0], (k * n, 1)), np.stack([ends, np.zeros(k * n), np.zeros(k * n)], -1), d)
+    peak_a, peak_j = _peaks(c, d)
+    ok = (peak_a <= accel_max * (1.0 + 1e-9)) & (peak_j <= jerk_max * (1.0 + 1e-9))
+    if not ok.any():
+        return None
+    moving = times[None, :] < d[ok, None]
+    vx_ok = np.where(moving, _quintic(c[ok][:, None, :], np.minimum(times[None, :], d[ok, None]), 1), 0.0)
+    within = (np.abs(vx_ok) <= slope * vy[None, :] + 1e-6).all(axis=1)
+    if not within.any():
+        return None
+    i = int(np.flatnonzero(ok)[within.argmax()])  # the first: the end nearest the lane, then the shortest D
+    duration, coeffs, end = float(d[i]), c[i], float(ends[i])
+    moving = times < duration
+    t = np.minimum(times, duration)
+    x = np.where(moving, _quintic(coeffs, t, 0), end)
+    vx, ax, jx = (np.where(moving, _quintic(coeffs, t, q), 0.0) for q in (1, 2, 3))
+    return x, vx, ax, jx, duration
+
+
 def _to_rest(x0, vx0, ax0, targets, times, accel_max, jerk_max):
     """The shortest of the quintics from (x0, vx0, ax0) to (targets[i], 0, 0) over _DURATIONS[i] within the limits
     (see :func:`recentre_profile`), sampled at ``times`` and held after its end; and its duration."""
@@ -147,7 +209,8 @@ def with_fallback(
         lane = int(lattice.current_lane[b])
         xs, vxs, axs, jxs, _ = recentre_profile(x, vx, ax, float(lattice.lanes[lane]), times, *lat_limits)
         if not _within_heading(vxs, vy, max_heading_deg):
-            xs, vxs, axs, jxs, _ = settle_profile(x, vx, ax, times, *lat_limits)
+            toward = toward_lane_profile(x, vx, ax, float(lattice.lanes[lane]), times, vy, *lat_limits, max_heading_deg)
+            xs, vxs, axs, jxs, _ = settle_profile(x, vx, ax, times, *lat_limits) if toward is None else toward
         rows["position"].append(np.stack([xs, y + dy], axis=-1))
         rows["velocity"].append(np.stack([vxs, vy], axis=-1))
         rows["acceleration"].append(np.stack([axs, ay], axis=-1))
