@@ -11,9 +11,10 @@ fallback instead brings its lateral motion to rest as near the lane centre as it
 (:func:`toward_lane_profile`: a slow ego moving away from its lane stops moving sideways as hard as the lateral
 limits allow and comes back as far as its speed lets it turn), and where no lateral move keeps within it, where it
 is going (:func:`settle_profile`): a car does not move sideways at a standstill (weave seed 9235: re-centring at
-0 m/s turned the ego's box across the road into a stopped car). Whatever the lattice's target speeds and durations keep, the planner can always brake. It is marked by
-``lateral_duration`` 0 (its re-centring time is not one of the lattice's lateral durations; :func:`is_fallback`),
-and :func:`~pip_native.planning.restrict_lattice` never drops it.
+0 m/s turned the ego's box across the road into a stopped car). Whatever the lattice's target speeds and
+durations keep, the planner can always brake. It is marked by ``lateral_duration`` 0 (its re-centring time is not
+one of the lattice's lateral durations; :func:`is_fallback`), and :func:`~pip_native.planning.restrict_lattice`
+never drops it.
 """
 
 from __future__ import annotations
@@ -121,7 +122,6 @@ def toward_lane_profile(
     marking (lane drop seed 9302: it settled 1.6 m into the next lane in front of a faster car there)."""
     times = np.asarray(times, dtype=np.float64)
     vy = np.asarray(vy, dtype=np.float64)
-    slope = np.tan(np.radians(max_heading_deg))
     # durations up to the stop (no lateral motion at a standstill) or, without one, up to the last time
     stopped = (vy <= 0.0) & (times > 0.0)
     last = times[stopped.argmax()] if stopped.any() else (times[-1] if times.shape[0] else 0.0)
@@ -140,16 +140,11 @@ def toward_lane_profile(
         return None
     moving = times[None, :] < d[ok, None]
     vx_ok = np.where(moving, _quintic(c[ok][:, None, :], np.minimum(times[None, :], d[ok, None]), 1), 0.0)
-    within = (np.abs(vx_ok) <= slope * vy[None, :] + 1e-6).all(axis=1)
+    within = _heading_within(vx_ok, vy, max_heading_deg)
     if not within.any():
         return None
     i = int(np.flatnonzero(ok)[within.argmax()])  # the first: the end nearest the lane, then the shortest D
-    duration, coeffs, end = float(d[i]), c[i], float(ends[i])
-    moving = times < duration
-    t = np.minimum(times, duration)
-    x = np.where(moving, _quintic(coeffs, t, 0), end)
-    vx, ax, jx = (np.where(moving, _quintic(coeffs, t, q), 0.0) for q in (1, 2, 3))
-    return x, vx, ax, jx, duration
+    return _held(c[i], float(d[i]), float(ends[i]), times)
 
 
 def _to_rest(x0, vx0, ax0, targets, times, accel_max, jerk_max):
@@ -162,10 +157,15 @@ def _to_rest(x0, vx0, ax0, targets, times, accel_max, jerk_max):
     over_a, over_j = np.maximum(peak_a / accel_max, 1.0), np.maximum(peak_j / jerk_max, 1.0)
     best_a = over_a <= over_a.min() * (1.0 + 1e-12)
     i = int(np.argmin(np.where(best_a, over_j, np.inf)))  # the first (shortest) of the ties
-    duration, coeffs = float(_DURATIONS[i]), c[i]
+    return _held(c[i], float(_DURATIONS[i]), float(targets[i]), times)
+
+
+def _held(coeffs, duration, end, times):
+    """(x, vx, ax, jerk) at ``times`` of the quintic ``coeffs`` over [0, ``duration``], held at rest at ``end``
+    after it; and the duration."""
     moving = times < duration
     t = np.minimum(times, duration)
-    x = np.where(moving, _quintic(coeffs, t, 0), targets[i])
+    x = np.where(moving, _quintic(coeffs, t, 0), end)
     vx, ax, jx = (np.where(moving, _quintic(coeffs, t, d), 0.0) for d in (1, 2, 3))
     return x, vx, ax, jx, duration
 
@@ -183,10 +183,16 @@ def is_fallback(lattice: Lattice) -> np.ndarray:
     return lattice.lateral_duration == 0.0
 
 
+def _heading_within(vx: np.ndarray, vy: np.ndarray, limit_deg: float) -> np.ndarray:
+    """(...,) whether lateral speeds ``vx`` (..., T) beside longitudinal speeds ``vy`` (T,) (>= 0) keep the
+    direction of motion within ``limit_deg`` of the road's at every sample."""
+    return np.all(np.abs(vx) <= np.tan(np.radians(limit_deg)) * vy + 1e-6, axis=-1)
+
+
 def _within_heading(vx: np.ndarray, vy: np.ndarray, limit_deg: "float | None") -> bool:
     """Whether lateral speeds ``vx`` beside longitudinal speeds ``vy`` (>= 0) keep the direction of motion within
     ``limit_deg`` of the road's at every sample (None: no limit)."""
-    return limit_deg is None or bool(np.all(np.abs(vx) <= np.tan(np.radians(limit_deg)) * vy + 1e-6))
+    return limit_deg is None or bool(_heading_within(vx, vy, limit_deg))
 
 
 def with_fallback(
